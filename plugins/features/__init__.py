@@ -1,0 +1,8 @@
+"""Built-in features plugins."""
+
+from recogpose_core.hookspecs import hookimpl
+
+
+@hookimpl
+def register_stage_classes():
+    return []

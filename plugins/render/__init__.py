@@ -1,0 +1,8 @@
+"""Built-in render plugins."""
+
+from recogpose_core.hookspecs import hookimpl
+
+
+@hookimpl
+def register_stage_classes():
+    return []

@@ -1,0 +1,8 @@
+"""Built-in smoothing plugins."""
+
+from recogpose_core.hookspecs import hookimpl
+
+
+@hookimpl
+def register_stage_classes():
+    return []

@@ -1,0 +1,54 @@
+"""recogpose core: stage interfaces, data types, pose math, body model, library format.
+
+Nothing here imports the plugins or the registry (docs/writing-plugins.md).
+"""
+
+from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
+from ._geometry import mirror_los, project_orthographic, rotation_y, to_camera, wrap_degrees
+from ._skeleton import (
+    CANONICAL_JOINTS,
+    CANONICAL_PARENTS,
+    HUMANEVA_INDEX,
+    HUMANEVA_JOINTS,
+    LEFT_RIGHT_SWAP,
+    joint_index,
+)
+from ._stages import (
+    STAGE_BASES,
+    STAGE_KINDS,
+    Chainer,
+    Feature,
+    FlowEstimator,
+    LibraryRenderer,
+    MotionSource,
+    Retriever,
+    Segmenter,
+    Smoother,
+    Stage,
+    StageParams,
+    format_validation_error,
+)
+from ._types import (
+    Boundary,
+    CandidatePool,
+    Flow,
+    Frame,
+    Mask,
+    MotionClip,
+    Observation,
+    PoseTrack,
+    RenderedView,
+    check_array,
+)
+
+__all__ = [
+    "RecogposeError", "ConfigError", "PluginError", "InputError", "LibraryError", "NotBuiltError",
+    "rotation_y", "to_camera", "project_orthographic", "mirror_los", "wrap_degrees",
+    "CANONICAL_JOINTS", "CANONICAL_PARENTS", "HUMANEVA_JOINTS", "HUMANEVA_INDEX", "LEFT_RIGHT_SWAP",
+    "joint_index",
+    "Stage", "StageParams", "STAGE_BASES", "STAGE_KINDS", "format_validation_error",
+    "MotionSource", "LibraryRenderer", "Segmenter", "FlowEstimator", "Feature", "Retriever",
+    "Chainer", "Smoother",
+    "Frame", "Mask", "Flow", "Boundary", "Observation", "CandidatePool", "PoseTrack",
+    "MotionClip", "RenderedView", "check_array",
+]

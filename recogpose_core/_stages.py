@@ -1,0 +1,303 @@
+"""Abstract stage interfaces, one per stage kind of the design (docs/writing-plugins.md).
+
+A stage class has a class attribute ``kind`` (one of :data:`STAGE_KINDS`), a ``name``
+unique within its kind, a pydantic ``Params`` model (``extra="forbid"``, validated
+defaults), and one main method. Stages are constructed with keyword params only::
+
+    seg = HoweGraphCut(delta_fg=1.2)     # or HoweGraphCut.from_params({"delta_fg": 1.2})
+
+Invalid params raise :class:`~recogpose_core.ConfigError` naming the stage, key and reason.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import TYPE_CHECKING, Any, ClassVar, Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+import pydantic
+
+from ._errors import ConfigError
+from ._types import (
+    CandidatePool,
+    Flow,
+    Frame,
+    Mask,
+    MotionClip,
+    Observation,
+    PoseTrack,
+    RenderedView,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ._library import PoseLibrary
+
+__all__ = [
+    "StageParams",
+    "Stage",
+    "MotionSource",
+    "LibraryRenderer",
+    "Segmenter",
+    "FlowEstimator",
+    "Feature",
+    "Retriever",
+    "Chainer",
+    "Smoother",
+    "STAGE_KINDS",
+    "STAGE_BASES",
+    "format_validation_error",
+]
+
+
+class StageParams(pydantic.BaseModel):
+    """Base of every stage's ``Params``: unknown keys are errors, defaults are validated."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+def format_validation_error(where: str, exc: pydantic.ValidationError, model: type | None = None) -> str:
+    """One readable message for a pydantic error: ``where``, the key, the reason, allowed keys."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(x) for x in err.get("loc", ())) or "(root)"
+        if err.get("type") == "extra_forbidden":
+            allowed = ""
+            if model is not None and hasattr(model, "model_fields"):
+                allowed = "; allowed keys: " + ", ".join(sorted(model.model_fields)) if model.model_fields else "; this table takes no keys"
+            parts.append(f"unknown key {loc!r}{allowed}")
+        else:
+            parts.append(f"{loc}: {err.get('msg')} (got {err.get('input')!r})")
+    return f"{where}: " + "; ".join(parts)
+
+
+class Stage(abc.ABC):
+    """Base of all stages. Subclasses set ``kind``, ``name`` and ``Params``."""
+
+    kind: ClassVar[str]
+    name: ClassVar[str]
+    Params: ClassVar[type[StageParams]] = StageParams
+
+    def __init__(self, params: StageParams | Mapping[str, Any] | None = None, /, **kwargs: Any):
+        if isinstance(params, StageParams):
+            if kwargs:
+                params = params.model_copy(update=kwargs)
+            if not isinstance(params, self.Params):
+                raise ConfigError(
+                    f"{self.kind} {self.name!r}: expected {self.Params.__qualname__}, got {type(params).__qualname__}"
+                )
+            self.params = params
+        else:
+            data = dict(params or {})
+            data.update(kwargs)
+            try:
+                self.params = self.Params(**data)
+            except pydantic.ValidationError as exc:
+                raise ConfigError(
+                    format_validation_error(f"{self.kind} {self.name!r}", exc, self.Params)
+                ) from None
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any] | None = None):
+        """Construct from a plain mapping (as read from a TOML table)."""
+        return cls(params or {})
+
+    @classmethod
+    def summary(cls) -> str:
+        """First line of the class docstring (shown by ``recogpose plugins``)."""
+        doc = (cls.__doc__ or "").strip()
+        return doc.splitlines()[0] if doc else ""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.params!r})"
+
+
+class MotionSource(Stage):
+    """Reads a motion-capture file into a :class:`MotionClip`."""
+
+    kind: ClassVar[str] = "motion_source"
+    extensions: ClassVar[tuple[str, ...]] = ()
+    """Lower-case file suffixes this reader accepts (``(".bvh",)``)."""
+
+    @abc.abstractmethod
+    def read(self, path) -> MotionClip:
+        """Read one clip.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+
+        Returns
+        -------
+        MotionClip
+            ``positions`` (F, J, 3) float64 cm, ``canonical`` (F, 20, 3) float64 cm.
+
+        Raises
+        ------
+        InputError
+            Malformed file, with the line number and what was expected.
+        """
+
+
+class LibraryRenderer(Stage):
+    """Renders library views of the body model: silhouette, part ids, depth, flow."""
+
+    kind: ClassVar[str] = "library_renderer"
+
+    @abc.abstractmethod
+    def render(self, pose: np.ndarray, *, azimuth_deg: float, previous: np.ndarray | None = None) -> RenderedView:
+        """Render one orthographic view (zero pitch) of a pose.
+
+        Parameters
+        ----------
+        pose : ndarray of shape (20, 3), float64
+            Canonical joints in the body frame (units).
+        azimuth_deg : float
+            View azimuth (see ``recogpose_core.rotation_y``).
+        previous : ndarray of shape (20, 3), optional
+            The pose's predecessor, in the *same* body frame; when given the rendered flow
+            from ``previous`` to ``pose`` is filled in.
+
+        Returns
+        -------
+        RenderedView
+        """
+
+
+class Segmenter(Stage):
+    """Separates the person from a static background, frame by frame."""
+
+    kind: ClassVar[str] = "segmenter"
+
+    @abc.abstractmethod
+    def segment(self, frames: Iterable[Frame]) -> Iterator[Mask]:
+        """Segment a video.
+
+        Parameters
+        ----------
+        frames : iterable of Frame
+            All frames of one video, in order, of one size (H, W).
+
+        Yields
+        ------
+        Mask
+            One per input frame, same index, (H, W) bool. Empty when there is no person.
+
+        Raises
+        ------
+        InputError
+            Too few frames for the background model, or a frame of another size.
+        """
+
+
+class FlowEstimator(Stage):
+    """Estimates optical flow between consecutive frames."""
+
+    kind: ClassVar[str] = "flow_estimator"
+
+    @abc.abstractmethod
+    def estimate(self, previous: Frame, current: Frame, *, roi: Mask | None = None) -> Flow:
+        """Flow from ``previous`` to ``current``.
+
+        Parameters
+        ----------
+        previous, current : Frame
+            Same (H, W).
+        roi : Mask, optional
+            Where the flow is needed (usually the current silhouette); an estimator may
+            compute only a box around it and mark the rest invalid.
+
+        Returns
+        -------
+        Flow
+            ``field`` (H, W, 2) float32, pixels per frame.
+        """
+
+
+class Feature(Stage):
+    """A retrieval feature: a descriptor of a silhouette/flow and a distance between two."""
+
+    kind: ClassVar[str] = "feature"
+
+    @abc.abstractmethod
+    def describe(self, observation: Observation) -> np.ndarray:
+        """Descriptor of one observation (observed frame or rendered library view).
+
+        Returns
+        -------
+        ndarray, float32
+            Fixed shape for a given Params (stored per library view).
+        """
+
+    @abc.abstractmethod
+    def distances(self, query: np.ndarray, library: np.ndarray) -> np.ndarray:
+        """Distance of one query descriptor to many library descriptors.
+
+        Parameters
+        ----------
+        query : ndarray of shape D
+        library : ndarray of shape (E, *D)
+
+        Returns
+        -------
+        ndarray of shape (E,), float64
+        """
+
+
+class Retriever(Stage):
+    """Looks an observation up in the library and returns a registered candidate pool."""
+
+    kind: ClassVar[str] = "retriever"
+
+    @abc.abstractmethod
+    def retrieve(
+        self,
+        observation: Observation,
+        library: "PoseLibrary",
+        *,
+        features: Mapping[str, Feature],
+        previous: CandidatePool | None = None,
+    ) -> CandidatePool:
+        """Candidate pool of one frame (section 2.3).
+
+        ``previous`` is the last frame's pool (None on the first frame or after a lost
+        frame: global search).
+        """
+
+
+class Chainer(Stage):
+    """Links candidate pools over time into one pose per frame (section 2.4)."""
+
+    kind: ClassVar[str] = "chainer"
+
+    @abc.abstractmethod
+    def chain(
+        self,
+        pools: Sequence[CandidatePool | None],
+        observations: Sequence[Observation],
+        library: "PoseLibrary",
+        *,
+        fps: float,
+    ) -> PoseTrack:
+        """Pick one candidate per frame minimizing the chain objective (eq 12).
+
+        ``pools[i]`` is None where frame i is missing; the track marks it invalid.
+        """
+
+
+class Smoother(Stage):
+    """Smooths a pose track over time."""
+
+    kind: ClassVar[str] = "smoother"
+
+    @abc.abstractmethod
+    def smooth(self, track: PoseTrack) -> PoseTrack:
+        """Return a smoothed copy of ``track`` (same frames, same validity)."""
+
+
+STAGE_BASES: dict[str, type[Stage]] = {
+    cls.kind: cls
+    for cls in (MotionSource, LibraryRenderer, Segmenter, FlowEstimator, Feature, Retriever, Chainer, Smoother)
+}
+"""Stage kind -> abstract base class."""
+
+STAGE_KINDS: tuple[str, ...] = tuple(STAGE_BASES)
