@@ -139,7 +139,11 @@ class Flow:
     index : int
         Index of the later frame.
     field : ndarray of shape (H, W, 2), float32
-        ``(dx, dy)`` in pixels per frame (x right, y down).
+        Defined on the pixel grid of the *later* frame: ``field[y, x] = (dx, dy)`` is the
+        displacement in pixels (x right, y down) of the scene point seen at ``(x, y)`` in
+        frame ``index`` since frame ``index - 1`` (it was at ``(x - dx, y - dy)``). This
+        lets the flow be masked by the current silhouette. Estimators built on OpenCV's
+        forward flow compute ``calcOpticalFlow(current, previous)`` and negate it.
     valid : ndarray of shape (H, W), bool, optional
         Where the flow was computed; None means everywhere.
     """
