@@ -269,6 +269,16 @@ class Chainer(Stage):
 
     kind: ClassVar[str] = "chainer"
 
+    def observe(self, observation: Observation) -> Any:
+        """Reduce one frame's observation to what :meth:`chain` needs (called per frame).
+
+        The pipeline keeps only the returned value, so a chainer can keep memory bounded on
+        long videos (e.g. flow samples at a few points instead of the full field). The
+        default keeps the whole observation. ``chain`` must accept both this method's
+        return values and plain observations.
+        """
+        return observation
+
     @abc.abstractmethod
     def chain(
         self,
@@ -281,6 +291,8 @@ class Chainer(Stage):
         """Pick one candidate per frame minimizing the chain objective (eq 12).
 
         ``pools[i]`` is None where frame i is missing; the track marks it invalid.
+        ``observations[i]`` is what :meth:`observe` returned for frame i (or the
+        observation itself).
         """
 
 
