@@ -5,6 +5,7 @@ Nothing here imports the plugins or the registry (docs/writing-plugins.md).
 
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
 from ._geometry import mirror_los, project_orthographic, rotation_y, to_camera, wrap_degrees
+from ._moments import DEFAULT_ORDERS, all_orders, flow_distance, flow_moments, grid_points, moment_names, silhouette_scale
 from ._skeleton import (
     CANONICAL_JOINTS,
     CANONICAL_PARENTS,
@@ -51,4 +52,6 @@ __all__ = [
     "Chainer", "Smoother",
     "Frame", "Mask", "Flow", "Boundary", "Observation", "CandidatePool", "PoseTrack",
     "MotionClip", "RenderedView", "check_array",
+    "flow_moments", "flow_distance", "grid_points", "all_orders", "moment_names", "silhouette_scale",
+    "DEFAULT_ORDERS",
 ]
