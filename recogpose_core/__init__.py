@@ -3,6 +3,7 @@
 Nothing here imports the plugins or the registry (docs/writing-plugins.md).
 """
 
+from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
 from ._geometry import mirror_los, project_orthographic, rotation_y, to_camera, wrap_degrees
 from ._moments import DEFAULT_ORDERS, all_orders, flow_distance, flow_moments, grid_points, moment_names, silhouette_scale
@@ -43,6 +44,7 @@ from ._types import (
 )
 
 __all__ = [
+    "CHAIN_STEPS", "extract_boundary", "largest_component", "chain_code", "chain_to_contour", "resample_closed",
     "RecogposeError", "ConfigError", "PluginError", "InputError", "LibraryError", "NotBuiltError",
     "rotation_y", "to_camera", "project_orthographic", "mirror_los", "wrap_degrees",
     "CANONICAL_JOINTS", "CANONICAL_PARENTS", "HUMANEVA_JOINTS", "HUMANEVA_INDEX", "LEFT_RIGHT_SWAP",
