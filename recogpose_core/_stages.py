@@ -242,6 +242,43 @@ class Feature(Stage):
         ndarray of shape (E,), float64
         """
 
+    def prepare(self, library: np.ndarray):
+        """Precompute a fast form of a library's descriptor array, once per library.
+
+        Retrievers call this at first use of a library and then :meth:`score` per frame.
+        The default keeps the array as a C-contiguous float32 array; features whose
+        per-frame distance can reuse library-only work (e.g. lookup indices) override it.
+
+        Parameters
+        ----------
+        library : ndarray of shape (E, *D)
+
+        Returns
+        -------
+        object
+            Opaque to the caller; passed back to :meth:`score`.
+        """
+        return np.ascontiguousarray(library, dtype=np.float32)
+
+    def score(self, query: np.ndarray, prepared, rows: np.ndarray | None = None) -> np.ndarray:
+        """Distances of one query to all prepared library entries, or to ``rows`` of them.
+
+        Must equal ``distances(query, library)`` (restricted to ``rows``).
+
+        Parameters
+        ----------
+        query : ndarray of shape D
+        prepared : object returned by :meth:`prepare`
+        rows : ndarray of shape (R,), int, optional
+            Entry ids to score; None scores every entry.
+
+        Returns
+        -------
+        ndarray of shape (E,) or (R,), float64 or float32
+        """
+        lib = prepared if rows is None else prepared[rows]
+        return self.distances(query, lib)
+
 
 class Retriever(Stage):
     """Looks an observation up in the library and returns a registered candidate pool."""
