@@ -1,8 +1,12 @@
-"""Built-in chaining plugins."""
+"""Built-in chainers: ``momentum_viterbi`` (eq 12-15, section 2.4)."""
 
 from recogpose_core.hookspecs import hookimpl
+
+from ._momentum_viterbi import FlowSamples, MomentumViterbi
+
+__all__ = ["MomentumViterbi", "FlowSamples"]
 
 
 @hookimpl
 def register_stage_classes():
-    return []
+    return [MomentumViterbi]

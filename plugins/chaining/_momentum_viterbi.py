@@ -1,0 +1,296 @@
+"""Chainer ``momentum_viterbi``: exact second-order Viterbi over eq 12-15 (section 2.4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from pydantic import Field
+
+from recogpose_core import (
+    CANONICAL_JOINTS,
+    HUMANEVA_INDEX,
+    CandidatePool,
+    Chainer,
+    Observation,
+    PoseTrack,
+    StageParams,
+    wrap_degrees,
+)
+from recogpose_core._moments import grid_points, silhouette_scale
+from recogpose_core._motion_terms import (
+    BODY_MASS_KG,
+    facing_from_joints,
+    flow_match_cost,
+    momentum_cost,
+    momentum_features,
+    pair_velocities,
+    part_kinematics,
+)
+from recogpose_core._viterbi import FORBIDDEN, viterbi2
+
+__all__ = ["MomentumViterbi", "FlowSamples"]
+
+_L_HIP = CANONICAL_JOINTS.index("l_hip")
+_R_HIP = CANONICAL_JOINTS.index("r_hip")
+
+
+@dataclass(frozen=True)
+class FlowSamples:
+    """What the chainer keeps of one frame: the observed flow at P* (eq 15).
+
+    Attributes
+    ----------
+    index : int
+    points : ndarray of shape (N, 2), float64
+        P* grid points ``(x, y)`` inside the silhouette (pixels).
+    flow : ndarray of shape (N, 2), float64 or None
+        Observed flow at the points (None on the first frame).
+    height : float
+        Silhouette height in pixels (normalization of Q_frame and Q_flow).
+    """
+
+    index: int
+    points: np.ndarray
+    flow: np.ndarray | None
+    height: float
+
+
+class MomentumViterbiParams(StageParams):
+    lambda_1: float = Field(0.01, ge=0, description="weight of Q_mom, conservation of momentum (eq 13)")
+    lambda_2: float = Field(100.0, ge=0, description="weight of Q_flow, match to observed flow (eq 13)")
+    facing_limit_deg: float | None = Field(
+        90.0, gt=0, le=180,
+        description="Q_motion is infinite when pelvis facing changes by more than this between "
+        "successive frames (section 2.4); null disables the rule",
+    )
+    n_grid: int = Field(200, ge=1, description="|P*|, grid points for the flow term (eq 15)")
+    frame_unit: float = Field(
+        100.0, gt=0,
+        description="Q_frame = frame_unit * chamfer / silhouette height (chamfer in percent of "
+        "the body's height by default), so all terms are independent of image scale",
+    )
+
+
+class MomentumViterbi(Chainer):
+    """Second-order Viterbi over candidate pools minimizing eq 12 (momentum + flow, 90-degree facing rule)."""
+
+    name = "momentum_viterbi"
+    Params = MomentumViterbiParams
+
+    # ------------------------------------------------------------------ per frame
+    def observe(self, observation: Observation) -> FlowSamples | None:
+        """Keep P* and the observed flow there (a few KB per frame)."""
+        if observation.missing:
+            return None
+        mask = observation.mask.mask
+        pts = grid_points(mask, target=self.params.n_grid)
+        flow = None
+        if observation.flow is not None:
+            f = observation.flow.field
+            flow = f[pts[:, 1], pts[:, 0]].astype(np.float64)
+        return FlowSamples(observation.index, pts.astype(np.float64), flow, float(silhouette_scale(mask)))
+
+    # ------------------------------------------------------------------ whole video
+    def chain(self, pools: Sequence[CandidatePool | None], observations: Sequence[Any], library, *, fps: float) -> PoseTrack:
+        if len(pools) != len(observations):
+            raise ValueError(f"{len(pools)} pools but {len(observations)} observations")
+        samples = [o if (o is None or isinstance(o, FlowSamples)) else self.observe(o) for o in observations]
+        n = len(pools)
+        choice = np.full(n, -1, dtype=np.int64)
+        diag = {k: np.full(n, np.nan) for k in ("q_frame", "q_mom", "q_flow", "pool_size")}
+        model = _ChainModel(library, self.params)
+        start = 0
+        while start < n:
+            if pools[start] is None or len(pools[start]) == 0 or samples[start] is None:
+                start += 1
+                continue
+            stop = start
+            while stop < n and pools[stop] is not None and len(pools[stop]) > 0 and samples[stop] is not None:
+                stop += 1
+            seg = range(start, stop)
+            path, terms = model.solve([pools[f] for f in seg], [samples[f] for f in seg])
+            choice[start:stop] = path
+            for k, v in terms.items():
+                diag[k][start:stop] = v
+            start = stop
+        return model.track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))])
+
+
+def _index(pool, sample, i):
+    if pool is not None:
+        return pool.index
+    if sample is not None:
+        return sample.index
+    return i
+
+
+class _ChainModel:
+    """Geometry of the candidates of one segment and the eq 12-15 terms."""
+
+    def __init__(self, library, params: MomentumViterbiParams):
+        from recogpose_core._body import BodyModel, BodyModelParams
+
+        self.library = library
+        self.params = params
+        self.body = BodyModel(BodyModelParams(**library.manifest.get("body_model", {})))
+        masses = np.asarray(self.body.masses, np.float64)
+        scale = BODY_MASS_KG / masses.sum()
+        self.masses = masses * scale
+        inertia = np.asarray(self.body.inertias, np.float64) * scale
+        self.inertia_sqrt = np.linalg.cholesky(inertia + 1e-12 * np.eye(3))
+        self.com_local = np.asarray(self.body.centres_of_mass, np.float64)
+        self.part_swap = np.asarray(_part_swap(self.body.part_names), np.int64)
+        maps = library.lowres_maps()
+        self.part_maps, self.depth_maps, self.map_scale, self.map_center = maps
+
+    # geometry of one frame's candidates --------------------------------------
+    def geometry(self, pool: CandidatePool, sample: FlowSamples):
+        joints = self.library.joints_camera(pool.entries, pool.mirrored)  # (K, 20, 3) units
+        frames = self.body.part_frames(joints)
+        kin = part_kinematics(frames, self.com_local)
+        facing = facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP)
+        reg = pool.registration
+        # the body point each candidate shows at every P* point, in part-local coordinates
+        pts = sample.points
+        s = reg[:, 0][:, None]
+        qx = (pts[None, :, 0] - reg[:, 1][:, None]) / s
+        qy = (reg[:, 2][:, None] - pts[None, :, 1]) / s
+        size = self.part_maps.shape[-1]
+        a = np.rint(self.map_center[0] + self.map_scale * qx).astype(np.int64)
+        b = np.rint(self.map_center[1] - self.map_scale * qy).astype(np.int64)
+        inside = (a >= 0) & (a < size) & (b >= 0) & (b < size)
+        a, b = np.clip(a, 0, size - 1), np.clip(b, 0, size - 1)
+        e = pool.entries[:, None]
+        part = self.part_maps[e, b, a].astype(np.int64)
+        z = self.depth_maps[e, b, a].astype(np.float64)
+        valid = inside & (part >= 0) & np.isfinite(z)
+        part = np.where(valid, part, 0)
+        mir = pool.mirrored[:, None]
+        part = np.where(mir, self.part_swap[part], part)
+        z = np.where(valid, np.where(mir, -z, z), 0.0)
+        x = np.stack([qx, qy, z], axis=-1)  # (K, N, 3) camera units
+        k_idx = np.arange(len(pool))[:, None]
+        r = frames[k_idx, part, :3, :3]
+        t = frames[k_idx, part, :3, 3]
+        local = np.einsum("knba,knb->kna", r, x - t)
+        return _Geom(joints, frames, kin, facing, local, part, valid)
+
+    def solve(self, pools, samples):
+        p = self.params
+        geoms = [self.geometry(pool, smp) for pool, smp in zip(pools, samples)]
+        unary = [p.frame_unit * pool.q_frame / max(smp.height, 1.0) for pool, smp in zip(pools, samples)]
+        pair_feats: dict[int, tuple] = {}
+
+        def velocities(f):
+            if f not in pair_feats:
+                pair_feats[f] = pair_velocities(geoms[f - 1].kin, geoms[f].kin)
+            return pair_feats[f]
+
+        flow_cache: dict[int, np.ndarray] = {}
+
+        def q_flow(f):
+            if f not in flow_cache:
+                smp = samples[f]
+                if smp.flow is None or smp.points.shape[0] == 0:
+                    flow_cache[f] = np.zeros((len(pools[f - 1]), len(pools[f])))
+                else:
+                    g, gp = geoms[f], geoms[f - 1]
+                    flow_cache[f] = flow_match_cost(
+                        smp.points, smp.flow, smp.height,
+                        local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
+                        frames_prev=gp.frames, reg_prev=pools[f - 1].registration,
+                    )
+            return flow_cache[f]
+
+        def pair(f):
+            cost = np.zeros((len(pools[f - 1]), len(pools[f])))
+            if p.facing_limit_deg is not None:
+                d = np.abs(wrap_degrees(geoms[f].facing[None, :] - geoms[f - 1].facing[:, None]))
+                cost = np.where(d > p.facing_limit_deg, FORBIDDEN, cost)
+            if f >= 2 and p.lambda_2 > 0:  # eq 12: Q_motion enters from the third frame
+                cost = cost + p.lambda_2 * q_flow(f)
+            return cost
+
+        mom_cache: dict[int, np.ndarray] = {}
+
+        def q_mom(f):
+            if f not in mom_cache:
+                mid = geoms[f - 1].kin.rot
+                v1, w1 = velocities(f - 1)
+                v2, w2 = velocities(f)
+                a = momentum_features(v1, w1, mid_rot=mid, mid_axis=1, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
+                b = momentum_features(v2, w2, mid_rot=mid, mid_axis=0, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
+                mom_cache[f] = momentum_cost(a, b)
+            return mom_cache[f]
+
+        def triple(f):
+            if p.lambda_1 <= 0:
+                return None
+            return p.lambda_1 * q_mom(f)
+
+        sol = viterbi2(unary, pair, triple)
+        path = sol.path
+        n = len(pools)
+        terms = {
+            "q_frame": np.array([unary[f][path[f]] for f in range(n)]),
+            "q_mom": np.array([np.nan, np.nan] + [q_mom(f)[path[f - 2], path[f - 1], path[f]] for f in range(2, n)])[:n],
+            "q_flow": np.array([np.nan, np.nan] + [q_flow(f)[path[f - 1], path[f]] for f in range(2, n)])[:n],
+            "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),
+        }
+        return path, terms
+
+    def track(self, pools, choice, *, fps, diagnostics, frame_index) -> PoseTrack:
+        n = len(pools)
+        j3 = np.full((n, len(HUMANEVA_INDEX), 3), np.nan)
+        j2 = np.full((n, len(HUMANEVA_INDEX), 2), np.nan)
+        facing = np.full(n, np.nan)
+        valid = choice >= 0
+        cm = float(self.library.cm_per_unit)
+        idx = list(HUMANEVA_INDEX)
+        for f in np.flatnonzero(valid):
+            pool = pools[f]
+            c = choice[f]
+            joints = self.library.joints_camera(pool.entries[c:c + 1], pool.mirrored[c:c + 1])[0]
+            s, tx, ty = pool.registration[c]
+            j3[f] = (joints - joints[0]) [idx] * cm
+            j2[f, :, 0] = tx + s * joints[idx, 0]
+            j2[f, :, 1] = ty - s * joints[idx, 1]
+            facing[f] = facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP)
+        diagnostics = dict(diagnostics)
+        diagnostics["entry"] = np.array([pools[f].entries[choice[f]] if valid[f] else -1 for f in range(n)], dtype=np.float64)
+        diagnostics["mirrored"] = np.array([float(pools[f].mirrored[choice[f]]) if valid[f] else np.nan for f in range(n)])
+        return PoseTrack(
+            fps=float(fps),
+            frame_index=np.asarray(frame_index, dtype=np.int64),
+            valid=valid,
+            joints_3d=j3,
+            joints_2d=j2,
+            facing_deg=facing,
+            diagnostics=diagnostics,
+        )
+
+
+@dataclass(frozen=True)
+class _Geom:
+    joints: np.ndarray
+    frames: np.ndarray
+    kin: Any
+    facing: np.ndarray
+    local: np.ndarray
+    part: np.ndarray
+    valid: np.ndarray
+
+
+def _part_swap(names: Sequence[str]) -> list[int]:
+    """Permutation exchanging left and right parts (for mirror LOS-inverse candidates)."""
+    out = []
+    for n in names:
+        for a, b in (("l_", "r_"), ("r_", "l_"), ("left_", "right_"), ("right_", "left_")):
+            if n.startswith(a) and (b + n[len(a):]) in names:
+                out.append(list(names).index(b + n[len(a):]))
+                break
+        else:
+            out.append(list(names).index(n))
+    return out

@@ -1,0 +1,254 @@
+"""The motion terms of the chain objective: Q_mom (eq 14) and Q_flow (eq 15).
+
+Both are computed for *all* candidate pairs/triples of successive frames at once.
+
+Units (the paper does not state them; these make the paper's lambda_1 = 0.01 and
+lambda_2 = 100 balanced, see docs/chaining.md):
+
+* Q_mom: part masses in kilograms (uniform density scaled so the whole body weighs
+  :data:`BODY_MASS_KG`), lengths in body units (torso = 40), time in video frames;
+  rotational terms use the part's inertia tensor, ``dw^T I dw``.
+* Q_flow: the mean over P* of the flow mismatch, in silhouette heights per frame (the
+  text says "mean error"; eq 15 writes a sum - the mean keeps lambda_2 independent of the
+  grid density).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "BODY_MASS_KG",
+    "PartKinematics",
+    "part_kinematics",
+    "rotation_log",
+    "pair_velocities",
+    "momentum_features",
+    "momentum_cost",
+    "facing_from_joints",
+    "flow_match_cost",
+]
+
+BODY_MASS_KG = 70.0
+
+
+@dataclass(frozen=True)
+class PartKinematics:
+    """Rigid state of every body part of K candidate poses.
+
+    Attributes
+    ----------
+    com : ndarray of shape (K, P, 3), float64
+        Centre of mass of each part (camera frame, units).
+    rot : ndarray of shape (K, P, 3, 3), float64
+        Orientation of each part (part frame -> camera frame).
+    frames : ndarray of shape (K, P, 4, 4), float64
+        Rigid transform part -> camera.
+    """
+
+    com: np.ndarray
+    rot: np.ndarray
+    frames: np.ndarray
+
+
+def part_kinematics(frames: np.ndarray, com_local: np.ndarray) -> PartKinematics:
+    """Part centres of mass and orientations from part frames.
+
+    Parameters
+    ----------
+    frames : ndarray of shape (K, P, 4, 4)
+        ``BodyModel.part_frames`` of K poses.
+    com_local : ndarray of shape (P, 3)
+        Centre of mass of each part in its own frame.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    if frames.ndim != 4 or frames.shape[-2:] != (4, 4):
+        raise ValueError(f"frames must have shape (K, P, 4, 4), got {frames.shape}")
+    rot = frames[..., :3, :3]
+    com = np.einsum("kpab,pb->kpa", rot, np.asarray(com_local, np.float64)) + frames[..., :3, 3]
+    return PartKinematics(com=com, rot=rot, frames=frames)
+
+
+def rotation_log(r: np.ndarray) -> np.ndarray:
+    """Rotation vectors (axis * angle, radians) of rotation matrices, vectorized.
+
+    Parameters
+    ----------
+    r : ndarray of shape (..., 3, 3)
+
+    Returns
+    -------
+    ndarray of shape (..., 3)
+    """
+    r = np.asarray(r, dtype=np.float64)
+    tr = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1.0) * 0.5, -1.0, 1.0)
+    theta = np.arccos(tr)
+    skew = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    s = np.sin(theta)
+    small = s < 1e-6
+    factor = np.where(small, 0.5, theta / (2.0 * np.where(small, 1.0, s)))
+    out = skew * factor[..., None]
+    # near pi the skew part vanishes: take the axis from the symmetric part
+    near_pi = small & (tr < 0)
+    if np.any(near_pi):
+        rp = r[near_pi]
+        d = np.clip((np.diagonal(rp, axis1=-2, axis2=-1) + 1.0) * 0.5, 0.0, None)
+        axis = np.sqrt(d)
+        # fix signs relative to the largest component
+        i = np.argmax(axis, axis=-1)
+        rows = rp[np.arange(rp.shape[0]), i]  # row i of R + R^T / 2 gives signs
+        sign = np.sign(rows + 1e-12)
+        axis = axis * sign
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+        out[near_pi] = axis * np.pi
+    return out
+
+
+def pair_velocities(prev: PartKinematics, cur: PartKinematics) -> tuple[np.ndarray, np.ndarray]:
+    """Translational and rotational velocity of every part for every (prev, cur) pair.
+
+    Returns
+    -------
+    v : ndarray of shape (K_prev, K_cur, P, 3)
+        Centre-of-mass displacement per frame (units/frame, camera frame).
+    w : ndarray of shape (K_prev, K_cur, P, 3)
+        Rotation vector of ``R_cur R_prev^T`` (radians/frame, camera frame).
+    """
+    v = cur.com[None, :, :, :] - prev.com[:, None, :, :]
+    rel = np.einsum("jpab,ipcb->ijpac", cur.rot, prev.rot)  # R_cur R_prev^T
+    return v, rotation_log(rel)
+
+
+def momentum_features(v, w, *, mid_rot, mid_axis, masses, inertia_sqrt) -> np.ndarray:
+    """Weight pair velocities so squared feature distances are the terms of eq 14.
+
+    For part j with mass M_j and inertia I_j = C_j C_j^T (part frame), the feature stacks
+    ``sqrt(M_j) xdot_j`` and ``C_j^T R_j^T phidot_j`` where R_j is the part's orientation in
+    the middle pose of the triple, so ``|a - b|^2 = M |dx|^2 + dphi^T (R I R^T) dphi``.
+
+    Parameters
+    ----------
+    v, w : ndarray of shape (K_a, K_b, P, 3)
+        From :func:`pair_velocities`.
+    mid_rot : ndarray of shape (K_mid, P, 3, 3)
+        Part orientations of the middle frame's candidates.
+    mid_axis : {0, 1}
+        Which axis of ``v``/``w`` indexes the middle candidates (1 for pairs (f-2, f-1),
+        0 for pairs (f-1, f)).
+    masses : ndarray of shape (P,)
+    inertia_sqrt : ndarray of shape (P, 3, 3)
+        ``C`` with ``I = C C^T`` (part frame, about the centre of mass).
+
+    Returns
+    -------
+    ndarray of shape (K_a, K_b, P * 6), float64
+    """
+    sub = "jpba,ijpb->ijpa" if mid_axis == 1 else "ipba,ijpb->ijpa"
+    w_part = np.einsum(sub, mid_rot, w)  # R_mid^T w
+    ww = np.einsum("pba,ijpb->ijpa", np.asarray(inertia_sqrt, np.float64), w_part)
+    wv = np.sqrt(np.asarray(masses, np.float64))[None, None, :, None] * v
+    return np.concatenate([wv, ww], axis=-1).reshape(v.shape[0], v.shape[1], -1)
+
+
+def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
+    """Q_mom (eq 14) for all triples (i at f-2, j at f-1, k at f).
+
+    Parameters
+    ----------
+    into_mid : ndarray of shape (K_i, K_j, D)
+        :func:`momentum_features` of pairs (f-2, f-1), ``mid_axis=1``.
+    out_of_mid : ndarray of shape (K_j, K_k, D)
+        :func:`momentum_features` of pairs (f-1, f), ``mid_axis=0``.
+
+    Returns
+    -------
+    ndarray of shape (K_i, K_j, K_k), float64
+        ``sum_j M_j |dx_j|^2 + I_j |dphi_j|^2`` (kg units^2 / frame^2).
+    """
+    aa = np.einsum("ijd,ijd->ij", into_mid, into_mid)
+    bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
+    ab = np.einsum("ijd,jkd->ijk", into_mid, out_of_mid)
+    return np.maximum(aa[:, :, None] + bb[None, :, :] - 2.0 * ab, 0.0)
+
+
+def facing_from_joints(joints_cam: np.ndarray, *, l_hip: int, r_hip: int) -> np.ndarray:
+    """Pelvis facing in degrees (0 = toward the camera, 90 = image right) from joints.
+
+    The facing direction is horizontal and perpendicular to the hip axis: with +x the
+    subject's left and y up, forward = left x up.
+
+    Parameters
+    ----------
+    joints_cam : ndarray of shape (..., J, 3)
+    """
+    j = np.asarray(joints_cam, dtype=np.float64)
+    left = j[..., l_hip, :] - j[..., r_hip, :]
+    fwd_x = -left[..., 2]  # (lx, ly, lz) x (0, 1, 0) = (-lz, 0, lx)
+    fwd_z = left[..., 0]
+    return np.degrees(np.arctan2(fwd_x, fwd_z))
+
+
+def flow_match_cost(
+    points: np.ndarray,
+    observed: np.ndarray,
+    height: float,
+    *,
+    local_cur: np.ndarray,
+    part_cur: np.ndarray,
+    valid_cur: np.ndarray,
+    frames_prev: np.ndarray,
+    reg_prev: np.ndarray,
+) -> np.ndarray:
+    """Q_flow (eq 15) for all candidate pairs (j at f-1, k at f).
+
+    The rendered flow at an observed grid point p is ``p - p_prev``: the body point that
+    candidate k shows at p (its part and part-local position, from the stored low-res part
+    and depth maps) is placed with candidate j's part frames and projected with j's
+    registration.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        P*: grid points ``(x, y)`` in the frame f image (pixels).
+    observed : ndarray of shape (N, 2)
+        Observed flow at P* (Flow convention: displacement since frame f-1).
+    height : float
+        Observed silhouette height (pixels) for the normalization.
+    local_cur : ndarray of shape (K_k, N, 3)
+        Part-local coordinates of the point each candidate k shows at each p.
+    part_cur : ndarray of shape (K_k, N), int
+        Its part index.
+    valid_cur : ndarray of shape (K_k, N), bool
+        False where candidate k shows no body at p.
+    frames_prev : ndarray of shape (K_j, P, 4, 4)
+        Part frames of the candidates of frame f-1.
+    reg_prev : ndarray of shape (K_j, 3)
+        Their registrations ``(scale, tx, ty)``.
+
+    Returns
+    -------
+    ndarray of shape (K_j, K_k), float64
+        Mean flow mismatch in silhouette heights per frame.
+    """
+    kk, n = part_cur.shape
+    kj = frames_prev.shape[0]
+    if n == 0:
+        return np.zeros((kj, kk))
+    rot = frames_prev[:, :, :3, :3]  # (j, P, 3, 3)
+    tra = frames_prev[:, :, :3, 3]   # (j, P, 3)
+    # gather per (k, n) the part transform of every j: (j, k, n, 3, 3)
+    r = rot[:, part_cur]
+    t = tra[:, part_cur]
+    xp = np.einsum("jknab,knb->jkna", r, local_cur) + t  # (j, k, n, 3) camera units
+    s = reg_prev[:, 0][:, None, None]
+    u_prev = reg_prev[:, 1][:, None, None] + s * xp[..., 0]
+    v_prev = reg_prev[:, 2][:, None, None] - s * xp[..., 1]
+    fx = points[None, None, :, 0] - u_prev
+    fy = points[None, None, :, 1] - v_prev
+    err = np.hypot(fx - observed[None, None, :, 0], fy - observed[None, None, :, 1])
+    w = valid_cur[None].astype(np.float64)
+    num = (err * w).sum(axis=-1)
+    den = np.maximum(w.sum(axis=-1), 1.0)
+    return num / den / max(float(height), 1.0)
