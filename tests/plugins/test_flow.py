@@ -1,0 +1,130 @@
+"""Flow plugins: known sub-pixel shifts and rotations, the Flow convention, ROI restriction."""
+
+import cv2
+import numpy as np
+import pytest
+
+from recogpose_core import ConfigError, Flow, FlowEstimator, Frame, InputError, Mask
+from recogpose_plugins.flow import DISFlow, FarnebackFlow, KrauseFlow, register_stage_classes
+
+H, W = 180, 220
+# (class, params, tolerance in px on a median shift): DIS "fast" runs fewer variational
+# refinement iterations and is visibly less precise
+PLUGINS = [
+    (KrauseFlow, {}, 0.08),
+    (DISFlow, {"preset": "fast"}, 0.15),
+    (DISFlow, {"preset": "medium"}, 0.08),
+    (FarnebackFlow, {}, 0.08),
+]
+IDS = ["krause", "dis-fast", "dis-medium", "farneback"]
+
+
+def texture(seed=0, shape=(H, W)):
+    rng = np.random.default_rng(seed)
+    t = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), 1.5)
+    return (t - t.min()) / (t.max() - t.min()) * 230 + 10
+
+
+def to_frame(gray, index, rng):
+    noisy = np.clip(gray + rng.normal(0, 1.5, gray.shape), 0, 255).astype(np.uint8)
+    return Frame(index=index, image=cv2.merge([noisy, noisy, noisy]))
+
+
+def moved_pair(transform):
+    """Frames whose true flow (on the current grid) is ``x - transform^-1(x)``.
+
+    ``transform`` maps previous positions to current positions (2x3 affine).
+    """
+    rng = np.random.default_rng(1)
+    prev = texture()
+    cur = cv2.warpAffine(prev, transform, (W, H), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    inv = cv2.invertAffineTransform(transform)
+    px = inv[0, 0] * xx + inv[0, 1] * yy + inv[0, 2]
+    py = inv[1, 0] * xx + inv[1, 1] * yy + inv[1, 2]
+    gt = np.stack([xx - px, yy - py], -1)
+    return to_frame(prev, 0, rng), to_frame(cur, 1, rng), gt
+
+
+def interior(a, m=24):
+    return a[m:-m, m:-m]
+
+
+def test_hook_registers_the_three_estimators():
+    classes = register_stage_classes()
+    assert {(c.kind, c.name) for c in classes} == {
+        ("flow_estimator", "krause"), ("flow_estimator", "dis"), ("flow_estimator", "farneback")
+    }
+    assert all(issubclass(c, FlowEstimator) for c in classes)
+
+
+@pytest.mark.parametrize("cls,params,tol", PLUGINS, ids=IDS)
+def test_recovers_subpixel_shift_with_the_flow_convention(cls, params, tol):
+    d = (1.4, -0.7)  # the texture moves right and up
+    prev, cur, gt = moved_pair(np.float32([[1, 0, d[0]], [0, 1, d[1]]]))
+    flow = cls(**params).estimate(prev, cur)
+    assert isinstance(flow, Flow) and flow.index == 1
+    assert flow.field.shape == (H, W, 2) and flow.field.dtype == np.float32
+    f = interior(flow.field)
+    np.testing.assert_allclose(np.median(f.reshape(-1, 2), axis=0), d, atol=tol)
+    epe = np.linalg.norm(f - interior(gt), axis=-1)
+    assert epe.mean() < 2.5 * tol
+
+
+@pytest.mark.parametrize("cls,params,tol", PLUGINS, ids=IDS)
+def test_recovers_small_rotation(cls, params, tol):
+    rot = cv2.getRotationMatrix2D((W / 2, H / 2), 3.0, 1.0).astype(np.float32)  # 3 deg
+    prev, cur, gt = moved_pair(rot)
+    flow = cls(**params).estimate(prev, cur)
+    err = np.linalg.norm(interior(flow.field) - interior(gt), axis=-1)
+    assert np.abs(interior(gt)).max() > 4  # a real rotation field: up to ~5 px at the corners
+    assert np.mean(err) < 4 * tol
+    # the curl has the sign of the true rotation
+    fx, fy = flow.field[..., 0], flow.field[..., 1]
+    curl = np.gradient(fy, axis=1) - np.gradient(fx, axis=0)
+    true_curl = np.gradient(gt[..., 1], axis=1) - np.gradient(gt[..., 0], axis=0)
+    assert np.sign(np.median(interior(curl))) == np.sign(np.median(true_curl)) != 0
+
+
+@pytest.mark.parametrize("cls,params,tol", PLUGINS, ids=IDS)
+def test_roi_restriction_same_answer_inside(cls, params, tol):
+    prev, cur, gt = moved_pair(np.float32([[1, 0, 2.3], [0, 1, 1.1]]))
+    roi = np.zeros((H, W), bool)
+    roi[60:130, 90:140] = True
+    est = cls(**params)
+    full = est.estimate(prev, cur)
+    part = est.estimate(prev, cur, roi=Mask(index=1, mask=roi))
+    assert part.valid is not None and part.valid[roi].all()
+    assert not part.valid[:40].any() and not part.valid[:, :70].any()
+    assert not part.field[:, :60].any() and not part.field[:30].any()  # not computed outside the box
+    diff = np.linalg.norm(part.field[roi] - full.field[roi], axis=-1)
+    assert np.median(diff) < tol / 1.5 and diff.mean() < tol
+    assert np.linalg.norm(part.field[roi] - gt[roi], axis=-1).mean() < 2.5 * tol
+
+
+@pytest.mark.parametrize("cls", [KrauseFlow, DISFlow, FarnebackFlow])
+def test_empty_roi_and_bad_input(cls):
+    prev, cur, _ = moved_pair(np.float32([[1, 0, 1], [0, 1, 0]]))
+    flow = cls().estimate(prev, cur, roi=Mask(index=1, mask=np.zeros((H, W), bool)))
+    assert flow.valid is not None and not flow.valid.any() and not flow.field.any()
+    small = Frame(index=1, image=np.zeros((H, W - 2, 3), np.uint8))
+    with pytest.raises(InputError, match="differ in size"):
+        cls().estimate(prev, small)
+    with pytest.raises(InputError, match="roi"):
+        cls().estimate(prev, cur, roi=Mask(index=1, mask=np.ones((10, 10), bool)))
+
+
+def test_bad_params_are_config_errors():
+    with pytest.raises(ConfigError, match="odd"):
+        KrauseFlow(block=8)
+    with pytest.raises(ConfigError, match="preset"):
+        DISFlow(preset="turbo")
+    with pytest.raises(ConfigError, match="unknown key"):
+        FarnebackFlow(window=3)
+
+
+def test_krause_recovers_large_motion_through_the_pyramid():
+    d = (13.6, -9.3)
+    prev, cur, gt = moved_pair(np.float32([[1, 0, d[0]], [0, 1, d[1]]]))
+    f = interior(KrauseFlow().estimate(prev, cur).field, 32)
+    np.testing.assert_allclose(np.median(f.reshape(-1, 2), axis=0), d, atol=0.1)
