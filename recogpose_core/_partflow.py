@@ -1,0 +1,89 @@
+"""Optical flow of a scene of rigid body parts (rendered library flow, synthetic ground truth).
+
+Every visible pixel belongs to one rigid part. Its 3D point is taken into the part's local
+frame with the part's *current* transform and back out with the *previous* one, which gives
+where that surface point was one frame earlier; reprojecting both and subtracting gives the
+flow in the convention of :class:`recogpose_core.Flow` (field on the current frame's grid,
+displacement since the previous frame). This is the rendered flow F_psi of the flow term of
+eq 15 and the flow moments of eq 10 stored in the library.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["part_flow"]
+
+
+def part_flow(
+    part_id,
+    points_cam,
+    frames_cur,
+    frames_prev,
+    *,
+    project: Callable[[np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """Flow of rigidly moving parts, from the previous frame to the current one.
+
+    Parameters
+    ----------
+    part_id : ndarray of shape (H, W), integer
+        Part index per pixel (into the frames' first axis), negative on background.
+    points_cam : ndarray of shape (H, W, 3), float
+        Camera-frame 3D point seen at each pixel in the current frame (any values on
+        background).
+    frames_cur, frames_prev : ndarray of shape (n, 4, 4)
+        Rigid transforms part -> camera of every part in the current and the previous frame
+        (``BodyModel.part_frames`` of the camera-frame poses).
+    project : callable
+        Maps camera points (N, 3) to pixels (N, 2) ``(x right, y down)``: orthographic for
+        the library (``recogpose_core.project_orthographic``), perspective for synthetic
+        clips.
+
+    Returns
+    -------
+    ndarray of shape (H, W, 2), float32
+        ``flow[y, x] = project(p_cur) - project(p_prev)`` in pixels; 0 where
+        ``part_id < 0``.
+
+    Raises
+    ------
+    ValueError
+        Inconsistent shapes, a part id without a frame, or a ``project`` returning the wrong
+        shape.
+    """
+    pid = np.asarray(part_id)
+    pts = np.asarray(points_cam, dtype=np.float64)
+    fc = np.asarray(frames_cur, dtype=np.float64)
+    fp = np.asarray(frames_prev, dtype=np.float64)
+    if pid.ndim != 2 or pid.dtype.kind not in "iu":
+        raise ValueError(f"part_id must be an (H, W) integer array, got {pid.shape} {pid.dtype}")
+    if pts.shape != pid.shape + (3,):
+        raise ValueError(f"points_cam must have shape {pid.shape + (3,)}, got {pts.shape}")
+    if fc.ndim != 3 or fc.shape[1:] != (4, 4) or fp.shape != fc.shape:
+        raise ValueError(
+            f"frames_cur and frames_prev must both have shape (n, 4, 4), got {fc.shape} and {fp.shape}"
+        )
+    flow = np.zeros(pid.shape + (2,), dtype=np.float32)
+    fg = pid >= 0
+    if not fg.any():
+        return flow
+    ids = pid[fg].astype(np.intp)
+    if ids.max() >= fc.shape[0]:
+        raise ValueError(f"part_id contains part {ids.max()} but only {fc.shape[0]} frames were given")
+    # previous <- current for each part: M = F_prev @ F_cur^-1 (rigid inverse)
+    rc = fc[:, :3, :3]
+    rc_t = np.swapaxes(rc, 1, 2)
+    inv_t = -np.einsum("nij,nj->ni", rc_t, fc[:, :3, 3])
+    rot = fp[:, :3, :3] @ rc_t
+    trans = np.einsum("nij,nj->ni", fp[:, :3, :3], inv_t) + fp[:, :3, 3]
+    p_cur = pts[fg]
+    p_prev = np.einsum("nij,nj->ni", rot[ids], p_cur) + trans[ids]
+    both = np.asarray(project(np.concatenate([p_cur, p_prev])), dtype=np.float64)
+    if both.shape != (2 * p_cur.shape[0], 2):
+        raise ValueError(f"project must map (N, 3) points to (N, 2) pixels, got {both.shape}")
+    n = p_cur.shape[0]
+    flow[fg] = (both[:n] - both[n:]).astype(np.float32)
+    return flow
