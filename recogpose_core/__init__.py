@@ -3,6 +3,8 @@
 Nothing here imports the plugins or the registry (docs/writing-plugins.md).
 """
 
+from ._body import PART_JOINTS, PART_NAMES, BodyModel, BodyModelParams, EndCap, MassProperties, PartShape, mesh_mass_properties, neutral_pose
+from ._partflow import part_flow
 from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
 from ._geometry import mirror_los, project_orthographic, rotation_y, to_camera, wrap_degrees
@@ -44,6 +46,8 @@ from ._types import (
 )
 
 __all__ = [
+    "BodyModel", "BodyModelParams", "EndCap", "PartShape", "MassProperties", "PART_NAMES", "PART_JOINTS",
+    "mesh_mass_properties", "neutral_pose", "part_flow",
     "CHAIN_STEPS", "extract_boundary", "largest_component", "chain_code", "chain_to_contour", "resample_closed",
     "RecogposeError", "ConfigError", "PluginError", "InputError", "LibraryError", "NotBuiltError",
     "rotation_y", "to_camera", "project_orthographic", "mirror_los", "wrap_degrees",
