@@ -7,6 +7,26 @@ from ._body import PART_JOINTS, PART_NAMES, BodyModel, BodyModelParams, EndCap, 
 from ._partflow import part_flow
 from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
+from ._data import MOCAP_DIR, bundled_clip_path, list_bundled_clips
+from ._pose import (
+    CM_PER_UNIT,
+    STANDARD_BONE_LENGTHS,
+    STANDARD_HEIGHT_UNITS,
+    STANDARD_REST_POSE,
+    TORSO_UNITS,
+    NeighbourLists,
+    cm_per_unit,
+    denormalize_pose,
+    mirror_body,
+    mirror_los_view,
+    neighbour_lists,
+    normalize_pose,
+    pairwise_pose_distance,
+    pose_distance,
+    resample_clip,
+    select_library_poses,
+    skeletal_height,
+)
 from ._geometry import mirror_los, project_orthographic, rotation_y, to_camera, wrap_degrees
 from ._moments import DEFAULT_ORDERS, all_orders, flow_distance, flow_moments, grid_points, moment_names, silhouette_scale
 from ._skeleton import (
@@ -46,6 +66,11 @@ from ._types import (
 )
 
 __all__ = [
+    "MOCAP_DIR", "bundled_clip_path", "list_bundled_clips",
+    "TORSO_UNITS", "STANDARD_BONE_LENGTHS", "STANDARD_REST_POSE", "STANDARD_HEIGHT_UNITS", "CM_PER_UNIT",
+    "normalize_pose", "denormalize_pose", "pose_distance", "pairwise_pose_distance",
+    "select_library_poses", "NeighbourLists", "neighbour_lists", "resample_clip",
+    "skeletal_height", "cm_per_unit", "mirror_body", "mirror_los_view",
     "BodyModel", "BodyModelParams", "EndCap", "PartShape", "MassProperties", "PART_NAMES", "PART_JOINTS",
     "mesh_mass_properties", "neutral_pose", "part_flow",
     "CHAIN_STEPS", "extract_boundary", "largest_component", "chain_code", "chain_to_contour", "resample_closed",
