@@ -1,0 +1,277 @@
+"""Turn a config into built stages; helpers the ``recogpose`` command modules share.
+
+Command modules (``recogpose_registry/_cmd_*.py``) use::
+
+    from ._assemble import add_config_arguments, pipeline_from_args, write_resolved_config
+
+    def register(subparsers):
+        p = subparsers.add_parser("track", help="...")
+        add_config_arguments(p)             # --config FILE | --preset NAME (default howe2008)
+        p.set_defaults(func=run)
+
+    def run(args) -> int:
+        pipe = pipeline_from_args(args)     # resolved config -> built stage instances
+        ...                                 # use pipe.segmenter, pipe.features, ...
+        write_resolved_config(pipe.config, output_path)
+        return 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Mapping
+
+from recogpose_core import (
+    Chainer,
+    ConfigError,
+    Feature,
+    FlowEstimator,
+    InputError,
+    LibraryRenderer,
+    MotionSource,
+    PluginError,
+    RecogposeError,
+    Retriever,
+    Segmenter,
+    Smoother,
+)
+
+from ._catalog import Catalog, load_catalog
+from ._config import PipelineConfig, StageTable, load_config_file, load_preset, resolve_config, write_config
+
+__all__ = [
+    "DEFAULT_PRESET",
+    "LibrarySettings",
+    "Pipeline",
+    "build_pipeline",
+    "build_stage",
+    "load_pipeline_config",
+    "add_config_arguments",
+    "config_from_args",
+    "pipeline_from_args",
+    "resolved_config_path",
+    "write_resolved_config",
+    "motion_source_for",
+]
+
+DEFAULT_PRESET = "howe2008"
+"""Preset used when neither ``--config`` nor ``--preset`` is given."""
+
+
+@dataclass(frozen=True)
+class LibrarySettings:
+    """The ``[library]`` table without its renderer (see docs/config.md).
+
+    Attributes
+    ----------
+    clips : tuple of str
+        ``"bundled:<name>"`` or absolute file paths.
+    d_l, d_n : float
+        Selection threshold and neighbour radius (units, eq 7).
+    n_views : int
+        Azimuths per pose.
+    fps : float
+        Resampling rate of the clips (Hz).
+    n_points : int
+        Boundary samples per silhouette.
+    """
+
+    clips: tuple[str, ...]
+    d_l: float
+    d_n: float
+    n_views: int
+    fps: float
+    n_points: int
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """Built stage instances of one resolved config.
+
+    Attributes
+    ----------
+    segmenter, flow, retriever, chainer, smoother, renderer
+        One instance per stage table (``renderer`` is ``[library.renderer]``).
+    features : Mapping[str, Feature]
+        Config key (``[features.<key>]``) -> instance, in config order.
+    library : LibrarySettings
+    config : PipelineConfig
+        The resolved config these stages were built from (write it next to outputs with
+        :func:`write_resolved_config`).
+    """
+
+    segmenter: Segmenter
+    flow: FlowEstimator
+    features: Mapping[str, Feature]
+    retriever: Retriever
+    chainer: Chainer
+    smoother: Smoother
+    renderer: LibraryRenderer
+    library: LibrarySettings
+    config: PipelineConfig
+
+
+def build_stage(catalog: Catalog, kind: str, table: StageTable, *, where: str = ""):
+    """Instantiate the plugin a stage table selects, with the table's params.
+
+    Raises
+    ------
+    ConfigError
+        Unknown plugin or invalid params (prefixed with ``where``, e.g. ``"[segmenter]"``).
+    """
+    prefix = f"{where} " if where else ""
+    try:
+        cls = catalog.get(kind, table.plugin)
+    except PluginError as exc:
+        raise ConfigError(f"{prefix}plugin = {table.plugin!r}: {exc}") from None
+    try:
+        return cls(table.params)
+    except RecogposeError as exc:
+        raise type(exc)(f"{prefix}{exc}") from exc
+
+
+def build_pipeline(config: PipelineConfig, catalog: Catalog | None = None) -> Pipeline:
+    """Build every stage of a config.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+        Resolved or not (it is resolved against ``catalog`` first if needed).
+    catalog : Catalog, optional
+        Defaults to the installed plugins (:func:`load_catalog`).
+
+    Returns
+    -------
+    Pipeline
+    """
+    catalog = load_catalog() if catalog is None else catalog
+    if not config.resolved:
+        config = resolve_config(config, catalog)
+    src = config.source
+
+    def make(kind, table, name):
+        return build_stage(catalog, kind, table, where=f"{src}: [{name}]")
+
+    lib = config.library
+    return Pipeline(
+        segmenter=make("segmenter", config.segmenter, "segmenter"),
+        flow=make("flow_estimator", config.flow, "flow"),
+        features=MappingProxyType(
+            {k: make("feature", t, f"features.{k}") for k, t in config.features.items()}
+        ),
+        retriever=make("retriever", config.retriever, "retriever"),
+        chainer=make("chainer", config.chainer, "chainer"),
+        smoother=make("smoother", config.smoother, "smoother"),
+        renderer=make("library_renderer", lib.renderer, "library.renderer"),
+        library=LibrarySettings(
+            clips=tuple(lib.clips), d_l=lib.d_l, d_n=lib.d_n, n_views=lib.n_views, fps=lib.fps, n_points=lib.n_points
+        ),
+        config=config,
+    )
+
+
+def load_pipeline_config(
+    *, config: str | os.PathLike | None = None, preset: str | None = None, catalog: Catalog | None = None
+) -> PipelineConfig:
+    """Load a config file or a preset (default :data:`DEFAULT_PRESET`) and resolve it (both steps)."""
+    if config is not None and preset is not None:
+        raise ConfigError("give either a config file or a preset, not both")
+    if config is not None:
+        cfg = load_config_file(config)
+    else:
+        cfg = load_preset(preset or DEFAULT_PRESET)
+    return resolve_config(cfg, load_catalog() if catalog is None else catalog)
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, *, default_preset: str = DEFAULT_PRESET) -> None:
+    """Add ``--config FILE`` / ``--preset NAME`` (mutually exclusive) to a subcommand parser."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--config", metavar="FILE", help="pipeline config (TOML, see docs/config.md)")
+    group.add_argument(
+        "--preset", metavar="NAME", default=None,
+        help=f"named preset (default: {default_preset}; `recogpose config list` shows them)",
+    )
+    parser.set_defaults(_default_preset=default_preset)
+
+
+def config_from_args(args: argparse.Namespace, *, catalog: Catalog | None = None) -> PipelineConfig:
+    """Resolved config from the options :func:`add_config_arguments` added."""
+    preset = getattr(args, "preset", None)
+    path = getattr(args, "config", None)
+    if path is None and preset is None:
+        preset = getattr(args, "_default_preset", DEFAULT_PRESET)
+    return load_pipeline_config(config=path, preset=preset, catalog=catalog)
+
+
+def pipeline_from_args(args: argparse.Namespace, *, catalog: Catalog | None = None) -> Pipeline:
+    """Built :class:`Pipeline` from the options :func:`add_config_arguments` added."""
+    catalog = load_catalog() if catalog is None else catalog
+    return build_pipeline(config_from_args(args, catalog=catalog), catalog)
+
+
+def resolved_config_path(output: str | os.PathLike) -> Path:
+    """Where the resolved config of ``output`` goes.
+
+    A directory ``out/`` -> ``out/config.toml``; a file ``out/track.json`` ->
+    ``out/track.config.toml`` (next to it).
+    """
+    output = Path(output)
+    if output.is_dir():
+        return output / "config.toml"
+    return output.with_name(f"{output.stem}.config.toml" if output.suffix else f"{output.name}.config.toml")
+
+
+def write_resolved_config(config: PipelineConfig, output: str | os.PathLike) -> Path:
+    """Write the resolved config next to an output (atomically); return the path written.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+        Should be resolved (:attr:`Pipeline.config`); an unresolved one is written as given.
+    output : path
+        The output file or directory the config belongs to (see :func:`resolved_config_path`).
+    """
+    from . import __version__
+
+    output = Path(output)
+    path = resolved_config_path(output)
+    header = (
+        f"Resolved recogpose {__version__} pipeline config for {output.name} (from {config.source}).\n"
+        f"Reproduce with: --config {path.name}"
+    )
+    return write_config(config, path, header=header)
+
+
+def motion_source_for(path: str | os.PathLike, catalog: Catalog | None = None, *, plugin: str | None = None) -> MotionSource:
+    """The motion-source plugin instance that reads ``path`` (chosen by file extension).
+
+    Parameters
+    ----------
+    path : path
+        A motion-capture file (``.bvh``, ``.amc``, ...).
+    catalog : Catalog, optional
+    plugin : str, optional
+        Force a motion-source plugin by name instead of choosing by extension.
+
+    Raises
+    ------
+    InputError
+        No installed motion source reads this extension (lists the supported ones).
+    """
+    catalog = load_catalog() if catalog is None else catalog
+    if plugin is not None:
+        return catalog.get("motion_source", plugin)()
+    suffix = Path(path).suffix.lower()
+    readers = [catalog.entry("motion_source", n).cls for n in catalog.names("motion_source")]
+    for cls in readers:
+        if suffix in tuple(e.lower() for e in cls.extensions):
+            return cls()
+    known = sorted({e for cls in readers for e in cls.extensions})
+    raise InputError(
+        f"{path}: no motion-capture reader for {suffix or 'files without extension'!r}; "
+        f"supported: {', '.join(known) or 'none installed'}"
+    )

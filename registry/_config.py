@@ -1,0 +1,518 @@
+"""Pipeline config: TOML files and presets, validated in two steps (docs/config.md).
+
+Step 1 (:func:`parse_config`) checks the pipeline schema: the known tables, the
+``[library]`` settings and that every stage table names a ``plugin``. Step 2
+(:func:`resolve_config`) looks every plugin up in the :class:`~recogpose_registry.Catalog`
+and validates the rest of its table against that plugin's ``Params``, filling in the
+defaults. Every error is one :class:`~recogpose_core.ConfigError` line naming the file,
+the table, the key and what is allowed::
+
+    config.toml: [segmenter] unknown key 'delta_fgg' for plugin 'howe_graphcut' (did you mean 'delta_fg'?); allowed keys: plugin, delta_fg, ...
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.resources
+import os
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping
+
+import pydantic
+import tomli_w
+
+from recogpose_core import ConfigError, PluginError, RecogposeError
+
+from ._catalog import Catalog
+
+__all__ = [
+    "LibrarySection",
+    "StageTable",
+    "PipelineConfig",
+    "STAGE_TABLES",
+    "parse_config",
+    "load_config_file",
+    "load_preset",
+    "list_presets",
+    "read_config_data",
+    "resolve_config",
+    "config_to_dict",
+    "dumps_config",
+    "write_config",
+]
+
+STAGE_TABLES: dict[str, str] = {
+    "library.renderer": "library_renderer",
+    "segmenter": "segmenter",
+    "flow": "flow_estimator",
+    "features.*": "feature",
+    "retriever": "retriever",
+    "chainer": "chainer",
+    "smoother": "smoother",
+}
+"""Config table -> stage kind of the plugin it selects (``features.*``: one per key)."""
+
+_PRESET_PACKAGE = "recogpose_registry.presets"
+
+
+class StageTable(pydantic.BaseModel):
+    """A stage table: ``plugin = "name"`` plus that plugin's params (checked in step 2)."""
+
+    model_config = pydantic.ConfigDict(extra="allow", frozen=True, strict=True)
+
+    plugin: str = pydantic.Field(min_length=1, description="Name of the plugin (see `recogpose plugins`).")
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The table's keys other than ``plugin``."""
+        return dict(self.model_extra or {})
+
+
+def _stage(plugin: str, **params: Any) -> StageTable:
+    return StageTable(plugin=plugin, **params)
+
+
+class LibrarySection(pydantic.BaseModel):
+    """``[library]``: how ``recogpose library build`` builds a pose library (section 2.2)."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    clips: tuple[str, ...] = pydantic.Field(
+        default=("bundled:walk_01", "bundled:run_01"),
+        min_length=1,
+        description='Motion-capture clips: "bundled:<name>" or a file path (relative to the config file).',
+    )
+    d_l: float = pydantic.Field(default=4.0, gt=0, description="Pose selection threshold d_L (units, eq 7).")
+    d_n: float = pydantic.Field(default=12.0, gt=0, description="Neighbour-list radius d_N (units, eq 7; section 3.5).")
+    n_views: int = pydantic.Field(default=36, ge=1, description="Azimuths n_A rendered per pose.")
+    fps: float = pydantic.Field(default=60.0, gt=0, description="Clips are resampled to this rate (Hz).")
+    n_points: int = pydantic.Field(default=100, ge=8, description="Boundary samples n per silhouette (eq 8, 9).")
+    renderer: StageTable = pydantic.Field(
+        default_factory=lambda: _stage("pyrender"), description="The library renderer plugin."
+    )
+
+    @pydantic.field_validator("clips", mode="before")
+    @classmethod
+    def _list_to_tuple(cls, v):
+        return tuple(v) if isinstance(v, list) else v
+
+
+def _default_features() -> dict[str, StageTable]:
+    return {n: _stage(n) for n in ("turning_angle", "half_chamfer", "flow_moments")}
+
+
+class PipelineConfig(pydantic.BaseModel):
+    """A whole pipeline: one table per stage (the defaults are the paper's plugins).
+
+    Missing tables take the defaults below; ``features`` given in a file replaces the
+    default set (use ``extends`` to add to a preset instead).
+    """
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    library: LibrarySection = pydantic.Field(default_factory=LibrarySection)
+    segmenter: StageTable = pydantic.Field(default_factory=lambda: _stage("howe_graphcut"))
+    flow: StageTable = pydantic.Field(default_factory=lambda: _stage("krause"))
+    features: dict[str, StageTable] = pydantic.Field(default_factory=_default_features, min_length=1)
+    retriever: StageTable = pydantic.Field(default_factory=lambda: _stage("rank_fusion"))
+    chainer: StageTable = pydantic.Field(default_factory=lambda: _stage("momentum_viterbi"))
+    smoother: StageTable = pydantic.Field(default_factory=lambda: _stage("lowpass"))
+
+    _source: str = pydantic.PrivateAttr(default="config")
+    _resolved: bool = pydantic.PrivateAttr(default=False)
+
+    @property
+    def source(self) -> str:
+        """Where the config came from (file path or ``preset howe2008``), used in messages."""
+        return self._source
+
+    @property
+    def resolved(self) -> bool:
+        """True after :func:`resolve_config` (every table holds all of its plugin's params)."""
+        return self._resolved
+
+    def stage_tables(self) -> list[tuple[str, str, StageTable]]:
+        """``(table name, stage kind, table)`` of every stage table, in pipeline order."""
+        out = [("library.renderer", "library_renderer", self.library.renderer)]
+        out += [("segmenter", "segmenter", self.segmenter), ("flow", "flow_estimator", self.flow)]
+        out += [(f"features.{k}", "feature", t) for k, t in self.features.items()]
+        out += [("retriever", "retriever", self.retriever), ("chainer", "chainer", self.chainer)]
+        out += [("smoother", "smoother", self.smoother)]
+        return out
+
+
+# ---------------------------------------------------------------- error messages
+
+_TOP_TABLES = ("library", "segmenter", "flow", "features", "retriever", "chainer", "smoother")
+
+
+def _suggest(name: str, options) -> str:
+    close = difflib.get_close_matches(str(name), [str(o) for o in options], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _split_loc(loc: tuple) -> tuple[str, list]:
+    """Split a pydantic location of the pipeline schema into (table, key path)."""
+    loc = list(loc)
+    if not loc or loc[0] not in _TOP_TABLES:
+        return "", loc
+    if loc[0] == "features":
+        n = 2 if len(loc) >= 2 else 1
+    elif loc[0] == "library" and len(loc) >= 2 and loc[1] == "renderer":
+        n = 2
+    else:
+        n = 1
+    return ".".join(str(x) for x in loc[:n]), loc[n:]
+
+
+def _key_str(key: list) -> str:
+    if not key:
+        return ""
+    out = str(key[0])
+    for k in key[1:]:
+        out += f"[{k}]" if isinstance(k, int) else f".{k}"
+    return out
+
+
+def _allowed_keys(model: type[pydantic.BaseModel]) -> list[str]:
+    return list(model.model_fields)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _format_one(err: Mapping[str, Any], *, table: str, key: list, allowed: list[str] | None,
+                context: str = "") -> str:
+    where = f"[{table}] " if table else ""
+    typ = err.get("type")
+    if typ == "extra_forbidden":
+        name = _key_str(key) if key else ""
+        if not table and len(key) == 1 and isinstance(err.get("input"), dict):
+            return f"unknown table [{name}]{_suggest(name, _TOP_TABLES)}; allowed tables: {', '.join(_TOP_TABLES)}"
+        hint = _suggest(key[0], allowed or []) if key else ""
+        allow = f"; allowed keys: {', '.join(allowed)}" if allowed else "; this table takes no keys"
+        return f"{where}unknown key {name!r}{context}{hint}{allow}"
+    if typ == "missing":
+        if key == ["plugin"]:
+            return f"{where}missing key 'plugin'; name the stage's plugin (`recogpose plugins` lists them)"
+        if key:
+            return f"{where}missing key {_key_str(key)!r}{context}"
+        return f"missing table [{table}]"
+    if not key and typ in ("model_type", "dict_type", "model_attributes_type"):
+        return f"[{table}] must be a table, got {_short(err.get('input'))}"
+    name = _key_str(key)
+    head = f"{where}{name}{context}: " if name else where
+    return f"{head}{err.get('msg')} (got {_short(err.get('input'))})"
+
+
+def _join(source: str, messages: list[str]) -> str:
+    shown = messages[:3]
+    more = f" (and {len(messages) - 3} more)" if len(messages) > 3 else ""
+    return f"{source}: " + "; ".join(shown) + more
+
+
+def _schema_error(source: str, exc: pydantic.ValidationError) -> ConfigError:
+    msgs = []
+    for err in exc.errors():
+        table, key = _split_loc(tuple(err.get("loc", ())))
+        if table == "library":
+            allowed = _allowed_keys(LibrarySection)
+        elif table:
+            allowed = ["plugin"]
+        else:
+            allowed = list(_TOP_TABLES) + ["extends"]
+        msgs.append(_format_one(err, table=table, key=key, allowed=allowed))
+    return ConfigError(_join(source, msgs))
+
+
+# ---------------------------------------------------------------- reading, extends
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}; give an existing .toml file or --preset NAME") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path} is a directory; give a .toml config file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text ({exc.reason}); a config must be a UTF-8 TOML file") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def list_presets() -> tuple[str, ...]:
+    """Names of the presets shipped in ``recogpose_registry/presets/`` (sorted)."""
+    root = importlib.resources.files(_PRESET_PACKAGE)
+    return tuple(sorted(p.name[: -len(".toml")] for p in root.iterdir() if p.name.endswith(".toml")))
+
+
+def _preset_text(name: str, *, origin: str) -> str:
+    if not isinstance(name, str) or "/" in name or "\\" in name or name not in list_presets():
+        presets = list_presets()
+        raise ConfigError(f"{origin}no preset named {name!r}{_suggest(name, presets)}; presets: {', '.join(presets)}")
+    return importlib.resources.files(_PRESET_PACKAGE).joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
+def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Merge ``over`` into ``base`` (tables merge key by key, other values replace).
+
+    A stage table whose ``plugin`` differs from the base's replaces the base table
+    entirely (the old plugin's params would not fit the new plugin).
+    """
+    out = dict(base)
+    for key, value in over.items():
+        old = out.get(key)
+        if isinstance(value, Mapping) and isinstance(old, Mapping):
+            if "plugin" in value and value.get("plugin") != old.get("plugin"):
+                out[key] = _merge({}, value)
+            else:
+                out[key] = _merge(dict(old), value)
+        else:
+            out[key] = value
+    return out
+
+
+def _resolve_extends(data: dict[str, Any], *, source: str, base_dir: Path | None, chain: tuple[str, ...]) -> dict[str, Any]:
+    data = dict(data)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    origin = f"{source}: extends = {parent!r}: "
+    if not isinstance(parent, str) or not parent:
+        raise ConfigError(f"{source}: extends must be a preset name or a .toml path, got {parent!r}")
+    if parent.endswith(".toml") or "/" in parent or os.sep in parent:
+        path = Path(parent)
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        ident = str(path.resolve())
+        if ident in chain:
+            raise ConfigError(f"{origin}circular extends ({' -> '.join(chain + (ident,))})")
+        try:
+            parent_data = _read_toml(path)
+        except ConfigError as exc:
+            raise ConfigError(f"{origin}{exc}") from None
+        parent_data = _absolute_clips(parent_data, path.parent)
+        resolved = _resolve_extends(parent_data, source=str(path), base_dir=path.parent, chain=chain + (ident,))
+    else:
+        ident = f"preset:{parent}"
+        if ident in chain:
+            raise ConfigError(f"{origin}circular extends ({' -> '.join(chain + (ident,))})")
+        parent_data = tomllib.loads(_preset_text(parent, origin=origin))
+        resolved = _resolve_extends(parent_data, source=f"preset {parent}", base_dir=None, chain=chain + (ident,))
+    return _merge(resolved, data)
+
+
+def _absolute_clips(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
+    """Make relative clip paths in ``[library] clips`` relative to the config file."""
+    lib = data.get("library")
+    if not isinstance(lib, Mapping) or not isinstance(lib.get("clips"), list):
+        return data
+    clips = [
+        c if not isinstance(c, str) or c.startswith("bundled:") or Path(c).is_absolute() else str((base_dir / c).resolve())
+        for c in lib["clips"]
+    ]
+    return {**data, "library": {**lib, "clips": clips}}
+
+
+# ---------------------------------------------------------------- step 1
+
+def parse_config(data: Mapping[str, Any], *, source: str = "config") -> PipelineConfig:
+    """Step 1: check a config mapping (``extends`` already resolved) against the pipeline schema.
+
+    Parameters
+    ----------
+    data : Mapping
+        Parsed TOML.
+    source : str
+        Named in error messages (``"config.toml"``).
+
+    Raises
+    ------
+    ConfigError
+        Unknown table or key, wrong type, missing ``plugin``; one line.
+    """
+    if "extends" in data:
+        raise ConfigError(f"{source}: 'extends' must be resolved before parse_config; use read_config_data/load_config_file")
+    try:
+        cfg = PipelineConfig.model_validate(dict(data))
+    except pydantic.ValidationError as exc:
+        raise _schema_error(source, exc) from None
+    cfg._source = source
+    return cfg
+
+
+def read_config_data(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a TOML config file and resolve its ``extends`` chain (no validation).
+
+    Relative clip paths and relative ``extends`` paths are taken relative to the file.
+    """
+    path = Path(path)
+    data = _absolute_clips(_read_toml(path), path.parent)
+    return _resolve_extends(data, source=str(path), base_dir=path.parent, chain=(str(path.resolve()),))
+
+
+def load_config_file(path: str | os.PathLike) -> PipelineConfig:
+    """Read and check (step 1) a config file; see :func:`resolve_config` for step 2."""
+    return parse_config(read_config_data(path), source=str(path))
+
+
+def load_preset(name: str) -> PipelineConfig:
+    """Read and check (step 1) a preset shipped with recogpose (see :func:`list_presets`)."""
+    source = f"preset {name}"
+    data = tomllib.loads(_preset_text(name, origin=""))
+    data = _resolve_extends(data, source=source, base_dir=None, chain=(f"preset:{name}",))
+    return parse_config(data, source=source)
+
+
+# ---------------------------------------------------------------- step 2
+
+def _check_bundled(cfg: PipelineConfig) -> None:
+    try:
+        from recogpose_core import bundled_clip_path  # written by the mocap engineer
+    except ImportError:  # pragma: no cover - until the core has bundled clips
+        return
+    for i, clip in enumerate(cfg.library.clips):
+        if clip.startswith("bundled:"):
+            try:
+                bundled_clip_path(clip[len("bundled:"):])
+            except (RecogposeError, KeyError, FileNotFoundError, ValueError) as exc:
+                msg = exc.args[0] if exc.args else exc
+                raise ConfigError(f"{cfg.source}: [library] clips[{i}] = {clip!r}: {msg}") from None
+
+
+class _TableError(Exception):
+    """One table's problems (messages without the source prefix)."""
+
+    def __init__(self, messages: list[str]):
+        super().__init__("; ".join(messages))
+        self.messages = messages
+
+
+def _resolve_table(table_name: str, kind: str, table: StageTable, catalog: Catalog) -> StageTable:
+    try:
+        cls = catalog.get(kind, table.plugin)
+    except PluginError as exc:
+        raise _TableError([f"[{table_name}] plugin = {table.plugin!r}: {exc}"]) from None
+    model = cls.Params
+    try:
+        params = model(**table.params)
+    except pydantic.ValidationError as exc:
+        allowed = ["plugin"] + _allowed_keys(model)
+        raise _TableError([
+            _format_one(err, table=table_name, key=list(err.get("loc", ())), allowed=allowed,
+                        context=f" for plugin {table.plugin!r}")
+            for err in exc.errors()
+        ]) from None
+    return StageTable(plugin=table.plugin, **params.model_dump(mode="python"))
+
+
+def resolve_config(cfg: PipelineConfig, catalog: Catalog) -> PipelineConfig:
+    """Step 2: validate every stage table against its plugin's ``Params``; fill in defaults.
+
+    Parameters
+    ----------
+    cfg : PipelineConfig
+        From :func:`parse_config`, :func:`load_config_file` or :func:`load_preset`.
+    catalog : Catalog
+
+    Returns
+    -------
+    PipelineConfig
+        The resolved config: every stage table holds all params of its plugin (defaults
+        included), so writing it records exactly what ran.
+
+    Raises
+    ------
+    ConfigError
+        Unknown plugin (lists the available ones), unknown or invalid param (names the
+        table, the key and the allowed keys), unknown bundled clip. All tables are
+        checked; the one-line message reports the first three problems.
+    """
+    _check_bundled(cfg)
+    errors: list[str] = []
+    done: dict[str, StageTable] = {}
+    for table_name, kind, table in cfg.stage_tables():
+        try:
+            done[table_name] = _resolve_table(table_name, kind, table, catalog)
+        except _TableError as exc:
+            errors += exc.messages
+    if errors:
+        raise ConfigError(_join(cfg.source, errors))
+    new: dict[str, Any] = {"library": cfg.library.model_copy(update={"renderer": done["library.renderer"]})}
+    for name in ("segmenter", "flow", "retriever", "chainer", "smoother"):
+        new[name] = done[name]
+    new["features"] = {key: done[f"features.{key}"] for key in cfg.features}
+    out = cfg.model_copy(update=new)
+    out._source = cfg.source
+    out._resolved = True
+    return out
+
+
+# ---------------------------------------------------------------- writing
+
+def _toml_ready(value: Any, *, path: str, nulls: list[str]) -> Any:
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if v is None:
+                nulls.append(f"{path}.{k}" if path else str(k))
+                continue
+            out[str(k)] = _toml_ready(v, path=f"{path}.{k}" if path else str(k), nulls=nulls)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_toml_ready(v, path=path, nulls=nulls) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalar
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def config_to_dict(cfg: PipelineConfig) -> tuple[dict[str, Any], list[str]]:
+    """The config as TOML-ready nested dicts, and the dotted keys whose value is None.
+
+    TOML has no null: None values are left out (the second return value lists them).
+    """
+    nulls: list[str] = []
+    raw = cfg.model_dump(mode="python")
+    return _toml_ready(raw, path="", nulls=nulls), nulls
+
+
+def dumps_config(cfg: PipelineConfig, *, header: str | None = None) -> str:
+    """TOML text of a config (comment header first; None values listed as comments)."""
+    data, nulls = config_to_dict(cfg)
+    lines = []
+    head = header if header is not None else (
+        f"recogpose pipeline config ({'resolved: all params' if cfg.resolved else 'as given'}) from {cfg.source}"
+    )
+    lines += [f"# {h}" for h in head.splitlines()]
+    if nulls:
+        lines.append("# params set to None (TOML has no null; not written): " + ", ".join(nulls))
+    return "\n".join(lines) + "\n\n" + tomli_w.dumps(data)
+
+
+def write_config(cfg: PipelineConfig, path: str | os.PathLike, *, header: str | None = None) -> Path:
+    """Write :func:`dumps_config` text to ``path`` atomically (temp file, then rename)."""
+    path = Path(path)
+    text = dumps_config(cfg, header=header)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path

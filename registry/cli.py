@@ -1,0 +1,199 @@
+"""The ``recogpose`` command line (argparse).
+
+Built-in commands: ``plugins``, ``config validate FILE``, ``config show PRESET|FILE``,
+``config list``. The other commands live in command modules
+``recogpose_registry/_cmd_<name>.py`` listed in :data:`COMMAND_MODULES`; each exposes
+``register(subparsers)`` that adds its subparser(s) and sets ``func(args) -> int``
+(protocol: docs/writing-plugins.md). A listed module that does not exist yet still gets
+its subcommand, which says in one line that it is not built and exits non-zero.
+
+Every :class:`~recogpose_core.RecogposeError` is printed as one line
+``recogpose: error: <message>`` and the process exits with ``exc.exit_code``
+(``--debug`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import traceback
+from typing import Sequence
+
+from recogpose_core import NotBuiltError, RecogposeError
+
+from . import __version__
+from ._assemble import DEFAULT_PRESET
+from ._catalog import load_catalog
+from ._config import dumps_config, list_presets, load_config_file, load_preset, resolve_config
+
+__all__ = ["COMMAND_MODULES", "build_parser", "main"]
+
+COMMAND_MODULES: tuple[tuple[str, str, str], ...] = (
+    ("_cmd_library", "library", "build and inspect pose libraries (library build)"),
+    ("_cmd_segment", "segment", "segment a video into foreground masks"),
+    ("_cmd_synth", "synth", "make synthetic evaluation clips with ground truth"),
+    ("_cmd_evaluate", "evaluate", "compare a track with ground truth (section 3.1 errors)"),
+    ("_cmd_track", "track", "recover a 3D pose track from a video"),
+    ("_cmd_demo", "demo", "run the whole pipeline on the built-in example"),
+    ("_cmd_bench", "bench", "run the benchmarks"),
+)
+"""``(module, subcommand, help)`` of every command module, in ``--help`` order."""
+
+
+# ------------------------------------------------------------------ built-in commands
+
+def _cmd_plugins(args: argparse.Namespace) -> int:
+    catalog = load_catalog()
+    rows = [(e.kind, e.name, e.distribution, e.summary) for e in catalog if args.kind in (None, e.kind)]
+    if args.kind is not None:
+        catalog.names(args.kind)  # unknown kind -> PluginError listing the kinds
+    head = ("KIND", "NAME", "DISTRIBUTION", "DESCRIPTION")
+    widths = [max(len(r[i]) for r in rows + [head]) for i in range(3)]
+    for r in [head] + rows:
+        print(f"{r[0]:<{widths[0]}}  {r[1]:<{widths[1]}}  {r[2]:<{widths[2]}}  {r[3]}".rstrip())
+    if not rows:
+        print("(no stage plugins installed)")
+    return 0
+
+
+def _load_any(what: str):
+    """A preset name or a config file path -> step-1 config."""
+    if what in list_presets():
+        return load_preset(what)
+    if what.endswith(".toml") or "/" in what:
+        return load_config_file(what)
+    return load_preset(what)  # unknown preset -> one-line error listing the presets
+
+
+def _cmd_config_validate(args: argparse.Namespace) -> int:
+    cfg = resolve_config(load_config_file(args.file), load_catalog())
+    stages = ", ".join(f"{name}={t.plugin}" for name, _, t in cfg.stage_tables())
+    print(f"{args.file}: ok ({stages})")
+    return 0
+
+
+def _cmd_config_show(args: argparse.Namespace) -> int:
+    cfg = _load_any(args.preset)
+    if not args.raw:
+        cfg = resolve_config(cfg, load_catalog())
+    sys.stdout.write(dumps_config(cfg))
+    return 0
+
+
+def _cmd_config_list(args: argparse.Namespace) -> int:
+    for name in list_presets():
+        print(name + ("  (default)" if name == DEFAULT_PRESET else ""))
+    return 0
+
+
+def _add_builtin(sub) -> None:
+    p = sub.add_parser("plugins", help="list the installed stage plugins", description="List every registered stage class: kind, name, distribution, one-line doc.")
+    p.add_argument("--kind", help="only this stage kind")
+    p.set_defaults(func=_cmd_plugins)
+
+    c = sub.add_parser("config", help="validate and show pipeline configs", description="Validate and show pipeline configs (docs/config.md).")
+    csub = c.add_subparsers(dest="config_command", metavar="{validate,show,list}")
+    csub.required = True
+    v = csub.add_parser("validate", help="check a config file (both steps); exit 2 on error")
+    v.add_argument("file", metavar="FILE")
+    v.set_defaults(func=_cmd_config_validate)
+    s = csub.add_parser("show", help="print a preset (or config file) resolved, as TOML")
+    s.add_argument("preset", metavar="PRESET", help="preset name (see `config list`) or a .toml path")
+    s.add_argument("--raw", action="store_true", help="only merge `extends`; do not fill in plugin defaults")
+    s.set_defaults(func=_cmd_config_show)
+    ls = csub.add_parser("list", help="list the presets")
+    ls.set_defaults(func=_cmd_config_list)
+
+
+# ------------------------------------------------------------------ command modules
+
+def _not_built(command: str):
+    def run(args: argparse.Namespace) -> int:
+        print(f"recogpose: {command!r} is not built yet", file=sys.stderr)
+        return NotBuiltError.exit_code
+
+    return run
+
+
+def _broken(module: str, exc: BaseException):
+    def run(args: argparse.Namespace) -> int:
+        if getattr(args, "debug", False):
+            traceback.print_exception(exc)
+        print(
+            f"recogpose: error: command module recogpose_registry.{module} is broken: "
+            f"{type(exc).__name__}: {exc} (run with --debug for the traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+    return run
+
+
+def _placeholder(sub, command: str, help_text: str, func) -> None:
+    p = sub.add_parser(command, help=help_text, add_help=False, prefix_chars="\0")
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=func)
+
+
+def _add_command_modules(sub) -> None:
+    for module, command, help_text in COMMAND_MODULES:
+        full = f"{__package__}.{module}"
+        try:
+            mod = importlib.import_module(full)
+        except ModuleNotFoundError as exc:
+            if exc.name == full:
+                _placeholder(sub, command, f"{help_text} [not built yet]", _not_built(command))
+                continue
+            _placeholder(sub, command, f"{help_text} [broken]", _broken(module, exc))
+            continue
+        except Exception as exc:  # a real error in an existing module: report it, don't hide it
+            _placeholder(sub, command, f"{help_text} [broken]", _broken(module, exc))
+            continue
+        register = getattr(mod, "register", None)
+        if not callable(register):
+            _placeholder(sub, command, f"{help_text} [broken]",
+                         _broken(module, AttributeError("module has no register(subparsers) function")))
+            continue
+        register(sub)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``recogpose`` parser (built-in commands and every command module)."""
+    parser = argparse.ArgumentParser(
+        prog="recogpose",
+        description="Monocular 3D human pose recovery by recognition (Howe 2008), as a plugin framework.",
+    )
+    parser.add_argument("--version", action="version", version=f"recogpose {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_builtin(sub)
+    _add_command_modules(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``recogpose``; returns the exit code (0 ok, ``exc.exit_code`` on a RecogposeError)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(func(args) or 0)
+    except RecogposeError as exc:
+        if args.debug:
+            traceback.print_exc()
+        message = " ".join(str(exc).split("\n"))
+        print(f"recogpose: error: {message}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("recogpose: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `recogpose plugins | head`
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

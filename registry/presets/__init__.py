@@ -1,0 +1,1 @@
+"""Named pipeline presets (TOML package data); see docs/config.md."""
