@@ -128,3 +128,85 @@ def test_krause_recovers_large_motion_through_the_pyramid():
     prev, cur, gt = moved_pair(np.float32([[1, 0, d[0]], [0, 1, d[1]]]))
     f = interior(KrauseFlow().estimate(prev, cur).field, 32)
     np.testing.assert_allclose(np.median(f.reshape(-1, 2), axis=0), d, atol=0.1)
+
+
+# ---------------------------------------------------------------- flow_moments feature
+
+
+from recogpose_core import Observation, flow_moments, silhouette_scale  # noqa: E402
+from recogpose_plugins.features._flow_moments import FlowMoments  # noqa: E402
+
+
+def person_mask(shape=(H, W), cx=110, cy=90):
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    body = ((xx - cx) / 22.0) ** 2 + ((yy - cy) / 60.0) ** 2 < 1
+    arm = (np.abs(xx - (cx + 26)) < 5) & (yy > cy - 35) & (yy < cy + 15)
+    return body | arm
+
+
+def test_flow_moments_feature_describe_and_abstain():
+    fm = FlowMoments()
+    assert fm.size == 10 and fm.names[0] == "Mx10"
+    assert FlowMoments(moments="absolute").size == 12
+    m = person_mask()
+    rng = np.random.default_rng(3)
+    field = rng.normal(0, 1, (H, W, 2)).astype(np.float32)
+    obs = Observation(index=4, mask=Mask(index=4, mask=m), flow=Flow(index=4, field=field))
+    d = fm.describe(obs)
+    assert d.dtype == np.float32 and d.shape == (10,)
+    np.testing.assert_allclose(d, flow_moments(field, m, scale=silhouette_scale(m)), rtol=1e-6)
+    # only where the flow is valid
+    valid = np.zeros((H, W), bool)
+    valid[:, :110] = True
+    dv = fm.describe(Observation(index=4, mask=Mask(index=4, mask=m), flow=Flow(index=4, field=field, valid=valid)))
+    np.testing.assert_allclose(dv, flow_moments(field, m & valid, scale=silhouette_scale(m)), rtol=1e-6)
+    # first frame: no flow -> zero vector, and the feature abstains (every entry ties)
+    z = fm.describe(Observation(index=0, mask=Mask(index=0, mask=m)))
+    assert z.shape == (10,) and not z.any()
+    lib = rng.normal(size=(7, 10)).astype(np.float32)
+    assert not fm.distances(z, lib).any()
+    np.testing.assert_allclose(fm.distances(d, lib), np.linalg.norm(lib - d, axis=1), rtol=1e-5)
+    np.testing.assert_allclose(fm.score(d, fm.prepare(lib), rows=np.array([2, 5])), fm.distances(d, lib)[[2, 5]], rtol=1e-5)
+    with pytest.raises(InputError, match="rebuild the library"):
+        fm.distances(d, lib[:, :6])
+    with pytest.raises(InputError, match="same frames"):
+        fm.describe(Observation(index=4, mask=Mask(index=4, mask=m[:-1]), flow=Flow(index=4, field=field)))
+
+
+def test_estimated_flow_moments_pick_the_true_motion():
+    """Krause flow of a textured silhouette gives moments close to the exact flow's, so D_F
+    ranks the true motion first among candidate motions."""
+    rng = np.random.default_rng(5)
+    bg = texture(9)
+    fg = texture(10) * 0.6 + 60
+    m_prev = person_mask()
+    centre = np.array([110.0, 90.0])
+
+    def motion(angle_deg, shift):
+        return cv2.getRotationMatrix2D(tuple(centre), angle_deg, 1.0) + np.float64([[0, 0, shift[0]], [0, 0, shift[1]]])
+
+    def exact_field(A, mask):
+        yy, xx = np.mgrid[:H, :W].astype(np.float64)
+        inv = cv2.invertAffineTransform(A)
+        f = np.stack([xx - (inv[0, 0] * xx + inv[0, 1] * yy + inv[0, 2]), yy - (inv[1, 0] * xx + inv[1, 1] * yy + inv[1, 2])], -1)
+        return (f * mask[..., None]).astype(np.float32)
+
+    candidates = [(-4.0, (1.5, 0.5)), (4.0, (1.5, 0.5)), (0.0, (1.5, 0.5)), (-7.0, (-2.0, 0.0)), (-2.0, (0.0, -1.0))]
+    truth = 0
+    A = motion(*candidates[truth])
+    fg_cur = cv2.warpAffine(fg, A, (W, H), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    m_cur = cv2.warpAffine(m_prev.astype(np.uint8), A, (W, H), flags=cv2.INTER_NEAREST).astype(bool)
+    prev = to_frame(np.where(m_prev, fg, bg), 0, rng)
+    cur = to_frame(np.where(m_cur, fg_cur, bg), 1, rng)
+    flow = KrauseFlow().estimate(prev, cur, roi=Mask(index=1, mask=m_cur))
+    fm = FlowMoments()
+    query = fm.describe(Observation(index=1, mask=Mask(index=1, mask=m_cur), flow=flow))
+    lib = []
+    for ang, sh in candidates:
+        Ac = motion(ang, sh)
+        mc = cv2.warpAffine(m_prev.astype(np.uint8), Ac, (W, H), flags=cv2.INTER_NEAREST).astype(bool)
+        lib.append(fm.describe(Observation(index=1, mask=Mask(index=1, mask=mc), flow=Flow(index=1, field=exact_field(Ac, mc)))))
+    d = fm.distances(query, np.array(lib))
+    assert int(np.argmin(d)) == truth
+    # close in absolute terms too: within 25 % of the norm of the true moments
+    assert d[truth] < 0.25 * np.linalg.norm(lib[truth])
