@@ -134,7 +134,7 @@ class _ChainModel:
 
         self.library = library
         self.params = params
-        self.body = BodyModel(BodyModelParams(**library.manifest.get("body_model", {})))
+        self.body = BodyModel(BodyModelParams.model_validate(library.manifest.get("body_model") or {}))
         masses = np.asarray(self.body.masses, np.float64)
         scale = BODY_MASS_KG / masses.sum()
         self.masses = masses * scale
@@ -142,8 +142,10 @@ class _ChainModel:
         self.inertia_sqrt = np.linalg.cholesky(inertia + 1e-12 * np.eye(3))
         self.com_local = np.asarray(self.body.centres_of_mass, np.float64)
         self.part_swap = np.asarray(_part_swap(self.body.part_names), np.int64)
-        maps = library.lowres_maps()
-        self.part_maps, self.depth_maps, self.map_scale, self.map_center = maps
+        self.part_maps = library.part_lowres
+        self.depth_maps = library.depth_lowres
+        self.map_scale = float(library.lowres_scale)
+        self.map_center = np.asarray(library.lowres_center, np.float64)
 
     # geometry of one frame's candidates --------------------------------------
     def geometry(self, pool: CandidatePool, sample: FlowSamples):

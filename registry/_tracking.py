@@ -1,0 +1,115 @@
+"""Run the tracking pipeline on one video and write its outputs (track, demo, bench)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from recogpose_core import InputError
+from recogpose_core._library import PoseLibrary
+from recogpose_core._pipeline import TrackingResult, TrackingStages, track_frames
+from recogpose_core._track_outputs import MaskRecorder, TrackOutputs, write_tracking_outputs
+from recogpose_core._video import read_video, video_info
+
+from ._assemble import Pipeline, write_resolved_config
+
+__all__ = ["TrackRun", "tracking_stages", "run_tracking", "summarize_run"]
+
+
+@dataclass(frozen=True)
+class TrackRun:
+    """One tracked video: the pipeline result, the files written and the wall time."""
+
+    result: TrackingResult
+    outputs: TrackOutputs
+    seconds: float
+    n_frames: int
+
+
+def tracking_stages(pipe: Pipeline) -> TrackingStages:
+    """The stages of a built pipeline that the tracker runs."""
+    return TrackingStages(
+        segmenter=pipe.segmenter,
+        flow=pipe.flow,
+        features=pipe.features,
+        retriever=pipe.retriever,
+        chainer=pipe.chainer,
+        smoother=pipe.smoother,
+    )
+
+
+def run_tracking(
+    video,
+    pipe: Pipeline,
+    library: PoseLibrary,
+    out_dir,
+    *,
+    max_frames: int | None = None,
+    overlay: bool = True,
+    progress: bool = True,
+) -> TrackRun:
+    """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``."""
+    from tqdm import tqdm
+
+    info = video_info(video)
+    if info.n_frames == 0:
+        raise InputError(f"{video}: the video has no frames")
+    fps = info.fps if info.fps and info.fps > 0 else 30.0
+    total = info.n_frames if max_frames is None else min(info.n_frames or max_frames, max_frames)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    masks = MaskRecorder() if overlay else None
+    bar = tqdm(total=total or None, desc="tracking", unit="frame", disable=not progress)
+    t0 = time.perf_counter()
+    try:
+        result = track_frames(
+            read_video(video, max_frames=max_frames),
+            tracking_stages(pipe),
+            library,
+            fps=fps,
+            on_mask=masks,
+            progress=bar.update,
+        )
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    extra = {"source": {"video": str(video), "library": str(library.path), "frames": result.n_frames}}
+    outputs = write_tracking_outputs(
+        result,
+        out,
+        frames=read_video(video, max_frames=max_frames) if overlay else None,
+        masks=masks,
+        fps=fps,
+        extra=extra,
+    )
+    write_resolved_config(pipe.config, out)
+    return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)
+
+
+def summarize_run(run: TrackRun) -> str:
+    """A few lines: frames tracked, what could not be tracked, speed and stage shares."""
+    r = run.result
+    n = r.n_frames
+    valid = int(r.track.valid.sum())
+    missing = [rep.index for rep in r.reports if rep.status != "ok"]
+    lines = [f"tracked {valid} of {n} frames in {run.seconds:.1f} s ({n / max(run.seconds, 1e-9):.1f} frames/s)"]
+    if missing:
+        spans = _spans(missing)
+        lines.append(f"not tracked (no person or lost): frames {spans}")
+    total = sum(r.timings.values()) or 1.0
+    share = ", ".join(f"{k} {1000 * v / n:.1f} ms ({100 * v / total:.0f}%)" for k, v in sorted(r.timings.items(), key=lambda kv: -kv[1]))
+    lines.append(f"per frame: {share}")
+    lines.append(f"outputs in {run.outputs.out_dir}")
+    return "\n".join(lines)
+
+
+def _spans(idx: list[int]) -> str:
+    out, start, prev = [], idx[0], idx[0]
+    for i in idx[1:]:
+        if i != prev + 1:
+            out.append(f"{start}-{prev}" if prev > start else f"{start}")
+            start = i
+        prev = i
+    out.append(f"{start}-{prev}" if prev > start else f"{start}")
+    return ", ".join(out[:20]) + (" ..." if len(out) > 20 else "")
