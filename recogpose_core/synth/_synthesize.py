@@ -1,0 +1,233 @@
+"""Render a mocap clip into an evaluation video with exact ground truth (section 3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .._errors import InputError
+from .._partflow import part_flow
+from .._pose import normalize_pose, resample_clip
+from .._skeleton import HUMANEVA_INDEX, HUMANEVA_JOINTS, joint_index
+from .._types import MotionClip
+from .._video import VideoWriter
+from ._camera import Camera, look_at_camera
+from ._gt import pack_masked, write_ground_truth
+from ._person import ACTOR_PART_NAMES, Wardrobe, build_person, part_frames
+from ._render import ActorRenderer, composite, ground_shadow
+from ._scene import bend_path
+from ._spec import SynthSpec
+
+__all__ = ["SynthResult", "synthesize_clip", "default_background_path", "prepare_motion"]
+
+_PELVIS = joint_index("pelvis")
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    """What :func:`synthesize_clip` wrote.
+
+    Attributes
+    ----------
+    directory : Path
+    video_path : Path
+    n_frames : int
+    spec : SynthSpec
+        The resolved spec (every random choice filled in).
+    n_frames_clipped : int
+        Frames whose actor mask touches the image border (partly out of view).
+    """
+
+    directory: Path
+    video_path: Path
+    n_frames: int
+    spec: SynthSpec
+    n_frames_clipped: int
+
+
+def default_background_path() -> Path:
+    """The bundled background plate (per-pixel median of ``vtest.avi``, 656x490)."""
+    return Path(str(resources.files("recogpose_core") / "data" / "background" / "vtest_median.png"))
+
+
+def _load_plate(spec: SynthSpec) -> np.ndarray:
+    path = Path(spec.background) if spec.background else default_background_path()
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
+    if img is None:
+        raise InputError(f"background plate {str(path)!r} is missing or not an image; pass an existing "
+                         f"image file as SynthSpec.background")
+    w, h = spec.image_size
+    if img.shape[:2] != (h, w):
+        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    return img.astype(np.float32)
+
+
+def prepare_motion(clip: MotionClip, spec: SynthSpec) -> np.ndarray:
+    """The clip's canonical joints resampled, cropped and re-placed on the bent path.
+
+    Parameters
+    ----------
+    clip : MotionClip
+    spec : SynthSpec
+        Resolved spec.
+
+    Returns
+    -------
+    ndarray of shape (F, 20, 3), float64
+        World cm, y up; the ground is not yet at ``y = 0``.
+    """
+    clip = resample_clip(clip, spec.fps)
+    i0 = int(round(spec.start_s * spec.fps))
+    i1 = len(clip) if spec.duration_s is None else min(len(clip), i0 + int(round(spec.duration_s * spec.fps)))
+    if i1 - i0 < 2:
+        raise InputError(f"clip {clip.name!r} has {len(clip)} frames at {spec.fps:g} Hz: nothing left from "
+                         f"start_s={spec.start_s:g}; use a smaller start_s")
+    heading = spec.camera_yaw_deg + spec.heading_deg
+    radius = None if spec.turn_radius_m is None else spec.turn_radius_m * 100.0
+    return bend_path(clip.canonical[i0:i1], heading_deg=heading, radius_cm=radius, turn=spec.turn)
+
+
+def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None, name: str | None = None,
+                    progress: bool = False) -> SynthResult:
+    """Render a mocap clip as an evaluation video with exact ground truth.
+
+    The clip is resampled to ``spec.fps``, its straight path bent onto a circle (the
+    subject turns relative to the camera), and a clothed actor (not the library body model,
+    :mod:`~recogpose_core.synth._person`) is rendered with pyrender (EGL) under directional
+    lights, over a real background plate with a soft ground shadow, lens blur, illumination
+    flicker and Gaussian sensor noise, then compressed lossily (``spec.codec``).
+
+    Ground truth (docs/formats.md): 15 HumanEva joints in world cm and their 2D projections,
+    the camera ``(K, R, t)``, the exact foreground mask of the render, and the exact optical
+    flow of the actor (each pixel unprojected with its depth, moved by its part's rigid motion
+    from frame t-1 to t and reprojected: :func:`~recogpose_core._partflow.part_flow`).
+
+    Parameters
+    ----------
+    clip : MotionClip
+        Real mocap (any frame rate; canonical joints in world cm, y up).
+    out_dir : str or os.PathLike
+        Created if needed; receives ``video.mp4`` (or ``video.avi``), ``gt.npz``, ``gt.json``.
+    spec : SynthSpec, optional
+        Defaults to ``SynthSpec()``; ``None`` fields are drawn from ``spec.seed``.
+    name : str, optional
+        Clip name stored in the ground truth (default: the motion clip's name).
+    progress : bool
+        Show a tqdm bar over frames.
+
+    Returns
+    -------
+    SynthResult
+
+    Raises
+    ------
+    InputError
+        Clip too short, missing background plate, or an unwritable output folder.
+    """
+    if not isinstance(clip, MotionClip):
+        raise TypeError(f"synthesize_clip needs a MotionClip, got {type(clip).__name__}")
+    spec = (spec or SynthSpec()).resolved()
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create output folder {str(out)!r} ({exc.strerror})") from None
+    w, h = spec.image_size
+    joints = prepare_motion(clip, spec)
+    n = joints.shape[0]
+    rng_look = np.random.default_rng([spec.seed, 1])
+    person = build_person(joints, Wardrobe.random(rng_look), rng=rng_look)
+    frames_world = part_frames(joints)
+
+    # put the ground plane at y = 0 under the lowest shoe contacts of the clip
+    low = np.full(n, np.inf)
+    for v, T in zip(person.vertices, np.moveaxis(frames_world, 1, 0)):
+        low = np.minimum(low, np.min(np.einsum("fij,vj->fvi", T[:, 1:2, :3], v)[..., 0] + T[:, 1, 3][:, None], axis=1))
+    ground = float(np.percentile(low, 5))
+    joints = joints - np.array([0.0, ground, 0.0])
+    frames_world = frames_world.copy()
+    frames_world[:, :, 1, 3] -= ground
+
+    pelvis = joints[:, _PELVIS]
+    lo, hi = pelvis.min(axis=0), pelvis.max(axis=0)
+    target = np.array([(lo[0] + hi[0]) / 2, float(np.median(pelvis[:, 1])), (lo[2] + hi[2]) / 2])
+    camera = look_at_camera(target=target, yaw_deg=spec.camera_yaw_deg, pitch_deg=spec.pitch_deg,
+                            distance=spec.distance_m * 100.0, K=spec.intrinsics())
+    E = np.eye(4)
+    E[:3, :3], E[:3, 3] = camera.R, camera.t
+    frames_cam = E @ frames_world
+
+    plate = _load_plate(spec)
+    rng_noise = np.random.default_rng([spec.seed, 2])
+    ph = rng_noise.uniform(0, 2 * np.pi, 2)
+    tt = np.arange(n) / spec.fps
+    gains = 1.0 + spec.flicker * (0.6 * np.sin(2 * np.pi * 1.1 * tt + ph[0]) + 0.4 * np.sin(2 * np.pi * 3.7 * tt + ph[1]))
+    video_name = "video.mp4" if spec.codec == "mp4v" else "video.avi"
+
+    masks, flows, parts = [], [], []
+    renderer = ActorRenderer(person, camera, image_size=(w, h))
+    it = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=name or clip.name, unit="frame", leave=False)
+    try:
+        with VideoWriter(out / video_name, fps=spec.fps, fourcc=spec.codec) as vw:
+            for i in it:
+                color, depth, pid = renderer.render(frames_world[i])
+                mask = pid >= 0
+                shadow = ground_shadow(person, frames_world[i], camera, ground_y=0.0, image_size=(w, h),
+                                       blur_px=spec.shadow_blur_px * w / 656.0)
+                vw.write(composite(plate, color, mask, shadow, shadow_strength=spec.shadow_strength, gain=gains[i],
+                                   optics_blur_px=spec.optics_blur_px, noise_sigma=spec.noise_sigma, rng=rng_noise))
+                if i == 0:
+                    flow = np.zeros((h, w, 2), np.float32)
+                else:
+                    flow = part_flow(pid, camera.unproject_depth(depth), frames_cam[i], frames_cam[i - 1],
+                                     project=camera.project_camera)
+                masks.append(mask)
+                flows.append(flow)
+                parts.append(pid.astype(np.int8))
+    finally:
+        renderer.close()
+
+    packed, offsets, flow_values = pack_masked(masks, flows)
+    part_values = np.concatenate([p[m] for m, p in zip(masks, parts)])
+    _, facing = normalize_pose(joints)
+    j3 = joints[:, list(HUMANEVA_INDEX)]
+    clipped = int(sum(bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()) for m in masks))
+    arrays = {
+        "joints_3d": j3,
+        "joints_2d": camera.project(j3),
+        "canonical_3d": joints,
+        "facing_deg": np.asarray(facing, dtype=np.float64),
+        "masks_packed": packed,
+        "fg_offsets": offsets,
+        "flow_values": flow_values.astype(np.float32),
+        "part_values": part_values,
+        "flow_valid": np.arange(n) > 0,
+    }
+    meta = {
+        "name": name or clip.name,
+        "clip": {"name": clip.name, "source": clip.source, "fps": clip.fps},
+        "fps": spec.fps,
+        "n_frames": n,
+        "image_size": [w, h],
+        "video": video_name,
+        "units": "cm",
+        "joint_names": list(HUMANEVA_JOINTS),
+        "part_names": list(ACTOR_PART_NAMES),
+        "camera": {"K": camera.K.tolist(), "R": camera.R.tolist(), "t": camera.t.tolist(),
+                   "yaw_deg": spec.camera_yaw_deg, "pitch_deg": spec.pitch_deg,
+                   "convention": "OpenCV: x_cam = R @ X_world + t; x right, y down, z forward; "
+                                 "u = K[0,0] x/z + K[0,2], v = K[1,1] y/z + K[1,2]; integer pixel = centre"},
+        "world": "y up, ground plane y = 0, centimetres",
+        "n_frames_clipped": clipped,
+        "spec": spec.model_dump(mode="json"),
+    }
+    write_ground_truth(out, arrays=arrays, meta=meta)
+    return SynthResult(directory=out, video_path=out / video_name, n_frames=n, spec=spec, n_frames_clipped=clipped)
