@@ -307,11 +307,11 @@ class PoseLibrary:
         """
         path = Path(path)
         mpath = path / MANIFEST_NAME
+        partial = path.with_name(path.name + ".partial")
+        hint = f" (an unfinished build is in {partial}: rerun the same build to resume it)" if partial.exists() else ""
         if not path.is_dir():
-            raise LibraryError(f"pose library {path} does not exist (or is not a directory); {_REBUILD}")
+            raise LibraryError(f"pose library {path} does not exist (or is not a directory){hint}; {_REBUILD}")
         if not mpath.is_file():
-            partial = path.with_name(path.name + ".partial")
-            hint = f" (an unfinished build is in {partial}: rerun the build to resume it)" if partial.exists() else ""
             raise LibraryError(f"{path} is not a pose library: no {MANIFEST_NAME}{hint}")
         try:
             manifest = json.loads(mpath.read_text())
@@ -401,7 +401,7 @@ class PoseLibrary:
     @property
     def d_n(self) -> float:
         """Radius of the stored neighbour lists (units, D_psi of eq 7)."""
-        return float(self._manifest["build"]["d_n"])
+        return float(self._manifest["params"]["d_n"])
 
     @property
     def clip_names(self) -> tuple[str, ...]:
@@ -417,6 +417,23 @@ class PoseLibrary:
     def lowres_center(self) -> np.ndarray:
         """(2,) float64: pixel ``(cx, cy)`` of the pelvis on the low-resolution grid."""
         return np.asarray(self._manifest["lowres"]["center"], dtype=np.float64)
+
+    def lowres_maps(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """The low-resolution maps of the flow term (eq 15) and their grid.
+
+        Returns
+        -------
+        part_lowres : ndarray of shape (E, s, s), int8
+            Body part id (``BodyModel.part_names``), -1 off the body.
+        depth_lowres : ndarray of shape (E, s, s), float16
+            Camera-frame z (units, toward the camera), NaN off the body.
+        scale : float
+            Low-res pixels per unit.
+        center : ndarray of shape (2,), float64
+            Low-res pixel ``(cx, cy)`` of the pelvis: pixel ``(col, row)`` shows the camera
+            point ``X = (col - cx) / scale``, ``Y = (cy - row) / scale``.
+        """
+        return self._a["part_lowres"], self._a["depth_lowres"], self.lowres_scale, self.lowres_center
 
     # ------------------------------------------------------------------ arrays
     # (plain array properties are attached below the class: poses, prev_poses, ...)

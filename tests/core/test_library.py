@@ -54,7 +54,7 @@ def synthetic_library(tmp_path, *, P=6, A=4, n=8, s=4, d_n=30.0, seed=0, name="l
     }
     manifest = {
         "features": {"toy": {"plugin": "toy", "params": {}, "shape": [3, 2]}},
-        "build": {"d_l": 4.0, "d_n": d_n, "n_views": A, "fps": 60.0, "n_points": n},
+        "params": {"d_l": 4.0, "d_n": d_n, "n_views": A, "fps": 60.0, "n_points": n},
         "clips": [{"name": "synthetic", "sha256": "0" * 64}],
         "cm_per_unit": 1.4,
         "lowres": {"size": s, "scale": 0.1, "center": [1.5, 1.5]},
@@ -177,7 +177,7 @@ def test_missing_array_and_not_a_library(tmp_path):
 
 def test_writer_refuses_inconsistent_arrays_and_existing_output(tmp_path):
     path, arrays = synthetic_library(tmp_path)
-    manifest = {"features": {"toy": {"shape": [3, 2]}}, "build": {"d_n": 1.0}, "clips": [],
+    manifest = {"features": {"toy": {"shape": [3, 2]}}, "params": {"d_n": 1.0}, "clips": [],
                 "cm_per_unit": 1.0, "lowres": {"size": 4, "scale": 1.0, "center": [1.5, 1.5]}}
     bad = dict(arrays, boundary_points=arrays["boundary_points"][:-1])
     with pytest.raises(ValueError, match="boundary_points has E=23"):
@@ -187,3 +187,197 @@ def test_writer_refuses_inconsistent_arrays_and_existing_output(tmp_path):
     write_library(path, arrays=arrays, manifest=dict(manifest, cm_per_unit=2.0), overwrite=True)
     assert PoseLibrary.open(path).cm_per_unit == 2.0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lib"]
+
+
+# ----------------------------------------------------------------------------------------
+# building (recogpose_core._library_build) with the real renderer and features
+# ----------------------------------------------------------------------------------------
+import dataclasses  # noqa: E402
+
+from recogpose_core import Flow, Mask, Observation, extract_boundary, to_camera  # noqa: E402
+from recogpose_core._data import bundled_clip_path  # noqa: E402
+from recogpose_core._library_build import build_library, predecessor_in_body_frame, select_clip_poses  # noqa: E402
+from recogpose_core._pose import cm_per_unit, normalize_pose, resample_clip, select_library_poses  # noqa: E402
+
+N_VIEWS = 4
+CHUNK = 3
+RENDER_PARAMS = {"size": 64, "scale": 0.19}
+
+
+def _renderer_class():
+    try:
+        from recogpose_plugins.render._raster import RasterRenderer
+
+        return RasterRenderer
+    except ImportError:  # before the raster renderer lands
+        from recogpose_plugins.render._pyrender import PyrenderRenderer
+
+        return PyrenderRenderer
+
+
+def _features():
+    from recogpose_plugins.features import FlowMoments, HalfChamfer, TurningAngle
+
+    return {"turning_angle": TurningAngle(), "half_chamfer": HalfChamfer(), "flow_moments": FlowMoments()}
+
+
+@pytest.fixture(scope="module")
+def short_clip():
+    from recogpose_plugins.motion import BvhSource
+
+    clip = BvhSource().read(bundled_clip_path("walk_01"))
+    n = 30  # 0.25 s at 120 Hz -> 15 frames at 60 Hz
+    return dataclasses.replace(clip, positions=clip.positions[:n], rotations=clip.rotations[:n],
+                               canonical=clip.canonical[:n])
+
+
+def _build(clip, out, renderer=None, **kw):
+    renderer = renderer or _renderer_class()(RENDER_PARAMS)
+    return build_library([clip], renderer=renderer, features=_features(), out=out, n_views=N_VIEWS,
+                         chunk_poses=CHUNK, n_points=40, progress=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory, short_clip):
+    out = tmp_path_factory.mktemp("built") / "lib"
+    return _build(short_clip, out)
+
+
+def _all_arrays(lib):
+    return {k: np.asarray(v) for k, v in lib._a.items()}
+
+
+def test_build_round_trip(built, short_clip):
+    lib = PoseLibrary.open(built.path)
+    res = resample_clip(short_clip, 60.0)
+    body, facing = normalize_pose(res.canonical)
+    frames = select_library_poses(body[1:], d_l=4.0) + 1
+    assert lib.n_poses == frames.size >= 4 and lib.n_views == N_VIEWS
+    np.testing.assert_array_equal(lib.frame_index, frames)
+    np.testing.assert_allclose(lib.poses, body[frames], atol=1e-4)
+    np.testing.assert_allclose(lib.facing_deg, facing[frames], atol=1e-3)
+    np.testing.assert_allclose(lib.azimuths_deg, [0, 90, 180, 270])
+    m = lib.manifest
+    assert m["clips"][0]["n_selected"] == lib.n_poses and len(m["clips"][0]["sha256"]) == 64
+    assert m["params"]["n_points"] == 40 and lib.n_points == 40
+    assert m["features"]["turning_angle"]["shape"] == list(lib.descriptors["turning_angle"].shape[1:])
+    assert m["cm_per_unit"] == pytest.approx(cm_per_unit([short_clip]))
+    assert m["lowres"]["entries_exceeding_window"] == 0
+    assert set(m["arrays"]) >= {"poses.npy", "desc_half_chamfer.npy", "depth_lowres.npy"}
+    assert not (built.path.parent / "lib.partial").exists()
+
+    # one entry re-rendered by hand matches what the library stored
+    renderer, feats = _renderer_class()(RENDER_PARAMS), _features()
+    e = 2 * N_VIEWS + 3
+    p, v = divmod(e, N_VIEWS)
+    view = renderer.render(lib.poses[p].astype(float), azimuth_deg=270.0, previous=lib.prev_poses[p].astype(float))
+    b = extract_boundary(view.silhouette, n_points=40)
+    units = np.stack([(b.points[:, 0] - view.center[0]) / view.scale,
+                      (view.center[1] - b.points[:, 1]) / view.scale], -1)
+    np.testing.assert_allclose(lib.boundary_points[e], units, atol=1e-4)
+    np.testing.assert_array_equal(lib.chain(e), b.chain)
+    np.testing.assert_array_equal(lib.chain_start[e], b.contour[0])
+    # the contour rebuilt from the stored chain code is the boundary, in units
+    np.testing.assert_allclose(lib.contour_units(e)[:, 0], (b.contour[:, 0] - view.center[0]) / view.scale, atol=1e-5)
+    obs = Observation(index=e, mask=Mask(e, view.silhouette), boundary=b, flow=Flow(e, view.flow))
+    for name, f in feats.items():
+        np.testing.assert_allclose(lib.descriptors[name][e], f.describe(obs), atol=1e-5, err_msg=name)
+    assert np.abs(lib.descriptors["flow_moments"]).sum() > 0  # the rendered flow is not empty
+    # boundary points lie on the body: inside the joints' horizontal/vertical range
+    cam = lib.joints_camera([e])[0]
+    px = 1.0 / RENDER_PARAMS["scale"]  # one pixel, in units
+    assert lib.boundary_points[e, :, 1].max() >= cam[:, 1].max() - px  # top of the head
+
+    # low-res maps: part ids where the silhouette is, sampled at the grid's unit coordinates
+    parts, depth, sc, c = lib.lowres_maps()
+    rows, cols = np.nonzero(parts[e] >= 0)
+    assert rows.size > 10
+    u = np.rint(view.center[0] + view.scale * (cols - c[0]) / sc).astype(int)
+    vv = np.rint(view.center[1] - view.scale * (c[1] - rows) / sc).astype(int)
+    np.testing.assert_array_equal(parts[e][rows, cols], view.part_id[vv, u])
+    np.testing.assert_allclose(depth[e][rows, cols], view.depth[vv, u], atol=0.1)
+    assert np.isnan(depth[e][parts[e] < 0]).all()
+
+
+def test_build_neighbour_lists(built):
+    poses = np.asarray(built.poses, dtype=float)
+    d = _dpsi(poses[:, None], poses[None])
+    for p in range(built.n_poses):
+        want = np.union1d(np.flatnonzero(d[p] < 12.0), [p])
+        np.testing.assert_array_equal(built.neighbours([p]), want)
+    np.testing.assert_allclose(built.nbr_dist, d[np.repeat(np.arange(built.n_poses), np.diff(built.nbr_indptr)),
+                                                  built.nbr_indices], atol=1e-4)
+
+
+def test_predecessor_in_body_frame(short_clip):
+    res = resample_clip(short_clip, 60.0)
+    world = res.canonical
+    sel = select_clip_poses(short_clip, d_l=4.0, fps=60.0)
+    t = sel.frames
+    cpu = cm_per_unit([world])
+    _, facing = normalize_pose(world)
+    # back to world: rotation_y(facing_t) @ prev * cpu + pelvis_t is the world predecessor's pelvis
+    back = to_camera(sel.prev_poses[:, 0], 0.0)  # (K, 3)
+    from recogpose_core import rotation_y
+
+    pel = np.einsum("kab,kb->ka", rotation_y(facing[t]), back) * cpu + world[t, 0]
+    np.testing.assert_allclose(pel, world[t - 1, 0], atol=1e-6)
+    # and its hip axis points the way the world predecessor's does
+    hip = sel.prev_poses[:, 12] - sel.prev_poses[:, 16]
+    hip_w = np.einsum("kab,kb->ka", rotation_y(facing[t]), hip)
+    want = world[t - 1, 12] - world[t - 1, 16]
+    cos = (hip_w[:, [0, 2]] * want[:, [0, 2]]).sum(-1) / (
+        np.linalg.norm(hip_w[:, [0, 2]], axis=-1) * np.linalg.norm(want[:, [0, 2]], axis=-1))
+    assert cos.min() > 0.999
+    # a predecessor of a pose with itself is the pose
+    same = predecessor_in_body_frame(sel.poses, sel.facing_deg, world[t, 0], sel.facing_deg, world[t, 0], cm_per_unit=cpu)
+    np.testing.assert_allclose(same, sel.poses, atol=1e-9)
+
+
+class _FailingRenderer:
+    """Mixin: raises after ``budget`` renders (simulates a crash mid-build); counts renders."""
+
+    budget = None
+    calls = 0
+
+    def render(self, pose, *, azimuth_deg, previous=None):
+        type(self).calls += 1
+        if self.budget is not None and type(self).calls > self.budget:
+            raise RuntimeError("simulated crash")
+        return super().render(pose, azimuth_deg=azimuth_deg, previous=previous)
+
+
+def test_interrupted_build_resumes_without_duplicates(tmp_path, built, short_clip):
+    base = _renderer_class()
+    Failing = type("Failing", (_FailingRenderer, base), {})
+    per_chunk = CHUNK * N_VIEWS
+    out = tmp_path / "lib"
+    Failing.calls, Failing.budget = 0, 1 + 2 * per_chunk  # the shape probe + 2 chunks, then crash
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        _build(short_clip, out, renderer=Failing(RENDER_PARAMS))
+    chunks = sorted((tmp_path / "lib.partial" / "chunks").iterdir())
+    assert [c.name for c in chunks] == ["chunk_000000.npz", "chunk_000001.npz"]
+    assert not out.exists()
+    with pytest.raises(LibraryError, match="unfinished build .* rerun the same build to resume"):
+        PoseLibrary.open(out)
+
+    Failing.calls, Failing.budget = 0, None
+    lib = _build(short_clip, out, renderer=Failing(RENDER_PARAMS))
+    n_chunks = -(-lib.n_poses // CHUNK)
+    rendered = lib.n_entries - 2 * per_chunk  # only the missing chunks were rendered
+    assert Failing.calls == rendered
+    assert lib.manifest["build_report"]["chunks_reused"] == 2
+    assert lib.manifest["build_report"]["chunks_total"] == n_chunks
+    assert not (tmp_path / "lib.partial").exists()
+    ref, got = _all_arrays(built), _all_arrays(lib)
+    assert ref.keys() == got.keys()
+    for k in ref:
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+    assert lib.manifest["arrays"] == built.manifest["arrays"]  # byte-identical files
+
+
+def test_build_refuses_existing_output_and_clipped_views(tmp_path, built, short_clip):
+    with pytest.raises(LibraryError, match="already exists"):
+        _build(short_clip, built.path)
+    with pytest.raises(LibraryError, match="touches the edge.*lower the renderer's `scale`"):
+        _build(short_clip, tmp_path / "clipped", renderer=_renderer_class()(size=64, scale=1.5))

@@ -1,0 +1,692 @@
+"""Building a pose library from motion capture (section 2.2).
+
+Steps (:func:`build_library`):
+
+1. every clip is resampled to the library rate ``fps`` (:func:`resample_clip`) and
+   normalized (:func:`normalize_pose`: standard bone lengths, pelvis at the origin, yaw
+   removed);
+2. poses are selected per clip by the greedy rule of section 2.2 (a frame is kept when its
+   D_psi, eq 7, to every pose kept so far from that clip exceeds ``d_l``;
+   :func:`select_library_poses`). Frame 0 of a clip has no predecessor and is not a
+   candidate, so every library pose has a real predecessor at ``fps`` for its rendered flow;
+3. the predecessor (the previous frame at ``fps``) of each selected pose is expressed in the
+   selected pose's body frame, including the pelvis translation and the change of yaw, so the
+   renderer can render the flow from it to the pose;
+4. every pose is rendered at ``n_views`` azimuths ``360 * v / n_views``; of each view the
+   boundary is extracted (:func:`extract_boundary`: chain code and ``n_points`` evenly spaced
+   points), an :class:`Observation` (silhouette, boundary, rendered :class:`Flow`) is made and
+   every feature's ``describe`` is called on it; part ids and depth are sampled onto a fixed
+   low-resolution grid (the flow term of eq 15);
+5. neighbour lists of all poses (D_psi < ``d_n``, :func:`neighbour_lists`).
+
+Work is cut into chunks (a range of poses, all their views) written atomically to
+``<out>.partial/chunks/``; an interrupted build rerun with the same inputs resumes from the
+chunks it finds (none is recomputed or duplicated). The finished library is assembled in the
+partial directory and renamed to ``out`` only when complete.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ._boundary import extract_boundary
+from ._errors import ConfigError, LibraryError
+from ._library import (
+    LIBRARY_FORMAT_VERSION,
+    PoseLibrary,
+    finalize_library,
+    library_array_specs,
+    sha256_file,
+)
+from ._stages import Feature, LibraryRenderer
+from ._types import Flow, Mask, MotionClip, Observation
+
+__all__ = ["build_library", "BuildReport", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame"]
+
+_CHUNK_RE_FMT = "chunk_{:06d}.npz"
+_PLAN = "plan.json"
+
+
+# --------------------------------------------------------------------------------------
+# pose selection and predecessors
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ClipSelection:
+    """Poses selected from one clip (section 2.2).
+
+    Attributes
+    ----------
+    name : str
+    n_frames : int
+        Frames of the clip at the library fps.
+    frames : ndarray of shape (K,), int64
+        Selected frame indices (at the library fps), increasing, all >= 1.
+    poses : ndarray of shape (K, 20, 3), float64
+        Body-frame poses (units).
+    prev_poses : ndarray of shape (K, 20, 3), float64
+        Predecessor (frame - 1) of each, in the selected pose's body frame.
+    facing_deg : ndarray of shape (K,), float64
+        World pelvis facing of the selected frames.
+    """
+
+    name: str
+    n_frames: int
+    frames: np.ndarray
+    poses: np.ndarray
+    prev_poses: np.ndarray
+    facing_deg: np.ndarray
+
+
+def predecessor_in_body_frame(prev_body, prev_facing, prev_pelvis, facing, pelvis, *, cm_per_unit: float):
+    """Express predecessor poses in the body frame of the poses that follow them.
+
+    With ``world = rotation_y(facing) @ body * cm_per_unit + pelvis`` (the inverse of
+    :func:`normalize_pose`), the predecessor in the later pose's body frame is
+    ``rotation_y(prev_facing - facing) @ prev_body
+    + rotation_y(-facing) @ (prev_pelvis - pelvis) / cm_per_unit``.
+
+    Parameters
+    ----------
+    prev_body : ndarray of shape (K, 20, 3)
+        Normalized predecessor poses (units).
+    prev_facing, facing : ndarray of shape (K,)
+        World facing (degrees) of the predecessors and of the poses.
+    prev_pelvis, pelvis : ndarray of shape (K, 3)
+        World pelvis positions (cm).
+    cm_per_unit : float
+        Scale of this clip's skeleton (cm per unit).
+
+    Returns
+    -------
+    ndarray of shape (K, 20, 3), float64
+    """
+    from ._geometry import rotation_y
+    from ._pose import denormalize_pose
+
+    facing = np.asarray(facing, dtype=np.float64)
+    delta = (np.asarray(prev_pelvis, np.float64) - np.asarray(pelvis, np.float64)) / float(cm_per_unit)
+    shift = np.einsum("kab,kb->ka", rotation_y(-facing).reshape(-1, 3, 3), delta.reshape(-1, 3))
+    return denormalize_pose(prev_body, np.asarray(prev_facing, np.float64) - facing, pelvis=shift.reshape(delta.shape))
+
+
+def select_clip_poses(clip: MotionClip, *, d_l: float, fps: float) -> ClipSelection:
+    """Resample, normalize and select the library poses of one clip (section 2.2).
+
+    Parameters
+    ----------
+    clip : MotionClip
+    d_l : float, keyword-only
+        Selection threshold (units, eq 7).
+    fps : float, keyword-only
+        Library frame rate; the predecessor of a pose is the previous frame at this rate.
+
+    Returns
+    -------
+    ClipSelection
+    """
+    from ._pose import cm_per_unit, normalize_pose, resample_clip, select_library_poses
+
+    res = resample_clip(clip, fps)
+    world = res.canonical
+    if world.shape[0] < 2:
+        raise LibraryError(
+            f"clip {clip.name!r} has {world.shape[0]} frame(s) at {fps:g} fps; a library pose needs a "
+            f"predecessor frame, so a clip needs at least 2 frames"
+        )
+    body, facing = normalize_pose(world)
+    frames = select_library_poses(body[1:], d_l=d_l) + 1
+    cpu = cm_per_unit([world])
+    prev = predecessor_in_body_frame(
+        body[frames - 1], facing[frames - 1], world[frames - 1, 0], facing[frames], world[frames, 0],
+        cm_per_unit=cpu,
+    )
+    return ClipSelection(clip.name, int(world.shape[0]), frames, body[frames], prev, facing[frames])
+
+
+# --------------------------------------------------------------------------------------
+# per-view work (runs in the worker processes)
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _LowresGrid:
+    size: int
+    scale: float  # low-res pixels per unit
+    center: float  # pixel coordinate of the pelvis (both axes)
+
+    @property
+    def units(self) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame (X, Y) of every low-res pixel centre, (s, s) each."""
+        j = np.arange(self.size, dtype=np.float64)
+        x = (j - self.center) / self.scale
+        y = (self.center - j) / self.scale
+        return np.broadcast_to(x[None, :], (self.size,) * 2), np.broadcast_to(y[:, None], (self.size,) * 2)
+
+
+class _Sampler:
+    """Nearest-pixel sampling of a rendered view onto the low-resolution grid (cached)."""
+
+    def __init__(self, grid: _LowresGrid):
+        self.grid = grid
+        self.X, self.Y = grid.units
+        self._cache: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def index(self, shape, scale, center):
+        key = (shape, float(scale), float(center[0]), float(center[1]))
+        hit = self._cache.get(key)
+        if hit is None:
+            u = np.rint(center[0] + scale * self.X).astype(np.int64)
+            v = np.rint(center[1] - scale * self.Y).astype(np.int64)
+            inside = (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
+            flat = np.where(inside, np.clip(v, 0, shape[0] - 1) * shape[1] + np.clip(u, 0, shape[1] - 1), 0)
+            hit = (flat.ravel(), ~inside.ravel(), inside)
+            if len(self._cache) > 64:
+                self._cache.clear()
+            self._cache[key] = hit
+        return hit
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _make_stages(renderer_spec, feature_specs):
+    rcls, rparams = renderer_spec
+    renderer = rcls(rparams)
+    features = {name: fcls(fparams) for name, (fcls, fparams) in feature_specs.items()}
+    return renderer, features
+
+
+def _worker_init(renderer_spec, feature_specs):
+    _WORKER["renderer"], _WORKER["features"] = _make_stages(renderer_spec, feature_specs)
+
+
+def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features: Mapping[str, Feature] | None = None,
+                  on_view: Callable[[], None] | None = None) -> dict:
+    """Render, describe and pack one chunk (poses ``task["p0"]:task["p1"]``, all views)."""
+    if renderer is None:
+        renderer, features = _WORKER["renderer"], _WORKER["features"]
+    poses, prevs, az = task["poses"], task["prev_poses"], task["azimuths"]
+    n_points, grid = task["n_points"], task["grid"]
+    sampler = _Sampler(grid)
+    k, a = poses.shape[0], az.shape[0]
+    m = k * a
+    s = grid.size
+    points = np.empty((m, n_points, 2), np.float32)
+    chain_len = np.empty(m, np.int64)
+    chains = []
+    start = np.empty((m, 2), np.int32)
+    vscale = np.empty(m, np.float32)
+    vcenter = np.empty((m, 2), np.float32)
+    part = np.empty((m, s, s), np.int8)
+    depth = np.empty((m, s, s), np.float16)
+    extent = np.empty(m, np.float32)
+    desc: dict[str, np.ndarray] = {}
+    shapes = task["feature_shapes"]
+    for name, shape in shapes.items():
+        desc[name] = np.empty((m,) + tuple(shape), np.float32)
+    for i in range(k):
+        for v in range(a):
+            e = i * a + v
+            gid = (task["p0"] + i) * a + v
+            view = renderer.render(poses[i], azimuth_deg=float(az[v]), previous=prevs[i])
+            b = extract_boundary(view.silhouette, n_points=n_points)
+            if b is None:
+                raise LibraryError(
+                    f"pose {task['p0'] + i} at azimuth {az[v]:g} renders an empty silhouette with "
+                    f"{renderer.name!r}; check the renderer's image size/scale"
+                )
+            sc = float(view.scale)
+            cx, cy = float(view.center[0]), float(view.center[1])
+            _check_inside(b, view.silhouette.shape, renderer, task["p0"] + i, float(az[v]), sc, (cx, cy))
+            points[e, :, 0] = (b.points[:, 0] - cx) / sc
+            points[e, :, 1] = (cy - b.points[:, 1]) / sc
+            chains.append(b.chain)
+            chain_len[e] = b.chain.shape[0]
+            start[e] = b.contour[0]
+            vscale[e] = sc
+            vcenter[e] = (cx, cy)
+            ext = np.abs(b.contour.astype(np.float64) - (cx, cy)).max() / sc
+            extent[e] = ext
+            flat, outside, _ = sampler.index(view.silhouette.shape, sc, (cx, cy))
+            pid = view.part_id.ravel()[flat]
+            pid[outside] = -1
+            part[e] = pid.reshape(s, s)
+            dep = view.depth.ravel()[flat].astype(np.float16)
+            dep[outside] = np.nan
+            dep[pid.ravel() < 0] = np.nan
+            depth[e] = dep.reshape(s, s)
+            obs = Observation(
+                index=gid,
+                mask=Mask(gid, view.silhouette),
+                boundary=b,
+                flow=None if view.flow is None else Flow(gid, view.flow),
+            )
+            for name, feat in features.items():
+                d = np.asarray(feat.describe(obs), dtype=np.float32)
+                if d.shape != tuple(shapes[name]):
+                    raise LibraryError(
+                        f"feature {name!r} returned a descriptor of shape {d.shape} for entry {gid}, "
+                        f"but {tuple(shapes[name])} for the first entry; descriptors must have a fixed shape"
+                    )
+                desc[name][e] = d
+            if on_view is not None:
+                on_view()
+    out = {
+        "boundary_points": points,
+        "chain_codes": np.concatenate(chains).astype(np.uint8),
+        "chain_lengths": chain_len,
+        "chain_start": start,
+        "view_scale": vscale,
+        "view_center": vcenter,
+        "part_lowres": part,
+        "depth_lowres": depth,
+        "extent_units": extent,
+    }
+    for name, d in desc.items():
+        out[f"desc_{name}"] = d
+    _save_chunk(Path(task["path"]), out)
+    return {"index": task["index"], "entries": m}
+
+
+def _check_inside(b, shape, renderer, pose_id, azimuth, scale, center) -> None:
+    """A silhouette touching the view's edge is clipped: refuse it (the library would be wrong)."""
+    c = b.contour
+    h, w = shape
+    if c.min() > 0 and c[:, 0].max() < w - 1 and c[:, 1].max() < h - 1:
+        return
+    ext = np.abs(c.astype(np.float64) - center).max(axis=0) / scale
+    raise LibraryError(
+        f"the silhouette of library pose {pose_id} at azimuth {azimuth:g} touches the edge of the {w}x{h} view "
+        f"of renderer {renderer.name!r} (body reaches {ext[0]:.0f} x / {ext[1]:.0f} y units from the pelvis at "
+        f"{scale:g} px/unit), so it would be clipped; lower the renderer's `scale` or raise its `size` in "
+        f"[library.renderer]"
+    )
+
+
+def _save_chunk(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    os.replace(tmp, path)
+
+
+def _chunk_ok(path: Path, entries: int, names: Sequence[str]) -> bool:
+    """True when a chunk file is complete (readable, all arrays, right entry count)."""
+    try:
+        with np.load(path) as z:
+            if not set(names) <= set(z.files):
+                return False
+            return int(z["chain_lengths"].shape[0]) == entries
+    except Exception:  # truncated or garbled chunk: recompute it
+        return False
+
+
+# --------------------------------------------------------------------------------------
+# the build
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BuildReport:
+    """What a build did (also written to ``manifest["build_report"]``).
+
+    Attributes
+    ----------
+    selected_per_clip : dict of str to int
+        |L| contributed by each clip.
+    n_poses, n_entries : int
+    chunks_total, chunks_reused : int
+        Chunks of the build and how many were found complete from an interrupted run.
+    seconds : float
+        Wall time of this call.
+    """
+
+    selected_per_clip: dict
+    n_poses: int
+    n_entries: int
+    chunks_total: int
+    chunks_reused: int
+    seconds: float
+
+
+def _stage_spec(stage) -> tuple[type, dict]:
+    return type(stage), stage.params.model_dump(mode="json")
+
+
+def _clip_record(clip: MotionClip, sel: ClipSelection) -> dict:
+    src = Path(clip.source) if clip.source else None
+    file_sha = sha256_file(src) if src is not None and src.is_file() else None
+    data_sha = hashlib.sha256(np.ascontiguousarray(clip.canonical, dtype=np.float64).tobytes()).hexdigest()
+    return {
+        "name": clip.name,
+        "source": str(clip.source),
+        "sha256": file_sha,
+        "data_sha256": data_sha,
+        "fps": float(clip.fps),
+        "n_frames": len(clip),
+        "n_frames_resampled": sel.n_frames,
+        "n_selected": int(sel.frames.shape[0]),
+    }
+
+
+def _body_model_record(renderer) -> dict:
+    """BodyModelParams of the renderer (``manifest["body_model"]``) as plain JSON."""
+    body = getattr(renderer, "body_model", None) or getattr(renderer, "body", None)
+    params = getattr(body, "params", None)
+    if params is None:
+        params = getattr(renderer.params, "body_model", None) or getattr(renderer.params, "body", None)
+    if params is None:
+        from ._body import BodyModelParams
+
+        params = BodyModelParams()
+    return params.model_dump(mode="json") if hasattr(params, "model_dump") else dict(params)
+
+
+def _fingerprint(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def build_library(
+    clips: Sequence[MotionClip],
+    *,
+    renderer: LibraryRenderer,
+    features: Mapping[str, Feature],
+    out,
+    d_l: float = 4.0,
+    d_n: float = 12.0,
+    n_views: int = 36,
+    fps: float = 60.0,
+    n_points: int = 100,
+    lowres_size: int = 32,
+    lowres_margin: float = 12.0,
+    chunk_poses: int = 8,
+    workers: int = 1,
+    progress: bool = True,
+    resume: bool = True,
+    overwrite: bool = False,
+    extra_manifest: Mapping[str, Any] | None = None,
+) -> PoseLibrary:
+    """Build a pose library (section 2.2) and open it.
+
+    Parameters
+    ----------
+    clips : sequence of MotionClip
+        Source motion capture (canonical joints in cm).
+    renderer : LibraryRenderer, keyword-only
+        Renders silhouette, part ids, depth and flow of each view. With ``workers > 1`` each
+        worker constructs its own from ``(type(renderer), renderer.params)``.
+    features : mapping of str to Feature, keyword-only
+        Descriptors stored per view (``desc_<name>``), e.g. turning_angle, half_chamfer,
+        flow_moments.
+    out : path, keyword-only
+        Library directory to create (atomically, at the end).
+    d_l : float
+        Selection threshold (units, eq 7; paper 4).
+    d_n : float
+        Neighbour-list radius (units; paper 12).
+    n_views : int
+        Azimuths ``n_A`` (paper 36), equally spaced from 0.
+    fps : float
+        Library frame rate; the rendered flow is from the previous frame at this rate.
+    n_points : int
+        Boundary points per view (``n`` of eq 8-9).
+    lowres_size : int
+        Side ``s`` of the low-resolution part/depth maps.
+    lowres_margin : float
+        Units added to the largest joint radius of any pose for the low-res window.
+    chunk_poses : int
+        Poses per chunk (the unit of resumable work).
+    workers : int
+        Processes rendering chunks in parallel (1 = in this process).
+    progress : bool
+        Show a tqdm progress bar (entries).
+    resume : bool
+        Reuse complete chunks of an interrupted build with the same inputs (else start over).
+    overwrite : bool
+        Replace an existing library at ``out``.
+    extra_manifest : mapping, optional
+        Extra JSON-able keys for the manifest (e.g. the resolved config).
+
+    Returns
+    -------
+    PoseLibrary
+        The finished library, opened. ``manifest["build_report"]`` holds the
+        :class:`BuildReport` fields (|L| per clip, chunks reused, seconds).
+
+    Raises
+    ------
+    LibraryError
+        ``out`` exists (without ``overwrite``), a clip is too short, a view renders empty,
+        a descriptor changes shape.
+    """
+    t_start = time.perf_counter()
+    out = Path(out)
+    if not clips:
+        raise ConfigError("build_library needs at least one motion clip")
+    if not features:
+        raise ConfigError("build_library needs at least one feature")
+    for name, val, ok in (("d_l", d_l, d_l >= 0), ("d_n", d_n, d_n > 0), ("n_views", n_views, n_views >= 1),
+                          ("fps", fps, fps > 0), ("n_points", n_points, n_points >= 3),
+                          ("lowres_size", lowres_size, 4 <= lowres_size <= 1024),
+                          ("chunk_poses", chunk_poses, chunk_poses >= 1), ("workers", workers, workers >= 1)):
+        if not ok:
+            raise ConfigError(f"build_library: invalid {name} = {val!r}")
+    if out.exists() and not overwrite:
+        raise LibraryError(f"library output {out} already exists; remove it, choose another --out, or pass overwrite")
+
+    from ._pose import cm_per_unit, neighbour_lists
+
+    # 1-3: selection and predecessors -----------------------------------------------------
+    sels = [select_clip_poses(c, d_l=d_l, fps=fps) for c in clips]
+    poses = np.concatenate([s.poses for s in sels]).astype(np.float32)
+    prevs = np.concatenate([s.prev_poses for s in sels]).astype(np.float32)
+    facing = np.concatenate([s.facing_deg for s in sels]).astype(np.float32)
+    clip_index = np.concatenate([np.full(s.frames.shape[0], i, np.int16) for i, s in enumerate(sels)])
+    frame_index = np.concatenate([s.frames for s in sels]).astype(np.int32)
+    n_poses = poses.shape[0]
+    azimuths = (np.arange(n_views, dtype=np.float64) * (360.0 / n_views)).astype(np.float32)
+    n_entries = n_poses * n_views
+    if len(clips) > np.iinfo(np.int16).max:
+        raise LibraryError(f"too many clips ({len(clips)}) for the int16 clip index")
+    clip_records = [_clip_record(c, s) for c, s in zip(clips, sels)]
+    if progress:
+        for r in clip_records:
+            print(f"  {r['name']}: |L| = {r['n_selected']} of {r['n_frames_resampled']} frames at {fps:g} fps")
+        print(f"  total |L| = {n_poses} poses x {n_views} views = {n_entries} entries")
+
+    # low-resolution window: the largest joint radius of any pose (any azimuth) plus a margin
+    radius = float(max(np.hypot(poses[..., 0], poses[..., 2]).max(), np.abs(poses[..., 1]).max()))
+    half = radius + float(lowres_margin)
+    grid = _LowresGrid(int(lowres_size), (lowres_size / 2.0) / half, (lowres_size - 1) / 2.0)
+
+    renderer_spec = _stage_spec(renderer)
+    feature_specs = {k: _stage_spec(f) for k, f in features.items()}
+    feature_cfg = {k: {"plugin": f.name, "params": feature_specs[k][1]} for k, f in features.items()}
+    params = {"d_l": float(d_l), "d_n": float(d_n), "n_views": int(n_views), "fps": float(fps),
+              "n_points": int(n_points), "lowres_size": int(lowres_size), "lowres_margin": float(lowres_margin),
+              "chunk_poses": int(chunk_poses)}
+    renderer_cfg = {"plugin": renderer.name, "params": renderer_spec[1]}
+    fingerprint = _fingerprint({
+        "format_version": LIBRARY_FORMAT_VERSION, "params": params, "renderer": renderer_cfg,
+        "features": feature_cfg, "clips": [r["data_sha256"] for r in clip_records],
+    })
+
+    # 4: chunks -----------------------------------------------------------------------------
+    partial = out.with_name(out.name + ".partial")
+    chunk_dir = partial / "chunks"
+    plan_path = partial / _PLAN
+    if partial.exists():
+        same = False
+        if resume and plan_path.is_file():
+            try:
+                same = json.loads(plan_path.read_text()).get("fingerprint") == fingerprint
+            except (OSError, json.JSONDecodeError):
+                same = False
+        if not same:
+            if progress and resume:
+                print(f"  {partial} is from a build with other inputs: starting over")
+            shutil.rmtree(partial)
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    if not plan_path.is_file():
+        tmp = plan_path.with_name(_PLAN + ".tmp")
+        tmp.write_text(json.dumps({"fingerprint": fingerprint, "n_poses": n_poses, "params": params}, indent=2))
+        os.replace(tmp, plan_path)
+
+    # descriptor shapes: from the stored first chunk if resuming, else one probe view
+    shapes_path = partial / "feature_shapes.json"
+    if shapes_path.is_file():
+        feature_shapes = {k: tuple(v) for k, v in json.loads(shapes_path.read_text()).items()}
+    else:
+        feature_shapes = _probe_shapes(renderer, features, poses[0], prevs[0], float(azimuths[0]), n_points)
+        tmp = shapes_path.with_name(shapes_path.name + ".tmp")
+        tmp.write_text(json.dumps({k: list(v) for k, v in feature_shapes.items()}))
+        os.replace(tmp, shapes_path)
+
+    chunk_names = ["boundary_points", "chain_codes", "chain_lengths", "chain_start", "view_scale", "view_center",
+                   "part_lowres", "depth_lowres", "extent_units"] + [f"desc_{k}" for k in features]
+    tasks, reused = [], 0
+    bounds = list(range(0, n_poses, chunk_poses)) + [n_poses]
+    for ci, (p0, p1) in enumerate(zip(bounds[:-1], bounds[1:])):
+        path = chunk_dir / _CHUNK_RE_FMT.format(ci)
+        if path.is_file() and _chunk_ok(path, (p1 - p0) * n_views, chunk_names):
+            reused += 1
+            continue
+        tasks.append({"index": ci, "p0": p0, "p1": p1, "poses": poses[p0:p1].astype(np.float64),
+                      "prev_poses": prevs[p0:p1].astype(np.float64), "azimuths": azimuths,
+                      "n_points": int(n_points), "grid": grid, "path": str(path),
+                      "feature_shapes": feature_shapes})
+    n_chunks = len(bounds) - 1
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_entries, unit="view", desc="library", leave=True)
+        bar.update(n_entries - sum((t["p1"] - t["p0"]) * n_views for t in tasks))  # reused chunks
+    try:
+        if workers == 1 or len(tasks) <= 1:
+            for t in tasks:
+                _render_chunk(t, renderer, features, on_view=None)
+                if bar is not None:
+                    bar.update((t["p1"] - t["p0"]) * n_views)
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
+                                        initargs=(renderer_spec, feature_specs)) as pool:
+                futs = [pool.submit(_render_chunk, t) for t in tasks]
+                try:
+                    for fut in cf.as_completed(futs):
+                        done = fut.result()
+                        if bar is not None:
+                            bar.update(done["entries"])
+                except BaseException:
+                    for f in futs:
+                        f.cancel()
+                    raise
+    finally:
+        if bar is not None:
+            bar.close()
+
+    # 5: assemble --------------------------------------------------------------------------
+    nb = neighbour_lists(poses.astype(np.float64), d_n=d_n)
+    assembled = partial / "library"
+    if assembled.exists():
+        shutil.rmtree(assembled)
+    assembled.mkdir()
+    specs = library_array_specs(feature_shapes)
+    direct = {
+        "poses": poses, "prev_poses": prevs, "facing_deg": facing, "clip_index": clip_index,
+        "frame_index": frame_index, "azimuths_deg": azimuths,
+        "nbr_indptr": np.asarray(nb.indptr, np.int64), "nbr_indices": np.asarray(nb.indices, np.int32),
+        "nbr_dist": np.asarray(nb.distances, np.float32),
+    }
+    for name, arr in direct.items():
+        np.save(assembled / f"{name}.npy", np.ascontiguousarray(arr, dtype=specs[name][1]))
+    per_entry = [k for k in specs if k not in direct and k not in ("chain_codes", "chain_offsets")]
+    maps = {}
+    for name in per_entry:
+        sym, dtype = specs[name]
+        shape = tuple(n_entries if s == "E" else (n_points if s == "n" else (lowres_size if s == "s" else s))
+                      for s in sym)
+        maps[name] = np.lib.format.open_memmap(assembled / f"{name}.npy", mode="w+", dtype=dtype, shape=shape)
+    lengths = np.empty(n_entries, np.int64)
+    extent = np.empty(n_entries, np.float32)
+    chain_tmp = assembled / "chain_codes.bin"
+    with open(chain_tmp, "wb") as chain_fh:
+        for ci, (p0, p1) in enumerate(zip(bounds[:-1], bounds[1:])):
+            e0, e1 = p0 * n_views, p1 * n_views
+            with np.load(chunk_dir / _CHUNK_RE_FMT.format(ci)) as z:
+                for name in per_entry:
+                    maps[name][e0:e1] = z[name]
+                lengths[e0:e1] = z["chain_lengths"]
+                extent[e0:e1] = z["extent_units"]
+                chain_fh.write(np.ascontiguousarray(z["chain_codes"], np.uint8).tobytes())
+    for m in maps.values():
+        m.flush()
+    del maps
+    offsets = np.zeros(n_entries + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    np.save(assembled / "chain_offsets.npy", offsets)
+    codes = np.fromfile(chain_tmp, dtype=np.uint8)
+    if codes.shape[0] != offsets[-1]:
+        raise LibraryError(f"chain codes of the chunks in {chunk_dir} are inconsistent; delete {partial} and rebuild")
+    np.save(assembled / "chain_codes.npy", codes)
+    chain_tmp.unlink()
+
+    report = BuildReport(
+        selected_per_clip={r["name"]: r["n_selected"] for r in clip_records},
+        n_poses=n_poses, n_entries=n_entries, chunks_total=n_chunks, chunks_reused=reused,
+        seconds=time.perf_counter() - t_start,
+    )
+    manifest = {
+        "recogpose_version": _package_version(),
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "params": params,
+        "body_model": _body_model_record(renderer),
+        "renderer": renderer_cfg,
+        "features": {k: dict(v, shape=list(feature_shapes[k])) for k, v in feature_cfg.items()},
+        "clips": clip_records,
+        "cm_per_unit": cm_per_unit(clips),
+        "lowres": {"size": int(lowres_size), "scale": grid.scale, "center": [grid.center, grid.center],
+                   "half_extent_units": half,
+                   "max_silhouette_extent_units": float(extent.max()),
+                   "entries_exceeding_window": int((extent > half).sum())},
+        "azimuths": "360 * v / n_views, v = 0..n_views-1",
+        "entry_id": "pose * n_views + view",
+        "build_report": {"selected_per_clip": report.selected_per_clip, "n_poses": n_poses,
+                         "n_entries": n_entries, "chunks_total": n_chunks, "chunks_reused": reused,
+                         "seconds": round(report.seconds, 3), "workers": int(workers)},
+    }
+    if extra_manifest:
+        manifest.update(dict(extra_manifest))
+    finalize_library(assembled, out, manifest, overwrite=overwrite)
+    shutil.rmtree(partial, ignore_errors=True)
+    return PoseLibrary.open(out)
+
+
+def _probe_shapes(renderer, features, pose, prev, azimuth, n_points) -> dict[str, tuple[int, ...]]:
+    view = renderer.render(pose, azimuth_deg=azimuth, previous=prev)
+    b = extract_boundary(view.silhouette, n_points=n_points)
+    if b is None:
+        raise LibraryError(f"the first library pose renders an empty silhouette with {renderer.name!r}")
+    _check_inside(b, view.silhouette.shape, renderer, 0, azimuth, float(view.scale),
+                  (float(view.center[0]), float(view.center[1])))
+    obs = Observation(index=0, mask=Mask(0, view.silhouette), boundary=b,
+                      flow=None if view.flow is None else Flow(0, view.flow))
+    return {k: tuple(np.shape(f.describe(obs))) for k, f in features.items()}
+
+
+def _package_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("recogpose")
+    except Exception:  # not installed (source checkout)
+        return "unknown"
