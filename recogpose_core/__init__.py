@@ -6,6 +6,8 @@ Nothing here imports the plugins or the registry (docs/writing-plugins.md).
 from ._body import PART_JOINTS, PART_NAMES, BodyModel, BodyModelParams, EndCap, MassProperties, PartShape, mesh_mass_properties, neutral_pose
 from ._partflow import part_flow
 from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
+from ._library import LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, PoseLibrary, finalize_library, library_array_specs, write_library
+from ._library_build import BuildReport, ClipSelection, build_library, predecessor_in_body_frame, select_clip_poses
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
 from ._data import MOCAP_DIR, bundled_clip_path, list_bundled_clips
 from ._pose import (
@@ -67,6 +69,8 @@ from ._types import (
 )
 
 __all__ = [
+    "LIBRARY_FORMAT", "LIBRARY_FORMAT_VERSION", "PoseLibrary", "write_library", "finalize_library", "library_array_specs",
+    "build_library", "BuildReport", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame",
     "MOCAP_DIR", "bundled_clip_path", "list_bundled_clips",
     "TORSO_UNITS", "STANDARD_BONE_LENGTHS", "STANDARD_REST_POSE", "STANDARD_HEIGHT_UNITS", "CM_PER_UNIT",
     "normalize_pose", "denormalize_pose", "pose_distance", "pairwise_pose_distance",
