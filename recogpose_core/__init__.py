@@ -8,6 +8,8 @@ from ._partflow import part_flow
 from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
 from ._library import LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, PoseLibrary, finalize_library, library_array_specs, write_library
 from ._library_build import BuildReport, ClipSelection, build_library, predecessor_in_body_frame, select_clip_poses
+from ._ranking import competition_ranks, rank_sum_scores, rank_sum_top, top_k
+from ._registration import BoundaryField, ChamferRegistration, boundary_field, register_chamfer, symmetric_chamfer
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
 from ._data import MOCAP_DIR, bundled_clip_path, list_bundled_clips
 from ._pose import (
@@ -69,6 +71,8 @@ from ._types import (
 )
 
 __all__ = [
+    "competition_ranks", "rank_sum_scores", "rank_sum_top", "top_k",
+    "BoundaryField", "ChamferRegistration", "boundary_field", "register_chamfer", "symmetric_chamfer",
     "LIBRARY_FORMAT", "LIBRARY_FORMAT_VERSION", "PoseLibrary", "write_library", "finalize_library", "library_array_specs",
     "build_library", "BuildReport", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame",
     "MOCAP_DIR", "bundled_clip_path", "list_bundled_clips",

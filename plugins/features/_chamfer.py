@@ -1,0 +1,216 @@
+"""Half-chamfer feature D_chi (section 2.3, eq 9).
+
+Descriptor
+----------
+The ``n`` evenly spaced boundary points (topmost first, clockwise), normalized for
+translation and scale: the centroid of the ``n`` points is moved to the origin and
+coordinates are divided by the silhouette *height* (extent of the pixel contour in y). Height
+rather than width or area, because the height of a person changes little with the pose
+while arm and leg spread change the width. Axes stay in image orientation (x right, y down);
+units are fractions of the silhouette height.
+
+Distance and its direction
+--------------------------
+Eq 9, ``D_chi(S, S') = 1/n sum_i min_j |P_i^S - P_j^S'|``, averages over the points of ``S``
+the distance to the nearest point of ``S'``. Here ``S`` is the **library** shape and ``S'`` the
+**observed** one: the observed point set is rasterized once per frame on a normalized grid
+and its distance transform (``cv2.distanceTransform``, exact Euclidean) gives
+``min_j |p - P_j^S'|`` for any ``p``, so the whole library is scored with ``E * n`` table
+lookups (one vectorized ``cv2.remap``) and no per-pair loop. The other direction would need
+one distance transform per library view. It also suits the data: rendered library
+silhouettes are clean, so a library shape is penalized for every part that the observation
+does not show, while observed segmentation debris far from the body does not enter.
+
+Discretization (stated): the grid has ``grid_resolution`` cells per silhouette height and
+spans ``+-grid_extent`` heights around the centroid. Query points are rounded to cells (their
+distance transform is exact to those cell centres); library points are rounded to the
+nearest cell as well (nearest lookup), so ``D_chi(S, S) = 0`` exactly and the error of any
+other distance is at most ``1 / grid_resolution`` heights. Library points outside the grid
+(rare: more than ``grid_extent`` heights from the centroid) are clamped to the border and the
+clamping distance is added, an upper bound by the triangle inequality.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from recogpose_core import Feature, Observation, StageParams
+
+from ._turning import boundary_samples
+
+__all__ = ["HalfChamfer", "normalize_points", "PreparedChamfer"]
+
+
+def normalize_points(points, height: float) -> np.ndarray:
+    """Translate the centroid of ``points`` to the origin and divide by ``height``.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 2)
+        Boundary points, pixels.
+    height : float
+        Silhouette height in pixels (> 0).
+
+    Returns
+    -------
+    ndarray of shape (n, 2), float32
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"points must have shape (n, 2), got {p.shape}")
+    if not height > 0:
+        raise ValueError(f"height must be positive, got {height}")
+    return ((p - p.mean(axis=0)) / float(height)).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class PreparedChamfer:
+    """A library's half-chamfer descriptors as lookup maps on the normalized grid.
+
+    Attributes
+    ----------
+    map_x, map_y : ndarray of shape (E, n), float32
+        Grid cell (integer-valued) of each library point, clamped to the grid.
+    excess : ndarray of shape (E,), float32
+        Mean clamping distance per entry (heights); zero for entries inside the grid.
+    """
+
+    map_x: np.ndarray
+    map_y: np.ndarray
+    excess: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.map_x.shape[0])
+
+
+class HalfChamfer(Feature):
+    """Half-chamfer distance D_chi of library boundary points to the observed boundary (eq 9)."""
+
+    name = "half_chamfer"
+
+    class Params(StageParams):
+        n_points: int = Field(64, ge=8, le=1024, description="Boundary samples n of eq 9 (the paper does not state n).")
+        grid_resolution: int = Field(
+            100, ge=16, le=1000, description="Distance-transform cells per silhouette height (lookup precision 1/this)."
+        )
+        grid_extent: float = Field(
+            1.25, gt=0.5, le=5.0, description="Half-size of the grid around the centroid, in silhouette heights."
+        )
+
+    @property
+    def grid_size(self) -> int:
+        """Cells per side of the square grid, ``2 * round(extent * resolution) + 1``."""
+        return 2 * int(round(self.params.grid_extent * self.params.grid_resolution)) + 1
+
+    def describe(self, observation: Observation) -> np.ndarray:
+        """Normalized boundary points of the observation.
+
+        Returns
+        -------
+        ndarray of shape (n_points, 2), float32
+            Centroid-centred, divided by the contour height, image axes (y down).
+        """
+        pts = boundary_samples(observation, self.params.n_points, self.name)
+        ys = observation.boundary.contour[:, 1]
+        height = max(float(ys.max() - ys.min()), 1.0)
+        return normalize_points(pts, height)
+
+    # -- grid helpers -------------------------------------------------------------------------
+    def _to_cells(self, points: np.ndarray) -> np.ndarray:
+        """Normalized points (..., 2) -> float64 grid coordinates (..., 2), unrounded."""
+        c = (self.grid_size - 1) / 2.0
+        return np.asarray(points, dtype=np.float64) * self.params.grid_resolution + c
+
+    def distance_field(self, query: np.ndarray) -> np.ndarray:
+        """Distance transform of one observed descriptor on the normalized grid.
+
+        Parameters
+        ----------
+        query : ndarray of shape (n, 2)
+            A :meth:`describe` output.
+
+        Returns
+        -------
+        ndarray of shape (G, G), float32
+            Distance (in silhouette heights) from each cell centre to the nearest query point
+            (rounded to its cell).
+        """
+        q = np.asarray(query, dtype=np.float64)
+        n = self.params.n_points
+        if q.shape != (n, 2):
+            raise ValueError(f"half_chamfer query must have shape ({n}, 2), got {q.shape}")
+        g = self.grid_size
+        cells = np.clip(np.rint(self._to_cells(q)), 0, g - 1).astype(np.intp)
+        img = np.full((g, g), 255, np.uint8)
+        img[cells[:, 1], cells[:, 0]] = 0
+        dt = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        dt *= np.float32(1.0 / self.params.grid_resolution)
+        return dt
+
+    def prepare(self, library: np.ndarray) -> PreparedChamfer:
+        """Grid cells of every library point, computed once per library.
+
+        Parameters
+        ----------
+        library : ndarray of shape (E, n, 2)
+            :meth:`describe` outputs of the library views.
+        """
+        lib = np.asarray(library)
+        n = self.params.n_points
+        if lib.ndim != 3 or lib.shape[1:] != (n, 2):
+            raise ValueError(
+                f"half_chamfer library must have shape (E, {n}, 2), got {lib.shape}; rebuild the "
+                "library with the same [features.half_chamfer] n_points"
+            )
+        g = self.grid_size
+        cells = np.rint(self._to_cells(lib))
+        clamped = np.clip(cells, 0, g - 1)
+        over = np.hypot(*(cells - clamped).transpose(2, 0, 1)) / self.params.grid_resolution
+        excess = over.mean(axis=1).astype(np.float32)
+        return PreparedChamfer(
+            map_x=np.ascontiguousarray(clamped[..., 0], dtype=np.float32),
+            map_y=np.ascontiguousarray(clamped[..., 1], dtype=np.float32),
+            excess=excess,
+        )
+
+    def score(self, query: np.ndarray, prepared: PreparedChamfer, rows: np.ndarray | None = None) -> np.ndarray:
+        """D_chi (eq 9) of every prepared library entry (or ``rows``) to the query.
+
+        One distance transform of the query and one ``cv2.remap`` (nearest) over all
+        ``E * n`` library points, then a row mean.
+
+        Returns
+        -------
+        ndarray of shape (E,) or (R,), float32
+            Distances in silhouette heights.
+        """
+        if not isinstance(prepared, PreparedChamfer):
+            prepared = self.prepare(prepared)
+        dt = self.distance_field(query)
+        if rows is None:
+            mx, my, ex = prepared.map_x, prepared.map_y, prepared.excess
+        else:
+            r = np.asarray(rows)
+            mx, my, ex = prepared.map_x[r], prepared.map_y[r], prepared.excess[r]
+        if mx.shape[0] == 0:
+            return np.zeros(0, np.float32)
+        looked = cv2.remap(dt, mx, my, cv2.INTER_NEAREST)
+        out = cv2.reduce(looked, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
+        out *= np.float32(1.0 / mx.shape[1])
+        out += ex
+        return out
+
+    def distances(self, query: np.ndarray, library: np.ndarray) -> np.ndarray:
+        """D_chi (eq 9) of many library descriptors (E, n, 2) to one query (n, 2).
+
+        Returns
+        -------
+        ndarray of shape (E,), float64
+            Mean over each library shape's points of the distance to the nearest query point,
+            in silhouette heights.
+        """
+        return self.score(query, self.prepare(library)).astype(np.float64)

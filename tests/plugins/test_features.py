@@ -1,0 +1,122 @@
+"""Turning-angle (eq 8) and half-chamfer (eq 9) features on small rasterized shapes."""
+
+import cv2
+import numpy as np
+import pytest
+
+from recogpose_core import ConfigError, InputError, Mask, Observation, extract_boundary
+from recogpose_plugins.features import HalfChamfer, TurningAngle
+from recogpose_plugins.features._turning import turning_function
+
+# a stick-figure outline in units, y up (head, arms, legs)
+FIGURE = np.array(
+    [[0, 90], [10, 80], [8, 60], [30, 40], [28, 34], [8, 50], [10, 0], [20, -80], [12, -80], [0, -10],
+     [-12, -80], [-20, -80], [-10, 0], [-8, 50], [-28, 34], [-30, 40], [-8, 60], [-10, 80]],
+    float,
+)
+
+
+def observe(poly_units, *, scale=2.0, tx=160.0, ty=220.0, shape=(440, 320), index=0):
+    """Rasterize a polygon (units, y up) at ``u = tx + s x, v = ty - s y`` into an Observation."""
+    px = np.stack([tx + scale * poly_units[:, 0], ty - scale * poly_units[:, 1]], -1)
+    m = np.zeros(shape, np.uint8)
+    cv2.fillPoly(m, [np.rint(px).astype(np.int32)], 1)
+    mask = m.astype(bool)
+    return Observation(index=index, mask=Mask(index, mask), boundary=extract_boundary(mask, n_points=100))
+
+
+def arms_up(poly):
+    p = poly.copy()
+    p[3:5, 1] += 45  # right hand raised
+    p[14:16, 1] += 45
+    return p
+
+
+def test_turning_function_exactly_invariant_to_scale_and_translation():
+    pts = np.random.default_rng(0).normal(size=(40, 2)).cumsum(0)
+    a = turning_function(pts)
+    b = turning_function(3.5 * pts + np.array([100.0, -7.0]))
+    np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_turning_function_of_clockwise_circle_turns_minus_two_pi():
+    t = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    pts = np.stack([np.sin(t), -np.cos(t)], -1)  # top first, clockwise on screen (y down)
+    th = turning_function(pts)
+    assert abs(th[0]) < 1e-6  # heading right at the top
+    assert np.all(np.diff(th) < 0)
+    assert th[-1] == pytest.approx(-2 * np.pi * 63 / 64, abs=1e-4)
+
+
+def test_d_theta_zero_for_identical_and_invariant_to_scale_translation():
+    f = TurningAngle()
+    base = f.describe(observe(FIGURE))
+    assert base.shape == (64,) and base.dtype == np.float32
+    moved = f.describe(observe(FIGURE, scale=3.1, tx=150.0, ty=300.0, shape=(600, 320)))
+    other = f.describe(observe(arms_up(FIGURE)))
+    d = f.distances(base, np.stack([base, moved, other]))
+    assert d.shape == (3,) and d.dtype == np.float64
+    assert d[0] == 0.0
+    assert d[1] < 0.05  # rasterization only
+    assert d[2] > 4 * d[1]
+
+
+def test_d_theta_score_rows_matches_distances():
+    f = TurningAngle(n_points=32)
+    lib = np.random.default_rng(1).normal(size=(50, 32)).astype(np.float32)
+    q = lib[3] + 0.1
+    full = f.distances(q, lib)
+    np.testing.assert_allclose(full, np.abs(lib - q).mean(1), rtol=1e-5)
+    rows = np.array([5, 0, 49])
+    np.testing.assert_allclose(f.score(q, f.prepare(lib), rows), full[rows], rtol=1e-6)
+
+
+def test_d_chi_zero_for_itself_and_grows_with_shift():
+    f = HalfChamfer()
+    q = f.describe(observe(FIGURE))
+    assert q.shape == (64, 2)
+    np.testing.assert_allclose(q.mean(0), 0, atol=1e-6)  # centroid normalized
+    shifts = [0.0, 0.02, 0.05, 0.1, 0.2]
+    lib = np.stack([q + np.array([s, 0.0], np.float32) for s in shifts])
+    d = f.distances(q, lib)
+    assert d[0] == 0.0
+    assert np.all(np.diff(d) > 0)
+
+
+def test_d_chi_matches_brute_force_eq9_and_is_scale_translation_invariant():
+    f = HalfChamfer()
+    q = f.describe(observe(FIGURE))
+    lib = np.stack([
+        f.describe(observe(FIGURE, scale=3.0, tx=150.0, ty=300.0, shape=(600, 320))),
+        f.describe(observe(arms_up(FIGURE))),
+    ])
+    d = f.distances(q, lib)
+    brute = np.linalg.norm(lib[:, :, None, :] - q[None, None, :, :], axis=-1).min(2).mean(1)
+    np.testing.assert_allclose(d, brute, atol=1.5 / f.params.grid_resolution)
+    assert d[0] < 0.02 and d[1] > 2 * d[0]
+
+
+def test_d_chi_points_outside_grid_are_clamped_upper_bound():
+    f = HalfChamfer(grid_extent=1.0)
+    q = np.zeros((64, 2), np.float32)
+    far = np.full((1, 64, 2), 0.0, np.float32)
+    far[0, :, 0] = 3.0
+    assert f.distances(q, far)[0] == pytest.approx(3.0, abs=0.02)
+
+
+def test_bad_inputs_are_readable_errors():
+    f = TurningAngle()
+    empty = Observation(index=4, mask=Mask(4, np.zeros((5, 5), bool)), boundary=None)
+    with pytest.raises(InputError, match="frame 4 has no silhouette boundary"):
+        f.describe(empty)
+    with pytest.raises(ValueError, match="rebuild the library"):
+        f.distances(np.zeros(64, np.float32), np.zeros((3, 32), np.float32))
+    with pytest.raises(ConfigError, match="n_points"):
+        HalfChamfer(n_points=2)
+
+
+def test_hook_registers_features():
+    from recogpose_plugins import features
+
+    names = {c.name for c in features.register_stage_classes()}
+    assert {"turning_angle", "half_chamfer"} <= names
