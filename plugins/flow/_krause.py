@@ -89,47 +89,58 @@ def _block_search(cur: np.ndarray, ref: np.ndarray, *, radius: int, block: int, 
     """
     h, w = cur.shape
     n = 2 * radius + 1
+    hw = h * w
     pad = cv2.copyMakeBorder(ref, radius, radius, radius, radius, cv2.BORDER_REPLICATE)
-    costs = np.empty((n, n, h, w), np.float32)
+    costs = np.empty((n * n, h, w), np.float32)
+    diff = np.empty((h, w), np.float32)
     for iy in range(n):
         dy = iy - radius
         for ix in range(n):
             dx = ix - radius
-            diff = cur - pad[radius - dy : radius - dy + h, radius - dx : radius - dx + w]
-            costs[iy, ix] = cv2.blur(diff * diff, (block, block), borderType=cv2.BORDER_REPLICATE)
-            costs[iy, ix] += bias * (dx * dx + dy * dy)
-    flat = costs.reshape(n * n, h, w)
-    k = np.argmin(flat, axis=0)
+            np.subtract(cur, pad[radius - dy : radius - dy + h, radius - dx : radius - dx + w], out=diff)
+            np.multiply(diff, diff, out=diff)
+            c = costs[iy * n + ix]
+            cv2.blur(diff, (block, block), dst=c, borderType=cv2.BORDER_REPLICATE)
+            if dx or dy:
+                c += np.float32(bias * (dx * dx + dy * dy))
+    flat = costs.reshape(-1)
+    k = np.argmin(costs.reshape(n * n, hw), axis=0)
     iy, ix = np.divmod(k, n)
-    c0 = np.take_along_axis(flat, k[None], 0)[0]
+    at = k * hw + np.arange(hw)
+    c0 = flat[at]
 
     def parabola(i, step):
-        inner = (i > 0) & (i < n - 1)
-        lo = np.take_along_axis(flat, np.clip(k - step, 0, n * n - 1)[None], 0)[0]
-        hi = np.take_along_axis(flat, np.clip(k + step, 0, n * n - 1)[None], 0)[0]
+        inner = (i > 0) & (i < n - 1)  # both neighbours inside the search window
+        lo = flat[np.where(inner, at - step * hw, at)]
+        hi = flat[np.where(inner, at + step * hw, at)]
         den = lo - 2.0 * c0 + hi
         ok = inner & (den > 1e-6)
-        off = np.where(ok, (lo - hi) / np.where(ok, 2.0 * den, 1.0), 0.0)
+        off = np.divide(lo - hi, 2.0 * den, out=np.zeros_like(den), where=ok)
         return np.clip(off, -0.5, 0.5)
 
     out = np.empty((h, w, 2), np.float32)
-    out[..., 0] = ix - radius + parabola(ix, 1)
-    out[..., 1] = iy - radius + parabola(iy, n)
+    out[..., 0] = (ix - radius + parabola(ix, 1)).reshape(h, w)
+    out[..., 1] = (iy - radius + parabola(iy, n)).reshape(h, w)
     return out
 
 
-def _lucas_kanade_step(cur: np.ndarray, prev: np.ndarray, flow: np.ndarray, grid, block: int) -> np.ndarray:
+def _gradients(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Central-difference image gradients ``(d/dx, d/dy)`` (Sobel, scaled to per pixel)."""
+    return (cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+            cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+
+
+def _lucas_kanade_step(cur: np.ndarray, grad_cur, prev: np.ndarray, flow: np.ndarray, grid, block: int) -> np.ndarray:
     """One least-squares (Lucas-Kanade) update of ``flow`` over ``block`` windows."""
     ref = _warp(prev, flow, grid)
-    gx = 0.5 * (cv2.Sobel(ref, cv2.CV_32F, 1, 0, ksize=3) + cv2.Sobel(cur, cv2.CV_32F, 1, 0, ksize=3)) / 8.0
-    gy = 0.5 * (cv2.Sobel(ref, cv2.CV_32F, 0, 1, ksize=3) + cv2.Sobel(cur, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
+    rgx, rgy = _gradients(ref)
+    gx = 0.5 * (rgx + grad_cur[0])
+    gy = 0.5 * (rgy + grad_cur[1])
     e = ref - cur  # ref(x - du) ~ ref(x) - g . du = cur  =>  g . du = ref - cur
-    ks = (block, block)
-    a11 = cv2.blur(gx * gx, ks) + 1.0
-    a12 = cv2.blur(gx * gy, ks)
-    a22 = cv2.blur(gy * gy, ks) + 1.0
-    b1 = cv2.blur(gx * e, ks)
-    b2 = cv2.blur(gy * e, ks)
+    prods = cv2.merge([gx * gx, gx * gy, gy * gy, gx * e])
+    s4 = cv2.blur(prods, (block, block))
+    b2 = cv2.blur(gy * e, (block, block))
+    a11, a12, a22, b1 = s4[..., 0] + 1.0, s4[..., 1], s4[..., 2] + 1.0, s4[..., 3]
     det = a11 * a22 - a12 * a12
     du = np.empty_like(flow)
     du[..., 0] = (a22 * b1 - a12 * b2) / det
@@ -190,8 +201,10 @@ def block_matching_flow(
         h, w = cur.shape
         grid = _grid(w, h)
         flow = float(2**finest) * cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
-    for _ in range(refine_iters):
-        flow = _lucas_kanade_step(cur, prev, flow, grid, block)
+    if refine_iters:
+        grad_cur = _gradients(cur)
+        for _ in range(refine_iters):
+            flow = _lucas_kanade_step(cur, grad_cur, prev, flow, grid, block)
     return np.ascontiguousarray(flow, np.float32)
 
 
