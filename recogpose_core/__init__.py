@@ -56,6 +56,7 @@ from ._stages import (
     StageParams,
     format_validation_error,
 )
+from ._metrics import EvaluationResult, evaluate
 from ._trackio import TRACK_FORMAT, TRACK_VERSION, read_track, write_track
 from ._types import (
     Boundary,
@@ -94,5 +95,5 @@ __all__ = [
     "MotionClip", "RenderedView", "check_array",
     "flow_moments", "flow_distance", "grid_points", "all_orders", "moment_names", "silhouette_scale",
     "DEFAULT_ORDERS",
-    "TRACK_FORMAT", "TRACK_VERSION", "read_track", "write_track",
+    "TRACK_FORMAT", "TRACK_VERSION", "read_track", "write_track", "EvaluationResult", "evaluate",
 ]

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._geometry import rotation_y
+
 __all__ = ["Camera", "look_at_camera", "camera_yaw_deg"]
 
 
@@ -69,7 +71,7 @@ class Camera:
         return pose
 
 
-def look_at_camera(*, target, yaw_deg: float, pitch_deg: float, distance: float, K) -> Camera:
+def look_at_camera(*, target, yaw_deg: float, pitch_deg: float, distance: float, K, pan_deg: float = 0.0) -> Camera:
     """Camera on a horizontal bearing ``yaw_deg`` from ``target``, pitched down by ``pitch_deg``.
 
     Parameters
@@ -85,6 +87,9 @@ def look_at_camera(*, target, yaw_deg: float, pitch_deg: float, distance: float,
     distance : float
         Distance from the camera centre to the target along the optical axis (cm).
     K : array_like of shape (3, 3)
+    pan_deg : float
+        The camera then turns left about its vertical axis by ``pan_deg`` so the target
+        appears right of the image centre (negative: left); its yaw becomes ``yaw + pan``.
 
     Returns
     -------
@@ -93,7 +98,7 @@ def look_at_camera(*, target, yaw_deg: float, pitch_deg: float, distance: float,
     a, p = np.deg2rad(yaw_deg), np.deg2rad(pitch_deg)
     back = np.array([np.cos(p) * np.sin(a), np.sin(p), np.cos(p) * np.cos(a)])
     centre = np.asarray(target, dtype=np.float64) + distance * back
-    fwd = -back
+    fwd = rotation_y(pan_deg) @ -back
     right = np.cross(fwd, [0.0, 1.0, 0.0])
     right /= np.linalg.norm(right)
     down = np.cross(fwd, right)

@@ -32,7 +32,9 @@ class SynthSpec(pydantic.BaseModel):
         None, description="Principal point minus image centre (px); None: U(-8, 8) each.")
     distance_m: Optional[float] = Field(None, ge=3.0, le=6.0, description="Camera to path centre along the optical axis (m); None: U(3.5, 5.5).")
     pitch_deg: Optional[float] = Field(None, ge=0.0, le=15.0, description="Downward camera tilt (deg); None: U(3, 10).")
-    camera_yaw_deg: Optional[float] = Field(None, description="World yaw of the camera (deg); None: U(-180, 180).")
+    pan_deg: Optional[float] = Field(
+        None, ge=-20.0, le=20.0, description="Camera turned left by this angle from the path centre, which then appears right of the image centre (deg); None: U(-6, 6).")
+    camera_yaw_deg: Optional[float] = Field(None, description="World bearing of the camera from the path centre (deg, facing convention); None: U(-180, 180).")
     heading_deg: Optional[float] = Field(
         None, description="Initial walking direction relative to the camera (0 = towards it, 90 = to image right); None: U(-180, 180).")
     turn_radius_m: Optional[float] = Field(
@@ -63,6 +65,7 @@ class SynthSpec(pydantic.BaseModel):
             "distance_m": float(rng.uniform(3.5, 5.5)),
             "pitch_deg": float(rng.uniform(3.0, 10.0)),
             "camera_yaw_deg": float(rng.uniform(-180.0, 180.0)),
+            "pan_deg": float(rng.uniform(-6.0, 6.0)),
             "heading_deg": float(rng.uniform(-180.0, 180.0)),
         }
         update = {k: v for k, v in draws.items() if getattr(self, k) is None}

@@ -156,7 +156,7 @@ def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None,
     lo, hi = pelvis.min(axis=0), pelvis.max(axis=0)
     target = np.array([(lo[0] + hi[0]) / 2, float(np.median(pelvis[:, 1])), (lo[2] + hi[2]) / 2])
     camera = look_at_camera(target=target, yaw_deg=spec.camera_yaw_deg, pitch_deg=spec.pitch_deg,
-                            distance=spec.distance_m * 100.0, K=spec.intrinsics())
+                            distance=spec.distance_m * 100.0, K=spec.intrinsics(), pan_deg=spec.pan_deg)
     E = np.eye(4)
     E[:3, :3], E[:3, 3] = camera.R, camera.t
     frames_cam = E @ frames_world
@@ -222,7 +222,7 @@ def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None,
         "joint_names": list(HUMANEVA_JOINTS),
         "part_names": list(ACTOR_PART_NAMES),
         "camera": {"K": camera.K.tolist(), "R": camera.R.tolist(), "t": camera.t.tolist(),
-                   "yaw_deg": spec.camera_yaw_deg, "pitch_deg": spec.pitch_deg,
+                   "yaw_deg": spec.camera_yaw_deg + spec.pan_deg, "pitch_deg": spec.pitch_deg,
                    "convention": "OpenCV: x_cam = R @ X_world + t; x right, y down, z forward; "
                                  "u = K[0,0] x/z + K[0,2], v = K[1,1] y/z + K[1,2]; integer pixel = centre"},
         "world": "y up, ground plane y = 0, centimetres",

@@ -28,7 +28,7 @@ def run_clip():
 @pytest.fixture(scope="module")
 def clean_clip(run_clip, tmp_path_factory):
     """Nine frames at 320x240 without sensor noise, flicker or blur (compression stays)."""
-    spec = SynthSpec(seed=3, duration_s=0.15, image_size=(320, 240), noise_sigma=0.0, flicker=0.0,
+    spec = SynthSpec(seed=3, duration_s=0.15, image_size=(320, 240), noise_sigma=0.0, flicker=0.0, heading_deg=80.0,
                      optics_blur_px=0.0)
     out = tmp_path_factory.mktemp("synth_clean")
     res = synthesize_clip(run_clip, out, spec=spec)
@@ -74,7 +74,7 @@ def test_camera_is_realistic(clean_clip):
     assert 750 <= f <= 950
     # the camera looks down: its optical axis has a negative y component
     assert gt.camera.R[2, 1] < 0
-    assert abs(camera_yaw_deg(gt.camera.R) - s.camera_yaw_deg) < 1e-6
+    assert abs(camera_yaw_deg(gt.camera.R) - (s.camera_yaw_deg + s.pan_deg)) < 1e-6
 
 
 def test_stored_flow_warps_previous_frame_onto_current(clean_clip):
