@@ -80,7 +80,7 @@ class LibrarySection(pydantic.BaseModel):
     model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True)
 
     clips: tuple[str, ...] = pydantic.Field(
-        default=("bundled:walk_01", "bundled:run_01"),
+        default=tuple(f"bundled:{a}_{i:02d}" for a in ("walk", "run") for i in range(1, 6)),
         min_length=1,
         description='Motion-capture clips: "bundled:<name>" or a file path (relative to the config file).',
     )
@@ -197,6 +197,8 @@ def _format_one(err: Mapping[str, Any], *, table: str, key: list, allowed: list[
         allow = f"; allowed keys: {', '.join(allowed)}" if allowed else "; this table takes no keys"
         return f"{where}unknown key {name!r}{context}{hint}{allow}"
     if typ == "missing":
+        if len(key) > 1 and isinstance(key[-1], int):
+            return f"{where}{_key_str(key[:-1])}{context}: too few items (item {key[-1]} is missing)"
         if key == ["plugin"]:
             return f"{where}missing key 'plugin'; name the stage's plugin (`recogpose plugins` lists them)"
         if key:

@@ -13,14 +13,18 @@ from recogpose_core import Feature, InputError, Observation, StageParams
 __all__ = ["HuMoments", "hu_descriptor"]
 
 N_HU = 7
+HU_FLOOR = 1e-10
+"""Hu invariants much smaller than this count as 0 in the log scaling."""
 
 
 def hu_descriptor(mask: np.ndarray) -> np.ndarray:
     """Log-scaled Hu moment invariants of a binary silhouette.
 
     Each of the seven Hu invariants ``h`` (OpenCV, from the binary image moments) is mapped
-    to ``-sign(h) * log10(|h|)`` so that all seven have comparable magnitudes; an exact
-    zero stays 0.
+    to ``sign(h) * log10(1 + |h| / HU_FLOOR)``: for ``|h| >> HU_FLOOR`` this is
+    ``log10|h| + 10`` (so all seven get comparable magnitudes), and unlike the plain
+    ``log10|h|`` it is continuous through 0, so the near-zero higher invariants of
+    symmetric shapes (1e-20 one way, -1e-22 the other) do not become large differences.
 
     Parameters
     ----------
@@ -48,11 +52,7 @@ def hu_descriptor(mask: np.ndarray) -> np.ndarray:
         )
     moments = cv2.moments(mask.astype(np.uint8), binaryImage=True)
     hu = cv2.HuMoments(moments).reshape(N_HU)
-    mag = np.abs(hu)
-    logged = np.zeros(N_HU, dtype=np.float64)
-    nz = mag > 0
-    logged[nz] = -np.sign(hu[nz]) * np.log10(mag[nz])
-    return logged.astype(np.float32)
+    return (np.sign(hu) * np.log10(1.0 + np.abs(hu) / HU_FLOOR)).astype(np.float32)
 
 
 class HuMoments(Feature):

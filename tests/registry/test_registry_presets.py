@@ -1,0 +1,121 @@
+"""Presets: the paper's settings and the Table 2 variants; each assembles (issue 2)."""
+
+import tomllib
+
+import pytest
+
+from recogpose_core import (
+    Chainer,
+    Feature,
+    FlowEstimator,
+    LibraryRenderer,
+    Retriever,
+    Segmenter,
+    Smoother,
+)
+from recogpose_registry import (
+    build_pipeline,
+    config_to_dict,
+    dumps_config,
+    list_presets,
+    load_catalog,
+    load_preset,
+    parse_config,
+)
+
+TABLE2 = {  # Howe 2008, Table 2: what each variant changes relative to howe2008
+    "a": {"chainer": {"lambda_1": 0.001}},
+    "b": {"chainer": {"lambda_1": 0.1}},
+    "c": {"chainer": {"lambda_2": 10.0}},
+    "d": {"chainer": {"lambda_2": 1000.0}},
+    "e": {"retriever": {"n_local": [15, 6, 6], "n_global": [6, 3, 3]}},
+    "f": {"retriever": {"n_local": [32, 16, 16], "n_global": [16, 8, 8]}},
+    "g": {"retriever": {"n_local": [0, 0, 0], "n_global": [35, 15, 15]}},
+    "h": {"retriever": {"n_local": [45, 0, 0], "n_global": [20, 0, 0]}},
+    "i": {"library": {"d_l": 6.0, "n_views": 24}},
+    "j": {"library": {"d_l": 2.0, "n_views": 48}},
+    "k": {"segmenter": {"delta_fg": 2.4}},
+    "l": {"segmenter": {"nu": 6.0}},
+    "m": {"smoother": {"plugin": "none"}},
+}
+
+
+def flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def test_the_presets_exist():
+    names = list_presets()
+    assert {"howe2008", "howe2008-local"} <= set(names)
+    assert {f"table2-{v}" for v in TABLE2} <= set(names)
+
+
+def test_howe2008_has_the_paper_settings():
+    cfg = config_to_dict(load_preset("howe2008"))[0]
+    assert cfg["library"]["d_l"] == 4.0 and cfg["library"]["n_views"] == 36 and cfg["library"]["d_n"] == 12.0
+    assert cfg["segmenter"]["plugin"] == "howe_graphcut"
+    assert (cfg["segmenter"]["delta_fg"], cfg["segmenter"]["nu"]) == (1.2, 3.0)
+    assert (cfg["segmenter"]["w_h"], cfg["segmenter"]["w_s"], cfg["segmenter"]["w_v"]) == (0.4, 0.2, 0.4)
+    assert cfg["retriever"] == {
+        "plugin": "rank_fusion", "n_local": [20, 10, 10], "n_global": [10, 5, 5], "local_radius": 6.0,
+        "prune_ratio": 0.5, "min_pool": 10, "mirror": True,
+    }
+    assert cfg["chainer"] == {
+        "plugin": "momentum_viterbi", "lambda_1": 0.01, "lambda_2": 100.0, "facing_limit_deg": 90.0, "n_grid": 200,
+    }
+    assert sorted(cfg["features"]) == ["flow_moments", "half_chamfer", "turning_angle"]
+    assert cfg["smoother"] == {"plugin": "lowpass"} and cfg["flow"] == {"plugin": "krause"}
+
+
+def test_howe2008_local_uses_the_local_retriever_with_d_n_12():
+    base = flat(config_to_dict(load_preset("howe2008"))[0])
+    local = flat(config_to_dict(load_preset("howe2008-local"))[0])
+    diff = {k: v for k, v in local.items() if base.get(k) != v}
+    assert diff == {"retriever.plugin": "local", "retriever.d_n": 12.0}
+    assert local["library.d_n"] == 12.0
+
+
+@pytest.mark.parametrize("variant", sorted(TABLE2))
+def test_table2_variant_changes_exactly_its_parameters(variant):
+    base = flat(config_to_dict(load_preset("howe2008"))[0])
+    cfg = flat(config_to_dict(load_preset(f"table2-{variant}"))[0])
+    expected = flat(TABLE2[variant])
+    changed = {k: v for k, v in cfg.items() if base.get(k) != v}
+    removed = set(base) - set(cfg)
+    assert changed == expected and not removed
+
+
+@pytest.mark.parametrize("name", list_presets())
+def test_preset_text_round_trips_through_toml(name):
+    cfg = load_preset(name)
+    again = parse_config(tomllib.loads(dumps_config(cfg)), source="again")
+    assert again.model_dump() == cfg.model_dump()
+
+
+@pytest.fixture(scope="module")
+def real_catalog():
+    return load_catalog()
+
+
+@pytest.mark.parametrize("name", list_presets())
+def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
+    pipe = build_pipeline(load_preset(name), real_catalog)
+    assert pipe.config.resolved and pipe.config.source == f"preset {name}"
+    assert isinstance(pipe.segmenter, Segmenter) and isinstance(pipe.flow, FlowEstimator)
+    assert isinstance(pipe.retriever, Retriever) and isinstance(pipe.chainer, Chainer)
+    assert isinstance(pipe.smoother, Smoother) and isinstance(pipe.renderer, LibraryRenderer)
+    assert set(pipe.features) == {"turning_angle", "half_chamfer", "flow_moments"}
+    assert all(isinstance(f, Feature) for f in pipe.features.values())
+    raw = load_preset(name)
+    assert pipe.segmenter.name == raw.segmenter.plugin and pipe.retriever.name == raw.retriever.plugin
+    for key, value in raw.retriever.params.items():  # the preset's values reach the built stage
+        got = getattr(pipe.retriever.params, key)
+        assert (list(got) if isinstance(got, tuple) else got) == value
+    assert pipe.library.n_views == raw.library.n_views and pipe.library.d_l == raw.library.d_l
