@@ -20,8 +20,8 @@ feet) and then applies the *minimal* rotation from that rest direction to the bo
 frames are therefore continuous over time (no flips from cross products of nearly parallel
 vectors) and have a twist that follows the parent part.
 
-Dimensions are in body units (torso pelvis -> thorax = 40 units, about 1.375 cm per unit);
-masses are volumes (units^3) times ``density``.
+Dimensions are in body units (torso pelvis -> thorax = 40 units, the units of
+``recogpose_core.normalize_pose``); masses are volumes (units^3) times ``density``.
 """
 
 from __future__ import annotations
@@ -81,19 +81,22 @@ def _cap(width, depth, length, at):
     return {"width": width, "depth": depth, "length": length, "at": at}
 
 
-# A realistic average adult, in units (1 unit ~ 1.375 cm; torso pelvis->thorax = 40 units,
-# the thorax joint at the base of the neck). Left and right parts share one shape.
+# A realistic average adult in body units. The units are those of the pose normalization
+# (recogpose_core._pose: torso pelvis->thorax = 40 units; for the bundled CMU skeleton
+# CM_PER_UNIT ~ 0.58 cm, the thorax joint at mid-chest, the hips 17.5 units below the pelvis
+# joint, the head joint at the top of the head). Sizes were set from adult anthropometry in
+# cm at ~0.58 cm per unit. Left and right parts share one shape.
 _DEFAULT_SHAPES: dict[str, dict[str, dict[str, float]]] = {
-    "head": {"proximal": _cap(4.6, 5.4, 4.0, 0.25), "distal": _cap(5.5, 6.9, 6.3, 0.60)},
-    "neck": {"proximal": _cap(4.6, 4.6, 3.0, 0.0), "distal": _cap(4.0, 4.2, 3.0, 1.0)},
-    "chest": {"proximal": _cap(10.8, 7.6, 5.0, 0.50), "distal": _cap(12.5, 8.4, 7.5, 0.82)},
-    "abdomen": {"proximal": _cap(12.3, 8.2, 7.0, 0.0), "distal": _cap(10.5, 7.4, 5.0, 0.45)},
-    "upper_arm": {"proximal": _cap(4.4, 4.4, 4.4, 0.0), "distal": _cap(3.2, 3.2, 3.2, 1.0)},
-    "forearm": {"proximal": _cap(3.2, 3.2, 3.2, 0.0), "distal": _cap(2.5, 2.0, 2.2, 1.0)},
-    "hand": {"proximal": _cap(2.5, 1.5, 2.0, 0.0), "distal": _cap(3.0, 1.3, 3.0, 1.0)},
-    "thigh": {"proximal": _cap(6.6, 6.6, 6.6, 0.0), "distal": _cap(4.3, 4.3, 4.3, 1.0)},
-    "shin": {"proximal": _cap(4.2, 4.5, 4.2, 0.0), "distal": _cap(2.8, 2.8, 2.8, 1.0)},
-    "foot": {"proximal": _cap(2.8, 4.0, 3.5, -0.10), "distal": _cap(3.3, 1.7, 3.0, 1.0)},
+    "head": {"proximal": _cap(9.5, 11.0, 7.8, 0.15), "distal": _cap(14.0, 16.5, 14.0, 0.55)},
+    "neck": {"proximal": _cap(10.5, 10.5, 6.0, 0.0), "distal": _cap(9.5, 10.0, 6.0, 1.0)},
+    "chest": {"proximal": _cap(24.0, 17.0, 10.0, 0.50), "distal": _cap(28.5, 19.0, 14.6, 0.95)},
+    "abdomen": {"proximal": _cap(29.3, 19.0, 15.5, -0.30), "distal": _cap(24.0, 17.0, 10.0, 0.45)},
+    "upper_arm": {"proximal": _cap(8.6, 8.6, 8.6, 0.0), "distal": _cap(6.2, 6.2, 6.2, 1.0)},
+    "forearm": {"proximal": _cap(6.0, 6.0, 6.0, 0.0), "distal": _cap(4.5, 3.4, 3.8, 1.0)},
+    "hand": {"proximal": _cap(4.5, 2.4, 3.5, 0.0), "distal": _cap(5.2, 2.2, 7.0, 1.0)},
+    "thigh": {"proximal": _cap(14.6, 14.6, 14.6, 0.0), "distal": _cap(8.6, 8.6, 8.6, 1.0)},
+    "shin": {"proximal": _cap(8.6, 9.3, 8.6, 0.0), "distal": _cap(5.7, 5.7, 5.7, 1.0)},
+    "foot": {"proximal": _cap(5.5, 8.0, 7.5, -0.15), "distal": _cap(6.2, 3.2, 5.5, 1.0)},
 }
 
 PART_NAMES: tuple[str, ...] = (
@@ -164,7 +167,7 @@ def _deep_merge(base: dict, update: dict) -> dict:
 
 
 class BodyModelParams(pydantic.BaseModel):
-    """Dimensions of the body model (units; torso pelvis -> thorax = 40 units).
+    """Dimensions of the body model (units of ``normalize_pose``; torso pelvis -> thorax = 40).
 
     Each shape field may be given partially (``{"thigh": {"proximal": {"width": 7.0}}}``);
     the rest keeps the default average-adult value. Left and right parts share a shape.
@@ -467,7 +470,24 @@ class BodyModel:
         p = self._check_poses(poses)
         if frames is None:
             frames = self.part_frames(p)
-        lengths = self.bone_lengths(p)
+        return self.caps_from_frames(frames, self.bone_lengths(p))
+
+    def caps_from_frames(self, frames, lengths):
+        """:meth:`cap_ellipsoids` from already computed part frames and bone lengths.
+
+        Parameters
+        ----------
+        frames : ndarray of shape (..., n_parts, 4, 4)
+            Part frames in any frame (e.g. the camera frame of a view).
+        lengths : ndarray of shape (..., n_parts)
+
+        Returns
+        -------
+        centres : ndarray of shape (..., n_parts, 2, 3)
+        axes : ndarray of shape (..., n_parts, 2, 3, 3)
+        """
+        frames = np.asarray(frames, dtype=np.float64)
+        lengths = np.asarray(lengths, dtype=np.float64)
         rot = frames[..., :3, :3]
         centres = frames[..., None, :3, 3] + (self.cap_at * lengths[..., None])[..., None] * rot[..., None, :, 1]
         axes = rot[..., None, :, :] * self.cap_semi_axes[..., None, :]
@@ -581,27 +601,30 @@ class BodyModel:
         return f"BodyModel({self.n_parts} parts)"
 
 
-# Reference bone geometry (units) of the neutral standing pose used for default mass
-# properties; a normalized library pose can replace it (BodyModel(reference_pose=...)).
-_NEUTRAL_JOINTS = {
-    "pelvis": (0.0, 0.0, 0.0), "thorax": (0.0, 40.0, 0.0), "neck": (0.0, 46.0, 0.5),
-    "head": (0.0, 62.0, 0.5),
-    "l_shoulder": (13.0, 38.0, 0.0), "l_elbow": (14.5, 17.0, 0.0), "l_wrist": (15.0, -1.5, 1.0),
-    "l_hand": (15.2, -7.5, 1.2),
-    "r_shoulder": (-13.0, 38.0, 0.0), "r_elbow": (-14.5, 17.0, 0.0), "r_wrist": (-15.0, -1.5, 1.0),
-    "r_hand": (-15.2, -7.5, 1.2),
-    "l_hip": (6.5, -2.0, 0.0), "l_knee": (7.0, -32.5, 0.5), "l_ankle": (7.0, -62.0, -1.0),
-    "l_toe": (7.5, -66.0, 10.5),
-    "r_hip": (-6.5, -2.0, 0.0), "r_knee": (-7.0, -32.5, 0.5), "r_ankle": (-7.0, -62.0, -1.0),
-    "r_toe": (-7.5, -66.0, 10.5),
-}
-
-
 def neutral_pose() -> np.ndarray:
-    """A neutral standing pose (arms down, facing +z) in the body frame, units.
+    """A neutral standing pose at the standard bone lengths, in the body frame (units).
+
+    The standard skeleton (``recogpose_core._pose.STANDARD_REST_POSE``, a T-pose) with the
+    arms hanging down beside the body, the legs straight down and the feet forward. Its bone lengths define the default mass properties.
 
     Returns
     -------
     ndarray of shape (20, 3), float64
     """
-    return np.array([_NEUTRAL_JOINTS[n] for n in CANONICAL_JOINTS], dtype=np.float64)
+    from ._pose import STANDARD_BONE_LENGTHS, STANDARD_REST_POSE
+
+    pose = np.array(STANDARD_REST_POSE, dtype=np.float64)
+    chains = (
+        (("shoulder", "elbow"), ("elbow", "wrist"), ("wrist", "hand")),
+        (("hip", "knee"), ("knee", "ankle")),
+    )
+    for side, sign in (("l_", 1.0), ("r_", -1.0)):
+        for chain, lean in zip(chains, (0.08, 0.02)):
+            down = np.array([lean * sign, -1.0, 0.0]) / np.hypot(lean, 1.0)
+            for parent, joint in chain:
+                j = joint_index(side + joint)
+                pose[j] = pose[joint_index(side + parent)] + STANDARD_BONE_LENGTHS[j] * down
+        toe, ankle = joint_index(side + "toe"), joint_index(side + "ankle")
+        forward = np.array([0.0, -0.18, 1.0]) / np.hypot(0.18, 1.0)
+        pose[toe] = pose[ankle] + STANDARD_BONE_LENGTHS[toe] * forward
+    return pose

@@ -1,0 +1,155 @@
+"""LibraryRenderer ``pyrender``: the body model's meshes rendered with OpenGL (EGL, headless).
+
+One orthographic, zero-pitch view per call (section 2.2). The part-id map comes from
+pyrender's segmentation pass (``RenderFlags.SEG``: flat colours, no multisampling, so every
+pixel carries exactly one part's code), the depth from the same pass's depth buffer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from recogpose_core import LibraryRenderer, NotBuiltError, RenderedView
+
+from ._gl import import_pyrender
+from ._view import RenderParams, ViewSetup
+
+__all__ = ["PyrenderRenderer"]
+
+# The camera sits on the view's +z axis, far enough that any pose is between the planes.
+_CAM_Z = 200.0
+_ZNEAR = 100.0
+_ZFAR = 300.0
+
+
+class PyrenderRenderer(LibraryRenderer):
+    """Mesh renderer of the body model through pyrender/EGL (reference renderer)."""
+
+    name = "pyrender"
+
+    class Params(RenderParams):
+        """Params of the ``pyrender`` library renderer (see :class:`RenderParams`)."""
+
+    def __init__(self, params=None, /, **kwargs):
+        super().__init__(params, **kwargs)
+        self._view = ViewSetup(self.params)
+        self._gl = None
+
+    @property
+    def body_model(self):
+        """The :class:`recogpose_core.BodyModel` drawn."""
+        return self._view.model
+
+    # An OffscreenRenderer (an OpenGL context) is neither picklable nor shareable across
+    # processes: drop it when pickled, recreate lazily on first render.
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_gl"] = None
+        return state
+
+    def _context(self):
+        if self._gl is None:
+            pyrender = import_pyrender()
+            s = self._view.size
+            try:
+                renderer = pyrender.OffscreenRenderer(s, s)
+            except Exception as exc:
+                raise NotBuiltError(
+                    f"pyrender could not create an offscreen EGL context ({type(exc).__name__}: {exc}); "
+                    "install an EGL driver (Debian: libegl1 libgl1-mesa-dri) or use the 'raster' renderer"
+                ) from None
+            scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[1.0, 1.0, 1.0])
+            half = s / (2.0 * self._view.scale)
+            cam = pyrender.OrthographicCamera(xmag=half, ymag=half, znear=_ZNEAR, zfar=_ZFAR)
+            # pixel centre i sits at u = i (see _view): shift the symmetric camera accordingly
+            c = self._view.center
+            cam_pose = np.eye(4)
+            cam_pose[0, 3] = ((s - 1) / 2.0 - c[0]) / self._view.scale
+            cam_pose[1, 3] = (c[1] - (s - 1) / 2.0) / self._view.scale
+            cam_pose[2, 3] = _CAM_Z
+            scene.add(cam, pose=cam_pose)
+            self._gl = {"pyrender": pyrender, "renderer": renderer, "scene": scene, "nodes": {}}
+        return self._gl
+
+    def close(self) -> None:
+        """Release the OpenGL context (it is recreated if the renderer is used again)."""
+        gl, self._gl = self._gl, None
+        if gl is None:
+            return
+        renderer = gl["renderer"]
+        platform = getattr(renderer, "_platform", None)
+        if type(platform).__name__ != "EGLPlatform":
+            renderer.delete()
+            return
+        # pyrender's OffscreenRenderer.delete() calls eglTerminate on the process-wide EGL
+        # display, which destroys the contexts of every *other* live renderer too. Free this
+        # renderer's GL objects and its own context only.
+        from OpenGL import EGL
+
+        platform.make_current()
+        renderer._renderer.delete()
+        EGL.eglMakeCurrent(platform._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+        EGL.eglDestroyContext(platform._egl_display, platform._egl_context)
+        # leave nothing for pyrender's own __del__ methods to terminate
+        platform._egl_context = None
+        platform._egl_display = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def _place_parts(self, frames_cam, lengths):
+        gl = self._context()
+        pyrender, scene, nodes = gl["pyrender"], gl["scene"], gl["nodes"]
+        model = self._view.model
+        for k in range(model.n_parts):
+            key = round(float(lengths[k]), 6)
+            node_key = nodes.get(k)
+            if node_key is None or node_key[1] != key:
+                if node_key is not None:
+                    scene.remove_node(node_key[0])
+                verts, faces = model.local_mesh(k, key)
+                mesh = pyrender.Mesh([pyrender.Primitive(positions=verts, indices=faces, mode=4)])
+                node = scene.add(mesh, pose=frames_cam[k])
+                nodes[k] = (node, key)
+            else:
+                scene.set_pose(node_key[0], pose=frames_cam[k])
+        return {nodes[k][0]: k + 1 for k in range(model.n_parts)}
+
+    def render(self, pose, *, azimuth_deg, previous=None) -> RenderedView:
+        """Render one view: silhouette, part ids, depth and (with ``previous``) flow.
+
+        Parameters
+        ----------
+        pose : ndarray of shape (20, 3)
+            Canonical joints, body frame, units.
+        azimuth_deg : float
+        previous : ndarray of shape (20, 3), optional
+            Predecessor pose in the same body frame.
+
+        Returns
+        -------
+        RenderedView
+            (S, S) maps, ``S = size``; depth is camera-frame z in units (NaN on background).
+        """
+        frames_cam, lengths = self._view.camera_frames(pose, azimuth_deg)
+        seg_map = self._place_parts(frames_cam, lengths)
+        gl = self._gl
+        color, zbuf = gl["renderer"].render(gl["scene"], flags=gl["pyrender"].RenderFlags.SEG, seg_node_map=seg_map)
+        part_id = color[..., 0].astype(np.int16) - 1
+        fg = zbuf > 0
+        # pyrender linearizes the depth buffer with the *perspective* formula even for an
+        # orthographic camera: undo it (d = 2nf / (f + n - z_ndc (f - n))) and apply the
+        # orthographic one (distance = n + (z_ndc + 1) (f - n) / 2  =  f + n - n f / d).
+        dist = _ZFAR + _ZNEAR - _ZNEAR * _ZFAR / np.where(fg, zbuf, 1.0)
+        depth = np.where(fg, _CAM_Z - dist, np.nan).astype(np.float32)
+        part_id[~fg] = -1
+        flow = None
+        if previous is not None:
+            flow = self._view.flow(part_id, depth, frames_cam, previous, azimuth_deg)
+        return RenderedView(
+            silhouette=fg, part_id=part_id, depth=depth, scale=self._view.scale,
+            center=self._view.center.copy(), flow=flow,
+        )
