@@ -58,6 +58,7 @@ from ._stages import (
 )
 from ._metrics import EvaluationResult, evaluate
 from ._trackio import TRACK_FORMAT, TRACK_VERSION, read_track, write_track
+from ._video import VideoInfo, VideoWriter, is_grayscale, read_video, video_info, write_image
 from ._types import (
     Boundary,
     CandidatePool,
@@ -96,4 +97,5 @@ __all__ = [
     "flow_moments", "flow_distance", "grid_points", "all_orders", "moment_names", "silhouette_scale",
     "DEFAULT_ORDERS",
     "TRACK_FORMAT", "TRACK_VERSION", "read_track", "write_track", "EvaluationResult", "evaluate",
+    "VideoInfo", "VideoWriter", "is_grayscale", "read_video", "video_info", "write_image",
 ]

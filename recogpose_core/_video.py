@@ -1,0 +1,397 @@
+"""Video input and output through OpenCV, with readable errors.
+
+Everything that reads or writes video in recogpose goes through this module:
+
+- :func:`read_video` yields :class:`~recogpose_core.Frame` objects (BGR uint8) from any
+  container/codec OpenCV's FFmpeg backend reads, or from an image sequence pattern such as
+  ``"frames/%04d.png"``; missing, unreadable, empty and corrupt inputs, grayscale input and
+  frame-size changes give one :class:`~recogpose_core.InputError` each.
+- :func:`video_info` reads the container's header (size, fps, frame count) without decoding.
+- :class:`VideoWriter` writes a video atomically (a temporary file in the same directory,
+  renamed over the target when closed without error), for overlay videos.
+- :func:`write_image` writes one image (PNG masks, plots) atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from ._errors import InputError, RecogposeError
+from ._types import Frame
+
+__all__ = ["VideoInfo", "video_info", "read_video", "VideoWriter", "write_image", "is_grayscale"]
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What a video's header says.
+
+    Attributes
+    ----------
+    path : str
+    width, height : int
+        Frame size in pixels.
+    fps : float
+        Frames per second (0.0 when the container does not say).
+    n_frames : int
+        Frame count from the header (an estimate for some containers; -1 when unknown).
+    fourcc : str
+        Four-character codec code ("" when unknown).
+    """
+
+    path: str
+    width: int
+    height: int
+    fps: float
+    n_frames: int
+    fourcc: str
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return self.height, self.width
+
+
+def _is_pattern(path: str) -> bool:
+    return "%" in os.path.basename(path)
+
+
+def _open(path) -> tuple[cv2.VideoCapture, str]:
+    """Open ``path`` with OpenCV or raise an InputError naming the problem."""
+    p = os.fspath(path)
+    if not _is_pattern(p):
+        if not os.path.exists(p):
+            raise InputError(f"video {p!r} does not exist; check the path")
+        if os.path.isdir(p):
+            raise InputError(
+                f"video {p!r} is a directory; give a video file or an image pattern such as "
+                f"'{os.path.join(p, '%04d.png')}'"
+            )
+        if os.path.getsize(p) == 0:
+            raise InputError(f"video {p!r} is an empty file (0 bytes); re-export the video")
+    # image patterns go through OpenCV's image-sequence backend, which returns every image as
+    # stored (FFmpeg's image2 demuxer would silently rescale frames of another size)
+    cap = cv2.VideoCapture(p, cv2.CAP_IMAGES) if _is_pattern(p) else cv2.VideoCapture(p)
+    if not cap.isOpened():
+        cap.release()
+        raise InputError(
+            f"video {p!r} could not be opened by OpenCV (corrupt file or unsupported "
+            f"container/codec); convert it, e.g. `ffmpeg -i IN -c:v mpeg4 OUT.avi`"
+        )
+    return cap, p
+
+
+def _fourcc_str(code: float) -> str:
+    c = int(code)
+    if c <= 0:
+        return ""
+    s = "".join(chr((c >> (8 * i)) & 0xFF) for i in range(4))
+    return s if s.isprintable() else ""
+
+
+def video_info(path) -> VideoInfo:
+    """Header information of a video (no frame is decoded).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Video file, or an image-sequence pattern (``"dir/%04d.png"``).
+
+    Returns
+    -------
+    VideoInfo
+
+    Raises
+    ------
+    InputError
+        Missing, empty or unreadable file.
+    """
+    cap, p = _open(path)
+    try:
+        w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+        h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        fourcc = _fourcc_str(cap.get(cv2.CAP_PROP_FOURCC))
+    finally:
+        cap.release()
+    if w <= 0 or h <= 0:
+        raise InputError(f"video {p!r} has no readable frame size (corrupt header); re-export it")
+    if not np.isfinite(fps) or fps < 0 or fps > 1000:
+        fps = 0.0
+    return VideoInfo(path=p, width=w, height=h, fps=fps, n_frames=n if n > 0 else -1, fourcc=fourcc)
+
+
+def is_grayscale(image: np.ndarray, *, tolerance: int = 2) -> bool:
+    """True when a BGR image carries no colour (all three channels within ``tolerance``).
+
+    Parameters
+    ----------
+    image : ndarray of shape (H, W, 3), uint8
+    tolerance : int
+        Largest channel difference still counted as gray (codecs add a little chroma noise).
+    """
+    if image.ndim == 2 or image.shape[2] == 1:
+        return True
+    img = image.astype(np.int16)
+    return bool(
+        np.abs(img[..., 0] - img[..., 1]).max() <= tolerance
+        and np.abs(img[..., 1] - img[..., 2]).max() <= tolerance
+    )
+
+
+def _to_bgr(image: np.ndarray, where: str, allow_grayscale: bool) -> np.ndarray:
+    if image.dtype != np.uint8:
+        if image.dtype == np.uint16:
+            image = (image >> 8).astype(np.uint8)
+        else:
+            raise InputError(f"{where}: unsupported pixel type {image.dtype}; re-export as 8-bit video")
+    if image.ndim == 3 and image.shape[2] == 3:
+        return image
+    if image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1):
+        if not allow_grayscale:
+            raise InputError(
+                f"{where}: the video is grayscale (one channel); pass allow_grayscale=True to "
+                f"convert it (the hue/saturation terms of the background model then vanish)"
+            )
+        return cv2.cvtColor(image.reshape(image.shape[:2]), cv2.COLOR_GRAY2BGR)
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    raise InputError(f"{where}: unsupported frame layout {image.shape}; expected (H, W, 3) colour frames")
+
+
+def read_video(
+    path, *, max_frames: int | None = None, start: int = 0, allow_grayscale: bool = True
+) -> Iterator[Frame]:
+    """Read a video frame by frame.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Any file OpenCV reads (AVI, MP4, MKV, ...), or an image-sequence pattern
+        (``"dir/%04d.png"``).
+    max_frames : int, optional
+        Stop after this many frames.
+    start : int
+        Skip the first ``start`` frames (their indices still count from 0 of the file).
+    allow_grayscale : bool
+        When True (default) one-channel frames, and colour frames whose channels are all
+        equal, are accepted (one-channel frames are converted to 3-channel BGR). When False
+        such a video raises an InputError.
+
+    Yields
+    ------
+    Frame
+        ``index`` counting from 0 at the start of the file, ``image`` (H, W, 3) uint8 BGR,
+        ``time = index / fps`` (``index`` when the container gives no fps).
+
+    Raises
+    ------
+    InputError
+        Missing, empty (no decodable frame), corrupt or unsupported file; grayscale input
+        with ``allow_grayscale=False``; a frame whose size differs from the first frame's.
+    """
+    if max_frames is not None and max_frames < 0:
+        raise ValueError(f"max_frames must be >= 0, got {max_frames}")
+    if start < 0:
+        raise ValueError(f"start must be >= 0, got {start}")
+    cap, p = _open(path)  # missing/unreadable files fail here, at the call
+    return _iter_frames(cap, p, max_frames=max_frames, start=start, allow_grayscale=allow_grayscale)
+
+
+def _iter_frames(cap, p, *, max_frames, start, allow_grayscale) -> Iterator[Frame]:
+    try:
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        if not np.isfinite(fps) or fps <= 0 or fps > 1000:
+            fps = 0.0
+        shape = None
+        index = 0
+        produced = 0
+        while max_frames is None or produced < max_frames:
+            ok, image = cap.read()
+            if not ok or image is None:
+                break
+            if index < start:
+                index += 1
+                continue
+            where = f"video {p!r} frame {index}"
+            image = _to_bgr(image, where, allow_grayscale)
+            if shape is None:
+                shape = image.shape
+                if not allow_grayscale and is_grayscale(image):
+                    raise InputError(
+                        f"{where}: the video is grayscale (all colour channels equal); pass "
+                        f"allow_grayscale=True to use it anyway (hue/saturation terms vanish)"
+                    )
+            elif image.shape != shape:
+                raise InputError(
+                    f"{where}: frame size changed from {shape[1]}x{shape[0]} to "
+                    f"{image.shape[1]}x{image.shape[0]}; a static-camera video must keep one "
+                    f"size (split or rescale the video first)"
+                )
+            yield Frame(index=index, image=image, time=index / fps if fps else float(index))
+            index += 1
+            produced += 1
+        if produced == 0 and (max_frames is None or max_frames > 0):
+            if index > 0:
+                raise InputError(f"video {p!r} has only {index} frames, fewer than start={start}")
+            raise InputError(
+                f"video {p!r} contains no decodable frame (empty or corrupt); check the file "
+                f"plays, or re-encode it"
+            )
+    finally:
+        cap.release()
+
+
+class VideoWriter:
+    """Write a video atomically: frames go to a temporary file renamed on :meth:`close`.
+
+    Use as a context manager; if the block raises, the temporary file is removed and the
+    target is left untouched::
+
+        with VideoWriter("out/overlay.avi", fps=10) as vw:
+            for img in images:
+                vw.write(img)
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file; its suffix picks the container (``.avi``, ``.mp4``, ...).
+    fps : float
+        Frame rate (> 0).
+    fourcc : str
+        Four-character codec code; ``"mp4v"`` (MPEG-4 part 2) is available in every OpenCV
+        build with FFmpeg; ``"MJPG"`` is a larger but simpler alternative.
+    """
+
+    def __init__(self, path, *, fps: float, fourcc: str = "mp4v"):
+        if not fps or fps <= 0 or not np.isfinite(fps):
+            raise ValueError(f"fps must be positive, got {fps}")
+        if len(fourcc) != 4:
+            raise ValueError(f"fourcc must have four characters, got {fourcc!r}")
+        self.path = Path(path)
+        self.fps = float(fps)
+        self.fourcc = fourcc
+        self._writer: cv2.VideoWriter | None = None
+        self._tmp: str | None = None
+        self._shape: tuple[int, ...] | None = None
+        self.n_frames = 0
+        self._closed = False
+        if not self.path.parent.exists():
+            raise InputError(f"cannot write {str(self.path)!r}: directory {str(self.path.parent)!r} does not exist")
+
+    def _start(self, shape):
+        fd, tmp = tempfile.mkstemp(prefix="." + self.path.stem + ".", suffix=".tmp" + self.path.suffix, dir=self.path.parent)
+        os.close(fd)
+        self._tmp = tmp
+        h, w = shape[:2]
+        self._writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*self.fourcc), self.fps, (w, h), True)
+        if not self._writer.isOpened():
+            self._discard()
+            raise RecogposeError(
+                f"OpenCV cannot write {self.fourcc!r} video to {str(self.path)!r}; try fourcc='MJPG' "
+                f"with an .avi file"
+            )
+        self._shape = (h, w, 3)
+
+    def write(self, image: np.ndarray) -> None:
+        """Append one frame.
+
+        Parameters
+        ----------
+        image : ndarray of shape (H, W, 3) uint8 BGR, or (H, W) uint8 gray
+            Every frame must have the size of the first.
+        """
+        if self._closed:
+            raise ValueError("VideoWriter is closed")
+        image = np.asarray(image)
+        if image.dtype != np.uint8:
+            raise ValueError(f"VideoWriter.write needs uint8 images, got {image.dtype}")
+        if image.ndim == 2:
+            image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"VideoWriter.write needs (H, W, 3) or (H, W) images, got {image.shape}")
+        if self._writer is None:
+            self._start(image.shape)
+        elif image.shape != self._shape:
+            raise ValueError(
+                f"VideoWriter.write: frame of size {image.shape[1]}x{image.shape[0]} after frames of "
+                f"{self._shape[1]}x{self._shape[0]}"
+            )
+        self._writer.write(np.ascontiguousarray(image))
+        self.n_frames += 1
+
+    def _discard(self):
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        if self._tmp is not None and os.path.exists(self._tmp):
+            os.remove(self._tmp)
+        self._tmp = None
+
+    def close(self) -> None:
+        """Finish the file and rename it over the target (nothing is written for 0 frames)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._writer is None:
+            return
+        self._writer.release()
+        self._writer = None
+        os.replace(self._tmp, self.path)
+        self._tmp = None
+
+    def abort(self) -> None:
+        """Drop everything written so far; the target is not touched."""
+        self._closed = True
+        self._discard()
+
+    def __enter__(self) -> "VideoWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+def write_image(path, image: np.ndarray, *, params: list[int] | tuple[int, ...] = ()) -> None:
+    """Write one image atomically (encode in memory, temp file, rename).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file; the suffix picks the format (``.png``, ``.jpg``).
+    image : ndarray of shape (H, W) or (H, W, 3), uint8 (or bool, written as 0/255)
+    params : sequence of int
+        ``cv2.imwrite`` flags, e.g. ``(cv2.IMWRITE_PNG_COMPRESSION, 3)``.
+    """
+    path = Path(path)
+    if not path.parent.exists():
+        raise InputError(f"cannot write {str(path)!r}: directory {str(path.parent)!r} does not exist")
+    image = np.asarray(image)
+    if image.dtype == np.bool_:
+        image = image.astype(np.uint8) * 255
+    if image.ndim not in (2, 3):
+        raise ValueError(f"write_image needs (H, W) or (H, W, 3) images, got {image.shape}")
+    ok, buf = cv2.imencode(path.suffix or ".png", image, list(params))
+    if not ok:
+        raise RecogposeError(f"OpenCV cannot encode an image as {path.suffix!r} for {str(path)!r}")
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(buf.tobytes())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
