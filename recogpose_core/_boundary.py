@@ -179,6 +179,20 @@ def resample_closed(points, n_points: int) -> np.ndarray:
     return np.stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])], axis=-1)
 
 
+_STEP_LENGTH = np.hypot(CHAIN_STEPS[:, 0], CHAIN_STEPS[:, 1])
+
+
+def _resample_chain(contour: np.ndarray, chain: np.ndarray, n_points: int) -> np.ndarray:
+    """:func:`resample_closed` of a pixel contour, using its chain code for the step lengths."""
+    s = np.concatenate([[0.0], np.add.accumulate(_STEP_LENGTH[chain])])
+    t = np.arange(n_points) * (s[-1] / n_points)
+    closed = np.concatenate([contour, contour[:1]]).astype(np.float64)
+    out = np.empty((n_points, 2), np.float32)
+    out[:, 0] = np.interp(t, s, closed[:, 0])
+    out[:, 1] = np.interp(t, s, closed[:, 1])
+    return out
+
+
 def extract_boundary(mask, *, n_points: int = 100) -> Boundary | None:
     """Outer boundary of the largest silhouette component (sections 2.1 and 2.3).
 
@@ -216,18 +230,20 @@ def extract_boundary(mask, *, n_points: int = 100) -> Boundary | None:
         contours, _ = cv2.findContours(
             crop, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(x0, y0)
         )
-    c = contours[0].reshape(-1, 2).astype(np.int32, copy=False)
+    c = contours[0].reshape(-1, 2)
     if c.shape[0] < 2:
         return None
-    # orientation: positive shoelace area in y-down coordinates = clockwise on screen
-    x = c[:, 0].astype(np.int64)
-    y = c[:, 1].astype(np.int64)
-    area2 = int(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
-    if area2 < 0:
-        c = c[::-1]
-    # start at the topmost pixel, ties leftmost (lexicographic on (y, x))
-    start = int(np.lexsort((c[:, 0], c[:, 1]))[0])
-    c = np.roll(c, -start, axis=0)
+    # orientation: OpenCV's oriented area is positive for clockwise-on-screen (y-down) order
+    if cv2.contourArea(c, oriented=True) < 0:
+        c = np.concatenate([c[:1], c[:0:-1]])  # reverse, keeping the start pixel first
+    # start at the topmost pixel, ties leftmost; OpenCV already starts outer contours at the
+    # first pixel in raster order, so the sort only runs for unusual inputs
+    ys = c[:, 1]
+    y0 = ys.min()
+    if c[0, 1] != y0 or c[0, 0] != c[ys == y0, 0].min():
+        k = int(np.lexsort((c[:, 0], ys))[0])
+        c = np.concatenate([c[k:], c[:k]])
+    c = np.ascontiguousarray(c, dtype=np.int32)
     chain = chain_code(c)
-    points = resample_closed(c, int(n_points)).astype(np.float32)
-    return Boundary(contour=np.ascontiguousarray(c), chain=chain, points=points)
+    points = _resample_chain(c, chain, int(n_points))
+    return Boundary(contour=c, chain=chain, points=points)
