@@ -246,24 +246,20 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features:
                 )
             sc = float(view.scale)
             cx, cy = float(view.center[0]), float(view.center[1])
-            _check_inside(b, view.silhouette.shape, renderer, task["p0"] + i, float(az[v]), sc, (cx, cy))
-            points[e, :, 0] = (b.points[:, 0] - cx) / sc
-            points[e, :, 1] = (cy - b.points[:, 1]) / sc
+            lo, hi = b.contour.min(axis=0), b.contour.max(axis=0)
+            _check_inside(lo, hi, view.silhouette.shape, renderer, task["p0"] + i, float(az[v]), sc, (cx, cy))
+            points[e] = b.points  # pixels here, units after the loop
             chains.append(b.chain)
             chain_len[e] = b.chain.shape[0]
             start[e] = b.contour[0]
             vscale[e] = sc
             vcenter[e] = (cx, cy)
-            ext = np.abs(b.contour.astype(np.float64) - (cx, cy)).max() / sc
-            extent[e] = ext
+            extent[e] = max(cx - lo[0], hi[0] - cx, cy - lo[1], hi[1] - cy) / sc
             flat, outside, _ = sampler.index(view.silhouette.shape, sc, (cx, cy))
             pid = view.part_id.ravel()[flat]
             pid[outside] = -1
             part[e] = pid.reshape(s, s)
-            dep = view.depth.ravel()[flat].astype(np.float16)
-            dep[outside] = np.nan
-            dep[pid.ravel() < 0] = np.nan
-            depth[e] = dep.reshape(s, s)
+            depth[e] = view.depth.ravel()[flat].reshape(s, s)
             obs = Observation(
                 index=gid,
                 mask=Mask(gid, view.silhouette),
@@ -280,6 +276,12 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features:
                 desc[name][e] = d
             if on_view is not None:
                 on_view()
+    # pixels -> camera-frame units (x right, y up, pelvis at the origin); no depth off the body
+    points[..., 0] -= vcenter[:, None, 0]
+    points[..., 1] -= vcenter[:, None, 1]
+    points /= vscale[:, None, None]
+    points[..., 1] *= -1.0
+    depth[part < 0] = np.nan
     out = {
         "boundary_points": points,
         "chain_codes": np.concatenate(chains).astype(np.uint8),
@@ -297,13 +299,15 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features:
     return {"index": task["index"], "entries": m}
 
 
-def _check_inside(b, shape, renderer, pose_id, azimuth, scale, center) -> None:
-    """A silhouette touching the view's edge is clipped: refuse it (the library would be wrong)."""
-    c = b.contour
+def _check_inside(lo, hi, shape, renderer, pose_id, azimuth, scale, center) -> None:
+    """A silhouette touching the view's edge is clipped: refuse it (the library would be wrong).
+
+    ``lo``, ``hi``: (2,) smallest and largest contour pixel ``(x, y)``.
+    """
     h, w = shape
-    if c.min() > 0 and c[:, 0].max() < w - 1 and c[:, 1].max() < h - 1:
+    if lo[0] > 0 and lo[1] > 0 and hi[0] < w - 1 and hi[1] < h - 1:
         return
-    ext = np.abs(c.astype(np.float64) - center).max(axis=0) / scale
+    ext = np.maximum(np.abs(np.asarray(center) - lo), np.abs(hi - np.asarray(center))) / scale
     raise LibraryError(
         f"the silhouette of library pose {pose_id} at azimuth {azimuth:g} touches the edge of the {w}x{h} view "
         f"of renderer {renderer.name!r} (body reaches {ext[0]:.0f} x / {ext[1]:.0f} y units from the pelvis at "
@@ -676,8 +680,8 @@ def _probe_shapes(renderer, features, pose, prev, azimuth, n_points) -> dict[str
     b = extract_boundary(view.silhouette, n_points=n_points)
     if b is None:
         raise LibraryError(f"the first library pose renders an empty silhouette with {renderer.name!r}")
-    _check_inside(b, view.silhouette.shape, renderer, 0, azimuth, float(view.scale),
-                  (float(view.center[0]), float(view.center[1])))
+    _check_inside(b.contour.min(axis=0), b.contour.max(axis=0), view.silhouette.shape, renderer, 0, azimuth,
+                  float(view.scale), (float(view.center[0]), float(view.center[1])))
     obs = Observation(index=0, mask=Mask(0, view.silhouette), boundary=b,
                       flow=None if view.flow is None else Flow(0, view.flow))
     return {k: tuple(np.shape(f.describe(obs))) for k, f in features.items()}
