@@ -21,7 +21,8 @@ over pyramid levels and over the few candidate displacements):
    the search stops at half resolution (``finest_level=1``), which is 4x cheaper than a
    full-resolution search.
 6. The flow is upsampled to full resolution and ``refine_iters`` Lucas-Kanade steps
-   (least squares on the box-filtered structure tensor) refine it there.
+   (least squares on the box-filtered structure tensor, the update median filtered like
+   the flow) refine it there.
 
 Flow convention (``recogpose_core.Flow``): the field lives on the *current* frame's grid;
 ``field[y, x] = (dx, dy)`` means the point at ``(x, y)`` now was at ``(x - dx, y - dy)``
@@ -130,8 +131,10 @@ def _gradients(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
 
 
-def _lucas_kanade_step(cur: np.ndarray, grad_cur, prev: np.ndarray, flow: np.ndarray, grid, block: int) -> np.ndarray:
-    """One least-squares (Lucas-Kanade) update of ``flow`` over ``block`` windows."""
+def _lucas_kanade_step(
+    cur: np.ndarray, grad_cur, prev: np.ndarray, flow: np.ndarray, grid, block: int, median: int
+) -> np.ndarray:
+    """One least-squares (Lucas-Kanade) update of ``flow`` over ``block`` windows, median filtered."""
     ref = _warp(prev, flow, grid)
     rgx, rgy = _gradients(ref)
     gx = 0.5 * (rgx + grad_cur[0])
@@ -145,7 +148,10 @@ def _lucas_kanade_step(cur: np.ndarray, grad_cur, prev: np.ndarray, flow: np.nda
     du = np.empty_like(flow)
     du[..., 0] = (a22 * b1 - a12 * b2) / det
     du[..., 1] = (a11 * b2 - a12 * b1) / det
-    return flow + np.clip(du, -1.0, 1.0)
+    np.clip(du, -1.0, 1.0, out=du)
+    if median:  # the per-pixel least squares is noisy on weak texture: regularize the update
+        du = cv2.medianBlur(du, median)
+    return flow + du
 
 
 def block_matching_flow(
@@ -204,7 +210,7 @@ def block_matching_flow(
     if refine_iters:
         grad_cur = _gradients(cur)
         for _ in range(refine_iters):
-            flow = _lucas_kanade_step(cur, grad_cur, prev, flow, grid, block)
+            flow = _lucas_kanade_step(cur, grad_cur, prev, flow, grid, block, median)
     return np.ascontiguousarray(flow, np.float32)
 
 
