@@ -339,10 +339,13 @@ def select_library_poses(body_poses, *, d_l: float = 4.0) -> np.ndarray:
     idx = np.empty(f, dtype=np.int64)
     k = 0
     r2 = float(d_l) ** 2
+    recent = 32  # a near duplicate is most likely among the last kept poses: test them first
     for i in range(f):
         if k:
-            d2 = np.square(kept[:k] - p[i]).sum(axis=-1).max(axis=-1)
-            if d2.min() <= r2:
+            lo = max(0, k - recent)
+            if np.square(kept[lo:k] - p[i]).sum(axis=-1).max(axis=-1).min() <= r2:
+                continue
+            if lo and np.square(kept[:lo] - p[i]).sum(axis=-1).max(axis=-1).min() <= r2:
                 continue
         kept[k] = p[i]
         idx[k] = i

@@ -170,10 +170,7 @@ def _parse_node(t: _Tokens, parent: int, name: str, out: dict) -> None:
     t.expect("{", f"'{{' after joint {name!r}")
     t.expect("OFFSET", "'OFFSET x y z'")
     out["offsets"].append(t.floats(3, "'OFFSET x y z'"))
-    _, no = t.take("'CHANNELS n ...'")
-    if t.toks[t.i - 1][0].upper() != "CHANNELS":
-        t.i -= 1
-        t.error(f"'CHANNELS n ...' for joint {name!r}")
+    no = t.expect("CHANNELS", f"'CHANNELS n ...' for joint {name!r}")
     try:
         n = int(t.take("a channel count")[0])
     except ValueError:
@@ -213,7 +210,8 @@ def _parse_node(t: _Tokens, parent: int, name: str, out: dict) -> None:
             t.expect("OFFSET", "'OFFSET x y z' in End Site")
             off = t.floats(3, "'OFFSET x y z' in End Site")
             t.expect("}", "'}' closing End Site")
-            out["names"].append(f"{name}/end")
+            n_ends = sum(1 for k in out["names"] if k.startswith(f"{name}/end"))
+            out["names"].append(f"{name}/end" if n_ends == 0 else f"{name}/end{n_ends + 1}")
             out["parents"].append(idx)
             out["is_end"].append(True)
             out["offsets"].append(off)

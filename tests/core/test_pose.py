@@ -184,7 +184,12 @@ def test_select_library_poses_rule():
     for i in rejected:  # each rejected pose is within d_l of a pose kept before it
         earlier = kept[kept < i]
         assert d[i, earlier].min() <= 4.0
-    assert 1 < len(kept) < 200
+    assert 40 < len(kept) < 200  # more than the 32 recent poses tested first
+    naive = []
+    for i in range(200):
+        if all(d[i, k] > 4.0 for k in naive):
+            naive.append(i)
+    assert kept.tolist() == naive
     assert len(rc.select_library_poses(poses, d_l=0.0)) == 200
     assert len(rc.select_library_poses(poses, d_l=1e6)) == 1
 

@@ -141,6 +141,16 @@ def test_braces_on_joint_lines_and_names_with_spaces(tmp_path):
     np.testing.assert_allclose(pos[1], [[4, 5, 6], [4, 6, 6]])
 
 
+def test_two_end_sites_under_one_joint():
+    text = ("HIERARCHY\nROOT r\n{\n OFFSET 0 0 0\n CHANNELS 1 Yrotation\n"
+            " End Site\n {\n OFFSET 1 0 0\n }\n End Site\n {\n OFFSET 0 0 2\n }\n}\n"
+            "MOTION\nFrames: 1\nFrame Time: 0.01\n90\n")
+    d = parse_bvh(text)
+    assert d.names == ("r", "r/end", "r/end2")
+    pos, _ = d.forward_kinematics()
+    np.testing.assert_allclose(pos[0], [[0, 0, 0], [0, 0, -1], [2, 0, 0]], atol=1e-12)
+
+
 @pytest.mark.parametrize("mutate, line, fragment", [
     (lambda t: t.replace("OFFSET 0 10 0", "OFSET 0 10 0"), 8, "expected 'OFFSET x y z', got 'OFSET 0 10 0'"),
     (lambda t: t.replace("OFFSET 0 10 0", "OFFSET 0 ten 0"), 8, "expected 'OFFSET x y z'"),
