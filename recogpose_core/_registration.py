@@ -74,8 +74,8 @@ class BoundaryField:
     def nearest(self, xy: np.ndarray) -> np.ndarray:
         """Nearest observed contour pixel to each of ``xy`` (..., 2) image points.
 
-        Points outside the crop are clamped to its border first (the crop extends a quarter
-        of the silhouette height beyond the contour, beyond any plausible registration).
+        Points outside the crop are clamped to its border first (the crop extends 15% of
+        the silhouette height beyond the contour, where the nearest pixel barely changes).
 
         Returns
         -------
@@ -113,7 +113,7 @@ class ChamferRegistration:
         return int(self.q_frame.shape[0])
 
 
-def boundary_field(boundary: Boundary, *, margin: float = 0.25) -> BoundaryField:
+def boundary_field(boundary: Boundary, *, margin: float = 0.15) -> BoundaryField:
     """Distance transform (with nearest-pixel labels) of an observed boundary's contour.
 
     Parameters
@@ -139,9 +139,8 @@ def boundary_field(boundary: Boundary, *, margin: float = 0.25) -> BoundaryField
     rel = c - origin
     img[rel[:, 1], rel[:, 0]] = 0
     _, labels = cv2.distanceTransformWithLabels(img, cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL)
-    zy, zx = np.nonzero(img == 0)
     label_xy = np.zeros((int(labels.max()) + 1, 2), np.float64)
-    label_xy[labels[zy, zx]] = np.stack([zx, zy], axis=-1) + origin
+    label_xy[labels[rel[:, 1], rel[:, 0]]] = c  # the zero pixels are the contour pixels
     return BoundaryField(
         origin=origin,
         labels=labels,
@@ -177,9 +176,13 @@ def _closest_on_polyline(points: np.ndarray, poly: np.ndarray):
     k, n = poly.shape[:2]
     p = poly.astype(np.float32)
     o = points.astype(np.float32)
-    d2v = np.matmul(-2.0 * o, p.transpose(0, 2, 1))  # (K, m, n)
-    d2v += (p * p).sum(-1)[:, None, :]
-    nearest = np.argmin(d2v, axis=2)  # (K, m); |o|^2 is constant along the axis
+    flat = p.reshape(k * n, 2)
+    d2v = np.subtract.outer(o[:, 0], flat[:, 0])  # (m, K * n), float32, no BLAS
+    np.square(d2v, out=d2v)
+    dy = np.subtract.outer(o[:, 1], flat[:, 1])
+    np.square(dy, out=dy)
+    d2v += dy
+    nearest = np.argmin(d2v.reshape(o.shape[0], k, n), axis=2).T  # (K, m)
     rows = np.arange(k)[:, None]
     best = None
     for start in ((nearest - 1) % n, nearest):
