@@ -148,11 +148,9 @@ def parse_asf(text: str, *, where: str = "<asf>") -> AsfSkeleton:
         parts = s.split()
         key = parts[0].lower()
         if key.startswith(":"):
+            # :version, :name, :documentation and sections of other tools (:namespace, ...)
+            # carry nothing the skeleton needs: their lines are skipped
             section = key
-            if key in (":version", ":name", ":documentation"):
-                pass
-            elif key not in (":units", ":root", ":bonedata", ":hierarchy"):
-                raise InputError(f"{where}:{no}: expected an ASF section (:units, :root, :bonedata, :hierarchy), got {s!r}")
             i += 1
             continue
         if section == ":units":
@@ -247,6 +245,7 @@ def parse_asf(text: str, *, where: str = "<asf>") -> AsfSkeleton:
                 hierarchy.append((no, parts[0], parts[1:]))
         elif section is None:
             raise InputError(f"{where}:{no}: expected an ASF section such as ':version', got {s!r}")
+        # lines of the skipped sections fall through
         i += 1
     if not raw_bones:
         raise InputError(f"{where}: no bones (expected a :bonedata section with begin ... end blocks)")

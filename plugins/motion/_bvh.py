@@ -124,7 +124,7 @@ class _Tokens:
     def error(self, expected: str, lineno: int | None = None):
         if lineno is None:
             lineno = self.toks[self.i][1] if self.i < len(self.toks) else (
-                self.motion_line or len(self.lines))
+                self.motion_line or max(1, len(self.lines)))
         got = self.lines[lineno - 1].strip() if 0 < lineno <= len(self.lines) else "end of file"
         raise InputError(f"{self.where}:{lineno}: expected {expected}, got {got!r}")
 

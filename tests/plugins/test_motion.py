@@ -175,6 +175,15 @@ def test_malformed_bvh_gives_line_numbers(tmp_path, mutate, line, fragment):
     assert fragment in msg, msg
 
 
+def test_empty_and_binary_files(tmp_path):
+    (tmp_path / "empty.bvh").write_text("")
+    with pytest.raises(InputError, match=r"^empty.bvh:1: expected 'HIERARCHY' .*got 'end of file'"):
+        BvhSource().read(tmp_path / "empty.bvh")
+    (tmp_path / "noise.bvh").write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(InputError, match=r"^noise.bvh:1: expected 'HIERARCHY'"):
+        BvhSource().read(tmp_path / "noise.bvh")
+
+
 def test_missing_canonical_joints_message_and_joint_map_fix(tmp_path):
     p = tmp_path / "chain.bvh"
     p.write_text(_bvh_text(CHAIN % "1 Yrotation", [[0.0] * 11]))
@@ -396,7 +405,11 @@ def test_asf_axis_rotates_dofs_about_local_axes(tmp_path):
 
 
 def test_asf_alone_gives_rest_pose_and_parsed_fields(tmp_path):
-    (tmp_path / "s.asf").write_text(_asf_text())
+    # CMU-style details: other tools' sections, exponents, trailing blanks, comments
+    text = _asf_text().replace(":units", ":namespace test_walk\n:units").replace(
+        "direction 1 0 0\n", "direction 1 -4.48953e-011 1.43537e-026   \n").replace(
+        ":hierarchy", "# the tree\n:hierarchy")
+    (tmp_path / "s.asf").write_text(text)
     clip = AsfAmcSource().read(tmp_path / "s.asf")
     assert len(clip) == 1
     skel = parse_asf(_asf_text())
@@ -437,6 +450,9 @@ def test_malformed_amc(tmp_path, mutate, fragment):
     (lambda t: t.replace("dof rx\n", "dof rx tx\n", 1), "only rotation dofs rx ry rz"),
     (lambda t: t.replace("    ltibia lfoot\n", ""), "bones missing from :hierarchy: lfoot"),
     (lambda t: t.replace("angle deg", "angle grad"), "expected 'angle deg' or 'angle rad'"),
+    (lambda t: t.replace(":version 1.10", "version 1.10"), "s.asf:1: expected an ASF section"),
+    (lambda t: t.replace("     length 7.0", "     lenght 7.0", 1), "unexpected 'lenght' in a bone"),
+    (lambda t: t.replace("    root lhipjoint", "    root lhipjoint lhipjoint2"), "unknown bone 'lhipjoint2'"),
 ])
 def test_malformed_asf(tmp_path, mutate, fragment):
     (tmp_path / "s.asf").write_text(mutate(_asf_text()))
