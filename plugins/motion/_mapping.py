@@ -12,7 +12,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from recogpose_core import CANONICAL_JOINTS, InputError
+from recogpose_core import CANONICAL_JOINTS, ConfigError, InputError
 
 __all__ = ["CMU_JOINT_MAP", "MIXAMO_JOINT_MAP", "JOINT_MAPS", "resolve_joint_map", "point_key"]
 
@@ -108,6 +108,8 @@ def resolve_joint_map(
 
     Raises
     ------
+    ConfigError
+        ``joint_map`` names a joint that is not canonical.
     InputError
         Some canonical joints are not found; the message lists them, the candidates that
         were looked for, the file's joints, and how to pass ``joint_map``.
@@ -116,6 +118,11 @@ def resolve_joint_map(
     for i, n in enumerate(point_names):
         lookup.setdefault(point_key(n), i)
     override = {}
+    unknown = sorted(set(joint_map or {}) - set(CANONICAL_JOINTS))
+    if unknown:
+        raise ConfigError(
+            f"joint_map names unknown canonical joint(s) {', '.join(unknown)}; "
+            f"the canonical joints are: {', '.join(CANONICAL_JOINTS)}")
     for k, v in dict(joint_map or {}).items():
         override[k] = (v,) if isinstance(v, str) else tuple(v)
     names = list(JOINT_MAPS) if naming == "auto" else [naming]

@@ -203,6 +203,8 @@ def test_missing_file_and_bad_params(tmp_path):
         BvhSource().read(tmp_path / "nope.bvh")
     with pytest.raises(ConfigError, match="unknown canonical joint"):
         BvhSource(joint_map={"elbow": "lradius"})
+    with pytest.raises(ConfigError, match="unknown canonical joint"):
+        read_bvh(rc.bundled_clip_path("run_01"), joint_map={"elbow": "lradius"})
     with pytest.raises(ConfigError, match="cm_per_unit"):
         BvhSource(cm_per_unit=0)
     with pytest.raises(ConfigError, match="naming"):
