@@ -23,6 +23,9 @@ over pyramid levels and over the few candidate displacements):
 6. The flow is upsampled to full resolution and ``refine_iters`` Lucas-Kanade steps
    (least squares on the box-filtered structure tensor, the update median filtered like
    the flow) refine it there.
+7. A Gaussian smoothing (``smooth_sigma``) of the final field: flow inside a body part
+   varies smoothly, and averaging removes the noise of weakly textured clothing (it also
+   blurs motion boundaries by a few pixels).
 
 Flow convention (``recogpose_core.Flow``): the field lives on the *current* frame's grid;
 ``field[y, x] = (dx, dy)`` means the point at ``(x, y)`` now was at ``(x - dx, y - dy)``
@@ -58,6 +61,10 @@ class KrauseParams(StageParams):
         description="Finest pyramid level searched by block matching (0 = full resolution; 1 = half, then upsampled).",
     )
     refine_iters: int = Field(1, ge=0, le=5, description="Lucas-Kanade refinement steps at full resolution.")
+    smooth_sigma: float = Field(
+        3.0, ge=0.0, le=10.0,
+        description="Gaussian sigma (px) of the final smoothing of the flow (0 = off): the regularization of weak texture.",
+    )
     bias: float = Field(
         0.5, ge=0.0, description="SSD penalty per squared pixel of displacement (gray levels^2), breaks ties."
     )
@@ -165,6 +172,7 @@ def block_matching_flow(
     refine_iters: int = 1,
     bias: float = 0.5,
     finest_level: int = 1,
+    smooth_sigma: float = 3.0,
 ) -> np.ndarray:
     """Hierarchical block-matching flow between two gray images (module docstring).
 
@@ -172,7 +180,7 @@ def block_matching_flow(
     ----------
     previous, current : ndarray of shape (h, w), uint8 or float32
         Gray images.
-    levels, search_radius, block, median, refine_iters, bias, finest_level
+    levels, search_radius, block, median, refine_iters, bias, finest_level, smooth_sigma
         See :class:`KrauseParams`.
 
     Returns
@@ -211,6 +219,8 @@ def block_matching_flow(
         grad_cur = _gradients(cur)
         for _ in range(refine_iters):
             flow = _lucas_kanade_step(cur, grad_cur, prev, flow, grid, block, median)
+    if smooth_sigma > 0:
+        flow = cv2.GaussianBlur(flow, (0, 0), smooth_sigma)
     return np.ascontiguousarray(flow, np.float32)
 
 
@@ -240,6 +250,6 @@ class KrauseFlow(FlowEstimator):
         field = block_matching_flow(
             p, c, levels=prm.levels, search_radius=prm.search_radius, block=prm.block,
             median=prm.median, refine_iters=prm.refine_iters, bias=prm.bias,
-            finest_level=prm.finest_level,
+            finest_level=prm.finest_level, smooth_sigma=prm.smooth_sigma,
         )
         return paste_flow(current.index, shape, field, box, valid_box)
