@@ -397,6 +397,8 @@ def neighbour_lists(body_poses, *, d_n: float = 12.0, max_bytes: int = 64 << 20)
     if not d_n > 0:
         raise ValueError(f"d_n must be > 0, got {d_n}")
     n, nj = p.shape[:2]
+    if n == 0 or nj == 0:
+        return NeighbourLists(np.zeros(n + 1, np.int64), np.zeros(0, np.int64), np.zeros(0))
     r2 = float(d_n) ** 2
     order = np.argsort(-p.var(axis=0).sum(axis=-1), kind="stable")
     rows, cols, dist = [], [], []

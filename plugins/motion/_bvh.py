@@ -12,7 +12,8 @@ Grammar (tokens may be split over lines in any way; errors name the line)::
 Forward kinematics: a node's global transform is ``parent x translate(OFFSET + position
 channels) x R(c1) x R(c2) x ...`` with the rotation channels taken in the order the file
 lists them (so ``Zrotation Xrotation Yrotation`` gives ``Rz @ Rx @ Ry``). Position channels
-are allowed on any joint and add to its OFFSET. Angles are degrees.
+are allowed on any joint and add to its OFFSET (or replace it, ``position_channels="replace"``).
+Angles are degrees.
 """
 
 from __future__ import annotations
@@ -70,13 +71,18 @@ class BvhData:
     def n_channels(self) -> int:
         return sum(len(c) for c in self.channels)
 
-    def forward_kinematics(self, motion: np.ndarray | None = None):
+    def forward_kinematics(self, motion: np.ndarray | None = None, *, position_channels: str = "add"):
         """Positions and rotations of every node.
 
         Parameters
         ----------
         motion : ndarray of shape (F, C), optional
             Channel values (default: the file's). Zeros give the rest pose.
+        position_channels : {"add", "replace"}
+            A position channel adds to the joint's OFFSET (``"add"``, the rule of the
+            bundled clips) or replaces that OFFSET component (``"replace"``, the tools that
+            write absolute root positions). The two agree when the OFFSETs of joints with
+            position channels are zero, as for the usual root.
 
         Returns
         -------
@@ -94,7 +100,10 @@ class BvhData:
             rot_cols, rot_axes = [], ""
             for c in chans:
                 if c in _POS:
-                    trans[:, j, _POS[c]] += m[:, col]
+                    if position_channels == "replace":
+                        trans[:, j, _POS[c]] = m[:, col]
+                    else:
+                        trans[:, j, _POS[c]] += m[:, col]
                 else:
                     rot_cols.append(col)
                     rot_axes += _ROT[c]
@@ -345,6 +354,7 @@ def read_bvh(
     naming: str = "auto",
     joint_map: Mapping[str, str] | None = None,
     cm_per_unit: float = 1.0,
+    position_channels: str = "add",
 ) -> MotionClip:
     """Read a BVH file into a :class:`MotionClip` (positions in cm, canonical joints mapped).
 
@@ -357,6 +367,9 @@ def read_bvh(
         Canonical joint -> file point name (joint name or ``"<joint>/end"``), overriding the table.
     cm_per_unit : float
         Centimetres per file length unit (1.0 for the bundled CMU clips).
+    position_channels : {"add", "replace"}
+        Whether position channels add to the OFFSET or replace it (see
+        :meth:`BvhData.forward_kinematics`).
 
     Returns
     -------
@@ -366,7 +379,9 @@ def read_bvh(
     """
     text, where = _read_text(path)
     data = parse_bvh(text, where=where)
-    pos, rots = data.forward_kinematics()
+    if position_channels not in ("add", "replace"):
+        raise ValueError(f"position_channels must be 'add' or 'replace', got {position_channels!r}")
+    pos, rots = data.forward_kinematics(position_channels=position_channels)
     pos *= cm_per_unit
     canon_idx = resolve_joint_map(data.names, naming=naming, joint_map=joint_map, where=where)
     joints = [i for i, e in enumerate(data.is_end) if not e]
@@ -398,6 +413,9 @@ class BvhSource(MotionSource):
             "overriding the built-in table for those joints.")
         cm_per_unit: float = pydantic.Field(
             1.0, gt=0, description="Centimetres per file length unit (1.0: the file is in cm).")
+        position_channels: Literal["add", "replace"] = pydantic.Field(
+            "add", description="Position channels add to the joint's OFFSET ('add') or replace "
+            "it ('replace', absolute root positions); equal when that OFFSET is zero.")
 
         @pydantic.field_validator("joint_map")
         @classmethod
@@ -410,5 +428,6 @@ class BvhSource(MotionSource):
 
     def read(self, path) -> MotionClip:
         p = self.params
-        return read_bvh(path, naming=p.naming, joint_map=p.joint_map, cm_per_unit=p.cm_per_unit)
+        return read_bvh(path, naming=p.naming, joint_map=p.joint_map, cm_per_unit=p.cm_per_unit,
+                        position_channels=p.position_channels)
 

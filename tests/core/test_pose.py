@@ -219,6 +219,8 @@ def test_neighbour_lists_against_brute_force():
             assert np.all(np.diff(dist) >= 0)
         if n == 150:
             assert 0 < len(nl.indices) < n * (n - 1)
+    empty = rc.neighbour_lists(np.zeros((0, 20, 3)))
+    assert empty.indptr.tolist() == [0] and empty.indices.size == 0
     indptr, indices, distances = nl  # plain tuple unpacking works
     assert indices.dtype == np.int64 and indptr.dtype == np.int64
 

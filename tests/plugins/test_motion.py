@@ -78,6 +78,55 @@ def test_fk_matches_pybvh_on_bundled_clip(clip):
                                rtol=0, atol=1e-6 * scale)
 
 
+_BRANCHED = """
+ROOT hips
+{{
+  OFFSET 1 2 3
+  CHANNELS 6 Xposition Yposition Zposition {0}
+  JOINT a
+  {{
+    OFFSET 0 10 2
+    CHANNELS 3 {1}
+    JOINT b
+    {{
+      OFFSET 5 1 0
+      CHANNELS 3 {2}
+      End Site
+      {{
+        OFFSET 0 0 7
+      }}
+    }}
+  }}
+  JOINT c
+  {{
+    OFFSET -4 -1 0
+    CHANNELS 3 {3}
+    End Site
+    {{
+      OFFSET 0 -9 1
+    }}
+  }}
+}}
+"""
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rotation_orders_match_pybvh(tmp_path, seed):
+    # random rotation orders on every joint and large angles, against pybvh's FK; pybvh
+    # takes root position channels as absolute (our position_channels="replace")
+    rng = np.random.default_rng(seed)
+    perms = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
+    orders = [" ".join(f"{c}rotation" for c in perms[k]) for k in rng.integers(0, 6, 4)]
+    path = tmp_path / "branched.bvh"
+    path.write_text(_bvh_text(_BRANCHED.format(*orders), rng.uniform(-170, 170, (6, 15)).tolist()))
+    ref = pybvh.read_bvh_file(path).node_positions()
+    data = parse_bvh(path.read_text())
+    ours, _ = data.forward_kinematics(position_channels="replace")
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-9)
+    added, _ = data.forward_kinematics()  # default: the root OFFSET (1, 2, 3) adds
+    np.testing.assert_allclose(added, ref + [1.0, 2.0, 3.0], rtol=0, atol=1e-9)
+
+
 def test_bundled_clip_canonical_mapping():
     clip = BvhSource().read(rc.bundled_clip_path("walk_01"))
     assert clip.fps == 120.0 and len(clip) == 343 and clip.positions.shape == (343, 27, 3)
