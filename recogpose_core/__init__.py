@@ -7,7 +7,7 @@ from ._body import PART_JOINTS, PART_NAMES, BodyModel, BodyModelParams, EndCap, 
 from ._partflow import part_flow
 from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
 from ._library import LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, PoseLibrary, finalize_library, library_array_specs, write_library
-from ._library_build import BuildReport, ClipSelection, build_library, predecessor_in_body_frame, select_clip_poses
+from ._library_build import ClipSelection, build_library, predecessor_in_body_frame, select_clip_poses
 from ._ranking import competition_ranks, rank_sum_scores, rank_sum_top, top_k
 from ._registration import BoundaryField, ChamferRegistration, boundary_field, register_chamfer, symmetric_chamfer
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
@@ -76,7 +76,7 @@ __all__ = [
     "competition_ranks", "rank_sum_scores", "rank_sum_top", "top_k",
     "BoundaryField", "ChamferRegistration", "boundary_field", "register_chamfer", "symmetric_chamfer",
     "LIBRARY_FORMAT", "LIBRARY_FORMAT_VERSION", "PoseLibrary", "write_library", "finalize_library", "library_array_specs",
-    "build_library", "BuildReport", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame",
+    "build_library", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame",
     "MOCAP_DIR", "bundled_clip_path", "list_bundled_clips",
     "TORSO_UNITS", "STANDARD_BONE_LENGTHS", "STANDARD_REST_POSE", "STANDARD_HEIGHT_UNITS", "CM_PER_UNIT",
     "normalize_pose", "denormalize_pose", "pose_distance", "pairwise_pose_distance",

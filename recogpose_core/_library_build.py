@@ -36,7 +36,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -52,7 +52,7 @@ from ._library import (
 from ._stages import Feature, LibraryRenderer
 from ._types import Flow, Mask, MotionClip, Observation
 
-__all__ = ["build_library", "BuildReport", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame"]
+__all__ = ["build_library", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame"]
 
 _CHUNK_RE_FMT = "chunk_{:06d}.npz"
 _PLAN = "plan.json"
@@ -209,9 +209,13 @@ def _worker_init(renderer_spec, feature_specs):
     _WORKER["renderer"], _WORKER["features"] = _make_stages(renderer_spec, feature_specs)
 
 
-def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features: Mapping[str, Feature] | None = None,
-                  on_view: Callable[[], None] | None = None) -> dict:
-    """Render, describe and pack one chunk (poses ``task["p0"]:task["p1"]``, all views)."""
+def _render_chunk(task: dict, renderer: LibraryRenderer | None = None,
+                  features: Mapping[str, Feature] | None = None) -> dict:
+    """Render, describe and pack one chunk (poses ``task["p0"]:task["p1"]``, all views).
+
+    Returns ``{"index", "entries", "seconds": {stage: CPU seconds}}``; the arrays go to
+    ``task["path"]`` (written atomically).
+    """
     if renderer is None:
         renderer, features = _WORKER["renderer"], _WORKER["features"]
     poses, prevs, az = task["poses"], task["prev_poses"], task["azimuths"]
@@ -233,12 +237,19 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features:
     shapes = task["feature_shapes"]
     for name, shape in shapes.items():
         desc[name] = np.empty((m,) + tuple(shape), np.float32)
+    clock = time.perf_counter
+    spent = dict.fromkeys(["render", "boundary", "pack"] + [f"feature:{n}" for n in shapes], 0.0)
     for i in range(k):
         for v in range(a):
             e = i * a + v
             gid = (task["p0"] + i) * a + v
+            t0 = clock()
             view = renderer.render(poses[i], azimuth_deg=float(az[v]), previous=prevs[i])
+            t1 = clock()
             b = extract_boundary(view.silhouette, n_points=n_points)
+            t2 = clock()
+            spent["render"] += t1 - t0
+            spent["boundary"] += t2 - t1
             if b is None:
                 raise LibraryError(
                     f"pose {task['p0'] + i} at azimuth {az[v]:g} renders an empty silhouette with "
@@ -260,6 +271,8 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features:
             pid[outside] = -1
             part[e] = pid.reshape(s, s)
             depth[e] = view.depth.ravel()[flat].reshape(s, s)
+            t3 = clock()
+            spent["pack"] += t3 - t2
             obs = Observation(
                 index=gid,
                 mask=Mask(gid, view.silhouette),
@@ -267,15 +280,16 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features:
                 flow=None if view.flow is None else Flow(gid, view.flow),
             )
             for name, feat in features.items():
+                t4 = clock()
                 d = np.asarray(feat.describe(obs), dtype=np.float32)
+                spent[f"feature:{name}"] += clock() - t4
                 if d.shape != tuple(shapes[name]):
                     raise LibraryError(
                         f"feature {name!r} returned a descriptor of shape {d.shape} for entry {gid}, "
                         f"but {tuple(shapes[name])} for the first entry; descriptors must have a fixed shape"
                     )
                 desc[name][e] = d
-            if on_view is not None:
-                on_view()
+    t5 = clock()
     # pixels -> camera-frame units (x right, y up, pelvis at the origin); no depth off the body
     points[..., 0] -= vcenter[:, None, 0]
     points[..., 1] -= vcenter[:, None, 1]
@@ -296,7 +310,8 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None, features:
     for name, d in desc.items():
         out[f"desc_{name}"] = d
     _save_chunk(Path(task["path"]), out)
-    return {"index": task["index"], "entries": m}
+    spent["pack"] += clock() - t5
+    return {"index": task["index"], "entries": m, "seconds": spent}
 
 
 def _check_inside(lo, hi, shape, renderer, pose_id, azimuth, scale, center) -> None:
@@ -337,29 +352,6 @@ def _chunk_ok(path: Path, entries: int, names: Sequence[str]) -> bool:
 # --------------------------------------------------------------------------------------
 # the build
 # --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class BuildReport:
-    """What a build did (also written to ``manifest["build_report"]``).
-
-    Attributes
-    ----------
-    selected_per_clip : dict of str to int
-        |L| contributed by each clip.
-    n_poses, n_entries : int
-    chunks_total, chunks_reused : int
-        Chunks of the build and how many were found complete from an interrupted run.
-    seconds : float
-        Wall time of this call.
-    """
-
-    selected_per_clip: dict
-    n_poses: int
-    n_entries: int
-    chunks_total: int
-    chunks_reused: int
-    seconds: float
-
-
 def _stage_spec(stage) -> tuple[type, dict]:
     return type(stage), stage.params.model_dump(mode="json")
 
@@ -461,8 +453,9 @@ def build_library(
     Returns
     -------
     PoseLibrary
-        The finished library, opened. ``manifest["build_report"]`` holds the
-        :class:`BuildReport` fields (|L| per clip, chunks reused, seconds).
+        The finished library, opened. ``manifest["build_report"]`` records |L| per clip,
+        chunks total/reused, wall seconds (select, render, assemble) and the CPU seconds
+        spent per stage (render, boundary, each feature, packing) in the rendered chunks.
 
     Raises
     ------
@@ -574,12 +567,15 @@ def build_library(
 
         bar = tqdm(total=n_entries, unit="view", desc="library", leave=True)
         bar.update(n_entries - sum((t["p1"] - t["p0"]) * n_views for t in tasks))  # reused chunks
+    t_render = time.perf_counter()
+    t_render_start_rel = t_render - t_start
+    results = []
     try:
         if workers == 1 or len(tasks) <= 1:
             for t in tasks:
-                _render_chunk(t, renderer, features, on_view=None)
+                results.append(_render_chunk(t, renderer, features))
                 if bar is not None:
-                    bar.update((t["p1"] - t["p0"]) * n_views)
+                    bar.update(results[-1]["entries"])
         else:
             ctx = multiprocessing.get_context("spawn")
             with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
@@ -587,9 +583,9 @@ def build_library(
                 futs = [pool.submit(_render_chunk, t) for t in tasks]
                 try:
                     for fut in cf.as_completed(futs):
-                        done = fut.result()
+                        results.append(fut.result())
                         if bar is not None:
-                            bar.update(done["entries"])
+                            bar.update(results[-1]["entries"])
                 except BaseException:
                     for f in futs:
                         f.cancel()
@@ -597,6 +593,12 @@ def build_library(
     finally:
         if bar is not None:
             bar.close()
+
+    t_assemble = time.perf_counter()
+    cpu_by_stage: dict[str, float] = {}
+    for r in results:
+        for key, sec in r["seconds"].items():
+            cpu_by_stage[key] = cpu_by_stage.get(key, 0.0) + sec
 
     # 5: assemble --------------------------------------------------------------------------
     nb = neighbour_lists(poses.astype(np.float64), d_n=d_n)
@@ -644,11 +646,7 @@ def build_library(
     np.save(assembled / "chain_codes.npy", codes)
     chain_tmp.unlink()
 
-    report = BuildReport(
-        selected_per_clip={r["name"]: r["n_selected"] for r in clip_records},
-        n_poses=n_poses, n_entries=n_entries, chunks_total=n_chunks, chunks_reused=reused,
-        seconds=time.perf_counter() - t_start,
-    )
+    seconds = time.perf_counter() - t_start
     manifest = {
         "recogpose_version": _package_version(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -664,9 +662,15 @@ def build_library(
                    "entries_exceeding_window": int((extent > half).sum())},
         "azimuths": "360 * v / n_views, v = 0..n_views-1",
         "entry_id": "pose * n_views + view",
-        "build_report": {"selected_per_clip": report.selected_per_clip, "n_poses": n_poses,
-                         "n_entries": n_entries, "chunks_total": n_chunks, "chunks_reused": reused,
-                         "seconds": round(report.seconds, 3), "workers": int(workers)},
+        "build_report": {
+            "selected_per_clip": {r["name"]: r["n_selected"] for r in clip_records},
+            "n_poses": n_poses, "n_entries": n_entries, "chunks_total": n_chunks, "chunks_reused": reused,
+            "workers": int(workers), "seconds": round(seconds, 3),
+            "seconds_select": round(t_render_start_rel, 3),
+            "seconds_render": round(t_assemble - t_render, 3),
+            "seconds_assemble": round(time.perf_counter() - t_assemble, 3),
+            "cpu_seconds_by_stage": {k: round(v, 3) for k, v in cpu_by_stage.items()},
+        },
     }
     if extra_manifest:
         manifest.update(dict(extra_manifest))

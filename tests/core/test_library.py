@@ -381,3 +381,11 @@ def test_build_refuses_existing_output_and_clipped_views(tmp_path, built, short_
         _build(short_clip, built.path)
     with pytest.raises(LibraryError, match="touches the edge.*lower the renderer's `scale`"):
         _build(short_clip, tmp_path / "clipped", renderer=_renderer_class()(size=64, scale=1.5))
+
+
+def test_build_with_two_workers_matches_one(tmp_path, built, short_clip):
+    lib = _build(short_clip, tmp_path / "lib2", workers=2)
+    assert lib.manifest["build_report"]["workers"] == 2
+    ref, got = _all_arrays(built), _all_arrays(lib)
+    for k in ref:
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
