@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 from pydantic import Field, field_validator
 
-from recogpose_core import Flow, FlowEstimator, Frame, Mask, StageParams
+from recogpose_core import Flow, FlowEstimator, Frame, InputError, Mask, StageParams
 
 from ._roi import check_pair, gray_crops, paste_flow, roi_boxes
 
@@ -193,7 +193,7 @@ def block_matching_flow(
     prev = np.asarray(previous, np.float32)
     cur = np.asarray(current, np.float32)
     if prev.ndim != 2 or prev.shape != cur.shape:
-        raise ValueError(f"block_matching_flow needs two gray images of one shape, got {prev.shape}, {cur.shape}")
+        raise InputError(f"block_matching_flow needs two gray images of one shape, got {prev.shape}, {cur.shape}")
     pyr_p, pyr_c = [prev], [cur]
     while len(pyr_p) < levels and min(pyr_p[-1].shape) >= 2 * max(12, block):
         pyr_p.append(cv2.pyrDown(pyr_p[-1]))

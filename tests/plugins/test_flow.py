@@ -210,3 +210,16 @@ def test_estimated_flow_moments_pick_the_true_motion():
     assert int(np.argmin(d)) == truth
     # close in absolute terms too: within 25 % of the norm of the true moments
     assert d[truth] < 0.25 * np.linalg.norm(lib[truth])
+
+
+def test_block_matching_flow_on_gray_arrays():
+    from recogpose_plugins.flow import block_matching_flow
+
+    prev = texture(4)
+    cur = cv2.warpAffine(prev, np.float32([[1, 0, -3.25], [0, 1, 2.5]]), (W, H), flags=cv2.INTER_CUBIC,
+                         borderMode=cv2.BORDER_REFLECT)
+    f = block_matching_flow(prev, cur)
+    assert f.shape == (H, W, 2) and f.dtype == np.float32
+    np.testing.assert_allclose(np.median(interior(f).reshape(-1, 2), axis=0), (-3.25, 2.5), atol=0.05)
+    with pytest.raises(InputError, match="one shape"):
+        block_matching_flow(prev, cur[:-1])
