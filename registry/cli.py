@@ -43,8 +43,42 @@ COMMAND_MODULES: tuple[tuple[str, str, str], ...] = (
 
 # ------------------------------------------------------------------ built-in commands
 
+def _default_text(field) -> str:
+    if field.default_factory is not None:
+        value = field.default_factory()
+    else:
+        value = field.default
+    if hasattr(value, "model_dump"):
+        return "(table of params)"
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple):
+        value = list(value)
+    return repr(value).replace("'", '"')
+
+
+def _print_params(catalog, kind) -> None:
+    for e in catalog:
+        if kind not in (None, e.kind):
+            continue
+        print(f"[{e.kind}] {e.name}  ({e.distribution}): {e.summary}")
+        fields = e.cls.Params.model_fields
+        if not fields:
+            print("    (no params)")
+        for name, field in fields.items():
+            print(f"    {name} = {_default_text(field)}  # {field.description or ''}".rstrip(" #"))
+        print()
+
+
 def _cmd_plugins(args: argparse.Namespace) -> int:
     catalog = load_catalog()
+    if args.params:
+        if args.kind is not None:
+            catalog.names(args.kind)
+        _print_params(catalog, args.kind)
+        return 0
     rows = [(e.kind, e.name, e.distribution, e.summary) for e in catalog if args.kind in (None, e.kind)]
     if args.kind is not None:
         catalog.names(args.kind)  # unknown kind -> PluginError listing the kinds
@@ -90,6 +124,7 @@ def _cmd_config_list(args: argparse.Namespace) -> int:
 def _add_builtin(sub) -> None:
     p = sub.add_parser("plugins", help="list the installed stage plugins", description="List every registered stage class: kind, name, distribution, one-line doc.")
     p.add_argument("--kind", help="only this stage kind")
+    p.add_argument("--params", action="store_true", help="also list every plugin's params with defaults and descriptions")
     p.set_defaults(func=_cmd_plugins)
 
     c = sub.add_parser("config", help="validate and show pipeline configs", description="Validate and show pipeline configs (docs/config.md).")

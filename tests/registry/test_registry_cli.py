@@ -204,3 +204,15 @@ def test_no_command_prints_help_and_exits_2(capsys):
 def test_version():
     res = run_cli("--version")
     assert res.returncode == 0 and res.stdout.startswith("recogpose ")
+
+
+def test_plugins_params_lists_defaults_and_descriptions(capsys):
+    from recogpose_registry import load_catalog
+
+    assert cli.main(["plugins", "--params"]) == 0
+    out = capsys.readouterr().out
+    for entry in load_catalog():
+        assert f"[{entry.kind}] {entry.name}  ({entry.distribution}): {entry.summary}" in out
+        for name, field in entry.cls.Params.model_fields.items():
+            assert f"    {name} = " in out
+    assert cli.main(["plugins", "--params", "--kind", "nope"]) == 2
