@@ -12,7 +12,7 @@ subject's left), in units, every bone at its :data:`STANDARD_BONE_LENGTHS` lengt
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 

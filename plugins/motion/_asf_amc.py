@@ -25,10 +25,11 @@ from typing import Literal, Mapping
 import numpy as np
 import pydantic
 
-from recogpose_core import CANONICAL_JOINTS, InputError, MotionClip, MotionSource, StageParams
+from recogpose_core import InputError, MotionClip, MotionSource, StageParams
 
+from ._bvh import read_mocap_text
 from ._kinematics import euler_matrix, forward_kinematics
-from ._mapping import resolve_joint_map
+from ._mapping import check_joint_map_keys, resolve_joint_map
 
 __all__ = ["AsfAmcSource", "AsfSkeleton", "AsfBone", "parse_asf", "parse_amc", "read_asf_amc"]
 
@@ -430,16 +431,6 @@ def asf_forward_kinematics(skeleton: AsfSkeleton, root: np.ndarray, dofs: list[n
     return names, parents, pos, rots[:, : 1 + nb]
 
 
-def _read(path) -> tuple[str, Path]:
-    p = Path(os.fspath(path))
-    if not p.is_file():
-        raise InputError(f"{p}: no such mocap file; check the path")
-    try:
-        return p.read_text(encoding="utf-8", errors="replace"), p
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read ({exc.strerror})") from None
-
-
 def find_asf(amc_path) -> Path:
     """The ASF of an AMC file: ``<stem>.asf``, else ``<subject>.asf`` (the part of the
     stem before ``_``, CMU style ``07_01.amc`` -> ``07.asf``), else the only ``.asf`` in the
@@ -487,12 +478,12 @@ def read_asf_amc(
     MotionClip
         Joints ``root`` and every bone, positions (F, J, 3) and canonical (F, 20, 3) in cm.
     """
-    text, p = _read(path)
+    text, p = read_mocap_text(path)
     if p.suffix.lower() == ".asf":
         asf_text, asf_path, amc_text = text, p, None
     else:
         asf_path = Path(os.fspath(asf)) if asf is not None else find_asf(p)
-        asf_text, asf_path = _read(asf_path)
+        asf_text, asf_path = read_mocap_text(asf_path)
         amc_text = text
     skel = parse_asf(asf_text, where=asf_path.name)
     if amc_text is None:
@@ -535,14 +526,7 @@ class AsfAmcSource(MotionSource):
         cm_per_unit: float | None = pydantic.Field(
             None, gt=0, description="Centimetres per file unit; default 2.54 / (:units length).")
 
-        @pydantic.field_validator("joint_map")
-        @classmethod
-        def _known(cls, v):
-            if v:
-                bad = sorted(set(v) - set(CANONICAL_JOINTS))
-                if bad:
-                    raise ValueError(f"unknown canonical joint(s) {bad}; known: {', '.join(CANONICAL_JOINTS)}")
-            return v
+        _known = pydantic.field_validator("joint_map")(check_joint_map_keys)
 
     def read(self, path) -> MotionClip:
         p = self.params

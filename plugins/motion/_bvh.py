@@ -26,12 +26,12 @@ from typing import Literal, Mapping
 import numpy as np
 import pydantic
 
-from recogpose_core import CANONICAL_JOINTS, InputError, MotionClip, MotionSource, StageParams
+from recogpose_core import InputError, MotionClip, MotionSource, StageParams
 
 from ._kinematics import euler_matrix, forward_kinematics
-from ._mapping import resolve_joint_map
+from ._mapping import check_joint_map_keys, resolve_joint_map
 
-__all__ = ["BvhSource", "BvhData", "parse_bvh", "read_bvh", "frame_rate"]
+__all__ = ["BvhSource", "BvhData", "parse_bvh", "read_bvh", "frame_rate", "read_mocap_text"]
 
 _ROT = {"xrotation": "x", "yrotation": "y", "zrotation": "z"}
 _POS = {"xposition": 0, "yposition": 1, "zposition": 2}
@@ -338,12 +338,13 @@ def frame_rate(frame_time: float) -> float:
     return float(r) if r > 0 and abs(fps - r) <= 1e-4 * fps else float(fps)
 
 
-def _read_text(path) -> tuple[str, str]:
+def read_mocap_text(path) -> tuple[str, Path]:
+    """Text of a mocap file; :class:`~recogpose_core.InputError` if missing or unreadable."""
     p = Path(os.fspath(path))
     if not p.is_file():
         raise InputError(f"{p}: no such mocap file; check the path")
     try:
-        return p.read_text(encoding="utf-8", errors="replace"), p.name
+        return p.read_text(encoding="utf-8", errors="replace"), p
     except OSError as exc:
         raise InputError(f"{p}: cannot read ({exc.strerror})") from None
 
@@ -377,13 +378,13 @@ def read_bvh(
         ``positions`` (F, J, 3) and ``canonical`` (F, 20, 3) float64 cm, ``rotations``
         (F, J, 3, 3) local rotations; J counts joints, not End Sites.
     """
-    text, where = _read_text(path)
-    data = parse_bvh(text, where=where)
+    text, p = read_mocap_text(path)
+    data = parse_bvh(text, where=p.name)
     if position_channels not in ("add", "replace"):
         raise ValueError(f"position_channels must be 'add' or 'replace', got {position_channels!r}")
     pos, rots = data.forward_kinematics(position_channels=position_channels)
     pos *= cm_per_unit
-    canon_idx = resolve_joint_map(data.names, naming=naming, joint_map=joint_map, where=where)
+    canon_idx = resolve_joint_map(data.names, naming=naming, joint_map=joint_map, where=p.name)
     joints = [i for i, e in enumerate(data.is_end) if not e]
     remap = {old: new for new, old in enumerate(joints)}
     parents = tuple(-1 if data.parents[i] < 0 else remap[data.parents[i]] for i in joints)
@@ -417,14 +418,7 @@ class BvhSource(MotionSource):
             "add", description="Position channels add to the joint's OFFSET ('add') or replace "
             "it ('replace', absolute root positions); equal when that OFFSET is zero.")
 
-        @pydantic.field_validator("joint_map")
-        @classmethod
-        def _known(cls, v):
-            if v:
-                bad = sorted(set(v) - set(CANONICAL_JOINTS))
-                if bad:
-                    raise ValueError(f"unknown canonical joint(s) {bad}; known: {', '.join(CANONICAL_JOINTS)}")
-            return v
+        _known = pydantic.field_validator("joint_map")(check_joint_map_keys)
 
     def read(self, path) -> MotionClip:
         p = self.params

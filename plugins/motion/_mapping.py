@@ -14,7 +14,8 @@ import numpy as np
 
 from recogpose_core import CANONICAL_JOINTS, ConfigError, InputError
 
-__all__ = ["CMU_JOINT_MAP", "MIXAMO_JOINT_MAP", "JOINT_MAPS", "resolve_joint_map", "point_key"]
+__all__ = ["CMU_JOINT_MAP", "MIXAMO_JOINT_MAP", "JOINT_MAPS", "resolve_joint_map", "point_key",
+           "check_joint_map_keys"]
 
 
 def _sided(table: dict[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
@@ -62,6 +63,15 @@ MIXAMO_JOINT_MAP: dict[str, tuple[str, ...]] = _sided({
 
 JOINT_MAPS: dict[str, dict[str, tuple[str, ...]]] = {"cmu": CMU_JOINT_MAP, "mixamo": MIXAMO_JOINT_MAP}
 """Built-in naming schemes, tried in this order by ``naming="auto"``."""
+
+
+def check_joint_map_keys(joint_map):
+    """Pydantic validator of a ``joint_map`` param: every key must be a canonical joint."""
+    bad = sorted(set(joint_map or {}) - set(CANONICAL_JOINTS))
+    if bad:
+        raise ValueError(f"unknown canonical joint(s) {', '.join(bad)}; the canonical joints are: "
+                         f"{', '.join(CANONICAL_JOINTS)}")
+    return joint_map
 
 
 def point_key(name: str) -> str:
@@ -118,11 +128,10 @@ def resolve_joint_map(
     for i, n in enumerate(point_names):
         lookup.setdefault(point_key(n), i)
     override = {}
-    unknown = sorted(set(joint_map or {}) - set(CANONICAL_JOINTS))
-    if unknown:
-        raise ConfigError(
-            f"joint_map names unknown canonical joint(s) {', '.join(unknown)}; "
-            f"the canonical joints are: {', '.join(CANONICAL_JOINTS)}")
+    try:
+        check_joint_map_keys(joint_map)
+    except ValueError as exc:
+        raise ConfigError(f"joint_map: {exc}") from None
     for k, v in dict(joint_map or {}).items():
         override[k] = (v,) if isinstance(v, str) else tuple(v)
     names = list(JOINT_MAPS) if naming == "auto" else [naming]
