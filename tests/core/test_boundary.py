@@ -149,3 +149,21 @@ def test_integer_mask_and_hole_ignored():
     b = extract_boundary(m, n_points=10)
     assert b.contour.shape[0] == 36
     assert b.contour[:, 0].min() == 2 and b.contour[:, 0].max() == 11
+
+
+def test_mask_touching_the_image_border():
+    m = np.zeros((6, 6), bool)
+    m[0:3, 0:4] = True
+    b = extract_boundary(m, n_points=10)
+    assert tuple(b.contour[0]) == (0, 0) and tuple(b.contour[1]) == (1, 0)
+    assert b.contour.shape[0] == 2 * (3 + 4) - 4
+
+
+def test_points_equal_generic_polyline_resampling():
+    rng = np.random.default_rng(1)
+    m = np.zeros((40, 40), np.uint8)
+    import cv2
+
+    cv2.fillPoly(m, [rng.integers(5, 35, size=(7, 2)).astype(np.int32)], 1)
+    b = extract_boundary(m.astype(bool), n_points=37)
+    np.testing.assert_allclose(b.points, resample_closed(b.contour, 37), atol=1e-4)
