@@ -87,6 +87,30 @@ class PreparedChamfer:
         return int(self.map_x.shape[0])
 
 
+def _lookup(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
+    """``dt[my, mx]`` for (R, n) integer-valued float32 maps, by ``cv2.remap`` (nearest).
+
+    ``cv2.remap`` needs maps under 32767 rows and columns, so ``g`` rows of ``n`` lookups are
+    laid side by side per map row (a free reshape of the C-contiguous maps, padded to a
+    multiple of ``g`` rows).
+
+    Returns
+    -------
+    ndarray of shape (R, n), float32
+    """
+    r, n = mx.shape
+    g = max(1, min(32, 32000 // n))
+    pad = (-r) % g
+    if pad:
+        mx = np.concatenate([mx, np.zeros((pad, n), mx.dtype)])
+        my = np.concatenate([my, np.zeros((pad, n), my.dtype)])
+    rows = (r + pad) // g
+    if rows >= 32767:
+        raise ValueError(f"half_chamfer: {r} entries exceed one lookup ({32766 * g}); score them in parts")
+    looked = cv2.remap(dt, mx.reshape(rows, g * n), my.reshape(rows, g * n), cv2.INTER_NEAREST)
+    return looked.reshape(rows * g, n)[:r]
+
+
 class HalfChamfer(Feature):
     """Half-chamfer distance D_chi of library boundary points to the observed boundary (eq 9)."""
 
@@ -198,7 +222,7 @@ class HalfChamfer(Feature):
             mx, my, ex = prepared.map_x[r], prepared.map_y[r], prepared.excess[r]
         if mx.shape[0] == 0:
             return np.zeros(0, np.float32)
-        looked = cv2.remap(dt, mx, my, cv2.INTER_NEAREST)
+        looked = _lookup(dt, mx, my)
         out = cv2.reduce(looked, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
         out *= np.float32(1.0 / mx.shape[1])
         out += ex

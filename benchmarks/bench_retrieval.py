@@ -1,0 +1,291 @@
+"""Retrieval benchmark (sections 2.3, 3.3, 3.5): pool quality and speed.
+
+Quality, on the synthetic evaluation suite (``recogpose synth --suite DIR``) with a
+leave-one-clip-out library per test clip (built from the other bundled clips): observations
+are made from the suite's exact masks and exact flow, so the figures measure retrieval
+alone, not segmentation or flow. Per frame:
+
+* pool size (distinct library entries before the mirror supplement, and after mirrors and
+  pruning);
+* whether the pool holds the best available library pose (the entry + mirror flag of least
+  3D error over the whole library; paper: 27 of 557 frames);
+* oracle 3D error of the best pose in the pool vs the best pose in the whole library
+  (paper: 4.2 cm for the whole library), with the section 3.1 vertical-axis correction;
+* library entries scored per frame, rank_fusion and local vs global (paper ~4,000 vs >60,000).
+
+Speed, on libraries built from all ten bundled clips at d_L = 6, 4, 2 units (36 views):
+ms per frame of feature scoring + ranking (the retrieval proper) and of the chamfer
+registration, for the ``global``, ``rank_fusion`` and ``local`` retrievers; plot of entries
+vs ms.
+
+Usage::
+
+    python benchmarks/bench_retrieval.py --suite SUITE_DIR [--work DIR] [--clips N] [--stride K]
+
+Libraries are cached in ``--work`` (built with ``recogpose library build``, raster renderer).
+Writes ``docs/bench/retrieval.md`` and ``docs/bench/retrieval.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from recogpose_core import (
+    HUMANEVA_INDEX,
+    Observation,
+    PoseLibrary,
+    extract_boundary,
+    rotation_y,
+)
+from recogpose_core._metrics import evaluation_rotation_deg
+from recogpose_core.synth import SUITE, load_ground_truth
+from recogpose_plugins.features import FlowMoments, HalfChamfer, TurningAngle
+from recogpose_plugins.retrieval import GlobalRetriever, LocalRetriever, RankFusion
+
+REPO = Path(__file__).resolve().parents[1]
+ALL_CLIPS = tuple(f"bundled:{k}_{i:02d}" for k in ("walk", "run") for i in range(1, 6))
+
+
+def features():
+    return {"turning_angle": TurningAngle(), "half_chamfer": HalfChamfer(), "flow_moments": FlowMoments()}
+
+
+def build_library(out: Path, clips, *, d_l: float, n_views: int = 36, workers: int = 1) -> PoseLibrary:
+    """Build (once) a library with the CLI and the raster renderer; open it."""
+    if not (out / "manifest.json").exists():
+        cfg = out.with_suffix(".toml")
+        cfg.parent.mkdir(parents=True, exist_ok=True)
+        cl = ", ".join(f'"{c}"' for c in clips)
+        cfg.write_text(
+            f'extends = "howe2008"\n\n[library]\nclips = [{cl}]\nd_l = {d_l}\nn_views = {n_views}\n\n'
+            '[library.renderer]\nplugin = "raster"\n'
+        )
+        exe = Path(sys.executable).with_name("recogpose")
+        t0 = time.perf_counter()
+        subprocess.run([str(exe), "library", "build", "--config", str(cfg), "--out", str(out),
+                        "--workers", str(workers), "--quiet"], check=True)
+        print(f"built {out.name} in {time.perf_counter() - t0:.0f} s")
+    return PoseLibrary.open(out, verify=False)
+
+
+def observation(gt, i, feats, n_points):
+    mask = gt.mask(i)
+    b = extract_boundary(mask.mask, n_points=n_points)
+    if b is None:
+        return None
+    base = Observation(index=i, mask=mask, boundary=b, flow=gt.flow(i))
+    desc = {k: f.describe(base) for k, f in feats.items()}
+    return Observation(index=i, mask=mask, boundary=b, flow=base.flow, descriptors=desc)
+
+
+def library_joints_cm(lib: PoseLibrary):
+    """(2E, 15, 3) root-relative camera-axes joints (cm) of every entry and its mirror."""
+    e = np.arange(lib.n_entries)
+    out = []
+    for mir in (False, True):
+        j = lib.joints_camera(e, np.full(e.shape, mir))[:, list(HUMANEVA_INDEX)] * lib.cm_per_unit
+        out.append((j - j[:, :1]).astype(np.float32))
+    return np.concatenate(out)
+
+
+def evaluate_clip(entry, gt, lib, retrievers, *, stride: int):
+    """Run each retriever over the clip; per-frame pool statistics and oracle errors."""
+    feats = features()
+    allj = library_joints_cm(lib)
+    E = lib.n_entries
+    rot = evaluation_rotation_deg(gt)
+    stats = {name: [] for name in retrievers}
+    prev = {name: None for name in retrievers}
+    lib_oracle = []
+    frames = range(0, len(gt), stride)
+    for i in tqdm(frames, desc=entry.name, leave=False):
+        obs = observation(gt, i, feats, lib.n_points)
+        if obs is None:
+            for name in retrievers:
+                prev[name] = None
+            continue
+        g = gt.joints_3d[i] - gt.joints_3d[i, :1]
+        g_cam = (g @ rotation_y(rot[i])).astype(np.float32)  # = R^T g: truth in track axes
+        err = np.linalg.norm(allj - g_cam, axis=-1).mean(axis=1)  # (2E,)
+        best = int(np.argmin(err))
+        lib_oracle.append(float(err[best]))
+        for name, r in retrievers.items():
+            pool = r.retrieve(obs, lib, features=feats, previous=prev[name] if stride == 1 else None)
+            prev[name] = pool
+            flat = pool.entries + E * pool.mirrored.astype(np.int64)
+            t = r.last_timings
+            stats[name].append(dict(
+                unique=len(np.unique(pool.entries)), size=len(pool), n_scored=pool.n_scored,
+                best_in=bool(np.any(flat == best)),
+                best_in_either=bool(np.any(pool.entries == best % E)),
+                pool_oracle=float(err[flat].min()), lib_oracle=float(err[best]),
+                ms_rank=1e3 * (t["score"] + t["rank"]), ms_register=1e3 * t["register"],
+            ))
+    return stats
+
+
+def speed(lib: PoseLibrary, queries, retrievers, *, repeat: int = 1):
+    """Mean ms per frame (scoring+ranking, registration) and entries scored, per retriever."""
+    feats = features()
+    out = {}
+    for name, r in retrievers.items():
+        r.retrieve(queries[0], lib, features=feats)  # warm-up: per-library preparation
+        rank, reg, scored = [], [], []
+        for _ in range(repeat):
+            prev = None
+            for q in queries:
+                prev = r.retrieve(q, lib, features=feats, previous=prev)
+                t = r.last_timings
+                rank.append(1e3 * (t["score"] + t["rank"]))
+                reg.append(1e3 * t["register"])
+                scored.append(prev.n_scored)
+        out[name] = dict(ms_rank=float(np.mean(rank)), ms_rank_median=float(np.median(rank)),
+                         ms_register=float(np.mean(reg)), n_scored=float(np.mean(scored)))
+    return out
+
+
+def retrievers():
+    return {"rank_fusion": RankFusion(), "local": LocalRetriever(), "global": GlobalRetriever()}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--suite", type=Path, default=None, help="suite directory (recogpose synth --suite DIR)")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/recogpose_bench_retrieval"), help="library cache")
+    ap.add_argument("--clips", type=int, default=None, help="evaluate only the first N suite clips found")
+    ap.add_argument("--stride", type=int, default=1, help="every K-th frame (K > 1 disables local search)")
+    ap.add_argument("--speed-dl", type=float, nargs="*", default=[6.0, 4.0, 2.0])
+    ap.add_argument("--speed-frames", type=int, default=40)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "retrieval.md")
+    args = ap.parse_args(argv)
+    cmd = "python benchmarks/bench_retrieval.py " + " ".join(sys.argv[1:] if argv is None else argv)
+
+    # ---------------------------------------------------------------- quality (suite)
+    found = [e for e in SUITE if args.suite is not None and (args.suite / e.name / "gt.json").exists()]
+    missing = [e.name for e in SUITE if e not in found]
+    if args.clips is not None:
+        found = found[: args.clips]
+    quality = {}
+    gts = {}
+    for entry in found:
+        gt = load_ground_truth(args.suite / entry.name)
+        gts[entry.name] = gt
+        lib = build_library(args.work / f"loo_{entry.clip.split(':')[1]}", entry.library_clips, d_l=4.0, workers=args.workers)
+        quality[entry.name] = (lib.n_entries, evaluate_clip(entry, gt, lib, retrievers(), stride=args.stride))
+        s = quality[entry.name][1]["rank_fusion"]
+        print(f"{entry.name}: {len(s)} frames, pool {np.mean([x['unique'] for x in s]):.1f}, "
+              f"best in pool {sum(x['best_in'] for x in s)}, oracle pool {np.mean([x['pool_oracle'] for x in s]):.1f} cm "
+              f"vs library {np.mean([x['lib_oracle'] for x in s]):.1f} cm")
+
+    # ---------------------------------------------------------------- speed (full libraries)
+    feats = features()
+    queries = []
+    for name, gt in list(gts.items())[:2]:
+        for i in range(0, min(len(gt), args.speed_frames)):
+            o = observation(gt, i, feats, 100)
+            if o is not None:
+                queries.append(o)
+    speeds = {}
+    for d_l in args.speed_dl:
+        lib = build_library(args.work / f"all_d{d_l:g}", ALL_CLIPS, d_l=d_l, workers=args.workers)
+        if not queries:
+            raise SystemExit("speed needs query frames: pass --suite with at least one clip")
+        speeds[d_l] = (lib.n_entries, speed(lib, queries[: args.speed_frames], retrievers()))
+        print(f"d_l={d_l:g}: {lib.n_entries} entries: " + ", ".join(
+            f"{k} {v['ms_rank']:.1f} ms rank + {v['ms_register']:.1f} ms reg ({v['n_scored']:.0f} scored)"
+            for k, v in speeds[d_l][1].items()))
+
+    write_report(args.out, cmd, quality, speeds, missing)
+
+
+def write_report(out: Path, cmd, quality, speeds, missing):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lines = ["# Retrieval benchmark (sections 2.3, 3.3, 3.5)", "", f"Command: `{cmd}`", ""]
+    env = f"{os.cpu_count()} cores, numpy {np.__version__}"
+    lines += [f"Machine: {env}; other jobs were sharing the cores, so times are upper bounds.", ""]
+    if quality:
+        lines += ["## Pool quality on the synthetic suite (exact masks and flow, leave-one-clip-out libraries, d_L = 4, 36 views)", "",
+                  "| clip | library entries | retriever | frames | distinct entries in pool (paper 20-30) | pool after mirrors+pruning | "
+                  "best pose in pool (paper 27/557) | best pose or its mirror in pool | oracle error pool (cm) | oracle error library (cm, paper 4.2) | "
+                  "entries scored / frame (paper ~4,000 local, >60,000 global) | ms score+rank | ms registration |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        tot = {}
+        for clip, (n_e, st) in quality.items():
+            for name, s in st.items():
+                if not s:
+                    continue
+                row = dict(
+                    frames=len(s), unique=np.mean([x["unique"] for x in s]), size=np.mean([x["size"] for x in s]),
+                    best=sum(x["best_in"] for x in s), either=sum(x["best_in_either"] for x in s),
+                    po=np.mean([x["pool_oracle"] for x in s]), lo=np.mean([x["lib_oracle"] for x in s]),
+                    ns=np.mean([x["n_scored"] for x in s]), mr=np.mean([x["ms_rank"] for x in s]),
+                    mg=np.mean([x["ms_register"] for x in s]),
+                )
+                tot.setdefault(name, []).extend(s)
+                lines.append(f"| {clip} | {n_e} | {name} | {row['frames']} | {row['unique']:.1f} | {row['size']:.1f} | "
+                             f"{row['best']}/{row['frames']} | {row['either']}/{row['frames']} | {row['po']:.1f} | {row['lo']:.1f} | "
+                             f"{row['ns']:.0f} | {row['mr']:.1f} | {row['mg']:.1f} |")
+        for name, s in tot.items():
+            lines.append(f"| **all** | | **{name}** | {len(s)} | {np.mean([x['unique'] for x in s]):.1f} | "
+                         f"{np.mean([x['size'] for x in s]):.1f} | {sum(x['best_in'] for x in s)}/{len(s)} | "
+                         f"{sum(x['best_in_either'] for x in s)}/{len(s)} | {np.mean([x['pool_oracle'] for x in s]):.1f} | "
+                         f"{np.mean([x['lib_oracle'] for x in s]):.1f} | {np.mean([x['n_scored'] for x in s]):.0f} | "
+                         f"{np.mean([x['ms_rank'] for x in s]):.1f} | {np.mean([x['ms_register'] for x in s]):.1f} |")
+        lines.append("")
+    if missing:
+        lines += [f"Suite clips not available for this run: {', '.join(missing)}.", ""]
+    if speeds:
+        lines += ["## Speed vs library size (all ten bundled clips, 36 views; queries: suite frames, exact masks)", "",
+                  "| d_L (units) | entries | retriever | ms score+rank / frame (mean) | median | ms registration / frame | entries scored / frame |",
+                  "|---|---|---|---|---|---|---|"]
+        for d_l, (n_e, sp) in speeds.items():
+            for name, v in sp.items():
+                lines.append(f"| {d_l:g} | {n_e} | {name} | {v['ms_rank']:.1f} | {v['ms_rank_median']:.1f} | "
+                             f"{v['ms_register']:.1f} | {v['n_scored']:.0f} |")
+        lines.append("")
+        fig, ax = plt.subplots(figsize=(6, 4))
+        names = next(iter(speeds.values()))[1].keys()
+        for name in names:
+            xs = [speeds[d][0] for d in speeds]
+            ys = [speeds[d][1][name]["ms_rank"] for d in speeds]
+            o = np.argsort(xs)
+            ax.plot(np.array(xs)[o], np.array(ys)[o], "o-", label=name)
+        ax.set_xlabel("library entries (d_L = " + ", ".join(f"{d:g}" for d in speeds) + ")")
+        ax.set_ylabel("ms per frame (feature scoring + ranking)")
+        ax.set_title("Retrieval time vs library size")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        png = out.with_suffix(".png")
+        tmp = png.with_name(png.stem + ".tmp.png")
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, png)
+        lines += [f"![retrieval time vs library size]({png.name})", ""]
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, out)
+    raw = out.with_suffix(".json")
+    tmp = raw.with_name(raw.name + ".tmp")
+    tmp.write_text(json.dumps({"quality": {k: {"entries": v[0], "frames": v[1]} for k, v in quality.items()},
+                               "speed": {str(k): {"entries": v[0], **v[1]} for k, v in speeds.items()}}, indent=1))
+    os.replace(tmp, raw)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
