@@ -1,0 +1,415 @@
+"""Per-pixel robust HSV background model and the scaled deviations of eq 1-5 (section 2.1).
+
+Colour representation
+---------------------
+Frames are converted with OpenCV's ``COLOR_BGR2HSV_FULL`` into uint8 *codes*: hue 0..255 for
+a full turn, saturation and value 0..255. The model and the deviations work in *unit HSV*:
+hue in turns ``[0, 1)`` (code / 256), saturation and value in ``[0, 1]`` (code / 255).
+
+Hue is angular (footnote 1 of the paper): for every pixel the model finds the circular mean
+``c`` of its hue over the model frames and puts the discontinuity opposite it, so the
+linearized hue ``h_lin = (h - c + 1/2) mod 1`` places the background's hue near 1/2, far
+from the cut (done on the uint8 codes, whose addition wraps modulo one turn). The same
+linearization is applied to every later frame before eq 1.
+
+Robust Gaussian
+---------------
+Mean and variance of each plane come from the middle ``trim_fraction`` (20 %) of the sorted
+values of the first N frames (``np.partition``, vectorized over all pixels). The middle 20 %
+are background as long as the person covers the pixel in fewer than 40 % of the model frames
+(then at most 40 % of the values are foreground, and the 40th-60th percentiles are taken
+among background values; the paper states the same assumption). The variance of the middle
+fraction ``p`` of a Gaussian is only ``v(p) = 1 - 2 a phi(a) / (2 Phi(a) - 1)`` (``a =
+Phi^-1((1 + p) / 2)``) times the Gaussian's (0.021 for p = 0.2), so it is divided by
+``v(p)`` to make it a consistent estimate of sigma^2 (``consistent_sigma``); sigma is then
+floored at ``sigma_floor`` (codec and quantization noise; avoids division by zero on pixels
+whose middle values are all equal).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from scipy.stats import norm
+
+from recogpose_core import InputError
+
+__all__ = [
+    "MIN_MODEL_FRAMES",
+    "HSVBackgroundModel",
+    "hsv_codes",
+    "codes_to_unit",
+    "trimmed_stats",
+    "trimmed_variance_factor",
+    "circular_mean_hue",
+    "fit_background_model",
+    "scaled_deviation",
+    "DeviationTerms",
+]
+
+MIN_MODEL_FRAMES = 10
+"""Fewest frames a background model is built from (the middle 20 % is then 2 values)."""
+
+
+def hsv_codes(image: np.ndarray, *, dark_value: float = 0.1) -> np.ndarray:
+    """BGR uint8 image -> HSV codes (``COLOR_BGR2HSV_FULL``), saturation damped when dark.
+
+    HSV saturation ``S = (max - min) / max`` is undefined at black and pure noise near it
+    (a pixel of BGR (2, 0, 0) has S = 1 and an arbitrary hue), which would make eq 1 and
+    eq 3 fire on every dark pixel. Below ``dark_value`` the divisor is held at
+    ``dark_value``: ``S = (max - min) / max(max, dark_value)``, so saturation (and with it
+    the hue term of eq 1) fades out linearly in the dark. Pixels with ``V >= dark_value``
+    are unchanged; ``dark_value = 0`` gives OpenCV's plain HSV.
+
+    Parameters
+    ----------
+    image : ndarray of shape (H, W, 3), uint8, BGR
+    dark_value : float
+        In unit value (0..1).
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3), uint8
+        Hue 0..255 per full turn, saturation and value 0..255.
+    """
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"hsv_codes needs an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV_FULL)
+    v0 = int(round(dark_value * 255))
+    if v0 > 0:
+        v = hsv[..., 2]
+        dark = v < v0
+        if dark.any():
+            s = hsv[..., 1]
+            # S' = S * V / v0 on dark pixels (integer arithmetic, rounded)
+            s[dark] = ((s[dark].astype(np.uint16) * v[dark] + v0 // 2) // v0).astype(np.uint8)
+    return hsv
+
+
+_UNIT_SCALE = np.array([1.0 / 256.0, 1.0 / 255.0, 1.0 / 255.0], dtype=np.float32)
+
+
+def codes_to_unit(codes: np.ndarray) -> np.ndarray:
+    """HSV codes -> unit HSV (hue in turns [0, 1), S and V in [0, 1]).
+
+    Parameters
+    ----------
+    codes : ndarray of shape (..., 3), uint8
+
+    Returns
+    -------
+    ndarray of shape (..., 3), float32
+    """
+    return codes.astype(np.float32) * _UNIT_SCALE
+
+
+def trimmed_variance_factor(trim_fraction: float) -> float:
+    """Variance of the middle ``trim_fraction`` of a unit Gaussian, ``v(p)``.
+
+    Dividing the variance of the middle values by this makes it a consistent estimate of
+    the Gaussian's variance (``v(0.2) = 0.0214``).
+    """
+    if not 0.0 < trim_fraction <= 1.0:
+        raise ValueError(f"trim_fraction must be in (0, 1], got {trim_fraction}")
+    if trim_fraction >= 1.0:
+        return 1.0
+    a = float(norm.ppf(0.5 + trim_fraction / 2.0))
+    return 1.0 - 2.0 * a * float(norm.pdf(a)) / trim_fraction
+
+
+def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and (uncorrected, ddof 0) variance of the middle values along axis 0.
+
+    Parameters
+    ----------
+    values : ndarray of shape (N, ...), any real dtype
+        N samples per element (frames x pixels).
+    trim_fraction : float
+        Fraction of the samples kept: the ``m = max(1, round(trim_fraction * N))`` values
+        at sorted positions ``(N - m) // 2 ... (N - m) // 2 + m - 1``.
+
+    Returns
+    -------
+    mean, var : ndarray of shape values.shape[1:], float32
+    """
+    values = np.asarray(values)
+    n = values.shape[0]
+    if n < 1:
+        raise ValueError("trimmed_stats needs at least one sample")
+    m = max(1, int(round(trim_fraction * n)))
+    k0 = (n - m) // 2
+    kth = [k0] if m == 1 else [k0, k0 + m - 1]
+    # partition puts the kth elements in sorted place and everything between them is the
+    # middle block (in some order): one O(N) pass per pixel, no full sort.
+    mid = np.partition(values, kth, axis=0)[k0 : k0 + m].astype(np.float32)
+    mean = mid.mean(axis=0, dtype=np.float32)
+    var = mid.var(axis=0, dtype=np.float32)
+    return mean, var
+
+
+def circular_mean_hue(hue_codes: np.ndarray) -> np.ndarray:
+    """Per-pixel circular mean ("centre of mass in a polar view") of hue codes.
+
+    Parameters
+    ----------
+    hue_codes : ndarray of shape (N, H, W), uint8 (256 codes per turn)
+
+    Returns
+    -------
+    ndarray of shape (H, W), uint8
+        Mean hue code (0 where the mean resultant vanishes).
+    """
+    ang = np.arange(256, dtype=np.float32) * np.float32(2 * np.pi / 256)
+    cos_t, sin_t = np.cos(ang), np.sin(ang)
+    c = np.zeros(hue_codes.shape[1:], np.float32)
+    s = np.zeros(hue_codes.shape[1:], np.float32)
+    for frame in hue_codes:  # one table look-up per frame keeps memory at (H, W)
+        c += cos_t[frame]
+        s += sin_t[frame]
+    mean = np.arctan2(s, c) * np.float32(256 / (2 * np.pi))
+    return (np.rint(mean).astype(np.int32) % 256).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class HSVBackgroundModel:
+    """Robust per-pixel Gaussian background model in unit HSV (planar arrays).
+
+    Attributes
+    ----------
+    hue_offset : ndarray of shape (H, W), uint8
+        Linearization of hue (footnote 1): ``(hue_code + hue_offset) mod 256`` puts the
+        background's circular mean hue at code 128 (1/2 turn), the cut opposite it.
+    mean : ndarray of shape (3, H, W), float32
+        Trimmed means ``(mu_H, mu_S, mu_V)`` in unit HSV; ``mu_H`` in linearized hue.
+    sigma : ndarray of shape (3, H, W), float32
+        Trimmed standard deviations ``(sigma_H, sigma_S, sigma_V)`` (consistent, floored).
+    n_frames : int
+        Frames the model was fitted on.
+    """
+
+    hue_offset: np.ndarray
+    mean: np.ndarray
+    sigma: np.ndarray
+    n_frames: int
+
+    def __post_init__(self):
+        ho = np.ascontiguousarray(self.hue_offset, np.uint8)
+        if ho.ndim != 2:
+            raise ValueError(f"HSVBackgroundModel.hue_offset must be (H, W), got {ho.shape}")
+        for name in ("mean", "sigma"):
+            a = np.ascontiguousarray(getattr(self, name), np.float32)
+            if a.shape != (3,) + ho.shape:
+                raise ValueError(f"HSVBackgroundModel.{name} must be {(3,) + ho.shape}, got {a.shape}")
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+        if np.any(self.sigma <= 0):
+            raise ValueError("HSVBackgroundModel.sigma must be positive everywhere (use a floor)")
+        ho.flags.writeable = False
+        object.__setattr__(self, "hue_offset", ho)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return self.hue_offset.shape
+
+
+def fit_background_model(
+    codes: np.ndarray,
+    *,
+    trim_fraction: float = 0.2,
+    sigma_floor: float = 0.01,
+    consistent_sigma: bool = True,
+) -> HSVBackgroundModel:
+    """Fit the robust HSV model to the model frames (section 2.1, footnote 1).
+
+    Parameters
+    ----------
+    codes : ndarray of shape (N, H, W, 3), uint8
+        HSV codes (:func:`hsv_codes`) of the model frames, ``N >= MIN_MODEL_FRAMES``.
+    trim_fraction : float
+        Middle fraction of each pixel's sorted values used (paper: 0.2).
+    sigma_floor : float
+        Smallest standard deviation, in unit HSV (hue in turns).
+    consistent_sigma : bool
+        Divide the middle-values variance by :func:`trimmed_variance_factor` (see module
+        docstring); False uses the raw trimmed variance.
+
+    Returns
+    -------
+    HSVBackgroundModel
+
+    Raises
+    ------
+    InputError
+        Fewer than ``MIN_MODEL_FRAMES`` frames.
+    """
+    codes = np.asarray(codes)
+    if codes.ndim != 4 or codes.shape[3] != 3 or codes.dtype != np.uint8:
+        raise ValueError(f"fit_background_model needs (N, H, W, 3) uint8 HSV codes, got {codes.shape} {codes.dtype}")
+    n = codes.shape[0]
+    if n < MIN_MODEL_FRAMES:
+        raise InputError(
+            f"the background model needs at least {MIN_MODEL_FRAMES} frames, got {n}; give a "
+            f"longer video (the paper uses 300 frames)"
+        )
+    centre = circular_mean_hue(codes[..., 0])
+    # linearize in code space: uint8 arithmetic wraps mod 256, centre goes to 128 (= 1/2 turn)
+    offset = (128 - centre.astype(np.int16)).astype(np.uint8)
+    hue_lin = codes[..., 0] + offset  # uint8 + uint8 wraps modulo 256
+    factor = trimmed_variance_factor(trim_fraction) if consistent_sigma else 1.0
+    mean = np.empty((3,) + codes.shape[1:3], np.float32)
+    var = np.empty((3,) + codes.shape[1:3], np.float32)
+    for ch, plane in enumerate((hue_lin, codes[..., 1], codes[..., 2])):
+        mean[ch], var[ch] = trimmed_stats(plane, trim_fraction=trim_fraction)
+    scale = _UNIT_SCALE[:, None, None]
+    mean *= scale
+    sigma = np.sqrt(var / np.float32(factor)) * scale
+    np.maximum(sigma, np.float32(sigma_floor), out=sigma)
+    return HSVBackgroundModel(hue_offset=offset, mean=mean, sigma=sigma, n_frames=n)
+
+
+@dataclass(frozen=True)
+class DeviationTerms:
+    """Per-pixel constants of eq 1-5 for one model and one parameter set (precomputed once).
+
+    Attributes
+    ----------
+    hue_offset : ndarray (H, W) uint8
+    mu_h, mu_s : ndarray (H, W) float32
+    mu_v_shift : ndarray (H, W) float32
+        ``mu_V - z_V / 2`` (eq 4).
+    b_h : ndarray (H, W) float32
+        ``2 pi w_H / sigma_H`` (eq 2 with the weight of eq 5 folded in).
+    a_s : ndarray (H, W) float32
+        ``w_S / sigma_S``.
+    a_v : ndarray (H, W) float32
+        ``w_V / sigma_{S or V}``.
+    zh_turns, half_zv : float
+        ``z_H / (2 pi)`` and ``z_V / 2``.
+    """
+
+    hue_offset: np.ndarray
+    mu_h: np.ndarray
+    mu_s: np.ndarray
+    mu_v_shift: np.ndarray
+    b_h: np.ndarray
+    a_s: np.ndarray
+    a_v: np.ndarray
+    zh_turns: float
+    half_zv: float
+
+    @classmethod
+    def make(cls, model: HSVBackgroundModel, *, z_h=0.1, z_v=0.1, w_h=0.4, w_s=0.2, w_v=0.4, eq4_sigma="v"):
+        """Fold the parameters of eq 1-5 into per-pixel arrays (see :func:`scaled_deviation`)."""
+        if eq4_sigma not in ("s", "v"):
+            raise ValueError(f"eq4_sigma must be 's' or 'v', got {eq4_sigma!r}")
+        mu, sig = model.mean, model.sigma
+        f32 = np.float32
+        return cls(
+            hue_offset=model.hue_offset,
+            mu_h=mu[0],
+            mu_s=mu[1],
+            mu_v_shift=mu[2] - f32(z_v / 2),
+            b_h=f32(2 * np.pi * w_h) / sig[0],
+            a_s=f32(w_s) / sig[1],
+            a_v=f32(w_v) / (sig[1] if eq4_sigma == "s" else sig[2]),
+            zh_turns=float(z_h / (2 * np.pi)),
+            half_zv=float(z_v / 2),
+        )
+
+    def apply(self, codes: np.ndarray) -> np.ndarray:
+        """Delta (eq 5) of one frame's HSV codes (H, W, 3) uint8 -> (H, W) float32."""
+        if codes.shape[:2] != self.hue_offset.shape or codes.ndim != 3 or codes.dtype != np.uint8:
+            raise ValueError(
+                f"scaled deviation: frame HSV codes have shape {codes.shape} {codes.dtype}, model is "
+                f"{self.hue_offset.shape + (3,)} uint8"
+            )
+        f32 = np.float32
+        hc, sc, vc = cv2.split(codes)
+        # eq 1: linearized hue (uint8 wrap = mod 1 turn), |H - mu_H| min(S, mu_S)
+        h = (hc + self.hue_offset).astype(f32)  # numpy uint8 add wraps mod 256
+        h *= f32(1 / 256)
+        cv2.absdiff(h, self.mu_h, dst=h)
+        s = sc.astype(f32)
+        s *= f32(1 / 255)
+        m = cv2.min(s, self.mu_s)
+        h *= m
+        # eq 2 (2 pi and w_H folded into b_h): max(0, dH* - z_H / 2pi) * 2pi w_H / sigma_H
+        h -= f32(self.zh_turns)
+        np.maximum(h, f32(0.0), out=h)
+        h *= self.b_h
+        # eq 3: |S - mu_S| w_S / sigma_S
+        cv2.absdiff(s, self.mu_s, dst=s)
+        s *= self.a_s
+        h += s
+        # eq 4: max(0, |V - mu_V + z_V/2| - z_V/2) w_V / sigma
+        v = vc.astype(f32)
+        v *= f32(1 / 255)
+        cv2.absdiff(v, self.mu_v_shift, dst=v)
+        v -= f32(self.half_zv)
+        np.maximum(v, f32(0.0), out=v)
+        v *= self.a_v
+        h += v  # eq 5
+        return h
+
+
+def scaled_deviation(
+    codes: np.ndarray,
+    model: HSVBackgroundModel,
+    *,
+    z_h: float = 0.1,
+    z_v: float = 0.1,
+    w_h: float = 0.4,
+    w_s: float = 0.2,
+    w_v: float = 0.4,
+    eq4_sigma: Literal["s", "v"] = "v",
+    parts: bool = False,
+):
+    """Composite scaled deviation Delta of one frame from the model (eq 1-5).
+
+    .. math::
+
+        \\Delta_H^* = |H - \\mu_H| \\min(S, \\mu_S)                          (1)
+
+        \\Delta_H = \\max(0, 2\\pi \\Delta_H^* - z_H) / \\sigma_H             (2)
+
+        \\Delta_S = |S - \\mu_S| / \\sigma_S                                  (3)
+
+        \\Delta_V = \\max(0, |V - \\mu_V + z_V/2| - z_V/2) / \\sigma_{S|V}     (4)
+
+        \\Delta = w_H \\Delta_H + w_S \\Delta_S + w_V \\Delta_V               (5)
+
+    Eq 4 as printed divides by ``sigma_S``; ``eq4_sigma="v"`` divides by ``sigma_V``
+    (see docs/segmentation.md for the measured comparison). The dead zone of eq 4 is
+    one-sided: a pixel darker than the model by up to ``z_V`` (a shadow) costs nothing, a
+    brighter one costs from the first step. For many frames build :class:`DeviationTerms`
+    once and call its ``apply``.
+
+    Parameters
+    ----------
+    codes : ndarray of shape (H, W, 3), uint8
+        HSV codes of the frame (:func:`hsv_codes`), hue not linearized.
+    model : HSVBackgroundModel
+    z_h, z_v, w_h, w_s, w_v : float
+        Paper: 0.1, 0.1, 0.4, 0.2, 0.4.
+    eq4_sigma : {"s", "v"}
+    parts : bool
+        Also return the unweighted ``(Delta_H, Delta_S, Delta_V)``.
+
+    Returns
+    -------
+    delta : ndarray of shape (H, W), float32
+    (delta_h, delta_s, delta_v) : tuple of ndarray (H, W), float32, only with ``parts``
+    """
+    kw = dict(z_h=z_h, z_v=z_v, eq4_sigma=eq4_sigma)
+    delta = DeviationTerms.make(model, w_h=w_h, w_s=w_s, w_v=w_v, **kw).apply(codes)
+    if not parts:
+        return delta
+    comps = tuple(
+        DeviationTerms.make(model, w_h=float(i == 0), w_s=float(i == 1), w_v=float(i == 2), **kw).apply(codes)
+        for i in range(3)
+    )
+    return delta, comps

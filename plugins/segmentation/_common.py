@@ -1,0 +1,125 @@
+"""What every background-subtraction Segmenter shares: model-frame buffering and checks.
+
+``segment(frames)`` takes any iterable of frames. The first ``n_model_frames`` are buffered
+(all of them when the video is shorter), the background model is fitted on them, masks are
+yielded for the buffered frames in order, and every later frame is segmented as it arrives
+(streaming: memory stays at the buffer).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, Iterable, Iterator
+
+import cv2
+import numpy as np
+
+from recogpose_core import Frame, InputError, Mask, Segmenter
+
+from ._background import MIN_MODEL_FRAMES
+
+__all__ = ["BufferedSegmenter", "morphological_cleanup"]
+
+
+def morphological_cleanup(mask: np.ndarray, *, radius: int) -> np.ndarray:
+    """Opening then closing with a disc of ``radius`` pixels (0 returns ``mask``).
+
+    Parameters
+    ----------
+    mask : ndarray of shape (H, W), bool
+    radius : int
+
+    Returns
+    -------
+    ndarray of shape (H, W), bool
+    """
+    if radius <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    m = mask.astype(np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, k)
+    return m.astype(bool)
+
+
+class BufferedSegmenter(Segmenter, abc.ABC):
+    """Segmenter with a background model fitted on the first ``n_model_frames`` frames.
+
+    Subclasses implement :meth:`fit` (model from a list of BGR images) and
+    :meth:`mask_image` (one boolean mask from the model and one image); their ``Params``
+    have ``n_model_frames`` and ``cleanup_radius``.
+    """
+
+    def fit(self, images: list[np.ndarray]) -> Any:
+        """Background model from the model frames.
+
+        Parameters
+        ----------
+        images : list of ndarray (H, W, 3) uint8 BGR
+            At least :data:`MIN_MODEL_FRAMES` of them, all the same size.
+        """
+        if len(images) < MIN_MODEL_FRAMES:
+            raise InputError(
+                f"segmenter {self.name!r}: the background model needs at least {MIN_MODEL_FRAMES} "
+                f"frames, got {len(images)}; give a longer video (the paper models 300 frames)"
+            )
+        return self._fit(images)
+
+    @abc.abstractmethod
+    def _fit(self, images: list[np.ndarray]) -> Any:
+        """Model from >= MIN_MODEL_FRAMES images (checked)."""
+
+    @abc.abstractmethod
+    def _mask(self, model: Any, image: np.ndarray) -> np.ndarray:
+        """(H, W) bool foreground mask of one image."""
+
+    def mask_image(self, model: Any, image: np.ndarray) -> np.ndarray:
+        """Foreground mask of one BGR image under a fitted model.
+
+        Parameters
+        ----------
+        model : object returned by :meth:`fit`
+        image : ndarray of shape (H, W, 3), uint8
+
+        Returns
+        -------
+        ndarray of shape (H, W), bool
+        """
+        mask = self._mask(model, image)
+        return morphological_cleanup(mask, radius=self.params.cleanup_radius)
+
+    def segment(self, frames: Iterable[Frame]) -> Iterator[Mask]:
+        """Masks of all frames, in order (see :class:`recogpose_core.Segmenter`).
+
+        Raises
+        ------
+        InputError
+            Fewer than :data:`MIN_MODEL_FRAMES` frames in all, a frame of another size than
+            the first, or an item that is not a Frame.
+        """
+        it = iter(frames)
+        n_model = self.params.n_model_frames
+        buffered: list[Frame] = []
+        shape = None
+        for frame in it:
+            shape = self._check(frame, shape)
+            buffered.append(frame)
+            if len(buffered) >= n_model:
+                break
+        model = self.fit([f.image for f in buffered])
+        for frame in buffered:
+            yield Mask(index=frame.index, mask=self.mask_image(model, frame.image))
+        buffered.clear()
+        for frame in it:
+            shape = self._check(frame, shape)
+            yield Mask(index=frame.index, mask=self.mask_image(model, frame.image))
+
+    def _check(self, frame, shape):
+        if not isinstance(frame, Frame):
+            raise InputError(f"segmenter {self.name!r}: expected Frame objects, got {type(frame).__name__}")
+        if shape is not None and frame.shape != shape:
+            raise InputError(
+                f"segmenter {self.name!r}: frame {frame.index} is {frame.shape[1]}x{frame.shape[0]}, "
+                f"earlier frames are {shape[1]}x{shape[0]}; one video must keep one frame size"
+            )
+        return frame.shape

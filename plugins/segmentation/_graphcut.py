@@ -1,0 +1,216 @@
+"""Minimum graph cut of the segmentation energy, eq 6 (PyMaxflow).
+
+.. math::
+
+    E(L) = \\sum_{p: L(p)=1} \\Delta_{FG} + \\sum_{p: L(p)=0} \\Delta(p)
+           + \\nu \\sum_{\\{p,q\\}} C(p, q) [L(p) \\ne L(q)]
+
+The pairwise sum runs over unordered neighbour pairs, each once (the usual MRF convention).
+The paper's diagonal weight 0.3204 = (2 - sqrt 2) / (2 sqrt 2 - 1) solves
+``1 + 2c = (2 + c) / sqrt 2``: a straight boundary cuts one 4-edge and two diagonals per unit
+length, and a 45-degree staircase was counted as two 4-edges and *one* diagonal per sqrt 2.
+Counted exactly, the staircase cuts two diagonals per step, so with 0.3204 a 45-degree
+boundary costs (2 + 2c) / (sqrt 2 (1 + 2c)) = 1.14 times a straight one per unit length
+(c = 1/sqrt 2 would equalize them); the paper's value is kept (``diagonal_c``) and the
+test suite measures both.
+
+Graph: one node per pixel; the source side is background, the sink side foreground
+(``get_grid_segments`` True). Terminal capacities: source -> p = Delta_FG (cut, hence paid,
+when p is foreground), p -> sink = Delta(p) (paid when p is background). Grid edges: right
+and down with ``nu * C`` (C = 1, or ``edge_c`` where the frame has an edge the background
+lacks, :func:`neighbour_weights`), both diagonals with ``nu * diagonal_c``.
+
+Region of interest
+------------------
+A foreground component that contains no pixel with Delta > Delta_FG can be flipped to
+background without raising E (its unary terms do not rise, its boundary terms vanish), so
+some minimizer has every foreground component meeting ``S = {Delta > Delta_FG}``; in
+particular an empty S gives exactly the empty mask. More: flipping a whole foreground
+component X to background changes E by ``sum_X (Delta - Delta_FG) - nu cut(X)``, and any
+finite region away from the image edge cuts at least four 4-edges and four diagonals
+(a region at a corner: two and one), so an optimal X has
+``sum_{X & S} (Delta - Delta_FG) >= B = nu (4 C_min + 4 C_diag)``. Isolated noise pixels
+fail this; the seeds are the pixels of S whose ``seed_window`` x ``seed_window``
+neighbourhood holds at least B of excess (exact for components that fit in the window;
+larger ones are made of such seeds in practice). :func:`graph_cut` cuts only the connected
+components of the seeds dilated by ``roi_margin`` pixels, each on its own small grid with
+everything outside it fixed to background. If a component's cut reaches the edge
+of its region (the constraint may be active), the margin is doubled and the cut redone
+(up to three times, then the full frame is cut). The test suite checks equality with the
+full-frame cut.
+"""
+
+from __future__ import annotations
+
+import cv2
+import maxflow
+import numpy as np
+
+__all__ = ["neighbour_weights", "graph_cut", "graph_cut_full"]
+
+_RIGHT = np.array([[0, 0, 0], [0, 0, 1], [0, 0, 0]])
+_DOWN = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0]])
+_DIAG = np.array([[0, 0, 0], [0, 0, 0], [1, 0, 1]])
+_MAX_GROW = 3
+
+
+def neighbour_weights(
+    intensity: np.ndarray, background: np.ndarray, *, tau: float, edge_c: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Connection strengths C(p, q) of the 4-neighbours (section 2.1, after eq 6).
+
+    ``C = edge_c`` where ``|I(p) - I(q)| - |mu(p) - mu(q)| > tau`` (an edge in the frame that
+    the background model lacks), else 1.
+
+    Parameters
+    ----------
+    intensity : ndarray of shape (H, W), float32
+        Frame intensity I (unit value V).
+    background : ndarray of shape (H, W), float32
+        Background model mean of the same plane, mu.
+    tau : float
+    edge_c : float
+        Reduced C in [0, 1].
+
+    Returns
+    -------
+    c_right, c_down : ndarray of shape (H, W), float32
+        ``c_right[y, x]`` = C((y, x), (y, x+1)); last column 0 (no neighbour).
+        ``c_down[y, x]`` = C((y, x), (y+1, x)); last row 0.
+    """
+    if intensity.shape != background.shape or intensity.ndim != 2:
+        raise ValueError(f"neighbour_weights: shapes {intensity.shape} and {background.shape} must be equal (H, W)")
+    c_right = np.zeros(intensity.shape, np.float32)
+    c_down = np.zeros(intensity.shape, np.float32)
+    one, red = np.float32(1.0), np.float32(edge_c)
+    d = np.abs(intensity[:, 1:] - intensity[:, :-1]) - np.abs(background[:, 1:] - background[:, :-1])
+    c_right[:, :-1] = np.where(d > tau, red, one)
+    d = np.abs(intensity[1:] - intensity[:-1]) - np.abs(background[1:] - background[:-1])
+    c_down[:-1] = np.where(d > tau, red, one)
+    return c_right, c_down
+
+
+def _cut(delta, fixed_bg, c_right, c_down, *, delta_fg, nu, diagonal_c) -> np.ndarray:
+    """Exact minimizer of eq 6 on one rectangular grid; ``fixed_bg`` pixels forced to 0."""
+    n = delta.size
+    g = maxflow.Graph[float](n, 4 * n)  # reserve: avoids re-allocation while adding edges
+    nodes = g.add_grid_nodes(delta.shape)
+    g.add_grid_edges(nodes, weights=nu * c_right, structure=_RIGHT, symmetric=True)
+    g.add_grid_edges(nodes, weights=nu * c_down, structure=_DOWN, symmetric=True)
+    if diagonal_c > 0:
+        g.add_grid_edges(nodes, weights=nu * diagonal_c, structure=_DIAG, symmetric=True)
+    cap_source = np.full(delta.shape, float(delta_fg))
+    if fixed_bg is not None:
+        # a foreground cost above Delta_FG plus every edge at the pixel: background (source
+        # side) in every minimum cut; a moderate value keeps the solver's residuals balanced
+        cap_source[fixed_bg] = delta_fg + nu * (4.0 + 4.0 * diagonal_c) + 1.0
+    g.add_grid_tedges(nodes, cap_source, delta.astype(np.float64))
+    g.maxflow()
+    return g.get_grid_segments(nodes)
+
+
+def graph_cut_full(delta, c_right, c_down, *, delta_fg: float, nu: float, diagonal_c: float) -> np.ndarray:
+    """Minimizer of eq 6 over the whole frame (reference for :func:`graph_cut`).
+
+    Parameters
+    ----------
+    delta : ndarray of shape (H, W), float32
+        Composite scaled deviation (eq 5).
+    c_right, c_down : ndarray of shape (H, W), float32
+        From :func:`neighbour_weights`.
+    delta_fg, nu, diagonal_c : float
+
+    Returns
+    -------
+    ndarray of shape (H, W), bool
+        True = foreground.
+    """
+    return _cut(delta, None, c_right, c_down, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+
+
+def graph_cut(
+    delta: np.ndarray,
+    weights,
+    *,
+    delta_fg: float,
+    nu: float,
+    diagonal_c: float,
+    min_c: float = 1.0,
+    roi_margin: int | None = 10,
+    seed_window: int = 7,
+) -> np.ndarray:
+    """Minimizer of eq 6, cut only around the likely foreground (see module docstring).
+
+    Parameters
+    ----------
+    delta : ndarray of shape (H, W), float32
+        Composite scaled deviation (eq 5).
+    weights : callable ``(y0, y1, x0, x1) -> (c_right, c_down)``
+        4-neighbour strengths C of a window (:func:`neighbour_weights` on the window), so
+        only the windows that are cut pay for them.
+    delta_fg, nu, diagonal_c : float
+        Paper: 1.2, 3, 0.3204.
+    min_c : float
+        Smallest 4-neighbour C the weights can give (for the seed bound).
+    roi_margin : int or None
+        Dilation of the seeds in pixels; None cuts the full frame.
+    seed_window : int
+        Side of the square window of the seed test (odd; 1 keeps every pixel of S).
+
+    Returns
+    -------
+    ndarray of shape (H, W), bool
+    """
+    if delta.ndim != 2:
+        raise ValueError(f"graph_cut: delta must be (H, W), got {delta.shape}")
+    h, w = delta.shape
+    if roi_margin is None:
+        cr, cd = weights(0, h, 0, w)
+        return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+    excess = np.maximum(delta - np.float32(delta_fg), np.float32(0.0))
+    out = np.zeros((h, w), bool)
+    if not excess.any():
+        return out  # exact: see module docstring
+    c4 = min(1.0, min_c)
+    bound = nu * (4.0 * c4 + 4.0 * diagonal_c)
+    if seed_window > 1 and bound > 0:
+        local = cv2.boxFilter(excess, -1, (seed_window, seed_window), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        need = np.full((h, w), bound, np.float32)
+        # a region touching the image edge cuts fewer edges (a corner pixel: two 4-edges and
+        # one diagonal), so near the edge the bound is lowered to that
+        b = seed_window
+        corner = np.float32(nu * (2.0 * c4 + diagonal_c))
+        need[:b], need[-b:], need[:, :b], need[:, -b:] = corner, corner, corner, corner
+        seed = ((local >= need) & (excess > 0)).view(np.uint8)
+    else:
+        seed = (excess > 0).view(np.uint8)
+    if not seed.any():
+        return out
+    margin = max(1, int(roi_margin))
+    for _ in range(_MAX_GROW + 1):
+        k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * margin + 1, 2 * margin + 1))
+        roi = cv2.dilate(seed, k)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
+        out[:] = False
+        touched = False
+        for lab in range(1, n):
+            x, y, bw, bh = stats[lab, :4]
+            # one pixel of fixed background around the component's box
+            y0, y1 = max(0, y - 1), min(h, y + bh + 1)
+            x0, x1 = max(0, x - 1), min(w, x + bw + 1)
+            inside = labels[y0:y1, x0:x1] == lab
+            fixed = ~inside
+            cr, cd = weights(y0, y1, x0, x1)
+            fg = _cut(delta[y0:y1, x0:x1], fixed, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+            fg &= inside
+            # does the foreground touch the fixed region (constraint possibly active)?
+            near_fixed = cv2.dilate(fixed.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+            if np.any(fg & near_fixed):
+                touched = True
+                break
+            out[y0:y1, x0:x1] |= fg
+        if not touched:
+            return out
+        margin *= 2
+    cr, cd = weights(0, h, 0, w)
+    return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)

@@ -1,0 +1,121 @@
+"""``howe_graphcut``: the paper's segmenter (section 2.1, eq 1-6)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from recogpose_core import StageParams
+
+from dataclasses import dataclass
+
+from ._background import DeviationTerms, HSVBackgroundModel, fit_background_model, hsv_codes
+from ._common import BufferedSegmenter
+from ._graphcut import graph_cut, neighbour_weights
+
+__all__ = ["HoweGraphCut", "HoweParams", "DeviationParams", "DeviationSegmenter", "FittedHSV"]
+
+
+class DeviationParams(StageParams):
+    """Background model and scaled-deviation parameters (eq 1-5), shared with ``threshold``."""
+
+    n_model_frames: int = Field(300, ge=10, description="Frames the background model is fitted on (the first N; all if fewer).")
+    trim_fraction: float = Field(0.2, gt=0.0, le=1.0, description="Middle fraction of each pixel's sorted values used for the robust mean/variance.")
+    consistent_sigma: bool = Field(True, description="Rescale the trimmed variance to estimate the Gaussian's variance (divide by the middle-fraction variance of a unit Gaussian, 0.0214 for 0.2).")
+    sigma_floor: float = Field(0.02, gt=0.0, description="Smallest per-pixel standard deviation (unit HSV: hue in turns, S and V in [0, 1]); covers codec noise on pixels whose model-frame values barely vary.")
+    dark_value: float = Field(0.1, ge=0.0, lt=1.0, description="Saturation is damped below this value (S = (max-min)/max(V, dark_value)): near-black pixels have no reliable hue or saturation; 0 = plain HSV.")
+    z_h: float = Field(0.1, ge=0.0, description="Hue dead zone z_H of eq 2.")
+    z_v: float = Field(0.1, ge=0.0, description="Value dead zone z_V of eq 4 (tolerates darkening up to z_V: shadows).")
+    w_h: float = Field(0.4, ge=0.0, description="Weight of Delta_H in eq 5.")
+    w_s: float = Field(0.2, ge=0.0, description="Weight of Delta_S in eq 5.")
+    w_v: float = Field(0.4, ge=0.0, description="Weight of Delta_V in eq 5.")
+    eq4_sigma: Literal["v", "s"] = Field("v", description="Denominator of eq 4: 'v' = sigma_V (shipped; the printed sigma_S reads as a typo, see docs/segmentation.md), 's' = as printed.")
+    delta_fg: float = Field(1.2, gt=0.0, description="Foreground cost Delta_FG of eq 6 (threshold on Delta for `threshold`).")
+    cleanup_radius: int = Field(0, ge=0, description="Radius of an optional opening+closing of the mask (0 = off).")
+
+
+class HoweParams(DeviationParams):
+    """Parameters of ``howe_graphcut``."""
+
+    nu: float = Field(3.0, ge=0.0, description="Smoothness weight nu of eq 6.")
+    diagonal_c: float = Field(0.3204, ge=0.0, le=1.0, description="C of diagonal neighbours (equalizes diagonal and straight boundary cost).")
+    tau: float = Field(0.1, ge=0.0, description="Edge test |I(p)-I(q)| - |mu(p)-mu(q)| > tau on the value plane (unit V) that lowers a 4-neighbour C.")
+    edge_c: float = Field(0.25, ge=0.0, le=1.0, description="C of a 4-neighbour pair across an edge present in the frame but not in the background.")
+    roi_margin: int | None = Field(10, ge=1, description="Cut only the components of the seeds dilated by this many pixels (checked equal to the full cut, see docs); null = full frame.")
+    seed_window: int = Field(7, ge=1, description="Seeds: pixels of {Delta > Delta_FG} whose window of this side holds the excess any foreground region needs (nu (4 C_min + 4 C_diag)); 1 = all of them.")
+
+
+@dataclass(frozen=True)
+class FittedHSV:
+    """A fitted background model with the per-pixel constants of eq 1-5 for these params."""
+
+    model: HSVBackgroundModel
+    terms: DeviationTerms
+
+
+class DeviationSegmenter(BufferedSegmenter):
+    """Base of the segmenters built on the robust HSV model (eq 1-5)."""
+
+    Params = DeviationParams
+
+    def _fit(self, images: list[np.ndarray]) -> FittedHSV:
+        p = self.params
+        codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])
+        model = fit_background_model(
+            codes, trim_fraction=p.trim_fraction, sigma_floor=p.sigma_floor, consistent_sigma=p.consistent_sigma
+        )
+        terms = DeviationTerms.make(model, z_h=p.z_h, z_v=p.z_v, w_h=p.w_h, w_s=p.w_s, w_v=p.w_v, eq4_sigma=p.eq4_sigma)
+        return FittedHSV(model=model, terms=terms)
+
+    def deviation(self, fitted: FittedHSV, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Composite scaled deviation (eq 5) and HSV codes of one BGR image.
+
+        Returns
+        -------
+        delta : ndarray of shape (H, W), float32
+        codes : ndarray of shape (H, W, 3), uint8
+        """
+        codes = hsv_codes(image, dark_value=self.params.dark_value)
+        return fitted.terms.apply(codes), codes
+
+
+class HoweGraphCut(DeviationSegmenter):
+    """HSV robust-Gaussian background model + graph cut (Howe 2008, section 2.1, eq 1-6)."""
+
+    name = "howe_graphcut"
+    Params = HoweParams
+
+    def cut(self, fitted: FittedHSV, delta: np.ndarray, codes: np.ndarray, *, roi_margin="params") -> np.ndarray:
+        """Graph cut of eq 6 given Delta and the frame's HSV codes.
+
+        Parameters
+        ----------
+        fitted : FittedHSV
+        delta : ndarray of shape (H, W), float32
+        codes : ndarray of shape (H, W, 3), uint8
+            HSV codes of the frame; its value plane is the intensity I of the edge test.
+        roi_margin : int or None, optional
+            Overrides the param (None = full-frame cut).
+
+        Returns
+        -------
+        ndarray of shape (H, W), bool
+        """
+        p = self.params
+        mu_v = fitted.model.mean[2]
+
+        def weights(y0, y1, x0, x1):
+            value = codes[y0:y1, x0:x1, 2].astype(np.float32) * np.float32(1 / 255)
+            return neighbour_weights(value, mu_v[y0:y1, x0:x1], tau=p.tau, edge_c=p.edge_c)
+
+        margin = p.roi_margin if roi_margin == "params" else roi_margin
+        return graph_cut(
+            delta, weights, delta_fg=p.delta_fg, nu=p.nu, diagonal_c=p.diagonal_c,
+            min_c=min(1.0, p.edge_c), roi_margin=margin, seed_window=p.seed_window,
+        )
+
+    def _mask(self, fitted: FittedHSV, image: np.ndarray) -> np.ndarray:
+        delta, codes = self.deviation(fitted, image)
+        return self.cut(fitted, delta, codes)

@@ -1,0 +1,20 @@
+"""``threshold``: Delta > Delta_FG without the graph cut (ablation of eq 6)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._howe_graphcut import DeviationParams, DeviationSegmenter, FittedHSV
+
+__all__ = ["DeltaThreshold"]
+
+
+class DeltaThreshold(DeviationSegmenter):
+    """Threshold of the scaled deviation, Delta > Delta_FG (eq 1-5, no graph cut; ablation)."""
+
+    name = "threshold"
+    Params = DeviationParams
+
+    def _mask(self, model: FittedHSV, image: np.ndarray) -> np.ndarray:
+        delta, _ = self.deviation(model, image)
+        return delta > self.params.delta_fg
