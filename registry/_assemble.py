@@ -216,8 +216,9 @@ def pipeline_from_args(args: argparse.Namespace, *, catalog: Catalog | None = No
 def resolved_config_path(output: str | os.PathLike) -> Path:
     """Where the resolved config of ``output`` goes.
 
-    A directory ``out/`` -> ``out/config.toml``; a file ``out/track.json`` ->
-    ``out/track.config.toml`` (next to it).
+    An existing directory ``out/`` -> ``out/config.toml``; a file ``out/track.json`` ->
+    ``out/track.config.toml`` (next to it); a path without suffix that is not an existing
+    directory, ``out/run`` -> ``out/run.config.toml``.
     """
     output = Path(output)
     if output.is_dir():

@@ -1,7 +1,6 @@
 """The ``recogpose`` CLI: built-in commands, command modules, error printing (issue 2)."""
 
 import importlib
-import os
 import shutil
 import subprocess
 import sys
