@@ -120,3 +120,17 @@ def test_hook_registers_features():
 
     names = {c.name for c in features.register_stage_classes()}
     assert {"turning_angle", "half_chamfer"} <= names
+
+
+def test_d_chi_scores_libraries_beyond_one_opencv_lookup():
+    """More than 32767 entries (cv2.remap's row limit) and a row subset both match eq 9."""
+    f = HalfChamfer(n_points=8)
+    rng = np.random.default_rng(3)
+    lib = rng.uniform(-0.5, 0.5, size=(40001, 8, 2)).astype(np.float32)
+    q = lib[17]
+    d = f.distances(q, lib)
+    assert d.shape == (40001,) and d[17] == 0.0
+    pick = np.array([0, 17, 40000, 33333])
+    brute = np.linalg.norm(lib[pick][:, :, None] - q[None, None], axis=-1).min(2).mean(1)
+    np.testing.assert_allclose(d[pick], brute, atol=1.5 / f.params.grid_resolution)
+    np.testing.assert_array_equal(f.score(q, f.prepare(lib), pick), d[pick].astype(np.float32))
