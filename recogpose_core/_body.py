@@ -292,32 +292,67 @@ def _hull_mesh(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return verts, faces.astype(np.int32)
 
 
-def _skew(v):
-    z = np.zeros_like(v[..., 0])
+def _cross(a, b):
+    """Cross product over the last axis (cheaper than np.cross for small arrays)."""
     return np.stack([
-        np.stack([z, -v[..., 2], v[..., 1]], -1),
-        np.stack([v[..., 2], z, -v[..., 0]], -1),
-        np.stack([-v[..., 1], v[..., 0], z], -1),
-    ], -2)
+        a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+        a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+        a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+    ], -1)
 
 
 def _normalize(v, fallback):
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
     ok = n > 1e-9
     return np.where(ok, v / np.where(ok, n, 1.0), fallback)
 
 
 def _min_rotation(a, b, perp):
-    """Minimal rotation taking unit ``a`` to unit ``b`` (Rodrigues); ``perp`` is a unit
-    vector perpendicular to ``a`` used for the half turn when ``b = -a``. Shapes (..., 3)."""
-    v = np.cross(a, b)
+    """Minimal rotation taking unit ``a`` to unit ``b``; ``perp`` is a unit vector
+    perpendicular to ``a`` used for the half turn when ``b = -a``. Shapes (..., 3).
+
+    Rodrigues' formula in the form ``R = c I + [v]_x + v v^T / (1 + c)`` with
+    ``v = a x b``, ``c = a . b``.
+    """
+    v = _cross(a, b)
     c = np.einsum("...i,...i->...", a, b)
-    k = _skew(v)
-    eye = np.eye(3)
-    denom = np.where(1.0 + c > 1e-9, 1.0 + c, 1.0)
-    r = eye + k + (k @ k) / denom[..., None, None]
-    half = 2.0 * perp[..., :, None] * perp[..., None, :] - eye
-    return np.where((1.0 + c > 1e-9)[..., None, None], r, half)
+    ok = 1.0 + c > 1e-9
+    inv = 1.0 / np.where(ok, 1.0 + c, 1.0)
+    r = v[..., :, None] * v[..., None, :] * inv[..., None, None]
+    r = r + c[..., None, None] * np.eye(3)
+    r[..., 0, 1] -= v[..., 2]
+    r[..., 0, 2] += v[..., 1]
+    r[..., 1, 0] += v[..., 2]
+    r[..., 1, 2] -= v[..., 0]
+    r[..., 2, 0] -= v[..., 1]
+    r[..., 2, 1] += v[..., 0]
+    half = 2.0 * perp[..., :, None] * perp[..., None, :] - np.eye(3)
+    return np.where(ok[..., None, None], r, half)
+
+
+def _frame_levels():
+    """Parts grouped by depth in the frame tree, so each level is computed at once."""
+    levels, done = [], set()
+    while len(done) < len(_FRAME_RULES):
+        level = [n for n in _FRAME_ORDER if n not in done and (_FRAME_RULES[n][0] is None or _FRAME_RULES[n][0] in done)]
+        if not level:  # pragma: no cover - a cycle in _FRAME_RULES
+            raise RuntimeError("cyclic part frame rules")
+        levels.append(level)
+        done.update(level)
+    out = []
+    for level in levels:
+        k = np.array([PART_NAMES.index(n) for n in level])
+        if _FRAME_RULES[level[0]][0] is None:
+            lat = np.array([[joint_index(_FRAME_RULES[n][1][0]), joint_index(_FRAME_RULES[n][1][1])] for n in level])
+            out.append((k, None, lat))
+        else:
+            parent = np.array([PART_NAMES.index(_FRAME_RULES[n][0]) for n in level])
+            rest = np.stack([_FRAME_RULES[n][1] for n in level])
+            out.append((k, parent, rest))
+    return tuple(out)
+
+
+_LEVELS = _frame_levels()
 
 
 class BodyModel:
@@ -424,28 +459,25 @@ class BodyModel:
         """
         p = self._check_poses(poses)
         lead = p.shape[:-2]
-        rot: dict[str, np.ndarray] = {}
-        ex = np.broadcast_to(np.array([1.0, 0.0, 0.0]), lead + (3,))
-        ey = np.broadcast_to(np.array([0.0, 1.0, 0.0]), lead + (3,))
-        for name in _FRAME_ORDER:
-            k = PART_NAMES.index(name)
-            prox, dist = PART_JOINTS[k]
-            parent, rule = _FRAME_RULES[name]
-            if parent is None:
-                y = _normalize(p[..., dist, :] - p[..., prox, :], ey)
-                lat = p[..., joint_index(rule[0]), :] - p[..., joint_index(rule[1]), :]
+        n = len(PART_NAMES)
+        rot = np.zeros(lead + (n, 3, 3))
+        for k, parent, rule in _LEVELS:
+            bone = p[..., self._distal[k], :] - p[..., self._proximal[k], :]
+            if parent is None:  # torso parts: y along the bone, x from a lateral joint axis
+                ey = np.broadcast_to(np.array([0.0, 1.0, 0.0]), bone.shape)
+                ex = np.broadcast_to(np.array([1.0, 0.0, 0.0]), bone.shape)
+                y = _normalize(bone, ey)
+                lat = p[..., rule[:, 0], :] - p[..., rule[:, 1], :]
                 lat = lat - np.einsum("...i,...i->...", lat, y)[..., None] * y
-                x = _normalize(lat, _normalize(np.cross(y, np.cross(ex, y)), ex))
-                z = np.cross(x, y)
-                rot[name] = np.stack([x, y, z], -1)
-            else:
-                q = rot[parent] @ rule  # rest frame
+                x = _normalize(lat, _normalize(ex - y[..., :1] * y, ey))
+                rot[..., k, :, :] = np.stack([x, y, _cross(x, y)], -1)
+            else:  # parent frame turned to the rest direction, then minimally to the bone
+                q = rot[..., parent, :, :] @ rule
                 rest = q[..., :, 1]
-                d = _normalize(p[..., dist, :] - p[..., prox, :], rest)
-                rot[name] = _min_rotation(rest, d, q[..., :, 0]) @ q
-        out = np.zeros(lead + (len(PART_NAMES), 4, 4))
-        for k, name in enumerate(PART_NAMES):
-            out[..., k, :3, :3] = rot[name]
+                d = _normalize(bone, rest)
+                rot[..., k, :, :] = _min_rotation(rest, d, q[..., :, 0]) @ q
+        out = np.zeros(lead + (n, 4, 4))
+        out[..., :3, :3] = rot
         out[..., :3, 3] = p[..., self._proximal, :]
         out[..., 3, 3] = 1.0
         return out

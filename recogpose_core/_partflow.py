@@ -67,23 +67,28 @@ def part_flow(
             f"frames_cur and frames_prev must both have shape (n, 4, 4), got {fc.shape} and {fp.shape}"
         )
     flow = np.zeros(pid.shape + (2,), dtype=np.float32)
-    fg = pid >= 0
-    if not fg.any():
+    flat = np.flatnonzero(pid.ravel() >= 0)
+    if flat.size == 0:
         return flow
-    ids = pid[fg].astype(np.intp)
+    ids = pid.ravel()[flat].astype(np.intp)
     if ids.max() >= fc.shape[0]:
         raise ValueError(f"part_id contains part {ids.max()} but only {fc.shape[0]} frames were given")
     # previous <- current for each part: M = F_prev @ F_cur^-1 (rigid inverse)
-    rc = fc[:, :3, :3]
-    rc_t = np.swapaxes(rc, 1, 2)
-    inv_t = -np.einsum("nij,nj->ni", rc_t, fc[:, :3, 3])
+    rc_t = np.swapaxes(fc[:, :3, :3], 1, 2)
     rot = fp[:, :3, :3] @ rc_t
-    trans = np.einsum("nij,nj->ni", fp[:, :3, :3], inv_t) + fp[:, :3, 3]
-    p_cur = pts[fg]
-    p_prev = np.einsum("nij,nj->ni", rot[ids], p_cur) + trans[ids]
-    both = np.asarray(project(np.concatenate([p_cur, p_prev])), dtype=np.float64)
-    if both.shape != (2 * p_cur.shape[0], 2):
-        raise ValueError(f"project must map (N, 3) points to (N, 2) pixels, got {both.shape}")
+    trans = fp[:, :3, 3] - np.einsum("nij,nj->ni", rot, fc[:, :3, 3])
+    table = np.concatenate([rot, trans[:, :, None]], axis=2).reshape(-1, 12).T  # (12, n)
+    g = np.take(table, ids, axis=1)  # (12, N), contiguous rows
+    p_cur = pts.reshape(-1, 3)[flat]
+    x, y, z = p_cur.T
+    p_prev = np.stack([
+        g[0] * x + g[1] * y + g[2] * z + g[3],
+        g[4] * x + g[5] * y + g[6] * z + g[7],
+        g[8] * x + g[9] * y + g[10] * z + g[11],
+    ], -1)
     n = p_cur.shape[0]
-    flow[fg] = (both[:n] - both[n:]).astype(np.float32)
+    both = np.asarray(project(np.concatenate([p_cur, p_prev])), dtype=np.float64)
+    if both.shape != (2 * n, 2):
+        raise ValueError(f"project must map (N, 3) points to (N, 2) pixels, got {both.shape}")
+    flow.reshape(-1, 2)[flat] = both[:n] - both[n:]
     return flow

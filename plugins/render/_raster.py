@@ -5,11 +5,15 @@ under the library's orthographic projection its outline is *exactly* the convex 
 two projected cap ellipses. The renderer computes that hull for all parts at once from the
 support function (for K directions, the cap with the larger support value gives the hull's
 boundary point in that direction, already in angular order), draws each part's convex
-polygon with ``cv2.fillConvexPoly`` (sub-pixel coordinates) into the part-id map far to
-near (painter's algorithm on the parts' mean camera depth), and fills the depth of every
-foreground pixel from the part's analytic surface: the front of the cap ellipsoids and of
-ellipsoids interpolated between them along the bone. Flow comes from the same
-:func:`recogpose_core.part_flow` as the ``pyrender`` renderer.
+polygon with ``cv2.fillConvexPoly`` (sub-pixel coordinates) into the part-id map with the
+painter's algorithm (key: the part's point nearest to the camera), once far-to-near and
+once near-to-far; where the two differ two parts overlap, and a per-pixel depth test
+between them decides. Depth comes from the parts' analytic surfaces: the front of the cap
+ellipsoids and of ellipsoids interpolated between them along the bone. Flow comes from the
+same :func:`recogpose_core.part_flow` as the ``pyrender`` renderer.
+
+Cost per 128x128 view (2 cores shared with other work): about 0.3-0.6 ms without flow,
+0.6-1 ms with flow (``benchmarks/bench_render.py``).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ _SHIFT = 4  # fillConvexPoly fractional bits: vertices at 1/16 px
 # set match the pixel-centre coverage of an OpenGL rasterizer (measured IoU with the exact
 # coverage: 0.90 without the inset, 0.985-0.99 with it).
 _INSET_PX = 0.5
+_SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
 class RasterRenderer(LibraryRenderer):
@@ -44,7 +49,7 @@ class RasterRenderer(LibraryRenderer):
             48, ge=8, le=512, description="outline vertices per part (support directions)"
         )
         depth_samples: int = pydantic.Field(
-            5, ge=2, le=64,
+            6, ge=2, le=64,
             description="ellipsoids along each bone (caps included) whose front surface gives the depth",
         )
 
@@ -66,53 +71,161 @@ class RasterRenderer(LibraryRenderer):
         """The :class:`recogpose_core.BodyModel` drawn."""
         return self._view.model
 
-    def _outlines(self, frames_cam, lengths):
-        """Part outline polygons in pixels (n, K, 2) and the parts' mean depth (n,)."""
-        view = self._view
-        centres, axes = view.model.caps_from_frames(frames_cam, lengths)  # (n,2,3), (n,2,3,3)
-        s = view.scale
-        c_px = np.stack([view.center[0] + s * centres[..., 0], view.center[1] - s * centres[..., 1]], -1)
-        a2 = axes[..., :2, :] * np.array([s, -s])[:, None]  # projected semi-axis matrix, pixels (y down)
-        shape = a2 @ np.swapaxes(a2, -1, -2)  # (n, 2, 2, 2): the projected ellipse x^T S^-1 x <= 1
-        sn = np.einsum("pcij,kj->pcki", shape, self._dirs)  # (n, 2, K, 2)
-        width = np.sqrt(np.maximum(np.einsum("pcki,ki->pck", sn, self._dirs), 1e-18))
-        support = np.einsum("pci,ki->pck", c_px, self._dirs) + width
-        pts = c_px[:, :, None, :] + sn / width[..., None]
-        pick = (support[:, 1] > support[:, 0])[..., None]
-        poly = np.where(pick, pts[:, 1], pts[:, 0]) - _INSET_PX * self._dirs
-        return poly, centres[..., 2].mean(axis=1)
+    def _pose_data(self, pose):
+        """Per-pose precomputation in the body frame, shared by the pose's views.
 
-    def _depth(self, part_id, frames_cam, lengths):
-        """Camera-frame z of the front surface at every foreground pixel (NaN elsewhere)."""
+        Returns a dict with the cap centres ``cap_c`` (n, 2, 3) and cap shape matrices
+        ``cap_a`` (n, 2, 3, 3) (``A = axes axes^T``), the parts' mean centre ``mid`` (n, 3),
+        and, for the T ellipsoids along each bone used for depth, their centres ``ell_c``
+        (3, T, n) and the six distinct entries ``ell_q`` (6, T, n) of their inverse shape
+        matrices ``Q = R diag(1/a^2) R^T`` (order xx, xy, xz, yy, yz, zz).
+        """
+        _, frames, lengths, extras = self._view.body_frames(pose)
+        data = extras.get("raster")
+        if data is None:
+            model = self._view.model
+            cap_c, axes = model.caps_from_frames(frames, lengths)
+            rot = frames[:, :3, :3]
+            ell_c = frames[:, None, :3, 3] + (self._at * lengths[:, None])[..., None] * rot[:, None, :, 1]
+            ell_q = np.einsum("pij,ptj,pkj->tpik", rot, 1.0 / self._semi**2, rot)  # (T, n, 3, 3)
+            data = extras["raster"] = {
+                "cap_c": cap_c, "cap_a": axes @ np.swapaxes(axes, -1, -2), "mid": cap_c.mean(axis=1),
+                "ell_c": np.ascontiguousarray(np.moveaxis(ell_c, 2, 0).transpose(0, 2, 1)),  # (3, T, n)
+                "ell_q": np.stack([ell_q[..., i, j] for i, j in _SYM]),  # (6, T, n)
+            }
+        return data
+
+    def _outlines(self, data, cos, sin):
+        """Part outline polygons in pixels (n, K, 2) and the parts' camera depth (n,).
+
+        Only the image-plane block of each cap's shape matrix is needed; for a rotation about
+        +y it has closed form (X = c x + s z, Y = y).
+        """
         view = self._view
-        depth = np.full(part_id.shape, np.nan, dtype=np.float32)
-        fg = part_id >= 0
-        if not fg.any():
-            return depth
-        pid = part_id[fg].astype(np.intp)
-        xy = view.grid_xy[fg][:, :2]  # (N, 2) camera units
-        rot = frames_cam[:, :3, :3]
-        centres = frames_cam[:, None, :3, 3] + (self._at * lengths[:, None])[..., None] * rot[:, None, :, 1]
-        # inverse shape matrices Q = R diag(1/a^2) R^T of the (n, T) ellipsoids: only the
-        # entries needed for the front root in z
-        inv = 1.0 / self._semi**2  # (n, T, 3)
-        q = np.einsum("pij,ptj,pkj->ptik", rot, inv, rot)  # (n, T, 3, 3)
-        c = centres[pid]  # (N, T, 3)
-        qq = q[pid]
-        dx = xy[:, None, 0] - c[..., 0]
-        dy = xy[:, None, 1] - c[..., 1]
-        qzz = qq[..., 2, 2]
-        b = qq[..., 0, 2] * dx + qq[..., 1, 2] * dy
-        cc = qq[..., 0, 0] * dx * dx + 2.0 * qq[..., 0, 1] * dx * dy + qq[..., 1, 1] * dy * dy - 1.0
-        disc = b * b - qzz * cc
-        z = c[..., 2] + (-b + np.sqrt(np.maximum(disc, 0.0))) / qzz
-        hit = disc >= 0
-        # front-most hit; pixels inside the hull but outside every sampled ellipsoid take the
-        # rim depth of the nearest one (largest discriminant)
-        z_hit = np.where(hit, z, -np.inf).max(axis=1)
-        z_rim = z[np.arange(z.shape[0]), disc.argmax(axis=1)]
-        depth[fg] = np.where(hit.any(axis=1), z_hit, z_rim)
-        return depth
+        k = view.scale
+        c, a = data["cap_c"], data["cap_a"]
+        x_cam = cos * c[..., 0] + sin * c[..., 2]
+        cx = view.center[0] + k * x_cam
+        cy = view.center[1] - k * c[..., 1]
+        k2 = k * k
+        s11 = k2 * (cos * cos * a[..., 0, 0] + 2 * cos * sin * a[..., 0, 2] + sin * sin * a[..., 2, 2])
+        s12 = -k2 * (cos * a[..., 0, 1] + sin * a[..., 1, 2])
+        s22 = k2 * a[..., 1, 1]
+        dx, dy = self._dirs[:, 0], self._dirs[:, 1]
+        snx = s11[..., None] * dx + s12[..., None] * dy  # (n, 2, K)
+        sny = s12[..., None] * dx + s22[..., None] * dy
+        width = np.sqrt(np.maximum(snx * dx + sny * dy, 1e-18))
+        support = cx[..., None] * dx + cy[..., None] * dy + width
+        pick = support[:, 1] > support[:, 0]  # (n, K): the distal cap is outermost
+        px = cx[..., None] + snx / width
+        py = cy[..., None] + sny / width
+        poly = np.stack([np.where(pick, px[:, 1], px[:, 0]), np.where(pick, py[:, 1], py[:, 0])], -1)
+        poly -= _INSET_PX * self._dirs
+        # painter's key: the part's nearest point to the camera, max over its caps of
+        # centre z + the cap's z half-extent sqrt(A'_zz)
+        z_front = (-sin * c[..., 0] + cos * c[..., 2]) + np.sqrt(
+            sin * sin * a[..., 0, 0] - 2 * cos * sin * a[..., 0, 2] + cos * cos * a[..., 2, 2]
+        )
+        return poly, z_front.max(axis=1)
+
+    def _surface_z(self, pid, xs, ys, data, cos, sin):
+        """Camera-frame z of the front surface of part ``pid[i]`` at pixel ``(xs[i], ys[i])``.
+
+        For each of the T ellipsoids along the part's bone (the caps and ellipsoids with
+        linearly interpolated centre and semi-axes between them), the front root of
+        ``d^T Q d = 1`` in z; the front-most hit wins. Pixels inside the hull but outside
+        every sampled ellipsoid take the rim depth of the nearest one (largest
+        discriminant).
+
+        Parameters
+        ----------
+        pid, xs, ys : ndarray of shape (N,), integer
+        data : dict
+            :meth:`_pose_data`.
+        cos, sin : float
+            Of the view azimuth.
+
+        Returns
+        -------
+        ndarray of shape (N,), float32
+        """
+        view = self._view
+        c, q = data["ell_c"], data["ell_q"]  # (3, T, n), (6, T, n)
+        xc = cos * c[0] + sin * c[2]
+        zc = -sin * c[0] + cos * c[2]
+        # Q' = R Q R^T for R = rotation_y: its six entries are linear in Q's
+        cs, c2, s2 = cos * sin, cos * cos, sin * sin
+        rot6 = np.array([
+            [c2, 0, 2 * cs, 0, 0, s2],
+            [0, cos, 0, 0, sin, 0],
+            [-cs, 0, c2 - s2, 0, 0, cs],
+            [0, 0, 0, 1, 0, 0],
+            [0, -sin, 0, 0, cos, 0],
+            [s2, 0, -2 * cs, 0, 0, c2],
+        ])
+        rxx, rxy, rxz, ryy, ryz, rzz = np.tensordot(rot6, q, axes=1)
+        # z(X, Y) = zc + beta dx + gamma dy + sqrt(D),  D = a dx^2 + 2 b dx dy + e dy^2 + f
+        # (dx, dy from the ellipsoid centre); coefficient rows gathered per pixel into
+        # contiguous (T, N) arrays.
+        inv = 1.0 / rzz
+        inv2 = inv * inv
+        table = np.stack([
+            xc, c[1], zc, -rxz * inv, -ryz * inv,
+            (rxz * rxz - rzz * rxx) * inv2, (rxz * ryz - rzz * rxy) * inv2,
+            (ryz * ryz - rzz * ryy) * inv2, inv,
+        ]).astype(np.float32)  # (9, T, n)
+        n_t = table.shape[1]
+        g = np.take(table.reshape(9 * n_t, -1), pid, axis=1).reshape(9, n_t, -1)  # (9, T, N)
+        ddx = ((xs - view.center[0]) / view.scale).astype(np.float32) - g[0]
+        ddy = ((view.center[1] - ys) / view.scale).astype(np.float32) - g[1]
+        zl = g[2] + g[3] * ddx + g[4] * ddy
+        disc = ddx * (g[5] * ddx + 2.0 * g[6] * ddy) + g[7] * ddy * ddy + g[8]
+        z = zl + np.sqrt(np.maximum(disc, 0.0))
+        z_hit = np.where(disc >= 0, z, -np.inf).max(axis=0)
+        z_rim = np.take_along_axis(z, disc.argmax(axis=0)[None], axis=0)[0]
+        return np.where(np.isfinite(z_hit), z_hit, z_rim)
+
+    def _rasterize(self, data, cos, sin):
+        """Part-id map and depth map of one view (see the module docstring).
+
+        Occlusion: the part polygons are drawn twice, far to near and near to far by the
+        painter's key. Where the two results differ, two parts overlap; there both parts'
+        surface depths are compared per pixel and the nearer one is kept (a depth test on
+        the overlaps only, which is where a pure painter's algorithm errs: at joints, the
+        waist, the neck).
+        """
+        view = self._view
+        s = view.size
+        poly, part_z = self._outlines(data, cos, sin)
+        fixed = np.round(poly * (1 << _SHIFT)).astype(np.int32)
+        order = np.argsort(part_z, kind="stable")
+        near = np.zeros((s, s), dtype=np.uint8)
+        far = np.zeros((s, s), dtype=np.uint8)
+        for k in order:  # far to near: the nearest key wins
+            cv2.fillConvexPoly(near, fixed[k], int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
+        for k in order[::-1]:  # near to far: the farthest key wins
+            cv2.fillConvexPoly(far, fixed[k], int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
+        flat = np.flatnonzero(near)
+        depth = np.full((s, s), np.nan, dtype=np.float32)
+        part_id = near.astype(np.int16) - 1
+        if flat.size == 0:
+            return part_id, depth
+        pid_near = near.ravel()[flat].astype(np.intp) - 1
+        pid_far = far.ravel()[flat].astype(np.intp) - 1
+        both = np.flatnonzero(pid_near != pid_far)
+        ys, xs = np.divmod(flat, s)
+        z = self._surface_z(
+            np.concatenate([pid_near, pid_far[both]]),
+            np.concatenate([xs, xs[both]]), np.concatenate([ys, ys[both]]), data, cos, sin,
+        )
+        z_near, z_far = z[: flat.size], z[flat.size:]
+        swap = z_far > z_near[both]
+        pid = pid_near.copy()
+        pid[both[swap]] = pid_far[both[swap]]
+        z_near[both[swap]] = z_far[swap]
+        part_id.ravel()[flat] = pid
+        depth.ravel()[flat] = z_near
+        return part_id, depth
 
     def render(self, pose, *, azimuth_deg, previous=None) -> RenderedView:
         """Render one view: silhouette, part ids, depth and (with ``previous``) flow.
@@ -131,16 +244,13 @@ class RasterRenderer(LibraryRenderer):
             (S, S) maps, ``S = size``; depth is camera-frame z in units (NaN on background).
         """
         view = self._view
-        frames_cam, lengths = view.camera_frames(pose, azimuth_deg)
-        poly, part_z = self._outlines(frames_cam, lengths)
-        img = np.zeros((view.size, view.size), dtype=np.uint8)
-        fixed = np.round(poly * (1 << _SHIFT)).astype(np.int32)
-        for k in np.argsort(part_z, kind="stable"):  # far to near
-            cv2.fillConvexPoly(img, fixed[k], int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
-        part_id = img.astype(np.int16) - 1
-        depth = self._depth(part_id, frames_cam, lengths)
+        rot = view.view_rotation(azimuth_deg)
+        cos, sin = rot[0, 0], rot[0, 2]
+        data = self._pose_data(pose)
+        part_id, depth = self._rasterize(data, cos, sin)
         flow = None
         if previous is not None:
+            frames_cam = rot @ view.body_frames(pose)[1]
             flow = view.flow(part_id, depth, frames_cam, previous, azimuth_deg)
         return RenderedView(
             silhouette=part_id >= 0, part_id=part_id, depth=depth, scale=view.scale,

@@ -8,6 +8,8 @@ so their outputs can be compared pixel by pixel.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pydantic
 
@@ -18,7 +20,6 @@ from recogpose_core import (
     StageParams,
     part_flow,
     project_orthographic,
-    rotation_y,
 )
 
 __all__ = ["RenderParams", "ViewSetup"]
@@ -70,8 +71,12 @@ class ViewSetup:
         """Camera-frame points (N, 3) -> pixels (N, 2) of this view."""
         return project_orthographic(points_cam, scale=self.scale, center=self.center)
 
-    def body_frames(self, pose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(pose (20, 3), frames (n_parts, 4, 4), lengths (n_parts,))`` in the body frame."""
+    def body_frames(self, pose) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+        """``(pose (20, 3), frames (n_parts, 4, 4), lengths (n_parts,), extras)``, body frame.
+
+        ``extras`` is a dict cached with the pose, where a renderer keeps its own per-pose
+        precomputation (reused by the pose's other views).
+        """
         p = np.asarray(pose, dtype=np.float64)
         if p.shape != (20, 3):
             raise InputError(f"pose must have shape (20, 3) (canonical joints, body frame, units), got {p.shape}")
@@ -80,21 +85,22 @@ class ViewSetup:
         if hit is None:
             if len(self._cache) >= 4:
                 self._cache.pop(next(iter(self._cache)))
-            hit = self._cache[key] = (p, self.model.part_frames(p), self.model.bone_lengths(p))
+            hit = self._cache[key] = (p, self.model.part_frames(p), self.model.bone_lengths(p), {})
         return hit
 
     @staticmethod
     def view_rotation(azimuth_deg: float) -> np.ndarray:
         """4x4 rigid transform body frame -> camera frame of a library view."""
-        if not np.isfinite(azimuth_deg):
+        a = float(azimuth_deg)
+        if not math.isfinite(a):
             raise InputError(f"azimuth_deg must be a finite number, got {azimuth_deg!r}")
-        m = np.eye(4)
-        m[:3, :3] = rotation_y(float(azimuth_deg))
-        return m
+        c, s = math.cos(math.radians(a)), math.sin(math.radians(a))
+        # rotation_y(a), written out: this runs once per view
+        return np.array([[c, 0.0, s, 0.0], [0.0, 1.0, 0.0, 0.0], [-s, 0.0, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
     def camera_frames(self, pose, azimuth_deg: float) -> tuple[np.ndarray, np.ndarray]:
         """``(frames_cam (n_parts, 4, 4), lengths (n_parts,))`` of ``pose`` in the view."""
-        _, frames, lengths = self.body_frames(pose)
+        _, frames, lengths, _ = self.body_frames(pose)
         return self.view_rotation(azimuth_deg) @ frames, lengths
 
     def pixel_points(self, depth: np.ndarray) -> np.ndarray:
