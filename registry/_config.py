@@ -405,13 +405,31 @@ def _resolve_table(table_name: str, kind: str, table: StageTable, catalog: Catal
     try:
         params = model(**table.params)
     except pydantic.ValidationError as exc:
-        allowed = ["plugin"] + _allowed_keys(model)
-        raise _TableError([
-            _format_one(err, table=table_name, key=list(err.get("loc", ())), allowed=allowed,
-                        context=f" for plugin {table.plugin!r}")
-            for err in exc.errors()
-        ]) from None
+        msgs = []
+        for err in exc.errors():
+            loc = list(err.get("loc", ()))
+            sub, depth = _sub_table(model, loc)
+            if depth:  # the error is inside a nested table of params ([library.renderer.body])
+                where = ".".join([table_name] + [str(x) for x in loc[:depth]])
+                allowed = _allowed_keys(sub)
+            else:
+                where, allowed = table_name, ["plugin"] + _allowed_keys(model)
+            msgs.append(_format_one(err, table=where, key=loc[depth:], allowed=allowed,
+                                    context=f" for plugin {table.plugin!r}"))
+        raise _TableError(msgs) from None
     return StageTable(plugin=table.plugin, **params.model_dump(mode="python"))
+
+
+def _sub_table(model: type[pydantic.BaseModel], loc: list) -> tuple[type[pydantic.BaseModel], int]:
+    """Deepest nested params model (a TOML sub-table) along ``loc``, and how many keys lead to it."""
+    depth = 0
+    while depth < len(loc) - 1:
+        field = model.model_fields.get(str(loc[depth]))
+        ann = getattr(field, "annotation", None)
+        if not (isinstance(ann, type) and issubclass(ann, pydantic.BaseModel)):
+            break
+        model, depth = ann, depth + 1
+    return model, depth
 
 
 def resolve_config(cfg: PipelineConfig, catalog: Catalog) -> PipelineConfig:

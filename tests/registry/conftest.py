@@ -104,12 +104,20 @@ def _unused(*args, **kwargs):
     raise AssertionError("config tests never run stages")
 
 
+class FakeBody(StageParams):
+    """A nested params model: a TOML sub-table ``[library.renderer.body]``."""
+
+    height: float = pydantic.Field(40.0, gt=0, description="Torso length.")
+    density: float = pydantic.Field(1.0, gt=0, description="Density.")
+
+
 class FakeRenderer(LibraryRenderer):
     """Fake library renderer."""
     name = "pyrender"
 
     class Params(StageParams):
         size: int = pydantic.Field(64, gt=0, description="Image size.")
+        body: FakeBody = pydantic.Field(default_factory=FakeBody, description="Body model.")
 
     render = _unused
 

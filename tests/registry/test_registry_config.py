@@ -137,7 +137,16 @@ def test_resolve_fills_in_plugin_defaults(fake_catalog):
     assert cfg.resolved
     assert cfg.segmenter.params == {"delta_fg": 1.2, "nu": 6.0, "eq4_sigma": "v"}
     assert cfg.retriever.params == {"n_local": (20, 10, 10), "n_global": (10, 5, 5), "mirror": True}
-    assert cfg.flow.params == {} and cfg.library.renderer.params == {"size": 64}
+    assert cfg.flow.params == {}
+    assert cfg.library.renderer.params == {"size": 64, "body": {"height": 40.0, "density": 1.0}}
+
+
+def test_errors_in_nested_param_tables_name_the_sub_table(tmp_path, fake_catalog):
+    text = '[library.renderer]\nplugin = "pyrender"\n[library.renderer.body]\nheigth = 1.0\ndensity = -1.0\n'
+    msg = one_line_error(resolve_config, load_config_file(write(tmp_path, text)), fake_catalog)
+    assert "[library.renderer.body] unknown key 'heigth' for plugin 'pyrender' (did you mean 'height'?); " \
+           "allowed keys: height, density" in msg
+    assert "[library.renderer.body] density for plugin 'pyrender': Input should be greater than 0 (got -1.0)" in msg
 
 
 def test_misspelled_param_names_table_key_and_allowed_keys(tmp_path, fake_catalog):
