@@ -25,6 +25,7 @@ __all__ = [
     "part_kinematics",
     "rotation_log",
     "pair_velocities",
+    "relative_rotations",
     "momentum_features",
     "momentum_cost",
     "facing_from_joints",
@@ -83,10 +84,11 @@ def rotation_log(r: np.ndarray) -> np.ndarray:
     ndarray of shape (..., 3)
     """
     r = np.asarray(r, dtype=np.float64)
-    tr = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1.0) * 0.5, -1.0, 1.0)
-    theta = np.arccos(tr)
+    c = np.clip((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0) * 0.5, -1.0, 1.0)
+    tr = c
+    theta = np.arccos(c)
     skew = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
-    s = np.sin(theta)
+    s = np.sqrt(np.maximum(1.0 - c * c, 0.0))  # sin(theta), theta in [0, pi]
     small = s < 1e-6
     factor = np.where(small, 0.5, theta / (2.0 * np.where(small, 1.0, s)))
     out = skew * factor[..., None]
@@ -114,42 +116,62 @@ def pair_velocities(prev: PartKinematics, cur: PartKinematics) -> tuple[np.ndarr
     v : ndarray of shape (K_prev, K_cur, P, 3)
         Centre-of-mass displacement per frame (units/frame, camera frame).
     w : ndarray of shape (K_prev, K_cur, P, 3)
-        Rotation vector of ``R_cur R_prev^T`` (radians/frame, camera frame).
+        Rotation vector of ``R_prev^T R_cur`` (radians/frame): the part's rotation over the
+        frame in its own (body-fixed) axes. This equals the world rotation vector of
+        ``R_cur R_prev^T`` expressed in the part frame of *either* pose, so the rotations of
+        the pairs (f-2, f-1) and (f-1, f) are both expressed in the middle pose's part
+        frames, where eq 14's inertia tensor applies.
     """
     v = cur.com[None, :, :, :] - prev.com[:, None, :, :]
-    rel = np.einsum("jpab,ipcb->ijpac", cur.rot, prev.rot)  # R_cur R_prev^T
-    return v, rotation_log(rel)
+    return v, rotation_log(relative_rotations(prev.rot, cur.rot))
 
 
-def momentum_features(v, w, *, mid_rot, mid_axis, masses, inertia_sqrt) -> np.ndarray:
+def relative_rotations(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
+    """``R_a^T R_b`` for every pair of candidates, part by part, as one batched BLAS call.
+
+    Parameters
+    ----------
+    rot_a : ndarray of shape (K_a, P, 3, 3)
+    rot_b : ndarray of shape (K_b, P, 3, 3)
+
+    Returns
+    -------
+    ndarray of shape (K_a, K_b, P, 3, 3)
+    """
+    ka, p = rot_a.shape[:2]
+    kb = rot_b.shape[0]
+    a = np.ascontiguousarray(rot_a.transpose(1, 0, 3, 2)).reshape(p, ka * 3, 3)  # (p, a*m, i)
+    b = np.ascontiguousarray(rot_b.transpose(1, 2, 0, 3)).reshape(p, 3, kb * 3)  # (p, i, b*n)
+    return np.matmul(a, b).reshape(p, ka, 3, kb, 3).transpose(1, 3, 0, 2, 4)
+
+
+def momentum_features(v, w, *, masses, inertia_sqrt) -> np.ndarray:
     """Weight pair velocities so squared feature distances are the terms of eq 14.
 
-    For part j with mass M_j and inertia I_j = C_j C_j^T (part frame), the feature stacks
-    ``sqrt(M_j) xdot_j`` and ``C_j^T R_j^T phidot_j`` where R_j is the part's orientation in
-    the middle pose of the triple, so ``|a - b|^2 = M |dx|^2 + dphi^T (R I R^T) dphi``.
+    For part j with mass M_j and inertia I_j = C_j C_j^T (part frame, about the centre of
+    mass), the feature stacks ``sqrt(M_j) xdot_j`` and ``C_j^T phidot_j`` (phidot in part
+    axes), so that for two successive pairs ``|a - b|^2 = sum_j M_j |dxdot_j|^2 +
+    dphidot_j^T I_j dphidot_j`` - the bracketed terms of eq 14.
 
     Parameters
     ----------
     v, w : ndarray of shape (K_a, K_b, P, 3)
         From :func:`pair_velocities`.
-    mid_rot : ndarray of shape (K_mid, P, 3, 3)
-        Part orientations of the middle frame's candidates.
-    mid_axis : {0, 1}
-        Which axis of ``v``/``w`` indexes the middle candidates (1 for pairs (f-2, f-1),
-        0 for pairs (f-1, f)).
     masses : ndarray of shape (P,)
     inertia_sqrt : ndarray of shape (P, 3, 3)
-        ``C`` with ``I = C C^T`` (part frame, about the centre of mass).
+        ``C`` with ``I = C C^T``.
 
     Returns
     -------
-    ndarray of shape (K_a, K_b, P * 6), float64
+    ndarray of shape (K_a, K_b, P * 6), float32
+        (float32 halves the cost of :func:`momentum_cost`; relative precision 1e-7)
     """
-    sub = "jpba,ijpb->ijpa" if mid_axis == 1 else "ipba,ijpb->ijpa"
-    w_part = np.einsum(sub, mid_rot, w)  # R_mid^T w
-    ww = np.einsum("pba,ijpb->ijpa", np.asarray(inertia_sqrt, np.float64), w_part)
+    ka, kb, p = w.shape[:3]
+    # C^T w per part, as one batched BLAS call over parts
+    ww = np.matmul(w.transpose(2, 0, 1, 3).reshape(p, ka * kb, 3), np.asarray(inertia_sqrt, np.float64))
+    ww = ww.reshape(p, ka, kb, 3).transpose(1, 2, 0, 3)
     wv = np.sqrt(np.asarray(masses, np.float64))[None, None, :, None] * v
-    return np.concatenate([wv, ww], axis=-1).reshape(v.shape[0], v.shape[1], -1)
+    return np.concatenate([wv, ww], axis=-1).reshape(ka, kb, -1).astype(np.float32)
 
 
 def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
@@ -158,9 +180,9 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     into_mid : ndarray of shape (K_i, K_j, D)
-        :func:`momentum_features` of pairs (f-2, f-1), ``mid_axis=1``.
+        :func:`momentum_features` of the pairs (f-2, f-1).
     out_of_mid : ndarray of shape (K_j, K_k, D)
-        :func:`momentum_features` of pairs (f-1, f), ``mid_axis=0``.
+        :func:`momentum_features` of the pairs (f-1, f).
 
     Returns
     -------
@@ -169,8 +191,10 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
     """
     aa = np.einsum("ijd,ijd->ij", into_mid, into_mid)
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
-    ab = np.einsum("ijd,jkd->ijk", into_mid, out_of_mid)
-    return np.maximum(aa[:, :, None] + bb[None, :, :] - 2.0 * ab, 0.0)
+    # batched BLAS over the middle candidate j: (j, i, D) @ (j, D, k) -> (j, i, k)
+    ab = np.matmul(np.ascontiguousarray(into_mid.transpose(1, 0, 2)), np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))
+    q = aa[:, :, None] + bb[None, :, :] - 2.0 * ab.transpose(1, 0, 2)
+    return np.maximum(q, 0.0).astype(np.float64)
 
 
 def facing_from_joints(joints_cam: np.ndarray, *, l_hip: int, r_hip: int) -> np.ndarray:
@@ -236,19 +260,27 @@ def flow_match_cost(
     kj = frames_prev.shape[0]
     if n == 0:
         return np.zeros((kj, kk))
-    rot = frames_prev[:, :, :3, :3]  # (j, P, 3, 3)
-    tra = frames_prev[:, :, :3, 3]   # (j, P, 3)
-    # gather per (k, n) the part transform of every j: (j, k, n, 3, 3)
-    r = rot[:, part_cur]
-    t = tra[:, part_cur]
-    xp = np.einsum("jknab,knb->jkna", r, local_cur) + t  # (j, k, n, 3) camera units
+    # registration-projected part transforms of the previous candidates: pixel = P @ [L; 1]
     s = reg_prev[:, 0][:, None, None]
-    u_prev = reg_prev[:, 1][:, None, None] + s * xp[..., 0]
-    v_prev = reg_prev[:, 2][:, None, None] - s * xp[..., 1]
-    fx = points[None, None, :, 0] - u_prev
-    fy = points[None, None, :, 1] - v_prev
-    err = np.hypot(fx - observed[None, None, :, 0], fy - observed[None, None, :, 1])
-    w = valid_cur[None].astype(np.float64)
-    num = (err * w).sum(axis=-1)
-    den = np.maximum(w.sum(axis=-1), 1.0)
-    return num / den / max(float(height), 1.0)
+    proj = np.empty((kj, frames_prev.shape[1], 2, 4))
+    proj[:, :, 0, :] = s * frames_prev[:, :, 0, :]
+    proj[:, :, 1, :] = -s * frames_prev[:, :, 1, :]
+    proj[:, :, 0, 3] += reg_prev[:, 1][:, None]
+    proj[:, :, 1, 3] += reg_prev[:, 2][:, None]
+    # target: where the point must have been for the rendered flow to equal the observed one
+    target = (np.asarray(points, np.float64) - np.asarray(observed, np.float64))  # (N, 2)
+    num = np.zeros((kj, kk))
+    den = valid_cur.sum(axis=1).astype(np.float64)
+    kidx = np.broadcast_to(np.arange(kk)[:, None], (kk, n))
+    nidx = np.broadcast_to(np.arange(n)[None, :], (kk, n))
+    for part in np.unique(part_cur[valid_cur]):
+        sel = valid_cur & (part_cur == part)
+        ks, ns = kidx[sel], nidx[sel]                     # points of this part, ordered by k
+        lh = np.empty((4, ks.size))
+        lh[:3] = local_cur[ks, ns].T
+        lh[3] = 1.0
+        pix = (proj[:, part].reshape(kj * 2, 4) @ lh).reshape(kj, 2, ks.size)   # BLAS
+        err = np.hypot(pix[:, 0] - target[ns, 0], pix[:, 1] - target[ns, 1])  # (j, M)
+        starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+        num[:, ks[starts]] += np.add.reduceat(err, starts, axis=1)
+    return num / np.maximum(den, 1.0)[None, :] / max(float(height), 1.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import json
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -126,15 +128,21 @@ def _index(pool, sample, i):
     return i
 
 
+@functools.lru_cache(maxsize=4)
+def _body_model(params_json: str):
+    """The library's body model (mass properties are computed once per parameter set)."""
+    from recogpose_core._body import BodyModel, BodyModelParams
+
+    return BodyModel(BodyModelParams.model_validate(json.loads(params_json)))
+
+
 class _ChainModel:
     """Geometry of the candidates of one segment and the eq 12-15 terms."""
 
     def __init__(self, library, params: MomentumViterbiParams):
-        from recogpose_core._body import BodyModel, BodyModelParams
-
         self.library = library
         self.params = params
-        self.body = BodyModel(BodyModelParams.model_validate(library.manifest.get("body_model") or {}))
+        self.body = _body_model(json.dumps(library.manifest.get("body_model") or {}, sort_keys=True))
         masses = np.asarray(self.body.masses, np.float64)
         scale = BODY_MASS_KG / masses.sum()
         self.masses = masses * scale
@@ -179,18 +187,33 @@ class _ChainModel:
         local = np.einsum("knba,knb->kna", r, x - t)
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
-    def solve(self, pools, samples):
+    def terms(self, pools, samples):
+        """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
+
+        Returns ``(unary, pair, triple, q_mom, q_flow)`` callables/lists as
+        :func:`~recogpose_core._viterbi.viterbi2` wants them; caches hold at most three
+        frames, so memory does not grow with the video length.
+        """
         p = self.params
-        geoms = [self.geometry(pool, smp) for pool, smp in zip(pools, samples)]
         unary = [p.frame_unit * pool.q_frame / max(smp.height, 1.0) for pool, smp in zip(pools, samples)]
-        pair_feats: dict[int, tuple] = {}
-
-        def velocities(f):
-            if f not in pair_feats:
-                pair_feats[f] = pair_velocities(geoms[f - 1].kin, geoms[f].kin)
-            return pair_feats[f]
-
+        geo_cache: dict[int, _Geom] = {}
+        feat_cache: dict[int, np.ndarray] = {}
         flow_cache: dict[int, np.ndarray] = {}
+        mom_cache: dict[int, np.ndarray] = {}
+
+        def geom(f):
+            if f not in geo_cache:
+                geo_cache[f] = self.geometry(pools[f], samples[f])
+                for old in [k for k in geo_cache if k < f - 2]:
+                    del geo_cache[old]
+            return geo_cache[f]
+
+        def mom_features(f):  # eq 14 velocity features of the pairs (f-1, f)
+            if f not in feat_cache:
+                v, w = pair_velocities(geom(f - 1).kin, geom(f).kin)
+                feat_cache[f] = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
+                feat_cache.pop(f - 2, None)
+            return feat_cache[f]
 
         def q_flow(f):
             if f not in flow_cache:
@@ -198,47 +221,48 @@ class _ChainModel:
                 if smp.flow is None or smp.points.shape[0] == 0:
                     flow_cache[f] = np.zeros((len(pools[f - 1]), len(pools[f])))
                 else:
-                    g, gp = geoms[f], geoms[f - 1]
+                    g, gp = geom(f), geom(f - 1)
                     flow_cache[f] = flow_match_cost(
                         smp.points, smp.flow, smp.height,
                         local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
                         frames_prev=gp.frames, reg_prev=pools[f - 1].registration,
                     )
+                flow_cache.pop(f - 2, None)
             return flow_cache[f]
+
+        def q_mom(f):
+            if f not in mom_cache:
+                mom_cache[f] = momentum_cost(mom_features(f - 1), mom_features(f))
+                mom_cache.pop(f - 2, None)
+            return mom_cache[f]
 
         def pair(f):
             cost = np.zeros((len(pools[f - 1]), len(pools[f])))
             if p.facing_limit_deg is not None:
-                d = np.abs(wrap_degrees(geoms[f].facing[None, :] - geoms[f - 1].facing[:, None]))
+                d = np.abs(wrap_degrees(geom(f).facing[None, :] - geom(f - 1).facing[:, None]))
                 cost = np.where(d > p.facing_limit_deg, FORBIDDEN, cost)
             if f >= 2 and p.lambda_2 > 0:  # eq 12: Q_motion enters from the third frame
                 cost = cost + p.lambda_2 * q_flow(f)
             return cost
-
-        mom_cache: dict[int, np.ndarray] = {}
-
-        def q_mom(f):
-            if f not in mom_cache:
-                mid = geoms[f - 1].kin.rot
-                v1, w1 = velocities(f - 1)
-                v2, w2 = velocities(f)
-                a = momentum_features(v1, w1, mid_rot=mid, mid_axis=1, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
-                b = momentum_features(v2, w2, mid_rot=mid, mid_axis=0, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
-                mom_cache[f] = momentum_cost(a, b)
-            return mom_cache[f]
 
         def triple(f):
             if p.lambda_1 <= 0:
                 return None
             return p.lambda_1 * q_mom(f)
 
-        sol = viterbi2(unary, pair, triple)
-        path = sol.path
+        return unary, pair, triple, q_mom, q_flow
+
+    def solve(self, pools, samples):
+        unary, pair, triple, _, _ = self.terms(pools, samples)
+        path = viterbi2(unary, pair, triple).path
+        # the chosen path's terms, re-evaluated on one-candidate pools (cheap)
+        chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
+        u1, _, _, q_mom, q_flow = self.terms(chosen, samples)
         n = len(pools)
         terms = {
-            "q_frame": np.array([unary[f][path[f]] for f in range(n)]),
-            "q_mom": np.array([np.nan, np.nan] + [q_mom(f)[path[f - 2], path[f - 1], path[f]] for f in range(2, n)])[:n],
-            "q_flow": np.array([np.nan, np.nan] + [q_flow(f)[path[f - 1], path[f]] for f in range(2, n)])[:n],
+            "q_frame": np.array([u1[f][0] for f in range(n)]),
+            "q_mom": np.array([np.nan, np.nan] + [q_mom(f)[0, 0, 0] for f in range(2, n)])[:n],
+            "q_flow": np.array([np.nan, np.nan] + [q_flow(f)[0, 0] for f in range(2, n)])[:n],
             "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),
         }
         return path, terms
@@ -283,6 +307,14 @@ class _Geom:
     local: np.ndarray
     part: np.ndarray
     valid: np.ndarray
+
+
+def _subpool(pool: CandidatePool, i: int) -> CandidatePool:
+    sl = slice(i, i + 1)
+    return CandidatePool(
+        index=pool.index, entries=pool.entries[sl], mirrored=pool.mirrored[sl],
+        registration=pool.registration[sl], q_frame=pool.q_frame[sl], n_scored=pool.n_scored,
+    )
 
 
 def _part_swap(names: Sequence[str]) -> list[int]:
