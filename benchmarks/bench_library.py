@@ -101,6 +101,7 @@ def main(argv=None) -> int:
                 if out.exists():
                     shutil.rmtree(out)
                 print(f"\nbuilding with {rname}, {w} worker(s)" + (f", about {limit} poses" if use is not clips else ""))
+                load0 = os.getloadavg()[0]
                 t = time.perf_counter()
                 lib = build_library(use, renderer=renderer, features=features, out=out, d_l=args.d_l,
                                     n_views=args.n_views, workers=w, progress=True, resume=False)
@@ -116,6 +117,7 @@ def main(argv=None) -> int:
                     "bytes": nbytes * scale, "ms_per_view": 1e3 * sum(cpu.values()) / lib.n_entries,
                     "cpu_ms": {k: 1e3 * v / lib.n_entries for k, v in cpu.items()},
                     "render_wall": rep["seconds_render"], "assemble": rep["seconds_assemble"],
+                    "load": (load0, os.getloadavg()[0]),
                 })
                 r = rows[-1]
                 print(f"  {lib.n_entries} entries in {wall:.1f} s ({r['ms_per_view']:.2f} ms CPU per view); "
@@ -157,12 +159,12 @@ def _markdown(cmd, names, sels, total, args, rows, t_sel) -> str:
         lines.append(f"| {n} | {s.n_frames} | {s.frames.size} |")
     lines += [f"| **total** | {sum(s.n_frames for s in sels)} | **{total}** |", "",
               f"Entries |L| x n_A = {total * args.n_views}.", "",
-              "| renderer | workers | entries built | wall s | full library wall s | bytes (full) | CPU ms/view |",
-              "|---|---:|---:|---:|---:|---:|---:|"]
+              "| renderer | workers | entries built | wall s | full library wall s | bytes (full) | CPU ms/view | load avg before/after |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         full = f"{r['full_wall']:.0f} (extrapolated)" if r["extrapolated"] else f"{r['full_wall']:.1f}"
         lines.append(f"| {r['renderer']} | {r['workers']} | {r['entries']} | {r['wall']:.1f} | {full} | "
-                     f"{r['bytes'] / 2**20:.0f} MB | {r['ms_per_view']:.2f} |")
+                     f"{r['bytes'] / 2**20:.0f} MB | {r['ms_per_view']:.2f} | {r['load'][0]:.1f} / {r['load'][1]:.1f} |")
     if rows:
         stages = list(rows[0]["cpu_ms"])
         lines += ["", "CPU milliseconds per view by stage (summed over workers):", "",
@@ -175,7 +177,8 @@ def _markdown(cmd, names, sels, total, args, rows, t_sel) -> str:
               "`extract_boundary` (contour, chain code, resampling), `feature:*` each feature's "
               "`describe`, `pack` the library's own per-view packing and chunk writing. "
               "Extrapolated rows built about the limited number of poses from a prefix of every clip "
-              "and scale the time by the entry count.", ""]
+              "and scale the time by the entry count. The machine is shared with other jobs: the 1-minute "
+              "load average (2 cores) is given per row; CPU ms/view is inflated when it exceeds 2.", ""]
     return "\n".join(lines)
 
 

@@ -32,6 +32,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import re
 import shutil
 import time
 from dataclasses import dataclass
@@ -469,6 +470,16 @@ def build_library(
         raise ConfigError("build_library needs at least one motion clip")
     if not features:
         raise ConfigError("build_library needs at least one feature")
+    bad = [type(c).__name__ for c in clips if not isinstance(c, MotionClip)]
+    if bad:
+        raise ConfigError(f"build_library: clips must be MotionClip objects (read them with a motion_source), got {bad}")
+    for name, f in features.items():
+        if not re.fullmatch(r"[A-Za-z0-9_\-]+", str(name)):
+            raise ConfigError(f"feature name {name!r} must use letters, digits, '_' or '-' (it names desc_{name}.npy)")
+        if not isinstance(f, Feature):
+            raise ConfigError(f"feature {name!r} is a {type(f).__name__}, not a Feature stage")
+    if not isinstance(renderer, LibraryRenderer):
+        raise ConfigError(f"renderer must be a LibraryRenderer stage, got {type(renderer).__name__}")
     for name, val, ok in (("d_l", d_l, d_l >= 0), ("d_n", d_n, d_n > 0), ("n_views", n_views, n_views >= 1),
                           ("fps", fps, fps > 0), ("n_points", n_points, n_points >= 3),
                           ("lowres_size", lowres_size, 4 <= lowres_size <= 1024),

@@ -381,6 +381,18 @@ def test_build_refuses_existing_output_and_clipped_views(tmp_path, built, short_
         _build(short_clip, built.path)
     with pytest.raises(LibraryError, match="touches the edge.*lower the renderer's `scale`"):
         _build(short_clip, tmp_path / "clipped", renderer=_renderer_class()(size=64, scale=1.5))
+    from recogpose_core import ConfigError
+
+    r = _renderer_class()(RENDER_PARAMS)
+    with pytest.raises(ConfigError, match="must use letters"):
+        build_library([short_clip], renderer=r, features={"a/b": _features()["turning_angle"]}, out=tmp_path / "x")
+    with pytest.raises(ConfigError, match="not a Feature"):
+        build_library([short_clip], renderer=r, features={"f": object()}, out=tmp_path / "x")
+    with pytest.raises(ConfigError, match="MotionClip"):
+        build_library(["walk_01.bvh"], renderer=r, features=_features(), out=tmp_path / "x")
+    with pytest.raises(ConfigError, match="invalid n_views"):
+        build_library([short_clip], renderer=r, features=_features(), out=tmp_path / "x", n_views=0)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "x.partial").exists()
 
 
 def test_build_with_two_workers_matches_one(tmp_path, built, short_clip):
