@@ -24,12 +24,15 @@ from ._assemble import (
 )
 from ._catalog import Catalog, CatalogEntry, build_catalog, load_catalog
 from ._config import (
+    NONE_STRING,
     STAGE_TABLES,
     LibrarySection,
     PipelineConfig,
     StageTable,
     config_to_dict,
+    decode_none,
     dumps_config,
+    encode_none,
     list_presets,
     load_config_file,
     load_preset,
@@ -51,7 +54,7 @@ __all__ = [
     "Catalog", "CatalogEntry", "build_catalog", "load_catalog",
     "PipelineConfig", "LibrarySection", "StageTable", "STAGE_TABLES",
     "parse_config", "read_config_data", "load_config_file", "load_preset", "list_presets", "resolve_config",
-    "config_to_dict", "dumps_config", "write_config",
+    "config_to_dict", "dumps_config", "write_config", "NONE_STRING", "decode_none", "encode_none",
     "DEFAULT_PRESET", "Pipeline", "LibrarySettings", "build_pipeline", "build_stage", "load_pipeline_config",
     "add_config_arguments", "config_from_args", "pipeline_from_args", "resolved_config_path",
     "write_resolved_config", "motion_source_for",

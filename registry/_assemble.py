@@ -41,7 +41,7 @@ from recogpose_core import (
 )
 
 from ._catalog import Catalog, load_catalog
-from ._config import PipelineConfig, StageTable, load_config_file, load_preset, resolve_config, write_config
+from ._config import PipelineConfig, StageTable, decode_none, load_config_file, load_preset, resolve_config, write_config
 
 __all__ = [
     "DEFAULT_PRESET",
@@ -129,7 +129,7 @@ def build_stage(catalog: Catalog, kind: str, table: StageTable, *, where: str = 
     except PluginError as exc:
         raise ConfigError(f"{prefix}plugin = {table.plugin!r}: {exc}") from None
     try:
-        return cls(table.params)
+        return cls(decode_none(cls.Params, table.params))
     except RecogposeError as exc:
         raise type(exc)(f"{prefix}{exc}") from exc
 

@@ -41,6 +41,9 @@ __all__ = [
     "config_to_dict",
     "dumps_config",
     "write_config",
+    "NONE_STRING",
+    "decode_none",
+    "encode_none",
 ]
 
 STAGE_TABLES: dict[str, str] = {
@@ -403,7 +406,7 @@ def _resolve_table(table_name: str, kind: str, table: StageTable, catalog: Catal
         raise _TableError([f"[{table_name}] plugin = {table.plugin!r}: {exc}"]) from None
     model = cls.Params
     try:
-        params = model(**table.params)
+        params = model(**decode_none(model, table.params))
     except pydantic.ValidationError as exc:
         msgs = []
         for err in exc.errors():
@@ -417,7 +420,7 @@ def _resolve_table(table_name: str, kind: str, table: StageTable, catalog: Catal
             msgs.append(_format_one(err, table=where, key=loc[depth:], allowed=allowed,
                                     context=f" for plugin {table.plugin!r}"))
         raise _TableError(msgs) from None
-    return StageTable(plugin=table.plugin, **params.model_dump(mode="python"))
+    return StageTable(plugin=table.plugin, **encode_none(model, params.model_dump(mode="python")))
 
 
 def _sub_table(model: type[pydantic.BaseModel], loc: list) -> tuple[type[pydantic.BaseModel], int]:
@@ -430,6 +433,63 @@ def _sub_table(model: type[pydantic.BaseModel], loc: list) -> tuple[type[pydanti
             break
         model, depth = ann, depth + 1
     return model, depth
+
+
+NONE_STRING = "none"
+"""How a config writes None (TOML has no null): ``facing_limit_deg = "none"``."""
+
+
+def _none_means_none(field) -> bool:
+    """True if a params field accepts None and does not accept the string ``"none"`` itself."""
+    adapter = pydantic.TypeAdapter(field.annotation)
+    try:
+        adapter.validate_python(None)
+    except pydantic.ValidationError:
+        return False
+    try:
+        adapter.validate_python(NONE_STRING)
+    except pydantic.ValidationError:
+        return True
+    return False
+
+
+def _nested_model(field) -> type[pydantic.BaseModel] | None:
+    ann = getattr(field, "annotation", None)
+    return ann if isinstance(ann, type) and issubclass(ann, pydantic.BaseModel) else None
+
+
+def decode_none(model: type[pydantic.BaseModel], params: Mapping[str, Any]) -> dict[str, Any]:
+    """Params as read from TOML -> as the plugin takes them: ``"none"`` becomes None.
+
+    Only for fields that accept None and would reject the string ``"none"`` (so a field
+    whose legal values include the string is never changed); nested tables recurse.
+    """
+    out = dict(params)
+    for key, value in params.items():
+        field = model.model_fields.get(key)
+        if field is None:
+            continue
+        sub = _nested_model(field)
+        if sub is not None and isinstance(value, Mapping):
+            out[key] = decode_none(sub, value)
+        elif isinstance(value, str) and value == NONE_STRING and _none_means_none(field):
+            out[key] = None
+    return out
+
+
+def encode_none(model: type[pydantic.BaseModel], params: Mapping[str, Any]) -> dict[str, Any]:
+    """Inverse of :func:`decode_none` for writing: None becomes ``"none"`` where that reads back."""
+    out = dict(params)
+    for key, value in params.items():
+        field = model.model_fields.get(key)
+        if field is None:
+            continue
+        sub = _nested_model(field)
+        if sub is not None and isinstance(value, Mapping):
+            out[key] = encode_none(sub, value)
+        elif value is None and _none_means_none(field):
+            out[key] = NONE_STRING
+    return out
 
 
 def resolve_config(cfg: PipelineConfig, catalog: Catalog) -> PipelineConfig:

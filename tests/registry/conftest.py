@@ -176,6 +176,7 @@ class FakeChainer(Chainer):
         lambda_1: float = pydantic.Field(0.01, ge=0, description="lambda_1.")
         lambda_2: float = pydantic.Field(100.0, ge=0, description="lambda_2.")
         facing_limit_deg: float | None = pydantic.Field(90.0, description="Facing rule.")
+        note: str | None = pydantic.Field(None, description="A string that may be None (ambiguous with 'none').")
 
     chain = _unused
 

@@ -204,11 +204,28 @@ def test_written_config_round_trips(tmp_path, fake_catalog):
     assert tomllib.loads(path.read_text())["segmenter"] == {"plugin": "threshold", "level": 0.25}
 
 
-def test_none_values_are_listed_not_written(fake_catalog):
-    cfg = resolve_config(parse_config({"chainer": {"plugin": "momentum_viterbi", "facing_limit_deg": None}}), fake_catalog)
+def test_none_is_written_as_the_string_none_and_reads_back(tmp_path, fake_catalog):
+    from recogpose_registry import build_pipeline
+
+    cfg = resolve_config(parse_config({"chainer": {"plugin": "momentum_viterbi", "facing_limit_deg": "none"}}), fake_catalog)
+    assert cfg.chainer.params["facing_limit_deg"] == "none"
+    pipe = build_pipeline(cfg, fake_catalog)
+    assert pipe.chainer.params.facing_limit_deg is None  # "none" disables the facing rule
     text = dumps_config(cfg)
-    assert "# params set to None (TOML has no null; not written): chainer.facing_limit_deg" in text
-    assert "facing_limit_deg" not in tomllib.loads(text)["chainer"]
+    assert tomllib.loads(text)["chainer"]["facing_limit_deg"] == "none"
+    # a str-or-None field keeps None unwritten (the string "none" would be a legal value there)
+    assert "# params set to None (TOML has no null; not written): chainer.note" in text
+    again = build_pipeline(load_config_file(write_config(cfg, tmp_path / "c.toml")), fake_catalog)
+    assert again.chainer.params == pipe.chainer.params
+
+
+def test_the_string_none_is_kept_where_it_is_a_legal_value(fake_catalog):
+    cfg = resolve_config(parse_config({"chainer": {"plugin": "momentum_viterbi", "note": "none"}}), fake_catalog)
+    from recogpose_registry import build_pipeline
+
+    assert build_pipeline(cfg, fake_catalog).chainer.params.note == "none"
+    msg = one_line_error(resolve_config, parse_config({"chainer": {"plugin": "momentum_viterbi", "lambda_1": "none"}}), fake_catalog)
+    assert "[chainer] lambda_1 for plugin 'momentum_viterbi': Input should be a valid number" in msg
 
 
 def test_write_is_atomic_on_failure(tmp_path, monkeypatch, fake_catalog):
