@@ -29,8 +29,11 @@ def test_factory_adds_the_hookspec_and_loads_nothing_when_asked():
 
 
 def test_importing_the_registry_loads_no_plugin():
+    """Layering: the registry (and every command module the CLI imports) finds plugins only
+    through entry points, so nothing of recogpose_plugins is imported before a catalog is built."""
     code = (
         "import sys, recogpose_registry, recogpose_registry.cli;"
+        "recogpose_registry.cli.build_parser();"
         "print(sorted(m for m in sys.modules if m.startswith('recogpose_plugins')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
