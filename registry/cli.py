@@ -190,7 +190,14 @@ def _add_command_modules(sub) -> None:
             _placeholder(sub, command, f"{help_text} [broken]",
                          _broken(module, AttributeError("module has no register(subparsers) function")))
             continue
-        register(sub)
+        try:
+            register(sub)
+        except Exception as exc:  # a bug in register(): report it when the command runs
+            broken = _broken(module, exc)
+            if command in sub.choices:
+                sub.choices[command].set_defaults(func=broken)
+            else:
+                _placeholder(sub, command, f"{help_text} [broken]", broken)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -215,3 +215,17 @@ def test_plugins_params_lists_defaults_and_descriptions(capsys):
         for name, field in entry.cls.Params.model_fields.items():
             assert f"    {name} = " in out
     assert cli.main(["plugins", "--params", "--kind", "nope"]) == 2
+
+
+def test_a_failing_register_is_reported_when_its_command_runs(monkeypatch, capsys):
+    half = types.ModuleType("_cmd_half")
+
+    def register(subparsers):
+        subparsers.add_parser("half", help="registers, then fails")
+        raise RuntimeError("oops in register")
+
+    half.register = register
+    fake_modules(monkeypatch, {"_cmd_half": half})
+    assert cli.main(["half"]) == 1
+    assert "command module recogpose_registry._cmd_half is broken: RuntimeError: oops in register" in capsys.readouterr().err
+    assert cli.main(["config", "list"]) == 0
