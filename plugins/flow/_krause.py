@@ -21,8 +21,7 @@ over pyramid levels and over the few candidate displacements):
    the search stops at half resolution (``finest_level=1``), which is 4x cheaper than a
    full-resolution search.
 6. The flow is upsampled to full resolution and ``refine_iters`` Lucas-Kanade steps
-   (least squares on the box-filtered structure tensor, the update median filtered like
-   the flow) refine it there.
+   (least squares on the box-filtered structure tensor) refine it there.
 7. A Gaussian smoothing (``smooth_sigma``) of the final field: flow inside a body part
    varies smoothly, and averaging removes the noise of weakly textured clothing (it also
    blurs motion boundaries by a few pixels).
@@ -80,27 +79,62 @@ class KrauseParams(StageParams):
         return v
 
 
+class _Workspace:
+    """Reusable scratch buffers, so that a frame allocates (and page-faults) almost nothing.
+
+    ``get(name, shape, dtype)`` returns a C-contiguous array of that shape backed by a
+    buffer kept between calls (grown when too small). Contents are undefined. One workspace
+    serves one thread.
+    """
+
+    def __init__(self):
+        self._bufs: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype=np.float32) -> np.ndarray:
+        size = int(np.prod(shape))
+        buf = self._bufs.get(name)
+        if buf is None or buf.size < size or buf.dtype != np.dtype(dtype):
+            buf = np.empty(max(size, int(size * 1.25)), dtype)
+            self._bufs[name] = buf
+        return buf[:size].reshape(shape)
+
+    def arange(self, n: int) -> np.ndarray:
+        """``np.arange(n)`` (int64), read-only, from a cached array."""
+        ar = self._bufs.get("__arange")
+        if ar is None or ar.size < n:
+            ar = np.arange(max(n, int(n * 1.25)), dtype=np.int64)
+            ar.flags.writeable = False
+            self._bufs["__arange"] = ar
+        return ar[:n]
+
+
 def _grid(w: int, h: int):
-    return np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    """Pixel coordinates as a broadcastable pair: x (1, w) and y (h, 1), float32."""
+    return np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
 
 
-def _warp(img: np.ndarray, flow: np.ndarray, grid) -> np.ndarray:
-    """``img`` sampled at ``x - flow(x)`` (bilinear, border replicated)."""
-    gx, gy = grid
-    return cv2.remap(img, gx - flow[..., 0], gy - flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+def _warp(img: np.ndarray, flow: np.ndarray, grid, ws: _Workspace, name: str = "warp") -> np.ndarray:
+    """``img`` sampled at ``x - flow(x)`` (bilinear, border replicated), into a workspace buffer."""
+    h, w = img.shape
+    mx, my = ws.get("map_x", (h, w)), ws.get("map_y", (h, w))
+    np.subtract(grid[0], flow[..., 0], out=mx)
+    np.subtract(grid[1], flow[..., 1], out=my)
+    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, dst=ws.get(name, (h, w)), borderMode=cv2.BORDER_REPLICATE)
 
 
-def _block_search(cur: np.ndarray, ref: np.ndarray, *, radius: int, block: int, bias: float) -> np.ndarray:
+def _block_search(cur: np.ndarray, ref: np.ndarray, out: np.ndarray, ws: _Workspace, *, radius: int,
+                  block: int, bias: float) -> np.ndarray:
     """Best displacement ``d`` (sub-pixel) with ``ref(x - d) ~ cur(x)``, SSD over a block.
 
-    Returns (h, w, 2) float32.
+    Writes (h, w, 2) float32 into ``out`` and returns it.
     """
     h, w = cur.shape
     n = 2 * radius + 1
     hw = h * w
-    pad = cv2.copyMakeBorder(ref, radius, radius, radius, radius, cv2.BORDER_REPLICATE)
-    costs = np.empty((n * n, h, w), np.float32)
-    diff = np.empty((h, w), np.float32)
+    pad = cv2.copyMakeBorder(ref, radius, radius, radius, radius, cv2.BORDER_REPLICATE,
+                             dst=ws.get("pad", (h + 2 * radius, w + 2 * radius)))
+    costs = ws.get("costs", (n * n, h, w))
+    diff = ws.get("diff", (h, w))
     for iy in range(n):
         dy = iy - radius
         for ix in range(n):
@@ -112,53 +146,91 @@ def _block_search(cur: np.ndarray, ref: np.ndarray, *, radius: int, block: int, 
             if dx or dy:
                 c += np.float32(bias * (dx * dx + dy * dy))
     flat = costs.reshape(-1)
-    k = np.argmin(costs.reshape(n * n, hw), axis=0)
-    iy, ix = np.divmod(k, n)
-    at = k * hw + np.arange(hw)
-    c0 = flat[at]
+    k = np.argmin(costs.reshape(n * n, hw), axis=0, out=ws.get("k", (hw,), np.int64))
+    iy, ix = ws.get("iy", (hw,), np.int64), ws.get("ix", (hw,), np.int64)
+    np.divmod(k, n, out=(iy, ix))
+    at = ws.get("at", (hw,), np.int64)
+    np.multiply(k, hw, out=at)
+    at += ws.arange(hw)
+    c0 = np.take(flat, at, out=ws.get("c0", (hw,)))
+    idx = ws.get("idx", (hw,), np.int64)
+    inner, ok = ws.get("inner", (hw,), np.bool_), ws.get("ok", (hw,), np.bool_)
+    lo, hi, den = ws.get("lo", (hw,)), ws.get("hi", (hw,)), ws.get("den", (hw,))
 
-    def parabola(i, step):
-        inner = (i > 0) & (i < n - 1)  # both neighbours inside the search window
-        lo = flat[np.where(inner, at - step * hw, at)]
-        hi = flat[np.where(inner, at + step * hw, at)]
-        den = lo - 2.0 * c0 + hi
-        ok = inner & (den > 1e-6)
-        off = np.divide(lo - hi, 2.0 * den, out=np.zeros_like(den), where=ok)
-        return np.clip(off, -0.5, 0.5)
+    def parabola(i, step, dst):
+        # both neighbours inside the search window, else no sub-pixel offset
+        np.greater(i, 0, out=inner)
+        np.less(i, n - 1, out=ok)
+        np.logical_and(inner, ok, out=inner)
+        np.logical_not(inner, out=ok)
+        np.subtract(at, step * hw, out=idx)
+        np.copyto(idx, at, where=ok)
+        np.take(flat, idx, out=lo)
+        np.add(at, step * hw, out=idx)
+        np.copyto(idx, at, where=ok)
+        np.take(flat, idx, out=hi)
+        np.add(lo, hi, out=den)  # curvature: lo - 2 c0 + hi
+        np.subtract(den, c0, out=den)
+        np.subtract(den, c0, out=den)
+        np.greater(den, 1e-6, out=ok)
+        np.logical_and(ok, inner, out=ok)
+        np.subtract(lo, hi, out=lo)
+        np.multiply(den, 2.0, out=den)
+        dst[...] = 0.0
+        np.divide(lo, den, out=dst, where=ok)  # parabola vertex (lo - hi) / (2 curvature)
+        np.clip(dst, -0.5, 0.5, out=dst)
+        dst += i - radius
 
-    out = np.empty((h, w, 2), np.float32)
-    out[..., 0] = (ix - radius + parabola(ix, 1)).reshape(h, w)
-    out[..., 1] = (iy - radius + parabola(iy, n)).reshape(h, w)
+    off = ws.get("off", (hw,))
+    parabola(ix, 1, off)
+    out[..., 0] = off.reshape(h, w)
+    parabola(iy, n, off)
+    out[..., 1] = off.reshape(h, w)
     return out
 
 
-def _gradients(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Central-difference image gradients ``(d/dx, d/dy)`` (Sobel, scaled to per pixel)."""
-    return (cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-            cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+def _gradients(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, scale: float = 0.125):
+    """Image gradients ``(d/dx, d/dy)`` by Sobel (``scale=1/8``: per pixel) into gx, gy."""
+    cv2.Sobel(img, cv2.CV_32F, 1, 0, dst=gx, ksize=3, scale=scale)
+    cv2.Sobel(img, cv2.CV_32F, 0, 1, dst=gy, ksize=3, scale=scale)
+    return gx, gy
 
 
-def _lucas_kanade_step(
-    cur: np.ndarray, grad_cur, prev: np.ndarray, flow: np.ndarray, grid, block: int, median: int
-) -> np.ndarray:
-    """One least-squares (Lucas-Kanade) update of ``flow`` over ``block`` windows, median filtered."""
-    ref = _warp(prev, flow, grid)
-    rgx, rgy = _gradients(ref)
-    gx = 0.5 * (rgx + grad_cur[0])
-    gy = 0.5 * (rgy + grad_cur[1])
-    e = ref - cur  # ref(x - du) ~ ref(x) - g . du = cur  =>  g . du = ref - cur
-    prods = cv2.merge([gx * gx, gx * gy, gy * gy, gx * e])
-    s4 = cv2.blur(prods, (block, block))
-    b2 = cv2.blur(gy * e, (block, block))
-    a11, a12, a22, b1 = s4[..., 0] + 1.0, s4[..., 1], s4[..., 2] + 1.0, s4[..., 3]
-    det = a11 * a22 - a12 * a12
-    du = np.empty_like(flow)
-    du[..., 0] = (a22 * b1 - a12 * b2) / det
-    du[..., 1] = (a11 * b2 - a12 * b1) / det
-    np.clip(du, -1.0, 1.0, out=du)
-    if median:  # the per-pixel least squares is noisy on weak texture: regularize the update
-        du = cv2.medianBlur(du, median)
-    return flow + du
+def _lucas_kanade_step(cur, half_grad_cur, prev, flow, grid, block: int, ws: _Workspace) -> np.ndarray:
+    """One least-squares (Lucas-Kanade) update of ``flow`` (in place) over ``block`` windows.
+
+    ``half_grad_cur`` is half the gradient of ``cur``; the gradient used is the mean of the
+    current frame's and the warped previous frame's.
+    """
+    h, w = cur.shape
+    ref = _warp(prev, flow, grid, ws)
+    gx, gy = _gradients(ref, ws.get("gx", (h, w)), ws.get("gy", (h, w)), scale=0.0625)
+    gx += half_grad_cur[0]
+    gy += half_grad_cur[1]
+    e = ws.get("e", (h, w))
+    np.subtract(ref, cur, out=e)  # ref(x - du) ~ ref(x) - g . du = cur  =>  g . du = ref - cur
+    prods = ws.get("prods", (h, w, 5))
+    np.multiply(gx, gx, out=prods[..., 0])
+    np.multiply(gx, gy, out=prods[..., 1])
+    np.multiply(gy, gy, out=prods[..., 2])
+    np.multiply(gx, e, out=prods[..., 3])
+    np.multiply(gy, e, out=prods[..., 4])
+    sums = cv2.blur(prods, (block, block), dst=ws.get("sums", (h, w, 5)))
+    sums[..., 0] += 1.0  # Tikhonov term: no update where there is no texture
+    sums[..., 2] += 1.0
+    a11, a12, a22, b1, b2 = (sums[..., i] for i in range(5))
+    det, t1, t2 = ws.get("det", (h, w)), ws.get("t1", (h, w)), ws.get("t2", (h, w))
+    np.multiply(a11, a22, out=det)
+    np.multiply(a12, a12, out=t1)
+    det -= t1
+    for comp, (p, q, r, s_) in enumerate(((a22, b1, a12, b2), (a11, b2, a12, b1))):
+        np.multiply(p, q, out=t1)
+        np.multiply(r, s_, out=t2)
+        t1 -= t2
+        t1 /= det
+        np.clip(t1, -1.0, 1.0, out=t1)
+        flow[..., comp] += t1
+    return flow
 
 
 def block_matching_flow(
@@ -173,6 +245,7 @@ def block_matching_flow(
     bias: float = 0.5,
     finest_level: int = 1,
     smooth_sigma: float = 3.0,
+    workspace: _Workspace | None = None,
 ) -> np.ndarray:
     """Hierarchical block-matching flow between two gray images (module docstring).
 
@@ -182,6 +255,9 @@ def block_matching_flow(
         Gray images.
     levels, search_radius, block, median, refine_iters, bias, finest_level, smooth_sigma
         See :class:`KrauseParams`.
+    workspace : optional
+        Scratch buffers reused between calls (:class:`KrauseFlow` keeps one). With one, the
+        returned array is a view into it, valid until the next call.
 
     Returns
     -------
@@ -190,10 +266,17 @@ def block_matching_flow(
         ``(x - dx, y - dy)`` in ``previous``. The largest recoverable motion is about
         ``search_radius * 2**(levels-1) + 2**(levels-1) - 1`` pixels.
     """
-    prev = np.asarray(previous, np.float32)
-    cur = np.asarray(current, np.float32)
+    prev = np.asarray(previous)
+    cur = np.asarray(current)
     if prev.ndim != 2 or prev.shape != cur.shape:
         raise InputError(f"block_matching_flow needs two gray images of one shape, got {prev.shape}, {cur.shape}")
+    own = workspace is None
+    ws = _Workspace() if own else workspace
+    h0, w0 = cur.shape
+    prev_f, cur_f = ws.get("prev0", (h0, w0)), ws.get("cur0", (h0, w0))
+    np.copyto(prev_f, prev, casting="unsafe")
+    np.copyto(cur_f, cur, casting="unsafe")
+    prev, cur = prev_f, cur_f
     pyr_p, pyr_c = [prev], [cur]
     while len(pyr_p) < levels and min(pyr_p[-1].shape) >= 2 * max(12, block):
         pyr_p.append(cv2.pyrDown(pyr_p[-1]))
@@ -204,24 +287,28 @@ def block_matching_flow(
         p, c = pyr_p[lvl], pyr_c[lvl]
         h, w = c.shape
         grid = _grid(w, h)
+        found = ws.get(f"found{lvl % 2}", (h, w, 2))
         if flow is None:
-            flow = _block_search(c, p, radius=search_radius, block=block, bias=bias)
+            flow = _block_search(c, p, found, ws, radius=search_radius, block=block, bias=bias)
         else:
-            flow = 2.0 * cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
-            flow = flow + _block_search(c, _warp(p, flow, grid), radius=1, block=block, bias=bias)
+            up = cv2.resize(flow, (w, h), dst=ws.get(f"up{lvl % 2}", (h, w, 2)), interpolation=cv2.INTER_LINEAR)
+            up *= 2.0
+            _block_search(c, _warp(p, up, grid, ws), found, ws, radius=1, block=block, bias=bias)
+            found += up
+            flow = found
         if median:
-            flow = cv2.medianBlur(np.ascontiguousarray(flow, np.float32), median)
+            flow = cv2.medianBlur(flow, median, dst=ws.get(f"med{lvl % 2}", (h, w, 2)))
+    grid = _grid(w0, h0)
     if finest > 0:
-        h, w = cur.shape
-        grid = _grid(w, h)
-        flow = float(2**finest) * cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
+        flow = cv2.resize(flow, (w0, h0), dst=ws.get("full", (h0, w0, 2)), interpolation=cv2.INTER_LINEAR)
+        flow *= float(2**finest)
     if refine_iters:
-        grad_cur = _gradients(cur)
+        half_grad = _gradients(cur, ws.get("hgx", (h0, w0)), ws.get("hgy", (h0, w0)), scale=0.0625)
         for _ in range(refine_iters):
-            flow = _lucas_kanade_step(cur, grad_cur, prev, flow, grid, block, median)
+            flow = _lucas_kanade_step(cur, half_grad, prev, flow, grid, block, ws)
     if smooth_sigma > 0:
-        flow = cv2.GaussianBlur(flow, (0, 0), smooth_sigma)
-    return np.ascontiguousarray(flow, np.float32)
+        flow = cv2.GaussianBlur(flow, (0, 0), smooth_sigma, dst=ws.get("smooth", (h0, w0, 2)))
+    return np.array(flow, np.float32) if own else flow
 
 
 class KrauseFlow(FlowEstimator):
@@ -229,6 +316,10 @@ class KrauseFlow(FlowEstimator):
 
     name: ClassVar[str] = "krause"
     Params: ClassVar[type[StageParams]] = KrauseParams
+
+    def __init__(self, params=None, /, **kwargs):
+        super().__init__(params, **kwargs)
+        self._workspace = _Workspace()  # scratch buffers reused frame to frame (one thread)
 
     def estimate(self, previous: Frame, current: Frame, *, roi: Mask | None = None) -> Flow:
         """Flow from ``previous`` to ``current`` (on ``current``'s grid), in the ROI's box.
@@ -250,6 +341,6 @@ class KrauseFlow(FlowEstimator):
         field = block_matching_flow(
             p, c, levels=prm.levels, search_radius=prm.search_radius, block=prm.block,
             median=prm.median, refine_iters=prm.refine_iters, bias=prm.bias,
-            finest_level=prm.finest_level, smooth_sigma=prm.smooth_sigma,
+            finest_level=prm.finest_level, smooth_sigma=prm.smooth_sigma, workspace=self._workspace,
         )
         return paste_flow(current.index, shape, field, box, valid_box)

@@ -67,18 +67,21 @@ def gray_crops(previous: Frame, current: Frame, box) -> tuple[np.ndarray, np.nda
 def paste_flow(index: int, shape, crop_field: np.ndarray | None, box, valid_box) -> Flow:
     """Full-frame :class:`Flow` from a flow computed on ``box``.
 
-    ``crop_field`` is (h, w, 2) float32 on the box (None: nothing computed, all invalid).
+    ``crop_field`` is (h, w, 2) float32 on the box (None: nothing computed, all invalid); it
+    is copied, so it may be a scratch buffer.
     Outside the box the field is 0; ``valid`` is the valid box (None = everywhere).
     """
     h, w = shape
     if crop_field is None:
         return Flow(index=index, field=np.zeros((h, w, 2), np.float32), valid=np.zeros((h, w), bool))
-    if box == (0, 0, w, h) and valid_box is None:
-        return Flow(index=index, field=np.asarray(crop_field, np.float32))
     field = np.zeros((h, w, 2), np.float32)
     x0, y0, x1, y1 = box
     field[y0:y1, x0:x1] = crop_field
+    field.flags.writeable = False  # ours alone: Flow then keeps it without another copy
+    if box == (0, 0, w, h) and valid_box is None:
+        return Flow(index=index, field=field)
     valid = np.zeros((h, w), bool)
     vx0, vy0, vx1, vy1 = valid_box if valid_box is not None else box
     valid[vy0:vy1, vx0:vx1] = True
+    valid.flags.writeable = False
     return Flow(index=index, field=field, valid=valid)
