@@ -51,7 +51,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ._errors import LibraryError
-from ._geometry import mirror_los, to_camera, wrap_degrees
+from ._geometry import mirror_los, rotation_y, wrap_degrees
 from ._skeleton import CANONICAL_JOINTS
 
 __all__ = [
@@ -494,7 +494,8 @@ class PoseLibrary:
     def joints_camera(self, entries, mirrored=None) -> np.ndarray:
         """Canonical joints of entries in their view's camera frame (units).
 
-        The body-frame pose is rotated by the view azimuth (:func:`to_camera`); where
+        The body-frame pose is rotated by the view azimuth (as :func:`to_camera`, vectorized
+        over entries); where
         ``mirrored`` is True the mirror LOS-inverse (:func:`mirror_los`, section 2.3) is taken.
 
         Parameters
@@ -513,15 +514,19 @@ class PoseLibrary:
         if mir.shape != e.shape:
             raise ValueError(f"mirrored must have shape {e.shape} like entries, got {mir.shape}")
         poses = np.asarray(self._a["poses"][e // self.n_views], dtype=np.float64)
-        views = e % self.n_views
-        out = np.empty_like(poses)
-        az = self._a["azimuths_deg"]
-        for v in np.unique(views):
-            sel = views == v
-            out[sel] = to_camera(poses[sel], float(az[v]))
+        # to_camera(points, a) = points @ rotation_y(a).T, for every entry's own azimuth at once
+        rot = self._view_rotations()[e % self.n_views]
+        out = np.einsum("kab,kjb->kja", rot, poses)
         if mir.any():
             out[mir] = mirror_los(out[mir])
         return out
+
+    def _view_rotations(self) -> np.ndarray:
+        """(A, 3, 3) float64: ``rotation_y`` of every view azimuth (cached)."""
+        rot = self.__dict__.get("_rot")
+        if rot is None:
+            rot = self.__dict__["_rot"] = rotation_y(np.asarray(self._a["azimuths_deg"], dtype=np.float64)).reshape(-1, 3, 3)
+        return rot
 
     def facing_camera(self, entries, mirrored=None) -> np.ndarray:
         """Pelvis facing of entries relative to the camera, degrees in [-180, 180).
