@@ -22,9 +22,10 @@ over pyramid levels and over the few candidate displacements):
    full-resolution search.
 6. The flow is upsampled to full resolution and ``refine_iters`` Lucas-Kanade steps
    (least squares on the box-filtered structure tensor) refine it there.
-7. A Gaussian smoothing (``smooth_sigma``) of the final field: flow inside a body part
-   varies smoothly, and averaging removes the noise of weakly textured clothing (it also
-   blurs motion boundaries by a few pixels).
+7. A Gaussian-like smoothing of the final field (two box-filter passes whose combined
+   standard deviation is about ``smooth_sigma``): flow inside a body part varies smoothly,
+   and averaging removes the noise of weakly textured clothing (it also blurs motion
+   boundaries by a few pixels).
 
 Flow convention (``recogpose_core.Flow``): the field lives on the *current* frame's grid;
 ``field[y, x] = (dx, dy)`` means the point at ``(x, y)`` now was at ``(x - dx, y - dy)``
@@ -33,6 +34,7 @@ in the previous frame, so the matching always samples the previous frame at ``x 
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar, Literal
 
 import cv2
@@ -62,7 +64,8 @@ class KrauseParams(StageParams):
     refine_iters: int = Field(1, ge=0, le=5, description="Lucas-Kanade refinement steps at full resolution.")
     smooth_sigma: float = Field(
         3.0, ge=0.0, le=10.0,
-        description="Gaussian sigma (px) of the final smoothing of the flow (0 = off): the regularization of weak texture.",
+        description="Std (px) of the final Gaussian-like smoothing of the flow (two box passes; 0 = off): "
+        "the regularization of weak texture.",
     )
     bias: float = Field(
         0.5, ge=0.0, description="SSD penalty per squared pixel of displacement (gray levels^2), breaks ties."
@@ -91,9 +94,9 @@ class _Workspace:
         self._bufs: dict[str, np.ndarray] = {}
 
     def get(self, name: str, shape: tuple[int, ...], dtype=np.float32) -> np.ndarray:
-        size = int(np.prod(shape))
+        size = math.prod(shape)
         buf = self._bufs.get(name)
-        if buf is None or buf.size < size or buf.dtype != np.dtype(dtype):
+        if buf is None or buf.size < size or buf.dtype != dtype:
             buf = np.empty(max(size, int(size * 1.25)), dtype)
             self._bufs[name] = buf
         return buf[:size].reshape(shape)
@@ -307,7 +310,11 @@ def block_matching_flow(
         for _ in range(refine_iters):
             flow = _lucas_kanade_step(cur, half_grad, prev, flow, grid, block, ws)
     if smooth_sigma > 0:
-        flow = cv2.GaussianBlur(flow, (0, 0), smooth_sigma, dst=ws.get("smooth", (h0, w0, 2)))
+        # two box passes of side k approximate a Gaussian of variance 2 (k^2 - 1) / 12, at O(1)
+        # cost per pixel whatever sigma
+        k = max(3, int(round(math.sqrt(6.0 * smooth_sigma**2 + 1.0))) | 1)
+        once = cv2.blur(flow, (k, k), dst=ws.get("smooth1", (h0, w0, 2)))
+        flow = cv2.blur(once, (k, k), dst=ws.get("smooth2", (h0, w0, 2)))
     return np.array(flow, np.float32) if own else flow
 
 
