@@ -91,7 +91,7 @@ def neighbour_weights(
 
 
 def _cut(delta, fixed_bg, c_right, c_down, *, delta_fg, nu, diagonal_c) -> np.ndarray:
-    """Exact minimizer of eq 6 on one rectangular grid; ``fixed_bg`` pixels forced to 0."""
+    """Exact minimizer of eq 6 on one rectangular grid (``add_grid_*``); ``fixed_bg`` forced to 0."""
     n = delta.size
     g = maxflow.Graph[float](n, 4 * n)  # reserve: avoids re-allocation while adding edges
     nodes = g.add_grid_nodes(delta.shape)
@@ -128,6 +128,61 @@ def graph_cut_full(delta, c_right, c_down, *, delta_fg: float, nu: float, diagon
     return _cut(delta, None, c_right, c_down, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
 
 
+def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> np.ndarray:
+    """Minimizer of eq 6 on a window where only ``inside`` pixels are free (rest background).
+
+    Only the free pixels become graph nodes (``add_nodes`` / ``add_edges``); an edge to a
+    pixel whose label is fixed turns into a terminal cost of the free end. A free pixel is
+    additionally fixed to foreground when ``Delta - Delta_FG`` exceeds the sum of all its
+    edge capacities (it is foreground in every minimum cut).
+    """
+    h, w = delta.shape
+    sure_fg = inside & (delta - delta_fg > nu * (4.0 + 4.0 * diagonal_c))
+    free = inside & ~sure_fg
+    fixed_bg = ~inside
+    n = int(free.sum())
+    out = sure_fg.copy()
+    if n == 0:
+        return out
+    idx = np.full((h, w), -1, np.int32)
+    idx[free] = np.arange(n, dtype=np.int32)
+    src = np.where(free, np.float64(delta_fg), 0.0)  # cost of foreground
+    snk = np.where(free, delta.astype(np.float64), 0.0)  # cost of background
+    ii, jj, ww = [], [], []
+    diag = nu * diagonal_c
+    # (p slice, q slice, capacity) for right, down, down-right, down-left neighbours
+    pairs = (
+        ((slice(None), slice(0, w - 1)), (slice(None), slice(1, w)), nu * c_right[:, : w - 1]),
+        ((slice(0, h - 1), slice(None)), (slice(1, h), slice(None)), nu * c_down[: h - 1, :]),
+        ((slice(0, h - 1), slice(0, w - 1)), (slice(1, h), slice(1, w)), diag),
+        ((slice(0, h - 1), slice(1, w)), (slice(1, h), slice(0, w - 1)), diag),
+    )
+    for ps, qs, cap in pairs:
+        cap = np.broadcast_to(np.asarray(cap, np.float64), free[ps].shape)
+        fp, fq = free[ps], free[qs]
+        both = fp & fq
+        ii.append(idx[ps][both])
+        jj.append(idx[qs][both])
+        ww.append(cap[both])
+        # free p next to a fixed q: background-q costs cap when p is foreground, and the
+        # other way round
+        src[ps] += np.where(fp & fixed_bg[qs], cap, 0.0)
+        snk[ps] += np.where(fp & sure_fg[qs], cap, 0.0)
+        src[qs] += np.where(fq & fixed_bg[ps], cap, 0.0)
+        snk[qs] += np.where(fq & sure_fg[ps], cap, 0.0)
+    i = np.concatenate(ii)
+    j = np.concatenate(jj)
+    c = np.concatenate(ww)
+    g = maxflow.Graph[float](n, i.size)
+    nodes = g.add_nodes(n)
+    if i.size:
+        g.add_edges(nodes[i], nodes[j], c, c)
+    g.add_grid_tedges(nodes, src[free], snk[free])
+    g.maxflow()
+    out[free] = g.get_grid_segments(nodes)
+    return out
+
+
 def graph_cut(
     delta: np.ndarray,
     weights,
@@ -136,7 +191,7 @@ def graph_cut(
     nu: float,
     diagonal_c: float,
     min_c: float = 1.0,
-    roi_margin: int | None = 10,
+    roi_margin: int | None = 8,
     seed_window: int = 7,
 ) -> np.ndarray:
     """Minimizer of eq 6, cut only around the likely foreground (see module docstring).
@@ -175,18 +230,20 @@ def graph_cut(
     bound = nu * (4.0 * c4 + 4.0 * diagonal_c)
     if seed_window > 1 and bound > 0:
         local = cv2.boxFilter(excess, -1, (seed_window, seed_window), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        need = np.full((h, w), bound, np.float32)
+        seed = local >= np.float32(bound)
         # a region touching the image edge cuts fewer edges (a corner pixel: two 4-edges and
         # one diagonal), so near the edge the bound is lowered to that
         b = seed_window
         corner = np.float32(nu * (2.0 * c4 + diagonal_c))
-        need[:b], need[-b:], need[:, :b], need[:, -b:] = corner, corner, corner, corner
-        seed = ((local >= need) & (excess > 0)).view(np.uint8)
+        for sl in ((slice(0, b), slice(None)), (slice(h - b, h), slice(None)), (slice(None), slice(0, b)), (slice(None), slice(w - b, w))):
+            seed[sl] |= local[sl] >= corner
+        seed = (seed & (excess > 0)).view(np.uint8)
     else:
         seed = (excess > 0).view(np.uint8)
     if not seed.any():
         return out
     margin = max(1, int(roi_margin))
+    ring = np.ones((3, 3), np.uint8)
     for _ in range(_MAX_GROW + 1):
         k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * margin + 1, 2 * margin + 1))
         roi = cv2.dilate(seed, k)
@@ -199,12 +256,10 @@ def graph_cut(
             y0, y1 = max(0, y - 1), min(h, y + bh + 1)
             x0, x1 = max(0, x - 1), min(w, x + bw + 1)
             inside = labels[y0:y1, x0:x1] == lab
-            fixed = ~inside
             cr, cd = weights(y0, y1, x0, x1)
-            fg = _cut(delta[y0:y1, x0:x1], fixed, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
-            fg &= inside
+            fg = _cut_region(delta[y0:y1, x0:x1], inside, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
             # does the foreground touch the fixed region (constraint possibly active)?
-            near_fixed = cv2.dilate(fixed.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+            near_fixed = cv2.dilate((~inside).view(np.uint8), ring).view(bool)
             if np.any(fg & near_fixed):
                 touched = True
                 break

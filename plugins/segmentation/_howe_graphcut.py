@@ -43,7 +43,7 @@ class HoweParams(DeviationParams):
     diagonal_c: float = Field(0.3204, ge=0.0, le=1.0, description="C of diagonal neighbours (equalizes diagonal and straight boundary cost).")
     tau: float = Field(0.1, ge=0.0, description="Edge test |I(p)-I(q)| - |mu(p)-mu(q)| > tau on the value plane (unit V) that lowers a 4-neighbour C.")
     edge_c: float = Field(0.25, ge=0.0, le=1.0, description="C of a 4-neighbour pair across an edge present in the frame but not in the background.")
-    roi_margin: int | None = Field(10, ge=1, description="Cut only the components of the seeds dilated by this many pixels (checked equal to the full cut, see docs); null = full frame.")
+    roi_margin: int | None = Field(8, ge=1, description="Cut only the components of the seeds dilated by this many pixels (checked equal to the full cut, see docs); null = full frame.")
     seed_window: int = Field(7, ge=1, description="Seeds: pixels of {Delta > Delta_FG} whose window of this side holds the excess any foreground region needs (nu (4 C_min + 4 C_diag)); 1 = all of them.")
 
 

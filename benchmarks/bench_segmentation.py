@@ -1,0 +1,402 @@
+"""Benchmark of the segmentation plugins (section 2.1): accuracy against exact masks, speed,
+parameter sensitivity (section 3.4) and stability on real video.
+
+Accuracy: rendered evaluation clips of ``recogpose_core.synth`` (a clothed 3D actor driven
+by real CMU motion, perspective camera, rendered with pyrender over the real background
+plate ``recogpose_core/data/background/vtest_median.png`` with a soft ground shadow,
+illumination flicker, lens blur, Gaussian sensor noise sigma 3 and lossy mp4v compression;
+656x490), whose ground truth holds the exact foreground mask of every frame. Every
+segmenter fits its background model on the same first frames of each clip (all of them:
+the clips are shorter than 300 frames) and segments every frame. Measures per frame, the
+three of the paper (section 2.1): mislabelled pixels (% of the image), boundary length
+ratio to the truth (all contours), symmetric mean boundary distance (px); averaged over
+frames and clips.
+
+Speed: wall-clock and process CPU time per frame (model fitting excluded and reported
+apart) at 656x490 (the clips) and 768x576 (real vtest.avi), on this 2-core machine; other
+engineers' jobs run at the same time, so the load average is printed with the figures.
+
+Real video: ``../shared/data/video/vtest.avi`` (no ground truth): masks of every
+segmenter, a contact sheet and the per-frame foreground fraction; stability as the
+1-frame blip rate: pixels whose label differs from both the previous and the next frame
+while those two agree (on-off-on or off-on-off), in % of the image per frame. At 10 fps a
+walking person's edges move monotonically, so blips are noise, not motion.
+
+Run from the repository root::
+
+    /work/venv/bin/python benchmarks/bench_segmentation.py [--clips 3] [--vtest-frames 400]
+
+Writes ``docs/bench/segmentation.md``, ``docs/img/segmentation_vtest.png``,
+``docs/img/segmentation_vtest_fraction.png``, ``docs/img/segmentation_synth.png`` and
+``docs/img/segmentation_sweep.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from recogpose_core import read_video  # noqa: E402
+from recogpose_core._overlay import draw_mask  # noqa: E402
+from recogpose_plugins.segmentation import (  # noqa: E402
+    DeltaThreshold,
+    HoweGraphCut,
+    KNNSegmenter,
+    MOG2Segmenter,
+    mask_errors,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+VTEST = ROOT.parent / "shared" / "data" / "video" / "vtest.avi"
+
+VARIANTS = [
+    ("howe_graphcut (eq 4 / sigma_V, shipped)", HoweGraphCut, {}),
+    ("howe_graphcut (eq 4 / sigma_S, as printed)", HoweGraphCut, {"eq4_sigma": "s"}),
+    ("threshold (no graph cut)", DeltaThreshold, {}),
+    ("mog2", MOG2Segmenter, {}),
+    ("knn", KNNSegmenter, {}),
+]
+
+CLIP_SPECS = [  # (bundled mocap clip, SynthSpec overrides)
+    ("walk_01", dict(seed=1, heading_deg=80.0)),
+    ("walk_03", dict(seed=2, heading_deg=-60.0)),
+    ("run_02", dict(seed=3, heading_deg=100.0)),
+    ("walk_05", dict(seed=4, heading_deg=30.0)),
+]
+
+
+@dataclass
+class Scores:
+    mis: list = field(default_factory=list)
+    ratio: list = field(default_factory=list)
+    dist: list = field(default_factory=list)
+    wall: list = field(default_factory=list)
+    cpu: list = field(default_factory=list)
+    fit_s: list = field(default_factory=list)
+    missing: int = 0
+
+
+def load_clips(n: int, cache: Path, fps: float):
+    from recogpose_core._data import bundled_clip_path
+    from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
+    from recogpose_plugins.motion import BvhSource
+
+    clips = []
+    for name, kw in CLIP_SPECS[:n]:
+        d = cache / f"{name}_s{kw['seed']}_{fps:g}fps"
+        if not (d / "gt.json").exists():
+            motion = BvhSource().read(bundled_clip_path(name))
+            synthesize_clip(motion, d, spec=SynthSpec(fps=fps, duration_s=None, **kw), progress=True)
+        gt = load_ground_truth(d)
+        frames = [f.image for f in read_video(gt.video_path)]
+        masks = gt.masks()
+        k = min(len(frames), len(masks))
+        clips.append((d.name, frames[:k], masks[:k]))
+    return clips
+
+
+def run_variant(cls, kw, frames, *, n_model=300):
+    """Fit on the first frames, then mask every frame; per-frame wall and CPU time."""
+    seg = cls(**kw)
+    t0 = time.perf_counter()
+    fitted = seg.fit(frames[:n_model])
+    fit_s = time.perf_counter() - t0
+    masks, wall, cpu = [], [], []
+    for im in frames:
+        w0, c0 = time.perf_counter(), time.process_time()
+        masks.append(seg.mask_image(fitted, im))
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return masks, np.array(wall) * 1000, np.array(cpu) * 1000, fit_s
+
+
+def accuracy(clips):
+    results = {}
+    for label, cls, kw in VARIANTS:
+        sc = Scores()
+        for name, frames, truth in tqdm(clips, desc=label[:28], unit="clip"):
+            masks, wall, cpu, fit_s = run_variant(cls, kw, frames)
+            sc.wall += list(wall)
+            sc.cpu += list(cpu)
+            sc.fit_s.append(fit_s)
+            for m, t in zip(masks, truth):
+                if not t.any():
+                    continue
+                e = mask_errors(m, t)
+                sc.mis.append(e.mislabelled)
+                sc.ratio.append(e.length_ratio)
+                if np.isnan(e.boundary_distance):
+                    sc.missing += 1
+                else:
+                    sc.dist.append(e.boundary_distance)
+        results[label] = sc
+    return results
+
+
+def roi_equality(clips, n_per_clip=8):
+    seg = HoweGraphCut()
+    same = total = 0
+    differing_px = 0
+    for _, frames, _ in clips:
+        fitted = seg.fit(frames[:300])
+        for im in frames[:: max(1, len(frames) // n_per_clip)][:n_per_clip]:
+            delta, codes = seg.deviation(fitted, im)
+            a = seg.cut(fitted, delta, codes)
+            b = seg.cut(fitted, delta, codes, roi_margin=None)
+            same += int(np.array_equal(a, b))
+            differing_px += int((a != b).sum())
+            total += 1
+    return same, total, differing_px
+
+
+def sweep(clip, out_png):
+    """Section 3.4: mislabelled pixels against Delta_FG and nu (model fitted once)."""
+    name, frames, truth = clip
+    idx = list(range(0, len(frames), max(1, len(frames) // 12)))
+    base = HoweGraphCut()
+    fitted = base.fit(frames[:300])
+    devs = [base.deviation(fitted, frames[i]) for i in idx]
+    fgs = [0.3, 0.5, 0.7, 0.8, 0.9, 1.0, 1.2, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0]
+    nus = [0.0, 0.5, 1.0, 2.0, 3.0, 4.5, 6.0, 9.0, 12.0]
+
+    def score(seg):
+        mis, area = [], []
+        for (delta, codes), i in zip(devs, idx):
+            m = seg.cut(fitted, delta, codes)
+            mis.append(np.mean(m != truth[i]))
+            area.append(m.mean())
+        return 100 * np.mean(mis), 100 * np.mean(area)
+
+    r_fg = [score(HoweGraphCut(delta_fg=d)) for d in tqdm(fgs, desc="sweep delta_fg")]
+    r_nu = [score(HoweGraphCut(nu=v)) for v in tqdm(nus, desc="sweep nu")]
+    gt_area = 100 * np.mean([truth[i].mean() for i in idx])
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].semilogx(fgs, [r[1] for r in r_fg], "o-", label="foreground area")
+    ax[0].semilogx(fgs, [r[0] for r in r_fg], "s-", label="mislabelled")
+    ax[0].axhline(gt_area, color="grey", ls=":", label="true area")
+    ax[0].axvline(1.2, color="k", lw=0.8)
+    ax[0].set_xlabel("Delta_FG (nu = 3)")
+    ax[0].set_ylabel("% of image")
+    ax[0].set_yscale("log")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(nus, [r[1] for r in r_nu], "o-", label="foreground area")
+    ax[1].plot(nus, [r[0] for r in r_nu], "s-", label="mislabelled")
+    ax[1].axhline(gt_area, color="grey", ls=":")
+    ax[1].axvline(3.0, color="k", lw=0.8)
+    ax[1].set_xlabel("nu (Delta_FG = 1.2)")
+    ax[1].set_yscale("log")
+    ax[1].legend(fontsize=8)
+    fig.suptitle(f"howe_graphcut parameter sensitivity on {name} ({len(idx)} frames)")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return fgs, r_fg, nus, r_nu, gt_area
+
+
+def synth_figure(clip, out_png):
+    name, frames, truth = clip
+    seg = HoweGraphCut()
+    fitted = seg.fit(frames[:300])
+    picks = np.linspace(len(frames) * 0.15, len(frames) - 1, 4).astype(int)
+    tiles = []
+    for i in picks:
+        m = seg.mask_image(fitted, frames[i])
+        img = frames[i].copy()
+        fp, fn = m & ~truth[i], ~m & truth[i]
+        img[m & truth[i]] = (0.5 * img[m & truth[i]] + (0, 110, 0)).astype(np.uint8)
+        img[fp] = (255, 0, 255)
+        img[fn] = (0, 255, 255)
+        ys, xs = np.nonzero(truth[i] | m)
+        y0, y1 = max(0, ys.min() - 20), min(img.shape[0], ys.max() + 20)
+        x0, x1 = max(0, xs.min() - 40), min(img.shape[1], xs.max() + 40)
+        tile = cv2.resize(img[y0:y1, x0:x1], (220, 300), interpolation=cv2.INTER_AREA)
+        cv2.putText(tile, f"frame {i}", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
+        tiles.append(tile)
+    sheet = np.hstack(tiles)
+    cv2.putText(sheet, "green: correct fg  magenta: false fg  yellow: missed", (5, 295),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
+    cv2.imwrite(str(out_png), sheet)
+
+
+def blip_rate(masks):
+    """% of image per frame whose label differs from both neighbours while those agree."""
+    m = np.stack(masks)
+    prev, cur, nxt = m[:-2], m[1:-1], m[2:]
+    blips = (prev == nxt) & (cur != prev)
+    return 100 * blips.mean(axis=(1, 2))
+
+
+def vtest(n_frames, out_sheet, out_plot):
+    frames = [f.image for f in read_video(VTEST, max_frames=n_frames)]
+    n_model = min(300, len(frames))
+    out = {}
+    for label, cls, kw in VARIANTS:
+        if "sigma_S" in label:
+            continue
+        masks, wall, cpu, fit_s = run_variant(cls, kw, frames, n_model=n_model)
+        frac = np.array([m.mean() for m in masks]) * 100
+        blips = blip_rate(masks)
+        small = np.mean([
+            np.sum(cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8)[2][1:, 4] < 20)
+            for m in masks
+        ])
+        out[label] = dict(masks=masks, frac=frac, blips=blips, small=small, wall=wall, cpu=cpu, fit_s=fit_s)
+        print(f"  vtest {label}: fg {frac.mean():.2f} %, blips {blips.mean():.3f} %/frame, "
+              f"{small:.1f} specks (<20 px)/frame, {np.median(wall):.1f} ms/frame wall")
+    # contact sheet: 8 frames, overlay of howe_graphcut masks
+    howe = out[VARIANTS[0][0]]["masks"]
+    picks = np.linspace(n_model, len(frames) - 1, 8).astype(int) if len(frames) > n_model + 8 else np.linspace(0, len(frames) - 1, 8).astype(int)
+    tiles = []
+    for i in picks:
+        t = draw_mask(frames[i], howe[i], colour=(0, 0, 255), alpha=0.5)
+        t = cv2.resize(t, (384, 288), interpolation=cv2.INTER_AREA)
+        cv2.putText(t, f"frame {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
+        mk = cv2.resize(howe[i].astype(np.uint8) * 255, (384, 288), interpolation=cv2.INTER_NEAREST)
+        tiles.append(np.vstack([t, cv2.cvtColor(mk, cv2.COLOR_GRAY2BGR)]))
+    rows = [np.hstack(tiles[:4]), np.hstack(tiles[4:])]
+    cv2.imwrite(str(out_sheet), np.vstack(rows))
+    fig, ax = plt.subplots(figsize=(10, 3.4))
+    for label, r in out.items():
+        ax.plot(r["frac"], lw=0.9, label=f"{label.split(' (')[0]} (blips {r['blips'].mean():.3f} %)")
+    ax.axvline(n_model - 0.5, color="k", lw=0.8, ls=":")
+    ax.text(n_model, ax.get_ylim()[1] * 0.95, " end of model frames", fontsize=8, va="top")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("foreground (% of image)")
+    ax.set_title("vtest.avi (768x576, real): foreground fraction per frame")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_plot, dpi=110)
+    plt.close(fig)
+    return out, len(frames), n_model
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--clips", type=int, default=3, help="number of rendered evaluation clips (max 4)")
+    ap.add_argument("--fps", type=float, default=30.0, help="frame rate of the rendered clips")
+    ap.add_argument("--cache", default=os.environ.get("RECOGPOSE_BENCH_CACHE", "/tmp/recogpose_bench_segmentation"),
+                    help="where the rendered clips are kept between runs")
+    ap.add_argument("--vtest-frames", type=int, default=400, help="frames of vtest.avi (0 = skip)")
+    args = ap.parse_args(argv)
+    cmd = "/work/venv/bin/python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
+    (ROOT / "docs" / "bench").mkdir(parents=True, exist_ok=True)
+
+    clips = load_clips(args.clips, cache, args.fps)
+    n_eval = sum(len(c[1]) for c in clips)
+    print(f"{len(clips)} rendered clips, {n_eval} frames of 656x490")
+    load0 = os.getloadavg()[0]
+    acc = accuracy(clips)
+    same, total, diff_px = roi_equality(clips)
+    fgs, r_fg, nus, r_nu, gt_area = sweep(clips[0], ROOT / "docs" / "img" / "segmentation_sweep.png")
+    synth_figure(clips[0], ROOT / "docs" / "img" / "segmentation_synth.png")
+    vt = None
+    if args.vtest_frames and VTEST.exists():
+        vt = vtest(args.vtest_frames, ROOT / "docs" / "img" / "segmentation_vtest.png",
+                   ROOT / "docs" / "img" / "segmentation_vtest_fraction.png")
+    load1 = os.getloadavg()[0]
+
+    lines = ["# Segmentation benchmark (section 2.1)", "", f"Command: `{cmd.strip()}`", ""]
+    lines += [
+        f"Ground truth: {len(clips)} rendered evaluation clips (`recogpose_core.synth`: clothed actor, real CMU "
+        f"motion, pyrender, real vtest background plate, soft shadow, flicker, noise sigma 3, mp4v), "
+        f"{n_eval} frames of 656x490 at {args.fps:g} fps: " + ", ".join(c[0] for c in clips) + ". "
+        "Every segmenter fits on the same first frames (all of the clip, < 300) and masks every frame.",
+        "",
+        "| segmenter | mislabelled % of image | boundary length ratio | mean boundary distance px | frames with no mask |",
+        "|---|---|---|---|---|",
+    ]
+    print("\nsegmenter | mislabelled % | length ratio | boundary dist px | wall ms/frame | cpu ms/frame | fit s")
+    for label, sc in acc.items():
+        lines.append(f"| {label} | {100 * np.mean(sc.mis):.2f} | {np.nanmean(sc.ratio):.2f} | {np.mean(sc.dist):.2f} | {sc.missing} |")
+        print(f"{label} | {100 * np.mean(sc.mis):.2f} | {np.nanmean(sc.ratio):.2f} | {np.mean(sc.dist):.2f} | "
+              f"{np.median(sc.wall):.1f} | {np.median(sc.cpu):.1f} | {np.mean(sc.fit_s):.1f}")
+    lines += [
+        "",
+        "Paper (HumanEva I, mocap rendering as reference): its method 1.2 % / 3.4 px, HumanEva baseline 1.9 % / 7.8 px "
+        "(baseline boundaries more than twice as long). Targets here: <= 1.0 % and <= 2 px.",
+        "",
+        f"ROI cut vs full-frame cut (howe_graphcut): identical on {same}/{total} sampled frames "
+        f"({diff_px} differing pixels in all).",
+        "",
+        "![synthetic segmentation](../img/segmentation_synth.png)",
+        "",
+        "## Speed",
+        "",
+        f"Per frame, model fitting excluded (2 cores, shared with other jobs: load average {load0:.1f} at the start, "
+        f"{load1:.1f} at the end; CPU time sums all threads).",
+        "",
+        "| segmenter | 656x490 wall ms (median) | 656x490 CPU ms | 768x576 wall ms (median) | 768x576 CPU ms | model fit s (656x490) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, sc in acc.items():
+        big = "n/a"
+        bigc = "n/a"
+        if vt is not None:
+            key = label if label in vt[0] else None
+            if key:
+                big = f"{np.median(vt[0][key]['wall']):.1f}"
+                bigc = f"{np.median(vt[0][key]['cpu']):.1f}"
+        lines.append(f"| {label} | {np.median(sc.wall):.1f} | {np.median(sc.cpu):.1f} | {big} | {bigc} | {np.mean(sc.fit_s):.1f} |")
+    lines += [
+        "",
+        "## Parameter sensitivity (section 3.4)",
+        "",
+        f"howe_graphcut on {clips[0][0]} with the model fitted once (true foreground {gt_area:.2f} % of the image):",
+        "",
+        "| Delta_FG | " + " | ".join(f"{d:g}" for d in fgs) + " |",
+        "|---|" + "---|" * len(fgs),
+        "| foreground % | " + " | ".join(f"{r[1]:.2f}" for r in r_fg) + " |",
+        "| mislabelled % | " + " | ".join(f"{r[0]:.2f}" for r in r_fg) + " |",
+        "",
+        "| nu | " + " | ".join(f"{v:g}" for v in nus) + " |",
+        "|---|" + "---|" * len(nus),
+        "| foreground % | " + " | ".join(f"{r[1]:.2f}" for r in r_nu) + " |",
+        "| mislabelled % | " + " | ".join(f"{r[0]:.2f}" for r in r_nu) + " |",
+        "",
+        "![sweep](../img/segmentation_sweep.png)",
+    ]
+    if vt is not None:
+        out, n, n_model = vt
+        lines += [
+            "",
+            "## Real video: vtest.avi",
+            "",
+            f"First {n} frames of `../shared/data/video/vtest.avi` (768x576, 10 fps, several pedestrians; "
+            f"no ground truth), model from the first {n_model}. Stability: 1-frame blips (pixels whose label "
+            "differs from the previous and the next frame while those agree), % of the image per frame; "
+            "specks: connected components under 20 px per frame.",
+            "",
+            "| segmenter | mean foreground % | blips % of image / frame | specks / frame | wall ms/frame |",
+            "|---|---|---|---|---|",
+        ]
+        for label, r in out.items():
+            lines.append(f"| {label} | {r['frac'].mean():.2f} | {r['blips'].mean():.3f} | {r['small']:.1f} | {np.median(r['wall']):.1f} |")
+        lines += ["", "![vtest masks](../img/segmentation_vtest.png)", "",
+                  "![vtest fraction](../img/segmentation_vtest_fraction.png)"]
+    text = "\n".join(lines) + "\n"
+    dst = ROOT / "docs" / "bench" / "segmentation.md"
+    tmp = dst.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, dst)
+    print(f"\nwrote {dst}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
