@@ -78,7 +78,10 @@ def part_flow(
     rot = fp[:, :3, :3] @ rc_t
     trans = fp[:, :3, 3] - np.einsum("nij,nj->ni", rot, fc[:, :3, 3])
     table = np.concatenate([rot, trans[:, :, None]], axis=2).reshape(-1, 12).T  # (12, n)
-    g = np.take(table, ids, axis=1)  # (12, N), contiguous rows
+    # pixels sorted by part: the per-pixel transforms are runs of np.repeat (contiguous)
+    order = np.argsort(ids, kind="stable")
+    flat = flat[order]
+    g = np.repeat(table, np.bincount(ids, minlength=fc.shape[0]), axis=1)  # (12, N)
     p_cur = pts.reshape(-1, 3)[flat]
     x, y, z = p_cur.T
     p_prev = np.stack([

@@ -174,16 +174,22 @@ class RasterRenderer(LibraryRenderer):
             (rxz * rxz - rzz * rxx) * inv2, (rxz * ryz - rzz * rxy) * inv2,
             (ryz * ryz - rzz * ryy) * inv2, inv,
         ]).astype(np.float32)  # (9, T, n)
-        n_t = table.shape[1]
-        g = np.take(table.reshape(9 * n_t, -1), pid, axis=1).reshape(9, n_t, -1)  # (9, T, N)
-        ddx = ((xs - view.center[0]) / view.scale).astype(np.float32) - g[0]
-        ddy = ((view.center[1] - ys) / view.scale).astype(np.float32) - g[1]
+        n_t, n_parts = table.shape[1:]
+        # pixels sorted by part: the per-pixel coefficients are then runs of np.repeat
+        # (contiguous, much faster than a gather)
+        order = np.argsort(pid, kind="stable")
+        counts = np.bincount(pid, minlength=n_parts)
+        g = np.repeat(table.reshape(9 * n_t, n_parts), counts, axis=1).reshape(9, n_t, -1)  # (9, T, N)
+        ddx = ((xs[order] - view.center[0]) / view.scale).astype(np.float32) - g[0]
+        ddy = ((view.center[1] - ys[order]) / view.scale).astype(np.float32) - g[1]
         zl = g[2] + g[3] * ddx + g[4] * ddy
         disc = ddx * (g[5] * ddx + 2.0 * g[6] * ddy) + g[7] * ddy * ddy + g[8]
         z = zl + np.sqrt(np.maximum(disc, 0.0))
         z_hit = np.where(disc >= 0, z, -np.inf).max(axis=0)
         z_rim = np.take_along_axis(z, disc.argmax(axis=0)[None], axis=0)[0]
-        return np.where(np.isfinite(z_hit), z_hit, z_rim)
+        out = np.empty(pid.shape[0], dtype=np.float32)
+        out[order] = np.where(z_hit > -np.inf, z_hit, z_rim)
+        return out
 
     def _rasterize(self, data, cos, sin):
         """Part-id map and depth map of one view (see the module docstring).
