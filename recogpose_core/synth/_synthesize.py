@@ -17,14 +17,15 @@ from .._types import MotionClip
 from .._video import VideoWriter
 from ._camera import Camera, look_at_camera
 from ._gt import pack_masked, write_ground_truth
-from ._person import ACTOR_PART_NAMES, Wardrobe, build_person, part_frames
+from ._person import ACTOR_PART_NAMES, PersonModel, Wardrobe, build_person, part_frames
 from ._render import ActorRenderer, composite, ground_shadow
 from ._scene import bend_path
 from ._spec import SynthSpec
 
-__all__ = ["SynthResult", "synthesize_clip", "default_background_path", "prepare_motion"]
+__all__ = ["SynthResult", "Scene", "synthesize_clip", "prepare_scene", "prepare_motion", "default_background_path"]
 
 _PELVIS = joint_index("pelvis")
+_HEAD = joint_index("head")
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,65 @@ def prepare_motion(clip: MotionClip, spec: SynthSpec) -> np.ndarray:
     return bend_path(clip.canonical[i0:i1], heading_deg=heading, radius_cm=radius, turn=spec.turn)
 
 
+@dataclass(frozen=True)
+class Scene:
+    """The placed actor and camera of a clip, before rendering.
+
+    Attributes
+    ----------
+    joints : ndarray (F, 20, 3) float64
+        Canonical joints, world cm, ground plane at y = 0.
+    frames_world : ndarray (F, 15, 4, 4) float64
+        Actor part-to-world transforms.
+    person : PersonModel
+    camera : Camera
+    """
+
+    joints: np.ndarray
+    frames_world: np.ndarray
+    person: PersonModel
+    camera: Camera
+
+
+def prepare_scene(clip: MotionClip, spec: SynthSpec) -> Scene:
+    """Place the motion, the actor and the camera of a clip (no rendering).
+
+    The ground plane is put at ``y = 0`` under the actor's lowest shoe contacts; the camera
+    (:func:`look_at_camera`) aims at the centre of the pelvis path's bounding box at the
+    height of the body's middle (half the median head-top height), so the whole body is
+    centred vertically.
+
+    Parameters
+    ----------
+    clip : MotionClip
+    spec : SynthSpec
+        Resolved spec.
+
+    Returns
+    -------
+    Scene
+    """
+    joints = prepare_motion(clip, spec)
+    n = joints.shape[0]
+    rng_look = np.random.default_rng([spec.seed, 1])
+    person = build_person(joints, Wardrobe.random(rng_look), rng=rng_look)
+    frames_world = part_frames(joints)
+    low = np.full(n, np.inf)
+    for v, T in zip(person.vertices, np.moveaxis(frames_world, 1, 0)):
+        low = np.minimum(low, np.min(np.einsum("fj,vj->fv", T[:, 1, :3], v) + T[:, 1, 3][:, None], axis=1))
+    ground = float(np.percentile(low, 5))
+    joints = joints - np.array([0.0, ground, 0.0])
+    frames_world = frames_world.copy()
+    frames_world[:, :, 1, 3] -= ground
+    pelvis = joints[:, _PELVIS]
+    lo, hi = pelvis.min(axis=0), pelvis.max(axis=0)
+    middle = 0.5 * float(np.median(joints[:, _HEAD, 1])) + 4.0
+    target = np.array([(lo[0] + hi[0]) / 2, middle, (lo[2] + hi[2]) / 2])
+    camera = look_at_camera(target=target, yaw_deg=spec.camera_yaw_deg, pitch_deg=spec.pitch_deg,
+                            distance=spec.distance_m * 100.0, K=spec.intrinsics(), pan_deg=spec.pan_deg)
+    return Scene(joints=joints, frames_world=frames_world, person=person, camera=camera)
+
+
 def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None, name: str | None = None,
                     progress: bool = False) -> SynthResult:
     """Render a mocap clip as an evaluation video with exact ground truth.
@@ -137,26 +197,9 @@ def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None,
     except OSError as exc:
         raise InputError(f"cannot create output folder {str(out)!r} ({exc.strerror})") from None
     w, h = spec.image_size
-    joints = prepare_motion(clip, spec)
+    scene = prepare_scene(clip, spec)
+    joints, frames_world, person, camera = scene.joints, scene.frames_world, scene.person, scene.camera
     n = joints.shape[0]
-    rng_look = np.random.default_rng([spec.seed, 1])
-    person = build_person(joints, Wardrobe.random(rng_look), rng=rng_look)
-    frames_world = part_frames(joints)
-
-    # put the ground plane at y = 0 under the lowest shoe contacts of the clip
-    low = np.full(n, np.inf)
-    for v, T in zip(person.vertices, np.moveaxis(frames_world, 1, 0)):
-        low = np.minimum(low, np.min(np.einsum("fij,vj->fvi", T[:, 1:2, :3], v)[..., 0] + T[:, 1, 3][:, None], axis=1))
-    ground = float(np.percentile(low, 5))
-    joints = joints - np.array([0.0, ground, 0.0])
-    frames_world = frames_world.copy()
-    frames_world[:, :, 1, 3] -= ground
-
-    pelvis = joints[:, _PELVIS]
-    lo, hi = pelvis.min(axis=0), pelvis.max(axis=0)
-    target = np.array([(lo[0] + hi[0]) / 2, float(np.median(pelvis[:, 1])), (lo[2] + hi[2]) / 2])
-    camera = look_at_camera(target=target, yaw_deg=spec.camera_yaw_deg, pitch_deg=spec.pitch_deg,
-                            distance=spec.distance_m * 100.0, K=spec.intrinsics(), pan_deg=spec.pan_deg)
     E = np.eye(4)
     E[:3, :3], E[:3, 3] = camera.R, camera.t
     frames_cam = E @ frames_world
@@ -231,3 +274,25 @@ def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None,
     }
     write_ground_truth(out, arrays=arrays, meta=meta)
     return SynthResult(directory=out, video_path=out / video_name, n_frames=n, spec=spec, n_frames_clipped=clipped)
+
+
+def view_margins(scene: Scene, image_size: tuple[int, int]) -> np.ndarray:
+    """How far inside the image the actor stays, per frame (no rendering).
+
+    Parameters
+    ----------
+    scene : Scene
+    image_size : (int, int)
+        ``(width, height)``.
+
+    Returns
+    -------
+    ndarray of shape (F, 4), float64
+        Pixels between the projected actor vertices' bounding box and the left, top, right
+        and bottom image borders; negative where the actor leaves the image.
+    """
+    w, h = image_size
+    pts = np.concatenate([np.einsum("fij,vj->fvi", T[:, :3, :3], v) + T[:, None, :3, 3]
+                          for v, T in zip(scene.person.vertices, np.moveaxis(scene.frames_world, 1, 0))], axis=1)
+    uv = scene.camera.project(pts)
+    return np.stack([uv[..., 0].min(1), uv[..., 1].min(1), (w - 1) - uv[..., 0].max(1), (h - 1) - uv[..., 1].max(1)], 1)

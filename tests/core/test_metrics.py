@@ -123,3 +123,27 @@ def test_procrustes_invariances():
     nan = x.copy()
     nan[2, 3] = np.nan
     assert np.isnan(procrustes_errors(nan, y)[2]).all() and np.isfinite(procrustes_errors(nan, y)[[0, 1, 3]]).all()
+
+
+def test_cli_evaluate(gt, tmp_path, capsys):
+    import json
+
+    from recogpose_core import write_track
+    from recogpose_registry.cli import main
+
+    write_track(tmp_path / "track.json", _ideal_track(gt, evaluation_rotation_deg(gt)))
+    assert main(["evaluate", str(tmp_path / "track.json"), str(gt.directory), "--out", str(tmp_path / "ev")]) == 0
+    out = capsys.readouterr().out
+    assert "3D relative error (cm)" in out and "PA-MPJPE" in out
+    summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert summary["error_3d_cm_mean"] < 1e-6 and summary["coverage"] == 1.0
+    assert (tmp_path / "ev" / "errors.png").is_file() and (tmp_path / "ev" / "errors.csv").is_file()
+    # without the rotation correction the same track is wrong
+    assert main(["evaluate", str(tmp_path / "track.json"), str(gt.directory), "--out", str(tmp_path / "ev2"),
+                 "--correction", "none"]) == 0
+    assert json.loads((tmp_path / "ev2" / "summary.json").read_text())["error_3d_cm_mean"] > 5.0
+    # bad inputs: one line, no traceback
+    assert main(["evaluate", str(tmp_path / "missing.json"), str(gt.directory)]) == 3
+    assert main(["evaluate", str(tmp_path / "track.json"), str(tmp_path)]) == 3
+    err = capsys.readouterr().err
+    assert "does not exist" in err and "no synthetic ground truth" in err and "Traceback" not in err

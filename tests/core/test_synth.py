@@ -1,5 +1,7 @@
 """Synthetic evaluation clips: geometry, exact ground truth, file format (section 3)."""
 
+import tomllib
+
 import cv2
 import numpy as np
 import pydantic
@@ -170,3 +172,57 @@ def test_bad_inputs(tmp_path, run_clip):
         synthesize_clip(run_clip, tmp_path / "x", spec=SynthSpec(start_s=100.0))
     with pytest.raises(InputError, match="background plate"):
         synthesize_clip(run_clip, tmp_path / "y", spec=SynthSpec(background=str(tmp_path / "none.png"), duration_s=0.05))
+
+
+def test_suite_definition():
+    from recogpose_core import list_bundled_clips
+    from recogpose_core.synth import SUITE
+
+    bundled = {f"bundled:{c}" for c in list_bundled_clips()}
+    assert len(bundled) == 10 and 6 <= len(SUITE) <= 8
+    assert len({e.name for e in SUITE}) == len(SUITE)
+    for e in SUITE:
+        # leave-one-clip-out: the library is every bundled clip but the test clip's own
+        assert e.clip in bundled and set(e.library_clips) == bundled - {e.clip}
+        s = e.spec.resolved()
+        assert 3.0 <= s.distance_m <= 6.0 and s.fps == 60.0 and s.image_size == (656, 490)
+        assert s.duration_s is None or s.duration_s <= 3.0
+        cfg = tomllib.loads(e.library_config_toml())
+        assert cfg["extends"] == "howe2008" and cfg["library"]["clips"] == list(e.library_clips)
+    kinds = {e.clip.split(":")[1].split("_")[0] for e in SUITE}
+    assert kinds == {"walk", "run"}
+    assert len({round(e.spec.heading_deg) % 360 for e in SUITE}) >= 3
+    assert any(e.spec.turn_radius_m is not None for e in SUITE)
+
+
+def test_suite_keeps_the_actor_in_view():
+    """Every suite clip keeps the whole actor inside the 656x490 frame (checked without rendering)."""
+    from recogpose_core.synth import SUITE
+    from recogpose_core.synth._synthesize import prepare_scene, view_margins
+
+    for e in SUITE:
+        spec = e.spec.resolved()
+        clip = BvhSource().read(bundled_clip_path(e.clip.split(":")[1]))
+        scene = prepare_scene(clip, spec)
+        margins = view_margins(scene, spec.image_size)
+        assert margins.min() > 5.0, (e.name, margins.min(axis=0))
+        # the subject really turns relative to the camera along the clip
+        hip = scene.joints[:, 12] - scene.joints[:, 16]
+        yaw = np.degrees(np.unwrap(np.arctan2(-hip[:, 2], hip[:, 0])))
+        if spec.turn_radius_m is not None:
+            assert abs(yaw[-10:].mean() - yaw[:10].mean()) > 20.0, e.name
+
+
+def test_cli_synth_one_clip(tmp_path, capsys):
+    from recogpose_registry.cli import main
+
+    code = main(["synth", "bundled:run_02", "--out", str(tmp_path / "c"), "--duration", "0.05", "--size", "160x120",
+                 "--seed", "4", "--quiet"])
+    assert code == 0
+    gt = load_ground_truth(tmp_path / "c")
+    assert len(gt) == 3 and gt.image_size == (160, 120) and gt.meta["spec"]["seed"] == 4
+    assert "3 frames" in capsys.readouterr().out
+    assert main(["synth", "bundled:nope", "--out", str(tmp_path / "d")]) != 0
+    assert main(["synth", "bundled:run_02", "--out", str(tmp_path / "d"), "--distance", "9"]) == 2
+    err = capsys.readouterr().err
+    assert "distance_m" in err and "Traceback" not in err
