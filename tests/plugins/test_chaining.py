@@ -1,0 +1,103 @@
+"""momentum_viterbi on a real (tiny) library: facing rule, output geometry, observe()."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from recogpose_core import CandidatePool, HUMANEVA_INDEX, Mask, Observation, Flow
+from recogpose_core._data import bundled_clip_path
+from recogpose_core._library_build import build_library
+from recogpose_plugins.chaining import FlowSamples, MomentumViterbi
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    from recogpose_plugins.features import FlowMoments, HalfChamfer, TurningAngle
+    from recogpose_plugins.motion import BvhSource
+    from recogpose_plugins.render import RasterRenderer
+
+    clip = BvhSource().read(bundled_clip_path("walk_01"))
+    n = 24
+    clip = dataclasses.replace(clip, positions=clip.positions[:n], rotations=clip.rotations[:n],
+                               canonical=clip.canonical[:n])
+    feats = {"turning_angle": TurningAngle(), "half_chamfer": HalfChamfer(), "flow_moments": FlowMoments()}
+    out = tmp_path_factory.mktemp("chainlib") / "lib"
+    return build_library([clip], renderer=RasterRenderer({"size": 64, "scale": 0.19}), features=feats,
+                         out=out, n_views=4, n_points=40, progress=False)
+
+
+def _pool(index, entries, q, reg=(2.0, 100.0, 100.0)):
+    k = len(entries)
+    return CandidatePool(index=index, entries=np.asarray(entries, np.int64), mirrored=np.zeros(k, bool),
+                         registration=np.tile(reg, (k, 1)), q_frame=np.asarray(q, np.float64), n_scored=k)
+
+
+def _samples(n):
+    pts = np.array([[100.0, 100.0], [100.0, 80.0], [104.0, 60.0]])
+    return [FlowSamples(i, pts, None, 100.0) for i in range(n)]
+
+
+def test_facing_rule_forbids_a_180_degree_flip(library):
+    # two candidates per frame: the same pose seen from the front (view 0) and the back
+    # (view 2, 180 degrees); Q_frame prefers them alternately
+    n = 8
+    front, back = 0 * 4 + 0, 0 * 4 + 2
+    pools = [_pool(i, [front, back], [0.0, 1.0] if i % 2 == 0 else [1.0, 0.0]) for i in range(n)]
+    free = MomentumViterbi(lambda_1=0.0, lambda_2=0.0, facing_limit_deg=None)
+    ruled = MomentumViterbi(lambda_1=0.0, lambda_2=0.0)
+    t_free = free.chain(pools, _samples(n), library, fps=60.0)
+    t_ruled = ruled.chain(pools, _samples(n), library, fps=60.0)
+    jumps_free = np.abs(np.diff(np.unwrap(np.radians(t_free.facing_deg))))
+    jumps_ruled = np.abs(np.diff(np.unwrap(np.radians(t_ruled.facing_deg))))
+    assert np.degrees(jumps_free).max() > 170  # flips every frame
+    assert np.degrees(jumps_ruled).max() < 1e-6  # one facing throughout
+    assert t_free.diagnostics["entry"].tolist() == [front, back] * (n // 2)
+
+
+def test_track_geometry_follows_the_chosen_candidate(library):
+    n = 4
+    reg = (2.5, 200.0, 150.0)
+    pools = [_pool(i, [i % library.n_poses * 4 + 1], [0.0], reg=reg) for i in range(n)]
+    track = MomentumViterbi().chain(pools, _samples(n), library, fps=60.0)
+    assert track.valid.all() and len(track) == n
+    for f in range(n):
+        j = library.joints_camera(pools[f].entries, pools[f].mirrored)[0]
+        idx = list(HUMANEVA_INDEX)
+        np.testing.assert_allclose(track.joints_3d[f], (j - j[0])[idx] * library.cm_per_unit, atol=1e-9)
+        np.testing.assert_allclose(track.joints_2d[f, :, 0], reg[1] + reg[0] * j[idx, 0], atol=1e-9)
+        np.testing.assert_allclose(track.joints_2d[f, :, 1], reg[2] - reg[0] * j[idx, 1], atol=1e-9)
+        assert track.joints_3d[f, 0] == pytest.approx([0, 0, 0])
+
+
+def test_missing_frames_split_the_chain(library):
+    pools = [_pool(0, [0, 1], [0, 1]), None, _pool(2, [0, 1], [1, 0]), _pool(3, [0, 1], [1, 0])]
+    samples = _samples(4)
+    samples[1] = None
+    track = MomentumViterbi().chain(pools, samples, library, fps=60.0)
+    assert track.valid.tolist() == [True, False, True, True]
+    assert np.isnan(track.joints_3d[1]).all()
+
+
+def test_observe_keeps_flow_at_grid_points():
+    mask = np.zeros((60, 40), bool)
+    mask[10:50, 10:30] = True
+    field = np.zeros((60, 40, 2), np.float32)
+    field[..., 0] = 1.5
+    obs = Observation(index=3, mask=Mask(3, mask), flow=Flow(3, field),
+                      boundary=__import__("recogpose_core").extract_boundary(mask, n_points=20))
+    s = MomentumViterbi(n_grid=50).observe(obs)
+    assert 30 <= s.points.shape[0] <= 80
+    assert mask[s.points[:, 1].astype(int), s.points[:, 0].astype(int)].all()
+    np.testing.assert_allclose(s.flow, np.tile([1.5, 0.0], (s.points.shape[0], 1)))
+    assert s.height == pytest.approx(40, abs=1)
+    assert MomentumViterbi().observe(Observation(index=0, mask=Mask(0, np.zeros((5, 5), bool)))) is None
+
+
+def test_bad_params_rejected():
+    from recogpose_core import ConfigError
+
+    with pytest.raises(ConfigError, match="lambda_1"):
+        MomentumViterbi(lambda_1=-1)
+    with pytest.raises(ConfigError, match="facing_limit_deg"):
+        MomentumViterbi(facing_limit_deg=270)
