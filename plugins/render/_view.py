@@ -66,6 +66,7 @@ class ViewSetup:
         grid.flags.writeable = False
         self.grid_xy = grid
         """(S, S, 3): camera-frame (X, Y, 0) of every pixel centre."""
+        self._points = None
 
     def project(self, points_cam: np.ndarray) -> np.ndarray:
         """Camera-frame points (N, 3) -> pixels (N, 2) of this view."""
@@ -104,10 +105,15 @@ class ViewSetup:
         return self.view_rotation(azimuth_deg) @ frames, lengths
 
     def pixel_points(self, depth: np.ndarray) -> np.ndarray:
-        """Camera-frame 3D point of each pixel from its depth (H, W) -> (H, W, 3)."""
-        pts = self.grid_xy.copy()
-        pts[..., 2] = np.nan_to_num(depth.astype(np.float64))
-        return pts
+        """Camera-frame 3D point of each pixel from its depth (H, W) -> (H, W, 3).
+
+        Returns a buffer owned by this object and overwritten by the next call (z is NaN on
+        background, which :func:`part_flow` never reads).
+        """
+        if self._points is None:
+            self._points = np.array(self.grid_xy)
+        self._points[..., 2] = depth
+        return self._points
 
     def flow(self, part_id, depth, frames_cam, previous, azimuth_deg) -> np.ndarray:
         """Rendered flow from ``previous`` to the current pose (section 2.4, eq 10/15).

@@ -147,14 +147,31 @@ def test_flow_of_a_vertical_rotation_has_the_right_sign(renderers, name):
 
 def test_pyrender_and_raster_agree(renderers, clip_poses):
     pr, ra = renderers["pyrender"], renderers["raster"]
-    ious, agree = [], []
+    ious, agree, depth, flow = [], [], [], []
     for poses in clip_poses:
         for i in range(5, len(poses), max(len(poses) // 4, 1)):
             for az in (0.0, 60.0, 90.0, 210.0, 300.0):
-                a = pr.render(poses[i], azimuth_deg=az)
-                b = ra.render(poses[i], azimuth_deg=az)
+                a = pr.render(poses[i], azimuth_deg=az, previous=poses[i - 1])
+                b = ra.render(poses[i], azimuth_deg=az, previous=poses[i - 1])
                 ious.append(_iou(a.silhouette, b.silhouette))
                 both = a.silhouette & b.silhouette
                 agree.append((a.part_id[both] == b.part_id[both]).mean())
+                same = both & (a.part_id == b.part_id)
+                depth.append(np.median(np.abs(a.depth[same] - b.depth[same])))
+                flow.append(np.median(np.linalg.norm(a.flow[same] - b.flow[same], axis=-1)))
     assert min(ious) >= 0.97
-    assert np.mean(agree) >= 0.9
+    assert np.mean(agree) >= 0.93 and min(agree) >= 0.85
+    assert np.mean(depth) < 1.0  # units; a part's depth extent is 5-40 units
+    assert np.mean(flow) < 0.05  # px
+
+
+def test_part_frames_follow_real_motion_without_flips(clip_poses):
+    """On real mocap at 120 Hz a part frame turns by its bone's turn plus a small twist."""
+    model = RasterRenderer().body_model
+    for poses in clip_poses:
+        r = model.part_frames(poses)[..., :3, :3]
+        rel = np.einsum("tpji,tpjk->tpik", r[:-1], r[1:])
+        turn = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+        y = r[..., :, 1]
+        bone_turn = np.degrees(np.arccos(np.clip((y[:-1] * y[1:]).sum(-1), -1, 1)))
+        assert (turn - bone_turn).max() < 10.0
