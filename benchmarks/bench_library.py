@@ -118,9 +118,13 @@ def main(argv=None) -> int:
                     "cpu_ms": {k: 1e3 * v / lib.n_entries for k, v in cpu.items()},
                     "render_wall": rep["seconds_render"], "assemble": rep["seconds_assemble"],
                     "load": (load0, os.getloadavg()[0]),
+                    # what the same work costs on otherwise idle cores: CPU seconds spread over
+                    # the workers, plus selection and assembly (single process)
+                    "idle_estimate": (sum(cpu.values()) / w + rep["seconds_select"] + rep["seconds_assemble"]) * scale,
                 })
                 r = rows[-1]
-                print(f"  {lib.n_entries} entries in {wall:.1f} s ({r['ms_per_view']:.2f} ms CPU per view); "
+                print(f"  {lib.n_entries} entries in {wall:.1f} s ({r['ms_per_view']:.2f} ms CPU per view, "
+                      f"idle-cores estimate {r['idle_estimate']:.0f} s for the full library); "
                       f"{nbytes / 2**20:.1f} MB"
                       + (f"; full library extrapolated: {r['full_wall']:.0f} s" if r["extrapolated"] else ""))
                 print("  CPU ms per view: " + ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms"].items()))
@@ -159,15 +163,16 @@ def _markdown(cmd, names, sels, total, args, rows, t_sel) -> str:
         lines.append(f"| {n} | {s.n_frames} | {s.frames.size} |")
     lines += [f"| **total** | {sum(s.n_frames for s in sels)} | **{total}** |", "",
               f"Entries |L| x n_A = {total * args.n_views}.", "",
-              "| renderer | workers | entries built | wall s | full library wall s | bytes (full) | CPU ms/view | load avg before/after |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|"]
+              "| renderer | workers | entries built | wall s | full library wall s | idle-cores estimate s | bytes (full) | CPU ms/view | load avg before/after |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         full = f"{r['full_wall']:.0f} (extrapolated)" if r["extrapolated"] else f"{r['full_wall']:.1f}"
         lines.append(f"| {r['renderer']} | {r['workers']} | {r['entries']} | {r['wall']:.1f} | {full} | "
+                     f"{r['idle_estimate']:.0f} | "
                      f"{r['bytes'] / 2**20:.0f} MB | {r['ms_per_view']:.2f} | {r['load'][0]:.1f} / {r['load'][1]:.1f} |")
     if rows:
         stages = list(rows[0]["cpu_ms"])
-        lines += ["", "CPU milliseconds per view by stage (summed over workers):", "",
+        lines += ["", "CPU milliseconds per view by stage (process CPU time, summed over workers):", "",
                   "| renderer | workers | " + " | ".join(stages) + " |",
                   "|---|---:|" + "---:|" * len(stages)]
         for r in rows:
@@ -178,7 +183,9 @@ def _markdown(cmd, names, sels, total, args, rows, t_sel) -> str:
               "`describe`, `pack` the library's own per-view packing and chunk writing. "
               "Extrapolated rows built about the limited number of poses from a prefix of every clip "
               "and scale the time by the entry count. The machine is shared with other jobs: the 1-minute "
-              "load average (2 cores) is given per row; CPU ms/view is inflated when it exceeds 2.", ""]
+              "load average (2 cores) is given per row, and wall times are inflated when it exceeds 2. "
+              "The idle-cores estimate is the measured CPU time divided by the workers, plus selection "
+              "and assembly: what the build would take on two otherwise idle cores.", ""]
     return "\n".join(lines)
 
 

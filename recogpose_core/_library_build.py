@@ -238,7 +238,7 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None,
     shapes = task["feature_shapes"]
     for name, shape in shapes.items():
         desc[name] = np.empty((m,) + tuple(shape), np.float32)
-    clock = time.perf_counter
+    clock = time.process_time  # CPU time of this process: stage costs stay meaningful on a busy machine
     spent = dict.fromkeys(["render", "boundary", "pack"] + [f"feature:{n}" for n in shapes], 0.0)
     for i in range(k):
         for v in range(a):
