@@ -212,15 +212,17 @@ def measure(pairs: list[Pair], label: str, full_frame: bool):
     for name, make in ESTIMATORS:
         est = make()
         est.estimate(pairs[0].previous, pairs[0].current, roi=Mask(index=0, mask=pairs[0].mask))  # warm up
-        errs, ms, ms_full = [], [], []
+        errs, ms, cpu, ms_full = [], [], [], []
         for p in tqdm(pairs, desc=f"{label}: {name}", leave=False):
             roi = Mask(index=p.current.index, mask=p.mask)
-            best = np.inf
+            best, best_cpu = np.inf, np.inf
             for _ in range(REPEATS):  # best of REPEATS: other processes share the 2 cores
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 flow = est.estimate(p.previous, p.current, roi=roi)
                 best = min(best, time.perf_counter() - t0)
+                best_cpu = min(best_cpu, time.process_time() - c0)
             ms.append(best * 1e3)
+            cpu.append(best_cpu * 1e3)
             errs.append(np.linalg.norm(flow.field[p.mask] - p.flow[p.mask], axis=-1))
         if full_frame:
             for p in pairs[: max(3, len(pairs) // 8)]:
@@ -234,7 +236,7 @@ def measure(pairs: list[Pair], label: str, full_frame: bool):
         gt_mag = np.concatenate([np.linalg.norm(p.flow[p.mask], axis=-1) for p in pairs])
         rows.append(dict(
             scene=label, plugin=name, epe=float(e.mean()), epe_med=float(np.median(e)),
-            out1=float((e > 1.0).mean() * 100), ms=float(np.median(ms)),
+            out1=float((e > 1.0).mean() * 100), ms=float(np.median(ms)), cpu=float(np.median(cpu)),
             ms_full=float(np.median(ms_full)) if ms_full else float("nan"),
             gt_mean=float(gt_mag.mean()), gt_max=float(gt_mag.max()),
             height=float(np.median([np.ptp(np.nonzero(p.mask)[0]) + 1 for p in pairs])),
@@ -315,19 +317,20 @@ def main(argv=None):
         "End-point error (px) against exact ground-truth flow inside the later frame's silhouette;",
         "each estimator computes only the box around that silhouette (its ROI). Time: median",
         "wall-clock ms per 656x490 frame pair (best of 3 runs of each pair, median over pairs) with",
-        "the ROI; `full` = the whole frame, no ROI (first scene only).",
+        "the ROI; `CPU` = process CPU time of the same calls (all threads; robust to other load);",
+        "`full` = the whole frame, no ROI (first scene only).",
         "Scenes: a textured articulated person (10 rigid parts, exact affine motion) over the real",
         "vtest.avi background plate with sensor noise (sigma 3) at 60 and 15 fps"
         + ("; a rendered evaluation clip (recogpose_core.synth)." if len(scenes) > 2 else "."),
         "",
-        "| scene | plugin | mean EPE | median EPE | EPE > 1 px | ms/frame (ROI) | ms/frame (full) | GT mean / max px | person height px |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| scene | plugin | mean EPE | median EPE | EPE > 1 px | ms/frame (ROI) | CPU ms/frame (ROI) | ms/frame (full) | GT mean / max px | person height px |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         full = "" if np.isnan(r["ms_full"]) else f"{r['ms_full']:.1f}"
         lines.append(
             f"| {r['scene']} | {r['plugin']} | {r['epe']:.3f} | {r['epe_med']:.3f} | {r['out1']:.1f} % | "
-            f"{r['ms']:.2f} | {full} | {r['gt_mean']:.1f} / {r['gt_max']:.1f} | {r['height']:.0f} |"
+            f"{r['ms']:.2f} | {r['cpu']:.2f} | {full} | {r['gt_mean']:.1f} / {r['gt_max']:.1f} | {r['height']:.0f} |"
         )
     lines += ["", f"![flow fields]({out.with_suffix('.png').name})", ""]
     text = "\n".join(lines)
