@@ -36,6 +36,7 @@ from scipy.spatial import ConvexHull
 
 from ._errors import ConfigError, InputError
 from ._skeleton import CANONICAL_JOINTS, joint_index
+from ._stages import format_validation_error
 
 __all__ = [
     "EndCap",
@@ -200,10 +201,8 @@ class BodyModelParams(pydantic.BaseModel):
             given = data.get(key)
             if given is None:
                 data[key] = default
-            elif isinstance(given, dict):
+            elif isinstance(given, dict):  # partial override; a PartShape passes as is
                 data[key] = _deep_merge(default, given)
-            elif isinstance(given, PartShape):
-                pass
         return data
 
 
@@ -374,6 +373,10 @@ class BodyModel:
         :data:`PART_NAMES` (16 parts).
     part_joints : tuple of (int, int)
         (proximal, distal) canonical joint indices of each part's bone.
+    cap_semi_axes : ndarray of shape (n_parts, 2, 3), float64, read-only
+        Semi-axes (width x, length y, depth z) of the proximal and distal cap of each part.
+    cap_at : ndarray of shape (n_parts, 2), float64, read-only
+        Cap centres on the bone, as fractions of the bone length.
     """
 
     part_names: tuple[str, ...] = PART_NAMES
@@ -386,8 +389,6 @@ class BodyModel:
             try:
                 params = BodyModelParams(**dict(params))
             except pydantic.ValidationError as exc:
-                from ._stages import format_validation_error
-
                 raise ConfigError(format_validation_error("body model", exc, BodyModelParams)) from None
         self.params = params
         shapes = [getattr(params, _shape_key(p)) for p in PART_NAMES]

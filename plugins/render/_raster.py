@@ -75,8 +75,7 @@ class RasterRenderer(LibraryRenderer):
         """Per-pose precomputation in the body frame, shared by the pose's views.
 
         Returns a dict with the cap centres ``cap_c`` (n, 2, 3) and cap shape matrices
-        ``cap_a`` (n, 2, 3, 3) (``A = axes axes^T``), the parts' mean centre ``mid`` (n, 3),
-        and, for the T ellipsoids along each bone used for depth, their centres ``ell_c``
+        ``cap_a`` (n, 2, 3, 3) (``A = axes axes^T``) and, for the T ellipsoids along each bone used for depth, their centres ``ell_c``
         (3, T, n) and the six distinct entries ``ell_q`` (6, T, n) of their inverse shape
         matrices ``Q = R diag(1/a^2) R^T`` (order xx, xy, xz, yy, yz, zz).
         """
@@ -89,7 +88,7 @@ class RasterRenderer(LibraryRenderer):
             ell_c = frames[:, None, :3, 3] + (self._at * lengths[:, None])[..., None] * rot[:, None, :, 1]
             ell_q = np.einsum("pij,ptj,pkj->tpik", rot, 1.0 / self._semi**2, rot)  # (T, n, 3, 3)
             data = extras["raster"] = {
-                "cap_c": cap_c, "cap_a": axes @ np.swapaxes(axes, -1, -2), "mid": cap_c.mean(axis=1),
+                "cap_c": cap_c, "cap_a": axes @ np.swapaxes(axes, -1, -2),
                 "ell_c": np.ascontiguousarray(np.moveaxis(ell_c, 2, 0).transpose(0, 2, 1)),  # (3, T, n)
                 "ell_q": np.stack([ell_q[..., i, j] for i, j in _SYM]),  # (6, T, n)
             }
