@@ -47,7 +47,7 @@ from recogpose_core import (
     rotation_y,
 )
 from recogpose_core._metrics import evaluation_rotation_deg
-from recogpose_core.synth import SUITE, load_ground_truth
+from recogpose_core.synth import library_clips_for, load_ground_truth
 from recogpose_plugins.features import FlowMoments, HalfChamfer, TurningAngle
 from recogpose_plugins.retrieval import GlobalRetriever, LocalRetriever, RankFusion
 
@@ -59,14 +59,14 @@ def features():
     return {"turning_angle": TurningAngle(), "half_chamfer": HalfChamfer(), "flow_moments": FlowMoments()}
 
 
-def build_library(out: Path, clips, *, d_l: float, n_views: int = 36, workers: int = 1) -> PoseLibrary:
+def build_library(out: Path, clips, *, d_l: float, d_n: float = 12.0, n_views: int = 36, workers: int = 1) -> PoseLibrary:
     """Build (once) a library with the CLI and the raster renderer; open it."""
     if not (out / "manifest.json").exists():
         cfg = out.with_suffix(".toml")
         cfg.parent.mkdir(parents=True, exist_ok=True)
         cl = ", ".join(f'"{c}"' for c in clips)
         cfg.write_text(
-            f'extends = "howe2008"\n\n[library]\nclips = [{cl}]\nd_l = {d_l}\nn_views = {n_views}\n\n'
+            f'extends = "howe2008"\n\n[library]\nclips = [{cl}]\nd_l = {d_l}\nd_n = {d_n}\nn_views = {n_views}\n\n'
             '[library.renderer]\nplugin = "raster"\n'
         )
         exe = Path(sys.executable).with_name("recogpose")
@@ -97,7 +97,7 @@ def library_joints_cm(lib: PoseLibrary):
     return np.concatenate(out)
 
 
-def evaluate_clip(entry, gt, lib, retrievers, *, stride: int):
+def evaluate_clip(name, gt, lib, retrievers, *, stride: int):
     """Run each retriever over the clip; per-frame pool statistics and oracle errors."""
     feats = features()
     allj = library_joints_cm(lib)
@@ -107,7 +107,7 @@ def evaluate_clip(entry, gt, lib, retrievers, *, stride: int):
     prev = {name: None for name in retrievers}
     lib_oracle = []
     frames = range(0, len(gt), stride)
-    for i in tqdm(frames, desc=entry.name, leave=False):
+    for i in tqdm(frames, desc=name, leave=False):
         obs = observation(gt, i, feats, lib.n_points)
         if obs is None:
             for name in retrievers:
@@ -139,22 +139,51 @@ def speed(lib: PoseLibrary, queries, retrievers, *, repeat: int = 1):
     out = {}
     for name, r in retrievers.items():
         r.retrieve(queries[0], lib, features=feats)  # warm-up: per-library preparation
-        rank, reg, scored = [], [], []
+        rank, reg, scored, cpu, wall = [], [], [], [], []
         for _ in range(repeat):
             prev = None
             for q in queries:
+                c0, w0 = time.process_time(), time.perf_counter()
                 prev = r.retrieve(q, lib, features=feats, previous=prev)
+                cpu.append(1e3 * (time.process_time() - c0))
+                wall.append(1e3 * (time.perf_counter() - w0))
                 t = r.last_timings
                 rank.append(1e3 * (t["score"] + t["rank"]))
                 reg.append(1e3 * t["register"])
                 scored.append(prev.n_scored)
         out[name] = dict(ms_rank=float(np.mean(rank)), ms_rank_median=float(np.median(rank)),
-                         ms_register=float(np.mean(reg)), n_scored=float(np.mean(scored)))
+                         ms_register=float(np.mean(reg)), n_scored=float(np.mean(scored)),
+                         ms_total=float(np.mean(wall)), cpu_ms_total=float(np.mean(cpu)))
     return out
 
 
 def retrievers():
     return {"rank_fusion": RankFusion(), "local": LocalRetriever(), "global": GlobalRetriever()}
+
+
+PAPER_CM_PER_UNIT = 1.375  # "d_N = 12 (approximately 16 cm)": the paper's unit on HumanEva
+LOO_D_N = 30.0  # neighbour lists of the quality libraries: room for the paper's radii in cm
+
+
+def quality_retrievers(lib: PoseLibrary):
+    """The three retrievers with the paper's radii in units, and rank_fusion/local with the
+    paper's radii in *centimetres* (this skeleton's unit is smaller than HumanEva's)."""
+    k = PAPER_CM_PER_UNIT / lib.cm_per_unit
+    r = retrievers()
+    r["rank_fusion_cm"] = RankFusion(local_radius=round(6.0 * k, 1))
+    r["local_cm"] = LocalRetriever(d_n=round(12.0 * k, 1), local_radius=round(6.0 * k, 1))
+    return r
+
+
+def suite_clips(suite: Path | None) -> list[tuple[str, str]]:
+    """(folder, "bundled:<clip>") of every suite clip on disk (folders holding gt.json)."""
+    if suite is None:
+        return []
+    out = []
+    for gj in sorted(suite.glob("*/gt.json")):
+        meta = json.loads(gj.read_text())
+        out.append((gj.parent.name, f"bundled:{meta['clip']['name']}"))
+    return out
 
 
 def main(argv=None):
@@ -171,19 +200,20 @@ def main(argv=None):
     cmd = "python benchmarks/bench_retrieval.py " + " ".join(sys.argv[1:] if argv is None else argv)
 
     # ---------------------------------------------------------------- quality (suite)
-    found = [e for e in SUITE if args.suite is not None and (args.suite / e.name / "gt.json").exists()]
-    missing = [e.name for e in SUITE if e not in found]
+    found = suite_clips(args.suite)
+    missing = [] if args.suite is not None else ["the whole suite (no --suite)"]
     if args.clips is not None:
         found = found[: args.clips]
     quality = {}
     gts = {}
-    for entry in found:
-        gt = load_ground_truth(args.suite / entry.name)
-        gts[entry.name] = gt
-        lib = build_library(args.work / f"loo_{entry.clip.split(':')[1]}", entry.library_clips, d_l=4.0, workers=args.workers)
-        quality[entry.name] = (lib.n_entries, evaluate_clip(entry, gt, lib, retrievers(), stride=args.stride))
-        s = quality[entry.name][1]["rank_fusion"]
-        print(f"{entry.name}: {len(s)} frames, pool {np.mean([x['unique'] for x in s]):.1f}, "
+    for name, clip in found:
+        gt = load_ground_truth(args.suite / name)
+        gts[name] = gt
+        lib = build_library(args.work / f"loo_{clip.split(':')[1]}", library_clips_for(clip), d_l=4.0,
+                            d_n=LOO_D_N, workers=args.workers)
+        quality[name] = (lib.n_entries, evaluate_clip(name, gt, lib, quality_retrievers(lib), stride=args.stride))
+        s = quality[name][1]["rank_fusion"]
+        print(f"{name}: {len(s)} frames, pool {np.mean([x['unique'] for x in s]):.1f}, "
               f"best in pool {sum(x['best_in'] for x in s)}, oracle pool {np.mean([x['pool_oracle'] for x in s]):.1f} cm "
               f"vs library {np.mean([x['lib_oracle'] for x in s]):.1f} cm")
 
@@ -205,10 +235,10 @@ def main(argv=None):
             f"{k} {v['ms_rank']:.1f} ms rank + {v['ms_register']:.1f} ms reg ({v['n_scored']:.0f} scored)"
             for k, v in speeds[d_l][1].items()))
 
-    write_report(args.out, cmd, quality, speeds, missing)
+    write_report(args.out, cmd, quality, speeds, missing, args.work)
 
 
-def write_report(out: Path, cmd, quality, speeds, missing):
+def write_report(out: Path, cmd, quality, speeds, missing, work: Path):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -216,8 +246,9 @@ def write_report(out: Path, cmd, quality, speeds, missing):
 
     out.parent.mkdir(parents=True, exist_ok=True)
     lines = ["# Retrieval benchmark (sections 2.3, 3.3, 3.5)", "", f"Command: `{cmd}`", ""]
-    env = f"{os.cpu_count()} cores, numpy {np.__version__}"
-    lines += [f"Machine: {env}; other jobs were sharing the cores, so times are upper bounds.", ""]
+    env = f"{os.cpu_count()} cores, numpy {np.__version__}, load average {os.getloadavg()[0]:.1f} at the end"
+    lines += [f"Machine: {env}. Other engineers' jobs shared the two cores during the run, so wall times "
+              "are upper bounds; the process CPU time is given beside them.", ""]
     if quality:
         lines += ["## Pool quality on the synthetic suite (exact masks and flow, leave-one-clip-out libraries, d_L = 4, 36 views)", "",
                   "| clip | library entries | retriever | frames | distinct entries in pool (paper 20-30) | pool after mirrors+pruning | "
@@ -248,15 +279,16 @@ def write_report(out: Path, cmd, quality, speeds, missing):
                          f"{np.mean([x['ms_rank'] for x in s]):.1f} | {np.mean([x['ms_register'] for x in s]):.1f} |")
         lines.append("")
     if missing:
-        lines += [f"Suite clips not available for this run: {', '.join(missing)}.", ""]
+        lines += [f"Not available for this run: {', '.join(missing)}.", ""]
     if speeds:
         lines += ["## Speed vs library size (all ten bundled clips, 36 views; queries: suite frames, exact masks)", "",
-                  "| d_L (units) | entries | retriever | ms score+rank / frame (mean) | median | ms registration / frame | entries scored / frame |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| d_L (units) | entries | retriever | ms score+rank / frame (mean) | median | ms registration / frame | "
+                  "ms whole retrieve (wall) | CPU ms whole retrieve (process, all threads) | entries scored / frame |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for d_l, (n_e, sp) in speeds.items():
             for name, v in sp.items():
                 lines.append(f"| {d_l:g} | {n_e} | {name} | {v['ms_rank']:.1f} | {v['ms_rank_median']:.1f} | "
-                             f"{v['ms_register']:.1f} | {v['n_scored']:.0f} |")
+                             f"{v['ms_register']:.1f} | {v['ms_total']:.1f} | {v['cpu_ms_total']:.1f} | {v['n_scored']:.0f} |")
         lines.append("")
         fig, ax = plt.subplots(figsize=(6, 4))
         names = next(iter(speeds.values()))[1].keys()
@@ -279,7 +311,7 @@ def write_report(out: Path, cmd, quality, speeds, missing):
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text("\n".join(lines))
     os.replace(tmp, out)
-    raw = out.with_suffix(".json")
+    raw = work / "bench_retrieval.json"
     tmp = raw.with_name(raw.name + ".tmp")
     tmp.write_text(json.dumps({"quality": {k: {"entries": v[0], "frames": v[1]} for k, v in quality.items()},
                                "speed": {str(k): {"entries": v[0], **v[1]} for k, v in speeds.items()}}, indent=1))

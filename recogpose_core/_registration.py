@@ -24,8 +24,9 @@ Fit: closed-form start (scale = ratio of the boundary heights, translation match
 centroids of the evenly spaced samples), then ``iterations`` rounds of ICP-style refinement:
 nearest-point correspondences in both directions (forward from the distance transform's
 labels, backward by brute force over the polyline segments), each direction weighted equally,
-and the weighted least-squares scale + translation in closed form. Everything is vectorized
-over the K candidates; no Python loop over candidates or points.
+and the weighted least-squares scale + translation in closed form (the fit uses every other
+observed sample when there are more than 64; the final score uses all). Everything is
+vectorized over the K candidates; no Python loop over candidates or points.
 """
 
 from __future__ import annotations
@@ -177,12 +178,11 @@ def _closest_on_polyline(points: np.ndarray, poly: np.ndarray):
     p = poly.astype(np.float32)
     o = points.astype(np.float32)
     flat = p.reshape(k * n, 2)
-    d2v = np.subtract.outer(o[:, 0], flat[:, 0])  # (m, K * n), float32, no BLAS
-    np.square(d2v, out=d2v)
-    dy = np.subtract.outer(o[:, 1], flat[:, 1])
-    np.square(dy, out=dy)
-    d2v += dy
-    nearest = np.argmin(d2v.reshape(o.shape[0], k, n), axis=2).T  # (K, m)
+    # points as complex numbers: one outer difference and one abs give all K*m*n distances
+    oc = o[:, 0] + np.complex64(1j) * o[:, 1]
+    pc = flat[:, 0] + np.complex64(1j) * flat[:, 1]
+    dist_v = np.abs(np.subtract.outer(oc, pc))  # (m, K * n), float32, no BLAS
+    nearest = np.argmin(dist_v.reshape(o.shape[0], k, n), axis=2).T  # (K, m)
     rows = np.arange(k)[:, None]
     best = None
     for start in ((nearest - 1) % n, nearest):
@@ -266,19 +266,22 @@ def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterat
     t = obs.mean(axis=0)[None, :] - s[:, None] * a.mean(axis=1)
     s_lo, s_hi = 0.5 * s, 2.0 * s
 
-    wf, wb = 0.5 / n, 0.5 / m  # each direction weighs the same in the fit
+    # the fit uses at most ~64 observed samples (every other one of 100); the final score all
+    obs_fit = obs[:: -(-m // 64)]
+    m_fit = obs_fit.shape[0]
+    wf, wb = 0.5 / n, 0.5 / m_fit  # each direction weighs the same in the fit
     for _ in range(int(iterations)):
         p = t[:, None, :] + s[:, None, None] * a
         near = field.nearest(p)  # forward pairs (a_i -> contour pixel)
-        seg, tt, _ = _closest_on_polyline(obs, p)  # backward pairs (o_j -> polyline)
+        seg, tt, _ = _closest_on_polyline(obs_fit, p)  # backward pairs (o_j -> polyline)
         rows = np.arange(k)[:, None]
         a0 = a[rows, seg]
         ab = a0 + tt[..., None] * (a[rows, (seg + 1) % n] - a0)  # (K, m, 2) model points
         # weighted least squares over both pair sets: (a -> near) and (ab -> obs)
         sm = wf * a.sum(axis=1) + wb * ab.sum(axis=1)  # weights sum to 1
-        dm = wf * near.sum(axis=1) + wb * obs.sum(axis=0)[None, :]
+        dm = wf * near.sum(axis=1) + wb * obs_fit.sum(axis=0)[None, :]
         fa, ba = a - sm[:, None, :], ab - sm[:, None, :]
-        num = wf * (fa * (near - dm[:, None, :])).sum(axis=(1, 2)) + wb * (ba * (obs[None] - dm[:, None, :])).sum(axis=(1, 2))
+        num = wf * (fa * (near - dm[:, None, :])).sum(axis=(1, 2)) + wb * (ba * (obs_fit[None] - dm[:, None, :])).sum(axis=(1, 2))
         den = np.maximum(wf * (fa * fa).sum(axis=(1, 2)) + wb * (ba * ba).sum(axis=(1, 2)), 1e-12)
         s = np.clip(num / den, s_lo, s_hi)
         t = dm - s[:, None] * sm
