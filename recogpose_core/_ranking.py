@@ -172,7 +172,7 @@ def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None) -> np
         return np.zeros(0, np.int64)
     if len(ds) == 1:
         return top_k(ds[0], k)
-    m = max(32 * k, 1024)
+    m = max(32 * k, 2048)
     while m < n - 1 and n > _FULL_BELOW:
         inside, ranks = [], []
         counts = np.empty(len(ds))
