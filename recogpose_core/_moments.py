@@ -153,29 +153,38 @@ def flow_moments(
     if scale is not None and not (np.isfinite(scale) and scale > 0):
         raise InputError(f"scale must be a positive number of pixels, got {scale!r}")
     out = np.zeros(2 * len(orders), dtype=np.float64)
-    ys, xs = np.nonzero(m)
-    if xs.size == 0:
+    rows = np.flatnonzero(m.any(axis=1))
+    if rows.size == 0:
         return out.astype(np.float32)
-    vals = f[ys, xs].astype(np.float64)  # (N, 2)
-    if scale is not None:
-        vals /= float(scale)
-    if relative:
-        vals -= vals.mean(axis=0)
-    dx = xs - xs.mean()
-    dy = ys - ys.mean()
+    cols = np.flatnonzero(m.any(axis=0))
+    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    # Separable sums over the silhouette's box: sum_S X^i Y^j G = Y^j . (G @ X^i), so all
+    # orders come from a few small matrix products on the box (no per-pixel lists).
+    mc = m[y0:y1, x0:x1].astype(np.float64)  # (h, w)
+    g = f[y0:y1, x0:x1].astype(np.float64) * mc[..., None]  # flow on S, 0 elsewhere
+    n = mc.sum()
+    xs = np.arange(x0, x1, dtype=np.float64)
+    ys = np.arange(y0, y1, dtype=np.float64)
+    dx = xs - (mc.sum(axis=0) * xs).sum() / n
+    dy = ys - (mc.sum(axis=1) * ys).sum() / n
     top = max(max(i, j) for i, j in orders)
-    # powers up to `top` of the centred coordinates, shared by all orders
-    px = np.stack([dx**k for k in range(top + 1)])  # (top+1, N)
-    py = np.stack([dy**k for k in range(top + 1)])
-    ax, ay = np.abs(px), np.abs(py)
-    w = np.stack([px[i] * py[j] for i, j in orders])  # (K, N)
-    den = np.array([ax[i] @ ay[j] for i, j in orders])  # (K,)
-    num = w @ vals  # (K, 2)
+    powers = np.arange(top + 1, dtype=np.float64)[:, None]
+    xp, yp = dx[None, :] ** powers, dy[None, :] ** powers  # (top+1, w), (top+1, h); 0**0 = 1
+    num = np.matmul(yp, np.matmul(np.moveaxis(g, 2, 0), xp.T))  # (2, j, i): sum X^i Y^j F^c
+    den = np.abs(yp) @ (mc @ np.abs(xp).T)  # (j, i): sum |X|^i |Y|^j
+    ii = np.array([i for i, _ in orders])
+    jj = np.array([j for _, j in orders])
+    num, den = num[:, jj, ii], den[jj, ii]  # (2, K), (K,)
+    if relative:  # moments of F - mean(F): subtract mean * sum X^i Y^j / den
+        weight = (yp @ (mc @ xp.T))[jj, ii]
+        num = num - (g.sum(axis=(0, 1)) / n)[:, None] * weight[None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        mom = np.where(den[:, None] > 0, num / np.where(den > 0, den, 1.0)[:, None], 0.0)
+        mom = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)  # (2, K)
+    if scale is not None:
+        mom /= float(scale)
     k = len(orders)
-    out[:k] = mom[:, 0]
-    out[k:] = mom[:, 1]
+    out[:k] = mom[0]
+    out[k:] = mom[1]
     return out.astype(np.float32)
 
 

@@ -179,3 +179,23 @@ def test_grid_points_edge_cases():
     assert len(p) == 4  # step 1: every pixel
     with pytest.raises(InputError):
         grid_points(tiny, target=0)
+
+
+@pytest.mark.parametrize("relative", [True, False])
+def test_matches_eq10_computed_pixel_by_pixel(relative):
+    """The separable implementation equals eq 10 summed literally over the silhouette."""
+    rng = np.random.default_rng(7)
+    m = np.zeros((60, 50), bool)
+    m[10:50, 12:40] = rng.random((40, 28)) < 0.7
+    f = rng.normal(size=(60, 50, 2))
+    orders = all_orders(3, min_order=1 if relative else 0)
+    got = flow_moments(f, m, orders=orders, relative=relative, scale=2.0)
+    ys, xs = np.nonzero(m)
+    vals = f[ys, xs] / 2.0
+    if relative:
+        vals = vals - vals.mean(axis=0)
+    dx, dy = xs - xs.mean(), ys - ys.mean()
+    want = [sum(dx[k] ** i * dy[k] ** j * vals[k, c] for k in range(len(xs)))
+            / sum(abs(dx[k]) ** i * abs(dy[k]) ** j for k in range(len(xs)))
+            for c in range(2) for i, j in orders]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
