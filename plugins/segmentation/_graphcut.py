@@ -34,9 +34,10 @@ fail this; the seeds are the pixels of S whose ``seed_window`` x ``seed_window``
 neighbourhood holds at least B of excess (exact for components that fit in the window;
 larger ones are made of such seeds in practice). :func:`graph_cut` cuts only the connected
 components of the seeds dilated by ``roi_margin`` pixels, each on its own small grid with
-everything outside it fixed to background. If a component's cut reaches the edge
-of its region (the constraint may be active), the margin is doubled and the cut redone
-(up to three times, then the full frame is cut). The test suite checks equality with the
+everything outside it fixed to background (only the free pixels become graph nodes). If a
+component's cut reaches the edge of its region (the constraint may be active), that region
+alone is grown by the margin, doubled each time, and cut again (up to three times; if it
+would meet another component, or still touches, the full frame is cut). The test suite checks equality with the
 full-frame cut.
 """
 
@@ -52,6 +53,7 @@ _RIGHT = np.array([[0, 0, 0], [0, 0, 1], [0, 0, 0]])
 _DOWN = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0]])
 _DIAG = np.array([[0, 0, 0], [0, 0, 0], [1, 0, 1]])
 _MAX_GROW = 3
+_RING = np.ones((3, 3), np.uint8)
 
 
 def neighbour_weights(
@@ -243,29 +245,43 @@ def graph_cut(
     if not seed.any():
         return out
     margin = max(1, int(roi_margin))
-    ring = np.ones((3, 3), np.uint8)
-    for _ in range(_MAX_GROW + 1):
-        k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * margin + 1, 2 * margin + 1))
-        roi = cv2.dilate(seed, k)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
-        out[:] = False
-        touched = False
-        for lab in range(1, n):
-            x, y, bw, bh = stats[lab, :4]
-            # one pixel of fixed background around the component's box
-            y0, y1 = max(0, y - 1), min(h, y + bh + 1)
-            x0, x1 = max(0, x - 1), min(w, x + bw + 1)
-            inside = labels[y0:y1, x0:x1] == lab
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * margin + 1, 2 * margin + 1))
+    roi = cv2.dilate(seed, k)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
+    for lab in range(1, n):
+        x, y, bw, bh = stats[lab, :4]
+        region = None  # (y0, y1, x0, x1, inside) of the current try
+        grow = margin
+        for attempt in range(_MAX_GROW + 1):
+            if region is None:
+                # the component's box plus one pixel of fixed background around it
+                y0, y1 = max(0, y - 1), min(h, y + bh + 1)
+                x0, x1 = max(0, x - 1), min(w, x + bw + 1)
+                inside = labels[y0:y1, x0:x1] == lab
+            else:
+                # grow this component's region by `grow` pixels; if it meets another
+                # component the regions are no longer independent: cut everything at once
+                py0, py1, px0, px1, pin = region
+                y0, y1 = max(0, py0 - grow), min(h, py1 + grow)
+                x0, x1 = max(0, px0 - grow), min(w, px1 + grow)
+                big = np.zeros((y1 - y0, x1 - x0), np.uint8)
+                big[py0 - y0 : py1 - y0, px0 - x0 : px1 - x0] = pin
+                kg = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * grow + 1, 2 * grow + 1))
+                inside = cv2.dilate(big, kg).view(bool)
+                others = labels[y0:y1, x0:x1]
+                if np.any(inside & (others != 0) & (others != lab)):
+                    cr, cd = weights(0, h, 0, w)
+                    return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
             cr, cd = weights(y0, y1, x0, x1)
             fg = _cut_region(delta[y0:y1, x0:x1], inside, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
-            # does the foreground touch the fixed region (constraint possibly active)?
-            near_fixed = cv2.dilate((~inside).view(np.uint8), ring).view(bool)
-            if np.any(fg & near_fixed):
-                touched = True
+            # does the foreground touch the fixed region (the constraint may be active)?
+            near_fixed = cv2.dilate((~inside).view(np.uint8), _RING).view(bool)
+            if not np.any(fg & near_fixed):
+                out[y0:y1, x0:x1] |= fg
                 break
-            out[y0:y1, x0:x1] |= fg
-        if not touched:
-            return out
-        margin *= 2
-    cr, cd = weights(0, h, 0, w)
-    return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+            region = (y0, y1, x0, x1, inside.view(np.uint8))
+            grow *= 2
+        else:
+            cr, cd = weights(0, h, 0, w)
+            return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+    return out
