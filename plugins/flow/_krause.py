@@ -203,36 +203,34 @@ def _lucas_kanade_step(cur, half_grad_cur, prev, flow, grid, block: int, ws: _Wo
     """One least-squares (Lucas-Kanade) update of ``flow`` (in place) over ``block`` windows.
 
     ``half_grad_cur`` is half the gradient of ``cur``; the gradient used is the mean of the
-    current frame's and the warped previous frame's.
+    current frame's and the warped previous frame's. All planes are contiguous (h, w).
     """
     h, w = cur.shape
     ref = _warp(prev, flow, grid, ws)
     gx, gy = _gradients(ref, ws.get("gx", (h, w)), ws.get("gy", (h, w)), scale=0.0625)
-    gx += half_grad_cur[0]
-    gy += half_grad_cur[1]
-    e = ws.get("e", (h, w))
-    np.subtract(ref, cur, out=e)  # ref(x - du) ~ ref(x) - g . du = cur  =>  g . du = ref - cur
-    prods = ws.get("prods", (h, w, 5))
-    np.multiply(gx, gx, out=prods[..., 0])
-    np.multiply(gx, gy, out=prods[..., 1])
-    np.multiply(gy, gy, out=prods[..., 2])
-    np.multiply(gx, e, out=prods[..., 3])
-    np.multiply(gy, e, out=prods[..., 4])
-    sums = cv2.blur(prods, (block, block), dst=ws.get("sums", (h, w, 5)))
-    sums[..., 0] += 1.0  # Tikhonov term: no update where there is no texture
-    sums[..., 2] += 1.0
-    a11, a12, a22, b1, b2 = (sums[..., i] for i in range(5))
+    cv2.add(gx, half_grad_cur[0], dst=gx)
+    cv2.add(gy, half_grad_cur[1], dst=gy)
+    e = cv2.subtract(ref, cur, dst=ws.get("e", (h, w)))  # ref(x - du) ~ ref - g . du = cur
+    prods = ws.get("prods", (5, h, w))
+    sums = ws.get("sums", (5, h, w))
+    for k, (u, v) in enumerate(((gx, gx), (gx, gy), (gy, gy), (gx, e), (gy, e))):
+        cv2.multiply(u, v, dst=prods[k])
+        cv2.blur(prods[k], (block, block), dst=sums[k])
+    a11, a12, a22, b1, b2 = sums
+    a11 += 1.0  # Tikhonov term: no update where there is no texture
+    a22 += 1.0
     det, t1, t2 = ws.get("det", (h, w)), ws.get("t1", (h, w)), ws.get("t2", (h, w))
-    np.multiply(a11, a22, out=det)
-    np.multiply(a12, a12, out=t1)
-    det -= t1
+    cv2.multiply(a11, a22, dst=det)
+    cv2.multiply(a12, a12, dst=t1)
+    cv2.subtract(det, t1, dst=det)
+    du = ws.get("du", (2, h, w))
     for comp, (p, q, r, s_) in enumerate(((a22, b1, a12, b2), (a11, b2, a12, b1))):
-        np.multiply(p, q, out=t1)
-        np.multiply(r, s_, out=t2)
-        t1 -= t2
-        t1 /= det
-        np.clip(t1, -1.0, 1.0, out=t1)
-        flow[..., comp] += t1
+        cv2.multiply(p, q, dst=t1)
+        cv2.multiply(r, s_, dst=t2)
+        cv2.subtract(t1, t2, dst=t1)
+        cv2.divide(t1, det, dst=t1)
+        np.clip(t1, -1.0, 1.0, out=du[comp])
+    flow += cv2.merge([du[0], du[1]], dst=ws.get("du_xy", (h, w, 2)))
     return flow
 
 
