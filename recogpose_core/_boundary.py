@@ -80,7 +80,13 @@ def largest_component(mask) -> tuple[np.ndarray, tuple[int, int]] | None:
         corner in ``mask``. None when the mask is empty.
     """
     m = _check_mask(mask)
-    u8 = (m if m.flags.c_contiguous else np.ascontiguousarray(m)).view(np.uint8)
+    # label only the bounding box of all foreground (a person covers a few % of a frame)
+    rows = np.flatnonzero(m.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(m.any(axis=0))
+    bx, by = int(cols[0]), int(rows[0])
+    u8 = np.ascontiguousarray(m[by : rows[-1] + 1, bx : cols[-1] + 1]).view(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(u8, connectivity=8, ltype=cv2.CV_32S)
     if n <= 1:
         return None
@@ -88,7 +94,7 @@ def largest_component(mask) -> tuple[np.ndarray, tuple[int, int]] | None:
     x0, y0, w, h = (int(v) for v in stats[k, :4])
     lab = labels[y0 : y0 + h, x0 : x0 + w]
     crop = (lab == k).view(np.uint8) if n > 2 else u8[y0 : y0 + h, x0 : x0 + w]
-    return np.ascontiguousarray(crop), (x0, y0)
+    return np.ascontiguousarray(crop), (x0 + bx, y0 + by)
 
 
 def chain_code(contour) -> np.ndarray:
