@@ -179,9 +179,11 @@ class _Sampler:
     def __init__(self, grid: _LowresGrid):
         self.grid = grid
         self.X, self.Y = grid.units
-        self._cache: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
-    def index(self, shape, scale, center):
+    def index(self, shape, scale, center) -> tuple[np.ndarray, np.ndarray]:
+        """``(flat, outside)``: (s*s,) flat pixel index of each grid cell in a view of ``shape``
+        with ``scale``/``center``, and (s*s,) bool, True where the cell falls outside the view."""
         key = (shape, float(scale), float(center[0]), float(center[1]))
         hit = self._cache.get(key)
         if hit is None:
@@ -189,7 +191,7 @@ class _Sampler:
             v = np.rint(center[1] - scale * self.Y).astype(np.int64)
             inside = (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
             flat = np.where(inside, np.clip(v, 0, shape[0] - 1) * shape[1] + np.clip(u, 0, shape[1] - 1), 0)
-            hit = (flat.ravel(), ~inside.ravel(), inside)
+            hit = (flat.ravel(), ~inside.ravel())
             if len(self._cache) > 64:
                 self._cache.clear()
             self._cache[key] = hit
@@ -267,7 +269,7 @@ def _render_chunk(task: dict, renderer: LibraryRenderer | None = None,
             vscale[e] = sc
             vcenter[e] = (cx, cy)
             extent[e] = max(cx - lo[0], hi[0] - cx, cy - lo[1], hi[1] - cy) / sc
-            flat, outside, _ = sampler.index(view.silhouette.shape, sc, (cx, cy))
+            flat, outside = sampler.index(view.silhouette.shape, sc, (cx, cy))
             pid = view.part_id.ravel()[flat]
             pid[outside] = -1
             part[e] = pid.reshape(s, s)
