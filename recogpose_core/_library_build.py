@@ -549,7 +549,7 @@ def build_library(
         tmp.write_text(json.dumps({"fingerprint": fingerprint, "n_poses": n_poses, "params": params}, indent=2))
         os.replace(tmp, plan_path)
 
-    # descriptor shapes: from the stored first chunk if resuming, else one probe view
+    # descriptor shapes: recorded in the partial directory when resuming, else from one probe view
     shapes_path = partial / "feature_shapes.json"
     if shapes_path.is_file():
         feature_shapes = {k: tuple(v) for k, v in json.loads(shapes_path.read_text()).items()}
