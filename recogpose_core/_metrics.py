@@ -30,7 +30,8 @@ import numpy as np
 
 from ._errors import InputError
 from ._geometry import rotation_y, wrap_degrees
-from ._skeleton import HUMANEVA_JOINTS
+from ._pose import normalize_pose
+from ._skeleton import HUMANEVA_INDEX, HUMANEVA_JOINTS
 from ._trackio import write_bytes_atomic
 from ._types import PoseTrack
 from .synth._camera import camera_yaw_deg
@@ -44,6 +45,7 @@ __all__ = [
     "joint_errors_2d",
     "relative_errors_3d",
     "procrustes_errors",
+    "representation_track",
     "write_evaluation_csv",
     "plot_evaluation",
 ]
@@ -263,6 +265,37 @@ def evaluate(track: PoseTrack, gt: GroundTruth, *, correction: RotationCorrectio
     return EvaluationResult(name=gt.name, correction=correction, frame_index=np.arange(n, dtype=np.int64),
                             valid=valid, error_2d_px=np.where(valid, e2, np.nan), error_3d_cm=per3.mean(axis=1),
                             pa_mpjpe_cm=pa, facing_error_deg=ferr, rotation_deg=rot, per_joint_3d_cm=per_joint)
+
+
+def representation_track(gt: GroundTruth, *, cm_per_unit: float) -> PoseTrack:
+    """The ground truth as the library's pose representation expresses it (section 3.3).
+
+    Each ground-truth pose is normalized like a library pose (standard bone lengths, units,
+    pelvis yaw removed: :func:`~recogpose_core.normalize_pose`), scaled back to cm with the
+    library's ``cm_per_unit`` (median training height) and turned into camera-aligned axes
+    with the Figure 3 rotation; the 2D joints are the ground truth's. Its error is the floor
+    a perfect recognizer reaches with that library (the paper measures 3.7 +- 0.2 cm for its
+    format conversion on S1-Walking-1).
+
+    Parameters
+    ----------
+    gt : GroundTruth
+    cm_per_unit : float
+        Centimetres per library unit (``PoseLibrary.cm_per_unit`` / ``cm_per_unit(clips)``).
+
+    Returns
+    -------
+    PoseTrack
+    """
+    if not cm_per_unit > 0:
+        raise ValueError(f"cm_per_unit must be positive, got {cm_per_unit}")
+    body, facing = normalize_pose(gt.canonical_3d)
+    rot = evaluation_rotation_deg(gt)
+    az = facing - rot                                    # view azimuth of the track (facing to camera)
+    cam = np.einsum("fij,fkj->fki", rotation_y(az), body[:, list(HUMANEVA_INDEX)]) * cm_per_unit
+    n = len(gt)
+    return PoseTrack(fps=gt.fps, frame_index=np.arange(n, dtype=np.int64), valid=np.ones(n, bool),
+                     joints_3d=cam - cam[:, :1], joints_2d=gt.joints_2d.copy(), facing_deg=wrap_degrees(az))
 
 
 def write_evaluation_csv(result: EvaluationResult, path) -> None:

@@ -37,6 +37,9 @@ class SynthSpec(pydantic.BaseModel):
     camera_yaw_deg: Optional[float] = Field(None, description="World bearing of the camera from the path centre (deg, facing convention); None: U(-180, 180).")
     heading_deg: Optional[float] = Field(
         None, description="Initial walking direction relative to the camera (0 = towards it, 90 = to image right); None: U(-180, 180).")
+    subject_scale: Optional[float] = Field(
+        None, ge=0.8, le=1.25, description="Uniform scale of the mocap subject (skeleton and path) so the actor is taller "
+        "or shorter than the library's median training height (section 3.3's systematic error); None: U(0.93, 1.07).")
     turn_radius_m: Optional[float] = Field(
         2.5, gt=0.5, description="Radius of the circle the straight mocap path is bent onto (m); None = straight path.")
     turn: Literal["left", "right"] = Field("left", description="Direction of the turn along the circle.")
@@ -67,6 +70,7 @@ class SynthSpec(pydantic.BaseModel):
             "camera_yaw_deg": float(rng.uniform(-180.0, 180.0)),
             "pan_deg": float(rng.uniform(-6.0, 6.0)),
             "heading_deg": float(rng.uniform(-180.0, 180.0)),
+            "subject_scale": float(rng.uniform(0.93, 1.07)),
         }
         update = {k: v for k, v in draws.items() if getattr(self, k) is None}
         return self.model_copy(update=update)

@@ -68,7 +68,7 @@ def _load_plate(spec: SynthSpec) -> np.ndarray:
 
 
 def prepare_motion(clip: MotionClip, spec: SynthSpec) -> np.ndarray:
-    """The clip's canonical joints resampled, cropped and re-placed on the bent path.
+    """The clip's canonical joints resampled, cropped, scaled and re-placed on the bent path.
 
     Parameters
     ----------
@@ -89,7 +89,9 @@ def prepare_motion(clip: MotionClip, spec: SynthSpec) -> np.ndarray:
                          f"start_s={spec.start_s:g}; use a smaller start_s")
     heading = spec.camera_yaw_deg + spec.heading_deg
     radius = None if spec.turn_radius_m is None else spec.turn_radius_m * 100.0
-    return bend_path(clip.canonical[i0:i1], heading_deg=heading, radius_cm=radius, turn=spec.turn)
+    # a uniformly scaled subject (skeleton and path together, so the feet still plant)
+    joints = clip.canonical[i0:i1] * spec.subject_scale
+    return bend_path(joints, heading_deg=heading, radius_cm=radius, turn=spec.turn)
 
 
 @dataclass(frozen=True)
@@ -196,6 +198,8 @@ def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None,
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"cannot create output folder {str(out)!r} ({exc.strerror})") from None
+    # gt.json marks a complete clip: drop a previous one before anything is replaced
+    (out / "gt.json").unlink(missing_ok=True)
     w, h = spec.image_size
     scene = prepare_scene(clip, spec)
     joints, frames_world, person, camera = scene.joints, scene.frames_world, scene.person, scene.camera

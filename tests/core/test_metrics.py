@@ -147,3 +147,17 @@ def test_cli_evaluate(gt, tmp_path, capsys):
     assert main(["evaluate", str(tmp_path / "track.json"), str(tmp_path)]) == 3
     err = capsys.readouterr().err
     assert "does not exist" in err and "no synthetic ground truth" in err and "Traceback" not in err
+
+
+def test_representation_track_floor(gt):
+    from recogpose_core import cm_per_unit
+    from recogpose_core._metrics import representation_track
+
+    # with the subject's own height scale the representation loses only the bone-length differences
+    own = cm_per_unit([gt.canonical_3d])
+    r = evaluate(representation_track(gt, cm_per_unit=own), gt)
+    assert np.nanmax(r.error_3d_cm) < 3.0 and np.nanmax(r.facing_error_deg) < 1e-6
+    # a wrong height scale shows up in the 3D error but not in PA-MPJPE
+    r2 = evaluate(representation_track(gt, cm_per_unit=own * 1.1), gt)
+    assert r2.summary()["error_3d_cm_mean"] > r.summary()["error_3d_cm_mean"] + 1.0
+    assert abs(r2.summary()["pa_mpjpe_cm_mean"] - r.summary()["pa_mpjpe_cm_mean"]) < 0.5
