@@ -220,9 +220,12 @@ def synth_figure(clip, out_png):
         img[fp] = (255, 0, 255)
         img[fn] = (0, 255, 255)
         ys, xs = np.nonzero(truth[i] | m)
-        y0, y1 = max(0, ys.min() - 20), min(img.shape[0], ys.max() + 20)
-        x0, x1 = max(0, xs.min() - 40), min(img.shape[1], xs.max() + 40)
-        tile = cv2.resize(img[y0:y1, x0:x1], (220, 300), interpolation=cv2.INTER_AREA)
+        bh = max(ys.max() - ys.min() + 40, int((xs.max() - xs.min() + 20) * 300 / 220))
+        bw = int(bh * 220 / 300)  # keep the tile's aspect ratio
+        cy, cx = (ys.min() + ys.max()) // 2, (xs.min() + xs.max()) // 2
+        pad = cv2.copyMakeBorder(img, bh, bh, bw, bw, cv2.BORDER_CONSTANT, value=(0, 0, 0))
+        crop = pad[cy + bh - bh // 2 : cy + bh + bh // 2, cx + bw - bw // 2 : cx + bw + bw // 2]
+        tile = cv2.resize(crop, (220, 300), interpolation=cv2.INTER_AREA)
         cv2.putText(tile, f"frame {i}", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
         tiles.append(tile)
     sheet = np.hstack(tiles)

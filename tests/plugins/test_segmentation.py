@@ -471,3 +471,23 @@ def test_mask_errors_measures():
     assert 0.5 < e.boundary_distance < 2.0
     assert np.isnan(mask_errors(np.zeros_like(t), t).boundary_distance)
     assert mask_errors(np.zeros_like(t), np.zeros_like(t)).boundary_distance == 0.0
+
+
+def test_grayscale_video_segments_on_value_alone():
+    frames, truth = _moving_square_frames(24)
+    gray = []
+    for f, t in zip(frames, truth):
+        g = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+        g[t] = 235  # brighter than the background: eq 4 has no dead zone that way
+        gray.append(Frame(index=f.index, image=cv2.cvtColor(g, cv2.COLOR_GRAY2BGR)))
+    masks = [m.mask for m in HoweGraphCut().segment(gray)]
+    ious = [(m & t).sum() / max(1, (m | t).sum()) for m, t in zip(masks[8:], truth[8:])]
+    assert np.mean(ious) > 0.8
+    # a darker object within z_V of the background is taken for a shadow (eq 4)
+    g_bg = cv2.cvtColor(_textured_background(40, 56, 0), cv2.COLOR_BGR2GRAY).astype(int)
+    dark = []
+    for f, t in zip(frames, truth):
+        g = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+        g[t] = np.clip(g_bg[t] - 15, 0, 255)  # 6 % darker than the background there
+        dark.append(Frame(index=f.index, image=cv2.cvtColor(g, cv2.COLOR_GRAY2BGR)))
+    assert all(m.empty for m in list(HoweGraphCut().segment(dark))[8:])
