@@ -48,6 +48,8 @@ def register(subparsers) -> None:
     g.add_argument("--yaw", type=float, metavar="DEG", help="world bearing of the camera")
     g.add_argument("--distance", type=float, metavar="M", help="camera distance, 3-6 m")
     g.add_argument("--pitch", type=float, metavar="DEG", help="camera pitch down")
+    g.add_argument("--pan", type=float, metavar="DEG", help="camera pan (subject right of centre for > 0)")
+    g.add_argument("--scale", type=float, metavar="S", help="subject scale (0.8-1.25; default drawn from 0.93-1.07)")
     g.add_argument("--radius", type=float, default=2.5, metavar="M", help="circle radius of the path (default 2.5)")
     g.add_argument("--straight", action="store_true", help="keep the mocap path straight")
     g.add_argument("--turn", choices=("left", "right"), default="left")
@@ -67,14 +69,14 @@ def read_motion(clip: str):
 
 
 def _print_suite() -> None:
-    print(f"{'name':<14}{'motion':<17}{'frames':>7}{'heading':>9}{'yaw':>7}{'dist m':>8}{'path':>14}  library")
+    print(f"{'name':<14}{'motion':<17}{'frames':>7}{'heading':>9}{'yaw':>7}{'dist m':>8}{'scale':>7}{'path':>14}  library")
     for e in SUITE:
-        s = e.spec
+        s = e.spec.resolved()
         dur = "all" if s.duration_s is None else f"{round(s.duration_s * s.fps)}"
         path = "straight" if s.turn_radius_m is None else f"R{s.turn_radius_m:g} {s.turn}"
         lib = "all bundled but " + e.clip.split(":")[1]
         print(f"{e.name:<14}{e.clip:<17}{dur:>7}{s.heading_deg:>9.0f}{s.camera_yaw_deg:>7.0f}{s.distance_m:>8.1f}"
-              f"{path:>14}  {lib}")
+              f"{s.subject_scale:>7.3f}{path:>14}  {lib}")
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -92,6 +94,7 @@ def _spec_from_args(args) -> SynthSpec:
 
     values = dict(seed=args.seed, start_s=args.start, duration_s=None if args.duration == 0 else args.duration,
                   heading_deg=args.heading, camera_yaw_deg=args.yaw, distance_m=args.distance, pitch_deg=args.pitch,
+                  pan_deg=args.pan, subject_scale=args.scale,
                   turn_radius_m=None if args.straight else args.radius, turn=args.turn,
                   image_size=_parse_size(args.size), codec=args.codec)
     try:
