@@ -14,7 +14,77 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["part_flow"]
+__all__ = ["part_flow", "rigid_point_flow"]
+
+
+def _check_frames(fc, fp):
+    if fc.ndim != 3 or fc.shape[1:] != (4, 4) or fp.shape != fc.shape:
+        raise ValueError(
+            f"frames_cur and frames_prev must both have shape (n, 4, 4), got {fc.shape} and {fp.shape}"
+        )
+
+
+def rigid_point_flow(
+    ids,
+    points_cam,
+    frames_cur,
+    frames_prev,
+    *,
+    project: Callable[[np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """Image displacement of points attached to rigid parts (the point-list core of
+    :func:`part_flow`).
+
+    Parameters
+    ----------
+    ids : ndarray of shape (N,), integer
+        Part of each point (index into the frames' first axis), all ``>= 0``.
+    points_cam : ndarray of shape (N, 3), float
+        Current camera-frame position of each point.
+    frames_cur, frames_prev : ndarray of shape (n, 4, 4)
+        Rigid transforms part -> camera in the current and the previous frame.
+    project : callable
+        Camera points (M, 3) -> pixels (M, 2).
+
+    Returns
+    -------
+    ndarray of shape (N, 2), float64
+        ``project(p_cur) - project(p_prev)``.
+    """
+    ids = np.asarray(ids)
+    p_cur = np.asarray(points_cam, dtype=np.float64)
+    fc = np.asarray(frames_cur, dtype=np.float64)
+    fp = np.asarray(frames_prev, dtype=np.float64)
+    _check_frames(fc, fp)
+    if ids.ndim != 1 or ids.dtype.kind not in "iu" or p_cur.shape != (ids.shape[0], 3):
+        raise ValueError(f"ids must be (N,) integers and points_cam (N, 3), got {ids.shape} {ids.dtype} and {p_cur.shape}")
+    n = ids.shape[0]
+    if n == 0:
+        return np.zeros((0, 2))
+    if ids.min() < 0 or ids.max() >= fc.shape[0]:
+        raise ValueError(f"ids must be in [0, {fc.shape[0]}) (one frame per part), got {ids.min()}..{ids.max()}")
+    # previous <- current for each part: M = F_prev @ F_cur^-1 (rigid inverse)
+    rc_t = np.swapaxes(fc[:, :3, :3], 1, 2)
+    rot = fp[:, :3, :3] @ rc_t
+    trans = fp[:, :3, 3] - np.einsum("nij,nj->ni", rot, fc[:, :3, 3])
+    table = np.concatenate([rot, trans[:, :, None]], axis=2).reshape(-1, 12).T  # (12, n)
+    # points sorted by part: the per-point transforms are runs of np.repeat (contiguous,
+    # much faster than a gather)
+    order = np.argsort(ids, kind="stable")
+    g = np.repeat(table, np.bincount(ids, minlength=fc.shape[0]), axis=1)  # (12, N)
+    p_sorted = p_cur[order]
+    x, y, z = p_sorted.T
+    p_prev = np.stack([
+        g[0] * x + g[1] * y + g[2] * z + g[3],
+        g[4] * x + g[5] * y + g[6] * z + g[7],
+        g[8] * x + g[9] * y + g[10] * z + g[11],
+    ], -1)
+    both = np.asarray(project(np.concatenate([p_sorted, p_prev])), dtype=np.float64)
+    if both.shape != (2 * n, 2):
+        raise ValueError(f"project must map (N, 3) points to (N, 2) pixels, got {both.shape}")
+    out = np.empty((n, 2))
+    out[order] = both[:n] - both[n:]
+    return out
 
 
 def part_flow(
@@ -55,43 +125,20 @@ def part_flow(
         shape.
     """
     pid = np.asarray(part_id)
-    pts = np.asarray(points_cam, dtype=np.float64)
-    fc = np.asarray(frames_cur, dtype=np.float64)
-    fp = np.asarray(frames_prev, dtype=np.float64)
+    pts = np.asarray(points_cam)
     if pid.ndim != 2 or pid.dtype.kind not in "iu":
         raise ValueError(f"part_id must be an (H, W) integer array, got {pid.shape} {pid.dtype}")
     if pts.shape != pid.shape + (3,):
         raise ValueError(f"points_cam must have shape {pid.shape + (3,)}, got {pts.shape}")
-    if fc.ndim != 3 or fc.shape[1:] != (4, 4) or fp.shape != fc.shape:
-        raise ValueError(
-            f"frames_cur and frames_prev must both have shape (n, 4, 4), got {fc.shape} and {fp.shape}"
-        )
+    _check_frames(np.asarray(frames_cur), np.asarray(frames_prev))
     flow = np.zeros(pid.shape + (2,), dtype=np.float32)
     flat = np.flatnonzero(pid.ravel() >= 0)
     if flat.size == 0:
         return flow
     ids = pid.ravel()[flat].astype(np.intp)
-    if ids.max() >= fc.shape[0]:
-        raise ValueError(f"part_id contains part {ids.max()} but only {fc.shape[0]} frames were given")
-    # previous <- current for each part: M = F_prev @ F_cur^-1 (rigid inverse)
-    rc_t = np.swapaxes(fc[:, :3, :3], 1, 2)
-    rot = fp[:, :3, :3] @ rc_t
-    trans = fp[:, :3, 3] - np.einsum("nij,nj->ni", rot, fc[:, :3, 3])
-    table = np.concatenate([rot, trans[:, :, None]], axis=2).reshape(-1, 12).T  # (12, n)
-    # pixels sorted by part: the per-pixel transforms are runs of np.repeat (contiguous)
-    order = np.argsort(ids, kind="stable")
-    flat = flat[order]
-    g = np.repeat(table, np.bincount(ids, minlength=fc.shape[0]), axis=1)  # (12, N)
-    p_cur = pts.reshape(-1, 3)[flat]
-    x, y, z = p_cur.T
-    p_prev = np.stack([
-        g[0] * x + g[1] * y + g[2] * z + g[3],
-        g[4] * x + g[5] * y + g[6] * z + g[7],
-        g[8] * x + g[9] * y + g[10] * z + g[11],
-    ], -1)
-    n = p_cur.shape[0]
-    both = np.asarray(project(np.concatenate([p_cur, p_prev])), dtype=np.float64)
-    if both.shape != (2 * n, 2):
-        raise ValueError(f"project must map (N, 3) points to (N, 2) pixels, got {both.shape}")
-    flow.reshape(-1, 2)[flat] = both[:n] - both[n:]
+    if ids.max() >= np.shape(frames_cur)[0]:
+        raise ValueError(f"part_id contains part {ids.max()} but only {np.shape(frames_cur)[0]} frames were given")
+    flow.reshape(-1, 2)[flat] = rigid_point_flow(
+        ids, pts.reshape(-1, 3)[flat], frames_cur, frames_prev, project=project
+    )
     return flow

@@ -162,6 +162,23 @@ class LibraryRenderer(Stage):
         RenderedView
         """
 
+    def render_views(self, pose: np.ndarray, azimuths, *, previous: np.ndarray | None = None) -> list[RenderedView]:
+        """Render one pose at several azimuths (a library renders each pose at ``n_views``).
+
+        The default calls :meth:`render` once per azimuth; renderers may vectorize it.
+
+        Parameters
+        ----------
+        pose : ndarray of shape (20, 3)
+        azimuths : array_like of shape (V,), degrees
+        previous : ndarray of shape (20, 3), optional
+
+        Returns
+        -------
+        list of V RenderedView
+        """
+        return [self.render(pose, azimuth_deg=float(a), previous=previous) for a in np.asarray(azimuths, np.float64).ravel()]
+
 
 class Segmenter(Stage):
     """Separates the person from a static background, frame by frame."""

@@ -10,10 +10,12 @@ painter's algorithm (key: the part's point nearest to the camera), once far-to-n
 once near-to-far; where the two differ two parts overlap, and a per-pixel depth test
 between them decides. Depth comes from the parts' analytic surfaces: the front of the cap
 ellipsoids and of ellipsoids interpolated between them along the bone. Flow comes from the
-same :func:`recogpose_core.part_flow` as the ``pyrender`` renderer.
+same rigid-part flow as the ``pyrender`` renderer (:func:`recogpose_core.part_flow`, here
+its point-list core :func:`recogpose_core.rigid_point_flow` on the foreground pixels).
 
-Cost per 128x128 view (2 cores shared with other work): about 0.3-0.6 ms without flow,
-0.6-1 ms with flow (``benchmarks/bench_render.py``).
+:meth:`RasterRenderer.render_views` renders one pose at several azimuths vectorized across
+the views (what a library build needs), about 30% faster per view than :meth:`render`.
+Timings: ``benchmarks/bench_render.py`` / ``docs/bench/render.md``.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import cv2
 import numpy as np
 import pydantic
 
-from recogpose_core import LibraryRenderer, RenderedView
+from recogpose_core import InputError, LibraryRenderer, RenderedView, rigid_point_flow
 
 from ._view import RenderParams, ViewSetup
 
@@ -35,6 +37,10 @@ _SHIFT = 4  # fillConvexPoly fractional bits: vertices at 1/16 px
 # coverage: 0.90 without the inset, 0.985-0.99 with it).
 _INSET_PX = 0.5
 _SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+# render_views works on this many views at once: enough to share the per-call overheads,
+# few enough that the per-pixel arrays stay in cache (measured: 3-12 are ~30% faster per
+# view than one at a time, all 36 at once is slower)
+_VIEWS_PER_CHUNK = 6
 
 
 class RasterRenderer(LibraryRenderer):
@@ -95,40 +101,57 @@ class RasterRenderer(LibraryRenderer):
         return data
 
     def _outlines(self, data, cos, sin):
-        """Part outline polygons in pixels (n, K, 2) and the parts' camera depth (n,).
+        """Part outline polygons in pixels and the parts' painter's keys, for V views.
 
         Only the image-plane block of each cap's shape matrix is needed; for a rotation about
         +y it has closed form (X = c x + s z, Y = y).
+
+        Parameters
+        ----------
+        data : dict
+            :meth:`_pose_data`.
+        cos, sin : ndarray of shape (V,)
+            Of the view azimuths.
+
+        Returns
+        -------
+        poly : ndarray of shape (V, n, K, 2), float64
+        key : ndarray of shape (V, n), float64
+            Camera z of each part's point nearest to the camera.
         """
         view = self._view
         k = view.scale
-        c, a = data["cap_c"], data["cap_a"]
-        x_cam = cos * c[..., 0] + sin * c[..., 2]
-        cx = view.center[0] + k * x_cam
-        cy = view.center[1] - k * c[..., 1]
+        c, a = data["cap_c"], data["cap_a"]  # (n, 2, 3), (n, 2, 3, 3)
+        cos = cos[:, None, None]
+        sin = sin[:, None, None]
+        cx = view.center[0] + k * (cos * c[..., 0] + sin * c[..., 2])  # (V, n, 2)
+        cy = np.broadcast_to(view.center[1] - k * c[..., 1], cx.shape)
         k2 = k * k
         s11 = k2 * (cos * cos * a[..., 0, 0] + 2 * cos * sin * a[..., 0, 2] + sin * sin * a[..., 2, 2])
         s12 = -k2 * (cos * a[..., 0, 1] + sin * a[..., 1, 2])
-        s22 = k2 * a[..., 1, 1]
+        s22 = np.broadcast_to(k2 * a[..., 1, 1], s11.shape)
         dx, dy = self._dirs[:, 0], self._dirs[:, 1]
-        snx = s11[..., None] * dx + s12[..., None] * dy  # (n, 2, K)
+        snx = s11[..., None] * dx + s12[..., None] * dy  # (V, n, 2, K)
         sny = s12[..., None] * dx + s22[..., None] * dy
         width = np.sqrt(np.maximum(snx * dx + sny * dy, 1e-18))
         support = cx[..., None] * dx + cy[..., None] * dy + width
-        pick = support[:, 1] > support[:, 0]  # (n, K): the distal cap is outermost
+        pick = support[..., 1, :] > support[..., 0, :]  # (V, n, K): the distal cap is outermost
         px = cx[..., None] + snx / width
         py = cy[..., None] + sny / width
-        poly = np.stack([np.where(pick, px[:, 1], px[:, 0]), np.where(pick, py[:, 1], py[:, 0])], -1)
+        poly = np.stack([
+            np.where(pick, px[..., 1, :], px[..., 0, :]), np.where(pick, py[..., 1, :], py[..., 0, :]),
+        ], -1)
         poly -= _INSET_PX * self._dirs
         # painter's key: the part's nearest point to the camera, max over its caps of
         # centre z + the cap's z half-extent sqrt(A'_zz)
         z_front = (-sin * c[..., 0] + cos * c[..., 2]) + np.sqrt(
             sin * sin * a[..., 0, 0] - 2 * cos * sin * a[..., 0, 2] + cos * cos * a[..., 2, 2]
         )
-        return poly, z_front.max(axis=1)
+        return poly, z_front.max(axis=-1)
 
-    def _surface_z(self, pid, xs, ys, data, cos, sin):
-        """Camera-frame z of the front surface of part ``pid[i]`` at pixel ``(xs[i], ys[i])``.
+    def _surface_z(self, vid, pid, xs, ys, data, cos, sin):
+        """Camera z of the front surface of part ``pid[i]`` at pixel ``(xs[i], ys[i])`` of
+        view ``vid[i]``.
 
         For each of the T ellipsoids along the part's bone (the caps and ellipsoids with
         linearly interpolated centre and semi-axes between them), the front root of
@@ -138,11 +161,10 @@ class RasterRenderer(LibraryRenderer):
 
         Parameters
         ----------
-        pid, xs, ys : ndarray of shape (N,), integer
+        vid, pid, xs, ys : ndarray of shape (N,), integer
         data : dict
             :meth:`_pose_data`.
-        cos, sin : float
-            Of the view azimuth.
+        cos, sin : ndarray of shape (V,)
 
         Returns
         -------
@@ -150,35 +172,39 @@ class RasterRenderer(LibraryRenderer):
         """
         view = self._view
         c, q = data["ell_c"], data["ell_q"]  # (3, T, n), (6, T, n)
-        xc = cos * c[0] + sin * c[2]
-        zc = -sin * c[0] + cos * c[2]
+        n_t, n_parts = c.shape[1:]
+        co, si = cos[:, None, None], sin[:, None, None]
+        xc = co * c[0] + si * c[2]  # (V, T, n)
+        zc = -si * c[0] + co * c[2]
+        yc = np.broadcast_to(c[1], xc.shape)
         # Q' = R Q R^T for R = rotation_y: its six entries are linear in Q's
         cs, c2, s2 = cos * sin, cos * cos, sin * sin
-        rot6 = np.array([
-            [c2, 0, 2 * cs, 0, 0, s2],
-            [0, cos, 0, 0, sin, 0],
-            [-cs, 0, c2 - s2, 0, 0, cs],
-            [0, 0, 0, 1, 0, 0],
-            [0, -sin, 0, 0, cos, 0],
-            [s2, 0, -2 * cs, 0, 0, c2],
-        ])
-        rxx, rxy, rxz, ryy, ryz, rzz = np.tensordot(rot6, q, axes=1)
+        zero, one = np.zeros_like(cos), np.ones_like(cos)
+        rot6 = np.stack([
+            np.stack([c2, zero, 2 * cs, zero, zero, s2], -1),
+            np.stack([zero, cos, zero, zero, sin, zero], -1),
+            np.stack([-cs, zero, c2 - s2, zero, zero, cs], -1),
+            np.stack([zero, zero, zero, one, zero, zero], -1),
+            np.stack([zero, -sin, zero, zero, cos, zero], -1),
+            np.stack([s2, zero, -2 * cs, zero, zero, c2], -1),
+        ], 1)  # (V, 6, 6)
+        rxx, rxy, rxz, ryy, ryz, rzz = np.einsum("vij,jtn->ivtn", rot6, q)  # each (V, T, n)
         # z(X, Y) = zc + beta dx + gamma dy + sqrt(D),  D = a dx^2 + 2 b dx dy + e dy^2 + f
-        # (dx, dy from the ellipsoid centre); coefficient rows gathered per pixel into
-        # contiguous (T, N) arrays.
+        # (dx, dy from the ellipsoid centre)
         inv = 1.0 / rzz
         inv2 = inv * inv
         table = np.stack([
-            xc, c[1], zc, -rxz * inv, -ryz * inv,
+            xc, yc, zc, -rxz * inv, -ryz * inv,
             (rxz * rxz - rzz * rxx) * inv2, (rxz * ryz - rzz * rxy) * inv2,
             (ryz * ryz - rzz * ryy) * inv2, inv,
-        ]).astype(np.float32)  # (9, T, n)
-        n_t, n_parts = table.shape[1:]
-        # pixels sorted by part: the per-pixel coefficients are then runs of np.repeat
-        # (contiguous, much faster than a gather)
-        order = np.argsort(pid, kind="stable")
-        counts = np.bincount(pid, minlength=n_parts)
-        g = np.repeat(table.reshape(9 * n_t, n_parts), counts, axis=1).reshape(9, n_t, -1)  # (9, T, N)
+        ]).astype(np.float32)  # (9, V, T, n)
+        table = np.swapaxes(table, 1, 2).reshape(9 * n_t, -1)  # columns: (view, part)
+        # pixels sorted by (view, part): the per-pixel coefficients are then runs of
+        # np.repeat (contiguous, much faster than a gather)
+        key = vid * n_parts + pid
+        order = np.argsort(key, kind="stable")
+        counts = np.bincount(key, minlength=table.shape[1])
+        g = np.repeat(table, counts, axis=1).reshape(9, n_t, -1)  # (9, T, N)
         ddx = ((xs[order] - view.center[0]) / view.scale).astype(np.float32) - g[0]
         ddy = ((view.center[1] - ys[order]) / view.scale).astype(np.float32) - g[1]
         zl = g[2] + g[3] * ddx + g[4] * ddy
@@ -191,7 +217,9 @@ class RasterRenderer(LibraryRenderer):
         return out
 
     def _rasterize(self, data, cos, sin):
-        """Part-id map and depth map of one view (see the module docstring).
+        """Part-id maps (V, S, S) int16, depth maps (V, S, S) float32 of V views, and the
+        foreground as lists ``(flat, vid, xs, ys, pid, z)`` (flat index into the maps, view,
+        column, row, part, depth), for the flow.
 
         Occlusion: the part polygons are drawn twice, far to near and near to far by the
         painter's key. Where the two results differ, two parts overlap; there both parts'
@@ -199,28 +227,31 @@ class RasterRenderer(LibraryRenderer):
         the overlaps only, which is where a pure painter's algorithm errs: at joints, the
         waist, the neck).
         """
-        view = self._view
-        s = view.size
-        poly, part_z = self._outlines(data, cos, sin)
+        s = self._view.size
+        n_views = cos.shape[0]
+        poly, key = self._outlines(data, cos, sin)
         fixed = np.round(poly * (1 << _SHIFT)).astype(np.int32)
-        order = np.argsort(part_z, kind="stable")
-        near = np.zeros((s, s), dtype=np.uint8)
-        far = np.zeros((s, s), dtype=np.uint8)
-        for k in order:  # far to near: the nearest key wins
-            cv2.fillConvexPoly(near, fixed[k], int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
-        for k in order[::-1]:  # near to far: the farthest key wins
-            cv2.fillConvexPoly(far, fixed[k], int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
+        orders = np.argsort(key, axis=1, kind="stable")
+        near = np.zeros((n_views, s, s), dtype=np.uint8)
+        far = np.zeros((n_views, s, s), dtype=np.uint8)
+        for v in range(n_views):
+            fv, nv, rv = fixed[v], near[v], far[v]
+            for k in orders[v]:  # far to near: the nearest key wins
+                cv2.fillConvexPoly(nv, fv[k], int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
+            for k in orders[v, ::-1]:  # near to far: the farthest key wins
+                cv2.fillConvexPoly(rv, fv[k], int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
         flat = np.flatnonzero(near)
-        depth = np.full((s, s), np.nan, dtype=np.float32)
+        depth = np.full(near.shape, np.nan, dtype=np.float32)
         part_id = near.astype(np.int16) - 1
         if flat.size == 0:
-            return part_id, depth
+            return part_id, depth, None
         pid_near = near.ravel()[flat].astype(np.intp) - 1
         pid_far = far.ravel()[flat].astype(np.intp) - 1
         both = np.flatnonzero(pid_near != pid_far)
-        ys, xs = np.divmod(flat, s)
+        vid, rest = np.divmod(flat, s * s)
+        ys, xs = np.divmod(rest, s)
         z = self._surface_z(
-            np.concatenate([pid_near, pid_far[both]]),
+            np.concatenate([vid, vid[both]]), np.concatenate([pid_near, pid_far[both]]),
             np.concatenate([xs, xs[both]]), np.concatenate([ys, ys[both]]), data, cos, sin,
         )
         z_near, z_far = z[: flat.size], z[flat.size:]
@@ -230,7 +261,72 @@ class RasterRenderer(LibraryRenderer):
         z_near[both[swap]] = z_far[swap]
         part_id.ravel()[flat] = pid
         depth.ravel()[flat] = z_near
-        return part_id, depth
+        return part_id, depth, (flat, vid, xs, ys, pid, z_near)
+
+    def _flow(self, pose, previous, fg, shape, cos, sin):
+        """Rendered flow (V, S, S, 2) float32 of V views at once: one
+        :func:`rigid_point_flow` call on all foreground pixels (each view's parts get their
+        own camera frames)."""
+        view = self._view
+        if np.shape(previous) != (20, 3):
+            raise InputError(f"previous must have shape (20, 3) like pose, got {np.shape(previous)}")
+        flow = np.zeros(shape + (2,), dtype=np.float32)
+        if fg is None:
+            return flow
+        flat, vid, xs, ys, pid, z = fg
+        n_views = cos.shape[0]
+        rot = np.zeros((n_views, 4, 4))
+        rot[:, 0, 0] = rot[:, 2, 2] = cos
+        rot[:, 0, 2] = sin
+        rot[:, 2, 0] = -sin
+        rot[:, 1, 1] = rot[:, 3, 3] = 1.0
+        cur = view.body_frames(pose)[1]
+        prev = view.body_frames(previous)[1]
+        n = cur.shape[0]
+        points = np.stack([(xs - view.center[0]) / view.scale, (view.center[1] - ys) / view.scale, z], -1)
+        flow.reshape(-1, 2)[flat] = rigid_point_flow(
+            vid * n + pid, points,
+            (rot[:, None] @ cur[None]).reshape(-1, 4, 4), (rot[:, None] @ prev[None]).reshape(-1, 4, 4),
+            project=view.project,
+        )
+        return flow
+
+    def render_views(self, pose, azimuths, *, previous=None) -> list[RenderedView]:
+        """Render one pose at several azimuths at once (vectorized across the views).
+
+        Same result as one :meth:`render` per azimuth, with the per-view overheads shared:
+        a library build renders every pose at all ``n_views`` azimuths.
+
+        Parameters
+        ----------
+        pose : ndarray of shape (20, 3)
+        azimuths : array_like of shape (V,)
+            Degrees.
+        previous : ndarray of shape (20, 3), optional
+
+        Returns
+        -------
+        list of V RenderedView
+        """
+        az = np.asarray(azimuths, dtype=np.float64).ravel()
+        if az.size == 0 or not np.isfinite(az).all():
+            raise InputError(f"azimuths must be one or more finite numbers (degrees), got {azimuths!r}")
+        rad = np.deg2rad(az)
+        data = self._pose_data(pose)
+        view = self._view
+        out = []
+        for j in range(0, az.size, _VIEWS_PER_CHUNK):
+            cos, sin = np.cos(rad[j: j + _VIEWS_PER_CHUNK]), np.sin(rad[j: j + _VIEWS_PER_CHUNK])
+            part_id, depth, fg = self._rasterize(data, cos, sin)
+            flow = None if previous is None else self._flow(pose, previous, fg, part_id.shape, cos, sin)
+            out.extend(
+                RenderedView(
+                    silhouette=part_id[v] >= 0, part_id=part_id[v], depth=depth[v], scale=view.scale,
+                    center=view.center.copy(), flow=None if flow is None else flow[v],
+                )
+                for v in range(cos.size)
+            )
+        return out
 
     def render(self, pose, *, azimuth_deg, previous=None) -> RenderedView:
         """Render one view: silhouette, part ids, depth and (with ``previous``) flow.
@@ -248,16 +344,6 @@ class RasterRenderer(LibraryRenderer):
         RenderedView
             (S, S) maps, ``S = size``; depth is camera-frame z in units (NaN on background).
         """
-        view = self._view
-        rot = view.view_rotation(azimuth_deg)
-        cos, sin = rot[0, 0], rot[0, 2]
-        data = self._pose_data(pose)
-        part_id, depth = self._rasterize(data, cos, sin)
-        flow = None
-        if previous is not None:
-            frames_cam = rot @ view.body_frames(pose)[1]
-            flow = view.flow(part_id, depth, frames_cam, previous, azimuth_deg)
-        return RenderedView(
-            silhouette=part_id >= 0, part_id=part_id, depth=depth, scale=view.scale,
-            center=view.center.copy(), flow=flow,
-        )
+        if not np.isscalar(azimuth_deg) and np.ndim(azimuth_deg) != 0:
+            raise InputError(f"azimuth_deg must be one number (degrees), got {azimuth_deg!r}; see render_views")
+        return self.render_views(pose, [azimuth_deg], previous=previous)[0]

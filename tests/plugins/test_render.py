@@ -175,3 +175,17 @@ def test_part_frames_follow_real_motion_without_flips(clip_poses):
         y = r[..., :, 1]
         bone_turn = np.degrees(np.arccos(np.clip((y[:-1] * y[1:]).sum(-1), -1, 1)))
         assert (turn - bone_turn).max() < 10.0
+
+
+@pytest.mark.parametrize("name", list(RENDERERS))
+def test_render_views_equals_one_render_per_azimuth(renderers, name, clip_poses):
+    r = renderers[name]
+    pose, prev = clip_poses[1][30], clip_poses[1][29]
+    azimuths = [0.0, 95.0, 180.0, 300.0]
+    many = r.render_views(pose, azimuths, previous=prev)
+    assert len(many) == len(azimuths)
+    for az, v in zip(azimuths, many):
+        one = r.render(pose, azimuth_deg=az, previous=prev)
+        np.testing.assert_array_equal(v.part_id, one.part_id)
+        np.testing.assert_allclose(v.depth, one.depth, atol=1e-4, equal_nan=True)
+        np.testing.assert_allclose(v.flow, one.flow, atol=1e-4)
