@@ -14,11 +14,15 @@ Writes ``docs/bench/render.md`` and a comparison image ``docs/bench/render.png``
 Usage::
 
     python benchmarks/bench_render.py [--poses 24] [--pyrender-poses 12]
+
+``render_views`` (one pose at all 36 azimuths, as a library build calls it) and one
+``render`` per view are timed separately for ``raster``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -46,15 +50,19 @@ def load_poses(n_poses: int, seed: int = 0):
     return allp[np.sort(idx)]
 
 
-def time_renderer(renderer, pairs, *, flow: bool, label: str):
+def time_renderer(renderer, pairs, *, flow: bool, batched: bool, label: str):
+    """(wall ms, CPU ms) per view: one ``render`` per view, or ``render_views`` per pose."""
     renderer.render(pairs[0, 0], azimuth_deg=0.0)  # warm up (EGL context, mesh upload)
     wall = time.perf_counter()
     cpu = time.process_time()
     n = 0
     for pose, prev in tqdm(pairs, desc=label, leave=False):
-        for az in AZIMUTHS:
-            renderer.render(pose, azimuth_deg=az, previous=prev if flow else None)
-            n += 1
+        if batched:
+            renderer.render_views(pose, AZIMUTHS, previous=prev if flow else None)
+        else:
+            for az in AZIMUTHS:
+                renderer.render(pose, azimuth_deg=az, previous=prev if flow else None)
+        n += len(AZIMUTHS)
     return (time.perf_counter() - wall) / n * 1e3, (time.process_time() - cpu) / n * 1e3
 
 
@@ -116,10 +124,14 @@ def main(argv=None):
     pairs = load_poses(max(args.poses, args.pyrender_poses))
     pr, ra = PyrenderRenderer(), RasterRenderer()
     rows = []
-    for name, r, n in (("raster", ra, args.poses), ("pyrender", pr, args.pyrender_poses)):
-        sil = time_renderer(r, pairs[:n], flow=False, label=f"{name} silhouette")
-        flo = time_renderer(r, pairs[:n], flow=True, label=f"{name} + flow")
-        rows.append((name, n * len(AZIMUTHS), sil, flo))
+    for name, r, n, batched in (
+        ("raster", ra, args.poses, True), ("raster", ra, args.poses, False),
+        ("pyrender", pr, args.pyrender_poses, False),
+    ):
+        how = "render_views" if batched else "render"
+        sil = time_renderer(r, pairs[:n], flow=False, batched=batched, label=f"{name} {how}")
+        flo = time_renderer(r, pairs[:n], flow=True, batched=batched, label=f"{name} {how} + flow")
+        rows.append((f"`{name}` `{how}`", n * len(AZIMUTHS), sil, flo))
     ious, parts, depth, flow = agreement(pr, ra, pairs[: args.pyrender_poses])
     contact_sheet(pr, ra, pairs, args.out.with_suffix(".png"))
 
@@ -132,15 +144,17 @@ def main(argv=None):
         f"Views: {size}x{size} px, {scale} px/unit, real normalized poses of the bundled CMU clips, "
         f"all 36 azimuths per pose. Machine: 2 cores shared with other jobs (wall and process-CPU times).",
         "",
-        "| renderer | views | ms/view, silhouette+ids+depth (wall / CPU) | ms/view, + flow (wall / CPU) |",
+        "| renderer, call | views | ms/view, silhouette+ids+depth (wall / CPU) | ms/view, + flow (wall / CPU) |",
         "|---|---|---|---|",
     ]
     for name, n, sil, flo in rows:
-        lines.append(f"| `{name}` | {n} | {sil[0]:.2f} / {sil[1]:.2f} | {flo[0]:.2f} / {flo[1]:.2f} |")
+        lines.append(f"| {name} | {n} | {sil[0]:.2f} / {sil[1]:.2f} | {flo[0]:.2f} / {flo[1]:.2f} |")
     lines += [
         "",
-        f"Projected: 60,000 library views with flow on `raster` = {60000 * raster_flow_cpu / 1e3:.0f} s of CPU "
-        f"({60000 * raster_flow_cpu / 2e3:.0f} s on 2 cores), rendering only.",
+        f"Projected: 60,000 library views with flow on `raster` (`render_views`) = "
+        f"{60000 * raster_flow_cpu / 1e3:.0f} s of CPU ({60000 * raster_flow_cpu / 2e3:.0f} s on 2 cores), "
+        f"rendering only. Load average during the run: {os.getloadavg()[0]:.1f} on 2 cores (CPU times "
+        "inflate under contention; wall times much more).",
         "",
         f"Agreement of `raster` with `pyrender` over {len(ious)} views "
         f"({args.pyrender_poses} poses x 12 azimuths):",
