@@ -191,6 +191,7 @@ def main(argv=None):
     ap.add_argument("--suite", type=Path, default=None, help="suite directory (recogpose synth --suite DIR)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/recogpose_bench_retrieval"), help="library cache")
     ap.add_argument("--clips", type=int, default=None, help="evaluate only the first N suite clips found")
+    ap.add_argument("--only", nargs="*", default=None, help="evaluate only these suite clips (folder names)")
     ap.add_argument("--stride", type=int, default=1, help="every K-th frame (K > 1 disables local search)")
     ap.add_argument("--speed-dl", type=float, nargs="*", default=[6.0, 4.0, 2.0])
     ap.add_argument("--speed-frames", type=int, default=40)
@@ -202,7 +203,11 @@ def main(argv=None):
     # ---------------------------------------------------------------- quality (suite)
     found = suite_clips(args.suite)
     missing = [] if args.suite is not None else ["the whole suite (no --suite)"]
+    if args.only is not None:
+        missing += [n for n, _ in found if n not in args.only]
+        found = [(n, c) for n, c in found if n in args.only]
     if args.clips is not None:
+        missing += [n for n, _ in found[args.clips:]]
         found = found[: args.clips]
     quality = {}
     gts = {}
@@ -279,7 +284,7 @@ def write_report(out: Path, cmd, quality, speeds, missing, work: Path):
                          f"{np.mean([x['ms_rank'] for x in s]):.1f} | {np.mean([x['ms_register'] for x in s]):.1f} |")
         lines.append("")
     if missing:
-        lines += [f"Not available for this run: {', '.join(missing)}.", ""]
+        lines += [f"Suite clips not evaluated in this run (time): {', '.join(missing)}.", ""]
     if speeds:
         lines += ["## Speed vs library size (all ten bundled clips, 36 views; queries: suite frames, exact masks)", "",
                   "| d_L (units) | entries | retriever | ms score+rank / frame (mean) | median | ms registration / frame | "
