@@ -133,6 +133,26 @@ def evaluate_clip(name, gt, lib, retrievers, *, stride: int):
     return stats
 
 
+def library_queries(lib: PoseLibrary, feats, n: int):
+    """Observations made from library silhouettes (chain codes), at 2 px/unit, no flow."""
+    import cv2
+
+    from recogpose_core import Mask
+
+    out = []
+    for i, e in enumerate(np.linspace(0, lib.n_entries - 1, n).astype(int)):
+        c = lib.contour_units(int(e))
+        px = np.stack([328 + 2.0 * c[:, 0], 245 - 2.0 * c[:, 1]], -1)
+        m = np.zeros((490, 656), np.uint8)
+        cv2.fillPoly(m, [np.rint(px).astype(np.int32)], 1)
+        mask = Mask(i, m.astype(bool))
+        b = extract_boundary(mask.mask, n_points=lib.n_points)
+        base = Observation(index=i, mask=mask, boundary=b)
+        out.append(Observation(index=i, mask=mask, boundary=b,
+                               descriptors={k: f.describe(base) for k, f in feats.items()}))
+    return out
+
+
 def speed(lib: PoseLibrary, queries, retrievers, *, repeat: int = 1):
     """Mean ms per frame (scoring+ranking, registration) and entries scored, per retriever."""
     feats = features()
@@ -233,8 +253,8 @@ def main(argv=None):
     speeds = {}
     for d_l in args.speed_dl:
         lib = build_library(args.work / f"all_d{d_l:g}", ALL_CLIPS, d_l=d_l, workers=args.workers)
-        if not queries:
-            raise SystemExit("speed needs query frames: pass --suite with at least one clip")
+        if not queries:  # no suite: query with re-rasterized library silhouettes (no flow)
+            queries = library_queries(lib, feats, args.speed_frames)
         speeds[d_l] = (lib.n_entries, speed(lib, queries[: args.speed_frames], retrievers()))
         print(f"d_l={d_l:g}: {lib.n_entries} entries: " + ", ".join(
             f"{k} {v['ms_rank']:.1f} ms rank + {v['ms_register']:.1f} ms reg ({v['n_scored']:.0f} scored)"
