@@ -11,7 +11,7 @@ import numpy as np
 
 from recogpose_core import LibraryRenderer, NotBuiltError, RenderedView
 
-from ._gl import import_pyrender
+from ._gl import import_pyrender, release_offscreen_renderer
 from ._view import RenderParams, ViewSetup
 
 __all__ = ["PyrenderRenderer"]
@@ -72,27 +72,14 @@ class PyrenderRenderer(LibraryRenderer):
         return self._gl
 
     def close(self) -> None:
-        """Release the OpenGL context (it is recreated if the renderer is used again)."""
-        gl, self._gl = self._gl, None
-        if gl is None:
-            return
-        renderer = gl["renderer"]
-        platform = getattr(renderer, "_platform", None)
-        if type(platform).__name__ != "EGLPlatform":
-            renderer.delete()
-            return
-        # pyrender's OffscreenRenderer.delete() calls eglTerminate on the process-wide EGL
-        # display, which destroys the contexts of every *other* live renderer too. Free this
-        # renderer's GL objects and its own context only.
-        from OpenGL import EGL
+        """Release the OpenGL context (it is recreated if the renderer is used again).
 
-        platform.make_current()
-        renderer._renderer.delete()
-        EGL.eglMakeCurrent(platform._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
-        EGL.eglDestroyContext(platform._egl_display, platform._egl_context)
-        # leave nothing for pyrender's own __del__ methods to terminate
-        platform._egl_context = None
-        platform._egl_display = None
+        Only this renderer's EGL context is destroyed (``release_offscreen_renderer``), not
+        the display other renderers in the process share.
+        """
+        gl, self._gl = self._gl, None
+        if gl is not None:
+            release_offscreen_renderer(gl["renderer"])
 
     def __del__(self):
         try:
@@ -118,6 +105,28 @@ class PyrenderRenderer(LibraryRenderer):
                 scene.set_pose(node_key[0], pose=frames_cam[k])
         return {nodes[k][0]: k + 1 for k in range(model.n_parts)}
 
+    def _draw(self, frames_cam, lengths):
+        """Segmentation pass: colour (part id + 1 in red) and pyrender's depth buffer.
+
+        If another piece of code in the process terminated the shared EGL display (pyrender's
+        own ``OffscreenRenderer.delete()`` does), this renderer's context is gone: it is
+        dropped and recreated once.
+        """
+        for attempt in (0, 1):
+            seg_map = self._place_parts(frames_cam, lengths)
+            gl = self._gl
+            try:
+                return gl["renderer"].render(gl["scene"], flags=gl["pyrender"].RenderFlags.SEG, seg_node_map=seg_map)
+            except Exception as exc:
+                if attempt or type(exc).__name__ != "GLError":
+                    raise
+                lost = getattr(gl["renderer"], "_platform", None)
+                if not hasattr(lost, "_egl_display"):
+                    raise
+                lost._egl_context = None  # its display is already gone: nothing to free
+                lost._egl_display = None
+                self._gl = None
+
     def render(self, pose, *, azimuth_deg, previous=None) -> RenderedView:
         """Render one view: silhouette, part ids, depth and (with ``previous``) flow.
 
@@ -135,9 +144,7 @@ class PyrenderRenderer(LibraryRenderer):
             (S, S) maps, ``S = size``; depth is camera-frame z in units (NaN on background).
         """
         frames_cam, lengths = self._view.camera_frames(pose, azimuth_deg)
-        seg_map = self._place_parts(frames_cam, lengths)
-        gl = self._gl
-        color, zbuf = gl["renderer"].render(gl["scene"], flags=gl["pyrender"].RenderFlags.SEG, seg_node_map=seg_map)
+        color, zbuf = self._draw(frames_cam, lengths)
         part_id = color[..., 0].astype(np.int16) - 1
         fg = zbuf > 0
         # pyrender linearizes the depth buffer with the *perspective* formula even for an

@@ -189,3 +189,19 @@ def test_render_views_equals_one_render_per_azimuth(renderers, name, clip_poses)
         np.testing.assert_array_equal(v.part_id, one.part_id)
         np.testing.assert_allclose(v.depth, one.depth, atol=1e-4, equal_nan=True)
         np.testing.assert_allclose(v.flow, one.flow, atol=1e-4)
+
+
+def test_pyrender_contexts_are_independent(renderers):
+    """Closing one renderer, or pyrender's own delete() (which eglTerminates the shared
+    display), does not break another live renderer."""
+    from recogpose_core._gl import import_pyrender
+
+    a = renderers["pyrender"]
+    want = a.render(neutral_pose(), azimuth_deg=0.0).part_id
+    other = PyrenderRenderer()
+    other.render(neutral_pose(), azimuth_deg=0.0)
+    other.close()
+    np.testing.assert_array_equal(a.render(neutral_pose(), azimuth_deg=0.0).part_id, want)
+    raw = import_pyrender().OffscreenRenderer(16, 16)
+    raw.delete()
+    np.testing.assert_array_equal(a.render(neutral_pose(), azimuth_deg=0.0).part_id, want)
