@@ -16,10 +16,12 @@ from ._view import RenderParams, ViewSetup
 
 __all__ = ["PyrenderRenderer"]
 
-# The camera sits on the view's +z axis, far enough that any pose is between the planes.
-_CAM_Z = 200.0
+# The camera sits on the view's +z axis; the clipping planes keep camera z in [-300, 300]
+# units (a standing body is ~250 units tall, a running stride reaches ~120 units from the
+# pelvis), and the 24-bit depth buffer still resolves ~4e-5 units.
+_CAM_Z = 400.0
 _ZNEAR = 100.0
-_ZFAR = 300.0
+_ZFAR = 700.0
 
 
 class PyrenderRenderer(LibraryRenderer):

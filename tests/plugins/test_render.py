@@ -75,6 +75,22 @@ def test_shapes_dtypes_and_geometry(renderers, name, clip_poses):
     assert 12.0 < z < 25.0
 
 
+def test_nothing_is_clipped_in_depth(renderers):
+    """A limb reaching far towards (or away from) the camera is still drawn."""
+    pose = neutral_pose()
+    shoulder = pose[4]
+    for j, length in ((5, 48.0), (6, 80.6), (7, 92.8)):  # left arm straight out along +z
+        pose[j] = shoulder + [0.0, 0.0, length]
+    for az in (0.0, 180.0):
+        a = renderers["pyrender"].render(pose, azimuth_deg=az)
+        b = renderers["raster"].render(pose, azimuth_deg=az)
+        assert _iou(a.silhouette, b.silhouette) > 0.97
+        hand = a.part_id == 6
+        assert hand.any() == (az == 0.0)  # in front of the body at 0, hidden behind it at 180
+        if az == 0.0:
+            assert np.nanmax(a.depth) > 90.0
+
+
 @pytest.mark.parametrize("name", list(RENDERERS))
 def test_bad_input(renderers, name):
     r = renderers[name]
