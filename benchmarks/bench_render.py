@@ -135,13 +135,13 @@ def main(argv=None):
     ious, parts, depth, flow = agreement(pr, ra, pairs[: args.pyrender_poses])
     contact_sheet(pr, ra, pairs, args.out.with_suffix(".png"))
 
-    size, scale = ra.params.size, ra.params.scale
+    size, scale = ra.params.size, ra.render(pairs[0, 0], azimuth_deg=0.0).scale
     raster_flow_cpu = rows[0][3][1]
     lines = [
         "# Library renderers (`benchmarks/bench_render.py`)",
         "",
         f"Command: `{' '.join(['python', 'benchmarks/bench_render.py', *sys.argv[1:]])}`  ",
-        f"Views: {size}x{size} px, {scale} px/unit, real normalized poses of the bundled CMU clips, "
+        f"Views: {size}x{size} px, {scale:.3f} px/unit, real normalized poses of the bundled CMU clips, "
         f"all 36 azimuths per pose. Machine: 2 cores shared with other jobs (wall and process-CPU times).",
         "",
         "| renderer, call | views | ms/view, silhouette+ids+depth (wall / CPU) | ms/view, + flow (wall / CPU) |",

@@ -24,6 +24,10 @@ from recogpose_core import (
 
 __all__ = ["RenderParams", "ViewSetup"]
 
+# Vertical span (units) the default scale fits into the view: every pose of the bundled CMU
+# walk and run clips, caps included, spans less than ~270 units at any azimuth.
+_SPAN_UNITS = 128 / 0.44
+
 
 class RenderParams(StageParams):
     """Params common to the library renderers."""
@@ -32,8 +36,9 @@ class RenderParams(StageParams):
         128, ge=16, le=4096,
         description="side of the square view, pixels (the default fits any walking/running pose)",
     )
-    scale: float = pydantic.Field(
-        0.44, gt=0, description="pixels per body unit (default: the ~290 units a running pose spans fit in 128 px)"
+    scale: float | None = pydantic.Field(
+        None, gt=0,
+        description="pixels per body unit; default size / 290 (0.44 at 128 px: the ~290 units a running pose spans fit)",
     )
     pelvis_row: float = pydantic.Field(
         0.35, ge=0.0, le=1.0,
@@ -56,7 +61,7 @@ class ViewSetup:
         self.model = BodyModel(params.body)
         s = params.size
         self.size = s
-        self.scale = float(params.scale)
+        self.scale = float(params.scale) if params.scale is not None else s / _SPAN_UNITS
         self.center = np.array([(s - 1) / 2.0, params.pelvis_row * (s - 1)], dtype=np.float64)
         self._cache: dict[bytes, tuple] = {}
         v, u = np.mgrid[0:s, 0:s].astype(np.float64)

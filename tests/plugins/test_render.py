@@ -61,7 +61,8 @@ def test_shapes_dtypes_and_geometry(renderers, name, clip_poses):
     assert np.isnan(v.depth[~v.silhouette]).all() and np.isfinite(v.depth[v.silhouette]).all()
     assert set(np.unique(v.part_id)) <= set(range(-1, 16))
     assert (v.flow[~v.silhouette] == 0).all()
-    assert v.scale == r.params.scale
+    assert v.scale == pytest.approx(0.44, rel=1e-3)  # default: size / 290
+    assert RENDERERS[name](size=256).render(pose, azimuth_deg=0.0).silhouette.sum() > 3.5 * v.silhouette.sum()
     # the pelvis is at `center`; the head top and the feet are where the joints project
     cx, cy = v.center
     assert v.silhouette[int(round(cy)), int(round(cx))]
