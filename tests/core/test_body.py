@@ -211,3 +211,15 @@ def test_part_flow_rigid_motion():
         part_flow(pid.astype(float), pts, f_cur, f_prev, project=proj)
     with pytest.raises(ValueError, match="frames"):
         part_flow(pid, pts, f_cur[:2], f_prev, project=proj)
+
+
+def test_mass_properties_follow_the_reference_bone_lengths():
+    pose = neutral_pose()
+    default = BodyModel()
+    longer = pose.copy()
+    longer[[13, 14, 15]] += pose[13] - pose[12]  # l_thigh twice as long (knee, ankle, toe moved down)
+    k = PART_NAMES.index("l_thigh")
+    m_long = BodyModel(reference_pose=longer).masses
+    assert m_long[k] > 1.5 * default.masses[k]
+    np.testing.assert_allclose(np.delete(m_long, k), np.delete(default.masses, k))
+    np.testing.assert_allclose(BodyModel(reference_pose=pose).masses, default.masses)

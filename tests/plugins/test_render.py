@@ -99,6 +99,8 @@ def test_bad_input(renderers, name):
         r.render(np.zeros((15, 3)), azimuth_deg=0.0)
     with pytest.raises(InputError, match="previous"):
         r.render(neutral_pose(), azimuth_deg=0.0, previous=np.zeros(3))
+    with pytest.raises(InputError, match="azimuth"):
+        r.render(neutral_pose(), azimuth_deg=float("nan"))
     with pytest.raises(ConfigError, match="size"):
         RENDERERS[name](size=2)
     with pytest.raises(ConfigError, match="unknown key"):
