@@ -2,28 +2,17 @@
 
 from __future__ import annotations
 
-import os
-
 import cv2
 import numpy as np
 
+from .._gl import import_pyrender, release_offscreen_renderer
 from ._camera import Camera
 from ._person import ACTOR_PART_NAMES, PersonModel
 
-__all__ = ["import_pyrender", "ActorRenderer", "ground_shadow", "composite"]
+__all__ = ["ActorRenderer", "ground_shadow", "composite"]
 
-# light that casts the ground shadow: from high above, slightly from the side (world, unit)
-SHADOW_LIGHT = np.array([0.30, -1.0, 0.20]) / np.linalg.norm([0.30, -1.0, 0.20])
-
-
-def import_pyrender():
-    """Import pyrender for headless EGL rendering (numpy-2 ``np.infty`` shim applied first)."""
-    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-    if not hasattr(np, "infty"):
-        np.infty = np.inf
-    import pyrender
-
-    return pyrender
+# light that casts the ground shadow: a high sun from one side (world direction of travel, unit)
+SHADOW_LIGHT = np.array([0.55, -1.0, 0.35]) / np.linalg.norm([0.55, -1.0, 0.35])
 
 
 class ActorRenderer:
@@ -99,7 +88,8 @@ class ActorRenderer:
         return np.ascontiguousarray(color[..., :3]), depth.astype(np.float32), part_id
 
     def close(self):
-        self.renderer.delete()
+        """Free the offscreen renderer (without terminating the process-wide EGL display)."""
+        release_offscreen_renderer(self.renderer)
 
 
 def ground_shadow(person: PersonModel, frames_world: np.ndarray, camera: Camera, *,

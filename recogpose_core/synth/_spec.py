@@ -45,7 +45,7 @@ class SynthSpec(pydantic.BaseModel):
     turn: Literal["left", "right"] = Field("left", description="Direction of the turn along the circle.")
     noise_sigma: float = Field(3.0, ge=0, description="Std of the Gaussian sensor noise (grey levels of 255).")
     flicker: float = Field(0.03, ge=0, le=0.3, description="Amplitude of the global illumination flicker (relative gain).")
-    shadow_strength: float = Field(0.45, ge=0, le=1, description="Darkening of the plate at the shadow's core.")
+    shadow_strength: float = Field(0.55, ge=0, le=1, description="Darkening of the plate at the shadow's core.")
     shadow_blur_px: float = Field(9.0, ge=0, description="Gaussian blur of the ground shadow (px at 656 px width).")
     optics_blur_px: float = Field(0.6, ge=0, description="Gaussian lens blur of the whole frame (px).")
     codec: Literal["mp4v", "MJPG"] = Field("mp4v", description="Lossy video codec (mp4v -> video.mp4, MJPG -> video.avi).")
