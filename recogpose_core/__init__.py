@@ -5,6 +5,7 @@ Nothing here imports the plugins or the registry (docs/writing-plugins.md).
 
 from ._body import PART_JOINTS, PART_NAMES, BodyModel, BodyModelParams, EndCap, MassProperties, PartShape, mesh_mass_properties, neutral_pose
 from ._partflow import part_flow, rigid_point_flow
+from ._gl import import_pyrender, release_offscreen_renderer
 from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
 from ._library import LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, PoseLibrary, finalize_library, library_array_specs, write_library
 from ._library_build import ClipSelection, build_library, predecessor_in_body_frame, select_clip_poses
@@ -84,6 +85,7 @@ __all__ = [
     "skeletal_height", "cm_per_unit", "mirror_body", "mirror_los_view",
     "BodyModel", "BodyModelParams", "EndCap", "PartShape", "MassProperties", "PART_NAMES", "PART_JOINTS",
     "mesh_mass_properties", "neutral_pose", "part_flow", "rigid_point_flow",
+    "import_pyrender", "release_offscreen_renderer",
     "CHAIN_STEPS", "extract_boundary", "largest_component", "chain_code", "chain_to_contour", "resample_closed",
     "RecogposeError", "ConfigError", "PluginError", "InputError", "LibraryError", "NotBuiltError",
     "rotation_y", "to_camera", "project_orthographic", "mirror_los", "wrap_degrees",
