@@ -24,7 +24,7 @@ walking person's edges move monotonically, so blips are noise, not motion.
 
 Run from the repository root::
 
-    /work/venv/bin/python benchmarks/bench_segmentation.py [--clips 3] [--vtest-frames 400]
+    /work/venv/bin/python benchmarks/bench_segmentation.py [--clips 5] [--vtest-frames 400]
 
 Writes ``docs/bench/segmentation.md``, ``docs/img/segmentation_vtest.png``,
 ``docs/img/segmentation_vtest_fraction.png``, ``docs/img/segmentation_synth.png`` and
@@ -70,12 +70,16 @@ VARIANTS = [
     ("knn", KNNSegmenter, {}),
 ]
 
-CLIP_SPECS = [  # (bundled mocap clip, SynthSpec overrides)
+CLIP_SPECS = [  # (bundled mocap clip, SynthSpec overrides): subjects crossing the view
     ("walk_01", dict(seed=1, heading_deg=80.0)),
-    ("walk_03", dict(seed=2, heading_deg=-60.0)),
-    ("run_02", dict(seed=3, heading_deg=100.0)),
-    ("walk_05", dict(seed=4, heading_deg=30.0)),
+    ("walk_03", dict(seed=2, heading_deg=90.0, distance_m=5.5, turn_radius_m=None)),
+    ("run_02", dict(seed=3, heading_deg=-90.0, distance_m=5.5, turn_radius_m=None)),
+    ("walk_05", dict(seed=4, heading_deg=100.0, distance_m=5.0)),  # turns: covers ~50 %
+    ("walk_02", dict(seed=5, heading_deg=-90.0, distance_m=5.0, turn_radius_m=None)),
 ]
+VIOLATING_SPEC = ("walk_03", dict(seed=2, heading_deg=-60.0))
+"""A clip whose subject walks towards the camera and covers some pixels in ~70 % of the
+frames: it breaks the model's documented assumption (< 40 %), reported separately."""
 
 
 @dataclass
@@ -89,14 +93,15 @@ class Scores:
     missing: int = 0
 
 
-def load_clips(n: int, cache: Path, fps: float):
+def load_clips(specs, cache: Path, fps: float):
     from recogpose_core._data import bundled_clip_path
     from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
     from recogpose_plugins.motion import BvhSource
 
     clips = []
-    for name, kw in CLIP_SPECS[:n]:
-        d = cache / f"{name}_s{kw['seed']}_{fps:g}fps"
+    for name, kw in specs:
+        tag = "_".join(f"{k[:3]}{v}" for k, v in sorted(kw.items()) if k != "seed")
+        d = cache / f"{name}_s{kw['seed']}_{fps:g}fps_{tag}"
         if not (d / "gt.json").exists():
             motion = BvhSource().read(bundled_clip_path(name))
             synthesize_clip(motion, d, spec=SynthSpec(fps=fps, duration_s=None, **kw), progress=True)
@@ -105,6 +110,7 @@ def load_clips(n: int, cache: Path, fps: float):
         masks = gt.masks()
         k = min(len(frames), len(masks))
         clips.append((d.name, frames[:k], masks[:k]))
+        print(f"{d.name}: {k} frames, the subject covers some pixel in {100 * masks[:k].mean(0).max():.0f} % of them")
     return clips
 
 
@@ -231,7 +237,7 @@ def synth_figure(clip, out_png):
     sheet = np.hstack(tiles)
     cv2.putText(sheet, "green: correct fg  magenta: false fg  yellow: missed", (5, 295),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
-    cv2.imwrite(str(out_png), sheet)
+    cv2.imwrite(str(out_png), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def blip_rate(masks):
@@ -265,12 +271,12 @@ def vtest(n_frames, out_sheet, out_plot):
     tiles = []
     for i in picks:
         t = draw_mask(frames[i], howe[i], colour=(0, 0, 255), alpha=0.5)
-        t = cv2.resize(t, (384, 288), interpolation=cv2.INTER_AREA)
-        cv2.putText(t, f"frame {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
-        mk = cv2.resize(howe[i].astype(np.uint8) * 255, (384, 288), interpolation=cv2.INTER_NEAREST)
+        t = cv2.resize(t, (288, 216), interpolation=cv2.INTER_AREA)
+        cv2.putText(t, f"frame {i}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
+        mk = cv2.resize(howe[i].astype(np.uint8) * 255, (288, 216), interpolation=cv2.INTER_AREA)
         tiles.append(np.vstack([t, cv2.cvtColor(mk, cv2.COLOR_GRAY2BGR)]))
     rows = [np.hstack(tiles[:4]), np.hstack(tiles[4:])]
-    cv2.imwrite(str(out_sheet), np.vstack(rows))
+    cv2.imwrite(str(out_sheet), np.vstack(rows), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     fig, ax = plt.subplots(figsize=(10, 3.4))
     for label, r in out.items():
         ax.plot(r["frac"], lw=0.9, label=f"{label.split(' (')[0]} (blips {r['blips'].mean():.3f} %)")
@@ -288,10 +294,12 @@ def vtest(n_frames, out_sheet, out_plot):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--clips", type=int, default=3, help="number of rendered evaluation clips (max 4)")
+    ap.add_argument("--clips", type=int, default=5, help="number of rendered evaluation clips (max 5)")
     ap.add_argument("--fps", type=float, default=30.0, help="frame rate of the rendered clips")
     ap.add_argument("--cache", default=os.environ.get("RECOGPOSE_BENCH_CACHE", "/tmp/recogpose_bench_segmentation"),
                     help="where the rendered clips are kept between runs")
+    ap.add_argument("--no-violating", dest="violating", action="store_false",
+                    help="skip the clip that breaks the 40 %% coverage assumption")
     ap.add_argument("--vtest-frames", type=int, default=400, help="frames of vtest.avi (0 = skip)")
     args = ap.parse_args(argv)
     cmd = "/work/venv/bin/python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -300,11 +308,16 @@ def main(argv=None) -> int:
     (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
     (ROOT / "docs" / "bench").mkdir(parents=True, exist_ok=True)
 
-    clips = load_clips(args.clips, cache, args.fps)
+    rendered = load_clips(CLIP_SPECS[: args.clips], cache, args.fps)
+    rendered += load_clips([VIOLATING_SPEC], cache, args.fps) if args.violating else []
+    # the model assumes the subject covers no pixel in more than 40 % of the model frames
+    clips = [c for c in rendered if c[2].mean(0).max() <= 0.4]
+    bad = [c for c in rendered if c[2].mean(0).max() > 0.4]
     n_eval = sum(len(c[1]) for c in clips)
     print(f"{len(clips)} rendered clips, {n_eval} frames of 656x490")
     load0 = os.getloadavg()[0]
     acc = accuracy(clips)
+    acc_bad = accuracy(bad) if bad else None
     same, total, diff_px = roi_equality(clips)
     fgs, r_fg, nus, r_nu, gt_area = sweep(clips[0], ROOT / "docs" / "img" / "segmentation_sweep.png")
     synth_figure(clips[0], ROOT / "docs" / "img" / "segmentation_synth.png")
@@ -319,7 +332,11 @@ def main(argv=None) -> int:
         f"Ground truth: {len(clips)} rendered evaluation clips (`recogpose_core.synth`: clothed actor, real CMU "
         f"motion, pyrender, real vtest background plate, soft shadow, flicker, noise sigma 3, mp4v), "
         f"{n_eval} frames of 656x490 at {args.fps:g} fps: " + ", ".join(c[0] for c in clips) + ". "
-        "Every segmenter fits on the same first frames (all of the clip, < 300) and masks every frame.",
+        "Every segmenter fits on the same first frames (all of the clip, < 300) and masks every frame. "
+        "Clips that satisfy the model's assumption (largest share of frames in which the subject covers "
+        "one pixel): "
+        + ", ".join(f"{c[0].split('_30')[0]} {100 * c[2].mean(0).max():.0f} %" for c in clips)
+        + " (the model assumes <= 40 %).",
         "",
         "| segmenter | mislabelled % of image | boundary length ratio | mean boundary distance px | frames with no mask |",
         "|---|---|---|---|---|",
@@ -329,6 +346,19 @@ def main(argv=None) -> int:
         lines.append(f"| {label} | {100 * np.mean(sc.mis):.2f} | {np.nanmean(sc.ratio):.2f} | {np.mean(sc.dist):.2f} | {sc.missing} |")
         print(f"{label} | {100 * np.mean(sc.mis):.2f} | {np.nanmean(sc.ratio):.2f} | {np.mean(sc.dist):.2f} | "
               f"{np.median(sc.wall):.1f} | {np.median(sc.cpu):.1f} | {np.mean(sc.fit_s):.1f}")
+    if acc_bad is not None:
+        lines += [
+            "",
+            "Assumption broken: " + ", ".join(
+                f"{c[0].split('_30')[0]} (covers a pixel in {100 * c[2].mean(0).max():.0f} % of the frames)" for c in bad
+            ) + ". The subject walks towards the camera or turns in place, so the trimmed mean learns the "
+            "person as background where it lingers:",
+            "",
+            "| segmenter | mislabelled % of image | boundary length ratio | mean boundary distance px |",
+            "|---|---|---|---|",
+        ]
+        for label, sc in acc_bad.items():
+            lines.append(f"| {label} | {100 * np.mean(sc.mis):.2f} | {np.nanmean(sc.ratio):.2f} | {np.mean(sc.dist):.2f} |")
     lines += [
         "",
         "Paper (HumanEva I, mocap rendering as reference): its method 1.2 % / 3.4 px, HumanEva baseline 1.9 % / 7.8 px "
