@@ -17,8 +17,9 @@ Robust Gaussian
 Mean and variance of each plane come from the middle ``trim_fraction`` (20 %) of the sorted
 values of the first N frames (``np.partition``, vectorized over all pixels). The middle 20 %
 are background as long as the person covers the pixel in fewer than 40 % of the model frames
-(then at most 40 % of the values are foreground, and the 40th-60th percentiles are taken
-among background values; the paper states the same assumption). The variance of the middle
+(the paper's assumption): the 40th-60th percentiles are then still background values, though
+from one tail of their distribution when all foreground values lie on one side (the test
+suite measures the bias: under 2 sigma at 38 % coverage, a breakdown beyond 40 %). The variance of the middle
 fraction ``p`` of a Gaussian is only ``v(p) = 1 - 2 a phi(a) / (2 Phi(a) - 1)`` (``a =
 Phi^-1((1 + p) / 2)``) times the Gaussian's (0.021 for p = 0.2), so it is divided by
 ``v(p)`` to make it a consistent estimate of sigma^2 (``consistent_sigma``); sigma is then
@@ -220,7 +221,7 @@ def fit_background_model(
     codes: np.ndarray,
     *,
     trim_fraction: float = 0.2,
-    sigma_floor: float = 0.01,
+    sigma_floor: float = 0.02,
     consistent_sigma: bool = True,
 ) -> HSVBackgroundModel:
     """Fit the robust HSV model to the model frames (section 2.1, footnote 1).
