@@ -101,6 +101,12 @@ class _Workspace:
             self._bufs[name] = buf
         return buf[:size].reshape(shape)
 
+    def copy(self, name: str, src: np.ndarray) -> np.ndarray:
+        """A contiguous copy of ``src`` in the buffer ``name``."""
+        dst = self.get(name, src.shape, src.dtype)
+        np.copyto(dst, src)
+        return dst
+
     def arange(self, n: int) -> np.ndarray:
         """``np.arange(n)`` (int64), read-only, from a cached array."""
         ar = self._bufs.get("__arange")
@@ -117,8 +123,12 @@ def _grid(w: int, h: int):
 
 
 def _warp(img: np.ndarray, flow: np.ndarray, grid, ws: _Workspace, name: str = "warp") -> np.ndarray:
-    """``img`` sampled at ``x - flow(x)`` (bilinear, border replicated), into a workspace buffer."""
-    h, w = img.shape
+    """``img`` sampled at ``grid - flow`` (bilinear, border replicated), into a workspace buffer.
+
+    ``grid`` gives the pixel coordinates (in ``img``) of the flow's grid, which may be a
+    sub-window of ``img``; the result has the flow's (h, w).
+    """
+    h, w = flow.shape[:2]
     mx, my = ws.get("map_x", (h, w)), ws.get("map_y", (h, w))
     np.subtract(grid[0], flow[..., 0], out=mx)
     np.subtract(grid[1], flow[..., 1], out=my)
@@ -246,6 +256,7 @@ def block_matching_flow(
     bias: float = 0.5,
     finest_level: int = 1,
     smooth_sigma: float = 3.0,
+    region: tuple[int, int, int, int] | None = None,
     workspace: _Workspace | None = None,
 ) -> np.ndarray:
     """Hierarchical block-matching flow between two gray images (module docstring).
@@ -256,13 +267,17 @@ def block_matching_flow(
         Gray images.
     levels, search_radius, block, median, refine_iters, bias, finest_level, smooth_sigma
         See :class:`KrauseParams`.
+    region : (x0, y0, x1, y1), optional
+        Half-open window of the images where the flow is wanted: the pyramid levels use the
+        whole images (context for large motions), the full-resolution stages (steps 6-7)
+        only this window. None: everywhere.
     workspace : optional
         Scratch buffers reused between calls (:class:`KrauseFlow` keeps one). With one, the
         returned array is a view into it, valid until the next call.
 
     Returns
     -------
-    ndarray of shape (h, w, 2), float32
+    ndarray of shape (h, w, 2) (or the region's shape), float32
         ``field[y, x] = (dx, dy)``: the point at ``(x, y)`` in ``current`` was at
         ``(x - dx, y - dy)`` in ``previous``. The largest recoverable motion is about
         ``search_radius * 2**(levels-1) + 2**(levels-1) - 1`` pixels.
@@ -299,20 +314,26 @@ def block_matching_flow(
             flow = found
         if median:
             flow = cv2.medianBlur(flow, median, dst=ws.get(f"med{lvl % 2}", (h, w, 2)))
-    grid = _grid(w0, h0)
+    # full-resolution stages, only on `region`
+    rx0, ry0, rx1, ry1 = (0, 0, w0, h0) if region is None else region
+    hr, wr = ry1 - ry0, rx1 - rx0
     if finest > 0:
-        flow = cv2.resize(flow, (w0, h0), dst=ws.get("full", (h0, w0, 2)), interpolation=cv2.INTER_LINEAR)
-        flow *= float(2**finest)
+        full = cv2.resize(flow, (w0, h0), dst=ws.get("full", (h0, w0, 2)), interpolation=cv2.INTER_LINEAR)
+        flow = np.multiply(full[ry0:ry1, rx0:rx1], float(2**finest), out=ws.get("flow_r", (hr, wr, 2)))
+    elif region is not None:
+        flow = ws.copy("flow_r", flow[ry0:ry1, rx0:rx1])
     if refine_iters:
-        half_grad = _gradients(cur, ws.get("hgx", (h0, w0)), ws.get("hgy", (h0, w0)), scale=0.0625)
+        grid = (np.arange(rx0, rx1, dtype=np.float32)[None, :], np.arange(ry0, ry1, dtype=np.float32)[:, None])
+        cur_r = cur if region is None else ws.copy("cur_r", cur[ry0:ry1, rx0:rx1])
+        half_grad = _gradients(cur_r, ws.get("hgx", (hr, wr)), ws.get("hgy", (hr, wr)), scale=0.0625)
         for _ in range(refine_iters):
-            flow = _lucas_kanade_step(cur, half_grad, prev, flow, grid, block, ws)
+            flow = _lucas_kanade_step(cur_r, half_grad, prev, flow, grid, block, ws)
     if smooth_sigma > 0:
         # two box passes of side k approximate a Gaussian of variance 2 (k^2 - 1) / 12, at O(1)
         # cost per pixel whatever sigma
         k = max(3, int(round(math.sqrt(6.0 * smooth_sigma**2 + 1.0))) | 1)
-        once = cv2.blur(flow, (k, k), dst=ws.get("smooth1", (h0, w0, 2)))
-        flow = cv2.blur(once, (k, k), dst=ws.get("smooth2", (h0, w0, 2)))
+        once = cv2.blur(flow, (k, k), dst=ws.get("smooth1", (hr, wr, 2)))
+        flow = cv2.blur(once, (k, k), dst=ws.get("smooth2", (hr, wr, 2)))
     return np.array(flow, np.float32) if own else flow
 
 
@@ -332,9 +353,9 @@ class KrauseFlow(FlowEstimator):
         Returns
         -------
         Flow
-            ``field`` (H, W, 2) float32 px/frame, 0 outside the computed box; ``valid`` the
-            ROI's bounding box grown by 8 px (None when ``roi`` is None); all invalid for an
-            empty ROI.
+            ``field`` (H, W, 2) float32 px/frame; ``valid`` the ROI's bounding box grown by
+            8 px, the field 0 outside it (``valid`` None when ``roi`` is None); all invalid
+            for an empty ROI.
         """
         shape = check_pair(previous, current, roi)
         boxes = roi_boxes(shape, roi, margin=self.params.roi_margin)
@@ -343,9 +364,16 @@ class KrauseFlow(FlowEstimator):
         box, valid_box = boxes
         p, c = gray_crops(previous, current, box)
         prm = self.params
+        region = None  # full-resolution stages only where the flow is valid
+        if valid_box is not None:
+            bx, by = box[0], box[1]
+            region = (valid_box[0] - bx, valid_box[1] - by, valid_box[2] - bx, valid_box[3] - by)
         field = block_matching_flow(
             p, c, levels=prm.levels, search_radius=prm.search_radius, block=prm.block,
             median=prm.median, refine_iters=prm.refine_iters, bias=prm.bias,
-            finest_level=prm.finest_level, smooth_sigma=prm.smooth_sigma, workspace=self._workspace,
+            finest_level=prm.finest_level, smooth_sigma=prm.smooth_sigma, region=region,
+            workspace=self._workspace,
         )
-        return paste_flow(current.index, shape, field, box, valid_box)
+        if valid_box is None:
+            return paste_flow(current.index, shape, field, box, None)
+        return paste_flow(current.index, shape, field, valid_box, valid_box)
