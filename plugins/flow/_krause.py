@@ -289,6 +289,8 @@ def block_matching_flow(
     own = workspace is None
     ws = _Workspace() if own else workspace
     h0, w0 = cur.shape
+    if region is not None and not (0 <= region[0] < region[2] <= w0 and 0 <= region[1] < region[3] <= h0):
+        raise InputError(f"block_matching_flow region {tuple(region)} is not a window of the {w0}x{h0} images")
     prev_f, cur_f = ws.get("prev0", (h0, w0)), ws.get("cur0", (h0, w0))
     np.copyto(prev_f, prev, casting="unsafe")
     np.copyto(cur_f, cur, casting="unsafe")

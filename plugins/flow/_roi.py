@@ -2,7 +2,8 @@
 
 An estimator computes only inside a box around the ROI (the current silhouette), grown by
 ``margin`` pixels so that points that moved in from outside the box still find their match,
-and marks as valid the silhouette's box grown by ``VALID_MARGIN`` pixels.
+and marks as valid the silhouette's box grown by ``VALID_MARGIN`` pixels (at most ``margin``:
+the valid box always lies inside the computed one).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def roi_boxes(shape: tuple[int, int], roi: Mask | None, *, margin: int):
     bb = roi.bbox()
     if bb is None:
         return None
-    return _grow(bb, margin, shape), _grow(bb, VALID_MARGIN, shape)
+    return _grow(bb, margin, shape), _grow(bb, min(VALID_MARGIN, margin), shape)
 
 
 def gray_crops(previous: Frame, current: Frame, box) -> tuple[np.ndarray, np.ndarray]:

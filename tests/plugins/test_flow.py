@@ -223,3 +223,14 @@ def test_block_matching_flow_on_gray_arrays():
     np.testing.assert_allclose(np.median(interior(f).reshape(-1, 2), axis=0), (-3.25, 2.5), atol=0.05)
     with pytest.raises(InputError, match="one shape"):
         block_matching_flow(prev, cur[:-1])
+
+
+@pytest.mark.parametrize("margin", [0, 5])
+def test_small_roi_margin_keeps_valid_inside_computed(margin):
+    prev, cur, gt = moved_pair(np.float32([[1, 0, 0.8], [0, 1, 0.4]]))
+    roi = np.zeros((H, W), bool)
+    roi[60:130, 90:140] = True
+    flow = KrauseFlow(roi_margin=margin).estimate(prev, cur, roi=Mask(index=1, mask=roi))
+    ys, xs = np.nonzero(flow.valid)
+    assert xs.min() == 90 - margin and xs.max() == 139 + margin
+    assert np.linalg.norm(flow.field[roi] - gt[roi], axis=-1).mean() < 0.25
