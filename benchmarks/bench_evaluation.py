@@ -34,7 +34,6 @@ from recogpose_core import (
     HUMANEVA_INDEX,
     STANDARD_REST_POSE,
     PoseTrack,
-    bundled_clip_path,
     cm_per_unit,
     evaluate,
 )

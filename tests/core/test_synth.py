@@ -7,7 +7,7 @@ import numpy as np
 import pydantic
 import pytest
 
-from recogpose_core import CANONICAL_JOINTS, CANONICAL_PARENTS, InputError, MotionClip, rotation_y
+from recogpose_core import CANONICAL_JOINTS, InputError, rotation_y
 from recogpose_core._data import bundled_clip_path
 from recogpose_core._video import read_video
 from recogpose_core.synth import (
