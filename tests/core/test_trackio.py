@@ -80,3 +80,17 @@ def test_missing_and_not_json(tmp_path):
         read_track(tmp_path / "bad.json")
     with pytest.raises(InputError, match="directory"):
         write_track(tmp_path / "no" / "track.json", _track())
+
+
+def test_readable_by_another_process_without_recogpose(tmp_path):
+    import subprocess
+    import sys
+
+    p = tmp_path / "track.json"
+    write_track(p, _track())
+    code = ("import json, sys; d = json.load(open(sys.argv[1])); "
+            "v = [f for f in d['frames'] if f['valid']]; "
+            "assert not [m for m in sys.modules if m.startswith('recogpose')]; "
+            "print(len(d['frames']), len(v), len(v[0]['joints_3d']), d['joint_names'][0])")
+    out = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["5", "4", "15", "pelvis"]
