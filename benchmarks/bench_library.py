@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from recogpose_core import build_library, bundled_clip_path, list_bundled_clips, select_clip_poses
+from recogpose_core import build_library, bundled_clip_path, cm_per_unit, list_bundled_clips, select_clip_poses
 from recogpose_registry._assemble import build_stage
 from recogpose_registry._catalog import load_catalog
 from recogpose_registry._config import StageTable
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
         shutil.rmtree(work, ignore_errors=True)
 
     cmd = "python benchmarks/bench_library.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-    md = _markdown(cmd.strip(), names, sels, total, args, rows, t_sel)
+    md = _markdown(cmd.strip(), names, sels, total, args, rows, t_sel, cm_per_unit(clips))
     print("\n" + md)
     if not args.no_write:
         OUT_MD.parent.mkdir(parents=True, exist_ok=True)
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _markdown(cmd, names, sels, total, args, rows, t_sel) -> str:
+def _markdown(cmd, names, sels, total, args, rows, t_sel, cpu) -> str:
     n_cpu = os.cpu_count()
     lines = [
         "## Pose library build (section 2.2)",
@@ -154,7 +154,9 @@ def _markdown(cmd, names, sels, total, args, rows, t_sel) -> str:
         f"Command: `{cmd}` ({n_cpu} cores, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
         "",
         f"Ten bundled CMU clips, resampled to 60 Hz, d_L = {args.d_l:g} units, n_A = {args.n_views} azimuths, "
-        f"features {', '.join(FEATURES)}, neighbour lists d_N = 12 units. Selection took {t_sel:.2f} s.",
+        f"features {', '.join(FEATURES)}, neighbour lists d_N = 12 units. Selection took {t_sel:.2f} s. "
+        f"The clips' scale is {cpu:.3f} cm per unit, so d_L = {args.d_l:g} units is {args.d_l * cpu:.1f} cm "
+        f"(the paper: 4 units, about 5.5 cm).",
         "",
         "| clip | frames at 60 Hz | \\|L\\| |",
         "|---|---:|---:|",
