@@ -401,3 +401,21 @@ def test_build_with_two_workers_matches_one(tmp_path, built, short_clip):
     ref, got = _all_arrays(built), _all_arrays(lib)
     for k in ref:
         np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+
+
+def test_resume_recomputes_a_truncated_chunk(tmp_path, built, short_clip):
+    base = _renderer_class()
+    Failing = type("Failing", (_FailingRenderer, base), {})
+    per_chunk = CHUNK * N_VIEWS
+    out = tmp_path / "lib"
+    Failing.calls, Failing.budget = 0, 1 + 2 * per_chunk
+    with pytest.raises(RuntimeError):
+        _build(short_clip, out, renderer=Failing(RENDER_PARAMS))
+    chunk = tmp_path / "lib.partial" / "chunks" / "chunk_000001.npz"
+    chunk.write_bytes(chunk.read_bytes()[:100])  # as if the disk filled up mid-write
+    Failing.calls, Failing.budget = 0, None
+    lib = _build(short_clip, out, renderer=Failing(RENDER_PARAMS))
+    assert lib.manifest["build_report"]["chunks_reused"] == 1
+    assert Failing.calls == lib.n_entries - per_chunk
+    for k, v in _all_arrays(built).items():
+        np.testing.assert_array_equal(_all_arrays(lib)[k], v, err_msg=k)
