@@ -53,6 +53,38 @@ def still_track(gt, scale_cm):
                      joints_2d=gt.joints_2d.copy(), facing_deg=np.zeros(n))
 
 
+def silhouette_difference(gt, renderer, n_samples=8):
+    """Actor mask vs the library body model's silhouette of the same pose.
+
+    The library silhouette (rendered at the azimuth the track would report) is scaled to the
+    actor mask's height and aligned on the bounding-box centre. Returns (mean IoU, mean
+    ratio of actor area to library area).
+    """
+    import cv2
+
+    from recogpose_core import normalize_pose
+
+    rot = evaluation_rotation_deg(gt)
+    ious, ratios = [], []
+    for i in np.linspace(0, len(gt) - 1, n_samples).round().astype(int):
+        m = gt.mask(i).mask
+        body, facing = normalize_pose(gt.canonical_3d[i])
+        sil = renderer.render(body, azimuth_deg=float(facing - rot[i])).silhouette
+        ys, xs = np.nonzero(m)
+        sy, sx = np.nonzero(sil)
+        crop = sil[sy.min():sy.max() + 1, sx.min():sx.max() + 1].astype(np.uint8)
+        h = ys.max() - ys.min() + 1
+        w = max(1, int(round(crop.shape[1] * h / crop.shape[0])))
+        lib = cv2.resize(crop, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+        canvas = np.zeros_like(m)
+        x0 = int(round((xs.min() + xs.max()) / 2 - w / 2))
+        xa, xb = max(x0, 0), min(x0 + w, m.shape[1])
+        canvas[ys.min():ys.min() + h, xa:xb] = lib[:, xa - x0:xb - x0]
+        ious.append((m & canvas).sum() / (m | canvas).sum())
+        ratios.append(m.sum() / max(lib.sum(), 1))
+    return float(np.mean(ious)), float(np.mean(ratios))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--suite", default=os.path.join(tempfile.gettempdir(), "recogpose_suite"),
@@ -77,6 +109,9 @@ def main(argv=None) -> int:
         print(f"generating {len(stale)} suite clip(s) into {suite} ...")
         _run_suite(suite, stale, quiet=False)
 
+    from recogpose_registry._catalog import load_catalog
+
+    lib_renderer = load_catalog().get("library_renderer", "pyrender")(size=256, scale=0.85)
     rows = []
     for e in tqdm(SUITE, desc="evaluate", unit="clip"):
         gt = load_ground_truth(suite / e.name)
@@ -91,18 +126,20 @@ def main(argv=None) -> int:
         floor = representation_track(gt, cm_per_unit=cpu)
         res = {c: evaluate(floor, gt, correction=c).summary() for c in ("figure3", "camera_yaw", "none")}
         still = evaluate(still_track(gt, cpu), gt).summary()
+        iou, area_ratio = silhouette_difference(gt, lib_renderer)
         alpha = np.abs(evaluation_rotation_deg(gt, correction="camera_yaw") - evaluation_rotation_deg(gt))
         rows.append((e.name, len(gt), f"{e.spec.resolved().subject_scale:.3f}", f"{np.median(heights):.0f}",
                      f"{dist.min():.1f}-{dist.max():.1f}", f"{alpha.max():.1f}", f"{flow.mean():.2f}",
                      f"{size_mb:.1f}", f"{res['figure3']['error_3d_cm_mean']:.2f}",
                      f"{res['figure3']['pa_mpjpe_cm_mean']:.2f}", f"{res['camera_yaw']['error_3d_cm_mean']:.2f}",
                      f"{res['none']['error_3d_cm_mean']:.1f}", f"{still['error_3d_cm_mean']:.1f}",
-                     f"{still['pa_mpjpe_cm_mean']:.1f}"))
+                     f"{still['pa_mpjpe_cm_mean']:.1f}", f"{iou:.2f}", f"{area_ratio:.2f}"))
     head = ("clip", "frames", "subject scale", "person px (median)", "pelvis dist m", "max alpha deg",
             "GT flow px/frame", "MB", "floor 3D cm", "floor PA cm", "floor 3D yaw-only", "floor 3D no rot",
-            "still 3D cm", "still PA cm")
+            "still 3D cm", "still PA cm", "IoU actor/library", "area actor/library")
     table = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     table += ["| " + " | ".join(str(x) for x in r) + " |" for r in rows]
+    lib_renderer.close()
     floors = np.array([float(r[8]) for r in rows])
     print("\n".join(table))
     cmd = " ".join(["/work/venv/bin/python benchmarks/bench_evaluation.py", *(sys.argv[1:] if argv is None else argv)])
@@ -124,6 +161,10 @@ Reference tracks, scored with `recogpose_core.evaluate` (section 3.1):
 leave-one-clip-out `cm_per_unit`): the best a perfect recognizer can do (the paper reports
 3.7 cm for its own format conversion); scored with the Figure 3 correction, with the camera
 yaw only, and with no rotation. `still` = the standard rest pose facing the camera.
+`IoU actor/library`, `area actor/library`: the actor's exact mask against the library body
+model's silhouette of the same pose (pyrender library renderer, the azimuth a track would
+report), scaled to the same height and centred (8 frames per clip): how different the
+clothed actor looks from the library's body.
 
 {chr(10).join(table)}
 
