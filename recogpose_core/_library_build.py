@@ -27,10 +27,9 @@ partial directory and renamed to ``out`` only when complete.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import functools
 import hashlib
 import json
-import multiprocessing
 import os
 import re
 import shutil
@@ -43,6 +42,7 @@ import numpy as np
 
 from ._boundary import extract_boundary
 from ._errors import ConfigError, LibraryError
+from ._executor import Executor, LocalExecutor
 from ._library import (
     LIBRARY_FORMAT_VERSION,
     PoseLibrary,
@@ -198,7 +198,7 @@ class _Sampler:
         return hit
 
 
-_WORKER: dict[str, Any] = {}
+_WORKER: dict[str, Any] = {}  # stage key -> (renderer, features), built once per process
 
 
 def _make_stages(renderer_spec, feature_specs):
@@ -208,19 +208,29 @@ def _make_stages(renderer_spec, feature_specs):
     return renderer, features
 
 
-def _worker_init(renderer_spec, feature_specs):
-    _WORKER["renderer"], _WORKER["features"] = _make_stages(renderer_spec, feature_specs)
+def _stages_key(renderer_spec, feature_specs) -> str:
+    def one(spec):
+        return [f"{spec[0].__module__}.{spec[0].__qualname__}", spec[1]]
+
+    return _fingerprint([one(renderer_spec), {k: one(v) for k, v in feature_specs.items()}])
 
 
-def _render_chunk(task: dict, renderer: LibraryRenderer | None = None,
-                  features: Mapping[str, Feature] | None = None) -> dict:
+def _render_chunk_job(task: dict, *, renderer_spec, feature_specs) -> dict:
+    """Executor job: :func:`_render_chunk` with stages built once per worker process from their specs
+    (``(class, params)``); the building process pre-seeds its own stages (serial runs use them)."""
+    key = _stages_key(renderer_spec, feature_specs)
+    stages = _WORKER.get(key)
+    if stages is None:
+        stages = _WORKER[key] = _make_stages(renderer_spec, feature_specs)
+    return _render_chunk(task, *stages)
+
+
+def _render_chunk(task: dict, renderer: LibraryRenderer, features: Mapping[str, Feature]) -> dict:
     """Render, describe and pack one chunk (poses ``task["p0"]:task["p1"]``, all views).
 
     Returns ``{"index", "entries", "seconds": {stage: CPU seconds}}``; the arrays go to
     ``task["path"]`` (written atomically).
     """
-    if renderer is None:
-        renderer, features = _WORKER["renderer"], _WORKER["features"]
     poses, prevs, az = task["poses"], task["prev_poses"], task["azimuths"]
     n_points, grid = task["n_points"], task["grid"]
     sampler = _Sampler(grid)
@@ -407,6 +417,7 @@ def build_library(
     lowres_margin: float = 12.0,
     chunk_poses: int = 8,
     workers: int = 1,
+    executor: Executor | None = None,
     progress: bool = True,
     resume: bool = True,
     overwrite: bool = False,
@@ -443,7 +454,13 @@ def build_library(
     chunk_poses : int
         Poses per chunk (the unit of resumable work).
     workers : int
-        Processes rendering chunks in parallel (1 = in this process).
+        Processes rendering chunks in parallel (1 = in this process); used when no
+        ``executor`` is given (a :class:`LocalExecutor` of ``workers``).
+    executor : Executor, optional
+        Runs the chunk jobs (:mod:`recogpose_core._executor`: local processes or Dask). Each
+        worker builds its renderer and features once from ``(type, params)``; every chunk is
+        written atomically, so a chunk lost with a worker is redone and the library is the
+        same, bit for bit, whatever the executor. The caller keeps ownership (not closed here).
     progress : bool
         Show a tqdm progress bar (entries).
     resume : bool
@@ -524,7 +541,8 @@ def build_library(
               "chunk_poses": int(chunk_poses)}
     renderer_cfg = {"plugin": renderer.name, "params": renderer_spec[1]}
     fingerprint = _fingerprint({
-        "format_version": LIBRARY_FORMAT_VERSION, "params": params, "renderer": renderer_cfg,
+        "format_version": LIBRARY_FORMAT_VERSION, "recogpose": _package_version(), "params": params,
+        "renderer": renderer_cfg,
         "features": feature_cfg, "clips": [r["data_sha256"] for r in clip_records],
     })
 
@@ -583,29 +601,24 @@ def build_library(
     t_render = time.perf_counter()
     t_render_start_rel = t_render - t_start
     results = []
+    own = executor is None
+    if own:
+        executor = LocalExecutor(workers=int(workers))
+    n_workers, executor_desc = executor.n_workers, executor.describe()
+    stages_key = _stages_key(renderer_spec, feature_specs)
+    _WORKER[stages_key] = (renderer, dict(features))  # serial jobs run with the caller's stages
+    job = functools.partial(_render_chunk_job, renderer_spec=renderer_spec, feature_specs=feature_specs)
     try:
-        if workers == 1 or len(tasks) <= 1:
-            for t in tasks:
-                results.append(_render_chunk(t, renderer, features))
-                if bar is not None:
-                    bar.update(results[-1]["entries"])
-        else:
-            ctx = multiprocessing.get_context("spawn")
-            with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
-                                        initargs=(renderer_spec, feature_specs)) as pool:
-                futs = [pool.submit(_render_chunk, t) for t in tasks]
-                try:
-                    for fut in cf.as_completed(futs):
-                        results.append(fut.result())
-                        if bar is not None:
-                            bar.update(results[-1]["entries"])
-                except BaseException:
-                    for f in futs:
-                        f.cancel()
-                    raise
+        for res in executor.map(job, tasks):
+            results.append(res)
+            if bar is not None:
+                bar.update(res["entries"])
     finally:
         if bar is not None:
             bar.close()
+        _WORKER.pop(stages_key, None)
+        if own:
+            executor.close()
 
     t_assemble = time.perf_counter()
     cpu_by_stage: dict[str, float] = {}
@@ -678,7 +691,7 @@ def build_library(
         "build_report": {
             "selected_per_clip": {r["name"]: r["n_selected"] for r in clip_records},
             "n_poses": n_poses, "n_entries": n_entries, "chunks_total": n_chunks, "chunks_reused": reused,
-            "workers": int(workers), "seconds": round(seconds, 3),
+            "workers": int(n_workers), "executor": executor_desc, "seconds": round(seconds, 3),
             "seconds_select": round(t_render_start_rel, 3),
             "seconds_render": round(t_assemble - t_render, 3),
             "seconds_assemble": round(time.perf_counter() - t_assemble, 3),
