@@ -15,7 +15,7 @@ import numpy as np
 
 from ._boundary import extract_boundary
 from ._stages import Chainer, Feature, FlowEstimator, Retriever, Segmenter, Smoother
-from ._types import CandidatePool, Frame, Mask, Observation, PoseTrack
+from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 
 __all__ = ["TrackingStages", "TrackingResult", "FrameReport", "track_frames"]
 
@@ -100,7 +100,10 @@ def track_frames(
     stages : TrackingStages
     library : PoseLibrary
     fps : float
-        Frame rate of the video (for the track and the smoother).
+        Frame rate of the video (for the track and the smoother). Observed flow is rescaled
+        by ``library fps / fps`` before the features describe it (library flow spans one
+        library frame); the chainer's flow term (eq 15) compares successive video frames and
+        gets the flow as measured.
     min_area_fraction : float, keyword-only
         Masks smaller than this fraction of the image count as "no person".
     on_mask : callable, optional
@@ -113,7 +116,10 @@ def track_frames(
     TrackingResult
     """
     timings: dict[str, float] = defaultdict(float)
-    n_points = int(library.manifest["params"]["n_points"]) if "params" in library.manifest else 100
+    params = library.manifest.get("params", {})
+    n_points = int(params.get("n_points", 100))
+    library_fps = float(params.get("fps") or fps)
+    rate = fps / library_fps  # observed flow per video frame -> per library frame
     pools: list[CandidatePool | None] = []
     kept: list[Any] = []
     reports: list[FrameReport] = []
@@ -154,7 +160,12 @@ def track_frames(
             prev_pool = None  # recovery: global search on the next person frame
         else:
             t = time.perf_counter()
-            base = Observation(index=frame.index, mask=mask, boundary=boundary, flow=flow)
+            # library flows span one library frame (1 / library fps): describe the observed
+            # flow at that rate so the flow features compare like with like
+            lib_flow = flow
+            if flow is not None and abs(rate - 1.0) > 1e-9:
+                lib_flow = Flow(index=flow.index, field=flow.field * np.float32(rate), valid=flow.valid)
+            base = Observation(index=frame.index, mask=mask, boundary=boundary, flow=lib_flow)
             desc = {name: feat.describe(base) for name, feat in stages.features.items()}
             obs = Observation(index=frame.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
             timings["features"] += time.perf_counter() - t
