@@ -16,12 +16,22 @@ from pathlib import Path
 import numpy as np
 
 from recogpose_core import ConfigError, PoseLibrary, bundled_clip_path, build_library
+from recogpose_core._executor import EXECUTOR_NAMES, make_executor
 
 from ._assemble import DEFAULT_PRESET, build_stage, motion_source_for, write_resolved_config
 from ._catalog import load_catalog
 from ._config import StageTable, dumps_config, load_config_file, load_preset, resolve_config
 
-__all__ = ["register", "resolve_clip", "library_summary", "contact_sheet"]
+__all__ = ["register", "add_executor_arguments", "resolve_clip", "library_summary", "contact_sheet"]
+
+
+def add_executor_arguments(p) -> None:
+    """``--executor local|dask`` and ``--scheduler tcp://host:port`` (docs/scale-out.md)."""
+    p.add_argument("--executor", choices=EXECUTOR_NAMES, default="local",
+                   help="where the parallel jobs run: local processes (default) or a Dask cluster")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="Dask scheduler address (tcp://host:port); with --executor dask and no address a "
+                   "LocalCluster of --workers processes is started")
 
 
 def register(subparsers) -> None:
@@ -45,7 +55,9 @@ def register(subparsers) -> None:
     group.add_argument("--preset", metavar="NAME", default=None,
                        help=f"named preset (default: {DEFAULT_PRESET}; `recogpose config list`)")
     b.add_argument("--out", required=True, metavar="DIR", help="library directory to create")
-    b.add_argument("--workers", type=int, default=1, metavar="N", help="rendering processes (default 1)")
+    b.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="rendering processes (default 1 locally; a Dask LocalCluster defaults to the CPU count)")
+    add_executor_arguments(b)
     b.add_argument("--renderer", metavar="NAME", default=None,
                    help="override [library.renderer] with this plugin and its default params (e.g. raster)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing library at --out")
@@ -99,7 +111,7 @@ def _resolve_for_library(cfg, catalog):
 
 
 def run_build(args: argparse.Namespace) -> int:
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     catalog = load_catalog()
     if args.config is not None:
@@ -121,12 +133,15 @@ def run_build(args: argparse.Namespace) -> int:
         path = resolve_clip(spec)
         clips.append(motion_source_for(path, catalog).read(path))
     out = Path(args.out)
-    lib = build_library(
-        clips, renderer=renderer, features=features, out=out,
-        d_l=lib_cfg.d_l, d_n=lib_cfg.d_n, n_views=lib_cfg.n_views, fps=lib_cfg.fps, n_points=lib_cfg.n_points,
-        workers=args.workers, progress=not args.quiet, resume=not args.restart, overwrite=args.overwrite,
-        extra_manifest={"config_source": cfg.source, "config_toml": dumps_config(cfg)},
-    )
+    with make_executor(args.executor, workers=args.workers, scheduler=args.scheduler) as executor:
+        if not args.quiet:
+            print(f"  executor: {executor.describe()}")
+        lib = build_library(
+            clips, renderer=renderer, features=features, out=out,
+            d_l=lib_cfg.d_l, d_n=lib_cfg.d_n, n_views=lib_cfg.n_views, fps=lib_cfg.fps, n_points=lib_cfg.n_points,
+            executor=executor, progress=not args.quiet, resume=not args.restart, overwrite=args.overwrite,
+            extra_manifest={"config_source": cfg.source, "config_toml": dumps_config(cfg)},
+        )
     written = write_resolved_config(cfg, out)
     if not args.quiet:
         print(library_summary(lib))

@@ -1,0 +1,227 @@
+"""Executors for embarrassingly parallel, idempotent jobs (library chunks, videos).
+
+An :class:`Executor` runs one picklable function over a list of tasks and yields the results
+*as they complete* (in no particular order: a result must say which task it belongs to).
+Jobs run through it must be idempotent and write their outputs atomically (temporary file,
+then rename), so that a task lost with a killed worker, retried elsewhere or rerun after an
+interrupted run leaves exactly one complete output.
+
+Backends:
+
+* :class:`LocalExecutor` - ``workers=1`` runs every task in this process (no pickling);
+  ``workers > 1`` uses a ``concurrent.futures.ProcessPoolExecutor`` (``spawn`` start method).
+* :class:`DaskExecutor` - ``dask.distributed``: a ``Client`` connected to a running scheduler
+  (``scheduler="tcp://host:port"``), or, without an address, a ``LocalCluster`` of
+  ``workers`` single-threaded worker processes. Dask reschedules the tasks of a worker that
+  dies on the remaining/restarted workers. Install with ``pip install 'recogpose[dask]'``.
+
+:func:`make_executor` builds one from the CLI's ``--executor/--scheduler/--workers``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+from abc import ABC, abstractmethod
+from typing import Any, Callable, Iterable, Iterator, Literal
+
+from ._errors import ConfigError
+
+__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "make_executor", "EXECUTOR_NAMES"]
+
+EXECUTOR_NAMES: tuple[str, ...] = ("local", "dask")
+"""Names accepted by :func:`make_executor` (``--executor``)."""
+
+_DASK_HINT = "install it with: pip install 'recogpose[dask]'"
+
+
+class Executor(ABC):
+    """Runs ``fn(task)`` for every task, possibly in parallel, yielding results as they complete.
+
+    Use as a context manager (or call :meth:`close`) to release the workers.
+    """
+
+    name: str = ""
+
+    @property
+    @abstractmethod
+    def n_workers(self) -> int:
+        """Number of worker processes (1 = in this process)."""
+
+    @abstractmethod
+    def map(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Any]:
+        """Apply ``fn`` to every task; yield each result as soon as its task completes.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level (picklable) function of one task. It must be idempotent.
+        tasks : iterable
+            Picklable task descriptions.
+
+        Yields
+        ------
+        The results, in completion order. The first task that raises stops the map: the
+        tasks not yet started are cancelled and the exception is raised here.
+        """
+
+    def describe(self) -> str:
+        """One line for logs and build reports."""
+        return f"{self.name} ({self.n_workers} worker{'s' if self.n_workers != 1 else ''})"
+
+    def close(self) -> None:
+        """Release the workers (idempotent)."""
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class LocalExecutor(Executor):
+    """This machine: serial for ``workers=1``, else a pool of ``workers`` spawned processes.
+
+    Parameters
+    ----------
+    workers : int, keyword-only
+        Processes (>= 1). The pool is created at the first :meth:`map` with more than one task
+        and kept until :meth:`close`.
+    """
+
+    name = "local"
+
+    def __init__(self, *, workers: int = 1):
+        if int(workers) < 1:
+            raise ConfigError(f"the local executor needs workers >= 1, got {workers!r}")
+        self._workers = int(workers)
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    @property
+    def n_workers(self) -> int:
+        return self._workers
+
+    def map(self, fn, tasks):
+        tasks = list(tasks)
+        if self._workers == 1 or len(tasks) <= 1:
+            for t in tasks:
+                yield fn(t)
+            return
+        if self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(max_workers=self._workers,
+                                                mp_context=multiprocessing.get_context("spawn"))
+        futs = [self._pool.submit(fn, t) for t in tasks]
+        try:
+            for fut in cf.as_completed(futs):
+                yield fut.result()
+        finally:  # an error, or the consumer stopped early: drop what has not started
+            for f in futs:
+                f.cancel()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class DaskExecutor(Executor):
+    """``dask.distributed``: a running scheduler, or a LocalCluster of single-threaded processes.
+
+    Parameters
+    ----------
+    scheduler : str, optional, keyword-only
+        Scheduler address (``tcp://host:port``). None starts a ``LocalCluster`` here.
+    workers : int, optional, keyword-only
+        Worker processes of the LocalCluster (default: the CPU count). Ignored with
+        ``scheduler`` (the cluster has the workers it has).
+    timeout : float, keyword-only
+        Seconds to wait for the scheduler.
+
+    Raises
+    ------
+    ConfigError
+        dask.distributed is not installed, or the scheduler cannot be reached.
+    """
+
+    name = "dask"
+
+    def __init__(self, *, scheduler: str | None = None, workers: int | None = None, timeout: float = 10.0):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigError(f"the dask executor needs dask.distributed, which is not installed; {_DASK_HINT}") from None
+        if workers is not None and int(workers) < 1:
+            raise ConfigError(f"the dask executor needs workers >= 1, got {workers!r}")
+        self._cluster = None
+        self._scheduler = scheduler
+        if scheduler:
+            try:
+                self._client = Client(scheduler, timeout=timeout)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ConfigError(
+                    f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s ({type(exc).__name__}: "
+                    f"{exc}); start one with `dask scheduler` and workers with `dask worker {scheduler}` "
+                    f"(see docs/scale-out.md), or drop --scheduler to use a local cluster"
+                ) from None
+        else:
+            n = int(workers) if workers is not None else (os.cpu_count() or 1)
+            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                         dashboard_address=None)
+            self._client = Client(self._cluster)
+
+    @property
+    def client(self):
+        """The ``dask.distributed.Client``."""
+        return self._client
+
+    @property
+    def n_workers(self) -> int:
+        return max(1, len(self._client.scheduler_info().get("workers", {})))
+
+    def describe(self) -> str:
+        where = self._scheduler or "LocalCluster"
+        return f"dask {where} ({self.n_workers} workers)"
+
+    def map(self, fn, tasks):
+        from dask.distributed import as_completed
+
+        futs = self._client.map(fn, list(tasks), pure=False)
+        try:
+            for fut in as_completed(futs):
+                yield fut.result()
+        finally:
+            self._client.cancel(futs)
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+
+def make_executor(name: Literal["local", "dask"] = "local", *, workers: int | None = None,
+                  scheduler: str | None = None) -> Executor:
+    """An executor by name (the CLI's ``--executor``, ``--workers``, ``--scheduler``).
+
+    Parameters
+    ----------
+    name : {"local", "dask"}
+    workers : int, optional, keyword-only
+        Local processes (default 1) or LocalCluster workers (default: CPU count).
+    scheduler : str, optional, keyword-only
+        Dask scheduler address; only with ``name="dask"``.
+
+    Returns
+    -------
+    Executor
+    """
+    if name == "local":
+        if scheduler:
+            raise ConfigError("--scheduler needs --executor dask (the local executor has no scheduler)")
+        return LocalExecutor(workers=1 if workers is None else workers)
+    if name == "dask":
+        return DaskExecutor(scheduler=scheduler, workers=workers)
+    raise ConfigError(f"unknown executor {name!r}; choose one of {', '.join(EXECUTOR_NAMES)}")
