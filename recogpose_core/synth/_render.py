@@ -144,7 +144,7 @@ def composite(plate: np.ndarray, color_rgb: np.ndarray, mask: np.ndarray, shadow
     img = np.where(mask[..., None], color_rgb[..., ::-1].astype(np.float32), img)
     if optics_blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), optics_blur_px)
-    img = img * gain
+    img *= np.float32(gain)
     if noise_sigma > 0:
-        img = img + rng.normal(0.0, noise_sigma, size=img.shape).astype(np.float32)
+        img += np.float32(noise_sigma) * rng.standard_normal(size=img.shape, dtype=np.float32)
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
