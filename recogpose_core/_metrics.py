@@ -46,6 +46,7 @@ __all__ = [
     "relative_errors_3d",
     "procrustes_errors",
     "representation_track",
+    "pooled_summary",
     "write_evaluation_csv",
     "plot_evaluation",
 ]
@@ -196,14 +197,7 @@ class EvaluationResult:
 
     def summary(self) -> dict[str, float]:
         """Mean, median and std of each series over the valid frames, plus coverage."""
-        out: dict[str, float] = {"n_frames": float(self.n_frames), "n_valid": float(self.n_valid),
-                                 "coverage": self.n_valid / max(self.n_frames, 1)}
-        for key in ("error_2d_px", "error_3d_cm", "pa_mpjpe_cm", "facing_error_deg"):
-            v = getattr(self, key)
-            v = v[np.isfinite(v)]
-            for stat, fn in (("mean", np.mean), ("median", np.median), ("std", np.std)):
-                out[f"{key}_{stat}"] = float(fn(v)) if v.size else float("nan")
-        return out
+        return pooled_summary([self])
 
     def table(self) -> str:
         """Plain-text summary table."""
@@ -265,6 +259,33 @@ def evaluate(track: PoseTrack, gt: GroundTruth, *, correction: RotationCorrectio
     return EvaluationResult(name=gt.name, correction=correction, frame_index=np.arange(n, dtype=np.int64),
                             valid=valid, error_2d_px=np.where(valid, e2, np.nan), error_3d_cm=per3.mean(axis=1),
                             pa_mpjpe_cm=pa, facing_error_deg=ferr, rotation_deg=rot, per_joint_3d_cm=per_joint)
+
+
+def pooled_summary(results) -> dict[str, float]:
+    """Mean, median and std by frame over several clips (frames pooled, as in Table 1).
+
+    Parameters
+    ----------
+    results : sequence of EvaluationResult
+
+    Returns
+    -------
+    dict
+        Same keys as :meth:`EvaluationResult.summary`.
+    """
+    results = list(results)
+    if not results:
+        raise ValueError("pooled_summary needs at least one EvaluationResult")
+    cat = {k: np.concatenate([getattr(r, k) for r in results])
+           for k in ("error_2d_px", "error_3d_cm", "pa_mpjpe_cm", "facing_error_deg")}
+    n = sum(r.n_frames for r in results)
+    nv = sum(r.n_valid for r in results)
+    out: dict[str, float] = {"n_frames": float(n), "n_valid": float(nv), "coverage": nv / max(n, 1)}
+    for key, v in cat.items():
+        v = v[np.isfinite(v)]
+        for stat, fn in (("mean", np.mean), ("median", np.median), ("std", np.std)):
+            out[f"{key}_{stat}"] = float(fn(v)) if v.size else float("nan")
+    return out
 
 
 def representation_track(gt: GroundTruth, *, cm_per_unit: float) -> PoseTrack:

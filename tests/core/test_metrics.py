@@ -161,3 +161,34 @@ def test_representation_track_floor(gt):
     r2 = evaluate(representation_track(gt, cm_per_unit=own * 1.1), gt)
     assert r2.summary()["error_3d_cm_mean"] > r.summary()["error_3d_cm_mean"] + 1.0
     assert abs(r2.summary()["pa_mpjpe_cm_mean"] - r.summary()["pa_mpjpe_cm_mean"]) < 0.5
+
+
+def test_pooled_summary_and_cli_suite_mode(gt, tmp_path, capsys):
+    import json
+
+    from recogpose_core import write_track
+    from recogpose_core._metrics import pooled_summary
+    from recogpose_registry.cli import main
+
+    rot = evaluation_rotation_deg(gt)
+    t = _ideal_track(gt, rot)
+    off = PoseTrack(fps=t.fps, frame_index=t.frame_index, valid=t.valid, joints_3d=t.joints_3d,
+                    joints_2d=t.joints_2d + np.array([6.0, 8.0]), facing_deg=t.facing_deg)
+    a, b = evaluate(t, gt), evaluate(off, gt)
+    p = pooled_summary([a, b])
+    assert p["n_frames"] == 2 * len(gt) and np.isclose(p["error_2d_px_mean"], 5.0)
+    assert np.isclose(p["error_2d_px_median"], 5.0) and p == pooled_summary([b, a])
+    # suite mode: a suite.json naming the clip, tracks in <tracks>/<name>/track.json
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    (suite / "suite.json").write_text(json.dumps({"entries": [
+        {"name": "clipA", "directory": str(gt.directory)}, {"name": "clipB", "directory": str(gt.directory)}]}))
+    (tmp_path / "tracks" / "clipA").mkdir(parents=True)
+    write_track(tmp_path / "tracks" / "clipA" / "track.json", off)
+    assert main(["evaluate", str(tmp_path / "tracks"), str(suite), "--out", str(tmp_path / "ev")]) == 0
+    out = capsys.readouterr().out
+    assert "clipB" in out and "skipped" in out and "all (pooled)" in out
+    doc = json.loads((tmp_path / "ev" / "suite_summary.json").read_text())
+    assert set(doc["clips"]) == {"clipA"} and np.isclose(doc["pooled"]["error_2d_px_mean"], 10.0)
+    assert (tmp_path / "ev" / "clipA" / "errors.png").is_file()
+    assert main(["evaluate", str(tmp_path / "tracks" / "clipA" / "track.json"), str(suite)]) == 3
