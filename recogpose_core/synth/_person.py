@@ -177,12 +177,11 @@ def _tube(length, r0, r1, *, cap0, cap1, exponent=2.0, n_around=28, n_along=14, 
     nxt = np.roll(idx, -1, axis=1)
     quads_a = np.stack([idx[:-1], idx[1:], nxt[1:]], -1).reshape(-1, 3)
     quads_b = np.stack([idx[:-1], nxt[1:], nxt[:-1]], -1).reshape(-1, 3)
-    bottom = np.stack([np.zeros(n_around, int), nxt[0], idx[0]], -1)
+    bottom = np.stack([np.zeros(n_around, int), idx[0], nxt[0]], -1)
     top_v = verts.shape[0] - 1
-    top = np.stack([np.full(n_around, top_v), idx[-1], nxt[-1]], -1)
+    top = np.stack([np.full(n_around, top_v), nxt[-1], idx[-1]], -1)
+    # counter-clockwise seen from outside (outward normals): the angle runs from +x to +z
     faces = np.concatenate([bottom, quads_a, quads_b, top]).astype(np.int32)
-    # outward orientation: faces as built wind clockwise seen from outside -> flip
-    faces = faces[:, ::-1].copy()
     verts[:, 1] += y_offset
     along = np.clip((verts[:, 1] - y_offset) / max(length, 1e-9), 0, 1)
     return verts, faces, along
@@ -240,7 +239,7 @@ def build_person(canonical: np.ndarray, wardrobe: Wardrobe, *, rng: np.random.Ge
         length, ra, rb, c0, c1, ex, yo, role = spec[name]
         v, f, along = _tube(length, ra, rb, cap0=c0, cap1=c1, exponent=ex, y_offset=yo)
         if name.endswith("foot"):
-            # for a foot pointing forward the frame's +z (= left x along) points down:
+            # for a foot pointing forward the part frame's +z (= x cross y, left x forward) points down:
             # lower the shoe so its sole sits below the ankle
             v[:, 2] += 2.0
         if role == "shirt":

@@ -114,6 +114,21 @@ def test_same_spec_gives_same_clip(run_clip, tmp_path, clean_clip):
     assert np.array_equal(again.flow_values, gt.flow_values)
 
 
+def test_actor_meshes_are_closed_and_outward(run_clip):
+    import trimesh
+
+    from recogpose_core.synth._person import Wardrobe, build_person
+
+    rng = np.random.default_rng(0)
+    person = build_person(run_clip.canonical[:20], Wardrobe.random(rng), rng=rng)
+    assert len(person.vertices) == len(ACTOR_PART_NAMES)
+    for v, f, c in zip(person.vertices, person.faces, person.colors):
+        m = trimesh.Trimesh(v, f, process=False)
+        assert m.is_watertight and m.is_winding_consistent and m.volume > 0
+        assert c.shape == (v.shape[0], 4) and c.dtype == np.uint8
+        assert c[:, :3].std() > 2.0        # textured: not a flat colour
+
+
 def test_spec_validation():
     with pytest.raises(pydantic.ValidationError):
         SynthSpec(distance_m=8.0)
