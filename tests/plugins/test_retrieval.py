@@ -246,4 +246,4 @@ def test_missing_feature_and_mismatched_params_are_clear_errors(library, tmp_pat
 def test_hook_registers_retrievers():
     from recogpose_plugins import retrieval
 
-    assert {c.name for c in retrieval.register_stage_classes()} == {"rank_fusion", "local", "global"}
+    assert {c.name for c in retrieval.register_stage_classes()} == {"rank_fusion", "local", "global", "ann"}
