@@ -39,6 +39,7 @@ Writes ``docs/bench/tracking.md`` (or ``--doc``) and ``docs/img/tracking_*.png``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import os
@@ -99,6 +100,10 @@ ABLATIONS = {
     "no mirror poses": ("retriever", None, {"mirror": False}),
 }
 STAGES = ("segment", "flow", "features", "retrieve", "chain", "smooth")
+RASTER = {"plugin": "raster", "size": 128, "scale": 0.44}
+"""The library renderer of every benchmark library: raster at 128 px with the body scaled by
+0.44 (pinned, so that the cached libraries stay valid when the renderer's default changes;
+0.44 is the former default, the current default size / 290 = 0.441 differs by 0.3 %)."""
 
 
 # ------------------------------------------------------------------------- configs
@@ -111,7 +116,7 @@ def with_library(cfg: PipelineConfig, lib_source: PipelineConfig, entry: SuiteEn
     """``cfg`` with the library settings of ``lib_source``, the entry's clips and ``raster``."""
     lib = lib_source.library.model_copy(update={
         "clips": tuple(entry.library_clips),
-        "renderer": StageTable(plugin="raster"),
+        "renderer": StageTable(**RASTER),
     })
     out = cfg.model_copy(update={"library": lib})
     out._source = cfg.source
@@ -148,6 +153,17 @@ class RunRecord:
     err2d: list
     err3d_raw: list
     loadavg: tuple = field(default=(0.0, 0.0, 0.0))
+    mask_ratio: float = float("nan")
+    facing_err: list = field(default_factory=list)
+
+    @property
+    def flipped_fraction(self) -> float:
+        """Fraction of tracked frames whose facing is off by more than 90 degrees (the
+        mirror / LOS-inverse local minimum of section 3.4)."""
+        f = _arr(self.facing_err)
+        f = f[np.isfinite(f)]
+        return float(np.mean(f > 90.0)) if f.size else float("nan")
+
 
     @property
     def fps(self) -> float:
@@ -158,8 +174,40 @@ def _series(v: np.ndarray) -> list:
     return [None if not np.isfinite(x) else round(float(x), 4) for x in v]
 
 
-def config_key(cfg: PipelineConfig, video: Path) -> str:
-    text = dumps_config(cfg, header="bench") + str(video)
+class OracleSegmenter:
+    """Benchmark-only stand-in for the segmenter: the clip's exact ground-truth masks.
+
+    Tracking with it measures everything after segmentation (an upper bound for what a
+    perfect segmenter would give); never part of the product pipeline.
+    """
+
+    def __init__(self, gt):
+        self.gt = gt
+
+    def segment(self, frames):
+        for fr in frames:
+            yield self.gt.mask(fr.index)
+
+
+def mask_area_ratio(out_dir: Path, gt) -> float:
+    """Median over frames of segmented area / exact ground-truth mask area (segmentation check)."""
+    import csv
+
+    path = Path(out_dir) / "diagnostics.csv"
+    if not path.is_file():
+        return float("nan")
+    true_area = np.diff(np.asarray(gt.fg_offsets)).astype(float)
+    ratios = []
+    with path.open() as fh:
+        for row in csv.DictReader(fh):
+            i, a = int(row["index"]), row.get("mask_area")
+            if a not in (None, "") and 0 <= i < true_area.size and true_area[i] > 0:
+                ratios.append(float(a) / true_area[i])
+    return float(np.median(ratios)) if ratios else float("nan")
+
+
+def config_key(cfg: PipelineConfig, video: Path, *, extra: str = "") -> str:
+    text = dumps_config(cfg, header="bench") + str(video) + extra
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -189,18 +237,26 @@ class Runner:
             self._libs[key] = lib
         return self._libs[key]
 
-    def track(self, label: str, cfg: PipelineConfig, entry: SuiteEntry) -> RunRecord:
+    def track(self, label: str, cfg: PipelineConfig, entry: SuiteEntry, *, oracle_masks: bool = False) -> RunRecord:
         clip_dir = self.suite_dir / entry.name
         gt = load_ground_truth(clip_dir)
-        ckey = config_key(cfg, gt.video_path)
+        ckey = config_key(cfg, gt.video_path, extra="oracle masks" if oracle_masks else "")
         out = self.cache / "bench_tracking" / ckey
         rec_path = out / "bench_record.json"
         if rec_path.is_file() and not self.rerun:
             d = json.loads(rec_path.read_text())
             d["loadavg"] = tuple(d.get("loadavg", (0, 0, 0)))
+            if not np.isfinite(d.get("mask_ratio", float("nan"))):
+                d["mask_ratio"] = mask_area_ratio(out, gt)
+            if not d.get("facing_err") and (out / "track.json").is_file():
+                from recogpose_core._trackio import read_track
+
+                d["facing_err"] = _series(evaluate(read_track(out / "track.json"), gt).facing_error_deg)
             return RunRecord(**{**d, "label": label})
         lib = self.library(cfg)
         pipe = build_pipeline(cfg, self.catalog)
+        if oracle_masks:
+            pipe = dataclasses.replace(pipe, segmenter=OracleSegmenter(gt))
         load0 = os.getloadavg()
         c0 = time.process_time()
         run = run_tracking(gt.video_path, pipe, lib, out, overlay=False, progress=False)
@@ -211,8 +267,8 @@ class Runner:
             label=label, clip=entry.name, config_key=ckey, library_key=library_key(cfg), n_entries=int(lib.n_entries),
             seconds=run.seconds, cpu_seconds=cpu, n_frames=run.n_frames, timings=dict(run.result.timings),
             summary=res.summary(), summary_raw=raw.summary(), err3d=_series(res.error_3d_cm),
-            err2d=_series(res.error_2d_px), err3d_raw=_series(raw.error_3d_cm),
-            loadavg=tuple(round(x, 2) for x in load0),
+            err2d=_series(res.error_2d_px), err3d_raw=_series(raw.error_3d_cm), facing_err=_series(res.facing_error_deg),
+            loadavg=tuple(round(x, 2) for x in load0), mask_ratio=mask_area_ratio(out, gt),
         )
         tmp = rec_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(rec.__dict__))
@@ -241,11 +297,12 @@ def table1_rows(glob: dict, loc: dict) -> list[list[str]]:
         if e.name not in glob:
             continue
         g, l = glob[e.name].summary, loc[e.name].summary
-        rows.append([e.name, activity(e), str(int(g["n_frames"])), f"{100 * g['coverage']:.0f}%",
-                     fmt(g["error_2d_px_mean"]), fmt(g["error_3d_cm_mean"]), fmt(g["error_3d_cm_median"]),
-                     fmt(g["pa_mpjpe_cm_mean"]),
+        cov = f"{100 * g['coverage']:.0f}%"
+        rows.append([e.name, activity(e), str(int(g["n_frames"])), fmt(glob[e.name].mask_ratio, 2),
+                     cov, fmt(g["error_2d_px_mean"]), fmt(g["error_3d_cm_mean"]), fmt(g["error_3d_cm_median"]),
+                     fmt(g["pa_mpjpe_cm_mean"]), f"{100 * glob[e.name].flipped_fraction:.0f}%",
                      f"{100 * l['coverage']:.0f}%", fmt(l["error_2d_px_mean"]), fmt(l["error_3d_cm_mean"]),
-                     fmt(l["error_3d_cm_median"]), fmt(l["pa_mpjpe_cm_mean"])])
+                     fmt(l["error_3d_cm_median"]), fmt(l["pa_mpjpe_cm_mean"]), f"{100 * loc[e.name].flipped_fraction:.0f}%"])
     groups = [("walking", [e for e in SUITE if activity(e) == "walking"]),
               ("running", [e for e in SUITE if activity(e) == "running"]), ("all", list(SUITE))]
     for name, ents in groups:
@@ -254,18 +311,17 @@ def table1_rows(glob: dict, loc: dict) -> list[list[str]]:
         if not gs:
             continue
         row = [f"**mean {name}** (frames pooled)", "", str(sum(r.n_frames for r in gs)),
-               f"{100 * np.mean([r.summary['coverage'] for r in gs]):.0f}%"]
+               fmt(float(np.median([r.mask_ratio for r in gs])), 2)]
         for recs in (gs, ls):
             e3, e2 = pooled(recs), pooled_2d(recs)
-            pa = np.concatenate([[r.summary["pa_mpjpe_cm_mean"]] * r.n_frames for r in recs])
             cov_w = [r.summary["n_valid"] for r in recs]
             pa_mean = float(np.average([r.summary["pa_mpjpe_cm_mean"] for r in recs], weights=cov_w)) if sum(cov_w) else np.nan
+            fl = pooled(recs, "facing_err")
             vals = [fmt(np.mean(e2) if e2.size else np.nan), fmt(np.mean(e3) if e3.size else np.nan),
-                    fmt(np.median(e3) if e3.size else np.nan), fmt(pa_mean)]
-            if recs is ls:
-                row.append(f"{100 * np.mean([r.summary['coverage'] for r in recs]):.0f}%")
+                    fmt(np.median(e3) if e3.size else np.nan), fmt(pa_mean),
+                    f"{100 * np.mean(fl > 90):.0f}%" if fl.size else "n/a"]
+            row.append(f"{100 * np.mean([r.summary['coverage'] for r in recs]):.0f}%")
             row += vals
-            del pa
         rows.append(row)
     return rows
 
@@ -395,6 +451,8 @@ def main(argv=None) -> int:
                     "(repeatable; default: the Table 1 clip nearest the global mean 3D error)")
     ap.add_argument("--variants", default="abcdefghiklm", help="Table 2 variants to run (letters; default all but j)")
     ap.add_argument("--with-j", action="store_true", help="also variant J (dense library d_L=2, 48 views: large)")
+    ap.add_argument("--with-paper-library", action="store_true",
+                    help="with --fast: Table 2 also tracks with the howe2008 library density (d_L=4, 36 views)")
     ap.add_argument("--skip-table2", action="store_true")
     ap.add_argument("--skip-ablations", action="store_true")
     ap.add_argument("--workers", type=int, default=2, help="processes for library builds")
@@ -432,8 +490,8 @@ def main(argv=None) -> int:
     bar.close()
     example_lib = runner.library(with_library(base["howe2008"], lib_cfg, entries[0], cat))
     rows = table1_rows(glob, loc)
-    head = ["clip", "activity", "frames", "global cov.", "2D px", "3D cm", "3D median", "PA-MPJPE",
-            "local cov.", "2D px", "3D cm", "3D median", "PA-MPJPE"]
+    head = ["clip", "activity", "frames", "mask area / true", "global cov.", "2D px", "3D cm", "3D median", "PA-MPJPE",
+            "flipped", "local cov.", "2D px", "3D cm", "3D median", "PA-MPJPE", "flipped"]
     t1_md = md_table(head, rows)
     print("\nTable 1 (global | local)\n" + t1_md)
     img = Path(args.img_dir)
@@ -463,12 +521,18 @@ def main(argv=None) -> int:
                 pcfg = resolve_config(load_preset(f"table2-{c}"), cat)
                 src = pcfg if c in LIBRARY_VARIANTS else lib_cfg
                 cfg = with_library(pcfg, src, e, cat)
-                t2[cname][f"{c.upper()}. {TABLE2[c][0]}"] = runner.track(f"table2-{c}", cfg, e)
+                same = " (= baseline: same library and pipeline in this mode)" if (
+                    c == "i" and library_key(cfg) == library_key(with_library(base["howe2008"], lib_cfg, e, cat))) else ""
+                t2[cname][f"{c.upper()}. {TABLE2[c][0]}{same}"] = runner.track(f"table2-{c}", cfg, e)
+            if args.with_paper_library and lib_preset != "howe2008":
+                cfg = with_library(base["howe2008"], base["howe2008"], e, cat)
+                t2[cname]["howe2008 library density d_L=4, n_A=36"] = runner.track("howe2008 density", cfg, e)
         if not args.skip_ablations:
             b = with_library(base["howe2008"], lib_cfg, e, cat)
             for name, (table, plugin, params) in tqdm(ABLATIONS.items(), desc=f"ablations {cname}", unit="run",
                                                       disable=args.quiet):
                 ab[cname][name] = runner.track(name, with_stage(b, table, plugin, params, cat), e)
+            ab[cname]["oracle segmentation (exact GT masks)"] = runner.track("oracle", b, e, oracle_masks=True)
         if not args.skip_table2:
             plot_variants(t2[cname], img / f"tracking_table2{sfx}.png" if len(t2_clips) == 1 else img / f"tracking_table2{sfx}_{cname}.png",
                           f"Table 2 variants on {cname}: 3D relative error by frame (Figure 5 style)")
@@ -513,7 +577,7 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         "mp4v, 656x490 at 60 Hz. Walking clips 120 frames, running clips the whole clip.",
         f"- Library per test clip: leave-one-clip-out (the nine other bundled clips), library settings of preset "
         f"`{lib_preset}`: d_L = {L.d_l:g} units, d_N = {L.d_n:g}, n_A = {L.n_views} views, fps {L.fps:g}, "
-        f"n = {L.n_points} boundary points, rendered with the fast `raster` renderer (the paper presets name "
+        f"n = {L.n_points} boundary points, rendered with the fast `raster` renderer (size {RASTER['size']}, scale {RASTER['scale']}; the paper presets name "
         f"`pyrender`; raster agrees with it closely, docs/bench/render.md). Example: the {SUITE[0].name} library has "
         f"{example_lib.n_poses} poses x {example_lib.n_views} views = {example_lib.n_entries} entries"
         + " (the paper: over 60,000).",
@@ -556,10 +620,10 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
             paper = TABLE2[letter][1][col] if letter else None
             rows.append([label, str(r.n_entries), f"{100 * s['coverage']:.0f}%", fmt(s["error_2d_px_mean"]),
                          fmt(s["error_3d_cm_mean"]), fmt(s["error_3d_cm_median"]), fmt(s["pa_mpjpe_cm_mean"]),
-                         f"{s['error_3d_cm_mean'] - b['error_3d_cm_mean']:+.1f}",
+                         f"{100 * r.flipped_fraction:.0f}%", f"{s['error_3d_cm_mean'] - b['error_3d_cm_mean']:+.1f}",
                          "n/a" if paper is None else f"{paper}"])
         lines += [md_table(["variant", "library entries", "coverage", "2D px", "3D cm", "3D median", "PA-MPJPE",
-                            "3D vs baseline", f"paper 3D ({'walk' if col == 0 else 'jog'}, S4-Combo-4)"], rows), ""]
+                            "flipped", "3D vs baseline", f"paper 3D ({'walk' if col == 0 else 'jog'}, S4-Combo-4)"], rows), ""]
         if skipped:
             lines += ["Not run: " + "; ".join(skipped) + ".", ""]
         lines += [f"![table 2](../img/tracking_table2{sfx}.png)" if len(t2) == 1 else
@@ -572,10 +636,10 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         for label, r in recs.items():
             s = r.summary
             rows.append([label, f"{100 * s['coverage']:.0f}%", fmt(s["error_2d_px_mean"]), fmt(s["error_3d_cm_mean"]),
-                         fmt(s["error_3d_cm_median"]), fmt(s["pa_mpjpe_cm_mean"]),
+                         fmt(s["error_3d_cm_median"]), fmt(s["pa_mpjpe_cm_mean"]), f"{100 * r.flipped_fraction:.0f}%",
                          f"{s['error_3d_cm_mean'] - b.summary['error_3d_cm_mean']:+.1f}"])
         lines += [f"## Ablations on {cname}", "",
-                  md_table(["ablation", "coverage", "2D px", "3D cm", "3D median", "PA-MPJPE", "3D vs baseline"], rows), "",
+                  md_table(["ablation", "coverage", "2D px", "3D cm", "3D median", "PA-MPJPE", "flipped", "3D vs baseline"], rows), "",
                   f"Before smoothing, the baseline's own raw track scores {fmt(b.summary_raw['error_3d_cm_mean'])} cm "
                   f"(smoothed {fmt(b.summary['error_3d_cm_mean'])} cm).", "",
                   f"![ablations](../img/tracking_ablations{sfx}.png)" if len(ab) == 1 else
