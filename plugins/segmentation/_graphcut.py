@@ -246,8 +246,18 @@ def graph_cut(
         return out
     margin = max(1, int(roi_margin))
     k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * margin + 1, 2 * margin + 1))
-    roi = cv2.dilate(seed, k)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
+    # dilate and label only inside the seeds' bounding box plus the margin (same result as
+    # on the full frame: no seed lies outside it)
+    rows = np.flatnonzero(seed.any(axis=1))
+    cols = np.flatnonzero(seed.any(axis=0))
+    by0, by1 = max(0, rows[0] - margin - 1), min(h, rows[-1] + margin + 2)
+    bx0, bx1 = max(0, cols[0] - margin - 1), min(w, cols[-1] + margin + 2)
+    roi = cv2.dilate(seed[by0:by1, bx0:bx1], k)
+    n, box_labels, stats, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
+    labels = np.zeros((h, w), np.int32)
+    labels[by0:by1, bx0:bx1] = box_labels
+    stats[:, 0] += bx0
+    stats[:, 1] += by0
     for lab in range(1, n):
         x, y, bw, bh = stats[lab, :4]
         region = None  # (y0, y1, x0, x1, inside) of the current try
