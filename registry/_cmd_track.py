@@ -1,4 +1,9 @@
-"""``recogpose track VIDEO --library DIR --out DIR``: the whole pipeline on a video."""
+"""``recogpose track VIDEO --library DIR --out DIR``: the whole pipeline on a video.
+
+Several videos (``track V1 V2 ...``, ``--batch DIR`` or ``--batch LIST.txt``) are tracked as a
+batch through an executor (``--executor local|dask``, one task per video, each into
+``<out>/<stem>/``, complete outputs skipped; see docs/scale-out.md).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ import argparse
 from recogpose_core._library import PoseLibrary
 
 from ._assemble import add_config_arguments, pipeline_from_args
+from ._cmd_library import add_executor_arguments
 from ._tracking import run_tracking, summarize_run
 
 __all__ = ["register"]
@@ -20,7 +26,12 @@ def register(subparsers) -> None:
         "them over time (section 2). Writes track.json (docs/formats.md), track_raw.json, "
         "diagnostics.csv, track.bvh, overlay.mp4, skeleton_3d.png and the resolved config.",
     )
-    p.add_argument("video", help="video file (any container/codec OpenCV reads)")
+    p.add_argument("video", nargs="*", help="video file(s) (any container/codec OpenCV reads)")
+    p.add_argument("--batch", metavar="DIR|LIST", default=None,
+                   help="track every video of a directory, or of a text file listing one path per line")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="batch: parallel videos (local processes, default 1; Dask LocalCluster: CPU count)")
+    add_executor_arguments(p)
     p.add_argument("--library", required=True, help="pose library directory (recogpose library build)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
@@ -31,6 +42,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.batch is not None or len(args.video) != 1:
+        return run_batch(args)
     pipe = pipeline_from_args(args)
     library = PoseLibrary.open(args.library)
     tracked = run_tracking(
@@ -38,4 +51,28 @@ def run(args: argparse.Namespace) -> int:
         max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
     )
     print(summarize_run(tracked))
+    return 0
+
+
+def run_batch(args: argparse.Namespace) -> int:
+    """Several videos through the executor; prints one line per video."""
+    from recogpose_core import ConfigError
+    from recogpose_core._executor import make_executor
+
+    from ._assemble import config_from_args
+    from ._batch import batch_videos, track_batch
+
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    videos = batch_videos(args.video, args.batch)
+    cfg = config_from_args(args)
+    PoseLibrary.open(args.library)  # a missing or corrupt library fails here, not in every task
+    with make_executor(args.executor, workers=args.workers, scheduler=args.scheduler) as executor:
+        if not args.quiet:
+            print(f"{len(videos)} videos, executor: {executor.describe()}")
+        items = track_batch(videos, config=cfg, library=args.library, out_root=args.out, executor=executor,
+                            max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet)
+    for it in items:
+        extra = f": {it.n_valid} of {it.n_frames} frames, {it.seconds:.1f} s" if it.status == "tracked" else ""
+        print(f"{it.status:8s} {it.video} -> {it.out_dir}{extra}")
     return 0
