@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     pipe = pipeline_from_args(args)
     library = PoseLibrary.open(args.library)
     tracked = run_tracking(
-        args.video, pipe, library, args.out,
+        args.video[0], pipe, library, args.out,
         max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
     )
     print(summarize_run(tracked))
