@@ -129,6 +129,7 @@ def evaluate_clip(name, gt, lib, retrievers, *, stride: int):
                 best_in_either=bool(np.any(pool.entries == best % E)),
                 pool_oracle=float(err[flat].min()), lib_oracle=float(err[best]),
                 ms_rank=1e3 * (t["score"] + t["rank"]), ms_register=1e3 * t["register"],
+                cpu_rank=1e3 * (t["score_cpu"] + t["rank_cpu"]), cpu_register=1e3 * t["register_cpu"],
             ))
     return stats
 
@@ -159,7 +160,7 @@ def speed(lib: PoseLibrary, queries, retrievers, *, repeat: int = 1):
     out = {}
     for name, r in retrievers.items():
         r.retrieve(queries[0], lib, features=feats)  # warm-up: per-library preparation
-        rank, reg, scored, cpu, wall = [], [], [], [], []
+        rank, reg, scored, cpu, wall, cpu_rank = [], [], [], [], [], []
         for _ in range(repeat):
             prev = None
             for q in queries:
@@ -169,11 +170,13 @@ def speed(lib: PoseLibrary, queries, retrievers, *, repeat: int = 1):
                 wall.append(1e3 * (time.perf_counter() - w0))
                 t = r.last_timings
                 rank.append(1e3 * (t["score"] + t["rank"]))
+                cpu_rank.append(1e3 * (t["score_cpu"] + t["rank_cpu"]))
                 reg.append(1e3 * t["register"])
                 scored.append(prev.n_scored)
         out[name] = dict(ms_rank=float(np.mean(rank)), ms_rank_median=float(np.median(rank)),
                          ms_register=float(np.mean(reg)), n_scored=float(np.mean(scored)),
-                         ms_total=float(np.mean(wall)), cpu_ms_total=float(np.mean(cpu)))
+                         ms_total=float(np.mean(wall)), cpu_ms_total=float(np.mean(cpu)),
+                         cpu_rank=float(np.mean(cpu_rank)))
     return out
 
 
@@ -216,6 +219,7 @@ def main(argv=None):
     ap.add_argument("--speed-dl", type=float, nargs="*", default=[6.0, 4.0, 2.0])
     ap.add_argument("--speed-frames", type=int, default=40)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--skip-speed", action="store_true", help="only the suite quality part")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "retrieval.md")
     args = ap.parse_args(argv)
     cmd = "python benchmarks/bench_retrieval.py " + " ".join(sys.argv[1:] if argv is None else argv)
@@ -236,7 +240,15 @@ def main(argv=None):
         gts[name] = gt
         lib = build_library(args.work / f"loo_{clip.split(':')[1]}", library_clips_for(clip), d_l=4.0,
                             d_n=LOO_D_N, workers=args.workers)
-        quality[name] = (lib.n_entries, evaluate_clip(name, gt, lib, quality_retrievers(lib), stride=args.stride))
+        cache = args.work / f"quality_{name}_s{args.stride}.json"
+        if cache.exists() and json.loads(cache.read_text())["entries"] == lib.n_entries:
+            c = json.loads(cache.read_text())
+            quality[name] = (c["entries"], c["frames"])  # evaluated by an earlier run of this script
+        else:
+            quality[name] = (lib.n_entries, evaluate_clip(name, gt, lib, quality_retrievers(lib), stride=args.stride))
+            tmp = cache.with_name(cache.name + ".tmp")
+            tmp.write_text(json.dumps({"entries": quality[name][0], "frames": quality[name][1]}))
+            os.replace(tmp, cache)
         s = quality[name][1]["rank_fusion"]
         print(f"{name}: {len(s)} frames, pool {np.mean([x['unique'] for x in s]):.1f}, "
               f"best in pool {sum(x['best_in'] for x in s)}, oracle pool {np.mean([x['pool_oracle'] for x in s]):.1f} cm "
@@ -251,7 +263,7 @@ def main(argv=None):
             if o is not None:
                 queries.append(o)
     speeds = {}
-    for d_l in args.speed_dl:
+    for d_l in [] if args.skip_speed else args.speed_dl:
         lib = build_library(args.work / f"all_d{d_l:g}", ALL_CLIPS, d_l=d_l, workers=args.workers)
         if not queries:  # no suite: query with re-rasterized library silhouettes (no flow)
             queries = library_queries(lib, feats, args.speed_frames)
@@ -307,12 +319,12 @@ def write_report(out: Path, cmd, quality, speeds, missing, work: Path):
         lines += [f"Suite clips not evaluated in this run (time): {', '.join(missing)}.", ""]
     if speeds:
         lines += ["## Speed vs library size (all ten bundled clips, 36 views; queries: suite frames, exact masks)", "",
-                  "| d_L (units) | entries | retriever | ms score+rank / frame (mean) | median | ms registration / frame | "
-                  "ms whole retrieve (wall) | CPU ms whole retrieve (process, all threads) | entries scored / frame |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| d_L (units) | entries | retriever | ms score+rank / frame (wall, mean) | median | CPU ms score+rank | "
+                  "ms registration / frame | ms whole retrieve (wall) | CPU ms whole retrieve (process, all threads) | entries scored / frame |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for d_l, (n_e, sp) in speeds.items():
             for name, v in sp.items():
-                lines.append(f"| {d_l:g} | {n_e} | {name} | {v['ms_rank']:.1f} | {v['ms_rank_median']:.1f} | "
+                lines.append(f"| {d_l:g} | {n_e} | {name} | {v['ms_rank']:.1f} | {v['ms_rank_median']:.1f} | {v['cpu_rank']:.1f} | "
                              f"{v['ms_register']:.1f} | {v['ms_total']:.1f} | {v['cpu_ms_total']:.1f} | {v['n_scored']:.0f} |")
         lines.append("")
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -320,8 +332,10 @@ def write_report(out: Path, cmd, quality, speeds, missing, work: Path):
         for name in names:
             xs = [speeds[d][0] for d in speeds]
             ys = [speeds[d][1][name]["ms_rank"] for d in speeds]
+            yc = [speeds[d][1][name]["cpu_rank"] for d in speeds]
             o = np.argsort(xs)
-            ax.plot(np.array(xs)[o], np.array(ys)[o], "o-", label=name)
+            line, = ax.plot(np.array(xs)[o], np.array(ys)[o], "o-", label=f"{name} (wall)")
+            ax.plot(np.array(xs)[o], np.array(yc)[o], "s--", color=line.get_color(), label=f"{name} (CPU)")
         ax.set_xlabel("library entries (d_L = " + ", ".join(f"{d:g}" for d in speeds) + ")")
         ax.set_ylabel("ms per frame (feature scoring + ranking)")
         ax.set_title("Retrieval time vs library size")

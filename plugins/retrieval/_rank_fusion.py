@@ -149,8 +149,9 @@ class RankFusion(Retriever):
     # ------------------------------------------------------------------ public
     @property
     def last_timings(self) -> Mapping[str, float]:
-        """Seconds spent in the phases of the last :meth:`retrieve` (``score``, ``rank``,
-        ``register``, ``total``) and ``n_scored``."""
+        """Seconds spent in the phases of the last :meth:`retrieve`: wall time ``score``,
+        ``rank``, ``register``, ``total``, process CPU time of the same with a ``_cpu``
+        suffix, and ``n_scored``."""
         return MappingProxyType(dict(self._timings))
 
     @property
@@ -184,7 +185,7 @@ class RankFusion(Retriever):
         CandidatePool
             Ordered by ``q_frame``; ``n_scored`` counts library entries scored.
         """
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if observation.boundary is None:
             raise InputError(
                 f"frame {observation.index} has no silhouette boundary; the pipeline marks such a "
@@ -192,12 +193,13 @@ class RankFusion(Retriever):
             )
         state = self._prepare(library, features)
         queries = self._queries(observation, state)
-        self._timings = {"score": 0.0, "rank": 0.0}
+        self._timings = {"score": 0.0, "rank": 0.0, "score_cpu": 0.0, "rank_cpu": 0.0}
         entries, n_scored = self._select(queries, state, previous)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         pool = self._register(observation, library, entries, n_scored)
-        t2 = time.perf_counter()
-        self._timings.update(register=t2 - t1, total=t2 - t0, n_scored=float(n_scored))
+        t2, c2 = time.perf_counter(), time.process_time()
+        self._timings.update(register=t2 - t1, total=t2 - t0, register_cpu=c2 - c1, total_cpu=c2 - c0,
+                             n_scored=float(n_scored))
         return pool
 
     # ------------------------------------------------------------------ per library
@@ -250,7 +252,7 @@ class RankFusion(Retriever):
 
     # ------------------------------------------------------------------ scoring and ranking
     def _score(self, queries, state: _Prepared, rows: np.ndarray | None) -> _Scores:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         dist = {}
         for k, q in queries.items():
             if q is None:
@@ -260,6 +262,7 @@ class RankFusion(Retriever):
                 continue  # abstains: no ranking in this frame
             dist[k] = d
         self._timings["score"] += time.perf_counter() - t
+        self._timings["score_cpu"] += time.process_time() - c
         return _Scores(rows, MappingProxyType(dist))
 
     def _category_keys(self) -> tuple[tuple[str, ...], ...]:
@@ -270,7 +273,7 @@ class RankFusion(Retriever):
 
     def _pick(self, scores: _Scores, counts, within: np.ndarray | None = None) -> list[np.ndarray]:
         """Top entries of each category over ``scores`` (optionally only rows ``within``)."""
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = []
         sub = None
         if within is not None:
@@ -289,6 +292,7 @@ class RankFusion(Retriever):
                 pos = sub[pos]
             out.append(pos if scores.rows is None else scores.rows[pos])
         self._timings["rank"] += time.perf_counter() - t
+        self._timings["rank_cpu"] += time.process_time() - c
         return out
 
     def _local_entries(self, library, previous: CandidatePool, radius: float) -> np.ndarray:
