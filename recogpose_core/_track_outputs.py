@@ -54,10 +54,11 @@ class MaskRecorder:
 def write_diagnostics_csv(path, result: TrackingResult) -> Path:
     """Per-frame diagnostics (status, mask area, pool size, scored entries, Q terms)."""
     track = result.raw_track
-    keys = sorted(track.diagnostics)
+    fixed = ["index", "status", "valid", "mask_area", "pool_size", "n_scored"]
+    keys = [k for k in sorted(track.diagnostics) if k not in fixed]  # the chainer's pool_size repeats the column
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["index", "status", "valid", "mask_area", "pool_size", "n_scored", *keys])
+    w.writerow([*fixed, *keys])
     for i, rep in enumerate(result.reports):
         row = [rep.index, rep.status, int(bool(track.valid[i])), rep.mask_area, rep.pool_size, rep.n_scored]
         row += ["" if not np.isfinite(track.diagnostics[k][i]) else f"{track.diagnostics[k][i]:.6g}" for k in keys]
