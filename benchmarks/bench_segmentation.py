@@ -152,13 +152,14 @@ def accuracy(clips):
     return results
 
 
-def roi_equality(clips, n_per_clip=8):
-    seg = HoweGraphCut()
+def roi_equality(clips, *, step=10, margin=8):
+    """Frames (every ``step``-th) where the ROI cut equals the full-frame cut; differing pixels."""
+    seg = HoweGraphCut(roi_margin=margin)
     same = total = 0
     differing_px = 0
     for _, frames, _ in clips:
         fitted = seg.fit(frames[:300])
-        for im in frames[:: max(1, len(frames) // n_per_clip)][:n_per_clip]:
+        for im in frames[::step]:
             delta, codes = seg.deviation(fitted, im)
             a = seg.cut(fitted, delta, codes)
             b = seg.cut(fitted, delta, codes, roi_margin=None)
@@ -300,6 +301,8 @@ def main(argv=None) -> int:
                     help="where the rendered clips are kept between runs")
     ap.add_argument("--no-violating", dest="violating", action="store_false",
                     help="skip the clip that breaks the 40 %% coverage assumption")
+    ap.add_argument("--roi-check", action="store_true",
+                    help="only compare the ROI cut with the full cut at roi_margin 4, 6, 8 (prints, writes nothing)")
     ap.add_argument("--vtest-frames", type=int, default=400, help="frames of vtest.avi (0 = skip)")
     args = ap.parse_args(argv)
     cmd = "/work/venv/bin/python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -310,6 +313,11 @@ def main(argv=None) -> int:
 
     rendered = load_clips(CLIP_SPECS[: args.clips], cache, args.fps)
     rendered += load_clips([VIOLATING_SPEC], cache, args.fps) if args.violating else []
+    if args.roi_check:
+        for margin in (4, 6, 8):
+            same, total, diff_px = roi_equality(rendered, margin=margin)
+            print(f"roi_margin {margin}: ROI cut == full cut on {same}/{total} frames, {diff_px} differing pixels")
+        return 0
     # the model assumes the subject covers no pixel in more than 40 % of the model frames
     clips = [c for c in rendered if c[2].mean(0).max() <= 0.4]
     bad = [c for c in rendered if c[2].mean(0).max() > 0.4]
@@ -318,7 +326,7 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()[0]
     acc = accuracy(clips)
     acc_bad = accuracy(bad) if bad else None
-    same, total, diff_px = roi_equality(clips)
+    same, total, diff_px = roi_equality(rendered)
     fgs, r_fg, nus, r_nu, gt_area = sweep(clips[0], ROOT / "docs" / "img" / "segmentation_sweep.png")
     synth_figure(clips[0], ROOT / "docs" / "img" / "segmentation_synth.png")
     vt = None
@@ -364,8 +372,8 @@ def main(argv=None) -> int:
         "Paper (HumanEva I, mocap rendering as reference): its method 1.2 % / 3.4 px, HumanEva baseline 1.9 % / 7.8 px "
         "(baseline boundaries more than twice as long). Targets here: <= 1.0 % and <= 2 px.",
         "",
-        f"ROI cut vs full-frame cut (howe_graphcut): identical on {same}/{total} sampled frames "
-        f"({diff_px} differing pixels in all).",
+        f"ROI cut vs full-frame cut (howe_graphcut, roi_margin 8, every 10th frame of all {len(rendered)} "
+        f"rendered clips): identical on {same}/{total} frames ({diff_px} differing pixels in all).",
         "",
         "![synthetic segmentation](../img/segmentation_synth.png)",
         "",
