@@ -152,7 +152,7 @@ class AnnRetriever(RankFusion):
             sums = {"object": f"{id(library)}"}
         spec = {"keys": list(keys), "sha256": sums, "points": p.descriptor_points, "n_lists": p.n_lists,
                 "weights": {k: float(p.weights.get(k, 1.0)) for k in keys}, "kinds": self._kinds(), "seed": p.seed,
-                "n_entries": int(library.n_entries), "v": 1}
+                "n_entries": int(library.n_entries), "v": 2}
         return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:24]
 
     def _load_or_build(self, keys, library) -> _Index:
@@ -207,7 +207,7 @@ class AnnRetriever(RankFusion):
         p = self.params
         n_lists = p.n_lists or int(max(1, min(4096, 2.0 * np.sqrt(n), n // 39)))
         n_lists = max(1, min(n_lists, n))
-        n_train = int(min(n, max(64 * n_lists, 20000)))
+        n_train = int(min(n, max(40 * n_lists, 20000)))  # FAISS wants >= 39 points per list
         rng = np.random.default_rng(p.seed)
         train_rows = np.sort(rng.choice(n, size=n_train, replace=False))
         sample = next(self._blocks(library, keys, train_rows))
@@ -219,6 +219,7 @@ class AnnRetriever(RankFusion):
         quantizer = faiss.IndexFlatL2(x.shape[1])
         index = faiss.IndexIVFFlat(quantizer, x.shape[1], n_lists, faiss.METRIC_L2)
         index.cp.seed = int(p.seed)
+        index.cp.niter = 10  # k-means rounds: the lists only partition the search, exact L2 inside
         index.train(x)
         for block in self._blocks(library, keys):
             index.add(self._stack(block, keys, scale))
