@@ -9,6 +9,7 @@ from ._gl import import_pyrender, release_offscreen_renderer
 from ._boundary import CHAIN_STEPS, chain_code, chain_to_contour, extract_boundary, largest_component, resample_closed
 from ._library import LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, PoseLibrary, finalize_library, library_array_specs, write_library
 from ._library_build import ClipSelection, build_library, predecessor_in_body_frame, select_clip_poses
+from ._executor import DaskExecutor, Executor, LocalExecutor, make_executor
 from ._ranking import competition_ranks, rank_sum_scores, rank_sum_top, top_k
 from ._registration import BoundaryField, ChamferRegistration, boundary_field, register_chamfer, symmetric_chamfer
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
@@ -78,6 +79,7 @@ __all__ = [
     "BoundaryField", "ChamferRegistration", "boundary_field", "register_chamfer", "symmetric_chamfer",
     "LIBRARY_FORMAT", "LIBRARY_FORMAT_VERSION", "PoseLibrary", "write_library", "finalize_library", "library_array_specs",
     "build_library", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame",
+    "Executor", "LocalExecutor", "DaskExecutor", "make_executor",
     "MOCAP_DIR", "bundled_clip_path", "list_bundled_clips",
     "TORSO_UNITS", "STANDARD_BONE_LENGTHS", "STANDARD_REST_POSE", "STANDARD_HEIGHT_UNITS", "CM_PER_UNIT",
     "normalize_pose", "denormalize_pose", "pose_distance", "pairwise_pose_distance",
