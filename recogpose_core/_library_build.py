@@ -588,7 +588,7 @@ def build_library(
             continue
         tasks.append({"index": ci, "p0": p0, "p1": p1, "poses": poses[p0:p1].astype(np.float64),
                       "prev_poses": prevs[p0:p1].astype(np.float64), "azimuths": azimuths,
-                      "n_points": int(n_points), "grid": grid, "path": str(path),
+                      "n_points": int(n_points), "grid": grid, "path": str(path.absolute()),  # workers may run elsewhere
                       "feature_shapes": feature_shapes})
     n_chunks = len(bounds) - 1
 
