@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import traceback
 from typing import Sequence
@@ -222,6 +223,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help(sys.stderr)
         return 2
+    if not args.debug:
+        # FFmpeg logs its own lines (e.g. "moov atom not found") before our one-line error;
+        # keep them for --debug. -8 is AV_LOG_QUIET; read by OpenCV when it first opens a video.
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
         return int(func(args) or 0)
     except RecogposeError as exc:
