@@ -88,6 +88,7 @@ def track_frames(
     *,
     fps: float,
     min_area_fraction: float = 0.0005,
+    background: Iterable[Frame] | None = None,
     on_mask: Callable[[Frame, Mask], None] | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> TrackingResult:
@@ -106,6 +107,9 @@ def track_frames(
         gets the flow as measured.
     min_area_fraction : float, keyword-only
         Masks smaller than this fraction of the image count as "no person".
+    background : iterable of Frame, optional
+        Frames of the empty scene for the segmenter's background model (see
+        :meth:`Segmenter.segment`); by default it models the video's first frames.
     on_mask : callable, optional
         Called with every frame and its mask (for overlays) as they stream by.
     progress : callable, optional
@@ -134,7 +138,10 @@ def track_frames(
             yield fr
 
     t0 = time.perf_counter()
-    masks = stages.segmenter.segment(tee())
+    if background is None:
+        masks = stages.segmenter.segment(tee())
+    else:
+        masks = stages.segmenter.segment(tee(), background=background)
     for mask in masks:
         timings["segment"] += time.perf_counter() - t0
         frame = buffered.pop(0)

@@ -186,13 +186,18 @@ class Segmenter(Stage):
     kind: ClassVar[str] = "segmenter"
 
     @abc.abstractmethod
-    def segment(self, frames: Iterable[Frame]) -> Iterator[Mask]:
+    def segment(self, frames: Iterable[Frame], *, background: Iterable[Frame] | None = None) -> Iterator[Mask]:
         """Segment a video.
 
         Parameters
         ----------
         frames : iterable of Frame
             All frames of one video, in order, of one size (H, W).
+        background : iterable of Frame, optional, keyword-only
+            Frames of the empty scene from the same camera (e.g. a recording before the
+            person enters). When given, a segmenter with a background model fits it on these
+            instead of the video's first frames; this is the remedy when the person covers
+            some pixels in most of the video (the paper's model assumes < 40 %).
 
         Yields
         ------

@@ -34,6 +34,10 @@ def register(subparsers) -> None:
     add_executor_arguments(p)
     p.add_argument("--library", required=True, help="pose library directory (recogpose library build)")
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--background", metavar="VIDEO", default=None,
+                   help="video of the empty scene (same camera, same size) for the background model; "
+                   "use it when the person never leaves part of the view (default: model the video's "
+                   "first frames, section 2.1)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--no-overlay", action="store_true", help="skip the overlay video")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -49,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     tracked = run_tracking(
         args.video[0], pipe, library, args.out,
         max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
+        background=args.background,
     )
     print(summarize_run(tracked))
     return 0

@@ -48,8 +48,13 @@ def run_tracking(
     max_frames: int | None = None,
     overlay: bool = True,
     progress: bool = True,
+    background=None,
 ) -> TrackRun:
-    """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``."""
+    """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
+
+    ``background``: optional video of the empty scene from the same camera; the
+    segmenter models it instead of the video's first frames.
+    """
     from tqdm import tqdm
 
     info = video_info(video)
@@ -68,13 +73,15 @@ def run_tracking(
             tracking_stages(pipe),
             library,
             fps=fps,
+            background=None if background is None else read_video(background),
             on_mask=masks,
             progress=bar.update,
         )
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
-    extra = {"source": {"video": str(video), "library": str(library.path), "frames": result.n_frames}}
+    extra = {"source": {"video": str(video), "library": str(library.path), "frames": result.n_frames,
+                        "background": None if background is None else str(background)}}
     outputs = write_tracking_outputs(
         result,
         out,

@@ -88,19 +88,34 @@ class BufferedSegmenter(Segmenter, abc.ABC):
         mask = self._mask(model, image)
         return morphological_cleanup(mask, radius=self.params.cleanup_radius)
 
-    def segment(self, frames: Iterable[Frame]) -> Iterator[Mask]:
+    def segment(self, frames: Iterable[Frame], *, background: Iterable[Frame] | None = None) -> Iterator[Mask]:
         """Masks of all frames, in order (see :class:`recogpose_core.Segmenter`).
+
+        With ``background`` (frames of the empty scene), the model is fitted on its first
+        ``n_model_frames`` frames and the video is streamed without buffering.
 
         Raises
         ------
         InputError
-            Fewer than :data:`MIN_MODEL_FRAMES` frames in all, a frame of another size than
+            Fewer than :data:`MIN_MODEL_FRAMES` model frames, a frame of another size than
             the first, or an item that is not a Frame.
         """
         it = iter(frames)
         n_model = self.params.n_model_frames
         buffered: list[Frame] = []
         shape = None
+        if background is not None:
+            images = []
+            for frame in background:
+                shape = self._check(frame, shape)
+                images.append(frame.image)
+                if len(images) >= n_model:
+                    break
+            model = self.fit(images)
+            for frame in it:
+                shape = self._check(frame, shape)
+                yield Mask(index=frame.index, mask=self.mask_image(model, frame.image))
+            return
         for frame in it:
             shape = self._check(frame, shape)
             buffered.append(frame)
