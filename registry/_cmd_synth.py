@@ -16,7 +16,9 @@ import numpy as np
 
 from recogpose_core import InputError, bundled_clip_path
 from recogpose_core._trackio import write_bytes_atomic
-from recogpose_core.synth import SUITE, SynthResult, SynthSpec, load_ground_truth, synthesize_clip
+from recogpose_core.synth import (
+    ACTOR_REVISION, SUITE, SynthResult, SynthSpec, load_ground_truth, synthesize_background, synthesize_clip,
+)
 from recogpose_core.synth._suite import suite_entry, write_suite_manifest
 
 from ._assemble import motion_source_for
@@ -55,6 +57,9 @@ def register(subparsers) -> None:
     g.add_argument("--turn", choices=("left", "right"), default="left")
     g.add_argument("--size", default="656x490", metavar="WxH", help="image size (default 656x490)")
     g.add_argument("--codec", choices=("mp4v", "MJPG"), default="mp4v")
+    p.add_argument("--background-seconds", type=float, default=2.0, metavar="S",
+                   help="also write background.mp4, S seconds of the empty scene from the same camera "
+                   "(for `recogpose track --background`); 0 = none (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -110,17 +115,20 @@ def run(args: argparse.Namespace) -> int:
     if args.suite:
         if args.clip or args.out:
             raise InputError("give either --suite OUT_DIR or CLIP --out DIR, not both")
-        return _run_suite(Path(args.suite), args.only, quiet=args.quiet, force=args.force, sheet=args.sheet)
+        return _run_suite(Path(args.suite), args.only, quiet=args.quiet, force=args.force, sheet=args.sheet,
+                          background_seconds=args.background_seconds)
     if not args.clip or not args.out:
         raise InputError("recogpose synth needs CLIP and --out DIR (or --suite OUT_DIR); see --help")
     spec = _spec_from_args(args)
     res = synthesize_clip(read_motion(args.clip), args.out, spec=spec, progress=not args.quiet)
     print(f"{res.n_frames} frames -> {res.video_path} (+ gt.json, gt.npz); "
           f"{res.n_frames_clipped} frames touch the image border")
+    if args.background_seconds > 0:
+        print(f"empty scene -> {synthesize_background(args.out, spec=res.spec, seconds=args.background_seconds)}")
     return 0
 
 
-def _run_suite(out: Path, only, *, quiet: bool, force: bool = False, sheet=None) -> int:
+def _run_suite(out: Path, only, *, quiet: bool, force: bool = False, sheet=None, background_seconds: float = 2.0) -> int:
     from tqdm import tqdm
 
     try:
@@ -139,6 +147,8 @@ def _run_suite(out: Path, only, *, quiet: bool, force: bool = False, sheet=None)
         else:
             reused += 1
         write_bytes_atomic(out / e.name / "library.toml", e.library_config_toml().encode("utf-8"))
+        if background_seconds > 0 and not (out / e.name / "background.mp4").is_file():
+            synthesize_background(out / e.name, spec=res.spec, seconds=background_seconds)
         results.append(res)
     manifest = write_suite_manifest(out, entries, results)
     for e, r in zip(entries, results):
@@ -160,7 +170,8 @@ def _complete_clip(directory: Path, entry):
     except InputError:
         return None
     spec = entry.spec.resolved()
-    if gt.meta.get("spec") != spec.model_dump(mode="json") or not gt.video_path.is_file():
+    if (gt.meta.get("spec") != spec.model_dump(mode="json") or not gt.video_path.is_file()
+            or gt.meta.get("actor_revision") != ACTOR_REVISION):
         return None
     return SynthResult(directory=directory, video_path=gt.video_path, n_frames=len(gt), spec=spec,
                        n_frames_clipped=int(gt.meta.get("n_frames_clipped", 0)))

@@ -10,10 +10,10 @@ from ._gt import GroundTruth, load_ground_truth
 from ._person import ACTOR_PART_NAMES
 from ._spec import SynthSpec
 from ._suite import SUITE, SuiteEntry, library_clips_for
-from ._synthesize import SynthResult, default_background_path, synthesize_clip
+from ._synthesize import ACTOR_REVISION, SynthResult, default_background_path, synthesize_background, synthesize_clip
 
 __all__ = [
-    "SynthSpec", "SynthResult", "synthesize_clip", "GroundTruth", "load_ground_truth",
+    "SynthSpec", "SynthResult", "synthesize_clip", "synthesize_background", "ACTOR_REVISION", "GroundTruth", "load_ground_truth",
     "SUITE", "SuiteEntry", "library_clips_for",
     "Camera", "look_at_camera", "camera_yaw_deg", "ACTOR_PART_NAMES", "default_background_path",
 ]

@@ -55,6 +55,11 @@ def default_background_path() -> Path:
     return Path(str(resources.files("recogpose_core") / "data" / "background" / "vtest_median.png"))
 
 
+ACTOR_REVISION = 2
+"""Revision of the actor renderer recorded in gt.json; clips of an older one are re-rendered
+(revision 2: consistent face winding, commit afcbb69)."""
+
+
 def _load_plate(spec: SynthSpec) -> np.ndarray:
     path = Path(spec.background) if spec.background else default_background_path()
     img = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
@@ -275,9 +280,46 @@ def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None,
         "world": "y up, ground plane y = 0, centimetres",
         "n_frames_clipped": clipped,
         "spec": spec.model_dump(mode="json"),
+        "actor_revision": ACTOR_REVISION,
     }
     write_ground_truth(out, arrays=arrays, meta=meta)
     return SynthResult(directory=out, video_path=out / video_name, n_frames=n, spec=spec, n_frames_clipped=clipped)
+
+
+def synthesize_background(out_dir, *, spec: SynthSpec | None = None, seconds: float = 2.0) -> Path:
+    """Write ``background.mp4``: the empty scene as the clip's camera records it.
+
+    The same plate, lens blur, illumination flicker, sensor noise and codec as
+    :func:`synthesize_clip` with the same ``spec``, without the actor or its shadow - like a
+    recording made before the person walks in. ``recogpose track --background`` fits the
+    segmenter's background model on it when the person never leaves part of the view (the
+    paper's own-frames model assumes no pixel is covered in more than 40 % of the frames).
+
+    Returns
+    -------
+    Path of the video written (atomically).
+    """
+    if seconds <= 0:
+        raise InputError(f"background video length must be positive, got {seconds} s")
+    spec = (spec or SynthSpec()).resolved()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    plate = _load_plate(spec)
+    w, h = spec.image_size
+    n = max(1, int(round(seconds * spec.fps)))
+    rng = np.random.default_rng([spec.seed, 3])
+    ph = rng.uniform(0, 2 * np.pi, 2)
+    tt = np.arange(n) / spec.fps
+    gains = 1.0 + spec.flicker * (0.6 * np.sin(2 * np.pi * 1.1 * tt + ph[0]) + 0.4 * np.sin(2 * np.pi * 3.7 * tt + ph[1]))
+    empty = np.zeros((h, w), bool)
+    blank = np.zeros((h, w, 3), np.uint8)
+    shadow = np.zeros((h, w), np.float32)
+    path = out / ("background.mp4" if spec.codec == "mp4v" else "background.avi")
+    with VideoWriter(path, fps=spec.fps, fourcc=spec.codec) as vw:
+        for i in range(n):
+            vw.write(composite(plate, blank, empty, shadow, shadow_strength=0.0, gain=gains[i],
+                               optics_blur_px=spec.optics_blur_px, noise_sigma=spec.noise_sigma, rng=rng))
+    return path
 
 
 def view_margins(scene: Scene, image_size: tuple[int, int]) -> np.ndarray:
