@@ -235,6 +235,7 @@ def main(argv=None):
         found = found[: args.clips]
     quality = {}
     gts = {}
+    cached = []
     for name, clip in found:
         gt = load_ground_truth(args.suite / name)
         gts[name] = gt
@@ -244,6 +245,7 @@ def main(argv=None):
         if cache.exists() and json.loads(cache.read_text())["entries"] == lib.n_entries:
             c = json.loads(cache.read_text())
             quality[name] = (c["entries"], c["frames"])  # evaluated by an earlier run of this script
+            cached.append(name)
         else:
             quality[name] = (lib.n_entries, evaluate_clip(name, gt, lib, quality_retrievers(lib), stride=args.stride))
             tmp = cache.with_name(cache.name + ".tmp")
@@ -272,10 +274,10 @@ def main(argv=None):
             f"{k} {v['ms_rank']:.1f} ms rank + {v['ms_register']:.1f} ms reg ({v['n_scored']:.0f} scored)"
             for k, v in speeds[d_l][1].items()))
 
-    write_report(args.out, cmd, quality, speeds, missing, args.work)
+    write_report(args.out, cmd, quality, speeds, missing, args.work, cached)
 
 
-def write_report(out: Path, cmd, quality, speeds, missing, work: Path):
+def write_report(out: Path, cmd, quality, speeds, missing, work: Path, cached=()):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -315,6 +317,10 @@ def write_report(out: Path, cmd, quality, speeds, missing, work: Path):
                          f"{np.mean([x['lib_oracle'] for x in s]):.1f} | {np.mean([x['n_scored'] for x in s]):.0f} | "
                          f"{np.mean([x['ms_rank'] for x in s]):.1f} | {np.mean([x['ms_register'] for x in s]):.1f} |")
         lines.append("")
+    if cached:
+        lines += [f"Per-clip quality figures of {', '.join(cached)} were read from `{work}/quality_<clip>_s<stride>.json`, "
+                  "written by earlier runs of this same script (`--only <clip> --skip-speed`) while the "
+                  "leave-one-clip-out libraries were still being built.", ""]
     if missing:
         lines += [f"Suite clips not evaluated in this run (time): {', '.join(missing)}.", ""]
     if speeds:
