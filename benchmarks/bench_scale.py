@@ -189,7 +189,7 @@ class ReplicatedLibrary:
         for m in outs.values():
             m.flush()
         del outs
-        meta = {"recipe": rid, "n_views": A, "features": {k: dict(v) for k, v in base.feature_configs.items()},
+        meta = {"recipe": rid, "n_views": A, "base_entries": Eb, "features": {k: dict(v) for k, v in base.feature_configs.items()},
                 "arrays": {f"desc_{k}.npy": {"sha256": hashlib.sha256(f"{rid}:{k}".encode()).hexdigest()}
                            for k in base.descriptors}}
         (tmp / "meta.json").write_text(json.dumps(meta))
@@ -256,22 +256,68 @@ def bench_retrieval(base: PoseLibrary, work: Path, sizes, *, n_queries: int, noi
                 ex_sel.append(1e3 * (ex.last_timings["total"] - ex.last_timings["register"]))
             row["exact_ms"] = float(np.median(ex_ms))
             row["exact_select_ms"] = float(np.median(ex_sel))
-            rec, lead = [], []
+            rec, lead, rec_b, lead_b = [], [], [], []
+            eb = int(lib._meta.get("base_entries", lib.n_entries))
             for a, b in zip(ann_pools, ex_pools):
                 sa = set(zip(a.entries.tolist(), a.mirrored.tolist()))
                 sb = set(zip(b.entries.tolist(), b.mirrored.tolist()))
                 rec.append(len(sa & sb) / max(1, len(sb)))
                 lead.append(a.entries[0] == b.entries[0])
+                # the same real library entry (any replica): same pose, same view
+                ba = {(e % eb, m) for e, m in sa}
+                bb = {(e % eb, m) for e, m in sb}
+                rec_b.append(len(ba & bb) / max(1, len(bb)))
+                lead_b.append(a.entries[0] % eb == b.entries[0] % eb)
             row["recall"] = float(np.mean(rec))
             row["same_leader"] = float(np.mean(lead))
+            row["recall_base"] = float(np.mean(rec_b))
+            row["same_leader_base"] = float(np.mean(lead_b))
         rows[size] = row
         print(f"  {lib.n_entries} entries: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
                                                         for k, v in row.items()))
     return rows
 
 
+# ------------------------------------------------------------------------------ (d)
+def bench_tracking(suite: Path, libraries: Path, clips, work: Path, ann_params: dict) -> dict:
+    """Track suite clips with their leave-one-out library, retriever as in the library's config
+    (rank_fusion) and ``ann``; section 3.1 errors of both."""
+    from recogpose_core._metrics import evaluate
+    from recogpose_core.synth import load_ground_truth
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import StageTable, load_config_file, resolve_config
+    from recogpose_registry._tracking import run_tracking
+
+    catalog = load_catalog()
+    rows = {}
+    for clip in clips:
+        lib_dir = libraries / f"loo_{clip.rsplit('_', 1)[0]}"
+        if not (lib_dir / "manifest.json").is_file():
+            print(f"  {clip}: no library {lib_dir}, skipped")
+            continue
+        lib = PoseLibrary.open(lib_dir, verify=False)
+        gt = load_ground_truth(suite / clip)
+        video = next((suite / clip).glob("video.*"))
+        base = load_config_file(lib_dir / "config.toml")
+        for name, table in [("exact (rank_fusion)", base.retriever), ("ann", StageTable(plugin="ann", cache=False, **ann_params))]:
+            cfg = resolve_config(base.model_copy(update={"retriever": table}), catalog)
+            pipe = build_pipeline(cfg, catalog)
+            run = run_tracking(video, pipe, lib, work / "tracks" / clip / name.split()[0], overlay=False, progress=False)
+            res = evaluate(run.result.track, gt)
+            rows.setdefault(clip, {})[name] = {
+                "err3d": float(np.nanmean(res.error_3d_cm)), "err2d": float(np.nanmean(res.error_2d_px)),
+                "frames": int(run.n_frames), "valid": int(np.isfinite(res.error_3d_cm).sum()),
+                "retrieve_ms": 1e3 * run.result.timings.get("retrieve", float("nan")) / max(1, run.n_frames),
+                "entries": lib.n_entries}
+            r = rows[clip][name]
+            print(f"  {clip} {name}: 3D {r['err3d']:.1f} cm, 2D {r['err2d']:.1f} px over {r['valid']} of "
+                  f"{r['frames']} frames, retrieve {r['retrieve_ms']:.1f} ms/frame")
+    return rows
+
+
 # ------------------------------------------------------------------------------ report
-def write_report(path: Path, cmd: str, build, kill, retrieval, ann_params, load) -> None:
+def write_report(path: Path, cmd: str, build, kill, retrieval, ann_params, load, tracking=None) -> None:
     L = ["# Scale-out benchmark (issue 9)", "", f"Command: `{cmd}`", "",
          f"Machine: 2 cores shared with other engineers' runs (load average {load}); wall times are "
          "inflated and vary run to run.", ""]
@@ -300,18 +346,31 @@ def write_report(path: Path, cmd: str, build, kill, retrieval, ann_params, load)
               f"Exact = `rank_fusion` on a first frame (no previous pool: a full scan drawing N_L + N_G = "
               f"(30, 15, 15) per category); ANN = `ann` with {ann_params}, same pool sizes. Median ms per frame (scoring + ranking + chamfer registration "
               "+ pruning; *select* = all but the registration, i.e. the search proper), recall = fraction of the exact pool's (entry, mirror) candidates in the ANN pool, "
-              "same leader = both pools' best candidate is the same entry.", "",
-              "| entries | exact ms/frame (select) | ANN ms/frame (select) | ANN entries scored | recall | same leader | ANN index build s | replicate s |",
+              "same leader = both pools' best candidate is the same entry; *base* = the same counted per real library entry "
+              "(a replica of a real entry is the same pose and view with noisy descriptors).", "",
+              "| entries | exact ms/frame (select) | ANN ms/frame (select) | ANN entries scored | recall (base) | same leader (base) | ANN index build s | replicate s |",
               "|---|---|---|---|---|---|---|---|"]
         for size, r in retrieval.items():
             if "skipped" in r:
                 L.append(f"| {size} | skipped: {r['skipped']} | | | | | | |")
                 continue
             ex = f"{r['exact_ms']:.1f} ({r['exact_select_ms']:.1f})" if "exact_ms" in r else "not run (see below)"
-            rc = f"{r['recall']:.2f}" if "recall" in r else "-"
-            sl = f"{r['same_leader']:.2f}" if "same_leader" in r else "-"
+            rc = f"{r['recall']:.2f} ({r['recall_base']:.2f})" if "recall" in r else "-"
+            sl = f"{r['same_leader']:.2f} ({r['same_leader_base']:.2f})" if "same_leader" in r else "-"
             L.append(f"| {r['entries']} | {ex} | {r['ann_ms']:.1f} ({r['ann_select_ms']:.1f}) | {r['ann_scored']:.0f} | {rc} | {sl} | "
                      f"{r['ann_index_s']:.1f} | {r['make_s']:.1f} |")
+        L.append("")
+    if tracking:
+        L += ["## (d) Tracking accuracy, exact vs ANN retrieval", "",
+              "Suite clips tracked against their leave-one-clip-out library (raster, d_L = 4, 36 views), the "
+              "library's resolved config with the retriever replaced; section 3.1 errors (3D relative cm with the "
+              "Figure 3 correction, 2D px), mean over valid frames.", "",
+              "| clip | library entries | retriever | 3D cm | 2D px | valid / frames | retrieve ms/frame |",
+              "|---|---|---|---|---|---|---|"]
+        for clip, rs in tracking.items():
+            for name, r in rs.items():
+                L.append(f"| {clip} | {r['entries']} | {name} | {r['err3d']:.1f} | {r['err2d']:.1f} | "
+                         f"{r['valid']} / {r['frames']} | {r['retrieve_ms']:.1f} |")
         L.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -327,11 +386,15 @@ def main(argv=None):
     ap.add_argument("--queries", type=int, default=20)
     ap.add_argument("--noise", type=float, default=0.05)
     ap.add_argument("--exact-max", type=int, default=10**9, help="largest library scanned exactly")
-    ap.add_argument("--shortlist", type=int, default=1000)
-    ap.add_argument("--nprobe", type=int, default=16)
+    ap.add_argument("--shortlist", type=int, default=4000)
+    ap.add_argument("--nprobe", type=int, default=32)
     ap.add_argument("--d-l", type=float, default=8.0, help="(a)/(b) library selection threshold")
     ap.add_argument("--n-views", type=int, default=12, help="(a)/(b) library views")
     ap.add_argument("--skip-build", action="store_true")
+    ap.add_argument("--suite", type=Path, default=None, help="(d) suite directory (recogpose synth --suite)")
+    ap.add_argument("--loo-libraries", type=Path, default=None,
+                    help="(d) directory of leave-one-out libraries loo_<clip> (benchmarks/bench_retrieval.py --work)")
+    ap.add_argument("--track-clips", nargs="*", default=[], help="(d) suite clips to track")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "scale.md")
     args = ap.parse_args(argv)
     cmd = "python benchmarks/bench_scale.py " + " ".join(sys.argv[1:] if argv is None else argv)
@@ -350,8 +413,12 @@ def main(argv=None):
         base = PoseLibrary.open(args.base_library, verify=False)
         retrieval = bench_retrieval(base, args.work, args.sizes, n_queries=args.queries, noise=args.noise,
                                     ann_params=ann_params, exact_max=args.exact_max)
+    tracking = None
+    if args.suite is not None and args.loo_libraries is not None and args.track_clips:
+        print("(d) tracking, exact vs ANN")
+        tracking = bench_tracking(args.suite, args.loo_libraries, args.track_clips, args.work, ann_params)
     load = load + " at the start, " + ", ".join(f"{x:.1f}" for x in os.getloadavg()) + " at the end"
-    write_report(args.out, cmd, build, kill, retrieval, ann_params, load)
+    write_report(args.out, cmd, build, kill, retrieval, ann_params, load, tracking)
     print(f"wrote {args.out}")
 
 

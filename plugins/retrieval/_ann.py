@@ -52,8 +52,8 @@ _BLOCK = 131072  # entries per block when reading the library's descriptor array
 class AnnParams(RankFusionParams):
     """Params of :class:`AnnRetriever` (the pool sizes and scoring are :class:`RankFusion`'s)."""
 
-    shortlist: int = Field(1000, ge=1, description="Entries each category's ANN index returns per frame (then scored exactly).")
-    nprobe: int = Field(16, ge=1, description="Inverted lists probed per query (more: better recall, slower).")
+    shortlist: int = Field(4000, ge=1, description="Entries each category's ANN index returns per frame (then scored exactly).")
+    nprobe: int = Field(32, ge=1, description="Inverted lists probed per query (more: better recall, slower).")
     n_lists: int | None = Field(
         None, ge=1, description="Inverted lists of the index (None: 2 sqrt(E), at most 4096 and E / 39)."
     )
