@@ -40,10 +40,10 @@ class HoweParams(DeviationParams):
     """Parameters of ``howe_graphcut``."""
 
     nu: float = Field(3.0, ge=0.0, description="Smoothness weight nu of eq 6.")
-    diagonal_c: float = Field(0.3204, ge=0.0, le=1.0, description="C of diagonal neighbours (equalizes diagonal and straight boundary cost).")
+    diagonal_c: float = Field(0.3204, ge=0.0, le=1.0, description="C of diagonal neighbours, the paper's value (meant to equalize diagonal and straight boundaries; exact counting gives 1/sqrt 2, see docs/segmentation.md).")
     tau: float = Field(0.1, ge=0.0, description="Edge test |I(p)-I(q)| - |mu(p)-mu(q)| > tau on the value plane (unit V) that lowers a 4-neighbour C.")
     edge_c: float = Field(0.25, ge=0.0, le=1.0, description="C of a 4-neighbour pair across an edge present in the frame but not in the background.")
-    roi_margin: int | None = Field(8, ge=1, description="Cut only the components of the seeds dilated by this many pixels (checked equal to the full cut, see docs); null = full frame.")
+    roi_margin: int | None = Field(8, ge=1, description="Cut only the components of the seeds dilated by this many pixels (measured equal to the full cut at 8, not proved; see docs/segmentation.md); null = exact full-frame cut.")
     seed_window: int = Field(7, ge=1, description="Seeds: pixels of {Delta > Delta_FG} whose window of this side holds the excess any foreground region needs (nu (4 C_min + 4 C_diag)); 1 = all of them.")
 
 
