@@ -9,6 +9,9 @@ Writes into DIR:
   boundary_px`` (foreground fraction of the image, connected components, chain-code length
   of the largest component's boundary);
 - ``config.toml``: the resolved config that ran.
+
+``--background VIDEO`` fits the background model on a recording of the empty scene instead of
+the video's first frames (``Segmenter.segment(..., background=...)``).
 """
 
 from __future__ import annotations
@@ -55,6 +58,9 @@ def register(subparsers) -> None:
                    "other than the config's, it runs with its own defaults")
     p.add_argument("--param", metavar="KEY=VALUE", action="append", default=[],
                    help="override one segmenter param (TOML value), e.g. --param delta_fg=1.5; repeatable")
+    p.add_argument("--background", metavar="VIDEO", default=None,
+                   help="video of the empty scene (same camera): the background model is fitted on it instead "
+                   "of the first frames (for a person who covers some pixels in more than 40 %% of the video)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--no-overlay", action="store_true", help="skip the overlay video")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -145,7 +151,10 @@ def run(args: argparse.Namespace) -> int:
     writer = None if args.no_overlay else VideoWriter(out / "overlay.mp4", fps=fps)
     bar = tqdm(total=total, desc=f"segment ({segmenter.name})", unit="frame", disable=args.quiet)
     try:
-        for m in segmenter.segment(source()):
+        background = None
+        if args.background is not None:
+            background = read_video(args.background, max_frames=getattr(segmenter.params, "n_model_frames", None))
+        for m in segmenter.segment(source(), background=background):
             mask = m.mask
             write_image(out / "masks" / f"{m.index:06d}.png", mask, params=(cv2.IMWRITE_PNG_COMPRESSION, 3))
             n_comp = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)[0] - 1

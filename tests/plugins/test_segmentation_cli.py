@@ -76,3 +76,20 @@ def test_segment_cli_other_plugin_params_and_errors(tmp_path, capsys):
     _tiny_video(short, n=5)
     assert main(["segment", str(short), "--out", str(out), "--quiet"]) == 3
     assert "at least 10 frames" in capsys.readouterr().err
+
+
+def test_segment_cli_background_video(tmp_path, capsys):
+    video = tmp_path / "tiny.avi"
+    truth = _tiny_video(video)
+    empty = tmp_path / "empty.avi"
+    rng = np.random.default_rng(0)
+    bg = cv2.GaussianBlur(rng.integers(40, 200, (48, 64, 3)).astype(np.uint8), (5, 5), 0)
+    vw = cv2.VideoWriter(str(empty), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for _ in range(12):
+        vw.write(bg)
+    vw.release()
+    out = tmp_path / "bg"
+    assert main(["segment", str(video), "--out", str(out), "--quiet", "--no-overlay", "--background", str(empty)]) == 0
+    m = cv2.imread(str(out / "masks" / "000004.png"), cv2.IMREAD_GRAYSCALE) > 127
+    assert (m & truth[4]).sum() / (m | truth[4]).sum() > 0.8
+    assert main(["segment", str(video), "--out", str(out), "--quiet", "--background", str(tmp_path / "none.avi")]) == 3
