@@ -169,6 +169,7 @@ class DaskExecutor(Executor):
             self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                          dashboard_address=None)
             self._client = Client(self._cluster)
+            self._client.wait_for_workers(n, timeout=max(60.0, timeout))
 
     @property
     def client(self):
