@@ -214,12 +214,14 @@ def config_key(cfg: PipelineConfig, video: Path, *, extra: str = "") -> str:
 class Runner:
     """Builds/reuses libraries and tracking results (all cached under ``cache``)."""
 
-    def __init__(self, cache: Path, suite_dir: Path, *, workers: int, rerun: bool, progress: bool):
+    def __init__(self, cache: Path, suite_dir: Path, *, workers: int, rerun: bool, progress: bool,
+                 use_background: bool = True):
         self.cache = cache
         self.suite_dir = suite_dir
         self.workers = workers
         self.rerun = rerun
         self.progress = progress
+        self.use_background = use_background
         self.catalog = load_catalog()
         self._libs: dict[str, object] = {}
         self.library_build_s: dict[str, float] = {}
@@ -240,7 +242,12 @@ class Runner:
     def track(self, label: str, cfg: PipelineConfig, entry: SuiteEntry, *, oracle_masks: bool = False) -> RunRecord:
         clip_dir = self.suite_dir / entry.name
         gt = load_ground_truth(clip_dir)
-        ckey = config_key(cfg, gt.video_path, extra="oracle masks" if oracle_masks else "")
+        bg = clip_dir / "background.mp4"
+        bg = bg if self.use_background and bg.is_file() else None
+        # the clip's content (gt.json holds its resolved spec and actor revision) is in the key,
+        # so a re-rendered suite is never scored with results of an older one
+        clip_id = hashlib.sha256((clip_dir / "gt.json").read_bytes()).hexdigest()[:16]
+        ckey = config_key(cfg, gt.video_path, extra=f"{clip_id} bg={bg is not None}" + (" oracle masks" if oracle_masks else ""))
         out = self.cache / "bench_tracking" / ckey
         rec_path = out / "bench_record.json"
         if rec_path.is_file() and not self.rerun:
@@ -259,7 +266,7 @@ class Runner:
             pipe = dataclasses.replace(pipe, segmenter=OracleSegmenter(gt))
         load0 = os.getloadavg()
         c0 = time.process_time()
-        run = run_tracking(gt.video_path, pipe, lib, out, overlay=False, progress=False)
+        run = run_tracking(gt.video_path, pipe, lib, out, overlay=False, progress=False, background=bg)
         cpu = time.process_time() - c0
         res = evaluate(run.result.track, gt)
         raw = evaluate(run.result.raw_track, gt)
@@ -279,6 +286,8 @@ class Runner:
 # ------------------------------------------------------------------------- summaries
 
 def pooled(records: list[RunRecord], key: str = "err3d") -> np.ndarray:
+    if not records:
+        return np.zeros(0)
     v = np.concatenate([np.array([np.nan if x is None else x for x in getattr(r, key)], float) for r in records])
     return v[np.isfinite(v)]
 
@@ -427,6 +436,17 @@ def ensure_suite(suite_dir: Path, names: list[str]) -> None:
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
 
 
+def synth_commit() -> str:
+    try:
+        out = subprocess.run(["git", "log", "-1", "--format=%h %cd", "--date=format:%H:%M", "--", "recogpose_core/synth"],
+                             cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "recogpose_core/synth"], cwd=REPO,
+                               capture_output=True, text=True).stdout.strip()
+        return out + (" (plus uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def machine() -> str:
     cpu = "unknown CPU"
     try:
@@ -457,6 +477,12 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-ablations", action="store_true")
     ap.add_argument("--workers", type=int, default=2, help="processes for library builds")
     ap.add_argument("--rerun", action="store_true", help="re-track even if a cached result exists")
+    ap.add_argument("--no-synth", action="store_true",
+                    help="use the suite clips in CACHE/suite as they are (do not run `recogpose synth --suite`, "
+                    "which re-renders clips whose spec or actor revision changed)")
+    ap.add_argument("--no-background", action="store_true",
+                    help="fit the segmenter's background model on the clip's own first frames instead of the "
+                    "suite's empty-scene video background.mp4")
     ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "tracking.md"))
     ap.add_argument("--img-dir", default=str(REPO / "docs" / "img"))
     ap.add_argument("--img-suffix", default="", help="suffix of the PNG names (e.g. _fast)")
@@ -472,8 +498,10 @@ def main(argv=None) -> int:
         ap.error(f"no suite entries match {args.clips}; entries: {', '.join(e.name for e in SUITE)}")
     print(f"suite: {len(entries)} clips in {suite_dir}; library settings from preset {lib_preset} "
           f"(raster renderer, leave-one-clip-out)")
-    ensure_suite(suite_dir, [e.name for e in entries])
-    runner = Runner(cache, suite_dir, workers=args.workers, rerun=args.rerun, progress=not args.quiet)
+    if not args.no_synth:
+        ensure_suite(suite_dir, [e.name for e in entries])
+    runner = Runner(cache, suite_dir, workers=args.workers, rerun=args.rerun, progress=not args.quiet,
+                    use_background=not args.no_background)
     cat = runner.catalog
     lib_cfg = resolve_config(load_preset(lib_preset), cat)
     base = {p: resolve_config(load_preset(p), cat) for p in ("howe2008", "howe2008-local")}
@@ -581,6 +609,11 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         f"`pyrender`; raster agrees with it closely, docs/bench/render.md). Example: the {SUITE[0].name} library has "
         f"{example_lib.n_poses} poses x {example_lib.n_views} views = {example_lib.n_entries} entries"
         + " (the paper: over 60,000).",
+        ("- Segmenter background model: fitted on the clip's own frames (`--no-background`)." if args.no_background else
+         "- Segmenter background model: fitted on the suite's empty-scene video `background.mp4` (same camera, "
+         "no person), as HumanEva supplies background frames; `--no-background` fits it on the clip itself."),
+        f"- Suite clips rendered by the synth code of commit {synth_commit()} (gt.json of every clip is part of the "
+        "tracking-result cache key).",
         "- Pipeline: presets `howe2008` (global = rank fusion of local + global pools) and `howe2008-local` "
         "(local retrieval, section 3.5), everything else the paper's settings.",
         "- Errors (section 3.1, `recogpose_core._metrics.evaluate`): 2D mean joint error (px) after the track's own "
@@ -597,7 +630,7 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         "9.3/9.0 cm global, 9.5/9.8 local; jogging 8.0/9.6 global, 8.0/9.5 local.",
         "",
         f"Ours: 3D {fmt(np.mean(g3))} cm global (median {fmt(np.median(g3))}), {fmt(np.mean(l3))} cm local; "
-        f"2D {fmt(np.mean(g2))} px global, {fmt(np.mean(l2))} px local. Walking {fmt(np.mean(pooled(walk)))} cm, "
+        f"2D {fmt(np.mean(g2))} px global, {fmt(np.mean(l2))} px local. Walking {fmt(np.mean(pooled(walk)) if walk else np.nan)} cm, "
         f"running {fmt(np.mean(pooled(run)) if run else np.nan)} cm (global). Targets: <= 5 cm 3D, <= 8 px 2D.",
         "",
         f"![per-clip errors](../img/tracking_errors{sfx}.png)",
