@@ -167,7 +167,7 @@ class DaskExecutor(Executor):
         else:
             n = int(workers) if workers is not None else (os.cpu_count() or 1)
             self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                         dashboard_address=None)
+                                         dashboard_address=":0")  # any free port
             self._client = Client(self._cluster)
             self._client.wait_for_workers(n, timeout=max(60.0, timeout))
 
