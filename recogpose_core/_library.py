@@ -179,7 +179,7 @@ def finalize_library(staging, out, manifest: Mapping[str, Any], *, overwrite: bo
     """
     staging, out = Path(staging), Path(out)
     if out.exists() and not overwrite:
-        raise LibraryError(f"library output {out} already exists; remove it, choose another --out, or pass overwrite")
+        raise LibraryError(f"library output {out} already exists; remove it, choose another --out, or pass --overwrite (overwrite=True from Python)")
     features = dict(manifest.get("features", {}))
     specs = library_array_specs({k: tuple(v["shape"]) for k, v in features.items()})
     arrays_meta = {}

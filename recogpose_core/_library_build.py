@@ -506,7 +506,7 @@ def build_library(
         if not ok:
             raise ConfigError(f"build_library: invalid {name} = {val!r}")
     if out.exists() and not overwrite:
-        raise LibraryError(f"library output {out} already exists; remove it, choose another --out, or pass overwrite")
+        raise LibraryError(f"library output {out} already exists; remove it, choose another --out, or pass --overwrite (overwrite=True from Python)")
 
     from ._pose import cm_per_unit, neighbour_lists
 
