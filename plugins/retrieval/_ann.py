@@ -116,6 +116,10 @@ class AnnRetriever(RankFusion):
     _memory: ClassVar[dict[str, _Index]] = {}  # process-wide: key -> index
     _lock: ClassVar[threading.Lock] = threading.Lock()
 
+    def __init__(self, params=None, /, **kwargs):
+        super().__init__(params, **kwargs)
+        self._indexes: dict[tuple[str, ...], _Index] = {}  # this library's indexes, by feature keys
+
     # ------------------------------------------------------------------ per library
     def _prepare(self, library, features) -> _Prepared:
         st = self._state
@@ -131,7 +135,7 @@ class AnnRetriever(RankFusion):
                                feature_configs=getattr(library, "feature_configs", {}), n_entries=1)
         checked = super()._prepare(head, features)
         self._state = _Prepared(library, checked.features, {}, int(library.n_entries))
-        self._indexes: dict[tuple[str, ...], _Index] = {}
+        self._indexes = {}
         return self._state
 
     def _kinds(self) -> dict[str, str]:
@@ -249,8 +253,8 @@ class AnnRetriever(RankFusion):
             idx = self._index_for(keys, state)
             q = self._stack(compact_descriptors({k: np.asarray(queries[k])[None] for k in keys}, kinds=self._kinds(),
                                                 points=p.descriptor_points), keys, idx.scale)
-            idx.index.nprobe = int(p.nprobe)
-            _, ids = idx.index.search(q, min(int(p.shortlist), state.n_entries))
+            _, ids = idx.index.search(q, min(int(p.shortlist), state.n_entries),
+                                      params=_faiss().SearchParametersIVF(nprobe=int(p.nprobe)))
             found.append(ids[0][ids[0] >= 0])
         if not found:
             return np.zeros(0, np.int64)
