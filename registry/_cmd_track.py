@@ -45,7 +45,19 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from recogpose_core import ConfigError
+
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ConfigError(f"--max-frames must be >= 1, got {args.max_frames}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ConfigError(f"--out {args.out} is a file, not a directory; choose another --out")
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_args(args)
     if args.batch is not None or len(args.video) != 1:
         return run_batch(args)
     pipe = pipeline_from_args(args)

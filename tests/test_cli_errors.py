@@ -225,6 +225,19 @@ def test_video_with_no_person_finishes_and_says_so(capfd, ws):
     assert not (out_dir / "track.bvh").exists()
 
 
+def test_bad_track_options(capfd, ws):
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", ws["root"] / "o_mf",
+                              "--max-frames", "-1")
+    assert_one_error_line(code, err, "--max-frames must be >= 1, got -1", exit_code=2)
+    a_file = ws["root"] / "a_file"
+    a_file.write_text("keep me")
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", a_file)
+    assert_one_error_line(code, err, "is a file, not a directory", "choose another --out", exit_code=2)
+    assert a_file.read_text() == "keep me"
+    code, out, err = run_main(capfd, "track", "--library", ws["lib"], "--out", ws["root"] / "o_none")
+    assert_one_error_line(code, err, "no video to track", "--batch", exit_code=3)
+
+
 # ------------------------------------------------------------------ libraries
 
 def test_nonexistent_library(capfd, ws):
