@@ -4,7 +4,8 @@ A tiny library (one bundled walk, d_l = 8, 8 views, raster renderer at 64 px) is
 ``recogpose library build``; a tiny real video (160x120 MJPG AVI, 40 frames) is made in the
 test: a textured static background, empty for the first 20 frames (a clean background model,
 and "no person" frames the tracker must mark missing), then the body model of the bundled
-walk rendered by the raster renderer, walking across the image with coloured parts.
+walk rendered by the raster renderer, walking across the image with coloured parts; the
+person leaves for frames 30-33 (missing frames inside the track; tracking must resume).
 ``recogpose track`` runs on it as a user would, and every output is checked with plain
 ``json`` / ``csv`` / ``tomllib`` / OpenCV, without importing recogpose to read them.
 
@@ -48,6 +49,9 @@ size = 64
 
 W, H, FPS = 160, 120, 15.0
 N_EMPTY, N_PERSON = 20, 20
+GAP = range(30, 34)
+"""Frames inside the person's span where the person is gone (left the scene): marked missing,
+then tracking must resume."""
 
 
 def console_script() -> str:
@@ -77,7 +81,7 @@ def _background(rng) -> np.ndarray:
     return np.clip(bg + rng.integers(-10, 11, (H, W, 3)), 0, 255).astype(np.uint8)
 
 
-def make_walk_video(path, *, n_empty: int = N_EMPTY, n_person: int = N_PERSON, seed: int = 0):
+def make_walk_video(path, *, n_empty: int = N_EMPTY, n_person: int = N_PERSON, gap=(), seed: int = 0):
     """Write a real MJPG video of the bundled walk's body model crossing a static scene.
 
     Parameters
@@ -87,7 +91,10 @@ def make_walk_video(path, *, n_empty: int = N_EMPTY, n_person: int = N_PERSON, s
     n_empty : int
         Leading frames without the person.
     n_person : int
-        Frames with the person (walking sideways, ~80 px tall, 4 px per frame to the right).
+        Frames after those with the person (walking sideways, ~80 px tall, 4 px per frame to
+        the right).
+    gap : collection of int
+        Frame indices among those where the person is absent anyway (empty scene).
 
     Returns
     -------
@@ -115,7 +122,7 @@ def make_walk_video(path, *, n_empty: int = N_EMPTY, n_person: int = N_PERSON, s
     try:
         for i in range(n_empty + n_person):
             img = bg.copy()
-            if i >= n_empty:
+            if i >= n_empty and i not in gap:
                 k = i - n_empty
                 view = renderer.render(body[k], azimuth_deg=90.0)
                 ys, xs = np.nonzero(view.silhouette)
@@ -151,7 +158,7 @@ def tracked(tmp_path_factory):
     built = run_cli("library", "build", "--config", cfg, "--out", lib, "--quiet")
     assert built.returncode == 0, built.stderr
     video = root / "walk.avi"
-    pelvis_px = make_walk_video(video)
+    pelvis_px = make_walk_video(video, gap=GAP)
     out = root / "out"
     res = run_cli("track", video, "--library", lib, "--out", out, "--config", cfg, "--quiet")
     return {"res": res, "out": out, "video": video, "lib": lib, "pelvis_px": pelvis_px}
@@ -170,10 +177,12 @@ def test_track_json_is_plain_json_in_the_documented_format(tracked):
     assert doc["fps"] == pytest.approx(FPS)
     frames = doc["frames"]
     assert [f["index"] for f in frames] == list(range(N_EMPTY + N_PERSON))
-    for f in frames[:N_EMPTY]:  # no person: missing, every field null
+    for f in frames[:N_EMPTY] + [frames[i] for i in GAP]:  # no person: missing, every field null
         assert f == {"index": f["index"], "valid": False, "joints_3d": None, "joints_2d": None, "facing_deg": None}
-    valid = [f for f in frames[N_EMPTY:] if f["valid"]]
-    assert len(valid) >= N_PERSON - 4, f"only {len(valid)} of {N_PERSON} person frames tracked"
+    person = [f for f in frames[N_EMPTY:] if f["index"] not in GAP]
+    valid = [f for f in person if f["valid"]]
+    assert len(valid) >= len(person) - 4, f"only {len(valid)} of {len(person)} person frames tracked"
+    assert any(f["valid"] for f in frames[GAP.stop:]), "tracking did not resume after the person came back"
     for f in valid:
         j3 = np.array(f["joints_3d"], dtype=float)
         j2 = np.array(f["joints_2d"], dtype=float)
@@ -194,7 +203,7 @@ def test_summary_names_the_frames_not_tracked(tracked):
     m = re.search(r"not tracked \(no person or lost\): frames ([0-9, \-.]+)", out)
     assert m, out
     listed = _spans_to_set(m.group(1))
-    assert set(range(N_EMPTY)) <= listed
+    assert set(range(N_EMPTY)) | set(GAP) <= listed
     assert listed == {f["index"] for f in doc["frames"] if not f["valid"]}
 
 
@@ -205,9 +214,9 @@ def test_diagnostics_csv_has_one_row_per_frame_and_unique_columns(tracked):
     with open(tracked["out"] / "diagnostics.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [int(r["index"]) for r in rows] == list(range(N_EMPTY + N_PERSON))
-    assert all(r["status"] == "no_person" and r["valid"] == "0" for r in rows[:N_EMPTY])
+    assert all(r["status"] == "no_person" and r["valid"] == "0" for r in rows[:N_EMPTY] + [rows[i] for i in GAP])
     ok = [r for r in rows[N_EMPTY:] if r["status"] == "ok"]
-    assert len(ok) >= N_PERSON - 4
+    assert len(ok) >= N_PERSON - len(GAP) - 4
     assert all(int(r["pool_size"]) > 0 and int(r["mask_area"]) > 200 for r in ok)
     assert {"q_frame", "q_mom", "q_flow"} <= set(header)
 
@@ -249,8 +258,10 @@ def test_overlay_video_is_readable_and_shows_the_skeleton(tracked):
     src.release()
     diff = [np.abs(a.astype(int) - b.astype(int)).mean() for a, b in zip(frames, originals)]
     # empty frames: the input (up to compression); tracked frames: skeleton and mask drawn on top
-    assert max(diff[:N_EMPTY]) < 6.0
-    assert np.median(diff[N_EMPTY:]) > max(diff[:N_EMPTY]) + 1.0
+    empty = [d for i, d in enumerate(diff) if i < N_EMPTY or i in GAP]
+    person = [d for i, d in enumerate(diff) if i >= N_EMPTY and i not in GAP]
+    assert max(empty) < 6.0
+    assert np.median(person) > max(empty) + 1.0
 
 
 def test_resolved_config_and_plot_are_written(tracked):
