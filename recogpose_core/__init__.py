@@ -12,7 +12,7 @@ from ._library_build import ClipSelection, build_library, predecessor_in_body_fr
 from ._executor import DaskExecutor, Executor, LocalExecutor, make_executor
 from ._ranking import competition_ranks, rank_sum_scores, rank_sum_top, top_k
 from ._registration import BoundaryField, ChamferRegistration, boundary_field, register_chamfer, symmetric_chamfer
-from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError
+from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError, RecogposeWarning
 from ._data import MOCAP_DIR, bundled_clip_path, list_bundled_clips
 from ._pose import (
     CM_PER_UNIT,
@@ -89,7 +89,7 @@ __all__ = [
     "mesh_mass_properties", "neutral_pose", "part_flow", "rigid_point_flow",
     "import_pyrender", "release_offscreen_renderer",
     "CHAIN_STEPS", "extract_boundary", "largest_component", "chain_code", "chain_to_contour", "resample_closed",
-    "RecogposeError", "ConfigError", "PluginError", "InputError", "LibraryError", "NotBuiltError",
+    "RecogposeError", "RecogposeWarning", "ConfigError", "PluginError", "InputError", "LibraryError", "NotBuiltError",
     "rotation_y", "to_camera", "project_orthographic", "mirror_los", "wrap_degrees",
     "CANONICAL_JOINTS", "CANONICAL_PARENTS", "HUMANEVA_JOINTS", "HUMANEVA_INDEX", "LEFT_RIGHT_SWAP",
     "joint_index",

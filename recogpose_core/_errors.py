@@ -11,6 +11,7 @@ __all__ = [
     "InputError",
     "LibraryError",
     "NotBuiltError",
+    "RecogposeWarning",
 ]
 
 
@@ -48,3 +49,8 @@ class NotBuiltError(RecogposeError):
     """A command whose stage is not available in this build."""
 
     exit_code = 5
+
+
+class RecogposeWarning(UserWarning):
+    """Something the user should know that does not stop the job (e.g. undecodable frames at
+    the end of a video). The CLI prints it as one line ``recogpose: warning: ...``."""

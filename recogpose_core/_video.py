@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -23,7 +24,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from ._errors import InputError, RecogposeError
+from ._errors import InputError, RecogposeError, RecogposeWarning
 from ._types import Frame
 
 __all__ = ["VideoInfo", "video_info", "read_video", "VideoWriter", "write_image", "is_grayscale"]
@@ -217,6 +218,22 @@ def _iter_frames(cap, p, *, max_frames, start, allow_grayscale) -> Iterator[Fram
         while max_frames is None or produced < max_frames:
             ok, image = cap.read()
             if not ok or image is None:
+                # end of the video, or a frame that did not decode: frames that still follow
+                # mean the file is corrupt here (stopping would silently drop the rest)
+                if cap.read()[0]:
+                    raise InputError(
+                        f"video {p!r} frame {index} could not be decoded (corrupt data) but later frames "
+                        f"follow; re-encode the video (e.g. `ffmpeg -i IN -c:v mpeg4 OUT.avi`) or use only "
+                        f"the first {index} frames (--max-frames {index})"
+                    )
+                listed = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+                if index < listed and produced > 0:
+                    # the container lists more frames than decode: say so instead of ending silently
+                    warnings.warn(
+                        f"video {p!r}: frames {index}-{listed - 1} of the {listed} the file lists could "
+                        f"not be decoded (corrupt or truncated end); using the first {index} frames",
+                        RecogposeWarning, stacklevel=2,
+                    )
                 break
             if index < start:
                 index += 1

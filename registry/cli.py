@@ -19,9 +19,10 @@ import importlib
 import os
 import sys
 import traceback
+import warnings
 from typing import Sequence
 
-from recogpose_core import NotBuiltError, RecogposeError
+from recogpose_core import NotBuiltError, RecogposeError, RecogposeWarning
 
 from . import __version__
 from ._assemble import DEFAULT_PRESET
@@ -215,6 +216,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """RecogposeWarnings as one line ``recogpose: warning: ...``; others as Python prints them."""
+    if issubclass(category, RecogposeWarning):
+        print(f"recogpose: warning: {message}", file=sys.stderr)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``recogpose``; returns the exit code (0 ok, ``exc.exit_code`` on a RecogposeError)."""
     parser = build_parser()
@@ -228,7 +237,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # keep them for --debug. -8 is AV_LOG_QUIET; read by OpenCV when it first opens a video.
         os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
-        return int(func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(func(args) or 0)
     except RecogposeError as exc:
         if args.debug:
             traceback.print_exc()

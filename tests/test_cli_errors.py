@@ -186,16 +186,13 @@ def _corrupt_avi_frame(src, dst, frame: int) -> None:
     dst.write_bytes(bytes(data))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG (recogpose_core/_video.py _iter_frames): a frame that fails to "
-                   "decode ends the video silently; the run tracks the first frames and exits 0 as if the "
-                   "video were shorter (nothing says frames were lost)")
 def test_video_corrupt_in_the_middle_says_which_frame(capfd, ws):
     bad = ws["root"] / "corrupt_middle.avi"
     _corrupt_avi_frame(ws["good"], bad, 11)  # 13 frames; frames 11 and 12 become unreadable
     code, out, err, out_dir = _track(capfd, ws, bad, config=ws["cfg"], out="out_corrupt_middle")
-    assert "Traceback" not in err
-    said = (err + out).lower()
-    assert "frame 11" in said and ("corrupt" in said or "decode" in said), (code, out, err)
+    # before the fix the unreadable frame silently ended the video: exit 0, a track of 11 frames
+    assert_one_error_line(code, err, "frame 11 could not be decoded", "corrupt", "--max-frames 11", exit_code=3)
+    assert not (out_dir / "track.json").exists()
 
 
 def test_failed_run_keeps_earlier_results(capfd, ws):

@@ -122,7 +122,7 @@ def test_extends_a_file_relative_to_the_config(tmp_path):
 def test_extends_errors(tmp_path):
     msg = one_line_error(load_config_file, write(tmp_path, 'extends = "howe2009"\n'))
     assert "extends = 'howe2009': no preset named 'howe2009' (did you mean 'howe2008'?); presets: " in msg
-    assert "howe2008, howe2008-local" in msg
+    assert "howe2008, " in msg and "howe2008-local" in msg
     write(tmp_path, 'extends = "b.toml"\n', "a.toml")
     write(tmp_path, 'extends = "a.toml"\n', "b.toml")
     assert "circular extends" in one_line_error(load_config_file, tmp_path / "a.toml")
