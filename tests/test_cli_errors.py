@@ -14,6 +14,7 @@ process-wide state matters (FFmpeg logging, the console-script wrapper) run the 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 
@@ -25,6 +26,9 @@ from recogpose_registry.cli import main
 from test_track_cli import W, H, console_script, make_walk_video, write_tiny_config
 
 
+_FFMPEG_LOG = re.compile(r"^\[[\w,]+ @ 0x[0-9a-f]+\] ")
+
+
 def run_main(capfd, *args):
     """``recogpose ARGS`` in-process -> (exit code, stdout, stderr). Other exceptions propagate."""
     capfd.readouterr()
@@ -33,6 +37,9 @@ def run_main(capfd, *args):
     except SystemExit as exc:  # argparse usage errors
         code = exc.code
     out, err = capfd.readouterr()
+    # FFmpeg's own log lines: main() silences them, but only if this process had not opened a
+    # video before (OpenCV reads the log level once); test_console_script_... checks that.
+    err = "".join(ln for ln in err.splitlines(keepends=True) if not _FFMPEG_LOG.match(ln))
     return code, out, err
 
 
@@ -350,13 +357,17 @@ def test_synth_option_rejected_by_argparse_names_it(capfd, tmp_path):
 
 def test_console_script_prints_one_line_for_each_kind_of_error(ws):
     """Through the real ``recogpose`` script, in fresh processes (run concurrently): a corrupt
-    video (random bytes: FFmpeg's own log lines must not precede the error), a bad config, a
-    corrupt library; ``--debug`` shows the traceback instead."""
+    video (random bytes) and one with a frame that does not decode (FFmpeg's own log lines must
+    not precede the error), a bad config, a corrupt library; ``--debug`` shows the traceback instead."""
     bad_cfg = _config(ws, "script_bad.toml", "[segmenter]\ndelta_fgg = 1.0\n")
+    middle = ws["root"] / "script_corrupt_middle.avi"
+    _corrupt_avi_frame(ws["good"], middle, 11)
     common = ["--out", str(ws["root"] / "out_script"), "--quiet"]
     cases = {
         "random": (["track", str(ws["root"] / "random.mp4"), "--library", str(ws["lib"]), *common],
                    3, ["random.mp4", "could not be opened", "ffmpeg -i"]),
+        "middle": (["track", str(middle), "--library", str(ws["lib"]), "--config", str(ws["cfg"]), *common],
+                   3, ["frame 11 could not be decoded"]),
         "config": (["track", str(ws["good"]), "--library", str(ws["lib"]), "--config", str(bad_cfg), *common],
                    2, ["'delta_fgg'"]),
         "library": (["track", str(ws["good"]), "--library", str(ws["corrupt"]), *common],
