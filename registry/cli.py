@@ -216,10 +216,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_shown_warnings: set[str] = set()
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     """RecogposeWarnings as one line ``recogpose: warning: ...``; others as Python prints them."""
     if issubclass(category, RecogposeWarning):
-        print(f"recogpose: warning: {message}", file=sys.stderr)
+        # each text once per command (a video read twice, for tracking and for the overlay,
+        # warns once; the "once" filter is not enough: imports that add filters reset it)
+        if str(message) not in _shown_warnings:
+            _shown_warnings.add(str(message))
+            print(f"recogpose: warning: {message}", file=sys.stderr)
     else:
         sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
 
@@ -239,6 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
+            _shown_warnings.clear()
             return int(func(args) or 0)
     except RecogposeError as exc:
         if args.debug:

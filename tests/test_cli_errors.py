@@ -202,6 +202,20 @@ def test_video_corrupt_in_the_middle_says_which_frame(capfd, ws):
     assert not (out_dir / "track.json").exists()
 
 
+def test_video_truncated_at_the_end_is_used_with_one_warning(capfd, ws):
+    data = ws["good"].read_bytes()
+    movi = data.index(b"movi")
+    chunks = [i for i in range(movi, data.index(b"idx1", movi)) if data[i:i + 4] == b"00dc"]
+    bad = ws["root"] / "truncated.avi"
+    bad.write_bytes(data[:chunks[11]])  # the header still lists 13 frames; 11 decode
+    code, out, err, out_dir = _track(capfd, ws, bad, config=ws["cfg"], out="out_truncated")
+    assert code == 0, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("recogpose: warning: "), err  # once, though read twice
+    assert "frames 11-12 of the 13" in lines[0] and "using the first 11 frames" in lines[0]
+    assert len(json.loads((out_dir / "track.json").read_text())["frames"]) == 11
+
+
 def test_failed_run_keeps_earlier_results(capfd, ws):
     """Nothing is lost: a run that fails leaves the outputs of an earlier run untouched."""
     out_dir = ws["root"] / "kept"
