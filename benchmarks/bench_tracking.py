@@ -211,6 +211,34 @@ def config_key(cfg: PipelineConfig, video: Path, *, extra: str = "") -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _claim(out: Path, rec_path: Path) -> Path | None:
+    """Lock ``out`` for this process, or wait while another live process computes the record.
+
+    Returns the lock file to remove when done (None when the record already exists), so
+    several benchmark processes can share one cache without tracking a clip twice.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    lock = out / ".lock"
+    while not rec_path.is_file():
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text() or 0)
+                os.kill(pid, 0)
+            except (ValueError, ProcessLookupError, FileNotFoundError):
+                lock.unlink(missing_ok=True)  # stale lock of a dead process
+                continue
+            except PermissionError:
+                pass
+            time.sleep(5)
+            continue
+        with os.fdopen(fd, "w") as fh:
+            fh.write(str(os.getpid()))
+        return lock
+    return None
+
+
 class Runner:
     """Builds/reuses libraries and tracking results (all cached under ``cache``)."""
 
@@ -250,6 +278,7 @@ class Runner:
         ckey = config_key(cfg, gt.video_path, extra=f"{clip_id} bg={bg is not None}" + (" oracle masks" if oracle_masks else ""))
         out = self.cache / "bench_tracking" / ckey
         rec_path = out / "bench_record.json"
+        lock = None if self.rerun else _claim(out, rec_path)
         if rec_path.is_file() and not self.rerun:
             d = json.loads(rec_path.read_text())
             d["loadavg"] = tuple(d.get("loadavg", (0, 0, 0)))
@@ -280,6 +309,8 @@ class Runner:
         tmp = rec_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(rec.__dict__))
         os.replace(tmp, rec_path)
+        if lock is not None:
+            lock.unlink(missing_ok=True)
         return rec
 
 
@@ -294,6 +325,23 @@ def pooled(records: list[RunRecord], key: str = "err3d") -> np.ndarray:
 
 def pooled_2d(records):
     return pooled(records, "err2d")
+
+
+def _branch(records, flipped: bool, what: str = "3d") -> float:
+    """Mean error over the pooled frames that are (not) on the flipped branch."""
+    out = []
+    for r in records:
+        f = _arr(r.facing_err)
+        e = _arr(r.err3d if what == "3d" else r.err2d)
+        ok = np.isfinite(f) & np.isfinite(e) & ((f > 90.0) == flipped)
+        out.append(e[ok])
+    v = np.concatenate(out) if out else np.zeros(0)
+    return float(np.mean(v)) if v.size else float("nan")
+
+
+def _flip_share(records) -> float:
+    f = pooled(records, "facing_err")
+    return float(np.mean(f > 90.0)) if f.size else float("nan")
 
 
 def fmt(x, nd=1) -> str:
@@ -350,7 +398,7 @@ def speed_rows(records: dict[str, list[RunRecord]]) -> list[list[str]]:
         tim = {s: sum(r.timings.get(s, 0.0) for r in recs) for s in STAGES}
         staged = sum(tim.values())
         other = max(wall - staged, 0.0)
-        row = [label, str(n), f"{n / wall:.2f}", f"{1000 * wall / n:.0f}", f"{1000 * cpu / n:.0f}"]
+        row = [label, str(n), f"{n / wall:.2f}", f"{1000 * wall / n:.0f}", f"{1000 * cpu / n:.0f}", f"{n / cpu:.1f}"]
         row += [f"{1000 * tim[s] / n:.1f} ({100 * tim[s] / wall:.0f}%)" for s in STAGES]
         row.append(f"{1000 * other / n:.1f} ({100 * other / wall:.0f}%)")
         rows.append(row)
@@ -572,7 +620,7 @@ def main(argv=None) -> int:
 
     # ---- speed
     speed = {"global (howe2008)": list(glob.values()), "local (howe2008-local)": list(loc.values())}
-    s_head = ["retrieval", "frames", "fps (wall)", "ms/frame wall", "CPU ms/frame"] + [f"{s} ms (%)" for s in STAGES] + ["decode+other ms (%)"]
+    s_head = ["retrieval", "frames", "fps (wall)", "ms/frame wall", "CPU ms/frame", "fps per CPU-second"] + [f"{s} ms (%)" for s in STAGES] + ["decode+other ms (%)"]
     s_md = md_table(s_head, speed_rows(speed))
     print("\nSpeed\n" + s_md)
 
@@ -583,6 +631,7 @@ def main(argv=None) -> int:
 def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob, loc, t2, ab, s_md, skipped, t_start, sfx):
     cmd = "python benchmarks/bench_tracking.py " + " ".join(sys.argv[1:] if argv is None else argv)
     L = lib_cfg.library
+    example_name = next(iter(glob))
     g3, l3 = pooled(list(glob.values())), pooled(list(loc.values()))
     g2, l2 = pooled_2d(list(glob.values())), pooled_2d(list(loc.values()))
     walk = [r for k, r in glob.items() if k.startswith("walk")]
@@ -606,7 +655,7 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         f"- Library per test clip: leave-one-clip-out (the nine other bundled clips), library settings of preset "
         f"`{lib_preset}`: d_L = {L.d_l:g} units, d_N = {L.d_n:g}, n_A = {L.n_views} views, fps {L.fps:g}, "
         f"n = {L.n_points} boundary points, rendered with the fast `raster` renderer (size {RASTER['size']}, scale {RASTER['scale']}; the paper presets name "
-        f"`pyrender`; raster agrees with it closely, docs/bench/render.md). Example: the {SUITE[0].name} library has "
+        f"`pyrender`; raster agrees with it closely, docs/bench/render.md). Example: the {example_name} library has "
         f"{example_lib.n_poses} poses x {example_lib.n_views} views = {example_lib.n_entries} entries"
         + " (the paper: over 60,000).",
         ("- Segmenter background model: fitted on the clip's own frames (`--no-background`)." if args.no_background else
@@ -632,6 +681,13 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         f"Ours: 3D {fmt(np.mean(g3))} cm global (median {fmt(np.median(g3))}), {fmt(np.mean(l3))} cm local; "
         f"2D {fmt(np.mean(g2))} px global, {fmt(np.mean(l2))} px local. Walking {fmt(np.mean(pooled(walk)) if walk else np.nan)} cm, "
         f"running {fmt(np.mean(pooled(run)) if run else np.nan)} cm (global). Targets: <= 5 cm 3D, <= 8 px 2D.",
+        "",
+        "Split by branch ('flipped' = facing error > 90 degrees after the Figure 3 correction, i.e. the chain "
+        "follows the mirror / line-of-sight inverse solution of section 3.4): "
+        + "; ".join(f"{name}: {fmt(_branch(list(d.values()), False))} cm 3D / {fmt(_branch(list(d.values()), False, '2d'))} px "
+                    f"on the {100 - 100 * _flip_share(list(d.values())):.0f}% unflipped frames, "
+                    f"{fmt(_branch(list(d.values()), True))} cm on the flipped ones"
+                    for name, d in (("global", glob), ("local", loc))) + ".",
         "",
         f"![per-clip errors](../img/tracking_errors{sfx}.png)",
         "",
@@ -680,7 +736,10 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
     lines += ["## Speed (end to end, 656x490)", "",
               "Wall time of `run_tracking` (video decoding, segmentation, flow, features, retrieval with "
               "registration, chaining, smoothing; output files not included) over all Table 1 clips; stage "
-              "times from `TrackingResult.timings`; 'decode+other' is the rest (video decoding, bookkeeping).", "",
+              "times from `TrackingResult.timings` (wall, so under load they are inflated in proportion); "
+              "'decode+other' is the rest (video decoding, bookkeeping). CPU ms/frame is the process CPU time "
+              "(all threads); 'fps per CPU-second' = frames / CPU seconds is what the pipeline would run at with "
+              "the CPU to itself (one process).", "",
               s_md, "", "Target: >= 30 fps end to end.", ""]
     if runner.library_build_s:
         lines += ["Libraries built in this run: " + ", ".join(f"{k} {v:.0f} s" for k, v in runner.library_build_s.items()), ""]
