@@ -164,3 +164,11 @@ def test_cli_library_build_on_dask_equals_local(tmp_path):
     assert a.manifest["arrays"] == b.manifest["arrays"]
     assert b.manifest["build_report"]["executor"].startswith("dask LocalCluster")
     assert main(base + ["--out", str(tmp_path / "c"), "--scheduler", "tcp://127.0.0.1:9"]) == ConfigError.exit_code
+
+
+def test_missing_dask_names_the_extra(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # import of it raises ImportError
+    with pytest.raises(ConfigError, match=r"pip install 'recogpose\[dask\]'"):
+        make_executor("dask")

@@ -103,3 +103,14 @@ def test_ann_recall_on_a_synthetic_library(tmp_path, library):
         hits += np.isin(exact, short).sum()
         total += exact.shape[0]
     assert hits / total >= 0.9, hits / total
+
+
+def test_missing_faiss_names_the_extra(library, monkeypatch):
+    import sys
+
+    from recogpose_core import ConfigError
+
+    monkeypatch.setitem(sys.modules, "faiss", None)
+    monkeypatch.setattr(AnnRetriever, "_memory", {})
+    with pytest.raises(ConfigError, match=r"pip install 'recogpose\[ann\]'"):
+        AnnRetriever(cache=False).retrieve(obs_frame(9, 2), library, features=FEATURES)
