@@ -60,6 +60,13 @@ def run_tracking(
     info = video_info(video)
     if info.n_frames == 0:
         raise InputError(f"{video}: the video has no frames")
+    if background is not None:
+        bg = video_info(background)
+        if bg.shape != info.shape:
+            raise InputError(
+                f"background video {background} is {bg.width}x{bg.height} but {video} is "
+                f"{info.width}x{info.height}; give a video of the empty scene from the same camera at the same size"
+            )
     fps = info.fps if info.fps and info.fps > 0 else 30.0
     total = info.n_frames if max_frames is None else min(info.n_frames or max_frames, max_frames)
     out = Path(out_dir)

@@ -243,6 +243,17 @@ def test_video_with_no_person_finishes_and_says_so(capfd, ws):
     assert not (out_dir / "track.bvh").exists()
 
 
+def test_background_video_of_another_size(capfd, ws, tmp_path):
+    small = tmp_path / "small.avi"
+    vw = cv2.VideoWriter(str(small), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (W // 2, H // 2))
+    for _ in range(12):
+        vw.write(np.full((H // 2, W // 2, 3), 100, np.uint8))
+    vw.release()
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", tmp_path / "o",
+                              "--config", ws["cfg"], "--background", small)
+    assert_one_error_line(code, err, "background video", "is 80x60 but", "is 160x120", "same size", exit_code=3)
+
+
 def test_bad_track_options(capfd, ws):
     code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", ws["root"] / "o_mf",
                               "--max-frames", "-1")
