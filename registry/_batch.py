@@ -128,7 +128,8 @@ def _track_job(task: dict) -> BatchItem:
     stage = out.with_name(f".{out.name}.partial-{uuid.uuid4().hex[:8]}")
     try:
         run = run_tracking(task["video"], pipe, _library(task["library"]), stage,
-                           max_frames=task["max_frames"], overlay=task["overlay"], progress=False)
+                           max_frames=task["max_frames"], overlay=task["overlay"], progress=False,
+                           background=task.get("background"))
         try:
             stage.rename(out)
         except OSError:
@@ -144,7 +145,8 @@ def _track_job(task: dict) -> BatchItem:
 
 
 def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: Executor,
-                max_frames: int | None = None, overlay: bool = True, progress: bool = True) -> list[BatchItem]:
+                max_frames: int | None = None, overlay: bool = True, progress: bool = True,
+                background=None) -> list[BatchItem]:
     """Track every video through ``executor``, skipping those whose output is complete.
 
     Parameters
@@ -162,6 +164,8 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
         Write each video's overlay.
     progress : bool
         A tqdm bar over videos.
+    background : path, optional
+        Video of the empty scene for every video's background model (same camera and size).
 
     Returns
     -------
@@ -181,7 +185,8 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
     done = {str(o): BatchItem(str(v), str(o), "skipped") for v, o in plan if o.is_dir()}
     tasks = [{"video": str(Path(v).resolve()), "out_dir": str(o.resolve()), "config_toml": toml_text,
               "config_source": config.source, "library": str(Path(library).resolve()), "max_frames": max_frames,
-              "overlay": bool(overlay)} for v, o in plan if str(o) not in done]
+              "overlay": bool(overlay), "background": None if background is None else str(Path(background).resolve())}
+             for v, o in plan if str(o) not in done]
     results = {str(Path(o).resolve()): item for o, item in done.items()}
     with tqdm(total=len(plan), initial=len(done), desc="videos", unit="video", disable=not progress) as bar:
         for item in executor.map(_track_job, tasks):

@@ -88,7 +88,8 @@ def run_batch(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"{len(videos)} videos, executor: {executor.describe()}")
         items = track_batch(videos, config=cfg, library=args.library, out_root=args.out, executor=executor,
-                            max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet)
+                            max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
+                            background=args.background)
     for it in items:
         extra = f": {it.n_valid} of {it.n_frames} frames, {it.seconds:.1f} s" if it.status == "tracked" else ""
         print(f"{it.status:8s} {it.video} -> {it.out_dir}{extra}")
