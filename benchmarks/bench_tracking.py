@@ -184,7 +184,8 @@ class OracleSegmenter:
     def __init__(self, gt):
         self.gt = gt
 
-    def segment(self, frames):
+    def segment(self, frames, background=None):
+        del background  # exact masks need no background model
         for fr in frames:
             yield self.gt.mask(fr.index)
 
@@ -518,9 +519,15 @@ def main(argv=None) -> int:
     ap.add_argument("--table2-clip", action="append", help="suite entry for Table 2 and ablations "
                     "(repeatable; default: the Table 1 clip nearest the global mean 3D error)")
     ap.add_argument("--variants", default="abcdefghiklm", help="Table 2 variants to run (letters; default all but j)")
-    ap.add_argument("--with-j", action="store_true", help="also variant J (dense library d_L=2, 48 views: large)")
-    ap.add_argument("--with-paper-library", action="store_true",
-                    help="with --fast: Table 2 also tracks with the howe2008 library density (d_L=4, 36 views)")
+    ap.add_argument("--with-j", nargs="*", metavar="CLIP", default=None,
+                    help="also variant J (dense library d_L=2, 48 views: large), on the given Table 2 clips "
+                    "(no names: all of them)")
+    ap.add_argument("--with-paper-library", nargs="*", metavar="CLIP", default=None,
+                    help="with --fast: Table 2 also tracks with the howe2008 library density (d_L=4, 36 views), "
+                    "on the given Table 2 clips (no names: all of them)")
+    ap.add_argument("--suite-ablations", action="store_true",
+                    help="also run the 'no mirror poses' and 'oracle segmentation' ablations (global retrieval) on "
+                    "every Table 1 clip")
     ap.add_argument("--skip-table2", action="store_true")
     ap.add_argument("--skip-ablations", action="store_true")
     ap.add_argument("--workers", type=int, default=2, help="processes for library builds")
@@ -581,10 +588,11 @@ def main(argv=None) -> int:
     t2_clips = args.table2_clip or [min(glob, key=lambda k: abs(glob[k].summary["error_3d_cm_mean"] - mean3))]
     t2: dict[str, dict[str, RunRecord]] = {}
     ab: dict[str, dict[str, RunRecord]] = {}
-    skipped: list[str] = []
+    skipped: dict[str, list[str]] = {}
     letters = [c for c in args.variants.lower() if c in TABLE2]
-    if args.with_j and "j" not in letters:
-        letters.append("j")
+
+    def wanted(option, cname):
+        return option is not None and (not option or cname in option)
     for cname in t2_clips:
         e = next(x for x in SUITE if x.name == cname)
         if cname not in glob:
@@ -593,14 +601,17 @@ def main(argv=None) -> int:
         t2[cname] = {"baseline (howe2008)": glob[cname]}
         ab[cname] = {"baseline (howe2008)": glob[cname]}
         if not args.skip_table2:
-            for c in tqdm(letters, desc=f"table 2 {cname}", unit="variant", disable=args.quiet):
+            todo = letters + (["j"] if wanted(args.with_j, cname) and "j" not in letters else [])
+            if "j" not in todo:
+                skipped.setdefault(cname, []).append("J (dense library d_L = 2, 48 views): not run on this clip")
+            for c in tqdm(todo, desc=f"table 2 {cname}", unit="variant", disable=args.quiet):
                 pcfg = resolve_config(load_preset(f"table2-{c}"), cat)
                 src = pcfg if c in LIBRARY_VARIANTS else lib_cfg
                 cfg = with_library(pcfg, src, e, cat)
                 same = " (= baseline: same library and pipeline in this mode)" if (
                     c == "i" and library_key(cfg) == library_key(with_library(base["howe2008"], lib_cfg, e, cat))) else ""
                 t2[cname][f"{c.upper()}. {TABLE2[c][0]}{same}"] = runner.track(f"table2-{c}", cfg, e)
-            if args.with_paper_library and lib_preset != "howe2008":
+            if wanted(args.with_paper_library, cname) and lib_preset != "howe2008":
                 cfg = with_library(base["howe2008"], base["howe2008"], e, cat)
                 t2[cname]["howe2008 library density d_L=4, n_A=36"] = runner.track("howe2008 density", cfg, e)
         if not args.skip_ablations:
@@ -615,8 +626,19 @@ def main(argv=None) -> int:
         if not args.skip_ablations:
             plot_variants(ab[cname], img / f"tracking_ablations{sfx}.png" if len(t2_clips) == 1 else img / f"tracking_ablations{sfx}_{cname}.png",
                           f"Ablations on {cname}: 3D relative error by frame")
-    if "j" not in letters:
-        skipped.append("J (dense library d_L = 2, 48 views) not run: pass --with-j")
+
+    # ---- suite-wide ablations
+    suite_ab: dict[str, dict[str, RunRecord]] = {}
+    if args.suite_ablations:
+        bar = tqdm(total=2 * len(entries), desc="suite ablations", unit="run", disable=args.quiet)
+        for e in entries:
+            b = with_library(base["howe2008"], lib_cfg, e, cat)
+            name, (table, plugin, params) = "no mirror poses", ABLATIONS["no mirror poses"]
+            suite_ab.setdefault(name, {})[e.name] = runner.track(name, with_stage(b, table, plugin, params, cat), e)
+            bar.update()
+            suite_ab.setdefault("oracle segmentation", {})[e.name] = runner.track("oracle", b, e, oracle_masks=True)
+            bar.update()
+        bar.close()
 
     # ---- speed
     speed = {"global (howe2008)": list(glob.values()), "local (howe2008-local)": list(loc.values())}
@@ -624,11 +646,13 @@ def main(argv=None) -> int:
     s_md = md_table(s_head, speed_rows(speed))
     print("\nSpeed\n" + s_md)
 
-    write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob, loc, t2, ab, s_md, skipped, t_start, sfx)
+    write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob, loc, t2, ab, s_md, skipped, t_start, sfx,
+              suite_ab)
     return 0
 
 
-def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob, loc, t2, ab, s_md, skipped, t_start, sfx):
+def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob, loc, t2, ab, s_md, skipped, t_start, sfx,
+              suite_ab=None):
     cmd = "python benchmarks/bench_tracking.py " + " ".join(sys.argv[1:] if argv is None else argv)
     L = lib_cfg.library
     example_name = next(iter(glob))
@@ -699,8 +723,8 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         col = 0 if activity(e) == "walking" else 1
         b = recs["baseline (howe2008)"].summary
         lines += [f"## Table 2: parameter variations on {cname} ({activity(e)})", "",
-                  f"{cname}'s Table 1 global 3D error is the suite clip nearest the suite mean "
-                  f"({fmt(np.mean(g3))} cm)" if not args.table2_clip else f"Clip chosen with --table2-clip.", "",
+                  f"{cname}: Table 1 global 3D error {fmt(b['error_3d_cm_mean'])} cm, suite mean {fmt(np.mean(g3))} cm "
+                  + ("(chosen with --table2-clip)." if args.table2_clip else "(the clip nearest the suite mean)."), "",
                   ]
         rows = []
         for label, r in recs.items():
@@ -713,8 +737,8 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
                          "n/a" if paper is None else f"{paper}"])
         lines += [md_table(["variant", "library entries", "coverage", "2D px", "3D cm", "3D median", "PA-MPJPE",
                             "flipped", "3D vs baseline", f"paper 3D ({'walk' if col == 0 else 'jog'}, S4-Combo-4)"], rows), ""]
-        if skipped:
-            lines += ["Not run: " + "; ".join(skipped) + ".", ""]
+        if skipped.get(cname):
+            lines += ["Not run: " + "; ".join(skipped[cname]) + ".", ""]
         lines += [f"![table 2](../img/tracking_table2{sfx}.png)" if len(t2) == 1 else
                   f"![table 2](../img/tracking_table2{sfx}_{cname}.png)", ""]
     for cname, recs in ab.items():
@@ -733,6 +757,27 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
                   f"(smoothed {fmt(b.summary['error_3d_cm_mean'])} cm).", "",
                   f"![ablations](../img/tracking_ablations{sfx}.png)" if len(ab) == 1 else
                   f"![ablations](../img/tracking_ablations{sfx}_{cname}.png)", ""]
+    if suite_ab:
+        names = [n for n in glob if all(n in d for d in suite_ab.values())]
+        rows = []
+        for n in names:
+            row = [n, f"{fmt(glob[n].summary['error_3d_cm_mean'])} / {fmt(glob[n].summary['error_2d_px_mean'])} / "
+                      f"{100 * glob[n].flipped_fraction:.0f}%"]
+            for d in suite_ab.values():
+                r = d[n]
+                row.append(f"{fmt(r.summary['error_3d_cm_mean'])} / {fmt(r.summary['error_2d_px_mean'])} / "
+                           f"{100 * r.flipped_fraction:.0f}%")
+            rows.append(row)
+        row = ["**all (frames pooled)**", f"{fmt(np.mean(pooled([glob[n] for n in names])))} / "
+               f"{fmt(np.mean(pooled_2d([glob[n] for n in names])))} / {100 * _flip_share([glob[n] for n in names]):.0f}%"]
+        for d in suite_ab.values():
+            recs = [d[n] for n in names]
+            row.append(f"{fmt(np.mean(pooled(recs)))} / {fmt(np.mean(pooled_2d(recs)))} / {100 * _flip_share(recs):.0f}%")
+        rows.append(row)
+        lines += ["## Suite-wide ablations (global retrieval)", "",
+                  "Each cell: 3D cm / 2D px / flipped frames. 'oracle segmentation' replaces the segmenter by the "
+                  "clip's exact ground-truth masks (benchmark only: it bounds what better segmentation could give).", "",
+                  md_table(["clip", "baseline (howe2008)"] + list(suite_ab), rows), ""]
     lines += ["## Speed (end to end, 656x490)", "",
               "Wall time of `run_tracking` (video decoding, segmentation, flow, features, retrieval with "
               "registration, chaining, smoothing; output files not included) over all Table 1 clips; stage "
