@@ -259,6 +259,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # `recogpose plugins | head`
         return 0
+    except OSError as exc:  # disk full, permission denied, ...: the system's reason, one line
+        if args.debug:
+            traceback.print_exc()
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"recogpose: error: {exc.strerror or exc}{where}; check the path, its permissions and free disk space",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -409,3 +409,20 @@ def test_console_script_prints_one_line_for_each_kind_of_error(ws):
             assert err.strip().splitlines()[-1].startswith("recogpose: error: ")
         else:
             assert_one_error_line(proc.returncode, err, *needles, exit_code=code)
+
+
+def test_os_error_is_one_line(capfd, monkeypatch):
+    """An operating-system error (disk full, permission denied) is one line, no traceback."""
+    from recogpose_registry import cli
+
+    def full_disk(args):
+        raise OSError(28, "No space left on device", "/data/out/track.json")
+
+    monkeypatch.setattr(cli, "_cmd_plugins", full_disk)
+    code = cli.main(["plugins"])
+    err = capfd.readouterr().err
+    assert code == 1 and "Traceback" not in err
+    assert err.strip().splitlines() == [
+        "recogpose: error: No space left on device (/data/out/track.json); "
+        "check the path, its permissions and free disk space"
+    ]

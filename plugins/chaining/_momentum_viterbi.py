@@ -102,7 +102,7 @@ class MomentumViterbi(Chainer):
         n = len(pools)
         choice = np.full(n, -1, dtype=np.int64)
         diag = {k: np.full(n, np.nan) for k in ("q_frame", "q_mom", "q_flow", "pool_size")}
-        model = _ChainModel(library, self.params)
+        model = None  # built on the first segment (the body model's mass properties take a while)
         start = 0
         while start < n:
             if pools[start] is None or len(pools[start]) == 0 or samples[start] is None:
@@ -112,12 +112,13 @@ class MomentumViterbi(Chainer):
             while stop < n and pools[stop] is not None and len(pools[stop]) > 0 and samples[stop] is not None:
                 stop += 1
             seg = range(start, stop)
+            model = model or _ChainModel(library, self.params)
             path, terms = model.solve([pools[f] for f in seg], [samples[f] for f in seg])
             choice[start:stop] = path
             for k, v in terms.items():
                 diag[k][start:stop] = v
             start = stop
-        return model.track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))])
+        return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))])
 
 
 def _index(pool, sample, i):
@@ -154,6 +155,13 @@ class _ChainModel:
         self.depth_maps = library.depth_lowres
         self.map_scale = float(library.lowres_scale)
         self.map_center = np.asarray(library.lowres_center, np.float64)
+
+    @classmethod
+    def empty(cls, library, params):
+        """A model without body data, enough to write an all-invalid track."""
+        self = cls.__new__(cls)
+        self.library, self.params = library, params
+        return self
 
     # geometry of one frame's candidates --------------------------------------
     def geometry(self, pool: CandidatePool, sample: FlowSamples):
