@@ -412,6 +412,11 @@ def _arr(v):
     return np.array([np.nan if x is None else x for x in v], float)
 
 
+def plot_name(stem: str, sfx: str, cname: str, clips: list) -> str:
+    """PNG name of a per-clip plot: the first Table 2 clip gets the plain name."""
+    return f"{stem}{sfx}.png" if cname == clips[0] else f"{stem}{sfx}_{cname}.png"
+
+
 def plot_table1(glob: dict, loc: dict, path: Path) -> None:
     import matplotlib
 
@@ -458,17 +463,17 @@ def plot_variants(records: dict[str, RunRecord], path: Path, title: str) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(11, 5))
+    fig, ax = plt.subplots(figsize=(11, 7.5))
     cmap = plt.get_cmap("tab20")
     for k, (label, rec) in enumerate(records.items()):
         base = label.startswith("baseline")
         ax.plot(_arr(rec.err3d), lw=2.2 if base else 1.0, color="k" if base else cmap(k % 20),
-                label=f"{label}: {rec.summary['error_3d_cm_mean']:.1f} cm")
+                label=f"{label.split(' (= baseline')[0]}: {rec.summary['error_3d_cm_mean']:.1f} cm")
     ax.set_xlabel("frame (60 Hz)")
     ax.set_ylabel("3D relative error (cm)")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.legend(fontsize=7.5, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -621,10 +626,10 @@ def main(argv=None) -> int:
                 ab[cname][name] = runner.track(name, with_stage(b, table, plugin, params, cat), e)
             ab[cname]["oracle segmentation (exact GT masks)"] = runner.track("oracle", b, e, oracle_masks=True)
         if not args.skip_table2:
-            plot_variants(t2[cname], img / f"tracking_table2{sfx}.png" if len(t2_clips) == 1 else img / f"tracking_table2{sfx}_{cname}.png",
+            plot_variants(t2[cname], img / plot_name("tracking_table2", sfx, cname, t2_clips),
                           f"Table 2 variants on {cname}: 3D relative error by frame (Figure 5 style)")
         if not args.skip_ablations:
-            plot_variants(ab[cname], img / f"tracking_ablations{sfx}.png" if len(t2_clips) == 1 else img / f"tracking_ablations{sfx}_{cname}.png",
+            plot_variants(ab[cname], img / plot_name("tracking_ablations", sfx, cname, t2_clips),
                           f"Ablations on {cname}: 3D relative error by frame")
 
     # ---- suite-wide ablations
@@ -739,8 +744,7 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
                             "flipped", "3D vs baseline", f"paper 3D ({'walk' if col == 0 else 'jog'}, S4-Combo-4)"], rows), ""]
         if skipped.get(cname):
             lines += ["Not run: " + "; ".join(skipped[cname]) + ".", ""]
-        lines += [f"![table 2](../img/tracking_table2{sfx}.png)" if len(t2) == 1 else
-                  f"![table 2](../img/tracking_table2{sfx}_{cname}.png)", ""]
+        lines += [f"![table 2](../img/{plot_name('tracking_table2', sfx, cname, list(t2))})", ""]
     for cname, recs in ab.items():
         if len(recs) <= 1:
             continue
@@ -755,8 +759,7 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
                   md_table(["ablation", "coverage", "2D px", "3D cm", "3D median", "PA-MPJPE", "flipped", "3D vs baseline"], rows), "",
                   f"Before smoothing, the baseline's own raw track scores {fmt(b.summary_raw['error_3d_cm_mean'])} cm "
                   f"(smoothed {fmt(b.summary['error_3d_cm_mean'])} cm).", "",
-                  f"![ablations](../img/tracking_ablations{sfx}.png)" if len(ab) == 1 else
-                  f"![ablations](../img/tracking_ablations{sfx}_{cname}.png)", ""]
+                  f"![ablations](../img/{plot_name('tracking_ablations', sfx, cname, list(ab))})", ""]
     if suite_ab:
         names = [n for n in glob if all(n in d for d in suite_ab.values())]
         rows = []
