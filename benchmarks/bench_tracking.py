@@ -345,6 +345,22 @@ def _flip_share(records) -> float:
     return float(np.mean(f > 90.0)) if f.size else float("nan")
 
 
+def _distinct(*groups) -> list:
+    """Distinct run records (by config key) over nested dicts of records."""
+    out = {}
+
+    def walk(x):
+        if isinstance(x, RunRecord):
+            out[x.config_key] = x
+        elif isinstance(x, dict):
+            for v in x.values():
+                walk(v)
+
+    for g in groups:
+        walk(g)
+    return list(out.values())
+
+
 def fmt(x, nd=1) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
@@ -673,8 +689,10 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
         f"Machine: {machine()}; shared with other engineers' jobs while it ran (load average at the "
         f"start of the tracking runs {min(r.loadavg[0] for r in glob.values()):.1f}-{max(r.loadavg[0] for r in glob.values()):.1f}), "
         "so wall-clock speed is pessimistic; CPU time per frame is given too.",
-        f"Run finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} after {(time.time() - t_start) / 60:.0f} min "
-        "(cached libraries and tracking results are reused).",
+        f"Run finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} after {(time.time() - t_start) / 60:.0f} min; "
+        f"it reused cached libraries and tracking results. The {len(_distinct(glob, loc, t2, ab, suite_ab))} tracking runs "
+        f"behind these tables took {sum(r.seconds for r in _distinct(glob, loc, t2, ab, suite_ab)) / 60:.0f} min of wall "
+        "time in total (several processes in parallel sharing one cache).",
         "",
         "## Setup",
         "",
