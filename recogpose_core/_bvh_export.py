@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -148,8 +147,8 @@ def track_bvh_text(track: PoseTrack) -> str:
 
 def write_track_bvh(path, track: PoseTrack) -> Path:
     """Write :func:`track_bvh_text` atomically to ``path``."""
+    from ._trackio import write_bytes_atomic
+
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(track_bvh_text(track))
-    os.replace(tmp, path)
+    write_bytes_atomic(path, track_bvh_text(track).encode("utf-8"))
     return path

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -14,6 +13,7 @@ import numpy as np
 from ._bvh_export import write_track_bvh
 from ._overlay import draw_mask, draw_skeleton, plot_skeleton_3d
 from ._pipeline import TrackingResult
+from ._trackio import write_bytes_atomic
 from ._types import Frame
 
 __all__ = ["TrackOutputs", "MaskRecorder", "write_tracking_outputs", "write_diagnostics_csv"]
@@ -64,9 +64,7 @@ def write_diagnostics_csv(path, result: TrackingResult) -> Path:
         row += ["" if not np.isfinite(track.diagnostics[k][i]) else f"{track.diagnostics[k][i]:.6g}" for k in keys]
         w.writerow(row)
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, buf.getvalue().encode("utf-8"))
     return path
 
 

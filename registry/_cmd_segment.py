@@ -19,8 +19,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import os
-import tempfile
 import tomllib
 from pathlib import Path
 
@@ -30,6 +28,7 @@ from tqdm import tqdm
 
 from recogpose_core import ConfigError, InputError, extract_boundary, read_video, video_info, write_image
 from recogpose_core._overlay import draw_mask
+from recogpose_core._trackio import write_bytes_atomic
 from recogpose_core._video import VideoWriter
 
 from ._assemble import DEFAULT_PRESET, build_stage, write_resolved_config
@@ -115,18 +114,6 @@ def _overlay(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return img
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def run(args: argparse.Namespace) -> int:
     resolved, segmenter = _segmenter_config(args)
     info = video_info(args.video)
@@ -175,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     w.writerow(["index", "time_s", "fraction", "area_px", "components", "boundary_px"])
     for r in rows:
         w.writerow([r[0], f"{r[1]:.4f}", f"{r[2]:.6f}", r[3], r[4], f"{r[5]:.1f}"])
-    _write_text_atomic(out / "foreground.csv", buf.getvalue())
+    write_bytes_atomic(out / "foreground.csv", buf.getvalue().encode("utf-8"))
     write_resolved_config(resolved, out)
     frac = np.array([r[2] for r in rows])
     empty = int(np.count_nonzero(frac == 0))
