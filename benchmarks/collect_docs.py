@@ -13,7 +13,7 @@ import os
 import re
 from pathlib import Path
 
-ORDER = ("motion", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "scale")
+ORDER = ("motion", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "scale", "ann_tracking")
 
 
 def main() -> int:
