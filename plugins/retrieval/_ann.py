@@ -122,9 +122,8 @@ class AnnRetriever(RankFusion):
 
     # ------------------------------------------------------------------ per library
     def _prepare(self, library, features) -> _Prepared:
-        st = self._state
-        keys = self.feature_keys
-        if st is not None and st.library is library and all(st.features.get(k) is features.get(k) for k in keys):
+        st = self._cached(library, features)
+        if st is not None:
             return st
         # RankFusion's checks (descriptors present, features configured and built with the same
         # params) on a one-row view: nothing is prepared over the whole library

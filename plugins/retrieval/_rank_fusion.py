@@ -203,11 +203,19 @@ class RankFusion(Retriever):
         return pool
 
     # ------------------------------------------------------------------ per library
-    def _prepare(self, library, features: Mapping[str, Feature]) -> _Prepared:
+    def _cached(self, library, features: Mapping[str, Feature]) -> _Prepared | None:
+        """The prepared state if it was made for this library and these feature instances."""
         st = self._state
-        keys = self.feature_keys
-        if st is not None and st.library is library and all(st.features.get(k) is features.get(k) for k in keys):
+        if st is not None and st.library is library and all(st.features.get(k) is features.get(k)
+                                                             for k in self.feature_keys):
             return st
+        return None
+
+    def _prepare(self, library, features: Mapping[str, Feature]) -> _Prepared:
+        st = self._cached(library, features)
+        if st is not None:
+            return st
+        keys = self.feature_keys
         have = getattr(library, "descriptors", None)
         if have is None:
             raise LibraryError(f"retriever {self.name!r} needs a PoseLibrary, got {type(library).__name__}")
