@@ -60,6 +60,18 @@ ACTOR_REVISION = 2
 (revision 2: consistent face winding, commit afcbb69)."""
 
 
+def flicker_gains(spec: SynthSpec, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Global illumination gain of each of ``n`` frames: two slow sines of random phase.
+
+    Returns
+    -------
+    ndarray of shape (n,), float64, around 1 with amplitude ``spec.flicker``.
+    """
+    ph = rng.uniform(0, 2 * np.pi, 2)
+    tt = np.arange(n) / spec.fps
+    return 1.0 + spec.flicker * (0.6 * np.sin(2 * np.pi * 1.1 * tt + ph[0]) + 0.4 * np.sin(2 * np.pi * 3.7 * tt + ph[1]))
+
+
 def _load_plate(spec: SynthSpec) -> np.ndarray:
     path = Path(spec.background) if spec.background else default_background_path()
     img = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
@@ -215,9 +227,7 @@ def synthesize_clip(clip: MotionClip, out_dir, *, spec: SynthSpec | None = None,
 
     plate = _load_plate(spec)
     rng_noise = np.random.default_rng([spec.seed, 2])
-    ph = rng_noise.uniform(0, 2 * np.pi, 2)
-    tt = np.arange(n) / spec.fps
-    gains = 1.0 + spec.flicker * (0.6 * np.sin(2 * np.pi * 1.1 * tt + ph[0]) + 0.4 * np.sin(2 * np.pi * 3.7 * tt + ph[1]))
+    gains = flicker_gains(spec, n, rng_noise)
     video_name = "video.mp4" if spec.codec == "mp4v" else "video.avi"
 
     masks, flows, parts = [], [], []
@@ -308,9 +318,7 @@ def synthesize_background(out_dir, *, spec: SynthSpec | None = None, seconds: fl
     w, h = spec.image_size
     n = max(1, int(round(seconds * spec.fps)))
     rng = np.random.default_rng([spec.seed, 3])
-    ph = rng.uniform(0, 2 * np.pi, 2)
-    tt = np.arange(n) / spec.fps
-    gains = 1.0 + spec.flicker * (0.6 * np.sin(2 * np.pi * 1.1 * tt + ph[0]) + 0.4 * np.sin(2 * np.pi * 3.7 * tt + ph[1]))
+    gains = flicker_gains(spec, n, rng)
     empty = np.zeros((h, w), bool)
     blank = np.zeros((h, w, 3), np.uint8)
     shadow = np.zeros((h, w), np.float32)
