@@ -40,6 +40,7 @@ from pydantic import Field
 
 from recogpose_core import Feature, Observation, StageParams
 
+from ._blocks import row_blocks
 from ._turning import boundary_samples
 
 __all__ = ["HalfChamfer", "normalize_points", "PreparedChamfer"]
@@ -191,21 +192,22 @@ class HalfChamfer(Feature):
                 "library with the same [features.half_chamfer] n_points"
             )
         g = self.grid_size
-        cells = np.rint(self._to_cells(lib))
-        clamped = np.clip(cells, 0, g - 1)
-        over = np.hypot(*(cells - clamped).transpose(2, 0, 1)) / self.params.grid_resolution
-        excess = over.mean(axis=1).astype(np.float32)
-        return PreparedChamfer(
-            map_x=np.ascontiguousarray(clamped[..., 0], dtype=np.float32),
-            map_y=np.ascontiguousarray(clamped[..., 1], dtype=np.float32),
-            excess=excess,
-        )
+        e = lib.shape[0]
+        map_x, map_y = np.empty((e, n), np.float32), np.empty((e, n), np.float32)
+        excess = np.empty(e, np.float32)
+        for b in row_blocks(e):  # float64 temporaries of one block only (memory-mapped libraries)
+            cells = np.rint(self._to_cells(lib[b]))
+            clamped = np.clip(cells, 0, g - 1)
+            over = np.hypot(*(cells - clamped).transpose(2, 0, 1)) / self.params.grid_resolution
+            excess[b] = over.mean(axis=1)
+            map_x[b], map_y[b] = clamped[..., 0], clamped[..., 1]
+        return PreparedChamfer(map_x=map_x, map_y=map_y, excess=excess)
 
     def score(self, query: np.ndarray, prepared: PreparedChamfer, rows: np.ndarray | None = None) -> np.ndarray:
         """D_chi (eq 9) of every prepared library entry (or ``rows``) to the query.
 
-        One distance transform of the query and one ``cv2.remap`` (nearest) over all
-        ``E * n`` library points, then a row mean.
+        One distance transform of the query and one ``cv2.remap`` (nearest) over the
+        ``E * n`` library points of each block of :data:`BLOCK_ROWS` entries, then a row mean.
 
         Returns
         -------
@@ -215,17 +217,16 @@ class HalfChamfer(Feature):
         if not isinstance(prepared, PreparedChamfer):
             prepared = self.prepare(prepared)
         dt = self.distance_field(query)
-        if rows is None:
-            mx, my, ex = prepared.map_x, prepared.map_y, prepared.excess
-        else:
-            r = np.asarray(rows)
-            mx, my, ex = prepared.map_x[r], prepared.map_y[r], prepared.excess[r]
-        if mx.shape[0] == 0:
-            return np.zeros(0, np.float32)
-        looked = _lookup(dt, mx, my)
-        out = cv2.reduce(looked, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
-        out *= np.float32(1.0 / mx.shape[1])
-        out += ex
+        n_out = len(prepared) if rows is None else np.asarray(rows).shape[0]
+        out = np.empty(n_out, np.float32)
+        for b in row_blocks(n_out):  # one remap per block: bounded temporaries, under cv2's map limit
+            if rows is None:
+                mx, my, ex = prepared.map_x[b], prepared.map_y[b], prepared.excess[b]
+            else:
+                r = np.asarray(rows)[b]
+                mx, my, ex = prepared.map_x[r], prepared.map_y[r], prepared.excess[r]
+            looked = _lookup(dt, np.ascontiguousarray(mx), np.ascontiguousarray(my))
+            out[b] = cv2.reduce(looked, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel() * np.float32(1.0 / mx.shape[1]) + ex
         return out
 
     def distances(self, query: np.ndarray, library: np.ndarray) -> np.ndarray:

@@ -33,6 +33,8 @@ from pydantic import Field
 
 from recogpose_core import Feature, InputError, Observation, StageParams, resample_closed
 
+from ._blocks import row_blocks
+
 __all__ = ["TurningAngle", "turning_function"]
 
 
@@ -139,8 +141,11 @@ class TurningAngle(Feature):
         return self.score(query, self.prepare(lib)).astype(np.float64)
 
     def prepare(self, library: np.ndarray) -> np.ndarray:
-        """The library turning functions as one C-contiguous (E, n) float32 array."""
-        lib = np.ascontiguousarray(library, dtype=np.float32)
+        """The library turning functions as one C-contiguous (E, n) float32 array.
+
+        A float32 C-contiguous (memory-mapped) array is used as is, not copied.
+        """
+        lib = library if _is_ready(library) else np.ascontiguousarray(library, dtype=np.float32)
         if lib.ndim != 2:
             raise ValueError(f"turning_angle library must have shape (E, n), got {lib.shape}")
         return lib
@@ -148,14 +153,22 @@ class TurningAngle(Feature):
     def score(self, query: np.ndarray, prepared: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """D_theta of ``query`` to every prepared entry (or ``rows``), (E,) or (R,) float32.
 
-        One OpenCV ``absdiff`` against the tiled query and a row ``reduce``: no Python loop,
-        about 1 ms for 60,000 x 64 on 2 cores.
+        One OpenCV ``absdiff`` against the tiled query and a row ``reduce`` per block of
+        :data:`BLOCK_ROWS` entries: no Python loop over entries, about 1 ms for 60,000 x 64
+        on 2 cores, and bounded temporaries for libraries of millions of entries.
         """
-        lib = prepared if rows is None else prepared[np.asarray(rows)]
-        q = self._check(query, lib.shape[1])
-        if lib.shape[0] == 0:
-            return np.zeros(0, np.float32)
-        diff = cv2.absdiff(lib, np.broadcast_to(q, lib.shape).copy())
-        out = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
-        out *= np.float32(1.0 / lib.shape[1])
+        n_lib = prepared.shape[0] if rows is None else np.asarray(rows).shape[0]
+        q = self._check(query, prepared.shape[1])
+        out = np.empty(n_lib, np.float32)
+        for b in row_blocks(n_lib):
+            lib = prepared[b] if rows is None else prepared[np.asarray(rows)[b]]
+            lib = np.ascontiguousarray(lib, dtype=np.float32)
+            diff = cv2.absdiff(lib, np.broadcast_to(q, lib.shape).copy())
+            out[b] = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
+        out *= np.float32(1.0 / prepared.shape[1])
         return out
+
+
+def _is_ready(a) -> bool:
+    """A float32 C-contiguous ndarray (or memmap): usable without a copy."""
+    return isinstance(a, np.ndarray) and a.dtype == np.float32 and a.flags.c_contiguous

@@ -134,3 +134,38 @@ def test_d_chi_scores_libraries_beyond_one_opencv_lookup():
     brute = np.linalg.norm(lib[pick][:, :, None] - q[None, None], axis=-1).min(2).mean(1)
     np.testing.assert_allclose(d[pick], brute, atol=1.5 / f.params.grid_resolution)
     np.testing.assert_array_equal(f.score(q, f.prepare(lib), pick), d[pick].astype(np.float32))
+
+
+@pytest.mark.parametrize("block", [1, 7, 64])
+def test_blocked_prepare_and_score_equal_one_block(monkeypatch, block):
+    """Libraries are prepared and scored in row blocks (bounded memory for millions of
+    entries, memory-mapped); any block size gives bit-identical distances."""
+    from recogpose_plugins.features import _blocks
+
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-0.6, 0.6, size=(50, 16, 2)).astype(np.float32)
+    turns = rng.normal(size=(50, 16)).astype(np.float32)
+    rows = np.array([49, 0, 3, 3, 17])
+    ch, ta = HalfChamfer(n_points=16), TurningAngle(n_points=16)
+    ref = (ch.score(pts[4], ch.prepare(pts)), ch.score(pts[4], ch.prepare(pts), rows),
+           ta.score(turns[2], ta.prepare(turns)), ta.score(turns[2], ta.prepare(turns), rows))
+    monkeypatch.setattr(_blocks, "BLOCK_ROWS", block)
+    prep = ch.prepare(pts)
+    monkeypatch.setattr(_blocks, "BLOCK_ROWS", 1 << 18)
+    one = ch.prepare(pts)
+    monkeypatch.setattr(_blocks, "BLOCK_ROWS", block)
+    for k in ("map_x", "map_y", "excess"):
+        np.testing.assert_array_equal(getattr(prep, k), getattr(one, k))
+    got = (ch.score(pts[4], prep), ch.score(pts[4], prep, rows),
+           ta.score(turns[2], ta.prepare(turns)), ta.score(turns[2], ta.prepare(turns), rows))
+    for a, b in zip(ref, got):
+        np.testing.assert_array_equal(a, b)
+    assert ch.score(pts[4], prep, np.zeros(0, int)).shape == (0,)
+
+
+def test_turning_prepare_keeps_a_float32_memmap_unloaded(tmp_path):
+    arr = np.lib.format.open_memmap(tmp_path / "t.npy", mode="w+", dtype=np.float32, shape=(10, 8))
+    arr[:] = np.arange(80, dtype=np.float32).reshape(10, 8)
+    arr.flush()
+    lib = np.load(tmp_path / "t.npy", mmap_mode="r")
+    assert isinstance(TurningAngle(n_points=8).prepare(lib), np.memmap)
