@@ -33,6 +33,7 @@ import json
 import os
 import re
 import shutil
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -218,6 +219,13 @@ def _stages_key(renderer_spec, feature_specs) -> str:
 def _render_chunk_job(task: dict, *, renderer_spec, feature_specs) -> dict:
     """Executor job: :func:`_render_chunk` with stages built once per worker process from their specs
     (``(class, params)``); the building process pre-seeds its own stages (serial runs use them)."""
+    chunk_dir = Path(task["path"]).parent
+    if not chunk_dir.is_dir():
+        raise LibraryError(
+            f"worker on host {socket.gethostname()!r} cannot see the build's chunk directory {chunk_dir}; "
+            "every worker must see the library output at the same path (a shared file system, see "
+            "docs/scale-out.md), or build with --executor local"
+        )
     key = _stages_key(renderer_spec, feature_specs)
     stages = _WORKER.get(key)
     if stages is None:

@@ -13,6 +13,7 @@ and opens the library once per process.
 from __future__ import annotations
 
 import shutil
+import socket
 import time
 import tomllib
 import uuid
@@ -113,6 +114,21 @@ def _library(path: str):
     return lib
 
 
+def _check_visible(task: dict, out: Path) -> None:
+    """The worker sees the task's video, library, background and output root (a shared file system)."""
+    need = [("video", Path(task["video"]), Path.is_file), ("library", Path(task["library"]), Path.is_dir),
+            ("output directory", out.parent, Path.is_dir)]
+    if task.get("background"):
+        need.append(("background video", Path(task["background"]), Path.is_file))
+    missing = [f"{what} {p}" for what, p, ok in need if not ok(p)]
+    if missing:
+        raise InputError(
+            f"worker on host {socket.gethostname()!r} cannot see the {', '.join(missing)}; every worker must "
+            "see the videos, the library and --out at the same paths (a shared file system, see "
+            "docs/scale-out.md)"
+        )
+
+
 def _track_job(task: dict) -> BatchItem:
     """Executor job: track one video into a staging directory, then rename it into place."""
     from ._assemble import build_pipeline
@@ -122,6 +138,7 @@ def _track_job(task: dict) -> BatchItem:
     out = Path(task["out_dir"])
     if out.is_dir():  # done by an earlier (or concurrent, retried) task
         return BatchItem(task["video"], str(out), "skipped")
+    _check_visible(task, out)
     t0 = time.perf_counter()
     cfg = parse_config(tomllib.loads(task["config_toml"]), source=task["config_source"])
     pipe = build_pipeline(cfg)

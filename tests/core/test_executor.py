@@ -172,3 +172,28 @@ def test_missing_dask_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "dask.distributed", None)  # import of it raises ImportError
     with pytest.raises(ConfigError, match=r"pip install 'recogpose\[dask\]'"):
         make_executor("dask")
+
+
+def test_cli_library_build_on_a_standalone_dask_cluster_equals_local(tmp_path, dask_cluster):
+    """`--scheduler tcp://...`: a cluster started with `dask scheduler` / `dask worker` (as on other
+    machines, sharing the file system) builds the same library, bit for bit, as one local process."""
+    from recogpose_registry.cli import main
+
+    cfg = tmp_path / "lib.toml"
+    cfg.write_text('extends = "howe2008"\n[library]\nclips = ["bundled:run_01"]\nd_l = 25.0\nn_views = 3\n'
+                   '[library.renderer]\nplugin = "raster"\nsize = 64\nscale = 0.19\n')
+    base = ["library", "build", "--config", str(cfg), "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    assert main(base + ["--out", str(tmp_path / "b"), "--executor", "dask", "--scheduler", dask_cluster]) == 0
+    a, b = PoseLibrary.open(tmp_path / "a"), PoseLibrary.open(tmp_path / "b")
+    assert a.manifest["arrays"] == b.manifest["arrays"]
+    assert b.manifest["build_report"]["executor"] == f"dask {dask_cluster} (2 workers)"
+
+
+def test_a_worker_that_cannot_see_the_build_directory_says_so(tmp_path, short_clip):
+    """On a cluster without a shared file system the chunk job stops with the fix, not a FileNotFoundError."""
+    from recogpose_core import _library_build as lb
+
+    task = {"index": 0, "p0": 0, "p1": 1, "path": str(tmp_path / "elsewhere" / "chunks" / "chunk_000000.npz")}
+    with pytest.raises(LibraryError, match=r"cannot see the build's chunk directory .*shared file system"):
+        lb._render_chunk_job(task, renderer_spec=None, feature_specs={})

@@ -89,3 +89,27 @@ def test_batch_input_errors(setup, tmp_path, capsys):
     listing.write_text(f"# videos\n{next(videos.glob('a.*'))}\nmissing.avi\n")
     code = main(["track", "--batch", str(listing), "--library", str(d / "lib"), "--out", str(tmp_path / "o")])
     assert code != 0 and "missing.avi" in capsys.readouterr().err
+
+
+def test_batch_on_a_standalone_dask_cluster_equals_local(setup, tmp_path, dask_cluster):
+    """Both videos on a cluster started with `dask scheduler` / `dask worker` (`--scheduler tcp://...`)."""
+    d, cfg, videos, _ = setup
+    local = d / "out_local"
+    if not (local / "a" / "track.json").is_file():
+        assert _track(d, cfg, videos, local) == 0
+    out = tmp_path / "out"
+    assert _track(d, cfg, videos, out, "--executor", "dask", "--scheduler", dask_cluster) == 0
+    a = json.loads((local / "a" / "track.json").read_text())
+    for name in ("a", "b"):
+        assert json.loads((out / name / "track.json").read_text())["frames"] == a["frames"]
+
+
+def test_a_worker_that_cannot_see_the_inputs_says_so(setup, tmp_path):
+    from recogpose_core import InputError
+    from recogpose_registry._batch import _track_job
+
+    d, _, videos, _ = setup
+    task = {"video": str(next(videos.glob("a.*"))), "out_dir": str(tmp_path / "runs" / "a"),
+            "library": str(tmp_path / "no_lib"), "background": None}
+    with pytest.raises(InputError, match=r"cannot see the library .*no_lib, output directory .*runs.*shared file system"):
+        _track_job(task)
