@@ -1,7 +1,8 @@
 """Scale-out benchmark (issue 9): executors, a killed Dask worker, ANN retrieval vs library size.
 
 (a) Library build wall time vs executor: local 1 process, local 2 processes, Dask LocalCluster
-    of 2 single-threaded processes, on a small library (raster renderer); the three libraries
+    of 2 single-threaded processes, a standalone Dask cluster (``dask scheduler`` + ``dask
+    worker`` processes reached by ``tcp://`` address, as on several machines), on a small library (raster renderer); the three libraries
     are compared array file by array file (sha256 of the manifest).
 (b) A Dask worker process killed (SIGKILL) mid-build: the build still completes; its arrays
     are compared with the local build of (a).
@@ -22,6 +23,7 @@ Writes ``docs/bench/scale.md``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
@@ -40,7 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from recogpose_core import PoseLibrary  # noqa: E402
-from recogpose_core._executor import DaskExecutor, LocalExecutor  # noqa: E402
+from recogpose_core._executor import DaskExecutor, LocalExecutor, standalone_cluster  # noqa: E402
 
 BUILD_CONFIG = """extends = "howe2008"
 [library]
@@ -74,16 +76,25 @@ def _build(out: Path, cfg: Path, executor, chunk_poses: int = 2) -> tuple[float,
     return time.perf_counter() - t0, lib
 
 
+@contextlib.contextmanager
+def _standalone(directory: Path):
+    """A DaskExecutor connected by address to a cluster of separately started processes."""
+    with standalone_cluster(directory, workers=2) as address:
+        yield DaskExecutor(scheduler=address)
+
+
 def bench_build(work: Path, *, d_l: float, n_views: int) -> dict:
     cfg = work / "build.toml"
     cfg.write_text(BUILD_CONFIG.format(d_l=d_l, n_views=n_views))
     rows = {}
     ref = None
-    for name, make in [("local, 1 process", lambda: LocalExecutor(workers=1)),
-                       ("local, 2 processes", lambda: LocalExecutor(workers=2)),
-                       ("Dask LocalCluster, 2 processes", lambda: DaskExecutor(workers=2))]:
+    for name, make in [("local, 1 process", lambda: contextlib.nullcontext(LocalExecutor(workers=1))),
+                       ("local, 2 processes", lambda: contextlib.nullcontext(LocalExecutor(workers=2))),
+                       ("Dask LocalCluster, 2 processes", lambda: contextlib.nullcontext(DaskExecutor(workers=2))),
+                       ("Dask standalone cluster (dask scheduler + dask worker, 2 processes), --scheduler tcp://",
+                        lambda: _standalone(work / "cluster"))]:
         t0 = time.perf_counter()
-        with make() as ex:
+        with make() as ex0, ex0 as ex:
             t_up = time.perf_counter() - t0
             sec, lib = _build(work / "lib_build", cfg, ex)
         same = None if ref is None else lib.manifest["arrays"] == ref
@@ -133,6 +144,14 @@ def bench_kill(work: Path, ref_arrays: dict, *, kill_after_chunks: int = 3) -> d
 
 
 # ------------------------------------------------------------------------------ (c)
+def _rss_gb() -> float:
+    """Resident memory of this process now (GB; pages of memory-mapped files included)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 2**20
+    return float("nan")
+
+
 class ReplicatedLibrary:
     """A library of ``n_entries`` made by replicating a real one's arrays (memory-mapped .npy files).
 
@@ -248,6 +267,7 @@ def bench_retrieval(base: PoseLibrary, work: Path, sizes, *, n_queries: int, noi
             t0 = time.perf_counter()
             ex.retrieve(queries[0], lib, features=feats)
             row["exact_prepare_s"] = time.perf_counter() - t0
+            row["exact_rss_gb"] = _rss_gb()
             ex_pools, ex_ms, ex_sel = [], [], []
             for q in tqdm(queries, desc=f"exact {lib.n_entries}", leave=False):
                 t = time.perf_counter()

@@ -21,14 +21,20 @@ Backends:
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
+import json
 import multiprocessing
 import os
+import subprocess
+import sys
+import time
 from abc import ABC, abstractmethod
+from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Literal
 
 from ._errors import ConfigError
 
-__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "make_executor", "EXECUTOR_NAMES"]
+__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "make_executor", "standalone_cluster", "EXECUTOR_NAMES"]
 
 EXECUTOR_NAMES: tuple[str, ...] = ("local", "dask")
 """Names accepted by :func:`make_executor` (``--executor``)."""
@@ -226,3 +232,70 @@ def make_executor(name: Literal["local", "dask"] = "local", *, workers: int | No
     if name == "dask":
         return DaskExecutor(scheduler=scheduler, workers=workers)
     raise ConfigError(f"unknown executor {name!r}; choose one of {', '.join(EXECUTOR_NAMES)}")
+
+
+@contextlib.contextmanager
+def standalone_cluster(directory, *, workers: int = 2, timeout: float = 120.0) -> Iterator[str]:
+    """A Dask cluster started the way a multi-machine one is, on this machine.
+
+    Runs ``dask scheduler`` and ``dask worker ADDRESS --nworkers N --nthreads 1`` as separate
+    command-line processes (not children of a ``LocalCluster`` in this process): the workers
+    import only installed packages and share nothing with this process but the file system,
+    as workers on other machines with a shared file system would. For trying out
+    ``--scheduler`` and for tests and benchmarks.
+
+    Parameters
+    ----------
+    directory : path
+        Scheduler file, worker scratch space and the processes' log (``cluster.log``).
+    workers : int, keyword-only
+        Single-threaded worker processes.
+    timeout : float, keyword-only
+        Seconds to wait for the scheduler and the workers.
+
+    Yields
+    ------
+    str
+        The scheduler's ``tcp://`` address (pass it as ``DaskExecutor(scheduler=...)``).
+
+    Raises
+    ------
+    ConfigError
+        dask.distributed is not installed, or the cluster did not come up within ``timeout``.
+    """
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ConfigError(f"a Dask cluster needs dask.distributed, which is not installed; {_DASK_HINT}") from None
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    sched_file, log_path = d / "scheduler.json", d / "cluster.log"
+    sched_file.unlink(missing_ok=True)
+    log = log_path.open("w")
+    run = dict(cwd=d, stdout=log, stderr=subprocess.STDOUT)
+    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--scheduler-file", str(sched_file),
+                               "--host", "127.0.0.1", "--port", "0", "--no-dashboard"], **run)]
+    try:
+        t0 = time.monotonic()
+        while not sched_file.is_file():
+            if time.monotonic() - t0 > timeout or procs[0].poll() is not None:
+                raise ConfigError(f"the dask scheduler did not start; see {log_path}")
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nworkers", str(int(workers)),
+                                       "--nthreads", "1", "--no-dashboard", "--local-directory", str(d / "work")], **run))
+        with Client(address, timeout=timeout) as c:
+            try:
+                c.wait_for_workers(int(workers), timeout=timeout)
+            except TimeoutError:
+                raise ConfigError(f"the dask workers did not start within {timeout:g} s; see {log_path}") from None
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
