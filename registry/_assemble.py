@@ -58,7 +58,7 @@ __all__ = [
     "motion_source_for",
 ]
 
-DEFAULT_PRESET = "howe2008"
+DEFAULT_PRESET = "recogpose"
 """Preset used when neither ``--config`` nor ``--preset`` is given."""
 
 

@@ -21,6 +21,7 @@ from recogpose_core import (
     wrap_degrees,
 )
 from recogpose_core._moments import grid_points, silhouette_scale
+from recogpose_core._travel import travel_cost, travel_rates
 from recogpose_core._motion_terms import (
     BODY_MASS_KG,
     facing_from_joints,
@@ -51,12 +52,15 @@ class FlowSamples:
         Observed flow at the points (None on the first frame).
     height : float
         Silhouette height in pixels (normalization of Q_frame and Q_flow).
+    centre_x : float
+        Silhouette centroid x in pixels (the travel prior; NaN when not measured).
     """
 
     index: int
     points: np.ndarray
     flow: np.ndarray | None
     height: float
+    centre_x: float = float("nan")
 
 
 class MomentumViterbiParams(StageParams):
@@ -72,6 +76,17 @@ class MomentumViterbiParams(StageParams):
         100.0, gt=0,
         description="Q_frame = frame_unit * chamfer / silhouette height (chamfer in percent of "
         "the body's height by default), so all terms are independent of image scale",
+    )
+    travel_weight: float = Field(
+        0.0, ge=0,
+        description="weight of the forward-travel prior (not in the paper; recogpose_core._travel): "
+        "per frame, weight * disagreement (1/s) of the candidate's facing with the direction the "
+        "silhouette travels (growing = approaching, moving sideways); rules out the mirror "
+        "line-of-sight inverse of walkers and runners. 0 = the paper's objective",
+    )
+    travel_window_s: float = Field(
+        0.5, gt=0, le=10,
+        description="half-width (seconds) of the window the travel rates are fitted over (about half a gait cycle or more)",
     )
 
 
@@ -92,7 +107,9 @@ class MomentumViterbi(Chainer):
         if observation.flow is not None:
             f = observation.flow.field
             flow = f[pts[:, 1], pts[:, 0]].astype(np.float64)
-        return FlowSamples(observation.index, pts.astype(np.float64), flow, float(silhouette_scale(mask)))
+        cols = mask.sum(axis=0, dtype=np.int64)
+        centre_x = float(cols @ np.arange(cols.shape[0]) / max(1, cols.sum()))
+        return FlowSamples(observation.index, pts.astype(np.float64), flow, float(silhouette_scale(mask)), centre_x)
 
     # ------------------------------------------------------------------ whole video
     def chain(self, pools: Sequence[CandidatePool | None], observations: Sequence[Any], library, *, fps: float) -> PoseTrack:
@@ -101,7 +118,7 @@ class MomentumViterbi(Chainer):
         samples = [o if (o is None or isinstance(o, FlowSamples)) else self.observe(o) for o in observations]
         n = len(pools)
         choice = np.full(n, -1, dtype=np.int64)
-        diag = {k: np.full(n, np.nan) for k in ("q_frame", "q_mom", "q_flow", "pool_size")}
+        diag = {k: np.full(n, np.nan) for k in ("q_frame", "q_mom", "q_flow", "q_travel", "approach", "lateral", "pool_size")}
         model = None  # built on the first segment (the body model's mass properties take a while)
         start = 0
         while start < n:
@@ -113,7 +130,7 @@ class MomentumViterbi(Chainer):
                 stop += 1
             seg = range(start, stop)
             model = model or _ChainModel(library, self.params)
-            path, terms = model.solve([pools[f] for f in seg], [samples[f] for f in seg])
+            path, terms = model.solve([pools[f] for f in seg], [samples[f] for f in seg], fps=fps)
             choice[start:stop] = path
             for k, v in terms.items():
                 diag[k][start:stop] = v
@@ -195,15 +212,39 @@ class _ChainModel:
         local = np.einsum("knba,knb->kna", r, x - t)
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
-    def terms(self, pools, samples):
+    def travel(self, pools, samples, *, fps: float):
+        """Per frame: the travel prior's cost of every candidate, and the frame's rates.
+
+        Returns ``(costs, approach, lateral)``: a list of (K_f,) arrays and two (N,) arrays
+        (NaN when the centroids were not measured); ``costs`` is None when the prior is off.
+        """
+        n = len(pools)
+        cx = np.array([smp.centre_x for smp in samples], dtype=np.float64)
+        if not np.isfinite(cx).all():
+            return None, np.full(n, np.nan), np.full(n, np.nan)
+        h = np.array([max(smp.height, 1.0) for smp in samples])
+        approach, lateral = travel_rates(h, cx, fps=fps, half_window_s=self.params.travel_window_s)
+        if self.params.travel_weight <= 0:
+            return None, approach, lateral
+        costs = []
+        for pool, a, u in zip(pools, approach, lateral):
+            joints = self.library.joints_camera(pool.entries, pool.mirrored)
+            costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
+        return costs, approach, lateral
+
+    def terms(self, pools, samples, *, fps: float):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
-        Returns ``(unary, pair, triple, q_mom, q_flow)`` callables/lists as
-        :func:`~recogpose_core._viterbi.viterbi2` wants them; caches hold at most three
-        frames, so memory does not grow with the video length.
+        Returns ``(unary, pair, triple, q_mom, q_flow, q_travel)``: callables/lists as
+        :func:`~recogpose_core._viterbi.viterbi2` wants them, and the travel prior's costs
+        (None when off); caches hold at most three frames, so memory does not grow with the
+        video length.
         """
         p = self.params
         unary = [p.frame_unit * pool.q_frame / max(smp.height, 1.0) for pool, smp in zip(pools, samples)]
+        q_travel, _, _ = self.travel(pools, samples, fps=fps)
+        if q_travel is not None:
+            unary = [u + p.travel_weight * c for u, c in zip(unary, q_travel)]
         geo_cache: dict[int, _Geom] = {}
         feat_cache: dict[int, np.ndarray] = {}
         flow_cache: dict[int, np.ndarray] = {}
@@ -258,17 +299,25 @@ class _ChainModel:
                 return None
             return p.lambda_1 * q_mom(f)
 
-        return unary, pair, triple, q_mom, q_flow
+        return unary, pair, triple, q_mom, q_flow, q_travel
 
-    def solve(self, pools, samples):
-        unary, pair, triple, _, _ = self.terms(pools, samples)
+    def solve(self, pools, samples, *, fps: float):
+        unary, pair, triple, _, _, _ = self.terms(pools, samples, fps=fps)
         path = viterbi2(unary, pair, triple).path
         # the chosen path's terms, re-evaluated on one-candidate pools (cheap)
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
-        u1, _, _, q_mom, q_flow = self.terms(chosen, samples)
+        u1, _, _, q_mom, q_flow, q_travel = self.terms(chosen, samples, fps=fps)
+        _, approach, lateral = self.travel(chosen, samples, fps=fps)
         n = len(pools)
+        q_frame = np.array([u1[f][0] for f in range(n)])
+        travel = np.full(n, np.nan) if q_travel is None else np.array([c[0] for c in q_travel])
+        if q_travel is not None:
+            q_frame = q_frame - self.params.travel_weight * travel
         terms = {
-            "q_frame": np.array([u1[f][0] for f in range(n)]),
+            "q_frame": q_frame,
+            "q_travel": travel,
+            "approach": approach,
+            "lateral": lateral,
             "q_mom": np.array([np.nan, np.nan] + [q_mom(f)[0, 0, 0] for f in range(2, n)])[:n],
             "q_flow": np.array([np.nan, np.nan] + [q_flow(f)[0, 0] for f in range(2, n)])[:n],
             "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),

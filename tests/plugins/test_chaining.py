@@ -101,3 +101,33 @@ def test_bad_params_rejected():
         MomentumViterbi(lambda_1=-1)
     with pytest.raises(ConfigError, match="facing_limit_deg"):
         MomentumViterbi(facing_limit_deg=270)
+
+
+def test_travel_prior_picks_the_mirror_branch_that_faces_the_way_the_person_moves(library):
+    """A candidate and its mirror LOS-inverse tie on every term; the silhouette grows (the
+    person approaches): with the travel prior the chain follows the branch facing the camera."""
+    n = 30
+    pose_view = 3 * 4 + 0
+    pools = [CandidatePool(index=i, entries=np.array([pose_view, pose_view]), mirrored=np.array([False, True]),
+                           registration=np.tile((2.0, 100.0, 100.0), (2, 1)), q_frame=np.zeros(2), n_scored=2)
+             for i in range(n)]
+    joints = library.joints_camera(pools[0].entries, pools[0].mirrored)
+    from recogpose_core import CANONICAL_JOINTS
+    from recogpose_core._motion_terms import facing_from_joints
+
+    hips = dict(l_hip=CANONICAL_JOINTS.index("l_hip"), r_hip=CANONICAL_JOINTS.index("r_hip"))
+    facing = facing_from_joints(joints, **hips)
+    toward = int(np.argmax(np.cos(np.radians(facing))))
+    assert np.cos(np.radians(facing[toward])) > 0.5 > np.cos(np.radians(facing[1 - toward]))  # the pair disagrees
+    pts = np.array([[100.0, 100.0], [100.0, 80.0], [104.0, 60.0]])
+    grows = [FlowSamples(i, pts, None, 100.0 * 1.01 ** i, 100.0) for i in range(n)]
+    shrinks = [FlowSamples(i, pts, None, 100.0 * 0.99 ** i, 100.0) for i in range(n)]
+    prior = MomentumViterbi(lambda_1=0.0, lambda_2=0.0, travel_weight=10.0)
+    for samples, want in ((grows, toward), (shrinks, 1 - toward)):
+        track = prior.chain(pools, samples, library, fps=60.0)
+        assert (track.diagnostics["mirrored"] == float(pools[0].mirrored[want])).all()
+        assert (track.diagnostics["approach"] > 0).all() == (samples is grows)
+        assert np.nanmax(track.diagnostics["q_travel"]) == pytest.approx(0.0, abs=1e-12)
+    # the paper's objective (weight 0) has no preference: it reports the rates but no cost
+    paper = MomentumViterbi(lambda_1=0.0, lambda_2=0.0).chain(pools, grows, library, fps=60.0)
+    assert np.isnan(paper.diagnostics["q_travel"]).all() and (paper.diagnostics["approach"] > 0).all()

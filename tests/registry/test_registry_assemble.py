@@ -57,7 +57,7 @@ def test_config_arguments_choose_preset_or_file(tmp_path, fake_catalog):
         config_from_args(parser.parse_args(["--preset", "nope"]), catalog=fake_catalog)
 
 
-def test_default_preset_is_howe2008(monkeypatch, fake_catalog):
+def test_default_preset_is_recogpose(monkeypatch, fake_catalog):
     import recogpose_registry._assemble as assemble
 
     seen = []
@@ -66,7 +66,7 @@ def test_default_preset_is_howe2008(monkeypatch, fake_catalog):
     add_config_arguments(parser)
     config_from_args(parser.parse_args([]), catalog=fake_catalog)
     config_from_args(parser.parse_args(["--preset", "table2-k"]), catalog=fake_catalog)
-    assert seen == ["howe2008", "table2-k"]
+    assert seen == ["recogpose", "table2-k"]
 
 
 def test_resolved_config_is_written_next_to_the_output(tmp_path, fake_catalog):

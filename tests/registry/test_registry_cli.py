@@ -97,7 +97,7 @@ def test_config_show_unknown_preset(capsys):
 def test_config_list(capsys):
     assert cli.main(["config", "list"]) == 0
     out = capsys.readouterr().out.split("\n")
-    assert "howe2008  (default)" in out and "table2-m" in out
+    assert "recogpose  (default)" in out and "howe2008" in out and "table2-m" in out
 
 
 def fake_modules(monkeypatch, modules: dict):

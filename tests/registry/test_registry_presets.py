@@ -119,3 +119,14 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
         got = getattr(pipe.retriever.params, key)
         assert (list(got) if isinstance(got, tuple) else got) == value
     assert pipe.library.n_views == raw.library.n_views and pipe.library.d_l == raw.library.d_l
+
+
+def test_recogpose_presets_are_the_paper_plus_the_travel_prior():
+    """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
+    in the chainer's forward-travel prior; the paper presets keep it off."""
+    for ours, paper in (("recogpose", "howe2008"), ("recogpose-local", "howe2008-local")):
+        a, b = config_to_dict(load_preset(ours))[0], config_to_dict(load_preset(paper))[0]
+        assert a["chainer"].pop("travel_weight") > 0 and b["chainer"].get("travel_weight", 0) == 0
+        a["chainer"].pop("travel_window_s", None)
+        b["chainer"].pop("travel_window_s", None)
+        assert a == b
