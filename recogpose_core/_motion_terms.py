@@ -260,27 +260,39 @@ def flow_match_cost(
     kj = frames_prev.shape[0]
     if n == 0:
         return np.zeros((kj, kk))
+    f32 = np.float32  # pixel arithmetic in float32 (relative error ~1e-5), sums in float64
     # registration-projected part transforms of the previous candidates: pixel = P @ [L; 1]
     s = reg_prev[:, 0][:, None, None]
-    proj = np.empty((kj, frames_prev.shape[1], 2, 4))
+    proj = np.empty((kj, frames_prev.shape[1], 2, 4), f32)
     proj[:, :, 0, :] = s * frames_prev[:, :, 0, :]
     proj[:, :, 1, :] = -s * frames_prev[:, :, 1, :]
     proj[:, :, 0, 3] += reg_prev[:, 1][:, None]
     proj[:, :, 1, 3] += reg_prev[:, 2][:, None]
     # target: where the point must have been for the rendered flow to equal the observed one
-    target = (np.asarray(points, np.float64) - np.asarray(observed, np.float64))  # (N, 2)
+    target = (np.asarray(points, np.float64) - np.asarray(observed, np.float64)).astype(f32)  # (N, 2)
     num = np.zeros((kj, kk))
     den = valid_cur.sum(axis=1).astype(np.float64)
-    kidx = np.broadcast_to(np.arange(kk)[:, None], (kk, n))
-    nidx = np.broadcast_to(np.arange(n)[None, :], (kk, n))
-    for part in np.unique(part_cur[valid_cur]):
-        sel = valid_cur & (part_cur == part)
-        ks, ns = kidx[sel], nidx[sel]                     # points of this part, ordered by k
-        lh = np.empty((4, ks.size))
-        lh[:3] = local_cur[ks, ns].T
-        lh[3] = 1.0
-        pix = (proj[:, part].reshape(kj * 2, 4) @ lh).reshape(kj, 2, ks.size)   # BLAS
-        err = np.hypot(pix[:, 0] - target[ns, 0], pix[:, 1] - target[ns, 1])  # (j, M)
+    # every shown point once, grouped by part (stable: ordered by k within a part)
+    ks_all, ns_all = np.nonzero(valid_cur)
+    parts = part_cur[ks_all, ns_all]
+    order = np.argsort(parts, kind="stable")
+    ks_all, ns_all, parts = ks_all[order], ns_all[order], parts[order]
+    lh = np.empty((4, ks_all.size), f32)
+    lh[:3] = local_cur[ks_all, ns_all].T
+    lh[3] = 1.0
+    tx, ty = target[ns_all, 0], target[ns_all, 1]
+    bounds = np.flatnonzero(np.r_[True, parts[1:] != parts[:-1], True])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        pix = (proj[:, parts[a]].reshape(kj * 2, 4) @ lh[:, a:b]).reshape(kj, 2, b - a)  # BLAS
+        err = pix[:, 0]
+        err -= tx[a:b]
+        err *= err
+        dy = pix[:, 1]
+        dy -= ty[a:b]
+        dy *= dy
+        err += dy
+        np.sqrt(err, out=err)  # (j, M) distances
+        ks = ks_all[a:b]
         starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
         num[:, ks[starts]] += np.add.reduceat(err, starts, axis=1)
     return num / np.maximum(den, 1.0)[None, :] / max(float(height), 1.0)

@@ -115,4 +115,4 @@ def test_flow_match_cost_matches_direct_evaluation():
                 prev = np.array([reg[j, 1] + reg[j, 0] * x[0], reg[j, 2] - reg[j, 0] * x[1]])
                 errs.append(np.linalg.norm((pts[i] - prev) - obs[i]))
             want[j, k] = np.mean(errs) / 150.0 if errs else 0.0
-    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-9)  # float32 pixel arithmetic
