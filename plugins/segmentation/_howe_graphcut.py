@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from recogpose_core import StageParams
 
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from ._background import DeviationTerms, HSVBackgroundModel, fit_background_model, hsv_codes
 from ._common import BufferedSegmenter
 from ._graphcut import graph_cut, neighbour_weights
+from ._shadow import ShadowTest
 
 __all__ = ["HoweGraphCut", "HoweParams", "DeviationParams", "DeviationSegmenter", "FittedHSV"]
 
@@ -34,6 +35,24 @@ class DeviationParams(StageParams):
     eq4_sigma: Literal["v", "s"] = Field("v", description="Denominator of eq 4: 'v' = sigma_V (shipped; the printed sigma_S reads as a typo, see docs/segmentation.md), 's' = as printed.")
     delta_fg: float = Field(1.2, gt=0.0, description="Foreground cost Delta_FG of eq 6 (threshold on Delta for `threshold`).")
     cleanup_radius: int = Field(0, ge=0, description="Radius of an optional opening+closing of the mask (0 = off).")
+    shadow_value_ratio: tuple[float, float] | None = Field(
+        None, description="Cast-shadow test (not in the paper; _shadow.py): pixels with lo <= V / mu_V <= hi and "
+        "the background's hue, saturation and texture count as background (Delta = 0). null = off (the paper)."
+    )
+    shadow_max_hue: float = Field(0.03, ge=0.0, description="Shadow test: largest chroma-weighted hue difference |H - mu_H| min(S, mu_S) (turns).")
+    shadow_max_saturation: float = Field(0.1, ge=0.0, description="Shadow test: largest |S - mu_S|.")
+    shadow_window: int = Field(7, ge=3, description="Shadow test: side of the window of the texture correlation (odd).")
+    shadow_min_correlation: float = Field(0.5, ge=-1.0, le=1.0, description="Shadow test: smallest correlation of frame and background value over the window (the background's texture shows through a shadow, not through a garment).")
+    shadow_min_texture: float = Field(0.01, ge=0.0, description="Shadow test: smallest local std of the background value for the texture test to count (no shadow on textureless background).")
+
+    @model_validator(mode="after")
+    def _check_shadow(self):
+        r = self.shadow_value_ratio
+        if r is not None and not 0.0 < r[0] < r[1] <= 1.0:
+            raise ValueError(f"shadow_value_ratio must be [lo, hi] with 0 < lo < hi <= 1, got {list(r)}")
+        if self.shadow_window % 2 == 0:
+            raise ValueError(f"shadow_window must be odd, got {self.shadow_window}")
+        return self
 
 
 class HoweParams(DeviationParams):
@@ -53,6 +72,7 @@ class FittedHSV:
 
     model: HSVBackgroundModel
     terms: DeviationTerms
+    shadow: ShadowTest | None = None
 
 
 class DeviationSegmenter(BufferedSegmenter):
@@ -67,18 +87,28 @@ class DeviationSegmenter(BufferedSegmenter):
             codes, trim_fraction=p.trim_fraction, sigma_floor=p.sigma_floor, consistent_sigma=p.consistent_sigma
         )
         terms = DeviationTerms.make(model, z_h=p.z_h, z_v=p.z_v, w_h=p.w_h, w_s=p.w_s, w_v=p.w_v, eq4_sigma=p.eq4_sigma)
-        return FittedHSV(model=model, terms=terms)
+        shadow = None
+        if p.shadow_value_ratio is not None:
+            shadow = ShadowTest.make(model, value_ratio=p.shadow_value_ratio, max_hue=p.shadow_max_hue,
+                                     max_saturation=p.shadow_max_saturation, window=p.shadow_window,
+                                     min_correlation=p.shadow_min_correlation, min_texture=p.shadow_min_texture)
+        return FittedHSV(model=model, terms=terms, shadow=shadow)
 
     def deviation(self, fitted: FittedHSV, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Composite scaled deviation (eq 5) and HSV codes of one BGR image.
+        """Composite scaled deviation (eq 5) and HSV codes of one BGR image (Delta = 0 on
+        cast shadows when ``shadow_value_ratio`` is set).
 
         Returns
         -------
         delta : ndarray of shape (H, W), float32
         codes : ndarray of shape (H, W, 3), uint8
         """
-        codes = hsv_codes(image, dark_value=self.params.dark_value)
-        return fitted.terms.apply(codes), codes
+        p = self.params
+        codes = hsv_codes(image, dark_value=p.dark_value)
+        delta = fitted.terms.apply(codes)
+        if fitted.shadow is not None:
+            delta[fitted.shadow.apply(codes)] = 0.0
+        return delta, codes
 
 
 class HoweGraphCut(DeviationSegmenter):

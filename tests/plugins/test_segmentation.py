@@ -491,3 +491,68 @@ def test_grayscale_video_segments_on_value_alone():
         g[t] = np.clip(g_bg[t] - 15, 0, 255)  # 6 % darker than the background there
         dark.append(Frame(index=f.index, image=cv2.cvtColor(g, cv2.COLOR_GRAY2BGR)))
     assert all(m.empty for m in list(HoweGraphCut().segment(dark))[8:])
+
+
+# ------------------------------------------------------------------ cast-shadow test (not in the paper)
+
+
+def _shadow_scene(n=24, h=56, w=80, *, seed=0, textured=True):
+    """Static background (textured or flat grey-green), a red square with a cast shadow
+    (background x 0.6) to its right and a grey patch (a garment: darker than the
+    background, same chroma, flat) to its left; frames, square mask, shadow and garment masks."""
+    rng = np.random.default_rng(seed)
+    if textured:
+        bg = np.clip(rng.normal(1.0, 0.12, (h, w, 1)), 0.6, 1.4) * np.array([90.0, 150.0, 110.0])
+        bg = cv2.GaussianBlur(bg.astype(np.float32), (3, 3), 0)
+    else:
+        bg = np.full((h, w, 3), (90.0, 150.0, 110.0), np.float32)
+    person = np.zeros((h, w), bool)
+    person[10:44, 26:36] = True
+    shadow = np.zeros((h, w), bool)
+    shadow[28:48, 36:64] = True
+    garment = np.zeros((h, w), bool)
+    garment[10:44, 10:26] = True
+    frames = []
+    for i in range(n):
+        img = bg + rng.normal(0, 1.5, bg.shape)
+        if i >= 12:  # the first 12 frames are the empty scene (the model frames)
+            img[shadow] *= 0.6
+            img[garment] = np.array([90.0, 150.0, 110.0]) * 0.7 + rng.normal(0, 1.5, (garment.sum(), 3))
+            img[person] = (30, 30, 220)
+        frames.append(Frame(index=i, image=np.clip(img, 0, 255).astype(np.uint8)))
+    return frames, person, shadow, garment
+
+
+def test_shadow_mask_finds_the_shadow_not_the_garment():
+    from recogpose_plugins.segmentation._shadow import shadow_mask
+
+    frames, person, shadow, garment = _shadow_scene()
+    codes = np.stack([hsv_codes(f.image) for f in frames[:12]])
+    model = fit_background_model(codes)
+    kw = dict(value_ratio=(0.4, 0.95), max_hue=0.03, max_saturation=0.1)
+    sm = shadow_mask(hsv_codes(frames[20].image), model, **kw)
+    inner = cv2.erode(shadow.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)  # full windows
+    assert sm[inner].mean() > 0.8  # the background's texture shows through the shadow
+    assert sm[garment].mean() < 0.1  # same chroma, darker, but flat: not a shadow
+    assert sm[person].mean() == 0.0  # red on green: other chroma
+    colour_only = shadow_mask(hsv_codes(frames[20].image), model, **kw, min_correlation=-1.0, min_texture=0.0)
+    assert colour_only[garment].mean() > 0.8  # what the texture test prevents
+    flat = _shadow_scene(textured=False)
+    model_flat = fit_background_model(np.stack([hsv_codes(f.image) for f in flat[0][:12]]))
+    assert not shadow_mask(hsv_codes(flat[0][20].image), model_flat, **kw).any()  # no texture: never shadow
+    with pytest.raises(ValueError, match="value_ratio"):
+        shadow_mask(hsv_codes(frames[20].image), model, value_ratio=(0.9, 0.5), max_hue=0.03, max_saturation=0.1)
+
+
+def test_howe_graphcut_with_the_shadow_test_drops_the_shadow_keeps_the_person():
+    frames, person, shadow, garment = _shadow_scene()
+    paper = [m.mask for m in HoweGraphCut(n_model_frames=12).segment(iter(frames))][12:]
+    ours = [m.mask for m in HoweGraphCut(n_model_frames=12, shadow_value_ratio=(0.4, 0.95)).segment(iter(frames))][12:]
+    assert np.mean([m[shadow].mean() for m in paper]) > 0.8  # the paper's cut takes the shadow for foreground
+    assert np.mean([m[shadow].mean() for m in ours]) < 0.1
+    for m in ours:
+        assert m[person].mean() > 0.95 and m[garment].mean() > 0.9
+    with pytest.raises(ConfigError, match="shadow_value_ratio"):
+        HoweGraphCut(shadow_value_ratio=(0.95, 0.4))
+    with pytest.raises(ConfigError, match="odd"):
+        HoweGraphCut(shadow_window=6)
