@@ -13,7 +13,8 @@ import os
 import re
 from pathlib import Path
 
-ORDER = ("motion", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "scale", "ann_tracking")
+ORDER = ("motion", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "additions", "scale",
+         "ann_tracking")
 
 
 def main() -> int:

@@ -1,22 +1,31 @@
-"""The forward-travel prior: the paper's pipeline vs recogpose's default, on two clip sets.
+"""recogpose's two additions to the paper, measured: the paper's pipeline vs the default.
 
-Tracks every clip with the presets ``howe2008`` / ``howe2008-local`` (the paper's objective)
-and ``recogpose`` / ``recogpose-local`` (the same plus the chainer's forward-travel prior,
-``recogpose_core._travel``), on
+Tracks every clip with
+
+* ``howe2008`` / ``howe2008-local``: the paper's method;
+* ``+ travel prior``: ``howe2008`` plus the chainer's forward-travel prior
+  (``recogpose_core._travel``; the ``recogpose`` preset without its shadow test);
+* ``recogpose`` / ``recogpose-local``: the defaults, travel prior plus the segmenter's
+  cast-shadow test (``recogpose_plugins.segmentation._shadow``),
+
+on
 
 * the evaluation suite (``recogpose synth --suite``: 8 clips), and
 * a second set rendered from the same mocap with other random cameras, headings, paths,
   distances and start times (``recogpose synth bundled:<clip> --seed 7000+i``), which was not
-  looked at while the prior was designed; its weight was then chosen on both sets (3 to 100
-  all help; 30 is the round value that does best on both).
+  looked at while the prior was designed; the prior's weight was then chosen on both sets (3
+  to 100 all help; 30 is the round value that does best on both), and the shadow test's
+  thresholds were set on both sets' mask errors (its colour thresholds are the usual ones of
+  Cucchiara et al. 2003; the texture test was added after the colour test alone ate grey
+  trousers on the second set).
 
 Libraries, caches and metrics are those of ``bench_tracking.py --fast`` (leave-one-clip-out,
 Table 2 I density, raster, background model from each clip's ``background.mp4``); tracking
 results are cached by config, so the ``howe2008`` runs are shared with that benchmark.
 
-    python benchmarks/bench_travel.py [--cache /work/cache] [--set suite|valid|both]
+    python benchmarks/bench_additions.py [--cache /work/cache] [--set suite|valid|both]
 
-Writes ``docs/bench/travel.md`` and ``docs/img/travel.png``.
+Writes ``docs/bench/additions.md`` and ``docs/img/additions.png``.
 """
 
 from __future__ import annotations
@@ -35,13 +44,14 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_tracking import Runner, pooled, with_library  # noqa: E402
+from bench_tracking import Runner, pooled, with_library, with_stage  # noqa: E402
 
 from recogpose_core.synth import SUITE, library_clips_for  # noqa: E402
 from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-PAIRS = (("howe2008", "recogpose"), ("howe2008-local", "recogpose-local"))
+TRAVEL_ONLY = "+ travel prior"
+COLUMNS = ("howe2008", TRAVEL_ONLY, "recogpose", "howe2008-local", "recogpose-local")
 VALID_CLIPS = ("walk_01", "walk_02", "walk_03", "walk_04", "walk_05", "run_01", "run_03", "run_05")
 VALID_SEED = 7000
 
@@ -63,12 +73,12 @@ def valid_entries(directory: Path, *, quiet: bool) -> list[SimpleNamespace]:
 def run_set(runner: Runner, entries, *, quiet: bool) -> dict[str, dict[str, object]]:
     cat = runner.catalog
     lib_cfg = resolve_config(load_preset("table2-i"), cat)
-    presets = [p for pair in PAIRS for p in pair]
-    base = {p: resolve_config(load_preset(p), cat) for p in presets}
-    rec: dict[str, dict[str, object]] = {p: {} for p in presets}
-    with tqdm(total=len(entries) * len(presets), desc="tracking", unit="run", disable=quiet) as bar:
+    base = {p: resolve_config(load_preset(p), cat) for p in COLUMNS if p != TRAVEL_ONLY}
+    base[TRAVEL_ONLY] = with_stage(base["recogpose"], "segmenter", None, {"shadow_value_ratio": None}, cat)
+    rec: dict[str, dict[str, object]] = {p: {} for p in COLUMNS}
+    with tqdm(total=len(entries) * len(COLUMNS), desc="tracking", unit="run", disable=quiet) as bar:
         for e in entries:
-            for p in presets:
+            for p in COLUMNS:
                 bar.set_postfix_str(f"{e.name} {p}")
                 rec[p][e.name] = runner.track(p, with_library(base[p], lib_cfg, e, cat), e)
                 bar.update()
@@ -86,9 +96,9 @@ def _pooled_cell(recs) -> str:
 
 
 def table(name: str, entries, rec) -> list[str]:
-    presets = [p for pair in PAIRS for p in pair]
+    presets = COLUMNS
     lines = [f"### {name}", "", "Each cell: 3D cm / 2D px / frames on the flipped (mirror) branch.", "",
-             "| clip | frames | " + " | ".join(f"`{p}`" for p in presets) + " |",
+             "| clip | frames | " + " | ".join(p if p == TRAVEL_ONLY else f"`{p}`" for p in presets) + " |",
              "|---|---|" + "---|" * len(presets)]
     for e in entries:
         r0 = rec[presets[0]][e.name]
@@ -107,9 +117,11 @@ def plot(sets, path: Path) -> None:
     fig, axes = plt.subplots(1, len(sets), figsize=(7 * len(sets), 3.8), squeeze=False)
     for ax, (name, entries, rec) in zip(axes[0], sets):
         x = np.arange(len(entries))
-        for k, (p, c) in enumerate((("howe2008", "tab:gray"), ("recogpose", "tab:blue"))):
-            ax.bar(x + (k - 0.5) * 0.4, [rec[p][e.name].summary["error_3d_cm_mean"] for e in entries], 0.4,
-                   color=c, label=f"{p}" + (" (paper)" if p == "howe2008" else " (+ travel prior)"))
+        bars = (("howe2008", "tab:gray", "howe2008 (paper)"), (TRAVEL_ONLY, "tab:cyan", "howe2008 + travel prior"),
+                ("recogpose", "tab:blue", "recogpose (travel prior + shadow test)"))
+        for k, (p, c, lab) in enumerate(bars):
+            ax.bar(x + (k - 1) * 0.28, [rec[p][e.name].summary["error_3d_cm_mean"] for e in entries], 0.28,
+                   color=c, label=lab)
         ax.axhline(8.9, color="k", ls="--", lw=0.8, label="paper 8.9 cm")
         ax.axhline(5.0, color="tab:green", ls=":", lw=1.0, label="target 5 cm")
         ax.set_xticks(x, [e.name for e in entries], rotation=30, ha="right", fontsize=8)
@@ -129,8 +141,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/work/cache"),
                     help="cache of bench_tracking.py (suite/, valid/, libraries/, bench_tracking/)")
     ap.add_argument("--set", choices=("suite", "valid", "both"), default="both")
-    ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "travel.md")
-    ap.add_argument("--img", type=Path, default=REPO / "docs" / "img" / "travel.png")
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "additions.md")
+    ap.add_argument("--img", type=Path, default=REPO / "docs" / "img" / "additions.png")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     t0 = time.time()
@@ -148,16 +160,18 @@ def main(argv=None) -> int:
         runner = Runner(args.cache, vdir, workers=1, rerun=False, progress=not args.quiet)
         sets.append((f"second set (other cameras and paths, seeds {VALID_SEED}-{VALID_SEED + len(entries) - 1})", entries,
                      run_set(runner, entries, quiet=args.quiet)))
-    cmd = "python benchmarks/bench_travel.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    lines = ["# The forward-travel prior (recogpose vs howe2008)", "", f"Command: `{cmd}`", "",
-             "Presets `howe2008` / `howe2008-local` are the paper's objective; `recogpose` / `recogpose-local` add "
-             "the chainer's forward-travel prior (`travel_weight = 30`, docs/chaining.md). Libraries: "
+    cmd = "python benchmarks/bench_additions.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    lines = ["# recogpose's additions to the paper (recogpose vs howe2008)", "", f"Command: `{cmd}`", "",
+             "Presets `howe2008` / `howe2008-local` are the paper's method; '+ travel prior' adds the chainer's "
+             "forward-travel prior (`travel_weight = 30`, docs/chaining.md); `recogpose` / `recogpose-local` (the "
+             "defaults) add the segmenter's cast-shadow test as well (`shadow_value_ratio = [0.4, 0.95]`, "
+             "docs/segmentation.md). Libraries: "
              "leave-one-clip-out, Table 2 I density (d_L = 6, 24 views), raster renderer; background model from each "
              "clip's `background.mp4`; errors after smoothing (section 3.1 metrics, frames pooled in the last row). "
              "'Flipped' = facing error > 90 degrees after the Figure 3 correction.", ""]
     for name, entries, rec in sets:
         lines += table(name, entries, rec)
-    lines += ["![3D error per clip](../img/travel.png)", "",
+    lines += ["![3D error per clip](../img/additions.png)", "",
               f"Finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} in {(time.time() - t0) / 60:.0f} min "
               f"(cached runs reused); load average {os.getloadavg()[0]:.1f} on 2 cores.", ""]
     text = "\n".join(lines)
