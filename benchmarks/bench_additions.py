@@ -6,7 +6,8 @@ Tracks every clip with
 * ``+ travel prior``: ``howe2008`` plus the chainer's forward-travel prior
   (``recogpose_core._travel``; the ``recogpose`` preset without its shadow test);
 * ``recogpose`` / ``recogpose-local``: the defaults, travel prior plus the segmenter's
-  cast-shadow test (``recogpose_plugins.segmentation._shadow``),
+  cast-shadow test (``recogpose_plugins.segmentation._shadow``) and, without an empty-scene
+  video, its model refits (``refine_rounds``; a second table tracks without ``background.mp4``),
 
 on
 
@@ -52,6 +53,7 @@ from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 TRAVEL_ONLY = "+ travel prior"
 COLUMNS = ("howe2008", TRAVEL_ONLY, "recogpose", "howe2008-local", "recogpose-local")
+NOBG_COLUMNS = ("howe2008", "recogpose")
 VALID_CLIPS = ("walk_01", "walk_02", "walk_03", "walk_04", "walk_05", "run_01", "run_03", "run_05")
 VALID_SEED = 7000
 
@@ -70,15 +72,17 @@ def valid_entries(directory: Path, *, quiet: bool) -> list[SimpleNamespace]:
     return out
 
 
-def run_set(runner: Runner, entries, *, quiet: bool) -> dict[str, dict[str, object]]:
+def run_set(runner: Runner, entries, *, quiet: bool, columns=COLUMNS) -> dict[str, dict[str, object]]:
     cat = runner.catalog
     lib_cfg = resolve_config(load_preset("table2-i"), cat)
-    base = {p: resolve_config(load_preset(p), cat) for p in COLUMNS if p != TRAVEL_ONLY}
-    base[TRAVEL_ONLY] = with_stage(base["recogpose"], "segmenter", None, {"shadow_value_ratio": None}, cat)
-    rec: dict[str, dict[str, object]] = {p: {} for p in COLUMNS}
-    with tqdm(total=len(entries) * len(COLUMNS), desc="tracking", unit="run", disable=quiet) as bar:
+    base = {p: resolve_config(load_preset(p), cat) for p in columns if p != TRAVEL_ONLY}
+    if TRAVEL_ONLY in columns:
+        base[TRAVEL_ONLY] = with_stage(resolve_config(load_preset("recogpose"), cat), "segmenter", None,
+                                       {"shadow_value_ratio": None, "refine_rounds": 0}, cat)
+    rec: dict[str, dict[str, object]] = {p: {} for p in columns}
+    with tqdm(total=len(entries) * len(columns), desc="tracking", unit="run", disable=quiet) as bar:
         for e in entries:
-            for p in COLUMNS:
+            for p in columns:
                 bar.set_postfix_str(f"{e.name} {p}")
                 rec[p][e.name] = runner.track(p, with_library(base[p], lib_cfg, e, cat), e)
                 bar.update()
@@ -96,7 +100,7 @@ def _pooled_cell(recs) -> str:
 
 
 def table(name: str, entries, rec) -> list[str]:
-    presets = COLUMNS
+    presets = list(rec)
     lines = [f"### {name}", "", "Each cell: 3D cm / 2D px / frames on the flipped (mirror) branch.", "",
              "| clip | frames | " + " | ".join(p if p == TRAVEL_ONLY else f"`{p}`" for p in presets) + " |",
              "|---|---|" + "---|" * len(presets)]
@@ -146,7 +150,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     t0 = time.time()
-    sets = []
+    sets, nobg_sets = [], []
     if args.set in ("suite", "both"):
         runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=not args.quiet)
         entries = [e for e in SUITE if (args.cache / "suite" / e.name / "gt.json").is_file()]
@@ -154,12 +158,18 @@ def main(argv=None) -> int:
             print(f"the suite is incomplete in {args.cache / 'suite'}; run `recogpose synth --suite {args.cache / 'suite'}`")
             return 1
         sets.append(("evaluation suite (recogpose synth --suite)", entries, run_set(runner, entries, quiet=args.quiet)))
+        nobg = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=not args.quiet, use_background=False)
+        nobg_sets.append(("evaluation suite, no background video", entries,
+                          run_set(nobg, entries, quiet=args.quiet, columns=NOBG_COLUMNS)))
     if args.set in ("valid", "both"):
         vdir = args.cache / "valid"
         entries = valid_entries(vdir, quiet=args.quiet)
         runner = Runner(args.cache, vdir, workers=1, rerun=False, progress=not args.quiet)
         sets.append((f"second set (other cameras and paths, seeds {VALID_SEED}-{VALID_SEED + len(entries) - 1})", entries,
                      run_set(runner, entries, quiet=args.quiet)))
+        nobg = Runner(args.cache, vdir, workers=1, rerun=False, progress=not args.quiet, use_background=False)
+        nobg_sets.append(("second set, no background video", entries,
+                          run_set(nobg, entries, quiet=args.quiet, columns=NOBG_COLUMNS)))
     cmd = "python benchmarks/bench_additions.py " + " ".join(sys.argv[1:] if argv is None else argv)
     lines = ["# recogpose's additions to the paper (recogpose vs howe2008)", "", f"Command: `{cmd}`", "",
              "Presets `howe2008` / `howe2008-local` are the paper's method; '+ travel prior' adds the chainer's "
@@ -170,6 +180,13 @@ def main(argv=None) -> int:
              "clip's `background.mp4`; errors after smoothing (section 3.1 metrics, frames pooled in the last row). "
              "'Flipped' = facing error > 90 degrees after the Figure 3 correction.", ""]
     for name, entries, rec in sets:
+        lines += table(name, entries, rec)
+    lines += ["## Without the empty-scene video", "",
+              "The same clips tracked without `background.mp4`: the background model is fitted on the clip's own "
+              "frames, where the person is (section 2.1's 40 % assumption; it breaks when the person walks along "
+              "the line of sight of a 1.3-2 s clip). `recogpose` refits the model twice without what each round "
+              "segments (`refine_rounds = 2`, docs/segmentation.md); `howe2008` fits it once.", ""]
+    for name, entries, rec in nobg_sets:
         lines += table(name, entries, rec)
     lines += ["![3D error per clip](../img/additions.png)", "",
               f"Finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} in {(time.time() - t0) / 60:.0f} min "

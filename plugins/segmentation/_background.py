@@ -40,10 +40,12 @@ from recogpose_core import InputError
 
 __all__ = [
     "MIN_MODEL_FRAMES",
+    "MIN_REFIT_SAMPLES",
     "HSVBackgroundModel",
     "hsv_codes",
     "codes_to_unit",
     "trimmed_stats",
+    "trimmed_stats_masked",
     "trimmed_variance_factor",
     "circular_mean_hue",
     "fit_background_model",
@@ -53,6 +55,12 @@ __all__ = [
 
 MIN_MODEL_FRAMES = 10
 """Fewest frames a background model is built from (the middle 20 % is then 2 values)."""
+
+MIN_REFIT_SAMPLES = MIN_MODEL_FRAMES
+"""Fewest samples a pixel keeps in a refit that leaves samples out (``exclude`` of
+:func:`fit_background_model`); with fewer it uses all its samples, so every statistic rests
+on as many frames as the smallest model. (Measured: with 3 instead, the refits of a slowly
+moving person alternate between two models instead of improving.)"""
 
 
 def hsv_codes(image: np.ndarray, *, dark_value: float = 0.1) -> np.ndarray:
@@ -151,12 +159,65 @@ def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np
     return mean, var
 
 
-def circular_mean_hue(hue_codes: np.ndarray) -> np.ndarray:
+def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fraction: float = 0.2,
+                         min_samples: int = 10, block: int = 16384) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`trimmed_stats` over the samples not excluded, per element.
+
+    Each element keeps its ``n_v`` valid samples and takes the middle ``max(1, round(
+    trim_fraction * n_v))`` of them; an element with fewer than ``min_samples`` valid samples
+    uses all its samples (as :func:`trimmed_stats`). Vectorized over blocks of ``block``
+    elements (one sort along the sample axis each), so memory stays at a few blocks.
+
+    Parameters
+    ----------
+    values : ndarray of shape (N, ...), uint8
+    exclude : ndarray of the same shape, bool
+    trim_fraction : float, keyword-only
+    min_samples : int, keyword-only
+    block : int, keyword-only
+
+    Returns
+    -------
+    mean, var : ndarray of shape values.shape[1:], float32
+    """
+    values = np.asarray(values)
+    if values.dtype != np.uint8 or exclude.shape != values.shape:
+        raise ValueError(f"trimmed_stats_masked needs uint8 values and a same-shape mask, got {values.dtype} "
+                         f"{values.shape} and {exclude.shape}")
+    n = values.shape[0]
+    flat, ex = values.reshape(n, -1), exclude.reshape(n, -1)
+    mean = np.empty(flat.shape[1], np.float32)
+    var = np.empty(flat.shape[1], np.float32)
+    for b0 in range(0, flat.shape[1], block):
+        b = slice(b0, min(b0 + block, flat.shape[1]))
+        v = flat[:, b].astype(np.uint16)
+        nv = n - ex[:, b].sum(axis=0)
+        few = nv < min_samples
+        v[ex[:, b] & ~few[None, :]] = 1000  # excluded samples sort after every code
+        nv = np.where(few, n, nv)
+        v.sort(axis=0)
+        m = np.maximum(1, np.rint(trim_fraction * nv).astype(np.int64))
+        k0 = (nv - m) // 2
+        cs = np.concatenate([np.zeros((1, v.shape[1]), np.int64), np.cumsum(v, axis=0, dtype=np.int64)])
+        cs2 = np.concatenate([np.zeros((1, v.shape[1]), np.int64),
+                              np.cumsum(v.astype(np.int64) ** 2, axis=0)])
+        cols = np.arange(v.shape[1])
+        s1 = cs[k0 + m, cols] - cs[k0, cols]
+        s2 = cs2[k0 + m, cols] - cs2[k0, cols]
+        mu = s1 / m
+        mean[b] = mu
+        var[b] = np.maximum(s2 / m - mu * mu, 0.0)
+    return mean.reshape(values.shape[1:]), var.reshape(values.shape[1:])
+
+
+def circular_mean_hue(hue_codes: np.ndarray, *, exclude: np.ndarray | None = None) -> np.ndarray:
     """Per-pixel circular mean ("centre of mass in a polar view") of hue codes.
 
     Parameters
     ----------
     hue_codes : ndarray of shape (N, H, W), uint8 (256 codes per turn)
+    exclude : ndarray of shape (N, H, W), bool, optional, keyword-only
+        Samples left out (e.g. where a first pass saw the person).
 
     Returns
     -------
@@ -167,9 +228,14 @@ def circular_mean_hue(hue_codes: np.ndarray) -> np.ndarray:
     cos_t, sin_t = np.cos(ang), np.sin(ang)
     c = np.zeros(hue_codes.shape[1:], np.float32)
     s = np.zeros(hue_codes.shape[1:], np.float32)
-    for frame in hue_codes:  # one table look-up per frame keeps memory at (H, W)
-        c += cos_t[frame]
-        s += sin_t[frame]
+    for i, frame in enumerate(hue_codes):  # one table look-up per frame keeps memory at (H, W)
+        if exclude is None:
+            c += cos_t[frame]
+            s += sin_t[frame]
+        else:
+            keep = ~exclude[i]
+            c += np.where(keep, cos_t[frame], np.float32(0))
+            s += np.where(keep, sin_t[frame], np.float32(0))
     mean = np.arctan2(s, c) * np.float32(256 / (2 * np.pi))
     return (np.rint(mean).astype(np.int32) % 256).astype(np.uint8)
 
@@ -223,6 +289,7 @@ def fit_background_model(
     trim_fraction: float = 0.2,
     sigma_floor: float = 0.02,
     consistent_sigma: bool = True,
+    exclude: np.ndarray | None = None,
 ) -> HSVBackgroundModel:
     """Fit the robust HSV model to the model frames (section 2.1, footnote 1).
 
@@ -237,6 +304,10 @@ def fit_background_model(
     consistent_sigma : bool
         Divide the middle-values variance by :func:`trimmed_variance_factor` (see module
         docstring); False uses the raw trimmed variance.
+    exclude : ndarray of shape (N, H, W), bool, optional
+        Samples left out of every statistic (where a first pass found the person; see
+        ``refine_rounds`` of the segmenters); pixels with fewer than
+        :data:`MIN_REFIT_SAMPLES` samples left use all of them.
 
     Returns
     -------
@@ -256,7 +327,13 @@ def fit_background_model(
             f"the background model needs at least {MIN_MODEL_FRAMES} frames, got {n}; give a "
             f"longer video (the paper uses 300 frames)"
         )
-    centre = circular_mean_hue(codes[..., 0])
+    if exclude is not None:
+        exclude = np.asarray(exclude, bool)
+        if exclude.shape != codes.shape[:3]:
+            raise ValueError(f"exclude must have shape {codes.shape[:3]}, got {exclude.shape}")
+        few = (n - exclude.sum(axis=0)) < MIN_REFIT_SAMPLES
+        exclude = exclude & ~few[None]
+    centre = circular_mean_hue(codes[..., 0], exclude=exclude)
     # linearize in code space: uint8 arithmetic wraps mod 256, centre goes to 128 (= 1/2 turn)
     offset = (128 - centre.astype(np.int16)).astype(np.uint8)
     hue_lin = codes[..., 0] + offset  # uint8 + uint8 wraps modulo 256
@@ -264,7 +341,11 @@ def fit_background_model(
     mean = np.empty((3,) + codes.shape[1:3], np.float32)
     var = np.empty((3,) + codes.shape[1:3], np.float32)
     for ch, plane in enumerate((hue_lin, codes[..., 1], codes[..., 2])):
-        mean[ch], var[ch] = trimmed_stats(plane, trim_fraction=trim_fraction)
+        if exclude is None:
+            mean[ch], var[ch] = trimmed_stats(plane, trim_fraction=trim_fraction)
+        else:
+            mean[ch], var[ch] = trimmed_stats_masked(plane, exclude, trim_fraction=trim_fraction,
+                                                     min_samples=MIN_REFIT_SAMPLES)
     scale = _UNIT_SCALE[:, None, None]
     mean *= scale
     sigma = np.sqrt(var / np.float32(factor)) * scale

@@ -65,6 +65,13 @@ class BufferedSegmenter(Segmenter, abc.ABC):
             )
         return self._fit(images)
 
+    def fit_video(self, images: list[np.ndarray]) -> Any:
+        """Background model from the first frames of the video itself (no empty-scene video).
+
+        The default is :meth:`fit`; a segmenter may refine it (the person is in these frames).
+        """
+        return self.fit(images)
+
     @abc.abstractmethod
     def _fit(self, images: list[np.ndarray]) -> Any:
         """Model from >= MIN_MODEL_FRAMES images (checked)."""
@@ -121,7 +128,7 @@ class BufferedSegmenter(Segmenter, abc.ABC):
             buffered.append(frame)
             if len(buffered) >= n_model:
                 break
-        model = self.fit([f.image for f in buffered])
+        model = self.fit_video([f.image for f in buffered])
         for frame in buffered:
             yield Mask(index=frame.index, mask=self.mask_image(model, frame.image))
         buffered.clear()

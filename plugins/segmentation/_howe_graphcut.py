@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
+import cv2
 import numpy as np
 from pydantic import Field, model_validator
 
@@ -35,6 +36,14 @@ class DeviationParams(StageParams):
     eq4_sigma: Literal["v", "s"] = Field("v", description="Denominator of eq 4: 'v' = sigma_V (shipped; the printed sigma_S reads as a typo, see docs/segmentation.md), 's' = as printed.")
     delta_fg: float = Field(1.2, gt=0.0, description="Foreground cost Delta_FG of eq 6 (threshold on Delta for `threshold`).")
     cleanup_radius: int = Field(0, ge=0, description="Radius of an optional opening+closing of the mask (0 = off).")
+    refine_rounds: int = Field(
+        0, ge=0, le=5,
+        description="Background model fitted on the video itself (no background video): refit it this many "
+        "times leaving out the pixels each round segments as foreground (dilated by refine_margin); repairs "
+        "the model where the person covers a pixel in more than 40 % of the model frames (not in the paper). "
+        "0 = the paper's single fit.",
+    )
+    refine_margin: int = Field(5, ge=0, le=50, description="Dilation (pixels) of the foreground left out by refine_rounds.")
     shadow_value_ratio: tuple[float, float] | None = Field(
         None, description="Cast-shadow test (not in the paper; _shadow.py): pixels with lo <= V / mu_V <= hi and "
         "the background's hue, saturation and texture count as background (Delta = 0). null = off (the paper)."
@@ -80,11 +89,14 @@ class DeviationSegmenter(BufferedSegmenter):
 
     Params = DeviationParams
 
-    def _fit(self, images: list[np.ndarray]) -> FittedHSV:
+    def _fit(self, images: list[np.ndarray], *, codes: np.ndarray | None = None,
+             exclude: np.ndarray | None = None) -> FittedHSV:
         p = self.params
-        codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])
+        if codes is None:
+            codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])
         model = fit_background_model(
-            codes, trim_fraction=p.trim_fraction, sigma_floor=p.sigma_floor, consistent_sigma=p.consistent_sigma
+            codes, trim_fraction=p.trim_fraction, sigma_floor=p.sigma_floor, consistent_sigma=p.consistent_sigma,
+            exclude=exclude,
         )
         terms = DeviationTerms.make(model, z_h=p.z_h, z_v=p.z_v, w_h=p.w_h, w_s=p.w_s, w_v=p.w_v, eq4_sigma=p.eq4_sigma)
         shadow = None
@@ -93,6 +105,27 @@ class DeviationSegmenter(BufferedSegmenter):
                                      max_saturation=p.shadow_max_saturation, window=p.shadow_window,
                                      min_correlation=p.shadow_min_correlation, min_texture=p.shadow_min_texture)
         return FittedHSV(model=model, terms=terms, shadow=shadow)
+
+    def fit_video(self, images: list[np.ndarray]) -> FittedHSV:
+        """:meth:`fit`, then ``refine_rounds`` refits without the pixels segmented as foreground.
+
+        The robust model assumes the person covers a pixel in fewer than 40 % of the model
+        frames; walking along the line of sight in a short clip breaks that, and the model
+        absorbs part of the person. Each round segments the model frames with the current
+        model, dilates the masks by ``refine_margin`` and refits on the remaining samples
+        (:func:`~._background.trimmed_stats_masked`).
+        """
+        fitted = self.fit(images)
+        rounds = int(self.params.refine_rounds)
+        if rounds == 0:
+            return fitted
+        p = self.params
+        codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.refine_margin + 1,) * 2)
+        for _ in range(rounds):
+            exclude = np.stack([cv2.dilate(self.mask_image(fitted, im).astype(np.uint8), k) for im in images]) > 0
+            fitted = self._fit(images, codes=codes, exclude=exclude)
+        return fitted
 
     def deviation(self, fitted: FittedHSV, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Composite scaled deviation (eq 5) and HSV codes of one BGR image (Delta = 0 on

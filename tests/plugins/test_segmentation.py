@@ -556,3 +556,59 @@ def test_howe_graphcut_with_the_shadow_test_drops_the_shadow_keeps_the_person():
         HoweGraphCut(shadow_value_ratio=(0.95, 0.4))
     with pytest.raises(ConfigError, match="odd"):
         HoweGraphCut(shadow_window=6)
+
+
+# ------------------------------------------------------------------ model refinement (no background video)
+
+
+def test_trimmed_stats_masked_matches_trimmed_stats_and_brute_force():
+    from recogpose_plugins.segmentation._background import trimmed_stats_masked
+
+    rng = np.random.default_rng(4)
+    v = rng.integers(0, 256, (40, 5, 6)).astype(np.uint8)
+    none = np.zeros(v.shape, bool)
+    for a, b in zip(trimmed_stats(v), trimmed_stats_masked(v, none, block=7)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-3)
+    ex = rng.random(v.shape) < 0.5
+    ex[:, 0, 0] = True  # no sample left: falls back to all samples
+    ex[:35, 0, 1] = True  # 5 left (< min_samples 10): all samples too
+    mean, var = trimmed_stats_masked(v, ex, trim_fraction=0.2, min_samples=10, block=4)
+    for i in range(5):
+        for j in range(6):
+            keep = ~ex[:, i, j]
+            vals = np.sort(v[keep, i, j] if keep.sum() >= 10 else v[:, i, j]).astype(float)
+            m = max(1, int(round(0.2 * vals.size)))
+            k0 = (vals.size - m) // 2
+            assert mean[i, j] == pytest.approx(vals[k0:k0 + m].mean(), rel=1e-5)
+            assert var[i, j] == pytest.approx(vals[k0:k0 + m].var(), rel=1e-4, abs=1e-3)
+
+
+def test_refining_the_model_recovers_more_of_a_person_who_lingers():
+    """A square whose pixels it covers in about 60 % of the model frames is mostly absorbed by
+    the robust model (the paper's 40 % assumption); refits that leave out what the previous
+    round found (dilated) recover much of it."""
+    h, w, n = 40, 96, 40
+    rng = np.random.default_rng(2)
+    bg = _textured_background(h, w, 3)
+    frames, truth = [], []
+    for i in range(n):
+        img = bg.astype(np.float32) + rng.normal(0, 2.0, bg.shape)
+        m = np.zeros((h, w), bool)
+        x0 = 10 + int(round(i * 0.7))  # slow: 0.7 px per frame, 16 px wide
+        m[12:28, x0:x0 + 16] = True
+        img[m] = (30, 30, 220)
+        frames.append(Frame(index=i, image=np.clip(img, 0, 255).astype(np.uint8)))
+        truth.append(m)
+
+    def recall(seg):
+        masks = [mm.mask for mm in seg.segment(iter(frames))]
+        return np.mean([(mm & t).sum() / t.sum() for mm, t in zip(masks, truth)])
+
+    paper = recall(HoweGraphCut(n_model_frames=n))
+    refined = recall(HoweGraphCut(n_model_frames=n, refine_rounds=2, refine_margin=2))
+    assert paper < 0.35 and refined > paper + 0.2, (paper, refined)
+    # with a background video there is nothing to refine: the same masks
+    empty = [Frame(index=i, image=np.clip(bg + rng.normal(0, 2.0, bg.shape), 0, 255).astype(np.uint8)) for i in range(12)]
+    a = [mm.mask for mm in HoweGraphCut(n_model_frames=12).segment(iter(frames), background=iter(empty))]
+    b = [mm.mask for mm in HoweGraphCut(n_model_frames=12, refine_rounds=2).segment(iter(frames), background=iter(empty))]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))

@@ -121,15 +121,16 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
     assert pipe.library.n_views == raw.library.n_views and pipe.library.d_l == raw.library.d_l
 
 
-def test_recogpose_presets_are_the_paper_plus_two_additions():
+def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
-    in the chainer's forward-travel prior and the segmenter's shadow test; the paper presets
-    keep both off."""
+    in the chainer's forward-travel prior and the segmenter's shadow test and model refits; the
+    paper presets keep them off."""
     for ours, paper in (("recogpose", "howe2008"), ("recogpose-local", "howe2008-local")):
         a, b = config_to_dict(load_preset(ours))[0], config_to_dict(load_preset(paper))[0]
         assert a["chainer"].pop("travel_weight") > 0 and b["chainer"].get("travel_weight", 0) == 0
         assert a["segmenter"].pop("shadow_value_ratio") is not None
         assert b["segmenter"].pop("shadow_value_ratio", None) is None
+        assert a["segmenter"].pop("refine_rounds") > 0 and b["segmenter"].pop("refine_rounds", 0) == 0
         a["chainer"].pop("travel_window_s", None)
         b["chainer"].pop("travel_window_s", None)
         assert a == b
