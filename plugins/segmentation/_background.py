@@ -166,7 +166,8 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     Each element keeps its ``n_v`` valid samples and takes the middle ``max(1, round(
     trim_fraction * n_v))`` of them; an element with fewer than ``min_samples`` valid samples
     uses all its samples (as :func:`trimmed_stats`). Vectorized over blocks of ``block``
-    elements (one sort along the sample axis each), so memory stays at a few blocks.
+    elements (one sort of each element's samples, then a masked sum over its middle block),
+    so memory stays at a few blocks.
 
     Parameters
     ----------
@@ -188,25 +189,23 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     flat, ex = values.reshape(n, -1), exclude.reshape(n, -1)
     mean = np.empty(flat.shape[1], np.float32)
     var = np.empty(flat.shape[1], np.float32)
+    rank = np.arange(n)[None, :]
     for b0 in range(0, flat.shape[1], block):
         b = slice(b0, min(b0 + block, flat.shape[1]))
-        v = flat[:, b].astype(np.uint16)
-        nv = n - ex[:, b].sum(axis=0)
+        v = np.ascontiguousarray(flat[:, b].T, dtype=np.uint16)  # (B, N): sorts along contiguous rows
+        exb = ex[:, b].T
+        nv = n - exb.sum(axis=1)
         few = nv < min_samples
-        v[ex[:, b] & ~few[None, :]] = 1000  # excluded samples sort after every code
+        v[exb & ~few[:, None]] = 1000  # excluded samples sort after every code
         nv = np.where(few, n, nv)
-        v.sort(axis=0)
+        v.sort(axis=1)
         m = np.maximum(1, np.rint(trim_fraction * nv).astype(np.int64))
         k0 = (nv - m) // 2
-        cs = np.concatenate([np.zeros((1, v.shape[1]), np.int64), np.cumsum(v, axis=0, dtype=np.int64)])
-        cs2 = np.concatenate([np.zeros((1, v.shape[1]), np.int64),
-                              np.cumsum(v.astype(np.int64) ** 2, axis=0)])
-        cols = np.arange(v.shape[1])
-        s1 = cs[k0 + m, cols] - cs[k0, cols]
-        s2 = cs2[k0 + m, cols] - cs2[k0, cols]
-        mu = s1 / m
+        sel = (rank >= k0[:, None]) & (rank < (k0 + m)[:, None])  # each row's middle block
+        x = np.where(sel, v, 0).astype(np.float64)
+        mu = x.sum(axis=1) / m
         mean[b] = mu
-        var[b] = np.maximum(s2 / m - mu * mu, 0.0)
+        var[b] = np.maximum((x * x).sum(axis=1) / m - mu * mu, 0.0)
     return mean.reshape(values.shape[1:]), var.reshape(values.shape[1:])
 
 
