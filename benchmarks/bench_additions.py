@@ -32,7 +32,6 @@ Writes ``docs/bench/additions.md`` and ``docs/img/additions.png``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -47,6 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_tracking import Runner, pooled, with_library, with_stage  # noqa: E402
 
+from recogpose_core._trackio import write_bytes_atomic  # noqa: E402
 from recogpose_core.synth import SUITE, library_clips_for  # noqa: E402
 from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 
@@ -195,9 +195,7 @@ def main(argv=None) -> int:
     print(text)
     plot(sets, args.img)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, args.out)
+    write_bytes_atomic(args.out, text.encode())
     return 0
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from recogpose_core._metrics import evaluate
+from recogpose_core._trackio import write_bytes_atomic
 from recogpose_core.synth import SUITE, load_ground_truth
 from recogpose_registry._assemble import StageTable, build_pipeline
 from recogpose_registry._catalog import load_catalog
@@ -80,9 +81,7 @@ def main() -> int:
     text = "\n".join(lines) + "\n"
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, args.out)
+    write_bytes_atomic(args.out, text.encode())
     return 0
 
 
