@@ -406,6 +406,16 @@ def _body_model_record(renderer) -> dict:
     return params.model_dump(mode="json") if hasattr(params, "model_dump") else dict(params)
 
 
+def _mass_properties_record(body_params: dict) -> dict:
+    """Masses, centres of mass and inertias of the body model's parts (eq 14), as JSON, so the
+    chainer need not recompute them (0.7 s of convex hulls) every time it opens the library."""
+    from ._body import BodyModel, BodyModelParams
+
+    body = BodyModel(BodyModelParams.model_validate(body_params))
+    return {"masses": body.masses.tolist(), "centres_of_mass": body.centres_of_mass.tolist(),
+            "inertias": body.inertias.tolist()}
+
+
 def _fingerprint(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -680,12 +690,15 @@ def build_library(
     np.save(assembled / "chain_codes.npy", codes)
     chain_tmp.unlink()
 
+    body_record = _body_model_record(renderer)
+    mass_record = _mass_properties_record(body_record)
     seconds = time.perf_counter() - t_start
     manifest = {
         "recogpose_version": _package_version(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "params": params,
-        "body_model": _body_model_record(renderer),
+        "body_model": body_record,
+        "mass_properties": mass_record,
         "renderer": renderer_cfg,
         "features": {k: dict(v, shape=list(feature_shapes[k])) for k, v in feature_cfg.items()},
         "clips": clip_records,

@@ -146,6 +146,21 @@ def _index(pool, sample, i):
     return i
 
 
+def _mass_properties(manifest, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Part masses (P,), inertias (P, 3, 3) and centres of mass (P, 3): stored in the library's
+    manifest at build time (``mass_properties``), else computed from the body model."""
+    rec = manifest.get("mass_properties")
+    if rec:
+        m = np.asarray(rec["masses"], np.float64)
+        i = np.asarray(rec["inertias"], np.float64)
+        c = np.asarray(rec["centres_of_mass"], np.float64)
+        p = len(body.part_names)
+        if m.shape == (p,) and i.shape == (p, 3, 3) and c.shape == (p, 3):
+            return m, i, c
+    return (np.asarray(body.masses, np.float64), np.asarray(body.inertias, np.float64),
+            np.asarray(body.centres_of_mass, np.float64))
+
+
 @functools.lru_cache(maxsize=4)
 def _body_model(params_json: str):
     """The library's body model (mass properties are computed once per parameter set)."""
@@ -161,12 +176,11 @@ class _ChainModel:
         self.library = library
         self.params = params
         self.body = _body_model(json.dumps(library.manifest.get("body_model") or {}, sort_keys=True))
-        masses = np.asarray(self.body.masses, np.float64)
+        masses, inertia, com = _mass_properties(library.manifest, self.body)
         scale = BODY_MASS_KG / masses.sum()
         self.masses = masses * scale
-        inertia = np.asarray(self.body.inertias, np.float64) * scale
-        self.inertia_sqrt = np.linalg.cholesky(inertia + 1e-12 * np.eye(3))
-        self.com_local = np.asarray(self.body.centres_of_mass, np.float64)
+        self.inertia_sqrt = np.linalg.cholesky(inertia * scale + 1e-12 * np.eye(3))
+        self.com_local = com
         self.part_swap = np.asarray(_part_swap(self.body.part_names), np.int64)
         self.part_maps = library.part_lowres
         self.depth_maps = library.depth_lowres

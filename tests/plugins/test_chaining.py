@@ -131,3 +131,28 @@ def test_travel_prior_picks_the_mirror_branch_that_faces_the_way_the_person_move
     # the paper's objective (weight 0) has no preference: it reports the rates but no cost
     paper = MomentumViterbi(lambda_1=0.0, lambda_2=0.0).chain(pools, grows, library, fps=60.0)
     assert np.isnan(paper.diagnostics["q_travel"]).all() and (paper.diagnostics["approach"] > 0).all()
+
+
+def test_mass_properties_come_from_the_library_manifest(library):
+    """The build stores the body model's mass properties; the chainer uses them (no 0.7 s of
+    convex hulls per run) and they equal a fresh computation."""
+    from recogpose_plugins.chaining._momentum_viterbi import _body_model, _mass_properties
+    import json
+
+    rec = library.manifest["mass_properties"]
+    body = _body_model(json.dumps(library.manifest["body_model"], sort_keys=True))
+    np.testing.assert_allclose(rec["masses"], body.masses, rtol=1e-12)
+    np.testing.assert_allclose(rec["inertias"], body.inertias, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rec["centres_of_mass"], body.centres_of_mass, rtol=1e-12, atol=1e-12)
+
+    class NoHulls:  # a body model whose mass properties must not be computed
+        part_names = body.part_names
+
+        @property
+        def masses(self):
+            raise AssertionError("recomputed")
+
+    m, i, c = _mass_properties(library.manifest, NoHulls())
+    assert m.shape == (len(body.part_names),) and i.shape[1:] == (3, 3) and c.shape[1:] == (3,)
+    old = {k: v for k, v in library.manifest.items() if k != "mass_properties"}  # a library built before
+    np.testing.assert_allclose(_mass_properties(old, body)[0], body.masses)
