@@ -84,11 +84,8 @@ class ShadowTest:
                    textured=std_b >= f32(min_texture), value_ratio=(lo, hi), max_hue=float(max_hue),
                    max_saturation=float(max_saturation), window=int(window), min_correlation=float(min_correlation))
 
-    def apply(self, codes: np.ndarray, *, where: np.ndarray | None = None) -> np.ndarray:
-        """Shadow pixels of one frame's HSV codes (H, W, 3) uint8 -> (H, W) bool.
-
-        ``where`` (H, W) bool restricts the test to those pixels.
-        """
+    def apply(self, codes: np.ndarray) -> np.ndarray:
+        """Shadow pixels of one frame's HSV codes (H, W, 3) uint8 -> (H, W) bool."""
         m = self.model
         if codes.ndim != 3 or codes.shape[:2] != m.hue_offset.shape or codes.dtype != np.uint8:
             raise ValueError(f"shadow test: codes {codes.shape} {codes.dtype} do not match the model {m.hue_offset.shape}")
@@ -99,8 +96,6 @@ class ShadowTest:
         v *= f32(1 / 255)
         ratio = v * self.inv_mu_v
         out = (ratio >= lo) & (ratio <= hi) & self.textured
-        if where is not None:
-            out &= where
         s = codes[..., 1].astype(f32)
         s *= f32(1 / 255)
         out &= np.abs(s - mu_s) <= self.max_saturation
@@ -124,7 +119,7 @@ def _box(a: np.ndarray, window: int) -> np.ndarray:
 
 def shadow_mask(codes: np.ndarray, model: HSVBackgroundModel, *, value_ratio: tuple[float, float],
                 max_hue: float, max_saturation: float, window: int = 7, min_correlation: float = 0.5,
-                min_texture: float = 0.01, where: np.ndarray | None = None) -> np.ndarray:
+                min_texture: float = 0.01) -> np.ndarray:
     """Pixels whose colour is a darkened copy of the background's (module docstring).
 
     One-shot form of :class:`ShadowTest` (which precomputes the background's terms for many
@@ -148,12 +143,10 @@ def shadow_mask(codes: np.ndarray, model: HSVBackgroundModel, *, value_ratio: tu
     min_texture : float, keyword-only
         Smallest local standard deviation of the background's value (unit V) for the
         correlation to count; below it a pixel is never shadow.
-    where : ndarray of shape (H, W), bool, optional, keyword-only
-        Only these pixels are tested (the others are False).
 
     Returns
     -------
     ndarray of shape (H, W), bool
     """
     return ShadowTest.make(model, value_ratio=value_ratio, max_hue=max_hue, max_saturation=max_saturation,
-                           window=window, min_correlation=min_correlation, min_texture=min_texture).apply(codes, where=where)
+                           window=window, min_correlation=min_correlation, min_texture=min_texture).apply(codes)
