@@ -50,20 +50,22 @@ class BufferedSegmenter(Segmenter, abc.ABC):
     have ``n_model_frames`` and ``cleanup_radius``.
     """
 
-    def fit(self, images: list[np.ndarray]) -> Any:
+    def fit(self, images: list[np.ndarray], **kwargs) -> Any:
         """Background model from the model frames.
 
         Parameters
         ----------
         images : list of ndarray (H, W, 3) uint8 BGR
             At least :data:`MIN_MODEL_FRAMES` of them, all the same size.
+        **kwargs
+            Passed to the subclass's ``_fit`` (e.g. precomputed codes, samples to leave out).
         """
         if len(images) < MIN_MODEL_FRAMES:
             raise InputError(
                 f"segmenter {self.name!r}: the background model needs at least {MIN_MODEL_FRAMES} "
                 f"frames, got {len(images)}; give a longer video (the paper models 300 frames)"
             )
-        return self._fit(images)
+        return self._fit(images, **kwargs)
 
     def fit_video(self, images: list[np.ndarray]) -> Any:
         """Background model from the first frames of the video itself (no empty-scene video).

@@ -115,16 +115,15 @@ class DeviationSegmenter(BufferedSegmenter):
         model, dilates the masks by ``refine_margin`` and refits on the remaining samples
         (:func:`~._background.trimmed_stats_masked`).
         """
-        fitted = self.fit(images)
-        rounds = int(self.params.refine_rounds)
-        if rounds == 0:
-            return fitted
         p = self.params
-        codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])
+        if p.refine_rounds == 0:
+            return self.fit(images)
+        codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])  # once for every fit
+        fitted = self.fit(images, codes=codes)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.refine_margin + 1,) * 2)
-        for _ in range(rounds):
+        for _ in range(p.refine_rounds):
             exclude = np.stack([cv2.dilate(self.mask_image(fitted, im).astype(np.uint8), k) for im in images]) > 0
-            fitted = self._fit(images, codes=codes, exclude=exclude)
+            fitted = self.fit(images, codes=codes, exclude=exclude)
         return fitted
 
     def deviation(self, fitted: FittedHSV, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
