@@ -226,37 +226,33 @@ class _ChainModel:
         local = np.einsum("knba,knb->kna", r, x - t)
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
-    def travel(self, pools, samples, *, fps: float):
-        """Per frame: the travel prior's cost of every candidate, and the frame's rates.
-
-        Returns ``(costs, approach, lateral)``: a list of (K_f,) arrays and two (N,) arrays
-        (NaN when the centroids were not measured); ``costs`` is None when the prior is off.
-        """
-        n = len(pools)
+    def travel_rates(self, samples, *, fps: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The segment's approach and lateral rates (:func:`~recogpose_core._travel.travel_rates`),
+        two (N,) arrays; None when the centroids were not measured."""
         cx = np.array([smp.centre_x for smp in samples], dtype=np.float64)
         if not np.isfinite(cx).all():
-            return None, np.full(n, np.nan), np.full(n, np.nan)
+            return None
         h = np.array([max(smp.height, 1.0) for smp in samples])
-        approach, lateral = travel_rates(h, cx, fps=fps, half_window_s=self.params.travel_window_s)
-        if self.params.travel_weight <= 0:
-            return None, approach, lateral
+        return travel_rates(h, cx, fps=fps, half_window_s=self.params.travel_window_s)
+
+    def travel_costs(self, pools, rates) -> list[np.ndarray]:
+        """Per frame, the travel prior's (unweighted) cost of every candidate, (K_f,) arrays."""
         costs = []
-        for pool, a, u in zip(pools, approach, lateral):
+        for pool, a, u in zip(pools, *rates):
             joints = self.library.joints_camera(pool.entries, pool.mirrored)
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
-        return costs, approach, lateral
+        return costs
 
-    def terms(self, pools, samples, *, fps: float):
+    def terms(self, pools, samples, *, q_travel=None):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
-        Returns ``(unary, pair, triple, q_mom, q_flow, q_travel)``: callables/lists as
-        :func:`~recogpose_core._viterbi.viterbi2` wants them, and the travel prior's costs
-        (None when off); caches hold at most three frames, so memory does not grow with the
-        video length.
+        Returns ``(unary, pair, triple, q_mom, q_flow)`` callables/lists as
+        :func:`~recogpose_core._viterbi.viterbi2` wants them; ``q_travel`` (per-frame travel
+        costs, :meth:`travel_costs`) adds ``travel_weight`` times them to the unary terms.
+        Caches hold at most three frames, so memory does not grow with the video length.
         """
         p = self.params
         unary = [p.frame_unit * pool.q_frame / max(smp.height, 1.0) for pool, smp in zip(pools, samples)]
-        q_travel, _, _ = self.travel(pools, samples, fps=fps)
         if q_travel is not None:
             unary = [u + p.travel_weight * c for u, c in zip(unary, q_travel)]
         geo_cache: dict[int, _Geom] = {}
@@ -313,25 +309,23 @@ class _ChainModel:
                 return None
             return p.lambda_1 * q_mom(f)
 
-        return unary, pair, triple, q_mom, q_flow, q_travel
+        return unary, pair, triple, q_mom, q_flow
 
     def solve(self, pools, samples, *, fps: float):
-        unary, pair, triple, _, _, _ = self.terms(pools, samples, fps=fps)
+        n = len(pools)
+        rates = self.travel_rates(samples, fps=fps)
+        prior = rates is not None and self.params.travel_weight > 0
+        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None)
         path = viterbi2(unary, pair, triple).path
         # the chosen path's terms, re-evaluated on one-candidate pools (cheap)
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
-        u1, _, _, q_mom, q_flow, q_travel = self.terms(chosen, samples, fps=fps)
-        _, approach, lateral = self.travel(chosen, samples, fps=fps)
-        n = len(pools)
-        q_frame = np.array([u1[f][0] for f in range(n)])
-        travel = np.full(n, np.nan) if q_travel is None else np.array([c[0] for c in q_travel])
-        if q_travel is not None:
-            q_frame = q_frame - self.params.travel_weight * travel
+        u1, _, _, q_mom, q_flow = self.terms(chosen, samples)
+        nan = np.full(n, np.nan)
         terms = {
-            "q_frame": q_frame,
-            "q_travel": travel,
-            "approach": approach,
-            "lateral": lateral,
+            "q_frame": np.array([u1[f][0] for f in range(n)]),
+            "q_travel": np.array([c[0] for c in self.travel_costs(chosen, rates)]) if prior else nan,
+            "approach": nan if rates is None else rates[0],
+            "lateral": nan if rates is None else rates[1],
             "q_mom": np.array([np.nan, np.nan] + [q_mom(f)[0, 0, 0] for f in range(2, n)])[:n],
             "q_flow": np.array([np.nan, np.nan] + [q_flow(f)[0, 0] for f in range(2, n)])[:n],
             "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),
