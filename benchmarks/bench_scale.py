@@ -232,6 +232,26 @@ def make_queries(base: PoseLibrary, n: int, seed: int = 1):
     return feats, out
 
 
+def _time_retriever(retriever, lib, feats, queries, *, label: str, after_first=None):
+    """``(pools, first_call_s, median_ms, median_select_ms)`` of ``retriever`` over ``queries``.
+
+    The first call (on ``queries[0]``, timed on its own) prepares the per-library state;
+    ``after_first`` runs right after it. *select* is everything but the registration.
+    """
+    t0 = time.perf_counter()
+    retriever.retrieve(queries[0], lib, features=feats)
+    first = time.perf_counter() - t0
+    if after_first is not None:
+        after_first()
+    pools, ms, sel = [], [], []
+    for q in tqdm(queries, desc=f"{label} {lib.n_entries}", leave=False):
+        t = time.perf_counter()
+        pools.append(retriever.retrieve(q, lib, features=feats))
+        ms.append(1e3 * (time.perf_counter() - t))
+        sel.append(1e3 * (retriever.last_timings["total"] - retriever.last_timings["register"]))
+    return pools, first, float(np.median(ms)), float(np.median(sel))
+
+
 def bench_retrieval(base: PoseLibrary, work: Path, sizes, *, n_queries: int, noise: float, ann_params: dict,
                     exact_max: int) -> dict:
     from recogpose_plugins.retrieval import AnnRetriever, RankFusion
@@ -249,33 +269,14 @@ def bench_retrieval(base: PoseLibrary, work: Path, sizes, *, n_queries: int, noi
         lib = ReplicatedLibrary.make(base, work / f"rep_{size}", size, noise=noise)
         t_make = time.perf_counter() - t0
         row = {"entries": lib.n_entries, "make_s": t_make}
-        ann = AnnRetriever(**ann_params)
-        t0 = time.perf_counter()
-        ann.retrieve(queries[0], lib, features=feats)  # builds (or loads) the indexes
-        row["ann_index_s"] = time.perf_counter() - t0
-        ann_pools, ann_ms, ann_sel = [], [], []
-        for q in tqdm(queries, desc=f"ann {lib.n_entries}", leave=False):
-            t = time.perf_counter()
-            ann_pools.append(ann.retrieve(q, lib, features=feats))
-            ann_ms.append(1e3 * (time.perf_counter() - t))
-            ann_sel.append(1e3 * (ann.last_timings["total"] - ann.last_timings["register"]))
-        row["ann_ms"] = float(np.median(ann_ms))
-        row["ann_select_ms"] = float(np.median(ann_sel))
+        # ANN: the first call builds (or loads) the indexes
+        ann_pools, row["ann_index_s"], row["ann_ms"], row["ann_select_ms"] = _time_retriever(
+            AnnRetriever(**ann_params), lib, feats, queries, label="ann")
         row["ann_scored"] = float(np.mean([p.n_scored for p in ann_pools]))
         if lib.n_entries <= exact_max:
-            ex = RankFusion()  # first frame (no previous pool): full scan, N_L + N_G = (30, 15, 15)
-            t0 = time.perf_counter()
-            ex.retrieve(queries[0], lib, features=feats)
-            row["exact_prepare_s"] = time.perf_counter() - t0
-            row["exact_rss_gb"] = _rss_gb()
-            ex_pools, ex_ms, ex_sel = [], [], []
-            for q in tqdm(queries, desc=f"exact {lib.n_entries}", leave=False):
-                t = time.perf_counter()
-                ex_pools.append(ex.retrieve(q, lib, features=feats))
-                ex_ms.append(1e3 * (time.perf_counter() - t))
-                ex_sel.append(1e3 * (ex.last_timings["total"] - ex.last_timings["register"]))
-            row["exact_ms"] = float(np.median(ex_ms))
-            row["exact_select_ms"] = float(np.median(ex_sel))
+            # first frame (no previous pool): full scan, N_L + N_G = (30, 15, 15); the first call prepares
+            ex_pools, row["exact_prepare_s"], row["exact_ms"], row["exact_select_ms"] = _time_retriever(
+                RankFusion(), lib, feats, queries, label="exact", after_first=lambda: row.update(exact_rss_gb=_rss_gb()))
             rec, lead, rec_b, lead_b = [], [], [], []
             eb = int(lib._meta.get("base_entries", lib.n_entries))
             for a, b in zip(ann_pools, ex_pools):
