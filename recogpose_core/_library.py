@@ -61,6 +61,7 @@ __all__ = [
     "PoseLibrary",
     "write_library",
     "finalize_library",
+    "is_library_dir",
     "library_array_specs",
     "sha256_file",
 ]
@@ -218,6 +219,19 @@ def finalize_library(staging, out, manifest: Mapping[str, Any], *, overwrite: bo
         out.parent.mkdir(parents=True, exist_ok=True)
         os.replace(staging, out)
     return out
+
+
+def is_library_dir(path) -> bool:
+    """True if ``path`` is a folder whose ``manifest.json`` names the recogpose library format.
+
+    The test ``overwrite`` uses before it replaces a folder: only a library is replaced by a
+    library.
+    """
+    try:
+        manifest = json.loads((Path(path) / MANIFEST_NAME).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(manifest, dict) and manifest.get("format") == LIBRARY_FORMAT
 
 
 def write_library(out, *, arrays: Mapping[str, np.ndarray], manifest: Mapping[str, Any],

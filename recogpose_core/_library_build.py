@@ -48,9 +48,11 @@ from ._library import (
     LIBRARY_FORMAT_VERSION,
     PoseLibrary,
     finalize_library,
+    is_library_dir,
     library_array_specs,
     sha256_file,
 )
+from ._outdir import package_version
 from ._stages import Feature, LibraryRenderer
 from ._types import Flow, Mask, MotionClip, Observation
 
@@ -525,6 +527,9 @@ def build_library(
             raise ConfigError(f"build_library: invalid {name} = {val!r}")
     if out.exists() and not overwrite:
         raise LibraryError(f"library output {out} already exists; remove it, choose another --out, or pass --overwrite (overwrite=True from Python)")
+    if out.exists() and not (out.is_dir() and (is_library_dir(out) or not any(out.iterdir()))):
+        raise LibraryError(f"library output {out} exists and is not a pose library; --overwrite only replaces a "
+                           "library: choose another --out")
 
     from ._pose import cm_per_unit, neighbour_lists
 
@@ -559,7 +564,7 @@ def build_library(
               "chunk_poses": int(chunk_poses)}
     renderer_cfg = {"plugin": renderer.name, "params": renderer_spec[1]}
     fingerprint = _fingerprint({
-        "format_version": LIBRARY_FORMAT_VERSION, "recogpose": _package_version(), "params": params,
+        "format_version": LIBRARY_FORMAT_VERSION, "recogpose": package_version(), "params": params,
         "renderer": renderer_cfg,
         "features": feature_cfg, "clips": [r["data_sha256"] for r in clip_records],
     })
@@ -694,7 +699,7 @@ def build_library(
     mass_record = _mass_properties_record(body_record)
     seconds = time.perf_counter() - t_start
     manifest = {
-        "recogpose_version": _package_version(),
+        "recogpose_version": package_version(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "params": params,
         "body_model": body_record,
@@ -736,12 +741,3 @@ def _probe_shapes(renderer, features, pose, prev, azimuth, n_points) -> dict[str
     obs = Observation(index=0, mask=Mask(0, view.silhouette), boundary=b,
                       flow=None if view.flow is None else Flow(0, view.flow))
     return {k: tuple(np.shape(f.describe(obs))) for k, f in features.items()}
-
-
-def _package_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("recogpose")
-    except Exception:  # not installed (source checkout)
-        return "unknown"

@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from ._errors import InputError
+from ._outdir import write_bytes_atomic
 from ._skeleton import HUMANEVA_JOINTS
 from ._types import PoseTrack
 
@@ -33,28 +32,6 @@ __all__ = ["TRACK_FORMAT", "TRACK_VERSION", "write_track", "read_track", "write_
 
 TRACK_FORMAT = "recogpose-track"
 TRACK_VERSION = 1
-
-
-def write_bytes_atomic(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary file in the same directory, rename).
-
-    Raises
-    ------
-    InputError
-        The target directory does not exist.
-    """
-    path = Path(path)
-    if not path.parent.exists():
-        raise InputError(f"cannot write {str(path)!r}: directory {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def _rows(a: np.ndarray) -> list:

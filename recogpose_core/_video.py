@@ -15,6 +15,7 @@ Everything that reads or writes video in recogpose goes through this module:
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ import cv2
 import numpy as np
 
 from ._errors import InputError, RecogposeError, RecogposeWarning
+from ._outdir import file_mode, write_bytes_atomic
 from ._types import Frame
 
 __all__ = ["VideoInfo", "video_info", "read_video", "VideoWriter", "write_image", "is_grayscale"]
@@ -306,6 +308,7 @@ class VideoWriter:
 
     def _start(self, shape):
         fd, tmp = tempfile.mkstemp(prefix="." + self.path.stem + ".", suffix=".tmp" + self.path.suffix, dir=self.path.parent)
+        os.fchmod(fd, file_mode())
         os.close(fd)
         self._tmp = tmp
         h, w = shape[:2]
@@ -362,8 +365,27 @@ class VideoWriter:
             return
         self._writer.release()
         self._writer = None
+        try:
+            self._verify()
+        except BaseException:
+            self._discard()
+            raise
         os.replace(self._tmp, self.path)
         self._tmp = None
+
+    def _verify(self) -> None:
+        """OpenCV's writer does not report failed writes (a full disk): read the file back."""
+        cap = cv2.VideoCapture(self._tmp)
+        try:
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+        finally:
+            cap.release()
+        if n != self.n_frames:
+            free = shutil.disk_usage(os.path.dirname(self._tmp) or ".").free
+            raise RecogposeError(
+                f"writing {str(self.path)!r} failed: the video holds {n} of the {self.n_frames} frames written "
+                f"({free / 1e6:.0f} MB free on its disk; a full disk?); free some space and run again"
+            )
 
     def abort(self) -> None:
         """Drop everything written so far; the target is not touched."""
@@ -403,12 +425,4 @@ def write_image(path, image: np.ndarray, *, params: list[int] | tuple[int, ...] 
     ok, buf = cv2.imencode(path.suffix or ".png", image, list(params))
     if not ok:
         raise RecogposeError(f"OpenCV cannot encode an image as {path.suffix!r} for {str(path)!r}")
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    write_bytes_atomic(path, buf.tobytes())

@@ -226,7 +226,7 @@ def resolved_config_path(output: str | os.PathLike) -> Path:
     return output.with_name(f"{output.stem}.config.toml" if output.suffix else f"{output.name}.config.toml")
 
 
-def write_resolved_config(config: PipelineConfig, output: str | os.PathLike) -> Path:
+def write_resolved_config(config: PipelineConfig, output: str | os.PathLike, *, name: str | None = None) -> Path:
     """Write the resolved config next to an output (atomically); return the path written.
 
     Parameters
@@ -235,13 +235,15 @@ def write_resolved_config(config: PipelineConfig, output: str | os.PathLike) -> 
         Should be resolved (:attr:`Pipeline.config`); an unresolved one is written as given.
     output : path
         The output file or directory the config belongs to (see :func:`resolved_config_path`).
+    name : str, optional, keyword-only
+        The output's name in the header, when ``output`` is a staging folder.
     """
     from . import __version__
 
     output = Path(output)
     path = resolved_config_path(output)
     header = (
-        f"Resolved recogpose {__version__} pipeline config for {output.name} (from {config.source}).\n"
+        f"Resolved recogpose {__version__} pipeline config for {name or output.name} (from {config.source}).\n"
         f"Reproduce with: --config {path.name}"
     )
     return write_config(config, path, header=header)
@@ -276,3 +278,61 @@ def motion_source_for(path: str | os.PathLike, catalog: Catalog | None = None, *
         f"{path}: no motion-capture reader for {suffix or 'files without extension'!r}; "
         f"supported: {', '.join(known) or 'none installed'}"
     )
+
+
+def sets_library(config_path) -> bool:
+    """True if the config file ``config_path`` (None: a preset) has a ``[library]`` table of its own."""
+    if config_path is None:
+        return False
+    from ._config import _read_toml
+
+    return "library" in _read_toml(Path(config_path))
+
+
+def config_for_library(config: PipelineConfig, library, *, warn: bool = True) -> PipelineConfig:
+    """``config`` with the ``[library]`` table of the library that is actually used.
+
+    A track is made with the library as built, whatever the config's ``[library]`` says; the
+    saved config must say what ran. When the two differ and ``warn`` is true (the user's
+    config file sets ``[library]``, :func:`sets_library`), a :class:`RecogposeWarning` names
+    the differing keys. Libraries without a recorded config (built from Python) leave
+    ``config`` as it is.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+        Resolved.
+    library : PoseLibrary
+    warn : bool, keyword-only
+    """
+    import tomllib
+    import warnings
+
+    from recogpose_core import RecogposeWarning
+
+    from ._config import parse_config
+
+    text = library.manifest.get("config_toml")
+    if not text:
+        return config
+    try:
+        built = parse_config(tomllib.loads(text), source=f"library {library.path}").library
+    except Exception:  # a library from another recogpose version: nothing to compare with
+        return config
+    if built == config.library:
+        return config
+    if not warn:
+        return config.model_copy(update={"library": built})
+    ours, theirs = config.library.model_dump(mode="json"), built.model_dump(mode="json")
+    keys = [k for k in theirs if ours.get(k) != theirs.get(k)]
+    shown = ", ".join(f"{k} = {_short(theirs[k])} (config: {_short(ours.get(k))})" for k in keys[:4])
+    warnings.warn(
+        f"the config's [library] differs from the library {library.path} ({shown}); tracking uses the library "
+        f"as built and the saved config.toml records its [library]", RecogposeWarning, stacklevel=2,
+    )
+    return config.model_copy(update={"library": built})
+
+
+def _short(value) -> str:
+    text = str(value)
+    return text if len(text) <= 40 else text[:37] + "..."

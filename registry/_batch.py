@@ -12,11 +12,9 @@ and opens the library once per process.
 
 from __future__ import annotations
 
-import shutil
 import socket
 import time
 import tomllib
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -130,31 +128,31 @@ def _check_visible(task: dict, out: Path) -> None:
 
 
 def _track_job(task: dict) -> BatchItem:
-    """Executor job: track one video into a staging directory, then rename it into place."""
+    """Executor job: track one video into its output folder, published whole (OutputDir)."""
+    from recogpose_core import ConfigError
+    from recogpose_core._outdir import OutputDir, read_output_marker
+
     from ._assemble import build_pipeline
     from ._config import parse_config
     from ._tracking import run_tracking
 
     out = Path(task["out_dir"])
-    if out.is_dir():  # done by an earlier (or concurrent, retried) task
+    if read_output_marker(out) is not None and not task.get("overwrite"):  # done by an earlier task
         return BatchItem(task["video"], str(out), "skipped")
     _check_visible(task, out)
     t0 = time.perf_counter()
     cfg = parse_config(tomllib.loads(task["config_toml"]), source=task["config_source"])
     pipe = build_pipeline(cfg)
-    stage = out.with_name(f".{out.name}.partial-{uuid.uuid4().hex[:8]}")
     try:
-        run = run_tracking(task["video"], pipe, _library(task["library"]), stage,
-                           max_frames=task["max_frames"], overlay=task["overlay"], progress=False,
-                           background=task.get("background"))
-        try:
-            stage.rename(out)
-        except OSError:
-            if not out.is_dir():
-                raise
-            shutil.rmtree(stage, ignore_errors=True)  # another attempt finished first: same result
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
+        with OutputDir(out, command="track", inputs=[task["video"], task.get("background")],
+                       library=task["library"], overwrite=bool(task.get("overwrite"))) as stage:
+            run = run_tracking(task["video"], pipe, _library(task["library"]), stage,
+                               max_frames=task["max_frames"], overlay=task["overlay"], progress=False,
+                               background=task.get("background"), name=out.name,
+                               warn_library=bool(task.get("warn_library")))
+    except ConfigError:
+        if read_output_marker(out) is not None:  # another attempt of this task finished first
+            return BatchItem(task["video"], str(out), "skipped")
         raise
     track = run.result.track
     return BatchItem(task["video"], str(out), "tracked", int(run.n_frames), int(track.valid.sum()),
@@ -163,7 +161,7 @@ def _track_job(task: dict) -> BatchItem:
 
 def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: Executor,
                 max_frames: int | None = None, overlay: bool = True, progress: bool = True,
-                background=None) -> list[BatchItem]:
+                background=None, overwrite: bool = False, warn_library: bool = False) -> list[BatchItem]:
     """Track every video through ``executor``, skipping those whose output is complete.
 
     Parameters
@@ -183,6 +181,10 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
         A tqdm bar over videos.
     background : path, optional
         Video of the empty scene for every video's background model (same camera and size).
+    overwrite : bool
+        Track again the videos whose output is complete (replacing it) instead of skipping them.
+    warn_library : bool
+        Warn when the config's ``[library]`` differs from the library's (see :func:`run_tracking`).
 
     Returns
     -------
@@ -193,16 +195,18 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
 
     from ._config import dumps_config
 
+    from recogpose_core._outdir import read_output_marker
+
     root = Path(out_root)
     root.mkdir(parents=True, exist_ok=True)
-    for stale in root.glob(".*.partial-*"):  # staging dirs of tasks that died
-        shutil.rmtree(stale, ignore_errors=True)
     plan = plan_batch(videos, root)
     toml_text = dumps_config(config)
-    done = {str(o): BatchItem(str(v), str(o), "skipped") for v, o in plan if o.is_dir()}
+    done = {} if overwrite else {str(o): BatchItem(str(v), str(o), "skipped") for v, o in plan
+                                 if read_output_marker(o) is not None}
     tasks = [{"video": str(Path(v).resolve()), "out_dir": str(o.resolve()), "config_toml": toml_text,
               "config_source": config.source, "library": str(Path(library).resolve()), "max_frames": max_frames,
-              "overlay": bool(overlay), "background": None if background is None else str(Path(background).resolve())}
+              "overlay": bool(overlay), "background": None if background is None else str(Path(background).resolve()),
+              "overwrite": bool(overwrite), "warn_library": bool(warn_library)}
              for v, o in plan if str(o) not in done]
     results = {str(Path(o).resolve()): item for o, item in done.items()}
     with tqdm(total=len(plan), initial=len(done), desc="videos", unit="video", disable=not progress) as bar:

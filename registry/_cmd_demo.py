@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from recogpose_core import ConfigError
+from recogpose_core._outdir import OutputDir
 
 from ._catalog import load_catalog
 from ._config import load_config_file, load_preset, resolve_config
@@ -31,7 +32,9 @@ def register(subparsers) -> None:
         description="Build (or reuse) a small library from the bundled clips, synthesize a "
         f"held-out clip ({DEMO_CLIP}), track it and print its errors.",
     )
-    p.add_argument("--out", default="recogpose-demo", help="output directory (default: ./recogpose-demo)")
+    p.add_argument("--out", default="recogpose-demo", help="output folder (default: ./recogpose-demo; an earlier "
+                   "demo output there is replaced)")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier recogpose output of another command")
     p.add_argument("--cache", default=str(Path.home() / ".cache" / "recogpose"),
                    help="where built libraries are kept between runs (default: ~/.cache/recogpose)")
     p.add_argument("--seconds", type=float, default=2.0, help="length of the synthesized clip (default 2 s)")
@@ -59,8 +62,7 @@ def run(args: argparse.Namespace) -> int:
     held_out = f"bundled:{DEMO_CLIP}"
     if held_out in cfg.library.clips:
         print(f"note: {DEMO_CLIP} is in the library clips of this config; the demo is then not held out")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    outdir = OutputDir(args.out, command="demo", inputs=[args.config], overwrite=args.overwrite, replace_own=True)
     verbose = not args.quiet
 
     if verbose:
@@ -73,23 +75,26 @@ def run(args: argparse.Namespace) -> int:
 
     clip_path = bundled_clip_path(DEMO_CLIP)
     clip = motion_source_for(clip_path, catalog).read(clip_path)
-    clip_dir = out / "clip"
-    if verbose:
-        print(f"[2/3] synthesizing {args.seconds:g} s of {DEMO_CLIP} (seed {args.seed}) into {clip_dir}")
-    synth = synthesize_clip(clip, clip_dir, spec=SynthSpec(seed=args.seed, duration_s=args.seconds), progress=verbose)
-    gt = load_ground_truth(clip_dir)
-
-    if verbose:
-        print(f"[3/3] tracking {synth.video_path}")
     pipe = build_pipeline(cfg, catalog)
-    tracked = run_tracking(synth.video_path, pipe, library, out, progress=verbose)
+    with outdir as out:
+        clip_dir = out / "clip"
+        if verbose:
+            print(f"[2/3] synthesizing {args.seconds:g} s of {DEMO_CLIP} (seed {args.seed}) into "
+                  f"{outdir.path(clip_dir)}")
+        synth = synthesize_clip(clip, clip_dir, spec=SynthSpec(seed=args.seed, duration_s=args.seconds),
+                                progress=verbose)
+        gt = load_ground_truth(clip_dir)
+        if verbose:
+            print(f"[3/3] tracking {outdir.path(synth.video_path)}")
+        tracked = run_tracking(synth.video_path, pipe, library, out, progress=verbose, name=outdir.out.name)
+        results = {name: evaluate(track, gt) for name, track in
+                   (("smoothed", tracked.result.track), ("before smoothing", tracked.result.raw_track))}
+        write_evaluation_csv(results["smoothed"], out / "errors.csv")
+        plot_evaluation(results["smoothed"], out / "errors.png", fps=gt.fps)
+    tracked = tracked.published(outdir)
     print(summarize_run(tracked))
-    for name, track in (("smoothed", tracked.result.track), ("before smoothing", tracked.result.raw_track)):
-        res = evaluate(track, gt)
+    for name, res in results.items():
         print(f"\nerrors ({name}):")
         print(res.table())
-        if name == "smoothed":
-            write_evaluation_csv(res, out / "errors.csv")
-            plot_evaluation(res, out / "errors.png", fps=gt.fps)
-    print(f"\noverlay video: {tracked.outputs.overlay}\nerror plot: {out / 'errors.png'}")
+    print(f"\noverlay video: {tracked.outputs.overlay}\nerror plot: {outdir.out / 'errors.png'}")
     return 0

@@ -17,6 +17,8 @@ import numpy as np
 
 from recogpose_core import ConfigError, PoseLibrary, bundled_clip_path, build_library
 from recogpose_core._executor import EXECUTOR_NAMES, make_executor
+from recogpose_core._library import is_library_dir
+from recogpose_core._outdir import check_output_dir
 
 from ._assemble import DEFAULT_PRESET, build_stage, motion_source_for, write_resolved_config
 from ._catalog import load_catalog
@@ -113,6 +115,8 @@ def _resolve_for_library(cfg, catalog):
 def run_build(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    check_output_dir(args.out, command="library build", inputs=[args.config], overwrite=args.overwrite,
+                     recognise=is_library_dir)
     catalog = load_catalog()
     if args.config is not None:
         cfg = load_config_file(args.config)
@@ -128,11 +132,11 @@ def run_build(args: argparse.Namespace) -> int:
     renderer = build_stage(catalog, "library_renderer", lib_cfg.renderer, where=f"{cfg.source}: [library.renderer]")
     features = {k: build_stage(catalog, "feature", t, where=f"{cfg.source}: [features.{k}]")
                 for k, t in cfg.features.items()}
-    clips = []
-    for spec in lib_cfg.clips:
-        path = resolve_clip(spec)
-        clips.append(motion_source_for(path, catalog).read(path))
+    paths = [resolve_clip(spec) for spec in lib_cfg.clips]
+    check_output_dir(args.out, command="library build", inputs=paths, overwrite=args.overwrite,
+                     recognise=is_library_dir)
     out = Path(args.out)
+    clips = [motion_source_for(path, catalog).read(path) for path in paths]
     with make_executor(args.executor, workers=args.workers, scheduler=args.scheduler) as executor:
         if not args.quiet:
             print(f"  executor: {executor.describe()}")

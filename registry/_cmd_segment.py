@@ -26,7 +26,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from recogpose_core import ConfigError, InputError, extract_boundary, read_video, video_info, write_image
+from recogpose_core import ConfigError, extract_boundary, read_video, video_info, write_image
+from recogpose_core._outdir import OutputDir
 from recogpose_core._overlay import draw_mask
 from recogpose_core._trackio import write_bytes_atomic
 from recogpose_core._video import VideoWriter
@@ -49,7 +50,9 @@ def register(subparsers) -> None:
         "masks/NNNNNN.png, overlay.mp4, foreground.csv and config.toml into --out.",
     )
     p.add_argument("video", help="video file (any container/codec OpenCV reads) or an image pattern dir/%%04d.png")
-    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument("--out", required=True, help="output folder (published whole when the run ends)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier recogpose output in --out (never a folder recogpose did not write)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--config", metavar="FILE", help="pipeline config (TOML); its [segmenter] table is used")
     group.add_argument("--preset", metavar="NAME", default=None, help=f"named preset (default: {DEFAULT_PRESET})")
@@ -115,13 +118,25 @@ def _overlay(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    outdir = OutputDir(args.out, command="segment", inputs=[args.video, args.config, args.background],
+                       overwrite=args.overwrite)
     resolved, segmenter = _segmenter_config(args)
     info = video_info(args.video)
-    out = Path(args.out)
-    try:
-        (out / "masks").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"cannot create output directory {str(out)!r}: {exc.strerror}") from None
+    with outdir as out:
+        rows = _segment_into(out, args, segmenter, info)
+        write_resolved_config(resolved, out, name=outdir.out.name)
+    frac = np.array([r[2] for r in rows])
+    empty = int(np.count_nonzero(frac == 0))
+    print(
+        f"segmented {len(rows)} frames of {info.width}x{info.height} with {segmenter.name}: "
+        f"mean foreground {100 * frac.mean():.2f} % of the image, {empty} empty frames -> {outdir.out}"
+    )
+    return 0
+
+
+def _segment_into(out: Path, args, segmenter, info) -> list[tuple]:
+    """Masks, overlay and foreground.csv of ``args.video`` into ``out``; the CSV rows."""
+    (out / "masks").mkdir()
     fps = info.fps or 10.0
     total = info.n_frames if info.n_frames > 0 else None
     if args.max_frames is not None and total is not None:
@@ -163,11 +178,4 @@ def run(args: argparse.Namespace) -> int:
     for r in rows:
         w.writerow([r[0], f"{r[1]:.4f}", f"{r[2]:.6f}", r[3], r[4], f"{r[5]:.1f}"])
     write_bytes_atomic(out / "foreground.csv", buf.getvalue().encode("utf-8"))
-    write_resolved_config(resolved, out)
-    frac = np.array([r[2] for r in rows])
-    empty = int(np.count_nonzero(frac == 0))
-    print(
-        f"segmented {len(rows)} frames of {info.width}x{info.height} with {segmenter.name}: "
-        f"mean foreground {100 * frac.mean():.2f} % of the image, {empty} empty frames -> {out}"
-    )
-    return 0
+    return rows

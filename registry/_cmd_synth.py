@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from recogpose_core import InputError, bundled_clip_path
-from recogpose_core._trackio import write_bytes_atomic
+from recogpose_core._outdir import OutputDir, write_bytes_atomic
 from recogpose_core.synth import (
     ACTOR_REVISION, SUITE, SynthResult, SynthSpec, load_ground_truth, synthesize_background, synthesize_clip,
 )
@@ -35,7 +35,9 @@ def register(subparsers) -> None:
         "(docs/formats.md). Either one CLIP with --out, or --suite OUT for the whole benchmark suite.",
     )
     p.add_argument("clip", nargs="?", metavar="CLIP", help="mocap file (.bvh, ...) or bundled:<name>")
-    p.add_argument("--out", metavar="DIR", help="output folder for one clip")
+    p.add_argument("--out", metavar="DIR", help="output folder for one clip (published whole when done)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="one clip: replace an earlier recogpose output in --out")
     p.add_argument("--suite", metavar="OUT_DIR", help="regenerate the benchmark suite into OUT_DIR")
     p.add_argument("--only", metavar="NAME", action="append", help="with --suite: only this entry (repeatable)")
     p.add_argument("--list", action="store_true", help="print the suite entries and exit")
@@ -120,11 +122,18 @@ def run(args: argparse.Namespace) -> int:
     if not args.clip or not args.out:
         raise InputError("recogpose synth needs CLIP and --out DIR (or --suite OUT_DIR); see --help")
     spec = _spec_from_args(args)
-    res = synthesize_clip(read_motion(args.clip), args.out, spec=spec, progress=not args.quiet)
-    print(f"{res.n_frames} frames -> {res.video_path} (+ gt.json, gt.npz); "
+    clip_path = None if str(args.clip).startswith("bundled:") else args.clip
+    outdir = OutputDir(args.out, command="synth", inputs=[clip_path], overwrite=args.overwrite)
+    clip = read_motion(args.clip)
+    with outdir as stage:
+        res = synthesize_clip(clip, stage, spec=spec, progress=not args.quiet)
+        background = None
+        if args.background_seconds > 0:
+            background = synthesize_background(stage, spec=res.spec, seconds=args.background_seconds)
+    print(f"{res.n_frames} frames -> {outdir.path(res.video_path)} (+ gt.json, gt.npz); "
           f"{res.n_frames_clipped} frames touch the image border")
-    if args.background_seconds > 0:
-        print(f"empty scene -> {synthesize_background(args.out, spec=res.spec, seconds=args.background_seconds)}")
+    if background is not None:
+        print(f"empty scene -> {outdir.path(background)}")
     return 0
 
 

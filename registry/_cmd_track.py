@@ -10,8 +10,9 @@ from __future__ import annotations
 import argparse
 
 from recogpose_core._library import PoseLibrary
+from recogpose_core._outdir import OutputDir, check_output_dir
 
-from ._assemble import add_config_arguments, pipeline_from_args
+from ._assemble import add_config_arguments, pipeline_from_args, sets_library
 from ._cmd_library import add_executor_arguments
 from ._tracking import run_tracking, summarize_run
 
@@ -33,7 +34,10 @@ def register(subparsers) -> None:
                    help="batch: parallel videos (local processes, default 1; Dask LocalCluster: CPU count)")
     add_executor_arguments(p)
     p.add_argument("--library", required=True, help="pose library directory (recogpose library build)")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", required=True, help="output folder (published whole when the run ends; see "
+                   "docs/reliability.md)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier recogpose output in --out (never a folder recogpose did not write)")
     p.add_argument("--background", metavar="VIDEO", default=None,
                    help="video of the empty scene (same camera, same size) for the background model; "
                    "use it when the person never leaves part of the view (default: model the video's "
@@ -46,28 +50,28 @@ def register(subparsers) -> None:
 
 
 def _check_args(args: argparse.Namespace) -> None:
-    from pathlib import Path
-
     from recogpose_core import ConfigError
 
     if args.max_frames is not None and args.max_frames < 1:
         raise ConfigError(f"--max-frames must be >= 1, got {args.max_frames}")
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        raise ConfigError(f"--out {args.out} is a file, not a directory; choose another --out")
 
 
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
     if args.batch is not None or len(args.video) != 1:
         return run_batch(args)
+    video = args.video[0]
+    out = OutputDir(args.out, command="track", inputs=[video, args.config, args.background], library=args.library,
+                    overwrite=args.overwrite)
     pipe = pipeline_from_args(args)
     library = PoseLibrary.open(args.library)
-    tracked = run_tracking(
-        args.video[0], pipe, library, args.out,
-        max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
-        background=args.background,
-    )
-    print(summarize_run(tracked))
+    with out as stage:
+        tracked = run_tracking(
+            video, pipe, library, stage,
+            max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
+            background=args.background, name=out.out.name, warn_library=sets_library(args.config),
+        )
+    print(summarize_run(tracked.published(out)))
     return 0
 
 
@@ -82,6 +86,8 @@ def run_batch(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     videos = batch_videos(args.video, args.batch)
+    check_output_dir(args.out, command="track", inputs=[*videos, args.config, args.background, args.batch],
+                     library=args.library, collection=True)
     cfg = config_from_args(args)
     PoseLibrary.open(args.library)  # a missing or corrupt library fails here, not in every task
     with make_executor(args.executor, workers=args.workers, scheduler=args.scheduler) as executor:
@@ -89,7 +95,8 @@ def run_batch(args: argparse.Namespace) -> int:
             print(f"{len(videos)} videos, executor: {executor.describe()}")
         items = track_batch(videos, config=cfg, library=args.library, out_root=args.out, executor=executor,
                             max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
-                            background=args.background)
+                            background=args.background, overwrite=args.overwrite,
+                            warn_library=sets_library(args.config))
     for it in items:
         extra = f": {it.n_valid} of {it.n_frames} frames, {it.seconds:.1f} s" if it.status == "tracked" else ""
         print(f"{it.status:8s} {it.video} -> {it.out_dir}{extra}")

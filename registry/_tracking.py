@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from recogpose_core import InputError
 from recogpose_core._library import PoseLibrary
+from recogpose_core._outdir import OutputDir
 from recogpose_core._pipeline import TrackingResult, TrackingStages, track_frames
 from recogpose_core._track_outputs import MaskRecorder, TrackOutputs, write_tracking_outputs
 from recogpose_core._video import read_video, video_info
 
-from ._assemble import Pipeline, write_resolved_config
+from ._assemble import Pipeline, config_for_library, write_resolved_config
 
 __all__ = ["TrackRun", "tracking_stages", "run_tracking", "summarize_run"]
 
@@ -25,6 +26,12 @@ class TrackRun:
     outputs: TrackOutputs
     seconds: float
     n_frames: int
+
+    def published(self, out: "OutputDir") -> "TrackRun":
+        """The same run with its output paths where :class:`OutputDir` ``out`` published them."""
+        moved = {f.name: (None if (p := getattr(self.outputs, f.name)) is None else out.path(p))
+                 for f in fields(self.outputs)}
+        return replace(self, outputs=TrackOutputs(**moved))
 
 
 def tracking_stages(pipe: Pipeline) -> TrackingStages:
@@ -49,11 +56,18 @@ def run_tracking(
     overlay: bool = True,
     progress: bool = True,
     background=None,
+    name: str | None = None,
+    warn_library: bool = False,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
+    ``out_dir`` is written into as it is: commands pass the staging folder of an
+    :class:`~recogpose_core._outdir.OutputDir`, which publishes the outputs whole.
     ``background``: optional video of the empty scene from the same camera; the
-    segmenter models it instead of the video's first frames.
+    segmenter models it instead of the video's first frames. ``name``: the output's name in
+    the saved config's header (default: ``out_dir``'s). The saved config records the
+    library's ``[library]``; ``warn_library``: warn when it differs from the config's
+    (:func:`~recogpose_registry._assemble.config_for_library`).
     """
     from tqdm import tqdm
 
@@ -69,6 +83,7 @@ def run_tracking(
             )
     fps = info.fps if info.fps and info.fps > 0 else 30.0
     total = info.n_frames if max_frames is None else min(info.n_frames or max_frames, max_frames)
+    config = config_for_library(pipe.config, library, warn=warn_library)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     masks = MaskRecorder() if overlay else None
@@ -97,7 +112,7 @@ def run_tracking(
         fps=fps,
         extra=extra,
     )
-    write_resolved_config(pipe.config, out)
+    write_resolved_config(config, out, name=name)
     return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)
 
 

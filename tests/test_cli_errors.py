@@ -219,12 +219,13 @@ def test_video_truncated_at_the_end_is_used_with_one_warning(capfd, ws):
 def test_failed_run_keeps_earlier_results(capfd, ws):
     """Nothing is lost: a run that fails leaves the outputs of an earlier run untouched."""
     out_dir = ws["root"] / "kept"
-    out_dir.mkdir()
-    before = ws["track"].read_bytes()
-    (out_dir / "track.json").write_bytes(before)
-    code, out, err, _ = _track(capfd, ws, ws["root"] / "zero_frames.avi", out="kept")
+    shutil.copytree(ws["track"].parent, out_dir)  # an earlier run's complete output
+    before = {p.name: p.read_bytes() for p in out_dir.iterdir()}
+    code, out, err = run_main(capfd, "track", ws["root"] / "zero_frames.avi", "--library", ws["lib"], "--out", out_dir,
+                              "--quiet", "--overwrite")
     assert_one_error_line(code, err, "no decodable frame", exit_code=3)
-    assert (out_dir / "track.json").read_bytes() == before
+    assert {p.name: p.read_bytes() for p in out_dir.iterdir()} == before
+    assert not [p for p in ws["root"].iterdir() if ".staging-" in p.name]
 
 
 def test_video_with_no_person_finishes_and_says_so(capfd, ws):
@@ -261,7 +262,7 @@ def test_bad_track_options(capfd, ws):
     a_file = ws["root"] / "a_file"
     a_file.write_text("keep me")
     code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", a_file)
-    assert_one_error_line(code, err, "is a file, not a directory", "choose another --out", exit_code=2)
+    assert_one_error_line(code, err, "is a file, not a folder", "choose another --out", exit_code=2)
     assert a_file.read_text() == "keep me"
     code, out, err = run_main(capfd, "track", "--library", ws["lib"], "--out", ws["root"] / "o_none")
     assert_one_error_line(code, err, "no video to track", "--batch", exit_code=3)

@@ -274,7 +274,8 @@ def test_resolved_config_and_plot_are_written(tracked):
     img = cv2.imread(str(out / "skeleton_3d.png"))
     assert img is not None and img.std() > 5
     # atomic writes leave no temporary files behind
-    leftovers = [p.name for p in out.iterdir() if p.name.startswith(".") or ".tmp" in p.name]
+    leftovers = [p.name for p in out.iterdir() if (p.name.startswith(".") and p.name != ".recogpose-output.json")
+                 or ".tmp" in p.name]
     assert not leftovers, leftovers
 
 

@@ -64,18 +64,26 @@ def test_segment_cli_other_plugin_params_and_errors(tmp_path, capsys):
     assert 'plugin = "threshold"' in (out / "config.toml").read_text()
     assert "delta_fg = 2.0" in (out / "config.toml").read_text()
     capsys.readouterr()
-    assert main(["segment", str(tmp_path / "missing.avi"), "--out", str(out), "--quiet"]) == 3
+    # a used --out is replaced only with --overwrite
+    assert main(["segment", str(video), "--out", str(out), "--quiet", "--no-overlay"]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert main(["segment", str(video), "--out", str(out), "--quiet", "--no-overlay", "--overwrite"]) == 0
+    assert 'plugin = "threshold"' not in (out / "config.toml").read_text()
+    capsys.readouterr()
+    fresh = tmp_path / "o3"
+    assert main(["segment", str(tmp_path / "missing.avi"), "--out", str(fresh), "--quiet"]) == 3
     assert "does not exist" in capsys.readouterr().err
-    assert main(["segment", str(video), "--out", str(out), "--quiet", "--param", "nu=fast"]) == 2
+    assert main(["segment", str(video), "--out", str(fresh), "--quiet", "--param", "nu=fast"]) == 2
     assert "nu" in capsys.readouterr().err
-    assert main(["segment", str(video), "--out", str(out), "--quiet", "--plugin", "nope"]) == 2
+    assert main(["segment", str(video), "--out", str(fresh), "--quiet", "--plugin", "nope"]) == 2
     err = capsys.readouterr().err
     assert "howe_graphcut" in err  # lists the available segmenters
     # a too-short video: one readable line naming the minimum
     short = tmp_path / "short.avi"
     _tiny_video(short, n=5)
-    assert main(["segment", str(short), "--out", str(out), "--quiet"]) == 3
+    assert main(["segment", str(short), "--out", str(fresh), "--quiet"]) == 3
     assert "at least 10 frames" in capsys.readouterr().err
+    assert not fresh.exists()  # failed runs publish nothing
 
 
 def test_segment_cli_background_video(tmp_path, capsys):
@@ -92,4 +100,5 @@ def test_segment_cli_background_video(tmp_path, capsys):
     assert main(["segment", str(video), "--out", str(out), "--quiet", "--no-overlay", "--background", str(empty)]) == 0
     m = cv2.imread(str(out / "masks" / "000004.png"), cv2.IMREAD_GRAYSCALE) > 127
     assert (m & truth[4]).sum() / (m | truth[4]).sum() > 0.8
-    assert main(["segment", str(video), "--out", str(out), "--quiet", "--background", str(tmp_path / "none.avi")]) == 3
+    assert main(["segment", str(video), "--out", str(tmp_path / "bg2"), "--quiet", "--background",
+                 str(tmp_path / "none.avi")]) == 3

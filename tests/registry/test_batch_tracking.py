@@ -2,6 +2,7 @@
 
 import json
 import shutil
+import socket
 
 import pytest
 
@@ -53,15 +54,16 @@ def test_batch_tracks_every_video_then_resumes(setup, capsys):
     assert printed.count("tracked ") == 2
     tracks = {n: json.loads((out / n / "track.json").read_text()) for n in ("a", "b")}
     assert tracks["a"]["frames"] == tracks["b"]["frames"]  # same video, same track
-    assert not list(out.glob(".*partial*"))
+    assert not list(out.glob(".*staging*"))
     # a rerun skips complete outputs; a stale staging dir of a killed task is cleaned up
     shutil.rmtree(out / "b")
-    (out / ".b.partial-deadbeef").mkdir()
+    stale = out / f".b.staging-{socket.gethostname()}-{2 ** 22 + 1}-deadbeef"  # pid above pid_max: dead
+    stale.mkdir()
     assert _track(d, cfg, videos, out) == 0
     lines = capsys.readouterr().out.splitlines()
     assert sum(line.startswith("skipped") for line in lines) == 1
     assert sum(line.startswith("tracked") for line in lines) == 1
-    assert not (out / ".b.partial-deadbeef").exists()
+    assert not stale.exists()
     assert json.loads((out / "b" / "track.json").read_text())["frames"] == tracks["a"]["frames"]
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from recogpose_core import LibraryError, PoseLibrary
+from recogpose_core import ConfigError, LibraryError, PoseLibrary
 from recogpose_registry.cli import main
 
 CONFIG = """
@@ -54,8 +54,8 @@ def test_info_prints_summary_and_contact_sheet(cli_library, tmp_path, capsys):
 def test_build_refuses_existing_out_and_info_refuses_non_library(cli_library, tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text(CONFIG)
-    assert main(["library", "build", "--config", str(cfg), "--out", str(cli_library), "--quiet"]) == LibraryError.exit_code
-    assert "already exists" in capsys.readouterr().err
+    assert main(["library", "build", "--config", str(cfg), "--out", str(cli_library), "--quiet"]) == ConfigError.exit_code
+    assert "earlier recogpose library build output; pass --overwrite" in capsys.readouterr().err
     (tmp_path / "notalib").mkdir()
     assert main(["library", "info", str(tmp_path / "notalib")]) == LibraryError.exit_code
     err = capsys.readouterr().err
