@@ -258,7 +258,7 @@ def flow_match_cost(
     """
     kk, n = part_cur.shape
     kj = frames_prev.shape[0]
-    if n == 0:
+    if n == 0 or kj == 0 or not valid_cur.any():  # no grid point, or no candidate shows body at one
         return np.zeros((kj, kk))
     f32 = np.float32  # pixel arithmetic in float32 (relative error ~1e-5), sums in float64
     # registration-projected part transforms of the previous candidates: pixel = P @ [L; 1]

@@ -194,7 +194,8 @@ def check_output_dir(
         raise ConfigError(f"{option} is empty (an unset shell variable?); name the folder to write into")
     resolved = _resolve(text)
     if resolved.exists() and not resolved.is_dir():
-        raise ConfigError(f"{option} {text} is a file, not a folder; choose another {option}")
+        what = "a file, not a folder" if resolved.is_file() else "not a folder"
+        raise ConfigError(f"{option} {text} is {what}; choose another {option}")
     cwd = _resolve(os.getcwd())
     if _is_within(cwd, resolved):
         raise ConfigError(f"{option} {text} is the current folder or one of its parents, which this command would "

@@ -66,10 +66,10 @@ def _write_outputs(result, gt, out: Path, extra: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     if (Path(args.gt) / SUITE_MANIFEST).is_file():
         return _run_suite(args)
+    outdir = _output_dir(args, Path(args.track).resolve().parent)
     track = read_track(args.track)
     gt = load_ground_truth(args.gt)
     result = evaluate(track, gt, correction=args.correction)
-    outdir = _output_dir(args, Path(args.track).resolve().parent)
     print(result.table())
     worst = np.argsort(-np.nan_to_num(result.per_joint_3d_cm, nan=-1.0))[:3]
     print("worst joints (3D, cm): " + ", ".join(f"{HUMANEVA_JOINTS[j]} {result.per_joint_3d_cm[j]:.1f}" for j in worst))

@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("give either --suite OUT_DIR or CLIP --out DIR, not both")
         return _run_suite(Path(args.suite), args.only, quiet=args.quiet, force=args.force, sheet=args.sheet,
                           background_seconds=args.background_seconds)
-    if not args.clip or not args.out:
+    if not args.clip or args.out is None:
         raise InputError("recogpose synth needs CLIP and --out DIR (or --suite OUT_DIR); see --help")
     spec = _spec_from_args(args)
     clip_path = None if str(args.clip).startswith("bundled:") else args.clip

@@ -15,7 +15,6 @@ from __future__ import annotations
 import difflib
 import importlib.resources
 import os
-import tempfile
 import tomllib
 from pathlib import Path
 from typing import Any, Mapping
@@ -24,6 +23,7 @@ import pydantic
 import tomli_w
 
 from recogpose_core import ConfigError, PluginError, RecogposeError
+from recogpose_core._outdir import write_bytes_atomic
 
 from ._catalog import Catalog
 
@@ -584,17 +584,5 @@ def write_config(cfg: PipelineConfig, path: str | os.PathLike, *, header: str | 
     path = Path(path)
     text = dumps_config(cfg, header=header)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    write_bytes_atomic(path, text.encode("utf-8"))
     return path

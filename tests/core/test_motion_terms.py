@@ -116,3 +116,15 @@ def test_flow_match_cost_matches_direct_evaluation():
                 errs.append(np.linalg.norm((pts[i] - prev) - obs[i]))
             want[j, k] = np.mean(errs) / 150.0 if errs else 0.0
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-9)  # float32 pixel arithmetic
+
+
+def test_flow_match_cost_when_no_candidate_shows_body_at_any_point():
+    """Every grid point falls outside every candidate's body (a tiny silhouette): zero cost,
+    not an IndexError."""
+    from recogpose_core._motion_terms import flow_match_cost
+
+    kj, kk, n, parts = 2, 3, 5, 4
+    got = flow_match_cost(np.zeros((n, 2)), np.zeros((n, 2)), 40.0, local_cur=np.zeros((kk, n, 3)),
+                          part_cur=np.zeros((kk, n), int), valid_cur=np.zeros((kk, n), bool),
+                          frames_prev=np.tile(np.eye(4), (kj, parts, 1, 1)), reg_prev=np.ones((kj, 3)))
+    assert got.shape == (kj, kk) and not got.any()
