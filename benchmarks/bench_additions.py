@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_tracking import Runner, pooled, with_library, with_stage  # noqa: E402
 
-from recogpose_core._trackio import write_bytes_atomic  # noqa: E402
+from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
 from recogpose_core.synth import SUITE, library_clips_for  # noqa: E402
 from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 

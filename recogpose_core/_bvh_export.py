@@ -147,7 +147,7 @@ def track_bvh_text(track: PoseTrack) -> str:
 
 def write_track_bvh(path, track: PoseTrack) -> Path:
     """Write :func:`track_bvh_text` atomically to ``path``."""
-    from ._trackio import write_bytes_atomic
+    from ._outdir import write_bytes_atomic
 
     path = Path(path)
     write_bytes_atomic(path, track_bvh_text(track).encode("utf-8"))

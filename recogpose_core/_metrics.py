@@ -32,7 +32,7 @@ from ._errors import InputError
 from ._geometry import rotation_y, wrap_degrees
 from ._pose import normalize_pose
 from ._skeleton import HUMANEVA_INDEX, HUMANEVA_JOINTS
-from ._trackio import write_bytes_atomic
+from ._outdir import write_bytes_atomic, write_figure_atomic
 from ._types import PoseTrack
 from .synth._camera import camera_yaw_deg
 from .synth._gt import GroundTruth
@@ -359,7 +359,4 @@ def plot_evaluation(result: EvaluationResult, path, *, fps: float | None = None)
         if missing.any():
             ax.fill_between(x, 0, 1, where=missing, transform=ax.get_xaxis_transform(), color="0.85", lw=0)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())
+    write_figure_atomic(fig, path, dpi=110)

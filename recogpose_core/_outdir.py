@@ -45,6 +45,7 @@ __all__ = [
     "package_version",
     "read_output_marker",
     "write_bytes_atomic",
+    "write_figure_atomic",
 ]
 
 OUTPUT_MARKER = ".recogpose-output.json"
@@ -101,6 +102,19 @@ def write_bytes_atomic(path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def write_figure_atomic(fig, path, *, dpi: float) -> Path:
+    """Save a matplotlib figure as PNG to ``path`` atomically (:func:`write_bytes_atomic`) and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())
+    return Path(path)
 
 
 def read_output_marker(folder) -> dict | None:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ._bvh_export import TRACK_BVH_PARENTS
+from ._outdir import write_figure_atomic
 from ._skeleton import HUMANEVA_JOINTS
 from ._types import PoseTrack
 
@@ -106,9 +106,4 @@ def plot_skeleton_3d(track: PoseTrack, path, *, n_views: int = 6, title: str = "
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return write_figure_atomic(fig, path, dpi=90)

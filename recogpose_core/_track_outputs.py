@@ -13,7 +13,7 @@ import numpy as np
 from ._bvh_export import write_track_bvh
 from ._overlay import draw_mask, draw_skeleton, plot_skeleton_3d
 from ._pipeline import TrackingResult
-from ._trackio import write_bytes_atomic
+from ._outdir import write_bytes_atomic
 from ._types import Frame
 
 __all__ = ["TrackOutputs", "MaskRecorder", "write_tracking_outputs", "write_diagnostics_csv"]

@@ -28,7 +28,7 @@ from ._outdir import write_bytes_atomic
 from ._skeleton import HUMANEVA_JOINTS
 from ._types import PoseTrack
 
-__all__ = ["TRACK_FORMAT", "TRACK_VERSION", "write_track", "read_track", "write_bytes_atomic"]
+__all__ = ["TRACK_FORMAT", "TRACK_VERSION", "write_track", "read_track"]
 
 TRACK_FORMAT = "recogpose-track"
 TRACK_VERSION = 1

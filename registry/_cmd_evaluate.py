@@ -21,10 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from recogpose_core import InputError, read_track
-from recogpose_core._outdir import OutputDir
 from recogpose_core._metrics import evaluate, plot_evaluation, pooled_summary, write_evaluation_csv
+from recogpose_core._outdir import OutputDir, write_bytes_atomic
 from recogpose_core._skeleton import HUMANEVA_JOINTS
-from recogpose_core._trackio import write_bytes_atomic
 from recogpose_core.synth import load_ground_truth
 from recogpose_core.synth._suite import SUITE_MANIFEST
 

@@ -10,7 +10,6 @@ contact sheet of stored silhouettes.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ import numpy as np
 from recogpose_core import ConfigError, PoseLibrary, bundled_clip_path, build_library
 from recogpose_core._executor import EXECUTOR_NAMES, make_executor
 from recogpose_core._library import is_library_dir
-from recogpose_core._outdir import check_output_dir
+from recogpose_core._outdir import check_output_dir, write_figure_atomic
 
 from ._assemble import DEFAULT_PRESET, build_stage, motion_source_for, write_resolved_config
 from ._catalog import load_catalog
@@ -239,11 +238,7 @@ def contact_sheet(lib: PoseLibrary, path, *, n_poses: int = 6, n_views: int = 6)
                  f"boundary points; red = first)", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return write_figure_atomic(fig, path, dpi=110)
 
 
 def run_info(args: argparse.Namespace) -> int:

@@ -9,13 +9,12 @@ leave-one-clip-out ``library.toml`` per clip; ``--list`` prints the suite.
 from __future__ import annotations
 
 import argparse
-import io
 from pathlib import Path
 
 import numpy as np
 
 from recogpose_core import InputError, bundled_clip_path
-from recogpose_core._outdir import OutputDir, write_bytes_atomic
+from recogpose_core._outdir import OutputDir, write_bytes_atomic, write_figure_atomic
 from recogpose_core.synth import (
     ACTOR_REVISION, SUITE, SynthResult, SynthSpec, load_ground_truth, synthesize_background, synthesize_clip,
 )
@@ -246,7 +245,4 @@ def contact_sheet(suite_dir: Path, entries, path, *, frame_fraction: float = 0.4
     fig.suptitle("recogpose synthetic suite: video frame | exact ground-truth mask | library body model, same pose",
                  fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())
+    write_figure_atomic(fig, path, dpi=120)

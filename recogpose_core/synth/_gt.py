@@ -17,7 +17,7 @@ import numpy as np
 
 from .._errors import InputError
 from .._skeleton import HUMANEVA_JOINTS
-from .._trackio import write_bytes_atomic
+from .._outdir import write_bytes_atomic
 from .._types import Flow, Mask
 from ._camera import Camera
 

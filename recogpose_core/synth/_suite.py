@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from .._data import list_bundled_clips
-from .._trackio import write_bytes_atomic
+from .._outdir import write_bytes_atomic
 from ._spec import SynthSpec
 
 __all__ = ["SuiteEntry", "SUITE", "suite_entry", "library_clips_for", "write_suite_manifest", "SUITE_MANIFEST"]
