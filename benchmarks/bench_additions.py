@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_tracking import Runner, pooled, with_library, with_stage  # noqa: E402
 
-from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
+from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic  # noqa: E402
 from recogpose_core.synth import SUITE, library_clips_for  # noqa: E402
 from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 
@@ -135,9 +135,7 @@ def plot(sets, path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    write_figure_atomic(fig, path, dpi=110)
 
 
 def main(argv=None) -> int:

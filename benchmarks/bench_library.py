@@ -26,9 +26,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from recogpose_core import build_library, bundled_clip_path, cm_per_unit, list_bundled_clips, select_clip_poses
+from recogpose_core._outdir import write_bytes_atomic
 from recogpose_registry._assemble import build_stage
 from recogpose_registry._catalog import load_catalog
 from recogpose_registry._config import StageTable
@@ -139,9 +139,7 @@ def main(argv=None) -> int:
     print("\n" + md)
     if not args.no_write:
         OUT_MD.parent.mkdir(parents=True, exist_ok=True)
-        tmp = OUT_MD.with_name(OUT_MD.name + ".tmp")
-        tmp.write_text(md)
-        os.replace(tmp, OUT_MD)
+        write_bytes_atomic(OUT_MD, (md).encode("utf-8"))
         print(f"wrote {OUT_MD}")
     return 0
 

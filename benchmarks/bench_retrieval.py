@@ -47,6 +47,7 @@ from recogpose_core import (
     rotation_y,
 )
 from recogpose_core._metrics import evaluation_rotation_deg
+from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic
 from recogpose_core.synth import library_clips_for, load_ground_truth
 from recogpose_plugins.features import FlowMoments, HalfChamfer, TurningAngle
 from recogpose_plugins.retrieval import GlobalRetriever, LocalRetriever, RankFusion
@@ -248,9 +249,7 @@ def main(argv=None):
             cached.append(name)
         else:
             quality[name] = (lib.n_entries, evaluate_clip(name, gt, lib, quality_retrievers(lib), stride=args.stride))
-            tmp = cache.with_name(cache.name + ".tmp")
-            tmp.write_text(json.dumps({"entries": quality[name][0], "frames": quality[name][1]}))
-            os.replace(tmp, cache)
+            write_bytes_atomic(cache, (json.dumps({"entries": quality[name][0], "frames": quality[name][1]})).encode("utf-8"))
         s = quality[name][1]["rank_fusion"]
         print(f"{name}: {len(s)} frames, pool {np.mean([x['unique'] for x in s]):.1f}, "
               f"best in pool {sum(x['best_in'] for x in s)}, oracle pool {np.mean([x['pool_oracle'] for x in s]):.1f} cm "
@@ -349,13 +348,9 @@ def write_report(out: Path, cmd, quality, speeds, missing, work: Path, cached=()
         ax.legend()
         fig.tight_layout()
         png = out.with_suffix(".png")
-        tmp = png.with_name(png.stem + ".tmp.png")
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, png)
+        write_figure_atomic(fig, png, dpi=110)
         lines += [f"![retrieval time vs library size]({png.name})", ""]
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, out)
+    write_bytes_atomic(out, ("\n".join(lines)).encode("utf-8"))
     raw = work / "bench_retrieval.json"
     tmp = raw.with_name(raw.name + ".tmp")
     tmp.write_text(json.dumps({"quality": {k: {"entries": v[0], "frames": v[1]} for k, v in quality.items()},

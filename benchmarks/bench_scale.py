@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from recogpose_core import PoseLibrary  # noqa: E402
 from recogpose_core._executor import DaskExecutor, LocalExecutor, standalone_cluster  # noqa: E402
+from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
 
 BUILD_CONFIG = """extends = "howe2008"
 [library]
@@ -394,9 +395,7 @@ def write_report(path: Path, cmd: str, build, kill, retrieval, ann_params, load,
                          f"{r['valid']} / {r['frames']} | {r['retrieve_ms']:.1f} |")
         L.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(L) + "\n")
-    os.replace(tmp, path)
+    write_bytes_atomic(path, ("\n".join(L) + "\n").encode("utf-8"))
 
 
 def main(argv=None):

@@ -50,6 +50,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from recogpose_core import read_video  # noqa: E402
+from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
 from recogpose_core._overlay import draw_mask  # noqa: E402
 from recogpose_plugins.segmentation import (  # noqa: E402
     DeltaThreshold,
@@ -432,9 +433,7 @@ def main(argv=None) -> int:
                   "![vtest fraction](../img/segmentation_vtest_fraction.png)"]
     text = "\n".join(lines) + "\n"
     dst = ROOT / "docs" / "bench" / "segmentation.md"
-    tmp = dst.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, dst)
+    write_bytes_atomic(dst, (text).encode("utf-8"))
     print(f"\nwrote {dst}")
     return 0
 

@@ -53,7 +53,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from recogpose_core._metrics import EvaluationResult, evaluate
+from recogpose_core._metrics import evaluate
+from recogpose_core._outdir import write_bytes_atomic
 from recogpose_core.synth import SUITE, SuiteEntry, load_ground_truth
 from recogpose_registry._assemble import build_pipeline
 from recogpose_registry._catalog import load_catalog
@@ -307,9 +308,7 @@ class Runner:
             err2d=_series(res.error_2d_px), err3d_raw=_series(raw.error_3d_cm), facing_err=_series(res.facing_error_deg),
             loadavg=tuple(round(x, 2) for x in load0), mask_ratio=mask_area_ratio(out, gt),
         )
-        tmp = rec_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(rec.__dict__))
-        os.replace(tmp, rec_path)
+        write_bytes_atomic(rec_path, (json.dumps(rec.__dict__)).encode("utf-8"))
         if lock is not None:
             lock.unlink(missing_ok=True)
         return rec
@@ -817,9 +816,7 @@ def write_doc(args, argv, lib_preset, lib_cfg, example_lib, runner, t1_md, glob,
     if "## Notes" in old:
         notes = old.split("## Notes", 1)[1].strip()
     text = "\n".join(lines).replace("NOTES_PLACEHOLDER", notes or "(none yet)")
-    tmp = doc.with_suffix(".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, doc)
+    write_bytes_atomic(doc, (text).encode("utf-8"))
     print(f"\nwrote {doc}")
 
 

@@ -13,6 +13,8 @@ import os
 import re
 from pathlib import Path
 
+from recogpose_core._outdir import write_bytes_atomic
+
 ORDER = ("motion", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "additions", "scale",
          "ann_tracking")
 
@@ -34,9 +36,7 @@ def main() -> int:
         text = re.sub(r"^#+ ", "### ", text, count=1, flags=re.M)  # fragment title one level down
         parts.append(f'<a id="{n}"></a>\n\n' + text)
     out = docs / "benchmarks.md"
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text("\n".join(parts))
-    os.replace(tmp, out)
+    write_bytes_atomic(out, ("\n".join(parts)).encode("utf-8"))
     print(f"wrote {out} from {len(names)} fragments: {', '.join(names)}")
     return 0
 
