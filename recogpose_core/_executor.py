@@ -9,7 +9,8 @@ interrupted run leaves exactly one complete output.
 Backends:
 
 * :class:`LocalExecutor` - ``workers=1`` runs every task in this process (no pickling);
-  ``workers > 1`` uses a ``concurrent.futures.ProcessPoolExecutor`` (``spawn`` start method).
+  ``workers > 1`` uses a ``concurrent.futures.ProcessPoolExecutor`` (``spawn`` start method)
+  whose workers die with this process (:func:`die_with_parent`), even when it is killed.
 * :class:`DaskExecutor` - ``dask.distributed``: a ``Client`` connected to a running scheduler
   (``scheduler="tcp://host:port"``), or, without an address, a ``LocalCluster`` of
   ``workers`` single-threaded worker processes. Dask reschedules the tasks of a worker that
@@ -25,21 +26,60 @@ import contextlib
 import json
 import multiprocessing
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Literal
 
-from ._errors import ConfigError
+from ._errors import ConfigError, RecogposeError
 
-__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "make_executor", "standalone_cluster", "EXECUTOR_NAMES"]
+__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "make_executor", "standalone_cluster", "EXECUTOR_NAMES",
+           "die_with_parent"]
 
 EXECUTOR_NAMES: tuple[str, ...] = ("local", "dask")
 """Names accepted by :func:`make_executor` (``--executor``)."""
 
 _DASK_HINT = "install it with: pip install 'recogpose[dask]'"
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(parent_pid: int, *, poll_seconds: float = 0.5) -> None:
+    """Make this (worker) process exit as soon as its parent ``parent_pid`` is gone.
+
+    On Linux the kernel sends SIGKILL when the parent dies (``prctl(PR_SET_PDEATHSIG)``);
+    everywhere a daemon thread also polls ``os.getppid()`` and exits when the process has
+    been re-parented. So a worker never outlives a parent that was killed (SIGKILL, OOM killer)
+    and cannot block forever on the parent's pipes. SIGINT is ignored: Ctrl-C reaches the whole
+    process group, and the parent alone handles it (it stops its workers).
+
+    Parameters
+    ----------
+    parent_pid : int
+        Process id of the parent (the process that started the worker).
+    poll_seconds : float, keyword-only
+        Interval of the watchdog thread.
+    """
+    with contextlib.suppress(ValueError):  # not the main thread of the worker: keep SIGINT as is
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os._exit(1)
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_seconds)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="recogpose-parent-watchdog", daemon=True).start()
 
 
 class Executor(ABC):
@@ -79,11 +119,22 @@ class Executor(ABC):
     def close(self) -> None:
         """Release the workers (idempotent)."""
 
+    def abort(self) -> None:
+        """Stop the workers now, dropping running tasks (an error, SIGTERM or Ctrl-C). Idempotent.
+
+        Jobs are idempotent and write atomically, so a dropped task leaves no partial output;
+        the default just closes.
+        """
+        self.close()
+
     def __enter__(self) -> "Executor":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # do not wait for running tasks whose results nobody will read
+            self.abort()
 
 
 class LocalExecutor(Executor):
@@ -116,11 +167,19 @@ class LocalExecutor(Executor):
             return
         if self._pool is None:
             self._pool = cf.ProcessPoolExecutor(max_workers=self._workers,
-                                                mp_context=multiprocessing.get_context("spawn"))
+                                                mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=die_with_parent, initargs=(os.getpid(),))
         futs = [self._pool.submit(fn, t) for t in tasks]
         try:
             for fut in cf.as_completed(futs):
-                yield fut.result()
+                try:
+                    result = fut.result()
+                except cf.process.BrokenProcessPool:
+                    raise RecogposeError(
+                        "a worker process died (killed by a signal or by the system, e.g. out of memory); "
+                        "rerun the same command to resume, with fewer --workers if memory is short"
+                    ) from None
+                yield result
         finally:  # an error, or the consumer stopped early: drop what has not started
             for f in futs:
                 f.cancel()
@@ -129,6 +188,22 @@ class LocalExecutor(Executor):
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+
+    def abort(self) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        procs = list((getattr(pool, "_processes", None) or {}).values())  # no public handle before 3.14
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            with contextlib.suppress(OSError, ValueError):
+                p.terminate()
+        for p in procs:
+            with contextlib.suppress(OSError, ValueError, AssertionError):
+                p.join(timeout=5)
+                if p.is_alive():
+                    p.kill()
+                    p.join(timeout=5)
 
 
 class DaskExecutor(Executor):

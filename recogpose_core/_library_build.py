@@ -631,6 +631,10 @@ def build_library(
             results.append(res)
             if bar is not None:
                 bar.update(res["entries"])
+    except BaseException:
+        if own:  # an error, SIGTERM or Ctrl-C: stop the workers now (their chunks are atomic)
+            executor.abort()
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -16,8 +16,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import contextlib
 import os
+import signal
 import sys
+import threading
 import traceback
 import warnings
 from typing import Sequence
@@ -219,6 +222,36 @@ def build_parser() -> argparse.ArgumentParser:
 _shown_warnings: set[str] = set()
 
 
+class _Terminated(BaseException):
+    """Raised in the main thread by SIGTERM/SIGHUP, so that ``finally`` blocks and executors
+    clean up (workers stopped, temporary files removed) before the process exits."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    signal.signal(signum, signal.SIG_DFL)  # a second signal kills at once
+    raise _Terminated(signum)
+
+
+@contextlib.contextmanager
+def _termination_as_exception():
+    """While the command runs, SIGTERM and SIGHUP raise :class:`_Terminated` (main thread only;
+    handlers someone else installed are left alone)."""
+    installed = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
+                installed[sig] = signal.signal(sig, _raise_terminated)
+    try:
+        yield
+    finally:
+        for sig, previous in installed.items():
+            signal.signal(sig, previous)
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     """RecogposeWarnings as one line ``recogpose: warning: ...``; others as Python prints them."""
     if issubclass(category, RecogposeWarning):
@@ -244,10 +277,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         # keep them for --debug. -8 is AV_LOG_QUIET; read by OpenCV when it first opens a video.
         os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _termination_as_exception():
             warnings.showwarning = _show_warning
             _shown_warnings.clear()
             return int(func(args) or 0)
+    except _Terminated as exc:
+        print(f"recogpose: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
+        return 128 + exc.signum
     except RecogposeError as exc:
         if args.debug:
             traceback.print_exc()
