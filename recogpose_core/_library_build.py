@@ -27,6 +27,8 @@ partial directory and renamed to ``out`` only when complete.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import functools
 import hashlib
 import json
@@ -42,7 +44,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ._boundary import extract_boundary
-from ._errors import ConfigError, LibraryError
+from ._errors import ConfigError, LibraryError, RecogposeError
+from ._skeleton import CANONICAL_JOINTS
 from ._executor import Executor, LocalExecutor
 from ._library import (
     LIBRARY_FORMAT_VERSION,
@@ -57,6 +60,7 @@ from ._types import Flow, Mask, MotionClip, Observation
 __all__ = ["build_library", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame"]
 
 _CHUNK_RE_FMT = "chunk_{:06d}.npz"
+_NJ = len(CANONICAL_JOINTS)
 _PLAN = "plan.json"
 
 
@@ -352,22 +356,127 @@ def _check_inside(lo, hi, shape, renderer, pose_id, azimuth, scale, center) -> N
     )
 
 
+def _mb(n: float) -> str:
+    return f"{n / 2**20:.1f} MB"
+
+
+@contextlib.contextmanager
+def _writing(path: Path):
+    """Turn an OSError while writing ``path`` into one line naming the file.
+
+    A full disk (or quota) says how much is free and how to go on (the build resumes from
+    its complete chunks); other errors keep the system's reason and get the file name.
+    """
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            free = shutil.disk_usage(path.parent).free if path.parent.is_dir() else 0
+            raise RecogposeError(
+                f"disk full while writing {path} ({_mb(free)} free); free some space or build to another --out, "
+                f"then rerun the same command to resume"
+            ) from None
+        if exc.filename is None:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
+
+
 def _save_chunk(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
-
-
-def _chunk_ok(path: Path, entries: int, names: Sequence[str]) -> bool:
-    """True when a chunk file is complete (readable, all arrays, right entry count)."""
     try:
-        with np.load(path) as z:
-            if not set(names) <= set(z.files):
-                return False
-            return int(z["chain_lengths"].shape[0]) == entries
-    except Exception:  # truncated or garbled chunk: recompute it
-        return False
+        with _writing(path), open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _chunk_specs(entries: int, n_points: int, lowres_size: int,
+                 feature_shapes: Mapping[str, tuple[int, ...]]) -> dict[str, tuple[tuple[int, ...] | None, str]]:
+    """Shape and dtype of every array of a chunk file of ``entries`` views (None: any length)."""
+    m, s = int(entries), int(lowres_size)
+    specs = {"boundary_points": ((m, int(n_points), 2), "float32"), "chain_codes": (None, "uint8"),
+             "chain_lengths": ((m,), "int64"), "chain_start": ((m, 2), "int32"), "view_scale": ((m,), "float32"),
+             "view_center": ((m, 2), "float32"), "part_lowres": ((m, s, s), "int8"),
+             "depth_lowres": ((m, s, s), "float16"), "extent_units": ((m,), "float32")}
+    specs.update({f"desc_{k}": ((m,) + tuple(v), "float32") for k, v in feature_shapes.items()})
+    return specs
+
+
+def _chunk_problem(path: Path, specs: Mapping[str, tuple[tuple[int, ...] | None, str]]) -> str | None:
+    """Why a chunk file cannot be reused, or None when it is complete.
+
+    Every array is read in full (so the zip CRCs are checked) and compared with ``specs``
+    (:func:`_chunk_specs`); the chain codes must add up to the chain lengths.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = sorted(set(specs) - set(z.files))
+            if missing:
+                return f"lacks {', '.join(missing)}"
+            for name, (shape, dtype) in specs.items():
+                a = z[name]
+                if a.dtype != np.dtype(dtype) or (shape is not None and a.shape != shape):
+                    return f"{name} is {a.dtype}{list(a.shape)}, expected {dtype}{list(shape or ['any'])}"
+            if z["chain_codes"].shape[0] != int(z["chain_lengths"].sum()):
+                return "its chain codes do not match its chain lengths"
+    except Exception as exc:  # truncated, garbled (bad CRC), not a zip at all
+        return f"unreadable ({type(exc).__name__}: {exc})"
+    return None
+
+
+def _read_shapes(path: Path, feature_names) -> tuple[dict[str, tuple[int, ...]], int] | None:
+    """``(feature shapes, probe chain length)`` recorded by an interrupted build, or None when the
+    file is missing, garbled or names other features (then the probe view is rendered again)."""
+    try:
+        rec = json.loads(path.read_text())
+        shapes = {k: tuple(int(d) for d in v) for k, v in rec["shapes"].items()}
+        chain_length = int(rec["chain_length"])
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return (shapes, chain_length) if set(shapes) == set(feature_names) else None
+
+
+def _entry_bytes(n_points: int, lowres_size: int, feature_shapes, chain_length: int) -> int:
+    """Bytes one entry takes in the library (its chunk takes about as much)."""
+    per = n_points * 2 * 4 + 8 + 4 + 8 + 8 + lowres_size**2 * 3 + chain_length  # + chain offset
+    return per + sum(4 * int(np.prod(v, dtype=np.int64)) for v in feature_shapes.values())
+
+
+def _check_disk_space(partial: Path, *, out: Path, chunk_bytes: int, library_bytes: int) -> None:
+    """Refuse a build whose remaining chunks and assembled library do not fit on the disk."""
+    need = int(1.05 * (chunk_bytes + library_bytes)) + 2**16  # margin: zip headers, manifest, neighbour lists
+    free = shutil.disk_usage(partial).free
+    if need > free:
+        raise RecogposeError(
+            f"not enough disk space to build library {out}: it needs about {_mb(need)} ({_mb(chunk_bytes)} of "
+            f"chunks to render, {_mb(library_bytes)} for the library) and {_mb(free)} is free there; free some "
+            f"space or choose another --out"
+        )
+
+
+def _write_npy(path: Path, arr: np.ndarray) -> None:
+    with _writing(path):
+        np.save(path, arr)
+
+
+def _close_quietly(fh) -> None:
+    """Close a file whose data was flushed (success) or will be discarded (an error is raised)."""
+    with contextlib.suppress(OSError):
+        fh.close()
+
+
+def _read_chunk(path: Path, partial: Path) -> dict[str, np.ndarray]:
+    """All arrays of a chunk checked on resume or just rendered; unreadable now: say how to recover."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise LibraryError(
+            f"chunk {path} of the unfinished build cannot be read ({type(exc).__name__}: {exc}); rerun the "
+            f"build with --restart to render every chunk again (or delete {partial})"
+        ) from None
 
 
 # --------------------------------------------------------------------------------------
@@ -582,32 +691,41 @@ def build_library(
     chunk_dir.mkdir(parents=True, exist_ok=True)
     if not plan_path.is_file():
         tmp = plan_path.with_name(_PLAN + ".tmp")
-        tmp.write_text(json.dumps({"fingerprint": fingerprint, "n_poses": n_poses, "params": params}, indent=2))
+        with _writing(tmp):
+            tmp.write_text(json.dumps({"fingerprint": fingerprint, "n_poses": n_poses, "params": params}, indent=2))
         os.replace(tmp, plan_path)
 
     # descriptor shapes: recorded in the partial directory when resuming, else from one probe view
     shapes_path = partial / "feature_shapes.json"
-    if shapes_path.is_file():
-        feature_shapes = {k: tuple(v) for k, v in json.loads(shapes_path.read_text()).items()}
-    else:
-        feature_shapes = _probe_shapes(renderer, features, poses[0], prevs[0], float(azimuths[0]), n_points)
+    recorded = _read_shapes(shapes_path, features)
+    if recorded is None:
+        recorded = _probe_shapes(renderer, features, poses[0], prevs[0], float(azimuths[0]), n_points)
         tmp = shapes_path.with_name(shapes_path.name + ".tmp")
-        tmp.write_text(json.dumps({k: list(v) for k, v in feature_shapes.items()}))
+        with _writing(tmp):
+            tmp.write_text(json.dumps({"shapes": {k: list(v) for k, v in recorded[0].items()},
+                                       "chain_length": recorded[1]}))
         os.replace(tmp, shapes_path)
+    feature_shapes, probe_chain = recorded
 
-    chunk_names = ["boundary_points", "chain_codes", "chain_lengths", "chain_start", "view_scale", "view_center",
-                   "part_lowres", "depth_lowres", "extent_units"] + [f"desc_{k}" for k in features]
     tasks, reused = [], 0
     bounds = list(range(0, n_poses, chunk_poses)) + [n_poses]
     for ci, (p0, p1) in enumerate(zip(bounds[:-1], bounds[1:])):
         path = chunk_dir / _CHUNK_RE_FMT.format(ci)
-        if path.is_file() and _chunk_ok(path, (p1 - p0) * n_views, chunk_names):
-            reused += 1
-            continue
+        if path.is_file():
+            problem = _chunk_problem(path, _chunk_specs((p1 - p0) * n_views, n_points, lowres_size, feature_shapes))
+            if problem is None:
+                reused += 1
+                continue
+            if progress:
+                print(f"  {path} {problem}: rendering it again")
         tasks.append({"index": ci, "p0": p0, "p1": p1, "poses": poses[p0:p1].astype(np.float64),
                       "prev_poses": prevs[p0:p1].astype(np.float64), "azimuths": azimuths,
                       "n_points": int(n_points), "grid": grid, "path": str(path.absolute()),  # workers may run elsewhere
                       "feature_shapes": feature_shapes})
+    per_entry_bytes = _entry_bytes(n_points, lowres_size, feature_shapes, probe_chain)
+    _check_disk_space(partial, out=out,
+                      chunk_bytes=per_entry_bytes * sum((t["p1"] - t["p0"]) * n_views for t in tasks),
+                      library_bytes=per_entry_bytes * n_entries + n_poses * (2 * _NJ * 3 * 4 + 10))
     n_chunks = len(bounds) - 1
 
     bar = None
@@ -654,45 +772,63 @@ def build_library(
     if assembled.exists():
         shutil.rmtree(assembled)
     assembled.mkdir()
-    specs = library_array_specs(feature_shapes)
-    direct = {
-        "poses": poses, "prev_poses": prevs, "facing_deg": facing, "clip_index": clip_index,
-        "frame_index": frame_index, "azimuths_deg": azimuths,
-        "nbr_indptr": np.asarray(nb.indptr, np.int64), "nbr_indices": np.asarray(nb.indices, np.int32),
-        "nbr_dist": np.asarray(nb.distances, np.float32),
-    }
-    for name, arr in direct.items():
-        np.save(assembled / f"{name}.npy", np.ascontiguousarray(arr, dtype=specs[name][1]))
-    per_entry = [k for k in specs if k not in direct and k not in ("chain_codes", "chain_offsets")]
-    maps = {}
-    for name in per_entry:
-        sym, dtype = specs[name]
-        shape = tuple(n_entries if s == "E" else (n_points if s == "n" else (lowres_size if s == "s" else s))
-                      for s in sym)
-        maps[name] = np.lib.format.open_memmap(assembled / f"{name}.npy", mode="w+", dtype=dtype, shape=shape)
-    lengths = np.empty(n_entries, np.int64)
-    extent = np.empty(n_entries, np.float32)
-    chain_tmp = assembled / "chain_codes.bin"
-    with open(chain_tmp, "wb") as chain_fh:
-        for ci, (p0, p1) in enumerate(zip(bounds[:-1], bounds[1:])):
-            e0, e1 = p0 * n_views, p1 * n_views
-            with np.load(chunk_dir / _CHUNK_RE_FMT.format(ci)) as z:
-                for name in per_entry:
-                    maps[name][e0:e1] = z[name]
-                lengths[e0:e1] = z["chain_lengths"]
-                extent[e0:e1] = z["extent_units"]
-                chain_fh.write(np.ascontiguousarray(z["chain_codes"], np.uint8).tobytes())
-    for m in maps.values():
-        m.flush()
-    del maps
-    offsets = np.zeros(n_entries + 1, np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    np.save(assembled / "chain_offsets.npy", offsets)
-    codes = np.fromfile(chain_tmp, dtype=np.uint8)
-    if codes.shape[0] != offsets[-1]:
-        raise LibraryError(f"chain codes of the chunks in {chunk_dir} are inconsistent; delete {partial} and rebuild")
-    np.save(assembled / "chain_codes.npy", codes)
-    chain_tmp.unlink()
+    try:
+        specs = library_array_specs(feature_shapes)
+        direct = {
+            "poses": poses, "prev_poses": prevs, "facing_deg": facing, "clip_index": clip_index,
+            "frame_index": frame_index, "azimuths_deg": azimuths,
+            "nbr_indptr": np.asarray(nb.indptr, np.int64), "nbr_indices": np.asarray(nb.indices, np.int32),
+            "nbr_dist": np.asarray(nb.distances, np.float32),
+        }
+        for name, arr in direct.items():
+            _write_npy(assembled / f"{name}.npy", np.ascontiguousarray(arr, dtype=specs[name][1]))
+        per_entry = [k for k in specs if k not in direct and k not in ("chain_codes", "chain_offsets")]
+        lengths = np.empty(n_entries, np.int64)
+        extent = np.empty(n_entries, np.float32)
+        chain_tmp = assembled / "chain_codes.bin"
+        with contextlib.ExitStack() as files:
+            # plain sequential writes, not memory maps: a full disk is an OSError naming the file,
+            # not a SIGBUS (writes into the holes of a sparse file fail only when the page is flushed)
+            sinks = {}
+            for name in per_entry:
+                sym, dtype = specs[name]
+                shape = tuple(n_entries if s == "E" else (n_points if s == "n" else (lowres_size if s == "s" else s))
+                              for s in sym)
+                path = assembled / f"{name}.npy"
+                with _writing(path):
+                    fh = open(path, "wb")
+                    files.callback(_close_quietly, fh)
+                    np.lib.format.write_array_header_1_0(
+                        fh, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": shape})
+                sinks[name] = (path, fh, np.dtype(dtype))
+            with _writing(chain_tmp):
+                chain_fh = open(chain_tmp, "wb")
+                files.callback(_close_quietly, chain_fh)
+            sinks["chain_codes"] = (chain_tmp, chain_fh, np.dtype(np.uint8))
+            for ci, (p0, p1) in enumerate(zip(bounds[:-1], bounds[1:])):
+                e0, e1 = p0 * n_views, p1 * n_views
+                chunk = _read_chunk(chunk_dir / _CHUNK_RE_FMT.format(ci), partial)
+                lengths[e0:e1] = chunk["chain_lengths"]
+                extent[e0:e1] = chunk["extent_units"]
+                for name in per_entry + ["chain_codes"]:
+                    path, fh, dtype = sinks[name]
+                    with _writing(path):
+                        fh.write(np.ascontiguousarray(chunk[name], dtype).tobytes())
+            for path, fh, _ in sinks.values():
+                with _writing(path):
+                    fh.flush()
+                    os.fsync(fh.fileno())
+        offsets = np.zeros(n_entries + 1, np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        _write_npy(assembled / "chain_offsets.npy", offsets)
+        codes = np.fromfile(chain_tmp, dtype=np.uint8)
+        if codes.shape[0] != offsets[-1]:
+            raise LibraryError(f"chain codes of the chunks in {chunk_dir} are inconsistent; rerun the build with --restart")
+        _write_npy(assembled / "chain_codes.npy", codes)
+        chain_tmp.unlink()
+    except BaseException:  # a full disk, an unreadable chunk: free the space, keep the chunks
+        shutil.rmtree(assembled, ignore_errors=True)
+        raise
 
     body_record = _body_model_record(renderer)
     mass_record = _mass_properties_record(body_record)
@@ -725,12 +861,14 @@ def build_library(
     }
     if extra_manifest:
         manifest.update(dict(extra_manifest))
-    finalize_library(assembled, out, manifest, overwrite=overwrite)
+    with _writing(assembled / "manifest.json"):
+        finalize_library(assembled, out, manifest, overwrite=overwrite)
     shutil.rmtree(partial, ignore_errors=True)
     return PoseLibrary.open(out)
 
 
-def _probe_shapes(renderer, features, pose, prev, azimuth, n_points) -> dict[str, tuple[int, ...]]:
+def _probe_shapes(renderer, features, pose, prev, azimuth, n_points) -> tuple[dict[str, tuple[int, ...]], int]:
+    """``(descriptor shape of every feature, chain length)`` of one probe view."""
     view = renderer.render(pose, azimuth_deg=azimuth, previous=prev)
     b = extract_boundary(view.silhouette, n_points=n_points)
     if b is None:
@@ -739,7 +877,7 @@ def _probe_shapes(renderer, features, pose, prev, azimuth, n_points) -> dict[str
                   float(view.scale), (float(view.center[0]), float(view.center[1])))
     obs = Observation(index=0, mask=Mask(0, view.silhouette), boundary=b,
                       flow=None if view.flow is None else Flow(0, view.flow))
-    return {k: tuple(np.shape(f.describe(obs))) for k, f in features.items()}
+    return {k: tuple(np.shape(f.describe(obs))) for k, f in features.items()}, int(b.chain.shape[0])
 
 
 def _package_version() -> str:
