@@ -15,6 +15,7 @@ Everything that reads or writes video in recogpose goes through this module:
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -64,9 +65,69 @@ def _is_pattern(path: str) -> bool:
     return "%" in os.path.basename(path)
 
 
-def _open(path) -> tuple[cv2.VideoCapture, str]:
-    """Open ``path`` with OpenCV or raise an InputError naming the problem."""
+def _name_list(names: list[str], limit: int = 5) -> str:
+    return ", ".join(names[:limit]) + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
+def _sequence_files(p: str) -> list[str]:
+    """The files of an image-sequence pattern (``dir/%04d.png``), in frame order.
+
+    OpenCV reads such a sequence from index 0 or 1 up to the first missing file and stops there
+    without a word; a gap would cut the video (and renumber nothing: the frames after it would
+    be lost). So the whole sequence is checked here, before anything is read.
+
+    Raises
+    ------
+    InputError
+        The pattern is not ``%d``/``%0Nd``, its directory is missing, no file matches, the
+        first file is not number 0 or 1, or numbers are missing between the first and the last.
+    """
+    folder, base = os.path.split(p)
+    m = re.fullmatch(r"(.*?)%(0?\d*)d(.*)", base)
+    if m is None or "%" in m.group(1) + m.group(3):
+        raise InputError(f"image pattern {p!r} must have one %d or %0Nd field (e.g. 'frames/%04d.png')")
+    folder = folder or "."
+    if not os.path.isdir(folder):
+        raise InputError(f"image pattern {p!r}: directory {folder!r} does not exist; check the path")
+    head, tail = m.group(1), m.group(3)
+    numbers: dict[int, str] = {}
+    others: dict[int, str] = {}  # same numbering, another extension (e.g. 0007.jpg among .png)
+    stem_tail = tail.rpartition(".")[0] if "." in tail else tail  # splitext(".png") keeps ".png"
+    for name in os.listdir(folder):
+        mm = re.fullmatch(re.escape(head) + r"(\d+)" + re.escape(tail), name)
+        if mm and base % int(mm.group(1)) == name:
+            numbers[int(mm.group(1))] = name
+            continue
+        mm = re.fullmatch(re.escape(head) + r"(\d+)" + re.escape(stem_tail) + r"\.\w+", name)
+        if mm:
+            others[int(mm.group(1))] = name
+    if not numbers:
+        raise InputError(f"image pattern {p!r} matches no file in {folder!r} (expected names like {base % 0!r})")
+    first, last = min(numbers), max(numbers)
+    if first > 1:
+        raise InputError(
+            f"image sequence {p!r} starts at {numbers[first]}; OpenCV reads sequences numbered from 0 or 1: "
+            f"renumber the files from {base % 0!r}"
+        )
+    missing = [i for i in range(first, last + 1) if i not in numbers]
+    if missing:
+        names = [base % i + (f" (there is {others[i]})" if i in others else "") for i in missing]
+        raise InputError(
+            f"image sequence {p!r} has {len(missing)} missing file(s) between {numbers[first]} and "
+            f"{numbers[last]}: {_name_list(names)}; restore them (the frames after a gap would be numbered "
+            f"wrongly and the frame-to-frame flow broken), or use only the frames before the gap "
+            f"(--max-frames {missing[0] - first})"
+        )
+    return [os.path.join(folder, numbers[i]) for i in range(first, last + 1)]
+
+
+def _open(path) -> tuple[cv2.VideoCapture, str, list[str] | None]:
+    """Open ``path`` with OpenCV or raise an InputError naming the problem.
+
+    Returns the capture, the path as a string and, for an image pattern, its files in order.
+    """
     p = os.fspath(path)
+    files = _sequence_files(p) if _is_pattern(p) else None
     if not _is_pattern(p):
         if not os.path.exists(p):
             raise InputError(f"video {p!r} does not exist; check the path")
@@ -86,7 +147,7 @@ def _open(path) -> tuple[cv2.VideoCapture, str]:
             f"video {p!r} could not be opened by OpenCV (corrupt file or unsupported "
             f"container/codec); convert it, e.g. `ffmpeg -i IN -c:v mpeg4 OUT.avi`"
         )
-    return cap, p
+    return cap, p, files
 
 
 def _fourcc_str(code: float) -> str:
@@ -114,7 +175,7 @@ def video_info(path) -> VideoInfo:
     InputError
         Missing, empty or unreadable file.
     """
-    cap, p = _open(path)
+    cap, p, _ = _open(path)
     try:
         w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
         h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -203,11 +264,11 @@ def read_video(
         raise ValueError(f"max_frames must be >= 0, got {max_frames}")
     if start < 0:
         raise ValueError(f"start must be >= 0, got {start}")
-    cap, p = _open(path)  # missing/unreadable files fail here, at the call
-    return _iter_frames(cap, p, max_frames=max_frames, start=start, allow_grayscale=allow_grayscale)
+    cap, p, files = _open(path)  # missing/unreadable files fail here, at the call
+    return _iter_frames(cap, p, max_frames=max_frames, start=start, allow_grayscale=allow_grayscale, files=files)
 
 
-def _iter_frames(cap, p, *, max_frames, start, allow_grayscale) -> Iterator[Frame]:
+def _iter_frames(cap, p, *, max_frames, start, allow_grayscale, files=None) -> Iterator[Frame]:
     try:
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         if not np.isfinite(fps) or fps <= 0 or fps > 1000:
@@ -218,6 +279,12 @@ def _iter_frames(cap, p, *, max_frames, start, allow_grayscale) -> Iterator[Fram
         while max_frames is None or produced < max_frames:
             ok, image = cap.read()
             if not ok or image is None:
+                if files is not None and index < len(files):  # an image sequence ends at its last file
+                    raise InputError(
+                        f"image sequence {p!r}: {files[index]} (frame {index}) could not be decoded (not an image, "
+                        f"or corrupt); replace it with a good image, or use only the first {index} frames "
+                        f"(--max-frames {index})"
+                    )
                 # end of the video, or a frame that did not decode: frames that still follow
                 # mean the file is corrupt here (stopping would silently drop the rest)
                 if cap.read()[0]:
