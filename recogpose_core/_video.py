@@ -61,6 +61,29 @@ class VideoInfo:
         return self.height, self.width
 
 
+LARGE_FRAME_PIXELS = 4_000_000
+"""Frames above this many pixels get a :class:`RecogposeWarning` with the expected cost."""
+
+# measured on two cores (docs/reliability.md): segmentation dominates and scales with the pixels
+_SECONDS_PER_MEGAPIXEL = 0.8  # per frame
+_GB_PER_MEGAPIXEL = 0.4  # working memory, plus the model frames below
+_MODEL_FRAMES = 300  # frames the background model keeps (3 bytes per pixel, twice)
+
+
+def _warn_large_frames(p: str, width: int, height: int, n_frames: int) -> None:
+    mp = width * height / 1e6
+    if width * height <= LARGE_FRAME_PIXELS:
+        return
+    model = min(n_frames, _MODEL_FRAMES) if n_frames > 0 else _MODEL_FRAMES
+    gb = mp * (_GB_PER_MEGAPIXEL + model * 6e-3)
+    warnings.warn(
+        f"video {p!r} has very large frames, {width}x{height} ({mp:.1f} megapixels): expect about "
+        f"{_SECONDS_PER_MEGAPIXEL * mp:.0f} s per frame and {gb:.0f} GB of memory; a person 100-300 px tall is "
+        f"enough, so downscale it first, e.g. `ffmpeg -i IN -vf scale=1280:-2 OUT.mp4`",
+        RecogposeWarning, stacklevel=3,
+    )
+
+
 def _is_pattern(path: str) -> bool:
     return "%" in os.path.basename(path)
 
@@ -309,6 +332,8 @@ def _iter_frames(cap, p, *, max_frames, start, allow_grayscale, files=None) -> I
             image = _to_bgr(image, where, allow_grayscale)
             if shape is None:
                 shape = image.shape
+                _warn_large_frames(p, shape[1], shape[0], len(files) if files is not None else
+                                   int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0))
                 if not allow_grayscale and is_grayscale(image):
                     raise InputError(
                         f"{where}: the video is grayscale (all colour channels equal); pass "
