@@ -19,7 +19,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from conftest import assert_one_error_line, run_cli, run_main, tree_state
+from rel_catalogue import assert_one_error_line, run_cli, run_main, tree_state
 
 MARKER = ".recogpose-output.json"
 

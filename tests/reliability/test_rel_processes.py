@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import SMALL_CONFIG, assert_one_error_line, make_walk_video, run_cli, run_main, tree_state
+from rel_catalogue import SMALL_CONFIG, assert_one_error_line, make_walk_video, run_cli, run_main, tree_state
 from test_track_cli import console_script
 
 # ------------------------------------------------------------------ helpers
