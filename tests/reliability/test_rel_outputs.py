@@ -136,7 +136,7 @@ def test_full_disk_keeps_the_earlier_overlay(rel_ws, tracked, tmp_path):
         before = tree_state(out)
         res = run_cli(*_track_args(rel_ws, out, "--overwrite"))
         assert res.returncode != 0
-        assert_one_error_line(res.returncode, res.stderr, "overlay.mp4")
+        assert_one_error_line(res.returncode, res.stderr, "overlay.mp4", "full disk", exit_code=1)
         assert tree_state(out) == before
         assert _staging_left(disk) == []
     finally:
