@@ -6,7 +6,7 @@ Command modules (``recogpose_registry/_cmd_*.py``) use::
 
     def register(subparsers):
         p = subparsers.add_parser("track", help="...")
-        add_config_arguments(p)             # --config FILE | --preset NAME (default howe2008)
+        add_config_arguments(p)             # --config FILE | --preset NAME (default recogpose)
         p.set_defaults(func=run)
 
     def run(args) -> int:
@@ -41,7 +41,16 @@ from recogpose_core import (
 )
 
 from ._catalog import Catalog, load_catalog
-from ._config import PipelineConfig, StageTable, decode_none, load_config_file, load_preset, resolve_config, write_config
+from ._config import (
+    DEFAULT_PRESET,
+    PipelineConfig,
+    StageTable,
+    decode_none,
+    load_config_file,
+    load_preset,
+    resolve_config,
+    write_config,
+)
 
 __all__ = [
     "DEFAULT_PRESET",
@@ -57,10 +66,6 @@ __all__ = [
     "write_resolved_config",
     "motion_source_for",
 ]
-
-DEFAULT_PRESET = "recogpose"
-"""Preset used when neither ``--config`` nor ``--preset`` is given."""
-
 
 @dataclass(frozen=True)
 class LibrarySettings:

@@ -8,6 +8,11 @@ defaults. Every error is one :class:`~recogpose_core.ConfigError` line naming th
 the table, the key and what is allowed::
 
     config.toml: [segmenter] unknown key 'delta_fgg' for plugin 'howe_graphcut' (did you mean 'delta_fg'?); allowed keys: plugin, delta_fg, ...
+
+A config file without ``extends`` starts from :data:`DEFAULT_PRESET`. Every number has a
+bound in its schema that refuses what cannot run (``[library] fps = 1e9``), and reading
+refuses what is not a small, flat enough TOML file (a named pipe, ``/dev/zero``, a file
+nested thousands of levels deep) with one line instead of blocking or a traceback.
 """
 
 from __future__ import annotations
@@ -24,10 +29,14 @@ import pydantic
 import tomli_w
 
 from recogpose_core import ConfigError, PluginError, RecogposeError
+from recogpose_core._files import FileTooLarge, NotRegularFile, read_regular_file
 
 from ._catalog import Catalog
 
 __all__ = [
+    "DEFAULT_PRESET",
+    "MAX_CONFIG_BYTES",
+    "MAX_CONFIG_DEPTH",
     "LibrarySection",
     "StageTable",
     "PipelineConfig",
@@ -59,6 +68,19 @@ STAGE_TABLES: dict[str, str] = {
 
 _PRESET_PACKAGE = "recogpose_registry.presets"
 
+DEFAULT_PRESET = "recogpose"
+"""Preset used when neither ``--config`` nor ``--preset`` is given, and the base of a config
+file without ``extends`` (an empty file is this preset)."""
+
+MAX_CONFIG_BYTES = 8 << 20
+"""Largest config file read (8 MiB: room for tens of thousands of clip paths)."""
+
+MAX_CONFIG_DEPTH = 16
+"""Deepest nesting of tables and arrays in a config (the schema itself needs 5)."""
+
+MAX_CLIPS = 32767
+"""Most ``[library] clips`` (the library's clip index is int16)."""
+
 
 class StageTable(pydantic.BaseModel):
     """A stage table: ``plugin = "name"`` plus that plugin's params (checked in step 2)."""
@@ -78,20 +100,28 @@ def _stage(plugin: str, **params: Any) -> StageTable:
 
 
 class LibrarySection(pydantic.BaseModel):
-    """``[library]``: how ``recogpose library build`` builds a pose library (section 2.2)."""
+    """``[library]``: how ``recogpose library build`` builds a pose library (section 2.2).
 
-    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True)
+    Distances are bounded by 500 units: D_psi (eq 7) is the largest joint displacement, and
+    a whole pose spans about 290 units, so no two poses are further apart.
+    """
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
     clips: tuple[str, ...] = pydantic.Field(
         default=tuple(f"bundled:{a}_{i:02d}" for a in ("walk", "run") for i in range(1, 6)),
-        min_length=1,
+        min_length=1, max_length=MAX_CLIPS,
         description='Motion-capture clips: "bundled:<name>" or a file path (relative to the config file).',
     )
-    d_l: float = pydantic.Field(default=4.0, gt=0, description="Pose selection threshold d_L (units, eq 7).")
-    d_n: float = pydantic.Field(default=12.0, gt=0, description="Neighbour-list radius d_N (units, eq 7; section 3.5).")
-    n_views: int = pydantic.Field(default=36, ge=1, description="Azimuths n_A rendered per pose.")
-    fps: float = pydantic.Field(default=60.0, gt=0, description="Clips are resampled to this rate (Hz).")
-    n_points: int = pydantic.Field(default=100, ge=8, description="Boundary samples n per silhouette (eq 8, 9).")
+    d_l: float = pydantic.Field(default=4.0, gt=0, le=500, description="Pose selection threshold d_L (units, eq 7).")
+    d_n: float = pydantic.Field(
+        default=12.0, gt=0, le=500, description="Neighbour-list radius d_N (units, eq 7; section 3.5)."
+    )
+    n_views: int = pydantic.Field(default=36, ge=1, le=360, description="Azimuths n_A rendered per pose.")
+    fps: float = pydantic.Field(default=60.0, ge=1, le=1000, description="Clips are resampled to this rate (Hz).")
+    n_points: int = pydantic.Field(
+        default=100, ge=8, le=1024, description="Boundary samples n per silhouette (eq 8, 9)."
+    )
     renderer: StageTable = pydantic.Field(
         default_factory=lambda: _stage("pyrender"), description="The library renderer plugin."
     )
@@ -238,19 +268,58 @@ def _schema_error(source: str, exc: pydantic.ValidationError) -> ConfigError:
 
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_bytes().decode("utf-8")
+        raw = read_regular_file(path, max_bytes=MAX_CONFIG_BYTES)
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}; give an existing .toml file or --preset NAME") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path} is a directory; give a .toml config file") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text ({exc.reason}); a config must be a UTF-8 TOML file") from None
+    except NotRegularFile as exc:
+        raise ConfigError(f"{path} is {exc}, not a config file; give a .toml config file") from None
+    except FileTooLarge as exc:
+        raise ConfigError(f"{path}: too large for a config ({exc}); give a .toml config file") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the config file ({exc.strerror or exc})") from None
     try:
-        return tomllib.loads(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text ({exc.reason}); a config must be a UTF-8 TOML file") from None
+    return loads_toml(text.removeprefix("\ufeff"), source=str(path))  # a BOM (Windows editors) is no content
+
+
+def loads_toml(text: str, *, source: str) -> dict[str, Any]:
+    """Parse TOML text of a config; every failure is one ConfigError line.
+
+    Parameters
+    ----------
+    text : str
+    source : str
+        Named in error messages (the file).
+
+    Raises
+    ------
+    ConfigError
+        Not valid TOML, or tables and arrays nested deeper than :data:`MAX_CONFIG_DEPTH`
+        (Python's parser would end in a RecursionError long before a real config's depth).
+    """
+    deep = f"{source}: tables or arrays nested more than {MAX_CONFIG_DEPTH} levels deep; a config nests a few levels"
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(deep) from None
+    if _depth(data) > MAX_CONFIG_DEPTH:
+        raise ConfigError(deep)
+    return data
+
+
+def _depth(value: Any) -> int:
+    """Nesting depth of dicts and lists (iterative: safe on any depth)."""
+    deepest, todo = 0, [(value, 0)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, (dict, list)):
+            deepest = max(deepest, d + 1)
+            todo.extend((c, d + 1) for c in (v.values() if isinstance(v, dict) else v))
+    return deepest
 
 
 def list_presets() -> tuple[str, ...]:
@@ -285,11 +354,23 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _resolve_extends(data: dict[str, Any], *, source: str, base_dir: Path | None, chain: tuple[str, ...]) -> dict[str, Any]:
+def _resolve_extends(data: dict[str, Any], *, source: str, base_dir: Path | None, chain: tuple[str, ...],
+                     default_parent: str | None = DEFAULT_PRESET) -> dict[str, Any]:
+    """Merge ``data`` onto its ``extends`` chain.
+
+    A config file without ``extends`` extends ``default_parent`` (:data:`DEFAULT_PRESET`;
+    None for the presets, whose root ``howe2008`` extends nothing). Its ``[features]``, if
+    given, then replace the preset's set instead of adding to it (docs/config.md).
+    """
     data = dict(data)
     parent = data.pop("extends", None)
     if parent is None:
-        return data
+        if default_parent is None:
+            return data
+        base = _resolve_extends({"extends": default_parent}, source=source, base_dir=None, chain=chain)
+        if "features" in data:
+            base.pop("features", None)
+        return _merge(base, data)
     origin = f"{source}: extends = {parent!r}: "
     if not isinstance(parent, str) or not parent:
         raise ConfigError(f"{source}: extends must be a preset name or a .toml path, got {parent!r}")
@@ -305,13 +386,15 @@ def _resolve_extends(data: dict[str, Any], *, source: str, base_dir: Path | None
         except ConfigError as exc:
             raise ConfigError(f"{origin}{exc}") from None
         parent_data = _absolute_clips(parent_data, path.parent)
-        resolved = _resolve_extends(parent_data, source=str(path), base_dir=path.parent, chain=chain + (ident,))
+        resolved = _resolve_extends(parent_data, source=str(path), base_dir=path.parent, chain=chain + (ident,),
+                                    default_parent=default_parent)
     else:
         ident = f"preset:{parent}"
         if ident in chain:
             raise ConfigError(f"{origin}circular extends ({' -> '.join(chain + (ident,))})")
-        parent_data = tomllib.loads(_preset_text(parent, origin=origin))
-        resolved = _resolve_extends(parent_data, source=f"preset {parent}", base_dir=None, chain=chain + (ident,))
+        parent_data = loads_toml(_preset_text(parent, origin=origin), source=f"preset {parent}")
+        resolved = _resolve_extends(parent_data, source=f"preset {parent}", base_dir=None, chain=chain + (ident,),
+                                    default_parent=None)
     return _merge(resolved, data)
 
 
@@ -354,26 +437,37 @@ def parse_config(data: Mapping[str, Any], *, source: str = "config") -> Pipeline
     return cfg
 
 
-def read_config_data(path: str | os.PathLike) -> dict[str, Any]:
+def read_config_data(path: str | os.PathLike, *, base: str | None = DEFAULT_PRESET) -> dict[str, Any]:
     """Read a TOML config file and resolve its ``extends`` chain (no validation).
 
-    Relative clip paths and relative ``extends`` paths are taken relative to the file.
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Relative clip paths and relative ``extends`` paths are taken relative to the file.
+    base : str or None, keyword-only
+        Preset a file without ``extends`` (an empty file too) starts from, default
+        :data:`DEFAULT_PRESET`; None reads such a file alone (missing tables then take the
+        schema's defaults, the paper's plugins with their defaults).
     """
     path = Path(path)
     data = _absolute_clips(_read_toml(path), path.parent)
-    return _resolve_extends(data, source=str(path), base_dir=path.parent, chain=(str(path.resolve()),))
+    return _resolve_extends(data, source=str(path), base_dir=path.parent, chain=(str(path.resolve()),),
+                            default_parent=base)
 
 
-def load_config_file(path: str | os.PathLike) -> PipelineConfig:
-    """Read and check (step 1) a config file; see :func:`resolve_config` for step 2."""
-    return parse_config(read_config_data(path), source=str(path))
+def load_config_file(path: str | os.PathLike, *, base: str | None = DEFAULT_PRESET) -> PipelineConfig:
+    """Read and check (step 1) a config file; see :func:`resolve_config` for step 2.
+
+    ``base``: see :func:`read_config_data`.
+    """
+    return parse_config(read_config_data(path, base=base), source=str(path))
 
 
 def load_preset(name: str) -> PipelineConfig:
     """Read and check (step 1) a preset shipped with recogpose (see :func:`list_presets`)."""
     source = f"preset {name}"
-    data = tomllib.loads(_preset_text(name, origin=""))
-    data = _resolve_extends(data, source=source, base_dir=None, chain=(f"preset:{name}",))
+    data = loads_toml(_preset_text(name, origin=""), source=source)
+    data = _resolve_extends(data, source=source, base_dir=None, chain=(f"preset:{name}",), default_parent=None)
     return parse_config(data, source=source)
 
 

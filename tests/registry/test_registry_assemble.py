@@ -49,7 +49,8 @@ def test_config_arguments_choose_preset_or_file(tmp_path, fake_catalog):
     add_config_arguments(parser)
     path = tmp_path / "c.toml"
     path.write_text('[segmenter]\nplugin = "threshold"\n')
-    cfg = config_from_args(parser.parse_args(["--config", str(path)]), catalog=fake_catalog)
+    # the file starts from the default preset, whose params only the real plugins know
+    cfg = config_from_args(parser.parse_args(["--config", str(path)]), catalog=load_catalog())
     assert cfg.resolved and cfg.segmenter.plugin == "threshold" and cfg.source == str(path)
     with pytest.raises(SystemExit):
         parser.parse_args(["--config", str(path), "--preset", "howe2008"])

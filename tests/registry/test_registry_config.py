@@ -42,9 +42,21 @@ def test_empty_config_takes_the_paper_plugins():
 
 
 def test_stage_tables_keep_their_params_for_step_two(tmp_path):
-    cfg = load_config_file(write(tmp_path, '[segmenter]\nplugin = "howe_graphcut"\ndelta_fg = 0.7\n'))
+    cfg = load_config_file(write(tmp_path, '[segmenter]\nplugin = "howe_graphcut"\ndelta_fg = 0.7\n'), base=None)
     assert cfg.segmenter.params == {"delta_fg": 0.7}
     assert cfg.source.endswith("config.toml") and not cfg.resolved
+
+
+def test_a_file_without_extends_starts_from_the_default_preset(tmp_path):
+    """An empty file is DEFAULT_PRESET; a table without `plugin` keeps the preset's plugin and
+    the keys it does not set; [features] given in such a file replace the preset's set."""
+    from recogpose_registry import DEFAULT_PRESET, config_to_dict, load_preset
+
+    assert config_to_dict(load_config_file(write(tmp_path, "")))[0] == config_to_dict(load_preset(DEFAULT_PRESET))[0]
+    cfg = load_config_file(write(tmp_path, "[segmenter]\ndelta_fg = 1.0\n[features.turning_angle]\nplugin = 'turning_angle'\n"))
+    preset = load_preset(DEFAULT_PRESET).segmenter
+    assert cfg.segmenter.plugin == preset.plugin and cfg.segmenter.params == {**preset.params, "delta_fg": 1.0}
+    assert list(cfg.features) == ["turning_angle"]
 
 
 def test_unknown_table_is_named_with_the_allowed_tables(tmp_path):
@@ -67,7 +79,6 @@ def test_library_typo_names_table_key_and_allowed_keys(tmp_path):
     ("[library]\nclips = []\n", "[library] clips: "),
     ("[library]\nclips = [1]\n", "[library] clips[0]: Input should be a valid string (got 1)"),
     ('segmenter = "mog2"\n', "[segmenter] must be a table, got 'mog2'"),
-    ("[segmenter]\ndelta_fg = 1.0\n", "[segmenter] missing key 'plugin'"),
     ("[features.hu]\nmetric = 'l1'\n", "[features.hu] missing key 'plugin'"),
     ("[library.renderer]\nplugin = 3\n", "[library.renderer] plugin: Input should be a valid string (got 3)"),
     ("[features]\n", "[features] "),
@@ -151,7 +162,7 @@ def test_errors_in_nested_param_tables_name_the_sub_table(tmp_path, fake_catalog
 
 
 def test_misspelled_param_names_table_key_and_allowed_keys(tmp_path, fake_catalog):
-    cfg = load_config_file(write(tmp_path, '[segmenter]\nplugin = "howe_graphcut"\ndelta_fgg = 1.0\n'))
+    cfg = load_config_file(write(tmp_path, '[segmenter]\nplugin = "howe_graphcut"\ndelta_fgg = 1.0\n'), base=None)
     msg = one_line_error(resolve_config, cfg, fake_catalog)
     assert msg == (
         f"{tmp_path / 'config.toml'}: [segmenter] unknown key 'delta_fgg' for plugin 'howe_graphcut' "
@@ -200,9 +211,21 @@ def test_written_config_round_trips(tmp_path, fake_catalog):
     cfg = resolve_config(parse_config(data), fake_catalog)
     path = write_config(cfg, tmp_path / "out" / "run.config.toml")
     assert path.is_file() and not list(path.parent.glob(".*.tmp"))
-    again = load_config_file(path)
+    again = load_config_file(path, base=None)  # the fake plugins know none of the default preset's params
     assert resolve_config(again, fake_catalog).model_dump() == cfg.model_dump()
     assert tomllib.loads(path.read_text())["segmenter"] == {"plugin": "threshold", "level": 0.25}
+
+
+def test_written_resolved_config_reads_back_the_same_on_the_default_base(tmp_path):
+    """A resolved config spells out every param, so reading it back on top of the default
+    preset (it has no extends) changes nothing, for a preset far from the default too."""
+    from recogpose_registry import load_catalog, load_preset
+
+    catalog = load_catalog()
+    for name in ("howe2008", "table2-m", "recogpose-local"):
+        cfg = resolve_config(load_preset(name), catalog)
+        again = resolve_config(load_config_file(write_config(cfg, tmp_path / f"{name}.toml")), catalog)
+        assert again.model_dump() == cfg.model_dump(), name
 
 
 def test_none_is_written_as_the_string_none_and_reads_back(tmp_path, fake_catalog):
@@ -216,7 +239,7 @@ def test_none_is_written_as_the_string_none_and_reads_back(tmp_path, fake_catalo
     assert tomllib.loads(text)["chainer"]["facing_limit_deg"] == "none"
     # a str-or-None field keeps None unwritten (the string "none" would be a legal value there)
     assert "# params set to None (TOML has no null; not written): chainer.note" in text
-    again = build_pipeline(load_config_file(write_config(cfg, tmp_path / "c.toml")), fake_catalog)
+    again = build_pipeline(load_config_file(write_config(cfg, tmp_path / "c.toml"), base=None), fake_catalog)
     assert again.chainer.params == pipe.chainer.params
 
 

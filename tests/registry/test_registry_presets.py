@@ -125,11 +125,15 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
     in the chainer's forward-travel prior and the segmenter's shadow test and model refits; the
     paper presets keep them off."""
+    from recogpose_registry import load_catalog, resolve_config
+
+    catalog = load_catalog()
     for ours, paper in (("recogpose", "howe2008"), ("recogpose-local", "howe2008-local")):
-        a, b = config_to_dict(load_preset(ours))[0], config_to_dict(load_preset(paper))[0]
+        # resolved: recogpose-local extends recogpose and takes the local retriever's defaults
+        a, b = (config_to_dict(resolve_config(load_preset(n), catalog))[0] for n in (ours, paper))
         assert a["chainer"].pop("travel_weight") > 0 and b["chainer"].get("travel_weight", 0) == 0
-        assert a["segmenter"].pop("shadow_value_ratio") is not None
-        assert b["segmenter"].pop("shadow_value_ratio", None) is None
+        assert a["segmenter"].pop("shadow_value_ratio") != "none"
+        assert b["segmenter"].pop("shadow_value_ratio") == "none"
         assert a["segmenter"].pop("refine_rounds") > 0 and b["segmenter"].pop("refine_rounds", 0) == 0
         a["chainer"].pop("travel_window_s", None)
         b["chainer"].pop("travel_window_s", None)
