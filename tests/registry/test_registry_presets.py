@@ -131,7 +131,7 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
     for ours, paper in (("recogpose", "howe2008"), ("recogpose-local", "howe2008-local")):
         # resolved: recogpose-local extends recogpose and takes the local retriever's defaults
         a, b = (config_to_dict(resolve_config(load_preset(n), catalog))[0] for n in (ours, paper))
-        assert a["chainer"].pop("travel_weight") > 0 and b["chainer"].get("travel_weight", 0) == 0
+        assert a["chainer"].pop("travel_weight") > 0 and b["chainer"].pop("travel_weight") == 0
         assert a["segmenter"].pop("shadow_value_ratio") != "none"
         assert b["segmenter"].pop("shadow_value_ratio") == "none"
         assert a["segmenter"].pop("refine_rounds") > 0 and b["segmenter"].pop("refine_rounds", 0) == 0
