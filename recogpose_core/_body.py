@@ -58,11 +58,11 @@ class EndCap(pydantic.BaseModel):
     semi-axes ``width`` (part x), ``length`` (part y, along the bone) and ``depth`` (part z).
     """
 
-    model_config = pydantic.ConfigDict(extra="forbid", frozen=True)
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    width: float = pydantic.Field(gt=0, description="semi-axis along the part's width axis (x), units")
-    depth: float = pydantic.Field(gt=0, description="semi-axis along the part's depth axis (z), units")
-    length: float = pydantic.Field(gt=0, description="semi-axis along the bone (y), units")
+    width: float = pydantic.Field(gt=0, le=200, description="semi-axis along the part's width axis (x), units")
+    depth: float = pydantic.Field(gt=0, le=200, description="semi-axis along the part's depth axis (z), units")
+    length: float = pydantic.Field(gt=0, le=200, description="semi-axis along the bone (y), units")
     at: float = pydantic.Field(
         ge=-1.0, le=2.0,
         description="centre on the bone as a fraction of the bone length (0 proximal joint, 1 distal joint)",
@@ -174,7 +174,7 @@ class BodyModelParams(pydantic.BaseModel):
     the rest keeps the default average-adult value. Left and right parts share a shape.
     """
 
-    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
     head: PartShape = pydantic.Field(description="neck -> top of head; jaw and cranium caps")
     neck: PartShape = pydantic.Field(description="thorax -> neck")
@@ -186,7 +186,7 @@ class BodyModelParams(pydantic.BaseModel):
     thigh: PartShape = pydantic.Field(description="hip -> knee")
     shin: PartShape = pydantic.Field(description="knee -> ankle")
     foot: PartShape = pydantic.Field(description="ankle -> toe; the proximal cap is the heel")
-    density: float = pydantic.Field(1.0, gt=0, description="uniform density; mass = density * volume (units^3)")
+    density: float = pydantic.Field(1.0, gt=0, le=1e6, description="uniform density; mass = density * volume (units^3)")
     mesh_segments: int = pydantic.Field(
         24, ge=8, le=256, description="cap tessellation: points around each cap ellipse (meshes, pyrender)"
     )

@@ -99,6 +99,10 @@ _BASE_SPECS: dict[str, tuple[tuple, str]] = {
 
 _REBUILD = "rebuild it with `recogpose library build --config FILE --out DIR`"
 
+_FINITE_ARRAYS = ("poses", "prev_poses", "facing_deg", "azimuths_deg", "view_scale", "view_center", "nbr_dist")
+"""Arrays checked for NaN and infinity when a library is opened (not depth_lowres: NaN off the
+body by design); a NaN pose would otherwise fail deep in tracking as if the video were at fault."""
+
 
 def library_array_specs(feature_shapes: Mapping[str, tuple[int, ...]] | None = None) -> dict[str, tuple[tuple, str]]:
     """Shape/dtype of every array file of the format.
@@ -358,6 +362,9 @@ class PoseLibrary:
             _resolve_dims({k: v.shape for k, v in arrays.items()}, specs)
         except ValueError as exc:
             raise LibraryError(f"pose library {path} is corrupt: {exc}; {_REBUILD}") from None
+        for name in _FINITE_ARRAYS:
+            if not np.isfinite(arrays[name]).all():
+                raise LibraryError(f"pose library {path} is corrupt: {name}.npy holds NaN or infinite values; {_REBUILD}")
         return cls(path, manifest, arrays)
 
     def __repr__(self) -> str:

@@ -56,6 +56,13 @@ from ._types import Flow, Mask, MotionClip, Observation
 
 __all__ = ["build_library", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame"]
 
+MAX_CLIP_FRAMES = 1_000_000
+"""Most frames of one clip after resampling to the library fps (a 70-minute clip at 240 fps);
+more would exhaust memory before the pose selection starts."""
+
+MAX_LIBRARY_ENTRIES = 50_000_000
+"""Most entries (poses x views) of a library (about 150 GB of arrays)."""
+
 _CHUNK_RE_FMT = "chunk_{:06d}.npz"
 _PLAN = "plan.json"
 
@@ -137,8 +144,14 @@ def select_clip_poses(clip: MotionClip, *, d_l: float, fps: float) -> ClipSelect
     -------
     ClipSelection
     """
-    from ._pose import cm_per_unit, normalize_pose, resample_clip, select_library_poses
+    from ._pose import cm_per_unit, normalize_pose, resample_clip, resampled_length, select_library_poses
 
+    n_frames = resampled_length(len(clip), clip.fps, fps)
+    if n_frames > MAX_CLIP_FRAMES:
+        raise ConfigError(
+            f"clip {clip.name!r} ({len(clip)} frames at {clip.fps:g} fps) would have {n_frames:,} frames at "
+            f"[library] fps = {fps:g}, more than {MAX_CLIP_FRAMES:,}; lower [library] fps or split the clip"
+        )
     res = resample_clip(clip, fps)
     world = res.canonical
     if world.shape[0] < 2:
@@ -538,6 +551,11 @@ def build_library(
     n_poses = poses.shape[0]
     azimuths = (np.arange(n_views, dtype=np.float64) * (360.0 / n_views)).astype(np.float32)
     n_entries = n_poses * n_views
+    if n_entries > MAX_LIBRARY_ENTRIES:
+        raise ConfigError(
+            f"the library would hold {n_poses:,} poses x {n_views} views = {n_entries:,} entries, more than "
+            f"{MAX_LIBRARY_ENTRIES:,}; raise [library] d_l, lower n_views or use fewer clips"
+        )
     if len(clips) > np.iinfo(np.int16).max:
         raise LibraryError(f"too many clips ({len(clips)}) for the int16 clip index")
     clip_records = [_clip_record(c, s) for c, s in zip(clips, sels)]

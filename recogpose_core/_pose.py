@@ -442,6 +442,25 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+def resampled_length(n_frames: int, clip_fps: float, fps: float) -> int:
+    """Frames of a clip of ``n_frames`` at ``clip_fps`` after :func:`resample_clip` to ``fps``.
+
+    Parameters
+    ----------
+    n_frames : int
+    clip_fps, fps : float
+        The clip's rate and the target rate (> 0).
+
+    Returns
+    -------
+    int
+        ``floor((n_frames - 1) * fps / clip_fps) + 1`` (``n_frames`` when the rates agree).
+    """
+    if abs(fps - clip_fps) <= 1e-9 * fps:
+        return int(n_frames)
+    return int(np.floor((n_frames - 1) * fps / clip_fps + 1e-6)) + 1
+
+
 def resample_clip(clip: MotionClip, fps: float = 60.0) -> MotionClip:
     """Resample a clip to another frame rate (the library uses 60 Hz).
 
@@ -467,7 +486,7 @@ def resample_clip(clip: MotionClip, fps: float = 60.0) -> MotionClip:
     if abs(fps - clip.fps) <= 1e-9 * fps:
         return clip
     f = len(clip)
-    n_out = int(np.floor((f - 1) * fps / clip.fps + 1e-6)) + 1
+    n_out = resampled_length(f, clip.fps, fps)
     s = np.arange(n_out) * (clip.fps / fps)
     i0 = np.minimum(np.floor(s + 1e-9).astype(np.int64), max(f - 2, 0))
     i1 = np.minimum(i0 + 1, f - 1)

@@ -50,9 +50,13 @@ __all__ = [
 
 
 class StageParams(pydantic.BaseModel):
-    """Base of every stage's ``Params``: unknown keys are errors, defaults are validated."""
+    """Base of every stage's ``Params``: unknown keys are errors, defaults are validated.
 
-    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    Numbers are finite (NaN and infinity are refused); give every field bounds that refuse
+    what cannot run (a pool of 1e8 candidates) while allowing every real use.
+    """
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 def format_validation_error(where: str, exc: pydantic.ValidationError, model: type | None = None) -> str:
@@ -320,6 +324,18 @@ class Retriever(Stage):
 
         ``previous`` is the last frame's pool (None on the first frame or after a lost
         frame: global search).
+        """
+
+    def check_library(self, library: "PoseLibrary") -> None:
+        """Refuse a library this retriever's params cannot search (default: accept any).
+
+        Called before tracking starts, so that a mismatch of params and library fails at
+        once and not at the second frame.
+
+        Raises
+        ------
+        LibraryError
+            Names the library and the fix (e.g. a search radius beyond its neighbour lists).
         """
 
 

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from ._errors import InputError, RecogposeError, RecogposeWarning
+from ._files import not_regular_reason
 from ._types import Frame
 
 __all__ = ["VideoInfo", "video_info", "read_video", "VideoWriter", "write_image", "is_grayscale"]
@@ -75,6 +76,9 @@ def _open(path) -> tuple[cv2.VideoCapture, str]:
                 f"video {p!r} is a directory; give a video file or an image pattern such as "
                 f"'{os.path.join(p, '%04d.png')}'"
             )
+        kind = not_regular_reason(os.stat(p).st_mode)
+        if kind is not None:  # a named pipe would block OpenCV, /dev/zero never ends
+            raise InputError(f"video {p!r} is {kind}, not a regular file; give a video file")
         if os.path.getsize(p) == 0:
             raise InputError(f"video {p!r} is an empty file (0 bytes); re-export the video")
     # image patterns go through OpenCV's image-sequence backend, which returns every image as

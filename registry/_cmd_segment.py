@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import tomllib
 from pathlib import Path
 
 import cv2
@@ -33,7 +32,7 @@ from recogpose_core._video import VideoWriter
 
 from ._assemble import DEFAULT_PRESET, build_stage, write_resolved_config
 from ._catalog import load_catalog
-from ._config import StageTable, load_config_file, load_preset, resolve_config
+from ._config import StageTable, load_config_file, load_preset, loads_toml, resolve_config
 
 __all__ = ["register", "run", "parse_param"]
 
@@ -73,9 +72,11 @@ def parse_param(text: str) -> tuple[str, object]:
     key, raw = (s.strip() for s in text.split("=", 1))
     if not key:
         raise ConfigError(f"--param {text!r}: empty key")
+    if key == "plugin":
+        raise ConfigError(f"--param {text!r}: the segmenter plugin is chosen with --plugin {raw or 'NAME'}, not --param")
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+        value = loads_toml(f"v = {raw}", source=f"--param {text!r}")["v"]
+    except ConfigError:  # not a TOML value: a bare word
         value = raw
     return key, value
 

@@ -62,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
         return run_batch(args)
     pipe = pipeline_from_args(args)
     library = PoseLibrary.open(args.library)
+    pipe.retriever.check_library(library)  # params the library cannot serve fail before tracking
     tracked = run_tracking(
         args.video[0], pipe, library, args.out,
         max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
@@ -76,14 +77,15 @@ def run_batch(args: argparse.Namespace) -> int:
     from recogpose_core import ConfigError
     from recogpose_core._executor import make_executor
 
-    from ._assemble import config_from_args
+    from ._assemble import build_pipeline, config_from_args
     from ._batch import batch_videos, track_batch
 
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     videos = batch_videos(args.video, args.batch)
     cfg = config_from_args(args)
-    PoseLibrary.open(args.library)  # a missing or corrupt library fails here, not in every task
+    # a missing or corrupt library, or one the retriever's params cannot search, fails here, not in every task
+    build_pipeline(cfg).retriever.check_library(PoseLibrary.open(args.library))
     with make_executor(args.executor, workers=args.workers, scheduler=args.scheduler) as executor:
         if not args.quiet:
             print(f"{len(videos)} videos, executor: {executor.describe()}")

@@ -240,6 +240,9 @@ def _format_one(err: Mapping[str, Any], *, table: str, key: list, allowed: list[
     if not key and typ in ("model_type", "dict_type", "model_attributes_type"):
         return f"[{table}] must be a table, got {_short(err.get('input'))}"
     name = _key_str(key)
+    if not name and typ == "value_error":  # a check across keys: the input is the whole table
+        msg = str(err.get("msg")).removeprefix("Value error, ")
+        return f"{where}{context.strip()}: {msg}" if context else f"{where}{msg}"
     head = f"{where}{name}{context}: " if name else where
     return f"{head}{err.get('msg')} (got {_short(err.get('input'))})"
 

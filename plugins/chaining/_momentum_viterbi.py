@@ -64,21 +64,21 @@ class FlowSamples:
 
 
 class MomentumViterbiParams(StageParams):
-    lambda_1: float = Field(0.01, ge=0, description="weight of Q_mom, conservation of momentum (eq 13)")
-    lambda_2: float = Field(100.0, ge=0, description="weight of Q_flow, match to observed flow (eq 13)")
+    lambda_1: float = Field(0.01, ge=0, le=1e6, description="weight of Q_mom, conservation of momentum (eq 13)")
+    lambda_2: float = Field(100.0, ge=0, le=1e6, description="weight of Q_flow, match to observed flow (eq 13)")
     facing_limit_deg: float | None = Field(
         90.0, gt=0, le=180,
         description="Q_motion is infinite when pelvis facing changes by more than this between "
         "successive frames (section 2.4); null disables the rule",
     )
-    n_grid: int = Field(200, ge=1, description="|P*|, grid points for the flow term (eq 15)")
+    n_grid: int = Field(200, ge=1, le=10_000, description="|P*|, grid points for the flow term (eq 15)")
     frame_unit: float = Field(
-        100.0, gt=0,
+        100.0, gt=0, le=1e6,
         description="Q_frame = frame_unit * chamfer / silhouette height (chamfer in percent of "
         "the body's height by default), so all terms are independent of image scale",
     )
     travel_weight: float = Field(
-        0.0, ge=0,
+        0.0, ge=0, le=1e6,
         description="weight of the forward-travel prior (not in the paper; recogpose_core._travel): "
         "per frame, weight * disagreement (1/s) of the candidate's facing with the direction the "
         "silhouette travels (growing = approaching, moving sideways); rules out the mirror "

@@ -28,7 +28,7 @@ class DISParams(StageParams):
         "fast", description="OpenCV DIS preset (speed/accuracy trade-off)."
     )
     roi_margin: int = Field(
-        24, ge=0, description="Pixels added around the ROI's box before computing (covers the largest motion)."
+        24, ge=0, le=1024, description="Pixels added around the ROI's box before computing (covers the largest motion)."
     )
 
 

@@ -23,10 +23,10 @@ class FarnebackParams(StageParams):
     winsize: int = Field(15, ge=3, le=63, description="Averaging window (px).")
     iterations: int = Field(3, ge=1, le=20, description="Iterations per level.")
     poly_n: Literal[5, 7] = Field(5, description="Pixel neighbourhood of the polynomial expansion.")
-    poly_sigma: float = Field(1.1, gt=0.0, description="Gaussian sigma of the expansion (1.1 for poly_n=5, 1.5 for 7).")
+    poly_sigma: float = Field(1.1, gt=0.0, le=10.0, description="Gaussian sigma of the expansion (1.1 for poly_n=5, 1.5 for 7).")
     gaussian_window: bool = Field(False, description="Gaussian instead of box averaging window (slower, more accurate).")
     roi_margin: int = Field(
-        24, ge=0, description="Pixels added around the ROI's box before computing (covers the largest motion)."
+        24, ge=0, le=1024, description="Pixels added around the ROI's box before computing (covers the largest motion)."
     )
 
 

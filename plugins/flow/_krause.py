@@ -68,10 +68,10 @@ class KrauseParams(StageParams):
         "the regularization of weak texture.",
     )
     bias: float = Field(
-        0.5, ge=0.0, description="SSD penalty per squared pixel of displacement (gray levels^2), breaks ties."
+        0.5, ge=0.0, le=1e6, description="SSD penalty per squared pixel of displacement (gray levels^2), breaks ties."
     )
     roi_margin: int = Field(
-        24, ge=0, description="Pixels added around the ROI's box before computing (covers the largest motion)."
+        24, ge=0, le=1024, description="Pixels added around the ROI's box before computing (covers the largest motion)."
     )
 
     @field_validator("block")

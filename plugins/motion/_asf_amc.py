@@ -518,13 +518,13 @@ class AsfAmcSource(MotionSource):
         asf: str | None = pydantic.Field(
             None, description="ASF skeleton of the AMC file; default: <stem>.asf, <subject>.asf "
             "or the only .asf next to it.")
-        fps: float = pydantic.Field(120.0, gt=0, description="Frame rate of the AMC (CMU: 120 Hz).")
+        fps: float = pydantic.Field(120.0, ge=1, le=10_000, description="Frame rate of the AMC (CMU: 120 Hz).")
         naming: Literal["auto", "cmu", "mixamo"] = pydantic.Field(
             "auto", description="Built-in joint-name table; 'auto' tries cmu, then mixamo.")
         joint_map: dict[str, str] | None = pydantic.Field(
             None, description="Canonical joint -> bone point ('bone' = its start, 'bone/end', 'root').")
         cm_per_unit: float | None = pydantic.Field(
-            None, gt=0, description="Centimetres per file unit; default 2.54 / (:units length).")
+            None, gt=0, le=1e4, description="Centimetres per file unit; default 2.54 / (:units length).")
 
         _known = pydantic.field_validator("joint_map")(check_joint_map_keys)
 

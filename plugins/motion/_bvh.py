@@ -413,7 +413,7 @@ class BvhSource(MotionSource):
             None, description="Canonical joint -> file joint name ('<joint>/end' for its End Site), "
             "overriding the built-in table for those joints.")
         cm_per_unit: float = pydantic.Field(
-            1.0, gt=0, description="Centimetres per file length unit (1.0: the file is in cm).")
+            1.0, gt=0, le=1e4, description="Centimetres per file length unit (1.0: the file is in cm).")
         position_channels: Literal["add", "replace"] = pydantic.Field(
             "add", description="Position channels add to the joint's OFFSET ('add') or replace "
             "it ('replace', absolute root positions); equal when that OFFSET is zero.")

@@ -37,7 +37,7 @@ class RenderParams(StageParams):
         description="side of the square view, pixels (the default fits any walking/running pose)",
     )
     scale: float | None = pydantic.Field(
-        None, gt=0,
+        None, gt=0, le=100,
         description="pixels per body unit; default size / 290 (0.44 at 128 px: the ~290 units a running pose spans fit)",
     )
     pelvis_row: float = pydantic.Field(

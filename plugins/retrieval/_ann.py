@@ -52,13 +52,13 @@ _BLOCK = 131072  # entries per block when reading the library's descriptor array
 class AnnParams(RankFusionParams):
     """Params of :class:`AnnRetriever` (the pool sizes and scoring are :class:`RankFusion`'s)."""
 
-    shortlist: int = Field(4000, ge=1, description="Entries each category's ANN index returns per frame (then scored exactly).")
-    nprobe: int = Field(32, ge=1, description="Inverted lists probed per query (more: better recall, slower).")
+    shortlist: int = Field(4000, ge=1, le=10_000_000, description="Entries each category's ANN index returns per frame (then scored exactly).")
+    nprobe: int = Field(32, ge=1, le=1 << 20, description="Inverted lists probed per query (more: better recall, slower).")
     n_lists: int | None = Field(
-        None, ge=1, description="Inverted lists of the index (None: 2 sqrt(E), at most 4096 and E / 39)."
+        None, ge=1, le=1 << 20, description="Inverted lists of the index (None: 2 sqrt(E), at most 4096 and E / 39)."
     )
     descriptor_points: int = Field(
-        32, ge=4, description="Samples of the turning function and of the half-chamfer points in the compact descriptor."
+        32, ge=4, le=1024, description="Samples of the turning function and of the half-chamfer points in the compact descriptor."
     )
     cache: bool = Field(True, description="Write the index next to the library (<library>.ann/) and reuse it.")
     seed: int = Field(0, description="Seed of the k-means training sample of the index.")

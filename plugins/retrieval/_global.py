@@ -13,7 +13,7 @@ from pydantic import Field
 
 from recogpose_core import StageParams
 
-from ._rank_fusion import RankFusion, RetrievalParams, _union
+from ._rank_fusion import PoolSize, RankFusion, RetrievalParams, _union
 
 __all__ = ["GlobalRetriever", "GlobalParams"]
 
@@ -21,7 +21,7 @@ __all__ = ["GlobalRetriever", "GlobalParams"]
 class GlobalParams(RetrievalParams):
     """Params of :class:`GlobalRetriever`."""
 
-    n_global: tuple[int, int, int] = Field(
+    n_global: tuple[PoolSize, PoolSize, PoolSize] = Field(
         (35, 15, 15), description="Candidates from the whole library per category (composite, flow, silhouette); Table 2 G."
     )
 

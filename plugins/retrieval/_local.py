@@ -31,10 +31,11 @@ __all__ = ["LocalRetriever", "LocalParams"]
 class LocalParams(RankFusionParams):
     """Params of :class:`LocalRetriever`."""
 
-    d_n: float = Field(12.0, gt=0.0, description="Search radius d_N (units, eq 7) around the last pool's poses; at most the library's d_n.")
+    d_n: float = Field(12.0, gt=0.0, le=500.0, description="Search radius d_N (units, eq 7) around the last pool's poses; at most the library's d_n.")
     recover_ratio: float | None = Field(
         None,
         gt=1.0,
+        le=1e6,
         description="Redo the frame with a full search when its best Q_frame exceeds this multiple of the "
         "previous frame's best (None: never, as in the paper).",
     )
@@ -51,6 +52,9 @@ class LocalRetriever(RankFusion):
 
     name: ClassVar[str] = "local"
     Params: ClassVar[type[StageParams]] = LocalParams
+
+    def _radii(self) -> dict[str, float]:
+        return {"d_n": float(self.params.d_n), **super()._radii()}
 
     def _select(self, queries, state, previous):
         if previous is None or len(previous) == 0:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, ClassVar, Mapping
+from typing import Annotated, Any, ClassVar, Mapping
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -60,6 +60,13 @@ __all__ = ["RankFusion", "RankFusionParams", "RetrievalParams", "CATEGORIES", "p
 CATEGORIES: tuple[str, ...] = ("composite", "flow", "silhouette")
 """The three candidate categories of section 2.3, in the order of ``n_local``/``n_global``."""
 
+MAX_POOL = 10_000
+"""Largest pool size per category (the paper's largest, Table 2 H, is 45; every candidate is
+registered and chained, so a pool of 1e8 would never finish)."""
+
+PoolSize = Annotated[int, Field(ge=0, le=MAX_POOL)]
+"""One category's pool size in ``n_local`` / ``n_global``."""
+
 def _counts(value) -> tuple[int, int, int]:
     t = tuple(int(v) for v in value)
     if len(t) != 3 or any(v < 0 for v in t):
@@ -73,13 +80,13 @@ def _counts(value) -> tuple[int, int, int]:
 class RetrievalParams(StageParams):
     """Params shared by the three retrievers."""
 
-    n_global: tuple[int, int, int] = Field(
+    n_global: tuple[PoolSize, PoolSize, PoolSize] = Field(
         (10, 5, 5), description="N_G: candidates from the whole library per category (composite, flow, silhouette)."
     )
     prune_ratio: float | None = Field(
-        0.5, ge=0.0, description="Prune candidates whose chamfer score exceeds the leader's by more than this fraction (None: no pruning)."
+        0.5, ge=0.0, le=100.0, description="Prune candidates whose chamfer score exceeds the leader's by more than this fraction (None: no pruning)."
     )
-    min_pool: int = Field(10, ge=1, description="Pruning never leaves fewer candidates than this (mirrors included).")
+    min_pool: int = Field(10, ge=1, le=MAX_POOL, description="Pruning never leaves fewer candidates than this (mirrors included).")
     mirror: bool = Field(True, description="Supplement the pool with the mirror LOS-inverse of every candidate.")
     turning_angle: str | None = Field("turning_angle", description="Feature key of D_theta (eq 8); None leaves it out.")
     half_chamfer: str | None = Field("half_chamfer", description="Feature key of D_chi (eq 9); None leaves it out.")
@@ -92,6 +99,8 @@ class RetrievalParams(StageParams):
     @model_validator(mode="after")
     def _check(self):
         _counts(self.n_global)
+        if not any(n for pool in self._pools() for n in pool):
+            raise ValueError("every pool size is 0, so no candidate would be retrieved; give at least one size > 0")
         keys = [k for k in (self.turning_angle, self.half_chamfer, self.flow_moments) if k]
         if not keys:
             raise ValueError("at least one of turning_angle, half_chamfer, flow_moments must name a feature")
@@ -102,19 +111,26 @@ class RetrievalParams(StageParams):
                 raise ValueError(f"weights[{k!r}] must be a finite number >= 0, got {w}")
         return self
 
+    def _pools(self) -> tuple[tuple[int, int, int], ...]:
+        """The pool sizes a first frame draws from (one of them must be > 0)."""
+        return (self.n_global,)
+
 
 class RankFusionParams(RetrievalParams):
     """Params of :class:`RankFusion` (the paper's defaults)."""
 
-    n_local: tuple[int, int, int] = Field(
+    n_local: tuple[PoolSize, PoolSize, PoolSize] = Field(
         (20, 10, 10), description="N_L: candidates from the local set per category (composite, flow, silhouette)."
     )
-    local_radius: float = Field(6.0, gt=0.0, description="Local set: poses within this D_psi (units, eq 7) of the last pool's poses.")
+    local_radius: float = Field(6.0, gt=0.0, le=500.0, description="Local set: poses within this D_psi (units, eq 7) of the last pool's poses.")
 
     @model_validator(mode="after")
     def _check_local(self):
         _counts(self.n_local)
         return self
+
+    def _pools(self) -> tuple[tuple[int, int, int], ...]:
+        return (self.n_local, self.n_global)
 
 
 @dataclass
@@ -211,10 +227,26 @@ class RankFusion(Retriever):
             return st
         return None
 
+    def _radii(self) -> dict[str, float]:
+        """Search radii (param name -> units) the library's neighbour lists must cover."""
+        return {"local_radius": float(self.params.local_radius)}
+
+    def check_library(self, library) -> None:
+        """Refuse a library whose neighbour lists (radius d_n) are shorter than a search radius."""
+        d_n = getattr(library, "d_n", None)
+        for key, r in self._radii().items():
+            if d_n is not None and r > d_n + 1e-9:
+                raise LibraryError(
+                    f"pose library {library.path} has neighbour lists up to d_n = {d_n:g} units, but "
+                    f"[retriever] {key} = {r:g} searches further; rebuild the library with [library] "
+                    f"d_n >= {r:g} (`recogpose library build` with this config) or lower {key}"
+                )
+
     def _prepare(self, library, features: Mapping[str, Feature]) -> _Prepared:
         st = self._cached(library, features)
         if st is not None:
             return st
+        self.check_library(library)
         keys = self.feature_keys
         have = getattr(library, "descriptors", None)
         if have is None:

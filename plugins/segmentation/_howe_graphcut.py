@@ -23,19 +23,19 @@ __all__ = ["HoweGraphCut", "HoweParams", "DeviationParams", "DeviationSegmenter"
 class DeviationParams(StageParams):
     """Background model and scaled-deviation parameters (eq 1-5), shared with ``threshold``."""
 
-    n_model_frames: int = Field(300, ge=10, description="Frames the background model is fitted on (the first N; all if fewer).")
+    n_model_frames: int = Field(300, ge=10, le=3000, description="Frames the background model is fitted on (the first N; all if fewer).")
     trim_fraction: float = Field(0.2, gt=0.0, le=1.0, description="Middle fraction of each pixel's sorted values used for the robust mean/variance.")
     consistent_sigma: bool = Field(True, description="Rescale the trimmed variance to estimate the Gaussian's variance (divide by the middle-fraction variance of a unit Gaussian, 0.0214 for 0.2).")
-    sigma_floor: float = Field(0.02, gt=0.0, description="Smallest per-pixel standard deviation (unit HSV: hue in turns, S and V in [0, 1]); covers codec noise on pixels whose model-frame values barely vary.")
+    sigma_floor: float = Field(0.02, gt=0.0, le=1.0, description="Smallest per-pixel standard deviation (unit HSV: hue in turns, S and V in [0, 1]); covers codec noise on pixels whose model-frame values barely vary.")
     dark_value: float = Field(0.1, ge=0.0, lt=1.0, description="Saturation is damped below this value (S = (max-min)/max(V, dark_value)): near-black pixels have no reliable hue or saturation; 0 = plain HSV.")
-    z_h: float = Field(0.1, ge=0.0, description="Hue dead zone z_H of eq 2.")
-    z_v: float = Field(0.1, ge=0.0, description="Value dead zone z_V of eq 4 (tolerates darkening up to z_V: shadows).")
-    w_h: float = Field(0.4, ge=0.0, description="Weight of Delta_H in eq 5.")
-    w_s: float = Field(0.2, ge=0.0, description="Weight of Delta_S in eq 5.")
-    w_v: float = Field(0.4, ge=0.0, description="Weight of Delta_V in eq 5.")
+    z_h: float = Field(0.1, ge=0.0, le=1.0, description="Hue dead zone z_H of eq 2.")
+    z_v: float = Field(0.1, ge=0.0, le=1.0, description="Value dead zone z_V of eq 4 (tolerates darkening up to z_V: shadows).")
+    w_h: float = Field(0.4, ge=0.0, le=100.0, description="Weight of Delta_H in eq 5.")
+    w_s: float = Field(0.2, ge=0.0, le=100.0, description="Weight of Delta_S in eq 5.")
+    w_v: float = Field(0.4, ge=0.0, le=100.0, description="Weight of Delta_V in eq 5.")
     eq4_sigma: Literal["v", "s"] = Field("v", description="Denominator of eq 4: 'v' = sigma_V (shipped; the printed sigma_S reads as a typo, see docs/segmentation.md), 's' = as printed.")
-    delta_fg: float = Field(1.2, gt=0.0, description="Foreground cost Delta_FG of eq 6 (threshold on Delta for `threshold`).")
-    cleanup_radius: int = Field(0, ge=0, description="Radius of an optional opening+closing of the mask (0 = off).")
+    delta_fg: float = Field(1.2, gt=0.0, le=1000.0, description="Foreground cost Delta_FG of eq 6 (threshold on Delta for `threshold`).")
+    cleanup_radius: int = Field(0, ge=0, le=100, description="Radius of an optional opening+closing of the mask (0 = off).")
     refine_rounds: int = Field(
         0, ge=0, le=5,
         description="Background model fitted on the video itself (no background video): refit it this many "
@@ -48,11 +48,11 @@ class DeviationParams(StageParams):
         None, description="Cast-shadow test (not in the paper; _shadow.py): pixels with lo <= V / mu_V <= hi and "
         "the background's hue, saturation and texture count as background (Delta = 0). null = off (the paper)."
     )
-    shadow_max_hue: float = Field(0.03, ge=0.0, description="Shadow test: largest chroma-weighted hue difference |H - mu_H| min(S, mu_S) (turns).")
-    shadow_max_saturation: float = Field(0.1, ge=0.0, description="Shadow test: largest |S - mu_S|.")
-    shadow_window: int = Field(7, ge=3, description="Shadow test: side of the window of the texture correlation (odd).")
+    shadow_max_hue: float = Field(0.03, ge=0.0, le=1.0, description="Shadow test: largest chroma-weighted hue difference |H - mu_H| min(S, mu_S) (turns).")
+    shadow_max_saturation: float = Field(0.1, ge=0.0, le=1.0, description="Shadow test: largest |S - mu_S|.")
+    shadow_window: int = Field(7, ge=3, le=101, description="Shadow test: side of the window of the texture correlation (odd).")
     shadow_min_correlation: float = Field(0.5, ge=-1.0, le=1.0, description="Shadow test: smallest correlation of frame and background value over the window (the background's texture shows through a shadow, not through a garment).")
-    shadow_min_texture: float = Field(0.01, ge=0.0, description="Shadow test: smallest local std of the background value for the texture test to count (no shadow on textureless background).")
+    shadow_min_texture: float = Field(0.01, ge=0.0, le=1.0, description="Shadow test: smallest local std of the background value for the texture test to count (no shadow on textureless background).")
 
     @model_validator(mode="after")
     def _check_shadow(self):
@@ -67,12 +67,12 @@ class DeviationParams(StageParams):
 class HoweParams(DeviationParams):
     """Parameters of ``howe_graphcut``."""
 
-    nu: float = Field(3.0, ge=0.0, description="Smoothness weight nu of eq 6.")
+    nu: float = Field(3.0, ge=0.0, le=1000.0, description="Smoothness weight nu of eq 6.")
     diagonal_c: float = Field(0.3204, ge=0.0, le=1.0, description="C of diagonal neighbours, the paper's value (meant to equalize diagonal and straight boundaries; exact counting gives 1/sqrt 2, see docs/segmentation.md).")
-    tau: float = Field(0.1, ge=0.0, description="Edge test |I(p)-I(q)| - |mu(p)-mu(q)| > tau on the value plane (unit V) that lowers a 4-neighbour C.")
+    tau: float = Field(0.1, ge=0.0, le=1.0, description="Edge test |I(p)-I(q)| - |mu(p)-mu(q)| > tau on the value plane (unit V) that lowers a 4-neighbour C.")
     edge_c: float = Field(0.25, ge=0.0, le=1.0, description="C of a 4-neighbour pair across an edge present in the frame but not in the background.")
-    roi_margin: int | None = Field(8, ge=1, description="Cut only the components of the seeds dilated by this many pixels (measured equal to the full cut at 8, not proved; see docs/segmentation.md); null = exact full-frame cut.")
-    seed_window: int = Field(7, ge=1, description="Seeds: pixels of {Delta > Delta_FG} whose window of this side holds the excess any foreground region needs (nu (4 C_min + 4 C_diag)); 1 = all of them.")
+    roi_margin: int | None = Field(8, ge=1, le=4096, description="Cut only the components of the seeds dilated by this many pixels (measured equal to the full cut at 8, not proved; see docs/segmentation.md); null = exact full-frame cut.")
+    seed_window: int = Field(7, ge=1, le=101, description="Seeds: pixels of {Delta > Delta_FG} whose window of this side holds the excess any foreground region needs (nu (4 C_min + 4 C_diag)); 1 = all of them.")
 
 
 @dataclass(frozen=True)

@@ -20,18 +20,18 @@ __all__ = ["MOG2Segmenter", "KNNSegmenter", "MOG2Params", "KNNParams"]
 
 
 class _OpenCVParams(StageParams):
-    n_model_frames: int = Field(300, ge=10, description="Frames fed to train the model before segmenting (the first N; all if fewer).")
+    n_model_frames: int = Field(300, ge=10, le=3000, description="Frames fed to train the model before segmenting (the first N; all if fewer).")
     detect_shadows: bool = Field(True, description="Mark shadows (labelled background).")
     learning_rate: float = Field(-1.0, ge=-1.0, le=1.0, description="Model update rate while segmenting; -1 = OpenCV's automatic 1/history.")
-    cleanup_radius: int = Field(0, ge=0, description="Radius of an optional opening+closing of the mask (0 = off).")
+    cleanup_radius: int = Field(0, ge=0, le=100, description="Radius of an optional opening+closing of the mask (0 = off).")
 
 
 class MOG2Params(_OpenCVParams):
-    var_threshold: float = Field(16.0, gt=0.0, description="Squared Mahalanobis distance threshold (cv2 varThreshold).")
+    var_threshold: float = Field(16.0, gt=0.0, le=1e6, description="Squared Mahalanobis distance threshold (cv2 varThreshold).")
 
 
 class KNNParams(_OpenCVParams):
-    dist2_threshold: float = Field(400.0, gt=0.0, description="Squared distance threshold (cv2 dist2Threshold).")
+    dist2_threshold: float = Field(400.0, gt=0.0, le=1e7, description="Squared distance threshold (cv2 dist2Threshold).")
 
 
 class _OpenCVSubtractor(BufferedSegmenter):

@@ -69,6 +69,7 @@ class LowPassParams(StageParams):
     cutoff_hz: float = Field(
         6.0,
         gt=0.0,
+        le=1000.0,
         description="Low-pass cut-off frequency (Hz, relative to the track's fps). The paper does not "
         "state one; 6 Hz is the usual cut-off for human movement (gait harmonics lie below it).",
     )
