@@ -335,8 +335,14 @@ class PoseLibrary:
             features = manifest["features"]
             specs = library_array_specs({k: tuple(v["shape"]) for k, v in features.items()})
             listed = manifest["arrays"]
+            # the scalars the properties read: a bad one would fail in the middle of tracking
+            scalars = {"params.d_n": manifest["params"]["d_n"], "cm_per_unit": manifest["cm_per_unit"],
+                       "lowres.scale": manifest["lowres"]["scale"]}
         except (KeyError, TypeError, AttributeError) as exc:
             raise LibraryError(f"{mpath} lacks {exc}; the library is corrupt, {_REBUILD}") from None
+        for key, value in scalars.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < float("inf"):
+                raise LibraryError(f"{mpath}: {key} = {value!r} is not a positive number; the library is corrupt, {_REBUILD}")
         arrays = {}
         for name, (_, dtype) in specs.items():
             fname = f"{name}.npy"

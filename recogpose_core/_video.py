@@ -61,6 +61,18 @@ class VideoInfo:
         return self.height, self.width
 
 
+MIN_FRAME_SIDE = 16
+"""Smallest frame width and height read (pixels): a smaller frame cannot show a person."""
+
+
+def _check_frame_size(p: str, width: int, height: int) -> None:
+    if min(width, height) < MIN_FRAME_SIDE:
+        raise InputError(
+            f"video {p!r} has {width}x{height} frames, too small to show a person; recogpose needs at "
+            f"least {MIN_FRAME_SIDE}x{MIN_FRAME_SIDE} pixels (record or scale the video larger)"
+        )
+
+
 def _is_pattern(path: str) -> bool:
     return "%" in os.path.basename(path)
 
@@ -129,6 +141,7 @@ def video_info(path) -> VideoInfo:
         cap.release()
     if w <= 0 or h <= 0:
         raise InputError(f"video {p!r} has no readable frame size (corrupt header); re-export it")
+    _check_frame_size(p, w, h)
     if not np.isfinite(fps) or fps < 0 or fps > 1000:
         fps = 0.0
     return VideoInfo(path=p, width=w, height=h, fps=fps, n_frames=n if n > 0 else -1, fourcc=fourcc)
@@ -246,6 +259,7 @@ def _iter_frames(cap, p, *, max_frames, start, allow_grayscale) -> Iterator[Fram
             image = _to_bgr(image, where, allow_grayscale)
             if shape is None:
                 shape = image.shape
+                _check_frame_size(p, shape[1], shape[0])
                 if not allow_grayscale and is_grayscale(image):
                     raise InputError(
                         f"{where}: the video is grayscale (all colour channels equal); pass "
