@@ -32,6 +32,9 @@ class GlobalRetriever(RankFusion):
     name: ClassVar[str] = "global"
     Params: ClassVar[type[StageParams]] = GlobalParams
 
+    def _radii(self) -> dict[str, float]:
+        return {}  # no local search: any library d_n serves
+
     def _select(self, queries, state, previous):
         scores = self._score(queries, state, None)
         return _union(self._pick(scores, self.params.n_global)), state.n_entries
