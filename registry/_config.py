@@ -137,10 +137,11 @@ def _default_features() -> dict[str, StageTable]:
 
 
 class PipelineConfig(pydantic.BaseModel):
-    """A whole pipeline: one table per stage (the defaults are the paper's plugins).
+    """A whole pipeline: one table per stage (the schema's defaults are the paper's plugins).
 
-    Missing tables take the defaults below; ``features`` given in a file replaces the
-    default set (use ``extends`` to add to a preset instead).
+    Missing tables of a mapping given to :func:`parse_config` take the defaults below. A
+    config *file* is first merged onto its ``extends`` chain, which starts from
+    :data:`DEFAULT_PRESET` when the file names none (:func:`read_config_data`).
     """
 
     model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True)
@@ -148,7 +149,7 @@ class PipelineConfig(pydantic.BaseModel):
     library: LibrarySection = pydantic.Field(default_factory=LibrarySection)
     segmenter: StageTable = pydantic.Field(default_factory=lambda: _stage("howe_graphcut"))
     flow: StageTable = pydantic.Field(default_factory=lambda: _stage("krause"))
-    features: dict[str, StageTable] = pydantic.Field(default_factory=_default_features, min_length=1)
+    features: dict[str, StageTable] = pydantic.Field(default_factory=_default_features, min_length=1, max_length=64)
     retriever: StageTable = pydantic.Field(default_factory=lambda: _stage("rank_fusion"))
     chainer: StageTable = pydantic.Field(default_factory=lambda: _stage("momentum_viterbi"))
     smoother: StageTable = pydantic.Field(default_factory=lambda: _stage("lowpass"))

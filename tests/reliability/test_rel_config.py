@@ -266,10 +266,11 @@ def test_bad_extends(capfd, tmp_path, files, needles):
     ("[flow]\nroi_margin = 100000\n", ["[flow] roi_margin", "less than or equal to 1024"]),
     ("[library.renderer]\nsize = 100000\n", ["[library.renderer] size", "less than or equal to 4096"]),
     ("[segmentr]\nplugin = 'mog2'\n", ["unknown table [segmentr]", "did you mean 'segmenter'"]),
+    ("".join(f"[features.f{i}]\nplugin = 'turning_angle'\n" for i in range(70)), ["[features]", "at most 64 items"]),
 ])
 def test_nan_inf_negative_and_zero_params(capfd, tmp_path, body, needles):
-    """NaN, infinite, negative, zero and oversized params and an unknown table: one line
-    (exit 2) naming table, key and bound. NaN/inf were accepted where only a lower bound was
+    """NaN, infinite, negative, zero and oversized params, an unknown table, 70 feature
+    tables: one line (exit 2) naming table, key and bound. NaN/inf were accepted where only a lower bound was
     set (lambda_1 = inf), and all-zero pools failed while tracking as an empty library."""
     path = _write(tmp_path, body)
     _expect_error(capfd, ["config", "validate", path], *needles, exit_code=2, roots=[tmp_path])
