@@ -67,15 +67,6 @@ registered and chained, so a pool of 1e8 would never finish)."""
 PoolSize = Annotated[int, Field(ge=0, le=MAX_POOL)]
 """One category's pool size in ``n_local`` / ``n_global``."""
 
-def _counts(value) -> tuple[int, int, int]:
-    t = tuple(int(v) for v in value)
-    if len(t) != 3 or any(v < 0 for v in t):
-        raise ValueError(
-            "needs three non-negative pool sizes (composite of all features, flow_moments alone, "
-            f"turning_angle + half_chamfer), got {list(value)}"
-        )
-    return t
-
 
 class RetrievalParams(StageParams):
     """Params shared by the three retrievers."""
@@ -98,7 +89,6 @@ class RetrievalParams(StageParams):
 
     @model_validator(mode="after")
     def _check(self):
-        _counts(self.n_global)
         if not any(n for pool in self._pools() for n in pool):
             raise ValueError("every pool size is 0, so no candidate would be retrieved; give at least one size > 0")
         keys = [k for k in (self.turning_angle, self.half_chamfer, self.flow_moments) if k]
@@ -123,11 +113,6 @@ class RankFusionParams(RetrievalParams):
         (20, 10, 10), description="N_L: candidates from the local set per category (composite, flow, silhouette)."
     )
     local_radius: float = Field(6.0, gt=0.0, le=500.0, description="Local set: poses within this D_psi (units, eq 7) of the last pool's poses.")
-
-    @model_validator(mode="after")
-    def _check_local(self):
-        _counts(self.n_local)
-        return self
 
     def _pools(self) -> tuple[tuple[int, int, int], ...]:
         return (self.n_local, self.n_global)
