@@ -14,9 +14,13 @@ from typing import Any, Iterable, Iterator
 import cv2
 import numpy as np
 
-from recogpose_core import Frame, InputError, Mask, Segmenter
+from recogpose_core import ConfigError, Frame, InputError, Mask, Segmenter
 
 from ._background import MIN_MODEL_FRAMES
+
+MAX_MODEL_BYTES = 32 << 30
+"""Most bytes of model frames buffered for the background model (the default 300 frames of a
+4k video are 7.5 GB); n_model_frames x frame size beyond this is refused before reading on."""
 
 __all__ = ["BufferedSegmenter", "morphological_cleanup"]
 
@@ -141,7 +145,16 @@ class BufferedSegmenter(Segmenter, abc.ABC):
     def _check(self, frame, shape):
         if not isinstance(frame, Frame):
             raise InputError(f"segmenter {self.name!r}: expected Frame objects, got {type(frame).__name__}")
-        if shape is not None and frame.shape != shape:
+        if shape is None:
+            n_model = self.params.n_model_frames
+            need = n_model * frame.image.nbytes
+            if need > MAX_MODEL_BYTES:
+                raise ConfigError(
+                    f"segmenter {self.name!r}: n_model_frames = {n_model} frames of {frame.shape[1]}x{frame.shape[0]} "
+                    f"would buffer {need / 2**30:.0f} GB for the background model, more than "
+                    f"{MAX_MODEL_BYTES >> 30} GB; lower [segmenter] n_model_frames (the paper uses 300)"
+                )
+        elif frame.shape != shape:
             raise InputError(
                 f"segmenter {self.name!r}: frame {frame.index} is {frame.shape[1]}x{frame.shape[0]}, "
                 f"earlier frames are {shape[1]}x{shape[0]}; one video must keep one frame size"

@@ -344,3 +344,16 @@ def test_video_path_that_is_a_directory(capfd, tmp_path, rel_ws):
     (tmp_path / "frames").mkdir()
     _expect_error(capfd, _track(tmp_path, rel_ws, tmp_path / "frames"), "is a directory", "%04d.png",
                   exit_code=3, roots=[tmp_path, rel_ws["root"]])
+
+
+def test_background_model_too_large_for_the_video(capfd, tmp_path, rel_ws, monkeypatch):
+    """n_model_frames x frame size decides the background model's memory: past the limit
+    (lowered here to 1 MB; 300 frames of 160x120 are 17 MB) `segment` stops at the first frame
+    with one line naming both and the fix (exit 2), and writes no mask."""
+    import recogpose_plugins.segmentation._common as common
+
+    monkeypatch.setattr(common, "MAX_MODEL_BYTES", 1 << 20)
+    args = ["segment", rel_ws["video"], "--out", tmp_path / "seg", "--quiet"]
+    _expect_error(capfd, args, "n_model_frames = 300 frames of 160x120", "lower [segmenter] n_model_frames",
+                  exit_code=2, roots=[rel_ws["root"]])
+    assert not list((tmp_path / "seg").glob("masks/*.png"))
