@@ -17,6 +17,7 @@ import numpy as np
 
 from recogpose_core import ConfigError, PoseLibrary, bundled_clip_path, build_library
 from recogpose_core._executor import EXECUTOR_NAMES, make_executor
+from recogpose_core._files import not_regular_reason
 
 from ._assemble import DEFAULT_PRESET, build_stage, motion_source_for, write_resolved_config
 from ._catalog import load_catalog
@@ -81,8 +82,12 @@ def resolve_clip(spec: str) -> Path:
     if spec.startswith("bundled:"):
         return bundled_clip_path(spec[len("bundled:"):])
     path = Path(spec)
-    if not path.is_file():
-        raise ConfigError(f"[library] clips: {spec} does not exist (use a file path or bundled:<name>)")
+    try:
+        kind = not_regular_reason(path.stat().st_mode)
+    except OSError:
+        raise ConfigError(f"[library] clips: {spec} does not exist (use a file path or bundled:<name>)") from None
+    if kind is not None:
+        raise ConfigError(f"[library] clips: {spec} is {kind}, not a motion-capture file; give a .bvh or .amc file")
     return path
 
 

@@ -357,3 +357,15 @@ def test_background_model_too_large_for_the_video(capfd, tmp_path, rel_ws, monke
     _expect_error(capfd, args, "n_model_frames = 300 frames of 160x120", "lower [segmenter] n_model_frames",
                   exit_code=2, roots=[rel_ws["root"]])
     assert not list((tmp_path / "seg").glob("masks/*.png"))
+
+
+@pytest.mark.parametrize("kind, needle", [("fifo", "named pipe"), ("dir", "a directory")])
+def test_library_clip_that_is_a_pipe_or_a_directory(capfd, tmp_path, kind, needle):
+    """A ``[library] clips`` entry that is a named pipe or a directory: one line saying what
+    it is (exit 2; was "does not exist"), the pipe never opened, no library written."""
+    clip = tmp_path / "clip.bvh"
+    os.mkfifo(clip) if kind == "fifo" else clip.mkdir()
+    path = _write(tmp_path, 'extends = "demo"\n[library]\nclips = ["clip.bvh"]\nn_views = 4\n')
+    _expect_error(capfd, ["library", "build", "--config", path, "--out", tmp_path / "lib", "--quiet"],
+                  "clip.bvh", needle, "not a motion-capture file", exit_code=2, roots=[tmp_path])
+    assert not (tmp_path / "lib").exists()
