@@ -10,14 +10,27 @@ timeout, so a regression fails instead of hanging the suite.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import assert_one_error_line, run_cli, run_main, tree_state
+
+def _shared_helpers():
+    """The catalogue's conftest as a module (``import conftest`` may find tests/registry's)."""
+    spec = importlib.util.spec_from_file_location("_reliability_conftest", Path(__file__).with_name("conftest.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_rel = _shared_helpers()
+assert_one_error_line, run_cli, run_main, tree_state = (
+    _rel.assert_one_error_line, _rel.run_cli, _rel.run_main, _rel.tree_state)
 
 _NEAR_SMALL = '[library]\nclips = ["bundled:walk_01"]\nd_l = 10.0\nn_views = 4\n'
 
