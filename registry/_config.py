@@ -46,6 +46,7 @@ __all__ = [
     "load_preset",
     "list_presets",
     "read_config_data",
+    "loads_toml",
     "resolve_config",
     "config_to_dict",
     "dumps_config",

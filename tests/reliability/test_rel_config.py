@@ -173,15 +173,16 @@ def test_23_named_pipe_as_config_does_not_block(tmp_path):
     ("DIR", "a directory"),
     ("LINK_TO_ZERO", "character device"),
 ])
-def test_23_device_or_directory_as_config(capfd, tmp_path, special, needle):
+def test_23_device_or_directory_as_config(tmp_path, special, needle):
     """/dev/zero (endless), /dev/null, a directory, or a symlink to /dev/zero as the config:
-    one line naming what the path is (exit 2); /dev/zero is never read."""
+    one line naming what the path is (exit 2); /dev/zero is never read (a separate process,
+    so a regression that reads it fails by the timeout)."""
     if special == "DIR":
         special = tmp_path
     elif special == "LINK_TO_ZERO":
         special = tmp_path / "c.toml"
         special.symlink_to("/dev/zero")
-    _expect_error(capfd, ["config", "validate", special], needle, exit_code=2, roots=[tmp_path])
+    _expect_error_cli(["config", "validate", special], needle, exit_code=2, roots=[tmp_path])
 
 
 def test_26_named_pipe_as_video_does_not_block(tmp_path, rel_ws):
@@ -194,11 +195,11 @@ def test_26_named_pipe_as_video_does_not_block(tmp_path, rel_ws):
     assert "0 bytes" not in line
 
 
-def test_26_dev_zero_as_video(capfd, tmp_path, rel_ws):
+def test_26_dev_zero_as_video(tmp_path, rel_ws):
     """/dev/zero given as the video: one line "a character device, not a regular file"
-    (exit 3), not "an empty file (0 bytes)"."""
-    line = _expect_error(capfd, _track(tmp_path, rel_ws, "/dev/zero"), "character device", "not a regular file",
-                         exit_code=3, roots=[tmp_path, rel_ws["root"]])
+    (exit 3), not "an empty file (0 bytes)", and never read."""
+    line = _expect_error_cli(_track(tmp_path, rel_ws, "/dev/zero"), "character device", "not a regular file",
+                             exit_code=3, roots=[tmp_path, rel_ws["root"]])
     assert "0 bytes" not in line
 
 
@@ -266,7 +267,11 @@ def test_bad_extends(capfd, tmp_path, files, needles):
     for name, text in files.items():
         _write(tmp_path, text, name)
     os.mkfifo(tmp_path / "fifo.toml")
-    _expect_error(capfd, ["config", "validate", tmp_path / "c.toml"], *needles, exit_code=2, roots=[tmp_path])
+    args = ["config", "validate", tmp_path / "c.toml"]
+    if "fifo.toml" in files["c.toml"]:  # in a separate process: a regression must not hang the suite
+        _expect_error_cli(args, *needles, exit_code=2, roots=[tmp_path])
+    else:
+        _expect_error(capfd, args, *needles, exit_code=2, roots=[tmp_path])
 
 
 @pytest.mark.parametrize("body, needles", [
