@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from ._errors import InputError, RecogposeError, RecogposeWarning
+from ._files import not_regular_reason
 from ._outdir import file_mode, write_bytes_atomic
 from ._types import Frame
 
@@ -84,6 +85,18 @@ def _warn_large_frames(p: str, width: int, height: int, n_frames: int) -> None:
         f"enough, so downscale it first, e.g. `ffmpeg -i IN -vf scale=1280:-2 OUT.mp4`",
         RecogposeWarning, stacklevel=3,
     )
+
+
+MIN_FRAME_SIDE = 16
+"""Smallest frame width and height read (pixels): a smaller frame cannot show a person."""
+
+
+def _check_frame_size(p: str, width: int, height: int) -> None:
+    if min(width, height) < MIN_FRAME_SIDE:
+        raise InputError(
+            f"video {p!r} has {width}x{height} frames, too small to show a person; recogpose needs at "
+            f"least {MIN_FRAME_SIDE}x{MIN_FRAME_SIDE} pixels (record or scale the video larger)"
+        )
 
 
 def _is_pattern(path: str) -> bool:
@@ -161,6 +174,9 @@ def _open(path) -> tuple[cv2.VideoCapture, str, list[str] | None]:
                 f"video {p!r} is a directory; give a video file or an image pattern such as "
                 f"'{os.path.join(p, '%04d.png')}'"
             )
+        kind = not_regular_reason(os.stat(p).st_mode)
+        if kind is not None:  # a named pipe would block OpenCV, /dev/zero never ends
+            raise InputError(f"video {p!r} is {kind}, not a regular file; give a video file")
         if os.path.getsize(p) == 0:
             raise InputError(f"video {p!r} is an empty file (0 bytes); re-export the video")
     # image patterns go through OpenCV's image-sequence backend, which returns every image as
@@ -211,6 +227,7 @@ def video_info(path) -> VideoInfo:
         cap.release()
     if w <= 0 or h <= 0:
         raise InputError(f"video {p!r} has no readable frame size (corrupt header); re-export it")
+    _check_frame_size(p, w, h)
     if not np.isfinite(fps) or fps < 0 or fps > 1000:
         fps = 0.0
     return VideoInfo(path=p, width=w, height=h, fps=fps, n_frames=n if n > 0 else -1, fourcc=fourcc)
@@ -334,6 +351,7 @@ def _iter_frames(cap, p, *, max_frames, start, allow_grayscale, files=None) -> I
             image = _to_bgr(image, where, allow_grayscale)
             if shape is None:
                 shape = image.shape
+                _check_frame_size(p, shape[1], shape[0])
                 _warn_large_frames(p, shape[1], shape[0], len(files) if files is not None else
                                    int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0))
                 if not allow_grayscale and is_grayscale(image):

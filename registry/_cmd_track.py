@@ -65,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
                     overwrite=args.overwrite)
     pipe = pipeline_from_args(args)
     library = PoseLibrary.open(args.library)
+    pipe.retriever.check_library(library)  # params the library cannot serve fail before tracking
     with out as stage:
         tracked = run_tracking(
             video, pipe, library, stage,
@@ -80,7 +81,7 @@ def run_batch(args: argparse.Namespace) -> int:
     from recogpose_core import ConfigError
     from recogpose_core._executor import make_executor
 
-    from ._assemble import config_from_args
+    from ._assemble import build_pipeline, config_from_args
     from ._batch import batch_videos, track_batch
 
     if args.workers is not None and args.workers < 1:
@@ -89,7 +90,8 @@ def run_batch(args: argparse.Namespace) -> int:
     check_output_dir(args.out, command="track", inputs=[*videos, args.config, args.background, args.batch],
                      library=args.library, collection=True)
     cfg = config_from_args(args)
-    PoseLibrary.open(args.library)  # a missing or corrupt library fails here, not in every task
+    # a missing or corrupt library, or one the retriever's params cannot search, fails here, not in every task
+    build_pipeline(cfg).retriever.check_library(PoseLibrary.open(args.library))
     with make_executor(args.executor, workers=args.workers, scheduler=args.scheduler) as executor:
         if not args.quiet:
             print(f"{len(videos)} videos, executor: {executor.describe()}")
