@@ -82,6 +82,11 @@ def die_with_parent(parent_pid: int, *, poll_seconds: float = 0.5) -> None:
     threading.Thread(target=watch, name="recogpose-parent-watchdog", daemon=True).start()
 
 
+def _die_with_this_parent() -> None:
+    """:func:`die_with_parent` for the process that started this one (run on Dask workers)."""
+    die_with_parent(os.getppid())
+
+
 class Executor(ABC):
     """Runs ``fn(task)`` for every task, possibly in parallel, yielding results as they complete.
 
@@ -251,6 +256,7 @@ class DaskExecutor(Executor):
                                          dashboard_address=":0")  # any free port
             self._client = Client(self._cluster)
             self._client.wait_for_workers(n, timeout=max(60.0, timeout))
+            self._client.run(_die_with_this_parent)  # the workers are this process's children
 
     @property
     def client(self):
