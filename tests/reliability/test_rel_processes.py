@@ -358,6 +358,21 @@ def _busy_config(tmp_path) -> Path:
     return cfg
 
 
+def _signal_while_workers_run(args, cwd, sig: str) -> int:
+    """Run ``recogpose ARGS``, send ``sig`` to it once its workers run, check that every process
+    of the command is gone within 5 s (and, for SIGTERM, exit 143 with one line); the exit code."""
+    with _tagged_run(args, cwd) as (proc, tag, err):
+        _workers_of(proc, tag)
+        time.sleep(0.5)
+        os.kill(proc.pid, getattr(signal, sig))
+        proc.wait(timeout=20)
+        _assert_all_gone(tag)
+        if sig == "SIGTERM":
+            assert proc.returncode == 143
+            assert _stderr_lines(err) == ["recogpose: terminated (SIGTERM)"]
+        return proc.returncode
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
 def test_killed_library_build_leaves_no_worker(rel_ws, tmp_path, sig):
@@ -368,24 +383,16 @@ def test_killed_library_build_leaves_no_worker(rel_ws, tmp_path, sig):
     unfinished build resumes to the right library."""
     cfg = _busy_config(tmp_path)
     args = ["library", "build", "--config", cfg, "--out", tmp_path / "lib", "--workers", "2", "--quiet"]
-    with _tagged_run(args, tmp_path) as (proc, tag, err):
-        _workers_of(proc, tag)
-        time.sleep(0.5)
-        os.kill(proc.pid, getattr(signal, sig))
-        proc.wait(timeout=20)
-        _assert_all_gone(tag)
-        if sig == "SIGTERM":
-            assert proc.returncode == 143
-            assert _stderr_lines(err) == ["recogpose: terminated (SIGTERM)"]
-        else:
-            assert proc.returncode == -signal.SIGKILL
+    returncode = _signal_while_workers_run(args, tmp_path, sig)
+    if sig == "SIGKILL":
+        assert returncode == -signal.SIGKILL
     assert not (tmp_path / "lib").exists()
 
 
 @pytest.mark.slow
 def test_killed_dask_build_leaves_no_worker(rel_ws, tmp_path):
     """``library build --executor dask --workers 2`` (a LocalCluster) killed with SIGKILL: the
-    Dask workers exit with their parent within 5 s (Dask's own parent pipe)."""
+    Dask workers exit with their parent within 5 s (they arm ``die_with_parent`` too)."""
     pytest.importorskip("dask.distributed")
     cfg = _busy_config(tmp_path)
     args = ["library", "build", "--config", cfg, "--out", tmp_path / "lib", "--workers", "2", "--executor", "dask",
@@ -410,15 +417,7 @@ def test_killed_batch_tracking_leaves_no_worker(rel_ws, tmp_path, sig):
     before, ws_before = tree_state(videos), tree_state(rel_ws["root"])
     args = ["track", "--batch", videos, "--library", rel_ws["lib"], "--config", rel_ws["cfg"], "--out",
             tmp_path / "out", "--workers", "2", "--quiet", "--no-overlay"]
-    with _tagged_run(args, tmp_path) as (proc, tag, err):
-        _workers_of(proc, tag)
-        time.sleep(0.5)
-        os.kill(proc.pid, getattr(signal, sig))
-        proc.wait(timeout=20)
-        _assert_all_gone(tag)
-        if sig == "SIGTERM":
-            assert proc.returncode == 143
-            assert _stderr_lines(err) == ["recogpose: terminated (SIGTERM)"]
+    _signal_while_workers_run(args, tmp_path, sig)
     assert tree_state(videos) == before and tree_state(rel_ws["root"]) == ws_before
 
 
