@@ -40,6 +40,7 @@ from ._errors import ConfigError, InputError
 __all__ = [
     "OUTPUT_MARKER",
     "OutputDir",
+    "add_to_output",
     "check_output_dir",
     "file_mode",
     "package_version",
@@ -126,6 +127,46 @@ def read_output_marker(folder) -> dict | None:
     if not isinstance(doc, dict) or not isinstance(doc.get("files"), list):
         return None
     return doc
+
+
+def _write_marker(folder: Path, marker: dict) -> None:
+    write_bytes_atomic(folder / OUTPUT_MARKER, (json.dumps(marker, indent=1) + "\n").encode("utf-8"))
+
+
+def add_to_output(folder, name: str, data: bytes) -> Path:
+    """Write one more file into a published output folder, listed in its marker.
+
+    The marker is updated first (atomically), then the file is written atomically: a run
+    killed in between leaves a marker that lists a missing file, never an unlisted file, so
+    the folder stays recogpose's.
+
+    Parameters
+    ----------
+    folder : path
+        A folder with a completion marker.
+    name : str
+        The file's name in ``folder`` (no subfolder).
+    data : bytes
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    InputError
+        ``folder`` has no marker, or ``name`` is not a plain file name.
+    """
+    folder = Path(folder)
+    if not name or Path(name).name != name or name in (".", "..", OUTPUT_MARKER):
+        raise InputError(f"cannot add {name!r} to {str(folder)!r}: give a plain file name")
+    marker = read_output_marker(folder)
+    if marker is None:
+        raise InputError(f"{str(folder)!r} is not a published recogpose output (no {OUTPUT_MARKER})")
+    if name not in marker["files"]:
+        _write_marker(folder, {**marker, "files": sorted([*map(str, marker["files"]), name])})
+    write_bytes_atomic(folder / name, data)
+    return folder / name
 
 
 def _foreign_entries(folder: Path, marker: dict) -> list[str]:
@@ -344,7 +385,7 @@ class OutputDir:
             os.chmod(p, dir_mode)
         marker = {"format": "recogpose-output", "command": self.command, "recogpose_version": package_version(),
                   "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "files": files}
-        write_bytes_atomic(stage / OUTPUT_MARKER, (json.dumps(marker, indent=1) + "\n").encode("utf-8"))
+        _write_marker(stage, marker)
         # the folder may have changed while the command ran: check it again, then swap
         check_output_dir(self.out, inputs=(), **self._check)
         out = self.out
