@@ -46,6 +46,7 @@ __all__ = [
     "relative_errors_3d",
     "procrustes_errors",
     "representation_track",
+    "ground_truth_track",
     "pooled_summary",
     "write_evaluation_csv",
     "plot_evaluation",
@@ -317,6 +318,31 @@ def representation_track(gt: GroundTruth, *, cm_per_unit: float) -> PoseTrack:
     n = len(gt)
     return PoseTrack(fps=gt.fps, frame_index=np.arange(n, dtype=np.int64), valid=np.ones(n, bool),
                      joints_3d=cam - cam[:, :1], joints_2d=gt.joints_2d.copy(), facing_deg=wrap_degrees(az))
+
+
+def ground_truth_track(gt: GroundTruth, *, correction: RotationCorrection = "figure3") -> PoseTrack:
+    """The ground truth in a track's camera-aligned axes (for drawing it beside a track).
+
+    The inverse of the rotation the 3D error applies to a track (:func:`evaluation_rotation_deg`):
+    pelvis-relative joints turned about the vertical axis by ``-rotation``; the facing the same
+    way, the 2D joints the ground truth's.
+
+    Parameters
+    ----------
+    gt : GroundTruth
+    correction : {"figure3", "camera_yaw", "none"}, keyword-only
+
+    Returns
+    -------
+    PoseTrack
+        One valid frame per ground-truth frame, cm.
+    """
+    rot = evaluation_rotation_deg(gt, correction=correction)
+    rel = gt.joints_3d - gt.joints_3d[:, :1]
+    cam = np.einsum("fij,fkj->fki", rotation_y(-rot), rel)
+    n = len(gt)
+    return PoseTrack(fps=gt.fps, frame_index=np.arange(n, dtype=np.int64), valid=np.ones(n, bool), joints_3d=cam,
+                     joints_2d=gt.joints_2d.copy(), facing_deg=wrap_degrees(gt.facing_deg - rot))
 
 
 def write_evaluation_csv(result: EvaluationResult, path) -> None:
