@@ -1,4 +1,4 @@
-"""Write what ``recogpose track`` produces: track file, diagnostics, BVH, overlay, plots."""
+"""Write what ``recogpose track`` produces: track file, diagnostics, BVH, overlay, plots, viewer."""
 
 from __future__ import annotations
 
@@ -14,9 +14,11 @@ from ._bvh_export import write_track_bvh
 from ._overlay import draw_mask, draw_skeleton, plot_skeleton_3d
 from ._pipeline import TrackingResult
 from ._outdir import write_bytes_atomic
-from ._types import Frame
+from ._types import Frame, PoseTrack
+from ._viewer import VIEWER_FILE, FrameStrip, FrameTable, read_frame_table, write_viewer
 
-__all__ = ["TrackOutputs", "MaskRecorder", "write_tracking_outputs", "write_diagnostics_csv"]
+__all__ = ["TrackOutputs", "MaskRecorder", "write_tracking_outputs", "write_diagnostics_csv", "viewer_labels",
+           "draw_overlay_frames"]
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,7 @@ class TrackOutputs:
     bvh: Path | None
     overlay: Path | None
     skeleton_plot: Path | None
+    viewer: Path | None = None
 
 
 class MaskRecorder:
@@ -76,21 +79,32 @@ def write_tracking_outputs(
     masks: MaskRecorder | None = None,
     fps: float,
     extra: dict | None = None,
+    overlay: bool = True,
+    viewer: bool = True,
+    ground_truth=None,
 ) -> TrackOutputs:
-    """Write the track (JSON), the raw track, diagnostics CSV, BVH, overlay video and plot.
+    """Write the track (JSON), the raw track, diagnostics CSV, BVH, overlay video, plot and viewer.
 
     Parameters
     ----------
     result : TrackingResult
     out_dir : path
     frames : iterable of Frame, optional
-        A second pass over the video for the overlay (skeleton drawn on each frame); no
-        overlay when None.
+        A second pass over the video for the overlay (skeleton drawn on each frame) and the
+        viewer's images; neither without it.
     masks : MaskRecorder, optional
         Masks recorded during tracking, tinted into the overlay.
     fps : float
     extra : dict, optional
         Extra top-level fields for the track file (e.g. source video, library).
+    overlay : bool, keyword-only
+        Write ``overlay.mp4`` (when ``frames`` are given).
+    viewer : bool, keyword-only
+        Write ``view.html`` (:mod:`recogpose_core._viewer`), with the overlay's frames as its
+        images when ``frames`` are given.
+    ground_truth : GroundTruth, optional, keyword-only
+        The clip's ground truth (a synthetic clip): the 3D plot shows it beside the track and
+        the viewer charts the errors.
     """
     from ._trackio import write_track
 
@@ -100,23 +114,80 @@ def write_tracking_outputs(
     write_track(track_path, result.track, extra=extra)
     write_track(raw_path, result.raw_track, extra=extra)
     diag = write_diagnostics_csv(out / "diagnostics.csv", result)
-    bvh = plot = overlay = None
+    errors = truth = None
+    if ground_truth is not None:
+        from ._metrics import evaluate, ground_truth_track
+
+        scored = evaluate(result.track, ground_truth)
+        errors = FrameTable(scored.frame_index, {k: getattr(scored, k) for k in
+                                                 ("error_2d_px", "error_3d_cm", "pa_mpjpe_cm", "facing_error_deg")})
+        truth = ground_truth_track(ground_truth)
+    bvh = plot = overlay_path = view = None
     if result.track.valid.any():
         bvh = write_track_bvh(out / "track.bvh", result.track)
-        plot = plot_skeleton_3d(result.track, out / "skeleton_3d.png", title="recogpose track (cm)")
-    if frames is not None:
-        from ._video import VideoWriter
+        plot = plot_skeleton_3d(result.track, out / "skeleton_3d.png", truth=truth,
+                                title="recogpose track (cm)" if truth is None else "")
+    strip = FrameStrip(len(result.track)) if viewer and frames is not None else None
+    if frames is not None and (overlay or strip is not None):
+        overlay_path = draw_overlay_frames(result.track, frames, masks=masks, video=out / "overlay.mp4" if overlay
+                                           else None, fps=fps, strip=strip)
+    if viewer:
+        view = write_viewer(out / VIEWER_FILE, result.track, frames=strip,
+                            diagnostics=read_frame_table(diag, index_column="index"), errors=errors,
+                            **viewer_labels((extra or {}).get("source")))
+    return TrackOutputs(out, track_path, raw_path, diag, bvh, overlay_path, plot, view)
 
-        overlay = out / "overlay.mp4"
-        row = {int(i): k for k, i in enumerate(result.track.frame_index)}
-        with VideoWriter(overlay, fps=fps) as vw:
-            for fr in frames:
-                img = fr.image
-                m = masks.get(fr.index) if masks is not None else None
-                if m is not None:
-                    img = draw_mask(img, m)
-                k = row.get(fr.index)
-                if k is not None and result.track.valid[k]:
-                    img = draw_skeleton(img, result.track.joints_2d[k])
+
+def viewer_labels(source) -> dict:
+    """``title`` and ``notes`` of a track's viewer from the track file's ``extra.source``."""
+    if not isinstance(source, dict) or not source.get("video"):
+        return {"title": "recogpose track", "notes": {}}
+    notes = {k: str(source[k]) for k in ("video", "library", "background") if source.get(k)}
+    return {"title": f"recogpose track of {Path(str(source['video'])).name}", "notes": notes}
+
+
+def draw_overlay_frames(track: PoseTrack, frames: Iterable[Frame], *, masks: MaskRecorder | None = None,
+                        video=None, fps: float = 30.0, strip: FrameStrip | None = None) -> Path | None:
+    """Draw the mask and the skeleton on video frames: into an overlay video, and a viewer's strip.
+
+    Parameters
+    ----------
+    track : PoseTrack
+        Its ``joints_2d`` are drawn on the frames it has valid.
+    frames : iterable of Frame
+    masks : MaskRecorder, optional, keyword-only
+        Masks tinted into the frames.
+    video : path, optional, keyword-only
+        The overlay video to write (every frame); none when None.
+    fps : float, keyword-only
+        Its frame rate.
+    strip : FrameStrip, optional, keyword-only
+        Receives the drawn frames it wants (only those are drawn when there is no video).
+
+    Returns
+    -------
+    Path or None
+        ``video``.
+    """
+    from contextlib import nullcontext
+
+    from ._video import VideoWriter
+
+    row = {int(i): k for k, i in enumerate(track.frame_index)}
+    with (VideoWriter(video, fps=fps) if video is not None else nullcontext()) as vw:
+        for fr in frames:
+            wanted = strip is not None and strip.wants(fr.index)
+            if vw is None and not wanted:
+                continue
+            img = fr.image
+            m = masks.get(fr.index) if masks is not None else None
+            if m is not None:
+                img = draw_mask(img, m)
+            k = row.get(fr.index)
+            if k is not None and track.valid[k]:
+                img = draw_skeleton(img, track.joints_2d[k])
+            if vw is not None:
                 vw.write(img)
-    return TrackOutputs(out, track_path, raw_path, diag, bvh, overlay, plot)
+            if wanted:
+                strip.add(fr.index, img)
+    return None if video is None else Path(video)

@@ -147,7 +147,8 @@ def _track_job(task: dict) -> BatchItem:
         with OutputDir(out, command="track", inputs=[task["video"], task.get("background")],
                        library=task["library"], overwrite=bool(task.get("overwrite"))) as stage:
             run = run_tracking(task["video"], pipe, _library(task["library"]), stage,
-                               max_frames=task["max_frames"], overlay=task["overlay"], progress=False,
+                               max_frames=task["max_frames"], overlay=task["overlay"],
+                               viewer=task.get("viewer", True), progress=False,
                                background=task.get("background"), name=out.name,
                                warn_library=bool(task.get("warn_library")))
     except ConfigError:
@@ -160,7 +161,7 @@ def _track_job(task: dict) -> BatchItem:
 
 
 def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: Executor,
-                max_frames: int | None = None, overlay: bool = True, progress: bool = True,
+                max_frames: int | None = None, overlay: bool = True, viewer: bool = True, progress: bool = True,
                 background=None, overwrite: bool = False, warn_library: bool = False) -> list[BatchItem]:
     """Track every video through ``executor``, skipping those whose output is complete.
 
@@ -177,6 +178,8 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
     max_frames : int, optional
     overlay : bool
         Write each video's overlay.
+    viewer : bool
+        Write each video's view.html.
     progress : bool
         A tqdm bar over videos.
     background : path, optional
@@ -205,7 +208,8 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
                                  if read_output_marker(o) is not None}
     tasks = [{"video": str(Path(v).resolve()), "out_dir": str(o.resolve()), "config_toml": toml_text,
               "config_source": config.source, "library": str(Path(library).resolve()), "max_frames": max_frames,
-              "overlay": bool(overlay), "background": None if background is None else str(Path(background).resolve()),
+              "overlay": bool(overlay), "viewer": bool(viewer),
+              "background": None if background is None else str(Path(background).resolve()),
               "overwrite": bool(overwrite), "warn_library": bool(warn_library)}
              for v, o in plan if str(o) not in done]
     results = {str(Path(o).resolve()): item for o, item in done.items()}

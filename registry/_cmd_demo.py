@@ -3,7 +3,8 @@
 1. builds (or reuses from the cache) a small pose library from the bundled CMU clips,
    holding one walking clip out;
 2. synthesizes a short evaluation clip of the held-out motion with exact ground truth;
-3. tracks it, prints the section 3.1 errors and writes the overlay video and plots.
+3. tracks it, prints the section 3.1 errors and writes the overlay video, the plots (the 3D
+   track beside the ground truth) and the viewer page.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         gt = load_ground_truth(clip_dir)
         if verbose:
             print(f"[3/3] tracking {outdir.path(synth.video_path)}")
-        tracked = run_tracking(synth.video_path, pipe, library, out, progress=verbose, name=outdir.out.name)
+        tracked = run_tracking(synth.video_path, pipe, library, out, progress=verbose, name=outdir.out.name,
+                               ground_truth=gt)
         results = {name: evaluate(track, gt) for name, track in
                    (("smoothed", tracked.result.track), ("before smoothing", tracked.result.raw_track))}
         write_evaluation_csv(results["smoothed"], out / "errors.csv")
@@ -96,5 +98,6 @@ def run(args: argparse.Namespace) -> int:
     for name, res in results.items():
         print(f"\nerrors ({name}):")
         print(res.table())
-    print(f"\noverlay video: {tracked.outputs.overlay}\nerror plot: {outdir.out / 'errors.png'}")
+    print(f"\noverlay video: {tracked.outputs.overlay}\nerror plot: {outdir.out / 'errors.png'}\n"
+          f"viewer (open in a browser): {tracked.outputs.viewer}")
     return 0

@@ -25,7 +25,8 @@ def register(subparsers) -> None:
         help="recover a 3D pose track from a video",
         description="Segment, measure flow, retrieve candidates from a pose library and chain "
         "them over time (section 2). Writes track.json (docs/formats.md), track_raw.json, "
-        "diagnostics.csv, track.bvh, overlay.mp4, skeleton_3d.png and the resolved config.",
+        "diagnostics.csv, track.bvh, overlay.mp4, skeleton_3d.png, view.html (open it in a browser; "
+        "`recogpose view`) and the resolved config.",
     )
     p.add_argument("video", nargs="*", help="video file(s) (any container/codec OpenCV reads)")
     p.add_argument("--batch", metavar="DIR|LIST", default=None,
@@ -44,6 +45,8 @@ def register(subparsers) -> None:
                    "first frames, section 2.1)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--no-overlay", action="store_true", help="skip the overlay video")
+    p.add_argument("--no-viewer", action="store_true", help="skip view.html (the page with the video, the 3D "
+                   "skeleton and the diagnostics)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_config_arguments(p)
     p.set_defaults(func=run)
@@ -68,8 +71,9 @@ def run(args: argparse.Namespace) -> int:
     with out as stage:
         tracked = run_tracking(
             video, pipe, library, stage,
-            max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
-            background=args.background, name=out.out.name, warn_library=sets_library(args.config),
+            max_frames=args.max_frames, overlay=not args.no_overlay, viewer=not args.no_viewer,
+            progress=not args.quiet, background=args.background, name=out.out.name,
+            warn_library=sets_library(args.config),
         )
     print(summarize_run(tracked.published(out)))
     return 0
@@ -94,7 +98,8 @@ def run_batch(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"{len(videos)} videos, executor: {executor.describe()}")
         items = track_batch(videos, config=cfg, library=args.library, out_root=args.out, executor=executor,
-                            max_frames=args.max_frames, overlay=not args.no_overlay, progress=not args.quiet,
+                            max_frames=args.max_frames, overlay=not args.no_overlay, viewer=not args.no_viewer,
+                            progress=not args.quiet,
                             background=args.background, overwrite=args.overwrite,
                             warn_library=sets_library(args.config))
     for it in items:

@@ -54,10 +54,12 @@ def run_tracking(
     *,
     max_frames: int | None = None,
     overlay: bool = True,
+    viewer: bool = True,
     progress: bool = True,
     background=None,
     name: str | None = None,
     warn_library: bool = False,
+    ground_truth=None,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -67,7 +69,10 @@ def run_tracking(
     segmenter models it instead of the video's first frames. ``name``: the output's name in
     the saved config's header (default: ``out_dir``'s). The saved config records the
     library's ``[library]``; ``warn_library``: warn when it differs from the config's
-    (:func:`~recogpose_registry._assemble.config_for_library`).
+    (:func:`~recogpose_registry._assemble.config_for_library`). ``overlay``, ``viewer``:
+    write ``overlay.mp4``, ``view.html``; ``ground_truth``: the clip's ground truth, drawn
+    beside the track in ``skeleton_3d.png`` and charted in the viewer
+    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`).
     """
     from tqdm import tqdm
 
@@ -86,7 +91,7 @@ def run_tracking(
     config = config_for_library(pipe.config, library, warn=warn_library)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    masks = MaskRecorder() if overlay else None
+    masks = MaskRecorder() if overlay or viewer else None
     bar = tqdm(total=total or None, desc="tracking", unit="frame", disable=not progress)
     t0 = time.perf_counter()
     try:
@@ -107,10 +112,13 @@ def run_tracking(
     outputs = write_tracking_outputs(
         result,
         out,
-        frames=read_video(video, max_frames=max_frames) if overlay else None,
+        frames=read_video(video, max_frames=max_frames) if overlay or viewer else None,
         masks=masks,
         fps=fps,
         extra=extra,
+        overlay=overlay,
+        viewer=viewer,
+        ground_truth=ground_truth,
     )
     write_resolved_config(config, out, name=name)
     return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)

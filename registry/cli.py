@@ -37,6 +37,7 @@ COMMAND_MODULES: tuple[tuple[str, str, str], ...] = (
     ("_cmd_synth", "synth", "make synthetic evaluation clips with ground truth"),
     ("_cmd_evaluate", "evaluate", "compare a track with ground truth (section 3.1 errors)"),
     ("_cmd_track", "track", "recover a 3D pose track from a video"),
+    ("_cmd_view", "view", "write the viewer page (view.html) of a track folder"),
     ("_cmd_demo", "demo", "run the whole pipeline on the built-in example"),
     ("_cmd_bench", "bench", "run the benchmarks"),
 )
