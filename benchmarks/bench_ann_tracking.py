@@ -51,7 +51,7 @@ def main() -> int:
             pipe = build_pipeline(run_cfg, catalog)
             t = time.perf_counter()
             run = run_tracking(clip / "video.mp4", pipe, library, args.work / f"{entry.name}_{retriever}",
-                               overlay=False, progress=False, background=clip / "background.mp4")
+                               overlay=False, viewer=False, progress=False, background=clip / "background.mp4")
             res = evaluate(run.result.track, gt)
             s = res.summary()
             rows.append((entry.name, retriever, len(gt), s["error_3d_cm_mean"], s["error_2d_px_mean"],

@@ -325,7 +325,7 @@ def bench_tracking(suite: Path, libraries: Path, clips, work: Path, ann_params: 
         for name, table in [("exact (rank_fusion)", base.retriever), ("ann", StageTable(plugin="ann", cache=False, **ann_params))]:
             cfg = resolve_config(base.model_copy(update={"retriever": table}), catalog)
             pipe = build_pipeline(cfg, catalog)
-            run = run_tracking(video, pipe, lib, work / "tracks" / clip / name.split()[0], overlay=False, progress=False)
+            run = run_tracking(video, pipe, lib, work / "tracks" / clip / name.split()[0], overlay=False, viewer=False, progress=False)
             res = evaluate(run.result.track, gt)
             rows.setdefault(clip, {})[name] = {
                 "err3d": float(np.nanmean(res.error_3d_cm)), "err2d": float(np.nanmean(res.error_2d_px)),

@@ -297,7 +297,7 @@ class Runner:
             pipe = dataclasses.replace(pipe, segmenter=OracleSegmenter(gt))
         load0 = os.getloadavg()
         c0 = time.process_time()
-        run = run_tracking(gt.video_path, pipe, lib, out, overlay=False, progress=False, background=bg)
+        run = run_tracking(gt.video_path, pipe, lib, out, overlay=False, viewer=False, progress=False, background=bg)
         cpu = time.process_time() - c0
         res = evaluate(run.result.track, gt)
         raw = evaluate(run.result.raw_track, gt)

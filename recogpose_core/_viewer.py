@@ -158,7 +158,7 @@ class FrameStrip:
         Most base64 characters kept.
     """
 
-    def __init__(self, n_frames: int, *, max_width: int = 480, quality: int = 75, max_images: int = 600,
+    def __init__(self, n_frames: int, *, max_width: int = 480, quality: int = 75, max_images: int = 500,
                  max_bytes: int = IMAGE_BYTES_CAP):
         if max_width < 16:
             raise ValueError(f"max_width must be >= 16 px, got {max_width}")

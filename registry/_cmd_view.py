@@ -48,8 +48,8 @@ def register(subparsers) -> None:
                    help="replace FILE even if it is not a viewer page recogpose wrote")
     p.add_argument("--width", type=int, default=480, metavar="PX",
                    help="width of the embedded video images (default 480)")
-    p.add_argument("--max-images", type=int, default=600, metavar="N",
-                   help="most embedded video images (default 600; longer videos are shown every k-th frame)")
+    p.add_argument("--max-images", type=int, default=500, metavar="N",
+                   help="most embedded video images (default 500; longer videos are shown every k-th frame)")
     p.add_argument("--open", action="store_true", help="open the page in a web browser, if there is one")
     p.set_defaults(func=run)
 

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the shared CLI helpers live in tests/
-from test_track_cli import GAP, N_EMPTY, N_PERSON, make_walk_video, run_cli, write_tiny_config  # noqa: E402
+from test_track_cli import GAP, N_EMPTY, N_PERSON, run_cli, tracked  # noqa: E402,F401 (tracked: a fixture)
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
@@ -38,18 +38,10 @@ def _marker_files(folder: Path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def tracked(tmp_path_factory):
-    root = tmp_path_factory.mktemp("view")
-    cfg = write_tiny_config(root / "tiny.toml")
-    lib = root / "lib"
-    built = run_cli("library", "build", "--config", cfg, "--out", lib, "--quiet")
-    assert built.returncode == 0, built.stderr
-    video = root / "walk.avi"
-    make_walk_video(video, gap=GAP)
-    out = root / "out"
-    res = run_cli("track", video, "--library", lib, "--out", out, "--config", cfg, "--quiet")
-    assert res.returncode == 0, res.stderr
-    return {"root": root, "out": out, "video": video, "lib": lib, "cfg": cfg}
+def viewed(tracked):
+    """The tiny track of tests/test_track_cli.py (its fixture ``tracked``), with its config."""
+    assert tracked["res"].returncode == 0, tracked["res"].stderr
+    return {**tracked, "cfg": tracked["out"].parent / "tiny.toml"}
 
 
 def _page_data(page: Path) -> dict:
@@ -59,9 +51,9 @@ def _page_data(page: Path) -> dict:
     return json.loads(m.group(1))
 
 
-def test_track_writes_a_self_contained_viewer_listed_in_the_marker(tracked):
-    page = tracked["out"] / "view.html"
-    assert page.is_file() and "view.html" in _marker_files(tracked["out"])
+def test_track_writes_a_self_contained_viewer_listed_in_the_marker(viewed):
+    page = viewed["out"] / "view.html"
+    assert page.is_file() and "view.html" in _marker_files(viewed["out"])
     text = page.read_text(encoding="utf-8")
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", text), "the page loads something from the network"
     assert "<script src" not in text and "<link" not in text
@@ -70,7 +62,7 @@ def test_track_writes_a_self_contained_viewer_listed_in_the_marker(tracked):
     assert data["frames"] == list(range(n)) and data["fps"] == pytest.approx(15.0)
     assert data["images"]["frames"] == list(range(n)) and data["images"]["width"] == 160  # every frame, small video
     joints = np.frombuffer(base64.b64decode(data["joints"]), "<i2").reshape(n, 15, 3)
-    doc = json.loads((tracked["out"] / "track.json").read_text())
+    doc = json.loads((viewed["out"] / "track.json").read_text())
     for f in doc["frames"]:
         if f["valid"]:
             assert np.allclose(joints[f["index"]] / 10.0, f["joints_3d"], atol=0.06)
@@ -82,18 +74,18 @@ def test_track_writes_a_self_contained_viewer_listed_in_the_marker(tracked):
     assert page.stat().st_size < 1_000_000
 
 
-def test_no_viewer_option(tracked, tmp_path):
+def test_no_viewer_option(viewed, tmp_path):
     out = tmp_path / "out"
-    res = run_cli("track", tracked["video"], "--library", tracked["lib"], "--out", out, "--config", tracked["cfg"],
+    res = run_cli("track", viewed["video"], "--library", viewed["lib"], "--out", out, "--config", viewed["cfg"],
                   "--quiet", "--no-viewer", "--no-overlay", "--max-frames", "24")
     assert res.returncode == 0, res.stderr
     assert not (out / "view.html").exists() and not (out / "overlay.mp4").exists()
     assert "view.html" not in _marker_files(out)
 
 
-def test_view_rewrites_the_page_in_the_published_folder_with_the_errors(tracked, tmp_path):
+def test_view_rewrites_the_page_in_the_published_folder_with_the_errors(viewed, tmp_path):
     out = tmp_path / "out"
-    shutil.copytree(tracked["out"], out)
+    shutil.copytree(viewed["out"], out)
     (out / "view.html").unlink()
     # an evaluation beside the track, as `recogpose evaluate` writes it (its own marker)
     ev = out / "eval"
@@ -113,21 +105,22 @@ def test_view_rewrites_the_page_in_the_published_folder_with_the_errors(tracked,
     e2 = np.frombuffer(base64.b64decode(errors["error_2d_px"]["values"]), "<f4")
     assert np.isnan(e2[:N_EMPTY]).all() and e2[N_EMPTY + 1] == pytest.approx(3.0 + N_EMPTY + 1)
     # the folder is still recogpose's: --overwrite replaces it
-    again = run_cli("track", tracked["video"], "--library", tracked["lib"], "--out", out, "--config",
-                    tracked["cfg"], "--quiet", "--overwrite", "--max-frames", "22", "--no-overlay")
+    again = run_cli("track", viewed["video"], "--library", viewed["lib"], "--out", out, "--config",
+                    viewed["cfg"], "--quiet", "--overwrite", "--max-frames", "22", "--no-overlay")
     assert again.returncode == 0, again.stderr
 
 
-def test_view_elsewhere_and_refusals(tracked, tmp_path):
+def test_view_elsewhere_and_refusals(viewed, tmp_path):
     page = tmp_path / "page.html"
-    res = run_cli("view", tracked["out"], "--out", page, "--width", "80", "--max-images", "8")
+    res = run_cli("view", viewed["out"], "--out", page, "--width", "80", "--max-images", "8")
     assert res.returncode == 0, res.stderr
     data = _page_data(page)
-    assert data["images"]["width"] == 80 and len(data["images"]["frames"]) <= 8 and data["images"]["stride"] == 5  # 40 frames, 8 images
-    assert run_cli("view", tracked["out"], "--out", page).returncode == 0  # its own page: replaced
+    assert data["images"]["width"] == 80 and len(data["images"]["frames"]) <= 8
+    assert data["images"]["stride"] == 5  # 40 frames, 8 images
+    assert run_cli("view", viewed["out"], "--out", page).returncode == 0  # its own page: replaced
     foreign = tmp_path / "notes.html"
     foreign.write_text("<p>mine</p>")
-    refused = run_cli("view", tracked["out"], "--out", foreign)
+    refused = run_cli("view", viewed["out"], "--out", foreign)
     assert refused.returncode == 2 and foreign.read_text() == "<p>mine</p>"
     assert refused.stderr.startswith("recogpose: error:") and len(refused.stderr.strip().splitlines()) == 1
     empty = tmp_path / "empty"
@@ -188,11 +181,11 @@ def _load(driver, page: Path) -> None:
     _wait(driver, "return document.body.dataset.ready === '1' && document.body.dataset.videoFrame !== undefined")
 
 
-def test_viewer_in_headless_chromium(tracked, tmp_path):
+def test_viewer_in_headless_chromium(viewed, tmp_path):
     t0 = time.monotonic()
     driver = _browser(tmp_path / "profile")
     try:
-        _load(driver, tracked["out"] / "view.html")
+        _load(driver, viewed["out"] / "view.html")
         video, skeleton = (driver.execute_script(_PIXELS, c) for c in ("video", "skeleton"))
         assert video["w"] == 160 and video["std"] > 5, video        # the frame image is drawn
         assert skeleton["std"] > 5, skeleton                        # grid and bones are drawn
@@ -218,7 +211,7 @@ def test_viewer_in_headless_chromium(tracked, tmp_path):
         # dragging rotates the skeleton
         from selenium.webdriver import ActionChains
 
-        _load(driver, tracked["out"] / "view.html")
+        _load(driver, viewed["out"] / "view.html")
         before = driver.execute_script(_PIXELS, "skeleton")["hash"]
         canvas = driver.find_element("id", "skeleton")
         ActionChains(driver).move_to_element(canvas).click_and_hold().move_by_offset(60, 0).release().perform()
@@ -234,7 +227,7 @@ def test_viewer_in_headless_chromium(tracked, tmp_path):
     assert time.monotonic() - t0 < 30.0
 
 
-def save_screenshot(page: Path, png: Path, *, width: int = 1280, height: int = 1060) -> None:
+def save_screenshot(page: Path, png: Path, *, width: int = 1280, height: int = 1640) -> None:
     """Screenshot of a viewer page (at its first tracked frame, then half-way through its track)."""
     with tempfile.TemporaryDirectory() as tmp:
         driver = _browser(Path(tmp), width=width, height=height)
