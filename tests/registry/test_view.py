@@ -208,6 +208,12 @@ def test_viewer_in_headless_chromium(viewed, tmp_path):
                               "s.dispatchEvent(new Event('input', {bubbles: true}));", GAP.start + 1)
         blank = driver.execute_script(_PIXELS, "skeleton")
         assert blank["hash"] != skeleton2["hash"]
+        # play runs the timeline at the video's rate, pause stops it
+        shown = driver.execute_script("return document.body.dataset.frame")
+        driver.find_element("id", "play").click()
+        _wait(driver, "return document.body.dataset.frame !== arguments[0]", shown, timeout=5.0)
+        driver.find_element("id", "play").click()
+        assert driver.find_element("id", "play").text == "play"
         # dragging rotates the skeleton
         from selenium.webdriver import ActionChains
 
