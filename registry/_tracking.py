@@ -60,6 +60,7 @@ def run_tracking(
     name: str | None = None,
     warn_library: bool = False,
     ground_truth=None,
+    source_video=None,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -72,7 +73,9 @@ def run_tracking(
     (:func:`~recogpose_registry._assemble.config_for_library`). ``overlay``, ``viewer``:
     write ``overlay.mp4``, ``view.html``; ``ground_truth``: the clip's ground truth, drawn
     beside the track in ``skeleton_3d.png`` and charted in the viewer
-    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`).
+    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`). ``source_video``: the
+    video path the track records (default ``video``; the demo's video lies in the staging
+    folder and is recorded where it is published).
     """
     from tqdm import tqdm
 
@@ -107,7 +110,7 @@ def run_tracking(
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
-    extra = {"source": {"video": str(video), "library": str(library.path), "frames": result.n_frames,
+    extra = {"source": {"video": str(video if source_video is None else source_video), "library": str(library.path), "frames": result.n_frames,
                         "background": None if background is None else str(background)}}
     outputs = write_tracking_outputs(
         result,
