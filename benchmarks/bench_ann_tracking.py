@@ -57,7 +57,7 @@ def main() -> int:
             rows.append((entry.name, retriever, len(gt), s["error_3d_cm_mean"], s["error_2d_px_mean"],
                          float((res.facing_error_deg > 90).mean()),
                          1000 * run.result.timings.get("retrieve", 0.0) / len(gt), time.perf_counter() - t))
-    lines = ["# Tracking with ANN retrieval vs exact (issue 9)", "",
+    lines = ["# Tracking with ANN retrieval vs exact", "",
              f"Command: `python benchmarks/bench_ann_tracking.py --suite {args.suite} --cache {args.cache}`",
              "", "Suite clips, leave-one-clip-out libraries (Table 2 I density, raster), background model from "
              "`background.mp4`; `rank_fusion` is the exact search, `ann` the FAISS shortlist (defaults "

@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     floors = np.array([float(r[8]) for r in rows])
     print("\n".join(table))
     cmd = " ".join(["/work/venv/bin/python benchmarks/bench_evaluation.py", *(sys.argv[1:] if argv is None else argv)])
-    text = f"""## Evaluation suite (issue 4)
+    text = f"""## Evaluation suite
 
 Command: `{cmd}`
 (2 cores shared with other jobs, load average {load:.1f} at the start).

@@ -309,7 +309,7 @@ def main(argv=None):
 
     cmd = "/work/venv/bin/python benchmarks/bench_flow.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
-        "## Optical flow (issue 6)",
+        "## Optical flow",
         "",
         f"Command: `{cmd.strip()}` (2 cores, OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads; "
         f"load average {load:.1f} at the start: other processes shared the cores).",

@@ -1,4 +1,4 @@
-"""Scale-out benchmark (issue 9): executors, a killed Dask worker, ANN retrieval vs library size.
+"""Scale-out benchmark: executors, a killed Dask worker, ANN retrieval vs library size.
 
 (a) Library build wall time vs executor: local 1 process, local 2 processes, Dask LocalCluster
     of 2 single-threaded processes, a standalone Dask cluster (``dask scheduler`` + ``dask
@@ -340,7 +340,7 @@ def bench_tracking(suite: Path, libraries: Path, clips, work: Path, ann_params: 
 
 # ------------------------------------------------------------------------------ report
 def write_report(path: Path, cmd: str, build, kill, retrieval, ann_params, load, tracking=None) -> None:
-    L = ["# Scale-out benchmark (issue 9)", "", f"Command: `{cmd}`", "",
+    L = ["# Scale-out benchmark", "", f"Command: `{cmd}`", "",
          f"Machine: 2 cores shared with other engineers' runs (load average {load}); wall times are "
          "inflated and vary run to run.", ""]
     if build:

@@ -483,14 +483,15 @@ class BodyModel:
         out[..., 3, 3] = 1.0
         return out
 
-    def cap_ellipsoids(self, poses, frames=None):
-        """End-cap ellipsoids of every part in the poses' frame.
+    def caps_from_frames(self, frames, lengths):
+        """End-cap ellipsoids of every part, from part frames and bone lengths.
 
         Parameters
         ----------
-        poses : ndarray of shape (..., 20, 3)
-        frames : ndarray of shape (..., n_parts, 4, 4), optional
-            :meth:`part_frames` of ``poses`` if already computed.
+        frames : ndarray of shape (..., n_parts, 4, 4)
+            Part frames in any frame (e.g. the camera frame of a view; :meth:`part_frames`).
+        lengths : ndarray of shape (..., n_parts)
+            :meth:`bone_lengths` of the poses.
 
         Returns
         -------
@@ -499,25 +500,6 @@ class BodyModel:
         axes : ndarray of shape (..., n_parts, 2, 3, 3)
             Semi-axis matrix ``R diag(width, length, depth)``: the cap is
             ``{c + axes @ u : |u| <= 1}``.
-        """
-        p = self._check_poses(poses)
-        if frames is None:
-            frames = self.part_frames(p)
-        return self.caps_from_frames(frames, self.bone_lengths(p))
-
-    def caps_from_frames(self, frames, lengths):
-        """:meth:`cap_ellipsoids` from already computed part frames and bone lengths.
-
-        Parameters
-        ----------
-        frames : ndarray of shape (..., n_parts, 4, 4)
-            Part frames in any frame (e.g. the camera frame of a view).
-        lengths : ndarray of shape (..., n_parts)
-
-        Returns
-        -------
-        centres : ndarray of shape (..., n_parts, 2, 3)
-        axes : ndarray of shape (..., n_parts, 2, 3, 3)
         """
         frames = np.asarray(frames, dtype=np.float64)
         lengths = np.asarray(lengths, dtype=np.float64)

@@ -25,7 +25,6 @@ from ._assemble import (
 from ._catalog import Catalog, CatalogEntry, build_catalog, load_catalog
 from ._config import (
     NONE_STRING,
-    STAGE_TABLES,
     LibrarySection,
     PipelineConfig,
     StageTable,
@@ -52,7 +51,7 @@ __all__ = [
     "__version__",
     "make_plugin_manager", "discover_entry_points", "DiscoveredEntryPoint", "RecogposePluginManager",
     "Catalog", "CatalogEntry", "build_catalog", "load_catalog",
-    "PipelineConfig", "LibrarySection", "StageTable", "STAGE_TABLES",
+    "PipelineConfig", "LibrarySection", "StageTable",
     "parse_config", "read_config_data", "load_config_file", "load_preset", "list_presets", "resolve_config",
     "config_to_dict", "dumps_config", "write_config", "NONE_STRING", "decode_none", "encode_none",
     "DEFAULT_PRESET", "Pipeline", "LibrarySettings", "build_pipeline", "build_stage", "load_pipeline_config",

@@ -1,4 +1,4 @@
-"""Batch tracking: many videos through an executor, one task per video (issue 9).
+"""Batch tracking: many videos through an executor, one task per video.
 
 Each video is tracked by :func:`~recogpose_registry._tracking.run_tracking` in its own
 output directory ``<out>/<video stem>/`` (stems made unique with ``-2``, ``-3``, ... in the

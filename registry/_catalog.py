@@ -89,10 +89,6 @@ class Catalog:
     def __init__(self, entries: Mapping[tuple[str, str], CatalogEntry]):
         self._entries = MappingProxyType(dict(entries))
 
-    def kinds(self) -> tuple[str, ...]:
-        """All stage kinds (also those without any plugin)."""
-        return STAGE_KINDS
-
     def _check_kind(self, kind: str) -> None:
         if kind not in STAGE_BASES:
             raise PluginError(

@@ -40,7 +40,6 @@ __all__ = [
     "LibrarySection",
     "StageTable",
     "PipelineConfig",
-    "STAGE_TABLES",
     "parse_config",
     "load_config_file",
     "load_preset",
@@ -55,17 +54,6 @@ __all__ = [
     "decode_none",
     "encode_none",
 ]
-
-STAGE_TABLES: dict[str, str] = {
-    "library.renderer": "library_renderer",
-    "segmenter": "segmenter",
-    "flow": "flow_estimator",
-    "features.*": "feature",
-    "retriever": "retriever",
-    "chainer": "chainer",
-    "smoother": "smoother",
-}
-"""Config table -> stage kind of the plugin it selects (``features.*``: one per key)."""
 
 _PRESET_PACKAGE = "recogpose_registry.presets"
 

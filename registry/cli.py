@@ -4,8 +4,8 @@ Built-in commands: ``plugins``, ``config validate FILE``, ``config show PRESET|F
 ``config list``. The other commands live in command modules
 ``recogpose_registry/_cmd_<name>.py`` listed in :data:`COMMAND_MODULES`; each exposes
 ``register(subparsers)`` that adds its subparser(s) and sets ``func(args) -> int``
-(protocol: docs/writing-plugins.md). A listed module that does not exist yet still gets
-its subcommand, which says in one line that it is not built and exits non-zero.
+(protocol: docs/writing-plugins.md). A listed module that is missing or fails to import
+still gets its subcommand, which reports it as broken in one line and exits 1.
 
 Every :class:`~recogpose_core.RecogposeError` is printed as one line
 ``recogpose: error: <message>`` and the process exits with ``exc.exit_code``
@@ -25,7 +25,7 @@ import traceback
 import warnings
 from typing import Sequence
 
-from recogpose_core import NotBuiltError, RecogposeError, RecogposeWarning
+from recogpose_core import RecogposeError, RecogposeWarning
 
 from . import __version__
 from ._assemble import DEFAULT_PRESET
@@ -149,14 +149,6 @@ def _add_builtin(sub) -> None:
 
 # ------------------------------------------------------------------ command modules
 
-def _not_built(command: str):
-    def run(args: argparse.Namespace) -> int:
-        print(f"recogpose: {command!r} is not built yet", file=sys.stderr)
-        return NotBuiltError.exit_code
-
-    return run
-
-
 def _broken(module: str, exc: BaseException):
     def run(args: argparse.Namespace) -> int:
         if getattr(args, "debug", False):
@@ -182,12 +174,6 @@ def _add_command_modules(sub) -> None:
         full = f"{__package__}.{module}"
         try:
             mod = importlib.import_module(full)
-        except ModuleNotFoundError as exc:
-            if exc.name == full:
-                _placeholder(sub, command, f"{help_text} [not built yet]", _not_built(command))
-                continue
-            _placeholder(sub, command, f"{help_text} [broken]", _broken(module, exc))
-            continue
         except Exception as exc:  # a real error in an existing module: report it, don't hide it
             _placeholder(sub, command, f"{help_text} [broken]", _broken(module, exc))
             continue

@@ -1,6 +1,6 @@
 """Bad input through the real CLI: one line ``recogpose: error: ...``, no traceback, non-zero exit.
 
-The bar (issue 2 / TEAM.md): unknown plugin names, bad params, corrupt or empty video, frames
+The bar: unknown plugin names, bad params, corrupt or empty video, frames
 with no person, a library of the wrong version, ... each gets one readable message naming
 the problem and the fix, never a traceback from deep inside numpy, and nothing is lost.
 

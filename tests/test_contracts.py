@@ -1,4 +1,4 @@
-"""Contract of every registered stage class, found through the real plugin manager (issue 2).
+"""Contract of every registered stage class, found through the real plugin manager.
 
 Each class (built-in or from any installed distribution) must construct with its default
 params, reject an unknown param with ConfigError, document its params and itself in one

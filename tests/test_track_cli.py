@@ -1,4 +1,4 @@
-"""`recogpose track` end to end through the installed console script (issue 8).
+"""`recogpose track` end to end through the installed console script.
 
 A tiny library (one bundled walk, d_l = 8, 8 views, raster renderer at 64 px) is built with
 ``recogpose library build``; a tiny real video (160x120 MJPG AVI, 40 frames) is made in the

@@ -1,4 +1,4 @@
-"""Executors (issue 9): local serial/process pool and Dask LocalCluster give the same results;
+"""Executors: local serial/process pool and Dask LocalCluster give the same results;
 a library built on Dask equals the local build bit for bit; a failed build resumes."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Retriever ``ann`` (issue 9): FAISS shortlist + the exact rank-fusion machinery.
+"""Retriever ``ann``: FAISS shortlist + the exact rank-fusion machinery.
 
 Uses the stick-figure library of test_retrieval.py (same directory) and, for recall, a
 larger synthetic library of smooth random descriptors written in the real on-disk format.

@@ -1,4 +1,4 @@
-"""Batch tracking (issue 9): several videos through the executor, resumable, local = Dask."""
+"""Batch tracking: several videos through the executor, resumable, local = Dask."""
 
 import json
 import shutil

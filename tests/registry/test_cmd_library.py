@@ -1,6 +1,5 @@
 """`recogpose library build` / `recogpose library info` end to end (real plugins, tiny library)."""
 
-import numpy as np
 import pytest
 
 from recogpose_core import ConfigError, LibraryError, PoseLibrary

@@ -1,4 +1,4 @@
-"""build_pipeline and the helpers command modules share (issue 2)."""
+"""build_pipeline and the helpers command modules share."""
 
 import argparse
 import dataclasses

@@ -1,4 +1,4 @@
-"""The ``recogpose`` CLI: built-in commands, command modules, error printing (issue 2)."""
+"""The ``recogpose`` CLI: built-in commands, command modules, error printing."""
 
 import importlib
 import shutil
@@ -117,10 +117,12 @@ def fake_modules(monkeypatch, modules: dict):
     monkeypatch.setattr(cli, "COMMAND_MODULES", tuple((m, m[5:], f"help of {m}") for m in modules))
 
 
-def test_missing_command_module_says_not_built(monkeypatch, capsys):
+def test_missing_command_module_is_reported_broken(monkeypatch, capsys):
     fake_modules(monkeypatch, {"_cmd_frob": ModuleNotFoundError("nope", name="recogpose_registry._cmd_frob")})
-    assert cli.main(["frob", "--any", "args"]) == 5
-    assert capsys.readouterr().err == "recogpose: 'frob' is not built yet\n"
+    assert cli.main(["frob", "--any", "args"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("recogpose: error: command module recogpose_registry._cmd_frob is broken: ModuleNotFoundError")
+    assert len(err.splitlines()) == 1
 
 
 def test_real_import_errors_of_command_modules_are_not_hidden(monkeypatch, capsys):
@@ -130,7 +132,6 @@ def test_real_import_errors_of_command_modules_are_not_hidden(monkeypatch, capsy
     })
     assert cli.main(["frob"]) == 1
     err = capsys.readouterr().err
-    assert "is not built yet" not in err
     assert "command module recogpose_registry._cmd_frob is broken: ModuleNotFoundError: No module named 'frobnicator'" in err
     assert cli.main(["--debug", "zap"]) == 1
     err = capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""Pipeline config: schema (step 1), plugin params (step 2), extends, writing (issue 2)."""
+"""Pipeline config: schema (step 1), plugin params (step 2), extends, writing."""
 
 import tomllib
 

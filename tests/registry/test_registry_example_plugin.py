@@ -1,4 +1,4 @@
-"""The third-party example plugin, installed for real with pip (issue 2).
+"""The third-party example plugin, installed for real with pip.
 
 ``plugins/examples/recogpose-example-feature`` is built and installed with
 ``pip install --no-deps --no-build-isolation --no-index --target <tmp>`` from a copy of its

@@ -1,4 +1,4 @@
-"""Plugin manager, entry-point discovery and the catalog (issue 2)."""
+"""Plugin manager, entry-point discovery and the catalog."""
 
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""Presets: the paper's settings and the Table 2 variants; each assembles (issue 2)."""
+"""Presets: the paper's settings and the Table 2 variants; each assembles."""
 
 import tomllib
 

@@ -192,7 +192,7 @@ def _track(capfd, rel_ws, video, out):
                     "--quiet", "--no-overlay")
 
 
-# ------------------------------------------------------------------ image sequences (issue 6 and own)
+# ------------------------------------------------------------------ image sequences
 
 def test_image_sequence_with_a_gap_is_an_error(capfd, rel_ws, tmp_path):
     """A PNG sequence 0000-0012 with 0011.png missing: one error naming 0011.png (exit 3) instead
@@ -240,7 +240,7 @@ def test_image_sequence_not_starting_at_0_or_1(capfd, rel_ws, tmp_path):
     assert_one_error_line(code, err, "starts at 0003.png", "renumber", exit_code=3)
 
 
-# ------------------------------------------------------------------ chunks of an interrupted build (issue 20 and own)
+# ------------------------------------------------------------------ chunks of an interrupted build
 
 def test_corrupt_chunk_is_rebuilt(capfd, rel_ws, tmp_path, partial_build):
     """One chunk of ``<out>.partial`` with 50 flipped bytes (its zip CRC fails): the resumed build
@@ -301,7 +301,7 @@ def test_partial_from_other_inputs_is_discarded(capfd, rel_ws, tmp_path, partial
     assert json.loads((tmp_path / "lib" / "manifest.json").read_text())["build_report"]["chunks_reused"] == 0
 
 
-# ------------------------------------------------------------------ full disks (issue 12 and own)
+# ------------------------------------------------------------------ full disks
 
 @pytest.mark.slow
 def test_disk_too_small_is_refused_up_front(rel_ws, tmp_path):
@@ -350,7 +350,7 @@ def test_full_disk_while_writing_chunks(rel_ws, tmp_path):
         assert chunks and all(n.startswith("chunk_") and n.endswith(".npz") for n in chunks), chunks
 
 
-# ------------------------------------------------------------------ signals and kills (issue 21 and own)
+# ------------------------------------------------------------------ signals and kills
 
 def _busy_config(tmp_path) -> Path:
     cfg = tmp_path / "busy.toml"
@@ -471,7 +471,7 @@ def test_workers_zero_is_refused(capfd, rel_ws, tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-# ------------------------------------------------------------------ very large frames (issue 22)
+# ------------------------------------------------------------------ very large frames
 
 def test_very_large_frames_warn_up_front(capfd, rel_ws, tmp_path):
     """A 2400x1800 video (4.3 megapixels, above the 4 MP threshold; the same line for 4000x3000):
