@@ -327,15 +327,12 @@ class TinyLibrary:
 @pytest.fixture(scope="module")
 def tiny_library(tmp_path_factory):
     """A few poses x 4 views, built with ``recogpose_core.build_library`` and the raster renderer."""
-    build = getattr(core, "build_library", None)
-    if build is None:
-        pytest.skip("recogpose_core.build_library is not available yet")
+    build = core.build_library
     needed = [("motion_source", "bvh"), ("feature", "turning_angle"), ("feature", "half_chamfer"),
               ("feature", "flow_moments")]
     missing = [f"{k} {n}" for k, n in needed if (k, n) not in CATALOG]
     renderers = [n for n in ("raster", "pyrender") if ("library_renderer", n) in CATALOG]
-    if missing or not renderers:
-        pytest.skip(f"plugins needed for a tiny library are not installed yet: {missing or 'a renderer'}")
+    assert not missing and renderers, f"built-in plugins needed for a tiny library are not registered: {missing or 'a renderer'}"
     clip = CATALOG.get("motion_source", "bvh")().read(core.bundled_clip_path("walk_01"))
     k = min(len(clip), 48)
     short = MotionClip(name="walk_01_head", fps=clip.fps, joint_names=clip.joint_names, parents=clip.parents,
@@ -378,8 +375,7 @@ def test_retriever_returns_a_candidate_pool(entry, tiny_library):
 
 @pytest.mark.parametrize("entry", _of_kind("chainer"), ids=_ids(_of_kind("chainer")))
 def test_chainer_links_pools_into_a_track(entry, tiny_library):
-    if ("retriever", "rank_fusion") not in CATALOG:
-        pytest.skip("the chainer contract uses rank_fusion pools; it is not installed yet")
+    assert ("retriever", "rank_fusion") in CATALOG, "the chainer contract uses the built-in rank_fusion retriever"
     lib = tiny_library.library
     retriever = CATALOG.get("retriever", "rank_fusion")()
     chainer = entry.cls()

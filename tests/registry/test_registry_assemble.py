@@ -86,8 +86,7 @@ def test_resolved_config_is_written_next_to_the_output(tmp_path, fake_catalog):
 
 def test_motion_source_is_chosen_by_extension():
     catalog = load_catalog()
-    if "bvh" not in catalog.names("motion_source"):
-        pytest.skip("the bvh motion source is not installed yet")
+    assert "bvh" in catalog.names("motion_source"), "the built-in bvh motion source is not registered"
     reader = motion_source_for("walk.BVH", catalog)
     assert isinstance(reader, MotionSource) and reader.name == "bvh"
     with pytest.raises(InputError, match=r"no motion-capture reader for '.c3d'; supported: .*\.bvh"):

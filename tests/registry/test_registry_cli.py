@@ -186,13 +186,8 @@ def test_every_listed_command_is_offered(capsys):
 
 
 @pytest.mark.parametrize("module", [m for m, _, _ in cli.COMMAND_MODULES])
-def test_existing_command_modules_import_and_register(module):
-    try:
-        mod = importlib.import_module(f"recogpose_registry.{module}")
-    except ModuleNotFoundError as exc:
-        if exc.name == f"recogpose_registry.{module}":
-            pytest.skip(f"{module} is not written yet")
-        raise
+def test_every_command_module_imports_and_registers(module):
+    mod = importlib.import_module(f"recogpose_registry.{module}")  # a missing listed module fails here
     assert callable(getattr(mod, "register", None)), f"{module} must define register(subparsers)"
 
 
