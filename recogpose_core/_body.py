@@ -37,6 +37,7 @@ from scipy.spatial import ConvexHull
 from ._errors import ConfigError, InputError
 from ._skeleton import CANONICAL_JOINTS, joint_index
 from ._stages import format_validation_error
+from ._merge import deep_merge
 
 __all__ = [
     "EndCap",
@@ -157,16 +158,6 @@ _FRAME_ORDER = (
 )
 
 
-def _deep_merge(base: dict, update: dict) -> dict:
-    out = dict(base)
-    for k, v in update.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 class BodyModelParams(pydantic.BaseModel):
     """Dimensions of the body model (units of ``normalize_pose``; torso pelvis -> thorax = 40).
 
@@ -202,7 +193,7 @@ class BodyModelParams(pydantic.BaseModel):
             if given is None:
                 data[key] = default
             elif isinstance(given, dict):  # partial override; a PartShape passes as is
-                data[key] = _deep_merge(default, given)
+                data[key] = deep_merge(default, given)
         return data
 
 

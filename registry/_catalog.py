@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import difflib
 import inspect
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Iterator, Mapping
 
 from recogpose_core import STAGE_BASES, STAGE_KINDS, PluginError, StageParams
+from recogpose_core._merge import did_you_mean
 
 from ._manager import RecogposePluginManager, make_plugin_manager
 
@@ -41,11 +41,6 @@ class CatalogEntry:
     def summary(self) -> str:
         """One-line doc of the class."""
         return self.cls.summary()
-
-
-def _suggest(name: str, options) -> str:
-    close = difflib.get_close_matches(name, list(options), n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _check_class(cls: Any, where: str) -> tuple[str, str]:
@@ -92,7 +87,7 @@ class Catalog:
     def _check_kind(self, kind: str) -> None:
         if kind not in STAGE_BASES:
             raise PluginError(
-                f"unknown stage kind {kind!r}{_suggest(kind, STAGE_KINDS)}; kinds: {', '.join(STAGE_KINDS)}"
+                f"unknown stage kind {kind!r}{did_you_mean(kind, STAGE_KINDS)}; kinds: {', '.join(STAGE_KINDS)}"
             )
 
     def names(self, kind: str) -> tuple[str, ...]:
@@ -119,7 +114,7 @@ class Catalog:
             have = f"available: {', '.join(available)}"
         else:
             have = f"no installed package offers a {kind} plugin"
-        raise PluginError(f"{kind} registry has no plugin {name!r}{_suggest(str(name), available)}; {have}")
+        raise PluginError(f"{kind} registry has no plugin {name!r}{did_you_mean(str(name), available)}; {have}")
 
     def get(self, kind: str, name: str) -> type:
         """The stage class registered as ``(kind, name)`` (see :meth:`entry` for errors)."""

@@ -17,7 +17,6 @@ nested thousands of levels deep) with one line instead of blocking or a tracebac
 
 from __future__ import annotations
 
-import difflib
 import importlib.resources
 import os
 import tomllib
@@ -29,6 +28,7 @@ import tomli_w
 
 from recogpose_core import ConfigError, PluginError, RecogposeError
 from recogpose_core._files import FileTooLarge, NotRegularFile, read_regular_file
+from recogpose_core._merge import deep_merge, did_you_mean
 from recogpose_core._outdir import write_bytes_atomic
 
 from ._catalog import Catalog
@@ -171,11 +171,6 @@ class PipelineConfig(pydantic.BaseModel):
 _TOP_TABLES = ("library", "segmenter", "flow", "features", "retriever", "chainer", "smoother")
 
 
-def _suggest(name: str, options) -> str:
-    close = difflib.get_close_matches(str(name), [str(o) for o in options], n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
 def _split_loc(loc: tuple) -> tuple[str, list]:
     """Split a pydantic location of the pipeline schema into (table, key path)."""
     loc = list(loc)
@@ -215,8 +210,8 @@ def _format_one(err: Mapping[str, Any], *, table: str, key: list, allowed: list[
     if typ == "extra_forbidden":
         name = _key_str(key) if key else ""
         if not table and len(key) == 1 and isinstance(err.get("input"), dict):
-            return f"unknown table [{name}]{_suggest(name, _TOP_TABLES)}; allowed tables: {', '.join(_TOP_TABLES)}"
-        hint = _suggest(key[0], allowed or []) if key else ""
+            return f"unknown table [{name}]{did_you_mean(name, _TOP_TABLES)}; allowed tables: {', '.join(_TOP_TABLES)}"
+        hint = did_you_mean(key[0], allowed or []) if key else ""
         allow = f"; allowed keys: {', '.join(allowed)}" if allowed else "; this table takes no keys"
         return f"{where}unknown key {name!r}{context}{hint}{allow}"
     if typ == "missing":
@@ -324,8 +319,12 @@ def list_presets() -> tuple[str, ...]:
 def _preset_text(name: str, *, origin: str) -> str:
     if not isinstance(name, str) or "/" in name or "\\" in name or name not in list_presets():
         presets = list_presets()
-        raise ConfigError(f"{origin}no preset named {name!r}{_suggest(name, presets)}; presets: {', '.join(presets)}")
+        raise ConfigError(f"{origin}no preset named {name!r}{did_you_mean(name, presets)}; presets: {', '.join(presets)}")
     return importlib.resources.files(_PRESET_PACKAGE).joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
+def _other_plugin(old: Mapping, new: Mapping) -> bool:
+    return "plugin" in new and new.get("plugin") != old.get("plugin")
 
 
 def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
@@ -334,17 +333,7 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     A stage table whose ``plugin`` differs from the base's replaces the base table
     entirely (the old plugin's params would not fit the new plugin).
     """
-    out = dict(base)
-    for key, value in over.items():
-        old = out.get(key)
-        if isinstance(value, Mapping) and isinstance(old, Mapping):
-            if "plugin" in value and value.get("plugin") != old.get("plugin"):
-                out[key] = _merge({}, value)
-            else:
-                out[key] = _merge(dict(old), value)
-        else:
-            out[key] = value
-    return out
+    return deep_merge(base, over, replaces=_other_plugin)
 
 
 def _resolve_extends(data: dict[str, Any], *, source: str, base_dir: Path | None, chain: tuple[str, ...],
