@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     limits = _parse_limits(args.limit_poses)
     catalog = load_catalog()
     source = catalog.get("motion_source", "bvh")()
-    names = list_bundled_clips()
+    names = list_bundled_clips(source="bvh")
     clips = [source.read(bundled_clip_path(n)) for n in names]
 
     t0 = time.perf_counter()

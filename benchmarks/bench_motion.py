@@ -41,7 +41,7 @@ def main() -> int:
     src = BvhSource()
     d_l_cm = D_L_PAPER_CM / rc.CM_PER_UNIT
     rows, bodies, kept_all, clips = [], [], [], []
-    for name in tqdm(rc.list_bundled_clips(), desc="clips"):
+    for name in tqdm(rc.list_bundled_clips(source="bvh"), desc="clips"):
         path = rc.bundled_clip_path(name)
         t0 = time.perf_counter()
         clip = src.read(path)
@@ -123,7 +123,7 @@ def main() -> int:
     axes[0].set_ylabel("poses")
     axes[0].legend()
     axes[0].set_title("library selection per clip")
-    body = bodies[rc.list_bundled_clips().index("walk_01")]
+    body = bodies[rc.list_bundled_clips(source="bvh").index("walk_01")]
     kept = set(rc.select_library_poses(body, d_l=d_l_cm).tolist())
     ax = axes[1]
     for i in range(0, min(len(body), 72), 3):

@@ -42,7 +42,7 @@ AZIMUTHS = np.arange(36) * 10.0
 def load_poses(n_poses: int, seed: int = 0):
     """``n_poses`` (pose, predecessor) pairs spread over all bundled clips (body frame)."""
     pairs = []
-    for name in list_bundled_clips():
+    for name in list_bundled_clips(source="bvh"):
         body, _ = normalize_pose(BvhSource().read(bundled_clip_path(name)).canonical)
         pairs.append(np.stack([body[1:], body[:-1]], 1))
     allp = np.concatenate(pairs)

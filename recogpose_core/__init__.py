@@ -13,7 +13,7 @@ from ._executor import DaskExecutor, Executor, LocalExecutor, make_executor
 from ._ranking import competition_ranks, rank_sum_scores, rank_sum_top, top_k
 from ._registration import BoundaryField, ChamferRegistration, boundary_field, register_chamfer, symmetric_chamfer
 from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, PluginError, RecogposeError, RecogposeWarning
-from ._data import MOCAP_DIR, bundled_clip_path, list_bundled_clips
+from ._data import ASF_AMC_DIR, BUNDLED_SOURCES, MOCAP_DIR, bundled_clip_path, list_bundled_clips
 from ._pose import (
     CM_PER_UNIT,
     STANDARD_BONE_LENGTHS,
@@ -80,7 +80,7 @@ __all__ = [
     "LIBRARY_FORMAT", "LIBRARY_FORMAT_VERSION", "PoseLibrary", "write_library", "finalize_library", "library_array_specs",
     "build_library", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame",
     "Executor", "LocalExecutor", "DaskExecutor", "make_executor",
-    "MOCAP_DIR", "bundled_clip_path", "list_bundled_clips",
+    "MOCAP_DIR", "ASF_AMC_DIR", "BUNDLED_SOURCES", "bundled_clip_path", "list_bundled_clips",
     "TORSO_UNITS", "STANDARD_BONE_LENGTHS", "STANDARD_REST_POSE", "STANDARD_HEIGHT_UNITS", "CM_PER_UNIT",
     "normalize_pose", "denormalize_pose", "pose_distance", "pairwise_pose_distance",
     "select_library_poses", "NeighbourLists", "neighbour_lists", "resample_clip",

@@ -118,7 +118,7 @@ def write_suite_manifest(out_dir, entries, results) -> Path:
     doc = {
         "format": "recogpose-synth-suite",
         "version": 1,
-        "bundled_clips": list(list_bundled_clips()),
+        "bundled_clips": list(list_bundled_clips(source="bvh")),
         "entries": [
             {"name": e.name, "directory": e.name, "clip": e.clip, "library_clips": list(e.library_clips),
              "library_config": f"{e.name}/library.toml", "n_frames": r.n_frames,

@@ -193,7 +193,7 @@ def test_suite_definition():
     from recogpose_core import list_bundled_clips
     from recogpose_core.synth import SUITE
 
-    bundled = {f"bundled:{c}" for c in list_bundled_clips()}
+    bundled = {f"bundled:{c}" for c in list_bundled_clips(source="bvh")}
     assert len(bundled) == 10 and 6 <= len(SUITE) <= 8
     assert len({e.name for e in SUITE}) == len(SUITE)
     for e in SUITE:
