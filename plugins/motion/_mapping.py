@@ -36,7 +36,7 @@ CMU_JOINT_MAP: dict[str, tuple[str, ...]] = _sided({
     "head": ("head/end",),
     "{s}_shoulder": ("{s}humerus",),
     "{s}_elbow": ("{s}radius",),
-    "{s}_wrist": ("{s}wrist",),
+    "{s}_wrist": ("{s}hand", "{s}wrist"),
     "{s}_hand": ("{s}fingers/end", "{s}hand/end", "{s}fingers", "{s}hand"),
     "{s}_hip": ("{s}femur",),
     "{s}_knee": ("{s}tibia",),

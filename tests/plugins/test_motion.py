@@ -133,7 +133,7 @@ def test_bundled_clip_canonical_mapping():
     data = parse_bvh(rc.bundled_clip_path("walk_01").read_text())
     pos, _ = data.forward_kinematics()
     want = {"pelvis": "hips", "thorax": "lowerneck", "neck": "upperneck", "head": "head/end",
-            "l_shoulder": "lhumerus", "r_elbow": "rradius", "l_wrist": "lwrist",
+            "l_shoulder": "lhumerus", "r_elbow": "rradius", "l_wrist": "lhand",
             "l_hand": "lfingers/end", "r_hip": "rfemur", "l_knee": "ltibia", "r_ankle": "rfoot",
             "l_toe": "ltoes/end"}
     for cname, node in want.items():
@@ -449,8 +449,8 @@ def test_asf_axis_rotates_dofs_about_local_axes(tmp_path):
     (tmp_path / "m.amc").write_text(_amc_text(root, dofs))
     clip = read_asf_amc(tmp_path / "m.amc", asf=tmp_path / "s.asf", cm_per_unit=1.0)
     c = clip.canonical[0]
-    forearm = c[rc.joint_index("l_wrist")] - c[rc.joint_index("l_elbow")]
-    np.testing.assert_allclose(forearm, [0, 0, -4.0], atol=1e-9)
+    forearm = c[rc.joint_index("l_wrist")] - c[rc.joint_index("l_elbow")]  # lradius + lwrist
+    np.testing.assert_allclose(forearm, [0, 0, -6.0], atol=1e-9)
     upper = c[rc.joint_index("l_elbow")] - c[rc.joint_index("l_shoulder")]
     np.testing.assert_allclose(upper, [5.0, 0, 0], atol=1e-9)  # parent unaffected
 
