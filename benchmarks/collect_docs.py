@@ -15,7 +15,7 @@ from pathlib import Path
 
 from recogpose_core._outdir import write_bytes_atomic
 
-ORDER = ("motion", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "additions", "scale",
+ORDER = ("motion", "mocap_sources", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "additions", "scale",
          "ann_tracking")
 
 

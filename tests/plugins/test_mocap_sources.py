@@ -63,8 +63,20 @@ def test_commands_accept_bundled_asf_clips():
 
     assert resolve_clip("bundled:cmu_07_01") == rc.ASF_AMC_DIR / "07_01.amc"
     assert len(read_motion("bundled:cmu_02_03")) == 173
-    cfg = load_preset("recogpose-asf")
-    assert cfg.library.clips and all(c.startswith("bundled:cmu_") for c in cfg.library.clips)
+    asf, default = load_preset("recogpose-asf").model_dump(), load_preset("recogpose").model_dump()
+    assert asf["library"].pop("clips") == tuple(f"bundled:{n}" for n in rc.list_bundled_clips(source="asf_amc"))
+    default["library"].pop("clips")
+    assert asf == default  # the preset changes the library clips only
+
+
+def test_library_build_from_a_bundled_asf_clip(tmp_path):
+    from recogpose_registry.cli import main
+
+    cfg = tmp_path / "asf.toml"
+    cfg.write_text('extends = "demo"\n[library]\nclips = ["bundled:cmu_09_02"]\nd_l = 12.0\nn_views = 2\n')
+    assert main(["library", "build", "--config", str(cfg), "--out", str(tmp_path / "lib"), "--quiet"]) == 0
+    lib = rc.PoseLibrary.open(tmp_path / "lib")
+    assert lib.clip_names == ("09_02",) and lib.n_poses > 0 and lib.n_views == 2
 
 
 # ------------------------------------------------------------------ joint check
