@@ -82,11 +82,6 @@ def die_with_parent(parent_pid: int, *, poll_seconds: float = 0.5) -> None:
     threading.Thread(target=watch, name="recogpose-parent-watchdog", daemon=True).start()
 
 
-def _die_with_this_parent() -> None:
-    """:func:`die_with_parent` for the process that started this one (run on Dask workers)."""
-    die_with_parent(os.getppid())
-
-
 class Executor(ABC):
     """Runs ``fn(task)`` for every task, possibly in parallel, yielding results as they complete.
 
@@ -252,11 +247,12 @@ class DaskExecutor(Executor):
                 ) from None
         else:
             n = int(workers) if workers is not None else (os.cpu_count() or 1)
+            # the workers are this process's children: each arms die_with_parent as it starts
             self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                         dashboard_address=":0")  # any free port
+                                         dashboard_address=":0",  # any free port
+                                         preload=["recogpose_core._dask_worker"])
             self._client = Client(self._cluster)
             self._client.wait_for_workers(n, timeout=max(60.0, timeout))
-            self._client.run(_die_with_this_parent)  # the workers are this process's children
 
     @property
     def client(self):
