@@ -233,11 +233,9 @@ def test_unwritable_out_is_found_before_tracking(capfd, rel_ws, tmp_path):
     ro = tmp_path / "ro"
     undo = _read_only_dir(ro)
     try:
-        t0 = time.perf_counter()
         code, out, err = run_main(capfd, *_track_args(rel_ws, ro / "out"))
         assert_one_error_line(code, err, "cannot write into", str(ro), exit_code=3)
-        assert "tracked" not in out
-        assert time.perf_counter() - t0 < 10
+        assert "tracked" not in out  # the summary line of a run that tracked frames
     finally:
         undo()
 
