@@ -229,13 +229,17 @@ def _read_only_dir(path: Path):
 
 
 def test_unwritable_out_is_found_before_tracking(capfd, rel_ws, tmp_path):
-    """Defect 24: an unwritable ``--out`` fails at once (no frame is tracked), in one line."""
+    """Defect 24: an unwritable ``--out`` fails at once, in one line, before the video is read:
+    with a corrupt video the error is still about ``--out`` (tracking would fail on the video)."""
     ro = tmp_path / "ro"
+    bad = tmp_path / "corrupt.avi"
+    bad.write_bytes(os.urandom(4000))
     undo = _read_only_dir(ro)
     try:
+        code, out, err = run_main(capfd, "track", bad, "--library", rel_ws["lib"], "--out", ro / "out", "--quiet")
+        assert_one_error_line(code, err, "cannot write into", str(ro), exit_code=3)
         code, out, err = run_main(capfd, *_track_args(rel_ws, ro / "out"))
         assert_one_error_line(code, err, "cannot write into", str(ro), exit_code=3)
-        assert "tracked" not in out  # the summary line of a run that tracked frames
     finally:
         undo()
 
