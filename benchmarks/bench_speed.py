@@ -1,0 +1,453 @@
+"""Tracking speed: frames/s, CPU per stage, start-up cost, peak memory (docs/bench/speed.md).
+
+Every run tracks one synthesized clip (:mod:`recogpose_core.synth`, the person walking at a
+chosen image height) in a child process of its own, so peak RSS and start-up costs do not
+mix between runs. Long videos loop the clip's frames through the pipeline (re-indexed, so
+the tracker sees one long video) instead of rendering minutes of video.
+
+Per run:
+
+* end-to-end frames/s (wall) and CPU ms per frame of the whole run;
+* CPU (``time.process_time``, all threads of the process) and wall ms per frame per stage:
+  segment (per-frame masks), flow, features, retrieve, chain (``observe`` per frame plus the
+  final ``chain``), smooth, and what remains (video decoding, boundary extraction);
+* one-off start-up: library open, and the background fit with its refits;
+* peak RSS of the child (``ru_maxrss``);
+* the 1-minute load average sampled every second during the run. A run measured while the
+  load exceeded what the run itself explains (its CPU time over its wall time) by more than
+  ``--load-margin`` is repeated (``--retries``); the least loaded try is kept and marked
+  *busy* in the table if even that one was.
+
+``--chain-repeats N`` tracks the same clip N times and reports the spread of the chain's
+CPU and wall ms per frame.
+
+    python benchmarks/bench_speed.py                      # everything (hours: 20 min videos)
+    python benchmarks/bench_speed.py --quick              # a few minutes
+    python benchmarks/bench_speed.py --lengths 10s 2min   # skip the 20 min videos
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+STAGES = ("segment", "flow", "features", "retrieve", "chain", "smooth")
+
+# person height (px at 656x490) -> focal length (px at 656 width) at distance 5.5 m
+_DISTANCE_M = 5.5
+_PX_PER_FOCAL = 1.62 / _DISTANCE_M  # measured: the suite actor's mask height / focal at 5.5 m
+
+
+@dataclass(frozen=True)
+class Case:
+    """One clip: image size and the person's height in pixels at 656 px width."""
+
+    width: int
+    height: int
+    person_px: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.width}x{self.height}_p{self.person_px}"
+
+    def spec(self):
+        from recogpose_core.synth import SynthSpec
+
+        return SynthSpec(seed=7, duration_s=2.0, image_size=(self.width, self.height),
+                         focal_px=self.person_px / _PX_PER_FOCAL, distance_m=_DISTANCE_M, heading_deg=45.0,
+                         camera_yaw_deg=20.0, turn_radius_m=None, pan_deg=0.0, subject_scale=1.0)
+
+
+def parse_case(text: str) -> Case:
+    """``WxH@P`` (P = person height in px at 656 px width) -> Case."""
+    size, _, person = text.partition("@")
+    w, h = (int(x) for x in size.lower().split("x"))
+    return Case(w, h, int(person or 200))
+
+
+def parse_length(text: str) -> float:
+    """``10s`` / ``2min`` / ``20min`` -> seconds."""
+    t = text.strip().lower()
+    if t.endswith("min"):
+        return 60.0 * float(t[:-3])
+    if t.endswith("s"):
+        return float(t[:-1])
+    return float(t)
+
+
+def loop_frames(video: Path, n_frames: int):
+    """The video's frames, repeated from the start until ``n_frames`` were yielded.
+
+    Parameters
+    ----------
+    video : Path
+    n_frames : int
+
+    Yields
+    ------
+    Frame
+        Indices 0 .. n_frames - 1 (times ``index / fps`` of the source).
+    """
+    from recogpose_core import Frame
+    from recogpose_core._video import read_video, video_info
+
+    fps = video_info(video).fps or 30.0
+    i = 0
+    while i < n_frames:
+        n0 = i
+        for fr in read_video(video, max_frames=n_frames - i):
+            yield Frame(index=i, image=fr.image, time=i / fps)
+            i += 1
+        if i == n0:
+            raise RuntimeError(f"{video} has no frames")
+
+
+class StageMeter:
+    """CPU and wall seconds per stage, outermost call only (nested calls count in their caller).
+
+    ``wrap(obj, method, stage)`` replaces the bound method on the instance.
+    """
+
+    def __init__(self):
+        self.cpu = defaultdict(float)
+        self.wall = defaultdict(float)
+        self.calls = defaultdict(int)
+        self._depth = 0
+
+    def wrap(self, obj, method: str, stage: str) -> None:
+        fn = getattr(obj, method)
+
+        def timed(*a, **k):
+            if self._depth:
+                return fn(*a, **k)
+            self._depth += 1
+            c0, w0 = time.process_time(), time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.cpu[stage] += time.process_time() - c0
+                self.wall[stage] += time.perf_counter() - w0
+                self.calls[stage] += 1
+                self._depth -= 1
+
+        setattr(obj, method, timed)
+
+
+def instrumented_stages(pipe, meter: StageMeter):
+    """The pipeline's stages with every stage method timed by ``meter`` (same objects)."""
+    from recogpose_registry._tracking import tracking_stages
+
+    stages = tracking_stages(pipe)
+    seg = stages.segmenter
+    for m in ("fit", "fit_video"):
+        if hasattr(seg, m):
+            meter.wrap(seg, m, "startup_fit")
+    meter.wrap(seg, "mask_image", "segment")
+    meter.wrap(stages.flow, "estimate", "flow")
+    for feat in stages.features.values():
+        meter.wrap(feat, "describe", "features")
+    meter.wrap(stages.retriever, "retrieve", "retrieve")
+    meter.wrap(stages.chainer, "observe", "chain")
+    meter.wrap(stages.chainer, "chain", "chain")
+    meter.wrap(stages.smoother, "smooth", "smooth")
+    return stages
+
+
+def library_config(preset: str, cache: Path):
+    """The preset with the benchmark library (demo settings: 9 clips, walk_05 held out, raster)."""
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import StageTable, load_preset, resolve_config
+
+    catalog = load_catalog()
+    cfg = load_preset(preset)
+    demo = load_preset("demo")
+    lib = demo.library.model_copy(update={"renderer": StageTable(plugin="raster", size=128, scale=0.44)})
+    out = cfg.model_copy(update={"library": lib})
+    out._source = cfg.source
+    return resolve_config(out, catalog), catalog
+
+
+def run_one(job: dict) -> dict:
+    """Track one clip in this process; the measurements as a JSON-able dict."""
+    from recogpose_core._pipeline import track_frames
+    from recogpose_core._video import video_info
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._library_cache import cached_library
+
+    if "chain_blas_threads" in job:  # the spread experiment: the former unlimited BLAS threads
+        from recogpose_core import _blas
+
+        _blas.CHAIN_BLAS_THREADS = job["chain_blas_threads"]
+    cache = Path(job["cache"])
+    c0, w0 = time.process_time(), time.perf_counter()
+    cfg, catalog = library_config(job["preset"], cache)
+    lib, reused = cached_library(cfg, cache, progress=False, catalog=catalog)
+    lib_cpu, lib_wall = time.process_time() - c0, time.perf_counter() - w0
+    pipe = build_pipeline(cfg, catalog)
+    meter = StageMeter()
+    stages = instrumented_stages(pipe, meter)
+    video = Path(job["video"])
+    fps = video_info(video).fps or 30.0
+    n = int(job["n_frames"])
+    c1, w1 = time.process_time(), time.perf_counter()
+    res = track_frames(loop_frames(video, n), stages, lib, fps=fps)
+    cpu, wall = time.process_time() - c1, time.perf_counter() - w1
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    out = {
+        "n_frames": res.n_frames, "cpu_s": cpu, "wall_s": wall, "library_reused": reused,
+        "library_open_cpu_s": lib_cpu, "library_open_wall_s": lib_wall, "n_entries": int(lib.n_entries),
+        "stage_cpu_s": dict(meter.cpu), "stage_wall_s": dict(meter.wall), "pipeline_wall_s": dict(res.timings),
+        "max_rss_mb": ru.ru_maxrss / 1024.0, "pool_mean": float(np.mean([r.pool_size for r in res.reports])),
+    }
+    if job.get("track_out"):
+        np.savez(job["track_out"], joints_3d=res.track.joints_3d, joints_2d=res.track.joints_2d,
+                 valid=res.track.valid, raw=res.raw_track.joints_3d)
+    return out
+
+
+def run_child(job: dict, *, env: dict | None = None) -> dict:
+    """:func:`run_one` in a fresh interpreter, with the load average sampled every second."""
+    loads: list[float] = []
+    stop = threading.Event()
+
+    def sample():
+        while not stop.wait(1.0):
+            loads.append(os.getloadavg()[0])
+
+    th = threading.Thread(target=sample, daemon=True)
+    load0 = os.getloadavg()[0]
+    th.start()
+    try:
+        proc = subprocess.run([sys.executable, __file__, "--run-one", json.dumps(job)], capture_output=True, text=True,
+                              env={**os.environ, **(env or {})})
+    finally:
+        stop.set()
+        th.join()
+    if proc.returncode != 0:
+        raise RuntimeError(f"run {job} failed:\n{proc.stderr[-3000:]}")
+    rec = json.loads(proc.stdout.strip().splitlines()[-1])
+    rec["load_start"] = load0
+    rec["load_mean"] = float(np.mean(loads)) if loads else os.getloadavg()[0]
+    rec["load_max"] = float(np.max(loads)) if loads else rec["load_mean"]
+    rec["own_cores"] = rec["cpu_s"] / max(rec["wall_s"], 1e-9)
+    return rec
+
+
+def is_busy(rec: dict, margin: float) -> bool:
+    """The load during the run exceeded what the run explains by more than ``margin``."""
+    return rec["load_mean"] > rec["own_cores"] + margin
+
+
+def measure(job: dict, *, margin: float, retries: int, env: dict | None = None) -> dict:
+    """Run ``job``; repeat while busy (up to ``retries`` times); keep the least loaded try."""
+    tries = []
+    for _ in range(retries + 1):
+        rec = run_child(job, env=env)
+        tries.append(rec)
+        if not is_busy(rec, margin):
+            break
+    best = min(tries, key=lambda r: r["load_mean"] - r["own_cores"])
+    best["busy"] = is_busy(best, margin)
+    best["tries"] = len(tries)
+    return best
+
+
+def ensure_clip(case: Case, cache: Path) -> Path:
+    """Render the case's clip once (cached in ``cache/bench_speed/clips/<name>``)."""
+    from recogpose_core.synth import synthesize_clip
+    from recogpose_registry._cmd_synth import read_motion
+
+    out = cache / "bench_speed" / "clips" / case.name
+    if not (out / "video.mp4").is_file():
+        synthesize_clip(read_motion("bundled:walk_05"), out, spec=case.spec())
+    return out / "video.mp4"
+
+
+def per_frame_ms(rec: dict, stage: str, kind: str = "cpu") -> float:
+    return 1000.0 * rec[f"stage_{kind}_s"].get(stage, 0.0) / max(rec["n_frames"], 1)
+
+
+def other_cpu_ms(rec: dict) -> float:
+    """CPU ms per frame outside the stages and the start-up fit (decoding, boundaries, glue)."""
+    inside = sum(rec["stage_cpu_s"].values())
+    return 1000.0 * (rec["cpu_s"] - inside) / max(rec["n_frames"], 1)
+
+
+def measured_height(video: Path) -> float:
+    """Median height (px) of the ground-truth mask of the clip next to ``video``."""
+    from recogpose_core.synth import load_ground_truth
+
+    rows = load_ground_truth(video.parent).masks().any(axis=2)  # (F, H)
+    hs = [np.flatnonzero(r)[-1] - np.flatnonzero(r)[0] + 1 for r in rows if r.any()]
+    return float(np.median(hs)) if hs else float("nan")
+
+
+def fmt_len(seconds: float) -> str:
+    return f"{seconds / 60:g} min" if seconds >= 60 else f"{seconds:g} s"
+
+
+def table(rows: list[dict]) -> str:
+    head = ["clip", "person px", "preset", "video", "frames", "frames/s (wall)", "CPU ms/frame", *STAGES, "other",
+            "start-up: library open", "start-up: fit + refits", "peak RSS MB", "load (mean / max)", "note"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["clip"], f"{r['person_measured']:.0f}", r["preset"], fmt_len(r["length_s"]), str(r["n_frames"]),
+                 f"{r['n_frames'] / r['wall_s']:.1f}", f"{1000 * r['cpu_s'] / r['n_frames']:.1f}"]
+        cells += [f"{per_frame_ms(r, s):.1f} ({per_frame_ms(r, s, 'wall'):.1f})" for s in STAGES]
+        cells += [f"{other_cpu_ms(r):.1f}",
+                  f"{r['library_open_cpu_s']:.2f} s ({r['library_open_wall_s']:.2f} s)",
+                  f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} s ({r['stage_wall_s'].get('startup_fit', 0):.1f} s)",
+                  f"{r['max_rss_mb']:.0f}", f"{r['load_mean']:.1f} / {r['load_max']:.1f}",
+                  ("busy" if r["busy"] else "") + (f", {r['tries']} tries" if r["tries"] > 1 else "")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def spread_table(reps: dict[str, list[dict]]) -> str:
+    lines = ["| setting | runs | chain CPU ms/frame (min - max, spread) | chain wall ms/frame (min - max, spread) | "
+             "CPU/wall of the chain | loads (mean) |", "|---|---|---|---|---|---|"]
+    for label, rs in reps.items():
+        cpu = np.array([per_frame_ms(r, "chain") for r in rs])
+        wall = np.array([per_frame_ms(r, "chain", "wall") for r in rs])
+        loads = ", ".join(f"{r['load_mean']:.1f}" for r in rs)
+        lines.append(f"| {label} | {len(rs)} | {cpu.min():.1f} - {cpu.max():.1f} ({cpu.max() / cpu.min():.2f}x) | "
+                     f"{wall.min():.1f} - {wall.max():.1f} ({wall.max() / wall.min():.2f}x) | "
+                     f"{cpu.sum() / wall.sum():.2f} | {loads} |")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    labels = [f"{r['clip']}\n{r['preset']}, {fmt_len(r['length_s'])}" for r in rows]
+    bottom = np.zeros(len(rows))
+    for s in (*STAGES, "other"):
+        v = np.array([other_cpu_ms(r) if s == "other" else per_frame_ms(r, s) for r in rows])
+        ax.bar(range(len(rows)), v, bottom=bottom, label=s)
+        bottom += v
+    ax.axhline(1000 / 30, color="k", ls="--", lw=1, label="30 frames/s (33 ms)")
+    ax.set_xticks(range(len(rows)), labels, fontsize=7, rotation=30, ha="right")
+    ax.set_ylabel("CPU ms per frame")
+    ax.set_title("Tracking CPU per frame by stage (start-up excluded)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run-one", help=argparse.SUPPRESS)
+    ap.add_argument("--cache", default="/work/cache", help="library, clips (default /work/cache)")
+    ap.add_argument("--cases", nargs="*", default=["656x490@100", "656x490@200", "656x490@300", "1280x720@200",
+                                                   "1920x1080@200"],
+                    help="WxH@P: image size and the person's height in px at 656 px width (scaled with the width)")
+    ap.add_argument("--lengths", nargs="*", default=["10s", "2min", "20min"], help="video lengths (looped clip)")
+    ap.add_argument("--long-cases", nargs="*", default=["656x490@200"],
+                    help="cases also run at the lengths beyond the first (the others only at the first)")
+    ap.add_argument("--presets", nargs="*", default=["recogpose", "howe2008"])
+    ap.add_argument("--chain-repeats", type=int, default=5, help="repeated runs of one clip for the chain's spread")
+    ap.add_argument("--chain-case", default="656x490@200")
+    ap.add_argument("--chain-length", default="10s")
+    ap.add_argument("--load-margin", type=float, default=1.5)
+    ap.add_argument("--retries", type=int, default=2, help="reruns of a figure measured on a busy machine")
+    ap.add_argument("--quick", action="store_true",
+                    help="4 s videos, 656x490@200 and 1920x1080@200, 3 chain repeats, one retry")
+    ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "speed.md"))
+    ap.add_argument("--notes", default=str(REPO / "benchmarks" / "speed_notes.md"),
+                    help="hand-written findings (profile, chain variation, speed-ups) appended to the doc")
+    args = ap.parse_args(argv)
+    if args.run_one:
+        print(json.dumps(run_one(json.loads(args.run_one))))
+        return 0
+    if args.quick:
+        args.cases, args.lengths, args.long_cases = ["656x490@200", "1920x1080@200"], ["4s"], []
+        args.chain_repeats, args.chain_length, args.retries = 3, "4s", min(args.retries, 1)
+    cache = Path(args.cache)
+    t_start = time.perf_counter()
+    from recogpose_registry._library_cache import cached_library
+
+    for preset in args.presets:  # build the library once, outside any timed run
+        cfg, catalog = library_config(preset, cache)
+        cached_library(cfg, cache, progress=False, catalog=catalog)
+    cases = [parse_case(c) for c in args.cases]
+    lengths = [parse_length(x) for x in args.lengths]
+    rows = []
+    for case in cases:
+        video = ensure_clip(case, cache)
+        height = measured_height(video)
+        fps = 60.0
+        for li, length in enumerate(lengths):
+            if li > 0 and f"{case.width}x{case.height}@{case.person_px}" not in args.long_cases:
+                continue
+            for preset in args.presets:
+                job = {"cache": str(cache), "preset": preset, "video": str(video), "n_frames": int(round(length * fps))}
+                rec = measure(job, margin=args.load_margin, retries=args.retries)
+                rec.update(clip=f"{case.width}x{case.height}", person_measured=height, preset=preset, length_s=length)
+                rows.append(rec)
+                print(f"{case.name} {preset} {fmt_len(length)}: {rec['n_frames'] / rec['wall_s']:.1f} frames/s, "
+                      f"{1000 * rec['cpu_s'] / rec['n_frames']:.1f} CPU ms/frame, load {rec['load_mean']:.1f}"
+                      + (" (busy)" if rec["busy"] else ""), flush=True)
+    reps: dict[str, list[dict]] = {}
+    if args.chain_repeats > 0:
+        case = parse_case(args.chain_case)
+        video = ensure_clip(case, cache)
+        job = {"cache": str(cache), "preset": "recogpose", "video": str(video),
+               "n_frames": int(round(parse_length(args.chain_length) * 60.0))}
+        reps["one BLAS thread in the chain (shipped)"] = [run_child(job) for _ in range(args.chain_repeats)]
+        reps["BLAS default threads (before)"] = [run_child({**job, "chain_blas_threads": None})
+                                                 for _ in range(args.chain_repeats)]
+    doc = Path(args.doc)
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    png = doc.with_suffix(".png")
+    if rows:
+        plot(rows, png)
+    notes = Path(args.notes)
+    cmd = "python benchmarks/bench_speed.py" + ("" if argv is None and len(sys.argv) <= 1 else " " + " ".join(
+        argv if argv is not None else sys.argv[1:]))
+    busy = [r for r in rows if r["busy"]]
+    parts = [
+        "# Speed\n",
+        f"Command: `{cmd}` ({(time.perf_counter() - t_start) / 60:.0f} min). Machine: {os.cpu_count()} cores, shared; "
+        f"figures are per frame after start-up. Stage cells: CPU ms (wall ms) per frame, CPU = process time of all "
+        f"threads. *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
+        f"library (9 bundled clips, d_L = 6, 24 views, raster), opened memory-mapped. Clips: `walk_05` synthesized "
+        f"at each size (2 s, looped for longer videos); *person px* is the median height of the true mask.\n",
+        table(rows) if rows else "(no runs)",
+        "",
+        (f"{len(busy)} of {len(rows)} figures were taken on a busy machine (load above the run's own CPU use + "
+         f"{args.load_margin} even after {args.retries} reruns): " + ", ".join(
+             f"{r['clip']} p{r['person_measured']:.0f} {r['preset']} {fmt_len(r['length_s'])}" for r in busy) + ".")
+        if busy else "No figure was taken on a busy machine.",
+        "",
+        f"![CPU per frame by stage]({png.name})\n" if rows else "",
+    ]
+    if reps:
+        parts += ["## Chain: run-to-run spread\n",
+                  f"The same clip ({args.chain_case}, {args.chain_length}, `recogpose`) tracked "
+                  f"{args.chain_repeats} times, each in a fresh process:\n", spread_table(reps), ""]
+    if notes.is_file():
+        parts.append(notes.read_text().rstrip() + "\n")
+    doc.write_text("\n".join(parts))
+    print(f"wrote {doc}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
