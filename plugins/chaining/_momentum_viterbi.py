@@ -20,6 +20,7 @@ from recogpose_core import (
     StageParams,
     wrap_degrees,
 )
+from recogpose_core import _blas
 from recogpose_core._moments import grid_points, silhouette_scale
 from recogpose_core._travel import travel_cost, travel_rates
 from recogpose_core._motion_terms import (
@@ -113,6 +114,11 @@ class MomentumViterbi(Chainer):
 
     # ------------------------------------------------------------------ whole video
     def chain(self, pools: Sequence[CandidatePool | None], observations: Sequence[Any], library, *, fps: float) -> PoseTrack:
+        # one BLAS thread: the terms are many small products (recogpose_core._blas)
+        with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
+            return self._chain(pools, observations, library, fps=fps)
+
+    def _chain(self, pools, observations, library, *, fps: float) -> PoseTrack:
         if len(pools) != len(observations):
             raise ValueError(f"{len(pools)} pools but {len(observations)} observations")
         samples = [o if (o is None or isinstance(o, FlowSamples)) else self.observe(o) for o in observations]

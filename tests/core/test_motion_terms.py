@@ -128,3 +128,16 @@ def test_flow_match_cost_when_no_candidate_shows_body_at_any_point():
                           part_cur=np.zeros((kk, n), int), valid_cur=np.zeros((kk, n), bool),
                           frames_prev=np.tile(np.eye(4), (kj, parts, 1, 1)), reg_prev=np.ones((kj, 3)))
     assert got.shape == (kj, kk) and not got.any()
+
+
+def test_limit_blas_threads_limits_inside_and_restores_after():
+    from threadpoolctl import threadpool_info
+
+    from recogpose_core._blas import limit_blas_threads
+
+    before = [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"]
+    with limit_blas_threads(1):
+        assert all(d["num_threads"] == 1 for d in threadpool_info() if d["user_api"] == "blas")
+    assert [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"] == before
+    with limit_blas_threads(None):
+        assert [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"] == before
