@@ -159,15 +159,21 @@ def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np
     return mean, var
 
 
+_SQUARES = np.arange(256, dtype=np.int32) ** 2
+
+
 def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fraction: float = 0.2,
                          min_samples: int = 10, block: int = 16384) -> tuple[np.ndarray, np.ndarray]:
     """:func:`trimmed_stats` over the samples not excluded, per element.
 
-    Each element keeps its ``n_v`` valid samples and takes the middle ``max(1, round(
-    trim_fraction * n_v))`` of them; an element with fewer than ``min_samples`` valid samples
-    uses all its samples (as :func:`trimmed_stats`). Vectorized over blocks of ``block``
-    elements (one sort of each element's samples, then a masked sum over its middle block),
-    so memory stays at a few blocks.
+    Each element keeps its ``n_v`` valid samples and takes the middle ``m = max(1, round(
+    trim_fraction * n_v))`` of them (sorted positions ``k0 = (n_v - m) // 2`` to ``k0 + m - 1``);
+    an element with fewer than ``min_samples`` valid samples uses all its samples (as
+    :func:`trimmed_stats`). Vectorized over blocks of ``block`` elements: each element's
+    samples are sorted with the excluded ones set to 255 (the first ``n_v`` sorted values are
+    then exactly the sorted valid ones, since no valid code exceeds 255; uint8 rows sort by
+    counting, ``kind="stable"``), and the sums of the middle values and of their squares are
+    differences of integer cumulative sums, so they are exact.
 
     Parameters
     ----------
@@ -180,6 +186,8 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     Returns
     -------
     mean, var : ndarray of shape values.shape[1:], float32
+        ``mean = S1 / m`` and ``var = max(S2 / m - mean^2, 0)`` in float64 (``S1``, ``S2``
+        the sums of the middle values and of their squares), rounded to float32.
     """
     values = np.asarray(values)
     if values.dtype != np.uint8 or exclude.shape != values.shape:
@@ -189,23 +197,28 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     flat, ex = values.reshape(n, -1), exclude.reshape(n, -1)
     mean = np.empty(flat.shape[1], np.float32)
     var = np.empty(flat.shape[1], np.float32)
-    rank = np.arange(n)[None, :]
     for b0 in range(0, flat.shape[1], block):
         b = slice(b0, min(b0 + block, flat.shape[1]))
-        v = np.ascontiguousarray(flat[:, b].T, dtype=np.uint16)  # (B, N): sorts along contiguous rows
-        exb = ex[:, b].T
-        nv = n - exb.sum(axis=1)
+        exb = ex[:, b]
+        nv = n - np.count_nonzero(exb, axis=0)
         few = nv < min_samples
-        v[exb & ~few[:, None]] = 1000  # excluded samples sort after every code
+        # excluded samples set to 255 sort after (or among equal) valid ones
+        drop = (exb & ~few[None, :]).view(np.uint8) * np.uint8(255)
+        v = cv2.transpose(cv2.max(flat[:, b], drop))  # (B, N): contiguous rows to sort
         nv = np.where(few, n, nv)
-        v.sort(axis=1)
+        v.sort(axis=1, kind="stable")
         m = np.maximum(1, np.rint(trim_fraction * nv).astype(np.int64))
         k0 = (nv - m) // 2
-        sel = (rank >= k0[:, None]) & (rank < (k0 + m)[:, None])  # each row's middle block
-        x = np.where(sel, v, 0).astype(np.float64)
-        mu = x.sum(axis=1) / m
+        rows = np.arange(v.shape[0])
+        c1 = np.zeros((v.shape[0], n + 1), np.int32)  # c1[:, k] = sum of the first k sorted values
+        np.cumsum(v, axis=1, dtype=np.int32, out=c1[:, 1:])
+        c2 = np.zeros_like(c1)
+        np.cumsum(_SQUARES[v], axis=1, out=c2[:, 1:])
+        s1 = c1[rows, k0 + m] - c1[rows, k0]
+        s2 = c2[rows, k0 + m] - c2[rows, k0]
+        mu = s1.astype(np.float64) / m
         mean[b] = mu
-        var[b] = np.maximum((x * x).sum(axis=1) / m - mu * mu, 0.0)
+        var[b] = np.maximum(s2.astype(np.float64) / m - mu * mu, 0.0)
     return mean.reshape(values.shape[1:]), var.reshape(values.shape[1:])
 
 

@@ -583,6 +583,29 @@ def test_trimmed_stats_masked_matches_trimmed_stats_and_brute_force():
             assert var[i, j] == pytest.approx(vals[k0:k0 + m].var(), rel=1e-4, abs=1e-3)
 
 
+def test_trimmed_stats_masked_is_exact_with_ties_and_code_255():
+    """Excluded samples sort as 255: valid 255s, ties and every-sample-excluded pixels give
+    exactly the brute-force sums (float64 of integer sums, then float32)."""
+    from recogpose_plugins.segmentation._background import trimmed_stats_masked
+
+    rng = np.random.default_rng(9)
+    v = rng.choice(np.array([0, 1, 128, 254, 255], np.uint8), (33, 4, 5))
+    ex = rng.random(v.shape) < 0.4
+    ex[:, 1, 1] = True
+    v[:, 2, 2] = 255
+    mean, var = trimmed_stats_masked(v, ex, trim_fraction=0.3, min_samples=10, block=3)
+    for i in range(4):
+        for j in range(5):
+            keep = ~ex[:, i, j]
+            vals = np.sort(v[keep, i, j] if keep.sum() >= 10 else v[:, i, j]).astype(np.int64)
+            m = max(1, int(round(0.3 * vals.size)))
+            k0 = (vals.size - m) // 2
+            mid = vals[k0:k0 + m]
+            mu = mid.sum() / m
+            assert mean[i, j] == np.float32(mu)
+            assert var[i, j] == np.float32(max((mid * mid).sum() / m - mu * mu, 0.0))
+
+
 def test_refining_the_model_recovers_more_of_a_person_who_lingers():
     """A square whose pixels it covers in about 60 % of the model frames is mostly absorbed by
     the robust model (the paper's 40 % assumption); refits that leave out what the previous
