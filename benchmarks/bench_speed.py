@@ -299,7 +299,8 @@ def fmt_len(seconds: float) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    head = ["clip", "person px", "preset", "video", "frames", "frames/s (wall)", "CPU ms/frame", *STAGES, "other",
+    head = ["clip", "person px", "preset", "video", "frames", "frames/s (wall)", "CPU ms/frame (start-up included)",
+            *STAGES, "other",
             "start-up: library open", "start-up: fit + refits", "peak RSS MB", "load (mean / max)", "note"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -368,7 +369,7 @@ def main(argv=None) -> int:
     ap.add_argument("--load-margin", type=float, default=1.5)
     ap.add_argument("--retries", type=int, default=2, help="reruns of a figure measured on a busy machine")
     ap.add_argument("--quick", action="store_true",
-                    help="4 s videos, 656x490@200 and 1920x1080@200, 3 chain repeats, one retry")
+                    help="2 s videos (the clip once), 656x490@200 and 1920x1080@200, 3 chain repeats of 1 s, no retries")
     ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "speed.md"))
     ap.add_argument("--notes", default=str(REPO / "benchmarks" / "speed_notes.md"),
                     help="hand-written findings (profile, chain variation, speed-ups) appended to the doc")
@@ -377,8 +378,8 @@ def main(argv=None) -> int:
         print(json.dumps(run_one(json.loads(args.run_one))))
         return 0
     if args.quick:
-        args.cases, args.lengths, args.long_cases = ["656x490@200", "1920x1080@200"], ["4s"], []
-        args.chain_repeats, args.chain_length, args.retries = 3, "4s", min(args.retries, 1)
+        args.cases, args.lengths, args.long_cases = ["656x490@200", "1920x1080@200"], ["2s"], []
+        args.chain_repeats, args.chain_length, args.retries = 3, "1s", 0
     cache = Path(args.cache)
     t_start = time.perf_counter()
     from recogpose_registry._library_cache import cached_library
@@ -425,7 +426,8 @@ def main(argv=None) -> int:
     parts = [
         "# Speed\n",
         f"Command: `{cmd}` ({(time.perf_counter() - t_start) / 60:.0f} min). Machine: {os.cpu_count()} cores, shared; "
-        f"figures are per frame after start-up. Stage cells: CPU ms (wall ms) per frame, CPU = process time of all "
+        f"frames/s and the CPU ms per frame of the whole run include the start-up (with a 2 s clip every frame is "
+        f"a model frame of the background fit); the stage cells do not. Stage cells: CPU ms (wall ms) per frame, CPU = process time of all "
         f"threads. *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
         f"library (9 bundled clips, d_L = 6, 24 views, raster), opened memory-mapped. Clips: `walk_05` synthesized "
         f"at each size (2 s, looped for longer videos); *person px* is the median height of the true mask.\n",

@@ -16,7 +16,7 @@ from pathlib import Path
 from recogpose_core._outdir import write_bytes_atomic
 
 ORDER = ("motion", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "additions", "scale",
-         "ann_tracking")
+         "ann_tracking", "speed")
 
 
 def main() -> int:
