@@ -15,8 +15,8 @@ from pathlib import Path
 
 from recogpose_core._outdir import write_bytes_atomic
 
-ORDER = ("motion", "mocap_sources", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking", "additions", "scale",
-         "ann_tracking")
+ORDER = ("motion", "mocap_sources", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking",
+         "additions", "scale", "ann_tracking", "speed")
 
 
 def main() -> int:
