@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 import pydantic
-from scipy.spatial import ConvexHull
 
 from ._errors import ConfigError, InputError
 from ._skeleton import CANONICAL_JOINTS, joint_index
@@ -270,6 +269,8 @@ def _unit_sphere(n_around: int) -> np.ndarray:
 
 def _hull_mesh(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closed, outward-oriented triangulated convex hull of ``points``."""
+    from scipy.spatial import ConvexHull  # imported here: scipy.spatial is slow to import
+
     hull = ConvexHull(points)
     used = np.unique(hull.simplices)
     remap = np.full(points.shape[0], -1, dtype=np.int64)

@@ -34,7 +34,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from scipy.stats import norm
+from scipy.special import ndtri
 
 from recogpose_core import InputError
 
@@ -125,8 +125,9 @@ def trimmed_variance_factor(trim_fraction: float) -> float:
         raise ValueError(f"trim_fraction must be in (0, 1], got {trim_fraction}")
     if trim_fraction >= 1.0:
         return 1.0
-    a = float(norm.ppf(0.5 + trim_fraction / 2.0))
-    return 1.0 - 2.0 * a * float(norm.pdf(a)) / trim_fraction
+    a = float(ndtri(0.5 + trim_fraction / 2.0))  # the standard normal quantile (scipy.stats.norm.ppf)
+    pdf = float(np.exp(-a**2 / 2.0) / np.sqrt(2.0 * np.pi))  # its density (norm.pdf), the same bits
+    return 1.0 - 2.0 * a * pdf / trim_fraction
 
 
 def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:

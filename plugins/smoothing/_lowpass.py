@@ -29,7 +29,6 @@ from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
-from scipy.signal import butter, sosfiltfilt
 
 from recogpose_core import (
     CANONICAL_PARENTS,
@@ -114,6 +113,8 @@ def lowpass_filter(x: np.ndarray, *, fps: float, cutoff_hz: float, order: int = 
     ndarray of shape (n, ...), float64
         ``x`` itself (as float64) when ``n < 2`` or the cut-off is at or above Nyquist.
     """
+    from scipy.signal import butter, sosfiltfilt  # imported here: scipy.signal costs ~1 s at every CLI start
+
     x = np.asarray(x, np.float64)
     wn = cutoff_hz / (0.5 * fps)
     if x.shape[0] < 2 or wn >= 1.0:
