@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import uuid
 from pathlib import Path
@@ -51,6 +50,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ._errors import LibraryError
+from ._outdir import replace_folder, write_bytes_atomic
 from ._geometry import mirror_los, rotation_y, wrap_degrees
 from ._skeleton import CANONICAL_JOINTS
 
@@ -211,17 +211,8 @@ def finalize_library(staging, out, manifest: Mapping[str, Any], *, overwrite: bo
                       "n_points": dims["n"], "n_neighbour_pairs": dims["N"], "chain_length": dims["C"],
                       "lowres_size": dims["s"]}
     full["arrays"] = arrays_meta
-    tmp = staging / (MANIFEST_NAME + ".tmp")
-    tmp.write_text(json.dumps(full, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, staging / MANIFEST_NAME)
-    if out.exists():
-        trash = out.with_name(f"{out.name}.old-{uuid.uuid4().hex[:8]}")
-        os.replace(out, trash)
-        os.replace(staging, out)
-        shutil.rmtree(trash, ignore_errors=True)
-    else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(staging, out)
+    write_bytes_atomic(staging / MANIFEST_NAME, (json.dumps(full, indent=2, sort_keys=False) + "\n").encode("utf-8"))
+    replace_folder(staging, out)
     return out
 
 

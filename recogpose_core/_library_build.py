@@ -407,15 +407,22 @@ def _save_chunk(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
         raise
 
 
+def _per_entry_specs(feature_shapes: Mapping[str, tuple[int, ...]], *, entries: int, n_points: int,
+                     lowres_size: int) -> dict[str, tuple[tuple[int, ...], str]]:
+    """The library's per-entry arrays (leading dim ``E``, :func:`library_array_specs`) with their
+    symbols bound to sizes: the arrays a chunk holds for its entries and the library concatenates."""
+    sizes = {"E": int(entries), "n": int(n_points), "s": int(lowres_size)}
+    return {name: (tuple(sizes.get(d, d) for d in sym), dtype)
+            for name, (sym, dtype) in library_array_specs(feature_shapes).items() if sym[0] == "E"}
+
+
 def _chunk_specs(entries: int, n_points: int, lowres_size: int,
                  feature_shapes: Mapping[str, tuple[int, ...]]) -> dict[str, tuple[tuple[int, ...] | None, str]]:
     """Shape and dtype of every array of a chunk file of ``entries`` views (None: any length)."""
-    m, s = int(entries), int(lowres_size)
-    specs = {"boundary_points": ((m, int(n_points), 2), "float32"), "chain_codes": (None, "uint8"),
-             "chain_lengths": ((m,), "int64"), "chain_start": ((m, 2), "int32"), "view_scale": ((m,), "float32"),
-             "view_center": ((m, 2), "float32"), "part_lowres": ((m, s, s), "int8"),
-             "depth_lowres": ((m, s, s), "float16"), "extent_units": ((m,), "float32")}
-    specs.update({f"desc_{k}": ((m,) + tuple(v), "float32") for k, v in feature_shapes.items()})
+    specs: dict[str, tuple[tuple[int, ...] | None, str]] = dict(
+        _per_entry_specs(feature_shapes, entries=entries, n_points=n_points, lowres_size=lowres_size))
+    m = int(entries)
+    specs.update({"chain_codes": (None, "uint8"), "chain_lengths": ((m,), "int64"), "extent_units": ((m,), "float32")})
     return specs
 
 
@@ -805,7 +812,7 @@ def build_library(
         }
         for name, arr in direct.items():
             _write_npy(assembled / f"{name}.npy", np.ascontiguousarray(arr, dtype=specs[name][1]))
-        per_entry = [k for k in specs if k not in direct and k not in ("chain_codes", "chain_offsets")]
+        per_entry = _per_entry_specs(feature_shapes, entries=n_entries, n_points=n_points, lowres_size=lowres_size)
         lengths = np.empty(n_entries, np.int64)
         extent = np.empty(n_entries, np.float32)
         chain_tmp = assembled / "chain_codes.bin"
@@ -813,10 +820,7 @@ def build_library(
             # plain sequential writes, not memory maps: a full disk is an OSError naming the file,
             # not a SIGBUS (writes into the holes of a sparse file fail only when the page is flushed)
             sinks = {}
-            for name in per_entry:
-                sym, dtype = specs[name]
-                shape = tuple(n_entries if s == "E" else (n_points if s == "n" else (lowres_size if s == "s" else s))
-                              for s in sym)
+            for name, (shape, dtype) in per_entry.items():
                 path = assembled / f"{name}.npy"
                 with _writing(path):
                     fh = open(path, "wb")
@@ -833,7 +837,7 @@ def build_library(
                 chunk = _read_chunk(chunk_dir / _CHUNK_RE_FMT.format(ci), partial)
                 lengths[e0:e1] = chunk["chain_lengths"]
                 extent[e0:e1] = chunk["extent_units"]
-                for name in per_entry + ["chain_codes"]:
+                for name in [*per_entry, "chain_codes"]:
                     path, fh, dtype = sinks[name]
                     with _writing(path):
                         fh.write(np.ascontiguousarray(chunk[name], dtype).tobytes())

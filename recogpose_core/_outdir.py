@@ -45,6 +45,7 @@ __all__ = [
     "file_mode",
     "package_version",
     "read_output_marker",
+    "replace_folder",
     "write_bytes_atomic",
     "write_figure_atomic",
 ]
@@ -118,6 +119,28 @@ def write_figure_atomic(fig, path, *, dpi: float) -> Path:
     return Path(path)
 
 
+def replace_folder(staged, out) -> None:
+    """Move the complete folder ``staged`` to ``out`` (same file system), replacing ``out``.
+
+    A non-empty ``out`` is first renamed aside and removed once ``staged`` is in place (put
+    back if that move fails); an empty or missing ``out`` is replaced by one rename. A reader
+    sees the old folder or the new one, never a mix.
+    """
+    staged, out = Path(staged), Path(out)
+    if out.is_dir() and any(out.iterdir()):
+        trash = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
+        os.replace(out, trash)
+        try:
+            os.replace(staged, out)
+        except BaseException:
+            os.replace(trash, out)
+            raise
+        shutil.rmtree(trash, ignore_errors=True)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(staged, out)  # over an empty folder, or none
+
+
 def read_output_marker(folder) -> dict | None:
     """The completion marker of an output folder as a dict, or None if it has none (or a bad one)."""
     try:
@@ -186,16 +209,8 @@ def _foreign_entries(folder: Path, marker: dict) -> list[str]:
     return sorted(foreign)
 
 
-def _is_within(path: Path, folder: Path) -> bool:
-    try:
-        path.relative_to(folder)
-        return True
-    except ValueError:
-        return False
-
-
 def _resolve(path) -> Path:
-    return Path(os.path.abspath(os.path.realpath(os.fspath(path))))
+    return Path(os.path.realpath(os.fspath(path)))  # absolute, symlinks followed
 
 
 def check_output_dir(
@@ -252,23 +267,23 @@ def check_output_dir(
         what = "a file, not a folder" if resolved.is_file() else "not a folder"
         raise ConfigError(f"{option} {text} is {what}; choose another {option}")
     cwd = _resolve(os.getcwd())
-    if _is_within(cwd, resolved):
+    if cwd.is_relative_to(resolved):
         raise ConfigError(f"{option} {text} is the current folder or one of its parents, which this command would "
                           f"replace; name a new folder, e.g. {option} {command}-out")
     if library is not None:
         lib = _resolve(library)
-        if _is_within(resolved, lib):
+        if resolved.is_relative_to(lib):
             raise ConfigError(f"{option} {text} is the pose library {library} or inside it; write outputs elsewhere")
     for item in inputs:
         if item is None or not str(os.fspath(item)).strip():
             continue
         p = _resolve(item)
-        if _is_within(p, resolved):
+        if p.is_relative_to(resolved):
             raise ConfigError(f"input {os.fspath(item)} is inside {option} {text}, which this command replaces; "
                               f"move it or choose another {option}")
     if resolved.is_dir() and not collection:
         try:
-            entries = [e for e in os.listdir(resolved)]
+            entries = os.listdir(resolved)
         except OSError as exc:
             raise ConfigError(f"{option} {text} cannot be read ({exc.strerror}); choose another {option}") from None
         if entries:
@@ -295,7 +310,7 @@ def _pid_alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
+    except PermissionError:  # alive, another user's
         return True
     return True
 
@@ -343,7 +358,6 @@ class OutputDir:
     def __init__(self, out, *, command: str, inputs: Iterable = (), library=None, overwrite: bool = False,
                  replace_own: bool = False, option: str = "--out"):
         self.command = command
-        self.given = os.fspath(out) if out is not None else ""
         self.out = check_output_dir(out, command=command, inputs=list(inputs), library=library, overwrite=overwrite,
                                     replace_own=replace_own, option=option)
         self._check = dict(command=command, library=library, overwrite=overwrite, replace_own=replace_own,
@@ -374,8 +388,12 @@ class OutputDir:
         return False
 
     def path(self, staged) -> Path:
-        """Where a file written into the staging folder is once published."""
-        return self.out / Path(staged).relative_to(self.stage)
+        """Where ``staged`` is once published: a path inside the staging folder moves with it,
+        any other path stays as it is."""
+        staged = Path(staged)
+        if self.stage is None or not staged.is_relative_to(self.stage):
+            return staged
+        return self.out / staged.relative_to(self.stage)
 
     def _publish(self) -> None:
         stage = self.stage
@@ -388,15 +406,4 @@ class OutputDir:
         _write_marker(stage, marker)
         # the folder may have changed while the command ran: check it again, then swap
         check_output_dir(self.out, inputs=(), **self._check)
-        out = self.out
-        if out.is_dir() and os.listdir(out):
-            trash = out.with_name(f".{out.name}.old-{uuid.uuid4().hex[:8]}")
-            os.replace(out, trash)
-            try:
-                os.replace(stage, out)
-            except BaseException:
-                os.replace(trash, out)
-                raise
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(stage, out)  # over an empty folder, or none
+        replace_folder(stage, self.out)

@@ -144,12 +144,13 @@ def _track_job(task: dict) -> BatchItem:
     cfg = parse_config(tomllib.loads(task["config_toml"]), source=task["config_source"])
     pipe = build_pipeline(cfg)
     try:
-        with OutputDir(out, command="track", inputs=[task["video"], task.get("background")],
-                       library=task["library"], overwrite=bool(task.get("overwrite"))) as stage:
+        outdir = OutputDir(out, command="track", inputs=[task["video"], task.get("background")],
+                           library=task["library"], overwrite=bool(task.get("overwrite")))
+        with outdir as stage:
             run = run_tracking(task["video"], pipe, _library(task["library"]), stage,
                                max_frames=task["max_frames"], overlay=task["overlay"],
                                viewer=task.get("viewer", True), progress=False,
-                               background=task.get("background"), name=out.name,
+                               background=task.get("background"), publish=outdir,
                                warn_library=bool(task.get("warn_library")))
     except ConfigError:
         if read_output_marker(out) is not None:  # another attempt of this task finished first
@@ -196,9 +197,9 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
     """
     from tqdm import tqdm
 
-    from ._config import dumps_config
-
     from recogpose_core._outdir import read_output_marker
+
+    from ._config import dumps_config
 
     root = Path(out_root)
     root.mkdir(parents=True, exist_ok=True)

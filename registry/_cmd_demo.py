@@ -87,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
         gt = load_ground_truth(clip_dir)
         if verbose:
             print(f"[3/3] tracking {outdir.path(synth.video_path)}")
-        tracked = run_tracking(synth.video_path, pipe, library, out, progress=verbose, name=outdir.out.name,
-                               ground_truth=gt, source_video=outdir.path(synth.video_path))
+        tracked = run_tracking(synth.video_path, pipe, library, out, progress=verbose, publish=outdir,
+                               ground_truth=gt)
         results = {name: evaluate(track, gt) for name, track in
                    (("smoothed", tracked.result.track), ("before smoothing", tracked.result.raw_track))}
         write_evaluation_csv(results["smoothed"], out / "errors.csv")

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         tracked = run_tracking(
             video, pipe, library, stage,
             max_frames=args.max_frames, overlay=not args.no_overlay, viewer=not args.no_viewer,
-            progress=not args.quiet, background=args.background, name=out.out.name,
+            progress=not args.quiet, background=args.background, publish=out,
             warn_library=sets_library(args.config),
         )
     print(summarize_run(tracked.published(out)))
@@ -85,7 +85,8 @@ def run_batch(args: argparse.Namespace) -> int:
     from recogpose_core import ConfigError
     from recogpose_core._executor import make_executor
 
-    from ._assemble import build_pipeline, config_from_args
+    from ._assemble import build_stage, config_from_args
+    from ._catalog import load_catalog
     from ._batch import batch_videos, track_batch
 
     if args.workers is not None and args.workers < 1:
@@ -95,7 +96,8 @@ def run_batch(args: argparse.Namespace) -> int:
                      library=args.library, collection=True)
     cfg = config_from_args(args)
     # a missing or corrupt library, or one the retriever's params cannot search, fails here, not in every task
-    build_pipeline(cfg).retriever.check_library(PoseLibrary.open(args.library))
+    retriever = build_stage(load_catalog(), "retriever", cfg.retriever, where=f"{cfg.source}: [retriever]")
+    retriever.check_library(PoseLibrary.open(args.library))
     with make_executor(args.executor, workers=args.workers, scheduler=args.scheduler) as executor:
         if not args.quiet:
             print(f"{len(videos)} videos, executor: {executor.describe()}")

@@ -57,25 +57,24 @@ def run_tracking(
     viewer: bool = True,
     progress: bool = True,
     background=None,
-    name: str | None = None,
+    publish: OutputDir | None = None,
     warn_library: bool = False,
     ground_truth=None,
-    source_video=None,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
     ``out_dir`` is written into as it is: commands pass the staging folder of an
     :class:`~recogpose_core._outdir.OutputDir`, which publishes the outputs whole.
     ``background``: optional video of the empty scene from the same camera; the
-    segmenter models it instead of the video's first frames. ``name``: the output's name in
-    the saved config's header (default: ``out_dir``'s). The saved config records the
+    segmenter models it instead of the video's first frames. ``publish``: the
+    :class:`~recogpose_core._outdir.OutputDir` whose staging folder ``out_dir`` is; the saved
+    config's header names the published folder, and a video inside the staging folder (the
+    demo's) is recorded where it is published. The saved config records the
     library's ``[library]``; ``warn_library``: warn when it differs from the config's
     (:func:`~recogpose_registry._assemble.config_for_library`). ``overlay``, ``viewer``:
     write ``overlay.mp4``, ``view.html``; ``ground_truth``: the clip's ground truth, drawn
     beside the track in ``skeleton_3d.png`` and charted in the viewer
-    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`). ``source_video``: the
-    video path the track records (default ``video``; the demo's video lies in the staging
-    folder and is recorded where it is published).
+    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`).
     """
     from tqdm import tqdm
 
@@ -110,7 +109,8 @@ def run_tracking(
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
-    extra = {"source": {"video": str(video if source_video is None else source_video), "library": str(library.path), "frames": result.n_frames,
+    recorded = video if publish is None else publish.path(video)  # the demo's video is in the staging folder
+    extra = {"source": {"video": str(recorded), "library": str(library.path), "frames": result.n_frames,
                         "background": None if background is None else str(background)}}
     outputs = write_tracking_outputs(
         result,
@@ -123,7 +123,7 @@ def run_tracking(
         viewer=viewer,
         ground_truth=ground_truth,
     )
-    write_resolved_config(config, out, name=name)
+    write_resolved_config(config, out, name=None if publish is None else publish.out.name)
     return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)
 
 
