@@ -46,6 +46,7 @@ from ._skeleton import (
 from ._stages import (
     STAGE_BASES,
     STAGE_KINDS,
+    STAGE_SLOTS,
     Chainer,
     Feature,
     FlowEstimator,
@@ -56,6 +57,7 @@ from ._stages import (
     Smoother,
     Stage,
     StageParams,
+    StageSlot,
     format_validation_error,
 )
 from ._metrics import EvaluationResult, evaluate
@@ -93,7 +95,7 @@ __all__ = [
     "rotation_y", "to_camera", "project_orthographic", "mirror_los", "wrap_degrees",
     "CANONICAL_JOINTS", "CANONICAL_PARENTS", "HUMANEVA_JOINTS", "HUMANEVA_INDEX", "LEFT_RIGHT_SWAP",
     "joint_index",
-    "Stage", "StageParams", "STAGE_BASES", "STAGE_KINDS", "format_validation_error",
+    "Stage", "StageParams", "STAGE_BASES", "STAGE_KINDS", "STAGE_SLOTS", "StageSlot", "format_validation_error",
     "MotionSource", "LibraryRenderer", "Segmenter", "FlowEstimator", "Feature", "Retriever",
     "Chainer", "Smoother",
     "Frame", "Mask", "Flow", "Boundary", "Observation", "CandidatePool", "PoseTrack",

@@ -12,12 +12,14 @@ Invalid params raise :class:`~recogpose_core.ConfigError` naming the stage, key 
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 import pydantic
 
 from ._errors import ConfigError
+from ._validation import format_validation_error
 from ._types import (
     CandidatePool,
     Flow,
@@ -45,6 +47,8 @@ __all__ = [
     "Smoother",
     "STAGE_KINDS",
     "STAGE_BASES",
+    "StageSlot",
+    "STAGE_SLOTS",
     "format_validation_error",
 ]
 
@@ -57,21 +61,6 @@ class StageParams(pydantic.BaseModel):
     """
 
     model_config = pydantic.ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
-
-
-def format_validation_error(where: str, exc: pydantic.ValidationError, model: type | None = None) -> str:
-    """One readable message for a pydantic error: ``where``, the key, the reason, allowed keys."""
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(x) for x in err.get("loc", ())) or "(root)"
-        if err.get("type") == "extra_forbidden":
-            allowed = ""
-            if model is not None and hasattr(model, "model_fields"):
-                allowed = "; allowed keys: " + ", ".join(sorted(model.model_fields)) if model.model_fields else "; this table takes no keys"
-            parts.append(f"unknown key {loc!r}{allowed}")
-        else:
-            parts.append(f"{loc}: {err.get('msg')} (got {err.get('input')!r})")
-    return f"{where}: " + "; ".join(parts)
 
 
 class Stage(abc.ABC):
@@ -388,3 +377,64 @@ STAGE_BASES: dict[str, type[Stage]] = {
 """Stage kind -> abstract base class."""
 
 STAGE_KINDS: tuple[str, ...] = tuple(STAGE_BASES)
+
+
+@dataclass(frozen=True)
+class StageSlot:
+    """One slot of a pipeline: where its config table lives and which stage kind fills it.
+
+    :data:`STAGE_SLOTS` is the one declaration of the pipeline's slots; the config schema
+    (``PipelineConfig``), the resolved config, the built ``Pipeline`` and the table in
+    docs/config.md are all derived from it.
+
+    Attributes
+    ----------
+    name : str
+        Attribute of the built pipeline and of the config (``pipe.segmenter``).
+    table : str
+        The config table (``[segmenter]``, ``[features.<key>]``, ``[library.renderer]``).
+    kind : str
+        The stage kind (one of :data:`STAGE_KINDS`) whose plugins may fill the slot.
+    default : tuple of str
+        Default plugin; for a keyed slot, the default set (one table per plugin, keyed by
+        its name).
+    keyed : bool
+        True for a slot of several named stages (``[features.<key>]``).
+    tracking : bool
+        True if the tracker runs it on every frame; False for a library-build stage.
+    summary : str
+        One line for the docs.
+    """
+
+    name: str
+    table: str
+    kind: str
+    default: tuple[str, ...]
+    keyed: bool = False
+    tracking: bool = True
+    summary: str = ""
+
+    def __post_init__(self):
+        if self.kind not in STAGE_BASES:
+            raise ValueError(f"slot {self.name!r}: unknown stage kind {self.kind!r}")
+        if not self.default or (len(self.default) > 1 and not self.keyed):
+            raise ValueError(f"slot {self.name!r}: one default plugin unless keyed")
+
+
+STAGE_SLOTS: tuple[StageSlot, ...] = (
+    StageSlot("renderer", "library.renderer", "library_renderer", ("pyrender",), tracking=False,
+              summary="renders the library's silhouettes, part maps and flow (section 2.2)"),
+    StageSlot("segmenter", "segmenter", "segmenter", ("howe_graphcut",),
+              summary="background model and graph cut: the person's mask (section 2.1)"),
+    StageSlot("flow", "flow", "flow_estimator", ("krause",),
+              summary="optical flow inside the mask (section 2.1)"),
+    StageSlot("features", "features", "feature", ("turning_angle", "half_chamfer", "flow_moments"), keyed=True,
+              summary="silhouette and flow descriptors, one table each (section 2.1)"),
+    StageSlot("retriever", "retriever", "retriever", ("rank_fusion",),
+              summary="looks the features up in the library: a candidate pool per frame (section 2.3)"),
+    StageSlot("chainer", "chainer", "chainer", ("momentum_viterbi",),
+              summary="links the pools over time: the pose track (section 2.4)"),
+    StageSlot("smoother", "smoother", "smoother", ("lowpass",),
+              summary="low-pass filter over the track's pose parameters (section 2.4)"),
+)
+"""The pipeline's slots, in pipeline order (see :class:`StageSlot`)."""

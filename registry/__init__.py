@@ -10,7 +10,6 @@ from importlib.metadata import version as _version
 
 from ._assemble import (
     DEFAULT_PRESET,
-    LibrarySettings,
     Pipeline,
     add_config_arguments,
     build_pipeline,
@@ -54,7 +53,7 @@ __all__ = [
     "PipelineConfig", "LibrarySection", "StageTable",
     "parse_config", "read_config_data", "load_config_file", "load_preset", "list_presets", "resolve_config",
     "config_to_dict", "dumps_config", "write_config", "NONE_STRING", "decode_none", "encode_none",
-    "DEFAULT_PRESET", "Pipeline", "LibrarySettings", "build_pipeline", "build_stage", "load_pipeline_config",
+    "DEFAULT_PRESET", "Pipeline", "build_pipeline", "build_stage", "load_pipeline_config",
     "add_config_arguments", "config_from_args", "pipeline_from_args", "resolved_config_path",
     "write_resolved_config", "motion_source_for",
 ]

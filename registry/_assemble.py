@@ -20,24 +20,19 @@ from __future__ import annotations
 
 import argparse
 import os
-from dataclasses import dataclass
+from dataclasses import make_dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
 from recogpose_core import (
-    Chainer,
+    STAGE_BASES,
+    STAGE_SLOTS,
     ConfigError,
-    Feature,
-    FlowEstimator,
     InputError,
-    LibraryRenderer,
     MotionSource,
     PluginError,
     RecogposeError,
-    Retriever,
-    Segmenter,
-    Smoother,
 )
 
 from ._catalog import Catalog, load_catalog
@@ -54,7 +49,6 @@ from ._config import (
 
 __all__ = [
     "DEFAULT_PRESET",
-    "LibrarySettings",
     "Pipeline",
     "build_pipeline",
     "build_stage",
@@ -67,57 +61,23 @@ __all__ = [
     "motion_source_for",
 ]
 
-@dataclass(frozen=True)
-class LibrarySettings:
-    """The ``[library]`` table without its renderer (see docs/config.md).
-
-    Attributes
-    ----------
-    clips : tuple of str
-        ``"bundled:<name>"`` or absolute file paths.
-    d_l, d_n : float
-        Selection threshold and neighbour radius (units, eq 7).
-    n_views : int
-        Azimuths per pose.
-    fps : float
-        Resampling rate of the clips (Hz).
-    n_points : int
-        Boundary samples per silhouette.
+def _pipeline_class() -> type:
+    fields = [(slot.name, Mapping[str, STAGE_BASES[slot.kind]] if slot.keyed else STAGE_BASES[slot.kind])
+              for slot in STAGE_SLOTS]
+    cls = make_dataclass("Pipeline", fields + [("config", PipelineConfig)], frozen=True)
+    cls.__module__ = __name__
+    cls.__doc__ = """Built stage instances of one resolved config: one attribute per slot of
+    :data:`~recogpose_core.STAGE_SLOTS` (``pipe.segmenter``, ``pipe.renderer`` for
+    ``[library.renderer]``; a keyed slot such as ``pipe.features`` maps each config key to its
+    instance, in config order), and ``config``, the resolved config they were built from
+    (write it next to outputs with :func:`write_resolved_config`; ``pipe.library`` is its
+    ``[library]`` table).
     """
-
-    clips: tuple[str, ...]
-    d_l: float
-    d_n: float
-    n_views: int
-    fps: float
-    n_points: int
+    cls.library = property(lambda self: self.config.library, doc="The config's ``[library]`` table.")
+    return cls
 
 
-@dataclass(frozen=True)
-class Pipeline:
-    """Built stage instances of one resolved config.
-
-    Attributes
-    ----------
-    segmenter, flow, retriever, chainer, smoother, renderer
-        One instance per stage table (``renderer`` is ``[library.renderer]``).
-    features : Mapping[str, Feature]
-        Config key (``[features.<key>]``) -> instance, in config order.
-    library : LibrarySettings
-    config : PipelineConfig
-        The resolved config these stages were built from (write it next to outputs with
-        :func:`write_resolved_config`).
-    """
-
-    segmenter: Segmenter
-    flow: FlowEstimator
-    features: Mapping[str, Feature]
-    retriever: Retriever
-    chainer: Chainer
-    smoother: Smoother
-    renderer: LibraryRenderer
-    library: LibrarySettings
-    config: PipelineConfig
+Pipeline = _pipeline_class()
 
 
 def build_stage(catalog: Catalog, kind: str, table: StageTable, *, where: str = ""):
@@ -133,8 +93,9 @@ def build_stage(catalog: Catalog, kind: str, table: StageTable, *, where: str = 
         cls = catalog.get(kind, table.plugin)
     except PluginError as exc:
         raise ConfigError(f"{prefix}plugin = {table.plugin!r}: {exc}") from None
+    params = table.validated if isinstance(table.validated, cls.Params) else decode_none(cls.Params, table.params)
     try:
-        return cls(decode_none(cls.Params, table.params))
+        return cls(params)
     except RecogposeError as exc:
         raise type(exc)(f"{prefix}{exc}") from exc
 
@@ -158,25 +119,17 @@ def build_pipeline(config: PipelineConfig, catalog: Catalog | None = None) -> Pi
         config = resolve_config(config, catalog)
     src = config.source
 
-    def make(kind, table, name):
-        return build_stage(catalog, kind, table, where=f"{src}: [{name}]")
+    def make(slot, table, name):
+        return build_stage(catalog, slot.kind, table, where=f"{src}: [{name}]")
 
-    lib = config.library
-    return Pipeline(
-        segmenter=make("segmenter", config.segmenter, "segmenter"),
-        flow=make("flow_estimator", config.flow, "flow"),
-        features=MappingProxyType(
-            {k: make("feature", t, f"features.{k}") for k, t in config.features.items()}
-        ),
-        retriever=make("retriever", config.retriever, "retriever"),
-        chainer=make("chainer", config.chainer, "chainer"),
-        smoother=make("smoother", config.smoother, "smoother"),
-        renderer=make("library_renderer", lib.renderer, "library.renderer"),
-        library=LibrarySettings(
-            clips=tuple(lib.clips), d_l=lib.d_l, d_n=lib.d_n, n_views=lib.n_views, fps=lib.fps, n_points=lib.n_points
-        ),
-        config=config,
-    )
+    stages = {}
+    for slot in STAGE_SLOTS:
+        tables = config.slot_table(slot)
+        if slot.keyed:
+            stages[slot.name] = MappingProxyType({k: make(slot, t, f"{slot.table}.{k}") for k, t in tables.items()})
+        else:
+            stages[slot.name] = make(slot, tables, slot.table)
+    return Pipeline(**stages, config=config)
 
 
 def load_pipeline_config(

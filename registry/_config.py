@@ -26,10 +26,11 @@ from typing import Any, Mapping
 import pydantic
 import tomli_w
 
-from recogpose_core import ConfigError, PluginError, RecogposeError
+from recogpose_core import STAGE_SLOTS, ConfigError, PluginError, RecogposeError, StageSlot
 from recogpose_core._files import FileTooLarge, NotRegularFile, read_regular_file
 from recogpose_core._merge import deep_merge, did_you_mean
 from recogpose_core._outdir import write_bytes_atomic
+from recogpose_core._validation import describe_error, param_errors
 
 from ._catalog import Catalog
 
@@ -78,14 +79,34 @@ class StageTable(pydantic.BaseModel):
 
     plugin: str = pydantic.Field(min_length=1, description="Name of the plugin (see `recogpose plugins`).")
 
+    _validated: Any = pydantic.PrivateAttr(default=None)
+
     @property
     def params(self) -> dict[str, Any]:
         """The table's keys other than ``plugin``."""
         return dict(self.model_extra or {})
 
+    def __eq__(self, other: object) -> bool:  # the validated object is a cache, not part of the table
+        if not isinstance(other, StageTable):
+            return NotImplemented
+        return self.plugin == other.plugin and self.params == other.params
+
+    def __hash__(self) -> int:
+        return hash(self.plugin)
+
+    @property
+    def validated(self) -> Any:
+        """The plugin's ``Params`` object :func:`resolve_config` validated the table into
+        (None for a table that was not resolved): stages are built from it, not revalidated."""
+        return self._validated
+
 
 def _stage(plugin: str, **params: Any) -> StageTable:
     return StageTable(plugin=plugin, **params)
+
+
+_SLOTS = {slot.name: slot for slot in STAGE_SLOTS}
+_TOP_SLOTS = tuple(slot for slot in STAGE_SLOTS if "." not in slot.table)
 
 
 class LibrarySection(pydantic.BaseModel):
@@ -112,7 +133,8 @@ class LibrarySection(pydantic.BaseModel):
         default=100, ge=8, le=1024, description="Boundary samples n per silhouette (eq 8, 9)."
     )
     renderer: StageTable = pydantic.Field(
-        default_factory=lambda: _stage("pyrender"), description="The library renderer plugin."
+        default_factory=lambda: _stage(_SLOTS["renderer"].default[0]),
+        description=f"[library.renderer]: {_SLOTS['renderer'].summary}."
     )
 
     @pydantic.field_validator("clips", mode="before")
@@ -121,27 +143,20 @@ class LibrarySection(pydantic.BaseModel):
         return tuple(v) if isinstance(v, list) else v
 
 
-def _default_features() -> dict[str, StageTable]:
-    return {n: _stage(n) for n in ("turning_angle", "half_chamfer", "flow_moments")}
+def _slot_field(slot: StageSlot) -> tuple[Any, Any]:
+    """``(annotation, Field)`` of a top-level slot's table in :class:`PipelineConfig`."""
+    if slot.keyed:
+        return (dict[str, StageTable], pydantic.Field(
+            default_factory=lambda: {name: _stage(name) for name in slot.default},
+            min_length=1, max_length=64, description=f"[{slot.table}.<key>] tables: {slot.summary}."))
+    return (StageTable, pydantic.Field(default_factory=lambda: _stage(slot.default[0]),
+                                       description=f"[{slot.table}]: {slot.summary}."))
 
 
-class PipelineConfig(pydantic.BaseModel):
-    """A whole pipeline: one table per stage (the schema's defaults are the paper's plugins).
-
-    Missing tables of a mapping given to :func:`parse_config` take the defaults below. A
-    config *file* is first merged onto its ``extends`` chain, which starts from
-    :data:`DEFAULT_PRESET` when the file names none (:func:`read_config_data`).
-    """
-
+class _PipelineConfigBase(pydantic.BaseModel):
     model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True)
 
     library: LibrarySection = pydantic.Field(default_factory=LibrarySection)
-    segmenter: StageTable = pydantic.Field(default_factory=lambda: _stage("howe_graphcut"))
-    flow: StageTable = pydantic.Field(default_factory=lambda: _stage("krause"))
-    features: dict[str, StageTable] = pydantic.Field(default_factory=_default_features, min_length=1, max_length=64)
-    retriever: StageTable = pydantic.Field(default_factory=lambda: _stage("rank_fusion"))
-    chainer: StageTable = pydantic.Field(default_factory=lambda: _stage("momentum_viterbi"))
-    smoother: StageTable = pydantic.Field(default_factory=lambda: _stage("lowpass"))
 
     _source: str = pydantic.PrivateAttr(default="config")
     _resolved: bool = pydantic.PrivateAttr(default=False)
@@ -156,19 +171,64 @@ class PipelineConfig(pydantic.BaseModel):
         """True after :func:`resolve_config` (every table holds all of its plugin's params)."""
         return self._resolved
 
+    def slot_table(self, slot: StageSlot) -> StageTable | dict[str, StageTable]:
+        """The table (a keyed slot: the tables by key) that fills ``slot``."""
+        value: Any = self
+        for part in slot.table.split("."):
+            value = getattr(value, part)
+        return value
+
     def stage_tables(self) -> list[tuple[str, str, StageTable]]:
-        """``(table name, stage kind, table)`` of every stage table, in pipeline order."""
-        out = [("library.renderer", "library_renderer", self.library.renderer)]
-        out += [("segmenter", "segmenter", self.segmenter), ("flow", "flow_estimator", self.flow)]
-        out += [(f"features.{k}", "feature", t) for k, t in self.features.items()]
-        out += [("retriever", "retriever", self.retriever), ("chainer", "chainer", self.chainer)]
-        out += [("smoother", "smoother", self.smoother)]
+        """``(table name, stage kind, table)`` of every stage table, in :data:`STAGE_SLOTS` order."""
+        out: list[tuple[str, str, StageTable]] = []
+        for slot in STAGE_SLOTS:
+            tables = self.slot_table(slot)
+            if slot.keyed:
+                out += [(f"{slot.table}.{key}", slot.kind, t) for key, t in tables.items()]
+            else:
+                out.append((slot.table, slot.kind, tables))
         return out
+
+    def with_tables(self, tables: Mapping[str, StageTable]) -> "PipelineConfig":
+        """A copy with stage tables replaced, keyed by table name as in :meth:`stage_tables`."""
+        update: dict[str, Any] = {}
+        nested: dict[str, dict[str, Any]] = {}
+        for slot in STAGE_SLOTS:
+            if slot.keyed:
+                keys = self.slot_table(slot)
+                value: Any = {k: tables.get(f"{slot.table}.{k}", t) for k, t in keys.items()}
+            else:
+                value = tables.get(slot.table, self.slot_table(slot))
+            head, _, rest = slot.table.partition(".")
+            if rest:
+                nested.setdefault(head, {})[rest] = value
+            else:
+                update[head] = value
+        for head, sub in nested.items():
+            update[head] = getattr(self, head).model_copy(update=sub)
+        out = self.model_copy(update=update)
+        out._source = self._source
+        return out
+
+
+PipelineConfig = pydantic.create_model(
+    "PipelineConfig",
+    __base__=_PipelineConfigBase,
+    __module__=__name__,
+    __doc__="""A whole pipeline: ``[library]`` and one table per slot of :data:`STAGE_SLOTS`.
+
+    The fields are derived from :data:`~recogpose_core.STAGE_SLOTS` (the schema's defaults
+    are the paper's plugins). Missing tables of a mapping given to :func:`parse_config` take
+    those defaults. A config *file* is first merged onto its ``extends`` chain, which starts
+    from :data:`DEFAULT_PRESET` when the file names none (:func:`read_config_data`).
+    """,
+    **{slot.name: _slot_field(slot) for slot in _TOP_SLOTS},
+)
 
 
 # ---------------------------------------------------------------- error messages
 
-_TOP_TABLES = ("library", "segmenter", "flow", "features", "retriever", "chainer", "smoother")
+_TOP_TABLES = ("library",) + tuple(slot.table for slot in _TOP_SLOTS)
 
 
 def _split_loc(loc: tuple) -> tuple[str, list]:
@@ -176,60 +236,12 @@ def _split_loc(loc: tuple) -> tuple[str, list]:
     loc = list(loc)
     if not loc or loc[0] not in _TOP_TABLES:
         return "", loc
-    if loc[0] == "features":
-        n = 2 if len(loc) >= 2 else 1
-    elif loc[0] == "library" and len(loc) >= 2 and loc[1] == "renderer":
-        n = 2
-    else:
-        n = 1
+    n = 1
+    for slot in STAGE_SLOTS:  # a slot's table, plus its key for a keyed slot ([features.<key>])
+        parts = slot.table.split(".")
+        if loc[: len(parts)] == parts:
+            n = max(n, min(len(loc), len(parts) + slot.keyed))
     return ".".join(str(x) for x in loc[:n]), loc[n:]
-
-
-def _key_str(key: list) -> str:
-    if not key:
-        return ""
-    out = str(key[0])
-    for k in key[1:]:
-        out += f"[{k}]" if isinstance(k, int) else f".{k}"
-    return out
-
-
-def _allowed_keys(model: type[pydantic.BaseModel]) -> list[str]:
-    return list(model.model_fields)
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _format_one(err: Mapping[str, Any], *, table: str, key: list, allowed: list[str] | None,
-                context: str = "") -> str:
-    where = f"[{table}] " if table else ""
-    typ = err.get("type")
-    if typ == "extra_forbidden":
-        name = _key_str(key) if key else ""
-        if not table and len(key) == 1 and isinstance(err.get("input"), dict):
-            return f"unknown table [{name}]{did_you_mean(name, _TOP_TABLES)}; allowed tables: {', '.join(_TOP_TABLES)}"
-        hint = did_you_mean(key[0], allowed or []) if key else ""
-        allow = f"; allowed keys: {', '.join(allowed)}" if allowed else "; this table takes no keys"
-        return f"{where}unknown key {name!r}{context}{hint}{allow}"
-    if typ == "missing":
-        if len(key) > 1 and isinstance(key[-1], int):
-            return f"{where}{_key_str(key[:-1])}{context}: too few items (item {key[-1]} is missing)"
-        if key == ["plugin"]:
-            return f"{where}missing key 'plugin'; name the stage's plugin (`recogpose plugins` lists them)"
-        if key:
-            return f"{where}missing key {_key_str(key)!r}{context}"
-        return f"missing table [{table}]"
-    if not key and typ in ("model_type", "dict_type", "model_attributes_type"):
-        return f"[{table}] must be a table, got {_short(err.get('input'))}"
-    name = _key_str(key)
-    if not name and typ == "value_error":  # a check across keys: the input is the whole table
-        msg = str(err.get("msg")).removeprefix("Value error, ")
-        return f"{where}{context.strip()}: {msg}" if context else f"{where}{msg}"
-    head = f"{where}{name}{context}: " if name else where
-    return f"{head}{err.get('msg')} (got {_short(err.get('input'))})"
 
 
 def _join(source: str, messages: list[str]) -> str:
@@ -243,12 +255,12 @@ def _schema_error(source: str, exc: pydantic.ValidationError) -> ConfigError:
     for err in exc.errors():
         table, key = _split_loc(tuple(err.get("loc", ())))
         if table == "library":
-            allowed = _allowed_keys(LibrarySection)
+            allowed = list(LibrarySection.model_fields)
         elif table:
             allowed = ["plugin"]
         else:
             allowed = list(_TOP_TABLES) + ["extends"]
-        msgs.append(_format_one(err, table=table, key=key, allowed=allowed))
+        msgs.append(describe_error(err, table=table, key=key, allowed=allowed, tables=_TOP_TABLES))
     return ConfigError(_join(source, msgs))
 
 
@@ -486,31 +498,11 @@ def _resolve_table(table_name: str, kind: str, table: StageTable, catalog: Catal
     try:
         params = model(**decode_none(model, table.params))
     except pydantic.ValidationError as exc:
-        msgs = []
-        for err in exc.errors():
-            loc = list(err.get("loc", ()))
-            sub, depth = _sub_table(model, loc)
-            if depth:  # the error is inside a nested table of params ([library.renderer.body])
-                where = ".".join([table_name] + [str(x) for x in loc[:depth]])
-                allowed = _allowed_keys(sub)
-            else:
-                where, allowed = table_name, ["plugin"] + _allowed_keys(model)
-            msgs.append(_format_one(err, table=where, key=loc[depth:], allowed=allowed,
-                                    context=f" for plugin {table.plugin!r}"))
-        raise _TableError(msgs) from None
-    return StageTable(plugin=table.plugin, **encode_none(model, params.model_dump(mode="python")))
-
-
-def _sub_table(model: type[pydantic.BaseModel], loc: list) -> tuple[type[pydantic.BaseModel], int]:
-    """Deepest nested params model (a TOML sub-table) along ``loc``, and how many keys lead to it."""
-    depth = 0
-    while depth < len(loc) - 1:
-        field = model.model_fields.get(str(loc[depth]))
-        ann = getattr(field, "annotation", None)
-        if not (isinstance(ann, type) and issubclass(ann, pydantic.BaseModel)):
-            break
-        model, depth = ann, depth + 1
-    return model, depth
+        raise _TableError(param_errors(exc, model, table=table_name, keys=("plugin",),
+                                       context=f" for plugin {table.plugin!r}")) from None
+    out = StageTable(plugin=table.plugin, **encode_none(model, params.model_dump(mode="python")))
+    out._validated = params
+    return out
 
 
 NONE_STRING = "none"
@@ -602,12 +594,7 @@ def resolve_config(cfg: PipelineConfig, catalog: Catalog) -> PipelineConfig:
             errors += exc.messages
     if errors:
         raise ConfigError(_join(cfg.source, errors))
-    new: dict[str, Any] = {"library": cfg.library.model_copy(update={"renderer": done["library.renderer"]})}
-    for name in ("segmenter", "flow", "retriever", "chainer", "smoother"):
-        new[name] = done[name]
-    new["features"] = {key: done[f"features.{key}"] for key in cfg.features}
-    out = cfg.model_copy(update=new)
-    out._source = cfg.source
+    out = cfg.with_tables(done)
     out._resolved = True
     return out
 

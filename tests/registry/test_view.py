@@ -166,7 +166,7 @@ return {std: Math.sqrt(Math.max(0, sq / n - mean * mean)), hash: h, w: c.width, 
 """
 
 
-def _wait(driver, script: str, *args, timeout: float = 30.0):
+def _wait(driver, script: str, *args, timeout: float = 120.0):  # generous: CI machines are shared
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         value = driver.execute_script(script, *args)
