@@ -41,6 +41,7 @@ __all__ = [
     "LibrarySection",
     "StageTable",
     "PipelineConfig",
+    "slots_markdown",
     "parse_config",
     "load_config_file",
     "load_preset",
@@ -224,6 +225,27 @@ PipelineConfig = pydantic.create_model(
     """,
     **{slot.name: _slot_field(slot) for slot in _TOP_SLOTS},
 )
+
+
+def slots_markdown(catalog: Catalog, *, distribution: str = "recogpose") -> str:
+    """The docs' table of config tables (docs/config.md), derived from :data:`STAGE_SLOTS`.
+
+    ``distribution``: whose plugins are listed as the built-in alternatives.
+    """
+    rows = ["| table | stage kind | default plugin | alternatives (built in) | what it does |",
+            "|---|---|---|---|---|",
+            "| `[library]` | (library build settings) | | | how `recogpose library build` selects and renders poses |"]
+    for slot in STAGE_SLOTS:
+        table = f"`[{slot.table}.<key>]`" if slot.keyed else f"`[{slot.table}]`"
+        kind = f"{slot.kind} (one per key)" if slot.keyed else slot.kind
+        others = [n for n in catalog.names(slot.kind)
+                  if n not in slot.default and catalog.entry(slot.kind, n).distribution == distribution]
+        alts = ", ".join(f"`{n}`" for n in others)
+        if slot.keyed:
+            alts = (alts + ", " if alts else "") + "any installed " + slot.kind
+        default = ", ".join(f"`{n}`" for n in slot.default)
+        rows.append(f"| {table} | {kind} | {default} | {alts} | {slot.summary} |")
+    return "\n".join(rows) + "\n"
 
 
 # ---------------------------------------------------------------- error messages
@@ -468,10 +490,8 @@ def load_preset(name: str) -> PipelineConfig:
 # ---------------------------------------------------------------- step 2
 
 def _check_bundled(cfg: PipelineConfig) -> None:
-    try:
-        from recogpose_core import bundled_clip_path  # written by the mocap engineer
-    except ImportError:  # pragma: no cover - until the core has bundled clips
-        return
+    from recogpose_core import bundled_clip_path
+
     for i, clip in enumerate(cfg.library.clips):
         if clip.startswith("bundled:"):
             try:

@@ -163,7 +163,7 @@ def _broken(module: str, exc: BaseException):
     return run
 
 
-def _placeholder(sub, command: str, help_text: str, func) -> None:
+def _broken_command(sub, command: str, help_text: str, func) -> None:
     p = sub.add_parser(command, help=help_text, add_help=False, prefix_chars="\0")
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=func)
@@ -175,11 +175,11 @@ def _add_command_modules(sub) -> None:
         try:
             mod = importlib.import_module(full)
         except Exception as exc:  # a real error in an existing module: report it, don't hide it
-            _placeholder(sub, command, f"{help_text} [broken]", _broken(module, exc))
+            _broken_command(sub, command, f"{help_text} [broken]", _broken(module, exc))
             continue
         register = getattr(mod, "register", None)
         if not callable(register):
-            _placeholder(sub, command, f"{help_text} [broken]",
+            _broken_command(sub, command, f"{help_text} [broken]",
                          _broken(module, AttributeError("module has no register(subparsers) function")))
             continue
         try:
@@ -189,7 +189,7 @@ def _add_command_modules(sub) -> None:
             if command in sub.choices:
                 sub.choices[command].set_defaults(func=broken)
             else:
-                _placeholder(sub, command, f"{help_text} [broken]", broken)
+                _broken_command(sub, command, f"{help_text} [broken]", broken)
 
 
 def build_parser() -> argparse.ArgumentParser:
