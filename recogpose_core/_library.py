@@ -45,9 +45,10 @@ import shutil
 import uuid
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 import numpy as np
+import pydantic
 
 from ._errors import LibraryError
 from ._outdir import replace_folder, write_bytes_atomic
@@ -58,6 +59,7 @@ __all__ = [
     "LIBRARY_FORMAT",
     "LIBRARY_FORMAT_VERSION",
     "MANIFEST_NAME",
+    "LibraryManifest",
     "PoseLibrary",
     "write_library",
     "finalize_library",
@@ -73,6 +75,116 @@ LIBRARY_FORMAT_VERSION = 1
 """The one ``manifest["format_version"]`` this code reads and writes."""
 
 MANIFEST_NAME = "manifest.json"
+
+
+# ---------------------------------------------------------------------- the typed manifest
+
+_Positive = pydantic.confloat(gt=0, allow_inf_nan=False)
+
+
+class _Record(pydantic.BaseModel):
+    """A manifest record: typed where the code reads it; other keys are kept as written."""
+
+    model_config = pydantic.ConfigDict(extra="allow", frozen=True, strict=True)
+
+
+class LibraryBuildParams(_Record):
+    """``params``: the settings the library was built with (docs/library.md)."""
+
+    d_n: _Positive
+    fps: _Positive
+    d_l: _Positive | None = None
+    n_views: pydantic.conint(ge=1) | None = None  # the arrays hold the counts (PoseLibrary.n_views)
+    n_points: pydantic.conint(ge=3) | None = None
+    lowres_size: pydantic.conint(ge=1) | None = None
+    lowres_margin: float | None = None
+    chunk_poses: int | None = None
+
+
+class LowresGrid(_Record):
+    """``lowres``: the low-resolution part/depth grid of the flow term (eq 15)."""
+
+    size: pydantic.conint(ge=1)
+    scale: _Positive
+    center: pydantic.conlist(float, min_length=2, max_length=2)
+    half_extent_units: float | None = None
+
+
+class StageRecord(_Record):
+    """The plugin and params of a stage the library was built with."""
+
+    plugin: str
+    params: dict[str, Any] = {}
+
+
+class FeatureRecord(StageRecord):
+    """``features.<key>``: a feature's plugin, params and descriptor shape."""
+
+    shape: list[pydantic.conint(ge=0)]
+
+
+class ClipRecord(_Record):
+    """``clips[i]``: a source motion clip."""
+
+    name: str
+    n_selected: pydantic.conint(ge=0) | None = None
+    n_frames: int | None = None
+    n_frames_resampled: int | None = None
+    fps: float | None = None
+    sha256: str | None = None
+
+
+class ArrayRecord(_Record):
+    """``arrays.<file>``: checksum, shape and dtype of one array file."""
+
+    sha256: str
+    shape: list[pydantic.conint(ge=0)]
+    dtype: str | None = None
+    bytes: int | None = None
+
+
+class MassProperties(_Record):
+    """``mass_properties``: the body model's segment masses, centres and inertias (eq 13)."""
+
+    masses: list[float]
+    centres_of_mass: list[list[float]]
+    inertias: list[list[list[float]]] | list[list[float]]
+
+
+class LibraryManifest(_Record):
+    """``manifest.json`` of a pose library, validated when the library opens.
+
+    Read it through :attr:`PoseLibrary.info` (or the library's own properties: ``n_points``,
+    ``fps``, ``d_n``, ``cm_per_unit``, ...), never by string keys.
+    """
+
+    format: Literal["recogpose-library"]
+    format_version: int
+    params: LibraryBuildParams
+    cm_per_unit: _Positive
+    lowres: LowresGrid
+    features: dict[str, FeatureRecord]
+    arrays: dict[str, ArrayRecord]
+    clips: list[ClipRecord]
+    renderer: StageRecord | None = None
+    body_model: dict[str, Any] | None = None
+    mass_properties: MassProperties | None = None
+    config_source: str | None = None
+    config_toml: str | None = None
+    recogpose_version: str | None = None
+    created_utc: str | None = None
+    build_report: dict[str, Any] = {}
+
+
+def _manifest_error(mpath: Path, exc: pydantic.ValidationError) -> LibraryError:
+    clauses = []
+    for err in exc.errors()[:3]:
+        loc = ".".join(str(x) for x in err.get("loc", ()))
+        if err.get("type") == "missing":
+            clauses.append(f"lacks {loc}")
+        else:
+            clauses.append(f"{loc} = {err.get('input')!r} is not valid ({err.get('msg')})")
+    return LibraryError(f"{mpath}: " + "; ".join(clauses) + f"; the library is corrupt, {_REBUILD}")
 
 _NJ = len(CANONICAL_JOINTS)
 
@@ -286,8 +398,9 @@ class PoseLibrary:
     ``azimuths_deg[e % n_views]``.
     """
 
-    def __init__(self, path: Path, manifest: dict, arrays: dict[str, np.ndarray]):
+    def __init__(self, path: Path, manifest: dict, arrays: dict[str, np.ndarray], *, info: LibraryManifest):
         self._path = path
+        self._info = info
         self._manifest = manifest
         self._a = arrays
         self._descriptors = MappingProxyType(
@@ -337,17 +450,14 @@ class PoseLibrary:
                 f"version {LIBRARY_FORMAT_VERSION} only: {_REBUILD}"
             )
         try:
-            features = manifest["features"]
-            specs = library_array_specs({k: tuple(v["shape"]) for k, v in features.items()})
-            listed = manifest["arrays"]
-            # the scalars the properties read: a bad one would fail in the middle of tracking
-            scalars = {"params.d_n": manifest["params"]["d_n"], "cm_per_unit": manifest["cm_per_unit"],
-                       "lowres.scale": manifest["lowres"]["scale"]}
-        except (KeyError, TypeError, AttributeError) as exc:
-            raise LibraryError(f"{mpath} lacks {exc}; the library is corrupt, {_REBUILD}") from None
-        for key, value in scalars.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < float("inf"):
-                raise LibraryError(f"{mpath}: {key} = {value!r} is not a positive number; the library is corrupt, {_REBUILD}")
+            info = LibraryManifest.model_validate(manifest)
+        except pydantic.ValidationError as exc:
+            raise _manifest_error(mpath, exc) from None
+        try:
+            specs = library_array_specs({k: tuple(v.shape) for k, v in info.features.items()})
+        except ValueError as exc:
+            raise LibraryError(f"{mpath}: {exc}; the library is corrupt, {_REBUILD}") from None
+        listed = {k: v.model_dump() for k, v in info.arrays.items()}
         arrays = {}
         for name, (_, dtype) in specs.items():
             fname = f"{name}.npy"
@@ -376,7 +486,7 @@ class PoseLibrary:
         for name in _FINITE_ARRAYS:
             if not np.isfinite(arrays[name]).all():
                 raise LibraryError(f"pose library {path} is corrupt: {name}.npy holds NaN or infinite values; {_REBUILD}")
-        return cls(path, manifest, arrays)
+        return cls(path, manifest, arrays, info=info)
 
     def __repr__(self) -> str:
         return f"PoseLibrary({str(self._path)!r}, poses={self.n_poses}, views={self.n_views}, entries={self.n_entries})"
@@ -387,9 +497,20 @@ class PoseLibrary:
         return self._path
 
     @property
+    def info(self) -> LibraryManifest:
+        """The typed, validated ``manifest.json``."""
+        return self._info
+
+    @property
     def manifest(self) -> Mapping[str, Any]:
-        """The parsed ``manifest.json`` (read-only view)."""
+        """``manifest.json`` as written (read-only view); code reads :attr:`info` instead."""
         return MappingProxyType(self._manifest)
+
+    @property
+    def fps(self) -> float:
+        """Frame rate (Hz) the clips were resampled to (``prev_poses`` are one frame earlier)."""
+        return float(self._info.params.fps)
+
 
     @property
     def n_poses(self) -> int:
@@ -414,27 +535,27 @@ class PoseLibrary:
     @property
     def cm_per_unit(self) -> float:
         """Centimetres per body-frame unit (converts output poses to cm)."""
-        return float(self._manifest["cm_per_unit"])
+        return float(self._info.cm_per_unit)
 
     @property
     def d_n(self) -> float:
         """Radius of the stored neighbour lists (units, D_psi of eq 7)."""
-        return float(self._manifest["params"]["d_n"])
+        return float(self._info.params.d_n)
 
     @property
     def clip_names(self) -> tuple[str, ...]:
         """Source clip names, indexed by :attr:`clip_index`."""
-        return tuple(c["name"] for c in self._manifest["clips"])
+        return tuple(c.name for c in self._info.clips)
 
     @property
     def lowres_scale(self) -> float:
         """Pixels per unit of the low-resolution part/depth grid."""
-        return float(self._manifest["lowres"]["scale"])
+        return float(self._info.lowres.scale)
 
     @property
     def lowres_center(self) -> np.ndarray:
         """(2,) float64: pixel ``(cx, cy)`` of the pelvis on the low-resolution grid."""
-        return np.asarray(self._manifest["lowres"]["center"], dtype=np.float64)
+        return np.asarray(self._info.lowres.center, dtype=np.float64)
 
     def lowres_maps(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
         """The low-resolution maps of the flow term (eq 15) and their grid.

@@ -270,7 +270,7 @@ def config_for_library(config: PipelineConfig, library, *, warn: bool = True) ->
 
     from ._config import parse_config
 
-    text = library.manifest.get("config_toml")
+    text = library.info.config_toml
     if not text:
         return config
     try:

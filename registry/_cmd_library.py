@@ -169,36 +169,37 @@ def _bytes(n: float) -> str:
 
 def library_summary(lib: PoseLibrary) -> str:
     """Human-readable description of a library (``recogpose library info``)."""
-    m = lib.manifest
-    p = m["params"]
+    m = lib.info
+    p = m.params
+    renderer = m.renderer.plugin if m.renderer else "?"
+    rparams = m.renderer.params if m.renderer else {}
     lines = [
         f"pose library {lib.path}",
-        f"  format {m['format']} v{m['format_version']}, built by recogpose {m.get('recogpose_version')} "
-        f"on {m.get('created_utc')}",
+        f"  format {m.format} v{m.format_version}, built by recogpose {m.recogpose_version} on {m.created_utc}",
         f"  |L| = {lib.n_poses} poses x {lib.n_views} views = {lib.n_entries} entries, "
         f"{lib.n_points} boundary points per view",
-        f"  d_l = {p['d_l']:g}, d_n = {p['d_n']:g} units; fps = {p['fps']:g}; "
+        f"  d_l = {p.d_l if p.d_l is not None else float('nan'):g}, d_n = {p.d_n:g} units; fps = {p.fps:g}; "
         f"cm per unit = {lib.cm_per_unit:.4f}",
-        f"  renderer: {m['renderer']['plugin']}  "
-        + ", ".join(f"{k}={v}" for k, v in m["renderer"]["params"].items() if not isinstance(v, dict)),
-        "  features: " + ", ".join(f"{k} ({v['plugin']}, shape {tuple(v['shape'])})" for k, v in m["features"].items()),
+        f"  renderer: {renderer}  " + ", ".join(f"{k}={v}" for k, v in rparams.items() if not isinstance(v, dict)),
+        "  features: " + ", ".join(f"{k} ({v.plugin}, shape {tuple(v.shape)})" for k, v in m.features.items()),
         f"  neighbour pairs (D_psi < d_n): {lib.nbr_indices.shape[0]} "
         f"(mean {lib.nbr_indices.shape[0] / max(lib.n_poses, 1):.1f} per pose)",
-        f"  low-res maps: {m['lowres']['size']}^2, {m['lowres']['scale']:.4f} px/unit, "
-        f"window +-{m['lowres']['half_extent_units']:.1f} units",
+        f"  low-res maps: {m.lowres.size}^2, {m.lowres.scale:.4f} px/unit"
+        + (f", window +-{m.lowres.half_extent_units:.1f} units" if m.lowres.half_extent_units is not None else ""),
         "  clips:",
     ]
-    for c in m["clips"]:
-        lines.append(f"    {c['name']:<16} |L| = {c['n_selected']:>5} of {c['n_frames_resampled']:>5} frames "
-                     f"({c['n_frames']} at {c['fps']:g} fps)  sha256 {str(c.get('sha256'))[:12]}")
-    rep = m.get("build_report", {})
+    for c in m.clips:
+        lines.append(f"    {c.name:<16} |L| = {c.n_selected!s:>5} of {c.n_frames_resampled!s:>5} frames "
+                     f"({c.n_frames} at {c.fps:g} fps)  sha256 {str(c.sha256)[:12]}" if c.fps is not None else
+                     f"    {c.name:<16} |L| = {c.n_selected!s:>5}")
+    rep = m.build_report
     if rep:
         lines.append(f"  build: {rep.get('seconds')} s with {rep.get('workers')} worker(s), "
                      f"{rep.get('chunks_total')} chunks ({rep.get('chunks_reused')} reused from an interrupted run)")
-    total = sum(a["bytes"] for a in m["arrays"].values())
-    lines.append(f"  arrays: {_bytes(total)} in {len(m['arrays'])} files")
-    for name, a in sorted(m["arrays"].items(), key=lambda kv: -kv[1]["bytes"]):
-        lines.append(f"    {name:<26} {a['dtype']:<8} {str(tuple(a['shape'])):<18} {_bytes(a['bytes']):>9}")
+    total = sum(a.bytes or 0 for a in m.arrays.values())
+    lines.append(f"  arrays: {_bytes(total)} in {len(m.arrays)} files")
+    for name, a in sorted(m.arrays.items(), key=lambda kv: -(kv[1].bytes or 0)):
+        lines.append(f"    {name:<26} {str(a.dtype):<8} {str(tuple(a.shape)):<18} {_bytes(a.bytes or 0):>9}")
     return "\n".join(lines)
 
 

@@ -177,7 +177,7 @@ def test_missing_array_and_not_a_library(tmp_path):
 
 def test_writer_refuses_inconsistent_arrays_and_existing_output(tmp_path):
     path, arrays = synthetic_library(tmp_path)
-    manifest = {"features": {"toy": {"shape": [3, 2]}}, "params": {"d_n": 1.0}, "clips": [],
+    manifest = {"features": {"toy": {"plugin": "toy", "shape": [3, 2]}}, "params": {"d_n": 1.0, "fps": 60.0}, "clips": [],
                 "cm_per_unit": 1.0, "lowres": {"size": 4, "scale": 1.0, "center": [1.5, 1.5]}}
     bad = dict(arrays, boundary_points=arrays["boundary_points"][:-1])
     with pytest.raises(ValueError, match="boundary_points has E=23"):

@@ -239,7 +239,7 @@ def test_missing_feature_and_mismatched_params_are_clear_errors(library, tmp_pat
         RankFusion().retrieve(obs_frame(9, 2), library, features=other)
     with pytest.raises(ConfigError, match="local_radius"):
         LocalRetriever(local_radius=13.0)
-    with pytest.raises(ConfigError, match=r"n_local.1: Input should be greater than or equal to 0"):
+    with pytest.raises(ConfigError, match=r"n_local\[1\]: Input should be greater than or equal to 0"):
         RankFusion(n_local=(1, -1, 0))
     with pytest.raises(ConfigError, match="every pool size is 0"):
         RankFusion(n_local=(0, 0, 0), n_global=(0, 0, 0))

@@ -87,7 +87,7 @@ def test_ann_recall_on_a_synthetic_library(tmp_path, library):
     manifest = {
         "features": {k: {"plugin": f.name, "params": f.params.model_dump(mode="json"), "shape": list(desc[k].shape[1:])}
                      for k, f in FEATURES.items()},
-        "params": {"d_n": 12.0}, "clips": [{"name": "random"}], "cm_per_unit": 1.0,
+        "params": {"d_n": 12.0, "fps": 60.0}, "clips": [{"name": "random"}], "cm_per_unit": 1.0,
         "lowres": {"size": 4, "scale": 0.1, "center": [1.5, 1.5]},
     }
     lib = PoseLibrary.open(write_library(tmp_path / "rand", arrays=arrays, manifest=manifest), mmap=True)

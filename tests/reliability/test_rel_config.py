@@ -306,9 +306,9 @@ def test_library_too_large_from_combined_values(capfd, tmp_path, monkeypatch, li
 
 
 @pytest.mark.parametrize("edit, needles", [
-    (lambda m: m["params"].pop("d_n"), ["manifest.json lacks 'd_n'"]),
-    (lambda m: m["params"].update(d_n="12"), ["params.d_n = '12' is not a positive number"]),
-    (lambda m: m.update(cm_per_unit=-1.0), ["cm_per_unit = -1.0"]),
+    (lambda m: m["params"].pop("d_n"), ["manifest.json: lacks params.d_n"]),
+    (lambda m: m["params"].update(d_n="12"), ["params.d_n = '12' is not valid"]),
+    (lambda m: m.update(cm_per_unit=-1.0), ["cm_per_unit = -1.0 is not valid (Input should be greater than 0)"]),
 ])
 def test_library_manifest_with_bad_scalars(capfd, tmp_path, rel_ws, edit, needles):
     """A library manifest without d_n, or with a d_n or cm_per_unit that is no positive
