@@ -208,11 +208,21 @@ def test_viewer_in_headless_chromium(viewed, tmp_path):
         blank = driver.execute_script(_PIXELS, "skeleton")
         assert blank["hash"] != skeleton2["hash"]
         # play runs the timeline at the video's rate, pause stops it
+        # (from the first frame at 0.25x, so that a slow, shared machine cannot reach the end of the
+        # timeline, where play stops by itself, before the second click)
+        driver.execute_script("const s = document.getElementById('speed'); s.value = '0.25';"
+                              "s.dispatchEvent(new Event('change', {bubbles: true}));"
+                              "const t = document.getElementById('slider'); t.value = 0;"
+                              "t.dispatchEvent(new Event('input', {bubbles: true}));")
         shown = driver.execute_script("return document.body.dataset.frame")
         driver.find_element("id", "play").click()
-        _wait(driver, "return document.body.dataset.frame !== arguments[0]", shown, timeout=30.0)
+        _wait(driver, "return document.body.dataset.frame !== arguments[0]", shown)
+        assert driver.find_element("id", "play").text == "pause"
         driver.find_element("id", "play").click()
         assert driver.find_element("id", "play").text == "play"
+        stopped = driver.execute_script("return document.body.dataset.frame")
+        time.sleep(0.5)
+        assert driver.execute_script("return document.body.dataset.frame") == stopped
         # dragging rotates the skeleton
         from selenium.webdriver import ActionChains
 
