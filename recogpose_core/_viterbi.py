@@ -13,6 +13,11 @@ byte each while pools hold at most 255 candidates). :func:`viterbi2` also trims 
 frames: once every surviving pair state traces back to the same candidate at some frame,
 that frame and all before it are final, so only the undecided tail is kept (in practice a
 few dozen frames), bounding memory on long videos without changing the result.
+
+:class:`OnlineViterbi2` is the same programme fed one frame at a time (``viterbi2`` runs it over
+a whole chain): a frame's choice is *final* as soon as every surviving path agrees on it (an
+exact early decision, the same as the offline path), and :meth:`OnlineViterbi2.best` gives the
+fixed-lag decision for a frame not yet final (the best path to the newest frame, traced back).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["ChainSolution", "viterbi2", "FORBIDDEN"]
+__all__ = ["ChainSolution", "OnlineViterbi2", "viterbi2", "FORBIDDEN"]
 
 FORBIDDEN = 1e12
 """Cost standing in for infinity (eq 12's forbidden transitions) so a path always exists."""
@@ -40,11 +45,170 @@ class ChainSolution:
         Total objective of the path.
     max_tail : int
         Largest number of undecided frames held in memory at once.
+    horizon : int
+        Decision horizon: the most frames that arrived after a frame before its choice was
+        final (every surviving path agreed on it, or the chain ended; checked every
+        ``trim_every`` frames). A fixed-lag decision with at least this lag is the exact path.
     """
 
     path: np.ndarray
     cost: float
     max_tail: int
+    horizon: int = 0
+
+
+
+
+class OnlineViterbi2:
+    """The programme of :func:`viterbi2`, fed frame by frame (streaming decisions).
+
+    Parameters
+    ----------
+    check_every : int, keyword-only
+        How often (frames pushed) to look for frames every surviving path agrees on; those are
+        final (:attr:`n_final`, :meth:`pop_final`) and released from memory. 1 = every frame
+        (earliest exact decisions).
+
+    Notes
+    -----
+    Memory is the undecided tail: one (K_{f-1}, K_f) array of back-pointers per frame that
+    is not yet final, plus the (K_{n-2}, K_{n-1}) value table. The pushed terms are the
+    same sums in the same order as :func:`viterbi2`, so the final choices are its path.
+    """
+
+    def __init__(self, *, check_every: int = 1):
+        if check_every < 0:
+            raise ValueError(f"check_every must be >= 0, got {check_every}")
+        self.check_every = int(check_every)
+        self.n = 0                       # frames pushed
+        self.n_final = 0                 # frames 0 .. n_final-1 are final
+        self.max_tail = 0
+        self.horizon = 0
+        self._u0: np.ndarray | None = None
+        self._v: np.ndarray | None = None          # (K_{n-2}, K_{n-1})
+        self._sizes: list[int] = []                # K of the last two frames
+        self._back: list[np.ndarray] = []          # back[t]: frame base + t, (s_{f-1}, s_f) -> s_{f-2}
+        self._base = 2
+        self._final: list[int] = []                # final choices not yet popped
+        self._popped = 0                           # frames already popped
+        self._cost = 0.0
+
+    # ---------------------------------------------------------------- feeding
+    def push(self, unary, pair=None, triple=None) -> None:
+        """Add the next frame ``f = n``.
+
+        Parameters
+        ----------
+        unary : array_like of shape (K_f,)
+        pair : array_like of shape (K_{f-1}, K_f), optional
+            Pair term with the previous frame (ignored for the first frame).
+        triple : array_like of shape (K_{f-2}, K_{f-1}, K_f), optional
+            Triple term (used from the third frame on).
+        """
+        f = self.n
+        u = np.asarray(unary, dtype=np.float64)
+        if u.ndim != 1 or u.size == 0:
+            raise ValueError(f"unary[{f}] must be a non-empty 1-D array, got shape {u.shape}")
+        if f == 0:
+            self._u0 = u
+        elif f == 1:
+            v = self._u0[:, None] + u[None, :]
+            if pair is not None:
+                v = v + _checked(pair, (self._u0.size, u.size), "pair", 1)
+            self._v, self._u0 = v, None
+        else:
+            k2, k1 = self._v.shape
+            c = self._v[:, :, None] + u[None, None, :]
+            if triple is not None:
+                c = c + _checked(triple, (k2, k1, u.size), "triple", f)
+            if pair is not None:
+                c = c + _checked(pair, (k1, u.size), "pair", f)[None, :, :]
+            idx = np.argmin(c, axis=0)
+            self._v = np.take_along_axis(c, idx[None], axis=0)[0]
+            self._back.append(idx.astype(np.uint8 if k2 <= 255 else np.int32))
+        self.n = f + 1
+        self.max_tail = max(self.max_tail, min(self.n, len(self._back) + 2))
+        if f >= 2 and self.check_every and len(self._back) % self.check_every == 0:
+            self._trim()
+
+    def finish(self) -> float:
+        """End of the chain: every frame becomes final (the offline path). Returns its cost."""
+        if self.n == 0 or self.n_final == self.n:
+            return self._cost
+        if self.n == 1:
+            k = int(np.argmin(self._u0))
+            self._cost = float(self._u0[k])
+            self._extend([k], first=0)
+            return self._cost
+        j, k = np.unravel_index(int(np.argmin(self._v)), self._v.shape)
+        self._cost = float(self._v[j, k])
+        tail = [int(j), int(k)]          # frames n-2, n-1
+        for t in range(len(self._back) - 1, -1, -1):
+            tail.insert(0, int(self._back[t][tail[0], tail[1]]))
+        self._extend(tail, first=self._base - 2)
+        self._back = []
+        return self._cost
+
+    # ---------------------------------------------------------------- decisions
+    def pop_final(self) -> list[int]:
+        """Choices of the frames that became final since the last call, in frame order."""
+        out, self._final = self._final, []
+        self._popped += len(out)
+        return out
+
+    def best(self, frame: int) -> int:
+        """Fixed-lag decision for ``frame``: its state on the best path to the newest frame.
+
+        Equals the final choice when the frame is final (or becomes the same whenever
+        every surviving path already agrees on it).
+        """
+        if not 0 <= frame < self.n:
+            raise ValueError(f"frame {frame} is not among the {self.n} frames pushed")
+        if frame < self.n_final:
+            k = frame - self._popped
+            if k < 0:
+                raise ValueError(f"frame {frame} is final and was already popped")
+            return self._final[k]
+        if self.n == 1:
+            return int(np.argmin(self._u0))
+        j, k = np.unravel_index(int(np.argmin(self._v)), self._v.shape)
+        a, b, fa = int(j), int(k), self.n - 2   # states of frames fa, fa + 1
+        if frame == self.n - 1:
+            return b
+        while fa > frame:
+            a, b = int(self._back[fa + 1 - self._base][a, b]), a
+            fa -= 1
+        return a
+
+    # ---------------------------------------------------------------- internals
+    def _extend(self, chain: list[int], *, first: int) -> None:
+        """``chain`` holds frames ``first ..``; append the ones not final yet."""
+        new = chain[self.n_final - first:]
+        if new:
+            self.horizon = max(self.horizon, self.n - 1 - self.n_final)
+        self._final.extend(int(c) for c in new)
+        self.n_final += len(new)
+
+    def _trim(self) -> None:
+        """Make final the frames every surviving state agrees on; release their pointers."""
+        back, base = self._back, self._base
+        kj, kk = back[-1].shape
+        prev = np.repeat(np.arange(kj), kk)
+        cur = np.tile(np.arange(kk), kj)
+        for t in range(len(back) - 1, -1, -1):
+            s = back[t][prev, cur].astype(np.int64)
+            cur, prev = prev, s
+            # prev: frame base + t - 2, cur: frame base + t - 1
+            if prev[0] == prev[-1] and np.all(prev == prev[0]) and np.all(cur == cur[0]):
+                chain = [int(prev[0]), int(cur[0])]
+                for tt in range(t - 1, -1, -1):
+                    chain.insert(0, int(back[tt][chain[0], chain[1]]))
+                # chain covers frames base-2 .. base+t-1, all final; the last two stay the
+                # anchor of the remaining pointers (back[t] re-derives them)
+                self._extend(chain, first=base - 2)
+                self._base = base + t
+                self._back = back[t:]
+                return
 
 
 def viterbi2(
@@ -71,49 +235,14 @@ def viterbi2(
     -------
     ChainSolution
     """
-    n = len(unary)
-    if n == 0:
-        return ChainSolution(np.zeros(0, np.int64), 0.0, 0)
-    u = [np.asarray(x, dtype=np.float64) for x in unary]
-    for f, x in enumerate(u):
-        if x.ndim != 1 or x.size == 0:
-            raise ValueError(f"unary[{f}] must be a non-empty 1-D array, got shape {x.shape}")
-    if n == 1:
-        k = int(np.argmin(u[0]))
-        return ChainSolution(np.array([k], np.int64), float(u[0][k]), 1)
-
-    v = u[0][:, None] + u[1][None, :]
-    p = pair(1)
-    if p is not None:
-        v = v + _checked(p, (u[0].size, u[1].size), "pair", 1)
-    decided: list[int] = []          # final choices for frames 0 .. len(decided)-1
-    back: list[np.ndarray] = []      # back[t] maps (s_{f-1}, s_f) -> s_{f-2} for f = base + t
-    base = 2                         # frame of back[0]
-    max_tail = 2
-    for f in range(2, n):
-        c = v[:, :, None] + u[f][None, None, :]
-        t = triple(f)
-        if t is not None:
-            c = c + _checked(t, (u[f - 2].size, u[f - 1].size, u[f].size), "triple", f)
-        p = pair(f)
-        if p is not None:
-            c = c + _checked(p, (u[f - 1].size, u[f].size), "pair", f)[None, :, :]
-        idx = np.argmin(c, axis=0)
-        v = np.take_along_axis(c, idx[None], axis=0)[0]
-        back.append(idx.astype(np.uint8 if u[f - 2].size <= 255 else np.int32))
-        max_tail = max(max_tail, len(back) + 2)
-        if trim_every and len(back) % trim_every == 0:
-            base, back = _trim(decided, back, base)
-    j, k = np.unravel_index(int(np.argmin(v)), v.shape)
-    cost = float(v[j, k])
-    tail = [int(j), int(k)]          # frames n-2, n-1
-    for t in range(len(back) - 1, -1, -1):
-        tail.insert(0, int(back[t][tail[0], tail[1]]))
-    # tail now covers frames base-2 .. n-1
-    path = np.array(decided[: base - 2] + tail, dtype=np.int64)
-    if path.shape[0] != n:  # pragma: no cover - internal consistency
-        raise AssertionError(f"viterbi2 produced {path.shape[0]} states for {n} frames")
-    return ChainSolution(path, cost, max_tail)
+    solver = OnlineViterbi2(check_every=trim_every)
+    for f, u in enumerate(unary):
+        solver.push(u, pair(f) if f >= 1 else None, triple(f) if f >= 2 else None)
+    cost = solver.finish()
+    path = np.array(solver.pop_final(), dtype=np.int64)
+    if path.shape[0] != len(unary):  # pragma: no cover - internal consistency
+        raise AssertionError(f"viterbi2 produced {path.shape[0]} states for {len(unary)} frames")
+    return ChainSolution(path, cost, solver.max_tail, solver.horizon)
 
 
 def _checked(a, shape, what, f):
@@ -121,33 +250,3 @@ def _checked(a, shape, what, f):
     if a.shape != shape:
         raise ValueError(f"{what}({f}) must have shape {shape}, got {a.shape}")
     return a
-
-
-def _trim(decided: list[int], back: list[np.ndarray], base: int):
-    """Release frames on which every surviving state agrees (exactness preserved)."""
-    last = back[-1]
-    kj, kk = last.shape
-    # trace every final pair state back; states are pairs (s_{f-1}, s_f)
-    prev = np.repeat(np.arange(kj), kk)
-    cur = np.tile(np.arange(kk), kj)
-    agree_upto = None
-    for t in range(len(back) - 1, -1, -1):
-        s = back[t][prev, cur].astype(np.int64)
-        cur, prev = prev, s
-        # ``prev`` now holds s_{f-2} for f = base + t, i.e. frame base + t - 2
-        if np.all(prev == prev[0]) and np.all(cur == cur[0]):
-            agree_upto = t
-            break
-    if agree_upto is None:
-        return base, back
-    # frames base+agree_upto-2 and base+agree_upto-1 are decided (unique prev, cur)
-    t = agree_upto
-    fixed_prev, fixed_cur = int(prev[0]), int(cur[0])
-    chain = [fixed_prev, fixed_cur]
-    for tt in range(t - 1, -1, -1):
-        chain.insert(0, int(back[tt][chain[0], chain[1]]))
-    # chain covers frames base-2 .. base+t-1. The last two stay as the anchor of the
-    # remaining back-pointers (back[t] re-derives them); frames before are final.
-    decided.extend(chain[:-2])
-    new_base = base + t
-    return new_base, back[t:]

@@ -34,7 +34,7 @@ from recogpose_core._motion_terms import (
 )
 from recogpose_core._viterbi import FORBIDDEN, viterbi2
 
-__all__ = ["MomentumViterbi", "FlowSamples"]
+__all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
 
 _L_HIP = CANONICAL_JOINTS.index("l_hip")
 _R_HIP = CANONICAL_JOINTS.index("r_hip")
@@ -144,6 +144,233 @@ class MomentumViterbi(Chainer):
         return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))])
 
 
+    # ------------------------------------------------------------------ streaming
+    def stream(self, library, *, fps: float, lag_frames: int | None = None) -> "ChainStream":
+        """A :class:`ChainStream`: frames in one by one, each frame's row out once decided."""
+        return ChainStream(self, library, fps=fps, lag_frames=lag_frames)
+
+
+class ChainStream:
+    """The chain of :meth:`MomentumViterbi.chain`, decided while the video streams in.
+
+    Frames go in with :meth:`push` and come out, in order, as one-frame
+    :class:`~recogpose_core.PoseTrack` rows (the offline track's fields and diagnostics)
+    once decided; :meth:`close` ends the video and returns the rest.
+
+    A frame is decided
+
+    * *exactly*, as soon as every surviving path of the Viterbi programme agrees on it
+      (:class:`~recogpose_core._viterbi.OnlineViterbi2`), or when its run of person frames
+      ends (a frame without a person, or the end of the video): then it is the offline
+      choice;
+    * else, with ``lag_frames`` set, when ``lag_frames`` newer frames have arrived: the
+      fixed-lag decision (its state on the best path to the newest frame).
+
+    The travel prior is not causal: a frame's rates are fitted over ``travel_window_s``
+    either side of it, so a frame enters the programme only once ``H`` =
+    :meth:`_ChainModel.travel_half` newer frames have arrived (or its run ended). With
+    ``lag_frames >= H`` that is exact and the programme decides at a lag of
+    ``lag_frames - H``; with a shorter lag the window's future half is cut to
+    ``lag_frames`` frames (an approximation) and the programme decides on arrival. Without
+    ``lag_frames`` every decision is exact: the streamed track is the offline track, and
+    the wait is the chain's decision horizon plus ``H``.
+
+    Memory is bounded: the undecided tail of the programme, a travel window of centroids
+    and the last three frames' candidates.
+    """
+
+    def __init__(self, chainer: "MomentumViterbi", library, *, fps: float, lag_frames: int | None = None):
+        if lag_frames is not None and lag_frames < 0:
+            raise ValueError(f"lag_frames must be >= 0 or None, got {lag_frames}")
+        if not fps > 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        self.chainer, self.library, self.fps, self.lag = chainer, library, float(fps), lag_frames
+        self.model: _ChainModel | None = None
+        self.segment: _SegmentStream | None = None
+        self.horizon = 0  # largest wait (frames) for an exact decision so far
+        self.n_exact = 0  # frames decided exactly
+        self.n_lagged = 0  # frames decided by the fixed lag
+
+    def __getstate__(self):  # a checkpoint: the library is attached again on resume
+        state = dict(self.__dict__)
+        state["library"] = state["model"] = None
+        return state
+
+    def attach(self, library) -> None:
+        """Attach the library after unpickling a checkpoint."""
+        self.library = library
+        if self.segment is not None:
+            self.model = _ChainModel(library, self.chainer.params)
+            self.segment.attach(self.model)
+
+    def push(self, pool: CandidatePool | None, sample, *, index: int) -> list[PoseTrack]:
+        """Add the next frame (``pool`` None or empty, or ``sample`` None: no person); return
+        the rows decided now, in frame order."""
+        if pool is None or len(pool) == 0 or sample is None:
+            rows = self._end_segment()
+            rows.append(self._invalid(pool.index if pool is not None else index))
+            return rows
+        if not isinstance(sample, FlowSamples):
+            raise TypeError(f"ChainStream.push needs the chainer's observe() result, got {type(sample).__name__}")
+        if self.segment is None:
+            with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
+                self.model = self.model or _ChainModel(self.library, self.chainer.params)
+            self.segment = _SegmentStream(self.model, fps=self.fps, lag_frames=self.lag)
+        with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
+            return self._rows(self.segment.push(pool, sample))
+
+    def close(self) -> list[PoseTrack]:
+        """End of the video: the remaining rows."""
+        return self._end_segment()
+
+    def _end_segment(self) -> list[PoseTrack]:
+        if self.segment is None:
+            return []
+        with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
+            rows = self._rows(self.segment.push(None, None))
+        self.segment = None
+        return rows
+
+    def _rows(self, out) -> list[PoseTrack]:
+        seg = self.segment
+        self.horizon = max(self.horizon, seg.solver.horizon)
+        self.n_exact += sum(1 for r in out if r[1])
+        self.n_lagged += sum(1 for r in out if not r[1])
+        return [r[0] for r in out]
+
+    def _invalid(self, index: int) -> PoseTrack:
+        keys = ("q_frame", "q_mom", "q_flow", "q_travel", "approach", "lateral", "pool_size")
+        model = self.model or _ChainModel.empty(self.library, self.chainer.params)
+        return model.track([None], np.array([-1]), fps=self.fps, diagnostics={k: np.full(1, np.nan) for k in keys},
+                           frame_index=[index])
+
+
+class _SegmentStream:
+    """One run of person frames, streamed (:class:`ChainStream`)."""
+
+    def __init__(self, model: "_ChainModel", *, fps: float, lag_frames: int | None):
+        from recogpose_core._viterbi import OnlineViterbi2
+
+        self.fps = fps
+        self.prior = model.params.travel_weight > 0
+        half = model.travel_half(fps)
+        self.half = max(1, int(round(model.params.travel_window_s * fps)))
+        self.future = half if lag_frames is None else min(half, lag_frames)
+        self.vlag = None if lag_frames is None else lag_frames - self.future
+        self.pools: dict[int, CandidatePool] = {}
+        self.samples: dict[int, FlowSamples] = {}
+        self.chosen: dict[int, CandidatePool] = {}
+        self.q_travel: dict[int, np.ndarray] = {}
+        self.rates: dict[int, tuple[float, float]] = {}
+        self.heights: dict[int, float] = {}
+        self.centres: dict[int, float] = {}
+        self.final: dict[int, int] = {}
+        self.solver = OnlineViterbi2(check_every=1)
+        self.n_arrived = self.n_pushed = self.n_emitted = self.n_final = 0
+        self.attach(model)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        for k in ("model", "unary", "pair", "triple", "u1", "q_mom", "q_flow"):
+            state.pop(k, None)
+        return state
+
+    def attach(self, model: "_ChainModel") -> None:
+        """The term functions (their caches are rebuilt from the kept frames)."""
+        self.model = model
+        self.unary, self.pair, self.triple, _, _ = model.terms(self.pools, self.samples,
+                                                               q_travel=self.q_travel if self.prior else None)
+        self.u1, _, _, self.q_mom, self.q_flow = model.terms(self.chosen, self.samples)
+
+    def push(self, pool, sample) -> list[tuple[PoseTrack, bool]]:
+        """Add a frame (None: the segment ends); the rows decided now with whether exactly."""
+        end = pool is None
+        if not end:
+            f = self.n_arrived
+            self.pools[f], self.samples[f] = pool, sample
+            self.heights[f], self.centres[f] = max(sample.height, 1.0), sample.centre_x
+            self.n_arrived += 1
+        while self.n_pushed < self.n_arrived and (end or self.n_pushed + self.future < self.n_arrived):
+            self._enter(self.n_pushed)
+        if end:
+            self.solver.finish()
+        for c in self.solver.pop_final():
+            self.final[self.n_final] = c
+            self.n_final += 1
+        rows = []
+        while self.n_emitted < self.n_arrived:
+            g = self.n_emitted
+            if g in self.final:
+                rows.append((self._row(g, self.final.pop(g)), True))
+            elif self.vlag is not None and self.n_pushed - 1 - g >= self.vlag:
+                rows.append((self._row(g, self.solver.best(g)), False))
+            else:
+                break
+            self.n_emitted += 1
+        self._forget()
+        return rows
+
+    def _rates(self, g: int, hi: int) -> tuple[float, float]:
+        lo = max(0, g - self.half)
+        cx = np.array([self.centres[f] for f in range(lo, hi)])
+        if not np.isfinite(cx).all():
+            return float("nan"), float("nan")
+        h = np.array([self.heights[f] for f in range(lo, hi)])
+        return self.model.frame_travel_rates(h, cx, g - lo, fps=self.fps)
+
+    def _enter(self, g: int) -> None:
+        """Frame ``g`` into the programme (its travel window is as complete as it gets)."""
+        if self.prior:
+            a, u = self._rates(g, min(self.n_arrived, g + self.future + 1))
+            self.rates[g] = (a, u)
+            if np.isfinite(a):
+                self.q_travel[g] = self.model.travel_costs([self.pools[g]], ([a], [u]))[0]
+            else:
+                self.q_travel[g] = np.zeros(len(self.pools[g]))
+        self.solver.push(self.unary(g), self.pair(g) if g >= 1 else None, self.triple(g) if g >= 2 else None)
+        self.q_travel.pop(g, None)
+        self.n_pushed += 1
+
+    def _row(self, g: int, c: int) -> PoseTrack:
+        """The one-frame track of frame ``g`` with candidate ``c`` (the offline chain's fields)."""
+        pool = self.pools[g]
+        sub = _subpool(pool, int(c))
+        self.chosen[g] = sub
+        nan = float("nan")
+        if self.prior:
+            a, u = self.rates[g]
+        else:  # diagnostics only: the window seen so far
+            a, u = self._rates(g, min(self.n_arrived, g + self.half + 1))
+        q_travel = self.model.travel_costs([sub], ([a], [u]))[0][0] if self.prior and np.isfinite(a) else nan
+        diag = {
+            "q_frame": self.u1(g)[0],
+            "q_travel": q_travel,
+            "approach": a,
+            "lateral": u,
+            "q_mom": self.q_mom(g)[0, 0, 0] if g >= 2 else nan,
+            "q_flow": self.q_flow(g)[0, 0] if g >= 2 else nan,
+            "pool_size": float(len(pool)),
+        }
+        return self.model.track([sub], np.array([0]), fps=self.fps,
+                                diagnostics={k: np.array([v], np.float64) for k, v in diag.items()},
+                                frame_index=[pool.index])
+
+    def _forget(self) -> None:
+        """Drop what no later term or row needs."""
+        keep = min(self.n_emitted, self.n_pushed) - 3
+        for d in (self.pools, self.samples):
+            for f in [f for f in d if f < keep]:
+                del d[f]
+        for f in [f for f in self.chosen if f < self.n_emitted - 3]:
+            del self.chosen[f]
+        for f in [f for f in self.rates if f < self.n_emitted]:
+            del self.rates[f]
+        old = min(self.n_pushed, self.n_emitted) - self.half - 1
+        for d in (self.heights, self.centres):
+            for f in [f for f in d if f < old]:
+                del d[f]
+
+
 def _index(pool, sample, i):
     if pool is not None:
         return pool.index
@@ -232,14 +459,33 @@ class _ChainModel:
         local = np.einsum("knba,knb->kna", r, x - t)
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
+    def travel_half(self, fps: float) -> int:
+        """Half-width of the travel window in frames (the prior's look-ahead; 0 without the prior)."""
+        if self.params.travel_weight <= 0:
+            return 0
+        return max(1, int(round(self.params.travel_window_s * fps)))
+
     def travel_rates(self, samples, *, fps: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """The segment's approach and lateral rates (:func:`~recogpose_core._travel.travel_rates`),
+        """The segment's approach and lateral rates (:meth:`frame_travel_rates` of every frame),
         two (N,) arrays; None when the centroids were not measured."""
         cx = np.array([smp.centre_x for smp in samples], dtype=np.float64)
         if not np.isfinite(cx).all():
             return None
         h = np.array([max(smp.height, 1.0) for smp in samples])
-        return travel_rates(h, cx, fps=fps, half_window_s=self.params.travel_window_s)
+        half = max(1, int(round(self.params.travel_window_s * fps)))
+        rates = [self.frame_travel_rates(h[max(0, f - half):f + half + 1], cx[max(0, f - half):f + half + 1],
+                                         min(f, half), fps=fps) for f in range(h.shape[0])]
+        return np.array([r[0] for r in rates]), np.array([r[1] for r in rates])
+
+    def frame_travel_rates(self, heights, centres_x, pos: int, *, fps: float) -> tuple[float, float]:
+        """One frame's approach and lateral rates (:func:`~recogpose_core._travel.travel_rates`)
+        from the window around it: ``heights``, ``centres_x`` (W,) cover the frames the fit
+        uses (``travel_window_s`` either side, clipped at the segment's ends, and on a stream
+        at the newest frame it may wait for); ``pos`` is the frame's place in them. The
+        offline chain and the stream both compute every frame's rates this way, so they agree
+        bit for bit whenever the stream's window is the whole one."""
+        a, u = travel_rates(heights, centres_x, fps=fps, half_window_s=self.params.travel_window_s)
+        return float(a[pos]), float(u[pos])
 
     def travel_costs(self, pools, rates) -> list[np.ndarray]:
         """Per frame, the travel prior's (unweighted) cost of every candidate, (K_f,) arrays."""
@@ -252,15 +498,19 @@ class _ChainModel:
     def terms(self, pools, samples, *, q_travel=None):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
-        Returns ``(unary, pair, triple, q_mom, q_flow)`` callables/lists as
-        :func:`~recogpose_core._viterbi.viterbi2` wants them; ``q_travel`` (per-frame travel
-        costs, :meth:`travel_costs`) adds ``travel_weight`` times them to the unary terms.
-        Caches hold at most three frames, so memory does not grow with the video length.
+        ``pools``, ``samples`` (and ``q_travel``) are indexed by the segment's frame number:
+        lists, or dicts a stream fills as frames arrive and empties behind them. Returns
+        ``(unary, pair, triple, q_mom, q_flow)``, callables of the frame number (``unary(f)``
+        as :func:`~recogpose_core._viterbi.viterbi2` wants it listed); ``q_travel`` (per-frame
+        travel costs, :meth:`travel_costs`) adds ``travel_weight`` times them to the unary
+        terms. Caches hold at most three frames, so memory does not grow with the video length.
         """
         p = self.params
-        unary = [p.frame_unit * pool.q_frame / max(smp.height, 1.0) for pool, smp in zip(pools, samples)]
-        if q_travel is not None:
-            unary = [u + p.travel_weight * c for u, c in zip(unary, q_travel)]
+
+        def unary(f):  # Q_frame (+ the travel prior)
+            u = p.frame_unit * pools[f].q_frame / max(samples[f].height, 1.0)
+            return u if q_travel is None else u + p.travel_weight * q_travel[f]
+
         geo_cache: dict[int, _Geom] = {}
         feat_cache: dict[int, np.ndarray] = {}
         flow_cache: dict[int, np.ndarray] = {}
@@ -322,13 +572,13 @@ class _ChainModel:
         rates = self.travel_rates(samples, fps=fps)
         prior = rates is not None and self.params.travel_weight > 0
         unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None)
-        path = viterbi2(unary, pair, triple).path
+        path = viterbi2([unary(f) for f in range(n)], pair, triple).path
         # the chosen path's terms, re-evaluated on one-candidate pools (cheap)
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
         u1, _, _, q_mom, q_flow = self.terms(chosen, samples)
         nan = np.full(n, np.nan)
         terms = {
-            "q_frame": np.array([u1[f][0] for f in range(n)]),
+            "q_frame": np.array([u1(f)[0] for f in range(n)]),
             "q_travel": np.array([c[0] for c in self.travel_costs(chosen, rates)]) if prior else nan,
             "approach": nan if rates is None else rates[0],
             "lateral": nan if rates is None else rates[1],

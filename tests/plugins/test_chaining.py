@@ -1,6 +1,7 @@
-"""momentum_viterbi on a real (tiny) library: facing rule, output geometry, observe()."""
+"""momentum_viterbi on a real (tiny) library: facing rule, output geometry, observe(), the streamed chain."""
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
@@ -156,3 +157,88 @@ def test_mass_properties_come_from_the_library_manifest(library):
     assert m.shape == (len(body.part_names),) and i.shape[1:] == (3, 3) and c.shape[1:] == (3,)
     old = {k: v for k, v in library.manifest.items() if k != "mass_properties"}  # a library built before
     np.testing.assert_allclose(_mass_properties(old, body)[0], body.masses)
+
+
+# ---------------------------------------------------------------- the streamed chain (ChainStream)
+
+
+def _clip(library, n, *, k=5, gaps=(), seed=0):
+    """Pools of ``k`` random candidates, flow samples of a person walking right and growing."""
+    rng = np.random.default_rng(seed)
+    pools, samples = [], []
+    pts = np.array([[100.0, 100.0], [100.0, 80.0], [104.0, 60.0], [96.0, 120.0]])
+    for i in range(n):
+        if i in gaps:
+            pools.append(None)
+            samples.append(None)
+            continue
+        entries = rng.choice(library.n_entries, size=k, replace=False)
+        pools.append(CandidatePool(index=i, entries=entries.astype(np.int64), mirrored=rng.random(k) < 0.5,
+                                   registration=np.tile((2.0 + 0.01 * i, 100.0 + i, 100.0), (k, 1)),
+                                   q_frame=rng.random(k) * 5, n_scored=k))
+        flow = None if i == 0 else rng.normal(0, 1, size=(len(pts), 2))
+        samples.append(FlowSamples(i, pts + [i, 0], flow, 100.0 + 0.5 * i + rng.normal(0, 0.3),
+                                   100.0 + 2 * i + rng.normal(0, 1.0)))
+    return pools, samples
+
+
+def _stream(chainer, library, pools, samples, *, lag, fps=30.0, pickle_at=None):
+    st = chainer.stream(library, fps=fps, lag_frames=lag)
+    rows, waits = [], []
+    for i, (p, s) in enumerate(zip(pools, samples)):
+        if i == pickle_at:
+            st = pickle.loads(pickle.dumps(st))
+            st.attach(library)
+        out = st.push(p, s, index=i)
+        waits += [i - int(r.frame_index[0]) for r in out]
+        rows += out
+    rows += st.close()
+    return rows, waits, st
+
+
+def _same(rows, track, skip=()):
+    assert [int(r.frame_index[0]) for r in rows] == track.frame_index.tolist()
+    for f, r in enumerate(rows):
+        assert bool(r.valid[0]) == bool(track.valid[f])
+        np.testing.assert_array_equal(r.joints_3d[0], track.joints_3d[f])
+        np.testing.assert_array_equal(r.joints_2d[0], track.joints_2d[f])
+        for k, v in track.diagnostics.items():
+            if k not in skip:
+                np.testing.assert_array_equal(r.diagnostics[k][0], v[f], err_msg=f"{k} at {f}")
+
+
+@pytest.mark.parametrize("travel", [30.0, 0.0])
+def test_exact_stream_equals_offline_chain(library, travel):
+    chainer = MomentumViterbi(travel_weight=travel, travel_window_s=0.2)
+    pools, samples = _clip(library, 40, gaps={17, 18, 30})
+    offline = chainer.chain(pools, samples, library, fps=30.0)
+    rows, waits, st = _stream(chainer, library, pools, samples, lag=None)
+    # without the prior the streamed approach/lateral diagnostics see only the frames so far
+    _same(rows, offline, skip=() if travel else ("approach", "lateral"))
+    assert st.n_lagged == 0 and st.n_exact == 37
+    assert max(waits) <= st.horizon + (6 if travel else 0)
+
+
+def test_lag_at_least_the_horizon_gives_the_offline_path_and_bounds_the_wait(library):
+    chainer = MomentumViterbi(travel_weight=30.0, travel_window_s=0.2)
+    pools, samples = _clip(library, 60, k=6, seed=3)
+    offline = chainer.chain(pools, samples, library, fps=30.0)
+    _, _, exact = _stream(chainer, library, pools, samples, lag=None)
+    lag = exact.horizon + 6  # the chain's decision horizon + the travel window's future half
+    rows, waits, _ = _stream(chainer, library, pools, samples, lag=lag)
+    _same(rows, offline)
+    assert max(waits) <= lag
+    for short in (0, 2):
+        rows, waits, st = _stream(chainer, library, pools, samples, lag=short)
+        assert len(rows) == 60 and max(waits[:-short or None]) <= short
+        assert st.n_lagged > 0
+
+
+def test_a_pickled_stream_resumes_to_the_same_rows(library):
+    chainer = MomentumViterbi(travel_weight=30.0, travel_window_s=0.2)
+    pools, samples = _clip(library, 30, gaps={12})
+    ref, _, _ = _stream(chainer, library, pools, samples, lag=3)
+    rows, _, _ = _stream(chainer, library, pools, samples, lag=3, pickle_at=20)
+    for a, b in zip(ref, rows):
+        np.testing.assert_array_equal(a.joints_3d, b.joints_3d)
+        assert a.diagnostics["entry"][0] == b.diagnostics["entry"][0]
