@@ -17,7 +17,7 @@ from ._boundary import extract_boundary
 from ._stages import Chainer, Feature, FlowEstimator, Retriever, Segmenter, Smoother
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 
-__all__ = ["TrackingStages", "TrackingResult", "FrameReport", "track_frames"]
+__all__ = ["TrackingStages", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,47 @@ class FrameReport:
 
 
 @dataclass(frozen=True)
+class StreamStats:
+    """How a streamed run decided its frames (:func:`track_frames` with ``on_row``).
+
+    Attributes
+    ----------
+    lag_frames : int or None
+        The lag bound (None: exact decisions only).
+    n_exact, n_lagged : int
+        Frames decided exactly (all surviving paths agreed, or their run ended) and by the lag.
+    horizon : int
+        Longest wait (frames) of an exact decision: a lag of at least this plus the travel
+        prior's look-ahead streams the offline path.
+    latency_s : ndarray of shape (F,), float32
+        Per frame, seconds from reading the frame to ``on_row`` returning (its line written).
+    """
+
+    lag_frames: int | None
+    n_exact: int
+    n_lagged: int
+    horizon: int
+    latency_s: np.ndarray
+
+
+@dataclass
+class Checkpoint:
+    """Where a streamed run keeps its checkpoints, and what it resumes from.
+
+    ``save(state, done)`` is called every ``every`` frames with the pipeline's state (a
+    picklable dict, bounded in size) and what was done since the previous call (a dict:
+    ``rows``, a PoseTrack of the decided rows or None, ``reports`` and ``latency``, lists),
+    so that the saves add up to the run. To resume, ``state`` is the last saved state and
+    ``done`` every ``done`` saved until then, in order.
+    """
+
+    save: Callable[[dict, dict], None]
+    every: int = 300
+    state: dict | None = None
+    done: list = field(default_factory=list)
+
+
+@dataclass(frozen=True)
 class TrackingResult:
     """Output of :func:`track_frames`.
 
@@ -65,9 +106,12 @@ class TrackingResult:
     raw_track : PoseTrack
         Track before smoothing (the chained library poses).
     pools : list of CandidatePool or None
+        Per frame (empty when streamed: a stream keeps only the undecided frames' pools).
     reports : list of FrameReport
     timings : dict of str to float
         Total seconds spent per stage (segment, flow, features, retrieve, chain, smooth).
+    stream : StreamStats or None
+        How a streamed run decided its frames.
     """
 
     track: PoseTrack
@@ -75,6 +119,7 @@ class TrackingResult:
     pools: list
     reports: list
     timings: dict = field(default_factory=dict)
+    stream: StreamStats | None = None
 
     @property
     def n_frames(self) -> int:
@@ -91,6 +136,9 @@ def track_frames(
     background: Iterable[Frame] | None = None,
     on_mask: Callable[[Frame, Mask], None] | None = None,
     progress: Callable[[int], None] | None = None,
+    on_row: Callable[[PoseTrack], None] | None = None,
+    lag_frames: int | None = None,
+    checkpoint: Checkpoint | None = None,
 ) -> TrackingResult:
     """Track one video.
 
@@ -114,39 +162,97 @@ def track_frames(
         Called with every frame and its mask (for overlays) as they stream by.
     progress : callable, optional
         Called with 1 after every frame.
+    on_row : callable, optional, keyword-only
+        Stream the chain (:meth:`Chainer.stream`): called with each frame's one-frame raw
+        track, in frame order, as soon as the frame is decided (the offline chain keeps
+        every pool until the video ends instead).
+    lag_frames : int, optional, keyword-only
+        Streamed: the most newer frames a frame may wait for its decision (None: exact
+        decisions only, the offline path).
+    checkpoint : Checkpoint, optional, keyword-only
+        Streamed: save the state every ``checkpoint.every`` frames; with ``checkpoint.state``
+        continue from it (the frames before it are read again, and segmented again for the
+        segmenter's model and state, but not otherwise processed).
 
     Returns
     -------
     TrackingResult
+        Streamed, the raw track is the rows passed to ``on_row``.
     """
     timings: dict[str, float] = defaultdict(float)
     params = library.manifest.get("params", {})
     n_points = int(params.get("n_points", 100))
     library_fps = float(params.get("fps") or fps)
     rate = fps / library_fps  # observed flow per video frame -> per library frame
+    streaming = on_row is not None or checkpoint is not None
+    if lag_frames is not None and lag_frames < 0:
+        raise ValueError(f"lag_frames must be >= 0 or None, got {lag_frames}")
     pools: list[CandidatePool | None] = []
     kept: list[Any] = []
     reports: list[FrameReport] = []
+    rows: list[PoseTrack] = []       # streamed: decided one-frame rows not yet in a chunk
+    chunks: list[PoseTrack] = []     # streamed: the decided rows, in compact chunks
+    latency: list[float] = []
+    n_reports = n_chunks = n_latency = 0  # how much the checkpoints hold
+    read_at: dict[int, float] = {}
     prev_frame: Frame | None = None
     prev_pool: CandidatePool | None = None
+    chain_stream = None
+    skip = 0                         # frames done before a resumed run
+    if streaming:
+        chain_stream = stages.chainer.stream(library, fps=fps, lag_frames=lag_frames)
+        if chain_stream is None:
+            from ._errors import ConfigError
+
+            raise ConfigError(f"chainer {stages.chainer.name!r} cannot stream its decisions; "
+                              "track without --jsonl / --lag, or use momentum_viterbi")
+        if checkpoint is not None and checkpoint.state is not None:
+            st = checkpoint.state
+            chain_stream = st["chain"]
+            chain_stream.attach(library)
+            prev_pool, skip, prev_frame = st["prev_pool"], int(st["consumed"]), st["prev_frame"]
+            for d in checkpoint.done:
+                if d["rows"] is not None:
+                    chunks.append(PoseTrack(**d["rows"]))
+                reports.extend(d["reports"])
+                latency.extend(d["latency"])
+            n_reports, n_chunks, n_latency = len(reports), len(chunks), len(latency)
     frame_iter = iter(frames)
     buffered: list[Frame] = []
 
     def tee():
         for fr in frame_iter:
             buffered.append(fr)
+            if streaming:
+                read_at[fr.index] = time.perf_counter()
             yield fr
+
+    def emit(new_rows):
+        for row in new_rows:
+            on_row(row) if on_row is not None else None
+            latency.append(time.perf_counter() - read_at.pop(int(row.frame_index[0]), time.perf_counter()))
+        rows.extend(new_rows)
+        if len(rows) >= 256:
+            chunks.append(concat_rows(rows, fps=fps))
+            rows.clear()
 
     t0 = time.perf_counter()
     if background is None:
         masks = stages.segmenter.segment(tee())
     else:
         masks = stages.segmenter.segment(tee(), background=background)
+    consumed = 0
     for mask in masks:
         timings["segment"] += time.perf_counter() - t0
         frame = buffered.pop(0)
         if frame.index != mask.index:
             raise RuntimeError(f"segmenter returned mask {mask.index} for frame {frame.index}")
+        consumed += 1
+        if consumed <= skip:  # resumed: done before the checkpoint (segmented again for the model)
+            read_at.pop(frame.index, None)
+            t0 = time.perf_counter()
+            continue
+        # -- per-frame mask filter (person / target selection) goes here, before the features --
         if on_mask is not None:
             on_mask(frame, mask)
         h, w = mask.mask.shape
@@ -161,8 +267,9 @@ def track_frames(
             timings["flow"] += time.perf_counter() - t
         if boundary is None:
             obs = Observation(index=frame.index, mask=mask)
-            pools.append(None)
-            kept.append(stages.chainer.observe(obs))
+            pool = None
+            t = time.perf_counter()
+            sample = stages.chainer.observe(obs)
             reports.append(FrameReport(frame.index, "no_person", area, 0, 0))
             prev_pool = None  # recovery: global search on the next person frame
         else:
@@ -180,24 +287,83 @@ def track_frames(
             pool = stages.retriever.retrieve(obs, library, features=stages.features, previous=prev_pool)
             timings["retrieve"] += time.perf_counter() - t
             t = time.perf_counter()
-            kept.append(stages.chainer.observe(obs))
-            timings["chain"] += time.perf_counter() - t
-            pools.append(pool)
+            sample = stages.chainer.observe(obs)
             ok = len(pool) > 0
             reports.append(FrameReport(frame.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
             prev_pool = pool if ok else None
+        if chain_stream is not None:
+            emit(chain_stream.push(pool, sample, index=frame.index))
+        else:
+            pools.append(pool)
+            kept.append(sample)
+        timings["chain"] += time.perf_counter() - t
         prev_frame = frame
         if progress is not None:
             progress(1)
+        if checkpoint is not None and consumed % checkpoint.every == 0:
+            if rows:
+                chunks.append(concat_rows(rows, fps=fps))
+                rows.clear()
+            new = chunks[n_chunks:]
+            checkpoint.save({"consumed": consumed, "chain": chain_stream, "prev_pool": prev_pool, "prev_frame": prev_frame},
+                            {"rows": _plain(concat_rows(new, fps=fps)) if new else None, "reports": reports[n_reports:],
+                             "latency": latency[n_latency:]})
+            n_chunks, n_reports, n_latency = len(chunks), len(reports), len(latency)
         t0 = time.perf_counter()
     if not reports:
         from ._errors import InputError
 
         raise InputError("the video has no frames; check the file (recogpose_core.read_video reads it)")
+    if consumed < skip:
+        from ._errors import InputError
+
+        raise InputError(f"the video has {consumed} frames but the checkpoint was taken after {skip}; "
+                         "it is not the video the checkpoint was made from")
     t = time.perf_counter()
-    raw = stages.chainer.chain(pools, kept, library, fps=fps)
+    stream = None
+    if chain_stream is not None:
+        emit(chain_stream.close())
+        raw = concat_rows(chunks + rows, fps=fps)
+        stream = StreamStats(lag_frames, chain_stream.n_exact, chain_stream.n_lagged, chain_stream.horizon,
+                             np.asarray(latency, np.float32))
+    else:
+        raw = stages.chainer.chain(pools, kept, library, fps=fps)
     timings["chain"] += time.perf_counter() - t
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)
     timings["smooth"] += time.perf_counter() - t
-    return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings))
+    return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings),
+                          stream=stream)
+
+
+def concat_rows(rows: list[PoseTrack], *, fps: float) -> PoseTrack:
+    """One track from consecutive pieces (the one-frame rows of :meth:`Chainer.stream`), in order.
+
+    Parameters
+    ----------
+    rows : list of PoseTrack
+        With the same diagnostics keys.
+    fps : float
+
+    Returns
+    -------
+    PoseTrack
+    """
+    if not rows:
+        raise ValueError("concat_rows needs at least one row")
+    keys = list(rows[0].diagnostics)
+    return PoseTrack(
+        fps=float(fps),
+        frame_index=np.concatenate([r.frame_index for r in rows]),
+        valid=np.concatenate([r.valid for r in rows]),
+        joints_3d=np.concatenate([r.joints_3d for r in rows]),
+        joints_2d=np.concatenate([r.joints_2d for r in rows]),
+        facing_deg=np.concatenate([r.facing_deg for r in rows]),
+        diagnostics={k: np.concatenate([r.diagnostics[k] for r in rows]) for k in keys},
+    )
+
+
+def _plain(track: PoseTrack) -> dict:
+    """A track's fields as plain values (picklable; ``PoseTrack(**d)`` rebuilds it)."""
+    return {"fps": track.fps, "frame_index": track.frame_index, "valid": track.valid, "joints_3d": track.joints_3d,
+            "joints_2d": track.joints_2d, "facing_deg": track.facing_deg, "diagnostics": dict(track.diagnostics)}

@@ -370,6 +370,16 @@ class Chainer(Stage):
         observation itself).
         """
 
+    def stream(self, library: "PoseLibrary", *, fps: float, lag_frames: int | None = None):
+        """A streamed form of :meth:`chain`, or None when the chainer has none (the default).
+
+        The returned object has ``push(pool, observed, *, index) -> list[PoseTrack]`` (the
+        one-frame rows decided now, in frame order; ``observed`` is :meth:`observe`'s value)
+        and ``close() -> list[PoseTrack]`` (the rest). With ``lag_frames`` a frame waits for
+        at most that many newer frames; without, decisions are exact (the offline track).
+        """
+        return None
+
 
 class Smoother(Stage):
     """Smooths a pose track over time."""

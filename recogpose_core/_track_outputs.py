@@ -36,21 +36,65 @@ class TrackOutputs:
 
 
 class MaskRecorder:
-    """Keeps every frame's mask bit-packed (H*W/8 bytes) for the overlay video."""
+    """Keeps every frame's mask bit-packed (H*W/8 bytes) for the overlay video.
 
-    def __init__(self):
+    In memory by default; with ``spool`` (a file path) the packed masks go to that file
+    instead (memory stays flat on long videos), one fixed-size record per frame in the
+    order they arrive, and ``keep`` records already in it (a resumed run) are kept.
+    """
+
+    def __init__(self, spool=None, *, keep: int = 0):
         self.shape: tuple[int, int] | None = None
         self.packed: dict[int, np.ndarray] = {}
+        self.spool = None if spool is None else Path(spool)
+        self._slot: dict[int, int] = {}
+        if self.spool is not None:
+            meta = self.spool.with_suffix(".json")
+            if keep and meta.exists():
+                import json
+
+                m = json.loads(meta.read_text())
+                self.shape, order = tuple(m["shape"]), m["index"][:keep]
+                self._slot = {int(i): k for k, i in enumerate(order)}
+                with open(self.spool, "r+b") as fh:
+                    fh.truncate(len(order) * self._record_bytes())
+            else:
+                self.spool.write_bytes(b"")
+
+    def _record_bytes(self) -> int:
+        return (self.shape[0] * self.shape[1] + 7) // 8
 
     def __call__(self, frame: Frame, mask) -> None:
         self.shape = mask.mask.shape
-        self.packed[frame.index] = np.packbits(mask.mask, axis=None)
+        packed = np.packbits(mask.mask, axis=None)
+        if self.spool is None:
+            self.packed[frame.index] = packed
+            return
+        with open(self.spool, "ab") as fh:
+            fh.write(packed.tobytes())
+        self._slot[frame.index] = len(self._slot)
+
+    def sync(self) -> None:
+        """Record which frames the spool holds (beside it, as JSON) for a resumed run."""
+        if self.spool is not None and self.shape is not None:
+            import json
+
+            order = sorted(self._slot, key=self._slot.get)
+            write_bytes_atomic(self.spool.with_suffix(".json"),
+                               json.dumps({"shape": list(self.shape), "index": order}).encode())
 
     def get(self, index: int) -> np.ndarray | None:
-        p = self.packed.get(index)
-        if p is None or self.shape is None:
+        if self.shape is None:
             return None
         n = self.shape[0] * self.shape[1]
+        if self.spool is None:
+            p = self.packed.get(index)
+        else:
+            k = self._slot.get(index)
+            p = None if k is None else np.fromfile(self.spool, np.uint8, count=self._record_bytes(),
+                                                    offset=k * self._record_bytes())
+        if p is None:
+            return None
         return np.unpackbits(p, count=n).reshape(self.shape).astype(bool)
 
 

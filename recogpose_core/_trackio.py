@@ -28,7 +28,7 @@ from ._outdir import write_bytes_atomic
 from ._skeleton import HUMANEVA_JOINTS
 from ._types import PoseTrack
 
-__all__ = ["TRACK_FORMAT", "TRACK_VERSION", "write_track", "read_track"]
+__all__ = ["TRACK_FORMAT", "TRACK_VERSION", "frame_record", "write_track", "read_track"]
 
 TRACK_FORMAT = "recogpose-track"
 TRACK_VERSION = 1
@@ -36,6 +36,19 @@ TRACK_VERSION = 1
 
 def _rows(a: np.ndarray) -> list:
     return [[float(x) for x in row] for row in a]
+
+
+def frame_record(track: PoseTrack, i: int) -> dict[str, Any]:
+    """Frame ``i`` of a track as a track file's frame (plain JSON: index, valid, joints_3d,
+    joints_2d, facing_deg); also a line of ``recogpose track --jsonl``."""
+    ok = bool(track.valid[i]) and bool(np.all(np.isfinite(track.joints_3d[i])))
+    return {
+        "index": int(track.frame_index[i]),
+        "valid": ok,
+        "joints_3d": _rows(track.joints_3d[i]) if ok else None,
+        "joints_2d": _rows(track.joints_2d[i]) if ok and np.all(np.isfinite(track.joints_2d[i])) else None,
+        "facing_deg": float(track.facing_deg[i]) if ok and math.isfinite(track.facing_deg[i]) else None,
+    }
 
 
 def write_track(path, track: PoseTrack, *, extra: Mapping[str, Any] | None = None) -> None:
@@ -51,16 +64,7 @@ def write_track(path, track: PoseTrack, *, extra: Mapping[str, Any] | None = Non
     """
     if not isinstance(track, PoseTrack):
         raise TypeError(f"write_track needs a PoseTrack, got {type(track).__name__}")
-    frames = []
-    for i in range(len(track)):
-        ok = bool(track.valid[i]) and bool(np.all(np.isfinite(track.joints_3d[i])))
-        frames.append({
-            "index": int(track.frame_index[i]),
-            "valid": ok,
-            "joints_3d": _rows(track.joints_3d[i]) if ok else None,
-            "joints_2d": _rows(track.joints_2d[i]) if ok and np.all(np.isfinite(track.joints_2d[i])) else None,
-            "facing_deg": float(track.facing_deg[i]) if ok and math.isfinite(track.facing_deg[i]) else None,
-        })
+    frames = [frame_record(track, i) for i in range(len(track))]
     doc: dict[str, Any] = {
         "format": TRACK_FORMAT,
         "version": TRACK_VERSION,

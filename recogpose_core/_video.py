@@ -31,7 +31,8 @@ from ._files import not_regular_reason
 from ._outdir import file_mode, write_bytes_atomic
 from ._types import Frame
 
-__all__ = ["VideoInfo", "video_info", "read_video", "VideoWriter", "write_image", "is_grayscale"]
+__all__ = ["VideoInfo", "video_info", "read_video", "read_live", "paced", "is_live_source", "VideoWriter", "write_image",
+           "is_grayscale"]
 
 
 @dataclass(frozen=True)
@@ -308,6 +309,50 @@ def read_video(
         raise ValueError(f"start must be >= 0, got {start}")
     cap, p, files = _open(path)  # missing/unreadable files fail here, at the call
     return _iter_frames(cap, p, max_frames=max_frames, start=start, allow_grayscale=allow_grayscale, files=files)
+
+
+def is_live_source(source) -> bool:
+    """True for a camera index (an int) or a stream URL (``scheme://...``): read with :func:`read_live`."""
+    return isinstance(source, int) or (isinstance(source, str) and re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*://", source) is not None)
+
+
+def read_live(source, *, max_frames: int | None = None) -> tuple[float, Iterator[Frame]]:
+    """Open a live source OpenCV reads: a camera (``int`` index) or a stream URL.
+
+    Returns
+    -------
+    fps : float
+        The source's frame rate (30.0 when it does not say).
+    frames : iterator of Frame
+        Until the source ends (or ``max_frames``); ``index`` counts from 0.
+
+    Raises
+    ------
+    InputError
+        The source cannot be opened or gives no frame.
+    """
+    if max_frames is not None and max_frames < 0:
+        raise ValueError(f"max_frames must be >= 0, got {max_frames}")
+    what = f"camera {source}" if isinstance(source, int) else f"stream {source}"
+    cap = cv2.VideoCapture(source)
+    if not cap.isOpened():
+        cap.release()
+        raise InputError(f"{what}: OpenCV cannot open it (check the index or URL, and that nothing else uses it)")
+    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    fps = fps if np.isfinite(fps) and 0 < fps <= 1000 else 30.0
+    return fps, _iter_frames(cap, what, max_frames=max_frames, start=0, allow_grayscale=True)
+
+
+def paced(frames: Iterator[Frame], fps: float) -> Iterator[Frame]:
+    """Yield frames no faster than ``fps`` (a file read as a live source would deliver it)."""
+    import time
+
+    t0 = time.perf_counter()
+    for k, fr in enumerate(frames):
+        wait = t0 + k / fps - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        yield fr
 
 
 def _iter_frames(cap, p, *, max_frames, start, allow_grayscale, files=None) -> Iterator[Frame]:

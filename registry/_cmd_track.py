@@ -8,13 +8,18 @@ batch through an executor (``--executor local|dask``, one task per video, each i
 from __future__ import annotations
 
 import argparse
+import contextlib
+import shutil
+import sys
 
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import OutputDir, check_output_dir
 
 from ._assemble import add_config_arguments, pipeline_from_args, sets_library
 from ._cmd_library import add_executor_arguments
-from ._tracking import run_tracking, summarize_run
+from recogpose_core._video import is_live_source
+
+from ._tracking import checkpoint_folder, run_tracking, summarize_run
 
 __all__ = ["register"]
 
@@ -28,7 +33,8 @@ def register(subparsers) -> None:
         "diagnostics.csv, track.bvh, overlay.mp4, skeleton_3d.png, view.html (open it in a browser; "
         "`recogpose view`) and the resolved config.",
     )
-    p.add_argument("video", nargs="*", help="video file(s) (any container/codec OpenCV reads)")
+    p.add_argument("video", nargs="*", help="video file(s) (any container/codec OpenCV reads), an image "
+                   "sequence pattern (dir/%%04d.png), or one stream URL (scheme://...)")
     p.add_argument("--batch", metavar="DIR|LIST", default=None,
                    help="track every video of a directory, or of a text file listing one path per line")
     p.add_argument("--workers", type=int, default=None, metavar="N",
@@ -48,6 +54,21 @@ def register(subparsers) -> None:
     p.add_argument("--no-viewer", action="store_true", help="skip view.html (the page with the video, the 3D "
                    "skeleton and the diagnostics)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    # streaming and resume (docs/formats.md, "Streaming")
+    p.add_argument("--jsonl", metavar="PATH", default=None,
+                   help="stream: write each frame's raw result as one JSON line (a track.json frame) as soon as "
+                   "it is decided; '-' for stdout (the summary then goes to stderr)")
+    p.add_argument("--lag", type=float, default=None, metavar="SECONDS",
+                   help="stream: a frame waits at most this long (seconds of video) for its decision (fixed-lag "
+                   "Viterbi); default: exact decisions only (the offline track, after the chain's decision horizon)")
+    p.add_argument("--camera", type=int, default=None, metavar="INDEX",
+                   help="track a live camera (OpenCV index) instead of a file; a stream URL can be given as VIDEO")
+    p.add_argument("--realtime", action="store_true",
+                   help="read the video file at its own frame rate, as a live source would deliver it")
+    p.add_argument("--checkpoint-every", type=int, default=300, metavar="FRAMES",
+                   help="single video: keep a checkpoint every FRAMES frames in .OUT.checkpoint beside --out; a "
+                   "killed run started again with the same inputs continues from it (default 300)")
+    p.add_argument("--no-resume", action="store_true", help="start from frame 0 even if a checkpoint exists")
     add_config_arguments(p)
     p.set_defaults(func=run)
 
@@ -57,26 +78,65 @@ def _check_args(args: argparse.Namespace) -> None:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise ConfigError(f"--max-frames must be >= 1, got {args.max_frames}")
+    if args.lag is not None and not 0 <= args.lag <= 3600:
+        raise ConfigError(f"--lag must be between 0 and 3600 seconds, got {args.lag}")
+    if not 1 <= args.checkpoint_every <= 10_000_000:
+        raise ConfigError(f"--checkpoint-every must be >= 1 frame, got {args.checkpoint_every}")
+    if args.camera is not None:
+        if args.camera < 0:
+            raise ConfigError(f"--camera must be a camera index >= 0, got {args.camera}")
+        if args.video or args.batch is not None:
+            raise ConfigError("--camera tracks one live camera: give no VIDEO and no --batch")
+    streamed = args.jsonl is not None or args.lag is not None or args.camera is not None or args.realtime
+    if streamed and (args.batch is not None or len(args.video) > 1):
+        raise ConfigError("--jsonl, --lag, --camera and --realtime track one video, not a batch")
+    if args.jsonl not in (None, "-"):
+        from pathlib import Path
+
+        j = Path(args.jsonl)
+        if j.exists() and not args.overwrite:
+            raise ConfigError(f"--jsonl {args.jsonl} exists; remove it or pass --overwrite")
+        if j.exists() and not j.is_file():
+            raise ConfigError(f"--jsonl {args.jsonl} is not a regular file")
+        out = Path(args.out).resolve()
+        if j.resolve() == out or out in j.resolve().parents:
+            raise ConfigError(f"--jsonl {args.jsonl} is inside --out, which is published whole at the end; put it elsewhere")
+        if any(j.resolve() == Path(v).resolve() for v in args.video if not is_live_source(v)):
+            raise ConfigError(f"--jsonl {args.jsonl} is an input video")
 
 
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
-    if args.batch is not None or len(args.video) != 1:
+    if args.camera is None and (args.batch is not None or len(args.video) != 1):
         return run_batch(args)
-    video = args.video[0]
-    out = OutputDir(args.out, command="track", inputs=[video, args.config, args.background], library=args.library,
-                    overwrite=args.overwrite)
+    video = args.camera if args.camera is not None else args.video[0]
+    live = is_live_source(video)
+    out = OutputDir(args.out, command="track", inputs=[None if live else video, args.config, args.background],
+                    library=args.library, overwrite=args.overwrite)
     pipe = pipeline_from_args(args)
     library = PoseLibrary.open(args.library)
     pipe.retriever.check_library(library)  # params the library cannot serve fail before tracking
-    with out as stage:
-        tracked = run_tracking(
-            video, pipe, library, stage,
-            max_frames=args.max_frames, overlay=not args.no_overlay, viewer=not args.no_viewer,
-            progress=not args.quiet, background=args.background, publish=out,
-            warn_library=sets_library(args.config),
-        )
-    print(summarize_run(tracked.published(out)))
+    ckpt = None if live else checkpoint_folder(args.out)
+    if ckpt is not None and args.no_resume:
+        shutil.rmtree(ckpt, ignore_errors=True)
+    with contextlib.ExitStack() as stack:
+        jsonl = None
+        if args.jsonl == "-":
+            jsonl = sys.stdout
+        elif args.jsonl is not None:
+            jsonl = stack.enter_context(open(args.jsonl, "w", encoding="utf-8"))
+        with out as stage:
+            tracked = run_tracking(
+                video, pipe, library, stage,
+                max_frames=args.max_frames, overlay=not args.no_overlay, viewer=not args.no_viewer,
+                progress=not args.quiet, background=args.background, publish=out,
+                warn_library=sets_library(args.config),
+                jsonl=jsonl, lag_s=args.lag, checkpoint_dir=ckpt, checkpoint_every=args.checkpoint_every,
+                realtime=args.realtime,
+            )
+    if ckpt is not None:
+        shutil.rmtree(ckpt, ignore_errors=True)  # published: the checkpoints go
+    print(summarize_run(tracked.published(out)), file=sys.stderr if args.jsonl == "-" else sys.stdout)
     return 0
 
 

@@ -2,20 +2,28 @@
 
 from __future__ import annotations
 
+import json
+import os
+import pickle
+import shutil
 import time
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
+import numpy as np
+
 from recogpose_core import InputError
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import OutputDir
-from recogpose_core._pipeline import TrackingResult, TrackingStages, track_frames
+from recogpose_core._outdir import write_bytes_atomic
+from recogpose_core._pipeline import Checkpoint, TrackingResult, TrackingStages, track_frames
 from recogpose_core._track_outputs import MaskRecorder, TrackOutputs, write_tracking_outputs
-from recogpose_core._video import read_video, video_info
+from recogpose_core._trackio import frame_record
+from recogpose_core._video import is_live_source, paced, read_live, read_video, video_info
 
 from ._assemble import Pipeline, config_for_library, write_resolved_config
 
-__all__ = ["TrackRun", "tracking_stages", "run_tracking", "summarize_run"]
+__all__ = ["TrackRun", "Checkpointer", "checkpoint_folder", "tracking_stages", "run_tracking", "summarize_run"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,11 @@ def run_tracking(
     publish: OutputDir | None = None,
     warn_library: bool = False,
     ground_truth=None,
+    jsonl=None,
+    lag_s: float | None = None,
+    checkpoint_dir=None,
+    checkpoint_every: int = 300,
+    realtime: bool = False,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -75,36 +88,90 @@ def run_tracking(
     write ``overlay.mp4``, ``view.html``; ``ground_truth``: the clip's ground truth, drawn
     beside the track in ``skeleton_3d.png`` and charted in the viewer
     (:func:`~recogpose_core._track_outputs.write_tracking_outputs`).
+
+    Streaming (docs/formats.md, "Streaming"): ``jsonl``, a text stream, gets each frame's
+    raw result as one JSON line as soon as it is decided; ``lag_s`` bounds the wait (seconds
+    of video); ``checkpoint_dir`` keeps a checkpoint every ``checkpoint_every`` frames and
+    continues from one left there by a killed run with the same inputs
+    (:class:`Checkpointer`). ``video`` may be a live source (a camera index or a stream URL,
+    :func:`~recogpose_core._video.is_live_source`): read once, so without overlay or viewer
+    images. ``realtime``: read a file at its own frame rate, as a live source delivers it.
     """
     from tqdm import tqdm
 
-    info = video_info(video)
-    if info.n_frames == 0:
-        raise InputError(f"{video}: the video has no frames")
+    live = is_live_source(video)
+    if live:
+        fps, _ = read_live(video, max_frames=0)
+        total = max_frames
+        overlay, viewer = False, viewer  # the source cannot be read a second time
+    else:
+        info = video_info(video)
+        if info.n_frames == 0:
+            raise InputError(f"{video}: the video has no frames")
+        fps = info.fps if info.fps and info.fps > 0 else 30.0
+        total = info.n_frames if max_frames is None else min(info.n_frames or max_frames, max_frames)
     if background is not None:
         bg = video_info(background)
-        if bg.shape != info.shape:
+        if not live and bg.shape != info.shape:
             raise InputError(
                 f"background video {background} is {bg.width}x{bg.height} but {video} is "
                 f"{info.width}x{info.height}; give a video of the empty scene from the same camera at the same size"
             )
-    fps = info.fps if info.fps and info.fps > 0 else 30.0
-    total = info.n_frames if max_frames is None else min(info.n_frames or max_frames, max_frames)
     config = config_for_library(pipe.config, library, warn=warn_library)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    masks = MaskRecorder() if overlay or viewer else None
+    lag_frames = None if lag_s is None else int(round(lag_s * fps))
+    stream = jsonl is not None or lag_s is not None or checkpoint_dir is not None or live
+    if stream and pipe.chainer.stream(library, fps=fps, lag_frames=lag_frames) is None:
+        if jsonl is not None or lag_s is not None:
+            raise InputError(f"chainer {pipe.chainer.name!r} cannot stream its decisions; track without --jsonl/--lag")
+        stream = False
+    ckpt = None
+    if stream and checkpoint_dir is not None and not live:
+        key = {"video": _file_key(video), "background": _file_key(background), "max_frames": max_frames,
+               "library": str(Path(library.path).resolve()), "config": config.model_dump(mode="json"),
+               "every": checkpoint_every}
+        ckpt = Checkpointer(checkpoint_dir, key=key, every=checkpoint_every)
+    spool = None if ckpt is None else ckpt.folder / "masks.bin"
+    masks = None
+    if overlay or viewer:
+        masks = MaskRecorder(spool, keep=ckpt.resumed_frames if ckpt is not None else 0)
+    if ckpt is not None and masks is not None:
+        ckpt.before_save = masks.sync
+    on_row = None
+    if jsonl is not None:
+        def on_row(row):
+            jsonl.write(json.dumps(frame_record(row, 0)) + "\n")
+            jsonl.flush()
+    elif stream:
+        def on_row(row):
+            return None
+    if live:
+        _, frames = read_live(video, max_frames=max_frames)
+    else:
+        frames = read_video(video, max_frames=max_frames)
+        if realtime:
+            frames = paced(frames, fps)
     bar = tqdm(total=total or None, desc="tracking", unit="frame", disable=not progress)
+    if ckpt is not None and ckpt.resumed_frames:
+        import sys
+
+        print(f"resuming after frame {ckpt.resumed_frames} from the checkpoint in {ckpt.folder}", file=sys.stderr)
+        bar.update(ckpt.resumed_frames)
+        bar.set_description(f"tracking (resumed after frame {ckpt.resumed_frames})")
     t0 = time.perf_counter()
     try:
         result = track_frames(
-            read_video(video, max_frames=max_frames),
+            frames,
             tracking_stages(pipe),
             library,
             fps=fps,
             background=None if background is None else read_video(background),
             on_mask=masks,
             progress=bar.update,
+            on_row=on_row,
+            lag_frames=lag_frames,
+            checkpoint=None if ckpt is None else ckpt.checkpoint(),
         )
     finally:
         bar.close()
@@ -115,7 +182,7 @@ def run_tracking(
     outputs = write_tracking_outputs(
         result,
         out,
-        frames=read_video(video, max_frames=max_frames) if overlay or viewer else None,
+        frames=read_video(video, max_frames=max_frames) if (overlay or viewer) and not live else None,
         masks=masks,
         fps=fps,
         extra=extra,
@@ -125,6 +192,73 @@ def run_tracking(
     )
     write_resolved_config(config, out, name=None if publish is None else publish.out.name)
     return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)
+
+
+def checkpoint_folder(out) -> Path:
+    """Where ``recogpose track --out OUT`` keeps its checkpoints: ``.OUT.checkpoint`` beside it."""
+    out = Path(out).resolve()
+    return out.parent / f".{out.name}.checkpoint"
+
+
+def _file_key(path) -> dict | None:
+    if path is None:
+        return None
+    try:
+        st = os.stat(path)
+    except OSError:  # an image-sequence pattern
+        return {"path": str(Path(path).resolve())}
+    return {"path": str(Path(path).resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+class Checkpointer:
+    """A run's checkpoints in one folder (``key.json``, ``state.pkl``, ``done-NNNNNN.pkl``, ``masks.bin``).
+
+    ``key`` (plain JSON) names the inputs: a folder holding another key is cleared and the
+    run starts from frame 0; one with the same key and a state resumes from it. Each save
+    writes what was done since the last one into a new ``done`` file, then the state
+    (atomically: a killed save leaves the previous state, which ignores the newer file).
+    The files are pickles this command wrote; delete the folder to start over.
+    """
+
+    def __init__(self, folder, *, key: dict, every: int):
+        if every < 1:
+            raise ValueError(f"every must be >= 1, got {every}")
+        self.folder, self.every = Path(folder), int(every)
+        self.before_save = None
+        self.state, self.done = None, []
+        key_text = json.dumps(key, sort_keys=True, default=str)
+        kfile = self.folder / "key.json"
+        same = kfile.exists() and kfile.read_text() == key_text
+        if same and (self.folder / "state.pkl").exists():
+            with open(self.folder / "state.pkl", "rb") as fh:
+                self.state = pickle.load(fh)
+            for k in range(self.state["n_done"]):
+                with open(self.folder / f"done-{k:06d}.pkl", "rb") as fh:
+                    self.done.append(pickle.load(fh))
+        else:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.folder.mkdir(parents=True)
+            write_bytes_atomic(kfile, key_text.encode())
+
+    @property
+    def resumed_frames(self) -> int:
+        return 0 if self.state is None else int(self.state["consumed"])
+
+    def checkpoint(self) -> Checkpoint:
+        return Checkpoint(save=self._save, every=self.every, state=self.state, done=self.done)
+
+    def _save(self, state: dict, done: dict) -> None:
+        n = len(self.done)
+        write_bytes_atomic(self.folder / f"done-{n:06d}.pkl", pickle.dumps(done, protocol=pickle.HIGHEST_PROTOCOL))
+        self.done.append(None)  # only the count is needed from here on
+        if self.before_save is not None:
+            self.before_save()
+        write_bytes_atomic(self.folder / "state.pkl", pickle.dumps({**state, "n_done": n + 1},
+                                                                   protocol=pickle.HIGHEST_PROTOCOL))
+
+    def remove(self) -> None:
+        """The run is published: its checkpoints go."""
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def summarize_run(run: TrackRun) -> str:
@@ -140,6 +274,11 @@ def summarize_run(run: TrackRun) -> str:
     total = sum(r.timings.values()) or 1.0
     share = ", ".join(f"{k} {1000 * v / n:.1f} ms ({100 * v / total:.0f}%)" for k, v in sorted(r.timings.items(), key=lambda kv: -kv[1]))
     lines.append(f"per frame: {share}")
+    st = r.stream
+    if st is not None and st.latency_s.size:
+        lag = "exact decisions only" if st.lag_frames is None else f"lag {st.lag_frames} frames"
+        lines.append(f"streamed ({lag}): {st.n_exact} frames decided exactly, {st.n_lagged} by the lag; latency "
+                     f"p50 {np.percentile(st.latency_s, 50):.2f} s, p95 {np.percentile(st.latency_s, 95):.2f} s")
     lines.append(f"outputs in {run.outputs.out_dir}")
     return "\n".join(lines)
 

@@ -253,9 +253,9 @@ class _SegmentStream:
 
         self.fps = fps
         self.prior = model.params.travel_weight > 0
-        half = model.travel_half(fps)
         self.half = max(1, int(round(model.params.travel_window_s * fps)))
-        self.future = half if lag_frames is None else min(half, lag_frames)
+        # exact: wait for the whole window (without the prior, for the diagnostics' rates)
+        self.future = self.half if lag_frames is None else min(model.travel_half(fps), lag_frames)
         self.vlag = None if lag_frames is None else lag_frames - self.future
         self.pools: dict[int, CandidatePool] = {}
         self.samples: dict[int, FlowSamples] = {}
@@ -339,7 +339,7 @@ class _SegmentStream:
         nan = float("nan")
         if self.prior:
             a, u = self.rates[g]
-        else:  # diagnostics only: the window seen so far
+        else:  # diagnostics only: the window seen so far (the whole one when exact)
             a, u = self._rates(g, min(self.n_arrived, g + self.half + 1))
         q_travel = self.model.travel_costs([sub], ([a], [u]))[0][0] if self.prior and np.isfinite(a) else nan
         diag = {

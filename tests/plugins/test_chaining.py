@@ -213,10 +213,9 @@ def test_exact_stream_equals_offline_chain(library, travel):
     pools, samples = _clip(library, 40, gaps={17, 18, 30})
     offline = chainer.chain(pools, samples, library, fps=30.0)
     rows, waits, st = _stream(chainer, library, pools, samples, lag=None)
-    # without the prior the streamed approach/lateral diagnostics see only the frames so far
-    _same(rows, offline, skip=() if travel else ("approach", "lateral"))
+    _same(rows, offline)
     assert st.n_lagged == 0 and st.n_exact == 37
-    assert max(waits) <= st.horizon + (6 if travel else 0)
+    assert max(waits) <= st.horizon + 6
 
 
 def test_lag_at_least_the_horizon_gives_the_offline_path_and_bounds_the_wait(library):
