@@ -352,6 +352,72 @@ def plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+STREAM_LAGS = (0.1, 0.25, 0.5, 1.0, 2.0)
+_STREAM_BEGIN, _STREAM_END = "<!-- streaming table: begin -->", "<!-- streaming table: end -->"
+
+
+def stream_table(clip: Path, preset: str, cache: Path, lags=STREAM_LAGS) -> str:
+    """Streamed against offline on one clip (with its background video): per lag, frames
+    identical to offline, cm difference and read-to-line latency (markdown table)."""
+    from recogpose_core._pipeline import track_frames
+    from recogpose_core._video import read_video, video_info
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._library_cache import cached_library
+    from recogpose_registry._tracking import tracking_stages
+
+    cfg, catalog = library_config(preset, cache)
+    lib, _ = cached_library(cfg, cache, progress=False, catalog=catalog)
+    fps = video_info(clip).fps or 30.0
+    bg = clip.parent / "background.mp4"
+
+    def run(**kw):
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = track_frames(read_video(clip), tracking_stages(build_pipeline(cfg, catalog)), lib, fps=fps,
+                           background=read_video(bg) if bg.exists() else None, **kw)
+        return res, time.perf_counter() - t0, time.process_time() - c0
+
+    loads = [os.getloadavg()[0]]
+    ref, w_ref, c_ref = run()
+    loads.append(os.getloadavg()[0])
+    raw = ref.raw_track
+    rows = [f"Clip `{clip.parent.name}` ({raw.frame_index.shape[0]} frames at {fps:g} frames/s, its background "
+            f"video), preset `{preset}`, the benchmark library. Offline run: {w_ref:.1f} s wall, {c_ref:.1f} s CPU. "
+            "*identical*: frames whose streamed row is the offline row (same candidate); *cm*: mean over "
+            "valid frames of the mean joint distance (3D, pelvis-relative) to the offline raw track; latency: "
+            "frame read to row handed out (an unpaced file, so it includes the processing of the frames waited for).",
+            "", "| lag | lag frames | identical | cm (mean / max) | decided exactly | by the lag | horizon (frames) | "
+            "latency p50 / p95 s | wall s | CPU s | load |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for lag in [None, *lags]:
+        lf = None if lag is None else int(round(lag * fps))
+        res, w, c = run(on_row=lambda r: None, lag_frames=lf)
+        loads.append(os.getloadavg()[0])
+        st, tr = res.stream, res.raw_track
+        same = (tr.diagnostics["entry"] == raw.diagnostics["entry"]) & (
+            (tr.diagnostics["mirrored"] == raw.diagnostics["mirrored"]) | ~raw.valid)
+        ok = tr.valid & raw.valid
+        d = np.linalg.norm(tr.joints_3d[ok] - raw.joints_3d[ok], axis=-1).mean(axis=-1) if ok.any() else np.zeros(1)
+        rows.append(f"| {'exact (no --lag)' if lag is None else f'{lag:g} s'} | {'-' if lf is None else lf} | "
+                    f"{100 * same.mean():.1f} % | {d.mean():.2f} / {d.max():.2f} | {st.n_exact} | {st.n_lagged} | "
+                    f"{st.horizon} | {np.percentile(st.latency_s, 50):.2f} / {np.percentile(st.latency_s, 95):.2f} | "
+                    f"{w:.1f} | {c:.1f} | {loads[-1]:.1f} |")
+    rows.append("")
+    rows.append(f"Peak RSS of the whole benchmark process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB; "
+                f"1-min load average {min(loads):.1f} - {max(loads):.1f} during it (2 cores).")
+    return "\n".join(rows)
+
+
+def write_stream_section(doc: Path, table: str, command: str) -> None:
+    """Put the streaming table into ``doc`` between its markers (appended when missing)."""
+    text = doc.read_text() if doc.exists() else "# Speed\n"
+    section = f"{_STREAM_BEGIN}\n## Streaming: fixed lag against offline\n\nCommand: `{command}`\n\n{table}\n{_STREAM_END}"
+    if _STREAM_BEGIN in text and _STREAM_END in text:
+        a, b = text.index(_STREAM_BEGIN), text.index(_STREAM_END) + len(_STREAM_END)
+        text = text[:a] + section + text[b:]
+    else:
+        text = text.rstrip("\n") + "\n\n" + section + "\n"
+    doc.write_text(text)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run-one", help=argparse.SUPPRESS)
@@ -373,7 +439,17 @@ def main(argv=None) -> int:
     ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "speed.md"))
     ap.add_argument("--notes", default=str(REPO / "benchmarks" / "speed_notes.md"),
                     help="hand-written findings (profile, chain variation, speed-ups) appended to the doc")
+    ap.add_argument("--stream-only", metavar="CLIP", default=None,
+                    help="only the streaming table (lags %s s) on this suite clip's video.mp4; written into --doc"
+                    % ", ".join(f"{x:g}" for x in STREAM_LAGS))
+    ap.add_argument("--stream-preset", default="recogpose")
     args = ap.parse_args(argv)
+    if args.stream_only:
+        table = stream_table(Path(args.stream_only) / "video.mp4", args.stream_preset, Path(args.cache))
+        cmd = "python benchmarks/bench_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        write_stream_section(Path(args.doc), table, cmd)
+        print(table)
+        return 0
     if args.run_one:
         print(json.dumps(run_one(json.loads(args.run_one))))
         return 0

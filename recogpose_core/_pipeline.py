@@ -6,10 +6,12 @@ nothing of plugins or configs itself.
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 
@@ -17,7 +19,7 @@ from ._boundary import extract_boundary
 from ._stages import Chainer, Feature, FlowEstimator, Retriever, Segmenter, Smoother
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 
-__all__ = ["TrackingStages", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows"]
+__all__ = ["TrackingStages", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "run_ahead"]
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,7 @@ def track_frames(
     on_row: Callable[[PoseTrack], None] | None = None,
     lag_frames: int | None = None,
     checkpoint: Checkpoint | None = None,
+    overlap: bool = True,
 ) -> TrackingResult:
     """Track one video.
 
@@ -173,6 +176,10 @@ def track_frames(
         Streamed: save the state every ``checkpoint.every`` frames; with ``checkpoint.state``
         continue from it (the frames before it are read again, and segmented again for the
         segmenter's model and state, but not otherwise processed).
+    overlap : bool, keyword-only
+        Run the front half (decoding, segmentation, boundary, flow) in a second thread, up to
+        two frames ahead of features, retrieval and chain (:func:`run_ahead`; the same
+        results, on two cores in less time). False: one thread.
 
     Returns
     -------
@@ -236,35 +243,48 @@ def track_frames(
             chunks.append(concat_rows(rows, fps=fps))
             rows.clear()
 
-    t0 = time.perf_counter()
-    if background is None:
-        masks = stages.segmenter.segment(tee())
-    else:
-        masks = stages.segmenter.segment(tee(), background=background)
-    consumed = 0
-    for mask in masks:
-        timings["segment"] += time.perf_counter() - t0
-        frame = buffered.pop(0)
-        if frame.index != mask.index:
-            raise RuntimeError(f"segmenter returned mask {mask.index} for frame {frame.index}")
-        consumed += 1
-        if consumed <= skip:  # resumed: done before the checkpoint (segmented again for the model)
-            read_at.pop(frame.index, None)
+    seen = [0]  # frames the segmenter has handed out
+
+    def front():
+        """Segment, then (person frames) boundary and flow: ``(consumed, frame, mask, boundary, flow)``."""
+        prev = prev_frame
+        t0 = time.perf_counter()
+        if background is None:
+            masks = stages.segmenter.segment(tee())
+        else:
+            masks = stages.segmenter.segment(tee(), background=background)
+        consumed = 0
+        for mask in masks:
+            timings["segment"] += time.perf_counter() - t0
+            frame = buffered.pop(0)
+            if frame.index != mask.index:
+                raise RuntimeError(f"segmenter returned mask {mask.index} for frame {frame.index}")
+            consumed += 1
+            seen[0] = consumed
+            if consumed <= skip:  # resumed: done before the checkpoint (segmented again for the model)
+                read_at.pop(frame.index, None)
+                t0 = time.perf_counter()
+                continue
+            # -- per-frame mask filter (person / target selection) goes here, before the features --
+            h, w = mask.mask.shape
+            boundary = None
+            if mask.area >= min_area_fraction * h * w:
+                boundary = extract_boundary(mask.mask, n_points=n_points)
+            flow = None
+            if boundary is not None and prev is not None:
+                t = time.perf_counter()
+                flow = stages.flow.estimate(prev, frame, roi=mask)
+                timings["flow"] += time.perf_counter() - t
+            yield consumed, frame, mask, boundary, flow
+            prev = frame
             t0 = time.perf_counter()
-            continue
-        # -- per-frame mask filter (person / target selection) goes here, before the features --
+
+    consumed = skip
+    # the front half (decoding, segmentation, flow) runs a frame or two ahead in a second thread
+    for consumed, frame, mask, boundary, flow in (run_ahead(front()) if overlap else front()):
         if on_mask is not None:
             on_mask(frame, mask)
-        h, w = mask.mask.shape
         area = mask.area
-        boundary = None
-        if area >= min_area_fraction * h * w:
-            boundary = extract_boundary(mask.mask, n_points=n_points)
-        flow = None
-        if boundary is not None and prev_frame is not None:
-            t = time.perf_counter()
-            flow = stages.flow.estimate(prev_frame, frame, roi=mask)
-            timings["flow"] += time.perf_counter() - t
         if boundary is None:
             obs = Observation(index=frame.index, mask=mask)
             pool = None
@@ -314,10 +334,10 @@ def track_frames(
         from ._errors import InputError
 
         raise InputError("the video has no frames; check the file (recogpose_core.read_video reads it)")
-    if consumed < skip:
+    if seen[0] < skip:
         from ._errors import InputError
 
-        raise InputError(f"the video has {consumed} frames but the checkpoint was taken after {skip}; "
+        raise InputError(f"the video has {seen[0]} frames but the checkpoint was taken after {skip}; "
                          "it is not the video the checkpoint was made from")
     t = time.perf_counter()
     stream = None
@@ -367,3 +387,59 @@ def _plain(track: PoseTrack) -> dict:
     """A track's fields as plain values (picklable; ``PoseTrack(**d)`` rebuilds it)."""
     return {"fps": track.fps, "frame_index": track.frame_index, "valid": track.valid, "joints_3d": track.joints_3d,
             "joints_2d": track.joints_2d, "facing_deg": track.facing_deg, "diagnostics": dict(track.diagnostics)}
+
+
+def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
+    """Iterate ``items`` in a worker thread, at most ``depth`` items ahead of the consumer.
+
+    The items come out in order; an exception raised by ``items`` is raised here, where the
+    consumer would have met it. When the consumer stops early (an error, ``close()``), the
+    worker stops after its current item.
+
+    Parameters
+    ----------
+    items : iterator
+    depth : int, keyword-only
+        Items buffered between the threads (>= 1).
+
+    Yields
+    ------
+    The items of ``items``.
+    """
+    if depth < 1:
+        raise ValueError(f"depth must be >= 1, got {depth}")
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work():
+        try:
+            for it in items:
+                if not put((None, it)):
+                    return
+            put((done, None))
+        except BaseException as exc:  # handed to the consumer
+            put((exc, None))
+
+    worker = threading.Thread(target=work, name="recogpose-front", daemon=True)
+    worker.start()
+    try:
+        while True:
+            tag, it = q.get()
+            if tag is done:
+                return
+            if tag is not None:
+                raise tag
+            yield it
+    finally:
+        stop.set()
+        worker.join()

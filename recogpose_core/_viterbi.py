@@ -119,10 +119,10 @@ class OnlineViterbi2:
         else:
             k2, k1 = self._v.shape
             c = self._v[:, :, None] + u[None, None, :]
-            if triple is not None:
-                c = c + _checked(triple, (k2, k1, u.size), "triple", f)
+            if triple is not None:  # in place: the same sums in the same order, no temporaries
+                c += _checked(triple, (k2, k1, u.size), "triple", f)
             if pair is not None:
-                c = c + _checked(pair, (k1, u.size), "pair", f)[None, :, :]
+                c += _checked(pair, (k1, u.size), "pair", f)[None, :, :]
             idx = np.argmin(c, axis=0)
             self._v = np.take_along_axis(c, idx[None], axis=0)[0]
             self._back.append(idx.astype(np.uint8 if k2 <= 255 else np.int32))

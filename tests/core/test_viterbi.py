@@ -55,3 +55,61 @@ def test_bad_shapes_raise():
         viterbi2([np.zeros(2), np.zeros(3)], lambda f: np.zeros((3, 3)), lambda f: None)
     with pytest.raises(ValueError, match="unary"):
         viterbi2([np.zeros(0)], lambda f: None, lambda f: None)
+
+
+# ---------------------------------------------------------------- OnlineViterbi2 (streamed decisions)
+def _random_chain(rng, n, kmax=6):
+    ks = rng.integers(1, kmax + 1, size=n)
+    u = [rng.random(k) * 3 for k in ks]
+    p = {f: rng.random((ks[f - 1], ks[f])) for f in range(1, n)}
+    t = {f: rng.random((ks[f - 2], ks[f - 1], ks[f])) * 0.3 for f in range(2, n)}
+    return u, p, t
+
+
+def _online(u, p, t, lag):
+    """Streamed decisions: final ones as they come, the fixed-lag one when ``lag`` frames passed."""
+    from recogpose_core._viterbi import OnlineViterbi2
+
+    s = OnlineViterbi2(check_every=1)
+    final, out = {}, []
+    for f in range(len(u)):
+        s.push(u[f], p.get(f), t.get(f))
+        for c in s.pop_final():
+            final[len(final)] = c
+        g = f - lag
+        if g >= 0:
+            out.append(final[g] if g in final else s.best(g))
+    s.finish()
+    for c in s.pop_final():
+        final[len(final)] = c
+    return out + [final[g] for g in range(len(out), len(u))], s
+
+
+def test_online_final_choices_are_the_offline_path_and_lag_at_the_horizon_is_exact():
+    rng = np.random.default_rng(5)
+    n_short = 0
+    for _ in range(60):
+        n = int(rng.integers(1, 50))
+        u, p, t = _random_chain(rng, n)
+        ref = viterbi2(u, lambda f: p[f], lambda f: t[f], trim_every=1)
+        exact, s = _online(u, p, t, lag=n)  # every decision final
+        assert exact == ref.path.tolist()
+        assert s.horizon == ref.horizon and s.n_final == n
+        lagged, _ = _online(u, p, t, lag=ref.horizon)
+        assert lagged == ref.path.tolist()
+        short, _ = _online(u, p, t, lag=0)
+        n_short += short != ref.path.tolist()
+    assert n_short > 0  # a lag below the horizon is an approximation (on these random chains)
+
+
+def test_online_rejects_bad_input():
+    from recogpose_core._viterbi import OnlineViterbi2
+
+    s = OnlineViterbi2()
+    with pytest.raises(ValueError, match="non-empty"):
+        s.push(np.zeros(0))
+    s.push(np.zeros(2))
+    with pytest.raises(ValueError, match="pair"):
+        s.push(np.zeros(3), np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="not among"):
+        s.best(5)
