@@ -117,30 +117,33 @@ def loop_frames(video: Path, n_frames: int):
 class StageMeter:
     """CPU and wall seconds per stage, outermost call only (nested calls count in their caller).
 
-    ``wrap(obj, method, stage)`` replaces the bound method on the instance.
+    ``wrap(obj, method, stage)`` replaces the bound method on the instance. CPU is the
+    calling thread's (``time.thread_time``: the pipeline runs its front half in a second
+    thread, so process time would count the other thread's work too); nesting is per thread.
     """
 
     def __init__(self):
         self.cpu = defaultdict(float)
         self.wall = defaultdict(float)
         self.calls = defaultdict(int)
-        self._depth = 0
+        self._local = threading.local()
 
     def wrap(self, obj, method: str, stage: str) -> None:
         fn = getattr(obj, method)
 
         def timed(*a, **k):
-            if self._depth:
+            depth = getattr(self._local, "depth", 0)
+            if depth:
                 return fn(*a, **k)
-            self._depth += 1
-            c0, w0 = time.process_time(), time.perf_counter()
+            self._local.depth = 1
+            c0, w0 = time.thread_time(), time.perf_counter()
             try:
                 return fn(*a, **k)
             finally:
-                self.cpu[stage] += time.process_time() - c0
+                self.cpu[stage] += time.thread_time() - c0
                 self.wall[stage] += time.perf_counter() - w0
                 self.calls[stage] += 1
-                self._depth -= 1
+                self._local.depth = 0
 
         setattr(obj, method, timed)
 
@@ -353,7 +356,6 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 STREAM_LAGS = (0.1, 0.25, 0.5, 1.0, 2.0)
-_STREAM_BEGIN, _STREAM_END = "<!-- streaming table: begin -->", "<!-- streaming table: end -->"
 
 
 def stream_table(clip: Path, preset: str, cache: Path, lags=STREAM_LAGS) -> str:
@@ -406,13 +408,59 @@ def stream_table(clip: Path, preset: str, cache: Path, lags=STREAM_LAGS) -> str:
     return "\n".join(rows)
 
 
-def write_stream_section(doc: Path, table: str, command: str) -> None:
-    """Put the streaming table into ``doc`` between its markers (appended when missing)."""
+def stream_memory_table(cache: Path, *, preset: str = "recogpose", fps: float = 30.0, k: int = 12,
+                        lengths_s=(10.0, 120.0, 1200.0), lag_s: float = 0.5) -> str:
+    """The streamed chain's memory and CPU per frame against video length (markdown table).
+
+    Pools of ``k`` random candidates of the benchmark library and the flow samples of a
+    person crossing the image, pushed through :class:`ChainStream` (the part of the pipeline
+    that kept every frame; the front half keeps only the previous frame). The rows are handed
+    out and dropped, as a ``--jsonl`` consumer does; the process's resident memory is read
+    before and after each length.
+    """
+    from recogpose_core import CandidatePool
+    from recogpose_plugins.chaining import FlowSamples
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._library_cache import cached_library
+
+    cfg, catalog = library_config(preset, cache)
+    lib, _ = cached_library(cfg, cache, progress=False, catalog=catalog)
+    chainer = build_pipeline(cfg, catalog).chainer
+    rng = np.random.default_rng(0)
+    pts = np.stack(np.meshgrid(np.arange(300, 340, 4.0), np.arange(150, 350, 10.0)), -1).reshape(-1, 2)
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    out = ["| video length | frames | CPU ms/frame (chain) | wall ms/frame | RSS before / after (MB) | "
+           "growth per 1000 frames (kB) | load |", "|---|---|---|---|---|---|---|"]
+    for length in lengths_s:
+        n = int(round(length * fps))
+        st = chainer.stream(lib, fps=fps, lag_frames=int(round(lag_s * fps)))
+        r0, c0, w0 = rss_mb(), time.process_time(), time.perf_counter()
+        for i in range(n):
+            entries = rng.choice(lib.n_entries, size=k, replace=False).astype(np.int64)
+            pool = CandidatePool(index=i, entries=entries, mirrored=rng.random(k) < 0.5,
+                                 registration=np.tile((1.5, 320.0 + 0.5 * (i % 400), 250.0), (k, 1)),
+                                 q_frame=rng.random(k) * 5, n_scored=lib.n_entries)
+            flow = rng.normal(0, 1, size=pts.shape)
+            st.push(pool, FlowSamples(i, pts, flow, 190.0, 320.0 + 0.5 * (i % 400)), index=i)
+        cpu, wall, r1 = time.process_time() - c0, time.perf_counter() - w0, rss_mb()
+        st.close()
+        out.append(f"| {fmt_len(length)} | {n} | {1000 * cpu / n:.2f} | {1000 * wall / n:.2f} | {r0:.0f} / {r1:.0f} | "
+                   f"{1024 * (r1 - r0) / n * 1000:.0f} | {os.getloadavg()[0]:.1f} |")
+    return (f"The streamed chain (`{preset}`, lag {lag_s:g} s, {k} candidates per frame, {fps:g} frames/s), "
+            "synthetic pools from the benchmark library; rows dropped as a `--jsonl` consumer would:\n\n"
+            + "\n".join(out))
+
+
+def write_section(doc: Path, name: str, title: str, command: str, body: str) -> None:
+    """Put a section into ``doc`` between its ``<!-- name: begin/end -->`` markers (appended when missing)."""
     text = doc.read_text() if doc.exists() else "# Speed\n"
-    section = f"{_STREAM_BEGIN}\n## Streaming: fixed lag against offline\n\nCommand: `{command}`\n\n{table}\n{_STREAM_END}"
-    if _STREAM_BEGIN in text and _STREAM_END in text:
-        a, b = text.index(_STREAM_BEGIN), text.index(_STREAM_END) + len(_STREAM_END)
-        text = text[:a] + section + text[b:]
+    b0, b1 = f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
+    section = f"{b0}\n## {title}\n\nCommand: `{command}`\n\n{body}\n{b1}"
+    if b0 in text and b1 in text:
+        text = text[:text.index(b0)] + section + text[text.index(b1) + len(b1):]
     else:
         text = text.rstrip("\n") + "\n\n" + section + "\n"
     doc.write_text(text)
@@ -443,11 +491,18 @@ def main(argv=None) -> int:
                     help="only the streaming table (lags %s s) on this suite clip's video.mp4; written into --doc"
                     % ", ".join(f"{x:g}" for x in STREAM_LAGS))
     ap.add_argument("--stream-preset", default="recogpose")
+    ap.add_argument("--stream-memory", action="store_true",
+                    help="only the streamed chain's memory and CPU against video length (10 s, 2 min, 20 min)")
     args = ap.parse_args(argv)
+    cmd = "python benchmarks/bench_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.stream_memory:
+        table = stream_memory_table(Path(args.cache))
+        write_section(Path(args.doc), "stream memory", "Streaming: memory and cost against video length", cmd, table)
+        print(table)
+        return 0
     if args.stream_only:
         table = stream_table(Path(args.stream_only) / "video.mp4", args.stream_preset, Path(args.cache))
-        cmd = "python benchmarks/bench_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
-        write_stream_section(Path(args.doc), table, cmd)
+        write_section(Path(args.doc), "streaming table", "Streaming: fixed lag against offline", cmd, table)
         print(table)
         return 0
     if args.run_one:
