@@ -101,7 +101,7 @@ def run_tracking(
 
     live = is_live_source(video)
     if live:
-        fps, _ = read_live(video, max_frames=0)
+        fps, frames = read_live(video, max_frames=max_frames)  # opened once: a camera may not open twice
         total = max_frames
         overlay, viewer = False, viewer  # the source cannot be read a second time
     else:
@@ -146,9 +146,7 @@ def run_tracking(
     elif stream:
         def on_row(row):
             return None
-    if live:
-        _, frames = read_live(video, max_frames=max_frames)
-    else:
+    if not live:
         frames = read_video(video, max_frames=max_frames)
         if realtime:
             frames = paced(frames, fps)
