@@ -12,6 +12,7 @@ import contextlib
 import shutil
 import sys
 
+from recogpose_core import RecogposeError
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import OutputDir, check_output_dir
 
@@ -119,6 +120,20 @@ def run(args: argparse.Namespace) -> int:
     ckpt = None if live else checkpoint_folder(args.out)
     if ckpt is not None and args.no_resume:
         shutil.rmtree(ckpt, ignore_errors=True)
+    try:
+        tracked = _track_one(args, video, out, pipe, library, ckpt)
+    except RecogposeError:
+        if ckpt is not None:  # bad input or config: a rerun would fail the same way
+            shutil.rmtree(ckpt, ignore_errors=True)
+        raise
+    if ckpt is not None:
+        shutil.rmtree(ckpt, ignore_errors=True)  # published: the checkpoints go
+    print(summarize_run(tracked.published(out)), file=sys.stderr if args.jsonl == "-" else sys.stdout)
+    return 0
+
+
+def _track_one(args, video, out, pipe, library, ckpt):
+    """One video (or live source) into ``out``, with the streaming and resume options."""
     with contextlib.ExitStack() as stack:
         jsonl = None
         if args.jsonl == "-":
@@ -134,10 +149,7 @@ def run(args: argparse.Namespace) -> int:
                 jsonl=jsonl, lag_s=args.lag, checkpoint_dir=ckpt, checkpoint_every=args.checkpoint_every,
                 realtime=args.realtime,
             )
-    if ckpt is not None:
-        shutil.rmtree(ckpt, ignore_errors=True)  # published: the checkpoints go
-    print(summarize_run(tracked.published(out)), file=sys.stderr if args.jsonl == "-" else sys.stdout)
-    return 0
+    return tracked
 
 
 def run_batch(args: argparse.Namespace) -> int:
