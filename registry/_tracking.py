@@ -130,7 +130,7 @@ def run_tracking(
     if stream and checkpoint_dir is not None and not live:
         key = {"video": _file_key(video), "background": _file_key(background), "max_frames": max_frames,
                "library": str(Path(library.path).resolve()), "config": config.model_dump(mode="json"),
-               "every": checkpoint_every}
+               "every": checkpoint_every, "masks": bool(overlay or viewer)}
         ckpt = Checkpointer(checkpoint_dir, key=key, every=checkpoint_every)
     spool = None if ckpt is None else ckpt.folder / "masks.bin"
     masks = None
