@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["travel_rates", "travel_cost"]
+__all__ = ["travel_rates", "travel_cost", "slope_from_sums"]
 
 
 def _window_slopes(y: np.ndarray, half: int) -> np.ndarray:
@@ -40,7 +40,15 @@ def _window_slopes(y: np.ndarray, half: int) -> np.ndarray:
     c = [np.concatenate([[0.0], np.cumsum(v)]) for v in (np.ones(n), t, t * t, y, t * y)]
     i = np.arange(n)
     lo, hi = np.maximum(0, i - half), np.minimum(n, i + half + 1)
-    s0, s1, s2, sy, sty = (v[hi] - v[lo] for v in c)
+    return slope_from_sums(*(v[hi] - v[lo] for v in c))
+
+
+def slope_from_sums(s0, s1, s2, sy, sty):
+    """Least-squares slope from the window sums of ``1, t, t^2, y, t y`` (arrays or scalars).
+
+    A stream that keeps running (sequential) prefix sums of the five series gets the
+    window sums, and so the slopes, bit for bit as :func:`_window_slopes` does.
+    """
     den = s0 * s2 - s1 * s1
     with np.errstate(invalid="ignore", divide="ignore"):
         out = (s0 * sty - s1 * sy) / den

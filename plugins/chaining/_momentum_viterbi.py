@@ -22,7 +22,7 @@ from recogpose_core import (
 )
 from recogpose_core import _blas
 from recogpose_core._moments import grid_points, silhouette_scale
-from recogpose_core._travel import travel_cost, travel_rates
+from recogpose_core._travel import slope_from_sums, travel_cost, travel_rates
 from recogpose_core._motion_terms import (
     BODY_MASS_KG,
     facing_from_joints,
@@ -168,7 +168,9 @@ class ChainStream:
 
     The travel prior is not causal: a frame's rates are fitted over ``travel_window_s``
     either side of it, so a frame enters the programme only once ``H`` =
-    :meth:`_ChainModel.travel_half` newer frames have arrived (or its run ended). With
+    :meth:`_ChainModel.travel_half` newer frames have arrived (or its run ended). The rates
+    come from running prefix sums, the window sums of
+    :func:`~recogpose_core._travel.travel_rates` bit for bit. With
     ``lag_frames >= H`` that is exact and the programme decides at a lag of
     ``lag_frames - H``; with a shorter lag the window's future half is cut to
     ``lag_frames`` frames (an approximation) and the programme decides on arrival. Without
@@ -263,7 +265,9 @@ class _SegmentStream:
         self.q_travel: dict[int, np.ndarray] = {}
         self.rates: dict[int, tuple[float, float]] = {}
         self.heights: dict[int, float] = {}
-        self.centres: dict[int, float] = {}
+        # running prefix sums of 1, t, t^2, log h, t log h, x, t x (travel_rates' window sums, bit for bit)
+        self.sums: dict[int, np.ndarray] = {0: np.zeros(7)}
+        self.finite = True  # centroids measured so far
         self.final: dict[int, int] = {}
         self.solver = OnlineViterbi2(check_every=1)
         self.n_arrived = self.n_pushed = self.n_emitted = self.n_final = 0
@@ -288,7 +292,11 @@ class _SegmentStream:
         if not end:
             f = self.n_arrived
             self.pools[f], self.samples[f] = pool, sample
-            self.heights[f], self.centres[f] = max(sample.height, 1.0), sample.centre_x
+            h, x, t = max(sample.height, 1.0), float(sample.centre_x), float(f)
+            self.heights[f] = h
+            self.finite = self.finite and bool(np.isfinite(x))
+            ly = float(np.log(np.array([h]))[0])
+            self.sums[f + 1] = self.sums[f] + np.array([1.0, t, t * t, ly, t * ly, x, t * x])
             self.n_arrived += 1
         while self.n_pushed < self.n_arrived and (end or self.n_pushed + self.future < self.n_arrived):
             self._enter(self.n_pushed)
@@ -311,12 +319,16 @@ class _SegmentStream:
         return rows
 
     def _rates(self, g: int, hi: int) -> tuple[float, float]:
-        lo = max(0, g - self.half)
-        cx = np.array([self.centres[f] for f in range(lo, hi)])
-        if not np.isfinite(cx).all():
+        """Frame ``g``'s rates over frames ``[g - half, hi)`` (:func:`~recogpose_core._travel.travel_rates`
+        of the segment when ``hi`` is its end or ``g + half + 1``; NaN when centroids are missing)."""
+        if not self.finite:
             return float("nan"), float("nan")
-        h = np.array([self.heights[f] for f in range(lo, hi)])
-        return self.model.frame_travel_rates(h, cx, g - lo, fps=self.fps)
+        if hi < 3:  # travel_rates: fewer than three frames have no rates
+            return 0.0, 0.0
+        s = self.sums[hi] - self.sums[max(0, g - self.half)]
+        a = float(slope_from_sums(s[0], s[1], s[2], s[3], s[4])) * self.fps
+        u = float(slope_from_sums(s[0], s[1], s[2], s[5], s[6])) * self.fps / self.heights[g]
+        return a, u
 
     def _enter(self, g: int) -> None:
         """Frame ``g`` into the programme (its travel window is as complete as it gets)."""
@@ -366,7 +378,7 @@ class _SegmentStream:
         for f in [f for f in self.rates if f < self.n_emitted]:
             del self.rates[f]
         old = min(self.n_pushed, self.n_emitted) - self.half - 1
-        for d in (self.heights, self.centres):
+        for d in (self.heights, self.sums):
             for f in [f for f in d if f < old]:
                 del d[f]
 
@@ -466,26 +478,13 @@ class _ChainModel:
         return max(1, int(round(self.params.travel_window_s * fps)))
 
     def travel_rates(self, samples, *, fps: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """The segment's approach and lateral rates (:meth:`frame_travel_rates` of every frame),
+        """The segment's approach and lateral rates (:func:`~recogpose_core._travel.travel_rates`),
         two (N,) arrays; None when the centroids were not measured."""
         cx = np.array([smp.centre_x for smp in samples], dtype=np.float64)
         if not np.isfinite(cx).all():
             return None
         h = np.array([max(smp.height, 1.0) for smp in samples])
-        half = max(1, int(round(self.params.travel_window_s * fps)))
-        rates = [self.frame_travel_rates(h[max(0, f - half):f + half + 1], cx[max(0, f - half):f + half + 1],
-                                         min(f, half), fps=fps) for f in range(h.shape[0])]
-        return np.array([r[0] for r in rates]), np.array([r[1] for r in rates])
-
-    def frame_travel_rates(self, heights, centres_x, pos: int, *, fps: float) -> tuple[float, float]:
-        """One frame's approach and lateral rates (:func:`~recogpose_core._travel.travel_rates`)
-        from the window around it: ``heights``, ``centres_x`` (W,) cover the frames the fit
-        uses (``travel_window_s`` either side, clipped at the segment's ends, and on a stream
-        at the newest frame it may wait for); ``pos`` is the frame's place in them. The
-        offline chain and the stream both compute every frame's rates this way, so they agree
-        bit for bit whenever the stream's window is the whole one."""
-        a, u = travel_rates(heights, centres_x, fps=fps, half_window_s=self.params.travel_window_s)
-        return float(a[pos]), float(u[pos])
+        return travel_rates(h, cx, fps=fps, half_window_s=self.params.travel_window_s)
 
     def travel_costs(self, pools, rates) -> list[np.ndarray]:
         """Per frame, the travel prior's (unweighted) cost of every candidate, (K_f,) arrays."""
