@@ -180,6 +180,23 @@ class OnlineViterbi2:
             fa -= 1
         return a
 
+    def release(self, frame: int) -> None:
+        """Frames before ``frame`` will not be asked for (a stream handed them out already).
+
+        Their back-pointers are dropped, so memory stays bounded by the lag on a chain whose
+        surviving paths never agree. They count as final with choice -1 in :meth:`pop_final`;
+        every later decision (exact or :meth:`best`) is unchanged.
+        """
+        frame = min(int(frame), self.n - 2)
+        if frame <= self.n_final or self.n < 3:
+            return
+        drop = frame + 2 - self._base  # back[t] is frame base + t; tracing to `frame` needs frames >= frame + 2
+        if drop > 0:
+            self._back = self._back[drop:]
+            self._base += drop
+        self._final.extend([-1] * (frame - self.n_final))
+        self.n_final = frame
+
     # ---------------------------------------------------------------- internals
     def _extend(self, chain: list[int], *, first: int) -> None:
         """``chain`` holds frames ``first ..``; append the ones not final yet."""

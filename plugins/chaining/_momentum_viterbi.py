@@ -303,7 +303,8 @@ class _SegmentStream:
         if end:
             self.solver.finish()
         for c in self.solver.pop_final():
-            self.final[self.n_final] = c
+            if self.n_final >= self.n_emitted:  # (released frames were handed out by the lag)
+                self.final[self.n_final] = c
             self.n_final += 1
         rows = []
         while self.n_emitted < self.n_arrived:
@@ -315,6 +316,8 @@ class _SegmentStream:
             else:
                 break
             self.n_emitted += 1
+        if self.vlag is not None:  # handed out: the programme need not trace back to them
+            self.solver.release(self.n_emitted)
         self._forget()
         return rows
 

@@ -66,8 +66,9 @@ def _random_chain(rng, n, kmax=6):
     return u, p, t
 
 
-def _online(u, p, t, lag):
-    """Streamed decisions: final ones as they come, the fixed-lag one when ``lag`` frames passed."""
+def _online(u, p, t, lag, *, release=False):
+    """Streamed decisions: final ones as they come, the fixed-lag one when ``lag`` frames passed
+    (``release``: tell the solver what was handed out, as a stream does)."""
     from recogpose_core._viterbi import OnlineViterbi2
 
     s = OnlineViterbi2(check_every=1)
@@ -79,6 +80,9 @@ def _online(u, p, t, lag):
         g = f - lag
         if g >= 0:
             out.append(final[g] if g in final else s.best(g))
+            if release:
+                s.release(g + 1)
+                assert len(s._back) <= lag + 2  # bounded by the lag, whatever the agreement
     s.finish()
     for c in s.pop_final():
         final[len(final)] = c
@@ -97,7 +101,9 @@ def test_online_final_choices_are_the_offline_path_and_lag_at_the_horizon_is_exa
         assert s.horizon == ref.horizon and s.n_final == n
         lagged, _ = _online(u, p, t, lag=ref.horizon)
         assert lagged == ref.path.tolist()
+        assert _online(u, p, t, lag=ref.horizon, release=True)[0] == ref.path.tolist()
         short, _ = _online(u, p, t, lag=0)
+        assert _online(u, p, t, lag=0, release=True)[0] == short  # releasing changes no decision
         n_short += short != ref.path.tolist()
     assert n_short > 0  # a lag below the horizon is an approximation (on these random chains)
 
