@@ -38,19 +38,24 @@ class TrackOutputs:
 class MaskRecorder:
     """Keeps every frame's mask bit-packed (H*W/8 bytes) for the overlay video.
 
-    In memory by default; with ``spool`` (a file path) the packed masks go to that file
-    instead (memory stays flat on long videos), one fixed-size record per frame in the
-    order they arrive, and ``keep`` records already in it (a resumed run) are kept.
+    In memory by default. With ``spool`` (a file path), :meth:`sync` (a checkpoint) moves the
+    masks so far into that file and later ones are appended to it, one fixed-size record per
+    frame in arrival order (memory stays flat on long videos; a resumed run keeps the first
+    ``keep`` records of the file). When the spool cannot be written (a full disk), its masks
+    move back to memory, the file is removed and ``on_spool_error`` (if given) is called with
+    the error.
     """
 
-    def __init__(self, spool=None, *, keep: int = 0):
+    def __init__(self, spool=None, *, keep: int = 0, on_spool_error=None):
         self.shape: tuple[int, int] | None = None
         self.packed: dict[int, np.ndarray] = {}
+        self.on_spool_error = on_spool_error
         self.spool = None if spool is None else Path(spool)
         self._slot: dict[int, int] = {}
-        if self.spool is not None:
+        self._spooling = False
+        if self.spool is not None and keep:
             meta = self.spool.with_suffix(".json")
-            if keep and meta.exists():
+            if meta.exists() and self.spool.exists():
                 import json
 
                 m = json.loads(meta.read_text())
@@ -58,8 +63,7 @@ class MaskRecorder:
                 self._slot = {int(i): k for k, i in enumerate(order)}
                 with open(self.spool, "r+b") as fh:
                     fh.truncate(len(order) * self._record_bytes())
-            else:
-                self.spool.write_bytes(b"")
+                self._spooling = True
 
     def _record_bytes(self) -> int:
         return (self.shape[0] * self.shape[1] + 7) // 8
@@ -67,32 +71,56 @@ class MaskRecorder:
     def __call__(self, frame: Frame, mask) -> None:
         self.shape = mask.mask.shape
         packed = np.packbits(mask.mask, axis=None)
-        if self.spool is None:
+        if not self._spooling:
             self.packed[frame.index] = packed
             return
-        with open(self.spool, "ab") as fh:
-            fh.write(packed.tobytes())
+        try:
+            with open(self.spool, "ab") as fh:
+                fh.write(packed.tobytes())
+        except OSError as exc:
+            self._to_memory(exc)
+            self.packed[frame.index] = packed
+            return
         self._slot[frame.index] = len(self._slot)
 
     def sync(self) -> None:
-        """Record which frames the spool holds (beside it, as JSON) for a resumed run."""
-        if self.spool is not None and self.shape is not None:
-            import json
+        """Spool the masks so far (when a spool is set) and record which frames it holds
+        (beside it, as JSON), for a resumed run."""
+        if self.spool is None or self.shape is None:
+            return
+        import json
 
+        try:
+            with open(self.spool, "ab") as fh:
+                for index, packed in self.packed.items():
+                    fh.write(packed.tobytes())
+                    self._slot[index] = len(self._slot)
+            self.packed.clear()
+            self._spooling = True
             order = sorted(self._slot, key=self._slot.get)
             write_bytes_atomic(self.spool.with_suffix(".json"),
                                json.dumps({"shape": list(self.shape), "index": order}).encode())
+        except OSError as exc:
+            self._to_memory(exc)
+
+    def _to_memory(self, exc: OSError) -> None:
+        n = self._record_bytes()
+        data = np.fromfile(self.spool, np.uint8) if self.spool.exists() else np.zeros(0, np.uint8)
+        for index, k in self._slot.items():
+            if (k + 1) * n <= data.shape[0] and index not in self.packed:
+                self.packed[index] = data[k * n:(k + 1) * n].copy()
+        spool, self.spool, self._slot, self._spooling = self.spool, None, {}, False
+        spool.unlink(missing_ok=True)
+        if self.on_spool_error is not None:
+            self.on_spool_error(exc)
 
     def get(self, index: int) -> np.ndarray | None:
         if self.shape is None:
             return None
         n = self.shape[0] * self.shape[1]
-        if self.spool is None:
-            p = self.packed.get(index)
-        else:
-            k = self._slot.get(index)
-            p = None if k is None else np.fromfile(self.spool, np.uint8, count=self._record_bytes(),
-                                                    offset=k * self._record_bytes())
+        p = self.packed.get(index)
+        if p is None and index in self._slot:
+            p = np.fromfile(self.spool, np.uint8, count=self._record_bytes(), offset=self._slot[index] * self._record_bytes())
         if p is None:
             return None
         return np.unpackbits(p, count=n).reshape(self.shape).astype(bool)

@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import shutil
 import sys
 
-from recogpose_core import RecogposeError
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import OutputDir, check_output_dir
 
@@ -118,16 +116,9 @@ def run(args: argparse.Namespace) -> int:
     library = PoseLibrary.open(args.library)
     pipe.retriever.check_library(library)  # params the library cannot serve fail before tracking
     ckpt = None if live else checkpoint_folder(args.out)
-    if ckpt is not None and args.no_resume:
-        shutil.rmtree(ckpt, ignore_errors=True)
-    try:
-        tracked = _track_one(args, video, out, pipe, library, ckpt)
-    except RecogposeError:
-        if ckpt is not None:  # bad input or config: a rerun would fail the same way
-            shutil.rmtree(ckpt, ignore_errors=True)
-        raise
-    if ckpt is not None:
-        shutil.rmtree(ckpt, ignore_errors=True)  # published: the checkpoints go
+    tracked = _track_one(args, video, out, pipe, library, ckpt)
+    if tracked.checkpointer is not None:
+        tracked.checkpointer.remove()  # published: the checkpoints go
     print(summarize_run(tracked.published(out)), file=sys.stderr if args.jsonl == "-" else sys.stdout)
     return 0
 
@@ -147,7 +138,7 @@ def _track_one(args, video, out, pipe, library, ckpt):
                 progress=not args.quiet, background=args.background, publish=out,
                 warn_library=sets_library(args.config),
                 jsonl=jsonl, lag_s=args.lag, checkpoint_dir=ckpt, checkpoint_every=args.checkpoint_every,
-                realtime=args.realtime,
+                realtime=args.realtime, resume=not args.no_resume,
             )
     return tracked
 

@@ -7,12 +7,13 @@ import os
 import pickle
 import shutil
 import time
+import warnings
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
 
-from recogpose_core import InputError
+from recogpose_core import InputError, RecogposeError, RecogposeWarning
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import OutputDir
 from recogpose_core._outdir import write_bytes_atomic
@@ -34,6 +35,7 @@ class TrackRun:
     outputs: TrackOutputs
     seconds: float
     n_frames: int
+    checkpointer: "Checkpointer | None" = None
 
     def published(self, out: "OutputDir") -> "TrackRun":
         """The same run with its output paths where :class:`OutputDir` ``out`` published them."""
@@ -73,6 +75,7 @@ def run_tracking(
     checkpoint_dir=None,
     checkpoint_every: int = 300,
     realtime: bool = False,
+    resume: bool = True,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -93,7 +96,7 @@ def run_tracking(
     raw result as one JSON line as soon as it is decided; ``lag_s`` bounds the wait (seconds
     of video); ``checkpoint_dir`` keeps a checkpoint every ``checkpoint_every`` frames and
     continues from one left there by a killed run with the same inputs
-    (:class:`Checkpointer`). ``video`` may be a live source (a camera index or a stream URL,
+    (:class:`Checkpointer`; ``resume=False``: start from frame 0). ``video`` may be a live source (a camera index or a stream URL,
     :func:`~recogpose_core._video.is_live_source`): read once, so without overlay or viewer
     images. ``realtime``: read a file at its own frame rate, as a live source delivers it.
     """
@@ -131,11 +134,15 @@ def run_tracking(
         key = {"video": _file_key(video), "background": _file_key(background), "max_frames": max_frames,
                "library": str(Path(library.path).resolve()), "config": config.model_dump(mode="json"),
                "every": checkpoint_every, "masks": bool(overlay or viewer)}
-        ckpt = Checkpointer(checkpoint_dir, key=key, every=checkpoint_every)
+        try:
+            ckpt = Checkpointer(checkpoint_dir, key=key, every=checkpoint_every, fresh=not resume)
+        except CheckpointBusy:  # another run into the same --out: this one keeps none (and cannot be resumed)
+            ckpt = None
     spool = None if ckpt is None else ckpt.folder / "masks.bin"
     masks = None
     if overlay or viewer:
-        masks = MaskRecorder(spool, keep=ckpt.resumed_frames if ckpt is not None else 0)
+        masks = MaskRecorder(spool, keep=ckpt.resumed_frames if ckpt is not None else 0,
+                             on_spool_error=None if ckpt is None else ckpt.disable)
     if ckpt is not None and masks is not None:
         ckpt.before_save = masks.sync
     on_row = None
@@ -171,6 +178,10 @@ def run_tracking(
             lag_frames=lag_frames,
             checkpoint=None if ckpt is None else ckpt.checkpoint(),
         )
+    except RecogposeError:
+        if ckpt is not None:  # bad input or config: a rerun would fail the same way
+            ckpt.remove()
+        raise
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
@@ -189,7 +200,7 @@ def run_tracking(
         ground_truth=ground_truth,
     )
     write_resolved_config(config, out, name=None if publish is None else publish.out.name)
-    return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)
+    return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames, checkpointer=ckpt)
 
 
 def checkpoint_folder(out) -> Path:
@@ -208,6 +219,10 @@ def _file_key(path) -> dict | None:
     return {"path": str(Path(path).resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
+class CheckpointBusy(RuntimeError):
+    """Another live run holds the checkpoint folder."""
+
+
 class Checkpointer:
     """A run's checkpoints in one folder (``key.json``, ``state.pkl``, ``done-NNNNNN.pkl``, ``masks.bin``).
 
@@ -215,18 +230,32 @@ class Checkpointer:
     run starts from frame 0; one with the same key and a state resumes from it. Each save
     writes what was done since the last one into a new ``done`` file, then the state
     (atomically: a killed save leaves the previous state, which ignores the newer file).
-    The files are pickles this command wrote; delete the folder to start over.
+    The files are pickles this command wrote; delete the folder to start over. One run at a
+    time holds the folder (an exclusive lock on ``FOLDER.lock`` beside it; another run raises
+    :class:`CheckpointBusy` and keeps no checkpoints). Checkpoints are a convenience: a save
+    that fails (a full disk) removes the folder, warns once, and the run goes on without.
     """
 
-    def __init__(self, folder, *, key: dict, every: int):
+    def __init__(self, folder, *, key: dict, every: int, fresh: bool = False):
+        import fcntl
+
         if every < 1:
             raise ValueError(f"every must be >= 1, got {every}")
         self.folder, self.every = Path(folder), int(every)
         self.before_save = None
         self.state, self.done = None, []
+        self.disabled = False
+        self._lock_path = self.folder.with_name(self.folder.name + ".lock")
+        self._lock = open(self._lock_path, "a+")
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock.close()
+            raise CheckpointBusy(f"another run is keeping checkpoints in {self.folder}; this one keeps none "
+                                 "(it cannot be resumed)") from None
         key_text = json.dumps(key, sort_keys=True, default=str)
         kfile = self.folder / "key.json"
-        same = kfile.exists() and kfile.read_text() == key_text
+        same = not fresh and kfile.exists() and kfile.read_text() == key_text
         if same and (self.folder / "state.pkl").exists():
             with open(self.folder / "state.pkl", "rb") as fh:
                 self.state = pickle.load(fh)
@@ -246,17 +275,34 @@ class Checkpointer:
         return Checkpoint(save=self._save, every=self.every, state=self.state, done=self.done)
 
     def _save(self, state: dict, done: dict) -> None:
+        if self.disabled:
+            return
         n = len(self.done)
-        write_bytes_atomic(self.folder / f"done-{n:06d}.pkl", pickle.dumps(done, protocol=pickle.HIGHEST_PROTOCOL))
-        self.done.append(None)  # only the count is needed from here on
-        if self.before_save is not None:
-            self.before_save()
-        write_bytes_atomic(self.folder / "state.pkl", pickle.dumps({**state, "n_done": n + 1},
-                                                                   protocol=pickle.HIGHEST_PROTOCOL))
+        try:
+            write_bytes_atomic(self.folder / f"done-{n:06d}.pkl", pickle.dumps(done, protocol=pickle.HIGHEST_PROTOCOL))
+            self.done.append(None)  # only the count is needed from here on
+            if self.before_save is not None:
+                self.before_save()
+            write_bytes_atomic(self.folder / "state.pkl", pickle.dumps({**state, "n_done": n + 1},
+                                                                       protocol=pickle.HIGHEST_PROTOCOL))
+        except (OSError, RecogposeError) as exc:
+            self.disable(exc)
+
+    def disable(self, reason) -> None:
+        """Keep no more checkpoints (and free their disk space)."""
+        if not self.disabled:
+            self.disabled = True
+            shutil.rmtree(self.folder, ignore_errors=True)
+            warnings.warn(f"checkpoints stopped ({reason}); this run cannot be resumed", RecogposeWarning, stacklevel=2)
 
     def remove(self) -> None:
-        """The run is published: its checkpoints go."""
+        """The run is published (or failed for good): its checkpoints and lock go."""
         shutil.rmtree(self.folder, ignore_errors=True)
+        try:
+            self._lock_path.unlink()
+        except OSError:
+            pass
+        self._lock.close()
 
 
 def summarize_run(run: TrackRun) -> str:
