@@ -558,8 +558,8 @@ def main(argv=None) -> int:
         "# Speed\n",
         f"Command: `{cmd}` ({(time.perf_counter() - t_start) / 60:.0f} min). Machine: {os.cpu_count()} cores, shared; "
         f"frames/s and the CPU ms per frame of the whole run include the start-up (with a 2 s clip every frame is "
-        f"a model frame of the background fit); the stage cells do not. Stage cells: CPU ms (wall ms) per frame, CPU = process time of all "
-        f"threads. *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
+        f"a model frame of the background fit); the stage cells do not. Stage cells: CPU ms (wall ms) per frame, CPU = the thread time of "
+        f"the stage's calls (the front half runs in a second thread). *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
         f"library (9 bundled clips, d_L = 6, 24 views, raster), opened memory-mapped. Clips: `walk_05` synthesized "
         f"at each size (2 s, looped for longer videos); *person px* is the median height of the true mask.\n",
         table(rows) if rows else "(no runs)",
@@ -577,6 +577,11 @@ def main(argv=None) -> int:
                   f"{args.chain_repeats} times, each in a fresh process:\n", spread_table(reps), ""]
     if notes.is_file():
         parts.append(notes.read_text().rstrip() + "\n")
+    old = doc.read_text() if doc.exists() else ""
+    for name in ("streaming table", "stream memory"):  # sections of --stream-only / --stream-memory runs stay
+        b0, b1 = f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
+        if b0 in old and b1 in old:
+            parts.append(old[old.index(b0):old.index(b1) + len(b1)] + "\n")
     doc.write_text("\n".join(parts))
     print(f"wrote {doc}")
     return 0
