@@ -40,11 +40,15 @@ class FrameReport:
     ----------
     index : int
     status : str
-        ``"ok"``, ``"no_person"`` (empty or too small mask) or ``"lost"``.
+        ``"ok"``, ``"no_person"`` (empty or too small mask) or ``"lost"``; with a target
+        selector, also its statuses (``"absent"``, ``"hidden"``, ``"occluded"``,
+        ``"partial"``; :mod:`recogpose_core._target`).
     mask_area : int
     pool_size : int
     n_scored : int
         Library entries scored by retrieval.
+    reason : str
+        Why the frame is not tracked, from the target selector ("" otherwise).
     """
 
     index: int
@@ -52,6 +56,7 @@ class FrameReport:
     mask_area: int
     pool_size: int
     n_scored: int
+    reason: str = ""
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,8 @@ class TrackingResult:
     reports : list of FrameReport
     timings : dict of str to float
         Total seconds spent per stage (segment, flow, features, retrieve, chain, smooth).
+    target : str or None
+        The person followed (``"person N"``) when a target selector ran, else None.
     """
 
     track: PoseTrack
@@ -75,6 +82,7 @@ class TrackingResult:
     pools: list
     reports: list
     timings: dict = field(default_factory=dict)
+    target: str | None = None
 
     @property
     def n_frames(self) -> int:
@@ -91,6 +99,7 @@ def track_frames(
     background: Iterable[Frame] | None = None,
     on_mask: Callable[[Frame, Mask], None] | None = None,
     progress: Callable[[int], None] | None = None,
+    target=None,
 ) -> TrackingResult:
     """Track one video.
 
@@ -114,6 +123,10 @@ def track_frames(
         Called with every frame and its mask (for overlays) as they stream by.
     progress : callable, optional
         Called with 1 after every frame.
+    target : TargetSelector, optional, keyword-only
+        Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
+        becomes that person's alone, frames without them are not tracked (their status and
+        reason in the reports). None: the whole mask (its largest component), the paper's.
 
     Returns
     -------
@@ -142,17 +155,23 @@ def track_frames(
         masks = stages.segmenter.segment(tee())
     else:
         masks = stages.segmenter.segment(tee(), background=background)
-    for mask in masks:
+    def paired():
+        for mask in masks:
+            frame = buffered.pop(0)
+            if frame.index != mask.index:
+                raise RuntimeError(f"segmenter returned mask {mask.index} for frame {frame.index}")
+            yield frame, mask
+
+    # target selection: the person's own mask and status (None: the whole mask, the paper's)
+    selected = ((f, m, None) for f, m in paired()) if target is None else target.select(paired())
+    for frame, mask, chosen in selected:
         timings["segment"] += time.perf_counter() - t0
-        frame = buffered.pop(0)
-        if frame.index != mask.index:
-            raise RuntimeError(f"segmenter returned mask {mask.index} for frame {frame.index}")
         if on_mask is not None:
             on_mask(frame, mask)
         h, w = mask.mask.shape
         area = mask.area
         boundary = None
-        if area >= min_area_fraction * h * w:
+        if (area >= min_area_fraction * h * w) if chosen is None else chosen.ok:
             boundary = extract_boundary(mask.mask, n_points=n_points)
         flow = None
         if boundary is not None and prev_frame is not None:
@@ -163,7 +182,8 @@ def track_frames(
             obs = Observation(index=frame.index, mask=mask)
             pools.append(None)
             kept.append(stages.chainer.observe(obs))
-            reports.append(FrameReport(frame.index, "no_person", area, 0, 0))
+            status = "no_person" if chosen is None or chosen.ok else chosen.status
+            reports.append(FrameReport(frame.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
             prev_pool = None  # recovery: global search on the next person frame
         else:
             t = time.perf_counter()
@@ -200,4 +220,5 @@ def track_frames(
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)
     timings["smooth"] += time.perf_counter() - t
-    return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings))
+    return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings),
+                          target=None if target is None else target.describe())

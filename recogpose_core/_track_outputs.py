@@ -55,16 +55,19 @@ class MaskRecorder:
 
 
 def write_diagnostics_csv(path, result: TrackingResult) -> Path:
-    """Per-frame diagnostics (status, mask area, pool size, scored entries, Q terms)."""
+    """Per-frame diagnostics (status, mask area, pool size, scored entries, Q terms; the
+    target selector's ``reason`` last, when one ran)."""
     track = result.raw_track
     fixed = ["index", "status", "valid", "mask_area", "pool_size", "n_scored"]
     keys = [k for k in sorted(track.diagnostics) if k not in fixed]  # the chainer's pool_size repeats the column
+    reason = [] if result.target is None else ["reason"]
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow([*fixed, *keys])
+    w.writerow([*fixed, *keys, *reason])
     for i, rep in enumerate(result.reports):
         row = [rep.index, rep.status, int(bool(track.valid[i])), rep.mask_area, rep.pool_size, rep.n_scored]
         row += ["" if not np.isfinite(track.diagnostics[k][i]) else f"{track.diagnostics[k][i]:.6g}" for k in keys]
+        row += [rep.reason] if reason else []
         w.writerow(row)
     path = Path(path)
     write_bytes_atomic(path, buf.getvalue().encode("utf-8"))

@@ -14,7 +14,7 @@ from recogpose_core._outdir import OutputDir, check_output_dir
 
 from ._assemble import add_config_arguments, pipeline_from_args, sets_library
 from ._cmd_library import add_executor_arguments
-from ._tracking import run_tracking, summarize_run
+from ._tracking import run_people, run_tracking, summarize_run
 
 __all__ = ["register"]
 
@@ -44,6 +44,15 @@ def register(subparsers) -> None:
                    "use it when the person never leaves part of the view (default: model the video's "
                    "first frames, section 2.1)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    who = p.add_mutually_exclusive_group()
+    who.add_argument("--target", metavar="X,Y[@FRAME]", default=None,
+                     help="follow the person under this pixel in frame FRAME (default 0) instead of the default "
+                     "rule (the person present longest and largest; README, section track)")
+    who.add_argument("--target-box", metavar="X,Y,W,H[@FRAME]", default=None,
+                     help="follow the person overlapping this box (pixels) most in frame FRAME (default 0)")
+    who.add_argument("--all-people", action="store_true",
+                     help="track every person, one track each, into OUT/person_1/, OUT/person_2/ ... "
+                     "(docs/formats.md)")
     p.add_argument("--no-overlay", action="store_true", help="skip the overlay video")
     p.add_argument("--no-viewer", action="store_true", help="skip view.html (the page with the video, the 3D "
                    "skeleton and the diagnostics)")
@@ -57,6 +66,24 @@ def _check_args(args: argparse.Namespace) -> None:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise ConfigError(f"--max-frames must be >= 1, got {args.max_frames}")
+    args.target_choice = _target_choice(args)
+    if (args.target_choice is not None or args.all_people) and (args.batch is not None or len(args.video) != 1):
+        raise ConfigError("--target, --target-box and --all-people take one video, not a batch")
+
+
+def _target_choice(args: argparse.Namespace):
+    """The :class:`~recogpose_core._target.TargetChoice` of ``--target`` / ``--target-box`` (None: neither)."""
+    from recogpose_core import ConfigError
+    from recogpose_core._target import parse_target_box, parse_target_point
+
+    try:
+        if getattr(args, "target", None) is not None:
+            return parse_target_point(args.target)
+        if getattr(args, "target_box", None) is not None:
+            return parse_target_box(args.target_box)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -69,12 +96,21 @@ def run(args: argparse.Namespace) -> int:
     pipe = pipeline_from_args(args)
     library = PoseLibrary.open(args.library)
     pipe.retriever.check_library(library)  # params the library cannot serve fail before tracking
+    if args.all_people:
+        with out as stage:
+            runs = run_people(video, pipe, library, stage, max_frames=args.max_frames, overlay=not args.no_overlay,
+                              viewer=not args.no_viewer, progress=not args.quiet, background=args.background,
+                              publish=out, warn_library=sets_library(args.config))
+        print(f"{len(runs)} people")
+        for tracked in runs:
+            print(summarize_run(tracked.published(out)))
+        return 0
     with out as stage:
         tracked = run_tracking(
             video, pipe, library, stage,
             max_frames=args.max_frames, overlay=not args.no_overlay, viewer=not args.no_viewer,
             progress=not args.quiet, background=args.background, publish=out,
-            warn_library=sets_library(args.config),
+            warn_library=sets_library(args.config), target=args.target_choice,
         )
     print(summarize_run(tracked.published(out)))
     return 0

@@ -15,7 +15,7 @@ from recogpose_core._video import read_video, video_info
 
 from ._assemble import Pipeline, config_for_library, write_resolved_config
 
-__all__ = ["TrackRun", "tracking_stages", "run_tracking", "summarize_run"]
+__all__ = ["TrackRun", "tracking_stages", "run_tracking", "run_people", "target_selector", "summarize_run"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,8 @@ def run_tracking(
     publish: OutputDir | None = None,
     warn_library: bool = False,
     ground_truth=None,
+    target=None,
+    recorded=None,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -74,7 +76,10 @@ def run_tracking(
     (:func:`~recogpose_registry._assemble.config_for_library`). ``overlay``, ``viewer``:
     write ``overlay.mp4``, ``view.html``; ``ground_truth``: the clip's ground truth, drawn
     beside the track in ``skeleton_3d.png`` and charted in the viewer
-    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`).
+    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`). ``target``: a
+    :class:`~recogpose_core._target.TargetChoice` (``--target``, ``--target-box``; default:
+    the segmenter's ``target`` rule, when set, see :func:`target_selector`); ``recorded``: a
+    :class:`~recogpose_core._target.RecordedTarget` to track instead (``--all-people``).
     """
     from tqdm import tqdm
 
@@ -95,23 +100,31 @@ def run_tracking(
     out.mkdir(parents=True, exist_ok=True)
     masks = MaskRecorder() if overlay or viewer else None
     bar = tqdm(total=total or None, desc="tracking", unit="frame", disable=not progress)
+    stages = tracking_stages(pipe)
+    if recorded is not None:
+        selector, stages = recorded, replace(stages, segmenter=recorded.segmenter())
+    else:
+        selector = target_selector(pipe, fps=fps, choice=target)
     t0 = time.perf_counter()
     try:
         result = track_frames(
             read_video(video, max_frames=max_frames),
-            tracking_stages(pipe),
+            stages,
             library,
             fps=fps,
-            background=None if background is None else read_video(background),
+            background=None if background is None or recorded is not None else read_video(background),
             on_mask=masks,
             progress=bar.update,
+            target=selector,
         )
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
-    recorded = video if publish is None else publish.path(video)  # the demo's video is in the staging folder
-    extra = {"source": {"video": str(recorded), "library": str(library.path), "frames": result.n_frames,
+    recorded_video = video if publish is None else publish.path(video)  # the demo's video is in the staging folder
+    extra = {"source": {"video": str(recorded_video), "library": str(library.path), "frames": result.n_frames,
                         "background": None if background is None else str(background)}}
+    if result.target is not None:
+        extra["target"] = result.target
     outputs = write_tracking_outputs(
         result,
         out,
@@ -127,6 +140,70 @@ def run_tracking(
     return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)
 
 
+def target_selector(pipe: Pipeline, *, fps: float, choice=None):
+    """The target selector of a run: the segmenter's ``target`` params (None: the paper's
+    whole mask) or, with a ``choice`` (``--target``), those params or their defaults."""
+    from recogpose_core._target import TargetParams, TargetSelector
+
+    params = getattr(pipe.segmenter.params, "target", None)
+    if params is None and choice is None:
+        return None
+    return TargetSelector(params or TargetParams(), fps=fps, choice=choice)
+
+
+def run_people(video, pipe: Pipeline, library: PoseLibrary, out_dir, *, max_frames: int | None = None,
+               progress: bool = True, background=None, publish: OutputDir | None = None, **kwargs) -> list[TrackRun]:
+    """``--all-people``: link the whole video once, then track every person into ``out_dir/person_K/``.
+
+    People are numbered by first appearance (``person_1`` ...); ``people.csv`` lists them
+    (docs/formats.md). Other keywords as :func:`run_tracking`.
+
+    Raises
+    ------
+    InputError
+        No person in the video.
+    """
+    from recogpose_core._outdir import write_bytes_atomic
+    from recogpose_core._target import RecordedTarget, TargetParams, link_people
+
+    info = video_info(video)
+    if info.n_frames == 0:
+        raise InputError(f"{video}: the video has no frames")
+    fps = info.fps if info.fps and info.fps > 0 else 30.0
+    params = getattr(pipe.segmenter.params, "target", None) or TargetParams()
+
+    def pairs():
+        buffered = []
+
+        def tee():
+            for fr in read_video(video, max_frames=max_frames):
+                buffered.append(fr)
+                yield fr
+
+        bg = None if background is None else read_video(background)
+        masks = pipe.segmenter.segment(tee()) if bg is None else pipe.segmenter.segment(tee(), background=bg)
+        for m in masks:
+            yield buffered.pop(0), m
+
+    people = link_people(pairs(), fps=fps, params=params)
+    if not people.persons:
+        raise InputError(f"{video}: no person found (nobody in view for {params.min_presence_s:g} s or more)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, rows = [], ["person,tracklet,first_frame,last_frame,frames_ok,score"]
+    for k, pid in enumerate(people.persons, start=1):
+        tfs = people.frames[pid]
+        ok = [tf.index for tf in tfs if tf.ok]
+        sub = out / f"person_{k}"
+        rec = RecordedTarget(tfs, label=f"person {k}")
+        runs.append(run_tracking(video, pipe, library, sub, max_frames=max_frames, progress=progress,
+                                 background=background, publish=publish, recorded=rec, **kwargs))
+        seen = [tf.index for tf in tfs if tf.status != "absent"]
+        rows.append(f"{k},{pid},{seen[0]},{seen[-1]},{len(ok)},{people.scores[pid]:.6g}")
+    write_bytes_atomic(out / "people.csv", ("\n".join(rows) + "\n").encode("utf-8"))
+    return runs
+
+
 def summarize_run(run: TrackRun) -> str:
     """A few lines: frames tracked, what could not be tracked, speed and stage shares."""
     r = run.result
@@ -137,6 +214,8 @@ def summarize_run(run: TrackRun) -> str:
     if missing:
         spans = _spans(missing)
         lines.append(f"not tracked (no person or lost): frames {spans}")
+    if r.target is not None:
+        lines.append(f"target: {r.target}")
     total = sum(r.timings.values()) or 1.0
     share = ", ".join(f"{k} {1000 * v / n:.1f} ms ({100 * v / total:.0f}%)" for k, v in sorted(r.timings.items(), key=lambda kv: -kv[1]))
     lines.append(f"per frame: {share}")

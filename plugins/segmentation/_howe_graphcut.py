@@ -9,6 +9,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from recogpose_core import StageParams
+from recogpose_core._target import TargetParams
 
 from dataclasses import dataclass
 
@@ -53,6 +54,12 @@ class DeviationParams(StageParams):
     shadow_window: int = Field(7, ge=3, le=101, description="Shadow test: side of the window of the texture correlation (odd).")
     shadow_min_correlation: float = Field(0.5, ge=-1.0, le=1.0, description="Shadow test: smallest correlation of frame and background value over the window (the background's texture shows through a shadow, not through a garment).")
     shadow_min_texture: float = Field(0.01, ge=0.0, le=1.0, description="Shadow test: smallest local std of the background value for the texture test to count (no shadow on textureless background).")
+
+    target: TargetParams | None = Field(
+        None, description="Which person's mask `recogpose track` follows (recogpose_core._target; not in the "
+        "paper): blobs linked into people, the target by the default rule or --target. null = the whole mask "
+        "(the paper's)."
+    )
 
     @model_validator(mode="after")
     def _check_shadow(self):

@@ -13,6 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from recogpose_core import StageParams
+from recogpose_core._target import TargetParams
 
 from ._common import BufferedSegmenter
 
@@ -24,6 +25,7 @@ class _OpenCVParams(StageParams):
     detect_shadows: bool = Field(True, description="Mark shadows (labelled background).")
     learning_rate: float = Field(-1.0, ge=-1.0, le=1.0, description="Model update rate while segmenting; -1 = OpenCV's automatic 1/history.")
     cleanup_radius: int = Field(0, ge=0, le=100, description="Radius of an optional opening+closing of the mask (0 = off).")
+    target: TargetParams | None = Field(None, description="Which person's mask `recogpose track` follows (see howe_graphcut); null = the whole mask.")
 
 
 class MOG2Params(_OpenCVParams):

@@ -1,0 +1,752 @@
+"""Which person a track follows: foreground blobs linked into person tracklets, one chosen.
+
+The segmenter labels everything that is not background: on real footage that is every
+person in view (and what the background model could not explain). This module turns the
+mask into people and picks the one a track follows, frame by frame.
+
+Blobs
+    The mask's 8-connected components, grouped when they lie within ``link_radius`` pixels
+    of each other (a limb cut off by a thin gap stays with its body). Groups shorter than
+    ``min_height_px`` or smaller than ``min_area_px`` are not people.
+Tracklets (:class:`PersonLinker`, online, no look-ahead)
+    Each frame's blobs are matched to the live tracklets by a minimum-cost assignment
+    (``scipy.optimize.linear_sum_assignment``) over gated costs: the distance of the blob's
+    centre from the tracklet's constant-velocity prediction, in tracklet heights, plus the
+    log height ratio, plus the Bhattacharyya distance of grey-level histograms (no hue:
+    greyscale video works the same). A tracklet whose predicted box lies mostly inside a blob
+    matched to another one has *merged* with it (two people crossing, one occluding the
+    other): both coast on their predictions and neither takes the shared blob's position, so
+    they come apart again by motion and appearance. A blob lying mostly inside a matched
+    tracklet's box joins it (a body split by the segmentation). A tracklet unseen for
+    ``max_gap_s`` ends.
+The target (:class:`TargetSelector`)
+    Default rule (``choice`` without a point or box): the person *present longest and
+    largest*: each tracklet scores the sum over its frames of its squared height as a
+    fraction of the image height (about its image area, over time), tracklets present for
+    less than ``min_presence_s`` never count, and the best one is the target. The decision
+    for a frame is taken ``lookahead_s`` after it (frames wait in a queue), and it is final
+    once a frame has been emitted on the target: from then on the track keeps to that person,
+    whoever else enters, crosses or stays longer. ``--target X,Y[@F]`` / ``--target-box
+    X,Y,W,H[@F]``: the person under the point (or overlapping the box most) in frame F
+    (default: the first frame); frames wait until F has been seen.
+
+Per frame the target is ``ok`` (its blob alone, clear of the border) or the frame is invalid
+with a status and a reason: ``absent`` (not in view: before it enters, after it leaves),
+``hidden`` (its tracklet coasts with no blob), ``occluded`` (merged with another person) or
+``partial`` (cut by the image border). An invalid frame carries no mask, so it never carries
+someone else's pose.
+
+:func:`link_people` links a whole video and returns every person (``--all-people``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, Literal
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from ._errors import InputError
+from ._stages import StageParams
+from ._types import Frame, Mask
+
+__all__ = [
+    "TargetParams",
+    "TargetChoice",
+    "Blob",
+    "TargetFrame",
+    "PersonLinker",
+    "TargetSelector",
+    "People",
+    "find_blobs",
+    "link_people",
+    "parse_target_point",
+    "parse_target_box",
+]
+
+_N_BINS = 16
+
+
+class TargetParams(StageParams):
+    """How blobs become people and which person a track follows (``[segmenter.target]``)."""
+
+    min_height_px: float = Field(30.0, ge=2.0, le=10000.0, description="Blobs shorter than this (pixels) are not people (people from about 60 px tall are tracked).")
+    min_area_px: int = Field(150, ge=1, le=10_000_000, description="Blobs with fewer foreground pixels are not people.")
+    link_radius: float = Field(0.006, ge=0.0, le=0.1, description="Components closer than this fraction of the image height (at least 2 px) are one blob.")
+    border_margin_px: int = Field(2, ge=0, le=100, description="A person whose blob comes this close to the image border is cut by it (status partial).")
+    max_gap_s: float = Field(1.0, ge=0.0, le=60.0, description="A tracklet unseen this long (seconds) ends.")
+    min_presence_s: float = Field(0.5, ge=0.0, le=60.0, description="Tracklets present less long (seconds) are never the target nor a person of --all-people.")
+    lookahead_s: float = Field(3.0, ge=0.0, le=600.0, description="Default rule: the target is chosen this long (seconds) after each frame; frames are held meanwhile (memory: this many frames).")
+    max_distance: float = Field(0.75, gt=0.0, le=10.0, description="Linking gate: largest distance of a blob's centre from a tracklet's prediction, in tracklet heights (grows by 0.1 per frame unseen).")
+    max_height_ratio: float = Field(1.6, gt=1.0, le=10.0, description="Linking gate: largest ratio of a blob's height to a tracklet's (either way).")
+    appearance_weight: float = Field(0.5, ge=0.0, le=10.0, description="Weight of the grey-level histogram distance in the linking cost.")
+
+
+@dataclass(frozen=True)
+class TargetChoice:
+    """Which person to follow: the default rule, or the person at a point or box in a frame.
+
+    Attributes
+    ----------
+    point : (x, y) or None
+        Image coordinates (pixels) of a point on the person.
+    box : (x, y, w, h) or None
+        A box around the person (pixels).
+    frame : int or None
+        Frame index of the point or box (default: the first frame).
+    """
+
+    point: tuple[float, float] | None = None
+    box: tuple[float, float, float, float] | None = None
+    frame: int | None = None
+
+    def __post_init__(self):
+        if self.point is not None and self.box is not None:
+            raise ValueError("give a target point or a target box, not both")
+        if self.box is not None and (self.box[2] <= 0 or self.box[3] <= 0):
+            raise ValueError(f"target box width and height must be positive, got {self.box}")
+        if self.frame is not None and self.frame < 0:
+            raise ValueError(f"target frame must be >= 0, got {self.frame}")
+
+    @property
+    def auto(self) -> bool:
+        """True for the default rule."""
+        return self.point is None and self.box is None
+
+    def describe(self) -> str:
+        at = "" if self.frame is None else f"@{self.frame}"
+        if self.point is not None:
+            return f"--target {self.point[0]:g},{self.point[1]:g}{at}"
+        if self.box is not None:
+            return "--target-box " + ",".join(f"{v:g}" for v in self.box) + at
+        return "the default rule"
+
+
+def _parse_numbers(text: str, n: int, what: str) -> tuple[tuple[float, ...], int | None]:
+    body, _, at = str(text).partition("@")
+    parts = body.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+        frame = None if not at else int(at)
+    except ValueError:
+        values, frame = (), None
+    if len(values) != n or not all(math.isfinite(v) for v in values) or (frame is not None and frame < 0):
+        form = {2: "X,Y", 4: "X,Y,W,H"}[n]
+        raise ValueError(f"{what} must be {form} or {form}@FRAME (pixels, frame index >= 0), got {text!r}")
+    return values, frame
+
+
+def parse_target_point(text: str) -> TargetChoice:
+    """``"X,Y"`` or ``"X,Y@FRAME"`` -> :class:`TargetChoice` (ValueError on anything else)."""
+    (x, y), frame = _parse_numbers(text, 2, "--target")
+    return TargetChoice(point=(x, y), frame=frame)
+
+
+def parse_target_box(text: str) -> TargetChoice:
+    """``"X,Y,W,H"`` or ``"X,Y,W,H@FRAME"`` -> :class:`TargetChoice` (ValueError on anything else)."""
+    box, frame = _parse_numbers(text, 4, "--target-box")
+    if box[2] <= 0 or box[3] <= 0:
+        raise ValueError(f"--target-box width and height must be positive, got {text!r}")
+    return TargetChoice(box=box, frame=frame)
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One person candidate in one frame.
+
+    Attributes
+    ----------
+    bbox : (x0, y0, x1, y1)
+        Half-open bounding box of its foreground pixels.
+    crop : ndarray of shape (y1 - y0, x1 - x0), bool
+        Its foreground pixels inside ``bbox``.
+    area : int
+    hist : ndarray of shape (16,), float32
+        Grey-level histogram of the frame under ``crop``, summing to 1.
+    border : str
+        The image borders it touches (``"left"``, ``"right"``, ``"top"``, ``"bottom"``,
+        comma-separated), ``""`` when clear of them.
+    """
+
+    bbox: tuple[int, int, int, int]
+    crop: np.ndarray
+    area: int
+    hist: np.ndarray
+    border: str
+
+    @property
+    def height(self) -> int:
+        return self.bbox[3] - self.bbox[1]
+
+    @property
+    def centre(self) -> np.ndarray:
+        x0, y0, x1, y1 = self.bbox
+        return np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0])
+
+    def paste(self, shape: tuple[int, int], into: np.ndarray | None = None) -> np.ndarray:
+        """The blob as a full-frame (H, W) bool mask (or OR-ed into ``into``)."""
+        out = np.zeros(shape, bool) if into is None else into
+        x0, y0, x1, y1 = self.bbox
+        out[y0:y1, x0:x1] |= self.crop
+        return out
+
+    def contains(self, x: float, y: float) -> bool:
+        x0, y0, x1, y1 = self.bbox
+        return x0 <= x < x1 and y0 <= y < y1
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def find_blobs(mask: np.ndarray, image: np.ndarray | None = None, *, params: TargetParams | None = None) -> list[Blob]:
+    """The person candidates of one mask (module docstring: Blobs).
+
+    Parameters
+    ----------
+    mask : ndarray of shape (H, W), bool
+    image : ndarray of shape (H, W, 3) or (H, W), uint8, optional
+        The frame (BGR or grey) for the blobs' grey-level histograms (uniform without it).
+    params : TargetParams, optional, keyword-only
+
+    Returns
+    -------
+    list of Blob
+        Largest first.
+    """
+    p = params or TargetParams()
+    mask = np.asarray(mask, bool)
+    if mask.ndim != 2:
+        raise ValueError(f"find_blobs needs an (H, W) mask, got {mask.shape}")
+    h, w = mask.shape
+    if not mask.any():
+        return []
+    m8 = mask.view(np.uint8)
+    r = max(2, int(round(p.link_radius * h))) if p.link_radius > 0 else 0
+    grouped = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) if r else m8
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(grouped, connectivity=8)
+    grey = None if image is None else _grey(image)
+    blobs = []
+    margin = p.border_margin_px
+    for g in range(1, n):
+        gx, gy, gw, gh, _ = stats[g]
+        if gh - 2 * r < p.min_height_px:
+            continue
+        crop = (labels[gy:gy + gh, gx:gx + gw] == g) & mask[gy:gy + gh, gx:gx + gw]
+        rows, cols = np.flatnonzero(crop.any(axis=1)), np.flatnonzero(crop.any(axis=0))
+        y0, y1, x0, x1 = gy + rows[0], gy + rows[-1] + 1, gx + cols[0], gx + cols[-1] + 1
+        crop = crop[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        area = int(crop.sum())
+        if y1 - y0 < p.min_height_px or area < p.min_area_px:
+            continue
+        if grey is None:
+            hist = np.full(_N_BINS, 1.0 / _N_BINS, np.float32)
+        else:
+            vals = grey[y0:y1, x0:x1][crop]
+            hist = np.bincount(vals >> 4, minlength=_N_BINS).astype(np.float32) / np.float32(area)
+        sides = [name for name, near in (("left", x0 <= margin), ("right", x1 >= w - margin),
+                                         ("top", y0 <= margin), ("bottom", y1 >= h - margin)) if near]
+        blobs.append(Blob(bbox=(int(x0), int(y0), int(x1), int(y1)), crop=crop, area=area, hist=hist,
+                          border=",".join(sides)))
+    blobs.sort(key=lambda b: -b.area)
+    return blobs
+
+
+@dataclass
+class _Tracklet:
+    id: int
+    centre: np.ndarray
+    velocity: np.ndarray
+    height: float
+    width: float
+    hist: np.ndarray
+    first: int
+    last_seen: int
+    n_seen: int = 0
+    score: float = 0.0
+    ended: bool = False
+    border: str = ""
+
+    def predicted(self, index: int) -> np.ndarray:
+        return self.centre + self.velocity * (index - self.last_seen)
+
+    def predicted_box(self, index: int) -> tuple[float, float, float, float]:
+        cx, cy = self.predicted(index)
+        return cx - self.width / 2, cy - self.height / 2, cx + self.width / 2, cy + self.height / 2
+
+
+def _inside_fraction(box, bbox) -> float:
+    """Fraction of ``box``'s area inside ``bbox`` (both (x0, y0, x1, y1))."""
+    ix = max(0.0, min(box[2], bbox[2]) - max(box[0], bbox[0]))
+    iy = max(0.0, min(box[3], bbox[3]) - max(box[1], bbox[1]))
+    a = max(1e-9, (box[2] - box[0]) * (box[3] - box[1]))
+    return ix * iy / a
+
+
+@dataclass(frozen=True)
+class FrameLinks:
+    """The linking of one frame.
+
+    Attributes
+    ----------
+    index : int
+    blobs : list of Blob
+    owner : dict of int to int
+        Tracklet id -> index into ``blobs`` of the blob it is on (shared blobs included).
+    state : dict of int to str
+        Tracklet id -> ``"seen"`` (its own blob), ``"merged"`` (a blob shared with another
+        tracklet), ``"coasting"`` (no blob) or ``"left"`` (no blob, last seen at the image
+        border), for every live tracklet.
+    shape : (H, W)
+    """
+
+    index: int
+    blobs: list
+    owner: dict
+    state: dict
+    shape: tuple
+
+
+class PersonLinker:
+    """Links each frame's blobs to person tracklets (online; module docstring: Tracklets).
+
+    Parameters
+    ----------
+    params : TargetParams
+    fps : float
+    """
+
+    def __init__(self, params: TargetParams, *, fps: float):
+        if not fps > 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        self.params = params
+        self.fps = float(fps)
+        self.max_gap = max(1, int(round(params.max_gap_s * fps)))
+        self.tracklets: dict[int, _Tracklet] = {}
+        self._next = 1
+
+    def _cost(self, t: _Tracklet, b: Blob, index: int) -> float:
+        p = self.params
+        gap = index - t.last_seen
+        d = float(np.linalg.norm(b.centre - t.predicted(index))) / max(t.height, 1.0)
+        ratio = abs(math.log(max(b.height, 1) / max(t.height, 1.0)))
+        if d > p.max_distance + 0.1 * (gap - 1) or ratio > math.log(p.max_height_ratio):
+            return math.inf
+        app = math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(t.hist * b.hist)))))
+        return d + ratio + p.appearance_weight * app
+
+    def update(self, index: int, mask: np.ndarray, image: np.ndarray | None = None) -> FrameLinks:
+        """Link one frame (frames in increasing index order).
+
+        Parameters
+        ----------
+        index : int
+        mask : ndarray of shape (H, W), bool
+        image : ndarray (H, W, 3) or (H, W), uint8, optional
+
+        Returns
+        -------
+        FrameLinks
+        """
+        from scipy.optimize import linear_sum_assignment
+
+        h_img = mask.shape[0]
+        blobs = find_blobs(mask, image, params=self.params)
+        live = [t for t in self.tracklets.values() if not t.ended]
+        owner: dict[int, int] = {}
+        if live and blobs:
+            cost = np.array([[self._cost(t, b, index) for b in blobs] for t in live])
+            big = 1e6
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+            for r, c in zip(rows, cols):
+                if np.isfinite(cost[r, c]):
+                    owner[live[r].id] = int(c)
+        claimed = set(owner.values())
+        # a tracklet whose predicted box lies mostly inside a claimed blob has merged with it
+        merged: set[int] = set()
+        for t in live:
+            if t.id in owner:
+                continue
+            box = t.predicted_box(index)
+            best, frac = None, 0.5
+            for j in claimed:
+                f = _inside_fraction(box, blobs[j].bbox)
+                if f > frac:
+                    best, frac = j, f
+            if best is not None:
+                owner[t.id] = best
+                merged.add(t.id)
+        by_blob: dict[int, list[int]] = {}
+        for tid, j in owner.items():
+            by_blob.setdefault(j, []).append(tid)
+        shared = {tid for ids in by_blob.values() if len(ids) > 1 for tid in ids}
+        # an unclaimed blob lying mostly inside an owned one's tracklet box joins it (a split body)
+        parts: dict[int, list[int]] = {}
+        for j, b in enumerate(blobs):
+            if j in by_blob:
+                continue
+            for tid, jo in owner.items():
+                if tid in shared:
+                    continue
+                t = self.tracklets[tid]
+                ob = blobs[jo].bbox
+                grown = (min(ob[0], t.predicted_box(index)[0]), min(ob[1], t.predicted_box(index)[1]),
+                         max(ob[2], t.predicted_box(index)[2]), max(ob[3], t.predicted_box(index)[3]))
+                if _inside_fraction(tuple(map(float, b.bbox)), grown) > 0.7:
+                    parts.setdefault(jo, []).append(j)
+                    break
+        if parts:
+            blobs, owner = _join_parts(blobs, owner, parts, mask.shape)
+        state: dict[int, str] = {}
+        for t in live:
+            if t.id not in owner:
+                state[t.id] = "left" if t.border else "coasting"
+                if index - t.last_seen > self.max_gap:
+                    t.ended = True
+                continue
+            b = blobs[owner[t.id]]
+            if t.id in shared:
+                state[t.id] = "merged"
+                t.n_seen += 1
+                t.score += (t.height / h_img) ** 2
+                continue  # coasts on its prediction: the shared blob's centre is no one's
+            state[t.id] = "seen"
+            gap = index - t.last_seen
+            t.velocity = 0.5 * t.velocity + 0.5 * (b.centre - t.centre) / max(gap, 1)
+            t.centre = b.centre
+            t.height, t.width = float(b.height), float(b.bbox[2] - b.bbox[0])
+            t.hist = 0.8 * t.hist + 0.2 * b.hist
+            t.last_seen = index
+            t.border = b.border
+            t.n_seen += 1
+            t.score += (b.height / h_img) ** 2
+        owned = set(owner.values())
+        for j, b in enumerate(blobs):
+            if j in owned:
+                continue
+            t = _Tracklet(id=self._next, centre=b.centre, velocity=np.zeros(2), height=float(b.height),
+                          width=float(b.bbox[2] - b.bbox[0]), hist=b.hist.copy(), first=index, last_seen=index,
+                          n_seen=1, score=(b.height / h_img) ** 2, border=b.border)
+            self.tracklets[t.id] = t
+            self._next += 1
+            owner[t.id] = j
+            state[t.id] = "seen"
+        return FrameLinks(index=index, blobs=blobs, owner=owner, state=state, shape=mask.shape)
+
+    def presence_frames(self, tid: int) -> int:
+        return self.tracklets[tid].n_seen
+
+    def eligible(self, tid: int) -> bool:
+        """Present at least ``min_presence_s``."""
+        return self.tracklets[tid].n_seen >= self.params.min_presence_s * self.fps
+
+    def best(self) -> int | None:
+        """The default rule's person so far: the eligible tracklet of the largest score."""
+        cands = [t for t in self.tracklets.values() if self.eligible(t.id)]
+        if not cands:
+            return None
+        return max(cands, key=lambda t: (t.score, t.n_seen, -t.id)).id
+
+
+def _join_parts(blobs, owner, parts, shape):
+    """Blobs ``parts[j]`` merged into blob ``j``; indices renumbered."""
+    new: list[Blob] = []
+    remap: dict[int, int] = {}
+    absorbed = {k for ks in parts.values() for k in ks}
+    h, w = shape
+    for j, b in enumerate(blobs):
+        if j in absorbed:
+            continue
+        if j in parts:
+            members = [b] + [blobs[k] for k in parts[j]]
+            x0 = min(m.bbox[0] for m in members)
+            y0 = min(m.bbox[1] for m in members)
+            x1 = max(m.bbox[2] for m in members)
+            y1 = max(m.bbox[3] for m in members)
+            crop = np.zeros((y1 - y0, x1 - x0), bool)
+            for m in members:
+                crop[m.bbox[1] - y0:m.bbox[3] - y0, m.bbox[0] - x0:m.bbox[2] - x0] |= m.crop
+            area = int(sum(m.area for m in members))
+            hist = sum(m.hist * m.area for m in members) / np.float32(area)
+            sides = sorted({s for m in members for s in m.border.split(",") if s})
+            b = Blob(bbox=(x0, y0, x1, y1), crop=crop, area=area, hist=hist.astype(np.float32), border=",".join(sides))
+        remap[j] = len(new)
+        new.append(b)
+    return new, {tid: remap[j] for tid, j in owner.items()}
+
+
+@dataclass(frozen=True)
+class TargetFrame:
+    """The target in one frame.
+
+    Attributes
+    ----------
+    index : int
+    blob : Blob or None
+        The target's blob when ``status == "ok"``; None otherwise.
+    shape : (H, W)
+        The frame's size.
+    status : str
+        ``"ok"``, ``"absent"``, ``"hidden"``, ``"occluded"`` or ``"partial"``.
+    reason : str
+        What the status means for this frame (empty for ``ok``).
+    person : int or None
+        The tracklet id of the target (None before one is chosen).
+    """
+
+    index: int
+    blob: Blob | None
+    shape: tuple
+    status: str
+    reason: str = ""
+    person: int | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def mask(self) -> np.ndarray:
+        """The target's pixels, (H, W) bool (all False when the frame is invalid)."""
+        return np.zeros(self.shape, bool) if self.blob is None else self.blob.paste(self.shape)
+
+
+def target_frame(links: FrameLinks, tid: int | None) -> TargetFrame:
+    """The status and mask of tracklet ``tid`` in one linked frame."""
+    if tid is None:
+        return TargetFrame(links.index, None, links.shape, "absent", "no person chosen yet (no one in view long enough)")
+    st = links.state.get(tid)
+    if st is None:
+        return TargetFrame(links.index, None, links.shape, "absent", "the target is not in view", tid)
+    if st == "left":
+        return TargetFrame(links.index, None, links.shape, "absent", "the target has left the view", tid)
+    if st == "coasting":
+        return TargetFrame(links.index, None, links.shape, "hidden", "the target has no foreground blob (hidden or lost)", tid)
+    b = links.blobs[links.owner[tid]]
+    if st == "merged":
+        others = sorted(o for o, j in links.owner.items() if j == links.owner[tid] and o != tid)
+        return TargetFrame(links.index, None, links.shape, "occluded",
+                           "the target overlaps person " + ",".join(map(str, others)), tid)
+    if b.border:
+        return TargetFrame(links.index, None, links.shape, "partial", f"the target is cut by the {b.border} image border", tid)
+    return TargetFrame(links.index, b, links.shape, "ok", "", tid)
+
+
+class TargetSelector:
+    """Online target selection: (frame, mask) in, (frame, target) out, in order.
+
+    Parameters
+    ----------
+    params : TargetParams
+    fps : float
+    choice : TargetChoice, optional
+        Default: the default rule.
+
+    Notes
+    -----
+    :meth:`select` holds frames until the target of the oldest is decided: ``lookahead_s``
+    for the default rule, until the choice's frame for a point or box.
+    """
+
+    def __init__(self, params: TargetParams | None = None, *, fps: float, choice: TargetChoice | None = None):
+        self.params = params or TargetParams()
+        self.choice = choice or TargetChoice()
+        self.linker = PersonLinker(self.params, fps=fps)
+        self.lookahead = int(round(self.params.lookahead_s * fps))
+        self.target: int | None = None
+        self._chosen = False  # a point or box choice resolved
+
+    def describe(self) -> str:
+        """``"person N (how chosen)"``, or a note that no one was chosen."""
+        how = self.choice.describe()
+        return f"person {self.target} ({how})" if self.target is not None else f"no person ({how})"
+
+    def _resolve_choice(self, links: FrameLinks) -> None:
+        c = self.choice
+        found = _person_at(links, c)
+        if found is None:
+            where = f"point {c.point[0]:g},{c.point[1]:g}" if c.point is not None else "box " + ",".join(f"{v:g}" for v in c.box)
+            people = "; ".join(f"{b.bbox[0]},{b.bbox[1]},{b.bbox[2] - b.bbox[0]},{b.bbox[3] - b.bbox[1]}"
+                               for b in links.blobs) or "none"
+            raise InputError(f"{c.describe()}: no person at the {where} in frame {links.index} (people there, "
+                             f"as X,Y,W,H: {people})")
+        self.target = found
+        self._chosen = True
+
+    def _ready(self, oldest: int, newest: int) -> bool:
+        if self.choice.auto:
+            return self.target is not None or newest - oldest >= self.lookahead
+        return self._chosen
+
+    def _decide(self, links: FrameLinks) -> TargetFrame:
+        if self.choice.auto and self.target is None:
+            best = self.linker.best()
+            tf = target_frame(links, best)
+            if tf.ok:
+                self.target = best  # committed: the first frame emitted on it
+            return tf
+        return target_frame(links, self.target)
+
+    def select(self, pairs: Iterable[tuple[Frame, Mask]]) -> Iterator[tuple[Frame, Mask, TargetFrame]]:
+        """The target of every frame, in order.
+
+        Parameters
+        ----------
+        pairs : iterable of (Frame, Mask)
+            Each frame with its segmenter mask.
+
+        Yields
+        ------
+        (Frame, Mask, TargetFrame)
+            The frame, its mask restricted to the target (empty when the frame is invalid)
+            and the target's status.
+
+        Raises
+        ------
+        InputError
+            The choice's point or box holds no person in its frame, or the video ends first.
+        """
+        queue: deque = deque()
+        for frame, mask in pairs:
+            links = self.linker.update(mask.index, mask.mask, frame.image)
+            queue.append((frame, mask, links))
+            if not self.choice.auto and not self._chosen and mask.index >= (self.choice.frame or 0):
+                self._resolve_choice(links)
+            while queue and self._ready(queue[0][2].index, mask.index):
+                yield self._emit(*queue.popleft())
+        if queue and not self.choice.auto and not self._chosen:
+            raise InputError(f"{self.choice.describe()}: the video ends before frame {self.choice.frame}")
+        while queue:
+            yield self._emit(*queue.popleft())
+
+    def _emit(self, frame: Frame, mask: Mask, links: FrameLinks):
+        tf = self._decide(links)
+        out = Mask(index=mask.index, mask=tf.mask)
+        return frame, out, tf
+
+
+def _person_at(links: FrameLinks, choice: TargetChoice) -> int | None:
+    """Tracklet id of the person under the choice's point (or overlapping its box most)."""
+    best, best_key = None, None
+    for tid, j in links.owner.items():
+        b = links.blobs[j]
+        if choice.point is not None:
+            x, y = choice.point
+            if not b.contains(x, y):
+                continue
+            xi, yi = int(x) - b.bbox[0], int(y) - b.bbox[1]
+            key = (bool(b.crop[yi, xi]), -b.area)  # on its pixels first, then the smaller blob
+        else:
+            x, y, w, h = choice.box
+            box = (x, y, x + w, y + h)
+            ix = max(0.0, min(box[2], b.bbox[2]) - max(box[0], b.bbox[0]))
+            iy = max(0.0, min(box[3], b.bbox[3]) - max(box[1], b.bbox[1]))
+            inter = ix * iy
+            union = w * h + (b.bbox[2] - b.bbox[0]) * (b.bbox[3] - b.bbox[1]) - inter
+            iou = inter / max(union, 1e-9)
+            if iou < 0.1:
+                continue
+            key = (True, iou)
+        if best_key is None or key > best_key:
+            best, best_key = tid, key
+    return best
+
+
+@dataclass(frozen=True)
+class People:
+    """Every person of a whole video (:func:`link_people`).
+
+    Attributes
+    ----------
+    persons : list of int
+        Tracklet ids of the people, by first appearance.
+    frames : dict of int to list of TargetFrame
+        Per person, one TargetFrame per video frame (in order).
+    scores : dict of int to float
+        The default rule's score of each person.
+    """
+
+    persons: list
+    frames: dict
+    scores: dict = field(default_factory=dict)
+
+
+def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: TargetParams | None = None) -> People:
+    """Link a whole video and return every person present at least ``min_presence_s``.
+
+    Memory: the blobs of every frame (cropped masks), not the frames.
+
+    Parameters
+    ----------
+    pairs : iterable of (Frame, Mask)
+    fps : float
+    params : TargetParams, optional, keyword-only
+
+    Returns
+    -------
+    People
+    """
+    linker = PersonLinker(params or TargetParams(), fps=fps)
+    all_links = [linker.update(m.index, m.mask, f.image) for f, m in pairs]
+    persons = sorted((t.id for t in linker.tracklets.values() if linker.eligible(t.id)),
+                     key=lambda i: (linker.tracklets[i].first, i))
+    frames = {p: [target_frame(lk, p) for lk in all_links] for p in persons}
+    return People(persons=persons, frames=frames, scores={p: linker.tracklets[p].score for p in persons})
+
+
+class RecordedTarget:
+    """One person of :func:`link_people`, replayed: a segmenter of their masks and their statuses.
+
+    ``track_frames(..., stages=replace(stages, segmenter=rec.segmenter()), target=rec)``
+    tracks the person without segmenting the video again.
+
+    Parameters
+    ----------
+    frames : list of TargetFrame
+        The person's frames (``People.frames[id]``), in video order.
+    label : str
+        How :meth:`describe` names the person (e.g. ``"person 2"``).
+    """
+
+    def __init__(self, frames: list, *, label: str):
+        self.frames = list(frames)
+        self.label = label
+        self._by_index = {tf.index: tf for tf in self.frames}
+
+    def describe(self) -> str:
+        return f"{self.label} (--all-people)"
+
+    def segmenter(self):
+        """A :class:`~recogpose_core.Segmenter` yielding the person's masks (empty when invalid)."""
+        return _RecordedSegmenter(self)
+
+    def select(self, pairs: Iterable[tuple[Frame, Mask]]) -> Iterator[tuple[Frame, Mask, TargetFrame]]:
+        """``(frame, mask, TargetFrame)`` of the recorded person for every frame (as :meth:`TargetSelector.select`)."""
+        for frame, mask in pairs:
+            tf = self._by_index.get(mask.index)
+            if tf is None:
+                raise InputError(f"frame {mask.index} was not linked (the video changed between the two passes?)")
+            yield frame, Mask(index=mask.index, mask=tf.mask), tf
+
+
+from ._stages import Segmenter  # noqa: E402  (the stage base; _stages does not import this module)
+
+
+class _RecordedSegmenter(Segmenter):
+    name = "recorded_person"
+
+    def __init__(self, recorded: RecordedTarget):
+        super().__init__()
+        self._rec = recorded
+
+    def segment(self, frames, *, background=None):
+        for fr in frames:
+            tf = self._rec._by_index.get(fr.index)
+            shape = fr.image.shape[:2]
+            yield Mask(index=fr.index, mask=np.zeros(shape, bool) if tf is None else tf.mask)
