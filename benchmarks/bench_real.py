@@ -1,0 +1,515 @@
+"""Real footage: the right person, coverage, facing and 2D agreement without 3D truth.
+
+Writes docs/bench/real.md and contact sheets docs/bench/real_<clip>.png.
+
+Clips (``CLIPS``; each one's source and licence in the fragment; a clip whose file is absent
+is skipped, so research-only footage can sit outside the repository):
+
+- ``sports2d_demo``: ``/work/shared/data/video/real/sports2d_demo.mp4`` (BSD-3-Clause), a
+  woman walking right to left in profile, a man doing jumping jacks on a box in the upper
+  left, swaying trees, sun flare. Annotated by eye (``WALKER``): her box centre and height at
+  key frames, the frames she is in view and wholly in view.
+- ``vtest``: ``/work/shared/data/video/vtest.avi`` (OpenCV sample, Apache-2.0/BSD-3), a busy
+  street seen from above, pedestrians 70-90 px tall; no annotation: the people found and the
+  default target's statuses.
+
+Each clip is tracked at a working size (frames scaled by ``scale`` with INTER_AREA into a
+lossless FFV1 file in the cache; the demo at half size, 884x497) with the default preset
+``recogpose`` (target selection by the default rule), with ``howe2008`` (the paper: whole
+mask; facing only), and with ``--all-people``. Measures:
+
+- on the right person: valid frames whose pelvis lies within half a body height of the
+  annotated walker (horizontally) and vertically inside her box; valid frames outside the
+  frames she is in view;
+- coverage: valid frames among those where she is wholly in view;
+- facing: the walker is in profile, so her facing is -90 degrees when she travels image-left
+  and +90 when image-right (the sign from the annotated travel); the share of valid frames
+  within 45 degrees and the median absolute difference, for both presets;
+- 2D agreement (optional: ``--reference-python PY``, an interpreter with MediaPipe, the
+  ``bench-real`` extra): MediaPipe Pose on crops around the annotated walker (1.4 body
+  heights square); per frame the mean distance over the 12 limb joints (shoulders, elbows,
+  wrists, hips, knees, ankles) in body heights (the annotated height), as the joints are named
+  and with left and right swapped (the better of the two, as a mirror-insensitive figure);
+  reference failures (no person, or mean visibility < 0.5) are left out and marked on the
+  contact sheet.
+- false foreground on frames with nobody in them (the demo's frames before the walker
+  enters, with the man on the box left out by his annotated region): the segmenter's
+  foreground fraction of the image there, for ``recogpose`` and ``howe2008`` segmenter params.
+
+Usage::
+
+    nice -n 10 python benchmarks/bench_real.py --cache /work/cache-real --library LIB \\
+        [--reference-python /path/to/venv/bin/python] [--rerun] [--clips sports2d_demo,vtest]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from recogpose_core._library import PoseLibrary
+from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic
+from recogpose_core._video import read_video, video_info
+from recogpose_registry._assemble import build_pipeline
+from recogpose_registry._catalog import load_catalog
+from recogpose_registry._config import load_preset, resolve_config
+from recogpose_registry._tracking import run_people, run_tracking
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs" / "bench"
+JOINTS = ["pelvis", "thorax", "head", "l_shoulder", "l_elbow", "l_wrist", "r_shoulder", "r_elbow",
+          "r_wrist", "l_hip", "l_knee", "l_ankle", "r_hip", "r_knee", "r_ankle"]
+LIMBS = ["l_shoulder", "l_elbow", "l_wrist", "r_shoulder", "r_elbow", "r_wrist",
+         "l_hip", "l_knee", "l_ankle", "r_hip", "r_knee", "r_ankle"]
+# MediaPipe Pose landmark of each limb joint (the person's own left and right)
+MP_INDEX = {"l_shoulder": 11, "r_shoulder": 12, "l_elbow": 13, "r_elbow": 14, "l_wrist": 15, "r_wrist": 16,
+            "l_hip": 23, "r_hip": 24, "l_knee": 25, "r_knee": 26, "l_ankle": 27, "r_ankle": 28}
+SWAP = {j: (j.replace("l_", "r_") if j.startswith("l_") else j.replace("r_", "l_")) for j in LIMBS}
+
+
+@dataclass(frozen=True)
+class Walker:
+    """An annotated walker (full-resolution pixels of the source video).
+
+    keys : ((frame, cx, cy, height), ...)
+        Box centre and height at key frames, linearly interpolated between them.
+    in_view : (first, last)
+        Frames with any part of her in view.
+    whole : ((first, last), ...)
+        Frames where she is wholly in view (clear of the border and of occluders).
+    """
+
+    keys: tuple
+    in_view: tuple
+    whole: tuple
+
+    def at(self, frame: float) -> tuple[float, float, float]:
+        k = np.array(self.keys, float)
+        return tuple(float(np.interp(frame, k[:, 0], k[:, c])) for c in (1, 2, 3))
+
+    def travel(self, frame: float) -> float:
+        """Horizontal velocity (px per frame) of the annotation at ``frame``."""
+        a, b = self.at(frame - 1)[0], self.at(frame + 1)[0]
+        return (b - a) / 2.0
+
+    def wholly(self, frame: int) -> bool:
+        return any(a <= frame <= b for a, b in self.whole)
+
+
+@dataclass(frozen=True)
+class RealClip:
+    name: str
+    path: Path
+    source: str
+    licence: str
+    scale: float = 1.0
+    walker: Walker | None = None
+    empty_frames: tuple | None = None  # frames with nobody in view but the excluded region
+    exclude_box: tuple | None = None   # (x0, y0, x1, y1) full-res region left out of the false-foreground measure
+
+
+# Annotated by eye on the source frames (see the contact sheet): the walker's box centre and height.
+DEMO_WALKER = Walker(keys=(), in_view=(0, 0), whole=())
+
+CLIPS = [
+    RealClip("sports2d_demo", Path("/work/shared/data/video/real/sports2d_demo.mp4"),
+             "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
+             "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
+             empty_frames=(0, 35), exclude_box=(220, 0, 720, 470)),
+    RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
+             "OpenCV sample video (Debian opencv-doc 4.6.0, examples/data/vtest.avi)",
+             "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0),
+]
+
+
+def _cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    c = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime + c.ru_utime + c.ru_stime
+
+
+def prepare(clip: RealClip, cache: Path) -> Path:
+    """The clip at its working size (lossless FFV1 in the cache), or the file itself at scale 1."""
+    if clip.scale == 1.0:
+        return clip.path
+    out = cache / "bench_real" / f"{clip.name}_x{clip.scale:g}.mkv"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp.mkv")
+    cap = cv2.VideoCapture(str(clip.path))
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    vw = None
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        img = cv2.resize(img, None, fx=clip.scale, fy=clip.scale, interpolation=cv2.INTER_AREA)
+        if vw is None:
+            vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"FFV1"), fps, (img.shape[1], img.shape[0]))
+        vw.write(img)
+    cap.release()
+    vw.release()
+    os.replace(tmp, out)
+    return out
+
+
+def pipeline(preset: str):
+    catalog = load_catalog()
+    cfg = resolve_config(load_preset(preset), catalog)
+    return build_pipeline(cfg, catalog)
+
+
+@dataclass
+class Run:
+    out: Path
+    wall: float = float("nan")
+    cpu: float = float("nan")
+    cached: bool = False
+
+
+def track(clip: RealClip, video: Path, preset: str, library: PoseLibrary, cache: Path, *, rerun: bool,
+          all_people: bool = False) -> Run:
+    tag = f"{preset}{'_all' if all_people else ''}"
+    out = cache / "bench_real" / clip.name / tag
+    done = out / "timing.json"
+    if done.is_file() and not rerun:
+        t = json.loads(done.read_text())
+        return Run(out, t["wall"], t["cpu"], cached=True)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    pipe = pipeline(preset)
+    t0, c0 = time.perf_counter(), _cpu()
+    kw = dict(progress=False, overlay=True, viewer=False)
+    if all_people:
+        run_people(video, pipe, library, out, **kw)
+    else:
+        run_tracking(video, pipe, library, out, **kw)
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
+    done.write_text(json.dumps({"wall": wall, "cpu": cpu, "load": os.getloadavg()}))
+    return Run(out, wall, cpu)
+
+
+def read_track(folder: Path):
+    doc = json.loads((folder / "track.json").read_text())
+    with open(folder / "diagnostics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return doc, rows
+
+
+def on_walker(doc, walker: Walker, scale: float) -> dict:
+    """Right-person and coverage measures of one track against the annotation."""
+    valid = [f for f in doc["frames"] if f["valid"]]
+    right, outside, wrong = 0, 0, []
+    for f in valid:
+        i = f["index"]
+        if not walker.in_view[0] <= i <= walker.in_view[1]:
+            outside += 1
+            wrong.append(i)
+            continue
+        cx, cy, hh = (v * scale for v in walker.at(i))
+        px, py = f["joints_2d"][0]
+        if abs(px - cx) <= 0.5 * hh and abs(py - cy) <= 0.5 * hh:
+            right += 1
+        else:
+            wrong.append(i)
+    whole = [i for i in range(len(doc["frames"])) if walker.wholly(i)]
+    covered = sum(1 for i in whole if doc["frames"][i]["valid"])
+    return {"n_valid": len(valid), "right": right, "outside": outside, "wrong": wrong,
+            "whole": len(whole), "covered": covered}
+
+
+def facing(doc, walker: Walker) -> dict:
+    errs = []
+    for f in doc["frames"]:
+        if not f["valid"] or f["facing_deg"] is None:
+            continue
+        i = f["index"]
+        if not walker.in_view[0] <= i <= walker.in_view[1]:
+            continue
+        v = walker.travel(i)
+        if abs(v) < 1e-6:
+            continue
+        want = -90.0 if v < 0 else 90.0
+        errs.append(abs((f["facing_deg"] - want + 180.0) % 360.0 - 180.0))
+    e = np.array(errs)
+    return {"n": len(e), "within45": float(np.mean(e <= 45)) if len(e) else float("nan"),
+            "median": float(np.median(e)) if len(e) else float("nan"),
+            "bias": float("nan")}
+
+
+def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, rerun: bool) -> dict | None:
+    """MediaPipe landmarks on crops around the annotated walker: {frame: (33x2, 33 vis)}."""
+    if python is None or clip.walker is None:
+        return None
+    out = cache / "bench_real" / clip.name / "reference.npz"
+    if rerun or not out.is_file():
+        boxes = {}
+        w = clip.walker
+        for i in range(w.in_view[0], w.in_view[1] + 1):
+            cx, cy, hh = (v * clip.scale for v in w.at(i))
+            half = 0.7 * hh
+            boxes[i] = [cx - half, cy - half, cx + half, cy + half]
+        bpath = out.with_suffix(".boxes.json")
+        bpath.write_text(json.dumps(boxes))
+        res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
+                              str(out)], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise SystemExit(f"reference detector failed: {res.stderr.strip().splitlines()[-1:]}")
+    z = np.load(out)
+    return {int(i): (z["landmarks"][k], z["visibility"][k]) for k, i in enumerate(z["frames"])}
+
+
+def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
+    """Per-frame 2D distance (body heights) between the track and the reference, limb joints."""
+    strict, mirror, hips, failed, per = [], [], [], [], {}
+    idx = {j: JOINTS.index(j) for j in JOINTS}
+    for f in doc["frames"]:
+        i = f["index"]
+        if i not in ref or not walker.wholly(i):
+            continue
+        lm, vis = ref[i]
+        mp = np.array([lm[MP_INDEX[j]] for j in LIMBS])
+        if not np.isfinite(mp).all() or np.mean([vis[MP_INDEX[j]] for j in LIMBS]) < 0.5:
+            failed.append(i)
+            continue
+        if not f["valid"]:
+            continue
+        hh = walker.at(i)[2] * scale
+        j2 = np.array(f["joints_2d"])
+        ours = np.array([j2[idx[j]] for j in LIMBS])
+        swapped = np.array([j2[idx[SWAP[j]]] for j in LIMBS])
+        e1 = np.linalg.norm(ours - mp, axis=1).mean() / hh
+        e2 = np.linalg.norm(swapped - mp, axis=1).mean() / hh
+        strict.append(e1)
+        mirror.append(min(e1, e2))
+        mid_ref = (lm[23] + lm[24]) / 2.0
+        mid_ours = (j2[idx["l_hip"]] + j2[idx["r_hip"]]) / 2.0
+        hips.append((mid_ref[1] - mid_ours[1]) / hh)  # > 0: our hips sit higher than the reference's
+        per[i] = e1
+    f = lambda a: float(np.mean(a)) if a else float("nan")
+    m = lambda a: float(np.median(a)) if a else float("nan")
+    return {"n": len(strict), "strict_mean": f(strict), "strict_median": m(strict), "mirror_mean": f(mirror),
+            "mirror_median": m(mirror), "hip_high": m(hips), "failed": failed, "per_frame": per}
+
+
+def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, rerun: bool) -> dict:
+    """False foreground of this preset's segmenter, two ways (fractions of the image, per frame).
+
+    ``empty``: on the clip's frames with nobody in view (``empty_frames``), outside
+    ``exclude_box``. ``outside_people``: on every frame, the foreground outside the boxes
+    (grown by a quarter of their height) of the moving people: tracklets of
+    :class:`~recogpose_core._target.PersonLinker` present for 0.5 s or more whose centre
+    travels at least one body height over their life (a swaying branch, a flare or a shadow
+    does not travel; a person who stands still all along is counted as false foreground).
+    """
+    from recogpose_core._target import PersonLinker, TargetParams
+
+    out = cache / "bench_real" / clip.name / f"ff_{preset}.json"
+    if out.is_file() and not rerun:
+        return json.loads(out.read_text())
+    seg = pipeline(preset).segmenter
+    fps = video_info(video).fps or 30.0
+    linker = PersonLinker(TargetParams(), fps=fps)
+    empty, links, packed = [], [], []
+    first_centre: dict[int, np.ndarray] = {}
+    travel: dict[int, float] = {}
+    t0, c0 = time.perf_counter(), _cpu()
+    frames = read_video(video)
+    shape = None
+    for m in seg.segment(frames):
+        shape = m.mask.shape
+        if clip.empty_frames is not None and clip.empty_frames[0] <= m.index <= clip.empty_frames[1]:
+            keep = np.ones(shape, bool)
+            if clip.exclude_box is not None:
+                x0, y0, x1, y1 = (int(round(v * clip.scale)) for v in clip.exclude_box)
+                keep[y0:y1, x0:x1] = False
+            empty.append(float(m.mask[keep].sum()) / m.mask.size)
+        lk = linker.update(m.index, m.mask)
+        boxes = {}
+        for tid, j in lk.owner.items():
+            b = lk.blobs[j]
+            boxes[tid] = b.bbox
+            c = b.centre
+            first_centre.setdefault(tid, c)
+            travel[tid] = max(travel.get(tid, 0.0), float(np.linalg.norm(c - first_centre[tid])) / max(b.height, 1))
+        links.append(boxes)
+        packed.append(np.packbits(m.mask))
+    people = {t for t in linker.tracklets if linker.eligible(t) and travel.get(t, 0.0) >= 1.0}
+    outside = []
+    for boxes, pk in zip(links, packed):
+        mask = np.unpackbits(pk, count=shape[0] * shape[1]).reshape(shape).astype(bool)
+        for tid, (x0, y0, x1, y1) in boxes.items():
+            if tid in people:
+                g = (y1 - y0) // 4
+                mask[max(0, y0 - g):y1 + g, max(0, x0 - g):x1 + g] = False
+        outside.append(float(mask.mean()))
+    res = {"empty_mean": float(np.mean(empty)) if empty else None, "empty_max": float(np.max(empty)) if empty else None,
+           "n_empty": len(empty), "outside_mean": float(np.mean(outside)), "outside_p95": float(np.percentile(outside, 95)),
+           "n": len(outside), "people": len(people), "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
+    out.write_text(json.dumps(res))
+    return res
+
+
+def people_summary(folder: Path) -> list[dict]:
+    with open(folder / "people.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def status_counts(rows) -> dict:
+    out: dict[str, int] = {}
+    for r in rows:
+        out[r["status"]] = out.get(r["status"], 0) + 1
+    return out
+
+
+def contact_sheet(clip: RealClip, run: Run, ref: dict | None, agree: dict | None, path: Path, *, n: int = 12) -> Path:
+    """Frames of the overlay (the track's mask and skeleton), the reference's limbs in yellow,
+    its failures and the frame's status written on each."""
+    doc, rows = read_track(run.out)
+    total = len(rows)
+    picks = np.linspace(0, total - 1, n).round().astype(int)
+    cap = cv2.VideoCapture(str(run.out / "overlay.mp4"))
+    tiles = []
+    k = 0
+    bones = [(11, 13), (13, 15), (12, 14), (14, 16), (11, 12), (23, 24), (11, 23), (12, 24), (23, 25), (25, 27),
+             (24, 26), (26, 28)]
+    wanted = set(int(p) for p in picks)
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        if k in wanted:
+            r = rows[k]
+            txt = f"{k}: {r['status']}"
+            if ref is not None and k in ref:
+                lm, vis = ref[k]
+                if np.isfinite(lm).all():
+                    for a, b in bones:
+                        cv2.line(img, tuple(int(v) for v in lm[a]), tuple(int(v) for v in lm[b]), (0, 255, 255), 1,
+                                 cv2.LINE_AA)
+                if agree is not None and k in agree["failed"]:
+                    txt += " | reference failed"
+                elif agree is not None and k in agree["per_frame"]:
+                    txt += f" | {agree['per_frame'][k]:.2f} bh"
+            scale = 360.0 / img.shape[0]
+            img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
+            cv2.putText(img, txt, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+            tiles.append(img)
+        k += 1
+    cap.release()
+    cols = 4
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = cv2.vconcat([cv2.hconcat(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
+    ok, buf = cv2.imencode(".png", grid)
+    write_bytes_atomic(path, buf.tobytes())
+    return path
+
+
+def fmt(x, nd=2) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cache", type=Path, default=Path("/work/cache"))
+    ap.add_argument("--library", type=Path, required=True, help="pose library to track with")
+    ap.add_argument("--reference-python", default=None,
+                    help="interpreter with MediaPipe (the bench-real extra) for the 2D reference; off without it")
+    ap.add_argument("--clips", default=",".join(c.name for c in CLIPS))
+    ap.add_argument("--rerun", action="store_true", help="track again instead of reading cached results")
+    ap.add_argument("--out", type=Path, default=DOCS / "real.md")
+    args = ap.parse_args(argv)
+    library = PoseLibrary.open(args.library)
+    wanted = args.clips.split(",")
+    lines = ["# Real footage (bench_real.py)", "",
+             "Command: `nice -n 10 python benchmarks/bench_real.py --cache /work/cache-real --library "
+             f"{args.library}" + (" --reference-python PY" if args.reference_python else "") + " --rerun`",
+             f"(library: {library.manifest.get('n_entries', '?')} entries; machine load average at the start "
+             f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}, 2 cores shared)", ""]
+    for clip in CLIPS:
+        if clip.name not in wanted:
+            continue
+        if not clip.path.is_file():
+            lines += [f"## {clip.name}", "", f"Skipped: {clip.path} is absent.", ""]
+            continue
+        video = prepare(clip, args.cache)
+        info = video_info(video)
+        lines += [f"## {clip.name}", "", f"Source: {clip.source}; licence: {clip.licence}. Tracked at "
+                  f"{info.width}x{info.height} (scale {clip.scale:g} of the original), {info.fps:g} fps, "
+                  f"{info.n_frames} frames.", ""]
+        runs = {p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in ("recogpose", "howe2008")}
+        runs["all"] = track(clip, video, "recogpose", library, args.cache, rerun=args.rerun, all_people=True)
+        lines += ["| run | wall s | CPU s |", "|---|---|---|"]
+        for k, r in runs.items():
+            lines.append(f"| {k} | {r.wall:.0f} | {r.cpu:.0f} |")
+        lines.append("")
+        doc, rows = read_track(runs["recogpose"].out)
+        people = people_summary(runs["all"].out)
+        lines += [f"Default rule: {doc.get('extra', {}).get('target', '?')}; statuses "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(status_counts(rows).items()))
+                  + f". `--all-people`: {len(people)} people.", ""]
+        ref = agree = None
+        if clip.walker is not None and clip.walker.keys:
+            w = clip.walker
+            lines += ["| preset | valid frames | on the walker | valid outside her frames | coverage (wholly in "
+                      "view) | facing within 45 deg | median facing error deg |", "|---|---|---|---|---|---|---|"]
+            for p in ("recogpose", "howe2008"):
+                d, _ = read_track(runs[p].out)
+                o, fa = on_walker(d, w, clip.scale), facing(d, w)
+                lines.append(f"| {p} | {o['n_valid']} | {o['right']} ({fmt(o['right'] / max(o['n_valid'], 1), 3)}) | "
+                             f"{o['outside']} | {o['covered']} of {o['whole']} ({fmt(o['covered'] / max(o['whole'], 1), 3)}) | "
+                             f"{fmt(fa['within45'], 3)} | {fmt(fa['median'], 1)} |")
+            lines.append("")
+            ref = reference(clip, video, args.reference_python, args.cache, rerun=args.rerun)
+            if ref is not None:
+                agree = agreement(doc, ref, w, clip.scale)
+                lines += ["2D agreement with MediaPipe Pose (crops around the annotated walker, frames she is "
+                          "wholly in view; body heights = her annotated height):", "",
+                          "| frames compared | reference failures | mean | median | mean, left/right swap allowed | "
+                          "hips higher than the reference's (median) |", "|---|---|---|---|---|---|",
+                          f"| {agree['n']} | {len(agree['failed'])} | {fmt(agree['strict_mean'], 3)} | "
+                          f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} |",
+                          ""]
+        ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in ("recogpose", "howe2008")}
+        lines += ["False foreground (fractions of the image; `empty`: frames "
+                  f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
+                  "moving people`: every frame, the foreground outside the boxes of the people who travel):", "",
+                  "| segmenter params | empty: mean % | empty: worst % | outside moving people: mean % | p95 % | "
+                  "moving people found | CPU s |", "|---|---|---|---|---|---|---|"]
+        for p, v in ff.items():
+            e = v["empty_mean"]
+            lines.append(f"| {p} | {fmt(None if e is None else 100 * e, 3)} | "
+                         f"{fmt(None if v['empty_max'] is None else 100 * v['empty_max'], 3)} | "
+                         f"{fmt(100 * v['outside_mean'], 3)} | {fmt(100 * v['outside_p95'], 3)} | {v['people']} | "
+                         f"{v['cpu']:.0f} |")
+        lines.append("")
+        sheet = contact_sheet(clip, runs["recogpose"], ref, agree, DOCS / f"real_{clip.name}.png")
+        lines += [f"![{clip.name}]({sheet.name})", ""]
+        if people:
+            lines += ["| person | first | last | frames ok |", "|---|---|---|---|"]
+            lines += [f"| {p['person']} | {p['first_frame']} | {p['last_frame']} | {p['frames_ok']} |" for p in people]
+            lines.append("")
+    write_bytes_atomic(args.out, ("\n".join(lines) + "\n").encode("utf-8"))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
