@@ -46,6 +46,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -60,6 +62,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from recogpose_core import Mask, Segmenter
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic
 from recogpose_core._video import read_video, video_info
@@ -173,6 +176,55 @@ def pipeline(preset: str):
     return build_pipeline(cfg, catalog)
 
 
+class CachedSegmenter(Segmenter):
+    """The preset's segmenter, its masks of one video computed once and kept in the cache.
+
+    Every run of a clip with the same segmenter params (tracking, ``--all-people``, the false
+    foreground) replays the same masks; ``params`` are the real segmenter's (its ``target``
+    table included), so the tracking is exactly the preset's.
+    """
+
+    name = "cached"
+
+    def __init__(self, real: Segmenter, video: Path, cache: Path, *, rerun: bool):
+        self.params = real.params
+        self._real = real
+        key = hashlib.sha256((real.name + real.params.model_dump_json(exclude={"target"})).encode()).hexdigest()[:12]
+        self.path = cache / "bench_real" / "masks" / f"{Path(video).stem}_{key}.npz"
+        self.seconds = (float("nan"), float("nan"))
+        if rerun and self.path.is_file() and self.path not in _FRESH:
+            self.path.unlink()
+        self.video = video
+
+    def _compute(self):
+        t0, c0 = time.perf_counter(), _cpu()
+        masks = [np.packbits(m.mask) for m in self._real.segment(read_video(self.video))]
+        info = video_info(self.video)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(self.path, packed=np.stack(masks), shape=np.array([info.height, info.width]),
+                 wall=time.perf_counter() - t0, cpu=_cpu() - c0)
+        _FRESH.add(self.path)
+
+    def segment(self, frames, *, background=None):
+        if not self.path.is_file():
+            self._compute()
+        z = np.load(self.path)
+        h, w = (int(v) for v in z["shape"])
+        self.seconds = (float(z["wall"]), float(z["cpu"]))
+        packed = z["packed"]
+        for fr in frames:
+            yield Mask(index=fr.index, mask=np.unpackbits(packed[fr.index], count=h * w).reshape(h, w).astype(bool))
+
+
+_FRESH: set = set()
+
+
+def cached_pipeline(preset: str, video: Path, cache: Path, *, rerun: bool):
+    """The preset's pipeline with its segmenter's masks of ``video`` cached (:class:`CachedSegmenter`)."""
+    pipe = pipeline(preset)
+    return dataclasses.replace(pipe, segmenter=CachedSegmenter(pipe.segmenter, video, cache, rerun=rerun))
+
+
 @dataclass
 class Run:
     out: Path
@@ -192,7 +244,7 @@ def track(clip: RealClip, video: Path, preset: str, library: PoseLibrary, cache:
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    pipe = pipeline(preset)
+    pipe = cached_pipeline(preset, video, cache, rerun=rerun)
     t0, c0 = time.perf_counter(), _cpu()
     kw = dict(progress=False, overlay=True, viewer=False)
     if all_people:
@@ -200,7 +252,8 @@ def track(clip: RealClip, video: Path, preset: str, library: PoseLibrary, cache:
     else:
         run_tracking(video, pipe, library, out, **kw)
     wall, cpu = time.perf_counter() - t0, _cpu() - c0
-    done.write_text(json.dumps({"wall": wall, "cpu": cpu, "load": os.getloadavg()}))
+    done.write_text(json.dumps({"wall": wall, "cpu": cpu, "load": os.getloadavg(),
+                                "segment_wall": pipe.segmenter.seconds[0], "segment_cpu": pipe.segmenter.seconds[1]}))
     return Run(out, wall, cpu)
 
 
@@ -322,7 +375,7 @@ def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, r
     out = cache / "bench_real" / clip.name / f"ff_{preset}.json"
     if out.is_file() and not rerun:
         return json.loads(out.read_text())
-    seg = pipeline(preset).segmenter
+    seg = cached_pipeline(preset, video, cache, rerun=rerun).segmenter
     fps = video_info(video).fps or 30.0
     linker = PersonLinker(TargetParams(), fps=fps)
     empty, links, packed = [], [], []

@@ -33,7 +33,7 @@ The target (:class:`TargetSelector`)
 Per frame the target is ``ok`` (its blob alone, clear of the border) or the frame is invalid
 with a status and a reason: ``absent`` (not in view: before it enters, after it leaves),
 ``hidden`` (its tracklet coasts with no blob), ``occluded`` (merged with another person) or
-``partial`` (cut by the image border). An invalid frame carries no mask, so it never carries
+``partial`` (cut by the image border, or split into parts by something in front of it). An invalid frame carries no mask, so it never carries
 someone else's pose.
 
 :func:`link_people` links a whole video and returns every person (``--all-people``).
@@ -170,6 +170,9 @@ class Blob:
     border : str
         The image borders it touches (``"left"``, ``"right"``, ``"top"``, ``"bottom"``,
         comma-separated), ``""`` when clear of them.
+    parts : int
+        Blobs joined into this one by the linker (1: found whole; more: split by an occluder
+        in front of the person or by a wide gap in the mask).
     """
 
     bbox: tuple[int, int, int, int]
@@ -177,6 +180,7 @@ class Blob:
     area: int
     hist: np.ndarray
     border: str
+    parts: int = 1
 
     @property
     def height(self) -> int:
@@ -386,19 +390,13 @@ class PersonLinker:
         for tid, j in owner.items():
             by_blob.setdefault(j, []).append(tid)
         shared = {tid for ids in by_blob.values() if len(ids) > 1 for tid in ids}
-        # an unclaimed blob lying mostly inside an owned one's tracklet box joins it (a split body)
+        # an unclaimed blob beside or inside an owned one joins it (a body split by an occluder or a gap)
         parts: dict[int, list[int]] = {}
         for j, b in enumerate(blobs):
             if j in by_blob:
                 continue
             for tid, jo in owner.items():
-                if tid in shared:
-                    continue
-                t = self.tracklets[tid]
-                ob = blobs[jo].bbox
-                grown = (min(ob[0], t.predicted_box(index)[0]), min(ob[1], t.predicted_box(index)[1]),
-                         max(ob[2], t.predicted_box(index)[2]), max(ob[3], t.predicted_box(index)[3]))
-                if _inside_fraction(tuple(map(float, b.bbox)), grown) > 0.7:
+                if tid not in shared and _joins(b, blobs[jo], self.tracklets[tid].height):
                     parts.setdefault(jo, []).append(j)
                     break
         if parts:
@@ -454,6 +452,24 @@ class PersonLinker:
         return max(cands, key=lambda t: (t.score, t.n_seen, -t.id)).id
 
 
+def _joins(part: Blob, body: Blob, height: float) -> bool:
+    """Whether ``part`` belongs to the person whose blob is ``body`` (``height``: theirs, px).
+
+    It must lie in the same rows (vertical overlap >= 60 % of its height) or under the body's
+    columns, within a third of a body height horizontally, and the two together no wider than
+    a body height (a post or a trunk in front of a person; two people side by side each keep
+    their own blob, as each is claimed by its own tracklet first).
+    """
+    px0, py0, px1, py1 = part.bbox
+    bx0, by0, bx1, by1 = body.bbox
+    rows = max(0, min(py1, by1) - max(py0, by0)) >= 0.6 * (py1 - py0)
+    cols = max(0, min(px1, bx1) - max(px0, bx0)) >= 0.6 * (px1 - px0)
+    gap = max(0, max(px0, bx0) - min(px1, bx1))
+    wide = max(px1, bx1) - min(px0, bx0)
+    tall = max(py1, by1) - min(py0, by0)
+    return (rows or cols) and gap <= height / 3.0 and wide <= height and tall <= 1.25 * height
+
+
 def _join_parts(blobs, owner, parts, shape):
     """Blobs ``parts[j]`` merged into blob ``j``; indices renumbered."""
     new: list[Blob] = []
@@ -475,7 +491,8 @@ def _join_parts(blobs, owner, parts, shape):
             area = int(sum(m.area for m in members))
             hist = sum(m.hist * m.area for m in members) / np.float32(area)
             sides = sorted({s for m in members for s in m.border.split(",") if s})
-            b = Blob(bbox=(x0, y0, x1, y1), crop=crop, area=area, hist=hist.astype(np.float32), border=",".join(sides))
+            b = Blob(bbox=(x0, y0, x1, y1), crop=crop, area=area, hist=hist.astype(np.float32), border=",".join(sides),
+                     parts=sum(m.parts for m in members))
         remap[j] = len(new)
         new.append(b)
     return new, {tid: remap[j] for tid, j in owner.items()}
@@ -535,6 +552,9 @@ def target_frame(links: FrameLinks, tid: int | None) -> TargetFrame:
                            "the target overlaps person " + ",".join(map(str, others)), tid)
     if b.border:
         return TargetFrame(links.index, None, links.shape, "partial", f"the target is cut by the {b.border} image border", tid)
+    if b.parts > 1:
+        return TargetFrame(links.index, None, links.shape, "partial",
+                           f"the target is split into {b.parts} parts (an occluder in front, or a gap in the mask)", tid)
     return TargetFrame(links.index, b, links.shape, "ok", "", tid)
 
 

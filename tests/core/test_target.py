@@ -178,3 +178,20 @@ def test_link_people_gives_every_person_once():
     for i in range(50):
         a, b = (people.frames[p][i].mask for p in people.persons)
         assert not (a & b).any()
+
+
+def test_a_post_in_front_splits_the_target_and_the_frames_are_partial():
+    """A vertical post in front of the walker cuts its blob in two: those frames are partial."""
+    n = 30
+    walker = lambda i: (20 + 5 * i, 30, 20, 60)
+    clip = _clip([(60, walker)], n)
+    post = slice(100, 108)
+    cut = np.ones(W, bool)
+    cut[post] = False
+    clip = [(f, Mask(index=m.index, mask=m.mask & cut[None, :])) for f, m in clip]
+    out = list(TargetSelector(PARAMS, fps=FPS).select(iter(clip)))
+    status = [tf.status for _, _, tf in out]
+    split = [i for i in range(n) if 20 + 5 * i + 3 < post.start and 20 + 5 * i + 20 - 3 > post.stop]
+    assert split and all(status[i] == "partial" and "split" in out[i][2].reason for i in split)
+    assert all(status[i] == "ok" for i in range(n) if 20 + 5 * i + 20 < post.start - 2)
+    assert len({tf.person for _, _, tf in out if tf.person is not None}) == 1
