@@ -475,6 +475,43 @@ def contact_sheet(clip: RealClip, run: Run, ref: dict | None, agree: dict | None
     return path
 
 
+SHADOW_SHIPPED = {"shadow_value_ratio": (0.4, 0.95)}
+
+
+def suite_shadow_check(root: Path, cache: Path, *, rerun: bool) -> list[str]:
+    """Body area on the rendered suite with the saturation-drop bound of the shadow test, against
+    the symmetric test (background model from each clip's ``background.mp4``, every third frame;
+    :func:`bench_mask_additions.mask_errors`)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_mask_additions import mask_errors
+
+    out = cache / "bench_real" / "suite_shadow.json"
+    if out.is_file() and not rerun:
+        rows = json.loads(out.read_text())
+    else:
+        pipe_seg = pipeline("recogpose").segmenter.params
+        drop = {**SHADOW_SHIPPED, "shadow_max_saturation_drop": pipe_seg.shadow_max_saturation_drop}
+        clips = sorted(d for d in root.iterdir() if (d / "gt.json").is_file() and (d / "background.mp4").is_file())
+        rows = {}
+        t0, c0 = time.perf_counter(), _cpu()
+        for name, params in (("symmetric (max_saturation 0.1 both ways)", SHADOW_SHIPPED),
+                             (f"saturation drop up to {drop['shadow_max_saturation_drop']:g} (recogpose)", drop)):
+            e = np.array([mask_errors(c, params, background=True) for c in clips])
+            rows[name] = [float(v) for v in e.mean(axis=0)]
+        rows["_clips"] = [c.name for c in clips]
+        rows["_seconds"] = [time.perf_counter() - t0, _cpu() - c0]
+        out.write_text(json.dumps(rows))
+    lines = [f"Shadow test on the rendered suite ({', '.join(rows['_clips'])} in `{root}`; background model from each "
+             "clip's background.mp4, every third frame; wall / CPU "
+             f"{rows['_seconds'][0]:.0f} / {rows['_seconds'][1]:.0f} s):", "",
+             "| shadow test | false foreground / body area | missed / body area | mislabelled % of the image |",
+             "|---|---|---|---|"]
+    for k, v in rows.items():
+        if not k.startswith("_"):
+            lines.append(f"| {k} | {100 * v[0]:.1f} % | {100 * v[1]:.2f} % | {100 * v[2]:.3f} |")
+    return lines + [""]
+
+
 def fmt(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
 
@@ -488,6 +525,8 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", default=",".join(c.name for c in CLIPS))
     ap.add_argument("--rerun", action="store_true", help="track again instead of reading cached results")
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
+    ap.add_argument("--suite", type=Path, default=None,
+                    help="rendered clip set (recogpose synth --suite) for the shadow test's body-area check")
     args = ap.parse_args(argv)
     library = PoseLibrary.open(args.library)
     wanted = args.clips.split(",")
@@ -559,6 +598,9 @@ def main(argv=None) -> int:
             lines += ["| person | first | last | frames ok |", "|---|---|---|---|"]
             lines += [f"| {p['person']} | {p['first_frame']} | {p['last_frame']} | {p['frames_ok']} |" for p in people]
             lines.append("")
+    if args.suite is not None:
+        lines += ["## No loss of body area on the rendered suite", ""] + suite_shadow_check(args.suite, args.cache,
+                                                                                              rerun=args.rerun)
     write_bytes_atomic(args.out, ("\n".join(lines) + "\n").encode("utf-8"))
     print("\n".join(lines))
     return 0

@@ -69,6 +69,9 @@ __all__ = [
 ]
 
 _N_BINS = 16
+_WHOLE = 0.8
+"""A joined blob whose largest part holds less than this share of its area is split (partial);
+above it the rest are detached hands or feet."""
 
 
 class TargetParams(StageParams):
@@ -173,6 +176,8 @@ class Blob:
     parts : int
         Blobs joined into this one by the linker (1: found whole; more: split by an occluder
         in front of the person or by a wide gap in the mask).
+    main_fraction : float
+        Share of ``area`` in the largest of those parts (1 when found whole).
     """
 
     bbox: tuple[int, int, int, int]
@@ -181,6 +186,7 @@ class Blob:
     hist: np.ndarray
     border: str
     parts: int = 1
+    main_fraction: float = 1.0
 
     @property
     def height(self) -> int:
@@ -389,6 +395,28 @@ class PersonLinker:
         by_blob: dict[int, list[int]] = {}
         for tid, j in owner.items():
             by_blob.setdefault(j, []).append(tid)
+        # several tracklets on one blob: a fragment (a part of a person seen apart for a while:
+        # inside the main tracklet's box, and much shorter or too young to count) is absorbed
+        # and ends; two real people share the blob (occlusion) and coast until they come apart
+        young = self.params.min_presence_s * self.fps
+        for j, ids in list(by_blob.items()):
+            if len(ids) < 2:
+                continue
+            main = max(ids, key=lambda i: (self.tracklets[i].height * (1.0 if self.tracklets[i].n_seen >= young else 0.5),
+                                           self.tracklets[i].n_seen))
+            tm = self.tracklets[main]
+            around = tm.predicted_box(index)
+            keep = [main]
+            for i in ids:
+                if i == main:
+                    continue
+                t = self.tracklets[i]
+                if (t.height < 0.6 * tm.height or t.n_seen < young) and _inside_fraction(t.predicted_box(index), around) >= 0.8:
+                    t.ended = True
+                    del owner[i]
+                else:
+                    keep.append(i)
+            by_blob[j] = keep
         shared = {tid for ids in by_blob.values() if len(ids) > 1 for tid in ids}
         # an unclaimed blob beside or inside an owned one joins it (a body split by an occluder or a gap)
         parts: dict[int, list[int]] = {}
@@ -403,6 +431,8 @@ class PersonLinker:
             blobs, owner = _join_parts(blobs, owner, parts, mask.shape)
         state: dict[int, str] = {}
         for t in live:
+            if t.ended:  # absorbed as a fragment this frame
+                continue
             if t.id not in owner:
                 state[t.id] = "left" if t.border else "coasting"
                 if index - t.last_seen > self.max_gap:
@@ -411,6 +441,8 @@ class PersonLinker:
             b = blobs[owner[t.id]]
             if t.id in shared:
                 state[t.id] = "merged"
+                if index - t.last_seen > self.max_gap:
+                    t.ended = True  # merged too long: no longer followed apart
                 t.n_seen += 1
                 t.score += (t.height / h_img) ** 2
                 continue  # coasts on its prediction: the shared blob's centre is no one's
@@ -492,7 +524,8 @@ def _join_parts(blobs, owner, parts, shape):
             hist = sum(m.hist * m.area for m in members) / np.float32(area)
             sides = sorted({s for m in members for s in m.border.split(",") if s})
             b = Blob(bbox=(x0, y0, x1, y1), crop=crop, area=area, hist=hist.astype(np.float32), border=",".join(sides),
-                     parts=sum(m.parts for m in members))
+                     parts=sum(m.parts for m in members),
+                     main_fraction=max(m.area * m.main_fraction for m in members) / max(area, 1))
         remap[j] = len(new)
         new.append(b)
     return new, {tid: remap[j] for tid, j in owner.items()}
@@ -552,7 +585,7 @@ def target_frame(links: FrameLinks, tid: int | None) -> TargetFrame:
                            "the target overlaps person " + ",".join(map(str, others)), tid)
     if b.border:
         return TargetFrame(links.index, None, links.shape, "partial", f"the target is cut by the {b.border} image border", tid)
-    if b.parts > 1:
+    if b.main_fraction < _WHOLE:
         return TargetFrame(links.index, None, links.shape, "partial",
                            f"the target is split into {b.parts} parts (an occluder in front, or a gap in the mask)", tid)
     return TargetFrame(links.index, b, links.shape, "ok", "", tid)

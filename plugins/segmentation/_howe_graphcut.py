@@ -51,6 +51,7 @@ class DeviationParams(StageParams):
     )
     shadow_max_hue: float = Field(0.03, ge=0.0, le=1.0, description="Shadow test: largest chroma-weighted hue difference |H - mu_H| min(S, mu_S) (turns).")
     shadow_max_saturation: float = Field(0.1, ge=0.0, le=1.0, description="Shadow test: largest |S - mu_S|.")
+    shadow_max_saturation_drop: float | None = Field(None, ge=0.0, le=1.0, description="Shadow test: largest drop mu_S - S (outdoor shadows on sunlit grass lose saturation); null = shadow_max_saturation (symmetric).")
     shadow_window: int = Field(7, ge=3, le=101, description="Shadow test: side of the window of the texture correlation (odd).")
     shadow_min_correlation: float = Field(0.5, ge=-1.0, le=1.0, description="Shadow test: smallest correlation of frame and background value over the window (the background's texture shows through a shadow, not through a garment).")
     shadow_min_texture: float = Field(0.01, ge=0.0, le=1.0, description="Shadow test: smallest local std of the background value for the texture test to count (no shadow on textureless background).")
@@ -110,6 +111,7 @@ class DeviationSegmenter(BufferedSegmenter):
         if p.shadow_value_ratio is not None:
             shadow = ShadowTest.make(model, value_ratio=p.shadow_value_ratio, max_hue=p.shadow_max_hue,
                                      max_saturation=p.shadow_max_saturation, window=p.shadow_window,
+                                     max_saturation_drop=p.shadow_max_saturation_drop,
                                      min_correlation=p.shadow_min_correlation, min_texture=p.shadow_min_texture)
         return FittedHSV(model=model, terms=terms, shadow=shadow)
 

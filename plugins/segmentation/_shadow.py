@@ -6,7 +6,10 @@ moving objects, ghosts, and shadows in video streams", IEEE PAMI 2003). A pixel 
 when
 
 * ``lo <= V / mu_V <= hi`` (darker than the background, but not black),
-* ``|S - mu_S| <= max_saturation``, and
+* ``-max_saturation_drop <= S - mu_S <= max_saturation`` (the drop bound defaults to
+  ``max_saturation``: the symmetric test; outdoors a shadow on sunlit grass or leaves loses
+  much of its saturation, 0.17-0.19 in the median on the Sports2D demo clip, while it keeps
+  its hue and texture), and
 * ``|H - mu_H| min(S, mu_S) <= max_hue``: the chroma-weighted hue difference of eq 1, in
   turns (hue counts only as far as both colours are saturated).
 
@@ -53,7 +56,8 @@ class ShadowTest:
         Window mean and standard deviation of ``mu_V``.
     textured : ndarray (H, W) bool
         ``std_b >= min_texture``.
-    value_ratio, max_hue, max_saturation, window, min_correlation : see :func:`shadow_mask`
+    value_ratio, max_hue, max_saturation, window, min_correlation, max_saturation_drop : see
+        :func:`shadow_mask`
     """
 
     model: HSVBackgroundModel
@@ -66,11 +70,12 @@ class ShadowTest:
     max_saturation: float
     window: int
     min_correlation: float
+    max_saturation_drop: float | None = None
 
     @classmethod
     def make(cls, model: HSVBackgroundModel, *, value_ratio: tuple[float, float], max_hue: float,
              max_saturation: float, window: int = 7, min_correlation: float = 0.5,
-             min_texture: float = 0.01) -> "ShadowTest":
+             min_texture: float = 0.01, max_saturation_drop: float | None = None) -> "ShadowTest":
         lo, hi = (float(x) for x in value_ratio)
         if not 0.0 < lo < hi <= 1.0:
             raise ValueError(f"value_ratio must satisfy 0 < lo < hi <= 1, got {value_ratio}")
@@ -82,7 +87,8 @@ class ShadowTest:
         std_b = np.sqrt(np.maximum(_box(mu_v * mu_v, int(window)) - mb * mb, f32(0)))
         return cls(model=model, inv_mu_v=f32(1) / np.maximum(mu_v, f32(1 / 255)), mean_b=mb, std_b=std_b,
                    textured=std_b >= f32(min_texture), value_ratio=(lo, hi), max_hue=float(max_hue),
-                   max_saturation=float(max_saturation), window=int(window), min_correlation=float(min_correlation))
+                   max_saturation=float(max_saturation), window=int(window), min_correlation=float(min_correlation),
+                   max_saturation_drop=None if max_saturation_drop is None else float(max_saturation_drop))
 
     def apply(self, codes: np.ndarray) -> np.ndarray:
         """Shadow pixels of one frame's HSV codes (H, W, 3) uint8 -> (H, W) bool."""
@@ -98,7 +104,11 @@ class ShadowTest:
         out = (ratio >= lo) & (ratio <= hi) & self.textured
         s = codes[..., 1].astype(f32)
         s *= f32(1 / 255)
-        out &= np.abs(s - mu_s) <= self.max_saturation
+        if self.max_saturation_drop is None:
+            out &= np.abs(s - mu_s) <= self.max_saturation
+        else:
+            ds = s - mu_s
+            out &= (ds <= self.max_saturation) & (ds >= -self.max_saturation_drop)
         h = (codes[..., 0] + m.hue_offset).astype(f32)  # uint8 add wraps: linearized hue
         h *= f32(1 / 256)
         out &= np.abs(h - mu_h) * np.minimum(s, mu_s) <= self.max_hue
@@ -119,7 +129,7 @@ def _box(a: np.ndarray, window: int) -> np.ndarray:
 
 def shadow_mask(codes: np.ndarray, model: HSVBackgroundModel, *, value_ratio: tuple[float, float],
                 max_hue: float, max_saturation: float, window: int = 7, min_correlation: float = 0.5,
-                min_texture: float = 0.01) -> np.ndarray:
+                min_texture: float = 0.01, max_saturation_drop: float | None = None) -> np.ndarray:
     """Pixels whose colour is a darkened copy of the background's (module docstring).
 
     One-shot form of :class:`ShadowTest` (which precomputes the background's terms for many
@@ -136,6 +146,8 @@ def shadow_mask(codes: np.ndarray, model: HSVBackgroundModel, *, value_ratio: tu
         Largest chroma-weighted hue difference (turns x saturation).
     max_saturation : float, keyword-only
         Largest saturation difference (unit saturation).
+    max_saturation_drop : float, optional, keyword-only
+        Largest saturation *drop* ``mu_S - S`` (default: ``max_saturation``).
     window : int, keyword-only
         Side of the texture window (odd, >= 3).
     min_correlation : float, keyword-only
@@ -149,4 +161,5 @@ def shadow_mask(codes: np.ndarray, model: HSVBackgroundModel, *, value_ratio: tu
     ndarray of shape (H, W), bool
     """
     return ShadowTest.make(model, value_ratio=value_ratio, max_hue=max_hue, max_saturation=max_saturation,
-                           window=window, min_correlation=min_correlation, min_texture=min_texture).apply(codes)
+                           window=window, min_correlation=min_correlation, min_texture=min_texture,
+                           max_saturation_drop=max_saturation_drop).apply(codes)

@@ -635,3 +635,32 @@ def test_refining_the_model_recovers_more_of_a_person_who_lingers():
     a = [mm.mask for mm in HoweGraphCut(n_model_frames=12).segment(iter(frames), background=iter(empty))]
     b = [mm.mask for mm in HoweGraphCut(n_model_frames=12, refine_rounds=2).segment(iter(frames), background=iter(empty))]
     assert all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_shadow_that_loses_saturation_needs_the_drop_bound_and_the_garment_stays():
+    """An outdoor shadow (darker and paler: saturation 0.4 -> about 0.24) fails the symmetric
+    saturation bound (0.1) and passes with shadow_max_saturation_drop = 0.3; the flat garment
+    stays foreground (the texture test), the red square too."""
+    from recogpose_plugins.segmentation._shadow import shadow_mask
+
+    frames, person, shadow, garment = _shadow_scene()
+    pale = []
+    for f in frames:
+        img = f.image.astype(np.float32)
+        if f.index >= 12:
+            grey = img[shadow].mean(axis=1, keepdims=True)
+            img[shadow] = 0.6 * img[shadow] + 0.4 * grey
+        pale.append(Frame(index=f.index, image=np.clip(img, 0, 255).astype(np.uint8)))
+    codes = np.stack([hsv_codes(f.image) for f in pale[:12]])
+    model = fit_background_model(codes)
+    kw = dict(value_ratio=(0.4, 0.95), max_hue=0.03, max_saturation=0.1)
+    inner = cv2.erode(shadow.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    frame = hsv_codes(pale[20].image)
+    assert shadow_mask(frame, model, **kw)[inner].mean() < 0.2
+    drop = shadow_mask(frame, model, **kw, max_saturation_drop=0.3)
+    assert drop[inner].mean() > 0.8 and drop[garment].mean() < 0.1 and drop[person].mean() == 0.0
+    sym, ours = ([m.mask for m in HoweGraphCut(n_model_frames=12, shadow_value_ratio=(0.4, 0.95), **extra)
+                  .segment(iter(pale))][12:] for extra in ({}, {"shadow_max_saturation_drop": 0.3}))
+    # the cut keeps a rim along the shadow's edges, where the texture window straddles them
+    assert np.mean([m[shadow].mean() for m in sym]) > 0.8 and np.mean([m[shadow].mean() for m in ours]) < 0.45
+    assert all(m[person].mean() > 0.95 and m[garment].mean() > 0.9 for m in ours)

@@ -123,8 +123,8 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
 
 def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
-    in the chainer's forward-travel prior and the segmenter's shadow test and model refits; the
-    paper presets keep them off."""
+    in the chainer's forward-travel prior and the segmenter's shadow test, model refits and target
+    selection; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
 
     catalog = load_catalog()
@@ -135,6 +135,9 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert a["segmenter"].pop("shadow_value_ratio") != "none"
         assert b["segmenter"].pop("shadow_value_ratio") == "none"
         assert a["segmenter"].pop("refine_rounds") > 0 and b["segmenter"].pop("refine_rounds", 0) == 0
+        assert isinstance(a["segmenter"].pop("target"), dict) and b["segmenter"].pop("target") == "none"
+        assert a["segmenter"].pop("shadow_max_saturation_drop") > 0
+        assert b["segmenter"].pop("shadow_max_saturation_drop") == "none"
         a["chainer"].pop("travel_window_s", None)
         b["chainer"].pop("travel_window_s", None)
         assert a == b
