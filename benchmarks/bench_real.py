@@ -122,19 +122,27 @@ class RealClip:
     walker: Walker | None = None
     empty_frames: tuple | None = None  # frames with nobody in view but the excluded region
     exclude_box: tuple | None = None   # (x0, y0, x1, y1) full-res region left out of the false-foreground measure
+    max_frames: int | None = None      # the first frames only (time on this shared machine)
+    presets: tuple = ("recogpose", "howe2008")
 
 
-# Annotated by eye on the source frames (see the contact sheet): the walker's box centre and height.
-DEMO_WALKER = Walker(keys=(), in_view=(0, 0), whole=())
+# The walker of the demo clip, full-resolution pixels. Her blob's box in the clean frames 85-178
+# (segmenter masks at half size, checked by eye on the frames) lies on a straight line: centre
+# x = 1194 - 10.44 (frame - 85), y = 726, height 410-422 (head at y 520, feet at 930). Her first
+# parts emerge from behind the tree trunks at the right edge in frame 35, her back clears the
+# trunk at frame 67, she touches the left border at frame 186 and is gone after frame 200.
+DEMO_WALKER = Walker(keys=((35, 1716.0, 726.0, 410.0), (85, 1194.0, 726.0, 408.0), (178, 223.0, 729.0, 422.0),
+                           (200, -7.0, 729.0, 422.0)),
+                     in_view=(35, 200), whole=((67, 185),))
 
 CLIPS = [
     RealClip("sports2d_demo", Path("/work/shared/data/video/real/sports2d_demo.mp4"),
              "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
              "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
-             empty_frames=(0, 35), exclude_box=(220, 0, 720, 470)),
+             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470)),
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
              "OpenCV sample video (Debian opencv-doc 4.6.0, examples/data/vtest.avi)",
-             "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0),
+             "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0, max_frames=300, presets=("recogpose",)),
 ]
 
 
@@ -186,10 +194,12 @@ class CachedSegmenter(Segmenter):
 
     name = "cached"
 
-    def __init__(self, real: Segmenter, video: Path, cache: Path, *, rerun: bool):
+    def __init__(self, real: Segmenter, video: Path, cache: Path, *, rerun: bool, max_frames: int | None = None):
         self.params = real.params
         self._real = real
-        key = hashlib.sha256((real.name + real.params.model_dump_json(exclude={"target"})).encode()).hexdigest()[:12]
+        self.max_frames = max_frames
+        key = hashlib.sha256((real.name + real.params.model_dump_json(exclude={"target"}) + str(max_frames))
+                             .encode()).hexdigest()[:12]
         self.path = cache / "bench_real" / "masks" / f"{Path(video).stem}_{key}.npz"
         self.seconds = (float("nan"), float("nan"))
         if rerun and self.path.is_file() and self.path not in _FRESH:
@@ -198,7 +208,7 @@ class CachedSegmenter(Segmenter):
 
     def _compute(self):
         t0, c0 = time.perf_counter(), _cpu()
-        masks = [np.packbits(m.mask) for m in self._real.segment(read_video(self.video))]
+        masks = [np.packbits(m.mask) for m in self._real.segment(read_video(self.video, max_frames=self.max_frames))]
         info = video_info(self.video)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(self.path, packed=np.stack(masks), shape=np.array([info.height, info.width]),
@@ -219,18 +229,17 @@ class CachedSegmenter(Segmenter):
 _FRESH: set = set()
 
 
-def cached_pipeline(preset: str, video: Path, cache: Path, *, rerun: bool):
+def cached_pipeline(preset: str, video: Path, cache: Path, *, rerun: bool, max_frames: int | None = None):
     """The preset's pipeline with its segmenter's masks of ``video`` cached (:class:`CachedSegmenter`)."""
     pipe = pipeline(preset)
-    return dataclasses.replace(pipe, segmenter=CachedSegmenter(pipe.segmenter, video, cache, rerun=rerun))
+    return dataclasses.replace(pipe, segmenter=CachedSegmenter(pipe.segmenter, video, cache, rerun=rerun,
+                                                               max_frames=max_frames))
 
 
 @dataclass
 class Run:
     out: Path
-    wall: float = float("nan")
-    cpu: float = float("nan")
-    cached: bool = False
+    timing: dict
 
 
 def track(clip: RealClip, video: Path, preset: str, library: PoseLibrary, cache: Path, *, rerun: bool,
@@ -239,22 +248,22 @@ def track(clip: RealClip, video: Path, preset: str, library: PoseLibrary, cache:
     out = cache / "bench_real" / clip.name / tag
     done = out / "timing.json"
     if done.is_file() and not rerun:
-        t = json.loads(done.read_text())
-        return Run(out, t["wall"], t["cpu"], cached=True)
+        return Run(out, json.loads(done.read_text()))
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    pipe = cached_pipeline(preset, video, cache, rerun=rerun)
+    pipe = cached_pipeline(preset, video, cache, rerun=rerun, max_frames=clip.max_frames)
     t0, c0 = time.perf_counter(), _cpu()
-    kw = dict(progress=False, overlay=True, viewer=False)
+    kw = dict(progress=False, overlay=True, viewer=False, max_frames=clip.max_frames)
     if all_people:
         run_people(video, pipe, library, out, **kw)
     else:
         run_tracking(video, pipe, library, out, **kw)
     wall, cpu = time.perf_counter() - t0, _cpu() - c0
-    done.write_text(json.dumps({"wall": wall, "cpu": cpu, "load": os.getloadavg(),
-                                "segment_wall": pipe.segmenter.seconds[0], "segment_cpu": pipe.segmenter.seconds[1]}))
-    return Run(out, wall, cpu)
+    timing = {"wall": wall, "cpu": cpu, "load": os.getloadavg()[0],
+              "segment_wall": pipe.segmenter.seconds[0], "segment_cpu": pipe.segmenter.seconds[1]}
+    done.write_text(json.dumps(timing))
+    return Run(out, timing)
 
 
 def read_track(folder: Path):
@@ -375,14 +384,14 @@ def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, r
     out = cache / "bench_real" / clip.name / f"ff_{preset}.json"
     if out.is_file() and not rerun:
         return json.loads(out.read_text())
-    seg = cached_pipeline(preset, video, cache, rerun=rerun).segmenter
+    seg = cached_pipeline(preset, video, cache, rerun=rerun, max_frames=clip.max_frames).segmenter
     fps = video_info(video).fps or 30.0
     linker = PersonLinker(TargetParams(), fps=fps)
     empty, links, packed = [], [], []
     first_centre: dict[int, np.ndarray] = {}
     travel: dict[int, float] = {}
     t0, c0 = time.perf_counter(), _cpu()
-    frames = read_video(video)
+    frames = read_video(video, max_frames=clip.max_frames)
     shape = None
     for m in seg.segment(frames):
         shape = m.mask.shape
@@ -545,12 +554,16 @@ def main(argv=None) -> int:
         info = video_info(video)
         lines += [f"## {clip.name}", "", f"Source: {clip.source}; licence: {clip.licence}. Tracked at "
                   f"{info.width}x{info.height} (scale {clip.scale:g} of the original), {info.fps:g} fps, "
-                  f"{info.n_frames} frames.", ""]
-        runs = {p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in ("recogpose", "howe2008")}
+                  f"{info.n_frames} frames" + ("" if clip.max_frames is None else f", the first {clip.max_frames} tracked")
+                  + ".", ""]
+        runs = {p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in clip.presets}
         runs["all"] = track(clip, video, "recogpose", library, args.cache, rerun=args.rerun, all_people=True)
-        lines += ["| run | wall s | CPU s |", "|---|---|---|"]
+        lines += ["| run | wall s | CPU s | of which segmenting (once per preset, masks replayed after): wall / CPU s "
+                  "| load average |", "|---|---|---|---|---|"]
         for k, r in runs.items():
-            lines.append(f"| {k} | {r.wall:.0f} | {r.cpu:.0f} |")
+            t = r.timing
+            lines.append(f"| {k} | {t['wall']:.0f} | {t['cpu']:.0f} | {t['segment_wall']:.0f} / {t['segment_cpu']:.0f} | "
+                         f"{t['load']:.1f} |")
         lines.append("")
         doc, rows = read_track(runs["recogpose"].out)
         people = people_summary(runs["all"].out)
@@ -562,7 +575,7 @@ def main(argv=None) -> int:
             w = clip.walker
             lines += ["| preset | valid frames | on the walker | valid outside her frames | coverage (wholly in "
                       "view) | facing within 45 deg | median facing error deg |", "|---|---|---|---|---|---|---|"]
-            for p in ("recogpose", "howe2008"):
+            for p in clip.presets:
                 d, _ = read_track(runs[p].out)
                 o, fa = on_walker(d, w, clip.scale), facing(d, w)
                 lines.append(f"| {p} | {o['n_valid']} | {o['right']} ({fmt(o['right'] / max(o['n_valid'], 1), 3)}) | "
@@ -579,7 +592,7 @@ def main(argv=None) -> int:
                           f"| {agree['n']} | {len(agree['failed'])} | {fmt(agree['strict_mean'], 3)} | "
                           f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} |",
                           ""]
-        ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in ("recogpose", "howe2008")}
+        ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
         lines += ["False foreground (fractions of the image; `empty`: frames "
                   f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
                   "moving people`: every frame, the foreground outside the boxes of the people who travel):", "",
