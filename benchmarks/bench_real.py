@@ -542,8 +542,22 @@ def main(argv=None) -> int:
     lines = ["# Real footage (bench_real.py)", "",
              "Command: `nice -n 10 python benchmarks/bench_real.py --cache /work/cache-real --library "
              f"{args.library}" + (" --reference-python PY" if args.reference_python else "") + " --rerun`",
-             f"(library: {library.manifest.get('n_entries', '?')} entries; machine load average at the start "
-             f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}, 2 cores shared)", ""]
+             f"(library `{args.library.name}`; machine load average when this page was written "
+             f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}, 2 cores shared by five engineers; the load at each "
+             "run is in its timing row). Results are cached under `<cache>/bench_real/` (`--rerun` tracks again).", "",
+             "Measures (no 3D truth; docstring of benchmarks/bench_real.py):",
+             "- *on the walker*: valid frames whose tracked pelvis lies within half a body height of the annotated "
+             "walker's box centre, horizontally and vertically; *valid outside her frames*: valid frames before she "
+             "enters or after she has left;",
+             "- *coverage*: valid frames among those where she is wholly in view (annotated: clear of the border and "
+             "of the tree trunks);",
+             "- *facing*: against -90 degrees while she travels image-left (+90 image-right), the sign from the "
+             "annotated travel;",
+             "- *2D agreement*: MediaPipe Pose 0.10.21 (legacy Pose, model_complexity 1, static images) on square "
+             "crops of 1.4 body heights around the annotated walker, mean over the 12 limb joints, in body heights.",
+             "The demo walker's annotation is a straight-line fit to her blob's box in the clean frames 85-178, "
+             "checked by eye on the frames (benchmarks/bench_real.py, `DEMO_WALKER`); it is not independent of the "
+             "segmenter, but it does not use the tracker or the target selection.", ""]
     for clip in CLIPS:
         if clip.name not in wanted:
             continue

@@ -372,14 +372,12 @@ class PersonLinker:
         owner: dict[int, int] = {}
         if live and blobs:
             cost = np.array([[self._cost(t, b, index) for b in blobs] for t in live])
-            big = 1e6
-            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
             for r, c in zip(rows, cols):
                 if np.isfinite(cost[r, c]):
                     owner[live[r].id] = int(c)
         claimed = set(owner.values())
         # a tracklet whose predicted box lies mostly inside a claimed blob has merged with it
-        merged: set[int] = set()
         for t in live:
             if t.id in owner:
                 continue
@@ -391,7 +389,6 @@ class PersonLinker:
                     best, frac = j, f
             if best is not None:
                 owner[t.id] = best
-                merged.add(t.id)
         by_blob: dict[int, list[int]] = {}
         for tid, j in owner.items():
             by_blob.setdefault(j, []).append(tid)
@@ -733,6 +730,18 @@ class People:
 def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: TargetParams | None = None) -> People:
     """Link a whole video and return every person present at least ``min_presence_s``.
 
+    Two steps on the tracklets after linking (the whole video is known here):
+
+    * *companions dropped*: a tracklet that spends 80 % of its frames within 1.5 body heights
+      of another at least 1 / 0.6 times its height is a part or the shadow of that person (a
+      shadow on a wall, an arm cut off by a flare), not a person. A small person who stays
+      that close to a tall one (a child holding a hand) is dropped too: follow them with
+      ``--target``;
+    * *chained*: a tracklet that starts within ``max_gap_s`` after another ended, its first
+      centre within two of the other's heights of its last one and its height within
+      ``max_height_ratio``, continues it (a person lost for a moment, e.g. through a jump or
+      a flip, comes back as a new tracklet).
+
     Memory: the blobs of every frame (cropped masks), not the frames.
 
     Parameters
@@ -744,13 +753,70 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
     Returns
     -------
     People
+        ``frames`` of a chained person follow each of its tracklets in turn.
     """
-    linker = PersonLinker(params or TargetParams(), fps=fps)
+    p = params or TargetParams()
+    linker = PersonLinker(p, fps=fps)
     all_links = [linker.update(m.index, m.mask, f.image) for f, m in pairs]
-    persons = sorted((t.id for t in linker.tracklets.values() if linker.eligible(t.id)),
-                     key=lambda i: (linker.tracklets[i].first, i))
-    frames = {p: [target_frame(lk, p) for lk in all_links] for p in persons}
-    return People(persons=persons, frames=frames, scores={p: linker.tracklets[p].score for p in persons})
+    seen: dict[int, dict[int, tuple[np.ndarray, float]]] = {}  # tracklet -> frame -> (centre, height)
+    for k, lk in enumerate(all_links):
+        for tid, j in lk.owner.items():
+            if lk.state.get(tid) in ("seen", "merged"):
+                b = lk.blobs[j]
+                seen.setdefault(tid, {})[k] = (b.centre, float(b.height))
+    young = p.min_presence_s * fps
+    ids = [t for t in sorted(seen, key=lambda i: min(seen[i])) if len(seen[t]) >= young]
+
+    def companion(t) -> bool:
+        for o in ids:
+            if o == t:
+                continue
+            near = sum(1 for k, (c, h) in seen[t].items() if k in seen[o] and h < 0.6 * seen[o][k][1]
+                       and np.linalg.norm(c - seen[o][k][0]) <= 1.5 * seen[o][k][1])
+            if near >= 0.8 * len(seen[t]):
+                return True
+        return False
+
+    ids = [t for t in ids if not companion(t)]
+    # chains: each tracklet continues at most one earlier one, greedily in order of start
+    nxt: dict[int, int] = {}
+    prev: dict[int, int] = {}
+    gap = max(1, int(round(p.max_gap_s * fps)))
+    for b in ids:
+        start = min(seen[b])
+        cb, hb = seen[b][start]
+        best, best_d = None, None
+        for a in ids:
+            if a == b or a in nxt:
+                continue
+            end = max(seen[a])
+            if not 0 < start - end <= gap:
+                continue
+            ca, ha = seen[a][end]
+            d = float(np.linalg.norm(cb - ca)) / max(ha, 1.0)
+            if d <= 2.0 and abs(math.log(max(hb, 1.0) / max(ha, 1.0))) <= math.log(p.max_height_ratio) \
+                    and (best_d is None or d < best_d):
+                best, best_d = a, d
+        if best is not None:
+            nxt[best], prev[b] = b, best
+    people = []
+    for t in ids:
+        if t in prev:
+            continue
+        chain = [t]
+        while chain[-1] in nxt:
+            chain.append(nxt[chain[-1]])
+        people.append(chain)
+    persons = [c[0] for c in people]
+    frames = {}
+    for c in people:
+        per = [target_frame(lk, c[0]) for lk in all_links]
+        for t in c[1:]:
+            first = min(seen[t])
+            per[first:] = [target_frame(lk, t) for lk in all_links[first:]]
+        frames[c[0]] = per
+    return People(persons=persons, frames=frames,
+                  scores={c[0]: sum(linker.tracklets[t].score for t in c) for c in people})
 
 
 class RecordedTarget:
