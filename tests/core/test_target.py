@@ -195,3 +195,19 @@ def test_a_post_in_front_splits_the_target_and_the_frames_are_partial():
     assert split and all(status[i] == "partial" and "split" in out[i][2].reason for i in split)
     assert all(status[i] == "ok" for i in range(n) if 20 + 5 * i + 20 < post.start - 2)
     assert len({tf.person for _, _, tf in out if tf.person is not None}) == 1
+
+
+def test_link_people_drops_a_shadow_that_follows_a_person_and_chains_a_jump():
+    """A small blob always just below a person (a shadow on a wall) is not a person; a person
+    who vanishes for 3 frames and comes back 30 px on (a flip) is the same person."""
+    n = 40
+    body = lambda i: None if 20 <= i < 23 else (20 + 2 * i + (30 if i >= 23 else 0), 10, 16, 50)
+    shade = lambda i: (22 + 2 * i, 66, 10, 22)  # follows the body, 0.44 of its height
+    other = lambda i: (170, 40, 14, 46)  # someone else, far away
+    clip = _clip([(30, body), (90, shade), (230, other)], n)
+    people = link_people(iter(clip), fps=FPS, params=PARAMS.model_copy(update={"min_area_px": 40}))
+    assert len(people.persons) == 2, people.persons
+    walker = next(p for p in people.persons if people.frames[p][0].ok and _centre_x(people.frames[p][0].mask) < 100)
+    ok = [tf.index for tf in people.frames[walker] if tf.ok]
+    assert ok[0] == 0 and ok[-1] == n - 1 and len(ok) >= n - 6
+    assert all(_centre_x(people.frames[walker][i].mask) > 80 for i in range(25, n) if people.frames[walker][i].ok)
