@@ -532,6 +532,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reference-python", default=None,
                     help="interpreter with MediaPipe (the bench-real extra) for the 2D reference; off without it")
     ap.add_argument("--clips", default=",".join(c.name for c in CLIPS))
+    ap.add_argument("--presets", default=None, help="comma-separated presets instead of each clip's (recogpose first)")
     ap.add_argument("--rerun", action="store_true", help="track again instead of reading cached results")
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
     ap.add_argument("--suite", type=Path, default=None,
@@ -540,8 +541,8 @@ def main(argv=None) -> int:
     library = PoseLibrary.open(args.library)
     wanted = args.clips.split(",")
     lines = ["# Real footage (bench_real.py)", "",
-             "Command: `nice -n 10 python benchmarks/bench_real.py --cache /work/cache-real --library "
-             f"{args.library}" + (" --reference-python PY" if args.reference_python else "") + " --rerun`",
+             "Command: `nice -n 10 python benchmarks/bench_real.py " + " ".join(sys.argv[1:] if argv is None else argv)
+             + "` (`--reference-python`: a virtual environment with the `bench-real` extra)",
              f"(library `{args.library.name}`; machine load average when this page was written "
              f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}, 2 cores shared by five engineers; the load at each "
              "run is in its timing row). Results are cached under `<cache>/bench_real/` (`--rerun` tracks again).", "",
@@ -564,14 +565,18 @@ def main(argv=None) -> int:
         if not clip.path.is_file():
             lines += [f"## {clip.name}", "", f"Skipped: {clip.path} is absent.", ""]
             continue
+        if args.presets is not None:
+            clip = dataclasses.replace(clip, presets=tuple(args.presets.split(",")))
         video = prepare(clip, args.cache)
         info = video_info(video)
         lines += [f"## {clip.name}", "", f"Source: {clip.source}; licence: {clip.licence}. Tracked at "
                   f"{info.width}x{info.height} (scale {clip.scale:g} of the original), {info.fps:g} fps, "
                   f"{info.n_frames} frames" + ("" if clip.max_frames is None else f", the first {clip.max_frames} tracked")
                   + ".", ""]
-        runs = {p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in clip.presets}
+        runs = {"recogpose": track(clip, video, "recogpose", library, args.cache, rerun=args.rerun)}
         runs["all"] = track(clip, video, "recogpose", library, args.cache, rerun=args.rerun, all_people=True)
+        runs.update({p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in clip.presets
+                     if p != "recogpose"})
         lines += ["| run | wall s | CPU s | of which segmenting (once per preset, masks replayed after): wall / CPU s "
                   "| load average |", "|---|---|---|---|---|"]
         for k, r in runs.items():

@@ -82,7 +82,7 @@ class TargetParams(StageParams):
     link_radius: float = Field(0.006, ge=0.0, le=0.1, description="Components closer than this fraction of the image height (at least 2 px) are one blob.")
     border_margin_px: int = Field(2, ge=0, le=100, description="A person whose blob comes this close to the image border is cut by it (status partial).")
     max_gap_s: float = Field(1.0, ge=0.0, le=60.0, description="A tracklet unseen this long (seconds) ends.")
-    min_presence_s: float = Field(0.5, ge=0.0, le=60.0, description="Tracklets present less long (seconds) are never the target nor a person of --all-people.")
+    min_presence_s: float = Field(0.2, ge=0.0, le=60.0, description="Tracklets present less long (seconds) are never the target nor a person of --all-people.")
     lookahead_s: float = Field(3.0, ge=0.0, le=600.0, description="Default rule: the target is chosen this long (seconds) after each frame; frames are held meanwhile (memory: this many frames).")
     max_distance: float = Field(0.75, gt=0.0, le=10.0, description="Linking gate: largest distance of a blob's centre from a tracklet's prediction, in tracklet heights (grows by 0.1 per frame unseen).")
     max_height_ratio: float = Field(1.6, gt=1.0, le=10.0, description="Linking gate: largest ratio of a blob's height to a tracklet's (either way).")
