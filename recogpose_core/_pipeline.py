@@ -42,11 +42,15 @@ class FrameReport:
     ----------
     index : int
     status : str
-        ``"ok"``, ``"no_person"`` (empty or too small mask) or ``"lost"``.
+        ``"ok"``, ``"no_person"`` (empty or too small mask) or ``"lost"``; with a target
+        selector, also its statuses (``"absent"``, ``"hidden"``, ``"occluded"``,
+        ``"partial"``; :mod:`recogpose_core._target`).
     mask_area : int
     pool_size : int
     n_scored : int
         Library entries scored by retrieval.
+    reason : str
+        Why the frame is not tracked, from the target selector ("" otherwise).
     """
 
     index: int
@@ -54,6 +58,7 @@ class FrameReport:
     mask_area: int
     pool_size: int
     n_scored: int
+    reason: str = ""
 
 
 @dataclass(frozen=True)
@@ -114,6 +119,8 @@ class TrackingResult:
         Total seconds spent per stage (segment, flow, features, retrieve, chain, smooth).
     stream : StreamStats or None
         How a streamed run decided its frames.
+    target : str or None
+        The person followed (``"person N"``) when a target selector ran, else None.
     """
 
     track: PoseTrack
@@ -122,6 +129,7 @@ class TrackingResult:
     reports: list
     timings: dict = field(default_factory=dict)
     stream: StreamStats | None = None
+    target: str | None = None
 
     @property
     def n_frames(self) -> int:
@@ -142,6 +150,7 @@ def track_frames(
     lag_frames: int | None = None,
     checkpoint: Checkpoint | None = None,
     overlap: bool = True,
+    target=None,
 ) -> TrackingResult:
     """Track one video.
 
@@ -180,6 +189,10 @@ def track_frames(
         Run the front half (decoding, segmentation, boundary, flow) in a second thread, up to
         two frames ahead of features, retrieval and chain (:func:`run_ahead`; the same
         results, on two cores in less time). False: one thread.
+    target : TargetSelector, optional, keyword-only
+        Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
+        becomes that person's alone, frames without them are not tracked (their status and
+        reason in the reports). None: the whole mask (its largest component), the paper's.
 
     Returns
     -------
@@ -246,42 +259,50 @@ def track_frames(
     seen = [0]  # frames the segmenter has handed out
 
     def front():
-        """Segment, then (person frames) boundary and flow: ``(consumed, frame, mask, boundary, flow)``."""
+        """Segment, select the target, then (person frames) boundary and flow:
+        ``(consumed, frame, mask, boundary, flow, chosen)``."""
         prev = prev_frame
         t0 = time.perf_counter()
         if background is None:
             masks = stages.segmenter.segment(tee())
         else:
             masks = stages.segmenter.segment(tee(), background=background)
+        def paired():
+            for mask in masks:
+                frame = buffered.pop(0)
+                if frame.index != mask.index:
+                    raise RuntimeError(f"segmenter returned mask {mask.index} for frame {frame.index}")
+                seen[0] += 1
+                yield frame, mask
+
+        # the per-frame mask filter: the target person's own mask and status (None: the whole
+        # mask, the paper's). A resumed run feeds it the frames before the checkpoint again, so
+        # that its tracklets are those of the uninterrupted run.
+        selected = ((f, m, None) for f, m in paired()) if target is None else target.select(paired())
         consumed = 0
-        for mask in masks:
+        for frame, mask, chosen in selected:
             timings["segment"] += time.perf_counter() - t0
-            frame = buffered.pop(0)
-            if frame.index != mask.index:
-                raise RuntimeError(f"segmenter returned mask {mask.index} for frame {frame.index}")
             consumed += 1
-            seen[0] = consumed
             if consumed <= skip:  # resumed: done before the checkpoint (segmented again for the model)
                 read_at.pop(frame.index, None)
                 t0 = time.perf_counter()
                 continue
-            # -- per-frame mask filter (person / target selection) goes here, before the features --
             h, w = mask.mask.shape
             boundary = None
-            if mask.area >= min_area_fraction * h * w:
+            if (mask.area >= min_area_fraction * h * w) if chosen is None else chosen.ok:
                 boundary = extract_boundary(mask.mask, n_points=n_points)
             flow = None
             if boundary is not None and prev is not None:
                 t = time.perf_counter()
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
-            yield consumed, frame, mask, boundary, flow
+            yield consumed, frame, mask, boundary, flow, chosen
             prev = frame
             t0 = time.perf_counter()
 
     consumed = skip
     # the front half (decoding, segmentation, flow) runs a frame or two ahead in a second thread
-    for consumed, frame, mask, boundary, flow in (run_ahead(front()) if overlap else front()):
+    for consumed, frame, mask, boundary, flow, chosen in (run_ahead(front()) if overlap else front()):
         if on_mask is not None:
             on_mask(frame, mask)
         area = mask.area
@@ -290,7 +311,8 @@ def track_frames(
             pool = None
             t = time.perf_counter()
             sample = stages.chainer.observe(obs)
-            reports.append(FrameReport(frame.index, "no_person", area, 0, 0))
+            status = "no_person" if chosen is None or chosen.ok else chosen.status
+            reports.append(FrameReport(frame.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
             prev_pool = None  # recovery: global search on the next person frame
         else:
             t = time.perf_counter()
@@ -353,7 +375,7 @@ def track_frames(
     smooth = stages.smoother.smooth(raw)
     timings["smooth"] += time.perf_counter() - t
     return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings),
-                          stream=stream)
+                          stream=stream, target=None if target is None else target.describe())
 
 
 def concat_rows(rows: list[PoseTrack], *, fps: float) -> PoseTrack:
