@@ -140,7 +140,8 @@ def run_tracking(
     if stream and checkpoint_dir is not None and not live:
         key = {"video": _file_key(video), "background": _file_key(background), "max_frames": max_frames,
                "library": str(Path(library.path).resolve()), "config": config.model_dump(mode="json"),
-               "every": checkpoint_every, "masks": bool(overlay or viewer)}
+               "every": checkpoint_every, "masks": bool(overlay or viewer),
+               "target": None if target is None else repr(target), "lag_s": lag_s}
         try:
             ckpt = Checkpointer(checkpoint_dir, key=key, every=checkpoint_every, fresh=not resume)
         except CheckpointBusy:  # another run into the same --out: this one keeps none (and cannot be resumed)
