@@ -30,6 +30,7 @@ __all__ = [
     "momentum_cost",
     "facing_from_joints",
     "flow_match_cost",
+    "motion_rate_scales",
 ]
 
 BODY_MASS_KG = 70.0
@@ -296,3 +297,30 @@ def flow_match_cost(
         starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
         num[:, ks[starts]] += np.add.reduceat(err, starts, axis=1)
     return num / np.maximum(den, 1.0)[None, :] / max(float(height), 1.0)
+
+
+def motion_rate_scales(fps: float, library_fps: float) -> tuple[float, float]:
+    """Factors that put Q_mom (eq 14) and Q_flow (eq 15) of video at ``fps`` at the scale they
+    have at the library's frame rate.
+
+    With ``r = fps / library_fps`` (0.5 for 30 fps video against a 60 Hz library), a smooth
+    motion's change of velocity between successive frames grows as ``1 / r^2`` (acceleration
+    times the squared frame interval), so its Q_mom grows as ``1 / r^4``; its image flow grows
+    as ``1 / r``, and so does the flow mismatch of a candidate that is off by a constant
+    velocity. Scaling Q_mom by ``r^4`` and Q_flow by ``r`` keeps each term's value for the same
+    motion what it is at the library's rate, where ``lambda_1`` and ``lambda_2`` are balanced
+    against Q_frame (which does not depend on the frame rate).
+
+    Parameters
+    ----------
+    fps, library_fps : float
+        Frame rates of the video and of the library (> 0).
+
+    Returns
+    -------
+    (mom_scale, flow_scale) : tuple of float
+    """
+    if not (fps > 0 and library_fps > 0):
+        raise ValueError(f"frame rates must be positive, got fps={fps} and library_fps={library_fps}")
+    r = float(fps) / float(library_fps)
+    return r ** 4, r

@@ -9,6 +9,7 @@ leave-one-clip-out ``library.toml`` per clip; ``--list`` prints the suite.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,9 @@ def register(subparsers) -> None:
     p.add_argument("--only", metavar="NAME", action="append", help="with --suite: only this entry (repeatable)")
     p.add_argument("--list", action="store_true", help="print the suite entries and exit")
     p.add_argument("--force", action="store_true", help="with --suite: re-render clips that are already complete")
+    p.add_argument("--fps", type=float, default=None, metavar="HZ",
+                   help="frame rate of the video (the mocap is resampled to it; default 60): for one clip, "
+                   "and with --suite for every entry (same motions, cameras and seeds)")
     p.add_argument("--sheet", metavar="PNG", help="with --suite: also draw a contact sheet (frames, ground-truth "
                    "masks, and the library body model's silhouette of the same pose)")
     g = p.add_argument_group("one clip (unset options are drawn from --seed, see docs/evaluation.md)")
@@ -103,6 +107,8 @@ def _spec_from_args(args) -> SynthSpec:
                   pan_deg=args.pan, subject_scale=args.scale,
                   turn_radius_m=None if args.straight else args.radius, turn=args.turn,
                   image_size=_parse_size(args.size), codec=args.codec)
+    if args.fps is not None:
+        values["fps"] = args.fps
     try:
         return SynthSpec(**values)
     except pydantic.ValidationError as exc:
@@ -113,11 +119,13 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         _print_suite()
         return 0
+    if args.fps is not None and not 1.0 <= args.fps <= 240.0:
+        raise InputError(f"--fps must be between 1 and 240 Hz, got {args.fps:g}")
     if args.suite:
         if args.clip or args.out:
             raise InputError("give either --suite OUT_DIR or CLIP --out DIR, not both")
         return _run_suite(Path(args.suite), args.only, quiet=args.quiet, force=args.force, sheet=args.sheet,
-                          background_seconds=args.background_seconds)
+                          background_seconds=args.background_seconds, fps=args.fps)
     if not args.clip or args.out is None:
         raise InputError("recogpose synth needs CLIP and --out DIR (or --suite OUT_DIR); see --help")
     spec = _spec_from_args(args)
@@ -136,13 +144,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_suite(out: Path, only, *, quiet: bool, force: bool = False, sheet=None, background_seconds: float = 2.0) -> int:
+def _run_suite(out: Path, only, *, quiet: bool, force: bool = False, sheet=None, background_seconds: float = 2.0,
+               fps: float | None = None) -> int:
     from tqdm import tqdm
 
     try:
         entries = list(SUITE) if not only else [suite_entry(n) for n in only]
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    if fps is not None:  # the same entries (motions, cameras, seeds) at another frame rate
+        entries = [dataclasses.replace(e, spec=e.spec.model_copy(update={"fps": float(fps)})) for e in entries]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

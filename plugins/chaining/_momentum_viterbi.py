@@ -29,10 +29,15 @@ from recogpose_core._motion_terms import (
     flow_match_cost,
     momentum_cost,
     momentum_features,
+    motion_rate_scales,
     pair_velocities,
     part_kinematics,
 )
 from recogpose_core._viterbi import FORBIDDEN, viterbi2
+
+from recogpose_plugins.smoothing import valid_runs
+
+from ._swaps import repair_leg_swaps
 
 __all__ = ["MomentumViterbi", "FlowSamples"]
 
@@ -89,6 +94,22 @@ class MomentumViterbiParams(StageParams):
         0.5, gt=0, le=10,
         description="half-width (seconds) of the window the travel rates are fitted over (about half a gait cycle or more)",
     )
+    rate_normalize: bool = Field(
+        False,
+        description="not in the paper: express Q_mom and Q_flow at the library's frame spacing "
+        "(recogpose_core._motion_terms.motion_rate_scales), so that video at another frame rate than the "
+        "library's keeps the balance of eq 12's terms; false = the paper's per-video-frame terms",
+    )
+    swap_repair: bool = Field(
+        False,
+        description="not in the paper: after the chain, exchange the legs' sides on the runs of frames where "
+        "that removes more momentum change than it costs (plugins/chaining/_swaps.py); false = the paper's chain",
+    )
+    swap_penalty: float = Field(
+        1.0, ge=0, le=1e6,
+        description="cost of exchanging one frame's legs in the leg-side repair, in Q_frame units (percent of the "
+        "body's height), on top of the exchange's image displacement of the leg joints",
+    )
 
 
 class MomentumViterbi(Chainer):
@@ -141,7 +162,10 @@ class MomentumViterbi(Chainer):
             for k, v in terms.items():
                 diag[k][start:stop] = v
             start = stop
-        return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))])
+        joints = None
+        if model is not None and self.params.swap_repair:
+            joints, diag["leg_swap"] = model.post_chain(pools, choice, fps=fps)
+        return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))], joints=joints)
 
 
 def _index(pool, sample, i):
@@ -249,7 +273,7 @@ class _ChainModel:
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
         return costs
 
-    def terms(self, pools, samples, *, q_travel=None):
+    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
         Returns ``(unary, pair, triple, q_mom, q_flow)`` callables/lists as
@@ -258,6 +282,7 @@ class _ChainModel:
         Caches hold at most three frames, so memory does not grow with the video length.
         """
         p = self.params
+        mom_scale, flow_scale = self.rate_scales(fps)
         unary = [p.frame_unit * pool.q_frame / max(smp.height, 1.0) for pool, smp in zip(pools, samples)]
         if q_travel is not None:
             unary = [u + p.travel_weight * c for u, c in zip(unary, q_travel)]
@@ -292,12 +317,16 @@ class _ChainModel:
                         local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
                         frames_prev=gp.frames, reg_prev=pools[f - 1].registration,
                     )
+                    if flow_scale != 1.0:
+                        flow_cache[f] *= flow_scale
                 flow_cache.pop(f - 2, None)
             return flow_cache[f]
 
         def q_mom(f):
             if f not in mom_cache:
                 mom_cache[f] = momentum_cost(mom_features(f - 1), mom_features(f))
+                if mom_scale != 1.0:
+                    mom_cache[f] *= mom_scale
                 mom_cache.pop(f - 2, None)
             return mom_cache[f]
 
@@ -317,15 +346,25 @@ class _ChainModel:
 
         return unary, pair, triple, q_mom, q_flow
 
+    def rate_scales(self, fps: float | None) -> tuple[float, float]:
+        """Factors of Q_mom and Q_flow that put them at the library's frame spacing
+        (:func:`~recogpose_core._motion_terms.motion_rate_scales`); (1, 1) when
+        ``rate_normalize`` is off or ``fps`` is None."""
+        if not self.params.rate_normalize or fps is None:
+            return 1.0, 1.0
+        lib_fps = float((self.library.manifest.get("params") or {}).get("fps") or fps)
+        return motion_rate_scales(fps, lib_fps)
+
     def solve(self, pools, samples, *, fps: float):
         n = len(pools)
         rates = self.travel_rates(samples, fps=fps)
         prior = rates is not None and self.params.travel_weight > 0
-        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None)
+        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None,
+                                               fps=fps)
         path = viterbi2(unary, pair, triple).path
         # the chosen path's terms, re-evaluated on one-candidate pools (cheap)
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
-        u1, _, _, q_mom, q_flow = self.terms(chosen, samples)
+        u1, _, _, q_mom, q_flow = self.terms(chosen, samples, fps=fps)
         nan = np.full(n, np.nan)
         terms = {
             "q_frame": np.array([u1[f][0] for f in range(n)]),
@@ -338,7 +377,38 @@ class _ChainModel:
         }
         return path, terms
 
-    def track(self, pools, choice, *, fps, diagnostics, frame_index) -> PoseTrack:
+    def chosen_joints(self, pools, choice) -> np.ndarray:
+        """Canonical camera-frame joints of the chosen candidates, (F, 20, 3) units (NaN where none)."""
+        out = np.full((len(pools), len(CANONICAL_JOINTS), 3), np.nan)
+        for f in np.flatnonzero(choice >= 0):
+            c = choice[f]
+            out[f] = self.library.joints_camera(pools[f].entries[c:c + 1], pools[f].mirrored[c:c + 1])[0]
+        return out
+
+    def post_chain(self, pools, choice, *, fps: float) -> tuple[np.ndarray, np.ndarray]:
+        """The additions that work on the chained poses: the leg-side repair (``swap_repair``,
+        :func:`~recogpose_plugins.chaining._swaps.repair_leg_swaps`) over every run of chained frames.
+
+        Returns
+        -------
+        joints : ndarray of shape (F, 20, 3)
+            Camera-frame joints (units) to write instead of the chosen candidates' (NaN where none).
+        swapped : ndarray of shape (F,), float64
+            1 where the legs were exchanged, 0 where kept, NaN where no pose.
+        """
+        p = self.params
+        joints = self.chosen_joints(pools, choice)
+        swapped = np.where(choice >= 0, 0.0, np.nan)
+        mom_scale = self.rate_scales(fps)[0]
+        for a, b in valid_runs(choice >= 0):
+            rep = repair_leg_swaps(joints[a:b], part_frames=self.body.part_frames, com_local=self.com_local,
+                                   masses=self.masses, inertia_sqrt=self.inertia_sqrt, lambda_1=p.lambda_1,
+                                   mom_scale=mom_scale, penalty=p.swap_penalty, frame_unit=p.frame_unit)
+            joints[a:b] = rep.joints
+            swapped[a:b] = rep.swapped
+        return joints, swapped
+
+    def track(self, pools, choice, *, fps, diagnostics, frame_index, joints=None) -> PoseTrack:
         n = len(pools)
         j3 = np.full((n, len(HUMANEVA_INDEX), 3), np.nan)
         j2 = np.full((n, len(HUMANEVA_INDEX), 2), np.nan)
@@ -349,12 +419,13 @@ class _ChainModel:
         for f in np.flatnonzero(valid):
             pool = pools[f]
             c = choice[f]
-            joints = self.library.joints_camera(pool.entries[c:c + 1], pool.mirrored[c:c + 1])[0]
+            jf = (self.library.joints_camera(pool.entries[c:c + 1], pool.mirrored[c:c + 1])[0]
+                  if joints is None else joints[f])
             s, tx, ty = pool.registration[c]
-            j3[f] = (joints - joints[0]) [idx] * cm
-            j2[f, :, 0] = tx + s * joints[idx, 0]
-            j2[f, :, 1] = ty - s * joints[idx, 1]
-            facing[f] = facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP)
+            j3[f] = (jf - jf[0]) [idx] * cm
+            j2[f, :, 0] = tx + s * jf[idx, 0]
+            j2[f, :, 1] = ty - s * jf[idx, 1]
+            facing[f] = facing_from_joints(jf, l_hip=_L_HIP, r_hip=_R_HIP)
         diagnostics = dict(diagnostics)
         diagnostics["entry"] = np.array([pools[f].entries[choice[f]] if valid[f] else -1 for f in range(n)], dtype=np.float64)
         diagnostics["mirrored"] = np.array([float(pools[f].mirrored[choice[f]]) if valid[f] else np.nan for f in range(n)])

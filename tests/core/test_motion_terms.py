@@ -141,3 +141,25 @@ def test_limit_blas_threads_limits_inside_and_restores_after():
     assert [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"] == before
     with limit_blas_threads(None):
         assert [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"] == before
+
+
+def test_motion_rate_scales_make_q_mom_independent_of_the_frame_rate(body):
+    """A uniformly accelerated body sampled at 60 and at 30 fps: the raw Q_mom differs 16-fold,
+    the rate-scaled one is the same."""
+    from recogpose_core._motion_terms import motion_rate_scales
+
+    p = neutral_pose()
+    v, a = np.array([90.0, 0.0, 30.0]), np.array([-120.0, 20.0, 60.0])  # units/s, units/s^2
+
+    def at(fps):
+        t = np.arange(3) / fps
+        return [p + v * ti + 0.5 * a * ti * ti for ti in t]
+
+    q60, q30 = _q_mom(body, *at(60.0)), _q_mom(body, *at(30.0))
+    assert q30 == pytest.approx(16 * q60, rel=1e-3)
+    mom30, flow30 = motion_rate_scales(30.0, 60.0)
+    assert mom30 * q30 == pytest.approx(q60, rel=1e-3)
+    assert flow30 == pytest.approx(0.5)
+    assert motion_rate_scales(60.0, 60.0) == (1.0, 1.0)
+    with pytest.raises(ValueError, match="positive"):
+        motion_rate_scales(0.0, 60.0)

@@ -156,3 +156,48 @@ def test_mass_properties_come_from_the_library_manifest(library):
     assert m.shape == (len(body.part_names),) and i.shape[1:] == (3, 3) and c.shape[1:] == (3,)
     old = {k: v for k, v in library.manifest.items() if k != "mass_properties"}  # a library built before
     np.testing.assert_allclose(_mass_properties(old, body)[0], body.masses)
+
+
+def test_additions_off_in_howe2008_and_on_in_recogpose():
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import load_preset, resolve_config
+
+    cat = load_catalog()
+    paper = resolve_config(load_preset("howe2008"), cat).chainer.params
+    default = resolve_config(load_preset("recogpose"), cat).chainer.params
+    assert not paper.get("rate_normalize", False) and not paper.get("swap_repair", False)
+    assert default["rate_normalize"] is True and default["swap_repair"] is True
+
+
+def test_rate_normalize_scales_the_motion_terms_by_the_frame_rate(library):
+    """At the library's own rate the normalized terms are the paper's, bit for bit; at half the
+    rate Q_mom is scaled by 1/16 and Q_flow by 1/2 (diagnostics of the chosen path)."""
+    n = 6
+    pools = [_pool(i, [(i % library.n_poses) * 4 + 1, ((i + 3) % library.n_poses) * 4 + 1], [0.0, 0.5])
+             for i in range(n)]
+    pts = np.array([[100.0, 100.0], [100.0, 80.0], [104.0, 60.0]])
+    samples = [FlowSamples(i, pts, np.full((3, 2), 0.7), 100.0) for i in range(n)]
+    lib_fps = float(library.manifest["params"]["fps"])
+    off = MomentumViterbi(lambda_1=0.0, lambda_2=0.0)
+    on = MomentumViterbi(lambda_1=0.0, lambda_2=0.0, rate_normalize=True)
+    a = off.chain(pools, samples, library, fps=lib_fps)
+    b = on.chain(pools, samples, library, fps=lib_fps)
+    np.testing.assert_array_equal(a.joints_3d, b.joints_3d)
+    np.testing.assert_array_equal(a.diagnostics["q_mom"], b.diagnostics["q_mom"])
+    half = on.chain(pools, samples, library, fps=lib_fps / 2)
+    raw = off.chain(pools, samples, library, fps=lib_fps / 2)
+    np.testing.assert_allclose(half.diagnostics["q_mom"][2:], raw.diagnostics["q_mom"][2:] / 16, rtol=1e-12)
+    np.testing.assert_allclose(half.diagnostics["q_flow"][2:], raw.diagnostics["q_flow"][2:] / 2, rtol=1e-12)
+    assert np.nanmax(raw.diagnostics["q_mom"]) > 0
+
+
+def test_swap_repair_reports_the_exchanged_frames(library):
+    n = 6
+    pools = [_pool(i, [(i % library.n_poses) * 4 + 1], [0.0]) for i in range(n)]
+    track = MomentumViterbi(swap_repair=True).chain(pools, _samples(n), library, fps=60.0)
+    assert track.diagnostics["leg_swap"].shape == (n,)
+    assert set(np.unique(track.diagnostics["leg_swap"])) <= {0.0, 1.0}
+    plain = MomentumViterbi().chain(pools, _samples(n), library, fps=60.0)
+    assert "leg_swap" not in plain.diagnostics
+    keep = track.diagnostics["leg_swap"] == 0
+    np.testing.assert_allclose(track.joints_3d[keep], plain.joints_3d[keep], atol=1e-9)
