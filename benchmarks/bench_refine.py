@@ -52,7 +52,7 @@ from recogpose_core._video import read_video, video_info  # noqa: E402
 from recogpose_core.synth import library_clips_for, load_ground_truth  # noqa: E402
 from recogpose_core.synth._suite import suite_entry  # noqa: E402
 from recogpose_registry._assemble import build_pipeline  # noqa: E402
-from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
+from recogpose_registry._config import StageTable, load_preset, resolve_config  # noqa: E402
 from recogpose_registry._tracking import tracking_stages  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -96,7 +96,9 @@ def capture(runner: Runner, cfg, clip: Clip):
     """Pools and kept observations of one clip (cached under ``cache/bench_refine``)."""
     gt = load_ground_truth(clip.directory)
     clip_id = hashlib.sha256((clip.directory / "gt.json").read_bytes()).hexdigest()[:16]
-    key = config_key(cfg, gt.video_path, extra=f"{clip_id} capture {CAPTURE_VERSION}")
+    # the chain's params do not change what is captured, except the grid of observe()
+    front = cfg.model_copy(update={"chainer": StageTable(plugin=cfg.chainer.plugin, n_grid=cfg.chainer.params.get("n_grid", 200))})
+    key = config_key(front, gt.video_path, extra=f"{clip_id} capture {CAPTURE_VERSION}")
     path = runner.cache / "bench_refine" / f"{key}.pkl"
     lib = runner.library(cfg)
     if path.is_file():

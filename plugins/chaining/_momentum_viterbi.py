@@ -108,7 +108,7 @@ class MomentumViterbiParams(StageParams):
     swap_penalty: float = Field(
         1.0, ge=0, le=1e6,
         description="cost of exchanging one frame's legs in the leg-side repair, in Q_frame units (percent of the "
-        "body's height), on top of the exchange's image displacement of the leg joints",
+        "body's height)",
     )
 
 
@@ -403,7 +403,7 @@ class _ChainModel:
         for a, b in valid_runs(choice >= 0):
             rep = repair_leg_swaps(joints[a:b], part_frames=self.body.part_frames, com_local=self.com_local,
                                    masses=self.masses, inertia_sqrt=self.inertia_sqrt, lambda_1=p.lambda_1,
-                                   mom_scale=mom_scale, penalty=p.swap_penalty, frame_unit=p.frame_unit)
+                                   mom_scale=mom_scale, penalty=p.swap_penalty)
             joints[a:b] = rep.joints
             swapped[a:b] = rep.swapped
         return joints, swapped

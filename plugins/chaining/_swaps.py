@@ -18,11 +18,13 @@ minimizing
 
     sum_f U_f(s_f) + lambda_1 * sum_f Q_mom(s_{f-2}, s_{f-1}, s_f)
 
-where ``U_f(keep) = 0``, ``U_f(swap) = penalty + frame_unit * d_f / height`` (``d_f`` the mean
-image displacement of the leg joints that the exchange causes, a bound on how much it changes
-the silhouette, in the units of Q_frame) and Q_mom is eq 14 on the two hypotheses' part
-kinematics. A run of frames is exchanged only where that removes more momentum change (the
-reversal at its ends) than it costs; a chain that follows the legs consistently is kept.
+where ``U_f(keep) = 0``, ``U_f(swap) = penalty`` (in Q_frame units) and Q_mom is eq 14 on the
+two hypotheses' part kinematics. A run of frames is exchanged only where that removes more
+momentum change (the reversal at its ends) than it costs; a chain that follows the legs
+consistently is kept, whatever the view. The exchange's change of the silhouette is not
+scored: it is nil in side views and small in front and back views, where the swaps happen;
+charging the image displacement of the leg joints instead (tried) kept real swaps on oblique
+views unrepaired.
 """
 
 from __future__ import annotations
@@ -103,7 +105,6 @@ def repair_leg_swaps(
     lambda_1: float,
     mom_scale: float = 1.0,
     penalty: float = 1.0,
-    frame_unit: float = 100.0,
 ) -> SwapRepair:
     """Choose per frame the chained pose or its legs-exchanged hypothesis (module docstring).
 
@@ -121,8 +122,6 @@ def repair_leg_swaps(
         Factor of Q_mom for the video's frame rate (``motion_rate_scales``).
     penalty : float
         Cost of exchanging one frame's legs, in Q_frame units (>= 0).
-    frame_unit : float
-        Q_frame's scale (percent of the body's height by default).
 
     Returns
     -------
@@ -138,10 +137,7 @@ def repair_leg_swaps(
     if n < 3 or lambda_1 == 0:
         return SwapRepair(j.copy(), np.zeros(n, bool))
     hyp = np.stack([j, swap], axis=1)  # (F, 2, 20, 3)
-    legs = list(LEFT_LEG + RIGHT_LEG)
-    height = np.maximum(j[:, :, 1].max(axis=1) - j[:, :, 1].min(axis=1), 1e-6)  # (F,) image height of the pose
-    disp = np.linalg.norm(swap[:, legs, :2] - j[:, legs, :2], axis=-1).mean(axis=1)
-    unary = [np.array([0.0, penalty + frame_unit * d / h]) for d, h in zip(disp, height)]
+    unary = [np.array([0.0, penalty])] * n
     kin = part_kinematics(part_frames(hyp.reshape(n * 2, *j.shape[1:])), com_local)
     com = kin.com.reshape(n, 2, *kin.com.shape[1:])
     rot = kin.rot.reshape(n, 2, *kin.rot.shape[1:])
