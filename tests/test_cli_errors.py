@@ -363,6 +363,7 @@ def test_evaluate_without_ground_truth(capfd, ws, tmp_path):
         (["--distance", "50"], ["distance_m", "less than or equal to 6"]),
         (["--duration", "-1"], ["duration_s", "greater than 0"]),
         (["--start", "1000"], ["start_s=1000", "smaller start_s"]),
+        (["--fps", "0.5"], ["--fps", "between 1 and 240"]),
     ],
 )
 def test_synth_with_a_bad_option(capfd, tmp_path, args, needles):
@@ -370,6 +371,36 @@ def test_synth_with_a_bad_option(capfd, tmp_path, args, needles):
     code, _, err = run_main(capfd, "synth", "bundled:walk_01", "--out", out, "--quiet", *args)
     assert_one_error_line(code, err, *needles)
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_synth_fps_reaches_the_spec_of_one_clip_and_of_the_suite(tmp_path, monkeypatch):
+    """``--fps`` sets the clip's frame rate; with ``--suite`` every entry keeps its motion, camera
+    and seed and only changes rate (the renderer is replaced: nothing is drawn)."""
+    import argparse
+
+    from recogpose_registry import _cmd_synth
+
+    ap = argparse.ArgumentParser()
+    _cmd_synth.register(ap.add_subparsers())
+    args = ap.parse_args(["synth", "bundled:walk_01", "--out", str(tmp_path / "c"), "--fps", "25"])
+    assert _cmd_synth._spec_from_args(args).fps == 25.0
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake(clip, out, *, spec, name, progress):
+        seen.append((name, spec))
+        raise Stop
+
+    monkeypatch.setattr(_cmd_synth, "synthesize_clip", fake)
+    with pytest.raises(Stop):
+        _cmd_synth._run_suite(tmp_path / "s", ["run_01_h150"], quiet=True, fps=30.0)
+    from recogpose_core.synth._suite import suite_entry
+
+    name, spec = seen[0]
+    assert name == "run_01_h150" and spec.fps == 30.0
+    assert spec.model_copy(update={"fps": 60.0}) == suite_entry("run_01_h150").spec
 
 
 def test_synth_option_rejected_by_argparse_names_it(capfd, tmp_path):
