@@ -123,8 +123,8 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
 
 def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
-    in the chainer's forward-travel prior and the segmenter's shadow test and model refits; the
-    paper presets keep them off."""
+    in the chainer's forward-travel prior, frame-rate normalization and leg-side repair, and the
+    segmenter's shadow test and model refits; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
 
     catalog = load_catalog()
@@ -137,4 +137,8 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert a["segmenter"].pop("refine_rounds") > 0 and b["segmenter"].pop("refine_rounds", 0) == 0
         a["chainer"].pop("travel_window_s", None)
         b["chainer"].pop("travel_window_s", None)
+        for key in ("rate_normalize", "swap_repair"):  # the chainer's frame-rate and leg-side additions
+            assert a["chainer"].pop(key) is True and b["chainer"].pop(key) is False
+        a["chainer"].pop("swap_penalty", None)
+        b["chainer"].pop("swap_penalty", None)
         assert a == b
