@@ -29,10 +29,15 @@ from recogpose_core._motion_terms import (
     flow_match_cost,
     momentum_cost,
     momentum_features,
+    motion_rate_scales,
     pair_velocities,
     part_kinematics,
 )
 from recogpose_core._viterbi import FORBIDDEN, viterbi2
+
+from recogpose_plugins.smoothing import valid_runs
+
+from ._swaps import SwapStream, repair_leg_swaps
 
 __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
 
@@ -89,6 +94,22 @@ class MomentumViterbiParams(StageParams):
         0.5, gt=0, le=10,
         description="half-width (seconds) of the window the travel rates are fitted over (about half a gait cycle or more)",
     )
+    rate_normalize: bool = Field(
+        False,
+        description="not in the paper: express Q_mom and Q_flow at the library's frame spacing "
+        "(recogpose_core._motion_terms.motion_rate_scales), so that video at another frame rate than the "
+        "library's keeps the balance of eq 12's terms; false = the paper's per-video-frame terms",
+    )
+    swap_repair: bool = Field(
+        False,
+        description="not in the paper: after the chain, exchange the legs' sides on the runs of frames where "
+        "that removes more momentum change than it costs (plugins/chaining/_swaps.py); false = the paper's chain",
+    )
+    swap_penalty: float = Field(
+        1.0, ge=0, le=1e6,
+        description="cost of exchanging one frame's legs in the leg-side repair, in Q_frame units (percent of the "
+        "body's height)",
+    )
 
 
 class MomentumViterbi(Chainer):
@@ -141,7 +162,10 @@ class MomentumViterbi(Chainer):
             for k, v in terms.items():
                 diag[k][start:stop] = v
             start = stop
-        return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))])
+        joints = None
+        if model is not None and self.params.swap_repair:
+            joints, diag["leg_swap"] = model.post_chain(pools, choice, fps=fps)
+        return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))], joints=joints)
 
 
     # ------------------------------------------------------------------ streaming
@@ -189,6 +213,12 @@ class ChainStream:
         self.chainer, self.library, self.fps, self.lag = chainer, library, float(fps), lag_frames
         self.model: _ChainModel | None = None
         self.segment: _SegmentStream | None = None
+        # the leg-side repair (swap_repair) decides after the chain: the lag is split between them
+        self.repair = bool(chainer.params.swap_repair)
+        self.chain_lag = lag_frames if lag_frames is None or not self.repair else lag_frames - lag_frames // 2
+        self.repair_lag = None if lag_frames is None or not self.repair else lag_frames // 2
+        self.swaps: SwapStream | None = None
+        self.held: dict[int, tuple[PoseTrack, bool, CandidatePool]] = {}  # rows waiting for the repair
         self.horizon = 0  # largest wait (frames) for an exact decision so far
         self.n_exact = 0  # frames decided exactly
         self.n_lagged = 0  # frames decided by the fixed lag
@@ -204,6 +234,8 @@ class ChainStream:
         if self.segment is not None:
             self.model = _ChainModel(library, self.chainer.params)
             self.segment.attach(self.model)
+            if self.swaps is not None:
+                self.swaps.attach(**self.model.swap_inputs())
 
     def push(self, pool: CandidatePool | None, sample, *, index: int) -> list[PoseTrack]:
         """Add the next frame (``pool`` None or empty, or ``sample`` None: no person); return
@@ -217,7 +249,12 @@ class ChainStream:
         if self.segment is None:
             with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
                 self.model = self.model or _ChainModel(self.library, self.chainer.params)
-            self.segment = _SegmentStream(self.model, fps=self.fps, lag_frames=self.lag)
+            self.segment = _SegmentStream(self.model, fps=self.fps, lag_frames=self.chain_lag)
+            if self.repair:
+                p = self.chainer.params
+                self.swaps = SwapStream(**self.model.swap_inputs(), lambda_1=p.lambda_1,
+                                        mom_scale=self.model.rate_scales(self.fps)[0], penalty=p.swap_penalty,
+                                        lag_frames=self.repair_lag)
         with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
             return self._rows(self.segment.push(pool, sample))
 
@@ -229,19 +266,40 @@ class ChainStream:
         if self.segment is None:
             return []
         with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
-            rows = self._rows(self.segment.push(None, None))
-        self.segment = None
+            rows = self._rows(self.segment.push(None, None), end=True)
+        self.segment = self.swaps = None
         return rows
 
-    def _rows(self, out) -> list[PoseTrack]:
+    def _rows(self, out, *, end: bool = False) -> list[PoseTrack]:
         seg = self.segment
-        self.horizon = max(self.horizon, seg.solver.horizon)
-        self.n_exact += sum(1 for r in out if r[1])
-        self.n_lagged += sum(1 for r in out if not r[1])
-        return [r[0] for r in out]
+        if self.swaps is None:
+            self.horizon = max(self.horizon, seg.solver.horizon)
+            self.n_exact += sum(1 for r in out if r[1])
+            self.n_lagged += sum(1 for r in out if not r[1])
+            return [r[0] for r in out]
+        # the repair: each chained row waits for its own decision (keep or exchange the legs)
+        decided = []
+        for row, exact, sub in out:
+            self.held[self.swaps.n] = (row, exact, sub)
+            decided += self.swaps.push(self.model.library.joints_camera(sub.entries, sub.mirrored)[0])
+        if end:
+            decided += self.swaps.finish()
+        self.horizon = max(self.horizon, seg.solver.horizon + self.swaps.horizon)
+        rows = []
+        for g, joints, swapped, exact in decided:
+            row, chain_exact, sub = self.held.pop(g)
+            exact = exact and chain_exact
+            self.n_exact += exact
+            self.n_lagged += not exact
+            diag = {k: v for k, v in row.diagnostics.items() if k not in ("entry", "mirrored")}
+            diag["leg_swap"] = np.array([float(swapped)])
+            rows.append(self.model.track([sub], np.array([0]), fps=self.fps, diagnostics=diag,
+                                         frame_index=row.frame_index, joints=joints[None]))
+        return rows
 
     def _invalid(self, index: int) -> PoseTrack:
         keys = ("q_frame", "q_mom", "q_flow", "q_travel", "approach", "lateral", "pool_size")
+        keys += ("leg_swap",) if self.repair else ()
         model = self.model or _ChainModel.empty(self.library, self.chainer.params)
         return model.track([None], np.array([-1]), fps=self.fps, diagnostics={k: np.full(1, np.nan) for k in keys},
                            frame_index=[index])
@@ -283,11 +341,13 @@ class _SegmentStream:
         """The term functions (their caches are rebuilt from the kept frames)."""
         self.model = model
         self.unary, self.pair, self.triple, _, _ = model.terms(self.pools, self.samples,
-                                                               q_travel=self.q_travel if self.prior else None)
-        self.u1, _, _, self.q_mom, self.q_flow = model.terms(self.chosen, self.samples)
+                                                               q_travel=self.q_travel if self.prior else None,
+                                                               fps=self.fps)
+        self.u1, _, _, self.q_mom, self.q_flow = model.terms(self.chosen, self.samples, fps=self.fps)
 
-    def push(self, pool, sample) -> list[tuple[PoseTrack, bool]]:
-        """Add a frame (None: the segment ends); the rows decided now with whether exactly."""
+    def push(self, pool, sample) -> list[tuple[PoseTrack, bool, CandidatePool]]:
+        """Add a frame (None: the segment ends); the rows decided now, with whether exactly and
+        the chosen candidate (a one-candidate pool)."""
         end = pool is None
         if not end:
             f = self.n_arrived
@@ -310,9 +370,9 @@ class _SegmentStream:
         while self.n_emitted < self.n_arrived:
             g = self.n_emitted
             if g in self.final:
-                rows.append((self._row(g, self.final.pop(g)), True))
+                rows.append((self._row(g, self.final.pop(g)), True, self.chosen[g]))
             elif self.vlag is not None and self.n_pushed - 1 - g >= self.vlag:
-                rows.append((self._row(g, self.solver.best(g)), False))
+                rows.append((self._row(g, self.solver.best(g)), False, self.chosen[g]))
             else:
                 break
             self.n_emitted += 1
@@ -497,7 +557,7 @@ class _ChainModel:
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
         return costs
 
-    def terms(self, pools, samples, *, q_travel=None):
+    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
         ``pools``, ``samples`` (and ``q_travel``) are indexed by the segment's frame number:
@@ -508,6 +568,7 @@ class _ChainModel:
         terms. Caches hold at most three frames, so memory does not grow with the video length.
         """
         p = self.params
+        mom_scale, flow_scale = self.rate_scales(fps)
 
         def unary(f):  # Q_frame (+ the travel prior)
             u = p.frame_unit * pools[f].q_frame / max(samples[f].height, 1.0)
@@ -544,12 +605,16 @@ class _ChainModel:
                         local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
                         frames_prev=gp.frames, reg_prev=pools[f - 1].registration,
                     )
+                    if flow_scale != 1.0:
+                        flow_cache[f] *= flow_scale
                 flow_cache.pop(f - 2, None)
             return flow_cache[f]
 
         def q_mom(f):
             if f not in mom_cache:
                 mom_cache[f] = momentum_cost(mom_features(f - 1), mom_features(f))
+                if mom_scale != 1.0:
+                    mom_cache[f] *= mom_scale
                 mom_cache.pop(f - 2, None)
             return mom_cache[f]
 
@@ -569,15 +634,25 @@ class _ChainModel:
 
         return unary, pair, triple, q_mom, q_flow
 
+    def rate_scales(self, fps: float | None) -> tuple[float, float]:
+        """Factors of Q_mom and Q_flow that put them at the library's frame spacing
+        (:func:`~recogpose_core._motion_terms.motion_rate_scales`); (1, 1) when
+        ``rate_normalize`` is off or ``fps`` is None."""
+        if not self.params.rate_normalize or fps is None:
+            return 1.0, 1.0
+        lib_fps = float((self.library.manifest.get("params") or {}).get("fps") or fps)
+        return motion_rate_scales(fps, lib_fps)
+
     def solve(self, pools, samples, *, fps: float):
         n = len(pools)
         rates = self.travel_rates(samples, fps=fps)
         prior = rates is not None and self.params.travel_weight > 0
-        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None)
+        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None,
+                                               fps=fps)
         path = viterbi2([unary(f) for f in range(n)], pair, triple).path
         # the chosen path's terms, re-evaluated on one-candidate pools (cheap)
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
-        u1, _, _, q_mom, q_flow = self.terms(chosen, samples)
+        u1, _, _, q_mom, q_flow = self.terms(chosen, samples, fps=fps)
         nan = np.full(n, np.nan)
         terms = {
             "q_frame": np.array([u1(f)[0] for f in range(n)]),
@@ -590,7 +665,42 @@ class _ChainModel:
         }
         return path, terms
 
-    def track(self, pools, choice, *, fps, diagnostics, frame_index) -> PoseTrack:
+    def swap_inputs(self) -> dict:
+        """The body model's functions and mass properties the leg-side repair needs."""
+        return {"part_frames": self.body.part_frames, "com_local": self.com_local, "masses": self.masses,
+                "inertia_sqrt": self.inertia_sqrt}
+
+    def chosen_joints(self, pools, choice) -> np.ndarray:
+        """Canonical camera-frame joints of the chosen candidates, (F, 20, 3) units (NaN where none)."""
+        out = np.full((len(pools), len(CANONICAL_JOINTS), 3), np.nan)
+        for f in np.flatnonzero(choice >= 0):
+            c = choice[f]
+            out[f] = self.library.joints_camera(pools[f].entries[c:c + 1], pools[f].mirrored[c:c + 1])[0]
+        return out
+
+    def post_chain(self, pools, choice, *, fps: float) -> tuple[np.ndarray, np.ndarray]:
+        """The additions that work on the chained poses: the leg-side repair (``swap_repair``,
+        :func:`~recogpose_plugins.chaining._swaps.repair_leg_swaps`) over every run of chained frames.
+
+        Returns
+        -------
+        joints : ndarray of shape (F, 20, 3)
+            Camera-frame joints (units) to write instead of the chosen candidates' (NaN where none).
+        swapped : ndarray of shape (F,), float64
+            1 where the legs were exchanged, 0 where kept, NaN where no pose.
+        """
+        p = self.params
+        joints = self.chosen_joints(pools, choice)
+        swapped = np.where(choice >= 0, 0.0, np.nan)
+        mom_scale = self.rate_scales(fps)[0]
+        for a, b in valid_runs(choice >= 0):
+            rep = repair_leg_swaps(joints[a:b], **self.swap_inputs(), lambda_1=p.lambda_1,
+                                   mom_scale=mom_scale, penalty=p.swap_penalty)
+            joints[a:b] = rep.joints
+            swapped[a:b] = rep.swapped
+        return joints, swapped
+
+    def track(self, pools, choice, *, fps, diagnostics, frame_index, joints=None) -> PoseTrack:
         n = len(pools)
         j3 = np.full((n, len(HUMANEVA_INDEX), 3), np.nan)
         j2 = np.full((n, len(HUMANEVA_INDEX), 2), np.nan)
@@ -601,12 +711,13 @@ class _ChainModel:
         for f in np.flatnonzero(valid):
             pool = pools[f]
             c = choice[f]
-            joints = self.library.joints_camera(pool.entries[c:c + 1], pool.mirrored[c:c + 1])[0]
+            jf = (self.library.joints_camera(pool.entries[c:c + 1], pool.mirrored[c:c + 1])[0]
+                  if joints is None else joints[f])
             s, tx, ty = pool.registration[c]
-            j3[f] = (joints - joints[0]) [idx] * cm
-            j2[f, :, 0] = tx + s * joints[idx, 0]
-            j2[f, :, 1] = ty - s * joints[idx, 1]
-            facing[f] = facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP)
+            j3[f] = (jf - jf[0]) [idx] * cm
+            j2[f, :, 0] = tx + s * jf[idx, 0]
+            j2[f, :, 1] = ty - s * jf[idx, 1]
+            facing[f] = facing_from_joints(jf, l_hip=_L_HIP, r_hip=_R_HIP)
         diagnostics = dict(diagnostics)
         diagnostics["entry"] = np.array([pools[f].entries[choice[f]] if valid[f] else -1 for f in range(n)], dtype=np.float64)
         diagnostics["mirrored"] = np.array([float(pools[f].mirrored[choice[f]]) if valid[f] else np.nan for f in range(n)])
