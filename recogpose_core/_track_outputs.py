@@ -82,6 +82,8 @@ def write_tracking_outputs(
     overlay: bool = True,
     viewer: bool = True,
     ground_truth=None,
+    image_size: tuple[int, int] | None = None,
+    camera=None,
 ) -> TrackOutputs:
     """Write the track (JSON), the raw track, diagnostics CSV, BVH, overlay video, plot and viewer.
 
@@ -105,13 +107,33 @@ def write_tracking_outputs(
     ground_truth : GroundTruth, optional, keyword-only
         The clip's ground truth (a synthetic clip): the 3D plot shows it beside the track and
         the viewer charts the errors.
+    image_size : (int, int), optional, keyword-only
+        The video's ``(width, height)``: the track is then placed on the ground
+        (:func:`~recogpose_core._trajectory.ground_track`): ``track.json`` gets each frame's
+        ``root_world`` and ``contact`` (and the camera under ``extra.ground``), and
+        ``track.bvh`` walks the path with the planted feet pinned. Without it the BVH stays
+        at the origin.
+    camera : CameraHints, optional, keyword-only
+        What is known of the camera (focal, tilt, height); the rest is estimated.
     """
     from ._trackio import write_track
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     track_path, raw_path = out / "track.json", out / "track_raw.json"
-    write_track(track_path, result.track, extra=extra)
+    grounded = None
+    if image_size is not None and result.track.valid.any():
+        from dataclasses import replace
+
+        from ._trajectory import CameraHints, ground_track
+
+        grounded = ground_track(result.track, image_size=image_size, camera=camera or CameraHints())
+        tracked = replace(result.track, root_world=np.where(result.track.valid[:, None], grounded.root_world, np.nan),
+                          contacts=grounded.contacts)
+        ground = {**grounded.camera.as_dict(), "ankle_height_cm": grounded.ankle_height_cm, "leg_cm": grounded.leg_cm}
+        write_track(track_path, tracked, extra={**(extra or {}), "ground": ground})
+    else:
+        write_track(track_path, result.track, extra=extra)
     write_track(raw_path, result.raw_track, extra=extra)
     diag = write_diagnostics_csv(out / "diagnostics.csv", result)
     errors = truth = None
@@ -124,7 +146,9 @@ def write_tracking_outputs(
         truth = ground_truth_track(ground_truth)
     bvh = plot = overlay_path = view = None
     if result.track.valid.any():
-        bvh = write_track_bvh(out / "track.bvh", result.track)
+        bvh = write_track_bvh(out / "track.bvh", result.track,
+                              world_joints=None if grounded is None else grounded.joints_world,
+                              offsets=None if grounded is None else grounded.offsets)
         plot = plot_skeleton_3d(result.track, out / "skeleton_3d.png", truth=truth,
                                 title="recogpose track (cm)" if truth is None else "")
     strip = FrameStrip(len(result.track)) if viewer and frames is not None else None

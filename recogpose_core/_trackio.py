@@ -8,7 +8,9 @@ A track file is plain JSON that any tool can read without recogpose::
      "frames": [{"index": 0, "valid": true,
                  "joints_3d": [[x, y, z], ...],          # 15x3 cm, pelvis-relative, camera axes
                  "joints_2d": [[u, v], ...],             # 15x2 px
-                 "facing_deg": 12.5}, ...],
+                 "facing_deg": 12.5,
+                 "root_world": [x, y, z],                # optional: pelvis on the ground frame, cm
+                 "contact": [false, true]}, ...],        # optional: left, right foot planted
      "extra": {...}}                                     # optional, free-form
 
 Invalid frames have ``"valid": false`` and ``null`` joints (and ``null`` facing).
@@ -61,6 +63,11 @@ def write_track(path, track: PoseTrack, *, extra: Mapping[str, Any] | None = Non
             "joints_2d": _rows(track.joints_2d[i]) if ok and np.all(np.isfinite(track.joints_2d[i])) else None,
             "facing_deg": float(track.facing_deg[i]) if ok and math.isfinite(track.facing_deg[i]) else None,
         })
+        if track.root_world is not None:
+            r = track.root_world[i]
+            frames[-1]["root_world"] = [float(x) for x in r] if ok and np.all(np.isfinite(r)) else None
+        if track.contacts is not None:
+            frames[-1]["contact"] = [bool(x) for x in track.contacts[i]]
     doc: dict[str, Any] = {
         "format": TRACK_FORMAT,
         "version": TRACK_VERSION,
@@ -137,6 +144,9 @@ def read_track(path) -> PoseTrack:
     j3 = np.full((n, nj, 3), np.nan)
     j2 = np.full((n, nj, 2), np.nan)
     facing = np.full(n, np.nan)
+    root = np.full((n, 3), np.nan)
+    contacts = np.zeros((n, 2), bool)
+    has_root = has_contact = False
     for k, fr in enumerate(frames):
         where = f"track file {str(p)!r}, frames[{k}]"
         if not isinstance(fr, dict) or not isinstance(fr.get("index"), int) or isinstance(fr.get("index"), bool):
@@ -152,6 +162,16 @@ def read_track(path) -> PoseTrack:
             j2[k] = _array(f"{where}.joints_2d", fr.get("joints_2d"), (nj, 2))
         if fr.get("facing_deg") is not None:
             facing[k] = _array(f"{where}.facing_deg", fr.get("facing_deg"), ())
+        if "root_world" in fr:
+            has_root = True
+            if fr["root_world"] is not None:
+                root[k] = _array(f"{where}.root_world", fr["root_world"], (3,))
+        if "contact" in fr:
+            has_contact = True
+            c = fr["contact"]
+            if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, bool) for x in c)):
+                raise InputError(f"{where}.contact must be two booleans [left, right]")
+            contacts[k] = c
     if n > 1 and np.any(np.diff(idx) <= 0):
         raise InputError(f"track file {str(p)!r}: frame indices must be strictly increasing")
     diags = {}
@@ -163,4 +183,5 @@ def read_track(path) -> PoseTrack:
                 raise InputError(f"track file {str(p)!r}: extra.diagnostics[{name!r}] must be a list of {n} numbers")
             diags[name] = arr
     return PoseTrack(fps=float(fps), frame_index=idx, valid=valid, joints_3d=j3, joints_2d=j2,
-                     facing_deg=facing, diagnostics=diags)
+                     facing_deg=facing, diagnostics=diags, root_world=root if has_root else None,
+                     contacts=contacts if has_contact else None)

@@ -285,6 +285,12 @@ class PoseTrack:
         Always :data:`HUMANEVA_JOINTS`.
     diagnostics : Mapping[str, ndarray]
         Optional per-frame series (pool size, Q terms, ...), each of shape (F,).
+    root_world : ndarray of shape (F, 3), float64, optional
+        The pelvis on the ground frame (origin on the ground below the camera, x the
+        camera's right, y up, z the horizontal toward the camera; cm), from
+        :func:`~recogpose_core._trajectory.ground_track`; NaN where unknown.
+    contacts : ndarray of shape (F, 2), bool, optional
+        Left and right foot planted (:func:`~recogpose_core._contact.detect_contacts`).
     """
 
     fps: float
@@ -295,6 +301,8 @@ class PoseTrack:
     facing_deg: np.ndarray
     joint_names: tuple[str, ...] = HUMANEVA_JOINTS
     diagnostics: Mapping[str, np.ndarray] = field(default_factory=dict)
+    root_world: np.ndarray | None = None
+    contacts: np.ndarray | None = None
 
     def __post_init__(self):
         fi = check_array("PoseTrack", "frame_index", self.frame_index, (None,), np.int64)
@@ -311,6 +319,10 @@ class PoseTrack:
         for k, v in dict(self.diagnostics).items():
             diags[k] = check_array("PoseTrack", f"diagnostics[{k!r}]", v, (n,))
         _freeze(self, "diagnostics", MappingProxyType(diags))
+        if self.root_world is not None:
+            _freeze(self, "root_world", check_array("PoseTrack", "root_world", self.root_world, (n, 3), np.float64))
+        if self.contacts is not None:
+            _freeze(self, "contacts", check_array("PoseTrack", "contacts", self.contacts, (n, 2), np.bool_))
         if self.fps <= 0:
             raise ValueError(f"PoseTrack.fps must be positive, got {self.fps}")
 

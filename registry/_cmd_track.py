@@ -48,6 +48,14 @@ def register(subparsers) -> None:
     p.add_argument("--no-viewer", action="store_true", help="skip view.html (the page with the video, the 3D "
                    "skeleton and the diagnostics)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("camera (for the path on the ground: track.json root_world, track.bvh; each one "
+                             "not given is estimated from the person's feet and size over time)")
+    g.add_argument("--camera-height-cm", type=float, default=None, metavar="CM",
+                   help="height of the camera above the ground, cm (> 0)")
+    g.add_argument("--camera-tilt-deg", type=float, default=None, metavar="DEG",
+                   help="downward tilt of the camera, degrees (-89 to 89; 0 = level)")
+    g.add_argument("--camera-focal-px", type=float, default=None, metavar="PX",
+                   help="focal length of the camera in pixels of the video (> 0)")
     add_config_arguments(p)
     p.set_defaults(func=run)
 
@@ -57,6 +65,20 @@ def _check_args(args: argparse.Namespace) -> None:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise ConfigError(f"--max-frames must be >= 1, got {args.max_frames}")
+    camera_hints(args)
+
+
+def camera_hints(args: argparse.Namespace):
+    """The ``--camera-*`` options as :class:`~recogpose_core._trajectory.CameraHints` (ConfigError if bad)."""
+    from recogpose_core import ConfigError
+    from recogpose_core._trajectory import CameraHints
+
+    given = {k: getattr(args, f"camera_{k}", None) for k in ("height_cm", "tilt_deg", "focal_px")}
+    try:
+        return CameraHints(**given)
+    except ValueError as exc:
+        name = str(exc).split()[1]
+        raise ConfigError(f"--camera-{name.replace('_', '-')}: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
             video, pipe, library, stage,
             max_frames=args.max_frames, overlay=not args.no_overlay, viewer=not args.no_viewer,
             progress=not args.quiet, background=args.background, publish=out,
-            warn_library=sets_library(args.config),
+            warn_library=sets_library(args.config), camera=camera_hints(args),
         )
     print(summarize_run(tracked.published(out)))
     return 0
@@ -91,6 +113,9 @@ def run_batch(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if any(getattr(args, f"camera_{k}") is not None for k in ("height_cm", "tilt_deg", "focal_px")):
+        raise ConfigError("--camera-height-cm, --camera-tilt-deg and --camera-focal-px apply to one video; "
+                          "track the videos of a batch without them (each camera is then estimated)")
     videos = batch_videos(args.video, args.batch)
     check_output_dir(args.out, command="track", inputs=[*videos, args.config, args.background, args.batch],
                      library=args.library, collection=True)

@@ -60,6 +60,7 @@ def run_tracking(
     publish: OutputDir | None = None,
     warn_library: bool = False,
     ground_truth=None,
+    camera=None,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -74,7 +75,9 @@ def run_tracking(
     (:func:`~recogpose_registry._assemble.config_for_library`). ``overlay``, ``viewer``:
     write ``overlay.mp4``, ``view.html``; ``ground_truth``: the clip's ground truth, drawn
     beside the track in ``skeleton_3d.png`` and charted in the viewer
-    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`).
+    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`); ``camera``: a
+    :class:`~recogpose_core._trajectory.CameraHints` of what is known of the camera for the
+    track's path on the ground.
     """
     from tqdm import tqdm
 
@@ -122,6 +125,8 @@ def run_tracking(
         overlay=overlay,
         viewer=viewer,
         ground_truth=ground_truth,
+        image_size=(info.width, info.height),
+        camera=camera,
     )
     write_resolved_config(config, out, name=None if publish is None else publish.out.name)
     return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames)
