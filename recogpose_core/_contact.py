@@ -53,7 +53,7 @@ class ContactParams:
     """
 
     height_tol: float = 0.08
-    speed_tol: float = 0.8
+    speed_tol: float = 1.0
     speed_window_s: float = 0.04
     min_run_s: float = 0.05
     blend_s: float = 0.1
@@ -167,9 +167,34 @@ def two_bone_ik(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, target: np
     return new_knee, hip + axis * reach
 
 
+def _pin_targets(j: np.ndarray, on: np.ndarray, ankle: int, *, ramp: int, ankle_height_cm: float):
+    """Ankle targets of one leg: each planted run at one ground position, faded in and out over ``ramp`` frames.
+
+    j: (F, 15, 3); on: (F,) bool -> (target (F, 3), weight (F,)); weight 0 where the ankle is left alone.
+    """
+    f = j.shape[0]
+    corr = np.zeros((f, 3))
+    weight = np.zeros(f)
+    for a, b in contact_runs(on):
+        pin = np.median(j[a:b, ankle], axis=0)
+        pin[1] = ankle_height_cm
+        corr[a:b] = pin - j[a:b, ankle]
+        weight[a:b] = 1.0
+        for edge, frames in ((a, range(max(0, a - ramp), a)), (b - 1, range(b, min(f, b + ramp)))):
+            for t in frames:
+                w = 1.0 - abs(t - edge) / (ramp + 1)
+                if w > weight[t]:  # the nearer run wins where two fades meet
+                    weight[t] = w
+                    corr[t] = w * (pin - j[edge, ankle])
+    return j[:, ankle] + corr, weight
+
+
 def pin_feet(joints_world: np.ndarray, contacts: np.ndarray, *, fps: float, ankle_height_cm: float,
              lengths: tuple[tuple[float, float], tuple[float, float]], blend_s: float = 0.1) -> np.ndarray:
     """Pin each planted run of each foot to one ground position with two-bone IK on the leg.
+
+    Where a straight leg cannot reach its pinned foot (at push-off), the ankle rises above
+    the pin as a heel does, without sliding; only the knees and ankles move.
 
     Parameters
     ----------
@@ -188,7 +213,6 @@ def pin_feet(joints_world: np.ndarray, contacts: np.ndarray, *, fps: float, ankl
     Returns
     -------
     ndarray (F, 15, 3)
-        The joints with knees and ankles moved (only legs, only near planted runs).
     """
     j = np.array(joints_world, np.float64)
     c = np.asarray(contacts, bool)
@@ -197,24 +221,17 @@ def pin_feet(joints_world: np.ndarray, contacts: np.ndarray, *, fps: float, ankl
     f = j.shape[0]
     ramp = max(1, int(round(blend_s * fps)))
     for k, (hi, ki, ai) in enumerate(LEGS):
-        corr = np.zeros((f, 3))
-        weight = np.zeros(f)
-        for a, b in contact_runs(c[:, k]):
-            pin = np.median(j[a:b, ai], axis=0)
-            pin[1] = ankle_height_cm
-            corr[a:b] = pin - j[a:b, ai]
-            weight[a:b] = 1.0
-            for side, edge, frames in (("before", a, range(max(0, a - ramp), a)), ("after", b - 1, range(b, min(f, b + ramp)))):
-                for t in frames:
-                    w = 1.0 - abs(t - edge) / (ramp + 1)
-                    if w > weight[t]:  # the nearer run wins where two fades meet
-                        weight[t] = w
-                        corr[t] = w * (pin - j[edge, ai])
+        target, weight = _pin_targets(j, c[:, k], ai, ramp=ramp, ankle_height_cm=ankle_height_cm)
+        # a foot the straight leg cannot reach lifts its heel: the target rises, it does not slide
+        reach = 0.995 * (lengths[k][0] + lengths[k][1])
+        d = j[:, hi] - target
+        flat2 = d[:, 0] ** 2 + d[:, 2] ** 2
+        lift = np.where(flat2 < reach * reach, j[:, hi, 1] - np.sqrt(np.maximum(reach * reach - flat2, 0)), target[:, 1])
+        target[:, 1] = np.maximum(target[:, 1], lift)
         touched = weight > 0
         if not touched.any():
             continue
-        target = j[touched, ai] + corr[touched]
-        knee, ankle = two_bone_ik(j[touched, hi], j[touched, ki], j[touched, ai], target,
+        knee, ankle = two_bone_ik(j[touched, hi], j[touched, ki], j[touched, ai], target[touched],
                                   l1=lengths[k][0], l2=lengths[k][1])
         j[touched, ki], j[touched, ai] = knee, ankle
     return j
