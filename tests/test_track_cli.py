@@ -178,7 +178,8 @@ def test_track_json_is_plain_json_in_the_documented_format(tracked):
     frames = doc["frames"]
     assert [f["index"] for f in frames] == list(range(N_EMPTY + N_PERSON))
     for f in frames[:N_EMPTY] + [frames[i] for i in GAP]:  # no person: missing, every field null
-        assert f == {"index": f["index"], "valid": False, "joints_3d": None, "joints_2d": None, "facing_deg": None}
+        assert f == {"index": f["index"], "valid": False, "joints_3d": None, "joints_2d": None, "facing_deg": None,
+                     "root_world": None, "contact": [False, False]}
     person = [f for f in frames[N_EMPTY:] if f["index"] not in GAP]
     valid = [f for f in person if f["valid"]]
     assert len(valid) >= len(person) - 4, f"only {len(valid)} of {len(person)} person frames tracked"
@@ -193,6 +194,12 @@ def test_track_json_is_plain_json_in_the_documented_format(tracked):
         assert j2[JOINTS.index("head"), 1] < j2[0, 1]  # image v down: the head is higher in the image
         # the 2D registration lands on the person: pelvis within 10 px of the true pelvis pixel
         assert np.linalg.norm(j2[0] - tracked["pelvis_px"][f["index"]]) < 10.0, (f["index"], j2[0])
+        root = np.array(f["root_world"], dtype=float)  # on the ground frame: above the ground, in front of the camera
+        assert root.shape == (3,) and 50 < root[1] < 150 and root[2] < 0
+        assert len(f["contact"]) == 2 and all(isinstance(c, bool) for c in f["contact"])
+    ground = doc["extra"]["ground"]
+    assert {"focal_px", "tilt_deg", "height_cm", "principal_px", "estimated", "ankle_height_cm", "leg_cm"} <= set(ground)
+    assert ground["height_cm"] > 0 and ground["focal_px"] == pytest.approx(W)
 
 
 def test_summary_names_the_frames_not_tracked(tracked):
@@ -232,14 +239,17 @@ def test_bvh_export_matches_the_track(tracked):
     assert frame_time and float(frame_time.group(1)) == pytest.approx(1 / FPS, rel=1e-4)
     bvh = pybvh.read_bvh_file(path)
     names = [n.name for n in bvh.nodes]
-    pos = bvh.node_positions()[:, [names.index(j) for j in JOINTS]]  # (F, 15, 3) cm
-    pos = pos - pos[:, :1]
+    pos = bvh.node_positions()[:, [names.index(j) for j in JOINTS]]  # (F, 15, 3) cm, on the ground frame
     doc = json.loads((tracked["out"] / "track.json").read_text())
     valid = [f for f in doc["frames"] if f["valid"]]
     assert valid
-    for f in valid:  # fixed bone lengths in the BVH: the track's joints within a couple of cm
-        err = np.linalg.norm(pos[f["index"]] - np.array(f["joints_3d"]), axis=1)
-        assert err.max() < 2.0, (f["index"], err.max())
+    legs = [JOINTS.index(n) for n in ("l_knee", "l_ankle", "r_knee", "r_ankle")]
+    for f in valid:  # the root walks root_world; fixed bone lengths: the track's joints within a couple of cm
+        root = np.array(f["root_world"])
+        assert np.linalg.norm(pos[f["index"], 0] - root) < 1e-3
+        err = np.linalg.norm(pos[f["index"]] - root - np.array(f["joints_3d"]), axis=1)
+        assert np.delete(err, legs).max() < 2.0, (f["index"], err)
+        assert err[legs].max() < 12.0, (f["index"], err)  # knees and ankles: also moved to pin planted feet
 
 
 def test_overlay_video_is_readable_and_shows_the_skeleton(tracked):
