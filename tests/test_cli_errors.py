@@ -259,6 +259,13 @@ def test_bad_track_options(capfd, ws):
     code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", ws["root"] / "o_mf",
                               "--max-frames", "-1")
     assert_one_error_line(code, err, "--max-frames must be >= 1, got -1", exit_code=2)
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", ws["root"] / "o_cam",
+                              "--camera-tilt-deg", "95")
+    assert_one_error_line(code, err, "--camera-tilt-deg", "must be a number in [-89.0, 89.0], got 95.0", exit_code=2)
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", ws["root"] / "o_cam",
+                              "--camera-height-cm", "-3")
+    assert_one_error_line(code, err, "--camera-height-cm", "must be a number > 0", exit_code=2)
+    assert not (ws["root"] / "o_cam").exists()
     a_file = ws["root"] / "a_file"
     a_file.write_text("keep me")
     code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", a_file)
