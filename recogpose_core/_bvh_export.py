@@ -10,7 +10,7 @@ from ._skeleton import HUMANEVA_JOINTS
 from ._types import PoseTrack
 
 __all__ = ["TRACK_BVH_PARENTS", "write_track_bvh", "track_bvh_text", "bone_lengths", "tpose_offsets", "pose_rotations",
-           "forward_kinematics", "constant_length_joints"]
+           "forward_kinematics", "constant_length_joints", "fill_nearest"]
 
 _PARENT_NAMES = {
     "pelvis": None, "thorax": "pelvis", "head": "thorax",
@@ -27,17 +27,26 @@ TRACK_BVH_PARENTS: tuple[int, ...] = tuple(
 _CHILDREN = {i: [c for c, p in enumerate(TRACK_BVH_PARENTS) if p == i] for i in range(len(HUMANEVA_JOINTS))}
 
 
+def fill_nearest(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """``a`` with the rows where ``ok`` is False taken from the nearest row where it is True.
+
+    a: (F, ...); ok: (F,) bool with at least one True -> (F, ...)
+    """
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        raise ValueError("fill_nearest needs at least one valid row")
+    t = np.arange(len(ok))
+    after = idx[np.clip(np.searchsorted(idx, t), 0, idx.size - 1)]
+    before = idx[np.clip(np.searchsorted(idx, t) - 1, 0, idx.size - 1)]
+    return np.asarray(a)[np.where(np.abs(before - t) < np.abs(after - t), before, after)]
+
+
 def _fill_invalid(track: PoseTrack) -> np.ndarray:
     """Joints with invalid frames filled by the nearest valid frame (BVH has no gaps)."""
-    j = np.array(track.joints_3d, dtype=np.float64)
     valid = np.asarray(track.valid)
     if not valid.any():
         raise ValueError("the track has no valid frame to export")
-    idx = np.flatnonzero(valid)
-    nearest = idx[np.clip(np.searchsorted(idx, np.arange(len(valid))), 0, idx.size - 1)]
-    before = idx[np.clip(np.searchsorted(idx, np.arange(len(valid))) - 1, 0, idx.size - 1)]
-    pick = np.where(np.abs(before - np.arange(len(valid))) < np.abs(nearest - np.arange(len(valid))), before, nearest)
-    return j[pick]
+    return fill_nearest(np.array(track.joints_3d, dtype=np.float64), valid)
 
 
 def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._bvh_export import fill_nearest
 from ._skeleton import HUMANEVA_JOINTS
 from ._travel import _window_slopes
 
@@ -123,8 +124,7 @@ def detect_contacts(ankles_world: np.ndarray, *, fps: float, leg_cm: float, vali
     ok = np.ones(f, bool) if valid is None else np.asarray(valid, bool) & np.all(np.isfinite(a), axis=(1, 2))
     if not ok.any():
         return np.zeros((f, 2), bool)
-    idx = np.flatnonzero(ok)
-    filled = a[idx[np.clip(np.searchsorted(idx, np.arange(f)), 0, idx.size - 1)]]
+    filled = fill_nearest(a, ok)
     half = max(1, int(round(params.speed_window_s * fps)))
     vel = window_slope(filled[:, :, [0, 2]], half) * fps
     speed = np.linalg.norm(vel, axis=-1)
@@ -218,7 +218,6 @@ def pin_feet(joints_world: np.ndarray, contacts: np.ndarray, *, fps: float, ankl
     c = np.asarray(contacts, bool)
     if j.ndim != 3 or j.shape[1:] != (len(HUMANEVA_JOINTS), 3) or c.shape != (j.shape[0], 2):
         raise ValueError(f"pin_feet needs joints (F, 15, 3) and contacts (F, 2), got {j.shape} and {c.shape}")
-    f = j.shape[0]
     ramp = max(1, int(round(blend_s * fps)))
     for k, (hi, ki, ai) in enumerate(LEGS):
         target, weight = _pin_targets(j, c[:, k], ai, ramp=ramp, ankle_height_cm=ankle_height_cm)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._bvh_export import bone_lengths, constant_length_joints, tpose_offsets
+from ._bvh_export import bone_lengths, constant_length_joints, fill_nearest, tpose_offsets
 from ._contact import LEGS, ContactParams, contact_runs, detect_contacts, pin_feet, window_slope
 from ._types import PoseTrack
 
@@ -297,11 +297,6 @@ def _run_cores(contacts: np.ndarray, trim: float = 0.25) -> np.ndarray:
     return core
 
 
-def _fill_nearest(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    idx = np.flatnonzero(ok)
-    return a[idx[np.clip(np.searchsorted(idx, np.arange(a.shape[0])), 0, idx.size - 1)]]
-
-
 def ground_track(track: PoseTrack, *, image_size: tuple[int, int], camera: CameraHints = CameraHints(),
                  contact: ContactParams = ContactParams(), pin: bool = True) -> GroundedTrack:
     """Place a track in the ground frame: camera, root path, planted feet, pinned legs.
@@ -339,15 +334,15 @@ def ground_track(track: PoseTrack, *, image_size: tuple[int, int], camera: Camer
     if not ok.any():
         raise ValueError("the track has no valid frame with 2D joints to place on the ground")
     offsets = tpose_offsets(track.joints_3d)
-    lengths = bone_lengths(constant_length_joints(_fill_nearest(track.joints_3d, ok), offsets))
+    lengths = bone_lengths(constant_length_joints(fill_nearest(track.joints_3d, ok), offsets))
     leg = [(lengths[ki], lengths[ai]) for _, ki, ai in LEGS]
     leg_cm = float(np.mean([a + b for a, b in leg]))
     ankle_h = ANKLE_HEIGHT_PER_LEG * leg_cm
-    rel = constant_length_joints(_fill_nearest(track.joints_3d, ok), offsets)  # pelvis at the origin
+    rel = constant_length_joints(fill_nearest(track.joints_3d, ok), offsets)  # pelvis at the origin
     ankles = rel[:, [ai for _, _, ai in LEGS]]
     pelvis_h = ankle_h - ankles[:, :, 1].min(axis=1)
-    uv = _fill_nearest(track.joints_2d[:, 0], ok)
-    s = _fill_nearest(scale, ok)
+    uv = fill_nearest(track.joints_2d[:, 0], ok)
+    s = fill_nearest(scale, ok)
     # the scale's jitter about its running median: the noise of depth from scale
     logs = np.log(s)
     half = max(1, int(round(0.125 * track.fps)))
