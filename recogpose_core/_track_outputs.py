@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable
 
@@ -123,11 +123,15 @@ def write_tracking_outputs(
     track_path, raw_path = out / "track.json", out / "track_raw.json"
     grounded = None
     if image_size is not None and result.track.valid.any():
-        from dataclasses import replace
-
         from ._trajectory import CameraHints, ground_track
 
-        grounded = ground_track(result.track, image_size=image_size, camera=camera or CameraHints())
+        try:
+            grounded = ground_track(result.track, image_size=image_size, camera=camera or CameraHints())
+        except ValueError as exc:  # e.g. no frame with 2D joints: the outputs stay pelvis-relative
+            import warnings
+
+            warnings.warn(f"no path on the ground for this track ({exc}); track.bvh stays at the origin", stacklevel=2)
+    if grounded is not None:
         tracked = replace(result.track, root_world=np.where(result.track.valid[:, None], grounded.root_world, np.nan),
                           contacts=grounded.contacts)
         ground = {**grounded.camera.as_dict(), "ankle_height_cm": grounded.ankle_height_cm, "leg_cm": grounded.leg_cm}
