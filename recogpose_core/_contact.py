@@ -51,6 +51,9 @@ class ContactParams:
         Shortest planted run and shortest gap kept, seconds.
     blend_s : float
         Fade of the pinning correction before and after a planted run, seconds.
+    body_speed_share : float
+        With the pelvis path given, the speed limit is at least this share of the pelvis's
+        speed (averaged over 0.5 s).
     """
 
     height_tol: float = 0.08
@@ -58,9 +61,10 @@ class ContactParams:
     speed_window_s: float = 0.04
     min_run_s: float = 0.05
     blend_s: float = 0.1
+    body_speed_share: float = 0.7
 
     def __post_init__(self):
-        for k in ("height_tol", "speed_tol", "speed_window_s", "min_run_s", "blend_s"):
+        for k in ("height_tol", "speed_tol", "speed_window_s", "min_run_s", "blend_s", "body_speed_share"):
             v = getattr(self, k)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"ContactParams.{k} must be a finite number >= 0, got {v!r}")
@@ -96,7 +100,7 @@ def contact_runs(on: np.ndarray) -> list[tuple[int, int]]:
 
 
 def detect_contacts(ankles_world: np.ndarray, *, fps: float, leg_cm: float, valid: np.ndarray | None = None,
-                    params: ContactParams = ContactParams()) -> np.ndarray:
+                    root_world: np.ndarray | None = None, params: ContactParams = ContactParams()) -> np.ndarray:
     """Planted flags of the two feet.
 
     Parameters
@@ -108,6 +112,10 @@ def detect_contacts(ankles_world: np.ndarray, *, fps: float, leg_cm: float, vali
         Leg length (hip-knee plus knee-ankle), cm.
     valid : ndarray (F,) bool, optional, keyword-only
         Frames with a pose; never planted otherwise.
+    root_world : ndarray (F, 3), optional, keyword-only
+        The pelvis path: the speed limit is then also at least ``body_speed_share`` of the
+        pelvis's own speed (a tracked pose's planted foot slides at a share of the body's
+        speed, a swinging foot moves at about twice it).
     params : ContactParams, keyword-only
 
     Returns
@@ -129,7 +137,12 @@ def detect_contacts(ankles_world: np.ndarray, *, fps: float, leg_cm: float, vali
     vel = window_slope(filled[:, :, [0, 2]], half) * fps
     speed = np.linalg.norm(vel, axis=-1)
     height = filled[:, :, 1] - filled[:, :, 1].min(axis=1, keepdims=True)
-    on = (height < params.height_tol * leg_cm) & (speed < params.speed_tol * leg_cm) & ok[:, None]
+    limit = np.full(f, params.speed_tol * leg_cm)
+    if root_world is not None:
+        body = np.linalg.norm(window_slope(fill_nearest(np.asarray(root_world, np.float64), ok)[:, [0, 2]],
+                                           max(1, int(round(0.25 * fps)))), axis=-1) * fps
+        limit = np.maximum(limit, params.body_speed_share * body)
+    on = (height < params.height_tol * leg_cm) & (speed < limit[:, None]) & ok[:, None]
     min_len = max(1, int(round(params.min_run_s * fps)))
     return np.stack([_clean_runs(on[:, k], min_len) & ok for k in range(2)], axis=1)
 

@@ -372,7 +372,7 @@ def ground_track(track: PoseTrack, *, image_size: tuple[int, int], camera: Camer
         z = fuse_root(np.where(ok, img[:, 2], np.nan), sig_z, ankles[:, :, 2], core, fps=track.fps)
         root = np.stack([x, pelvis_h, z], axis=1)
         contacts = detect_contacts((rel + root[:, None])[:, [ai for _, _, ai in LEGS]], fps=track.fps, leg_cm=leg_cm,
-                                   valid=ok, params=contact)
+                                   valid=ok, root_world=root, params=contact)
     cam = GroundCamera(focal_px=f, tilt_deg=tilt, height_cm=h_c, principal_px=(cx, cy),
                        estimated=("focal_px",) * (focal_px is None) + est)
     unpinned = rel + root[:, None]
