@@ -207,7 +207,16 @@ def main(argv=None) -> int:
                 if blender:
                     blend.append((e.name, blender_check(tr, r, tmp / f"{e.name}.bvh")))
     write_doc(args, argv, rows, cams, blend, blender, t_start, c_start, load0)
-    return 0
+    bad = [f"{n}: {what}" for n, b in blend for what, fails in (
+        (f"{b['frames']} frames in Blender for {b['n']}", b["frames"] != b["n"]),
+        (f"bone lengths vary by {b['bone_spread']:.4f} cm", b["bone_spread"] > 0.01),
+        (f"root travel {b['travel']:.1f} cm, ours {b['travel_ours']:.1f}", abs(b["travel"] - b["travel_ours"]) > 1e-3 * b["travel_ours"]),
+        (f"planted ankles at {b['foot_mean']:.2f} cm on average, expected {b['ankle_h']:.2f} + heel lift",
+         not b["ankle_h"] - 0.01 <= b["foot_mean"] < b["ankle_h"] + 2.0),
+        ("left/right names Blender does not pair", not b["names_ok"])) if fails]
+    for line in bad:
+        print(f"FAIL {line}")
+    return 1 if bad else 0
 
 
 def _f(x, nd=1):

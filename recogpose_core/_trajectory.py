@@ -308,9 +308,9 @@ def ground_track(track: PoseTrack, *, image_size: tuple[int, int], camera: Camer
     image_size : (int, int), keyword-only
         ``(width, height)`` of the video (the principal point is its centre).
     camera : CameraHints, keyword-only
-        Known camera focal length (px), downward tilt (degrees) and height (cm); each one
-        None is estimated (the focal from a prior of :data:`DEFAULT_FOCAL_PER_WIDTH` image
-        widths and the steps' evidence).
+        Known camera focal length (px), downward tilt (degrees) and height (cm). The tilt and
+        height not given are estimated (:func:`fit_camera`); the focal not given is
+        :data:`DEFAULT_FOCAL_PER_WIDTH` image widths.
     contact : ContactParams, keyword-only
     pin : bool, keyword-only
         Pin planted feet (else ``joints_world`` is ``joints_unpinned``).
@@ -334,11 +334,11 @@ def ground_track(track: PoseTrack, *, image_size: tuple[int, int], camera: Camer
     if not ok.any():
         raise ValueError("the track has no valid frame with 2D joints to place on the ground")
     offsets = tpose_offsets(track.joints_3d)
-    lengths = bone_lengths(constant_length_joints(fill_nearest(track.joints_3d, ok), offsets))
+    rel = constant_length_joints(fill_nearest(track.joints_3d, ok), offsets)  # pelvis at the origin
+    lengths = bone_lengths(rel)
     leg = [(lengths[ki], lengths[ai]) for _, ki, ai in LEGS]
     leg_cm = float(np.mean([a + b for a, b in leg]))
     ankle_h = ANKLE_HEIGHT_PER_LEG * leg_cm
-    rel = constant_length_joints(fill_nearest(track.joints_3d, ok), offsets)  # pelvis at the origin
     ankles = rel[:, [ai for _, _, ai in LEGS]]
     pelvis_h = ankle_h - ankles[:, :, 1].min(axis=1)
     uv = fill_nearest(track.joints_2d[:, 0], ok)
