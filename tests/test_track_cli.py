@@ -249,7 +249,13 @@ def test_bvh_export_matches_the_track(tracked):
         assert np.linalg.norm(pos[f["index"], 0] - root) < 1e-3
         err = np.linalg.norm(pos[f["index"]] - root - np.array(f["joints_3d"]), axis=1)
         assert np.delete(err, legs).max() < 2.0, (f["index"], err)
-        assert err[legs].max() < 12.0, (f["index"], err)  # knees and ankles: also moved to pin planted feet
+        assert err[legs].max() < 25.0, (f["index"], err)  # knees and ankles: also moved to pin planted feet
+    contact = np.array([f["contact"] for f in doc["frames"]])
+    assert contact.any(), "no planted foot in a walk"
+    for k, ankle in enumerate((JOINTS.index("l_ankle"), JOINTS.index("r_ankle"))):
+        runs = np.flatnonzero(np.diff(np.concatenate([[0], contact[:, k].astype(int), [0]])))
+        for a, b in zip(runs[::2], runs[1::2]):  # a planted foot stays at one place on the ground
+            assert np.ptp(pos[a:b, ankle][:, [0, 2]], axis=0).max() < 0.01, (k, a, b)
 
 
 def test_overlay_video_is_readable_and_shows_the_skeleton(tracked):
