@@ -176,7 +176,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-blender", action="store_true", help="skip the Blender import")
     ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "output.md"))
     args = ap.parse_args(argv)
-    t_start, c_start = time.time(), time.process_time()
+    t_start, c_start = time.time(), _cpu()
     load0 = os.getloadavg()
     cache = Path(args.cache)
     entries = [e for e in SUITE if (not args.clips or e.name in args.clips) and (cache / "suite" / e.name / "gt.json").is_file()]
@@ -219,6 +219,11 @@ def main(argv=None) -> int:
     return 1 if bad else 0
 
 
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _f(x, nd=1):
     return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
@@ -228,8 +233,8 @@ def write_doc(args, argv, rows, cams, blend, blender, t_start, c_start, load0) -
     out = ["# Output: path on the ground, planted feet, BVH in Blender (`benchmarks/bench_output.py`)", "",
            f"Command: `nice -n 10 {cmd}`; {len(cams)} suite clips (those rendered in the cache), "
            f"tracked with preset `recogpose` on the `table2-i` leave-one-clip-out library. "
-           f"Wall {time.time() - t_start:.0f} s, CPU {time.process_time() - c_start:.0f} s (this process; the "
-           f"tracking results were cached), load average at the start "
+           f"Wall {time.time() - t_start:.0f} s, CPU {_cpu() - c_start:.0f} s (this process and its Blender runs; "
+           f"tracking a clip not cached yet counts too), load average at the start "
            f"{load0[0]:.1f}/{load0[1]:.1f}/{load0[2]:.1f} on {os.cpu_count()} cores ({platform.machine()}).", ""]
     head = ["clip", "walked cm", "path err cm", "of walked", "shape err cm", "of walked", "contact acc.", "precision",
             "recall", "planted (true / est.)", "skating before", "after", "(own labels) before", "after",
@@ -255,6 +260,15 @@ def write_doc(args, argv, rows, cams, blend, blender, t_start, c_start, load0) -
             "frame and the one before); 'own labels' on the frames the detector has it planted (pinned there, so "
             "near 0 after); 'mocap's own': the true ankle's travel on the same frames (a planted ankle rolls a "
             "little from heel to toe). 'shape err': the path error after removing its mean offset.", "",
+            "Reading: with the camera estimated, the absolute path error is mostly depth: the focal length is "
+            "assumed (one image width, 656 px) where the suite's cameras have 760-934 px, and depth scales with it; "
+            "the path's shape is within a few cm. Given the true camera (`--camera-focal-px`, `--camera-tilt-deg`, "
+            "`--camera-height-cm`), what remains is the tracked subject's size (the registration scale is px per "
+            "cm of the library's median body) and, in runs, the tracked pose's short steps. Contacts are found "
+            "well on the true pose; on tracked poses the planted foot slides with the body, so fewer planted "
+            "frames are found (recall), and skating on the mocap's planted frames falls less than on the "
+            "detector's own (where pinning leaves none). The Blender table's largest planted-ankle deviation is "
+            "the heel lifting at push-off (a foot the straight leg cannot reach rises rather than slides).", "",
             "## Camera estimated from the tracked person", ""]
     out += [md_table(["clip", "focal px (true)", "tilt deg (true)", "height cm (true)"],
                      [[n, f"{c.focal_px:.0f} ({t[0]:.0f})", f"{c.tilt_deg:.1f} ({t[1]:.1f})",
