@@ -77,6 +77,14 @@ def register(subparsers) -> None:
                    help="single video: keep a checkpoint every FRAMES frames in .OUT.checkpoint beside --out; a "
                    "killed run started again with the same inputs continues from it (default 300)")
     p.add_argument("--no-resume", action="store_true", help="start from frame 0 even if a checkpoint exists")
+    g = p.add_argument_group("camera (for the path on the ground: track.json root_world, track.bvh; each one "
+                             "not given is estimated from the person's feet and size over time)")
+    g.add_argument("--camera-height-cm", type=float, default=None, metavar="CM",
+                   help="height of the camera above the ground, cm (> 0)")
+    g.add_argument("--camera-tilt-deg", type=float, default=None, metavar="DEG",
+                   help="downward tilt of the camera, degrees (-89 to 89; 0 = level)")
+    g.add_argument("--camera-focal-px", type=float, default=None, metavar="PX",
+                   help="focal length of the camera in pixels of the video (> 0)")
     add_config_arguments(p)
     p.set_defaults(func=run)
 
@@ -118,6 +126,7 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ConfigError("--all-people tracks a whole video file, once per person: it does not stream "
                           "(no --jsonl, --lag, --camera or --realtime)")
 
+    camera_hints(args)
 
 def _target_choice(args: argparse.Namespace):
     """The :class:`~recogpose_core._target.TargetChoice` of ``--target`` / ``--target-box`` (None: neither)."""
@@ -132,6 +141,19 @@ def _target_choice(args: argparse.Namespace):
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return None
+
+
+def camera_hints(args: argparse.Namespace):
+    """The ``--camera-*`` options as :class:`~recogpose_core._trajectory.CameraHints` (ConfigError if bad)."""
+    from recogpose_core import ConfigError
+    from recogpose_core._trajectory import CameraHints
+
+    given = {k: getattr(args, f"camera_{k}", None) for k in ("height_cm", "tilt_deg", "focal_px")}
+    try:
+        return CameraHints(**given)
+    except ValueError as exc:
+        name = str(exc).split()[1]
+        raise ConfigError(f"--camera-{name.replace('_', '-')}: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -149,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
         with out as stage:
             runs = run_people(video, pipe, library, stage, max_frames=args.max_frames, overlay=not args.no_overlay,
                               viewer=not args.no_viewer, progress=not args.quiet, background=args.background,
-                              publish=out, warn_library=sets_library(args.config))
+                              publish=out, warn_library=sets_library(args.config), camera=camera_hints(args))
         print(f"{len(runs)} people")
         for tracked in runs:
             print(summarize_run(tracked.published(out)))
@@ -178,6 +200,7 @@ def _track_one(args, video, out, pipe, library, ckpt):
                 warn_library=sets_library(args.config),
                 jsonl=jsonl, lag_s=args.lag, checkpoint_dir=ckpt, checkpoint_every=args.checkpoint_every,
                 realtime=args.realtime, resume=not args.no_resume, target=args.target_choice,
+                camera=camera_hints(args),
             )
     return tracked
 
@@ -193,6 +216,9 @@ def run_batch(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if any(getattr(args, f"camera_{k}") is not None for k in ("height_cm", "tilt_deg", "focal_px")):
+        raise ConfigError("--camera-height-cm, --camera-tilt-deg and --camera-focal-px apply to one video; "
+                          "track the videos of a batch without them (each camera is then estimated)")
     videos = batch_videos(args.video, args.batch)
     check_output_dir(args.out, command="track", inputs=[*videos, args.config, args.background, args.batch],
                      library=args.library, collection=True)

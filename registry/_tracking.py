@@ -79,6 +79,7 @@ def run_tracking(
     resume: bool = True,
     target=None,
     recorded=None,
+    camera=None,
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -93,7 +94,9 @@ def run_tracking(
     (:func:`~recogpose_registry._assemble.config_for_library`). ``overlay``, ``viewer``:
     write ``overlay.mp4``, ``view.html``; ``ground_truth``: the clip's ground truth, drawn
     beside the track in ``skeleton_3d.png`` and charted in the viewer
-    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`).
+    (:func:`~recogpose_core._track_outputs.write_tracking_outputs`); ``camera``: a
+    :class:`~recogpose_core._trajectory.CameraHints` of what is known of the camera for the
+    track's path on the ground.
 
     Streaming (docs/formats.md, "Streaming"): ``jsonl``, a text stream, gets each frame's
     raw result as one JSON line as soon as it is decided; ``lag_s`` bounds the wait (seconds
@@ -112,6 +115,7 @@ def run_tracking(
     live = is_live_source(video)
     if live:
         fps, frames = read_live(video, max_frames=max_frames)  # opened once: a camera may not open twice
+        frames, size = _noting_size(frames)
         total = max_frames
         overlay, viewer = False, viewer  # the source cannot be read a second time
     else:
@@ -120,6 +124,7 @@ def run_tracking(
             raise InputError(f"{video}: the video has no frames")
         fps = info.fps if info.fps and info.fps > 0 else 30.0
         total = info.n_frames if max_frames is None else min(info.n_frames or max_frames, max_frames)
+        size = {"width": info.width, "height": info.height}
     if background is not None:
         bg = video_info(background)
         if not live and bg.shape != info.shape:
@@ -214,9 +219,24 @@ def run_tracking(
         overlay=overlay,
         viewer=viewer,
         ground_truth=ground_truth,
+        image_size=(size.get("width", 0), size.get("height", 0)),
+        camera=camera,
     )
     write_resolved_config(config, out, name=None if publish is None else publish.out.name)
     return TrackRun(result=result, outputs=outputs, seconds=seconds, n_frames=result.n_frames, checkpointer=ckpt)
+
+
+def _noting_size(frames):
+    """``frames`` as they are, and a dict that gets the image's width and height at the first frame."""
+    size: dict[str, int] = {}
+
+    def gen():
+        for fr in frames:
+            if not size:
+                size["height"], size["width"] = fr.image.shape[:2]
+            yield fr
+
+    return gen(), size
 
 
 def checkpoint_folder(out) -> Path:
