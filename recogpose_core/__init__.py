@@ -16,6 +16,9 @@ from ._errors import ConfigError, InputError, LibraryError, NotBuiltError, Plugi
 from ._data import ASF_AMC_DIR, BUNDLED_SOURCES, MOCAP_DIR, bundled_clip_path, list_bundled_clips
 from ._pose import (
     CM_PER_UNIT,
+    DEFAULT_SKELETON,
+    STANDARD_SKELETONS,
+    StandardSkeleton,
     STANDARD_BONE_LENGTHS,
     STANDARD_HEIGHT_UNITS,
     STANDARD_REST_POSE,
@@ -27,6 +30,8 @@ from ._pose import (
     mirror_los_view,
     neighbour_lists,
     normalize_pose,
+    set_bone_lengths,
+    standard_skeleton,
     pairwise_pose_distance,
     pose_distance,
     resample_clip,
@@ -81,7 +86,8 @@ __all__ = [
     "build_library", "ClipSelection", "select_clip_poses", "predecessor_in_body_frame",
     "Executor", "LocalExecutor", "DaskExecutor", "make_executor",
     "MOCAP_DIR", "ASF_AMC_DIR", "BUNDLED_SOURCES", "bundled_clip_path", "list_bundled_clips",
-    "TORSO_UNITS", "STANDARD_BONE_LENGTHS", "STANDARD_REST_POSE", "STANDARD_HEIGHT_UNITS", "CM_PER_UNIT",
+    "TORSO_UNITS", "StandardSkeleton", "STANDARD_SKELETONS", "DEFAULT_SKELETON", "standard_skeleton",
+    "set_bone_lengths", "STANDARD_BONE_LENGTHS", "STANDARD_REST_POSE", "STANDARD_HEIGHT_UNITS", "CM_PER_UNIT",
     "normalize_pose", "denormalize_pose", "pose_distance", "pairwise_pose_distance",
     "select_library_poses", "NeighbourLists", "neighbour_lists", "resample_clip",
     "skeletal_height", "cm_per_unit", "mirror_body", "mirror_los_view",

@@ -417,6 +417,11 @@ class PoseLibrary:
         return float(self._manifest["cm_per_unit"])
 
     @property
+    def skeleton(self) -> str:
+        """Name of the standard skeleton the poses are normalized to (``STANDARD_SKELETONS``)."""
+        return str(self._manifest.get("params", {}).get("skeleton", "cmu_bvh"))
+
+    @property
     def d_n(self) -> float:
         """Radius of the stored neighbour lists (units, D_psi of eq 7)."""
         return float(self._manifest["params"]["d_n"])

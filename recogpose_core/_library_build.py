@@ -56,6 +56,7 @@ from ._library import (
     sha256_file,
 )
 from ._outdir import package_version
+from ._pose import DEFAULT_SKELETON, STANDARD_SKELETONS
 from ._stages import Feature, LibraryRenderer
 from ._types import Flow, Mask, MotionClip, Observation
 
@@ -135,7 +136,7 @@ def predecessor_in_body_frame(prev_body, prev_facing, prev_pelvis, facing, pelvi
     return denormalize_pose(prev_body, np.asarray(prev_facing, np.float64) - facing, pelvis=shift.reshape(delta.shape))
 
 
-def select_clip_poses(clip: MotionClip, *, d_l: float, fps: float) -> ClipSelection:
+def select_clip_poses(clip: MotionClip, *, d_l: float, fps: float, skeleton: str | None = None) -> ClipSelection:
     """Resample, normalize and select the library poses of one clip (section 2.2).
 
     Parameters
@@ -145,6 +146,8 @@ def select_clip_poses(clip: MotionClip, *, d_l: float, fps: float) -> ClipSelect
         Selection threshold (units, eq 7).
     fps : float, keyword-only
         Library frame rate; the predecessor of a pose is the previous frame at this rate.
+    skeleton : str, keyword-only, optional
+        Standard skeleton the poses are normalized to (``recogpose_core.STANDARD_SKELETONS``).
 
     Returns
     -------
@@ -165,9 +168,9 @@ def select_clip_poses(clip: MotionClip, *, d_l: float, fps: float) -> ClipSelect
             f"clip {clip.name!r} has {world.shape[0]} frame(s) at {fps:g} fps; a library pose needs a "
             f"predecessor frame, so a clip needs at least 2 frames"
         )
-    body, facing = normalize_pose(world)
+    body, facing = normalize_pose(world, skeleton=skeleton)
     frames = select_library_poses(body[1:], d_l=d_l) + 1
-    cpu = cm_per_unit([world])
+    cpu = cm_per_unit([world], skeleton=skeleton)
     prev = predecessor_in_body_frame(
         body[frames - 1], facing[frames - 1], world[frames - 1, 0], facing[frames], world[frames, 0],
         cm_per_unit=cpu,
@@ -571,6 +574,7 @@ def build_library(
     resume: bool = True,
     overwrite: bool = False,
     extra_manifest: Mapping[str, Any] | None = None,
+    skeleton: str = "cmu_bvh",
 ) -> PoseLibrary:
     """Build a pose library (section 2.2) and open it.
 
@@ -618,6 +622,10 @@ def build_library(
         Replace an existing library at ``out``.
     extra_manifest : mapping, optional
         Extra JSON-able keys for the manifest (e.g. the resolved config).
+    skeleton : str, keyword-only
+        Standard skeleton the poses are normalized to (``recogpose_core.STANDARD_SKELETONS``:
+        ``"cmu_bvh"``, the paper preset's, or ``"cmu_asf"``); recorded in ``params`` when
+        not the default.
 
     Returns
     -------
@@ -654,6 +662,8 @@ def build_library(
                           ("chunk_poses", chunk_poses, chunk_poses >= 1), ("workers", workers, workers >= 1)):
         if not ok:
             raise ConfigError(f"build_library: invalid {name} = {val!r}")
+    if skeleton not in STANDARD_SKELETONS:
+        raise ConfigError(f"build_library: unknown skeleton {skeleton!r}; known: {', '.join(STANDARD_SKELETONS)}")
     if out.exists() and not overwrite:
         raise LibraryError(f"library output {out} already exists; remove it, choose another --out, or pass --overwrite (overwrite=True from Python)")
     if out.exists() and not (out.is_dir() and (is_library_dir(out) or not any(out.iterdir()))):
@@ -663,7 +673,7 @@ def build_library(
     from ._pose import cm_per_unit, neighbour_lists
 
     # 1-3: selection and predecessors -----------------------------------------------------
-    sels = [select_clip_poses(c, d_l=d_l, fps=fps) for c in clips]
+    sels = [select_clip_poses(c, d_l=d_l, fps=fps, skeleton=skeleton) for c in clips]
     poses = np.concatenate([s.poses for s in sels]).astype(np.float32)
     prevs = np.concatenate([s.prev_poses for s in sels]).astype(np.float32)
     facing = np.concatenate([s.facing_deg for s in sels]).astype(np.float32)
@@ -696,6 +706,8 @@ def build_library(
     params = {"d_l": float(d_l), "d_n": float(d_n), "n_views": int(n_views), "fps": float(fps),
               "n_points": int(n_points), "lowres_size": int(lowres_size), "lowres_margin": float(lowres_margin),
               "chunk_poses": int(chunk_poses)}
+    if skeleton != DEFAULT_SKELETON:  # recorded when not the default, so older libraries keep their fingerprint
+        params["skeleton"] = skeleton
     renderer_cfg = {"plugin": renderer.name, "params": renderer_spec[1]}
     fingerprint = _fingerprint({
         "format_version": LIBRARY_FORMAT_VERSION, "recogpose": package_version(), "params": params,
@@ -869,7 +881,7 @@ def build_library(
         "renderer": renderer_cfg,
         "features": {k: dict(v, shape=list(feature_shapes[k])) for k, v in feature_cfg.items()},
         "clips": clip_records,
-        "cm_per_unit": cm_per_unit(clips),
+        "cm_per_unit": cm_per_unit(clips, skeleton=skeleton),
         "lowres": {"size": int(lowres_size), "scale": grid.scale, "center": [grid.center, grid.center],
                    "half_extent_units": half,
                    "max_silhouette_extent_units": float(extent.max()),

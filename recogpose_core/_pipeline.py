@@ -30,6 +30,8 @@ class TrackingStages:
     retriever: Retriever
     chainer: Chainer
     smoother: Smoother
+    output: Callable[[PoseTrack, Any], PoseTrack] | None = None
+    """Run on the smoothed track with the library (``recogpose_core._proportions.OutputProportions``)."""
 
 
 @dataclass(frozen=True)
@@ -199,5 +201,7 @@ def track_frames(
     timings["chain"] += time.perf_counter() - t
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)
+    if stages.output is not None:  # subject proportions ([output], docs/formats.md)
+        smooth = stages.output(smooth, library)
     timings["smooth"] += time.perf_counter() - t
     return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings))

@@ -12,7 +12,9 @@ subject's left), in units, every bone at its :data:`STANDARD_BONE_LENGTHS` lengt
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
@@ -22,6 +24,11 @@ from ._types import MotionClip
 
 __all__ = [
     "TORSO_UNITS",
+    "StandardSkeleton",
+    "STANDARD_SKELETONS",
+    "DEFAULT_SKELETON",
+    "standard_skeleton",
+    "set_bone_lengths",
     "STANDARD_BONE_LENGTHS",
     "STANDARD_REST_POSE",
     "STANDARD_HEIGHT_UNITS",
@@ -65,9 +72,29 @@ _CMU_REST_BONES_CM = {
 }
 
 
-def _rest_bones_cm() -> np.ndarray:
+# The same canonical rest-pose bones, averaged over the five bundled CMU ASF subjects
+# (recogpose_core/data/mocap/cmu_asfamc/{02,05,07,09,127}.asf, all angles zero), then made
+# left/right symmetric. Unlike the DMGNN BVH conversion above, the thorax bone (base of the
+# neck 35.2 cm above the root, not 23.2 cm) and the forearm (lradius + lwrist, 27.7 cm, not
+# 19.0 cm) keep their length. tests/core/test_pose.py recomputes them from the ASF files.
+_CMU_ASF_MEAN_REST_BONES_CM = {
+    "thorax": (0.0, 35.222186, -1.160469),
+    "neck": (0.0, 9.366362, 0.791381),
+    "head": (0.0, 18.742064, -2.152529),
+    "l_shoulder": (18.684708, 5.835764, -0.666377),
+    "l_elbow": (29.822185, 0.0, 0.0),
+    "l_wrist": (27.722847, 0.0, 0.0),
+    "l_hand": (6.959417, 0.0, 0.0),
+    "l_hip": (9.027591, -10.108809, 4.224264),
+    "l_knee": (13.984540, -38.422240, 0.0),
+    "l_ankle": (14.620285, -40.168936, 0.0),
+    "l_toe": (1.143258, -3.141077, 18.271180),
+}
+
+
+def _rest_bones_cm(table) -> np.ndarray:
     b = np.zeros((_NJ, 3))
-    for name, vec in _CMU_REST_BONES_CM.items():
+    for name, vec in table.items():
         b[_IDX[name]] = vec
         if name.startswith("l_"):
             b[_IDX["r_" + name[2:]]] = (-vec[0], vec[1], vec[2])
@@ -82,13 +109,16 @@ def _chain_positions(bones: np.ndarray) -> np.ndarray:
     return pos
 
 
-_REST_BONES_CM = _rest_bones_cm()
+_REST_BONES_CM = _rest_bones_cm(_CMU_REST_BONES_CM)
 _REST_LEN_CM = np.linalg.norm(_REST_BONES_CM, axis=1)
 
 CM_PER_UNIT: float = float(_REST_LEN_CM[_IDX["thorax"]] / TORSO_UNITS)
 """Centimetres per unit of the bundled CMU skeleton (its torso, 23.28 cm, is 40 units).
 
-For other training data use :func:`cm_per_unit`, which measures it from the clips.
+This defines the unit for every standard skeleton (:data:`STANDARD_SKELETONS`), so a
+distance in units (d_L, d_N, the local radius) means the same centimetres whichever
+skeleton a library is normalized to. For other training data use :func:`cm_per_unit`,
+which measures it from the clips.
 """
 
 STANDARD_BONE_LENGTHS: np.ndarray = _REST_LEN_CM / CM_PER_UNIT
@@ -96,7 +126,8 @@ STANDARD_BONE_LENGTHS: np.ndarray = _REST_LEN_CM / CM_PER_UNIT
 
 ``STANDARD_BONE_LENGTHS[j]`` is the length of the bone ``CANONICAL_PARENTS[j] -> j``
 (0 for the pelvis). The torso pelvis -> thorax is 40 units; the other bones keep the
-proportions of the bundled CMU skeleton (left/right averaged).
+proportions of the bundled CMU skeleton (left/right averaged). These are the bones of the
+``"cmu_bvh"`` standard skeleton (the paper's preset); see :data:`STANDARD_SKELETONS`.
 """
 STANDARD_BONE_LENGTHS.flags.writeable = False
 
@@ -147,26 +178,130 @@ STANDARD_HEIGHT_UNITS: float = float(skeletal_height(STANDARD_REST_POSE))
 """:func:`skeletal_height` of the standard skeleton, in units."""
 
 
-def cm_per_unit(clips) -> float:
+@dataclass(frozen=True)
+class StandardSkeleton:
+    """A standard skeleton library poses are normalized to (section 2.2's standardized limbs).
+
+    Attributes
+    ----------
+    name : str
+        ``"cmu_bvh"`` (the bundled DMGNN BVH skeleton, the paper preset's) or ``"cmu_asf"``
+        (the mean of the bundled CMU ASF subjects, the default preset's).
+    bone_lengths : ndarray of shape (20,), float64
+        Length of each bone ``CANONICAL_PARENTS[j] -> j`` in units (:data:`CM_PER_UNIT` cm).
+    rest_pose : ndarray of shape (20, 3), float64
+        The skeleton in the CMU T-pose, body frame, units.
+    height_units : float
+        :func:`skeletal_height` of the rest pose, units.
+    """
+
+    name: str
+    bone_lengths: np.ndarray
+    rest_pose: np.ndarray
+    height_units: float
+
+    @property
+    def rest_directions(self) -> np.ndarray:
+        """Unit rest direction of each bone (20, 3); zero-length bones take them."""
+        bones = self.rest_pose - self.rest_pose[np.maximum(np.array(CANONICAL_PARENTS), 0)]
+        n = np.linalg.norm(bones, axis=1)
+        return bones / np.maximum(n, 1e-12)[:, None]
+
+
+def _make_skeleton(name: str, table) -> StandardSkeleton:
+    bones = _rest_bones_cm(table) / CM_PER_UNIT
+    rest = _chain_positions(bones)
+    for a in (bones, rest):
+        a.flags.writeable = False
+    lengths = np.linalg.norm(bones, axis=1)
+    lengths.flags.writeable = False
+    return StandardSkeleton(name, lengths, rest, float(skeletal_height(rest)))
+
+
+STANDARD_SKELETONS: Mapping[str, StandardSkeleton] = MappingProxyType({
+    "cmu_bvh": StandardSkeleton("cmu_bvh", STANDARD_BONE_LENGTHS, STANDARD_REST_POSE, STANDARD_HEIGHT_UNITS),
+    "cmu_asf": _make_skeleton("cmu_asf", _CMU_ASF_MEAN_REST_BONES_CM),
+})
+"""The standard skeletons by name (``[library] skeleton``), all in the same unit."""
+
+DEFAULT_SKELETON = "cmu_bvh"
+"""Standard skeleton of a library whose config does not name one (the paper preset's)."""
+
+
+def standard_skeleton(skeleton: "str | StandardSkeleton | None" = None) -> StandardSkeleton:
+    """The :class:`StandardSkeleton` called ``skeleton`` (default :data:`DEFAULT_SKELETON`)."""
+    if isinstance(skeleton, StandardSkeleton):
+        return skeleton
+    name = DEFAULT_SKELETON if skeleton is None else skeleton
+    try:
+        return STANDARD_SKELETONS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown standard skeleton {name!r}; known: {', '.join(STANDARD_SKELETONS)}") from None
+
+
+def set_bone_lengths(poses, lengths, parents, *, rest_directions=None) -> np.ndarray:
+    """Give every bone of ``poses`` its length in ``lengths``, keeping its direction.
+
+    Walks the tree from the root (which keeps its position): ``out[j] = out[parent] +
+    lengths[j] * unit(poses[j] - poses[parent])``.
+
+    Parameters
+    ----------
+    poses : ndarray of shape (..., J, 3)
+    lengths : array_like of shape (J,) or (..., J)
+        Bone length of each joint's bone (ignored for roots).
+    parents : sequence of int, length J
+        Parent of each joint (-1 for a root); every parent comes before its children.
+    rest_directions : ndarray of shape (J, 3), optional
+        Direction of a bone of zero length in ``poses`` (default: straight up).
+
+    Returns
+    -------
+    ndarray of shape (..., J, 3), float64
+    """
+    p = np.asarray(poses, dtype=np.float64)
+    nj = len(parents)
+    if p.ndim < 2 or p.shape[-2:] != (nj, 3):
+        raise ValueError(f"poses must have shape (..., {nj}, 3), got {p.shape}")
+    ln = np.broadcast_to(np.asarray(lengths, dtype=np.float64), p.shape[:-2] + (nj,))
+    if rest_directions is None:
+        rest_directions = np.tile([0.0, 1.0, 0.0], (nj, 1))
+    out = p.copy()
+    for j, par in enumerate(parents):
+        if par < 0:
+            continue
+        if par >= j:
+            raise ValueError("parents must come before their children")
+        v = p[..., j, :] - p[..., par, :]
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        d = np.where(n > 1e-9, v / np.where(n > 1e-9, n, 1.0), rest_directions[j])
+        out[..., j, :] = out[..., par, :] + ln[..., j, None] * d
+    return out
+
+
+def cm_per_unit(clips, *, skeleton=None) -> float:
     """Centimetres per unit of training data: median skeletal height in cm / same in units.
 
     Parameters
     ----------
     clips : sequence of MotionClip or of ndarray (F, 20, 3)
         Canonical joints in centimetres; every frame of every clip counts.
+    skeleton : str or StandardSkeleton, keyword-only, optional
+        The standard skeleton the poses are normalized to (default :data:`DEFAULT_SKELETON`).
 
     Returns
     -------
     float
-        ``median(skeletal_height(frames)) / STANDARD_HEIGHT_UNITS``.
+        ``median(skeletal_height(frames)) / skeleton.height_units``.
     """
+    sk = standard_skeleton(skeleton)
     heights = []
     for c in clips:
         arr = c.canonical if isinstance(c, MotionClip) else c
         heights.append(np.ravel(skeletal_height(arr)))
     if not heights or sum(h.size for h in heights) == 0:
         raise ValueError("cm_per_unit needs at least one clip with frames")
-    return float(np.median(np.concatenate(heights)) / STANDARD_HEIGHT_UNITS)
+    return float(np.median(np.concatenate(heights)) / sk.height_units)
 
 
 def _facing_from_hips(p: np.ndarray) -> np.ndarray:
@@ -184,10 +319,10 @@ def _rotate_y(p: np.ndarray, angle_deg) -> np.ndarray:
     return np.einsum("...ab,...jb->...ja", r, p)
 
 
-def normalize_pose(canonical_world):
+def normalize_pose(canonical_world, *, skeleton=None):
     """Body pose and facing angle of canonical joints in world coordinates (section 2.2).
 
-    Each bone ``CANONICAL_PARENTS[j] -> j`` is scaled to ``STANDARD_BONE_LENGTHS[j]``
+    Each bone ``CANONICAL_PARENTS[j] -> j`` is scaled to ``skeleton.bone_lengths[j]``
     keeping its direction (walking the tree from the pelvis), the pelvis is moved to the
     origin and the pelvis yaw is removed, so the hip axis ``l_hip - r_hip`` points along +x
     and the facing direction (horizontal, perpendicular to the hip axis, forward) along +z.
@@ -198,6 +333,9 @@ def normalize_pose(canonical_world):
     ----------
     canonical_world : ndarray of shape (..., 20, 3)
         Canonical joints, world frame (y up), any length unit.
+    skeleton : str or StandardSkeleton, keyword-only, optional
+        Standard skeleton (:data:`STANDARD_SKELETONS`; default :data:`DEFAULT_SKELETON`,
+        whose bones are :data:`STANDARD_BONE_LENGTHS`).
 
     Returns
     -------
@@ -210,16 +348,9 @@ def normalize_pose(canonical_world):
     p = _check_poses("canonical_world", canonical_world)
     p = p - p[..., :1, :]
     facing = _facing_from_hips(p)
+    sk = standard_skeleton(skeleton)
     p = _rotate_y(p, -facing)
-    out = np.zeros_like(p)
-    rest_dir = _REST_BONES_CM / np.maximum(_REST_LEN_CM, 1e-12)[:, None]
-    for j, par in enumerate(CANONICAL_PARENTS):
-        if par < 0:
-            continue
-        v = p[..., j, :] - p[..., par, :]
-        n = np.linalg.norm(v, axis=-1, keepdims=True)
-        d = np.where(n > 1e-9, v / np.where(n > 1e-9, n, 1.0), rest_dir[j])
-        out[..., j, :] = out[..., par, :] + STANDARD_BONE_LENGTHS[j] * d
+    out = set_bone_lengths(p, sk.bone_lengths, CANONICAL_PARENTS, rest_directions=sk.rest_directions)
     # the standard (symmetric) lengths can turn the hip axis a little: remove that yaw too
     extra = _facing_from_hips(out)
     out = _rotate_y(out, -extra)

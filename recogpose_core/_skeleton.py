@@ -11,6 +11,7 @@ __all__ = [
     "HUMANEVA_INDEX",
     "LEFT_RIGHT_SWAP",
     "CANONICAL_PARENTS",
+    "HUMANEVA_PARENTS",
     "joint_index",
 ]
 
@@ -62,6 +63,16 @@ CANONICAL_PARENTS: tuple[int, ...] = tuple(
     for n in CANONICAL_JOINTS
 )
 """Parent of each canonical joint (-1 for the pelvis): the bones of the canonical skeleton."""
+
+
+_HUMANEVA_PARENT_NAMES = {"head": "thorax"}  # the track's 15 joints skip the neck
+
+HUMANEVA_PARENTS: tuple[int, ...] = tuple(
+    -1 if n == "pelvis" else HUMANEVA_JOINTS.index(_HUMANEVA_PARENT_NAMES.get(n, _PARENT_NAMES[n]))
+    for n in HUMANEVA_JOINTS
+)
+"""Parent of each of the 15 :data:`HUMANEVA_JOINTS` (-1 for the pelvis): the bones of a track's
+skeleton (the head's bone runs from the thorax, over the neck, to the top of the head)."""
 
 
 def joint_index(name: str) -> int:

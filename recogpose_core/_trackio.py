@@ -9,6 +9,8 @@ A track file is plain JSON that any tool can read without recogpose::
                  "joints_3d": [[x, y, z], ...],          # 15x3 cm, pelvis-relative, camera axes
                  "joints_2d": [[u, v], ...],             # 15x2 px
                  "facing_deg": 12.5}, ...],
+     "skeleton": {"source": "library:cmu_asf", "stature_cm": 172.4,
+                  "bone_lengths_cm": {"thorax": 35.9, ...}},  # optional: constant bone lengths
      "extra": {...}}                                     # optional, free-form
 
 Invalid frames have ``"valid": false`` and ``null`` joints (and ``null`` facing).
@@ -68,6 +70,8 @@ def write_track(path, track: PoseTrack, *, extra: Mapping[str, Any] | None = Non
         "fps": float(track.fps),
         "frames": frames,
     }
+    if track.skeleton is not None:
+        doc["skeleton"] = dict(track.skeleton)
     ext = dict(extra or {})
     if track.diagnostics:
         ext["diagnostics"] = {k: [None if not np.isfinite(x) else float(x) for x in np.asarray(v, float)]
@@ -162,5 +166,16 @@ def read_track(path) -> PoseTrack:
             if arr is None or arr.shape != (n,):
                 raise InputError(f"track file {str(p)!r}: extra.diagnostics[{name!r}] must be a list of {n} numbers")
             diags[name] = arr
+    skeleton = doc.get("skeleton")
+    if skeleton is not None:
+        from ._proportions import BodySkeleton
+
+        try:
+            skeleton = BodySkeleton.from_json(skeleton).to_json() if isinstance(skeleton, dict) else None
+        except ValueError:
+            skeleton = None
+        if skeleton is None:
+            raise InputError(f"track file {str(p)!r}: \"skeleton\" must be an object with \"source\" and "
+                             f"\"bone_lengths_cm\" (a positive length for each joint but the pelvis)")
     return PoseTrack(fps=float(fps), frame_index=idx, valid=valid, joints_3d=j3, joints_2d=j2,
-                     facing_deg=facing, diagnostics=diags)
+                     facing_deg=facing, diagnostics=diags, skeleton=skeleton)

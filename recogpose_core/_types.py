@@ -285,6 +285,10 @@ class PoseTrack:
         Always :data:`HUMANEVA_JOINTS`.
     diagnostics : Mapping[str, ndarray]
         Optional per-frame series (pool size, Q terms, ...), each of shape (F,).
+    skeleton : Mapping, optional
+        The skeleton ``joints_3d`` are on, when the output step set one (constant bone
+        lengths; ``recogpose_core._proportions.BodySkeleton.to_json``: ``source``,
+        ``stature_cm``, ``bone_lengths_cm``). None: the chained poses' own lengths.
     """
 
     fps: float
@@ -295,6 +299,7 @@ class PoseTrack:
     facing_deg: np.ndarray
     joint_names: tuple[str, ...] = HUMANEVA_JOINTS
     diagnostics: Mapping[str, np.ndarray] = field(default_factory=dict)
+    skeleton: Mapping | None = None
 
     def __post_init__(self):
         fi = check_array("PoseTrack", "frame_index", self.frame_index, (None,), np.int64)
@@ -311,6 +316,8 @@ class PoseTrack:
         for k, v in dict(self.diagnostics).items():
             diags[k] = check_array("PoseTrack", f"diagnostics[{k!r}]", v, (n,))
         _freeze(self, "diagnostics", MappingProxyType(diags))
+        if self.skeleton is not None:
+            _freeze(self, "skeleton", MappingProxyType(dict(self.skeleton)))
         if self.fps <= 0:
             raise ValueError(f"PoseTrack.fps must be positive, got {self.fps}")
 

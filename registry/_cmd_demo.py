@@ -23,7 +23,7 @@ from ._tracking import run_tracking, summarize_run
 __all__ = ["register", "DEMO_PRESET", "DEMO_CLIP"]
 
 DEMO_PRESET = "demo"
-DEMO_CLIP = "walk_05"
+DEMO_CLIP = "cmu_07_02"
 
 
 def register(subparsers) -> None:

@@ -147,7 +147,7 @@ def run_build(args: argparse.Namespace) -> int:
         lib = build_library(
             clips, renderer=renderer, features=features, out=out,
             d_l=lib_cfg.d_l, d_n=lib_cfg.d_n, n_views=lib_cfg.n_views, fps=lib_cfg.fps, n_points=lib_cfg.n_points,
-            executor=executor, progress=not args.quiet, resume=not args.restart, overwrite=args.overwrite,
+            skeleton=lib_cfg.skeleton, executor=executor, progress=not args.quiet, resume=not args.restart, overwrite=args.overwrite,
             extra_manifest={"config_source": cfg.source, "config_toml": dumps_config(cfg)},
         )
     written = write_resolved_config(cfg, out)
@@ -178,7 +178,7 @@ def library_summary(lib: PoseLibrary) -> str:
         f"  |L| = {lib.n_poses} poses x {lib.n_views} views = {lib.n_entries} entries, "
         f"{lib.n_points} boundary points per view",
         f"  d_l = {p['d_l']:g}, d_n = {p['d_n']:g} units; fps = {p['fps']:g}; "
-        f"cm per unit = {lib.cm_per_unit:.4f}",
+        f"cm per unit = {lib.cm_per_unit:.4f}; skeleton {lib.skeleton}",
         f"  renderer: {m['renderer']['plugin']}  "
         + ", ".join(f"{k}={v}" for k, v in m["renderer"]["params"].items() if not isinstance(v, dict)),
         "  features: " + ", ".join(f"{k} ({v['plugin']}, shape {tuple(v['shape'])})" for k, v in m["features"].items()),

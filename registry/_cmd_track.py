@@ -12,7 +12,7 @@ import argparse
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import OutputDir, check_output_dir
 
-from ._assemble import add_config_arguments, pipeline_from_args, sets_library
+from ._assemble import add_config_arguments, build_pipeline, config_from_args, sets_library
 from ._cmd_library import add_executor_arguments
 from ._tracking import run_tracking, summarize_run
 
@@ -48,6 +48,12 @@ def register(subparsers) -> None:
     p.add_argument("--no-viewer", action="store_true", help="skip view.html (the page with the video, the 3D "
                    "skeleton and the diagnostics)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--subject-height", type=float, default=None, metavar="CM",
+                   help="standing height of the person (cm): joints_3d are written at that height ([output] "
+                   "subject_height_cm, docs/formats.md)")
+    p.add_argument("--skeleton", metavar="FILE.asf|FILE.bvh", default=None,
+                   help="the person's rig: joints_3d (and track.bvh) are written on its bone lengths "
+                   "([output] skeleton)")
     add_config_arguments(p)
     p.set_defaults(func=run)
 
@@ -57,6 +63,30 @@ def _check_args(args: argparse.Namespace) -> None:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise ConfigError(f"--max-frames must be >= 1, got {args.max_frames}")
+    h = args.subject_height
+    if h is not None and not 50.0 <= h <= 272.0:  # also refuses nan
+        raise ConfigError(f"--subject-height must be a standing height in cm between 50 and 272, got {h:g}")
+    if args.skeleton is not None:
+        from pathlib import Path
+
+        path = Path(args.skeleton)
+        if path.suffix.lower() not in (".asf", ".bvh") or not path.is_file():
+            raise ConfigError(f"--skeleton must be an existing .asf or .bvh file, got {args.skeleton!r}")
+        args.skeleton = str(path.resolve())
+
+
+def _with_subject(cfg, args: argparse.Namespace):
+    """``cfg`` with ``--subject-height`` / ``--skeleton`` in its ``[output]`` table."""
+    if args.subject_height is None and args.skeleton is None:
+        return cfg
+    update = {"bone_lengths": "constant"}
+    if args.subject_height is not None:
+        update["subject_height_cm"] = float(args.subject_height)
+    if args.skeleton is not None:
+        update["skeleton"] = args.skeleton
+    out = cfg.model_copy(update={"output": cfg.output.model_copy(update=update)})
+    out._source, out._resolved = cfg.source, cfg.resolved
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     video = args.video[0]
     out = OutputDir(args.out, command="track", inputs=[video, args.config, args.background], library=args.library,
                     overwrite=args.overwrite)
-    pipe = pipeline_from_args(args)
+    pipe = build_pipeline(_with_subject(config_from_args(args), args))
     library = PoseLibrary.open(args.library)
     pipe.retriever.check_library(library)  # params the library cannot serve fail before tracking
     with out as stage:
@@ -85,7 +115,7 @@ def run_batch(args: argparse.Namespace) -> int:
     from recogpose_core import ConfigError
     from recogpose_core._executor import make_executor
 
-    from ._assemble import build_stage, config_from_args
+    from ._assemble import build_stage
     from ._catalog import load_catalog
     from ._batch import batch_videos, track_batch
 
@@ -94,7 +124,7 @@ def run_batch(args: argparse.Namespace) -> int:
     videos = batch_videos(args.video, args.batch)
     check_output_dir(args.out, command="track", inputs=[*videos, args.config, args.background, args.batch],
                      library=args.library, collection=True)
-    cfg = config_from_args(args)
+    cfg = _with_subject(config_from_args(args), args)
     # a missing or corrupt library, or one the retriever's params cannot search, fails here, not in every task
     retriever = build_stage(load_catalog(), "retriever", cfg.retriever, where=f"{cfg.source}: [retriever]")
     retriever.check_library(PoseLibrary.open(args.library))

@@ -21,7 +21,7 @@ import importlib.resources
 import os
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 import pydantic
 import tomli_w
@@ -38,6 +38,7 @@ __all__ = [
     "MAX_CONFIG_BYTES",
     "MAX_CONFIG_DEPTH",
     "LibrarySection",
+    "OutputSection",
     "StageTable",
     "PipelineConfig",
     "parse_config",
@@ -114,11 +115,47 @@ class LibrarySection(pydantic.BaseModel):
     renderer: StageTable = pydantic.Field(
         default_factory=lambda: _stage("pyrender"), description="The library renderer plugin."
     )
+    skeleton: Literal["cmu_bvh", "cmu_asf"] = pydantic.Field(
+        default="cmu_bvh", description="Standard skeleton the poses are normalized to (docs/library.md): "
+        "cmu_bvh = the bundled DMGNN BVH skeleton (the paper preset's), cmu_asf = the mean of the bundled "
+        "CMU ASF subjects (real torso and forearm lengths).",
+    )
 
     @pydantic.field_validator("clips", mode="before")
     @classmethod
     def _list_to_tuple(cls, v):
         return tuple(v) if isinstance(v, list) else v
+
+
+class OutputSection(pydantic.BaseModel):
+    """``[output]``: the skeleton the track's ``joints_3d`` are written on (docs/formats.md).
+
+    ``bone_lengths = "constant"`` writes every frame on one skeleton (each bone keeps its
+    direction): the library's standard skeleton at its ``cm_per_unit``, the rig of
+    ``skeleton`` (a .asf or .bvh file), scaled to ``subject_height_cm`` when that is set.
+    ``"as_chained"`` keeps the smoothed library poses as they are (the paper's). Setting
+    ``skeleton`` or ``subject_height_cm`` needs ``"constant"``.
+    """
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    bone_lengths: Literal["as_chained", "constant"] = pydantic.Field(
+        default="as_chained", description="as_chained: the smoothed library poses as they are (the paper's); "
+        "constant: one skeleton for the whole track.")
+    subject_height_cm: float = pydantic.Field(
+        default=0.0, ge=0, le=272, description="Standing height of the subject (cm, 50-272); 0 = unknown "
+        "(the library's median training height).")
+    skeleton: str = pydantic.Field(
+        default="", max_length=4096, description="A .asf or .bvh file whose skeleton the subject has "
+        "(its median bone lengths); empty = the library's standard skeleton.")
+
+    @pydantic.model_validator(mode="after")
+    def _check(self):
+        if self.subject_height_cm and self.subject_height_cm < 50:
+            raise ValueError(f"subject_height_cm must be 0 (unknown) or 50-272 cm, got {self.subject_height_cm:g}")
+        if (self.subject_height_cm or self.skeleton) and self.bone_lengths != "constant":
+            raise ValueError('subject_height_cm and skeleton need bone_lengths = "constant"')
+        return self
 
 
 def _default_features() -> dict[str, StageTable]:
@@ -142,6 +179,7 @@ class PipelineConfig(pydantic.BaseModel):
     retriever: StageTable = pydantic.Field(default_factory=lambda: _stage("rank_fusion"))
     chainer: StageTable = pydantic.Field(default_factory=lambda: _stage("momentum_viterbi"))
     smoother: StageTable = pydantic.Field(default_factory=lambda: _stage("lowpass"))
+    output: OutputSection = pydantic.Field(default_factory=OutputSection)
 
     _source: str = pydantic.PrivateAttr(default="config")
     _resolved: bool = pydantic.PrivateAttr(default=False)
@@ -168,7 +206,7 @@ class PipelineConfig(pydantic.BaseModel):
 
 # ---------------------------------------------------------------- error messages
 
-_TOP_TABLES = ("library", "segmenter", "flow", "features", "retriever", "chainer", "smoother")
+_TOP_TABLES = ("library", "segmenter", "flow", "features", "retriever", "chainer", "smoother", "output")
 
 
 def _split_loc(loc: tuple) -> tuple[str, list]:
@@ -244,6 +282,8 @@ def _schema_error(source: str, exc: pydantic.ValidationError) -> ConfigError:
         table, key = _split_loc(tuple(err.get("loc", ())))
         if table == "library":
             allowed = _allowed_keys(LibrarySection)
+        elif table == "output":
+            allowed = _allowed_keys(OutputSection)
         elif table:
             allowed = ["plugin"]
         else:
@@ -381,7 +421,11 @@ def _resolve_extends(data: dict[str, Any], *, source: str, base_dir: Path | None
 
 
 def _absolute_clips(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
-    """Make relative clip paths in ``[library] clips`` relative to the config file."""
+    """Make relative clip paths in ``[library] clips`` (and ``[output] skeleton``) relative to the config file."""
+    out = data.get("output")
+    if isinstance(out, Mapping) and isinstance(out.get("skeleton"), str) and out["skeleton"]:
+        if not Path(out["skeleton"]).is_absolute():
+            data = {**data, "output": {**out, "skeleton": str((base_dir / out["skeleton"]).resolve())}}
     lib = data.get("library")
     if not isinstance(lib, Mapping) or not isinstance(lib.get("clips"), list):
         return data

@@ -23,11 +23,13 @@ def library_key(cfg: PipelineConfig) -> str:
 
     from . import __version__
 
-    lib = cfg.library
+    lib = cfg.library.model_dump(mode="json")
+    if lib.get("skeleton") == "cmu_bvh":
+        del lib["skeleton"]  # the default skeleton keeps the keys of libraries built before it was a setting
     record = {
         "format": LIBRARY_FORMAT_VERSION,
         "recogpose": __version__,
-        "library": lib.model_dump(mode="json"),
+        "library": lib,
         "features": {k: t.model_dump(mode="json") for k, t in cfg.features.items()},
     }
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
@@ -64,6 +66,7 @@ def build_library_from_config(
     lib = build_library(
         clips, renderer=renderer, features=features, out=out,
         d_l=lib_cfg.d_l, d_n=lib_cfg.d_n, n_views=lib_cfg.n_views, fps=lib_cfg.fps, n_points=lib_cfg.n_points,
+        skeleton=lib_cfg.skeleton,
         workers=workers, progress=progress, resume=resume, overwrite=overwrite,
         extra_manifest={"config_source": cfg.source, "config_toml": dumps_config(cfg)},
     )

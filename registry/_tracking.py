@@ -34,6 +34,30 @@ class TrackRun:
         return replace(self, outputs=TrackOutputs(**moved))
 
 
+def output_step(section, catalog=None):
+    """The ``[output]`` step of a config (None for ``bone_lengths = "as_chained"``).
+
+    Reads ``skeleton`` (a .asf/.bvh file) with its motion source; errors are one line.
+    """
+    from recogpose_core._proportions import OutputProportions, skeleton_from_joints
+
+    if section.bone_lengths != "constant":
+        return None
+    skeleton = None
+    if section.skeleton:
+        from ._assemble import motion_source_for
+
+        path = Path(section.skeleton)
+        if not path.is_file():
+            raise InputError(f"[output] skeleton {section.skeleton!r} does not exist; give a .asf or .bvh file")
+        try:
+            clip = motion_source_for(path, catalog).read(path)
+            skeleton = skeleton_from_joints(clip.canonical, source=f"file:{path.name}")
+        except ValueError as exc:
+            raise InputError(f"[output] skeleton {section.skeleton!r}: {exc}") from None
+    return OutputProportions(skeleton=skeleton, subject_height_cm=section.subject_height_cm or None)
+
+
 def tracking_stages(pipe: Pipeline) -> TrackingStages:
     """The stages of a built pipeline that the tracker runs."""
     return TrackingStages(
@@ -43,6 +67,7 @@ def tracking_stages(pipe: Pipeline) -> TrackingStages:
         retriever=pipe.retriever,
         chainer=pipe.chainer,
         smoother=pipe.smoother,
+        output=output_step(pipe.config.output),
     )
 
 

@@ -63,10 +63,14 @@ def test_commands_accept_bundled_asf_clips():
 
     assert resolve_clip("bundled:cmu_07_01") == rc.ASF_AMC_DIR / "07_01.amc"
     assert len(read_motion("bundled:cmu_02_03")) == 173
-    asf, default = load_preset("recogpose-asf").model_dump(), load_preset("recogpose").model_dump()
-    assert asf["library"].pop("clips") == tuple(f"bundled:{n}" for n in rc.list_bundled_clips(source="asf_amc"))
-    default["library"].pop("clips")
-    assert asf == default  # the preset changes the library clips only
+    default, bvh = load_preset("recogpose").model_dump(), load_preset("recogpose-bvh").model_dump()
+    assert default["library"].pop("clips") == tuple(f"bundled:{n}" for n in rc.list_bundled_clips(source="asf_amc"))
+    assert default["library"].pop("skeleton") == "cmu_asf"
+    assert bvh["library"].pop("clips") == load_preset("howe2008").library.clips
+    assert bvh["library"].pop("skeleton") == "cmu_bvh"
+    assert bvh["library"]["renderer"].pop("pelvis_row") == 0.35  # the BVH pose is shorter above the pelvis
+    assert default["library"]["renderer"].pop("pelvis_row") == 0.41
+    assert bvh == default  # the BVH preset changes the library clips, skeleton and view only
 
 
 def test_library_build_from_a_bundled_asf_clip(tmp_path):
