@@ -40,6 +40,10 @@ class SynthSpec(pydantic.BaseModel):
     subject_scale: Optional[float] = Field(
         None, ge=0.8, le=1.25, description="Uniform scale of the mocap subject (skeleton and path) so the actor is taller "
         "or shorter than the library's median training height (section 3.3's systematic error); None: U(0.93, 1.07).")
+    proportions: Optional[tuple[float, float, float]] = Field(
+        None, description="Scale of the actor's (trunk, arm, leg) bones relative to the mocap skeleton's, after "
+        "subject_scale (trunk: pelvis -> thorax -> neck -> head; arm: shoulder to hand; leg: hip to toe), so "
+        "the actor's proportions differ from the library's; each 0.85-1.15; None: U(0.93, 1.07) each.")
     turn_radius_m: Optional[float] = Field(
         2.5, gt=0.5, description="Radius of the circle the straight mocap path is bent onto (m); None = straight path.")
     turn: Literal["left", "right"] = Field("left", description="Direction of the turn along the circle.")
@@ -51,6 +55,13 @@ class SynthSpec(pydantic.BaseModel):
     codec: Literal["mp4v", "MJPG"] = Field("mp4v", description="Lossy video codec (mp4v -> video.mp4, MJPG -> video.avi).")
     background: Optional[str] = Field(
         None, description="Background plate image path; None = the bundled vtest.avi median plate.")
+
+    @pydantic.field_validator("proportions")
+    @classmethod
+    def _check_proportions(cls, v):
+        if v is not None and not all(0.85 <= x <= 1.15 for x in v):
+            raise ValueError(f"proportions must be three bone scales in [0.85, 1.15], got {v}")
+        return v
 
     @pydantic.field_validator("image_size")
     @classmethod
@@ -71,6 +82,7 @@ class SynthSpec(pydantic.BaseModel):
             "pan_deg": float(rng.uniform(-6.0, 6.0)),
             "heading_deg": float(rng.uniform(-180.0, 180.0)),
             "subject_scale": float(rng.uniform(0.93, 1.07)),
+            "proportions": tuple(float(x) for x in rng.uniform(0.93, 1.07, size=3)),
         }
         update = {k: v for k, v in draws.items() if getattr(self, k) is None}
         return self.model_copy(update=update)

@@ -11,8 +11,8 @@ import numpy as np
 
 from .._errors import InputError
 from .._partflow import part_flow
-from .._pose import normalize_pose, resample_clip
-from .._skeleton import HUMANEVA_INDEX, HUMANEVA_JOINTS, joint_index
+from .._pose import normalize_pose, resample_clip, set_bone_lengths
+from .._skeleton import CANONICAL_JOINTS, CANONICAL_PARENTS, HUMANEVA_INDEX, HUMANEVA_JOINTS, joint_index
 from .._types import MotionClip
 from .._video import VideoWriter
 from ._camera import Camera, look_at_camera
@@ -55,9 +55,10 @@ def default_background_path() -> Path:
     return Path(str(resources.files("recogpose_core") / "data" / "background" / "vtest_median.png"))
 
 
-ACTOR_REVISION = 2
+ACTOR_REVISION = 3
 """Revision of the actor renderer recorded in gt.json; clips of an older one are re-rendered
-(revision 2: consistent face winding, commit afcbb69)."""
+(revision 2: consistent face winding, commit afcbb69; revision 3: the actor's trunk, arm and leg
+proportions vary, ``SynthSpec.proportions``)."""
 
 
 def flicker_gains(spec: SynthSpec, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -108,7 +109,37 @@ def prepare_motion(clip: MotionClip, spec: SynthSpec) -> np.ndarray:
     radius = None if spec.turn_radius_m is None else spec.turn_radius_m * 100.0
     # a uniformly scaled subject (skeleton and path together, so the feet still plant)
     joints = clip.canonical[i0:i1] * spec.subject_scale
+    if spec.proportions is not None:
+        joints = scale_proportions(joints, spec.proportions)
     return bend_path(joints, heading_deg=heading, radius_cm=radius, turn=spec.turn)
+
+
+_GROUPS = {"trunk": ("thorax", "neck", "head"),
+           "arm": tuple(f"{s}_{j}" for s in "lr" for j in ("shoulder", "elbow", "wrist", "hand")),
+           "leg": tuple(f"{s}_{j}" for s in "lr" for j in ("hip", "knee", "ankle", "toe"))}
+
+
+def scale_proportions(joints, proportions) -> np.ndarray:
+    """Canonical joints with the trunk, arm and leg bones scaled (directions kept).
+
+    Parameters
+    ----------
+    joints : ndarray of shape (F, 20, 3)
+        Canonical joints, any length unit.
+    proportions : (float, float, float)
+        Scale of the (trunk, arm, leg) bones; the pelvis stays where it is.
+
+    Returns
+    -------
+    ndarray of shape (F, 20, 3), float64
+    """
+    j = np.asarray(joints, dtype=np.float64)
+    factor = np.ones(len(CANONICAL_JOINTS))
+    for k, group in zip(_GROUPS.values(), proportions):
+        factor[[CANONICAL_JOINTS.index(n) for n in k]] = float(group)
+    par = np.maximum(np.array(CANONICAL_PARENTS), 0)
+    lengths = np.linalg.norm(j - j[:, par], axis=-1) * factor
+    return set_bone_lengths(j, lengths, CANONICAL_PARENTS)
 
 
 @dataclass(frozen=True)

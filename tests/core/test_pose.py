@@ -264,3 +264,52 @@ def test_mirror_los_view_matches_camera_frame_mirror(walk):
         np.testing.assert_allclose(b2, mb, atol=1e-9)
         np.testing.assert_allclose(f2, 0.0, atol=1e-9)
     np.testing.assert_allclose(rc.mirror_body(rc.mirror_body(body)), body)
+
+
+# ---------------------------------------------------------------- the ASF standard skeleton
+
+def test_asf_skeleton_is_the_mean_of_the_bundled_asf_subjects():
+    from recogpose_plugins.motion._asf_amc import read_asf_amc
+
+    subjects = ("02", "05", "07", "09", "127")
+    bones = np.mean([_bone_vectors(read_asf_amc(rc.ASF_AMC_DIR / f"{s}.asf").canonical[0]) for s in subjects], axis=0)
+    lengths_cm = np.linalg.norm(bones, axis=-1)
+    # left/right averaged, like the standard skeleton
+    swap = [BONES.index((rc.LEFT_RIGHT_SWAP[p], rc.LEFT_RIGHT_SWAP[j])) for p, j in BONES]
+    sym = 0.5 * (lengths_cm + lengths_cm[swap])
+    asf = rc.standard_skeleton("cmu_asf")
+    want = np.array([asf.bone_lengths[j] for _, j in BONES]) * rc.CM_PER_UNIT
+    np.testing.assert_allclose(want, sym, atol=0.02)
+    thorax = BONES.index((joint_index("pelvis"), joint_index("thorax")))
+    assert 34.5 < want[thorax] < 36.0  # the real torso: base of the neck, not mid-chest (23.3 cm)
+
+
+def test_normalize_pose_to_either_skeleton_same_unit(walk):
+    default, _ = rc.normalize_pose(walk.canonical[:20])
+    bvh, _ = rc.normalize_pose(walk.canonical[:20], skeleton="cmu_bvh")
+    np.testing.assert_array_equal(default, bvh)  # the default is the paper preset's skeleton
+    asf, facing = rc.normalize_pose(walk.canonical[:20], skeleton="cmu_asf")
+    np.testing.assert_allclose(np.linalg.norm(_bone_vectors(asf), axis=-1),
+                               np.broadcast_to([rc.STANDARD_SKELETONS["cmu_asf"].bone_lengths[j] for _, j in BONES],
+                                               (20, len(BONES))), atol=1e-9)
+    # the unit is the same: the legs (nearly equal in cm) stay nearly equal in units
+    leg = joint_index("l_knee")
+    assert abs(rc.STANDARD_SKELETONS["cmu_asf"].bone_lengths[leg] - rc.STANDARD_BONE_LENGTHS[leg]) < 0.06 * rc.STANDARD_BONE_LENGTHS[leg]
+    # cm_per_unit measures the clips against the skeleton it normalizes to
+    assert rc.cm_per_unit([walk], skeleton="cmu_asf") < rc.cm_per_unit([walk])
+    with pytest.raises(ValueError, match="unknown standard skeleton"):
+        rc.normalize_pose(walk.canonical[:2], skeleton="nope")
+
+
+def test_set_bone_lengths_keeps_directions():
+    rng = np.random.default_rng(3)
+    p = rng.normal(0, 10, (4, 20, 3))
+    lengths = rng.uniform(1, 5, 20)
+    out = rc.set_bone_lengths(p, lengths, CANONICAL_PARENTS)
+    v_in, v_out = _bone_vectors(p), _bone_vectors(out)
+    np.testing.assert_allclose(np.linalg.norm(v_out, axis=-1), np.broadcast_to([lengths[j] for _, j in BONES], (4, 19)))
+    cos = (v_in * v_out).sum(-1) / np.linalg.norm(v_in, axis=-1) / np.linalg.norm(v_out, axis=-1)
+    np.testing.assert_allclose(cos, 1.0)
+    np.testing.assert_array_equal(out[:, 0], p[:, 0])
+    with pytest.raises(ValueError):
+        rc.set_bone_lengths(p[:, :5], lengths, CANONICAL_PARENTS)

@@ -68,8 +68,8 @@ def test_commands_accept_bundled_asf_clips():
     assert default["library"].pop("skeleton") == "cmu_asf"
     assert bvh["library"].pop("clips") == load_preset("howe2008").library.clips
     assert bvh["library"].pop("skeleton") == "cmu_bvh"
-    assert bvh["library"]["renderer"].pop("pelvis_row") == 0.35  # the BVH pose is shorter above the pelvis
-    assert default["library"]["renderer"].pop("pelvis_row") == 0.41
+    for key, asf_value, bvh_value in (("pelvis_row", 0.40, 0.35), ("scale", 0.42, 0.44)):  # the ASF body is taller
+        assert (default["library"]["renderer"].pop(key), bvh["library"]["renderer"].pop(key)) == (asf_value, bvh_value)
     assert bvh == default  # the BVH preset changes the library clips, skeleton and view only
 
 
