@@ -26,7 +26,24 @@ results are cached by config, so the ``howe2008`` runs are shared with that benc
 
     python benchmarks/bench_additions.py [--cache /work/cache] [--set suite|valid|both]
 
-Writes ``docs/bench/additions.md`` and ``docs/img/additions.png``.
+Writes ``docs/bench/additions.md`` and ``docs/img/additions.png``. Every table reports the
+mean 3D error, its median and the fraction of frames above 10 cm, per clip and pooled, and
+the mean error of each joint (pooled over the frames).
+
+``--part proportions`` measures the standard skeleton of the library and the subject
+proportions at output instead (docs/library.md, docs/formats.md ``[output]``), with the
+``recogpose`` preset on the same leave-one-clip-out BVH clips:
+
+* ``before``: the library normalized to the DMGNN BVH skeleton (``cmu_bvh``), the track as
+  chained and smoothed (``[output] bone_lengths = "as_chained"``): the code before the change;
+* ``BVH, constant``: the same track on the library skeleton, constant bone lengths;
+* ``ASF``: the library normalized to the ASF mean skeleton (``cmu_asf``), constant bones;
+* ``ASF + height``: and the actor's standing height given (``--subject-height``);
+* ``ASF + rig``: and the actor's own skeleton given (``--skeleton``, its ground-truth bones).
+
+The output step is a pure function of the smoothed track (``OutputProportions``), so the
+last four columns apply it to the tracks of two runs (one per library) read back from the
+cache, instead of tracking every clip five times. Writes ``docs/bench/proportions.md``.
 """
 
 from __future__ import annotations
@@ -46,9 +63,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_tracking import Runner, pooled, with_library, with_stage  # noqa: E402
 
+from bench_tracking import RASTER  # noqa: E402
+
+from recogpose_core._metrics import evaluate  # noqa: E402
 from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic  # noqa: E402
-from recogpose_core.synth import SUITE, library_clips_for  # noqa: E402
-from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
+from recogpose_core._proportions import OutputProportions, skeleton_from_joints  # noqa: E402
+from recogpose_core._skeleton import HUMANEVA_JOINTS  # noqa: E402
+from recogpose_core._trackio import read_track  # noqa: E402
+from recogpose_core.synth import SUITE, library_clips_for, load_ground_truth  # noqa: E402
+from recogpose_registry._config import StageTable, load_preset, resolve_config  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TRAVEL_ONLY = "+ travel prior"
@@ -90,18 +113,48 @@ def run_set(runner: Runner, entries, *, quiet: bool, columns=COLUMNS) -> dict[st
 
 
 def _cell(r) -> str:
-    s = r.summary
-    return f"{s['error_3d_cm_mean']:.1f} / {s['error_2d_px_mean']:.1f} / {100 * r.flipped_fraction:.0f}%"
+    s, e3 = r.summary, pooled([r])
+    return (f"{s['error_3d_cm_mean']:.1f} / {np.median(e3):.1f} / {100 * np.mean(e3 > 10):.0f}% / "
+            f"{s['error_2d_px_mean']:.1f} / {100 * r.flipped_fraction:.0f}%")
 
 
 def _pooled_cell(recs) -> str:
     e3, e2, fl = pooled(recs), pooled(recs, "err2d"), pooled(recs, "facing_err")
-    return f"**{e3.mean():.1f} / {e2.mean():.1f} / {100 * np.mean(fl > 90):.0f}%**"
+    return (f"**{e3.mean():.1f} / {np.median(e3):.1f} / {100 * np.mean(e3 > 10):.0f}% / {e2.mean():.1f} / "
+            f"{100 * np.mean(fl > 90):.0f}%**")
 
 
-def table(name: str, entries, rec) -> list[str]:
+CELL_KEY = "Each cell: 3D cm mean / median / frames above 10 cm / 2D px / frames on the flipped (mirror) branch."
+
+
+def track_result(runner: Runner, rec, entry):
+    """(smoothed track, its EvaluationResult) of a cached run (``track.json`` beside its record)."""
+    track = read_track(runner.cache / "bench_tracking" / rec.config_key / "track.json")
+    return track, evaluate(track, load_ground_truth(runner.suite_dir / entry.name))
+
+
+def pooled_per_joint(results) -> np.ndarray:
+    """Mean 3D error of each HumanEva joint over the pooled valid frames of several clips, (15,)."""
+    n = np.array([np.sum(r.valid & np.isfinite(r.error_3d_cm)) for r in results], float)
+    pj = np.array([r.per_joint_3d_cm for r in results])
+    return (pj * n[:, None]).sum(axis=0) / max(n.sum(), 1.0)
+
+
+def joint_table(columns: dict[str, list]) -> list[str]:
+    """Per-joint mean 3D error (cm, frames pooled) of each column's results; the worst marked."""
+    lines = ["Per-joint mean 3D error (cm, frames of all clips pooled); joints above the 8 cm target in bold.", "",
+             "| joint | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
+    pj = {c: pooled_per_joint(rs) for c, rs in columns.items()}
+    for j, name in enumerate(HUMANEVA_JOINTS):
+        lines.append(f"| {name} | " + " | ".join(f"**{pj[c][j]:.1f}**" if pj[c][j] > 8 else f"{pj[c][j]:.1f}"
+                                                  for c in columns) + " |")
+    lines.append("| **joints above 8 cm** | " + " | ".join(str(int(np.sum(pj[c] > 8))) for c in columns) + " |")
+    return lines + [""]
+
+
+def table(name: str, entries, rec, runner: Runner | None = None) -> list[str]:
     presets = list(rec)
-    lines = [f"### {name}", "", "Each cell: 3D cm / 2D px / frames on the flipped (mirror) branch.", "",
+    lines = [f"### {name}", "", CELL_KEY, "",
              "| clip | frames | " + " | ".join(p if p == TRAVEL_ONLY else f"`{p}`" for p in presets) + " |",
              "|---|---|" + "---|" * len(presets)]
     for e in entries:
@@ -109,7 +162,71 @@ def table(name: str, entries, rec) -> list[str]:
         lines.append(f"| {e.name} | {r0.n_frames} | " + " | ".join(_cell(rec[p][e.name]) for p in presets) + " |")
     n = sum(rec[presets[0]][e.name].n_frames for e in entries)
     lines.append(f"| **all (frames pooled)** | {n} | " + " | ".join(_pooled_cell(list(rec[p].values())) for p in presets) + " |")
-    return lines + [""]
+    lines.append("")
+    if runner is not None:
+        lines += joint_table({p if p == TRAVEL_ONLY else f"`{p}`": [track_result(runner, rec[p][e.name], e)[1]
+                                                                   for e in entries] for p in presets})
+    return lines
+
+
+# ----------------------------------------------------------------- standard skeleton and output proportions
+
+PROP_COLUMNS = ("before", "BVH, constant", "ASF", "ASF + height", "ASF + rig")
+ASF_RENDERER = {**RASTER, "scale": 0.42, "pelvis_row": 0.40}  # the taller ASF body fits the view (as the presets)
+
+
+def _library_cfg(base, lib_source, entry, cat, *, skeleton: str):
+    lib = lib_source.library.model_copy(update={
+        "clips": tuple(entry.library_clips), "skeleton": skeleton,
+        "renderer": StageTable(**(RASTER if skeleton == "cmu_bvh" else ASF_RENDERER))})
+    out = base.model_copy(update={"library": lib, "output": base.output.model_copy(update={"bone_lengths": "as_chained"})})
+    out._source = base.source
+    return resolve_config(out, cat)
+
+
+def run_proportions(runner: Runner, entries, *, quiet: bool) -> tuple[dict[str, list], list]:
+    """EvaluationResults per column (in entry order) and the actors' skeletons."""
+    cat = runner.catalog
+    lib_cfg = resolve_config(load_preset("table2-i"), cat)
+    base = resolve_config(load_preset("recogpose"), cat)
+    out: dict[str, list] = {c: [] for c in PROP_COLUMNS}
+    actors = []
+    for e in tqdm(entries, desc="proportions", unit="clip", disable=quiet):
+        gt = load_ground_truth(runner.suite_dir / e.name)
+        actor = skeleton_from_joints(gt.canonical_3d, source=f"ground truth of {e.name}")
+        actors.append(actor)
+        for skeleton in ("cmu_bvh", "cmu_asf"):
+            cfg = _library_cfg(base, lib_cfg, e, cat, skeleton=skeleton)
+            rec = runner.track(f"recogpose {skeleton}", cfg, e)
+            track, res = track_result(runner, rec, e)
+            lib = runner.library(cfg)
+            steps = {"BVH, constant": OutputProportions()} if skeleton == "cmu_bvh" else {
+                "ASF": OutputProportions(), "ASF + height": OutputProportions(subject_height_cm=actor.stature_cm),
+                "ASF + rig": OutputProportions(skeleton=actor)}
+            if skeleton == "cmu_bvh":
+                out["before"].append(res)
+            for col, step in steps.items():
+                out[col].append(evaluate(step(track, lib), gt))
+    return out, actors
+
+
+def _stats(results) -> str:
+    e3 = np.concatenate([r.error_3d_cm[np.isfinite(r.error_3d_cm)] for r in results])
+    e2 = np.concatenate([r.error_2d_px[np.isfinite(r.error_2d_px)] for r in results])
+    return f"{e3.mean():.2f} / {np.median(e3):.2f} / {100 * np.mean(e3 > 10):.0f}% / {e2.mean():.1f}"
+
+
+def proportions_lines(entries, cols: dict[str, list], actors) -> list[str]:
+    lines = ["Each cell: 3D cm mean / median / frames above 10 cm / 2D px (smoothed track, section 3.1 metrics).", "",
+             "| clip | actor stature cm | actor (trunk, arm, leg) | " + " | ".join(cols) + " |",
+             "|---|---|---|" + "---|" * len(cols)]
+    for i, e in enumerate(entries):
+        spec = getattr(e, "spec", None)
+        prop = "-" if spec is None else ", ".join(f"{x:.3f}" for x in spec.resolved().proportions)
+        lines.append(f"| {e.name} | {actors[i].stature_cm:.1f} | {prop} | "
+                     + " | ".join(_stats([cols[c][i]]) for c in cols) + " |")
+    lines.append("| **all (frames pooled)** | | | " + " | ".join(f"**{_stats(cols[c])}**" for c in cols) + " |")
+    return lines + [""] + joint_table(cols)
 
 
 def plot(sets, path: Path) -> None:
@@ -143,12 +260,19 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/work/cache"),
                     help="cache of bench_tracking.py (suite/, valid/, libraries/, bench_tracking/)")
     ap.add_argument("--set", choices=("suite", "valid", "both"), default="both")
-    ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "additions.md")
+    ap.add_argument("--part", choices=("additions", "proportions"), default="additions",
+                    help="additions: the presets' additions (additions.md); proportions: the library skeleton and "
+                    "the output proportions (proportions.md)")
+    ap.add_argument("--out", type=Path, default=None, help="default docs/bench/<part>.md")
     ap.add_argument("--img", type=Path, default=REPO / "docs" / "img" / "additions.png")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
+    if args.out is None:
+        args.out = REPO / "docs" / "bench" / f"{args.part}.md"
+    if args.part == "proportions":
+        return main_proportions(args, argv)
     t0 = time.time()
-    sets, nobg_sets = [], []
+    sets, nobg_sets, runners = [], [], []
     if args.set in ("suite", "both"):
         runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=not args.quiet)
         entries = [e for e in SUITE if (args.cache / "suite" / e.name / "gt.json").is_file()]
@@ -156,6 +280,7 @@ def main(argv=None) -> int:
             print(f"the suite is incomplete in {args.cache / 'suite'}; run `recogpose synth --suite {args.cache / 'suite'}`")
             return 1
         sets.append(("evaluation suite (recogpose synth --suite)", entries, run_set(runner, entries, quiet=args.quiet)))
+        runners.append(runner)
         nobg = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=not args.quiet, use_background=False)
         nobg_sets.append(("evaluation suite, no background video", entries,
                           run_set(nobg, entries, quiet=args.quiet, columns=NOBG_COLUMNS)))
@@ -165,6 +290,7 @@ def main(argv=None) -> int:
         runner = Runner(args.cache, vdir, workers=1, rerun=False, progress=not args.quiet)
         sets.append((f"second set (other cameras and paths, seeds {VALID_SEED}-{VALID_SEED + len(entries) - 1})", entries,
                      run_set(runner, entries, quiet=args.quiet)))
+        runners.append(runner)
         nobg = Runner(args.cache, vdir, workers=1, rerun=False, progress=not args.quiet, use_background=False)
         nobg_sets.append(("second set, no background video", entries,
                           run_set(nobg, entries, quiet=args.quiet, columns=NOBG_COLUMNS)))
@@ -177,8 +303,8 @@ def main(argv=None) -> int:
              "leave-one-clip-out, Table 2 I density (d_L = 6, 24 views), raster renderer; background model from each "
              "clip's `background.mp4`; errors after smoothing (section 3.1 metrics, frames pooled in the last row). "
              "'Flipped' = facing error > 90 degrees after the Figure 3 correction.", ""]
-    for name, entries, rec in sets:
-        lines += table(name, entries, rec)
+    for (name, entries, rec), runner in zip(sets, runners):
+        lines += table(name, entries, rec, runner)
     lines += ["## Without the empty-scene video", "",
               "The same clips tracked without `background.mp4`: the background model is fitted on the clip's own "
               "frames, where the person is (section 2.1's 40 % assumption; it breaks when the person walks along "
@@ -192,6 +318,45 @@ def main(argv=None) -> int:
     text = "\n".join(lines)
     print(text)
     plot(sets, args.img)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(args.out, text.encode())
+    return 0
+
+
+def main_proportions(args, argv) -> int:
+    t0, c0, load0 = time.time(), time.process_time(), os.getloadavg()
+    cmd = "python benchmarks/bench_additions.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    lines = ["# Standard skeleton and subject proportions at output", "", f"Command: `{cmd}`", "",
+             "Preset `recogpose` (travel prior, shadow test, ...) on leave-one-clip-out libraries of the ten BVH "
+             "clips at Table 2 I density (d_L = 6, 24 views, raster); background model from each clip's "
+             "`background.mp4`. The actors vary in trunk, arm and leg proportions (`SynthSpec.proportions`, "
+             "U(0.93, 1.07) each, on top of `subject_scale`), on the BVH skeleton they were rendered from. "
+             "Columns: `before` = library on the DMGNN BVH skeleton (`[library] skeleton = \"cmu_bvh\"`), track "
+             "as chained (`[output] bone_lengths = \"as_chained\"`), what the code did before; `BVH, constant` = "
+             "the same track on one skeleton (constant bones); `ASF` = library normalized to the ASF mean skeleton "
+             "(`cmu_asf`), constant bones; `+ height` = the actor's stature given (`--subject-height`); `+ rig` = "
+             "the actor's own bones given (`--skeleton`). The last four apply the `[output]` step "
+             "(`OutputProportions`) to the cached smoothed tracks of the two runs.", ""]
+    for which in ([("suite", args.cache / "suite")] if args.set in ("suite", "both") else []) + (
+            [("valid", args.cache / "valid")] if args.set in ("valid", "both") else []):
+        name, folder = which
+        runner = Runner(args.cache, folder, workers=1, rerun=False, progress=not args.quiet)
+        if name == "suite":
+            entries = [e for e in SUITE if (folder / e.name / "gt.json").is_file()]
+            if len(entries) < len(SUITE):
+                print(f"the suite is incomplete in {folder}; run `recogpose synth --suite {folder}`")
+                return 1
+            title = "evaluation suite (recogpose synth --suite)"
+        else:
+            entries = valid_entries(folder, quiet=args.quiet)
+            title = f"second set (seeds {VALID_SEED}-{VALID_SEED + len(entries) - 1})"
+        cols, actors = run_proportions(runner, entries, quiet=args.quiet)
+        lines += [f"## {title}", ""] + proportions_lines(entries, cols, actors)
+    lines += [f"Finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {(time.time() - t0) / 60:.1f} min wall, "
+              f"{(time.process_time() - c0) / 60:.1f} min CPU in this process (cached runs reused); load average "
+              f"{load0[0]:.1f} at the start and {os.getloadavg()[0]:.1f} at the end, 2 cores.", ""]
+    text = "\n".join(lines)
+    print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(args.out, text.encode())
     return 0

@@ -268,6 +268,38 @@ def test_bad_track_options(capfd, ws):
     assert_one_error_line(code, err, "no video to track", "--batch", exit_code=3)
 
 
+def test_bad_subject_options(capfd, ws):
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", ws["root"] / "o_h",
+                              "--subject-height", "17")
+    assert_one_error_line(code, err, "--subject-height", "between 50 and 272", "got 17", exit_code=2)
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", ws["root"] / "o_s",
+                              "--skeleton", ws["root"] / "nope.asf")
+    assert_one_error_line(code, err, "--skeleton", "existing .asf or .bvh file", exit_code=2)
+    cfg = _config(ws, "height_as_chained.toml", "[output]\nsubject_height_cm = 170.0\n")
+    code, out, err = run_main(capfd, "config", "validate", cfg)
+    assert_one_error_line(code, err, "[output]", 'bone_lengths = "constant"', exit_code=2)
+    assert not (ws["root"] / "o_h").exists() and not (ws["root"] / "o_s").exists()
+
+
+def test_track_on_a_given_skeleton_has_its_bones(capfd, ws):
+    import recogpose_core as rc
+    from recogpose_core._proportions import skeleton_from_joints
+    from recogpose_core._trackio import read_track
+    from recogpose_plugins.motion._asf_amc import read_asf_amc
+
+    out_dir = ws["root"] / "o_rig"
+    code, out, err = run_main(capfd, "track", ws["good"], "--library", ws["lib"], "--out", out_dir,
+                              "--config", ws["cfg"], "--quiet", "--no-overlay", "--no-viewer",
+                              "--skeleton", rc.ASF_AMC_DIR / "07.asf", "--subject-height", "180")
+    assert code == 0, err
+    track = read_track(out_dir / "track.json")
+    assert track.skeleton["source"].startswith("file:07.asf") and track.skeleton["stature_cm"] == 180.0
+    rig = skeleton_from_joints(read_asf_amc(rc.ASF_AMC_DIR / "07.asf").canonical, source="07").scaled_to(180.0)
+    got = skeleton_from_joints(track.joints_3d[track.valid], source="track")
+    np.testing.assert_allclose(got.bone_lengths_cm, rig.bone_lengths_cm, rtol=1e-6)
+    assert "subject_height_cm = 180.0" in (out_dir / "config.toml").read_text()
+
+
 # ------------------------------------------------------------------ libraries
 
 def test_nonexistent_library(capfd, ws):
