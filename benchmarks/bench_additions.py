@@ -63,7 +63,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_tracking import Runner, pooled, with_library, with_stage  # noqa: E402
 
-from bench_tracking import RASTER  # noqa: E402
+from bench_tracking import ASF_RASTER, RASTER  # noqa: E402
 
 from recogpose_core._metrics import evaluate  # noqa: E402
 from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic  # noqa: E402
@@ -172,13 +172,12 @@ def table(name: str, entries, rec, runner: Runner | None = None) -> list[str]:
 # ----------------------------------------------------------------- standard skeleton and output proportions
 
 PROP_COLUMNS = ("before", "BVH, constant", "ASF", "ASF + height", "ASF + rig")
-ASF_RENDERER = {**RASTER, "scale": 0.42, "pelvis_row": 0.40}  # the taller ASF body fits the view (as the presets)
 
 
 def _library_cfg(base, lib_source, entry, cat, *, skeleton: str):
     lib = lib_source.library.model_copy(update={
         "clips": tuple(entry.library_clips), "skeleton": skeleton,
-        "renderer": StageTable(**(RASTER if skeleton == "cmu_bvh" else ASF_RENDERER))})
+        "renderer": StageTable(**(RASTER if skeleton == "cmu_bvh" else ASF_RASTER))})
     out = base.model_copy(update={"library": lib, "output": base.output.model_copy(update={"bone_lengths": "as_chained"})})
     out._source = base.source
     return resolve_config(out, cat)
@@ -264,6 +263,9 @@ def main(argv=None) -> int:
                     help="additions: the presets' additions (additions.md); proportions: the library skeleton and "
                     "the output proportions (proportions.md)")
     ap.add_argument("--out", type=Path, default=None, help="default docs/bench/<part>.md")
+    ap.add_argument("--clips", default=None, metavar="A,B,...",
+                    help="proportions: only these suite clips, with one library for all of them (the bundled BVH "
+                    "clips but their motions) instead of one leave-one-clip-out library each")
     ap.add_argument("--img", type=Path, default=REPO / "docs" / "img" / "additions.png")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -342,11 +344,19 @@ def main_proportions(args, argv) -> int:
         name, folder = which
         runner = Runner(args.cache, folder, workers=1, rerun=False, progress=not args.quiet)
         if name == "suite":
-            entries = [e for e in SUITE if (folder / e.name / "gt.json").is_file()]
-            if len(entries) < len(SUITE):
-                print(f"the suite is incomplete in {folder}; run `recogpose synth --suite {folder}`")
+            chosen = [e for e in SUITE if args.clips is None or e.name in args.clips.split(",")]
+            entries = [e for e in chosen if (folder / e.name / "gt.json").is_file()]
+            if len(entries) < len(chosen) or not entries:
+                only = "" if args.clips is None else " ".join(f"--only {n}" for n in args.clips.split(","))
+                print(f"the suite is incomplete in {folder}; run `recogpose synth --suite {folder} {only}`")
                 return 1
-            title = "evaluation suite (recogpose synth --suite)"
+            if args.clips is not None:  # one library for the chosen clips: every bundled clip but their motions
+                held = {e.clip for e in entries}
+                shared = tuple(c for c in library_clips_for(entries[0].clip) if c not in held)
+                entries = [SimpleNamespace(name=e.name, clip=e.clip, spec=e.spec, library_clips=shared) for e in entries]
+            title = "evaluation suite (recogpose synth --suite)" + (
+                "" if args.clips is None else f", clips {', '.join(e.name for e in entries)}; library: "
+                + ", ".join(c.split(":")[1] for c in entries[0].library_clips))
         else:
             entries = valid_entries(folder, quiet=args.quiet)
             title = f"second set (seeds {VALID_SEED}-{VALID_SEED + len(entries) - 1})"

@@ -39,11 +39,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_tracking import RASTER, Runner, machine, md_table  # noqa: E402
+from bench_tracking import ASF_RASTER, RASTER, Runner, machine, md_table  # noqa: E402
 
 import recogpose_core as rc  # noqa: E402
 from recogpose_core._metrics import evaluate, pooled_summary, representation_track  # noqa: E402
 from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
+from recogpose_core._proportions import OutputProportions, skeleton_from_joints  # noqa: E402
 from recogpose_core._trackio import read_track  # noqa: E402
 from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_background, synthesize_clip  # noqa: E402
 from recogpose_plugins.motion import AsfAmcSource  # noqa: E402
@@ -88,12 +89,14 @@ def skeleton_table() -> tuple[str, dict[str, dict[str, float]]]:
     vals = np.array([list(r.values()) for r in rows.values()])
     keys = list(next(iter(rows.values())))
     mean, std = dict(zip(keys, vals.mean(0))), dict(zip(keys, vals.std(0)))
-    # the standard skeleton is the BVH skeleton in its T-pose (left/right averaged) in units
+    # the standard skeletons in their T-pose (left/right averaged), units to cm
     bvh = bone_lengths(rc.STANDARD_REST_POSE * rc.CM_PER_UNIT)
+    asf = bone_lengths(rc.STANDARD_SKELETONS["cmu_asf"].rest_pose * rc.CM_PER_UNIT)
     header = ["skeleton"] + keys
     body = [[k] + [f"{r[c]:.1f}" for c in keys] for k, r in rows.items()]
     body.append(["**ASF mean ± std**"] + [f"**{mean[c]:.1f} ± {std[c]:.1f}**" for c in keys])
-    body.append(["BVH (DMGNN)"] + [f"{bvh[c]:.1f}" for c in keys])
+    body.append(["BVH (DMGNN) = standard `cmu_bvh`"] + [f"{bvh[c]:.1f}" for c in keys])
+    body.append(["standard `cmu_asf`"] + [f"{asf[c]:.1f}" for c in keys])
     return md_table(header, body), {"mean": mean, "std": std, "bvh": bvh}
 
 
@@ -114,7 +117,7 @@ def ensure_test_clips(suite_dir: Path, trials) -> list[SimpleNamespace]:
 
 def nearest_pose_cm(lib, gt) -> np.ndarray:
     """D_psi (cm) of every ground-truth pose to its nearest library pose."""
-    body, _ = rc.normalize_pose(gt.canonical_3d)
+    body, _ = rc.normalize_pose(gt.canonical_3d, skeleton=lib.skeleton)
     d = rc.pairwise_pose_distance(body, np.asarray(lib.poses, np.float64))
     return d.min(axis=1) * lib.cm_per_unit
 
@@ -125,25 +128,39 @@ def measure(subject: str, trials, *, density, runner, catalog, cache: Path) -> d
     entries = ensure_test_clips(runner.suite_dir, trials)
     base = load_preset("recogpose")
     results = {}
-    for label, clips in (("BVH (DMGNN)", BVH_LIBRARY), ("ASF/AMC", asf_clips)):
+    rows = (("BVH (DMGNN), cmu_bvh", BVH_LIBRARY, "cmu_bvh"), ("ASF/AMC, cmu_bvh", asf_clips, "cmu_bvh"),
+            ("ASF/AMC, cmu_asf", asf_clips, "cmu_asf"))
+    for label, clips, skeleton in rows:
+        renderer = StageTable(**(RASTER if skeleton == "cmu_bvh" else ASF_RASTER))
         cfg = base.model_copy(update={"library": density.model_copy(
-            update={"clips": clips, "renderer": StageTable(**RASTER)})})
+            update={"clips": clips, "renderer": renderer, "skeleton": skeleton})})
         cfg._source = f"recogpose, library {label}"
         cfg = resolve_config(cfg, catalog)
         lib = runner.library(cfg)
-        tracked, raw, floor, near = [], [], [], []
+        variants = {label: None}
+        if skeleton == "cmu_asf":  # the [output] step with what a user can give (the actor's height, its rig)
+            variants |= {f"{label} + height": "height", f"{label} + rig": "rig"}
+        got = {v: [] for v in variants}
+        raw, floor, near = [], [], []
         for e in entries:
             rec = runner.track(label, cfg, e)
             gt = load_ground_truth(runner.suite_dir / e.name)
-            tracked.append(evaluate(read_track(cache / "bench_tracking" / rec.config_key / "track.json"), gt))
+            track = read_track(cache / "bench_tracking" / rec.config_key / "track.json")
+            actor = skeleton_from_joints(gt.canonical_3d, source=e.name)
+            for v, kind in variants.items():
+                step = (None if kind is None else OutputProportions(subject_height_cm=actor.stature_cm)
+                        if kind == "height" else OutputProportions(skeleton=actor))
+                got[v].append(evaluate(track if step is None else step(track, lib), gt))
             raw.append(rec.summary_raw)
-            floor.append(evaluate(representation_track(gt, cm_per_unit=lib.cm_per_unit), gt))
+            floor.append(evaluate(representation_track(gt, cm_per_unit=lib.cm_per_unit, skeleton=lib.skeleton), gt))
             near.append(nearest_pose_cm(lib, gt))
-        results[label] = SimpleNamespace(
-            lib=lib, clips=clips, entries=entries, tracked=pooled_summary(tracked), floor=pooled_summary(floor),
-            raw3d=float(np.mean([r["error_3d_cm_mean"] for r in raw])), near=np.concatenate(near),
-            per_clip=[r.summary()["error_3d_cm_mean"] for r in tracked],
-            per_joint=np.nanmean([r.per_joint_3d_cm for r in tracked], axis=0))
+        for v, tracked in got.items():
+            results[v] = SimpleNamespace(
+                lib=lib, clips=clips, entries=entries, tracked=pooled_summary(tracked), floor=pooled_summary(floor),
+                raw3d=float(np.mean([r["error_3d_cm_mean"] for r in raw])), near=np.concatenate(near),
+                per_clip=[r.summary()["error_3d_cm_mean"] for r in tracked],
+                per_joint=np.nanmean([r.per_joint_3d_cm for r in tracked], axis=0),
+                above10=float(np.mean(np.concatenate([r.error_3d_cm[np.isfinite(r.error_3d_cm)] for r in tracked]) > 10)))
     return results
 
 
@@ -155,6 +172,7 @@ def main(argv=None) -> int:
     ap.add_argument("--held-out", nargs="+", default=list(TEST_TRIALS), metavar="SUBJECT",
                     help=f"ASF subjects to test on, one at a time (default {' '.join(TEST_TRIALS)})")
     ap.add_argument("--workers", type=int, default=2, help="processes for library builds")
+    ap.add_argument("--max-clips", type=int, default=None, metavar="N", help="only the first N test trials of each subject")
     ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "mocap_sources.md"))
     args = ap.parse_args(argv)
     unknown = [s for s in args.held_out if s not in TEST_TRIALS]
@@ -170,7 +188,7 @@ def main(argv=None) -> int:
     runner = Runner(cache, cache / "mocap_sources", workers=args.workers, rerun=False, progress=False)
     results = {}
     for subject in subjects:
-        trials = TEST_TRIALS[subject][: 1 if args.quick else None]
+        trials = TEST_TRIALS[subject][: 1 if args.quick else args.max_clips]
         results[subject] = measure(subject, trials, density=density, runner=runner, catalog=catalog, cache=cache)
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
@@ -189,10 +207,11 @@ def write_doc(args, argv, results, density, *, wall, cpu, load0, load1) -> None:
             lib = r.lib
             rows.append([label, str(len(r.clips)), str(lib.n_poses), str(lib.n_entries), f"{lib.cm_per_unit:.4f}",
                          f"{r.tracked['error_3d_cm_mean']:.2f}", f"{r.tracked['error_3d_cm_median']:.2f}",
+                         f"{100 * r.above10:.0f}%",
                          f"{r.raw3d:.2f}", f"{r.tracked['error_2d_px_mean']:.2f}",
                          f"{r.tracked['pa_mpjpe_cm_mean']:.2f}", f"{r.floor['error_3d_cm_mean']:.2f}",
                          f"{np.mean(r.near):.2f}"])
-        main_md = md_table(["library", "clips", "poses", "entries", "cm/unit", "3D rel cm (mean)", "median", "raw 3D",
+        main_md = md_table(["library", "clips", "poses", "entries", "cm/unit", "3D rel cm (mean)", "median", "> 10 cm", "raw 3D",
                             "2D px", "PA-MPJPE", "representation floor 3D", "nearest pose D_psi cm"], rows)
         pj = md_table(["library"] + list(JOINTS),
                       [[label] + [f"{r.per_joint[c]:.1f}" for c in joint_cols] for label, r in res.items()])
@@ -241,6 +260,10 @@ the `thorax` and `lwrist` bones to zero length. Apart from those two bones the B
 subject 02's.
 
 {body}
+Rows: the library's clips and its standard skeleton (`[library] skeleton`, docs/library.md);
+every track is written on the library skeleton with constant bones (`[output]`, the `recogpose`
+default); `+ height` / `+ rig`: the `[output]` step given the actor's standing height
+(`--subject-height`) or its own ground-truth bones (`--skeleton`), applied to the same track.
 3D relative error, 2D and PA-MPJPE: smoothed track, frames of all test clips pooled; raw 3D: the
 chained track before smoothing (mean of the clip means). Representation floor: the ground truth
 normalized to the library's standard skeleton and scaled by its cm/unit (no recognizer can do
@@ -249,15 +272,12 @@ ground-truth pose to its nearest library pose, cm.
 
 ## Reading
 
-Both libraries store their poses **normalized to the same standard skeleton**
-(`STANDARD_BONE_LENGTHS`, the BVH proportions: `normalize_pose` keeps each bone's direction and
-sets its length), so the ASF/AMC source changes the library's motions (other subjects' joint
-angles and gaits) and its cm/unit (median skeletal height / standard height), not its
-proportions: the short torso and forearm stay. Because the ASF skeletal height includes the
-longer torso, the ASF library's cm/unit is larger, so every standard bone, the legs included,
-is scaled up when its poses are turned back into cm; this is why its representation floor is
-higher. Real proportions in the library need standard bone lengths taken from the ASF subjects
-(the table above), not only ASF clips.
+A library stores its poses **normalized to one standard skeleton** (`normalize_pose` keeps each
+bone's direction and sets its length). On `cmu_bvh` (the BVH proportions) the ASF/AMC source
+changes the library's motions and its cm/unit, not its proportions: the short torso and forearm
+stay, and since the ASF skeletal height includes the longer torso, every standard bone, the
+legs included, is scaled up when its poses are turned back into cm. On `cmu_asf` (the ASF
+subjects' mean bones, the default) the library has real proportions.
 """
     write_bytes_atomic(Path(args.doc), text.encode("utf-8"))
     print(f"wrote {args.doc}")

@@ -102,6 +102,8 @@ ABLATIONS = {
 }
 STAGES = ("segment", "flow", "features", "retrieve", "chain", "smooth")
 RASTER = {"plugin": "raster", "size": 128, "scale": 0.44}
+ASF_RASTER = {**RASTER, "scale": 0.42, "pelvis_row": 0.40}
+"""``RASTER`` for libraries on the taller ``cmu_asf`` standard skeleton (as the presets that use it)."""
 """The library renderer of every benchmark library: raster at 128 px with the body scaled by
 0.44 (pinned, so that the cached libraries stay valid when the renderer's default changes;
 0.44 is the former default, the current default size / 290 = 0.441 differs by 0.3 %)."""

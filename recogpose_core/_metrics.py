@@ -289,7 +289,7 @@ def pooled_summary(results) -> dict[str, float]:
     return out
 
 
-def representation_track(gt: GroundTruth, *, cm_per_unit: float) -> PoseTrack:
+def representation_track(gt: GroundTruth, *, cm_per_unit: float, skeleton=None) -> PoseTrack:
     """The ground truth as the library's pose representation expresses it (section 3.3).
 
     Each ground-truth pose is normalized like a library pose (standard bone lengths, units,
@@ -304,6 +304,8 @@ def representation_track(gt: GroundTruth, *, cm_per_unit: float) -> PoseTrack:
     gt : GroundTruth
     cm_per_unit : float
         Centimetres per library unit (``PoseLibrary.cm_per_unit`` / ``cm_per_unit(clips)``).
+    skeleton : str, optional
+        The library's standard skeleton (``PoseLibrary.skeleton``; default ``"cmu_bvh"``).
 
     Returns
     -------
@@ -311,7 +313,7 @@ def representation_track(gt: GroundTruth, *, cm_per_unit: float) -> PoseTrack:
     """
     if not cm_per_unit > 0:
         raise ValueError(f"cm_per_unit must be positive, got {cm_per_unit}")
-    body, facing = normalize_pose(gt.canonical_3d)
+    body, facing = normalize_pose(gt.canonical_3d, skeleton=skeleton)
     rot = evaluation_rotation_deg(gt)
     az = facing - rot                                    # view azimuth of the track (facing to camera)
     cam = np.einsum("fij,fkj->fki", rotation_y(az), body[:, list(HUMANEVA_INDEX)]) * cm_per_unit
