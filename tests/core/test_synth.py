@@ -241,3 +241,25 @@ def test_cli_synth_one_clip(tmp_path, capsys):
     assert main(["synth", "bundled:run_02", "--out", str(tmp_path / "d"), "--distance", "9"]) == 2
     err = capsys.readouterr().err
     assert "distance_m" in err and "Traceback" not in err
+
+
+def test_actor_proportions_scale_trunk_arm_and_leg_bones():
+    import recogpose_core as rc
+    from recogpose_core import CANONICAL_PARENTS
+    from recogpose_core.synth import SynthSpec as _Spec
+    from recogpose_core.synth._synthesize import scale_proportions
+
+    rng = np.random.default_rng(5)
+    joints = rc.STANDARD_REST_POSE[None] * rc.CM_PER_UNIT + rng.normal(0, 2.0, (3, 20, 3))
+    out = scale_proportions(joints, (0.9, 1.0, 1.1))
+    par = np.maximum(np.array(CANONICAL_PARENTS), 0)
+    ratio = np.linalg.norm(out - out[:, par], axis=-1)[:, 1:] / np.linalg.norm(joints - joints[:, par], axis=-1)[:, 1:]
+    names = rc.CANONICAL_JOINTS[1:]
+    want = np.array([0.9 if n in ("thorax", "neck", "head") else 1.1 if n[2:] in ("hip", "knee", "ankle", "toe")
+                     else 1.0 for n in names])
+    np.testing.assert_allclose(ratio, np.broadcast_to(want, ratio.shape), rtol=1e-9)
+    np.testing.assert_array_equal(out[:, 0], joints[:, 0])
+    drawn = _Spec(seed=3).resolved().proportions
+    assert len(drawn) == 3 and all(0.93 <= x <= 1.07 for x in drawn) and len(set(drawn)) == 3
+    with pytest.raises(pydantic.ValidationError, match="proportions"):
+        _Spec(proportions=(1.0, 1.0, 1.3))
