@@ -122,7 +122,8 @@ def nearest_pose_cm(lib, gt) -> np.ndarray:
     return d.min(axis=1) * lib.cm_per_unit
 
 
-def measure(subject: str, trials, *, density, runner, catalog, cache: Path) -> dict[str, SimpleNamespace]:
+def measure(subject: str, trials, *, density, runner, catalog, cache: Path,
+            skip_asf_on_bvh: bool = False) -> dict[str, SimpleNamespace]:
     """Both libraries (the ASF one without ``subject``) and their accuracy on ``subject``'s trials."""
     asf_clips = tuple(f"bundled:{n}" for n in rc.list_bundled_clips(source="asf_amc") if n.split("_")[1] != subject)
     entries = ensure_test_clips(runner.suite_dir, trials)
@@ -131,6 +132,8 @@ def measure(subject: str, trials, *, density, runner, catalog, cache: Path) -> d
     rows = (("BVH (DMGNN), cmu_bvh", BVH_LIBRARY, "cmu_bvh"), ("ASF/AMC, cmu_bvh", asf_clips, "cmu_bvh"),
             ("ASF/AMC, cmu_asf", asf_clips, "cmu_asf"))
     for label, clips, skeleton in rows:
+        if skip_asf_on_bvh and label == "ASF/AMC, cmu_bvh":
+            continue
         renderer = StageTable(**(RASTER if skeleton == "cmu_bvh" else ASF_RASTER))
         cfg = base.model_copy(update={"library": density.model_copy(
             update={"clips": clips, "renderer": renderer, "skeleton": skeleton})})
@@ -173,6 +176,8 @@ def main(argv=None) -> int:
                     help=f"ASF subjects to test on, one at a time (default {' '.join(TEST_TRIALS)})")
     ap.add_argument("--workers", type=int, default=2, help="processes for library builds")
     ap.add_argument("--max-clips", type=int, default=None, metavar="N", help="only the first N test trials of each subject")
+    ap.add_argument("--skip-asf-on-bvh", action="store_true",
+                    help="leave out the ASF/AMC library on the cmu_bvh skeleton (one library build less)")
     ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "mocap_sources.md"))
     args = ap.parse_args(argv)
     unknown = [s for s in args.held_out if s not in TEST_TRIALS]
@@ -189,7 +194,8 @@ def main(argv=None) -> int:
     results = {}
     for subject in subjects:
         trials = TEST_TRIALS[subject][: 1 if args.quick else args.max_clips]
-        results[subject] = measure(subject, trials, density=density, runner=runner, catalog=catalog, cache=cache)
+        results[subject] = measure(subject, trials, density=density, runner=runner, catalog=catalog, cache=cache,
+                                   skip_asf_on_bvh=args.skip_asf_on_bvh)
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
     write_doc(args, argv, results, density, wall=time.perf_counter() - t_start, cpu=cpu, load0=load0,

@@ -13,8 +13,8 @@ length for the whole track:
 
 Each bone keeps its direction (walking the tree from the pelvis, which stays at the
 origin), so the pose is the chained one on other proportions. ``joints_2d`` moves with the
-bones, at each frame's own image scale and with the skeleton's height kept (the silhouette
-fixed the person's size in the image, not in cm).
+bones, at each frame's own image scale, with the skeleton's height and the joints' centroid
+kept (the silhouette fixed the person's size and place in the image, not in cm).
 """
 
 from __future__ import annotations
@@ -190,6 +190,7 @@ def apply_skeleton(track: PoseTrack, skeleton: BodySkeleton, *, reference: BodyS
         s = _image_scale(j3[ok], j2[ok])
         k = ref.stature_cm / skeleton.stature_cm
         d = (new - j3[ok, :1]) * k - (j3[ok] - j3[ok, :1])
+        d -= d.mean(axis=1, keepdims=True)  # the registration fitted the whole body: keep its joints' centroid
         j2[ok, :, 0] += s[:, None] * d[..., 0]
         j2[ok, :, 1] -= s[:, None] * d[..., 1]
         j3[ok] = new

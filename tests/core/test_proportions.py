@@ -59,6 +59,9 @@ def test_apply_skeleton_constant_bones_same_directions_and_2d_scale():
     k = skeleton_from_joints(track.joints_3d[ok], source="t").stature_cm / target.stature_cm
     want_u = 300 + s[ok, None] * out.joints_3d[ok][..., 0] * k
     want_v = 200 - s[ok, None] * out.joints_3d[ok][..., 1] * k
+    # ... shifted so that the joints' centroid stays where the registration put it
+    want_u += (track.joints_2d[ok][..., 0] - want_u).mean(axis=1, keepdims=True)
+    want_v += (track.joints_2d[ok][..., 1] - want_v).mean(axis=1, keepdims=True)
     np.testing.assert_allclose(out.joints_2d[ok][..., 0], want_u, atol=1e-6)
     np.testing.assert_allclose(out.joints_2d[ok][..., 1], want_v, atol=1e-6)
     assert out.skeleton["source"] == "test" and out.skeleton["bone_lengths_cm"]["l_knee"] == pytest.approx(rng_lengths[rc.HUMANEVA_JOINTS.index("l_knee") - 1], abs=1e-3)
