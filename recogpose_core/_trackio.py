@@ -11,6 +11,8 @@ A track file is plain JSON that any tool can read without recogpose::
                  "facing_deg": 12.5,
                  "root_world": [x, y, z],                # optional: pelvis on the ground frame, cm
                  "contact": [false, true]}, ...],        # optional: left, right foot planted
+     "skeleton": {"source": "library:cmu_asf", "stature_cm": 172.4,
+                  "bone_lengths_cm": {"thorax": 35.9, ...}},  # optional: constant bone lengths
      "extra": {...}}                                     # optional, free-form
 
 Invalid frames have ``"valid": false`` and ``null`` joints (and ``null`` facing).
@@ -81,6 +83,8 @@ def write_track(path, track: PoseTrack, *, extra: Mapping[str, Any] | None = Non
         "fps": float(track.fps),
         "frames": frames,
     }
+    if track.skeleton is not None:
+        doc["skeleton"] = dict(track.skeleton)
     ext = dict(extra or {})
     if track.diagnostics:
         ext["diagnostics"] = {k: [None if not np.isfinite(x) else float(x) for x in np.asarray(v, float)]
@@ -188,6 +192,17 @@ def read_track(path) -> PoseTrack:
             if arr is None or arr.shape != (n,):
                 raise InputError(f"track file {str(p)!r}: extra.diagnostics[{name!r}] must be a list of {n} numbers")
             diags[name] = arr
+    skeleton = doc.get("skeleton")
+    if skeleton is not None:
+        from ._proportions import BodySkeleton
+
+        try:
+            skeleton = BodySkeleton.from_json(skeleton).to_json() if isinstance(skeleton, dict) else None
+        except ValueError:
+            skeleton = None
+        if skeleton is None:
+            raise InputError(f"track file {str(p)!r}: \"skeleton\" must be an object with \"source\" and "
+                             f"\"bone_lengths_cm\" (a positive length for each joint but the pelvis)")
     return PoseTrack(fps=float(fps), frame_index=idx, valid=valid, joints_3d=j3, joints_2d=j2,
                      facing_deg=facing, diagnostics=diags, root_world=root if has_root else None,
-                     contacts=contacts if has_contact else None)
+                     contacts=contacts if has_contact else None, skeleton=skeleton)

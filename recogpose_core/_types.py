@@ -291,6 +291,10 @@ class PoseTrack:
         :func:`~recogpose_core._trajectory.ground_track`; NaN where unknown.
     contacts : ndarray of shape (F, 2), bool, optional
         Left and right foot planted (:func:`~recogpose_core._contact.detect_contacts`).
+    skeleton : Mapping, optional
+        The skeleton ``joints_3d`` are on, when the output step set one (constant bone
+        lengths; ``recogpose_core._proportions.BodySkeleton.to_json``: ``source``,
+        ``stature_cm``, ``bone_lengths_cm``). None: the chained poses' own lengths.
     """
 
     fps: float
@@ -303,6 +307,7 @@ class PoseTrack:
     diagnostics: Mapping[str, np.ndarray] = field(default_factory=dict)
     root_world: np.ndarray | None = None
     contacts: np.ndarray | None = None
+    skeleton: Mapping | None = None
 
     def __post_init__(self):
         fi = check_array("PoseTrack", "frame_index", self.frame_index, (None,), np.int64)
@@ -323,6 +328,8 @@ class PoseTrack:
             _freeze(self, "root_world", check_array("PoseTrack", "root_world", self.root_world, (n, 3), np.float64))
         if self.contacts is not None:
             _freeze(self, "contacts", check_array("PoseTrack", "contacts", self.contacts, (n, 2), np.bool_))
+        if self.skeleton is not None:
+            _freeze(self, "skeleton", MappingProxyType(dict(self.skeleton)))
         if self.fps <= 0:
             raise ValueError(f"PoseTrack.fps must be positive, got {self.fps}")
 

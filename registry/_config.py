@@ -21,7 +21,7 @@ import importlib.resources
 import os
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 import pydantic
 import tomli_w
@@ -39,6 +39,7 @@ __all__ = [
     "MAX_CONFIG_BYTES",
     "MAX_CONFIG_DEPTH",
     "LibrarySection",
+    "OutputSection",
     "StageTable",
     "PipelineConfig",
     "slots_markdown",
@@ -137,11 +138,47 @@ class LibrarySection(pydantic.BaseModel):
         default_factory=lambda: _stage(_SLOTS["renderer"].default[0]),
         description=f"[library.renderer]: {_SLOTS['renderer'].summary}."
     )
+    skeleton: Literal["cmu_bvh", "cmu_asf"] = pydantic.Field(
+        default="cmu_bvh", description="Standard skeleton the poses are normalized to (docs/library.md): "
+        "cmu_bvh = the bundled DMGNN BVH skeleton (the paper preset's), cmu_asf = the mean of the bundled "
+        "CMU ASF subjects (real torso and forearm lengths).",
+    )
 
     @pydantic.field_validator("clips", mode="before")
     @classmethod
     def _list_to_tuple(cls, v):
         return tuple(v) if isinstance(v, list) else v
+
+
+class OutputSection(pydantic.BaseModel):
+    """``[output]``: the skeleton the track's ``joints_3d`` are written on (docs/formats.md).
+
+    ``bone_lengths = "constant"`` writes every frame on one skeleton (each bone keeps its
+    direction): the library's standard skeleton at its ``cm_per_unit``, the rig of
+    ``skeleton`` (a .asf or .bvh file), scaled to ``subject_height_cm`` when that is set.
+    ``"as_chained"`` keeps the smoothed library poses as they are (the paper's). Setting
+    ``skeleton`` or ``subject_height_cm`` needs ``"constant"``.
+    """
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    bone_lengths: Literal["as_chained", "constant"] = pydantic.Field(
+        default="as_chained", description="as_chained: the smoothed library poses as they are (the paper's); "
+        "constant: one skeleton for the whole track.")
+    subject_height_cm: float = pydantic.Field(
+        default=0.0, ge=0, le=272, description="Standing height of the subject (cm, 50-272); 0 = unknown "
+        "(the library's median training height).")
+    skeleton: str = pydantic.Field(
+        default="", max_length=4096, description="A .asf or .bvh file whose skeleton the subject has "
+        "(its median bone lengths); empty = the library's standard skeleton.")
+
+    @pydantic.model_validator(mode="after")
+    def _check(self):
+        if self.subject_height_cm and self.subject_height_cm < 50:
+            raise ValueError(f"subject_height_cm must be 0 (unknown) or 50-272 cm, got {self.subject_height_cm:g}")
+        if (self.subject_height_cm or self.skeleton) and self.bone_lengths != "constant":
+            raise ValueError('subject_height_cm and skeleton need bone_lengths = "constant"')
+        return self
 
 
 def _slot_field(slot: StageSlot) -> tuple[Any, Any]:
@@ -216,7 +253,7 @@ PipelineConfig = pydantic.create_model(
     "PipelineConfig",
     __base__=_PipelineConfigBase,
     __module__=__name__,
-    __doc__="""A whole pipeline: ``[library]`` and one table per slot of :data:`STAGE_SLOTS`.
+    __doc__="""A whole pipeline: ``[library]``, one table per slot of :data:`STAGE_SLOTS`, ``[output]``.
 
     The fields are derived from :data:`~recogpose_core.STAGE_SLOTS` (the schema's defaults
     are the paper's plugins). Missing tables of a mapping given to :func:`parse_config` take
@@ -224,6 +261,8 @@ PipelineConfig = pydantic.create_model(
     from :data:`DEFAULT_PRESET` when the file names none (:func:`read_config_data`).
     """,
     **{slot.name: _slot_field(slot) for slot in _TOP_SLOTS},
+    output=(OutputSection, pydantic.Field(default_factory=OutputSection,
+                                          description="[output]: the skeleton joints_3d are written on.")),
 )
 
 
@@ -245,12 +284,14 @@ def slots_markdown(catalog: Catalog, *, distribution: str = "recogpose") -> str:
             alts = (alts + ", " if alts else "") + "any installed " + slot.kind
         default = ", ".join(f"`{n}`" for n in slot.default)
         rows.append(f"| {table} | {kind} | {default} | {alts} | {slot.summary} |")
+    rows.append("| `[output]` | (output settings) | | | the skeleton `joints_3d` are written on: keys `bone_lengths`, "
+                "`subject_height_cm`, `skeleton` (docs/formats.md) |")
     return "\n".join(rows) + "\n"
 
 
 # ---------------------------------------------------------------- error messages
 
-_TOP_TABLES = ("library",) + tuple(slot.table for slot in _TOP_SLOTS)
+_TOP_TABLES = ("library",) + tuple(slot.table for slot in _TOP_SLOTS) + ("output",)
 
 
 def _split_loc(loc: tuple) -> tuple[str, list]:
@@ -278,6 +319,8 @@ def _schema_error(source: str, exc: pydantic.ValidationError) -> ConfigError:
         table, key = _split_loc(tuple(err.get("loc", ())))
         if table == "library":
             allowed = list(LibrarySection.model_fields)
+        elif table == "output":
+            allowed = list(OutputSection.model_fields)
         elif table:
             allowed = ["plugin"]
         else:
@@ -415,7 +458,11 @@ def _resolve_extends(data: dict[str, Any], *, source: str, base_dir: Path | None
 
 
 def _absolute_clips(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
-    """Make relative clip paths in ``[library] clips`` relative to the config file."""
+    """Make relative clip paths in ``[library] clips`` (and ``[output] skeleton``) relative to the config file."""
+    out = data.get("output")
+    if isinstance(out, Mapping) and isinstance(out.get("skeleton"), str) and out["skeleton"]:
+        if not Path(out["skeleton"]).is_absolute():
+            data = {**data, "output": {**out, "skeleton": str((base_dir / out["skeleton"]).resolve())}}
     lib = data.get("library")
     if not isinstance(lib, Mapping) or not isinstance(lib.get("clips"), list):
         return data
