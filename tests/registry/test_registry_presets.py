@@ -123,8 +123,9 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
 
 def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
-    in the chainer's forward-travel prior, frame-rate normalization and leg-side repair, and the
-    segmenter's shadow test, model refits and target selection; the paper presets keep them off."""
+    in the chainer's forward-travel prior, frame-rate normalization and leg-side repair, the
+    segmenter's shadow test, model refits and target selection, the library's skeleton and clips,
+    and the output's constant bone lengths; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
 
     catalog = load_catalog()
@@ -144,4 +145,8 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
             assert a["chainer"].pop(key) is True and b["chainer"].pop(key) is False
         a["chainer"].pop("swap_penalty", None)
         b["chainer"].pop("swap_penalty", None)
+        # real proportions: the library from the ASF/AMC subjects on their mean skeleton, and one
+        # skeleton for the whole track at output
+        assert a.pop("library")["skeleton"] == "cmu_asf" and b.pop("library")["skeleton"] == "cmu_bvh"
+        assert a.pop("output")["bone_lengths"] == "constant" and b.pop("output")["bone_lengths"] == "as_chained"
         assert a == b
