@@ -493,10 +493,12 @@ def main(argv=None) -> int:
     ap.add_argument("--stream-preset", default="recogpose")
     ap.add_argument("--stream-memory", action="store_true",
                     help="only the streamed chain's memory and CPU against video length (10 s, 2 min, 20 min)")
+    ap.add_argument("--stream-lengths", nargs="*", default=["10s", "2min", "20min"],
+                    help="video lengths of --stream-memory")
     args = ap.parse_args(argv)
     cmd = "python benchmarks/bench_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.stream_memory:
-        table = stream_memory_table(Path(args.cache))
+        table = stream_memory_table(Path(args.cache), lengths_s=[parse_length(x) for x in args.stream_lengths])
         write_section(Path(args.doc), "stream memory", "Streaming: memory and cost against video length", cmd, table)
         print(table)
         return 0
