@@ -203,7 +203,7 @@ def _pool(results, keys, attr="error_3d_cm"):
 def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
     variants = list(VARIANTS)
     labels = sorted({c.fps_label for c in clips}, key=lambda s: (not s[:2].isdigit(), -int(s.split()[0])))
-    lines = ["# Chainer additions: frame rate, leg sides, limb refinement", "", f"Command: `{cmd}`", "",
+    lines = ["# Chainer additions: frame rate and leg sides", "", f"Command: `{cmd}`", "",
              "Front half of the `recogpose` pipeline run once per clip (leave-one-clip-out library, Table 2 I "
              "density, raster); the chain and smoother re-run per variant of the chainer's params "
              "(docs/chaining.md). Errors after smoothing, frames pooled. *mirrored* = frames on mirrored library "
@@ -248,6 +248,17 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
         m = {r: _pool(results, [(n, str(r), v) for n in names]).mean() for r in rates}
         gap = max(abs(m[r] - m[60]) for r in rates) if 60 in m else float("nan")
         lines.append(f"| {v} | " + " | ".join(f"{m[r]:.2f}" for r in rates) + f" | {gap:.2f} cm |")
+    lines += ["", "## Notes", "",
+              "- `+ rate` changes nothing at 60 fps (bit for bit: the scale is 1); `+ swaps only` repairs with "
+              "Q_mom at the library's spacing too, so it differs from `recogpose` only in the chain itself.",
+              "- The leg-side repair fixes runs the chain enters or leaves abruptly (the legs' velocities reverse "
+              "there). A *stutter-step* that the chain enters smoothly (the legs drift into the exchanged "
+              "phase, little change of momentum) is left: it needs a model of the gait cycle's regularity, "
+              "which is not built.",
+              "- Limb refinement (per-limb registration against the silhouette) is not in this branch: fitting "
+              "the shin, forearm and neck directions to the grid points inside the silhouette moved the "
+              "pooled errors by less than 0.05 cm (an exploratory script, not kept); the ankles' and head's errors are dominated by a systematic "
+              "vertical 2D offset (the library skeleton's proportions, another part of the same issue).", ""]
     lines += ["", f"Finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {wall / 60:.1f} min wall, "
               f"{cpu / 60:.1f} min CPU (this process; captures cached earlier are reused); load average "
               f"{load[0][0]:.1f} at the start, {load[1][0]:.1f} at the end, on 2 shared cores.", ""]

@@ -399,7 +399,10 @@ class _ChainModel:
         p = self.params
         joints = self.chosen_joints(pools, choice)
         swapped = np.where(choice >= 0, 0.0, np.nan)
-        mom_scale = self.rate_scales(fps)[0]
+        # the repair is not the paper's: its balance is set at the library's frame spacing whatever
+        # rate_normalize says (at 25 fps the per-frame Q_mom would over-weight it 33-fold)
+        lib_fps = float((self.library.manifest.get("params") or {}).get("fps") or fps)
+        mom_scale = motion_rate_scales(fps, lib_fps)[0]
         for a, b in valid_runs(choice >= 0):
             rep = repair_leg_swaps(joints[a:b], part_frames=self.body.part_frames, com_local=self.com_local,
                                    masses=self.masses, inertia_sqrt=self.inertia_sqrt, lambda_1=p.lambda_1,
