@@ -96,6 +96,7 @@ class LibraryBuildParams(_Record):
     d_l: _Positive | None = None
     n_views: pydantic.conint(ge=1) | None = None  # the arrays hold the counts (PoseLibrary.n_views)
     n_points: pydantic.conint(ge=3) | None = None
+    skeleton: str = "cmu_bvh"  # the standard skeleton the poses are normalized to (STANDARD_SKELETONS)
     lowres_size: pydantic.conint(ge=1) | None = None
     lowres_margin: float | None = None
     chunk_poses: int | None = None
@@ -540,7 +541,7 @@ class PoseLibrary:
     @property
     def skeleton(self) -> str:
         """Name of the standard skeleton the poses are normalized to (``STANDARD_SKELETONS``)."""
-        return str(self._manifest.get("params", {}).get("skeleton", "cmu_bvh"))
+        return self._info.params.skeleton
 
     @property
     def d_n(self) -> float:

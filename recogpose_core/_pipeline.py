@@ -202,10 +202,8 @@ def track_frames(
         Streamed, the raw track is the rows passed to ``on_row``.
     """
     timings: dict[str, float] = defaultdict(float)
-    params = library.manifest.get("params", {})
-    n_points = int(params.get("n_points", 100))
-    library_fps = float(params.get("fps") or fps)
-    rate = fps / library_fps  # observed flow per video frame -> per library frame
+    n_points = library.n_points
+    rate = fps / library.fps  # observed flow per video frame -> per library frame
     streaming = on_row is not None or checkpoint is not None
     if lag_frames is not None and lag_frames < 0:
         raise ValueError(f"lag_frames must be >= 0 or None, got {lag_frames}")

@@ -315,11 +315,13 @@ class Retriever(Stage):
         frame: global search).
         """
 
-    def check_library(self, library: "PoseLibrary") -> None:
+    def check_library(self, library: "PoseLibrary", *, features: Mapping[str, "Feature"] | None = None) -> None:
         """Refuse a library this retriever's params cannot search (default: accept any).
 
-        Called before tracking starts, so that a mismatch of params and library fails at
-        once and not at the second frame.
+        Called before tracking starts and by ``recogpose config validate --library``, so that a
+        mismatch of params and library fails at once and not at the first frame. ``features``:
+        the pipeline's built features (a retriever checks that the library has descriptors of
+        the ones it uses, built with the same params).
 
         Raises
         ------

@@ -196,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
                     library=args.library, overwrite=args.overwrite)
     pipe = build_pipeline(_with_subject(config_from_args(args), args))
     library = PoseLibrary.open(args.library)
-    pipe.retriever.check_library(library)  # params the library cannot serve fail before tracking
+    pipe.retriever.check_library(library, features=pipe.features)  # what the library cannot serve fails here
     if args.all_people:
         with out as stage:
             runs = run_people(video, pipe, library, stage, max_frames=args.max_frames, overlay=not args.no_overlay,

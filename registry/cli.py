@@ -109,6 +109,15 @@ def _load_any(what: str):
 def _cmd_config_validate(args: argparse.Namespace) -> int:
     cfg = resolve_config(load_config_file(args.file), load_catalog())
     stages = ", ".join(f"{name}={t.plugin}" for name, _, t in cfg.stage_tables())
+    if args.library is not None:
+        from recogpose_core import PoseLibrary
+
+        from ._assemble import build_pipeline
+
+        pipe = build_pipeline(cfg)
+        library = PoseLibrary.open(args.library, verify=False)
+        pipe.retriever.check_library(library, features=pipe.features)
+        stages += f"; library {args.library}: {library.n_entries} entries, the retriever's features match"
     print(f"{args.file}: ok ({stages})")
     return 0
 
@@ -138,6 +147,9 @@ def _add_builtin(sub) -> None:
     csub.required = True
     v = csub.add_parser("validate", help="check a config file (both steps); exit 2 on error")
     v.add_argument("file", metavar="FILE")
+    v.add_argument("--library", metavar="DIR", default=None,
+                   help="also check that this pose library serves the config's retriever: the features it uses "
+                   "exist in the library, built with the same params (exit 4 if not)")
     v.set_defaults(func=_cmd_config_validate)
     s = csub.add_parser("show", help="print a preset (or config file) resolved, as TOML")
     s.add_argument("preset", metavar="PRESET", help="preset name (see `config list`) or a .toml path")

@@ -158,6 +158,17 @@ def test_config_validate_and_unknown_preset(capfd, ws):
     assert_one_error_line(code, err, "'howe2009'", "howe2008", exit_code=2)
 
 
+def test_config_validate_with_a_library_checks_the_retrievers_features(capfd, ws):
+    """`config validate --library DIR`: a retriever using a feature the library was built
+    without, or with other params, fails there (exit 4), not on the first tracked frame."""
+    code, out, err = run_main(capfd, "config", "validate", ws["cfg"], "--library", ws["lib"])
+    assert code == 0 and "the retriever's features match" in out, err
+    other = ws["root"] / "other_feature.toml"
+    other.write_text(ws["cfg"].read_text() + '\n[features.turning_angle]\nplugin = "turning_angle"\nn_points = 32\n')
+    code, out, err = run_main(capfd, "config", "validate", other, "--library", ws["lib"])
+    assert_one_error_line(code, err, "turning_angle", "built with", exit_code=4)
+
+
 # ------------------------------------------------------------------ videos
 
 @pytest.mark.parametrize(

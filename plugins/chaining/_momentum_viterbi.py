@@ -253,7 +253,7 @@ class ChainStream:
             if self.repair:
                 p = self.chainer.params
                 self.swaps = SwapStream(**self.model.swap_inputs(), lambda_1=p.lambda_1,
-                                        mom_scale=self.model.rate_scales(self.fps)[0], penalty=p.swap_penalty,
+                                        mom_scale=self.model.swap_scale(self.fps), penalty=p.swap_penalty,
                                         lag_frames=self.repair_lag)
         with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
             return self._rows(self.segment.push(pool, sample))
@@ -454,14 +454,14 @@ def _index(pool, sample, i):
     return i
 
 
-def _mass_properties(manifest, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _mass_properties(rec, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Part masses (P,), inertias (P, 3, 3) and centres of mass (P, 3): stored in the library's
-    manifest at build time (``mass_properties``), else computed from the body model."""
-    rec = manifest.get("mass_properties")
-    if rec:
-        m = np.asarray(rec["masses"], np.float64)
-        i = np.asarray(rec["inertias"], np.float64)
-        c = np.asarray(rec["centres_of_mass"], np.float64)
+    manifest at build time (``rec``, :attr:`LibraryManifest.mass_properties`), else (None)
+    computed from the body model."""
+    if rec is not None:
+        m = np.asarray(rec.masses, np.float64)
+        i = np.asarray(rec.inertias, np.float64)
+        c = np.asarray(rec.centres_of_mass, np.float64)
         p = len(body.part_names)
         if m.shape == (p,) and i.shape == (p, 3, 3) and c.shape == (p, 3):
             return m, i, c
@@ -483,8 +483,8 @@ class _ChainModel:
     def __init__(self, library, params: MomentumViterbiParams):
         self.library = library
         self.params = params
-        self.body = _body_model(json.dumps(library.manifest.get("body_model") or {}, sort_keys=True))
-        masses, inertia, com = _mass_properties(library.manifest, self.body)
+        self.body = _body_model(json.dumps(library.info.body_model or {}, sort_keys=True))
+        masses, inertia, com = _mass_properties(library.info.mass_properties, self.body)
         scale = BODY_MASS_KG / masses.sum()
         self.masses = masses * scale
         self.inertia_sqrt = np.linalg.cholesky(inertia * scale + 1e-12 * np.eye(3))
@@ -640,8 +640,7 @@ class _ChainModel:
         ``rate_normalize`` is off or ``fps`` is None."""
         if not self.params.rate_normalize or fps is None:
             return 1.0, 1.0
-        lib_fps = float((self.library.manifest.get("params") or {}).get("fps") or fps)
-        return motion_rate_scales(fps, lib_fps)
+        return motion_rate_scales(fps, self.library.fps)
 
     def solve(self, pools, samples, *, fps: float):
         n = len(pools)
@@ -664,6 +663,12 @@ class _ChainModel:
             "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),
         }
         return path, terms
+
+    def swap_scale(self, fps: float) -> float:
+        """Factor of Q_mom in the leg-side repair. The repair is not the paper's: its balance is
+        set at the library's frame spacing whatever ``rate_normalize`` says (at 25 fps the
+        per-frame Q_mom would over-weight it 33-fold)."""
+        return motion_rate_scales(fps, self.library.fps)[0]
 
     def swap_inputs(self) -> dict:
         """The body model's functions and mass properties the leg-side repair needs."""
@@ -692,10 +697,7 @@ class _ChainModel:
         p = self.params
         joints = self.chosen_joints(pools, choice)
         swapped = np.where(choice >= 0, 0.0, np.nan)
-        # the repair is not the paper's: its balance is set at the library's frame spacing whatever
-        # rate_normalize says (at 25 fps the per-frame Q_mom would over-weight it 33-fold)
-        lib_fps = float((self.library.manifest.get("params") or {}).get("fps") or fps)
-        mom_scale = motion_rate_scales(fps, lib_fps)[0]
+        mom_scale = self.swap_scale(fps)
         for a, b in valid_runs(choice >= 0):
             rep = repair_leg_swaps(joints[a:b], **self.swap_inputs(), lambda_1=p.lambda_1,
                                    mom_scale=mom_scale, penalty=p.swap_penalty)

@@ -216,8 +216,12 @@ class RankFusion(Retriever):
         """Search radii (param name -> units) the library's neighbour lists must cover."""
         return {"local_radius": float(self.params.local_radius)}
 
-    def check_library(self, library) -> None:
-        """Refuse a library whose neighbour lists (radius d_n) are shorter than a search radius."""
+    def check_library(self, library, *, features: Mapping[str, Feature] | None = None) -> None:
+        """Refuse a library whose neighbour lists (radius d_n) are shorter than a search radius,
+        or (with the pipeline's ``features``) that lacks a feature this retriever uses or was
+        built with other params of it."""
+        if features is not None:
+            self._check_features(library, features)
         d_n = getattr(library, "d_n", None)
         for key, r in self._radii().items():
             if d_n is not None and r > d_n + 1e-9:
@@ -231,14 +235,19 @@ class RankFusion(Retriever):
         st = self._cached(library, features)
         if st is not None:
             return st
-        self.check_library(library)
-        keys = self.feature_keys
+        self.check_library(library, features=features)
+        have = library.descriptors
+        prepared = {k: features[k].prepare(have[k]) for k in self.feature_keys}
+        feats = {k: features[k] for k in self.feature_keys}
+        self._state = _Prepared(library, feats, prepared, int(library.n_entries))
+        return self._state
+
+    def _check_features(self, library, features: Mapping[str, Feature]) -> None:
         have = getattr(library, "descriptors", None)
         if have is None:
             raise LibraryError(f"retriever {self.name!r} needs a PoseLibrary, got {type(library).__name__}")
-        prepared, feats = {}, {}
         configs = getattr(library, "feature_configs", {}) or {}
-        for k in keys:
+        for k in self.feature_keys:
             if k not in have:
                 raise LibraryError(
                     f"the library has no descriptors for feature {k!r} (it has: {', '.join(sorted(have)) or 'none'}); "
@@ -260,10 +269,6 @@ class RankFusion(Retriever):
                         f"feature {k!r}: the library was built with {built[0]} {built[1]}, the pipeline uses "
                         f"{now[0]} {now[1]}; rebuild the library with the pipeline's [features.{k}] or use the same params"
                     )
-            prepared[k] = f.prepare(have[k])
-            feats[k] = f
-        self._state = _Prepared(library, feats, prepared, int(library.n_entries))
-        return self._state
 
     def _queries(self, observation: Observation, state: _Prepared) -> dict[str, np.ndarray | None]:
         out = {}

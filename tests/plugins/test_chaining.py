@@ -153,10 +153,9 @@ def test_mass_properties_come_from_the_library_manifest(library):
         def masses(self):
             raise AssertionError("recomputed")
 
-    m, i, c = _mass_properties(library.manifest, NoHulls())
+    m, i, c = _mass_properties(library.info.mass_properties, NoHulls())
     assert m.shape == (len(body.part_names),) and i.shape[1:] == (3, 3) and c.shape[1:] == (3,)
-    old = {k: v for k, v in library.manifest.items() if k != "mass_properties"}  # a library built before
-    np.testing.assert_allclose(_mass_properties(old, body)[0], body.masses)
+    np.testing.assert_allclose(_mass_properties(None, body)[0], body.masses)  # a library built before
 
 
 # ---------------------------------------------------------------- the streamed chain (ChainStream)
