@@ -137,4 +137,11 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert a["segmenter"].pop("refine_rounds") > 0 and b["segmenter"].pop("refine_rounds", 0) == 0
         a["chainer"].pop("travel_window_s", None)
         b["chainer"].pop("travel_window_s", None)
+        # the default library: the ASF/AMC trials on their mean skeleton, a view that fits it
+        assert a["library"].pop("skeleton") == "cmu_asf" and b["library"].pop("skeleton") == "cmu_bvh"
+        assert a["library"].pop("clips") != b["library"].pop("clips")
+        for key in ("pelvis_row", "scale"):
+            assert a["library"]["renderer"].pop(key) != b["library"]["renderer"].pop(key)
+        # the output on one skeleton
+        assert (a["output"].pop("bone_lengths"), b["output"].pop("bone_lengths")) == ("constant", "as_chained")
         assert a == b
