@@ -145,8 +145,11 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
             assert a["chainer"].pop(key) is True and b["chainer"].pop(key) is False
         a["chainer"].pop("swap_penalty", None)
         b["chainer"].pop("swap_penalty", None)
-        # real proportions: the library from the ASF/AMC subjects on their mean skeleton, and one
-        # skeleton for the whole track at output
-        assert a.pop("library")["skeleton"] == "cmu_asf" and b.pop("library")["skeleton"] == "cmu_bvh"
-        assert a.pop("output")["bone_lengths"] == "constant" and b.pop("output")["bone_lengths"] == "as_chained"
+        # the default library: the ASF/AMC trials on their mean skeleton, a view that fits it
+        assert a["library"].pop("skeleton") == "cmu_asf" and b["library"].pop("skeleton") == "cmu_bvh"
+        assert a["library"].pop("clips") != b["library"].pop("clips")
+        for key in ("pelvis_row", "scale"):
+            assert a["library"]["renderer"].pop(key) != b["library"]["renderer"].pop(key)
+        # the output on one skeleton
+        assert (a["output"].pop("bone_lengths"), b["output"].pop("bone_lengths")) == ("constant", "as_chained")
         assert a == b
