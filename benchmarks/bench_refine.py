@@ -53,7 +53,6 @@ from recogpose_core.synth import library_clips_for, load_ground_truth  # noqa: E
 from recogpose_core.synth._suite import suite_entry  # noqa: E402
 from recogpose_registry._assemble import build_pipeline  # noqa: E402
 from recogpose_registry._config import StageTable, load_preset, resolve_config  # noqa: E402
-from recogpose_registry._tracking import tracking_stages  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CLIPS = ("walk_05_h045", "walk_01_h000", "run_01_h150")
@@ -105,7 +104,7 @@ def capture(runner: Runner, cfg, clip: Clip):
         with path.open("rb") as fh:
             return pickle.load(fh), lib, gt
     pipe = build_pipeline(cfg, runner.catalog)
-    stages = tracking_stages(pipe)
+    stages = pipe
     rec = _Recorder(stages.chainer)
     stages = replace(stages, chainer=rec)
     bg = clip.directory / "background.mp4"

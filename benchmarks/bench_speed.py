@@ -150,9 +150,8 @@ class StageMeter:
 
 def instrumented_stages(pipe, meter: StageMeter):
     """The pipeline's stages with every stage method timed by ``meter`` (same objects)."""
-    from recogpose_registry._tracking import tracking_stages
 
-    stages = tracking_stages(pipe)
+    stages = pipe
     seg = stages.segmenter
     for m in ("fit", "fit_video"):
         if hasattr(seg, m):
@@ -365,7 +364,6 @@ def stream_table(clip: Path, preset: str, cache: Path, lags=STREAM_LAGS) -> str:
     from recogpose_core._video import read_video, video_info
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._library_cache import cached_library
-    from recogpose_registry._tracking import tracking_stages
 
     cfg, catalog = library_config(preset, cache)
     lib, _ = cached_library(cfg, cache, progress=False, catalog=catalog)
@@ -374,7 +372,7 @@ def stream_table(clip: Path, preset: str, cache: Path, lags=STREAM_LAGS) -> str:
 
     def run(**kw):
         c0, t0 = time.process_time(), time.perf_counter()
-        res = track_frames(read_video(clip), tracking_stages(build_pipeline(cfg, catalog)), lib, fps=fps,
+        res = track_frames(read_video(clip), build_pipeline(cfg, catalog), lib, fps=fps,
                            background=read_video(bg) if bg.exists() else None, **kw)
         return res, time.perf_counter() - t0, time.process_time() - c0
 

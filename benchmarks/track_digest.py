@@ -42,12 +42,11 @@ def digest(video: Path, preset: str, cache: Path) -> dict[str, np.ndarray]:
     from recogpose_core._video import read_video, video_info
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._library_cache import cached_library
-    from recogpose_registry._tracking import tracking_stages
 
     cfg, catalog = library_config(preset, cache)
     lib, _ = cached_library(cfg, cache, progress=False, catalog=catalog)
     masks: list[np.ndarray] = []
-    res = track_frames(read_video(video), tracking_stages(build_pipeline(cfg, catalog)), lib,
+    res = track_frames(read_video(video), build_pipeline(cfg, catalog), lib,
                        fps=video_info(video).fps or 30.0, on_mask=lambda fr, m: masks.append(np.packbits(m.mask)))
     pools = [np.r_[p.entries, p.mirrored, p.registration.ravel(), p.q_frame] if p is not None else np.zeros(0)
              for p in res.pools]

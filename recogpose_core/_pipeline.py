@@ -10,30 +10,41 @@ import queue
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field, make_dataclass
+from typing import Any, Callable, Iterable, Iterator, Mapping, Optional
 
 import numpy as np
 
 from ._boundary import extract_boundary
-from ._stages import Chainer, Feature, FlowEstimator, Retriever, Segmenter, Smoother
+from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 
-__all__ = ["TrackingStages", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "run_ahead"]
+__all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "run_ahead"]
 
 
-@dataclass(frozen=True)
-class TrackingStages:
-    """The built stages of a tracking pipeline, in the order they run."""
+def _pipeline_class() -> type:
+    fields = [(slot.name, Mapping[str, STAGE_BASES[slot.kind]] if slot.keyed else STAGE_BASES[slot.kind])
+              for slot in STAGE_SLOTS]
+    fields += [("output", Optional[Callable[[PoseTrack, Any], PoseTrack]], field(default=None)),
+               ("config", Any, field(default=None))]
+    cls = make_dataclass("Pipeline", fields, frozen=True)
+    cls.__module__ = __name__
+    cls.__doc__ = """Built stages of a pipeline: one attribute per slot of :data:`~recogpose_core.STAGE_SLOTS`.
 
-    segmenter: Segmenter
-    flow: FlowEstimator
-    features: Mapping[str, Feature]
-    retriever: Retriever
-    chainer: Chainer
-    smoother: Smoother
-    output: Callable[[PoseTrack, Any], PoseTrack] | None = None
-    """Run on the smoothed track with the library (``recogpose_core._proportions.OutputProportions``)."""
+    ``pipe.segmenter``, ``pipe.flow``, ...; ``pipe.renderer`` for ``[library.renderer]``; a keyed
+    slot such as ``pipe.features`` maps each config key to its instance, in config order.
+    ``output``: the step run on the smoothed track with the library (the ``[output]`` table's
+    subject proportions, :class:`~recogpose_core._proportions.OutputProportions`), or None.
+    ``config``: the resolved config the stages were built from (the registry's
+    ``build_pipeline`` sets it; ``pipe.library`` is its ``[library]`` table), or None.
+    :func:`track_frames` runs the slots whose ``tracking`` is true.
+    """
+    cls.library = property(lambda self: None if self.config is None else self.config.library,
+                           doc="The config's ``[library]`` table (None without a config).")
+    return cls
+
+
+Pipeline = _pipeline_class()
 
 
 @dataclass(frozen=True)
@@ -140,7 +151,7 @@ class TrackingResult:
 
 def track_frames(
     frames: Iterable[Frame],
-    stages: TrackingStages,
+    stages: Pipeline,
     library,
     *,
     fps: float,
@@ -160,7 +171,8 @@ def track_frames(
     ----------
     frames : iterable of Frame
         The video, in order (streamed; only the previous frame is kept).
-    stages : TrackingStages
+    stages : Pipeline
+        The built stages (the renderer is not used).
     library : PoseLibrary
     fps : float
         Frame rate of the video (for the track and the smoother). Observed flow is rescaled

@@ -20,13 +20,12 @@ from __future__ import annotations
 
 import argparse
 import os
-from dataclasses import make_dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
+from recogpose_core._pipeline import Pipeline
 from recogpose_core import (
-    STAGE_BASES,
     STAGE_SLOTS,
     ConfigError,
     InputError,
@@ -61,23 +60,6 @@ __all__ = [
     "motion_source_for",
 ]
 
-def _pipeline_class() -> type:
-    fields = [(slot.name, Mapping[str, STAGE_BASES[slot.kind]] if slot.keyed else STAGE_BASES[slot.kind])
-              for slot in STAGE_SLOTS]
-    cls = make_dataclass("Pipeline", fields + [("config", PipelineConfig)], frozen=True)
-    cls.__module__ = __name__
-    cls.__doc__ = """Built stage instances of one resolved config: one attribute per slot of
-    :data:`~recogpose_core.STAGE_SLOTS` (``pipe.segmenter``, ``pipe.renderer`` for
-    ``[library.renderer]``; a keyed slot such as ``pipe.features`` maps each config key to its
-    instance, in config order), and ``config``, the resolved config they were built from
-    (write it next to outputs with :func:`write_resolved_config`; ``pipe.library`` is its
-    ``[library]`` table).
-    """
-    cls.library = property(lambda self: self.config.library, doc="The config's ``[library]`` table.")
-    return cls
-
-
-Pipeline = _pipeline_class()
 
 
 def build_stage(catalog: Catalog, kind: str, table: StageTable, *, where: str = ""):
@@ -129,7 +111,9 @@ def build_pipeline(config: PipelineConfig, catalog: Catalog | None = None) -> Pi
             stages[slot.name] = MappingProxyType({k: make(slot, t, f"{slot.table}.{k}") for k, t in tables.items()})
         else:
             stages[slot.name] = make(slot, tables, slot.table)
-    return Pipeline(**stages, config=config)
+    from ._tracking import output_step
+
+    return Pipeline(**stages, output=output_step(config.output, catalog), config=config)
 
 
 def load_pipeline_config(

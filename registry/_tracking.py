@@ -17,14 +17,14 @@ from recogpose_core import InputError, RecogposeError, RecogposeWarning
 from recogpose_core._library import PoseLibrary
 from recogpose_core._outdir import OutputDir
 from recogpose_core._outdir import write_bytes_atomic
-from recogpose_core._pipeline import Checkpoint, TrackingResult, TrackingStages, track_frames
+from recogpose_core._pipeline import Checkpoint, TrackingResult, track_frames
 from recogpose_core._track_outputs import MaskRecorder, TrackOutputs, write_tracking_outputs
 from recogpose_core._trackio import frame_record
 from recogpose_core._video import is_live_source, paced, read_live, read_video, video_info
 
 from ._assemble import Pipeline, config_for_library, write_resolved_config
 
-__all__ = ["TrackRun", "Checkpointer", "checkpoint_folder", "tracking_stages", "run_tracking", "run_people",
+__all__ = ["TrackRun", "Checkpointer", "checkpoint_folder", "run_tracking", "run_people",
            "target_selector", "summarize_run"]
 
 
@@ -67,19 +67,6 @@ def output_step(section, catalog=None):
         except ValueError as exc:
             raise InputError(f"[output] skeleton {section.skeleton!r}: {exc}") from None
     return OutputProportions(skeleton=skeleton, subject_height_cm=section.subject_height_cm or None)
-
-
-def tracking_stages(pipe: Pipeline) -> TrackingStages:
-    """The stages of a built pipeline that the tracker runs."""
-    return TrackingStages(
-        segmenter=pipe.segmenter,
-        flow=pipe.flow,
-        features=pipe.features,
-        retriever=pipe.retriever,
-        chainer=pipe.chainer,
-        smoother=pipe.smoother,
-        output=output_step(pipe.config.output),
-    )
 
 
 def run_tracking(
@@ -202,9 +189,9 @@ def run_tracking(
         print(f"resuming after frame {ckpt.resumed_frames} from the checkpoint in {ckpt.folder}", file=sys.stderr)
         bar.update(ckpt.resumed_frames)
         bar.set_description(f"tracking (resumed after frame {ckpt.resumed_frames})")
-    stages = tracking_stages(pipe)
+    stages = pipe
     if recorded is not None:
-        selector, stages = recorded, replace(stages, segmenter=recorded.segmenter())
+        selector, stages = recorded, replace(pipe, segmenter=recorded.segmenter())
     else:
         selector = target_selector(pipe, fps=fps, choice=target, lag_s=lag_s)
     t0 = time.perf_counter()

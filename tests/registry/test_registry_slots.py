@@ -17,7 +17,7 @@ DOCS = Path(__file__).resolve().parents[2] / "docs" / "config.md"
 def test_schema_pipeline_and_stage_tables_follow_the_slots():
     top = [s.name for s in STAGE_SLOTS if "." not in s.table]
     assert list(PipelineConfig.model_fields) == ["library"] + top + ["output"]
-    assert [f.name for f in dataclasses.fields(Pipeline)] == [s.name for s in STAGE_SLOTS] + ["config"]
+    assert [f.name for f in dataclasses.fields(Pipeline)] == [s.name for s in STAGE_SLOTS] + ["output", "config"]
     cfg = PipelineConfig()
     names = [name.split(".")[0] if not name.startswith("library.") else name for name, _, _ in cfg.stage_tables()]
     assert names == [s.table for s in STAGE_SLOTS for _ in (s.default if s.keyed else (0,))]
