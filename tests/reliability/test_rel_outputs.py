@@ -32,7 +32,9 @@ def _track_args(ws, out, *extra):
 def tracked(rel_ws, tmp_path_factory):
     """A complete ``track`` output (with overlay) made once: copy it before changing it."""
     out = tmp_path_factory.mktemp("rel_outputs") / "done"
-    assert run_main_plain(_track_args(rel_ws, out)) == 0
+    # the paper's preset: the fixture's person is cut by the image border in all its frames, which
+    # the default preset's target selection leaves untracked (no skeleton: a smaller overlay)
+    assert run_main_plain(_track_args(rel_ws, out, "--preset", "howe2008")) == 0
     return out
 
 
@@ -134,7 +136,7 @@ def test_full_disk_keeps_the_earlier_overlay(rel_ws, tracked, tmp_path):
         assert (tracked / "overlay.mp4").stat().st_size > 3 * 4096
         _fill(disk, room + 2 * 4096)  # room for the files written before the overlay, not for the overlay
         before = tree_state(out)
-        res = run_cli(*_track_args(rel_ws, out, "--overwrite"))
+        res = run_cli(*_track_args(rel_ws, out, "--preset", "howe2008", "--overwrite"))
         assert res.returncode != 0
         assert_one_error_line(res.returncode, res.stderr, "overlay.mp4", "full disk", exit_code=1)
         assert tree_state(out) == before
