@@ -532,6 +532,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reference-python", default=None,
                     help="interpreter with MediaPipe (the bench-real extra) for the 2D reference; off without it")
     ap.add_argument("--clips", default=",".join(c.name for c in CLIPS))
+    ap.add_argument("--no-all-people", dest="all_people", action="store_false", help="skip the --all-people run")
     ap.add_argument("--presets", default=None, help="comma-separated presets instead of each clip's (recogpose first)")
     ap.add_argument("--rerun", action="store_true", help="track again instead of reading cached results")
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
@@ -574,7 +575,8 @@ def main(argv=None) -> int:
                   f"{info.n_frames} frames" + ("" if clip.max_frames is None else f", the first {clip.max_frames} tracked")
                   + ".", ""]
         runs = {"recogpose": track(clip, video, "recogpose", library, args.cache, rerun=args.rerun)}
-        runs["all"] = track(clip, video, "recogpose", library, args.cache, rerun=args.rerun, all_people=True)
+        if args.all_people:
+            runs["all"] = track(clip, video, "recogpose", library, args.cache, rerun=args.rerun, all_people=True)
         runs.update({p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in clip.presets
                      if p != "recogpose"})
         lines += ["| run | wall s | CPU s | of which segmenting (once per preset, masks replayed after): wall / CPU s "
@@ -585,10 +587,10 @@ def main(argv=None) -> int:
                          f"{t['load']:.1f} |")
         lines.append("")
         doc, rows = read_track(runs["recogpose"].out)
-        people = people_summary(runs["all"].out)
+        people = people_summary(runs["all"].out) if "all" in runs else []
         lines += [f"Default rule: {doc.get('extra', {}).get('target', '?')}; statuses "
                   + ", ".join(f"{k} {v}" for k, v in sorted(status_counts(rows).items()))
-                  + f". `--all-people`: {len(people)} people.", ""]
+                  + (f". `--all-people`: {len(people)} people." if "all" in runs else ". (`--all-people` not run.)"), ""]
         ref = agree = None
         if clip.walker is not None and clip.walker.keys:
             w = clip.walker
