@@ -468,7 +468,7 @@ def contact_sheet(clip: RealClip, run: Run, ref: dict | None, agree: dict | None
                     txt += " | reference failed"
                 elif agree is not None and k in agree["per_frame"]:
                     txt += f" | {agree['per_frame'][k]:.2f} bh"
-            scale = 360.0 / img.shape[0]
+            scale = 200.0 / img.shape[0]
             img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
             cv2.putText(img, txt, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
