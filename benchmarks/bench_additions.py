@@ -65,11 +65,11 @@ from bench_tracking import Runner, pooled, with_library, with_stage  # noqa: E40
 
 from bench_tracking import ASF_RASTER, RASTER  # noqa: E402
 
-from recogpose_core._metrics import evaluate  # noqa: E402
-from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic  # noqa: E402
-from recogpose_core._proportions import OutputProportions, skeleton_from_joints  # noqa: E402
-from recogpose_core._skeleton import HUMANEVA_JOINTS  # noqa: E402
-from recogpose_core._trackio import read_track  # noqa: E402
+from recogpose_core.evaluation import evaluate  # noqa: E402
+from recogpose_core.io import write_bytes_atomic, write_figure_atomic  # noqa: E402
+from recogpose_core.body import OutputProportions, skeleton_from_joints  # noqa: E402
+from recogpose_core.body import HUMANEVA_JOINTS  # noqa: E402
+from recogpose_core.pipeline import read_track  # noqa: E402
 from recogpose_core.synth import SUITE, library_clips_for, load_ground_truth  # noqa: E402
 from recogpose_registry._config import StageTable, load_preset, resolve_config  # noqa: E402
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from recogpose_core._metrics import evaluate
-from recogpose_core._outdir import write_bytes_atomic
+from recogpose_core.evaluation import evaluate
+from recogpose_core.io import write_bytes_atomic
 from recogpose_core.synth import SUITE, load_ground_truth
 from recogpose_registry._assemble import StageTable, build_pipeline
 from recogpose_registry._catalog import load_catalog

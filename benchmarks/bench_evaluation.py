@@ -37,7 +37,7 @@ from recogpose_core import (
     cm_per_unit,
     evaluate,
 )
-from recogpose_core._metrics import evaluation_rotation_deg, representation_track
+from recogpose_core.evaluation import evaluation_rotation_deg, representation_track
 from recogpose_core.synth import SUITE, SynthSpec, load_ground_truth, synthesize_clip
 from recogpose_registry._cmd_synth import _complete_clip, _run_suite, read_motion
 

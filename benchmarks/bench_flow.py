@@ -183,8 +183,8 @@ def articulated_pairs(n: int, fps: float, seed: int) -> list[Pair]:
 def synth_pairs(n: int) -> list[Pair] | None:
     """Pairs from a rendered evaluation clip with exact GT flow, or None if unavailable."""
     try:
-        from recogpose_core._data import bundled_clip_path
-        from recogpose_core._video import read_video
+        from recogpose_core.library import bundled_clip_path
+        from recogpose_core.io import read_video
         from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
         from recogpose_plugins.motion import BvhSource
     except ImportError as exc:  # the synthetic clips are another engineer's module

@@ -28,7 +28,7 @@ from pathlib import Path
 
 
 from recogpose_core import build_library, bundled_clip_path, cm_per_unit, list_bundled_clips, select_clip_poses
-from recogpose_core._outdir import write_bytes_atomic
+from recogpose_core.io import write_bytes_atomic
 from recogpose_registry._assemble import build_stage
 from recogpose_registry._catalog import load_catalog
 from recogpose_registry._config import StageTable

@@ -27,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from recogpose_core import read_video
-from recogpose_core._outdir import write_bytes_atomic
+from recogpose_core.io import write_bytes_atomic
 from recogpose_core.synth import load_ground_truth
 from recogpose_plugins.segmentation import HoweGraphCut
 

@@ -42,10 +42,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import ASF_RASTER, RASTER, Runner, machine, md_table  # noqa: E402
 
 import recogpose_core as rc  # noqa: E402
-from recogpose_core._metrics import evaluate, pooled_summary, representation_track  # noqa: E402
-from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
-from recogpose_core._proportions import OutputProportions, skeleton_from_joints  # noqa: E402
-from recogpose_core._trackio import read_track  # noqa: E402
+from recogpose_core.evaluation import evaluate, pooled_summary, representation_track  # noqa: E402
+from recogpose_core.io import write_bytes_atomic  # noqa: E402
+from recogpose_core.body import OutputProportions, skeleton_from_joints  # noqa: E402
+from recogpose_core.pipeline import read_track  # noqa: E402
 from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_background, synthesize_clip  # noqa: E402
 from recogpose_plugins.motion import AsfAmcSource  # noqa: E402
 from recogpose_registry._catalog import load_catalog  # noqa: E402

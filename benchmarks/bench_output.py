@@ -45,13 +45,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import Runner, md_table, with_library  # noqa: E402
 
 from recogpose_core import CANONICAL_JOINTS, HUMANEVA_JOINTS  # noqa: E402
-from recogpose_core._blender import blender_import_bvh, find_blender  # noqa: E402
-from recogpose_core._bvh_export import TRACK_BVH_PARENTS, write_track_bvh  # noqa: E402
-from recogpose_core._contact import LEGS  # noqa: E402
-from recogpose_core._metrics import ground_truth_track  # noqa: E402
-from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
-from recogpose_core._trackio import read_track  # noqa: E402
-from recogpose_core._trajectory import CameraHints, ground_track  # noqa: E402
+from recogpose_core.pipeline import blender_import_bvh, find_blender  # noqa: E402
+from recogpose_core.pipeline import TRACK_BVH_PARENTS, write_track_bvh  # noqa: E402
+from recogpose_core.pipeline import LEGS  # noqa: E402
+from recogpose_core.evaluation import ground_truth_track  # noqa: E402
+from recogpose_core.io import write_bytes_atomic  # noqa: E402
+from recogpose_core.pipeline import read_track  # noqa: E402
+from recogpose_core.pipeline import CameraHints, ground_track  # noqa: E402
 from recogpose_core.synth import SUITE, load_ground_truth  # noqa: E402
 from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 

@@ -63,9 +63,9 @@ import cv2
 import numpy as np
 
 from recogpose_core import Mask, Segmenter
-from recogpose_core._library import PoseLibrary
-from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic
-from recogpose_core._video import read_video, video_info
+from recogpose_core.library import PoseLibrary
+from recogpose_core.io import write_bytes_atomic, write_figure_atomic
+from recogpose_core.io import read_video, video_info
 from recogpose_registry._assemble import build_pipeline
 from recogpose_registry._catalog import load_catalog
 from recogpose_registry._config import load_preset, resolve_config
@@ -379,7 +379,7 @@ def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, r
     travels at least one body height over their life (a swaying branch, a flare or a shadow
     does not travel; a person who stands still all along is counted as false foreground).
     """
-    from recogpose_core._target import PersonLinker, TargetParams
+    from recogpose_core.silhouette import PersonLinker, TargetParams
 
     out = cache / "bench_real" / clip.name / f"ff_{preset}.json"
     if out.is_file() and not rerun:

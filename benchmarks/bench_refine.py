@@ -45,12 +45,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import Runner, config_key, with_library  # noqa: E402
 
 from recogpose_core import HUMANEVA_JOINTS  # noqa: E402
-from recogpose_core._metrics import evaluate  # noqa: E402
-from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
-from recogpose_core._pipeline import track_frames  # noqa: E402
-from recogpose_core._video import read_video, video_info  # noqa: E402
+from recogpose_core.evaluation import evaluate  # noqa: E402
+from recogpose_core.io import write_bytes_atomic  # noqa: E402
+from recogpose_core.pipeline import track_frames  # noqa: E402
+from recogpose_core.io import read_video, video_info  # noqa: E402
 from recogpose_core.synth import library_clips_for, load_ground_truth  # noqa: E402
-from recogpose_core.synth._suite import suite_entry  # noqa: E402
+from recogpose_core.synth import suite_entry  # noqa: E402
 from recogpose_registry._assemble import build_pipeline  # noqa: E402
 from recogpose_registry._config import StageTable, load_preset, resolve_config  # noqa: E402
 

@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from recogpose_core._data import bundled_clip_path, list_bundled_clips
-from recogpose_core._pose import normalize_pose
+from recogpose_core.library import bundled_clip_path, list_bundled_clips
+from recogpose_core.body import normalize_pose
 from recogpose_plugins.motion._bvh import BvhSource
 from recogpose_plugins.render import PyrenderRenderer, RasterRenderer
 

@@ -46,8 +46,8 @@ from recogpose_core import (
     extract_boundary,
     rotation_y,
 )
-from recogpose_core._metrics import evaluation_rotation_deg
-from recogpose_core._outdir import write_bytes_atomic, write_figure_atomic
+from recogpose_core.evaluation import evaluation_rotation_deg
+from recogpose_core.io import write_bytes_atomic, write_figure_atomic
 from recogpose_core.synth import library_clips_for, load_ground_truth
 from recogpose_plugins.features import FlowMoments, HalfChamfer, TurningAngle
 from recogpose_plugins.retrieval import GlobalRetriever, LocalRetriever, RankFusion

@@ -42,8 +42,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from recogpose_core import PoseLibrary  # noqa: E402
-from recogpose_core._executor import DaskExecutor, LocalExecutor, standalone_cluster  # noqa: E402
-from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
+from recogpose_core.parallel import DaskExecutor, LocalExecutor, standalone_cluster  # noqa: E402
+from recogpose_core.io import write_bytes_atomic  # noqa: E402
 
 BUILD_CONFIG = """extends = "howe2008"
 [library]
@@ -304,7 +304,7 @@ def bench_retrieval(base: PoseLibrary, work: Path, sizes, *, n_queries: int, noi
 def bench_tracking(suite: Path, libraries: Path, clips, work: Path, ann_params: dict) -> dict:
     """Track suite clips with their leave-one-out library, retriever as in the library's config
     (rank_fusion) and ``ann``; section 3.1 errors of both."""
-    from recogpose_core._metrics import evaluate
+    from recogpose_core.evaluation import evaluate
     from recogpose_core.synth import load_ground_truth
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._catalog import load_catalog

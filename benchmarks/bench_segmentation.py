@@ -50,8 +50,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from recogpose_core import read_video  # noqa: E402
-from recogpose_core._outdir import write_bytes_atomic  # noqa: E402
-from recogpose_core._overlay import draw_mask  # noqa: E402
+from recogpose_core.io import write_bytes_atomic  # noqa: E402
+from recogpose_core.pipeline import draw_mask  # noqa: E402
 from recogpose_plugins.segmentation import (  # noqa: E402
     DeltaThreshold,
     HoweGraphCut,
@@ -95,7 +95,7 @@ class Scores:
 
 
 def load_clips(specs, cache: Path, fps: float):
-    from recogpose_core._data import bundled_clip_path
+    from recogpose_core.library import bundled_clip_path
     from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
     from recogpose_plugins.motion import BvhSource
 

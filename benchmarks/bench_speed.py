@@ -101,7 +101,7 @@ def loop_frames(video: Path, n_frames: int):
         Indices 0 .. n_frames - 1 (times ``index / fps`` of the source).
     """
     from recogpose_core import Frame
-    from recogpose_core._video import read_video, video_info
+    from recogpose_core.io import read_video, video_info
 
     fps = video_info(video).fps or 30.0
     i = 0
@@ -183,8 +183,8 @@ def library_config(preset: str, cache: Path):
 
 def run_one(job: dict) -> dict:
     """Track one clip in this process; the measurements as a JSON-able dict."""
-    from recogpose_core._pipeline import track_frames
-    from recogpose_core._video import video_info
+    from recogpose_core.pipeline import track_frames
+    from recogpose_core.io import video_info
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._library_cache import cached_library
 
@@ -360,8 +360,8 @@ STREAM_LAGS = (0.1, 0.25, 0.5, 1.0, 2.0)
 def stream_table(clip: Path, preset: str, cache: Path, lags=STREAM_LAGS) -> str:
     """Streamed against offline on one clip (with its background video): per lag, frames
     identical to offline, cm difference and read-to-line latency (markdown table)."""
-    from recogpose_core._pipeline import track_frames
-    from recogpose_core._video import read_video, video_info
+    from recogpose_core.pipeline import track_frames
+    from recogpose_core.io import read_video, video_info
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._library_cache import cached_library
 

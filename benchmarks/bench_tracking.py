@@ -53,8 +53,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from recogpose_core._metrics import evaluate
-from recogpose_core._outdir import write_bytes_atomic
+from recogpose_core.evaluation import evaluate
+from recogpose_core.io import write_bytes_atomic
 from recogpose_core.synth import SUITE, SuiteEntry, load_ground_truth
 from recogpose_registry._assemble import build_pipeline
 from recogpose_registry._catalog import load_catalog
@@ -289,7 +289,7 @@ class Runner:
             if not np.isfinite(d.get("mask_ratio", float("nan"))):
                 d["mask_ratio"] = mask_area_ratio(out, gt)
             if not d.get("facing_err") and (out / "track.json").is_file():
-                from recogpose_core._trackio import read_track
+                from recogpose_core.pipeline import read_track
 
                 d["facing_err"] = _series(evaluate(read_track(out / "track.json"), gt).facing_error_deg)
             return RunRecord(**{**d, "label": label})

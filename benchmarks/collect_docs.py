@@ -13,7 +13,7 @@ import os
 import re
 from pathlib import Path
 
-from recogpose_core._outdir import write_bytes_atomic
+from recogpose_core.io import write_bytes_atomic
 
 ORDER = ("motion", "mocap_sources", "render", "library", "evaluation", "segmentation", "flow", "retrieval", "tracking",
          "additions", "scale", "ann_tracking", "speed")

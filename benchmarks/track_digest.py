@@ -37,9 +37,9 @@ def _sha(*arrays: np.ndarray) -> str:
 def digest(video: Path, preset: str, cache: Path) -> dict[str, np.ndarray]:
     """Masks, pools and tracks of one clip as arrays (keys ``masks``, ``pools``, ``raw``,
     ``track``, ``track_json``)."""
-    from recogpose_core._pipeline import track_frames
-    from recogpose_core._trackio import write_track
-    from recogpose_core._video import read_video, video_info
+    from recogpose_core.pipeline import track_frames
+    from recogpose_core.pipeline import write_track
+    from recogpose_core.io import read_video, video_info
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._library_cache import cached_library
 

@@ -66,6 +66,7 @@ __all__ = [
     "link_people",
     "parse_target_point",
     "parse_target_box",
+    "RecordedTarget",
 ]
 
 _N_BINS = 16

@@ -24,7 +24,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
-from recogpose_core._pipeline import Pipeline
+from recogpose_core.pipeline import Pipeline
 from recogpose_core import (
     STAGE_SLOTS,
     ConfigError,

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Sequence
 
 from recogpose_core import InputError
-from recogpose_core._executor import Executor
+from recogpose_core.parallel import Executor
 
 __all__ = ["BatchItem", "batch_videos", "plan_batch", "track_batch"]
 
@@ -104,7 +104,7 @@ def plan_batch(videos: Sequence[Path], out_root) -> list[tuple[Path, Path]]:
 
 
 def _library(path: str):
-    from recogpose_core._library import PoseLibrary
+    from recogpose_core.library import PoseLibrary
 
     lib = _LIBRARIES.get(path)
     if lib is None:
@@ -130,7 +130,7 @@ def _check_visible(task: dict, out: Path) -> None:
 def _track_job(task: dict) -> BatchItem:
     """Executor job: track one video into its output folder, published whole (OutputDir)."""
     from recogpose_core import ConfigError
-    from recogpose_core._outdir import OutputDir, read_output_marker
+    from recogpose_core.io import OutputDir, read_output_marker
 
     from ._assemble import build_pipeline
     from ._config import parse_config
@@ -197,7 +197,7 @@ def track_batch(videos: Sequence[Path], *, config, library, out_root, executor: 
     """
     from tqdm import tqdm
 
-    from recogpose_core._outdir import read_output_marker
+    from recogpose_core.io import read_output_marker
 
     from ._config import dumps_config
 

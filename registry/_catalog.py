@@ -8,7 +8,7 @@ from types import MappingProxyType
 from typing import Any, Iterator, Mapping
 
 from recogpose_core import STAGE_BASES, STAGE_KINDS, PluginError, StageParams
-from recogpose_core._merge import did_you_mean
+from recogpose_core.io import did_you_mean
 
 from ._manager import RecogposePluginManager, make_plugin_manager
 

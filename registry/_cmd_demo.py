@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 
 from recogpose_core import ConfigError
-from recogpose_core._outdir import OutputDir
+from recogpose_core.io import OutputDir
 
 from ._catalog import load_catalog
 from ._config import load_config_file, load_preset, resolve_config
@@ -49,8 +49,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from recogpose_core._data import bundled_clip_path
-    from recogpose_core._metrics import evaluate, plot_evaluation, write_evaluation_csv
+    from recogpose_core.library import bundled_clip_path
+    from recogpose_core.evaluation import evaluate, plot_evaluation, write_evaluation_csv
     from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
 
     from ._assemble import build_pipeline, motion_source_for

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from recogpose_core import InputError, read_track
-from recogpose_core._metrics import evaluate, plot_evaluation, pooled_summary, write_evaluation_csv
-from recogpose_core._outdir import OutputDir, write_bytes_atomic
-from recogpose_core._skeleton import HUMANEVA_JOINTS
+from recogpose_core.evaluation import evaluate, plot_evaluation, pooled_summary, write_evaluation_csv
+from recogpose_core.io import OutputDir, write_bytes_atomic
+from recogpose_core.body import HUMANEVA_JOINTS
 from recogpose_core.synth import load_ground_truth
-from recogpose_core.synth._suite import SUITE_MANIFEST
+from recogpose_core.synth import SUITE_MANIFEST
 
 __all__ = ["register", "run"]
 

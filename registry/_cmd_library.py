@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from recogpose_core import ConfigError, PoseLibrary, bundled_clip_path, build_library
-from recogpose_core._executor import EXECUTOR_NAMES, make_executor
-from recogpose_core._files import not_regular_reason
-from recogpose_core._library import is_library_dir
-from recogpose_core._outdir import check_output_dir, write_figure_atomic
+from recogpose_core.parallel import EXECUTOR_NAMES, make_executor
+from recogpose_core.io import not_regular_reason
+from recogpose_core.library import is_library_dir
+from recogpose_core.io import check_output_dir, write_figure_atomic
 
 from ._assemble import DEFAULT_PRESET, build_stage, motion_source_for, write_resolved_config
 from ._catalog import load_catalog

@@ -26,10 +26,10 @@ import numpy as np
 from tqdm import tqdm
 
 from recogpose_core import ConfigError, extract_boundary, read_video, video_info, write_image
-from recogpose_core._outdir import OutputDir
-from recogpose_core._overlay import draw_mask
-from recogpose_core._outdir import write_bytes_atomic
-from recogpose_core._video import VideoWriter
+from recogpose_core.io import OutputDir
+from recogpose_core.pipeline import draw_mask
+from recogpose_core.io import write_bytes_atomic
+from recogpose_core.io import VideoWriter
 
 from ._assemble import DEFAULT_PRESET, build_stage, write_resolved_config
 from ._catalog import load_catalog

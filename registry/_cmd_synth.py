@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from recogpose_core import InputError, bundled_clip_path
-from recogpose_core._outdir import OutputDir, write_bytes_atomic, write_figure_atomic
+from recogpose_core.io import OutputDir, write_bytes_atomic, write_figure_atomic
 from recogpose_core.synth import (
     ACTOR_REVISION, SUITE, SynthResult, SynthSpec, load_ground_truth, synthesize_background, synthesize_clip,
 )
-from recogpose_core.synth._suite import suite_entry, write_suite_manifest
+from recogpose_core.synth import suite_entry, write_suite_manifest
 
 from ._assemble import motion_source_for
 
@@ -199,7 +199,7 @@ def _complete_clip(directory: Path, entry):
 def _library_silhouette(renderer, gt, i: int) -> np.ndarray:
     """The library body model's silhouette of ground-truth frame ``i``'s pose, as the track sees it."""
     from recogpose_core import normalize_pose
-    from recogpose_core._metrics import evaluation_rotation_deg
+    from recogpose_core.evaluation import evaluation_rotation_deg
 
     body, facing = normalize_pose(gt.canonical_3d[i])
     az = float(facing) - float(evaluation_rotation_deg(gt)[i])
@@ -218,7 +218,7 @@ def contact_sheet(suite_dir: Path, entries, path, *, frame_fraction: float = 0.4
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from recogpose_core._video import read_video
+    from recogpose_core.io import read_video
 
     from ._catalog import load_catalog
 

@@ -11,12 +11,12 @@ import argparse
 import contextlib
 import sys
 
-from recogpose_core._library import PoseLibrary
-from recogpose_core._outdir import OutputDir, check_output_dir
+from recogpose_core.library import PoseLibrary
+from recogpose_core.io import OutputDir, check_output_dir
 
 from ._assemble import add_config_arguments, build_pipeline, config_from_args, sets_library
 from ._cmd_library import add_executor_arguments
-from recogpose_core._video import is_live_source
+from recogpose_core.io import is_live_source
 
 from ._tracking import checkpoint_folder, run_people, run_tracking, summarize_run
 
@@ -147,7 +147,7 @@ def _check_args(args: argparse.Namespace) -> None:
 def _target_choice(args: argparse.Namespace):
     """The :class:`~recogpose_core._target.TargetChoice` of ``--target`` / ``--target-box`` (None: neither)."""
     from recogpose_core import ConfigError
-    from recogpose_core._target import parse_target_box, parse_target_point
+    from recogpose_core.silhouette import parse_target_box, parse_target_point
 
     try:
         if getattr(args, "target", None) is not None:
@@ -162,7 +162,7 @@ def _target_choice(args: argparse.Namespace):
 def camera_hints(args: argparse.Namespace):
     """The ``--camera-*`` options as :class:`~recogpose_core._trajectory.CameraHints` (ConfigError if bad)."""
     from recogpose_core import ConfigError
-    from recogpose_core._trajectory import CameraHints
+    from recogpose_core.pipeline import CameraHints
 
     given = {k: getattr(args, f"camera_{k}", None) for k in ("height_cm", "tilt_deg", "focal_px")}
     try:
@@ -238,7 +238,7 @@ def _track_one(args, video, out, pipe, library, ckpt):
 def run_batch(args: argparse.Namespace) -> int:
     """Several videos through the executor; prints one line per video."""
     from recogpose_core import ConfigError
-    from recogpose_core._executor import make_executor
+    from recogpose_core.parallel import make_executor
 
     from ._assemble import build_stage
     from ._catalog import load_catalog

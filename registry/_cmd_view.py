@@ -18,9 +18,9 @@ import json
 from pathlib import Path
 
 from recogpose_core import ConfigError, InputError, read_track
-from recogpose_core._outdir import add_to_output, read_output_marker, write_bytes_atomic
-from recogpose_core._track_outputs import draw_overlay_frames, viewer_labels
-from recogpose_core._viewer import VIEWER_FILE, VIEWER_SIGNATURE, FrameStrip, read_frame_table, viewer_html
+from recogpose_core.io import add_to_output, read_output_marker, write_bytes_atomic
+from recogpose_core.pipeline import draw_overlay_frames, viewer_labels
+from recogpose_core.pipeline import VIEWER_FILE, VIEWER_SIGNATURE, FrameStrip, read_frame_table, viewer_html
 
 __all__ = ["register", "run"]
 
@@ -88,7 +88,7 @@ def _track_source(track_path: Path) -> dict | None:
 
 def _frame_strip(folder: Path, track, source: dict | None, *, width: int, max_images: int) -> FrameStrip | None:
     """The page's video images: the overlay video, else the source video with the skeleton drawn."""
-    from recogpose_core._video import read_video
+    from recogpose_core.io import read_video
 
     strip = FrameStrip(len(track), max_width=width, max_images=max_images)
     overlay = folder / "overlay.mp4"

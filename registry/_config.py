@@ -27,10 +27,10 @@ import pydantic
 import tomli_w
 
 from recogpose_core import STAGE_SLOTS, ConfigError, PluginError, RecogposeError, StageSlot
-from recogpose_core._files import FileTooLarge, NotRegularFile, read_regular_file
-from recogpose_core._merge import deep_merge, did_you_mean
-from recogpose_core._outdir import write_bytes_atomic
-from recogpose_core._validation import describe_error, param_errors
+from recogpose_core.io import FileTooLarge, NotRegularFile, read_regular_file
+from recogpose_core.io import deep_merge, did_you_mean
+from recogpose_core.io import write_bytes_atomic
+from recogpose_core.stages import describe_error, param_errors
 
 from ._catalog import Catalog
 

@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 
 from recogpose_core import LibraryError
-from recogpose_core._library import PoseLibrary
-from recogpose_core._library_build import build_library
+from recogpose_core.library import PoseLibrary
+from recogpose_core.library import build_library
 
 from ._assemble import build_stage, motion_source_for, write_resolved_config
 from ._catalog import Catalog, load_catalog
@@ -19,7 +19,7 @@ __all__ = ["library_key", "build_library_from_config", "cached_library"]
 
 def library_key(cfg: PipelineConfig) -> str:
     """Fingerprint of everything a library depends on: [library], its renderer, features."""
-    from recogpose_core._library import LIBRARY_FORMAT_VERSION
+    from recogpose_core.library import LIBRARY_FORMAT_VERSION
 
     from . import __version__
 

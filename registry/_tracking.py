@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from recogpose_core import InputError, RecogposeError, RecogposeWarning
-from recogpose_core._library import PoseLibrary
-from recogpose_core._outdir import OutputDir
-from recogpose_core._outdir import write_bytes_atomic
-from recogpose_core._pipeline import Checkpoint, TrackingResult, track_frames
-from recogpose_core._track_outputs import MaskRecorder, TrackOutputs, write_tracking_outputs
-from recogpose_core._trackio import frame_record
-from recogpose_core._video import is_live_source, paced, read_live, read_video, video_info
+from recogpose_core.library import PoseLibrary
+from recogpose_core.io import OutputDir
+from recogpose_core.io import write_bytes_atomic
+from recogpose_core.pipeline import Checkpoint, TrackingResult, track_frames
+from recogpose_core.pipeline import MaskRecorder, TrackOutputs, write_tracking_outputs
+from recogpose_core.pipeline import frame_record
+from recogpose_core.io import is_live_source, paced, read_live, read_video, video_info
 
 from ._assemble import Pipeline, config_for_library, write_resolved_config
 
@@ -50,7 +50,7 @@ def output_step(section, catalog=None):
 
     Reads ``skeleton`` (a .asf/.bvh file) with its motion source; errors are one line.
     """
-    from recogpose_core._proportions import OutputProportions, skeleton_from_joints
+    from recogpose_core.body import OutputProportions, skeleton_from_joints
 
     if section.bone_lengths != "constant":
         return None
@@ -358,7 +358,7 @@ def target_selector(pipe: Pipeline, *, fps: float, choice=None, lag_s: float | N
     whole mask) or, with a ``choice`` (``--target``), those params or their defaults.
     ``lag_s`` (``--lag``): the default rule's look-ahead is at most this, so that no frame
     waits longer for its person than the lag allows."""
-    from recogpose_core._target import TargetParams, TargetSelector
+    from recogpose_core.silhouette import TargetParams, TargetSelector
 
     params = getattr(pipe.segmenter.params, "target", None)
     if params is None and choice is None:
@@ -381,8 +381,8 @@ def run_people(video, pipe: Pipeline, library: PoseLibrary, out_dir, *, max_fram
     InputError
         No person in the video.
     """
-    from recogpose_core._outdir import write_bytes_atomic
-    from recogpose_core._target import RecordedTarget, TargetParams, link_people
+    from recogpose_core.io import write_bytes_atomic
+    from recogpose_core.silhouette import RecordedTarget, TargetParams, link_people
 
     info = video_info(video)
     if info.n_frames == 0:

@@ -21,19 +21,10 @@ from recogpose_core import (
     wrap_degrees,
 )
 from recogpose_core import _blas
-from recogpose_core._moments import grid_points, silhouette_scale
-from recogpose_core._travel import slope_from_sums, travel_cost, travel_rates
-from recogpose_core._motion_terms import (
-    BODY_MASS_KG,
-    facing_from_joints,
-    flow_match_cost,
-    momentum_cost,
-    momentum_features,
-    motion_rate_scales,
-    pair_velocities,
-    part_kinematics,
-)
-from recogpose_core._viterbi import FORBIDDEN, viterbi2
+from recogpose_core.silhouette import grid_points, silhouette_scale
+from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
+from recogpose_core.chain import BODY_MASS_KG, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
+from recogpose_core.chain import FORBIDDEN, viterbi2
 
 from recogpose_plugins.smoothing import valid_runs
 
@@ -309,7 +300,7 @@ class _SegmentStream:
     """One run of person frames, streamed (:class:`ChainStream`)."""
 
     def __init__(self, model: "_ChainModel", *, fps: float, lag_frames: int | None):
-        from recogpose_core._viterbi import OnlineViterbi2
+        from recogpose_core.chain import OnlineViterbi2
 
         self.fps = fps
         self.prior = model.params.travel_weight > 0
@@ -472,7 +463,7 @@ def _mass_properties(rec, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @functools.lru_cache(maxsize=4)
 def _body_model(params_json: str):
     """The library's body model (mass properties are computed once per parameter set)."""
-    from recogpose_core._body import BodyModel, BodyModelParams
+    from recogpose_core.body import BodyModel, BodyModelParams
 
     return BodyModel(BodyModelParams.model_validate(json.loads(params_json)))
 

@@ -34,10 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from recogpose_core import CANONICAL_JOINTS
-from recogpose_core._motion_terms import (
-    PartKinematics, momentum_cost, momentum_features, pair_velocities, part_kinematics,
-)
-from recogpose_core._viterbi import OnlineViterbi2, viterbi2
+from recogpose_core.chain import PartKinematics, momentum_cost, momentum_features, pair_velocities, part_kinematics
+from recogpose_core.chain import OnlineViterbi2, viterbi2
 
 __all__ = ["LEFT_LEG", "RIGHT_LEG", "leg_swap", "repair_leg_swaps", "SwapRepair", "SwapStream"]
 

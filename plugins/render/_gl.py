@@ -8,6 +8,6 @@ renderer in the process). The implementation is in the core so that core code an
 share one copy without the core importing a plugin; see that module for the reasons.
 """
 
-from recogpose_core._gl import import_pyrender, release_offscreen_renderer
+from recogpose_core.body import import_pyrender, release_offscreen_renderer
 
 __all__ = ["import_pyrender", "release_offscreen_renderer"]

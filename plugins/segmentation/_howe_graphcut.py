@@ -9,7 +9,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from recogpose_core import StageParams
-from recogpose_core._target import TargetParams
+from recogpose_core.silhouette import TargetParams
 
 from dataclasses import dataclass
 

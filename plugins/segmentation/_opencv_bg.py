@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from recogpose_core import StageParams
-from recogpose_core._target import TargetParams
+from recogpose_core.silhouette import TargetParams
 
 from ._common import BufferedSegmenter
 
