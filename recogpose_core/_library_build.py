@@ -642,6 +642,79 @@ def build_library(
     """
     t_start = time.perf_counter()
     out = Path(out)
+    _check_build_inputs(clips, renderer=renderer, features=features, out=out, overwrite=overwrite, d_l=d_l, d_n=d_n,
+                        n_views=n_views, fps=fps, n_points=n_points, lowres_size=lowres_size,
+                        chunk_poses=chunk_poses, workers=workers, skeleton=skeleton)
+    sel = _select_poses(clips, d_l=d_l, fps=fps, n_views=n_views, skeleton=skeleton, progress=progress)
+    # low-resolution window: the largest joint radius of any pose (any azimuth) plus a margin
+    radius = float(max(np.hypot(sel.poses[..., 0], sel.poses[..., 2]).max(), np.abs(sel.poses[..., 1]).max()))
+    half = radius + float(lowres_margin)
+    grid = _LowresGrid(int(lowres_size), (lowres_size / 2.0) / half, (lowres_size - 1) / 2.0)
+    renderer_spec = _stage_spec(renderer)
+    feature_specs = {k: _stage_spec(f) for k, f in features.items()}
+    feature_cfg = {k: {"plugin": f.name, "params": feature_specs[k][1]} for k, f in features.items()}
+    params = {"d_l": float(d_l), "d_n": float(d_n), "n_views": int(n_views), "fps": float(fps),
+              "n_points": int(n_points), "lowres_size": int(lowres_size), "lowres_margin": float(lowres_margin),
+              "chunk_poses": int(chunk_poses)}
+    if skeleton != DEFAULT_SKELETON:  # recorded when not the default, so older libraries keep their fingerprint
+        params["skeleton"] = skeleton
+    renderer_cfg = {"plugin": renderer.name, "params": renderer_spec[1]}
+    fingerprint = _fingerprint({
+        "format_version": LIBRARY_FORMAT_VERSION, "recogpose": package_version(), "params": params,
+        "renderer": renderer_cfg,
+        "features": feature_cfg, "clips": [r["data_sha256"] for r in sel.clip_records],
+    })
+    plan = _plan_chunks(out, sel, renderer=renderer, features=features, fingerprint=fingerprint, params=params,
+                        n_points=n_points, lowres_size=lowres_size, chunk_poses=chunk_poses, grid=grid,
+                        resume=resume, progress=progress)
+    t_render = time.perf_counter()
+    rendered = _render_chunks(plan, sel, renderer=renderer, features=features, renderer_spec=renderer_spec,
+                              feature_specs=feature_specs, executor=executor, workers=workers, progress=progress)
+    t_assemble = time.perf_counter()
+    assembled, extent = _assemble_arrays(plan, sel, d_n=d_n, n_points=n_points, lowres_size=lowres_size)
+    from ._pose import cm_per_unit
+
+    body_record = _body_model_record(renderer)
+    manifest = {
+        "recogpose_version": package_version(),
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "params": params,
+        "body_model": body_record,
+        "mass_properties": _mass_properties_record(body_record),
+        "renderer": renderer_cfg,
+        "features": {k: dict(v, shape=list(plan.feature_shapes[k])) for k, v in feature_cfg.items()},
+        "clips": sel.clip_records,
+        "cm_per_unit": cm_per_unit(clips, skeleton=skeleton),
+        "lowres": {"size": int(lowres_size), "scale": grid.scale, "center": [grid.center, grid.center],
+                   "half_extent_units": half,
+                   "max_silhouette_extent_units": float(extent.max()),
+                   "entries_exceeding_window": int((extent > half).sum())},
+        "azimuths": "360 * v / n_views, v = 0..n_views-1",
+        "entry_id": "pose * n_views + view",
+        "build_report": {
+            "selected_per_clip": {r["name"]: r["n_selected"] for r in sel.clip_records},
+            "n_poses": sel.n_poses, "n_entries": sel.n_entries, "chunks_total": plan.n_chunks,
+            "chunks_reused": plan.reused,
+            "workers": int(rendered.n_workers), "executor": rendered.executor, "seconds": round(time.perf_counter() - t_start, 3),
+            "seconds_select": round(t_render - t_start, 3),
+            "seconds_render": round(t_assemble - t_render, 3),
+            "seconds_assemble": round(time.perf_counter() - t_assemble, 3),
+            "cpu_seconds_by_stage": {k: round(v, 3) for k, v in rendered.cpu_by_stage.items()},
+        },
+    }
+    if extra_manifest:
+        manifest.update(dict(extra_manifest))
+    with _writing(assembled / "manifest.json"):
+        finalize_library(assembled, out, manifest, overwrite=overwrite)
+    shutil.rmtree(plan.partial, ignore_errors=True)
+    return PoseLibrary.open(out)
+
+
+# the steps of build_library ------------------------------------------------------------
+
+def _check_build_inputs(clips, *, renderer, features, out: Path, overwrite: bool, d_l, d_n, n_views, fps, n_points,
+                        lowres_size, chunk_poses, workers, skeleton) -> None:
+    """Refuse what cannot be built, before any work (one ConfigError or LibraryError)."""
     if not clips:
         raise ConfigError("build_library needs at least one motion clip")
     if not features:
@@ -670,17 +743,34 @@ def build_library(
         raise LibraryError(f"library output {out} exists and is not a pose library; --overwrite only replaces a "
                            "library: choose another --out")
 
-    from ._pose import cm_per_unit, neighbour_lists
 
-    # 1-3: selection and predecessors -----------------------------------------------------
+@dataclass(frozen=True)
+class _Selected:
+    """Steps 1-3: the selected poses of every clip, their predecessors and the views."""
+
+    poses: np.ndarray         # (P, 20, 3) float32
+    prevs: np.ndarray         # (P, 20, 3) float32
+    facing: np.ndarray        # (P,) float32
+    clip_index: np.ndarray    # (P,) int16
+    frame_index: np.ndarray   # (P,) int32
+    azimuths: np.ndarray      # (A,) float32
+    clip_records: list
+    n_views: int
+
+    @property
+    def n_poses(self) -> int:
+        return int(self.poses.shape[0])
+
+    @property
+    def n_entries(self) -> int:
+        return self.n_poses * self.n_views
+
+
+def _select_poses(clips, *, d_l: float, fps: float, n_views: int, skeleton: str, progress: bool) -> _Selected:
+    """Steps 1-3 (section 2.2): resample, select poses at least d_L apart, their predecessors."""
     sels = [select_clip_poses(c, d_l=d_l, fps=fps, skeleton=skeleton) for c in clips]
     poses = np.concatenate([s.poses for s in sels]).astype(np.float32)
-    prevs = np.concatenate([s.prev_poses for s in sels]).astype(np.float32)
-    facing = np.concatenate([s.facing_deg for s in sels]).astype(np.float32)
-    clip_index = np.concatenate([np.full(s.frames.shape[0], i, np.int16) for i, s in enumerate(sels)])
-    frame_index = np.concatenate([s.frames for s in sels]).astype(np.int32)
     n_poses = poses.shape[0]
-    azimuths = (np.arange(n_views, dtype=np.float64) * (360.0 / n_views)).astype(np.float32)
     n_entries = n_poses * n_views
     if n_entries > MAX_LIBRARY_ENTRIES:
         raise ConfigError(
@@ -689,33 +779,43 @@ def build_library(
         )
     if len(clips) > np.iinfo(np.int16).max:
         raise LibraryError(f"too many clips ({len(clips)}) for the int16 clip index")
-    clip_records = [_clip_record(c, s) for c, s in zip(clips, sels)]
+    out = _Selected(
+        poses=poses,
+        prevs=np.concatenate([s.prev_poses for s in sels]).astype(np.float32),
+        facing=np.concatenate([s.facing_deg for s in sels]).astype(np.float32),
+        clip_index=np.concatenate([np.full(s.frames.shape[0], i, np.int16) for i, s in enumerate(sels)]),
+        frame_index=np.concatenate([s.frames for s in sels]).astype(np.int32),
+        azimuths=(np.arange(n_views, dtype=np.float64) * (360.0 / n_views)).astype(np.float32),
+        clip_records=[_clip_record(c, s) for c, s in zip(clips, sels)],
+        n_views=int(n_views),
+    )
     if progress:
-        for r in clip_records:
+        for r in out.clip_records:
             print(f"  {r['name']}: |L| = {r['n_selected']} of {r['n_frames_resampled']} frames at {fps:g} fps")
         print(f"  total |L| = {n_poses} poses x {n_views} views = {n_entries} entries")
+    return out
 
-    # low-resolution window: the largest joint radius of any pose (any azimuth) plus a margin
-    radius = float(max(np.hypot(poses[..., 0], poses[..., 2]).max(), np.abs(poses[..., 1]).max()))
-    half = radius + float(lowres_margin)
-    grid = _LowresGrid(int(lowres_size), (lowres_size / 2.0) / half, (lowres_size - 1) / 2.0)
 
-    renderer_spec = _stage_spec(renderer)
-    feature_specs = {k: _stage_spec(f) for k, f in features.items()}
-    feature_cfg = {k: {"plugin": f.name, "params": feature_specs[k][1]} for k, f in features.items()}
-    params = {"d_l": float(d_l), "d_n": float(d_n), "n_views": int(n_views), "fps": float(fps),
-              "n_points": int(n_points), "lowres_size": int(lowres_size), "lowres_margin": float(lowres_margin),
-              "chunk_poses": int(chunk_poses)}
-    if skeleton != DEFAULT_SKELETON:  # recorded when not the default, so older libraries keep their fingerprint
-        params["skeleton"] = skeleton
-    renderer_cfg = {"plugin": renderer.name, "params": renderer_spec[1]}
-    fingerprint = _fingerprint({
-        "format_version": LIBRARY_FORMAT_VERSION, "recogpose": package_version(), "params": params,
-        "renderer": renderer_cfg,
-        "features": feature_cfg, "clips": [r["data_sha256"] for r in clip_records],
-    })
+@dataclass(frozen=True)
+class _ChunkPlan:
+    """Step 4's plan: the partial folder, the chunks to render and the reused ones."""
 
-    # 4: chunks -----------------------------------------------------------------------------
+    partial: Path
+    chunk_dir: Path
+    bounds: list
+    tasks: list
+    reused: int
+    feature_shapes: dict
+
+    @property
+    def n_chunks(self) -> int:
+        return len(self.bounds) - 1
+
+
+def _plan_chunks(out: Path, sel: _Selected, *, renderer, features, fingerprint: str, params: dict, n_points: int,
+                 lowres_size: int, chunk_poses: int, grid, resume: bool, progress: bool) -> _ChunkPlan:
+    """Step 4, planning: the partial folder of this build (a resumed build's if the inputs are
+    the same), the descriptor shapes, the chunks still to render; checks the disk space."""
     partial = out.with_name(out.name + ".partial")
     chunk_dir = partial / "chunks"
     plan_path = partial / _PLAN
@@ -734,14 +834,14 @@ def build_library(
     if not plan_path.is_file():
         tmp = plan_path.with_name(_PLAN + ".tmp")
         with _writing(tmp):
-            tmp.write_text(json.dumps({"fingerprint": fingerprint, "n_poses": n_poses, "params": params}, indent=2))
+            tmp.write_text(json.dumps({"fingerprint": fingerprint, "n_poses": sel.n_poses, "params": params}, indent=2))
         os.replace(tmp, plan_path)
 
     # descriptor shapes: recorded in the partial directory when resuming, else from one probe view
     shapes_path = partial / "feature_shapes.json"
     recorded = _read_shapes(shapes_path, features)
     if recorded is None:
-        recorded = _probe_shapes(renderer, features, poses[0], prevs[0], float(azimuths[0]), n_points)
+        recorded = _probe_shapes(renderer, features, sel.poses[0], sel.prevs[0], float(sel.azimuths[0]), n_points)
         tmp = shapes_path.with_name(shapes_path.name + ".tmp")
         with _writing(tmp):
             tmp.write_text(json.dumps({"shapes": {k: list(v) for k, v in recorded[0].items()},
@@ -749,8 +849,9 @@ def build_library(
         os.replace(tmp, shapes_path)
     feature_shapes, probe_chain = recorded
 
+    n_views = sel.n_views
     tasks, reused = [], 0
-    bounds = list(range(0, n_poses, chunk_poses)) + [n_poses]
+    bounds = list(range(0, sel.n_poses, chunk_poses)) + [sel.n_poses]
     for ci, (p0, p1) in enumerate(zip(bounds[:-1], bounds[1:])):
         path = chunk_dir / _CHUNK_RE_FMT.format(ci)
         if path.is_file():
@@ -760,24 +861,35 @@ def build_library(
                 continue
             if progress:
                 print(f"  {path} {problem}: rendering it again")
-        tasks.append({"index": ci, "p0": p0, "p1": p1, "poses": poses[p0:p1].astype(np.float64),
-                      "prev_poses": prevs[p0:p1].astype(np.float64), "azimuths": azimuths,
+        tasks.append({"index": ci, "p0": p0, "p1": p1, "poses": sel.poses[p0:p1].astype(np.float64),
+                      "prev_poses": sel.prevs[p0:p1].astype(np.float64), "azimuths": sel.azimuths,
                       "n_points": int(n_points), "grid": grid, "path": str(path.absolute()),  # workers may run elsewhere
                       "feature_shapes": feature_shapes})
     per_entry_bytes = _entry_bytes(n_points, lowres_size, feature_shapes, probe_chain)
     _check_disk_space(partial, out=out,
                       chunk_bytes=per_entry_bytes * sum((t["p1"] - t["p0"]) * n_views for t in tasks),
-                      library_bytes=per_entry_bytes * n_entries + n_poses * (2 * _NJ * 3 * 4 + 10))
-    n_chunks = len(bounds) - 1
+                      library_bytes=per_entry_bytes * sel.n_entries + sel.n_poses * (2 * _NJ * 3 * 4 + 10))
+    return _ChunkPlan(partial, chunk_dir, bounds, tasks, reused, dict(feature_shapes))
 
+
+@dataclass(frozen=True)
+class _Rendered:
+    """Step 4's work: the executor's workers and description, CPU seconds per stage."""
+
+    n_workers: int
+    executor: str
+    cpu_by_stage: dict
+
+
+def _render_chunks(plan: _ChunkPlan, sel: _Selected, *, renderer, features, renderer_spec, feature_specs,
+                   executor: Executor | None, workers: int, progress: bool) -> _Rendered:
+    """Step 4, rendering: every planned chunk through the executor (each chunk written atomically)."""
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=n_entries, unit="view", desc="library", leave=True)
-        bar.update(n_entries - sum((t["p1"] - t["p0"]) * n_views for t in tasks))  # reused chunks
-    t_render = time.perf_counter()
-    t_render_start_rel = t_render - t_start
+        bar = tqdm(total=sel.n_entries, unit="view", desc="library", leave=True)
+        bar.update(sel.n_entries - sum((t["p1"] - t["p0"]) * sel.n_views for t in plan.tasks))  # reused chunks
     results = []
     own = executor is None
     if own:
@@ -787,7 +899,7 @@ def build_library(
     _WORKER[stages_key] = (renderer, dict(features))  # serial jobs run with the caller's stages
     job = functools.partial(_render_chunk_job, renderer_spec=renderer_spec, feature_specs=feature_specs)
     try:
-        for res in executor.map(job, tasks):
+        for res in executor.map(job, plan.tasks):
             results.append(res)
             if bar is not None:
                 bar.update(res["entries"])
@@ -801,15 +913,22 @@ def build_library(
         _WORKER.pop(stages_key, None)
         if own:
             executor.close()
-
-    t_assemble = time.perf_counter()
     cpu_by_stage: dict[str, float] = {}
     for r in results:
         for key, sec in r["seconds"].items():
             cpu_by_stage[key] = cpu_by_stage.get(key, 0.0) + sec
+    return _Rendered(int(n_workers), executor_desc, cpu_by_stage)
 
-    # 5: assemble --------------------------------------------------------------------------
-    nb = neighbour_lists(poses.astype(np.float64), d_n=d_n)
+
+def _assemble_arrays(plan: _ChunkPlan, sel: _Selected, *, d_n: float, n_points: int,
+                     lowres_size: int) -> tuple[Path, np.ndarray]:
+    """Step 5: the library's arrays from the poses and the chunks, in ``partial/library``;
+    returns that folder and every entry's silhouette extent (units)."""
+    from ._pose import neighbour_lists
+
+    partial, chunk_dir, bounds, n_views = plan.partial, plan.chunk_dir, plan.bounds, sel.n_views
+    n_entries, feature_shapes = sel.n_entries, plan.feature_shapes
+    nb = neighbour_lists(sel.poses.astype(np.float64), d_n=d_n)
     assembled = partial / "library"
     if assembled.exists():
         shutil.rmtree(assembled)
@@ -817,8 +936,8 @@ def build_library(
     try:
         specs = library_array_specs(feature_shapes)
         direct = {
-            "poses": poses, "prev_poses": prevs, "facing_deg": facing, "clip_index": clip_index,
-            "frame_index": frame_index, "azimuths_deg": azimuths,
+            "poses": sel.poses, "prev_poses": sel.prevs, "facing_deg": sel.facing, "clip_index": sel.clip_index,
+            "frame_index": sel.frame_index, "azimuths_deg": sel.azimuths,
             "nbr_indptr": np.asarray(nb.indptr, np.int64), "nbr_indices": np.asarray(nb.indices, np.int32),
             "nbr_dist": np.asarray(nb.distances, np.float32),
         }
@@ -869,41 +988,7 @@ def build_library(
         shutil.rmtree(assembled, ignore_errors=True)
         raise
 
-    body_record = _body_model_record(renderer)
-    mass_record = _mass_properties_record(body_record)
-    seconds = time.perf_counter() - t_start
-    manifest = {
-        "recogpose_version": package_version(),
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "params": params,
-        "body_model": body_record,
-        "mass_properties": mass_record,
-        "renderer": renderer_cfg,
-        "features": {k: dict(v, shape=list(feature_shapes[k])) for k, v in feature_cfg.items()},
-        "clips": clip_records,
-        "cm_per_unit": cm_per_unit(clips, skeleton=skeleton),
-        "lowres": {"size": int(lowres_size), "scale": grid.scale, "center": [grid.center, grid.center],
-                   "half_extent_units": half,
-                   "max_silhouette_extent_units": float(extent.max()),
-                   "entries_exceeding_window": int((extent > half).sum())},
-        "azimuths": "360 * v / n_views, v = 0..n_views-1",
-        "entry_id": "pose * n_views + view",
-        "build_report": {
-            "selected_per_clip": {r["name"]: r["n_selected"] for r in clip_records},
-            "n_poses": n_poses, "n_entries": n_entries, "chunks_total": n_chunks, "chunks_reused": reused,
-            "workers": int(n_workers), "executor": executor_desc, "seconds": round(seconds, 3),
-            "seconds_select": round(t_render_start_rel, 3),
-            "seconds_render": round(t_assemble - t_render, 3),
-            "seconds_assemble": round(time.perf_counter() - t_assemble, 3),
-            "cpu_seconds_by_stage": {k: round(v, 3) for k, v in cpu_by_stage.items()},
-        },
-    }
-    if extra_manifest:
-        manifest.update(dict(extra_manifest))
-    with _writing(assembled / "manifest.json"):
-        finalize_library(assembled, out, manifest, overwrite=overwrite)
-    shutil.rmtree(partial, ignore_errors=True)
-    return PoseLibrary.open(out)
+    return assembled, extent
 
 
 def _probe_shapes(renderer, features, pose, prev, azimuth, n_points) -> tuple[dict[str, tuple[int, ...]], int]:
