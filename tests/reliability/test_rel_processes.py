@@ -31,7 +31,9 @@ from test_track_cli import console_script
 # ------------------------------------------------------------------ helpers
 
 # a library whose rendering keeps two workers busy for a few seconds (36 views instead of 4)
-BUSY_CONFIG = SMALL_CONFIG.replace("n_views = 4", "n_views = 36")
+BUSY_CONFIG = SMALL_CONFIG.replace("n_views = 4", "n_views = 36").replace("d_l = 10.0", "d_l = 4.0")
+"""A build of 18 chunks (about 10 s on two idle cores): a signal sent once the first chunk is
+written still finds it running (with 5 chunks a quiet machine finished before the signal)."""
 
 
 def _arrays_sha(lib) -> dict[str, str]:
