@@ -1,6 +1,6 @@
 """Real footage: the right person, coverage, facing and 2D agreement without 3D truth.
 
-Writes docs/bench/real.md and contact sheets docs/bench/real_<clip>.png.
+Writes docs/bench/real.md and contact sheets docs/bench/real_<clip>.jpg (JPEG: a photographic grid, a fifth of the PNG).
 
 Clips (``CLIPS``; each one's source and licence in the fragment; a clip whose file is absent
 is skipped, so research-only footage can sit outside the repository):
@@ -479,7 +479,7 @@ def contact_sheet(clip: RealClip, run: Run, ref: dict | None, agree: dict | None
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))
     grid = cv2.vconcat([cv2.hconcat(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
-    ok, buf = cv2.imencode(".png", grid)
+    ok, buf = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 85])
     write_bytes_atomic(path, buf.tobytes())
     return path
 
@@ -626,7 +626,7 @@ def main(argv=None) -> int:
                          f"{fmt(100 * v['outside_mean'], 3)} | {fmt(100 * v['outside_p95'], 3)} | {v['people']} | "
                          f"{v['cpu']:.0f} |")
         lines.append("")
-        sheet = contact_sheet(clip, runs["recogpose"], ref, agree, DOCS / f"real_{clip.name}.png")
+        sheet = contact_sheet(clip, runs["recogpose"], ref, agree, DOCS / f"real_{clip.name}.jpg")
         lines += [f"![{clip.name}]({sheet.name})", ""]
         if people:
             lines += ["| person | first | last | frames ok |", "|---|---|---|---|"]
