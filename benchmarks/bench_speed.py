@@ -150,21 +150,19 @@ class StageMeter:
 
 def instrumented_stages(pipe, meter: StageMeter):
     """The pipeline's stages with every stage method timed by ``meter`` (same objects)."""
-
-    stages = pipe
-    seg = stages.segmenter
+    seg = pipe.segmenter
     for m in ("fit", "fit_video"):
         if hasattr(seg, m):
             meter.wrap(seg, m, "startup_fit")
     meter.wrap(seg, "mask_image", "segment")
-    meter.wrap(stages.flow, "estimate", "flow")
-    for feat in stages.features.values():
+    meter.wrap(pipe.flow, "estimate", "flow")
+    for feat in pipe.features.values():
         meter.wrap(feat, "describe", "features")
-    meter.wrap(stages.retriever, "retrieve", "retrieve")
-    meter.wrap(stages.chainer, "observe", "chain")
-    meter.wrap(stages.chainer, "chain", "chain")
-    meter.wrap(stages.smoother, "smooth", "smooth")
-    return stages
+    meter.wrap(pipe.retriever, "retrieve", "retrieve")
+    meter.wrap(pipe.chainer, "observe", "chain")
+    meter.wrap(pipe.chainer, "chain", "chain")
+    meter.wrap(pipe.smoother, "smooth", "smooth")
+    return pipe
 
 
 def library_config(preset: str, cache: Path):

@@ -189,11 +189,10 @@ def run_tracking(
         print(f"resuming after frame {ckpt.resumed_frames} from the checkpoint in {ckpt.folder}", file=sys.stderr)
         bar.update(ckpt.resumed_frames)
         bar.set_description(f"tracking (resumed after frame {ckpt.resumed_frames})")
-    stages = pipe
-    if recorded is not None:
+    if recorded is not None:  # --all-people: the recorded masks and choices of one person
         selector, stages = recorded, replace(pipe, segmenter=recorded.segmenter())
     else:
-        selector = target_selector(pipe, fps=fps, choice=target, lag_s=lag_s)
+        selector, stages = target_selector(pipe, fps=fps, choice=target, lag_s=lag_s), pipe
     t0 = time.perf_counter()
     try:
         result = track_frames(

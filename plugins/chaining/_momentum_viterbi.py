@@ -209,7 +209,7 @@ class ChainStream:
         self.chain_lag = lag_frames if lag_frames is None or not self.repair else lag_frames - lag_frames // 2
         self.repair_lag = None if lag_frames is None or not self.repair else lag_frames // 2
         self.swaps: SwapStream | None = None
-        self.held: dict[int, tuple[PoseTrack, bool, CandidatePool]] = {}  # rows waiting for the repair
+        self.held: dict[int, tuple[CandidatePool, dict, bool]] = {}  # chained frames waiting for the repair
         self.horizon = 0  # largest wait (frames) for an exact decision so far
         self.n_exact = 0  # frames decided exactly
         self.n_lagged = 0  # frames decided by the fixed lag
@@ -262,30 +262,31 @@ class ChainStream:
         return rows
 
     def _rows(self, out, *, end: bool = False) -> list[PoseTrack]:
+        """The rows of the frames the segment decided (``out``), after the leg-side repair's
+        own decision when it is on."""
         seg = self.segment
         if self.swaps is None:
             self.horizon = max(self.horizon, seg.solver.horizon)
-            self.n_exact += sum(1 for r in out if r[1])
-            self.n_lagged += sum(1 for r in out if not r[1])
-            return [r[0] for r in out]
-        # the repair: each chained row waits for its own decision (keep or exchange the legs)
-        decided = []
-        for row, exact, sub in out:
-            self.held[self.swaps.n] = (row, exact, sub)
-            decided += self.swaps.push(self.model.library.joints_camera(sub.entries, sub.mirrored)[0])
-        if end:
-            decided += self.swaps.finish()
-        self.horizon = max(self.horizon, seg.solver.horizon + self.swaps.horizon)
+            decided = [(sub, diag, exact, None) for sub, diag, exact in out]
+        else:  # each chained frame waits for its own decision: keep or exchange the legs
+            swapped = []
+            for sub, diag, exact in out:
+                self.held[self.swaps.n] = (sub, diag, exact)
+                swapped += self.swaps.push(self.model.library.joints_camera(sub.entries, sub.mirrored)[0])
+            if end:
+                swapped += self.swaps.finish()
+            self.horizon = max(self.horizon, seg.solver.horizon + self.swaps.horizon)
+            decided = []
+            for g, joints, legs_swapped, exact in swapped:
+                sub, diag, chain_exact = self.held.pop(g)
+                decided.append((sub, {**diag, "leg_swap": np.array([float(legs_swapped)])}, exact and chain_exact,
+                                joints[None]))
         rows = []
-        for g, joints, swapped, exact in decided:
-            row, chain_exact, sub = self.held.pop(g)
-            exact = exact and chain_exact
+        for sub, diag, exact, joints in decided:
             self.n_exact += exact
             self.n_lagged += not exact
-            diag = {k: v for k, v in row.diagnostics.items() if k not in ("entry", "mirrored")}
-            diag["leg_swap"] = np.array([float(swapped)])
             rows.append(self.model.track([sub], np.array([0]), fps=self.fps, diagnostics=diag,
-                                         frame_index=row.frame_index, joints=joints[None]))
+                                         frame_index=[sub.index], joints=joints))
         return rows
 
     def _invalid(self, index: int) -> PoseTrack:
@@ -336,9 +337,9 @@ class _SegmentStream:
                                                                fps=self.fps)
         self.u1, _, _, self.q_mom, self.q_flow = model.terms(self.chosen, self.samples, fps=self.fps)
 
-    def push(self, pool, sample) -> list[tuple[PoseTrack, bool, CandidatePool]]:
-        """Add a frame (None: the segment ends); the rows decided now, with whether exactly and
-        the chosen candidate (a one-candidate pool)."""
+    def push(self, pool, sample) -> list[tuple[CandidatePool, dict, bool]]:
+        """Add a frame (None: the segment ends); the frames decided now, in order, as
+        ``(chosen candidate as a one-candidate pool, diagnostics, decided exactly)``."""
         end = pool is None
         if not end:
             f = self.n_arrived
@@ -361,9 +362,9 @@ class _SegmentStream:
         while self.n_emitted < self.n_arrived:
             g = self.n_emitted
             if g in self.final:
-                rows.append((self._row(g, self.final.pop(g)), True, self.chosen[g]))
+                rows.append((*self._decided(g, self.final.pop(g)), True))
             elif self.vlag is not None and self.n_pushed - 1 - g >= self.vlag:
-                rows.append((self._row(g, self.solver.best(g)), False, self.chosen[g]))
+                rows.append((*self._decided(g, self.solver.best(g)), False))
             else:
                 break
             self.n_emitted += 1
@@ -397,8 +398,9 @@ class _SegmentStream:
         self.q_travel.pop(g, None)
         self.n_pushed += 1
 
-    def _row(self, g: int, c: int) -> PoseTrack:
-        """The one-frame track of frame ``g`` with candidate ``c`` (the offline chain's fields)."""
+    def _decided(self, g: int, c: int) -> tuple[CandidatePool, dict[str, np.ndarray]]:
+        """Frame ``g`` decided for candidate ``c``: the one-candidate pool and the row's
+        diagnostics (the offline chain's, one value each)."""
         pool = self.pools[g]
         sub = _subpool(pool, int(c))
         self.chosen[g] = sub
@@ -417,9 +419,7 @@ class _SegmentStream:
             "q_flow": self.q_flow(g)[0, 0] if g >= 2 else nan,
             "pool_size": float(len(pool)),
         }
-        return self.model.track([sub], np.array([0]), fps=self.fps,
-                                diagnostics={k: np.array([v], np.float64) for k, v in diag.items()},
-                                frame_index=[pool.index])
+        return sub, {k: np.array([v], np.float64) for k, v in diag.items()}
 
     def _forget(self) -> None:
         """Drop what no later term or row needs."""

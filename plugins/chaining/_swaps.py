@@ -210,7 +210,7 @@ class SwapStream:
         self.poses[f] = np.stack([j, leg_swap(j)])
         self.n += 1
         if self.off:
-            return self._emit(all_final=True)
+            return self._emit(keep_rest=True)
         com, rot = _hypothesis_kinematics(j[None], self.poses[f][1][None], part_frames=self._part_frames,
                                           com_local=self._com_local)
         self.kin[f] = PartKinematics(com=com[0], rot=rot[0], frames=None)
@@ -230,17 +230,14 @@ class SwapStream:
     def finish(self) -> list[tuple[int, np.ndarray, bool, bool]]:
         """The run ended: every remaining frame, decided exactly."""
         if self.off or self.n < 3:  # repair_leg_swaps keeps such runs as they are
-            for f in range(self.n_out, self.n):
-                self.final.setdefault(f, 0)
-            return self._emit(all_final=True, keep=True)
+            return self._emit(keep_rest=True)
         self.solver.finish()
         return self._emit()
 
-    def _emit(self, *, all_final: bool = False, keep: bool = False):
-        if all_final:
-            for f in range(self.n_out, self.n):
-                if keep or f not in self.final:
-                    self.final[f] = 0
+    def _emit(self, *, keep_rest: bool = False):
+        """The frames decided now, in order; ``keep_rest``: every frame not yet out keeps its pose."""
+        if keep_rest:
+            self.final.update({f: 0 for f in range(self.n_out, self.n)})
         else:
             for c in self.solver.pop_final():
                 if self.n_final >= self.n_out:  # (released frames were handed out by the lag)
