@@ -166,15 +166,14 @@ def instrumented_stages(pipe, meter: StageMeter):
 
 
 def library_config(preset: str, cache: Path):
-    """The preset with the benchmark library (demo settings: 9 clips, walk_05 held out, raster)."""
+    """The preset with the benchmark library (the demo preset's library: raster renderer, d_L = 6,
+    24 views, the bundled ASF/AMC trials without subject 07)."""
     from recogpose_registry._catalog import load_catalog
-    from recogpose_registry._config import StageTable, load_preset, resolve_config
+    from recogpose_registry._config import load_preset, resolve_config
 
     catalog = load_catalog()
     cfg = load_preset(preset)
-    demo = load_preset("demo")
-    lib = demo.library.model_copy(update={"renderer": StageTable(plugin="raster", size=128, scale=0.44)})
-    out = cfg.model_copy(update={"library": lib})
+    out = cfg.model_copy(update={"library": load_preset("demo").library})
     out._source = cfg.source
     return resolve_config(out, catalog), catalog
 

@@ -31,7 +31,7 @@ instead.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -58,6 +58,8 @@ class ShadowTest:
         ``std_b >= min_texture``.
     value_ratio, max_hue, max_saturation, window, min_correlation, max_saturation_drop : see
         :func:`shadow_mask`
+    _bounds : (ndarray (H, W, 3) uint8, ndarray (H, W, 3) uint8)
+        Per-pixel code intervals of the value and saturation tests (:meth:`_code_bounds`).
     """
 
     model: HSVBackgroundModel
@@ -71,6 +73,7 @@ class ShadowTest:
     window: int
     min_correlation: float
     max_saturation_drop: float | None = None
+    _bounds: tuple = field(default=None, repr=False, compare=False)
 
     @classmethod
     def make(cls, model: HSVBackgroundModel, *, value_ratio: tuple[float, float], max_hue: float,
@@ -85,16 +88,109 @@ class ShadowTest:
         mu_v = np.ascontiguousarray(model.mean[2])
         mb = _box(mu_v, int(window))
         std_b = np.sqrt(np.maximum(_box(mu_v * mu_v, int(window)) - mb * mb, f32(0)))
-        return cls(model=model, inv_mu_v=f32(1) / np.maximum(mu_v, f32(1 / 255)), mean_b=mb, std_b=std_b,
-                   textured=std_b >= f32(min_texture), value_ratio=(lo, hi), max_hue=float(max_hue),
-                   max_saturation=float(max_saturation), window=int(window), min_correlation=float(min_correlation),
-                   max_saturation_drop=None if max_saturation_drop is None else float(max_saturation_drop))
+        out = cls(model=model, inv_mu_v=f32(1) / np.maximum(mu_v, f32(1 / 255)), mean_b=mb, std_b=std_b,
+                  textured=std_b >= f32(min_texture), value_ratio=(lo, hi), max_hue=float(max_hue),
+                  max_saturation=float(max_saturation), window=int(window), min_correlation=float(min_correlation),
+                  max_saturation_drop=None if max_saturation_drop is None else float(max_saturation_drop))
+        object.__setattr__(out, "_bounds", out._code_bounds())
+        return out
+
+    def _value_ratio(self, vc: np.ndarray) -> np.ndarray:
+        """``V / mu_V`` of value codes (H, W) as :meth:`apply` computes it (float32)."""
+        v = vc.astype(np.float32)
+        v *= np.float32(1 / 255)
+        return v * self.inv_mu_v
+
+    def _saturation_ok(self, sc: np.ndarray, *, upper: bool) -> np.ndarray:
+        """The saturation test of saturation codes (H, W), as a monotone half: ``upper``
+        False is true from the interval's lower end on, True up to its upper end."""
+        mu_s = self.model.mean[1]
+        s = sc.astype(np.float32)
+        s *= np.float32(1 / 255)
+        ds = s - mu_s
+        if self.max_saturation_drop is None:
+            inside = np.abs(ds) <= self.max_saturation
+            return inside | (ds <= 0) if upper else inside | (ds >= 0)
+        return ds <= self.max_saturation if upper else ds >= -self.max_saturation_drop
+
+    def _code_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-pixel code intervals of the value and saturation tests (and ``textured``).
+
+        Both tests are monotone in the code (float rounding is monotone): ``V / mu_V`` and
+        ``S - mu_S`` never decrease with the code, so each test holds on an interval of
+        codes, found by binary search on the very expressions of the test. Returns ``lower,
+        upper`` of shape (H, W, 3) uint8 for ``cv2.inRange`` over (H, S, V) codes; hue is
+        not bounded, an empty interval is ``[1, 0]``.
+        """
+        lo, hi = self.value_ratio
+        shape = self.inv_mu_v.shape
+
+        def first(pred) -> np.ndarray:
+            # smallest code c in 0..256 with pred(c) true (256: none); pred monotone up
+            a = np.zeros(shape, np.int32)
+            b = np.full(shape, 256, np.int32)
+            while True:
+                open_ = a < b
+                if not open_.any():
+                    return a
+                mid = (a + b) // 2
+                ok = pred(np.minimum(mid, 255).astype(np.uint8)) & open_
+                b = np.where(ok, mid, b)
+                a = np.where(open_ & ~ok, mid + 1, a)
+
+        v_lo = first(lambda c: self._value_ratio(c) >= lo)
+        v_hi = first(lambda c: ~(self._value_ratio(c) <= hi)) - 1
+        s_lo = first(lambda c: self._saturation_ok(c, upper=False))
+        s_hi = first(lambda c: ~self._saturation_ok(c, upper=True)) - 1
+        empty = ~self.textured | (v_lo > v_hi) | (s_lo > s_hi)
+        lower = np.stack([np.zeros(shape, np.int32), s_lo, v_lo], axis=-1)
+        upper = np.stack([np.full(shape, 255, np.int32), s_hi, v_hi], axis=-1)
+        lower[empty], upper[empty] = 1, 0
+        return lower.clip(0, 255).astype(np.uint8), upper.clip(0, 255).astype(np.uint8)
 
     def apply(self, codes: np.ndarray) -> np.ndarray:
-        """Shadow pixels of one frame's HSV codes (H, W, 3) uint8 -> (H, W) bool."""
+        """Shadow pixels of one frame's HSV codes (H, W, 3) uint8 -> (H, W) bool.
+
+        The value and saturation tests are one ``cv2.inRange`` against the per-pixel code
+        intervals of :meth:`make`; the hue and texture tests are evaluated on the pixels
+        that pass them only (a few percent of the frame; the texture test's window sums are
+        still full-frame box filters: those pixels are spread over the frame). The same
+        pixels as :meth:`apply_reference`, to the bit.
+        """
         m = self.model
         if codes.ndim != 3 or codes.shape[:2] != m.hue_offset.shape or codes.dtype != np.uint8:
             raise ValueError(f"shadow test: codes {codes.shape} {codes.dtype} do not match the model {m.hue_offset.shape}")
+        f32 = np.float32
+        h_img, w_img = m.hue_offset.shape
+        lower, upper = self._bounds
+        out = cv2.inRange(codes, lower, upper).view(bool)
+        idx = np.flatnonzero(out)
+        if idx.size == 0:
+            return out
+        flat = codes.reshape(-1, 3)
+        mu_h, mu_s = m.mean[0].ravel()[idx], m.mean[1].ravel()[idx]
+        s = flat[idx, 1].astype(f32)
+        s *= f32(1 / 255)
+        h = (flat[idx, 0] + m.hue_offset.ravel()[idx]).astype(f32)  # uint8 add wraps: linearized hue
+        h *= f32(1 / 256)
+        keep = np.abs(h - mu_h) * np.minimum(s, mu_s) <= self.max_hue
+        idx = idx[keep]
+        if idx.size:
+            w = self.window
+            v = codes[..., 2].astype(f32)
+            v *= f32(1 / 255)
+            mv = _box(v, w).ravel()[idx]
+            var_v = np.maximum(_box(v * v, w).ravel()[idx] - mv * mv, f32(0))
+            cov = _box(v * m.mean[2], w).ravel()[idx] - mv * self.mean_b.ravel()[idx]
+            ncc = cov / np.maximum(np.sqrt(var_v) * self.std_b.ravel()[idx], f32(1e-6))
+            idx = idx[ncc >= self.min_correlation]
+        res = np.zeros(h_img * w_img, bool)
+        res[idx] = True
+        return res.reshape(h_img, w_img)
+
+    def apply_reference(self, codes: np.ndarray) -> np.ndarray:
+        """:meth:`apply` computed over the whole frame (the reference its tests compare with)."""
+        m = self.model
         f32 = np.float32
         lo, hi = self.value_ratio
         mu_h, mu_s, mu_v = m.mean
