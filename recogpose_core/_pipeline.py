@@ -10,7 +10,7 @@ import queue
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field, make_dataclass
+from dataclasses import dataclass, field, make_dataclass, replace
 from typing import Any, Callable, Iterable, Iterator, Mapping, Optional
 
 import numpy as np
@@ -18,6 +18,7 @@ import numpy as np
 from ._boundary import extract_boundary
 from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
+from ._video import WorkingScale, working_shape
 
 __all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "run_ahead"]
 
@@ -212,6 +213,16 @@ def track_frames(
     -------
     TrackingResult
         Streamed, the raw track is the rows passed to ``on_row``.
+
+    Notes
+    -----
+    Working resolution: a segmenter whose params have ``max_pixels`` (``howe_graphcut``,
+    ``threshold``) gets every frame larger than that resized (``cv2.INTER_AREA``, the same
+    factor on both axes, :func:`~recogpose_core._video.working_shape`); segmentation,
+    boundary, flow, features, retrieval and chain all work on the smaller frame, and the
+    results come back in the original pixels: ``joints_2d`` of every row and track, and the
+    masks handed to ``on_mask`` (nearest neighbour). Pixel-valued params of the front half
+    (the target selector's ``min_height_px``, ``min_area_px``) are in working pixels.
     """
     timings: dict[str, float] = defaultdict(float)
     n_points = library.n_points
@@ -251,15 +262,32 @@ def track_frames(
             n_reports, n_chunks, n_latency = len(reports), len(chunks), len(latency)
     frame_iter = iter(frames)
     buffered: list[Frame] = []
+    max_pixels = getattr(getattr(stages.segmenter, "params", None), "max_pixels", None)
+    scale: list[WorkingScale] = []   # of the video's first frame: working -> original pixels
+
+    def working(fr: Frame) -> Frame:
+        return WorkingScale(fr.shape, working_shape(fr.shape, max_pixels)).frame(fr)
+
+    def to_original(track: PoseTrack) -> PoseTrack:
+        if not scale or scale[0].identity:
+            return track
+        return replace(track, joints_2d=scale[0].points(track.joints_2d))
+
+    if max_pixels is not None and background is not None:
+        background = (working(fr) for fr in background)
 
     def tee():
         for fr in frame_iter:
+            if not scale:
+                scale.append(WorkingScale(fr.shape, working_shape(fr.shape, max_pixels)))
+            fr = working(fr)
             buffered.append(fr)
             if streaming:
                 read_at[fr.index] = time.perf_counter()
             yield fr
 
     def emit(new_rows):
+        new_rows = [to_original(row) for row in new_rows]
         for row in new_rows:
             on_row(row) if on_row is not None else None
             latency.append(time.perf_counter() - read_at.pop(int(row.frame_index[0]), time.perf_counter()))
@@ -316,7 +344,7 @@ def track_frames(
     # the front half (decoding, segmentation, flow) runs a frame or two ahead in a second thread
     for consumed, frame, mask, boundary, flow, chosen in (run_ahead(front()) if overlap else front()):
         if on_mask is not None:
-            on_mask(frame, mask)
+            on_mask(frame, mask if scale[0].identity else Mask(index=mask.index, mask=scale[0].mask(mask.mask)))
         area = mask.area
         if boundary is None:
             obs = Observation(index=frame.index, mask=mask)
@@ -381,7 +409,7 @@ def track_frames(
         stream = StreamStats(lag_frames, chain_stream.n_exact, chain_stream.n_lagged, chain_stream.horizon,
                              np.asarray(latency, np.float32))
     else:
-        raw = stages.chainer.chain(pools, kept, library, fps=fps)
+        raw = to_original(stages.chainer.chain(pools, kept, library, fps=fps))
     timings["chain"] += time.perf_counter() - t
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)

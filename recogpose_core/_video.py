@@ -14,6 +14,7 @@ Everything that reads or writes video in recogpose goes through this module:
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -32,7 +33,7 @@ from ._outdir import file_mode, write_bytes_atomic
 from ._types import Frame
 
 __all__ = ["VideoInfo", "video_info", "read_video", "read_live", "paced", "is_live_source", "VideoWriter", "write_image",
-           "is_grayscale"]
+           "is_grayscale", "working_shape", "WorkingScale"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,80 @@ def _warn_large_frames(p: str, width: int, height: int, n_frames: int) -> None:
         f"enough, so downscale it first, e.g. `ffmpeg -i IN -vf scale=1280:-2 OUT.mp4`",
         RecogposeWarning, stacklevel=3,
     )
+
+
+def working_shape(shape: tuple[int, int], max_pixels: int | None) -> tuple[int, int]:
+    """Frame size the front half of tracking works at: at most ``max_pixels`` pixels.
+
+    A frame of ``H x W > max_pixels`` pixels is scaled by ``s = sqrt(max_pixels / (H W))``
+    (the same factor on both axes): ``(floor(H s), floor(W s))``, at least 1 each; smaller
+    frames (and ``max_pixels`` None) keep their size.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(H, W)``.
+    max_pixels : int or None
+
+    Returns
+    -------
+    (int, int)
+        ``(h, w)``.
+    """
+    h, w = (int(x) for x in shape)
+    if max_pixels is not None and max_pixels < 1:
+        raise ValueError(f"max_pixels must be >= 1 or None, got {max_pixels}")
+    if max_pixels is None or h * w <= max_pixels:
+        return h, w
+    s = math.sqrt(max_pixels / (h * w))
+    return max(1, int(h * s)), max(1, int(w * s))
+
+
+@dataclass(frozen=True)
+class WorkingScale:
+    """Maps frames to the working size and pixel coordinates back to the original frame.
+
+    Attributes
+    ----------
+    original : (int, int)
+        ``(H, W)`` of the video.
+    working : (int, int)
+        ``(h, w)`` the frames are resized to (``cv2.INTER_AREA``).
+    """
+
+    original: tuple[int, int]
+    working: tuple[int, int]
+
+    @property
+    def identity(self) -> bool:
+        return self.original == self.working
+
+    def frame(self, frame: Frame) -> Frame:
+        """The frame at the working size (the same object when no resize is needed)."""
+        if self.identity:
+            return frame
+        h, w = self.working
+        return Frame(index=frame.index, image=cv2.resize(frame.image, (w, h), interpolation=cv2.INTER_AREA),
+                     time=frame.time)
+
+    def mask(self, mask: np.ndarray) -> np.ndarray:
+        """A working-size (h, w) bool mask at the original size (nearest neighbour)."""
+        if self.identity:
+            return mask
+        h, w = self.original
+        return cv2.resize(mask.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
+
+    def points(self, xy: np.ndarray) -> np.ndarray:
+        """Working pixel coordinates (..., 2) ``(x, y)`` -> original ones (pixel centres map
+        to pixel centres: ``x_orig = (x + 1/2) W / w - 1/2``)."""
+        if self.identity:
+            return xy
+        sx = self.original[1] / self.working[1]
+        sy = self.original[0] / self.working[0]
+        out = np.array(xy, np.float64, copy=True)
+        out[..., 0] = (out[..., 0] + 0.5) * sx - 0.5
+        out[..., 1] = (out[..., 1] + 0.5) * sy - 0.5
+        return out
 
 
 MIN_FRAME_SIDE = 16

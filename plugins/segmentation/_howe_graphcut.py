@@ -56,6 +56,12 @@ class DeviationParams(StageParams):
     shadow_min_correlation: float = Field(0.5, ge=-1.0, le=1.0, description="Shadow test: smallest correlation of frame and background value over the window (the background's texture shows through a shadow, not through a garment).")
     shadow_min_texture: float = Field(0.01, ge=0.0, le=1.0, description="Shadow test: smallest local std of the background value for the texture test to count (no shadow on textureless background).")
 
+    max_pixels: int | None = Field(
+        None, ge=10_000, le=100_000_000,
+        description="Working resolution (not in the paper): frames with more pixels are resized to at most this many "
+        "(the same factor on both axes, INTER_AREA) before segmentation, and boundary, flow, retrieval and chain work "
+        "at that size; joints_2d, masks and overlays come back in the original pixels. null = the video's own size.",
+    )
     target: TargetParams | None = Field(
         None, description="Which person's mask `recogpose track` follows (recogpose_core._target; not in the "
         "paper): blobs linked into people, the target by the default rule or --target. null = the whole mask "
