@@ -174,7 +174,7 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     samples are sorted with the excluded ones set to 255 (the first ``n_v`` sorted values are
     then exactly the sorted valid ones, since no valid code exceeds 255; uint8 rows sort by
     counting, ``kind="stable"``), and the sums of the middle values and of their squares are
-    differences of integer cumulative sums, so they are exact.
+    integer sums of the middle block alone, so they are exact.
 
     Parameters
     ----------
@@ -210,13 +210,12 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
         v.sort(axis=1, kind="stable")
         m = np.maximum(1, np.rint(trim_fraction * nv).astype(np.int64))
         k0 = (nv - m) // 2
-        rows = np.arange(v.shape[0])
-        c1 = np.zeros((v.shape[0], n + 1), np.int32)  # c1[:, k] = sum of the first k sorted values
-        np.cumsum(v, axis=1, dtype=np.int32, out=c1[:, 1:])
-        c2 = np.zeros_like(c1)
-        np.cumsum(_SQUARES[v], axis=1, out=c2[:, 1:])
-        s1 = c1[rows, k0 + m] - c1[rows, k0]
-        s2 = c2[rows, k0 + m] - c2[rows, k0]
+        # the middle block of each row, padded to the longest with zeros: integer sums
+        j = np.arange(int(m.max()))
+        mid = np.take_along_axis(v, np.minimum(k0[:, None] + j[None, :], n - 1), axis=1)
+        mid[j[None, :] >= m[:, None]] = 0
+        s1 = mid.sum(axis=1, dtype=np.int64)
+        s2 = _SQUARES[mid].sum(axis=1, dtype=np.int64)
         mu = s1.astype(np.float64) / m
         mean[b] = mu
         var[b] = np.maximum(s2.astype(np.float64) / m - mu * mu, 0.0)

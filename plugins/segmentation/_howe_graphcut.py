@@ -13,8 +13,8 @@ from recogpose_core.silhouette import TargetParams
 
 from dataclasses import dataclass
 
-from ._background import DeviationTerms, HSVBackgroundModel, fit_background_model, hsv_codes
-from ._common import BufferedSegmenter
+from ._background import MIN_MODEL_FRAMES, DeviationTerms, HSVBackgroundModel, fit_background_model, hsv_codes
+from ._common import BufferedSegmenter, morphological_cleanup
 from ._graphcut import graph_cut, neighbour_weights
 from ._shadow import ShadowTest
 
@@ -45,6 +45,12 @@ class DeviationParams(StageParams):
         "0 = the paper's single fit.",
     )
     refine_margin: int = Field(5, ge=0, le=50, description="Dilation (pixels) of the foreground left out by refine_rounds.")
+    refine_stride: int = Field(
+        1, ge=1, le=30,
+        description="refine_rounds segment and refit on every refine_stride-th model frame only (at least "
+        f"{MIN_MODEL_FRAMES} frames; an approximation, not in the paper: the refits cost 1/refine_stride, the refitted "
+        "model rests on fewer frames). 1 = every model frame.",
+    )
     shadow_value_ratio: tuple[float, float] | None = Field(
         None, description="Cast-shadow test (not in the paper; _shadow.py): pixels with lo <= V / mu_V <= hi and "
         "the background's hue, saturation and texture count as background (Delta = 0). null = off (the paper)."
@@ -128,16 +134,22 @@ class DeviationSegmenter(BufferedSegmenter):
         frames; walking along the line of sight in a short clip breaks that, and the model
         absorbs part of the person. Each round segments the model frames with the current
         model, dilates the masks by ``refine_margin`` and refits on the remaining samples
-        (:func:`~._background.trimmed_stats_masked`).
+        (:func:`~._background.trimmed_stats_masked`). With ``refine_stride`` k > 1 the rounds
+        use every k-th model frame only (at least ``MIN_MODEL_FRAMES`` of them).
         """
         p = self.params
         if p.refine_rounds == 0:
             return self.fit(images)
         codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])  # once for every fit
         fitted = self.fit(images, codes=codes)
+        stride = max(1, min(p.refine_stride, len(images) // MIN_MODEL_FRAMES))
+        images, codes = images[::stride], codes[::stride]
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.refine_margin + 1,) * 2)
         for _ in range(p.refine_rounds):
-            exclude = np.stack([cv2.dilate(self.mask_image(fitted, im).astype(np.uint8), k) for im in images]) > 0
+            exclude = np.empty(codes.shape[:3], bool)
+            for i, c in enumerate(codes):
+                mask = morphological_cleanup(self._mask_codes(fitted, c), radius=p.cleanup_radius)
+                exclude[i] = cv2.dilate(mask.view(np.uint8), k).view(bool)
             fitted = self.fit(images, codes=codes, exclude=exclude)
         return fitted
 
@@ -150,12 +162,23 @@ class DeviationSegmenter(BufferedSegmenter):
         delta : ndarray of shape (H, W), float32
         codes : ndarray of shape (H, W, 3), uint8
         """
-        p = self.params
-        codes = hsv_codes(image, dark_value=p.dark_value)
+        codes = hsv_codes(image, dark_value=self.params.dark_value)
+        return self._deviation_codes(fitted, codes), codes
+
+    @staticmethod
+    def _deviation_codes(fitted: FittedHSV, codes: np.ndarray) -> np.ndarray:
+        """:meth:`deviation` of a frame's HSV codes (H, W, 3) uint8 -> Delta (H, W) float32."""
         delta = fitted.terms.apply(codes)
         if fitted.shadow is not None:
             delta[fitted.shadow.apply(codes)] = 0.0
-        return delta, codes
+        return delta
+
+    def _mask(self, fitted: FittedHSV, image: np.ndarray) -> np.ndarray:
+        return self._mask_codes(fitted, hsv_codes(image, dark_value=self.params.dark_value))
+
+    def _mask_codes(self, fitted: FittedHSV, codes: np.ndarray) -> np.ndarray:
+        """The mask before cleanup from a frame's HSV codes (H, W, 3) uint8 -> (H, W) bool."""
+        raise NotImplementedError
 
 
 class HoweGraphCut(DeviationSegmenter):
@@ -193,6 +216,5 @@ class HoweGraphCut(DeviationSegmenter):
             min_c=min(1.0, p.edge_c), roi_margin=margin, seed_window=p.seed_window,
         )
 
-    def _mask(self, fitted: FittedHSV, image: np.ndarray) -> np.ndarray:
-        delta, codes = self.deviation(fitted, image)
-        return self.cut(fitted, delta, codes)
+    def _mask_codes(self, fitted: FittedHSV, codes: np.ndarray) -> np.ndarray:
+        return self.cut(fitted, self._deviation_codes(fitted, codes), codes)

@@ -15,6 +15,5 @@ class DeltaThreshold(DeviationSegmenter):
     name = "threshold"
     Params = DeviationParams
 
-    def _mask(self, model: FittedHSV, image: np.ndarray) -> np.ndarray:
-        delta, _ = self.deviation(model, image)
-        return delta > self.params.delta_fg
+    def _mask_codes(self, model: FittedHSV, codes: np.ndarray) -> np.ndarray:
+        return self._deviation_codes(model, codes) > self.params.delta_fg
