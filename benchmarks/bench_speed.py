@@ -209,11 +209,21 @@ def run_one(job: dict) -> dict:
         "library_open_cpu_s": lib_cpu, "library_open_wall_s": lib_wall, "n_entries": int(lib.n_entries),
         "stage_cpu_s": dict(meter.cpu), "stage_wall_s": dict(meter.wall), "pipeline_wall_s": dict(res.timings),
         "max_rss_mb": ru.ru_maxrss / 1024.0, "pool_mean": float(np.mean([r.pool_size for r in res.reports])),
+        "working": working_size(pipe, video),
     }
     if job.get("track_out"):
         np.savez(job["track_out"], joints_3d=res.track.joints_3d, joints_2d=res.track.joints_2d,
                  valid=res.track.valid, raw=res.raw_track.joints_3d)
     return out
+
+
+def working_size(pipe, video: Path) -> str:
+    """``WxH`` the front half works at for this video (the segmenter's ``max_pixels``)."""
+    from recogpose_core.io import video_info, working_shape
+
+    info = video_info(video)
+    h, w = working_shape((info.height, info.width), getattr(pipe.segmenter.params, "max_pixels", None))
+    return f"{w}x{h}"
 
 
 def run_child(job: dict, *, env: dict | None = None) -> dict:
@@ -298,12 +308,12 @@ def fmt_len(seconds: float) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    head = ["clip", "person px", "preset", "video", "frames", "frames/s (wall)", "CPU ms/frame (start-up included)",
+    head = ["clip", "working size", "person px", "preset", "video", "frames", "frames/s (wall)", "CPU ms/frame (start-up included)",
             *STAGES, "other",
             "start-up: library open", "start-up: fit + refits", "peak RSS MB", "load (mean / max)", "note"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["clip"], f"{r['person_measured']:.0f}", r["preset"], fmt_len(r["length_s"]), str(r["n_frames"]),
+        cells = [r["clip"], r.get("working", r["clip"]), f"{r['person_measured']:.0f}", r["preset"], fmt_len(r["length_s"]), str(r["n_frames"]),
                  f"{r['n_frames'] / r['wall_s']:.1f}", f"{1000 * r['cpu_s'] / r['n_frames']:.1f}"]
         cells += [f"{per_frame_ms(r, s):.1f} ({per_frame_ms(r, s, 'wall'):.1f})" for s in STAGES]
         cells += [f"{other_cpu_ms(r):.1f}",
@@ -472,6 +482,8 @@ def main(argv=None) -> int:
     ap.add_argument("--long-cases", nargs="*", default=["656x490@200"],
                     help="cases also run at the lengths beyond the first (the others only at the first)")
     ap.add_argument("--presets", nargs="*", default=["recogpose", "howe2008"])
+    ap.add_argument("--long-presets", nargs="*", default=["recogpose"],
+                    help="presets also run at the lengths beyond the first (a 20 min video is 72,000 frames)")
     ap.add_argument("--chain-repeats", type=int, default=5, help="repeated runs of one clip for the chain's spread")
     ap.add_argument("--chain-case", default="656x490@200")
     ap.add_argument("--chain-length", default="10s")
@@ -526,6 +538,8 @@ def main(argv=None) -> int:
             if li > 0 and f"{case.width}x{case.height}@{case.person_px}" not in args.long_cases:
                 continue
             for preset in args.presets:
+                if li > 0 and preset not in args.long_presets:
+                    continue
                 job = {"cache": str(cache), "preset": preset, "video": str(video), "n_frames": int(round(length * fps))}
                 rec = measure(job, margin=args.load_margin, retries=args.retries)
                 rec.update(clip=f"{case.width}x{case.height}", person_measured=height, preset=preset, length_s=length)

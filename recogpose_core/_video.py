@@ -320,11 +320,8 @@ def is_grayscale(image: np.ndarray, *, tolerance: int = 2) -> bool:
     """
     if image.ndim == 2 or image.shape[2] == 1:
         return True
-    img = image.astype(np.int16)
-    return bool(
-        np.abs(img[..., 0] - img[..., 1]).max() <= tolerance
-        and np.abs(img[..., 1] - img[..., 2]).max() <= tolerance
-    )
+    b, g, r = cv2.split(np.ascontiguousarray(image))
+    return bool(cv2.absdiff(b, g).max() <= tolerance and cv2.absdiff(g, r).max() <= tolerance)
 
 
 def _to_bgr(image: np.ndarray, where: str, allow_grayscale: bool) -> np.ndarray:

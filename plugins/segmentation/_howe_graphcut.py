@@ -9,6 +9,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from recogpose_core import StageParams
+from recogpose_core.io import is_grayscale
 from recogpose_core.silhouette import TargetParams
 
 from dataclasses import dataclass
@@ -102,6 +103,10 @@ class FittedHSV:
     model: HSVBackgroundModel
     terms: DeviationTerms
     shadow: ShadowTest | None = None
+    grey: bool = False
+    """The model frames carry no colour (:func:`recogpose_core.io.is_grayscale`): hue and
+    saturation codes are set to 0 in the model and in every frame, so that only value
+    counts (a codec's chroma noise on a grey video is neither hue nor saturation)."""
 
 
 class DeviationSegmenter(BufferedSegmenter):
@@ -109,11 +114,21 @@ class DeviationSegmenter(BufferedSegmenter):
 
     Params = DeviationParams
 
+    def codes(self, image: np.ndarray, *, grey: bool = False) -> np.ndarray:
+        """HSV codes (H, W, 3) uint8 of a BGR image (:func:`hsv_codes`); with ``grey`` the
+        hue and saturation codes are 0 (see :attr:`FittedHSV.grey`)."""
+        codes = hsv_codes(image, dark_value=self.params.dark_value)
+        if grey:
+            codes[..., :2] = 0
+        return codes
+
     def _fit(self, images: list[np.ndarray], *, codes: np.ndarray | None = None,
-             exclude: np.ndarray | None = None) -> FittedHSV:
+             exclude: np.ndarray | None = None, grey: bool | None = None) -> FittedHSV:
         p = self.params
+        if grey is None:
+            grey = all(is_grayscale(im) for im in images)
         if codes is None:
-            codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])
+            codes = np.stack([self.codes(im, grey=grey) for im in images])
         model = fit_background_model(
             codes, trim_fraction=p.trim_fraction, sigma_floor=p.sigma_floor, consistent_sigma=p.consistent_sigma,
             exclude=exclude,
@@ -125,7 +140,7 @@ class DeviationSegmenter(BufferedSegmenter):
                                      max_saturation=p.shadow_max_saturation, window=p.shadow_window,
                                      max_saturation_drop=p.shadow_max_saturation_drop,
                                      min_correlation=p.shadow_min_correlation, min_texture=p.shadow_min_texture)
-        return FittedHSV(model=model, terms=terms, shadow=shadow)
+        return FittedHSV(model=model, terms=terms, shadow=shadow, grey=grey)
 
     def fit_video(self, images: list[np.ndarray]) -> FittedHSV:
         """:meth:`fit`, then ``refine_rounds`` refits without the pixels segmented as foreground.
@@ -140,8 +155,9 @@ class DeviationSegmenter(BufferedSegmenter):
         p = self.params
         if p.refine_rounds == 0:
             return self.fit(images)
-        codes = np.stack([hsv_codes(im, dark_value=p.dark_value) for im in images])  # once for every fit
-        fitted = self.fit(images, codes=codes)
+        grey = all(is_grayscale(im) for im in images)
+        codes = np.stack([self.codes(im, grey=grey) for im in images])  # once for every fit
+        fitted = self.fit(images, codes=codes, grey=grey)
         stride = max(1, min(p.refine_stride, len(images) // MIN_MODEL_FRAMES))
         images, codes = images[::stride], codes[::stride]
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.refine_margin + 1,) * 2)
@@ -150,7 +166,7 @@ class DeviationSegmenter(BufferedSegmenter):
             for i, c in enumerate(codes):
                 mask = morphological_cleanup(self._mask_codes(fitted, c), radius=p.cleanup_radius)
                 exclude[i] = cv2.dilate(mask.view(np.uint8), k).view(bool)
-            fitted = self.fit(images, codes=codes, exclude=exclude)
+            fitted = self.fit(images, codes=codes, exclude=exclude, grey=grey)
         return fitted
 
     def deviation(self, fitted: FittedHSV, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -162,7 +178,7 @@ class DeviationSegmenter(BufferedSegmenter):
         delta : ndarray of shape (H, W), float32
         codes : ndarray of shape (H, W, 3), uint8
         """
-        codes = hsv_codes(image, dark_value=self.params.dark_value)
+        codes = self.codes(image, grey=fitted.grey)
         return self._deviation_codes(fitted, codes), codes
 
     @staticmethod
@@ -174,7 +190,7 @@ class DeviationSegmenter(BufferedSegmenter):
         return delta
 
     def _mask(self, fitted: FittedHSV, image: np.ndarray) -> np.ndarray:
-        return self._mask_codes(fitted, hsv_codes(image, dark_value=self.params.dark_value))
+        return self._mask_codes(fitted, self.codes(image, grey=fitted.grey))
 
     def _mask_codes(self, fitted: FittedHSV, codes: np.ndarray) -> np.ndarray:
         """The mask before cleanup from a frame's HSV codes (H, W, 3) uint8 -> (H, W) bool."""

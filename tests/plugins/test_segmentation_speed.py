@@ -37,3 +37,44 @@ def test_shadow_test_on_candidates_equals_the_full_frame_test(seed, drop):
         probe = codes.copy()
         probe[..., 1 + seed % 2] = c
         np.testing.assert_array_equal(test.apply(probe), test.apply_reference(probe))
+
+
+def _near_grey_frames(n=30, h=40, w=56, seed=0, person_from=None):
+    """A greyscale scene as a codec decodes it: every channel the grey value +- 1 (chroma
+    noise), dark areas included; a bright square from frame ``person_from`` on."""
+    from recogpose_core import Frame
+
+    rng = np.random.default_rng(seed)
+    grey = cv2.GaussianBlur(rng.integers(5, 200, (h, w)).astype(np.float32), (5, 5), 0)
+    grey[:, : w // 3] = rng.uniform(2, 30, (h, w // 3))  # a dark band: HSV saturation is noise there
+    frames, truth = [], []
+    for i in range(n):
+        g = grey + rng.normal(0, 1.0, grey.shape)
+        m = np.zeros((h, w), bool)
+        if person_from is not None and i >= person_from:
+            m[12:28, 8 + i % 20 : 20 + i % 20] = True
+            g[m] = 240
+        img = np.clip(g[..., None] + rng.integers(-1, 2, (h, w, 3)), 0, 255).astype(np.uint8)
+        frames.append(Frame(index=i, image=img))
+        truth.append(m)
+    return frames, truth
+
+
+def test_greyscale_video_with_chroma_noise_does_not_depend_on_hue():
+    from recogpose_plugins.segmentation import HoweGraphCut
+
+    frames, _ = _near_grey_frames()
+    for kw in ({}, {"dark_value": 0.0}, {"z_h": 0.0, "w_h": 4.0}):  # hue and saturation weigh nothing here
+        seg = HoweGraphCut(n_model_frames=20, refine_rounds=1, shadow_value_ratio=(0.4, 0.95), **kw)
+        masks = [m.mask for m in seg.segment(iter(frames))]
+        assert sum(m.sum() for m in masks) == 0, kw  # an empty scene: chroma noise is not a person
+    seg = HoweGraphCut(n_model_frames=20, refine_rounds=1, shadow_value_ratio=(0.4, 0.95))
+    fitted = seg.fit_video([f.image for f in frames[:20]])
+    assert fitted.grey and not fitted.model.mean[1].any() and np.all(fitted.model.mean[0] == 0.5)  # hue: the centre
+    colour = frames[0].image.copy()
+    colour[0, 0] = (0, 0, 255)
+    assert not seg.fit([colour] + [f.image for f in frames[1:20]]).grey
+    frames, truth = _near_grey_frames(person_from=10, seed=1)
+    masks = [m.mask for m in seg.segment(iter(frames))]
+    ious = [(m & t).sum() / max(1, (m | t).sum()) for m, t in zip(masks[10:], truth[10:])]
+    assert np.mean(ious) > 0.8
