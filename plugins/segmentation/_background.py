@@ -240,14 +240,18 @@ def circular_mean_hue(hue_codes: np.ndarray, *, exclude: np.ndarray | None = Non
     cos_t, sin_t = np.cos(ang), np.sin(ang)
     c = np.zeros(hue_codes.shape[1:], np.float32)
     s = np.zeros(hue_codes.shape[1:], np.float32)
+    cos_t, sin_t = cos_t.reshape(1, 256), sin_t.reshape(1, 256)
     for i, frame in enumerate(hue_codes):  # one table look-up per frame keeps memory at (H, W)
+        frame = np.ascontiguousarray(frame)
         if exclude is None:
-            c += cos_t[frame]
-            s += sin_t[frame]
+            c += cv2.LUT(frame, cos_t)
+            s += cv2.LUT(frame, sin_t)
         else:
-            keep = ~exclude[i]
-            c += np.where(keep, cos_t[frame], np.float32(0))
-            s += np.where(keep, sin_t[frame], np.float32(0))
+            # the sums skip the excluded samples (adding 0 there would change no bit: no
+            # partial sum is -0, the tables hold no -0)
+            keep = np.logical_not(exclude[i]).view(np.uint8)
+            cv2.add(c, cv2.LUT(frame, cos_t), dst=c, mask=keep)
+            cv2.add(s, cv2.LUT(frame, sin_t), dst=s, mask=keep)
     mean = np.arctan2(s, c) * np.float32(256 / (2 * np.pi))
     return (np.rint(mean).astype(np.int32) % 256).astype(np.uint8)
 
