@@ -459,6 +459,44 @@ def stream_memory_table(cache: Path, *, preset: str = "recogpose", fps: float = 
             + "\n".join(out))
 
 
+def refine_stride_table(suite: Path, clips, strides) -> str:
+    """Accuracy and cost of the segmenter's ``refine_stride`` on suite clips without their
+    background video: the ``recogpose`` segmenter's masks of every frame against the true
+    masks, and the CPU of the fit with its refits (markdown table)."""
+    from recogpose_core.io import read_video
+    from recogpose_plugins.segmentation import mask_errors
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import load_preset, resolve_config
+
+    catalog = load_catalog()
+    out = ["| clip | refine_stride | fit + refits, CPU ms per model frame | mislabelled % | boundary distance px | "
+           "pixels differing from the first stride | load |", "|---|---|---|---|---|---|---|"]
+    for clip in clips:
+        d = suite / clip
+        imgs = [f.image for f in read_video(d / "video.mp4")]
+        h, w = imgs[0].shape[:2]
+        gt = np.unpackbits(np.load(d / "gt.npz")["masks_packed"], axis=1)[:, : h * w].reshape(-1, h, w).astype(bool)
+        ref = None
+        for k in strides:
+            cfg = load_preset("recogpose")
+            cfg = resolve_config(cfg.model_copy(update={"segmenter": cfg.segmenter.model_copy(
+                update={"refine_stride": k})}), catalog)
+            seg = build_pipeline(cfg, catalog).segmenter
+            c0 = time.process_time()
+            fitted = seg.fit_video(imgs)
+            fit_ms = 1000 * (time.process_time() - c0) / len(imgs)
+            masks = [seg.mask_image(fitted, im) for im in imgs]
+            errs = [mask_errors(m, g) for m, g in zip(masks, gt)]
+            ref = masks if ref is None else ref
+            diff = 100 * np.mean([(a != b).mean() for a, b in zip(masks, ref)])
+            out.append(f"| {clip} | {k} | {fit_ms:.0f} | {100 * np.mean([e.mislabelled for e in errs]):.3f} | "
+                       f"{np.nanmean([e.boundary_distance for e in errs]):.3f} | {diff:.3f} % | "
+                       f"{os.getloadavg()[0]:.1f} |")
+            print(out[-1], flush=True)
+    return "\n".join(out)
+
+
 def write_section(doc: Path, name: str, title: str, command: str, body: str) -> None:
     """Put a section into ``doc`` between its ``<!-- name: begin/end -->`` markers (appended when missing)."""
     text = doc.read_text() if doc.exists() else "# Speed\n"
@@ -502,8 +540,17 @@ def main(argv=None) -> int:
                     help="only the streamed chain's memory and CPU against video length (10 s, 2 min, 20 min)")
     ap.add_argument("--stream-lengths", nargs="*", default=["10s", "2min", "20min"],
                     help="video lengths of --stream-memory")
+    ap.add_argument("--refine-strides", nargs="*", type=int, default=None,
+                    help="only the table of the segmenter's refine_stride (these strides) on --suite clips")
+    ap.add_argument("--suite", default="/work/cache/suite", help="suite folder of --refine-strides")
+    ap.add_argument("--suite-clips", nargs="*", default=["walk_05_h045", "walk_01_h000", "run_01_h150"])
     args = ap.parse_args(argv)
     cmd = "python benchmarks/bench_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.refine_strides:
+        table = refine_stride_table(Path(args.suite), args.suite_clips, args.refine_strides)
+        write_section(Path(args.doc), "refine stride", "Segmenter: refine_stride (refits on every k-th model frame)",
+                      cmd, table)
+        return 0
     if args.stream_memory:
         table = stream_memory_table(Path(args.cache), lengths_s=[parse_length(x) for x in args.stream_lengths])
         write_section(Path(args.doc), "stream memory", "Streaming: memory and cost against video length", cmd, table)
@@ -589,7 +636,7 @@ def main(argv=None) -> int:
     if notes.is_file():
         parts.append(notes.read_text().rstrip() + "\n")
     old = doc.read_text() if doc.exists() else ""
-    for name in ("streaming table", "stream memory"):  # sections of --stream-only / --stream-memory runs stay
+    for name in ("streaming table", "stream memory", "refine stride"):  # sections of --stream-only / --stream-memory runs stay
         b0, b1 = f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
         if b0 in old and b1 in old:
             parts.append(old[old.index(b0):old.index(b1) + len(b1)] + "\n")
