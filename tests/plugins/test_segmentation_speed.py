@@ -78,3 +78,18 @@ def test_greyscale_video_with_chroma_noise_does_not_depend_on_hue():
     masks = [m.mask for m in seg.segment(iter(frames))]
     ious = [(m & t).sum() / max(1, (m | t).sum()) for m, t in zip(masks[10:], truth[10:])]
     assert np.mean(ious) > 0.8
+
+
+def test_refine_stride_refits_on_every_kth_model_frame_and_keeps_ten():
+    from recogpose_core import ConfigError
+    from recogpose_plugins.segmentation import HoweGraphCut
+
+    frames, truth = _near_grey_frames(n=24, person_from=0, seed=2)
+    images = [f.image for f in frames]
+    assert HoweGraphCut(refine_rounds=1).fit_video(images).model.n_frames == 24
+    assert HoweGraphCut(refine_rounds=1, refine_stride=2).fit_video(images).model.n_frames == 12
+    # stride 3 would leave 8 frames: the stride drops to 2 so that 10 or more remain
+    assert HoweGraphCut(refine_rounds=1, refine_stride=3).fit_video(images).model.n_frames == 12
+    assert HoweGraphCut(refine_rounds=0, refine_stride=3).fit_video(images).model.n_frames == 24
+    with pytest.raises(ConfigError, match="refine_stride"):
+        HoweGraphCut(refine_stride=0)
