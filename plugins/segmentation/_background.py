@@ -30,11 +30,11 @@ whose middle values are all equal).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Literal
 
 import cv2
 import numpy as np
-from scipy.special import ndtri
 
 from recogpose_core import InputError
 
@@ -125,7 +125,10 @@ def trimmed_variance_factor(trim_fraction: float) -> float:
         raise ValueError(f"trim_fraction must be in (0, 1], got {trim_fraction}")
     if trim_fraction >= 1.0:
         return 1.0
-    a = float(ndtri(0.5 + trim_fraction / 2.0))  # the standard normal quantile (scipy.stats.norm.ppf)
+    # the standard normal quantile (the standard library's, no scipy import at start-up; it
+    # differs from scipy.special.ndtri in the last bit of float64 for some p, never in the
+    # float32 the factor is used at: checked for trim fractions 0.001 ... 0.999)
+    a = NormalDist().inv_cdf(0.5 + trim_fraction / 2.0)
     pdf = float(np.exp(-a**2 / 2.0) / np.sqrt(2.0 * np.pi))  # its density (norm.pdf), the same bits
     return 1.0 - 2.0 * a * pdf / trim_fraction
 
