@@ -85,18 +85,41 @@ def rotation_log(r: np.ndarray) -> np.ndarray:
     ndarray of shape (..., 3)
     """
     r = np.asarray(r, dtype=np.float64)
-    c = np.clip((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0) * 0.5, -1.0, 1.0)
-    tr = c
-    theta = np.arccos(c)
-    skew = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
-    s = np.sqrt(np.maximum(1.0 - c * c, 0.0))  # sin(theta), theta in [0, pi]
+    return _rotation_log_of(lambda i, j: r[..., i, j])
+
+
+def _rotation_log_of(entry) -> np.ndarray:
+    """:func:`rotation_log` of the matrices whose entry ``(i, j)`` is the array ``entry(i, j)``
+    (all of one shape ``S``), as an (S..., 3) C-contiguous array.
+
+    The entries may come from any memory layout (a plane per entry is the fastest); the
+    arithmetic is the same, element by element, whatever the layout.
+    """
+    c = entry(0, 0) + entry(1, 1)
+    c += entry(2, 2)
+    c -= 1.0
+    c *= 0.5
+    np.clip(c, -1.0, 1.0, out=c)
+    out = np.empty(c.shape + (3,))
+    np.subtract(entry(2, 1), entry(1, 2), out=out[..., 0])  # the skew part
+    np.subtract(entry(0, 2), entry(2, 0), out=out[..., 1])
+    np.subtract(entry(1, 0), entry(0, 1), out=out[..., 2])
+    s = c * c
+    np.subtract(1.0, s, out=s)
+    np.maximum(s, 0.0, out=s)
+    np.sqrt(s, out=s)  # sin(theta), theta in [0, pi]
     small = s < 1e-6
-    factor = np.where(small, 0.5, theta / (2.0 * np.where(small, 1.0, s)))
-    out = skew * factor[..., None]
+    theta = np.arccos(c)
+    if small.any():
+        factor = np.where(small, 0.5, theta / (2.0 * np.where(small, 1.0, s)))
+    else:
+        s *= 2.0
+        factor = np.divide(theta, s, out=theta)
+    out *= factor[..., None]
     # near pi the skew part vanishes: take the axis from the symmetric part
-    near_pi = small & (tr < 0)
+    near_pi = small & (c < 0)
     if np.any(near_pi):
-        rp = r[near_pi]
+        rp = np.stack([np.stack([entry(i, j)[near_pi] for j in range(3)], -1) for i in range(3)], -2)
         d = np.clip((np.diagonal(rp, axis1=-2, axis2=-1) + 1.0) * 0.5, 0.0, None)
         axis = np.sqrt(d)
         # fix signs relative to the largest component
@@ -121,10 +144,24 @@ def pair_velocities(prev: PartKinematics, cur: PartKinematics) -> tuple[np.ndarr
         frame in its own (body-fixed) axes. This equals the world rotation vector of
         ``R_cur R_prev^T`` expressed in the part frame of *either* pose, so the rotations of
         the pairs (f-2, f-1) and (f-1, f) are both expressed in the middle pose's part
-        frames, where eq 14's inertia tensor applies.
+        frames, where eq 14's inertia tensor applies. A view of a (P, K_prev, K_cur, 3)
+        C-contiguous array (the layout :func:`momentum_features` reads).
     """
     v = cur.com[None, :, :, :] - prev.com[:, None, :, :]
-    return v, rotation_log(relative_rotations(prev.rot, cur.rot))
+    ka, p = prev.rot.shape[:2]
+    kb = cur.rot.shape[0]
+    # R_a^T R_b as in relative_rotations, its entries laid out as planes (i, j, p, a, b)
+    m = np.ascontiguousarray(_relative_product(prev.rot, cur.rot).reshape(p, ka, 3, kb, 3).transpose(2, 4, 0, 1, 3))
+    return v, _rotation_log_of(lambda i, j: m[i, j]).transpose(1, 2, 0, 3)
+
+
+def _relative_product(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
+    """``R_a^T R_b`` of every pair, part by part, as one batched BLAS call: (P, K_a * 3, K_b * 3)."""
+    ka, p = rot_a.shape[:2]
+    kb = rot_b.shape[0]
+    a = np.ascontiguousarray(rot_a.transpose(1, 0, 3, 2)).reshape(p, ka * 3, 3)  # (p, a*m, i)
+    b = np.ascontiguousarray(rot_b.transpose(1, 2, 0, 3)).reshape(p, 3, kb * 3)  # (p, i, b*n)
+    return np.matmul(a, b)
 
 
 def relative_rotations(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
@@ -141,9 +178,7 @@ def relative_rotations(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
     """
     ka, p = rot_a.shape[:2]
     kb = rot_b.shape[0]
-    a = np.ascontiguousarray(rot_a.transpose(1, 0, 3, 2)).reshape(p, ka * 3, 3)  # (p, a*m, i)
-    b = np.ascontiguousarray(rot_b.transpose(1, 2, 0, 3)).reshape(p, 3, kb * 3)  # (p, i, b*n)
-    return np.matmul(a, b).reshape(p, ka, 3, kb, 3).transpose(1, 3, 0, 2, 4)
+    return _relative_product(rot_a, rot_b).reshape(p, ka, 3, kb, 3).transpose(1, 3, 0, 2, 4)
 
 
 def momentum_features(v, w, *, masses, inertia_sqrt) -> np.ndarray:
@@ -168,11 +203,12 @@ def momentum_features(v, w, *, masses, inertia_sqrt) -> np.ndarray:
         (float32 halves the cost of :func:`momentum_cost`; relative precision 1e-7)
     """
     ka, kb, p = w.shape[:3]
-    # C^T w per part, as one batched BLAS call over parts
+    # C^T w per part, as one batched BLAS call over parts (no copy when w is pair_velocities')
     ww = np.matmul(w.transpose(2, 0, 1, 3).reshape(p, ka * kb, 3), np.asarray(inertia_sqrt, np.float64))
-    ww = ww.reshape(p, ka, kb, 3).transpose(1, 2, 0, 3)
-    wv = np.sqrt(np.asarray(masses, np.float64))[None, None, :, None] * v
-    return np.concatenate([wv, ww], axis=-1).reshape(ka, kb, -1).astype(np.float32)
+    out = np.empty((ka, kb, p, 6), np.float32)
+    np.multiply(np.sqrt(np.asarray(masses, np.float64))[None, None, :, None], v, out=out[..., :3], casting="same_kind")
+    out[..., 3:] = ww.reshape(p, ka, kb, 3).transpose(1, 2, 0, 3)
+    return out.reshape(ka, kb, p * 6)
 
 
 def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
@@ -194,8 +230,14 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
     # batched BLAS over the middle candidate j: (j, i, D) @ (j, D, k) -> (j, i, k)
     ab = np.matmul(np.ascontiguousarray(into_mid.transpose(1, 0, 2)), np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))
-    q = aa[:, :, None] + bb[None, :, :] - 2.0 * ab.transpose(1, 0, 2)
-    return np.maximum(q, 0.0).astype(np.float64)
+    # aa + bb - 2 ab, in place in the (j, i, k) layout of ab
+    q = aa.T[:, :, None] + bb[:, None, :]
+    ab *= 2.0
+    q -= ab
+    np.maximum(q, 0.0, out=q)
+    out = np.empty((q.shape[1], q.shape[0], q.shape[2]))
+    out[...] = q.transpose(1, 0, 2)
+    return out
 
 
 def facing_from_joints(joints_cam: np.ndarray, *, l_hip: int, r_hip: int) -> np.ndarray:
