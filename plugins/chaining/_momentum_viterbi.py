@@ -644,13 +644,15 @@ class _ChainModel:
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
         u1, _, _, q_mom, q_flow = self.terms(chosen, samples, fps=fps)
         nan = np.full(n, np.nan)
+        # frame by frame, so each chosen frame's geometry is made once (the caches hold three frames)
+        motion = [(q_mom(f)[0, 0, 0], q_flow(f)[0, 0]) for f in range(2, n)]
         terms = {
             "q_frame": np.array([u1(f)[0] for f in range(n)]),
             "q_travel": np.array([c[0] for c in self.travel_costs(chosen, rates)]) if prior else nan,
             "approach": nan if rates is None else rates[0],
             "lateral": nan if rates is None else rates[1],
-            "q_mom": np.array([np.nan, np.nan] + [q_mom(f)[0, 0, 0] for f in range(2, n)])[:n],
-            "q_flow": np.array([np.nan, np.nan] + [q_flow(f)[0, 0] for f in range(2, n)])[:n],
+            "q_mom": np.array([np.nan, np.nan] + [m for m, _ in motion])[:n],
+            "q_flow": np.array([np.nan, np.nan] + [fl for _, fl in motion])[:n],
             "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),
         }
         return path, terms
