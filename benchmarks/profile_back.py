@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import dataclasses
 import io
+import json
 import pickle
 import pstats
 import sys
@@ -38,21 +40,28 @@ from bench_speed import library_config  # noqa: E402
 CLIPS = ("walk_05_h045", "walk_01_h000", "run_01_h150")
 
 
-def _setup(preset: str, cache: Path, library: Path | None = None):
+def _setup(preset: str, cache: Path, library: Path | None = None, retriever: dict | None = None):
     """The preset's pipeline and its library: ``library`` if given (any library the preset's
-    features were built with), else the benchmark library of ``bench_speed`` in ``cache``."""
+    features were built with), else the benchmark library of ``bench_speed`` in ``cache``.
+    ``retriever``: a ``[retriever]`` table (plugin and params) instead of the preset's."""
     from recogpose_core import PoseLibrary
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._catalog import load_catalog
     from recogpose_registry._config import load_preset, resolve_config
     from recogpose_registry._library_cache import cached_library
 
+    from recogpose_registry._config import StageTable
+
     if library is not None:
         catalog = load_catalog()
-        return build_pipeline(resolve_config(load_preset(preset), catalog), catalog), PoseLibrary.open(library)
-    cfg, catalog = library_config(preset, cache)
-    lib, _ = cached_library(cfg, cache, progress=False, catalog=catalog)
-    return build_pipeline(cfg, catalog), lib
+        cfg = load_preset(preset)
+        lib = PoseLibrary.open(library)
+    else:
+        cfg, catalog = library_config(preset, cache)
+        lib, _ = cached_library(cfg, cache, progress=False, catalog=catalog)
+    if retriever is not None:
+        cfg = cfg.model_copy(update={"retriever": StageTable(**retriever)})
+    return build_pipeline(resolve_config(cfg, catalog), catalog), lib
 
 
 def record(video: Path, preset: str, cache: Path, out: Path, library: Path | None = None) -> None:
@@ -86,6 +95,11 @@ class _Tiled:
         self.boundary_points = np.concatenate([np.asarray(lib.boundary_points)] * n)
         self.n_entries = lib.n_entries * n
 
+    def entries_of(self, pose_ids) -> np.ndarray:
+        """Every copy of the poses' entries (the local set of a library ``n`` times as dense)."""
+        e = self._lib.entries_of(pose_ids)
+        return np.concatenate([e + k * self._lib.n_entries for k in range(self._n)])
+
     def __getattr__(self, name):
         return getattr(self._lib, name)
 
@@ -118,6 +132,8 @@ def replay(rec: dict, pipe, lib, *, profile: cProfile.Profile | None = None):
             obs = Observation(index=index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
             c1 = time.process_time()
             pool = pipe.retriever.retrieve(obs, lib, features=pipe.features, previous=prev)
+            if isinstance(lib, _Tiled):  # the chain sees the entries of the wrapped library
+                pool = dataclasses.replace(pool, entries=pool.entries % lib._lib.n_entries)
             c2 = time.process_time()
             sample = pipe.chainer.observe(obs)
             c3 = time.process_time()
@@ -131,7 +147,7 @@ def replay(rec: dict, pipe, lib, *, profile: cProfile.Profile | None = None):
         pools.append(pool)
         kept.append(sample)
     c = time.process_time()
-    raw = pipe.chainer.chain(pools, kept, lib, fps=fps)
+    raw = pipe.chainer.chain(pools, kept, lib._lib if isinstance(lib, _Tiled) else lib, fps=fps)
     cpu["chain"] += time.process_time() - c
     if profile is not None:
         profile.disable()
@@ -159,7 +175,10 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", nargs="*", default=list(CLIPS))
     ap.add_argument("--preset", default="recogpose")
     ap.add_argument("--record", action="store_true", help="track the clips and record their observations")
+    ap.add_argument("--retriever", default=None,
+                    help='a [retriever] table as JSON instead of the preset\'s, e.g. \'{"plugin": "ann", "cache": false}\'')
     ap.add_argument("--tile", type=int, default=1, help="repeat the library's retrieval arrays this many times")
+    ap.add_argument("--warm", action="store_true", help="replay the first clip once untimed first (library preparation)")
     ap.add_argument("--profile", type=int, default=0, help="print the top N functions (tottime, CPU)")
     ap.add_argument("--save")
     ap.add_argument("--compare")
@@ -171,12 +190,17 @@ def main(argv=None) -> int:
             record(args.suite / clip / "video.mp4", args.preset, args.cache, args.work / f"{clip}.pkl", args.library)
             print(f"recorded {clip}")
         return 0
-    pipe, lib = _setup(args.preset, args.cache, args.library)
+    pipe, lib = _setup(args.preset, args.cache, args.library, json.loads(args.retriever) if args.retriever else None)
     if args.tile > 1:
         lib = _Tiled(lib, args.tile)
     ref = dict(np.load(args.compare)) if args.compare else None
     prof = cProfile.Profile(time.process_time) if args.profile else None
     out, differ, total, frames = {}, False, defaultdict(float), 0
+    if args.warm:  # the first retrieval prepares the library (and builds ANN indexes): not timed
+        with open(args.work / f"{args.clips[0]}.pkl", "rb") as fh:
+            c = time.process_time()
+            replay(pickle.load(fh), pipe, lib)
+            print(f"warm-up replay of {args.clips[0]} (library preparation included): {time.process_time() - c:.1f} s CPU")
     for clip in args.clips:
         with open(args.work / f"{clip}.pkl", "rb") as fh:
             rec = pickle.load(fh)
