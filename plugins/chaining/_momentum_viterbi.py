@@ -23,7 +23,7 @@ from recogpose_core import (
 from recogpose_core import _blas
 from recogpose_core.silhouette import grid_points, silhouette_scale
 from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
-from recogpose_core.chain import BODY_MASS_KG, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
+from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
 from recogpose_core.chain import FORBIDDEN, viterbi2
 
 from recogpose_plugins.smoothing import valid_runs
@@ -485,6 +485,8 @@ class _ChainModel:
         self.depth_maps = library.depth_lowres
         self.map_scale = float(library.lowres_scale)
         self.map_center = np.asarray(library.lowres_center, np.float64)
+        self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # see _candidate_rows
+        self._recent: list[set[int]] = []
 
     @classmethod
     def empty(cls, library, params):
@@ -494,10 +496,33 @@ class _ChainModel:
         return self
 
     # geometry of one frame's candidates --------------------------------------
+    def _candidate_rows(self, entries: np.ndarray, mirrored: np.ndarray):
+        """Camera joints (K, 20, 3), part frames (K, P, 4, 4) and part centres of mass (K, P, 3)
+        of candidates ``(entry, mirrored)``.
+
+        Each candidate's rows depend on it alone (row by row the same arithmetic whatever the
+        batch), so the rows of the candidates of the last three calls are kept and only the
+        others computed: successive pools share most of their candidates.
+        """
+        keys = (np.asarray(entries, np.int64) * 2 + np.asarray(mirrored, bool)).tolist()
+        new = sorted({k for k in keys if k not in self._rows})
+        if new:
+            e = np.array(new, np.int64)
+            joints = self.library.joints_camera(e // 2, (e % 2).astype(bool))
+            frames = self.body.part_frames(joints)
+            com = part_kinematics(frames, self.com_local).com
+            for i, k in enumerate(new):
+                self._rows[k] = (joints[i], frames[i], com[i])
+        rows = [self._rows[k] for k in keys]
+        self._recent = (self._recent + [set(keys)])[-3:]
+        if len(self._rows) > sum(len(r) for r in self._recent):
+            keep = set().union(*self._recent)
+            self._rows = {k: v for k, v in self._rows.items() if k in keep}
+        return tuple(np.stack([r[i] for r in rows]) for i in range(3))
+
     def geometry(self, pool: CandidatePool, sample: FlowSamples):
-        joints = self.library.joints_camera(pool.entries, pool.mirrored)  # (K, 20, 3) units
-        frames = self.body.part_frames(joints)
-        kin = part_kinematics(frames, self.com_local)
+        joints, frames, com = self._candidate_rows(pool.entries, pool.mirrored)  # (K, 20, 3) units, ...
+        kin = PartKinematics(com=com, rot=frames[..., :3, :3], frames=frames)
         facing = facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP)
         reg = pool.registration
         # the body point each candidate shows at every P* point, in part-local coordinates

@@ -311,3 +311,25 @@ def test_lagged_stream_with_the_repair_keeps_the_lag(library):
         rows, waits, st = _stream(chainer, library, pools, samples, lag=lag)
         assert len(rows) == 60 and max(waits[:-lag or None]) <= lag
         assert set(np.unique(np.concatenate([r.diagnostics["leg_swap"] for r in rows]))) <= {0.0, 1.0}
+
+
+def test_geometry_with_kept_candidate_rows_equals_a_fresh_model(library):
+    """The chain model keeps the candidates' rows of the last frames; a pool that mixes kept and
+    new candidates gets the geometry a fresh model computes, bit for bit, and old rows go."""
+    from recogpose_plugins.chaining._momentum_viterbi import _ChainModel
+
+    chainer = MomentumViterbi()
+    warm = _ChainModel(library, chainer.params)
+    smp = _samples(1)[0]
+    n = library.n_entries
+    pools = [_pool(i, (np.arange(6) * 5 + i) % n, np.ones(6)) for i in range(6)]
+    pools = [dataclasses.replace(p, mirrored=np.arange(6) % 2 == 1) for p in pools]
+    for pool in pools:
+        got = warm.geometry(pool, smp)
+        want = _ChainModel(library, chainer.params).geometry(pool, smp)
+        for name in ("joints", "frames", "facing", "local", "part", "valid"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+        np.testing.assert_array_equal(got.kin.com, want.kin.com)
+        np.testing.assert_array_equal(got.kin.rot, want.kin.rot)
+    last3 = {int(e) * 2 + int(m) for p in pools[-3:] for e, m in zip(p.entries, p.mirrored)}
+    assert set(warm._rows) == last3
