@@ -550,6 +550,37 @@ class _ChainModel:
         local = np.einsum("knba,knb->kna", r, x - t)
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
+    def flow_cost(self, sample: FlowSamples, g: "_Geom", gp: "_Geom", pool: CandidatePool,
+                  pool_prev: CandidatePool) -> np.ndarray:
+        """Q_flow (eq 15) of every pair (j at f-1, k at f), (K_{f-1}, K_f).
+
+        A candidate's mirror LOS-inverse shows the same silhouette with the depth negated and
+        the sides exchanged, so the rendered flow of the pair (mirror of j, mirror of k) is
+        that of (j, k): its image coordinates are the same products, summed in the same order
+        (per part, then over parts in float64, where the float32 per-part sums add exactly).
+        When both pools hold every candidate with its mirror (the retrievers' pools), only the
+        rows of the unmirrored previous candidates are computed and the others are copied:
+        half the work, the same values.
+        """
+        rows, prev_mirror, cur_mirror = _mirror_rows(pool_prev), None, None
+        if rows is not None:
+            cur_mirror = _mirror_partners(pool)
+            if cur_mirror is not None:
+                prev_mirror = _mirror_partners(pool_prev)
+        if prev_mirror is None:
+            rows = slice(None)
+        half = flow_match_cost(
+            sample.points, sample.flow, sample.height,
+            local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
+            frames_prev=gp.frames[rows], reg_prev=pool_prev.registration[rows],
+        )
+        if prev_mirror is None:
+            return half
+        out = np.empty((len(pool_prev), len(pool)))
+        out[rows] = half
+        out[prev_mirror[rows]] = half[:, cur_mirror]
+        return out
+
     def travel_half(self, fps: float) -> int:
         """Half-width of the travel window in frames (the prior's look-ahead; 0 without the prior)."""
         if self.params.travel_weight <= 0:
@@ -615,12 +646,7 @@ class _ChainModel:
                 if smp.flow is None or smp.points.shape[0] == 0:
                     flow_cache[f] = np.zeros((len(pools[f - 1]), len(pools[f])))
                 else:
-                    g, gp = geom(f), geom(f - 1)
-                    flow_cache[f] = flow_match_cost(
-                        smp.points, smp.flow, smp.height,
-                        local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
-                        frames_prev=gp.frames, reg_prev=pools[f - 1].registration,
-                    )
+                    flow_cache[f] = self.flow_cost(smp, geom(f), geom(f - 1), pools[f], pools[f - 1])
                     if flow_scale != 1.0:
                         flow_cache[f] *= flow_scale
                 flow_cache.pop(f - 2, None)
@@ -764,6 +790,30 @@ class _Geom:
     local: np.ndarray
     part: np.ndarray
     valid: np.ndarray
+
+
+def _mirror_partners(pool: CandidatePool) -> np.ndarray | None:
+    """Index of each candidate's mirror LOS-inverse in the pool (same entry, the other
+    ``mirrored`` flag, same registration), (K,) int64; None unless every candidate has one."""
+    k = len(pool)
+    if k % 2 or int(pool.mirrored.sum()) * 2 != k:
+        return None
+    key = pool.entries.astype(np.int64) * 2 + pool.mirrored
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    if np.unique(sk).shape[0] != k or not (sk[0::2] // 2 == sk[1::2] // 2).all():
+        return None
+    partner = np.empty(k, np.int64)
+    partner[order[0::2]], partner[order[1::2]] = order[1::2], order[0::2]
+    if not np.array_equal(pool.registration[partner], pool.registration):
+        return None
+    return partner
+
+
+def _mirror_rows(pool: CandidatePool) -> np.ndarray | None:
+    """The unmirrored candidates of a pool (ascending indices), None when it has none."""
+    rows = np.flatnonzero(~pool.mirrored)
+    return rows if rows.shape[0] else None
 
 
 def _subpool(pool: CandidatePool, i: int) -> CandidatePool:

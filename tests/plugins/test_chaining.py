@@ -333,3 +333,41 @@ def test_geometry_with_kept_candidate_rows_equals_a_fresh_model(library):
         np.testing.assert_array_equal(got.kin.rot, want.kin.rot)
     last3 = {int(e) * 2 + int(m) for p in pools[-3:] for e, m in zip(p.entries, p.mirrored)}
     assert set(warm._rows) == last3
+
+
+def test_flow_cost_from_the_mirror_symmetry_equals_the_direct_term(library):
+    """With every candidate and its mirror in both pools, Q_flow is computed for the unmirrored
+    previous candidates only and copied to the mirrored ones: the values of the direct eq 15."""
+    from recogpose_core.chain import flow_match_cost
+    from recogpose_plugins.chaining._momentum_viterbi import _ChainModel, _mirror_partners
+
+    model = _ChainModel(library, MomentumViterbi().params)
+    rng = np.random.default_rng(5)
+    xs, ys = np.meshgrid(np.arange(70.0, 131.0, 4.0), np.arange(30.0, 181.0, 6.0))
+    pts = np.c_[xs.ravel(), ys.ravel()]
+    smp = FlowSamples(1, pts, rng.normal(0.0, 1.5, pts.shape), 140.0)
+
+    def paired(index, entries, shift):
+        e = np.repeat(np.asarray(entries, np.int64), 2)
+        reg = np.repeat(np.c_[2.0 + 0.1 * np.arange(len(entries)), 100.0 + shift + np.arange(len(entries)),
+                              100.0 + np.zeros(len(entries))], 2, axis=0)
+        return CandidatePool(index=index, entries=e, mirrored=np.tile([False, True], len(entries)),
+                             registration=reg, q_frame=np.ones(e.shape[0]), n_scored=e.shape[0])
+
+    prev, cur = paired(0, [0, 5, 9], 0.0), paired(1, [1, 6, 9, 13], 1.0)
+    # shuffled order: partners are found wherever they are
+    perm = rng.permutation(len(cur))
+    cur = dataclasses.replace(cur, entries=cur.entries[perm], mirrored=cur.mirrored[perm],
+                              registration=cur.registration[perm], q_frame=cur.q_frame[perm])
+    assert _mirror_partners(prev) is not None and _mirror_partners(cur) is not None
+    g, gp = model.geometry(cur, smp), model.geometry(prev, smp)
+    assert g.valid.any()
+    want = flow_match_cost(pts, smp.flow, smp.height, local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
+                           frames_prev=gp.frames, reg_prev=prev.registration)
+    np.testing.assert_array_equal(model.flow_cost(smp, g, gp, cur, prev), want)
+    # a pool without every mirror: the direct term
+    lone = dataclasses.replace(prev, entries=prev.entries[:-1], mirrored=prev.mirrored[:-1],
+                               registration=prev.registration[:-1], q_frame=prev.q_frame[:-1])
+    assert _mirror_partners(lone) is None
+    gl = model.geometry(lone, smp)
+    np.testing.assert_array_equal(model.flow_cost(smp, g, gl, cur, lone), want[:-1])
