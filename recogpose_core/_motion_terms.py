@@ -132,8 +132,17 @@ def _rotation_log_of(entry) -> np.ndarray:
     return out
 
 
-def pair_velocities(prev: PartKinematics, cur: PartKinematics) -> tuple[np.ndarray, np.ndarray]:
+def pair_velocities(prev: PartKinematics, cur: PartKinematics, *, prev_rows: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Translational and rotational velocity of every part for every (prev, cur) pair.
+
+    Parameters
+    ----------
+    prev, cur : PartKinematics
+        Of K_prev and K_cur candidates.
+    prev_rows : ndarray of int, optional, keyword-only
+        Rotations only for these previous candidates: ``w`` then has ``len(prev_rows)`` rows
+        (their values are those of the full call).
 
     Returns
     -------
@@ -148,10 +157,11 @@ def pair_velocities(prev: PartKinematics, cur: PartKinematics) -> tuple[np.ndarr
         C-contiguous array (the layout :func:`momentum_features` reads).
     """
     v = cur.com[None, :, :, :] - prev.com[:, None, :, :]
-    ka, p = prev.rot.shape[:2]
+    rot_a = prev.rot if prev_rows is None else prev.rot[prev_rows]
+    ka, p = rot_a.shape[:2]
     kb = cur.rot.shape[0]
     # R_a^T R_b as in relative_rotations, its entries laid out as planes (i, j, p, a, b)
-    m = np.ascontiguousarray(_relative_product(prev.rot, cur.rot).reshape(p, ka, 3, kb, 3).transpose(2, 4, 0, 1, 3))
+    m = np.ascontiguousarray(_relative_product(rot_a, cur.rot).reshape(p, ka, 3, kb, 3).transpose(2, 4, 0, 1, 3))
     return v, _rotation_log_of(lambda i, j: m[i, j]).transpose(1, 2, 0, 3)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -550,6 +551,49 @@ class _ChainModel:
         local = np.einsum("knba,knb->kna", r, x - t)
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
+    def pair_motion(self, gp: "_Geom", g: "_Geom", pool_prev: CandidatePool, pool: CandidatePool):
+        """:func:`~recogpose_core._motion_terms.pair_velocities` of every pair (j at f-1, k at f).
+
+        The part rotations of a mirror LOS-inverse are those of the pose reflected in depth
+        with the sides exchanged, so the rotation vectors of the pair (mirror of j, mirror of
+        k) are those of (j, k) with the parts exchanged and fixed components negated
+        (:attr:`mirror_signs`, exact: the same products with their signs flipped). With every
+        candidate and its mirror in both pools, only the unmirrored previous candidates'
+        rotations are computed.
+        """
+        pm, cm, rows = _mirror_partners(pool_prev), _mirror_partners(pool), _mirror_rows(pool_prev)
+        if pm is None or cm is None or rows is None or self.mirror_signs is None:
+            return pair_velocities(gp.kin, g.kin)
+        v, wr = pair_velocities(gp.kin, g.kin, prev_rows=rows)
+        wr = wr.transpose(2, 0, 1, 3)  # (P, rows, K_f, 3), C-contiguous
+        w = np.empty((wr.shape[0], len(pool_prev)) + wr.shape[2:])
+        w[:, rows] = wr
+        w[:, pm[rows]] = (wr[self.part_swap] * self.mirror_signs)[:, :, cm]
+        return v, w.transpose(1, 2, 0, 3)
+
+    @functools.cached_property
+    def mirror_signs(self) -> np.ndarray | None:
+        """Signs (3,) with ``w(mirror j, mirror k)[part] = signs * w(j, k)[swapped part]`` for
+        the rotation vectors of :func:`pair_velocities`, from two library poses and their
+        mirrors; None when no sign pattern holds exactly (then every rotation is computed)."""
+        lib = self.library
+        if int(lib.n_poses) < 2:
+            return None
+        e = np.array([0, (int(lib.n_poses) // 2) * int(lib.n_views) + min(1, int(lib.n_views) - 1)], np.int64)
+        for mirrored in (False, True):
+            j = self.library.joints_camera(e, np.full(2, mirrored))
+            kin = part_kinematics(self.body.part_frames(j), self.com_local)
+            if not mirrored:
+                w = pair_velocities(kin, kin)[1]
+            else:
+                wm = pair_velocities(kin, kin)[1][:, :, self.part_swap]
+        if not (np.abs(w[0, 1]) > 1e-6).any(axis=0).all():  # every component must show its sign
+            return None
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            if np.array_equal(wm * np.array(signs), w):
+                return np.array(signs)
+        return None
+
     def flow_cost(self, sample: FlowSamples, g: "_Geom", gp: "_Geom", pool: CandidatePool,
                   pool_prev: CandidatePool) -> np.ndarray:
         """Q_flow (eq 15) of every pair (j at f-1, k at f), (K_{f-1}, K_f).
@@ -635,7 +679,7 @@ class _ChainModel:
 
         def mom_features(f):  # eq 14 velocity features of the pairs (f-1, f)
             if f not in feat_cache:
-                v, w = pair_velocities(geom(f - 1).kin, geom(f).kin)
+                v, w = self.pair_motion(geom(f - 1), geom(f), pools[f - 1], pools[f])
                 feat_cache[f] = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
                 feat_cache.pop(f - 2, None)
             return feat_cache[f]

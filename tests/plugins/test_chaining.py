@@ -335,7 +335,7 @@ def test_geometry_with_kept_candidate_rows_equals_a_fresh_model(library):
     assert set(warm._rows) == last3
 
 
-def test_flow_cost_from_the_mirror_symmetry_equals_the_direct_term(library):
+def test_flow_and_rotations_from_the_mirror_symmetry_equal_the_direct_terms(library):
     """With every candidate and its mirror in both pools, Q_flow is computed for the unmirrored
     previous candidates only and copied to the mirrored ones: the values of the direct eq 15."""
     from recogpose_core.chain import flow_match_cost
@@ -365,6 +365,15 @@ def test_flow_cost_from_the_mirror_symmetry_equals_the_direct_term(library):
     want = flow_match_cost(pts, smp.flow, smp.height, local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
                            frames_prev=gp.frames, reg_prev=prev.registration)
     np.testing.assert_array_equal(model.flow_cost(smp, g, gp, cur, prev), want)
+    # the rotations of the mirrored pairs from the unmirrored ones: pair_velocities' values
+    from recogpose_core.chain import pair_velocities
+
+    assert model.mirror_signs is not None
+    v, w = pair_velocities(gp.kin, g.kin)
+    v2, w2 = model.pair_motion(gp, g, prev, cur)
+    np.testing.assert_array_equal(v2, v)
+    np.testing.assert_array_equal(w2, w)
+    assert np.abs(w).max() > 0.01
     # a pool without every mirror: the direct term
     lone = dataclasses.replace(prev, entries=prev.entries[:-1], mirrored=prev.mirrored[:-1],
                                registration=prev.registration[:-1], q_frame=prev.q_frame[:-1])
