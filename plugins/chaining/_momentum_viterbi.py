@@ -601,10 +601,11 @@ class _ChainModel:
         A candidate's mirror LOS-inverse shows the same silhouette with the depth negated and
         the sides exchanged, so the rendered flow of the pair (mirror of j, mirror of k) is
         that of (j, k): its image coordinates are the same products, summed in the same order
-        (per part, then over parts in float64, where the float32 per-part sums add exactly).
-        When both pools hold every candidate with its mirror (the retrievers' pools), only the
-        rows of the unmirrored previous candidates are computed and the others are copied:
-        half the work, the same values.
+        per part; the per-part float32 sums are added in float64 in another part order, which
+        is exact unless they span more than about 2^25 (the values matched bit for bit on
+        every frame checked, docs/bench/backspeed.md). When both pools hold every candidate
+        with its mirror (the retrievers' pools), only the rows of the unmirrored previous
+        candidates are computed and the others are copied: half the work.
         """
         rows, prev_mirror, cur_mirror = _mirror_rows(pool_prev), None, None
         if rows is not None:
