@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -23,7 +24,7 @@ from recogpose_core import (
 from recogpose_core import _blas
 from recogpose_core.silhouette import grid_points, silhouette_scale
 from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
-from recogpose_core.chain import BODY_MASS_KG, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
+from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
 from recogpose_core.chain import FORBIDDEN, viterbi2
 
 from recogpose_plugins.smoothing import valid_runs
@@ -485,6 +486,8 @@ class _ChainModel:
         self.depth_maps = library.depth_lowres
         self.map_scale = float(library.lowres_scale)
         self.map_center = np.asarray(library.lowres_center, np.float64)
+        self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # see _candidate_rows
+        self._recent: list[set[int]] = []
 
     @classmethod
     def empty(cls, library, params):
@@ -494,10 +497,33 @@ class _ChainModel:
         return self
 
     # geometry of one frame's candidates --------------------------------------
+    def _candidate_rows(self, entries: np.ndarray, mirrored: np.ndarray):
+        """Camera joints (K, 20, 3), part frames (K, P, 4, 4) and part centres of mass (K, P, 3)
+        of candidates ``(entry, mirrored)``.
+
+        Each candidate's rows depend on it alone (row by row the same arithmetic whatever the
+        batch), so the rows of the candidates of the last three calls are kept and only the
+        others computed: successive pools share most of their candidates.
+        """
+        keys = (np.asarray(entries, np.int64) * 2 + np.asarray(mirrored, bool)).tolist()
+        new = sorted({k for k in keys if k not in self._rows})
+        if new:
+            e = np.array(new, np.int64)
+            joints = self.library.joints_camera(e // 2, (e % 2).astype(bool))
+            frames = self.body.part_frames(joints)
+            com = part_kinematics(frames, self.com_local).com
+            for i, k in enumerate(new):
+                self._rows[k] = (joints[i], frames[i], com[i])
+        rows = [self._rows[k] for k in keys]
+        self._recent = (self._recent + [set(keys)])[-3:]
+        if len(self._rows) > sum(len(r) for r in self._recent):
+            keep = set().union(*self._recent)
+            self._rows = {k: v for k, v in self._rows.items() if k in keep}
+        return tuple(np.stack([r[i] for r in rows]) for i in range(3))
+
     def geometry(self, pool: CandidatePool, sample: FlowSamples):
-        joints = self.library.joints_camera(pool.entries, pool.mirrored)  # (K, 20, 3) units
-        frames = self.body.part_frames(joints)
-        kin = part_kinematics(frames, self.com_local)
+        joints, frames, com = self._candidate_rows(pool.entries, pool.mirrored)  # (K, 20, 3) units, ...
+        kin = PartKinematics(com=com, rot=frames[..., :3, :3], frames=frames)
         facing = facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP)
         reg = pool.registration
         # the body point each candidate shows at every P* point, in part-local coordinates
@@ -524,6 +550,81 @@ class _ChainModel:
         t = frames[k_idx, part, :3, 3]
         local = np.einsum("knba,knb->kna", r, x - t)
         return _Geom(joints, frames, kin, facing, local, part, valid)
+
+    def pair_motion(self, gp: "_Geom", g: "_Geom", pool_prev: CandidatePool, pool: CandidatePool):
+        """:func:`~recogpose_core._motion_terms.pair_velocities` of every pair (j at f-1, k at f).
+
+        The part rotations of a mirror LOS-inverse are those of the pose reflected in depth
+        with the sides exchanged, so the rotation vectors of the pair (mirror of j, mirror of
+        k) are those of (j, k) with the parts exchanged and fixed components negated
+        (:attr:`mirror_signs`, exact: the same products with their signs flipped). With every
+        candidate and its mirror in both pools, only the unmirrored previous candidates'
+        rotations are computed.
+        """
+        pm, cm, rows = _mirror_partners(pool_prev), _mirror_partners(pool), _mirror_rows(pool_prev)
+        if pm is None or cm is None or rows is None or self.mirror_signs is None:
+            return pair_velocities(gp.kin, g.kin)
+        v, wr = pair_velocities(gp.kin, g.kin, prev_rows=rows)
+        wr = wr.transpose(2, 0, 1, 3)  # (P, rows, K_f, 3), C-contiguous
+        w = np.empty((wr.shape[0], len(pool_prev)) + wr.shape[2:])
+        w[:, rows] = wr
+        w[:, pm[rows]] = (wr[self.part_swap] * self.mirror_signs)[:, :, cm]
+        return v, w.transpose(1, 2, 0, 3)
+
+    @functools.cached_property
+    def mirror_signs(self) -> np.ndarray | None:
+        """Signs (3,) with ``w(mirror j, mirror k)[part] = signs * w(j, k)[swapped part]`` for
+        the rotation vectors of :func:`pair_velocities`, from two library poses and their
+        mirrors; None when no sign pattern holds exactly (then every rotation is computed)."""
+        lib = self.library
+        if int(lib.n_poses) < 2:
+            return None
+        e = np.array([0, (int(lib.n_poses) // 2) * int(lib.n_views) + min(1, int(lib.n_views) - 1)], np.int64)
+        for mirrored in (False, True):
+            j = self.library.joints_camera(e, np.full(2, mirrored))
+            kin = part_kinematics(self.body.part_frames(j), self.com_local)
+            if not mirrored:
+                w = pair_velocities(kin, kin)[1]
+            else:
+                wm = pair_velocities(kin, kin)[1][:, :, self.part_swap]
+        if not (np.abs(w[0, 1]) > 1e-6).any(axis=0).all():  # every component must show its sign
+            return None
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            if np.array_equal(wm * np.array(signs), w):
+                return np.array(signs)
+        return None
+
+    def flow_cost(self, sample: FlowSamples, g: "_Geom", gp: "_Geom", pool: CandidatePool,
+                  pool_prev: CandidatePool) -> np.ndarray:
+        """Q_flow (eq 15) of every pair (j at f-1, k at f), (K_{f-1}, K_f).
+
+        A candidate's mirror LOS-inverse shows the same silhouette with the depth negated and
+        the sides exchanged, so the rendered flow of the pair (mirror of j, mirror of k) is
+        that of (j, k): its image coordinates are the same products, summed in the same order
+        per part; the per-part float32 sums are added in float64 in another part order, which
+        is exact unless they span more than about 2^25 (the values matched bit for bit on
+        every frame checked, docs/bench/backspeed.md). When both pools hold every candidate
+        with its mirror (the retrievers' pools), only the rows of the unmirrored previous
+        candidates are computed and the others are copied: half the work.
+        """
+        rows, prev_mirror, cur_mirror = _mirror_rows(pool_prev), None, None
+        if rows is not None:
+            cur_mirror = _mirror_partners(pool)
+            if cur_mirror is not None:
+                prev_mirror = _mirror_partners(pool_prev)
+        if prev_mirror is None:
+            rows = slice(None)
+        half = flow_match_cost(
+            sample.points, sample.flow, sample.height,
+            local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
+            frames_prev=gp.frames[rows], reg_prev=pool_prev.registration[rows],
+        )
+        if prev_mirror is None:
+            return half
+        out = np.empty((len(pool_prev), len(pool)))
+        out[rows] = half
+        out[prev_mirror[rows]] = half[:, cur_mirror]
+        return out
 
     def travel_half(self, fps: float) -> int:
         """Half-width of the travel window in frames (the prior's look-ahead; 0 without the prior)."""
@@ -579,7 +680,7 @@ class _ChainModel:
 
         def mom_features(f):  # eq 14 velocity features of the pairs (f-1, f)
             if f not in feat_cache:
-                v, w = pair_velocities(geom(f - 1).kin, geom(f).kin)
+                v, w = self.pair_motion(geom(f - 1), geom(f), pools[f - 1], pools[f])
                 feat_cache[f] = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
                 feat_cache.pop(f - 2, None)
             return feat_cache[f]
@@ -590,12 +691,7 @@ class _ChainModel:
                 if smp.flow is None or smp.points.shape[0] == 0:
                     flow_cache[f] = np.zeros((len(pools[f - 1]), len(pools[f])))
                 else:
-                    g, gp = geom(f), geom(f - 1)
-                    flow_cache[f] = flow_match_cost(
-                        smp.points, smp.flow, smp.height,
-                        local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
-                        frames_prev=gp.frames, reg_prev=pools[f - 1].registration,
-                    )
+                    flow_cache[f] = self.flow_cost(smp, geom(f), geom(f - 1), pools[f], pools[f - 1])
                     if flow_scale != 1.0:
                         flow_cache[f] *= flow_scale
                 flow_cache.pop(f - 2, None)
@@ -644,13 +740,15 @@ class _ChainModel:
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
         u1, _, _, q_mom, q_flow = self.terms(chosen, samples, fps=fps)
         nan = np.full(n, np.nan)
+        # frame by frame, so each chosen frame's geometry is made once (the caches hold three frames)
+        motion = [(q_mom(f)[0, 0, 0], q_flow(f)[0, 0]) for f in range(2, n)]
         terms = {
             "q_frame": np.array([u1(f)[0] for f in range(n)]),
             "q_travel": np.array([c[0] for c in self.travel_costs(chosen, rates)]) if prior else nan,
             "approach": nan if rates is None else rates[0],
             "lateral": nan if rates is None else rates[1],
-            "q_mom": np.array([np.nan, np.nan] + [q_mom(f)[0, 0, 0] for f in range(2, n)])[:n],
-            "q_flow": np.array([np.nan, np.nan] + [q_flow(f)[0, 0] for f in range(2, n)])[:n],
+            "q_mom": np.array([np.nan, np.nan] + [m for m, _ in motion])[:n],
+            "q_flow": np.array([np.nan, np.nan] + [fl for _, fl in motion])[:n],
             "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),
         }
         return path, terms
@@ -737,6 +835,30 @@ class _Geom:
     local: np.ndarray
     part: np.ndarray
     valid: np.ndarray
+
+
+def _mirror_partners(pool: CandidatePool) -> np.ndarray | None:
+    """Index of each candidate's mirror LOS-inverse in the pool (same entry, the other
+    ``mirrored`` flag, same registration), (K,) int64; None unless every candidate has one."""
+    k = len(pool)
+    if k % 2 or int(pool.mirrored.sum()) * 2 != k:
+        return None
+    key = pool.entries.astype(np.int64) * 2 + pool.mirrored
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    if np.unique(sk).shape[0] != k or not (sk[0::2] // 2 == sk[1::2] // 2).all():
+        return None
+    partner = np.empty(k, np.int64)
+    partner[order[0::2]], partner[order[1::2]] = order[1::2], order[0::2]
+    if not np.array_equal(pool.registration[partner], pool.registration):
+        return None
+    return partner
+
+
+def _mirror_rows(pool: CandidatePool) -> np.ndarray | None:
+    """The unmirrored candidates of a pool (ascending indices), None when it has none."""
+    rows = np.flatnonzero(~pool.mirrored)
+    return rows if rows.shape[0] else None
 
 
 def _subpool(pool: CandidatePool, i: int) -> CandidatePool:

@@ -311,3 +311,72 @@ def test_lagged_stream_with_the_repair_keeps_the_lag(library):
         rows, waits, st = _stream(chainer, library, pools, samples, lag=lag)
         assert len(rows) == 60 and max(waits[:-lag or None]) <= lag
         assert set(np.unique(np.concatenate([r.diagnostics["leg_swap"] for r in rows]))) <= {0.0, 1.0}
+
+
+def test_geometry_with_kept_candidate_rows_equals_a_fresh_model(library):
+    """The chain model keeps the candidates' rows of the last frames; a pool that mixes kept and
+    new candidates gets the geometry a fresh model computes, bit for bit, and old rows go."""
+    from recogpose_plugins.chaining._momentum_viterbi import _ChainModel
+
+    chainer = MomentumViterbi()
+    warm = _ChainModel(library, chainer.params)
+    smp = _samples(1)[0]
+    n = library.n_entries
+    pools = [_pool(i, (np.arange(6) * 5 + i) % n, np.ones(6)) for i in range(6)]
+    pools = [dataclasses.replace(p, mirrored=np.arange(6) % 2 == 1) for p in pools]
+    for pool in pools:
+        got = warm.geometry(pool, smp)
+        want = _ChainModel(library, chainer.params).geometry(pool, smp)
+        for name in ("joints", "frames", "facing", "local", "part", "valid"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+        np.testing.assert_array_equal(got.kin.com, want.kin.com)
+        np.testing.assert_array_equal(got.kin.rot, want.kin.rot)
+    last3 = {int(e) * 2 + int(m) for p in pools[-3:] for e, m in zip(p.entries, p.mirrored)}
+    assert set(warm._rows) == last3
+
+
+def test_flow_and_rotations_from_the_mirror_symmetry_equal_the_direct_terms(library):
+    """With every candidate and its mirror in both pools, Q_flow is computed for the unmirrored
+    previous candidates only and copied to the mirrored ones: the values of the direct eq 15."""
+    from recogpose_core.chain import flow_match_cost
+    from recogpose_plugins.chaining._momentum_viterbi import _ChainModel, _mirror_partners
+
+    model = _ChainModel(library, MomentumViterbi().params)
+    rng = np.random.default_rng(5)
+    xs, ys = np.meshgrid(np.arange(70.0, 131.0, 4.0), np.arange(30.0, 181.0, 6.0))
+    pts = np.c_[xs.ravel(), ys.ravel()]
+    smp = FlowSamples(1, pts, rng.normal(0.0, 1.5, pts.shape), 140.0)
+
+    def paired(index, entries, shift):
+        e = np.repeat(np.asarray(entries, np.int64), 2)
+        reg = np.repeat(np.c_[2.0 + 0.1 * np.arange(len(entries)), 100.0 + shift + np.arange(len(entries)),
+                              100.0 + np.zeros(len(entries))], 2, axis=0)
+        return CandidatePool(index=index, entries=e, mirrored=np.tile([False, True], len(entries)),
+                             registration=reg, q_frame=np.ones(e.shape[0]), n_scored=e.shape[0])
+
+    prev, cur = paired(0, [0, 5, 9], 0.0), paired(1, [1, 6, 9, 13], 1.0)
+    # shuffled order: partners are found wherever they are
+    perm = rng.permutation(len(cur))
+    cur = dataclasses.replace(cur, entries=cur.entries[perm], mirrored=cur.mirrored[perm],
+                              registration=cur.registration[perm], q_frame=cur.q_frame[perm])
+    assert _mirror_partners(prev) is not None and _mirror_partners(cur) is not None
+    g, gp = model.geometry(cur, smp), model.geometry(prev, smp)
+    assert g.valid.any()
+    want = flow_match_cost(pts, smp.flow, smp.height, local_cur=g.local, part_cur=g.part, valid_cur=g.valid,
+                           frames_prev=gp.frames, reg_prev=prev.registration)
+    np.testing.assert_array_equal(model.flow_cost(smp, g, gp, cur, prev), want)
+    # the rotations of the mirrored pairs from the unmirrored ones: pair_velocities' values
+    from recogpose_core.chain import pair_velocities
+
+    assert model.mirror_signs is not None
+    v, w = pair_velocities(gp.kin, g.kin)
+    v2, w2 = model.pair_motion(gp, g, prev, cur)
+    np.testing.assert_array_equal(v2, v)
+    np.testing.assert_array_equal(w2, w)
+    assert np.abs(w).max() > 0.01
+    # a pool without every mirror: the direct term
+    lone = dataclasses.replace(prev, entries=prev.entries[:-1], mirrored=prev.mirrored[:-1],
+                               registration=prev.registration[:-1], q_frame=prev.q_frame[:-1])
+    assert _mirror_partners(lone) is None
+    gl = model.geometry(lone, smp)
+    np.testing.assert_array_equal(model.flow_cost(smp, g, gl, cur, lone), want[:-1])
