@@ -1,16 +1,19 @@
-"""The chainer's additions beyond the paper, measured: frame-rate normalization and leg-side
-repair (``momentum_viterbi`` params, docs/chaining.md).
+"""The additions after retrieval, measured: the chainer's frame-rate normalization and leg-side
+repair (``momentum_viterbi`` params, docs/chaining.md) and the limb refinement (the ``[refiner]``
+stage ``silhouette_fit``, docs/refinement.md).
 
 Every clip is run once through the front half of the ``recogpose`` pipeline (segmentation,
 flow, features, retrieval) with its leave-one-clip-out library; the candidate pools and what
-the chainer keeps per frame (``observe``) are cached, and the chain and the smoother are then
-re-run for every variant of the chainer's params (only they differ), so each variant's
-chain CPU time is measured alone. Variants:
+the chainer and the refiner keep per frame (their ``observe``) are cached, and the chain, the
+refiner and the smoother are then re-run for every variant (only they differ), so each
+variant's chain and refinement CPU times are measured alone. Variants:
 
 * ``main``: the ``recogpose`` chainer without this benchmark's additions;
 * ``+ rate``: the motion terms at the library's frame spacing (``rate_normalize``);
 * ``+ swaps only``: the leg-side repair (``swap_repair``) alone;
-* ``recogpose``: both, the preset as shipped.
+* ``chained``: both, without the refiner (``[refiner] plugin = "none"``);
+* ``recogpose``: the preset as shipped (both, and ``silhouette_fit``);
+* ``refine (bone length)``: the preset with the refiner's ``depth = "bone_length"``.
 
 Clips: the suite entries whose libraries are given (``--only``; default three: a walk at 45
 degrees, a walk toward the camera, a run), each synthesized at 60, 30 and 25 fps
@@ -45,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_tracking import Runner, config_key, with_library  # noqa: E402
 
 from recogpose_core import HUMANEVA_JOINTS  # noqa: E402
-from recogpose_core.evaluation import evaluate  # noqa: E402
+from recogpose_core.evaluation import evaluate, joint_errors_2d  # noqa: E402
 from recogpose_core.io import write_bytes_atomic  # noqa: E402
 from recogpose_core.pipeline import track_frames  # noqa: E402
 from recogpose_core.io import read_video, video_info  # noqa: E402
@@ -59,13 +62,17 @@ DEFAULT_CLIPS = ("walk_05_h045", "walk_01_h000", "run_01_h150")
 RATES = (60, 30, 25)
 #: chainer params switched off in each variant (the rest as in the ``recogpose`` preset)
 OFF = {"rate_normalize": False, "swap_repair": False}
+NONE = ("none", {})
+#: variant -> (chainer param overrides, (refiner plugin, refiner params))
 VARIANTS = {
-    "main": dict(OFF),
-    "+ rate": {**OFF, "rate_normalize": True},
-    "+ swaps only": {**OFF, "swap_repair": True},
-    "recogpose": {},
+    "main": (dict(OFF), NONE),
+    "+ rate": ({**OFF, "rate_normalize": True}, NONE),
+    "+ swaps only": ({**OFF, "swap_repair": True}, NONE),
+    "chained": ({}, NONE),
+    "recogpose": ({}, None),  # None: the preset's [refiner] table
+    "refine (bone length)": ({}, ("silhouette_fit", {"depth": "bone_length"})),
 }
-CAPTURE_VERSION = "1"  # bump when the chainer's observe() changes what it keeps
+CAPTURE_VERSION = "2"  # bump when the chainer's or the refiner's observe() changes what it keeps
 
 
 @dataclass
@@ -91,12 +98,28 @@ class _Recorder:
         return self.chainer.chain(pools, kept, library, fps=fps)
 
 
+class _RefineRecorder:
+    """A refiner stand-in that keeps the samples its refiner's ``observe`` returns."""
+
+    def __init__(self, refiner):
+        self.refiner = refiner
+        self.kept = None
+
+    def observe(self, observation):
+        return self.refiner.observe(observation)
+
+    def refine(self, track, samples, library, *, fps):
+        self.kept = list(samples)
+        return track
+
+
 def capture(runner: Runner, cfg, clip: Clip):
     """Pools and kept observations of one clip (cached under ``cache/bench_refine``)."""
     gt = load_ground_truth(clip.directory)
     clip_id = hashlib.sha256((clip.directory / "gt.json").read_bytes()).hexdigest()[:16]
     # the chain's params do not change what is captured, except the grid of observe()
-    front = cfg.model_copy(update={"chainer": StageTable(plugin=cfg.chainer.plugin, n_grid=cfg.chainer.params.get("n_grid", 200))})
+    front = cfg.model_copy(update={"chainer": StageTable(plugin=cfg.chainer.plugin, n_grid=cfg.chainer.params.get("n_grid", 200)),
+                                   "refiner": StageTable(plugin="silhouette_fit", grid_rows=cfg.refiner.params.get("grid_rows", 96))})
     key = config_key(front, gt.video_path, extra=f"{clip_id} capture {CAPTURE_VERSION}")
     path = runner.cache / "bench_refine" / f"{key}.pkl"
     lib = runner.library(cfg)
@@ -106,32 +129,64 @@ def capture(runner: Runner, cfg, clip: Clip):
     pipe = build_pipeline(cfg, runner.catalog)
     stages = pipe
     rec = _Recorder(stages.chainer)
-    stages = replace(stages, chainer=rec)
+    fit = runner.catalog.get("refiner", "silhouette_fit")
+    rrec = _RefineRecorder(fit(fit.Params(grid_rows=cfg.refiner.params.get("grid_rows", 96))))
+    stages = replace(stages, chainer=rec, refiner=rrec)
     bg = clip.directory / "background.mp4"
     info = video_info(gt.video_path)
     c0 = time.process_time()
     track_frames(read_video(gt.video_path), stages, lib, fps=info.fps,
                  background=read_video(bg) if bg.is_file() else None)
-    data = {"pools": rec.pools, "kept": rec.kept, "fps": float(info.fps), "front_cpu_s": time.process_time() - c0}
+    data = {"pools": rec.pools, "kept": rec.kept, "refine_kept": rrec.kept, "fps": float(info.fps),
+            "front_cpu_s": time.process_time() - c0}
     path.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(path, pickle.dumps(data))
     return data, lib, gt
 
 
-def run_variant(runner: Runner, cfg, data, lib, gt, overrides: dict):
-    """Chain + smooth one captured clip with the chainer's params updated; (eval, raw eval, cpu s, mirrored)."""
+@dataclass
+class Outcome:
+    """One variant on one clip."""
+
+    ev: object          # EvaluationResult of the smoothed track
+    raw: object         # EvaluationResult of the track before smoothing
+    chain_cpu: float    # s
+    mirrored: np.ndarray
+    refine_cpu: float   # s
+    refine_px: np.ndarray  # per frame mean joint shift of the refiner (NaN where none)
+    per_joint_2d: np.ndarray  # (F_valid, 15) px
+
+
+def joint_errors_2d_of(track, gt) -> np.ndarray:
+    """Per-joint 2D errors (px) of the track's valid frames, (F_valid, 15)."""
+    ok = np.asarray(track.valid) & np.isfinite(track.joints_2d).all(axis=(1, 2))
+    fi = np.asarray(track.frame_index)[ok]
+    return joint_errors_2d(track.joints_2d[ok], gt.joints_2d[fi])
+
+
+def run_variant(runner: Runner, cfg, data, lib, gt, overrides: dict, refiner, chained: dict) -> Outcome:
+    """Chain (reused from ``chained`` when an earlier variant had the same chainer params), refine
+    and smooth one captured clip."""
     chain_params = {**cfg.chainer.params, **overrides}
     cat = runner.catalog
-    cls = cat.get("chainer", cfg.chainer.plugin)
-    chainer = cls(cls.Params(**chain_params))
+    key = repr(sorted(chain_params.items()))
+    if key not in chained:
+        cls = cat.get("chainer", cfg.chainer.plugin)
+        chainer = cls(cls.Params(**chain_params))
+        c0 = time.process_time()
+        chained[key] = (chainer.chain(data["pools"], data["kept"], lib, fps=data["fps"]), time.process_time() - c0)
+    raw, cpu = chained[key]
+    plugin, params = (cfg.refiner.plugin, dict(cfg.refiner.params)) if refiner is None else refiner
+    rcls = cat.get("refiner", plugin)
+    c0 = time.process_time()
+    raw = rcls(rcls.Params(**params)).refine(raw, data["refine_kept"], lib, fps=data["fps"])
+    rcpu = time.process_time() - c0
     smoother_cls = cat.get("smoother", cfg.smoother.plugin)
     smoother = smoother_cls(smoother_cls.Params(**cfg.smoother.params))
-    c0 = time.process_time()
-    raw = chainer.chain(data["pools"], data["kept"], lib, fps=data["fps"])
-    cpu = time.process_time() - c0
     track = smoother.smooth(raw)
     mir = np.asarray(raw.diagnostics.get("mirrored", np.full(len(raw.valid), np.nan)), float)
-    return evaluate(track, gt), evaluate(raw, gt), cpu, mir
+    shift = np.asarray(raw.diagnostics.get("refine_px", np.full(len(raw.valid), np.nan)), float)
+    return Outcome(evaluate(track, gt), evaluate(raw, gt), cpu, mir, rcpu, shift, joint_errors_2d_of(track, gt))
 
 
 def main(argv=None) -> int:
@@ -181,10 +236,11 @@ def main(argv=None) -> int:
 
         cfg = with_library(base, lib_cfg, SimpleNamespace(library_clips=clip.library_clips), cat)
         data, lib, gt = capture(runner, cfg, clip)
-        for v, over in VARIANTS.items():
-            results[(clip.name, clip.fps_label, v)] = run_variant(runner, cfg, data, lib, gt, over)
+        chained: dict = {}
+        for v, (over, refiner) in VARIANTS.items():
+            results[(clip.name, clip.fps_label, v)] = run_variant(runner, cfg, data, lib, gt, over, refiner, chained)
             if not args.quiet:
-                e = results[(clip.name, clip.fps_label, v)][0]
+                e = results[(clip.name, clip.fps_label, v)].ev
                 print(f"{clip.name:<16} {clip.fps_label:<16} {v:<10} {np.nanmean(e.error_3d_cm):6.2f} cm", flush=True)
     text = report(clips, results, rates, names, cmd="python benchmarks/bench_refine.py " + " ".join(sys.argv[1:] if argv is None else argv),
                   wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()))
@@ -195,51 +251,72 @@ def main(argv=None) -> int:
 
 
 def _pool(results, keys, attr="error_3d_cm"):
-    v = np.concatenate([getattr(results[k][0], attr) for k in keys])
+    v = np.concatenate([getattr(results[k].ev, attr) for k in keys])
     return v[np.isfinite(v)]
+
+
+def _per_joint(results, keys):
+    """Per-joint 3D (cm) and 2D (px) means over the frames of ``keys`` pooled, (15,) each."""
+    w3 = [(results[k].ev.per_joint_3d_cm, int(results[k].ev.valid.sum())) for k in keys]
+    j3 = sum(p * w for p, w in w3) / max(sum(w for _, w in w3), 1)
+    j2 = np.concatenate([results[k].per_joint_2d for k in keys]).mean(axis=0)
+    return j3, j2
 
 
 def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
     variants = list(VARIANTS)
     labels = sorted({c.fps_label for c in clips}, key=lambda s: (not s[:2].isdigit(), -int(s.split()[0])))
-    lines = ["# Chainer additions: frame rate and leg sides", "", f"Command: `{cmd}`", "",
-             "Front half of the `recogpose` pipeline run once per clip (leave-one-clip-out library, Table 2 I "
-             "density, raster); the chain and smoother re-run per variant of the chainer's params "
-             "(docs/chaining.md). Errors after smoothing, frames pooled. *mirrored* = frames on mirrored library "
-             "entries; *chain ms* = CPU ms per frame of `chain` (one BLAS thread).", ""]
+    lines = ["# After retrieval: frame rate, leg sides and limb refinement", "", f"Command: `{cmd}`", "",
+             "Front half of the `recogpose` pipeline run once per clip (leave-one-clip-out library of the ten BVH "
+             "clips, Table 2 I density, raster); the chain, the refiner and the smoother re-run per variant "
+             "(docs/chaining.md, docs/refinement.md). Errors after smoothing, frames pooled. *mirrored* = frames on "
+             "mirrored library entries; *chain ms* / *refine ms* = CPU ms per frame of `chain` (one BLAS thread) "
+             "and of the refiner; *shift* = the refiner's mean joint displacement (px).", "",
+             "Variants: `main` = the `recogpose` chainer without `rate_normalize` and `swap_repair`; `+ rate`, "
+             "`+ swaps only` = one of them; `chained` = both, no refiner; `recogpose` = the preset as shipped (both, "
+             "and `[refiner] plugin = \"silhouette_fit\"` with its defaults); `refine (bone length)` = the preset "
+             "with the refiner's `depth = \"bone_length\"`.", ""]
     lines += ["## Per frame rate", "",
-              "| frames | variant | clips | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | mirrored | chain CPU ms/frame |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| frames | variant | clips | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | 2D median px | mirrored | "
+              "chain CPU ms/frame | refine CPU ms/frame | shift px |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lab in labels:
         cl = [c for c in clips if c.fps_label == lab]
         for v in variants:
             keys = [(c.name, c.fps_label, v) for c in cl]
             e3 = _pool(results, keys)
             e2 = _pool(results, keys, "error_2d_px")
-            mir = np.concatenate([results[k][3] for k in keys])
+            mir = np.concatenate([results[k].mirrored for k in keys])
             mir = mir[np.isfinite(mir)]
-            nfr = sum(len(results[k][3]) for k in keys)
-            ms = 1000 * sum(results[k][2] for k in keys) / max(nfr, 1)
+            nfr = sum(len(results[k].mirrored) for k in keys)
+            ms = 1000 * sum(results[k].chain_cpu for k in keys) / max(nfr, 1)
+            rms = 1000 * sum(results[k].refine_cpu for k in keys) / max(nfr, 1)
+            sh = np.concatenate([results[k].refine_px for k in keys])
+            sh = f"{np.nanmean(sh):.1f}" if np.isfinite(sh).any() else "-"
             lines.append(f"| {lab} | {v} | {len(cl)} | {e3.size} | {e3.mean():.2f} | {np.median(e3):.2f} | "
-                         f"{100 * np.mean(e3 > 10):.1f}% | {e2.mean():.1f} | {100 * mir.mean():.0f}% | {ms:.1f} |")
-    lines += ["", "## Per clip (3D mean cm)", "",
+                         f"{100 * np.mean(e3 > 10):.1f}% | {e2.mean():.1f} | {np.median(e2):.1f} | {100 * mir.mean():.0f}% | "
+                         f"{ms:.1f} | {rms:.1f} | {sh} |")
+    lines += ["", "## Per clip (3D mean cm / 2D px)", "",
               "| clip | frames | " + " | ".join(variants) + " |", "|---|---|" + "---|" * len(variants)]
     for c in clips:
         lines.append(f"| {c.name} | {c.fps_label} | " + " | ".join(
-            f"{np.nanmean(results[(c.name, c.fps_label, v)][0].error_3d_cm):.2f}" for v in variants) + " |")
-    lines += ["", "## Per joint (3D cm, all clips and rates pooled by frame)", "",
-              "| joint | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
-    pj = {}
-    for v in variants:
-        rows = []
-        for c in clips:
-            r = results[(c.name, c.fps_label, v)][0]
-            w = int(r.valid.sum())
-            rows.append((r.per_joint_3d_cm, w))
-        tot = sum(w for _, w in rows)
-        pj[v] = sum(p * w for p, w in rows) / max(tot, 1)
-    for j, name in enumerate(HUMANEVA_JOINTS):
-        lines.append(f"| {name} | " + " | ".join(f"{pj[v][j]:.1f}" for v in variants) + " |")
+            f"{np.nanmean(results[(c.name, c.fps_label, v)].ev.error_3d_cm):.2f} / "
+            f"{np.nanmean(results[(c.name, c.fps_label, v)].ev.error_2d_px):.1f}" for v in variants) + " |")
+    for title, sel in (("suite clips, all rates", lambda c: not c.fps_label.endswith("(second set)")),
+                       ("second set", lambda c: c.fps_label.endswith("(second set)"))):
+        cl = [c for c in clips if sel(c)]
+        if not cl:
+            continue
+        pj = {v: _per_joint(results, [(c.name, c.fps_label, v) for c in cl]) for v in variants}
+        lines += ["", f"## Per joint, {title} (3D cm / 2D px, frames pooled; 3D above the 8 cm target in bold)", "",
+                  "| joint | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
+        for j, name in enumerate(HUMANEVA_JOINTS):
+            cells = []
+            for v in variants:
+                a, b = pj[v][0][j], pj[v][1][j]
+                cells.append((f"**{a:.1f}**" if a > 8 else f"{a:.1f}") + f" / {b:.1f}")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("| **joints above 8 cm** | " + " | ".join(str(int(np.sum(pj[v][0] > 8))) for v in variants) + " |")
     lines += ["", "## 25 / 30 / 60 fps (same motions and cameras; suite clips only)", "",
               "| variant | " + " | ".join(f"{r} fps" for r in rates) + " | worst gap to 60 fps |",
               "|---|" + "---|" * (len(rates) + 1)]
@@ -249,19 +326,20 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
         lines.append(f"| {v} | " + " | ".join(f"{m[r]:.2f}" for r in rates) + f" | {gap:.2f} cm |")
     lines += ["", "## Notes", "",
               "- `+ rate` changes nothing at 60 fps (bit for bit: the scale is 1); `+ swaps only` repairs with "
-              "Q_mom at the library's spacing too, so it differs from `recogpose` only in the chain itself.",
+              "Q_mom at the library's spacing too, so it differs from `chained` only in the chain itself.",
               "- The leg-side repair fixes runs the chain enters or leaves abruptly (the legs' velocities reverse "
               "there). A *stutter-step* that the chain enters smoothly (the legs drift into the exchanged "
               "phase, little change of momentum) is left: it needs a model of the gait cycle's regularity, "
-              "which is not built.",
-              "- Limb refinement (per-limb registration against the silhouette) is not in this branch: fitting "
-              "the shin, forearm and neck directions to the grid points inside the silhouette moved the "
-              "pooled errors by less than 0.05 cm (an exploratory script, not kept); the ankles' and head's errors are dominated by a systematic "
-              "vertical 2D offset (the library skeleton's proportions, another part of the same issue).", ""]
+              "which is not built.", ""]
+    lines += NOTES
     lines += ["", f"Finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {wall / 60:.1f} min wall, "
               f"{cpu / 60:.1f} min CPU (this process; captures cached earlier are reused); load average "
               f"{load[0][0]:.1f} at the start, {load[1][0]:.1f} at the end, on 2 shared cores.", ""]
     return "\n".join(lines)
+
+
+#: notes on the refiner's figures (written after reading them)
+NOTES: list[str] = []
 
 
 if __name__ == "__main__":

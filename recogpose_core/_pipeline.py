@@ -19,7 +19,7 @@ from ._boundary import extract_boundary
 from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 
-__all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "run_ahead"]
+__all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead"]
 
 
 def _pipeline_class() -> type:
@@ -124,12 +124,12 @@ class TrackingResult:
     track : PoseTrack
         Smoothed track.
     raw_track : PoseTrack
-        Track before smoothing (the chained library poses).
+        Track before smoothing (the chained library poses, refined by the ``[refiner]`` stage).
     pools : list of CandidatePool or None
         Per frame (empty when streamed: a stream keeps only the undecided frames' pools).
     reports : list of FrameReport
     timings : dict of str to float
-        Total seconds spent per stage (segment, flow, features, retrieve, chain, smooth).
+        Total seconds spent per stage (segment, flow, features, retrieve, chain, refine, smooth).
     stream : StreamStats or None
         How a streamed run decided its frames.
     target : str or None
@@ -230,6 +230,9 @@ def track_frames(
     prev_frame: Frame | None = None
     prev_pool: CandidatePool | None = None
     chain_stream = None
+    refine_stream = None             # streamed: the refiner's state
+    refine_kept: list[Any] = []      # offline: the refiner's sample of every frame
+    refine_wait: dict[int, Any] = {} # streamed: samples of the frames the chain has not decided
     skip = 0                         # frames done before a resumed run
     if streaming:
         chain_stream = stages.chainer.stream(library, fps=fps, lag_frames=lag_frames)
@@ -238,10 +241,12 @@ def track_frames(
 
             raise ConfigError(f"chainer {stages.chainer.name!r} cannot stream its decisions; "
                               "track without --jsonl / --lag, or use momentum_viterbi")
+        refine_stream = stages.refiner.start(library, fps=fps)
         if checkpoint is not None and checkpoint.state is not None:
             st = checkpoint.state
             chain_stream = st["chain"]
             chain_stream.attach(library)
+            refine_stream, refine_wait = st["refine"], dict(st["refine_wait"])
             prev_pool, skip, prev_frame = st["prev_pool"], int(st["consumed"]), st["prev_frame"]
             for d in checkpoint.done:
                 if d["rows"] is not None:
@@ -260,6 +265,9 @@ def track_frames(
             yield fr
 
     def emit(new_rows):
+        t = time.perf_counter()
+        new_rows = [refine_stream.push(row, refine_wait.pop(int(row.frame_index[0]), None)) for row in new_rows]
+        timings["refine"] += time.perf_counter() - t
         for row in new_rows:
             on_row(row) if on_row is not None else None
             latency.append(time.perf_counter() - read_at.pop(int(row.frame_index[0]), time.perf_counter()))
@@ -323,6 +331,7 @@ def track_frames(
             pool = None
             t = time.perf_counter()
             sample = stages.chainer.observe(obs)
+            refined = stages.refiner.observe(obs)
             status = "no_person" if chosen is None or chosen.ok else chosen.status
             reports.append(FrameReport(frame.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
             prev_pool = None  # recovery: global search on the next person frame
@@ -341,15 +350,20 @@ def track_frames(
             pool = stages.retriever.retrieve(obs, library, features=stages.features, previous=prev_pool)
             timings["retrieve"] += time.perf_counter() - t
             t = time.perf_counter()
+            refined = stages.refiner.observe(obs)
+            timings["refine"] += time.perf_counter() - t
+            t = time.perf_counter()
             sample = stages.chainer.observe(obs)
             ok = len(pool) > 0
             reports.append(FrameReport(frame.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
             prev_pool = pool if ok else None
         if chain_stream is not None:
+            refine_wait[frame.index] = refined
             emit(chain_stream.push(pool, sample, index=frame.index))
         else:
             pools.append(pool)
             kept.append(sample)
+            refine_kept.append(refined)
         timings["chain"] += time.perf_counter() - t
         prev_frame = frame
         if progress is not None:
@@ -359,7 +373,8 @@ def track_frames(
                 chunks.append(concat_rows(rows, fps=fps))
                 rows.clear()
             new = chunks[n_chunks:]
-            checkpoint.save({"consumed": consumed, "chain": chain_stream, "prev_pool": prev_pool, "prev_frame": prev_frame},
+            checkpoint.save({"consumed": consumed, "chain": chain_stream, "prev_pool": prev_pool, "prev_frame": prev_frame,
+                             "refine": refine_stream, "refine_wait": dict(refine_wait)},
                             {"rows": _plain(concat_rows(new, fps=fps)) if new else None, "reports": reports[n_reports:],
                              "latency": latency[n_latency:]})
             n_chunks, n_reports, n_latency = len(chunks), len(reports), len(latency)
@@ -382,6 +397,11 @@ def track_frames(
                              np.asarray(latency, np.float32))
     else:
         raw = stages.chainer.chain(pools, kept, library, fps=fps)
+        timings["chain"] += time.perf_counter() - t
+        t = time.perf_counter()
+        raw = stages.refiner.refine(raw, refine_kept, library, fps=fps)
+        timings["refine"] += time.perf_counter() - t
+        t = time.perf_counter()
     timings["chain"] += time.perf_counter() - t
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)
@@ -417,6 +437,31 @@ def concat_rows(rows: list[PoseTrack], *, fps: float) -> PoseTrack:
         facing_deg=np.concatenate([r.facing_deg for r in rows]),
         diagnostics={k: np.concatenate([r.diagnostics[k] for r in rows]) for k in keys},
     )
+
+
+def track_row(track: PoseTrack, i: int) -> PoseTrack:
+    """Row ``i`` of a track as a one-frame track (the form :meth:`Chainer.stream` hands out).
+
+    Parameters
+    ----------
+    track : PoseTrack
+    i : int
+
+    Returns
+    -------
+    PoseTrack
+        One frame; the optional per-frame fields (``root_world``, ``contacts``) sliced too.
+    """
+    n = len(track)
+    if not -n <= i < n:
+        raise IndexError(f"row {i} of a {n}-frame track")
+    sl = slice(i, i + 1) if i >= 0 else slice(n + i, n + i + 1)
+    return PoseTrack(
+        fps=track.fps, frame_index=track.frame_index[sl], valid=track.valid[sl], joints_3d=track.joints_3d[sl],
+        joints_2d=track.joints_2d[sl], facing_deg=track.facing_deg[sl],
+        diagnostics={k: v[sl] for k, v in track.diagnostics.items()},
+        root_world=None if track.root_world is None else track.root_world[sl],
+        contacts=None if track.contacts is None else track.contacts[sl], skeleton=track.skeleton)
 
 
 def _plain(track: PoseTrack) -> dict:

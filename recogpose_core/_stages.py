@@ -44,6 +44,7 @@ __all__ = [
     "Feature",
     "Retriever",
     "Chainer",
+    "Refiner",
     "Smoother",
     "STAGE_KINDS",
     "STAGE_BASES",
@@ -372,6 +373,57 @@ class Chainer(Stage):
         return None
 
 
+class Refiner(Stage):
+    """Refines each chained pose locally against its frame's observation (not in the paper).
+
+    Runs between the chainer and the smoother, frame by frame in frame order, so that the
+    offline and the streamed track are the same: :meth:`observe` reduces a frame's
+    observation to what the refinement needs (called on every frame, like
+    :meth:`Chainer.observe`), and :meth:`start` returns the per-video state, whose
+    ``push(row, sample) -> PoseTrack`` refines one one-frame row (``row`` as the chainer
+    decided it, ``sample`` that frame's :meth:`observe` value) and may keep what the next
+    frame needs (a temporal prior). The state must be picklable (streamed checkpoints).
+    """
+
+    kind: ClassVar[str] = "refiner"
+
+    def observe(self, observation: Observation) -> Any:
+        """Reduce one frame's observation to what :meth:`start`'s ``push`` needs (default: None)."""
+        return None
+
+    @abc.abstractmethod
+    def start(self, library: "PoseLibrary", *, fps: float):
+        """The state of one video: an object with ``push(row, sample) -> PoseTrack``.
+
+        ``row`` is a one-frame :class:`PoseTrack` (valid or not), ``sample`` the frame's
+        :meth:`observe` value; the returned row has the same frame, validity and diagnostics
+        keys (it may add keys, the same on every row).
+        """
+
+    def refine(self, track: PoseTrack, samples: Sequence[Any], library: "PoseLibrary", *, fps: float) -> PoseTrack:
+        """Refine a whole chained track: its rows pushed through :meth:`start`'s state in order.
+
+        Parameters
+        ----------
+        track : PoseTrack
+            F rows, as the chainer returned them.
+        samples : sequence of F values
+            :meth:`observe`'s value of each row's frame.
+
+        Returns
+        -------
+        PoseTrack
+            The rows as ``push`` returned them (the streamed rows, bit for bit).
+        """
+        if len(samples) != len(track):
+            raise ValueError(f"{len(track)} rows but {len(samples)} samples")
+        from ._pipeline import concat_rows, track_row
+
+        state = self.start(library, fps=fps)
+        rows = [state.push(track_row(track, i), s) for i, s in enumerate(samples)]
+        return concat_rows(rows, fps=track.fps) if rows else track
+
+
 class Smoother(Stage):
     """Smooths a pose track over time."""
 
@@ -384,7 +436,7 @@ class Smoother(Stage):
 
 STAGE_BASES: dict[str, type[Stage]] = {
     cls.kind: cls
-    for cls in (MotionSource, LibraryRenderer, Segmenter, FlowEstimator, Feature, Retriever, Chainer, Smoother)
+    for cls in (MotionSource, LibraryRenderer, Segmenter, FlowEstimator, Feature, Retriever, Chainer, Refiner, Smoother)
 }
 """Stage kind -> abstract base class."""
 
@@ -446,6 +498,8 @@ STAGE_SLOTS: tuple[StageSlot, ...] = (
               summary="looks the features up in the library: a candidate pool per frame (section 2.3)"),
     StageSlot("chainer", "chainer", "chainer", ("momentum_viterbi",),
               summary="links the pools over time: the pose track (section 2.4)"),
+    StageSlot("refiner", "refiner", "refiner", ("none",),
+              summary="refines each chained pose against its frame's silhouette (not in the paper; docs/refinement.md)"),
     StageSlot("smoother", "smoother", "smoother", ("lowpass",),
               summary="low-pass filter over the track's pose parameters (section 2.4)"),
 )

@@ -1,0 +1,438 @@
+"""Refiner ``silhouette_fit``: the chained pose's limbs fitted to the observed silhouette.
+
+Not in the paper. The chain picks a library pose per frame; its limbs are the library's, so
+the observed silhouette often has a foot, hand or head a few pixels beyond (or short of)
+where the chosen pose puts it. This refiner moves the limb joints (elbows, wrists, knees,
+ankles, head) in the image plane, a few Gauss-Newton steps of a small least-squares problem
+around the chosen pose:
+
+    E(D) = 1/(N_b s_b^2) sum_i w_i r_i(D)^2          boundary points on the body outline
+         + 1/(N_a s_b^2) sum_k a_k(D)^2              limb axes inside the silhouette
+         + |D|^2 / s_p^2                             stay near the library pose
+         + |D - D_prev|^2 / s_t^2                    temporally smooth corrections
+
+over ``D``, the 2D displacements of the nine limb joints, in units of the silhouette height
+``h`` (so every term is independent of image scale). The body outline is the library's body
+model (:mod:`recogpose_core._body`) as tapered capsules, one per part, drawn through the
+pose's joints under the row's own 2D registration (``joints_2d = (u0, v0) + k (x, -y)``):
+
+* ``r_i``: signed distance of observed boundary point i to the nearest capsule surface (a
+  boundary point inside the model pulls the outline in, one outside pushes it out: the
+  symmetric chamfer of Q_frame, eq 12, seen from the observation); ``w_i`` a Huber weight
+  (``huber``, fraction of ``h``) so a shadow or a segmentation error does not drag a limb;
+* ``a_k``: the observed silhouette's signed distance (positive outside) at samples of each
+  limb's bone, where positive (a bone out of the silhouette is pulled into it);
+* ``D_prev``: the previous frame's correction (when it was refined and is the preceding
+  frame), the prior of a correction that changes smoothly, as momentum does for the chain;
+  ``s_t`` is per library frame and grows with the library-to-video frame spacing.
+
+Hands and toes move with their wrists and ankles. In 3D a joint moves by ``D / k`` in
+``x, y``; ``z`` (depth, which a silhouette does not see) is the library pose's
+(``depth = "keep"``), or set so the bone keeps its 3D length where it can
+(``depth = "bone_length"``). The pelvis, thorax, shoulders and hips are not moved: the
+chain's registration fits the trunk already.
+
+Per frame the refiner keeps the silhouette as a bit-packed mask at about ``grid_rows`` rows
+(a few hundred bytes) and the boundary points (``n_points`` of the library), so the offline
+pipeline's memory stays bounded on long videos; the refinement runs row by row in frame
+order, so the streamed (``--jsonl``/``--lag``) and offline tracks are the same.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from recogpose_core import CANONICAL_JOINTS, HUMANEVA_INDEX, CANONICAL_PARENTS, Observation, PoseTrack, Refiner, StageParams
+from recogpose_core.body import PART_JOINTS, PART_NAMES, BodyModelParams
+
+__all__ = ["SilhouetteFit", "SilhouetteFitParams", "SilhouetteSample", "SilhouetteFitState", "LimbFit", "fit_limbs", "sample_silhouette"]
+
+#: the joints moved (canonical names); hands and toes follow their wrists and ankles
+MOVED = ("head", "l_elbow", "l_wrist", "r_elbow", "r_wrist", "l_knee", "l_ankle", "r_knee", "r_ankle")
+_FOLLOW = {"l_hand": "l_wrist", "r_hand": "r_wrist", "l_toe": "l_ankle", "r_toe": "r_ankle"}
+_VAR = np.full(len(CANONICAL_JOINTS), -1, np.int64)
+for _i, _n in enumerate(MOVED):
+    _VAR[CANONICAL_JOINTS.index(_n)] = _i
+for _n, _p in _FOLLOW.items():
+    _VAR[CANONICAL_JOINTS.index(_n)] = _VAR[CANONICAL_JOINTS.index(_p)]
+_PA = np.array([a for a, _ in PART_JOINTS], np.int64)
+_PB = np.array([b for _, b in PART_JOINTS], np.int64)
+_LIMB = (_VAR[_PA] >= 0) | (_VAR[_PB] >= 0)  # parts the variables move
+_AXIS_T = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
+_L_LEG = [CANONICAL_JOINTS.index(n) for n in ("l_hip", "l_knee", "l_ankle", "l_toe")]
+
+
+class SilhouetteFitParams(StageParams):
+    iterations: int = Field(4, ge=1, le=50, description="Gauss-Newton steps per frame")
+    boundary_sigma: float = Field(
+        0.01, gt=0, le=1, description="s_b: residual scale of the outline and axis terms, fraction of the silhouette height")
+    prior_sigma: float = Field(
+        0.04, gt=0, le=1, description="s_p: how far (fraction of the silhouette height) a joint may move from the library pose at unit cost")
+    temporal_sigma: float = Field(
+        0.015, gt=0, le=1,
+        description="s_t: change of a joint's correction between successive frames at unit cost, fraction of the "
+        "silhouette height per library frame (scaled by library fps / video fps)")
+    huber: float = Field(
+        0.03, gt=0, le=1, description="Huber threshold of the outline residuals, fraction of the silhouette height")
+    max_shift: float = Field(
+        0.12, gt=0, le=1, description="largest displacement of a joint, fraction of the silhouette height")
+    grid_rows: int = Field(
+        96, ge=16, le=1024, description="rows of the coarse silhouette kept per frame (the axis term's distance field)")
+    depth: Literal["keep", "bone_length"] = Field(
+        "keep", description="3D depth of a moved joint: the library pose's ('keep'), or what keeps the bone's 3D "
+        "length ('bone_length')")
+
+
+@dataclass(frozen=True)
+class SilhouetteSample:
+    """What the refiner keeps of one frame.
+
+    Attributes
+    ----------
+    index : int
+    packed : ndarray of shape (ceil(R * C / 8),), uint8
+        The coarse silhouette (``np.packbits``), R x C cells.
+    shape : tuple of int
+        (R, C).
+    origin : ndarray of shape (2,), float64
+        Image pixel ``(x, y)`` of cell (0, 0)'s centre.
+    step : int
+        Image pixels per cell.
+    height : float
+        Silhouette height in pixels.
+    boundary : ndarray of shape (n, 2), float64
+        Observed boundary points (image pixels).
+    """
+
+    index: int
+    packed: np.ndarray
+    shape: tuple
+    origin: np.ndarray
+    step: int
+    height: float
+    boundary: np.ndarray
+
+    def mask(self) -> np.ndarray:
+        """The coarse silhouette, (R, C) bool."""
+        r, c = self.shape
+        return np.unpackbits(self.packed, count=r * c).reshape(r, c).astype(bool)
+
+
+def sample_silhouette(observation: Observation, *, grid_rows: int) -> SilhouetteSample | None:
+    """Reduce an observation to a :class:`SilhouetteSample` (None without a person).
+
+    The mask's bounding box, with a margin of a quarter of its height, is averaged over
+    ``step x step`` blocks (``step = ceil(box height / grid_rows)``) and thresholded at half.
+    """
+    if observation.missing:
+        return None
+    m = observation.mask.mask
+    rows = np.flatnonzero(m.any(axis=1))
+    cols = np.flatnonzero(m.any(axis=0))
+    if rows.size == 0:
+        return None
+    h = float(rows[-1] - rows[0] + 1)
+    pad = int(math.ceil(0.25 * h))
+    step = max(1, int(math.ceil((h + 2 * pad) / grid_rows)))
+    y0, x0 = rows[0] - pad, cols[0] - pad
+    ny = int(math.ceil((rows[-1] + pad + 1 - y0) / step))
+    nx = int(math.ceil((cols[-1] + pad + 1 - x0) / step))
+    box = np.zeros((ny * step, nx * step), np.float32)
+    ys, xs = max(0, y0), max(0, x0)
+    ye, xe = min(m.shape[0], y0 + ny * step), min(m.shape[1], x0 + nx * step)
+    box[ys - y0:ye - y0, xs - x0:xe - x0] = m[ys:ye, xs:xe]
+    coarse = box.reshape(ny, step, nx, step).mean(axis=(1, 3)) >= 0.5
+    origin = np.array([x0 + (step - 1) / 2.0, y0 + (step - 1) / 2.0])
+    return SilhouetteSample(observation.index, np.packbits(coarse.ravel()), (ny, nx), origin, step, h,
+                            np.asarray(observation.boundary.points, np.float64))
+
+
+def _signed_distance(sample: SilhouetteSample) -> np.ndarray:
+    """Signed distance (cells; negative inside) of the coarse silhouette, with a 1-cell empty border."""
+    m = np.pad(sample.mask(), 1).astype(np.uint8)
+    out = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    inn = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.where(m > 0, 0.5 - inn, out - 0.5).astype(np.float64)
+
+
+def _bilinear(grid: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``grid`` (R, C[, ...]) at fractional ``(x, y)`` cells ``pts`` (N, 2), clamped to the grid."""
+    r, c = grid.shape[:2]
+    x = np.clip(pts[:, 0], 0, c - 1.000001)
+    y = np.clip(pts[:, 1], 0, r - 1.000001)
+    i, j = y.astype(np.int64), x.astype(np.int64)
+    fy, fx = y - i, x - j
+    if grid.ndim == 3:
+        fy, fx = fy[:, None], fx[:, None]
+    return ((1 - fy) * ((1 - fx) * grid[i, j] + fx * grid[i, j + 1])
+            + fy * ((1 - fx) * grid[i + 1, j] + fx * grid[i + 1, j + 1]))
+
+
+@dataclass(frozen=True)
+class _Caps:
+    """Per part: cap-centre offsets along the bone (units) and cross radii (units)."""
+
+    at: np.ndarray       # (P, 2) fraction of the bone of the proximal / distal cap centre
+    reach: np.ndarray    # (P, 2) units the capsule ends extend beyond the cap centres
+    radius: np.ndarray   # (P, 2) units, proximal / distal
+
+
+def _caps(body_model: dict | None) -> _Caps:
+    params = BodyModelParams.model_validate(body_model or {})
+    at, reach, rad = [], [], []
+    for name in PART_NAMES:
+        shape = getattr(params, name[2:] if name[:2] in ("l_", "r_") else name)
+        caps = (shape.proximal, shape.distal)
+        r = [(c.width + c.depth) / 2.0 for c in caps]
+        at.append([c.at for c in caps])
+        reach.append([max(0.0, c.length - ri) for c, ri in zip(caps, r)])
+        rad.append(r)
+    return _Caps(np.array(at), np.array(reach), np.array(rad))
+
+
+@dataclass(frozen=True)
+class LimbFit:
+    """Result of :func:`fit_limbs` on one frame.
+
+    Attributes
+    ----------
+    points : ndarray of shape (20, 2)
+        Refined canonical joints in the image (pixels).
+    shift : ndarray of shape (9, 2)
+        Displacements of :data:`MOVED`, fractions of the silhouette height.
+    """
+
+    points: np.ndarray
+    shift: np.ndarray
+
+
+def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float, sample: SilhouetteSample,
+              caps: _Caps, params: SilhouetteFitParams, *, previous: np.ndarray | None = None,
+              temporal_sigma: float | None = None) -> LimbFit:
+    """Gauss-Newton fit of the limb joints' image positions (module docstring's ``E``).
+
+    Parameters
+    ----------
+    points : ndarray of shape (20, 2)
+        The chosen pose's canonical joints in the image (pixels).
+    lengths_units : ndarray of shape (16,)
+        3D bone length of each part (units): places the cap centres along the bone.
+    px_per_unit : float
+        Image scale of the pose (the row's registration).
+    sample : SilhouetteSample
+    caps : _Caps
+    params : SilhouetteFitParams
+    previous : ndarray of shape (9, 2), optional
+        The preceding frame's ``shift`` (the temporal term).
+    temporal_sigma : float, optional
+        ``s_t`` at this video's frame spacing (default ``params.temporal_sigma``).
+
+    Returns
+    -------
+    LimbFit
+    """
+    h = float(sample.height)
+    nv = len(MOVED)
+    sdf = _signed_distance(sample)
+    gy, gx = np.gradient(sdf)
+    grad = np.stack([gx, gy], axis=-1)          # per cell (d/dx, d/dy), cells per cell
+    origin = sample.origin - sample.step        # the 1-cell border of _signed_distance
+    b = sample.boundary
+    lengths = np.maximum(np.asarray(lengths_units, np.float64), 1e-6)
+    alpha0 = caps.at[:, 0] - caps.reach[:, 0] / lengths
+    alpha1 = caps.at[:, 1] + caps.reach[:, 1] / lengths
+    r0, r1 = caps.radius[:, 0] * px_per_unit, caps.radius[:, 1] * px_per_unit
+    sb2 = params.boundary_sigma ** 2
+    st = params.temporal_sigma if temporal_sigma is None else temporal_sigma
+    limb = np.flatnonzero(_LIMB)
+    x = np.zeros((nv, 2))
+    base = np.asarray(points, np.float64)
+    has = _VAR >= 0
+    for _ in range(params.iterations):
+        p = base.copy()
+        p[has] += h * x[_VAR[has]]
+        pa, pb = p[_PA], p[_PB]
+        d = pb - pa
+        e0 = pa + alpha0[:, None] * d
+        e1 = pa + alpha1[:, None] * d
+        seg = e1 - e0
+        ss = np.maximum(np.einsum("pa,pa->p", seg, seg), 1e-9)
+        # outline term: boundary points to the nearest capsule surface
+        t = np.clip(np.einsum("npa,pa->np", b[:, None] - e0, seg) / ss, 0.0, 1.0)
+        v = b[:, None] - (e0 + t[..., None] * seg)
+        dist = np.sqrt(np.einsum("npa,npa->np", v, v))
+        sd = dist - (r0 + t * (r1 - r0))
+        k = np.argmin(sd, axis=1)
+        n = np.arange(b.shape[0])
+        res = sd[n, k] / h
+        nvec = v[n, k] / np.maximum(dist[n, k], 1e-9)[:, None]
+        beta = alpha0[k] + t[n, k] * (alpha1[k] - alpha0[k])
+        w = np.minimum(1.0, params.huber / np.maximum(np.abs(res), 1e-12))
+        jb = np.zeros((b.shape[0], nv, 2))
+        for ends, wt in ((_PA[k], 1.0 - beta), (_PB[k], beta)):
+            var = _VAR[ends]
+            on = var >= 0
+            np.add.at(jb, (n[on], var[on]), -(wt[on, None] * nvec[on]))
+        jb = jb.reshape(b.shape[0], 2 * nv)
+        hess = (jb.T * w) @ jb / (b.shape[0] * sb2)
+        g = (jb.T * w) @ res / (b.shape[0] * sb2)
+        # axis term: limb bones inside the silhouette
+        q = pa[limb, None] + _AXIS_T[None, :, None] * d[limb, None]   # (L, T, 2)
+        qc = (q.reshape(-1, 2) - origin) / sample.step
+        a = _bilinear(sdf, qc) * sample.step / h
+        act = a > 0
+        if act.any():
+            ga = _bilinear(grad, qc[act])                              # (M, 2)
+            parts = np.repeat(limb, _AXIS_T.size)[act]
+            tt = np.tile(_AXIS_T, limb.size)[act]
+            m = np.arange(ga.shape[0])
+            ja = np.zeros((ga.shape[0], nv, 2))
+            for ends, wt in ((_PA[parts], 1.0 - tt), (_PB[parts], tt)):
+                var = _VAR[ends]
+                on = var >= 0
+                np.add.at(ja, (m[on], var[on]), wt[on, None] * ga[on])
+            ja = ja.reshape(ga.shape[0], 2 * nv)
+            na = qc.shape[0]
+            hess += ja.T @ ja / (na * sb2)
+            g += ja.T @ a[act] / (na * sb2)
+        xf = x.ravel()
+        hess += np.eye(2 * nv) / params.prior_sigma ** 2
+        g += xf / params.prior_sigma ** 2
+        if previous is not None:
+            hess += np.eye(2 * nv) / st ** 2
+            g += (xf - np.asarray(previous, np.float64).ravel()) / st ** 2
+        x = (xf - np.linalg.solve(hess, g)).reshape(nv, 2)
+        norm = np.linalg.norm(x, axis=1, keepdims=True)
+        x *= np.minimum(1.0, params.max_shift / np.maximum(norm, 1e-12))
+    p = base.copy()
+    p[has] += h * x[_VAR[has]]
+    return LimbFit(p, x)
+
+
+class SilhouetteFitState:
+    """One video's refinement (:meth:`SilhouetteFit.start`): rows in, refined rows out."""
+
+    def __init__(self, refiner: "SilhouetteFit", library, *, fps: float):
+        if not fps > 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        self.params = refiner.params
+        self.library = library
+        self.cm = float(library.cm_per_unit)
+        self.caps = _caps(library.info.body_model)
+        self.temporal_sigma = self.params.temporal_sigma * max(1.0, float(library.fps) / float(fps))
+        self.previous: tuple[int, np.ndarray] | None = None
+
+    def __getstate__(self):  # a checkpoint: the library is attached again on resume
+        state = dict(self.__dict__)
+        state["library"] = None
+        return state
+
+    def attach(self, library) -> None:
+        """Attach the library after unpickling a checkpoint."""
+        self.library = library
+
+    def push(self, row: PoseTrack, sample: SilhouetteSample | None) -> PoseTrack:
+        """Refine one one-frame row (adds the diagnostic ``refine_px``: mean joint shift, pixels)."""
+        diag = dict(row.diagnostics)
+        diag["refine_px"] = np.full(1, np.nan)
+        ok = (bool(row.valid[0]) and sample is not None and "entry" in diag and "mirrored" in diag
+              and np.isfinite(row.joints_3d).all() and np.isfinite(row.joints_2d).all())
+        if not ok:
+            self.previous = None
+            return _replace(row, diagnostics=diag)
+        index = int(row.frame_index[0])
+        j3, j2 = row.joints_3d[0], row.joints_2d[0]
+        joints = self._canonical(row)                    # (20, 3) cm, pelvis-relative
+        # the row's registration: j2 = (u0, v0) + k (x, -y)
+        xy = np.stack([j3[:, 0], -j3[:, 1]], axis=1)
+        c3, c2 = xy - xy.mean(0), j2 - j2.mean(0)
+        k = float(np.sum(c3 * c2) / max(np.sum(c3 * c3), 1e-12))
+        off = j2.mean(0) - k * xy.mean(0)
+        if not k > 0:
+            self.previous = None
+            return _replace(row, diagnostics=diag)
+        pts = off + k * np.stack([joints[:, 0], -joints[:, 1]], axis=1)
+        lengths = np.linalg.norm(joints[_PB] - joints[_PA], axis=1) / self.cm
+        prev = self.previous[1] if self.previous is not None and self.previous[0] == index - 1 else None
+        fit = fit_limbs(pts, lengths, k * self.cm, sample, self.caps, self.params, previous=prev,
+                        temporal_sigma=self.temporal_sigma)
+        self.previous = (index, fit.shift)
+        moved = joints.copy()
+        shift = (fit.points - pts) / k
+        moved[:, 0] += shift[:, 0]
+        moved[:, 1] -= shift[:, 1]
+        if self.params.depth == "bone_length":
+            moved = _keep_lengths(joints, moved)
+        idx = list(HUMANEVA_INDEX)
+        out3 = moved[idx][None]
+        out2 = (off + k * np.stack([moved[idx, 0], -moved[idx, 1]], axis=1))[None]
+        diag["refine_px"] = np.array([float(np.linalg.norm(out2[0] - j2, axis=1).mean())])
+        return _replace(row, joints_3d=out3, joints_2d=out2, diagnostics=diag)
+
+    def _canonical(self, row: PoseTrack) -> np.ndarray:
+        """The row's pose on all 20 canonical joints (cm): its 15 joints, and the neck, hands and
+        toes of its library entry carried along with their parents."""
+        entry = int(row.diagnostics["entry"][0])
+        mirrored = bool(row.diagnostics["mirrored"][0] > 0.5)
+        lib = self.library.joints_camera(np.array([entry]), np.array([mirrored]))[0]
+        if "leg_swap" in row.diagnostics and row.diagnostics["leg_swap"][0] > 0.5:
+            from recogpose_plugins.chaining._swaps import leg_swap
+
+            lib = leg_swap(lib)
+        lib = (lib - lib[0]) * self.cm
+        out = lib.copy()
+        out[list(HUMANEVA_INDEX)] = row.joints_3d[0]
+        for j, name in enumerate(CANONICAL_JOINTS):
+            if j not in HUMANEVA_INDEX:
+                p = CANONICAL_PARENTS[j]
+                out[j] = lib[j] - lib[p] + out[p]
+        return out
+
+
+def _keep_lengths(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """``after`` with each moved joint's depth set so its bone keeps its length in ``before``
+    (sign of the depth step kept; where the image-plane length already exceeds the bone, no
+    depth step), proximal joints first."""
+    out = after.copy()
+    for j in sorted(set(np.flatnonzero(_VAR >= 0)), key=lambda j: _depth_order(j)):
+        p = CANONICAL_PARENTS[j]
+        bone = np.linalg.norm(before[j] - before[p])
+        planar = np.linalg.norm(out[j, :2] - out[p, :2])
+        dz = math.sqrt(max(0.0, bone * bone - planar * planar))
+        out[j, 2] = out[p, 2] + math.copysign(dz, before[j, 2] - before[p, 2])
+    return out
+
+
+def _depth_order(j: int) -> int:
+    n = 0
+    while CANONICAL_PARENTS[j] >= 0:
+        j = CANONICAL_PARENTS[j]
+        n += 1
+    return n
+
+
+def _replace(row: PoseTrack, **changes) -> PoseTrack:
+    import dataclasses
+
+    return dataclasses.replace(row, **changes)
+
+
+class SilhouetteFit(Refiner):
+    """Limb joints fitted to the observed silhouette outline and mask around the chosen pose (not in the paper)."""
+
+    name = "silhouette_fit"
+    Params = SilhouetteFitParams
+
+    def observe(self, observation: Observation) -> SilhouetteSample | None:
+        """The coarse silhouette and the boundary points (:func:`sample_silhouette`)."""
+        return sample_silhouette(observation, grid_rows=self.params.grid_rows)
+
+    def start(self, library, *, fps: float) -> SilhouetteFitState:
+        return SilhouetteFitState(self, library, fps=fps)
