@@ -247,6 +247,8 @@ def track_frames(
             chain_stream = st["chain"]
             chain_stream.attach(library)
             refine_stream, refine_wait = st["refine"], dict(st["refine_wait"])
+            if hasattr(refine_stream, "attach"):  # a refiner's state drops the library from its checkpoint
+                refine_stream.attach(library)
             prev_pool, skip, prev_frame = st["prev_pool"], int(st["consumed"]), st["prev_frame"]
             for d in checkpoint.done:
                 if d["rows"] is not None:

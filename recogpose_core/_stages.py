@@ -382,7 +382,9 @@ class Refiner(Stage):
     :meth:`Chainer.observe`), and :meth:`start` returns the per-video state, whose
     ``push(row, sample) -> PoseTrack`` refines one one-frame row (``row`` as the chainer
     decided it, ``sample`` that frame's :meth:`observe` value) and may keep what the next
-    frame needs (a temporal prior). The state must be picklable (streamed checkpoints).
+    frame needs (a temporal prior). The state must be picklable (streamed checkpoints); one
+    that leaves the library out of its pickle gets it back through its ``attach(library)``
+    method, when it has one.
     """
 
     kind: ClassVar[str] = "refiner"

@@ -65,16 +65,26 @@ for _n, _p in _FOLLOW.items():
 _PA = np.array([a for a, _ in PART_JOINTS], np.int64)
 _PB = np.array([b for _, b in PART_JOINTS], np.int64)
 _LIMB = (_VAR[_PA] >= 0) | (_VAR[_PB] >= 0)  # parts the variables move
+# (P, 2, V): one-hot of the variable moving each part's proximal / distal end (zero: fixed)
+_ENDS = np.zeros((len(PART_JOINTS), 2, len(MOVED)))
+for _p, (_a, _b) in enumerate(PART_JOINTS):
+    for _e, _j in enumerate((_a, _b)):
+        if _VAR[_j] >= 0:
+            _ENDS[_p, _e, _VAR[_j]] = 1.0
 _AXIS_T = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
-_L_LEG = [CANONICAL_JOINTS.index(n) for n in ("l_hip", "l_knee", "l_ankle", "l_toe")]
+_LIMB_PARTS = np.flatnonzero(_LIMB)
+# (L * T, V): how each axis sample (limb part, position t along its bone) moves with the variables
+_AXIS_COEF = ((1.0 - _AXIS_T)[None, :, None] * _ENDS[_LIMB_PARTS, 0][:, None, :]
+              + _AXIS_T[None, :, None] * _ENDS[_LIMB_PARTS, 1][:, None, :]).reshape(-1, len(MOVED))
+_EYE = np.eye(2 * len(MOVED))
 
 
 class SilhouetteFitParams(StageParams):
     iterations: int = Field(4, ge=1, le=50, description="Gauss-Newton steps per frame")
     boundary_sigma: float = Field(
-        0.01, gt=0, le=1, description="s_b: residual scale of the outline and axis terms, fraction of the silhouette height")
+        0.005, gt=0, le=1, description="s_b: residual scale of the outline and axis terms, fraction of the silhouette height")
     prior_sigma: float = Field(
-        0.04, gt=0, le=1, description="s_p: how far (fraction of the silhouette height) a joint may move from the library pose at unit cost")
+        0.08, gt=0, le=1, description="s_p: how far (fraction of the silhouette height) a joint may move from the library pose at unit cost")
     temporal_sigma: float = Field(
         0.015, gt=0, le=1,
         description="s_t: change of a joint's correction between successive frames at unit cost, fraction of the "
@@ -251,7 +261,7 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     r0, r1 = caps.radius[:, 0] * px_per_unit, caps.radius[:, 1] * px_per_unit
     sb2 = params.boundary_sigma ** 2
     st = params.temporal_sigma if temporal_sigma is None else temporal_sigma
-    limb = np.flatnonzero(_LIMB)
+    limb = _LIMB_PARTS
     x = np.zeros((nv, 2))
     base = np.asarray(points, np.float64)
     has = _VAR >= 0
@@ -274,15 +284,13 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
         res = sd[n, k] / h
         nvec = v[n, k] / np.maximum(dist[n, k], 1e-9)[:, None]
         beta = alpha0[k] + t[n, k] * (alpha1[k] - alpha0[k])
-        w = np.minimum(1.0, params.huber / np.maximum(np.abs(res), 1e-12))
-        jb = np.zeros((b.shape[0], nv, 2))
-        for ends, wt in ((_PA[k], 1.0 - beta), (_PB[k], beta)):
-            var = _VAR[ends]
-            on = var >= 0
-            np.add.at(jb, (n[on], var[on]), -(wt[on, None] * nvec[on]))
-        jb = jb.reshape(b.shape[0], 2 * nv)
-        hess = (jb.T * w) @ jb / (b.shape[0] * sb2)
-        g = (jb.T * w) @ res / (b.shape[0] * sb2)
+        w = np.minimum(1.0, params.huber / np.maximum(np.abs(res), 1e-12)) / (b.shape[0] * sb2)
+        on = _LIMB[k]                                  # points on the trunk's parts move nothing
+        coef = (1.0 - beta[on, None]) * _ENDS[k[on], 0] + beta[on, None] * _ENDS[k[on], 1]   # (N', V)
+        jb = -(coef[:, :, None] * nvec[on, None, :]).reshape(-1, 2 * nv)
+        jw = jb.T * w[on]
+        hess = jw @ jb
+        g = jw @ res[on]
         # axis term: limb bones inside the silhouette
         q = pa[limb, None] + _AXIS_T[None, :, None] * d[limb, None]   # (L, T, 2)
         qc = (q.reshape(-1, 2) - origin) / sample.step
@@ -290,23 +298,16 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
         act = a > 0
         if act.any():
             ga = _bilinear(grad, qc[act])                              # (M, 2)
-            parts = np.repeat(limb, _AXIS_T.size)[act]
-            tt = np.tile(_AXIS_T, limb.size)[act]
-            m = np.arange(ga.shape[0])
-            ja = np.zeros((ga.shape[0], nv, 2))
-            for ends, wt in ((_PA[parts], 1.0 - tt), (_PB[parts], tt)):
-                var = _VAR[ends]
-                on = var >= 0
-                np.add.at(ja, (m[on], var[on]), wt[on, None] * ga[on])
-            ja = ja.reshape(ga.shape[0], 2 * nv)
+            coef = _AXIS_COEF[act]                                      # (M, V)
+            ja = (coef[:, :, None] * ga[:, None, :]).reshape(-1, 2 * nv)
             na = qc.shape[0]
             hess += ja.T @ ja / (na * sb2)
             g += ja.T @ a[act] / (na * sb2)
         xf = x.ravel()
-        hess += np.eye(2 * nv) / params.prior_sigma ** 2
+        hess += _EYE / params.prior_sigma ** 2
         g += xf / params.prior_sigma ** 2
         if previous is not None:
-            hess += np.eye(2 * nv) / st ** 2
+            hess += _EYE / st ** 2
             g += (xf - np.asarray(previous, np.float64).ravel()) / st ** 2
         x = (xf - np.linalg.solve(hess, g)).reshape(nv, 2)
         norm = np.linalg.norm(x, axis=1, keepdims=True)
