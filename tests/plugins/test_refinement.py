@@ -1,0 +1,122 @@
+"""The ``[refiner]`` stage: ``silhouette_fit`` on rendered silhouettes, its params, the slot and presets."""
+
+import dataclasses
+import pickle
+
+import numpy as np
+import pytest
+
+from recogpose_core import CANONICAL_JOINTS, ConfigError, Mask, Observation, STAGE_SLOTS, joint_index, to_camera
+from recogpose_core._boundary import extract_boundary
+from recogpose_core._data import bundled_clip_path
+from recogpose_core._pose import normalize_pose
+from recogpose_plugins.motion import BvhSource
+from recogpose_plugins.refinement import NoRefiner, SilhouetteFit, SilhouetteFitParams, fit_limbs, sample_silhouette
+from recogpose_plugins.refinement._silhouette_fit import MOVED, _caps
+from recogpose_plugins.render import RasterRenderer
+
+AZ = 90.0  # side view: the legs apart
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A walking pose rendered by the library renderer: its silhouette, the joints in the image."""
+    clip = BvhSource().read(bundled_clip_path("walk_01"))
+    body, _ = normalize_pose(clip.canonical[30])
+    renderer = RasterRenderer({"size": 256, "scale": 1.0})
+    view = renderer.render(body, azimuth_deg=AZ)
+    cam = to_camera(body, AZ)
+    pts = view.center + view.scale * np.stack([cam[:, 0], -cam[:, 1]], axis=1)
+    mask = Mask(0, view.silhouette)
+    obs = Observation(index=0, mask=mask, boundary=extract_boundary(view.silhouette, n_points=100))
+    parts = np.array([[a, b] for a, b in __import__("recogpose_core").body.PART_JOINTS])
+    lengths = np.linalg.norm(cam[parts[:, 1]] - cam[parts[:, 0]], axis=1)
+    return {"pts": pts, "obs": obs, "scale": float(view.scale), "lengths": lengths}
+
+
+def _perturb(pts, *, by):
+    """Move the left ankle (and toe) and the top of the head by about ``by`` pixels."""
+    out = pts.copy()
+    for j in ("l_ankle", "l_toe"):
+        out[joint_index(j)] += (by, -0.5 * by)
+    out[joint_index("head")] += (0.0, -by)
+    return out
+
+
+def test_a_perturbed_pose_is_refined_back_toward_the_rendered_silhouette(scene):
+    sample = sample_silhouette(scene["obs"], grid_rows=96)
+    caps = _caps(None)
+    start = _perturb(scene["pts"], by=12.0)
+    moved = [joint_index(j) for j in ("l_ankle", "head")]
+    before = np.linalg.norm(start[moved] - scene["pts"][moved], axis=1)
+    fit = fit_limbs(start, scene["lengths"], scene["scale"], sample, caps, SilhouetteFitParams(iterations=8))
+    after = np.linalg.norm(fit.points[moved] - scene["pts"][moved], axis=1)
+    assert np.all(after < 0.5 * before), (before, after)
+    # the joints not moved by the fit stay where they were
+    fixed = [joint_index(j) for j in ("pelvis", "thorax", "l_hip", "r_shoulder")]
+    np.testing.assert_array_equal(fit.points[fixed], start[fixed])
+
+
+def test_the_true_pose_stays_nearly_put(scene):
+    sample = sample_silhouette(scene["obs"], grid_rows=96)
+    fit = fit_limbs(scene["pts"], scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams())
+    shift = np.linalg.norm(fit.points - scene["pts"], axis=1)
+    assert shift.max() < 0.03 * sample.height  # a few pixels at most: the model's capsules are not the mesh
+
+
+def test_the_prior_and_the_temporal_term_hold_the_pose(scene):
+    sample = sample_silhouette(scene["obs"], grid_rows=96)
+    start = _perturb(scene["pts"], by=12.0)
+    free = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams())
+    stiff = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(prior_sigma=0.002))
+    held = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(),
+                     previous=np.zeros((len(MOVED), 2)), temporal_sigma=0.002)
+    assert np.abs(free.shift).max() > 0.02
+    assert np.abs(stiff.shift).max() < 0.2 * np.abs(free.shift).max()
+    assert np.abs(held.shift).max() < 0.2 * np.abs(free.shift).max()
+
+
+def test_sample_keeps_a_small_coarse_mask_and_the_boundary(scene):
+    sample = sample_silhouette(scene["obs"], grid_rows=32)
+    assert sample.mask().shape[0] <= 32 + 2 and sample.packed.nbytes < 400
+    assert sample.boundary.shape == (100, 2)
+    assert sample_silhouette(Observation(index=1, mask=Mask(1, np.zeros((8, 8), bool))), grid_rows=32) is None
+    # the coarse mask covers the silhouette where it is: its cells map back onto the person
+    m = sample.mask()
+    ys, xs = np.nonzero(m)
+    img = np.stack([sample.origin[0] + sample.step * xs, sample.origin[1] + sample.step * ys], 1).round().astype(int)
+    full = scene["obs"].mask.mask
+    assert full[img[:, 1].clip(0, full.shape[0] - 1), img[:, 0].clip(0, full.shape[1] - 1)].mean() > 0.9
+
+
+@pytest.mark.parametrize("bad", [{"iterations": 0}, {"prior_sigma": 0.0}, {"depth": "guess"}, {"grid_rows": 4},
+                                 {"huber": float("nan")}, {"unknown": 1}])
+def test_bad_params_are_config_errors(bad):
+    with pytest.raises(ConfigError, match="silhouette_fit"):
+        SilhouetteFit(bad)
+
+
+def test_the_slot_sits_between_chainer_and_smoother_and_defaults_to_none():
+    names = [s.name for s in STAGE_SLOTS]
+    assert names.index("chainer") < names.index("refiner") < names.index("smoother")
+    slot = STAGE_SLOTS[names.index("refiner")]
+    assert slot.default == ("none",) and slot.kind == "refiner"
+
+
+def test_presets_recogpose_refines_and_howe2008_does_not():
+    from recogpose_registry._config import load_preset, resolve_config
+    from recogpose_registry import load_catalog
+
+    cat = load_catalog()
+    assert resolve_config(load_preset("howe2008"), cat).refiner.plugin == "none"
+    assert resolve_config(load_preset("recogpose"), cat).refiner.plugin == "silhouette_fit"
+
+
+def test_no_refiner_returns_the_track_itself():
+    from recogpose_core import PoseTrack
+
+    t = PoseTrack(fps=30.0, frame_index=np.arange(2), valid=np.ones(2, bool), joints_3d=np.zeros((2, 15, 3)),
+                  joints_2d=np.zeros((2, 15, 2)), facing_deg=np.zeros(2))
+    r = NoRefiner()
+    assert r.refine(t, [None, None], None, fps=30.0) is t
+    assert r.start(None, fps=30.0).push(t, None) is t
