@@ -25,6 +25,7 @@ from recogpose_core import (
     LibraryRenderer,
     Retriever,
     Segmenter,
+    Refiner,
     Smoother,
     StageParams,
 )
@@ -197,10 +198,16 @@ class FakeNone(Smoother):
     smooth = _unused
 
 
+class FakeNoRefiner(Refiner):
+    """Fake no refinement."""
+    name = "none"
+    start = _unused
+
+
 FAKE_CLASSES = [
     FakeRenderer, FakeSegmenter, FakeThreshold, FakeFlow,
     *(_fake_feature(n) for n in ("turning_angle", "half_chamfer", "flow_moments")),
-    FakeRetriever, FakeChainer, FakeLowpass, FakeNone,
+    FakeRetriever, FakeChainer, FakeNoRefiner, FakeLowpass, FakeNone,
 ]
 
 

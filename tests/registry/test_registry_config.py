@@ -63,7 +63,7 @@ def test_unknown_table_is_named_with_the_allowed_tables(tmp_path):
     msg = one_line_error(load_config_file, write(tmp_path, '[segmentr]\nplugin = "mog2"\n'))
     assert msg.endswith(
         "config.toml: unknown table [segmentr] (did you mean 'segmenter'?); allowed tables: "
-        "library, segmenter, flow, features, retriever, chainer, smoother, output"
+        "library, segmenter, flow, features, retriever, chainer, refiner, smoother, output"
     )
 
 

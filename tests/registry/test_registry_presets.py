@@ -152,4 +152,6 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
             assert a["library"]["renderer"].pop(key) != b["library"]["renderer"].pop(key)
         # the output on one skeleton
         assert (a["output"].pop("bone_lengths"), b["output"].pop("bone_lengths")) == ("constant", "as_chained")
+        # the limb refinement after the chain
+        assert (a.pop("refiner")["plugin"], b.pop("refiner")["plugin"]) == ("silhouette_fit", "none")
         assert a == b
