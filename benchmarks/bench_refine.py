@@ -338,8 +338,15 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
     return "\n".join(lines)
 
 
-#: notes on the refiner's figures (written after reading them)
-NOTES: list[str] = []
+#: notes on the refiner's figures
+NOTES: list[str] = [
+    "- The refiner (`recogpose` against `chained`: the same chain) moves the limb joints in the image plane "
+    "only (docs/refinement.md); the per-joint tables show where it helps in 2D and what that does to the "
+    "root-relative 3D error. Its defaults (`boundary_sigma = 0.005`, `prior_sigma = 0.08`) were chosen on two "
+    "clips of the second set (walk_01_s7000, run_01_s7005), never on the suite; the other params are as first set.",
+    "- `refine (bone length)` turns the image-plane length of a moved bone into depth; with an outline that is "
+    "the library's body model and not the person's, that is noise, and it loses in 3D.",
+]
 
 
 if __name__ == "__main__":

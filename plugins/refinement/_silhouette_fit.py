@@ -65,8 +65,11 @@ for _n, _p in _FOLLOW.items():
 _PA = np.array([a for a, _ in PART_JOINTS], np.int64)
 _PB = np.array([b for _, b in PART_JOINTS], np.int64)
 _LIMB = (_VAR[_PA] >= 0) | (_VAR[_PB] >= 0)  # parts the variables move
-# (P, 2, V): one-hot of the variable moving each part's proximal / distal end (zero: fixed)
-_ENDS = np.zeros((len(PART_JOINTS), 2, len(MOVED)))
+# (P, 2, V + 1): one-hot of the variable moving each part's proximal / distal end (zero: fixed);
+# the last variable is the translation of the whole pose, which moves every end
+_NV = len(MOVED) + 1
+_ENDS = np.zeros((len(PART_JOINTS), 2, _NV))
+_ENDS[:, :, -1] = 1.0
 for _p, (_a, _b) in enumerate(PART_JOINTS):
     for _e, _j in enumerate((_a, _b)):
         if _VAR[_j] >= 0:
@@ -75,8 +78,7 @@ _AXIS_T = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
 _LIMB_PARTS = np.flatnonzero(_LIMB)
 # (L * T, V): how each axis sample (limb part, position t along its bone) moves with the variables
 _AXIS_COEF = ((1.0 - _AXIS_T)[None, :, None] * _ENDS[_LIMB_PARTS, 0][:, None, :]
-              + _AXIS_T[None, :, None] * _ENDS[_LIMB_PARTS, 1][:, None, :]).reshape(-1, len(MOVED))
-_EYE = np.eye(2 * len(MOVED))
+              + _AXIS_T[None, :, None] * _ENDS[_LIMB_PARTS, 1][:, None, :]).reshape(-1, _NV)
 
 
 class SilhouetteFitParams(StageParams):
@@ -91,6 +93,9 @@ class SilhouetteFitParams(StageParams):
         "silhouette height per library frame (scaled by library fps / video fps)")
     huber: float = Field(
         0.03, gt=0, le=1, description="Huber threshold of the outline residuals, fraction of the silhouette height")
+    translate: bool = Field(
+        False, description="also fit one 2D translation of the whole pose (the chain's registration offset; "
+        "root-relative 3D is unchanged by it)")
     max_shift: float = Field(
         0.12, gt=0, le=1, description="largest displacement of a joint, fraction of the silhouette height")
     grid_rows: int = Field(
@@ -215,12 +220,18 @@ class LimbFit:
     ----------
     points : ndarray of shape (20, 2)
         Refined canonical joints in the image (pixels).
-    shift : ndarray of shape (9, 2)
-        Displacements of :data:`MOVED`, fractions of the silhouette height.
+    shift : ndarray of shape (10, 2)
+        Displacements of :data:`MOVED` relative to the pose, then the translation of the whole
+        pose; fractions of the silhouette height.
     """
 
     points: np.ndarray
     shift: np.ndarray
+
+    @property
+    def offset(self) -> np.ndarray:
+        """The translation of the whole pose, (2,) fractions of the silhouette height."""
+        return self.shift[-1]
 
 
 def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float, sample: SilhouetteSample,
@@ -239,7 +250,7 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     sample : SilhouetteSample
     caps : _Caps
     params : SilhouetteFitParams
-    previous : ndarray of shape (9, 2), optional
+    previous : ndarray of shape (10, 2), optional
         The preceding frame's ``shift`` (the temporal term).
     temporal_sigma : float, optional
         ``s_t`` at this video's frame spacing (default ``params.temporal_sigma``).
@@ -249,7 +260,9 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     LimbFit
     """
     h = float(sample.height)
-    nv = len(MOVED)
+    nv = _NV
+    free = np.arange(2 * nv) if params.translate else np.arange(2 * nv - 2)
+    eye = np.eye(free.size)
     sdf = _signed_distance(sample)
     gy, gx = np.gradient(sdf)
     grad = np.stack([gx, gy], axis=-1)          # per cell (d/dx, d/dy), cells per cell
@@ -266,7 +279,7 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     base = np.asarray(points, np.float64)
     has = _VAR >= 0
     for _ in range(params.iterations):
-        p = base.copy()
+        p = base + h * x[-1]
         p[has] += h * x[_VAR[has]]
         pa, pb = p[_PA], p[_PB]
         d = pb - pa
@@ -285,7 +298,7 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
         nvec = v[n, k] / np.maximum(dist[n, k], 1e-9)[:, None]
         beta = alpha0[k] + t[n, k] * (alpha1[k] - alpha0[k])
         w = np.minimum(1.0, params.huber / np.maximum(np.abs(res), 1e-12)) / (b.shape[0] * sb2)
-        on = _LIMB[k]                                  # points on the trunk's parts move nothing
+        on = _LIMB[k] | params.translate               # without the translation, the trunk's parts move nothing
         coef = (1.0 - beta[on, None]) * _ENDS[k[on], 0] + beta[on, None] * _ENDS[k[on], 1]   # (N', V)
         jb = -(coef[:, :, None] * nvec[on, None, :]).reshape(-1, 2 * nv)
         jw = jb.T * w[on]
@@ -304,15 +317,16 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
             hess += ja.T @ ja / (na * sb2)
             g += ja.T @ a[act] / (na * sb2)
         xf = x.ravel()
-        hess += _EYE / params.prior_sigma ** 2
-        g += xf / params.prior_sigma ** 2
+        hess, g = hess[np.ix_(free, free)] + eye / params.prior_sigma ** 2, g[free] + xf[free] / params.prior_sigma ** 2
         if previous is not None:
-            hess += _EYE / st ** 2
-            g += (xf - np.asarray(previous, np.float64).ravel()) / st ** 2
-        x = (xf - np.linalg.solve(hess, g)).reshape(nv, 2)
+            hess += eye / st ** 2
+            g += (xf[free] - np.asarray(previous, np.float64).ravel()[free]) / st ** 2
+        xf = xf.copy()
+        xf[free] -= np.linalg.solve(hess, g)
+        x = xf.reshape(nv, 2)
         norm = np.linalg.norm(x, axis=1, keepdims=True)
         x *= np.minimum(1.0, params.max_shift / np.maximum(norm, 1e-12))
-    p = base.copy()
+    p = base + h * x[-1]
     p[has] += h * x[_VAR[has]]
     return LimbFit(p, x)
 
@@ -366,14 +380,14 @@ class SilhouetteFitState:
                         temporal_sigma=self.temporal_sigma)
         self.previous = (index, fit.shift)
         moved = joints.copy()
-        shift = (fit.points - pts) / k
+        shift = (fit.points - pts - sample.height * fit.offset) / k   # root-relative: without the translation
         moved[:, 0] += shift[:, 0]
         moved[:, 1] -= shift[:, 1]
         if self.params.depth == "bone_length":
             moved = _keep_lengths(joints, moved)
         idx = list(HUMANEVA_INDEX)
         out3 = moved[idx][None]
-        out2 = (off + k * np.stack([moved[idx, 0], -moved[idx, 1]], axis=1))[None]
+        out2 = (off + sample.height * fit.offset + k * np.stack([moved[idx, 0], -moved[idx, 1]], axis=1))[None]
         diag["refine_px"] = np.array([float(np.linalg.norm(out2[0] - j2, axis=1).mean())])
         return _replace(row, joints_3d=out3, joints_2d=out2, diagnostics=diag)
 

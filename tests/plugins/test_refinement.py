@@ -70,7 +70,7 @@ def test_the_prior_and_the_temporal_term_hold_the_pose(scene):
     free = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams())
     stiff = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(prior_sigma=0.002))
     held = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(),
-                     previous=np.zeros((len(MOVED), 2)), temporal_sigma=0.002)
+                     previous=np.zeros((len(MOVED) + 1, 2)), temporal_sigma=0.002)
     assert np.abs(free.shift).max() > 0.02
     assert np.abs(stiff.shift).max() < 0.2 * np.abs(free.shift).max()
     assert np.abs(held.shift).max() < 0.2 * np.abs(free.shift).max()
@@ -120,3 +120,14 @@ def test_no_refiner_returns_the_track_itself():
     r = NoRefiner()
     assert r.refine(t, [None, None], None, fps=30.0) is t
     assert r.start(None, fps=30.0).push(t, None) is t
+
+
+def test_translate_recovers_a_shifted_registration(scene):
+    sample = sample_silhouette(scene["obs"], grid_rows=96)
+    start = scene["pts"] + np.array([6.0, -4.0])
+    fit = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None),
+                    SilhouetteFitParams(translate=True, iterations=8))
+    off = fit.offset * sample.height
+    assert np.linalg.norm(off - [-6.0, 4.0]) < 2.5, off
+    still = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(iterations=8))
+    assert np.all(still.offset == 0.0)
