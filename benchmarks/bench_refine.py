@@ -13,7 +13,8 @@ variant's chain and refinement CPU times are measured alone. Variants:
 * ``+ swaps only``: the leg-side repair (``swap_repair``) alone;
 * ``chained``: both, without the refiner (``[refiner] plugin = "none"``);
 * ``recogpose``: the preset as shipped (both, and ``silhouette_fit``);
-* ``refine (bone length)``: the preset with the refiner's ``depth = "bone_length"``.
+* ``refine (shift)``: the preset with the refiner's ``lift = "shift"`` (the 3D joints shifted by the
+  2D displacements instead of the bones turned).
 
 Clips: the suite entries whose libraries are given (``--only``; default three: a walk at 45
 degrees, a walk toward the camera, a run), each synthesized at 60, 30 and 25 fps
@@ -70,7 +71,7 @@ VARIANTS = {
     "+ swaps only": ({**OFF, "swap_repair": True}, NONE),
     "chained": ({}, NONE),
     "recogpose": ({}, None),  # None: the preset's [refiner] table
-    "refine (bone length)": ({}, ("silhouette_fit", {"depth": "bone_length"})),
+    "refine (shift)": ({}, ("silhouette_fit", {"lift": "shift"})),
 }
 CAPTURE_VERSION = "2"  # bump when the chainer's or the refiner's observe() changes what it keeps
 
@@ -274,8 +275,8 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
              "and of the refiner; *shift* = the refiner's mean joint displacement (px).", "",
              "Variants: `main` = the `recogpose` chainer without `rate_normalize` and `swap_repair`; `+ rate`, "
              "`+ swaps only` = one of them; `chained` = both, no refiner; `recogpose` = the preset as shipped (both, "
-             "and `[refiner] plugin = \"silhouette_fit\"` with its defaults); `refine (bone length)` = the preset "
-             "with the refiner's `depth = \"bone_length\"`.", ""]
+             "and `[refiner] plugin = \"silhouette_fit\"` with its defaults); `refine (shift)` = the preset "
+             "with the refiner's `lift = \"shift\"` (3D joints shifted by the 2D displacements instead of the bones turned).", ""]
     lines += ["## Per frame rate", "",
               "| frames | variant | clips | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | 2D median px | mirrored | "
               "chain CPU ms/frame | refine CPU ms/frame | shift px |",
@@ -344,8 +345,10 @@ NOTES: list[str] = [
     "only (docs/refinement.md); the per-joint tables show where it helps in 2D and what that does to the "
     "root-relative 3D error. Its defaults (`boundary_sigma = 0.005`, `prior_sigma = 0.08`) were chosen on two "
     "clips of the second set (walk_01_s7000, run_01_s7005), never on the suite; the other params are as first set.",
-    "- `refine (bone length)` turns the image-plane length of a moved bone into depth; with an outline that is "
-    "the library's body model and not the person's, that is noise, and it loses in 3D.",
+    "- `refine (shift)` moves the 3D joints by the 2D displacements (over the image scale): the fitted 2D lengths "
+    "carry the clothing and the registration's scale, which are not the skeleton's, so it loses in 3D to the "
+    "default `lift = \"direction\"` (bones turned to the fitted directions, lengths kept), with the same 2D. "
+    "`lift = \"bone_length\"` (image-plane length turned into depth) measured worse still in a first run.",
 ]
 
 

@@ -26,11 +26,13 @@ pose's joints under the row's own 2D registration (``joints_2d = (u0, v0) + k (x
   frame), the prior of a correction that changes smoothly, as momentum does for the chain;
   ``s_t`` is per library frame and grows with the library-to-video frame spacing.
 
-Hands and toes move with their wrists and ankles. In 3D a joint moves by ``D / k`` in
-``x, y``; ``z`` (depth, which a silhouette does not see) is the library pose's
-(``depth = "keep"``), or set so the bone keeps its 3D length where it can
-(``depth = "bone_length"``). The pelvis, thorax, shoulders and hips are not moved: the
-chain's registration fits the trunk already.
+Hands and toes move with their wrists and ankles. ``joints_2d`` are the fitted image
+positions. In 3D (``lift``), by default each moved bone turns in the image plane to its
+fitted 2D direction, keeping its image-plane length and its depth step (``"direction"``: the
+library's proportions; the fitted 2D lengths also carry the clothing and the registration's
+scale, which are not the skeleton's); or a joint moves by ``D / k`` in ``x, y`` with its depth
+kept (``"shift"``) or set so the bone keeps its 3D length (``"bone_length"``). The pelvis,
+thorax, shoulders and hips are not moved: the chain's registration fits the trunk already.
 
 Per frame the refiner keeps the silhouette as a bit-packed mask at about ``grid_rows`` rows
 (a few hundred bytes) and the boundary points (``n_points`` of the library), so the offline
@@ -100,9 +102,10 @@ class SilhouetteFitParams(StageParams):
         0.12, gt=0, le=1, description="largest displacement of a joint, fraction of the silhouette height")
     grid_rows: int = Field(
         96, ge=16, le=1024, description="rows of the coarse silhouette kept per frame (the axis term's distance field)")
-    depth: Literal["keep", "bone_length"] = Field(
-        "keep", description="3D depth of a moved joint: the library pose's ('keep'), or what keeps the bone's 3D "
-        "length ('bone_length')")
+    lift: Literal["direction", "shift", "bone_length"] = Field(
+        "direction", description="how the fitted 2D joints move the 3D pose: each moved bone turned to its fitted "
+        "image direction, keeping its image-plane length and depth step ('direction'); the joints shifted by the 2D "
+        "displacement over the image scale, depth kept ('shift') or set to keep the bone's 3D length ('bone_length')")
 
 
 @dataclass(frozen=True)
@@ -379,15 +382,18 @@ class SilhouetteFitState:
         fit = fit_limbs(pts, lengths, k * self.cm, sample, self.caps, self.params, previous=prev,
                         temporal_sigma=self.temporal_sigma)
         self.previous = (index, fit.shift)
-        moved = joints.copy()
-        shift = (fit.points - pts - sample.height * fit.offset) / k   # root-relative: without the translation
-        moved[:, 0] += shift[:, 0]
-        moved[:, 1] -= shift[:, 1]
-        if self.params.depth == "bone_length":
-            moved = _keep_lengths(joints, moved)
+        if self.params.lift == "direction":
+            moved = _turn_bones(joints, fit.points)
+        else:
+            moved = joints.copy()
+            shift = (fit.points - pts - sample.height * fit.offset) / k   # root-relative: without the translation
+            moved[:, 0] += shift[:, 0]
+            moved[:, 1] -= shift[:, 1]
+            if self.params.lift == "bone_length":
+                moved = _keep_lengths(joints, moved)
         idx = list(HUMANEVA_INDEX)
         out3 = moved[idx][None]
-        out2 = (off + sample.height * fit.offset + k * np.stack([moved[idx, 0], -moved[idx, 1]], axis=1))[None]
+        out2 = fit.points[idx][None]
         diag["refine_px"] = np.array([float(np.linalg.norm(out2[0] - j2, axis=1).mean())])
         return _replace(row, joints_3d=out3, joints_2d=out2, diagnostics=diag)
 
@@ -411,26 +417,49 @@ class SilhouetteFitState:
         return out
 
 
-def _keep_lengths(before: np.ndarray, after: np.ndarray) -> np.ndarray:
-    """``after`` with each moved joint's depth set so its bone keeps its length in ``before``
-    (sign of the depth step kept; where the image-plane length already exceeds the bone, no
-    depth step), proximal joints first."""
-    out = after.copy()
-    for j in sorted(set(np.flatnonzero(_VAR >= 0)), key=lambda j: _depth_order(j)):
-        p = CANONICAL_PARENTS[j]
-        bone = np.linalg.norm(before[j] - before[p])
-        planar = np.linalg.norm(out[j, :2] - out[p, :2])
-        dz = math.sqrt(max(0.0, bone * bone - planar * planar))
-        out[j, 2] = out[p, 2] + math.copysign(dz, before[j, 2] - before[p, 2])
-    return out
-
-
 def _depth_order(j: int) -> int:
     n = 0
     while CANONICAL_PARENTS[j] >= 0:
         j = CANONICAL_PARENTS[j]
         n += 1
     return n
+
+
+_ORDER = sorted(np.flatnonzero(_VAR >= 0), key=lambda j: _depth_order(j))
+
+
+def _turn_bones(joints: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``joints`` (20, 3) cm with each moved joint's bone turned in the image plane to the direction
+    of ``points`` (20, 2) px (y down), keeping the bone's image-plane length and depth step;
+    proximal joints first, so a child follows its parent; hands and toes carried rigidly."""
+    out = joints.copy()
+    for j in _ORDER:
+        p = CANONICAL_PARENTS[j]
+        step = joints[j] - joints[p]
+        if CANONICAL_JOINTS[j] in _FOLLOW:
+            out[j] = out[p] + step
+            continue
+        d = points[j] - points[p]
+        n = math.hypot(d[0], d[1])
+        planar = math.hypot(step[0], step[1])
+        if n > 1e-9:
+            step = np.array([planar * d[0] / n, -planar * d[1] / n, step[2]])
+        out[j] = out[p] + step
+    return out
+
+
+def _keep_lengths(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """``after`` with each moved joint's depth set so its bone keeps its length in ``before``
+    (sign of the depth step kept; where the image-plane length already exceeds the bone, no
+    depth step), proximal joints first."""
+    out = after.copy()
+    for j in _ORDER:
+        p = CANONICAL_PARENTS[j]
+        bone = np.linalg.norm(before[j] - before[p])
+        planar = np.linalg.norm(out[j, :2] - out[p, :2])
+        dz = math.sqrt(max(0.0, bone * bone - planar * planar))
+        out[j, 2] = out[p, 2] + math.copysign(dz, before[j, 2] - before[p, 2])
+    return out
 
 
 def _replace(row: PoseTrack, **changes) -> PoseTrack:

@@ -89,7 +89,7 @@ def test_sample_keeps_a_small_coarse_mask_and_the_boundary(scene):
     assert full[img[:, 1].clip(0, full.shape[0] - 1), img[:, 0].clip(0, full.shape[1] - 1)].mean() > 0.9
 
 
-@pytest.mark.parametrize("bad", [{"iterations": 0}, {"prior_sigma": 0.0}, {"depth": "guess"}, {"grid_rows": 4},
+@pytest.mark.parametrize("bad", [{"iterations": 0}, {"prior_sigma": 0.0}, {"lift": "guess"}, {"grid_rows": 4},
                                  {"huber": float("nan")}, {"unknown": 1}])
 def test_bad_params_are_config_errors(bad):
     with pytest.raises(ConfigError, match="silhouette_fit"):
@@ -131,3 +131,22 @@ def test_translate_recovers_a_shifted_registration(scene):
     assert np.linalg.norm(off - [-6.0, 4.0]) < 2.5, off
     still = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(iterations=8))
     assert np.all(still.offset == 0.0)
+
+
+def test_direction_lift_turns_the_bones_and_keeps_their_lengths():
+    from recogpose_core import CANONICAL_PARENTS
+    from recogpose_plugins.refinement._silhouette_fit import _turn_bones
+
+    rng = np.random.default_rng(3)
+    joints = rng.normal(0.0, 20.0, (len(CANONICAL_JOINTS), 3))
+    points = np.stack([joints[:, 0], -joints[:, 1]], axis=1) * 2.0 + 100.0
+    ankle, knee = joint_index("l_ankle"), joint_index("l_knee")
+    target = points.copy()
+    target[ankle] = target[knee] + 1.5 * np.array([[0.0, 1.0]]) * np.linalg.norm(points[ankle] - points[knee])
+    out = _turn_bones(joints, target)
+    bones = [(j, p) for j, p in enumerate(CANONICAL_PARENTS) if p >= 0]
+    for j, p in bones:
+        assert np.linalg.norm(out[j] - out[p]) == pytest.approx(np.linalg.norm(joints[j] - joints[p]))
+    d = out[ankle, :2] - out[knee, :2]
+    assert d[0] == pytest.approx(0.0, abs=1e-9) and d[1] < 0  # straight down the image: -y in 3D
+    np.testing.assert_allclose(_turn_bones(joints, points), joints, atol=1e-9)  # the pose's own image: unchanged
