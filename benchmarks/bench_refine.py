@@ -343,12 +343,14 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
 NOTES: list[str] = [
     "- The refiner (`recogpose` against `chained`: the same chain) moves the limb joints in the image plane "
     "only (docs/refinement.md); the per-joint tables show where it helps in 2D and what that does to the "
-    "root-relative 3D error. Its defaults (`boundary_sigma = 0.005`, `prior_sigma = 0.08`) were chosen on two "
-    "clips of the second set (walk_01_s7000, run_01_s7005), never on the suite; the other params are as first set.",
+    "root-relative 3D error. Its defaults (`boundary_sigma = 0.005`, `prior_sigma = 0.08`, `lift = \"direction\"`) "
+    "were chosen on clips of the second set (walk_01_s7000, run_01_s7005, walk_05_s7004), never on the suite, "
+    "so the second set is not held out for these three choices; the other params are as first set.",
     "- `refine (shift)` moves the 3D joints by the 2D displacements (over the image scale): the fitted 2D lengths "
-    "carry the clothing and the registration's scale, which are not the skeleton's, so it loses in 3D to the "
-    "default `lift = \"direction\"` (bones turned to the fitted directions, lengths kept), with the same 2D. "
-    "`lift = \"bone_length\"` (image-plane length turned into depth) measured worse still in a first run.",
+    "carry the clothing and the registration's scale, which are not the skeleton's. On the second set it loses "
+    "0.3 cm in 3D to the default `lift = \"direction\"` (bones turned to the fitted directions, lengths kept); on "
+    "the suite it is 0.0-0.1 cm better; the 2D is the same. `lift = \"bone_length\"` (image-plane length turned "
+    "into depth) measured 0.8-1.0 cm worse than `shift` in a first run.",
 ]
 
 
