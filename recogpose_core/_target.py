@@ -88,6 +88,14 @@ class TargetParams(StageParams):
     max_distance: float = Field(0.75, gt=0.0, le=10.0, description="Linking gate: largest distance of a blob's centre from a tracklet's prediction, in tracklet heights (grows by 0.1 per frame unseen).")
     max_height_ratio: float = Field(1.6, gt=1.0, le=10.0, description="Linking gate: largest ratio of a blob's height to a tracklet's (either way).")
     appearance_weight: float = Field(0.5, ge=0.0, le=10.0, description="Weight of the grey-level histogram distance in the linking cost.")
+    # --all-people (link_people): which tracklets are people, and which are one person
+    min_seen_fraction: float = Field(0.5, ge=0.0, le=1.0, description="--all-people: a tracklet with a blob in fewer of the frames from its first to its last sighting comes and goes (a flicker, a flare, a swaying branch): not a person.")
+    min_aspect: float = Field(0.5, ge=0.0, le=10.0, description="--all-people: a tracklet whose median blob height / width is below this is not person-shaped (a flare streak, a strip of grass).")
+    fragment_height_ratio: float = Field(0.6, gt=0.0, le=1.0, description="--all-people: a tracklet at most this fraction of another's height that stays near it (fragment_distance) is a part or the shadow of that person.")
+    fragment_distance: float = Field(1.5, ge=0.0, le=10.0, description="--all-people: 'near' for fragments: centres within this many of the larger person's heights.")
+    fragment_fraction: float = Field(0.8, gt=0.0, le=1.0, description="--all-people: a tracklet near (or sharing the blob of) a larger person in at least this fraction of its sightings is a fragment of that person.")
+    stitch_distance: float = Field(2.0, ge=0.0, le=20.0, description="--all-people: a tracklet starting within max_gap_s after another ended, within this many of its heights of its last centre (height within max_height_ratio), continues it.")
+    min_whole_s: float = Field(0.5, ge=0.0, le=60.0, description="--all-people: a person whole in view (status ok) less long than this (seconds) is left out: its track would have next to no valid frame.")
 
 
 @dataclass(frozen=True)
@@ -721,27 +729,89 @@ class People:
         Per person, one TargetFrame per video frame (in order).
     scores : dict of int to float
         The default rule's score of each person.
+    rejected : dict of int to str
+        Tracklets that are not a person of their own, with the rule that left each out
+        (``"short-lived"``, ``"comes and goes"``, ``"not person-shaped"``, ``"fragment of N"``,
+        ``"stitched into N"``, ``"never whole"``).
     """
 
     persons: list
     frames: dict
     scores: dict = field(default_factory=dict)
+    rejected: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Sightings:
+    """One tracklet's frames with a blob (its own or a shared one), as arrays of shape (n,)."""
+
+    frames: np.ndarray   # int, increasing
+    centre: np.ndarray   # (n, 2)
+    height: np.ndarray
+    width: np.ndarray
+    merged: np.ndarray   # bool: the blob is shared with another tracklet
+    ok: np.ndarray       # bool: status ok (whole, alone, clear of the border)
+    others: tuple        # per sighting, the tracklets sharing the blob (frozenset)
+
+    def held(self, frames: np.ndarray, until: int):
+        """Centre (k, 2), height and width (k,) at ``frames``, held at the last sighting while
+        the tracklet coasts (up to frame ``until``); ``inside`` (k,) bool: within that span."""
+        pos = np.clip(np.searchsorted(self.frames, frames, side="right") - 1, 0, len(self.frames) - 1)
+        inside = (frames >= self.frames[0]) & (frames <= until)
+        return self.centre[pos], self.height[pos], self.width[pos], inside
+
+
+def _sightings(all_links: list) -> dict[int, _Sightings]:
+    rows: dict[int, list] = {}
+    for lk in all_links:
+        shared: dict[int, list[int]] = {}
+        for tid, j in lk.owner.items():
+            shared.setdefault(j, []).append(tid)
+        for tid, j in lk.owner.items():
+            st = lk.state.get(tid)
+            if st not in ("seen", "merged"):
+                continue
+            b = lk.blobs[j]
+            ok = st == "seen" and not b.border and b.main_fraction >= _WHOLE
+            rows.setdefault(tid, []).append((lk.index, *b.centre, b.height, b.bbox[2] - b.bbox[0], st == "merged", ok,
+                                             frozenset(shared[j]) - {tid}))
+    out = {}
+    for tid, r in rows.items():
+        a = np.array([x[:7] for x in r], np.float64)
+        out[tid] = _Sightings(frames=a[:, 0].astype(np.int64), centre=a[:, 1:3], height=a[:, 3], width=a[:, 4],
+                              merged=a[:, 5] > 0, ok=a[:, 6] > 0, others=tuple(x[7] for x in r))
+    return out
 
 
 def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: TargetParams | None = None) -> People:
-    """Link a whole video and return every person present at least ``min_presence_s``.
+    """Link a whole video and return every person in it, one entry per real person.
 
-    Two steps on the tracklets after linking (the whole video is known here):
+    The whole video is known here, so the tracklets of :class:`PersonLinker` are judged over
+    their whole life, in this order (each rule a param of :class:`TargetParams`; the rule that
+    left a tracklet out is in ``People.rejected``). A *sighting* is a frame where the tracklet
+    has a blob, its own or one shared with another person (``"seen"`` or ``"merged"``).
 
-    * *companions dropped*: a tracklet that spends 80 % of its frames within 1.5 body heights
-      of another at least 1 / 0.6 times its height is a part or the shadow of that person (a
-      shadow on a wall, an arm cut off by a flare), not a person. A small person who stays
-      that close to a tall one (a child holding a hand) is dropped too: follow them with
-      ``--target``;
-    * *chained*: a tracklet that starts within ``max_gap_s`` after another ended, its first
-      centre within two of the other's heights of its last one and its height within
-      ``max_height_ratio``, continues it (a person lost for a moment, e.g. through a jump or
-      a flip, comes back as a new tracklet).
+    1. *short-lived*: fewer than ``min_presence_s`` seconds of sightings;
+    2. *comes and goes*: sightings in less than ``min_seen_fraction`` of the frames from its
+       first to its last one (a flicker, a sun flare, a swaying branch, noise: a person's
+       blob is there in every frame unless they are hidden);
+    3. *not person-shaped*: the median height / width of its own blobs below ``min_aspect``;
+    4. *fragment*: in at least ``fragment_fraction`` of its sightings it shares the blob of a
+       larger remaining tracklet (taller in median, else seen longer, else older), or lies within ``fragment_distance`` of that
+       one's heights while being at most ``fragment_height_ratio`` of its height (the larger
+       one held at its last sighting while it coasts, up to ``max_gap_s``), or lies above or
+       below it (in its columns, at least half the narrower width, across a gap of at most a
+       quarter of its height) while no taller: a part or the shadow of that person (legs cut off by a flare, a shadow on a wall). A small person
+       who stays that close to a tall one (a child holding a hand) is dropped too: follow
+       them with ``--target``;
+    5. *stitched*: a tracklet whose first sighting comes within ``max_gap_s`` after another's
+       last, its centre within ``stitch_distance`` of the other's heights of the other's last
+       centre and its height within ``max_height_ratio``, continues it (a person lost for a
+       moment, e.g. through a jump, a flip or a split of their blob, comes back as a new
+       tracklet); each tracklet continues at most one, nearest first, in order of start;
+    6. *never whole*: a person (stitched) whose frames are ``ok`` for less than
+       ``min_whole_s`` seconds: always cut by the border, split or overlapping someone, so
+       its track would hold next to no valid frame.
 
     Memory: the blobs of every frame (cropped masks), not the frames.
 
@@ -754,70 +824,92 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
     Returns
     -------
     People
-        ``frames`` of a chained person follow each of its tracklets in turn.
+        ``frames`` of a stitched person follow each of its tracklets in turn.
     """
     p = params or TargetParams()
     linker = PersonLinker(p, fps=fps)
     all_links = [linker.update(m.index, m.mask, f.image) for f, m in pairs]
-    seen: dict[int, dict[int, tuple[np.ndarray, float]]] = {}  # tracklet -> frame -> (centre, height)
-    for k, lk in enumerate(all_links):
-        for tid, j in lk.owner.items():
-            if lk.state.get(tid) in ("seen", "merged"):
-                b = lk.blobs[j]
-                seen.setdefault(tid, {})[k] = (b.centre, float(b.height))
-    young = p.min_presence_s * fps
-    ids = [t for t in sorted(seen, key=lambda i: min(seen[i])) if len(seen[t]) >= young]
+    seen = _sightings(all_links)
+    gap = max(1, int(round(p.max_gap_s * fps)))
+    rejected: dict[int, str] = {}
+    ids = []
+    for t in sorted(seen, key=lambda i: (seen[i].frames[0], i)):
+        s = seen[t]
+        own = ~s.merged
+        if len(s.frames) < p.min_presence_s * fps:
+            rejected[t] = "short-lived"
+        elif len(s.frames) < p.min_seen_fraction * (s.frames[-1] - s.frames[0] + 1):
+            rejected[t] = "comes and goes"
+        elif own.any() and float(np.median(s.height[own] / np.maximum(s.width[own], 1.0))) < p.min_aspect:
+            rejected[t] = "not person-shaped"
+        else:
+            ids.append(t)
 
-    def companion(t) -> bool:
+    size = {t: (float(np.median(seen[t].height)), len(seen[t].frames), -t) for t in ids}
+
+    def fragment_of(t) -> int | None:
+        s = seen[t]
         for o in ids:
-            if o == t:
+            so = seen[o]
+            if size[o] <= size[t]:  # only a larger one (taller, else seen longer, else older)
                 continue
-            near = sum(1 for k, (c, h) in seen[t].items() if k in seen[o] and h < 0.6 * seen[o][k][1]
-                       and np.linalg.norm(c - seen[o][k][0]) <= 1.5 * seen[o][k][1])
-            if near >= 0.8 * len(seen[t]):
-                return True
-        return False
+            c, h, w, inside = so.held(s.frames, so.frames[-1] + gap)
+            shares = np.array([o in x for x in s.others], bool)
+            small = (s.height <= p.fragment_height_ratio * h) & (
+                np.linalg.norm(s.centre - c, axis=1) <= p.fragment_distance * h)
+            # above or below it, in its columns, across a gap of at most a quarter of its height
+            cols = np.minimum(s.centre[:, 0] + s.width / 2, c[:, 0] + w / 2) \
+                - np.maximum(s.centre[:, 0] - s.width / 2, c[:, 0] - w / 2)
+            rows_gap = np.abs(s.centre[:, 1] - c[:, 1]) - (s.height + h) / 2
+            stacked = (s.height <= h) & (cols >= 0.5 * np.minimum(s.width, w)) & (rows_gap <= 0.25 * h)
+            near = inside & (small | stacked)
+            if np.count_nonzero(shares | near) >= p.fragment_fraction * len(s.frames):
+                return o
+        return None
 
-    ids = [t for t in ids if not companion(t)]
-    # chains: each tracklet continues at most one earlier one, greedily in order of start
+    frag = {t: fragment_of(t) for t in ids}
+    rejected.update({t: f"fragment of {o}" for t, o in frag.items() if o is not None})
+    ids = [t for t in ids if frag[t] is None]
     nxt: dict[int, int] = {}
     prev: dict[int, int] = {}
-    gap = max(1, int(round(p.max_gap_s * fps)))
     for b in ids:
-        start = min(seen[b])
-        cb, hb = seen[b][start]
+        sb = seen[b]
+        start, cb, hb = sb.frames[0], sb.centre[0], sb.height[0]
         best, best_d = None, None
         for a in ids:
-            if a == b or a in nxt:
+            sa = seen[a]
+            if a == b or a in nxt or not 0 < start - sa.frames[-1] <= gap:
                 continue
-            end = max(seen[a])
-            if not 0 < start - end <= gap:
-                continue
-            ca, ha = seen[a][end]
-            d = float(np.linalg.norm(cb - ca)) / max(ha, 1.0)
-            if d <= 2.0 and abs(math.log(max(hb, 1.0) / max(ha, 1.0))) <= math.log(p.max_height_ratio) \
+            ha = sa.height[-1]
+            d = float(np.linalg.norm(cb - sa.centre[-1])) / max(ha, 1.0)
+            if d <= p.stitch_distance and abs(math.log(max(hb, 1.0) / max(ha, 1.0))) <= math.log(p.max_height_ratio) \
                     and (best_d is None or d < best_d):
                 best, best_d = a, d
         if best is not None:
             nxt[best], prev[b] = b, best
-    people = []
+    chains = []
     for t in ids:
         if t in prev:
             continue
         chain = [t]
         while chain[-1] in nxt:
             chain.append(nxt[chain[-1]])
-        people.append(chain)
-    persons = [c[0] for c in people]
-    frames = {}
-    for c in people:
+        rejected.update({c: f"stitched into {t}" for c in chain[1:]})
+        chains.append(chain)
+    persons, frames, scores = [], {}, {}
+    for c in chains:
         per = [target_frame(lk, c[0]) for lk in all_links]
         for t in c[1:]:
-            first = min(seen[t])
+            first = int(seen[t].frames[0])
             per[first:] = [target_frame(lk, t) for lk in all_links[first:]]
+        if sum(tf.ok for tf in per) < p.min_whole_s * fps:
+            rejected[c[0]] = "never whole"
+            rejected.update({t: "never whole" for t in c[1:]})
+            continue
+        persons.append(c[0])
         frames[c[0]] = per
-    return People(persons=persons, frames=frames,
-                  scores={c[0]: sum(linker.tracklets[t].score for t in c) for c in people})
+        scores[c[0]] = sum(linker.tracklets[t].score for t in c)
+    return People(persons=persons, frames=frames, scores=scores, rejected=rejected)
 
 
 class RecordedTarget:
