@@ -29,7 +29,8 @@ mask; facing only), and with ``--all-people``. Measures:
   ``bench-real`` extra): MediaPipe Pose on crops around the annotated walker (1.4 body
   heights square); per frame the mean distance over the 12 limb joints (shoulders, elbows,
   wrists, hips, knees, ankles) in body heights (the annotated height), as the joints are named
-  and with left and right swapped (the better of the two, as a mirror-insensitive figure);
+  and with left and right swapped (the better of the two, as a mirror-insensitive figure),
+  and per frame which naming agrees best (as named, legs exchanged, arms exchanged, both);
   reference failures (no person, or mean visibility < 0.5) are left out and marked on the
   contact sheet.
 - false foreground on frames with nobody in them (the demo's frames before the walker
@@ -124,6 +125,8 @@ class RealClip:
     exclude_box: tuple | None = None   # (x0, y0, x1, y1) full-res region left out of the false-foreground measure
     max_frames: int | None = None      # the first frames only (time on this shared machine)
     presets: tuple = ("recogpose", "howe2008")
+    track_people: bool = True          # --all-people: track every person (else only link and count them)
+    people_in_view: str | None = None  # the people really in view, counted by eye on the people sheet
 
 
 # The walker of the demo clip, full-resolution pixels. Her blob's box in the clean frames 85-178
@@ -139,10 +142,12 @@ CLIPS = [
     RealClip("sports2d_demo", Path("/work/shared/data/video/real/sports2d_demo.mp4"),
              "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
              "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
-             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470)),
+             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470),
+             people_in_view="2 (the walker; the man on the box, who flips off it at frame 184 and walks off right)"),
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
              "OpenCV sample video (Debian opencv-doc 4.6.0, examples/data/vtest.avi)",
-             "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0, max_frames=300, presets=("recogpose",)),
+             "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0, max_frames=300, presets=("recogpose",),
+             track_people=False),
 ]
 
 
@@ -339,6 +344,7 @@ def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, r
 def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
     """Per-frame 2D distance (body heights) between the track and the reference, limb joints."""
     strict, mirror, hips, failed, per = [], [], [], [], {}
+    sides = {"none": 0, "legs": 0, "arms": 0, "both": 0}
     idx = {j: JOINTS.index(j) for j in JOINTS}
     for f in doc["frames"]:
         i = f["index"]
@@ -355,10 +361,15 @@ def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
         j2 = np.array(f["joints_2d"])
         ours = np.array([j2[idx[j]] for j in LIMBS])
         swapped = np.array([j2[idx[SWAP[j]]] for j in LIMBS])
-        e1 = np.linalg.norm(ours - mp, axis=1).mean() / hh
-        e2 = np.linalg.norm(swapped - mp, axis=1).mean() / hh
+        d1 = np.linalg.norm(ours - mp, axis=1) / hh
+        d2 = np.linalg.norm(swapped - mp, axis=1) / hh
+        e1, e2 = d1.mean(), d2.mean()
         strict.append(e1)
         mirror.append(min(e1, e2))
+        # which sides agree best: as named, legs exchanged, arms exchanged, or both
+        arm = np.array([j.split("_")[1] in ("shoulder", "elbow", "wrist") for j in LIMBS])
+        by = {"none": e1, "legs": np.where(arm, d1, d2).mean(), "arms": np.where(arm, d2, d1).mean(), "both": e2}
+        sides[min(by, key=by.get)] += 1
         mid_ref = (lm[23] + lm[24]) / 2.0
         mid_ours = (j2[idx["l_hip"]] + j2[idx["r_hip"]]) / 2.0
         hips.append((mid_ref[1] - mid_ours[1]) / hh)  # > 0: our hips sit higher than the reference's
@@ -366,7 +377,8 @@ def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
     f = lambda a: float(np.mean(a)) if a else float("nan")
     m = lambda a: float(np.median(a)) if a else float("nan")
     return {"n": len(strict), "strict_mean": f(strict), "strict_median": m(strict), "mirror_mean": f(mirror),
-            "mirror_median": m(mirror), "hip_high": m(hips), "failed": failed, "per_frame": per}
+            "mirror_median": m(mirror), "hip_high": m(hips), "failed": failed, "per_frame": per,
+            "sides": sides}
 
 
 def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, rerun: bool) -> dict:
@@ -425,6 +437,52 @@ def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, r
            "n": len(outside), "people": len(people), "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
     out.write_text(json.dumps(res))
     return res
+
+
+def link_clip_people(clip: RealClip, video: Path, cache: Path, *, rerun: bool):
+    """``link_people`` (the ``--all-people`` step) on the cached ``recogpose`` masks: the people,
+    the rejected tracklets and their rules, and the seconds it took (wall, CPU)."""
+    from recogpose_core.silhouette import link_people
+
+    pipe = cached_pipeline("recogpose", video, cache, rerun=rerun, max_frames=clip.max_frames)
+    seg = pipe.segmenter
+    frames = list(read_video(video, max_frames=clip.max_frames))
+    t0, c0 = time.perf_counter(), _cpu()
+    people = link_people(zip(frames, seg.segment(iter(frames))), fps=video_info(video).fps or 30.0,
+                         params=seg.params.target)
+    return people, frames, (time.perf_counter() - t0, _cpu() - c0)
+
+
+def people_sheet(people, frames, path: Path, *, n: int = 12) -> Path:
+    """Frames with every person's box and number (``--all-people``'s people), JPEG."""
+    colours = [(0, 0, 255), (0, 200, 0), (255, 0, 0), (0, 220, 220), (255, 0, 255), (255, 255, 0),
+               (128, 128, 255), (0, 128, 255), (255, 128, 0), (128, 0, 128)]
+    number = {pid: k for k, pid in enumerate(people.persons, start=1)}
+    tiles = []
+    for i in np.linspace(0, len(frames) - 1, n).round().astype(int):
+        img = frames[i].image.copy()
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        for pid in people.persons:
+            tf = people.frames[pid][i]
+            if tf.blob is None:
+                continue
+            x0, y0, x1, y1 = tf.blob.bbox
+            c = colours[number[pid] % len(colours)]
+            cv2.rectangle(img, (x0, y0), (x1, y1), c, 2)
+            cv2.putText(img, str(number[pid]), (x0, max(12, y0 - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.6, c, 2, cv2.LINE_AA)
+        scale = 200.0 / img.shape[0]
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        cv2.rectangle(img, (0, 0), (70, 22), (0, 0, 0), -1)
+        cv2.putText(img, str(int(i)), (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(img)
+    cols = 4
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = cv2.vconcat([cv2.hconcat(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
+    ok, buf = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    write_bytes_atomic(path, buf.tobytes())
+    return path
 
 
 def people_summary(folder: Path) -> list[dict]:
@@ -575,7 +633,7 @@ def main(argv=None) -> int:
                   f"{info.n_frames} frames" + ("" if clip.max_frames is None else f", the first {clip.max_frames} tracked")
                   + ".", ""]
         runs = {"recogpose": track(clip, video, "recogpose", library, args.cache, rerun=args.rerun)}
-        if args.all_people:
+        if args.all_people and clip.track_people:
             runs["all"] = track(clip, video, "recogpose", library, args.cache, rerun=args.rerun, all_people=True)
         runs.update({p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in clip.presets
                      if p != "recogpose"})
@@ -588,9 +646,24 @@ def main(argv=None) -> int:
         lines.append("")
         doc, rows = read_track(runs["recogpose"].out)
         people = people_summary(runs["all"].out) if "all" in runs else []
+        linked, frames, link_s = link_clip_people(clip, video, args.cache, rerun=False)
+        reasons: dict[str, int] = {}
+        for r in linked.rejected.values():
+            r = "fragment of a person" if r.startswith("fragment of") else ("stitched into a person" if
+                                                                             r.startswith("stitched") else r)
+            reasons[r] = reasons.get(r, 0) + 1
+        psheet = people_sheet(linked, frames, DOCS / f"real_{clip.name}_people.jpg")
+        del frames
         lines += [f"Default rule: {doc.get('extra', {}).get('target', '?')}; statuses "
-                  + ", ".join(f"{k} {v}" for k, v in sorted(status_counts(rows).items()))
-                  + (f". `--all-people`: {len(people)} people." if "all" in runs else ". (`--all-people` not run.)"), ""]
+                  + ", ".join(f"{k} {v}" for k, v in sorted(status_counts(rows).items())) + ".", "",
+                  f"`--all-people`: **{len(linked.persons)} people** (tracks)"
+                  + ("" if clip.people_in_view is None else f"; really in view (by eye on the people sheet): "
+                     f"{clip.people_in_view}")
+                  + f"; tracklets left out by the person rules (recogpose_core/_target.py, `link_people`): "
+                  + (", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) or "none")
+                  + f". Linking wall / CPU {link_s[0]:.0f} / {link_s[1]:.0f} s"
+                  + ("" if "all" in runs else " (the people are linked, not each tracked)") + ".", "",
+                  f"![{clip.name} people]({psheet.name})", ""]
         ref = agree = None
         if clip.walker is not None and clip.walker.keys:
             w = clip.walker
@@ -609,9 +682,11 @@ def main(argv=None) -> int:
                 lines += ["2D agreement with MediaPipe Pose (crops around the annotated walker, frames she is "
                           "wholly in view; body heights = her annotated height):", "",
                           "| frames compared | reference failures | mean | median | mean, left/right swap allowed | "
-                          "hips higher than the reference's (median) |", "|---|---|---|---|---|---|",
+                          "hips higher than the reference's (median) | best naming: as named / legs exchanged / arms "
+                          "exchanged / both |", "|---|---|---|---|---|---|---|",
                           f"| {agree['n']} | {len(agree['failed'])} | {fmt(agree['strict_mean'], 3)} | "
-                          f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} |",
+                          f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} | "
+                          + " / ".join(str(agree["sides"][k]) for k in ("none", "legs", "arms", "both")) + " |",
                           ""]
         ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
         lines += ["False foreground (fractions of the image; `empty`: frames "

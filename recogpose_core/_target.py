@@ -94,7 +94,8 @@ class TargetParams(StageParams):
     fragment_height_ratio: float = Field(0.6, gt=0.0, le=1.0, description="--all-people: a tracklet at most this fraction of another's height that stays near it (fragment_distance) is a part or the shadow of that person.")
     fragment_distance: float = Field(1.5, ge=0.0, le=10.0, description="--all-people: 'near' for fragments: centres within this many of the larger person's heights.")
     fragment_fraction: float = Field(0.8, gt=0.0, le=1.0, description="--all-people: a tracklet near (or sharing the blob of) a larger person in at least this fraction of its sightings is a fragment of that person.")
-    stitch_distance: float = Field(2.0, ge=0.0, le=20.0, description="--all-people: a tracklet starting within max_gap_s after another ended, within this many of its heights of its last centre (height within max_height_ratio), continues it.")
+    stitch_distance: float = Field(2.0, ge=0.0, le=20.0, description="--all-people: a tracklet starting within max_gap_s after another ended, within this many of its heights of its last centre (height within stitch_height_ratio), continues it.")
+    stitch_height_ratio: float = Field(2.0, gt=1.0, le=10.0, description="--all-people: largest height ratio (either way) of two tracklets stitched into one person (a body seen cut at the waist, then whole).")
     min_whole_s: float = Field(0.5, ge=0.0, le=60.0, description="--all-people: a person whole in view (status ok) less long than this (seconds) is left out: its track would have next to no valid frame.")
 
 
@@ -573,8 +574,12 @@ class TargetFrame:
         return np.zeros(self.shape, bool) if self.blob is None else self.blob.paste(self.shape)
 
 
-def target_frame(links: FrameLinks, tid: int | None) -> TargetFrame:
-    """The status and mask of tracklet ``tid`` in one linked frame."""
+def target_frame(links: FrameLinks, tid: int | None, *, ignore: frozenset = frozenset()) -> TargetFrame:
+    """The status and mask of tracklet ``tid`` in one linked frame.
+
+    ``ignore``: tracklets that do not count as other people where they share ``tid``'s blob
+    (:func:`link_people`: fragments, junk, and the person's own earlier tracklets).
+    """
     if tid is None:
         return TargetFrame(links.index, None, links.shape, "absent", "no person chosen yet (no one in view long enough)")
     st = links.state.get(tid)
@@ -585,8 +590,8 @@ def target_frame(links: FrameLinks, tid: int | None) -> TargetFrame:
     if st == "coasting":
         return TargetFrame(links.index, None, links.shape, "hidden", "the target has no foreground blob (hidden or lost)", tid)
     b = links.blobs[links.owner[tid]]
-    if st == "merged":
-        others = sorted(o for o, j in links.owner.items() if j == links.owner[tid] and o != tid)
+    others = sorted(o for o, j in links.owner.items() if j == links.owner[tid] and o != tid and o not in ignore)
+    if st == "merged" and others:
         return TargetFrame(links.index, None, links.shape, "occluded",
                            "the target overlaps person " + ",".join(map(str, others)), tid)
     if b.border:
@@ -804,14 +809,18 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
        quarter of its height) while no taller: a part or the shadow of that person (legs cut off by a flare, a shadow on a wall). A small person
        who stays that close to a tall one (a child holding a hand) is dropped too: follow
        them with ``--target``;
-    5. *stitched*: a tracklet whose first sighting comes within ``max_gap_s`` after another's
-       last, its centre within ``stitch_distance`` of the other's heights of the other's last
-       centre and its height within ``max_height_ratio``, continues it (a person lost for a
+    5. *stitched*: a tracklet whose first own blob comes within ``max_gap_s`` after another's
+       last own blob (sightings on a shared blob aside), its centre within ``stitch_distance``
+       of the other's heights of the other's last centre and its height within
+       ``stitch_height_ratio`` of the other's, continues it (a person lost for a
        moment, e.g. through a jump, a flip or a split of their blob, comes back as a new
        tracklet); each tracklet continues at most one, nearest first, in order of start;
     6. *never whole*: a person (stitched) whose frames are ``ok`` for less than
        ``min_whole_s`` seconds: always cut by the border, split or overlapping someone, so
        its track would hold next to no valid frame.
+
+    A person's frame is ``occluded`` only where their blob is shared with another *person*
+    (fragments, rejected tracklets and their own earlier tracklets do not count).
 
     Memory: the blobs of every frame (cropped masks), not the frames.
 
@@ -872,22 +881,28 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
     ids = [t for t in ids if frag[t] is None]
     nxt: dict[int, int] = {}
     prev: dict[int, int] = {}
+    own = {t: np.flatnonzero(~seen[t].merged) for t in ids}  # a tracklet's frames on a blob of its own
     for b in ids:
-        sb = seen[b]
-        start, cb, hb = sb.frames[0], sb.centre[0], sb.height[0]
+        if not len(own[b]):
+            continue
+        sb, kb = seen[b], own[b][0]
+        start, cb, hb = sb.frames[kb], sb.centre[kb], sb.height[kb]
         best, best_d = None, None
         for a in ids:
             sa = seen[a]
-            if a == b or a in nxt or not 0 < start - sa.frames[-1] <= gap:
+            if a == b or a in nxt or not len(own[a]):
                 continue
-            ha = sa.height[-1]
-            d = float(np.linalg.norm(cb - sa.centre[-1])) / max(ha, 1.0)
-            if d <= p.stitch_distance and abs(math.log(max(hb, 1.0) / max(ha, 1.0))) <= math.log(p.max_height_ratio) \
+            ka = own[a][-1]
+            if not 0 < start - sa.frames[ka] <= gap:
+                continue
+            ha = sa.height[ka]
+            d = float(np.linalg.norm(cb - sa.centre[ka])) / max(ha, 1.0)
+            if d <= p.stitch_distance and abs(math.log(max(hb, 1.0) / max(ha, 1.0))) <= math.log(p.stitch_height_ratio) \
                     and (best_d is None or d < best_d):
                 best, best_d = a, d
         if best is not None:
             nxt[best], prev[b] = b, best
-    chains = []
+    chains: list[list[int]] = []
     for t in ids:
         if t in prev:
             continue
@@ -896,12 +911,15 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
             chain.append(nxt[chain[-1]])
         rejected.update({c: f"stitched into {t}" for c in chain[1:]})
         chains.append(chain)
+    members = {t for c in chains for t in c}
+    not_people = frozenset(set(seen) - members)
     persons, frames, scores = [], {}, {}
     for c in chains:
-        per = [target_frame(lk, c[0]) for lk in all_links]
+        ignore = not_people | frozenset(c)
+        per = [target_frame(lk, c[0], ignore=ignore) for lk in all_links]
         for t in c[1:]:
-            first = int(seen[t].frames[0])
-            per[first:] = [target_frame(lk, t) for lk in all_links[first:]]
+            first = int(seen[t].frames[own[t][0]])
+            per[first:] = [target_frame(lk, t, ignore=ignore) for lk in all_links[first:]]
         if sum(tf.ok for tf in per) < p.min_whole_s * fps:
             rejected[c[0]] = "never whole"
             rejected.update({t: "never whole" for t in c[1:]})
