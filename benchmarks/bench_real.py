@@ -147,7 +147,10 @@ CLIPS = [
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
              "OpenCV sample video (Debian opencv-doc 4.6.0, examples/data/vtest.avi)",
              "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0, max_frames=300, presets=("recogpose",),
-             track_people=False),
+             track_people=False,
+             people_in_view="not counted over the clip; on frames 0 / 100 / 200 / 299, 3 / 6 / 7 / 6 people in view "
+                            "against 3 / 5 / 6 / 5 people tracks there (by eye on the full frames): two people walking "
+                            "side by side are one blob and one track, and one passing behind the lamp post is hidden"),
 ]
 
 
@@ -381,6 +384,77 @@ def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
             "sides": sides}
 
 
+def _polyline_nearest(P: np.ndarray, pts: np.ndarray):
+    """Distance (n,) of points (n, 2) to a polyline (m, 2), the nearest segment (n,) and its parameter (n,)."""
+    best, seg, par = np.full(len(pts), np.inf), np.zeros(len(pts), np.int64), np.zeros(len(pts))
+    for k in range(len(P) - 1):
+        a, ab = P[k], P[k + 1] - P[k]
+        t = np.clip(((pts - a) @ ab) / max(float(ab @ ab), 1e-9), 0.0, 1.0)
+        d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1)
+        m = d < best
+        best[m], seg[m], par[m] = d[m], k, t[m]
+    return best, seg, par
+
+
+def side_cue_study(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path) -> dict:
+    """Whether the optical flow where the two legs overlap tells which leg is in front.
+
+    In a profile view the chained pose and its line-of-sight inverse (every limb's side
+    exchanged) have the same silhouette; they differ in which leg is nearer the camera. Where
+    the two legs' image regions overlap (within 0.09 leg lengths of both legs' hip-knee-ankle
+    lines, away from the hips), the flow (the preset's flow estimator, frame f-1 to f, on the
+    mask) should follow the near leg. Per frame: the median flow residual of the far leg's
+    motion minus the near leg's (the track's 2D joints at f-1 and f, legs matched by proximity;
+    near = larger camera z in ``joints_3d``); > 0 votes for the track's sides, < 0 for their
+    exchange. Scored against the reference's verdict (as named vs all limbs exchanged).
+    """
+    doc, _ = read_track(run.out)
+    fr = {f["index"]: f for f in doc["frames"]}
+    pipe = cached_pipeline("recogpose", video, cache, rerun=False, max_frames=clip.max_frames)
+    masks = {m.index: m for m in pipe.segmenter.segment(read_video(video, max_frames=clip.max_frames))}
+    leg = {s: [JOINTS.index(f"{s}_{j}") for j in ("hip", "knee", "ankle")] for s in "lr"}
+    w = clip.walker
+    votes, prev = [], None
+    t0, c0 = time.perf_counter(), _cpu()
+    for frame in read_video(video, max_frames=clip.max_frames):
+        i, last, prev = frame.index, prev, frame
+        f0, f1 = fr.get(i - 1), fr.get(i)
+        if last is None or not (f0 and f1 and f0["valid"] and f1["valid"]) or i not in ref or not w.wholly(i):
+            continue
+        lm, vis = ref[i]
+        if not np.isfinite(lm).all() or np.mean([vis[MP_INDEX[j]] for j in LIMBS]) < 0.5:
+            continue
+        a0, a1, j3 = np.array(f0["joints_2d"]), np.array(f1["joints_2d"]), np.array(f1["joints_3d"])
+        same = sum(np.linalg.norm(a0[leg[s]][1:] - a1[leg[s]][1:]) for s in "lr")
+        cross = sum(np.linalg.norm(a0[leg["r" if s == "l" else "l"]][1:] - a1[leg[s]][1:]) for s in "lr")
+        before = {s: a0[leg[s if same <= cross else ("r" if s == "l" else "l")]] for s in "lr"}
+        near = max("lr", key=lambda s: j3[leg[s][1:], 2].mean())
+        far = "r" if near == "l" else "l"
+        length = sum(np.linalg.norm(a1[leg["l"]][k + 1] - a1[leg["l"]][k]) for k in range(2))
+        m = masks[i].mask
+        ys, xs = np.nonzero(m)
+        pts = np.stack([xs, ys], 1).astype(float)
+        dn, sn, tn = _polyline_nearest(a1[leg[near]], pts)
+        dfar, sf, tf = _polyline_nearest(a1[leg[far]], pts)
+        ov = (dn < 0.09 * length) & (dfar < 0.09 * length) & (np.linalg.norm(pts - a1[leg[near]][0], axis=1) > 0.25 * length)
+        if ov.sum() < 10:
+            continue
+        flow = pipe.flow.estimate(last, frame, roi=masks[i]).field[ys[ov], xs[ov]]
+
+        def moved(s, seg, par):
+            d = a1[leg[s]] - before[s]
+            return d[seg] * (1 - par)[:, None] + d[seg + 1] * par[:, None]
+
+        cue = float(np.median(np.linalg.norm(flow - moved(far, sf[ov], tf[ov]), axis=1))
+                    - np.median(np.linalg.norm(flow - moved(near, sn[ov], tn[ov]), axis=1)))
+        e = [np.mean([np.linalg.norm(a1[JOINTS.index(k(j))] - lm[MP_INDEX[j]]) for j in LIMBS])
+             for k in (lambda j: j, lambda j: SWAP[j])]
+        votes.append((cue > 0, e[0] < e[1]))
+    v = np.array(votes, bool).reshape(-1, 2)
+    return {"n": len(v), "agree": int(np.sum(v[:, 0] == v[:, 1])), "ref_named": int(v[:, 1].sum()),
+            "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
+
+
 def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, rerun: bool) -> dict:
     """False foreground of this preset's segmenter, two ways (fractions of the image, per frame).
 
@@ -579,6 +653,16 @@ def suite_shadow_check(root: Path, cache: Path, *, rerun: bool) -> list[str]:
     return lines + [""]
 
 
+def _library_summary(path: Path) -> str:
+    """Clips, skeleton, renderer and size of a library, from its manifest."""
+    m = json.loads((path / "manifest.json").read_text())
+    c, p = m.get("counts", {}), m.get("params", {})
+    renderer = m.get("renderer")
+    renderer = renderer.get("plugin", "?") if isinstance(renderer, dict) else renderer
+    return (f"{len(m.get('clips', []))} clips, skeleton {p.get('skeleton', 'cmu_bvh')}, renderer {renderer}, "
+            f"{c.get('n_poses', '?')} poses x {c.get('n_views', '?')} views")
+
+
 def fmt(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
 
@@ -593,6 +677,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-all-people", dest="all_people", action="store_false", help="skip the --all-people run")
     ap.add_argument("--presets", default=None, help="comma-separated presets instead of each clip's (recogpose first)")
     ap.add_argument("--rerun", action="store_true", help="track again instead of reading cached results")
+    ap.add_argument("--side-cue", action="store_true",
+                    help="also the study of the flow cue to which leg is in front (side_cue_study)")
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
     ap.add_argument("--suite", type=Path, default=None,
                     help="rendered clip set (recogpose synth --suite) for the shadow test's body-area check")
@@ -602,7 +688,7 @@ def main(argv=None) -> int:
     lines = ["# Real footage (bench_real.py)", "",
              "Command: `nice -n 10 python benchmarks/bench_real.py " + " ".join(sys.argv[1:] if argv is None else argv)
              + "` (`--reference-python`: a virtual environment with the `bench-real` extra)",
-             f"(library `{args.library.name}`; machine load average when this page was written "
+             f"(library `{args.library.name}`: {_library_summary(args.library)}; machine load average when this page was written "
              f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}, 2 cores shared by five engineers; the load at each "
              "run is in its timing row). Results are cached under `<cache>/bench_real/` (`--rerun` tracks again).", "",
              "Measures (no 3D truth; docstring of benchmarks/bench_real.py):",
@@ -688,6 +774,14 @@ def main(argv=None) -> int:
                           f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} | "
                           + " / ".join(str(agree["sides"][k]) for k in ("none", "legs", "arms", "both")) + " |",
                           ""]
+                if args.side_cue:
+                    sc = side_cue_study(clip, video, runs["recogpose"], ref, args.cache)
+                    lines += [f"Which leg is in front, from the flow where the legs overlap (`side_cue_study`; "
+                              f"wall / CPU {sc['wall']:.0f} / {sc['cpu']:.0f} s): on {sc['n']} frames the cue "
+                              f"agrees with the reference's verdict (the track's sides as named, on "
+                              f"{sc['ref_named']} of them, or all exchanged) on {sc['agree']} "
+                              f"({fmt(sc['agree'] / max(sc['n'], 1), 2)}); a cue to repair the sides needs well "
+                              "above 0.5.", ""]
         ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
         lines += ["False foreground (fractions of the image; `empty`: frames "
                   f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
