@@ -143,7 +143,8 @@ CLIPS = [
              "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
              "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
              empty_frames=(0, 34), exclude_box=(480, 0, 740, 470),
-             people_in_view="2 (the walker; the man on the box, who flips off it at frame 184 and walks off right)"),
+             people_in_view="2, by eye on the frames (the walker; the man on the box, who flips off it at frame "
+                            "184 and walks off right)"),
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
              "OpenCV sample video (Debian opencv-doc 4.6.0, examples/data/vtest.avi)",
              "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0, max_frames=300, presets=("recogpose",),
@@ -663,6 +664,32 @@ def _library_summary(path: Path) -> str:
             f"{c.get('n_poses', '?')} poses x {c.get('n_views', '?')} views")
 
 
+NOTES = [
+    "## Notes", "",
+    "- **Library.** The default preset's library (15 CMU ASF/AMC trials of five subjects, their mean skeleton), "
+    "built with the raster renderer at the preset's own view scale: `recogpose config show recogpose > cfg.toml`, "
+    "`[library.renderer] plugin = \"raster\"`, then `nice -n 10 recogpose library build --config cfg.toml --out "
+    "LIB --workers 2` (971 s wall, 429 s CPU, load average 3-9). The README's `--preset recogpose --renderer "
+    "raster` stops with exit 4: `--renderer` takes the raster defaults (scale 0.44), at which the ASF skeleton's "
+    "silhouette touches the 128 px view's edge.",
+    "- **Against the previous page** (the DMGNN BVH library `22a9768b60773853`, same masks, same walker "
+    "annotation and reference): 2D agreement 0.150 -> 0.117 body heights (left/right swap allowed 0.084 -> "
+    "0.070), hips above the reference's 0.110 -> 0.050, facing within 45 degrees 0.932 -> 0.857 (median error "
+    "29.9 -> 20.8 degrees), on the walker and the coverage unchanged; `--all-people` 11 -> 2 tracks (the "
+    "person rules of `link_people`).",
+    "- **Limb sides.** The 2D target (0.08) is missed by the limbs' sides, not their places: with the better "
+    "of the track's naming and its exchange per frame the mean is 0.070. On 72 of the 105 frames the reference "
+    "prefers some limbs' sides exchanged, on 44 all of them (the `best naming` column, this run): runs of 10-25 frames on the line-of-sight inverse (the same "
+    "profile silhouette with the other leg in front), joined by a few frames where only the legs or only the "
+    "arms are exchanged. Checked by eye on frames 95, 100, 138 and 150 (the near arm is the one drawn over the "
+    "torso): the reference's sides are right there. The leg-side repair (`swap_repair`, plugins/chaining/"
+    "_swaps.py) cannot see it: it scores momentum only, and both hypotheses are smooth gaits. The absolute cue "
+    "tried here, the flow where the legs overlap (`side_cue_study`), agrees with the reference on 0.61 of the "
+    "frames: too weak per frame. The library's part/depth maps are right (the near leg is drawn over the far "
+    "one in 371 of 387 profile entries sampled, its depth nearer in 392 of 400: a one-off check, not in this "
+    "script).", ""]
+
+
 def fmt(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
 
@@ -743,8 +770,7 @@ def main(argv=None) -> int:
         lines += [f"Default rule: {doc.get('extra', {}).get('target', '?')}; statuses "
                   + ", ".join(f"{k} {v}" for k, v in sorted(status_counts(rows).items())) + ".", "",
                   f"`--all-people`: **{len(linked.persons)} people** (tracks)"
-                  + ("" if clip.people_in_view is None else f"; really in view (by eye on the people sheet): "
-                     f"{clip.people_in_view}")
+                  + ("" if clip.people_in_view is None else f"; really in view: {clip.people_in_view}")
                   + f"; tracklets left out by the person rules (recogpose_core/_target.py, `link_people`): "
                   + (", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) or "none")
                   + f". Linking wall / CPU {link_s[0]:.0f} / {link_s[1]:.0f} s"
@@ -801,6 +827,7 @@ def main(argv=None) -> int:
             lines += ["| person | first | last | frames ok |", "|---|---|---|---|"]
             lines += [f"| {p['person']} | {p['first_frame']} | {p['last_frame']} | {p['frames_ok']} |" for p in people]
             lines.append("")
+    lines += NOTES
     if args.suite is not None:
         lines += ["## No loss of body area on the rendered suite", ""] + suite_shadow_check(args.suite, args.cache,
                                                                                               rerun=args.rerun)
