@@ -29,7 +29,8 @@ mask; facing only), and with ``--all-people``. Measures:
   ``bench-real`` extra): MediaPipe Pose on crops around the annotated walker (1.4 body
   heights square); per frame the mean distance over the 12 limb joints (shoulders, elbows,
   wrists, hips, knees, ankles) in body heights (the annotated height), as the joints are named
-  and with left and right swapped (the better of the two, as a mirror-insensitive figure);
+  and with left and right swapped (the better of the two, as a mirror-insensitive figure),
+  and per frame which naming agrees best (as named, legs exchanged, arms exchanged, both);
   reference failures (no person, or mean visibility < 0.5) are left out and marked on the
   contact sheet.
 - false foreground on frames with nobody in them (the demo's frames before the walker
@@ -124,6 +125,8 @@ class RealClip:
     exclude_box: tuple | None = None   # (x0, y0, x1, y1) full-res region left out of the false-foreground measure
     max_frames: int | None = None      # the first frames only (time on this shared machine)
     presets: tuple = ("recogpose", "howe2008")
+    track_people: bool = True          # --all-people: track every person (else only link and count them)
+    people_in_view: str | None = None  # the people really in view, counted by eye on the people sheet
 
 
 # The walker of the demo clip, full-resolution pixels. Her blob's box in the clean frames 85-178
@@ -139,10 +142,16 @@ CLIPS = [
     RealClip("sports2d_demo", Path("/work/shared/data/video/real/sports2d_demo.mp4"),
              "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
              "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
-             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470)),
+             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470),
+             people_in_view="2, by eye on the frames (the walker; the man on the box, who flips off it at frame "
+                            "184 and walks off right)"),
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
              "OpenCV sample video (Debian opencv-doc 4.6.0, examples/data/vtest.avi)",
-             "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0, max_frames=300, presets=("recogpose",)),
+             "Apache-2.0 and BSD-3-Clause (OpenCV)", scale=1.0, max_frames=300, presets=("recogpose",),
+             track_people=False,
+             people_in_view="not counted over the clip; on frames 0 / 100 / 200 / 299, 3 / 6 / 7 / 6 people in view "
+                            "against 3 / 5 / 6 / 5 people tracks there (by eye on the full frames): two people walking "
+                            "side by side are one blob and one track, and one passing behind the lamp post is hidden"),
 ]
 
 
@@ -339,6 +348,7 @@ def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, r
 def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
     """Per-frame 2D distance (body heights) between the track and the reference, limb joints."""
     strict, mirror, hips, failed, per = [], [], [], [], {}
+    sides = {"none": 0, "legs": 0, "arms": 0, "both": 0}
     idx = {j: JOINTS.index(j) for j in JOINTS}
     for f in doc["frames"]:
         i = f["index"]
@@ -355,10 +365,15 @@ def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
         j2 = np.array(f["joints_2d"])
         ours = np.array([j2[idx[j]] for j in LIMBS])
         swapped = np.array([j2[idx[SWAP[j]]] for j in LIMBS])
-        e1 = np.linalg.norm(ours - mp, axis=1).mean() / hh
-        e2 = np.linalg.norm(swapped - mp, axis=1).mean() / hh
+        d1 = np.linalg.norm(ours - mp, axis=1) / hh
+        d2 = np.linalg.norm(swapped - mp, axis=1) / hh
+        e1, e2 = d1.mean(), d2.mean()
         strict.append(e1)
         mirror.append(min(e1, e2))
+        # which sides agree best: as named, legs exchanged, arms exchanged, or both
+        arm = np.array([j.split("_")[1] in ("shoulder", "elbow", "wrist") for j in LIMBS])
+        by = {"none": e1, "legs": np.where(arm, d1, d2).mean(), "arms": np.where(arm, d2, d1).mean(), "both": e2}
+        sides[min(by, key=by.get)] += 1
         mid_ref = (lm[23] + lm[24]) / 2.0
         mid_ours = (j2[idx["l_hip"]] + j2[idx["r_hip"]]) / 2.0
         hips.append((mid_ref[1] - mid_ours[1]) / hh)  # > 0: our hips sit higher than the reference's
@@ -366,7 +381,79 @@ def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
     f = lambda a: float(np.mean(a)) if a else float("nan")
     m = lambda a: float(np.median(a)) if a else float("nan")
     return {"n": len(strict), "strict_mean": f(strict), "strict_median": m(strict), "mirror_mean": f(mirror),
-            "mirror_median": m(mirror), "hip_high": m(hips), "failed": failed, "per_frame": per}
+            "mirror_median": m(mirror), "hip_high": m(hips), "failed": failed, "per_frame": per,
+            "sides": sides}
+
+
+def _polyline_nearest(P: np.ndarray, pts: np.ndarray):
+    """Distance (n,) of points (n, 2) to a polyline (m, 2), the nearest segment (n,) and its parameter (n,)."""
+    best, seg, par = np.full(len(pts), np.inf), np.zeros(len(pts), np.int64), np.zeros(len(pts))
+    for k in range(len(P) - 1):
+        a, ab = P[k], P[k + 1] - P[k]
+        t = np.clip(((pts - a) @ ab) / max(float(ab @ ab), 1e-9), 0.0, 1.0)
+        d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1)
+        m = d < best
+        best[m], seg[m], par[m] = d[m], k, t[m]
+    return best, seg, par
+
+
+def side_cue_study(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path) -> dict:
+    """Whether the optical flow where the two legs overlap tells which leg is in front.
+
+    In a profile view the chained pose and its line-of-sight inverse (every limb's side
+    exchanged) have the same silhouette; they differ in which leg is nearer the camera. Where
+    the two legs' image regions overlap (within 0.09 leg lengths of both legs' hip-knee-ankle
+    lines, away from the hips), the flow (the preset's flow estimator, frame f-1 to f, on the
+    mask) should follow the near leg. Per frame: the median flow residual of the far leg's
+    motion minus the near leg's (the track's 2D joints at f-1 and f, legs matched by proximity;
+    near = larger camera z in ``joints_3d``); > 0 votes for the track's sides, < 0 for their
+    exchange. Scored against the reference's verdict (as named vs all limbs exchanged).
+    """
+    doc, _ = read_track(run.out)
+    fr = {f["index"]: f for f in doc["frames"]}
+    pipe = cached_pipeline("recogpose", video, cache, rerun=False, max_frames=clip.max_frames)
+    masks = {m.index: m for m in pipe.segmenter.segment(read_video(video, max_frames=clip.max_frames))}
+    leg = {s: [JOINTS.index(f"{s}_{j}") for j in ("hip", "knee", "ankle")] for s in "lr"}
+    w = clip.walker
+    votes, prev = [], None
+    t0, c0 = time.perf_counter(), _cpu()
+    for frame in read_video(video, max_frames=clip.max_frames):
+        i, last, prev = frame.index, prev, frame
+        f0, f1 = fr.get(i - 1), fr.get(i)
+        if last is None or not (f0 and f1 and f0["valid"] and f1["valid"]) or i not in ref or not w.wholly(i):
+            continue
+        lm, vis = ref[i]
+        if not np.isfinite(lm).all() or np.mean([vis[MP_INDEX[j]] for j in LIMBS]) < 0.5:
+            continue
+        a0, a1, j3 = np.array(f0["joints_2d"]), np.array(f1["joints_2d"]), np.array(f1["joints_3d"])
+        same = sum(np.linalg.norm(a0[leg[s]][1:] - a1[leg[s]][1:]) for s in "lr")
+        cross = sum(np.linalg.norm(a0[leg["r" if s == "l" else "l"]][1:] - a1[leg[s]][1:]) for s in "lr")
+        before = {s: a0[leg[s if same <= cross else ("r" if s == "l" else "l")]] for s in "lr"}
+        near = max("lr", key=lambda s: j3[leg[s][1:], 2].mean())
+        far = "r" if near == "l" else "l"
+        length = sum(np.linalg.norm(a1[leg["l"]][k + 1] - a1[leg["l"]][k]) for k in range(2))
+        m = masks[i].mask
+        ys, xs = np.nonzero(m)
+        pts = np.stack([xs, ys], 1).astype(float)
+        dn, sn, tn = _polyline_nearest(a1[leg[near]], pts)
+        dfar, sf, tf = _polyline_nearest(a1[leg[far]], pts)
+        ov = (dn < 0.09 * length) & (dfar < 0.09 * length) & (np.linalg.norm(pts - a1[leg[near]][0], axis=1) > 0.25 * length)
+        if ov.sum() < 10:
+            continue
+        flow = pipe.flow.estimate(last, frame, roi=masks[i]).field[ys[ov], xs[ov]]
+
+        def moved(s, seg, par):
+            d = a1[leg[s]] - before[s]
+            return d[seg] * (1 - par)[:, None] + d[seg + 1] * par[:, None]
+
+        cue = float(np.median(np.linalg.norm(flow - moved(far, sf[ov], tf[ov]), axis=1))
+                    - np.median(np.linalg.norm(flow - moved(near, sn[ov], tn[ov]), axis=1)))
+        e = [np.mean([np.linalg.norm(a1[JOINTS.index(k(j))] - lm[MP_INDEX[j]]) for j in LIMBS])
+             for k in (lambda j: j, lambda j: SWAP[j])]
+        votes.append((cue > 0, e[0] < e[1]))
+    v = np.array(votes, bool).reshape(-1, 2)
+    return {"n": len(v), "agree": int(np.sum(v[:, 0] == v[:, 1])), "ref_named": int(v[:, 1].sum()),
+            "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
 
 
 def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, rerun: bool) -> dict:
@@ -425,6 +512,52 @@ def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, r
            "n": len(outside), "people": len(people), "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
     out.write_text(json.dumps(res))
     return res
+
+
+def link_clip_people(clip: RealClip, video: Path, cache: Path, *, rerun: bool):
+    """``link_people`` (the ``--all-people`` step) on the cached ``recogpose`` masks: the people,
+    the rejected tracklets and their rules, and the seconds it took (wall, CPU)."""
+    from recogpose_core.silhouette import link_people
+
+    pipe = cached_pipeline("recogpose", video, cache, rerun=rerun, max_frames=clip.max_frames)
+    seg = pipe.segmenter
+    frames = list(read_video(video, max_frames=clip.max_frames))
+    t0, c0 = time.perf_counter(), _cpu()
+    people = link_people(zip(frames, seg.segment(iter(frames))), fps=video_info(video).fps or 30.0,
+                         params=seg.params.target)
+    return people, frames, (time.perf_counter() - t0, _cpu() - c0)
+
+
+def people_sheet(people, frames, path: Path, *, n: int = 12) -> Path:
+    """Frames with every person's box and number (``--all-people``'s people), JPEG."""
+    colours = [(0, 0, 255), (0, 200, 0), (255, 0, 0), (0, 220, 220), (255, 0, 255), (255, 255, 0),
+               (128, 128, 255), (0, 128, 255), (255, 128, 0), (128, 0, 128)]
+    number = {pid: k for k, pid in enumerate(people.persons, start=1)}
+    tiles = []
+    for i in np.linspace(0, len(frames) - 1, n).round().astype(int):
+        img = frames[i].image.copy()
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        for pid in people.persons:
+            tf = people.frames[pid][i]
+            if tf.blob is None:
+                continue
+            x0, y0, x1, y1 = tf.blob.bbox
+            c = colours[number[pid] % len(colours)]
+            cv2.rectangle(img, (x0, y0), (x1, y1), c, 2)
+            cv2.putText(img, str(number[pid]), (x0, max(12, y0 - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.6, c, 2, cv2.LINE_AA)
+        scale = 200.0 / img.shape[0]
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        cv2.rectangle(img, (0, 0), (70, 22), (0, 0, 0), -1)
+        cv2.putText(img, str(int(i)), (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(img)
+    cols = 4
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = cv2.vconcat([cv2.hconcat(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
+    ok, buf = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    write_bytes_atomic(path, buf.tobytes())
+    return path
 
 
 def people_summary(folder: Path) -> list[dict]:
@@ -521,6 +654,42 @@ def suite_shadow_check(root: Path, cache: Path, *, rerun: bool) -> list[str]:
     return lines + [""]
 
 
+def _library_summary(path: Path) -> str:
+    """Clips, skeleton, renderer and size of a library, from its manifest."""
+    m = json.loads((path / "manifest.json").read_text())
+    c, p = m.get("counts", {}), m.get("params", {})
+    renderer = m.get("renderer")
+    renderer = renderer.get("plugin", "?") if isinstance(renderer, dict) else renderer
+    return (f"{len(m.get('clips', []))} clips, skeleton {p.get('skeleton', 'cmu_bvh')}, renderer {renderer}, "
+            f"{c.get('n_poses', '?')} poses x {c.get('n_views', '?')} views")
+
+
+NOTES = [
+    "## Notes", "",
+    "- **Library.** The default preset's library (15 CMU ASF/AMC trials of five subjects, their mean skeleton), "
+    "built with the raster renderer at the preset's own view scale: `recogpose config show recogpose > cfg.toml`, "
+    "`[library.renderer] plugin = \"raster\"`, then `nice -n 10 recogpose library build --config cfg.toml --out "
+    "LIB --workers 2` (971 s wall, 429 s CPU, load average 3-9). The README's `--preset recogpose --renderer "
+    "raster` stops with exit 4: `--renderer` takes the raster defaults (scale 0.44), at which the ASF skeleton's "
+    "silhouette touches the 128 px view's edge.",
+    "- **Against the previous page** (the DMGNN BVH library `22a9768b60773853`, same masks, same walker "
+    "annotation and reference): 2D agreement 0.150 -> 0.117 body heights (left/right swap allowed 0.084 -> "
+    "0.070), hips above the reference's 0.110 -> 0.050, facing within 45 degrees 0.932 -> 0.857 (median error "
+    "29.9 -> 20.8 degrees), on the walker and the coverage unchanged; `--all-people` 11 -> 2 tracks (the "
+    "person rules of `link_people`).",
+    "- **Limb sides.** The 2D target (0.08) is missed by the limbs' sides, not their places: with the better "
+    "of the track's naming and its exchange per frame the mean is 0.070. On 72 of the 105 frames the reference "
+    "prefers some limbs' sides exchanged, on 44 all of them (the `best naming` column, this run): runs of 10-25 frames on the line-of-sight inverse (the same "
+    "profile silhouette with the other leg in front), joined by a few frames where only the legs or only the "
+    "arms are exchanged. Checked by eye on frames 95, 100, 138 and 150 (the near arm is the one drawn over the "
+    "torso): the reference's sides are right there. The leg-side repair (`swap_repair`, plugins/chaining/"
+    "_swaps.py) cannot see it: it scores momentum only, and both hypotheses are smooth gaits. The absolute cue "
+    "tried here, the flow where the legs overlap (`side_cue_study`), agrees with the reference on 0.61 of the "
+    "frames: too weak per frame. The library's part/depth maps are right (the near leg is drawn over the far "
+    "one in 371 of 387 profile entries sampled, its depth nearer in 392 of 400: a one-off check, not in this "
+    "script).", ""]
+
+
 def fmt(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
 
@@ -535,6 +704,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-all-people", dest="all_people", action="store_false", help="skip the --all-people run")
     ap.add_argument("--presets", default=None, help="comma-separated presets instead of each clip's (recogpose first)")
     ap.add_argument("--rerun", action="store_true", help="track again instead of reading cached results")
+    ap.add_argument("--side-cue", action="store_true",
+                    help="also the study of the flow cue to which leg is in front (side_cue_study)")
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
     ap.add_argument("--suite", type=Path, default=None,
                     help="rendered clip set (recogpose synth --suite) for the shadow test's body-area check")
@@ -544,7 +715,7 @@ def main(argv=None) -> int:
     lines = ["# Real footage (bench_real.py)", "",
              "Command: `nice -n 10 python benchmarks/bench_real.py " + " ".join(sys.argv[1:] if argv is None else argv)
              + "` (`--reference-python`: a virtual environment with the `bench-real` extra)",
-             f"(library `{args.library.name}`; machine load average when this page was written "
+             f"(library `{args.library.name}`: {_library_summary(args.library)}; machine load average when this page was written "
              f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}, 2 cores shared by five engineers; the load at each "
              "run is in its timing row). Results are cached under `<cache>/bench_real/` (`--rerun` tracks again).", "",
              "Measures (no 3D truth; docstring of benchmarks/bench_real.py):",
@@ -575,7 +746,7 @@ def main(argv=None) -> int:
                   f"{info.n_frames} frames" + ("" if clip.max_frames is None else f", the first {clip.max_frames} tracked")
                   + ".", ""]
         runs = {"recogpose": track(clip, video, "recogpose", library, args.cache, rerun=args.rerun)}
-        if args.all_people:
+        if args.all_people and clip.track_people:
             runs["all"] = track(clip, video, "recogpose", library, args.cache, rerun=args.rerun, all_people=True)
         runs.update({p: track(clip, video, p, library, args.cache, rerun=args.rerun) for p in clip.presets
                      if p != "recogpose"})
@@ -588,9 +759,23 @@ def main(argv=None) -> int:
         lines.append("")
         doc, rows = read_track(runs["recogpose"].out)
         people = people_summary(runs["all"].out) if "all" in runs else []
+        linked, frames, link_s = link_clip_people(clip, video, args.cache, rerun=False)
+        reasons: dict[str, int] = {}
+        for r in linked.rejected.values():
+            r = "fragment of a person" if r.startswith("fragment of") else ("stitched into a person" if
+                                                                             r.startswith("stitched") else r)
+            reasons[r] = reasons.get(r, 0) + 1
+        psheet = people_sheet(linked, frames, DOCS / f"real_{clip.name}_people.jpg")
+        del frames
         lines += [f"Default rule: {doc.get('extra', {}).get('target', '?')}; statuses "
-                  + ", ".join(f"{k} {v}" for k, v in sorted(status_counts(rows).items()))
-                  + (f". `--all-people`: {len(people)} people." if "all" in runs else ". (`--all-people` not run.)"), ""]
+                  + ", ".join(f"{k} {v}" for k, v in sorted(status_counts(rows).items())) + ".", "",
+                  f"`--all-people`: **{len(linked.persons)} people** (tracks)"
+                  + ("" if clip.people_in_view is None else f"; really in view: {clip.people_in_view}")
+                  + f"; tracklets left out by the person rules (recogpose_core/_target.py, `link_people`): "
+                  + (", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) or "none")
+                  + f". Linking wall / CPU {link_s[0]:.0f} / {link_s[1]:.0f} s"
+                  + ("" if "all" in runs else " (the people are linked, not each tracked)") + ".", "",
+                  f"![{clip.name} people]({psheet.name})", ""]
         ref = agree = None
         if clip.walker is not None and clip.walker.keys:
             w = clip.walker
@@ -609,10 +794,20 @@ def main(argv=None) -> int:
                 lines += ["2D agreement with MediaPipe Pose (crops around the annotated walker, frames she is "
                           "wholly in view; body heights = her annotated height):", "",
                           "| frames compared | reference failures | mean | median | mean, left/right swap allowed | "
-                          "hips higher than the reference's (median) |", "|---|---|---|---|---|---|",
+                          "hips higher than the reference's (median) | best naming: as named / legs exchanged / arms "
+                          "exchanged / both |", "|---|---|---|---|---|---|---|",
                           f"| {agree['n']} | {len(agree['failed'])} | {fmt(agree['strict_mean'], 3)} | "
-                          f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} |",
+                          f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} | "
+                          + " / ".join(str(agree["sides"][k]) for k in ("none", "legs", "arms", "both")) + " |",
                           ""]
+                if args.side_cue:
+                    sc = side_cue_study(clip, video, runs["recogpose"], ref, args.cache)
+                    lines += [f"Which leg is in front, from the flow where the legs overlap (`side_cue_study`; "
+                              f"wall / CPU {sc['wall']:.0f} / {sc['cpu']:.0f} s): on {sc['n']} frames the cue "
+                              f"agrees with the reference's verdict (the track's sides as named, on "
+                              f"{sc['ref_named']} of them, or all exchanged) on {sc['agree']} "
+                              f"({fmt(sc['agree'] / max(sc['n'], 1), 2)}); a cue to repair the sides needs well "
+                              "above 0.5.", ""]
         ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
         lines += ["False foreground (fractions of the image; `empty`: frames "
                   f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
@@ -632,6 +827,7 @@ def main(argv=None) -> int:
             lines += ["| person | first | last | frames ok |", "|---|---|---|---|"]
             lines += [f"| {p['person']} | {p['first_frame']} | {p['last_frame']} | {p['frames_ok']} |" for p in people]
             lines.append("")
+    lines += NOTES
     if args.suite is not None:
         lines += ["## No loss of body area on the rendered suite", ""] + suite_shadow_check(args.suite, args.cache,
                                                                                               rerun=args.rerun)
