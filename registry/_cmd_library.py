@@ -61,7 +61,7 @@ def register(subparsers) -> None:
                    help="rendering processes (default 1 locally; a Dask LocalCluster defaults to the CPU count)")
     add_executor_arguments(b)
     b.add_argument("--renderer", metavar="NAME", default=None,
-                   help="override [library.renderer] with this plugin and its default params (e.g. raster)")
+                   help="draw the library with this renderer plugin (e.g. raster), keeping the view params of [library.renderer] it also has")
     b.add_argument("--overwrite", action="store_true", help="replace an existing library at --out")
     b.add_argument("--restart", action="store_true", help="ignore an unfinished build in <out>.partial")
     b.add_argument("--quiet", action="store_true", help="no progress output")
@@ -128,8 +128,14 @@ def run_build(args: argparse.Namespace) -> int:
         cfg = load_preset(args.preset or DEFAULT_PRESET)
     if args.renderer is not None:
         source = cfg.source
+        # the view (size, scale, pelvis row, body) is the preset's, whichever renderer draws it:
+        # keep the params the new plugin also declares (the raster's own default scale clips
+        # the ASF skeleton's feet)
+        fields = (catalog.get("library_renderer", args.renderer).Params.model_fields
+                  if ("library_renderer", args.renderer) in catalog else {})  # unknown: the resolve names it
+        kept = {k: v for k, v in cfg.library.renderer.params.items() if k in fields}
         cfg = cfg.model_copy(update={"library": cfg.library.model_copy(
-            update={"renderer": StageTable(plugin=args.renderer)})})
+            update={"renderer": StageTable(plugin=args.renderer, **kept)})})
         cfg._source = f"{source} with --renderer {args.renderer}"
     cfg = _resolve_for_library(cfg, catalog)
     lib_cfg = cfg.library

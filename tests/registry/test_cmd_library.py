@@ -68,3 +68,15 @@ def test_unknown_renderer_is_a_config_error(tmp_path, capsys):
     assert code == 2
     assert "nope" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_renderer_option_keeps_the_view_params(tmp_path):
+    """``--renderer raster`` on a config whose ``[library.renderer]`` is pyrender with its own
+    size and scale draws with raster at that size and scale, not at raster's defaults (which
+    clip a taller skeleton's feet)."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG.replace('plugin = "raster"', 'plugin = "pyrender"'))
+    out = tmp_path / "lib"
+    assert main(["library", "build", "--config", str(cfg), "--out", str(out), "--renderer", "raster", "--quiet"]) == 0
+    r = PoseLibrary.open(out).manifest["renderer"]
+    assert r["plugin"] == "raster" and r["params"]["size"] == 64 and r["params"]["scale"] == 0.19
