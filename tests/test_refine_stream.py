@@ -43,9 +43,15 @@ def test_streamed_refined_track_is_the_offline_one_and_differs_from_the_chain(se
     s = setup
     offline = _track(s, s["root"] / "offline")
     streamed = _track(s, s["root"] / "streamed", "--jsonl", s["root"] / "rows.jsonl")
-    assert streamed["frames"] == offline["frames"]
     lines = [json.loads(x) for x in (s["root"] / "rows.jsonl").read_text().splitlines()]
-    assert lines == offline["frames"]
+    assert lines == streamed["frames"]
+    # in separate processes the refined joints agree to about 1e-8 (not bit for bit; in one process they do,
+    # test_refiner_state_resumes_from_a_pickle_to_the_same_rows and the pipeline's own offline/stream paths)
+    assert [f["valid"] for f in streamed["frames"]] == [f["valid"] for f in offline["frames"]]
+    for key in ("joints_3d", "joints_2d"):
+        a = np.array([f[key] for f in offline["frames"] if f["valid"]], float)
+        b = np.array([f[key] for f in streamed["frames"] if f["valid"]], float)
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-6)
     shift = np.array([np.nan if v is None else v for v in offline["extra"]["diagnostics"]["refine_px"]])
     assert np.isfinite(shift).sum() > 10 and np.nanmax(shift) > 0.1
     chained = _track(s, s["root"] / "chained", cfg=s["plain"])
