@@ -3,8 +3,9 @@
 from recogpose_core.hookspecs import hookimpl
 
 from ._momentum_viterbi import FlowSamples, MomentumViterbi
+from ._swaps import leg_swap
 
-__all__ = ["MomentumViterbi", "FlowSamples"]
+__all__ = ["MomentumViterbi", "FlowSamples", "leg_swap"]
 
 
 @hookimpl

@@ -53,6 +53,7 @@ from pydantic import Field
 
 from recogpose_core import CANONICAL_JOINTS, HUMANEVA_INDEX, CANONICAL_PARENTS, Observation, PoseTrack, Refiner, StageParams
 from recogpose_core.body import PART_JOINTS, PART_NAMES, BodyModelParams
+from recogpose_plugins.chaining import leg_swap
 
 __all__ = ["SilhouetteFit", "SilhouetteFitParams", "SilhouetteSample", "SilhouetteFitState", "LimbFit", "fit_limbs", "sample_silhouette"]
 
@@ -404,8 +405,6 @@ class SilhouetteFitState:
         mirrored = bool(row.diagnostics["mirrored"][0] > 0.5)
         lib = self.library.joints_camera(np.array([entry]), np.array([mirrored]))[0]
         if "leg_swap" in row.diagnostics and row.diagnostics["leg_swap"][0] > 0.5:
-            from recogpose_plugins.chaining._swaps import leg_swap
-
             lib = leg_swap(lib)
         lib = (lib - lib[0]) * self.cm
         out = lib.copy()
