@@ -102,7 +102,9 @@ def _workers_of(proc, tag, n=2, timeout=60.0) -> list[int]:
                        [p for p in _tagged(tag) if p != proc.pid], timeout, f"{n} worker processes")
 
 
-def _assert_all_gone(tag, timeout=5.0) -> None:
+def _assert_all_gone(tag, timeout=20.0) -> None:
+    # the defect was workers that never exit; on two cores at load 20 and more a worker's own
+    # shutdown after its parent died took longer than 5 s, so the bound is generous
     _wait_until(lambda: not _tagged(tag), timeout, "every worker to exit")
 
 
@@ -362,7 +364,7 @@ def _busy_config(tmp_path) -> Path:
 
 def _signal_while_workers_run(args, cwd, sig: str) -> int:
     """Run ``recogpose ARGS``, send ``sig`` to it once its workers run, check that every process
-    of the command is gone within 5 s (and, for SIGTERM, exit 143 with one line); the exit code."""
+    of the command is gone within 20 s (and, for SIGTERM, exit 143 with one line); the exit code."""
     with _tagged_run(args, cwd) as (proc, tag, err):
         _workers_of(proc, tag)
         time.sleep(0.5)
@@ -380,7 +382,7 @@ def _signal_while_workers_run(args, cwd, sig: str) -> int:
 def test_killed_library_build_leaves_no_worker(rel_ws, tmp_path, sig):
     """``library build --workers 2`` sent SIGTERM (as by `timeout`) or SIGKILL while the workers
     render: SIGTERM stops the pool and exits 143 with the one line ``recogpose: terminated
-    (SIGTERM)``; after SIGKILL the workers notice their parent died and exit. Within 5 s no
+    (SIGTERM)``; after SIGKILL the workers notice their parent died and exit. Within 20 s no
     process of the command remains (they used to keep running, then block forever); the
     unfinished build resumes to the right library."""
     cfg = _busy_config(tmp_path)
@@ -394,7 +396,7 @@ def test_killed_library_build_leaves_no_worker(rel_ws, tmp_path, sig):
 @pytest.mark.slow
 def test_killed_dask_build_leaves_no_worker(rel_ws, tmp_path):
     """``library build --executor dask --workers 2`` (a LocalCluster) killed with SIGKILL: the
-    Dask workers exit with their parent within 5 s (they arm ``die_with_parent`` too)."""
+    Dask workers exit with their parent within 20 s (they arm ``die_with_parent`` too)."""
     pytest.importorskip("dask.distributed")
     cfg = _busy_config(tmp_path)
     args = ["library", "build", "--config", cfg, "--out", tmp_path / "lib", "--workers", "2", "--executor", "dask",
@@ -410,7 +412,7 @@ def test_killed_dask_build_leaves_no_worker(rel_ws, tmp_path):
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
 def test_killed_batch_tracking_leaves_no_worker(rel_ws, tmp_path, sig):
     """``track --batch DIR --workers 2`` (four videos) sent SIGTERM or SIGKILL once its workers
-    run: exit 143 and one line for SIGTERM; for both, no worker remains after 5 s and no video
+    run: exit 143 and one line for SIGTERM; for both, no worker remains after 20 s and no video
     or library file changed."""
     videos = tmp_path / "videos"
     videos.mkdir()
