@@ -217,7 +217,7 @@ def track_frames(
     Notes
     -----
     Working resolution: a segmenter whose params have ``max_pixels`` (``howe_graphcut``,
-    ``threshold``) gets every frame larger than that resized (``cv2.INTER_AREA``, the same
+    ``threshold``) gets every frame larger than that resized (:meth:`WorkingScale.frame`, the same
     factor on both axes, :func:`~recogpose_core._video.working_shape`); segmentation,
     boundary, flow, features, retrieval and chain all work on the smaller frame, and the
     results come back in the original pixels: ``joints_2d`` of every row and track, and the

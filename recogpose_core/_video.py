@@ -125,7 +125,7 @@ class WorkingScale:
     original : (int, int)
         ``(H, W)`` of the video.
     working : (int, int)
-        ``(h, w)`` the frames are resized to (``cv2.INTER_AREA``).
+        ``(h, w)`` the frames are resized to (:meth:`frame`).
     """
 
     original: tuple[int, int]
@@ -136,12 +136,23 @@ class WorkingScale:
         return self.original == self.working
 
     def frame(self, frame: Frame) -> Frame:
-        """The frame at the working size (the same object when no resize is needed)."""
+        """The frame at the working size (the same object when no resize is needed).
+
+        Pixel averaging over ``k x k`` blocks (``cv2.INTER_AREA`` at the integer factor ``k =
+        min(H // h, W // w)``, OpenCV's fast path), then bilinear to the working size (a factor
+        below 2 left): 4 ms for 1920x1080 -> 800x450, against 24 ms for ``INTER_AREA`` at the
+        fractional factor directly.
+        """
         if self.identity:
             return frame
         h, w = self.working
-        return Frame(index=frame.index, image=cv2.resize(frame.image, (w, h), interpolation=cv2.INTER_AREA),
-                     time=frame.time)
+        img = frame.image
+        k = min(img.shape[0] // h, img.shape[1] // w)
+        if k >= 2:
+            img = cv2.resize(img, (img.shape[1] // k, img.shape[0] // k), interpolation=cv2.INTER_AREA)
+        if img.shape[:2] != (h, w):
+            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_LINEAR)
+        return Frame(index=frame.index, image=img, time=frame.time)
 
     def mask(self, mask: np.ndarray) -> np.ndarray:
         """A working-size (h, w) bool mask at the original size (nearest neighbour)."""

@@ -66,7 +66,7 @@ class DeviationParams(StageParams):
     max_pixels: int | None = Field(
         None, ge=10_000, le=100_000_000,
         description="Working resolution (not in the paper): frames with more pixels are resized to at most this many "
-        "(the same factor on both axes, INTER_AREA) before segmentation, and boundary, flow, retrieval and chain work "
+        "(the same factor on both axes; block averaging, then bilinear) before segmentation, and boundary, flow, retrieval and chain work "
         "at that size; joints_2d, masks and overlays come back in the original pixels. null = the video's own size.",
     )
     target: TargetParams | None = Field(
