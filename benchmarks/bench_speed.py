@@ -497,6 +497,60 @@ def refine_stride_table(suite: Path, clips, strides) -> str:
     return "\n".join(out)
 
 
+def front_profile(video: Path, n_frames: int, preset: str = "recogpose") -> str:
+    """CPU per frame of the front half's parts on one clip (one line of text).
+
+    Reads ``n_frames`` frames, resizes them to the working size (the segmenter's
+    ``max_pixels``), fits the model on them (``fit_video``: the fit and its refits) and times
+    (``process_time``) per frame: decoding, resizing, HSV codes, eq 1-5, the shadow test and
+    its full-frame reference, the graph cut, the whole mask, and the flow.
+    """
+    from recogpose_core import Mask
+    from recogpose_core.io import WorkingScale, read_video, working_shape
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import load_preset, resolve_config
+
+    catalog = load_catalog()
+    pipe = build_pipeline(resolve_config(load_preset(preset), catalog), catalog)
+    seg = pipe.segmenter
+
+    def per_frame(fn, items) -> float:
+        c0 = time.process_time()
+        out = [fn(x) for x in items]
+        per_frame.out = out
+        return 1000 * (time.process_time() - c0) / max(len(items), 1)
+
+    ms = {}
+    c0 = time.process_time()
+    frames = list(read_video(video, max_frames=n_frames))
+    ms["decode"] = 1000 * (time.process_time() - c0) / len(frames)
+    ws = WorkingScale(frames[0].shape, working_shape(frames[0].shape, getattr(seg.params, "max_pixels", None)))
+    ms["resize"] = per_frame(ws.frame, frames)
+    small = per_frame.out
+    imgs = [f.image for f in small]
+    c0 = time.process_time()
+    fitted = seg.fit_video(imgs)
+    fit_ms = 1000 * (time.process_time() - c0) / len(imgs)
+    ms["hsv"] = per_frame(lambda im: seg.codes(im, grey=fitted.grey), imgs)
+    codes = per_frame.out
+    ms["eq 1-5"] = per_frame(fitted.terms.apply, codes)
+    if fitted.shadow is not None:
+        ms["shadow"] = per_frame(fitted.shadow.apply, codes)
+        ms["shadow (full-frame reference)"] = per_frame(fitted.shadow.apply_reference, codes)
+    if hasattr(seg, "cut"):
+        deltas = [seg._deviation_codes(fitted, c) for c in codes]
+        ms["graph cut"] = per_frame(lambda i: seg.cut(fitted, deltas[i], codes[i]), range(len(codes)))
+    ms["mask"] = per_frame(lambda im: seg.mask_image(fitted, im), imgs)
+    masks = per_frame.out
+    ms["flow"] = per_frame(lambda i: pipe.flow.estimate(small[i - 1], small[i], roi=Mask(index=i, mask=masks[i])),
+                           range(1, len(small)))
+    h0, w0 = frames[0].shape
+    return (f"{video.parent.name} {w0}x{h0} -> {ws.working[1]}x{ws.working[0]}, `{preset}`, {len(frames)} frames: "
+            + ", ".join(f"{k} {v:.1f}" for k, v in ms.items())
+            + f" ms CPU per frame; fit + refits {fit_ms:.0f} ms per model frame; load {os.getloadavg()[0]:.1f}")
+
+
 def write_section(doc: Path, name: str, title: str, command: str, body: str) -> None:
     """Put a section into ``doc`` between its ``<!-- name: begin/end -->`` markers (appended when missing)."""
     text = doc.read_text() if doc.exists() else "# Speed\n"
@@ -544,8 +598,14 @@ def main(argv=None) -> int:
                     help="only the table of the segmenter's refine_stride (these strides) on --suite clips")
     ap.add_argument("--suite", default="/work/cache/suite", help="suite folder of --refine-strides")
     ap.add_argument("--suite-clips", nargs="*", default=["walk_05_h045", "walk_01_h000", "run_01_h150"])
+    ap.add_argument("--front", metavar="VIDEO", default=None,
+                    help="only the front half's CPU per frame by part on this video (--front-frames frames), printed")
+    ap.add_argument("--front-frames", type=int, default=120)
     args = ap.parse_args(argv)
     cmd = "python benchmarks/bench_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.front:
+        print(front_profile(Path(args.front), args.front_frames, args.stream_preset))
+        return 0
     if args.refine_strides:
         table = refine_stride_table(Path(args.suite), args.suite_clips, args.refine_strides)
         write_section(Path(args.doc), "refine stride", "Segmenter: refine_stride (refits on every k-th model frame)",
