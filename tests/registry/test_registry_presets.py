@@ -124,7 +124,7 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
 def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
     in the chainer's forward-travel prior, frame-rate normalization and leg-side repair, the
-    segmenter's shadow test, model refits and target selection, the library's skeleton and clips,
+    segmenter's shadow test, model refits, target selection and working resolution, the library's skeleton and clips,
     and the output's constant bone lengths; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
 
@@ -139,6 +139,8 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert isinstance(a["segmenter"].pop("target"), dict) and b["segmenter"].pop("target") == "none"
         assert a["segmenter"].pop("shadow_max_saturation_drop") > 0
         assert b["segmenter"].pop("shadow_max_saturation_drop") == "none"
+        # the working resolution for big frames
+        assert a["segmenter"].pop("max_pixels") == 360_000 and b["segmenter"].pop("max_pixels") == "none"
         a["chainer"].pop("travel_window_s", None)
         b["chainer"].pop("travel_window_s", None)
         for key in ("rate_normalize", "swap_repair"):  # the chainer's frame-rate and leg-side additions
