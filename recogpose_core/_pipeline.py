@@ -287,6 +287,8 @@ def track_frames(
         for fr in frame_iter:
             if not scale:
                 scale.append(WorkingScale(fr.shape, working_shape(fr.shape, max_pixels)))
+                if target is not None:  # a --target point or box is in the video's pixels
+                    target.use_scale(scale[0])
             fr = working(fr)
             buffered.append(fr)
             if streaming:

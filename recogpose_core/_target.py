@@ -620,24 +620,47 @@ class TargetSelector:
 
     def __init__(self, params: TargetParams | None = None, *, fps: float, choice: TargetChoice | None = None):
         self.params = params or TargetParams()
-        self.choice = choice or TargetChoice()
+        self.user_choice = choice or TargetChoice()  # in the video's pixels
+        self.choice = self.user_choice               # in the pixels of the masks (:meth:`use_scale`)
+        self._scale = None
         self.linker = PersonLinker(self.params, fps=fps)
         self.lookahead = int(round(self.params.lookahead_s * fps))
         self.target: int | None = None
         self._chosen = False  # a point or box choice resolved
 
+    def use_scale(self, scale) -> None:
+        """Masks come at a working size (:class:`~recogpose_core._video.WorkingScale`): the
+        user's point or box, given in the video's pixels, is mapped to it."""
+        self._scale = scale
+        c = self.user_choice
+        if scale.identity or c.auto:
+            self.choice = c
+        elif c.point is not None:
+            x, y = scale.to_working(np.array(c.point, np.float64))
+            self.choice = TargetChoice(point=(float(x), float(y)), frame=c.frame)
+        else:
+            x, y, w, h = c.box
+            (x0, y0), (x1, y1) = scale.to_working(np.array([[x - 0.5, y - 0.5], [x + w - 0.5, y + h - 0.5]], np.float64))
+            self.choice = TargetChoice(box=(float(x0 + 0.5), float(y0 + 0.5), float(x1 - x0), float(y1 - y0)), frame=c.frame)
+
+    def _video_box(self, bbox) -> str:
+        """A blob's ``(x0, y0, x1, y1)`` in working pixels as ``X,Y,W,H`` in the video's pixels."""
+        x0, y0, x1, y1 = bbox
+        if self._scale is not None and not self._scale.identity:
+            (x0, y0), (x1, y1) = self._scale.points(np.array([[x0 - 0.5, y0 - 0.5], [x1 - 0.5, y1 - 0.5]], np.float64)) + 0.5
+        return f"{x0:.0f},{y0:.0f},{x1 - x0:.0f},{y1 - y0:.0f}"
+
     def describe(self) -> str:
         """``"person N (how chosen)"``, or a note that no one was chosen."""
-        how = self.choice.describe()
+        how = self.user_choice.describe()
         return f"person {self.target} ({how})" if self.target is not None else f"no person ({how})"
 
     def _resolve_choice(self, links: FrameLinks) -> None:
-        c = self.choice
-        found = _person_at(links, c)
+        found = _person_at(links, self.choice)
         if found is None:
+            c = self.user_choice
             where = f"point {c.point[0]:g},{c.point[1]:g}" if c.point is not None else "box " + ",".join(f"{v:g}" for v in c.box)
-            people = "; ".join(f"{b.bbox[0]},{b.bbox[1]},{b.bbox[2] - b.bbox[0]},{b.bbox[3] - b.bbox[1]}"
-                               for b in links.blobs) or "none"
+            people = "; ".join(self._video_box(b.bbox) for b in links.blobs) or "none"
             raise InputError(f"{c.describe()}: no person at the {where} in frame {links.index} (people there, "
                              f"as X,Y,W,H: {people})")
         self.target = found
@@ -685,7 +708,7 @@ class TargetSelector:
             while queue and self._ready(queue[0][2].index, mask.index):
                 yield self._emit(*queue.popleft())
         if queue and not self.choice.auto and not self._chosen:
-            raise InputError(f"{self.choice.describe()}: the video ends before frame {self.choice.frame}")
+            raise InputError(f"{self.user_choice.describe()}: the video ends before frame {self.choice.frame}")
         while queue:
             yield self._emit(*queue.popleft())
 

@@ -173,6 +173,18 @@ class WorkingScale:
         out[..., 1] = (out[..., 1] + 0.5) * sy - 0.5
         return out
 
+    def to_working(self, xy: np.ndarray) -> np.ndarray:
+        """Original pixel coordinates (..., 2) ``(x, y)`` -> working ones (the inverse of
+        :meth:`points`)."""
+        if self.identity:
+            return np.asarray(xy, np.float64)
+        sx = self.original[1] / self.working[1]
+        sy = self.original[0] / self.working[0]
+        out = np.array(xy, np.float64, copy=True)
+        out[..., 0] = (out[..., 0] + 0.5) / sx - 0.5
+        out[..., 1] = (out[..., 1] + 0.5) / sy - 0.5
+        return out
+
 
 MIN_FRAME_SIDE = 16
 """Smallest frame width and height read (pixels): a smaller frame cannot show a person."""

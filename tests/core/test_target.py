@@ -211,3 +211,30 @@ def test_link_people_drops_a_shadow_that_follows_a_person_and_chains_a_jump():
     ok = [tf.index for tf in people.frames[walker] if tf.ok]
     assert ok[0] == 0 and ok[-1] == n - 1 and len(ok) >= n - 6
     assert all(_centre_x(people.frames[walker][i].mask) > 80 for i in range(25, n) if people.frames[walker][i].ok)
+
+
+def test_point_and_box_are_in_the_video_pixels_when_masks_come_at_a_working_size():
+    """Masks at half the video's size (``max_pixels``): ``--target`` and ``--target-box`` are
+    given in the video's pixels and mapped to the masks' (``use_scale``), and the error lists
+    the people in the video's pixels."""
+    from recogpose_core.io import WorkingScale
+
+    scale = WorkingScale((2 * H, 2 * W), (H, W))
+    clip = _clip([(40, _small_static), (220, _walker(8, 42))], 50)
+    # the small person at (25, 20) of the masks is at about (50.5, 40.5) of the video; in the
+    # masks' pixels (50, 40) is empty ground, so an unmapped point would find no one there
+    sel = TargetSelector(PARAMS, fps=FPS, choice=parse_target_point("50,40@3"))
+    sel.use_scale(scale)
+    assert sel.choice.point == pytest.approx((24.75, 19.75))
+    out = list(sel.select(iter(clip)))
+    assert all(tf.ok for _, _, tf in out) and all(_centre_x(m.mask) < 40 for _, m, _ in out)
+    assert sel.describe().endswith("(--target 50,40@3)")
+    sel = TargetSelector(PARAMS, fps=FPS, choice=parse_target_box("230,80,60,160@20"))
+    sel.use_scale(scale)
+    assert sel.choice.box == pytest.approx((115, 40, 30, 80))
+    out = list(sel.select(iter(clip)))
+    assert out[20][2].ok and _centre_x(out[20][1].mask) > 100
+    sel = TargetSelector(PARAMS, fps=FPS, choice=parse_target_point("300,10@2"))
+    sel.use_scale(scale)
+    with pytest.raises(InputError, match=r"no person at the point 300,10 in frame 2 .*40,20,20,60"):
+        list(sel.select(iter(clip)))
