@@ -155,6 +155,17 @@ CLIPS = [
 ]
 
 
+
+def _write_sheet(tiles: list, path, *, cols: int = 4):
+    """Tiles of one size as a JPEG contact sheet, ``cols`` per row (blank tiles pad the last)."""
+    tiles = list(tiles)
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = cv2.vconcat([cv2.hconcat(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
+    ok, buf = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    write_bytes_atomic(path, buf.tobytes())
+    return path
+
 def _cpu() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     c = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -551,13 +562,7 @@ def people_sheet(people, frames, path: Path, *, n: int = 12) -> Path:
         cv2.rectangle(img, (0, 0), (70, 22), (0, 0, 0), -1)
         cv2.putText(img, str(int(i)), (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(img)
-    cols = 4
-    while len(tiles) % cols:
-        tiles.append(np.zeros_like(tiles[0]))
-    grid = cv2.vconcat([cv2.hconcat(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
-    ok, buf = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 85])
-    write_bytes_atomic(path, buf.tobytes())
-    return path
+    return _write_sheet(tiles, path)
 
 
 def people_summary(folder: Path) -> list[dict]:
@@ -608,13 +613,7 @@ def contact_sheet(clip: RealClip, run: Run, ref: dict | None, agree: dict | None
             tiles.append(img)
         k += 1
     cap.release()
-    cols = 4
-    while len(tiles) % cols:
-        tiles.append(np.zeros_like(tiles[0]))
-    grid = cv2.vconcat([cv2.hconcat(tiles[i:i + cols]) for i in range(0, len(tiles), cols)])
-    ok, buf = cv2.imencode(".jpg", grid, [cv2.IMWRITE_JPEG_QUALITY, 85])
-    write_bytes_atomic(path, buf.tobytes())
-    return path
+    return _write_sheet(tiles, path)
 
 
 SHADOW_SHIPPED = {"shadow_value_ratio": (0.4, 0.95)}
