@@ -975,6 +975,10 @@ class RecordedTarget:
     def describe(self) -> str:
         return f"{self.label} (--all-people)"
 
+    def use_scale(self, scale) -> None:
+        """Nothing to map: the recorded masks are at the working size already (the pass that
+        linked the people ran at it)."""
+
     def segmenter(self):
         """A :class:`~recogpose_core.Segmenter` yielding the person's masks (empty when invalid)."""
         return _RecordedSegmenter(self)
