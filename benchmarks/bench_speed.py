@@ -607,19 +607,19 @@ def main(argv=None) -> int:
         print(front_profile(Path(args.front), args.front_frames, args.stream_preset))
         return 0
     if args.refine_strides:
-        table = refine_stride_table(Path(args.suite), args.suite_clips, args.refine_strides)
+        text = refine_stride_table(Path(args.suite), args.suite_clips, args.refine_strides)
         write_section(Path(args.doc), "refine stride", "Segmenter: refine_stride (refits on every k-th model frame)",
-                      cmd, table)
+                      cmd, text)
         return 0
     if args.stream_memory:
-        table = stream_memory_table(Path(args.cache), lengths_s=[parse_length(x) for x in args.stream_lengths])
-        write_section(Path(args.doc), "stream memory", "Streaming: memory and cost against video length", cmd, table)
-        print(table)
+        text = stream_memory_table(Path(args.cache), lengths_s=[parse_length(x) for x in args.stream_lengths])
+        write_section(Path(args.doc), "stream memory", "Streaming: memory and cost against video length", cmd, text)
+        print(text)
         return 0
     if args.stream_only:
-        table = stream_table(Path(args.stream_only) / "video.mp4", args.stream_preset, Path(args.cache))
-        write_section(Path(args.doc), "streaming table", "Streaming: fixed lag against offline", cmd, table)
-        print(table)
+        text = stream_table(Path(args.stream_only) / "video.mp4", args.stream_preset, Path(args.cache))
+        write_section(Path(args.doc), "streaming table", "Streaming: fixed lag against offline", cmd, text)
+        print(text)
         return 0
     if args.run_one:
         print(json.dumps(run_one(json.loads(args.run_one))))
@@ -678,7 +678,7 @@ def main(argv=None) -> int:
         f"frames/s and the CPU ms per frame of the whole run include the start-up (with a 2 s clip every frame is "
         f"a model frame of the background fit); the stage cells do not. Stage cells: CPU ms (wall ms) per frame, CPU = the thread time of "
         f"the stage's calls (the front half runs in a second thread). *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
-        f"library (9 bundled clips, d_L = 6, 24 views, raster), opened memory-mapped. Clips: `walk_05` synthesized "
+        f"preset's (eight bundled ASF/AMC trials without subject 07, d_L = 6, 24 views, raster), opened memory-mapped. Clips: `walk_05` synthesized "
         f"at each size (2 s, looped for longer videos); *person px* is the median height of the true mask.\n",
         table(rows) if rows else "(no runs)",
         "",
