@@ -66,7 +66,7 @@ import numpy as np
 from recogpose_core import Mask, Segmenter
 from recogpose_core.library import PoseLibrary
 from recogpose_core.io import write_bytes_atomic, write_figure_atomic
-from recogpose_core.io import read_video, video_info
+from recogpose_core.io import WorkingScale, read_video, video_info, working_shape
 from recogpose_registry._assemble import build_pipeline
 from recogpose_registry._catalog import load_catalog
 from recogpose_registry._config import load_preset, resolve_config
@@ -209,7 +209,10 @@ class CachedSegmenter(Segmenter):
 
     Every run of a clip with the same segmenter params (tracking, ``--all-people``, the false
     foreground) replays the same masks; ``params`` are the real segmenter's (its ``target``
-    table included), so the tracking is exactly the preset's.
+    table included), so the tracking is exactly the preset's. Like ``track_frames``, it segments
+    frames above the segmenter's ``max_pixels`` at the working size; masks are handed out at the
+    size of the frames asked for (the working size inside ``track_frames``, the video's size,
+    nearest neighbour, for the measures that read the masks directly).
     """
 
     name = "cached"
@@ -218,7 +221,7 @@ class CachedSegmenter(Segmenter):
         self.params = real.params
         self._real = real
         self.max_frames = max_frames
-        key = hashlib.sha256((real.name + real.params.model_dump_json(exclude={"target"}) + str(max_frames))
+        key = hashlib.sha256(("working size " + real.name + real.params.model_dump_json(exclude={"target"}) + str(max_frames))
                              .encode()).hexdigest()[:12]
         self.path = cache / "bench_real" / "masks" / f"{Path(video).stem}_{key}.npz"
         self.seconds = (float("nan"), float("nan"))
@@ -228,10 +231,13 @@ class CachedSegmenter(Segmenter):
 
     def _compute(self):
         t0, c0 = time.perf_counter(), _cpu()
-        masks = [np.packbits(m.mask) for m in self._real.segment(read_video(self.video, max_frames=self.max_frames))]
         info = video_info(self.video)
+        size = (info.height, info.width)
+        scale = WorkingScale(size, working_shape(size, getattr(self.params, "max_pixels", None)))
+        frames = (scale.frame(fr) for fr in read_video(self.video, max_frames=self.max_frames))
+        masks = [np.packbits(m.mask) for m in self._real.segment(frames)]
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(self.path, packed=np.stack(masks), shape=np.array([info.height, info.width]),
+        np.savez(self.path, packed=np.stack(masks), shape=np.array(scale.working), video_shape=np.array(size),
                  wall=time.perf_counter() - t0, cpu=_cpu() - c0)
         _FRESH.add(self.path)
 
@@ -242,8 +248,10 @@ class CachedSegmenter(Segmenter):
         h, w = (int(v) for v in z["shape"])
         self.seconds = (float(z["wall"]), float(z["cpu"]))
         packed = z["packed"]
+        scale = WorkingScale(tuple(int(v) for v in z["video_shape"]), (h, w))
         for fr in frames:
-            yield Mask(index=fr.index, mask=np.unpackbits(packed[fr.index], count=h * w).reshape(h, w).astype(bool))
+            m = np.unpackbits(packed[fr.index], count=h * w).reshape(h, w).astype(bool)
+            yield Mask(index=fr.index, mask=m if fr.shape == (h, w) else scale.mask(m))
 
 
 _FRESH: set = set()
