@@ -289,7 +289,7 @@ def track_frames(
                 scale.append(WorkingScale(fr.shape, working_shape(fr.shape, max_pixels)))
                 if target is not None:  # a --target point or box is in the video's pixels
                     target.use_scale(scale[0])
-            fr = working(fr)
+            fr = scale[0].frame(fr)
             buffered.append(fr)
             if streaming:
                 read_at[fr.index] = time.perf_counter()

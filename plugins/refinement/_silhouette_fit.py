@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import cv2
@@ -365,7 +365,7 @@ class SilhouetteFitState:
               and np.isfinite(row.joints_3d).all() and np.isfinite(row.joints_2d).all())
         if not ok:
             self.previous = None
-            return _replace(row, diagnostics=diag)
+            return replace(row, diagnostics=diag)
         index = int(row.frame_index[0])
         j3, j2 = row.joints_3d[0], row.joints_2d[0]
         joints = self._canonical(row)                    # (20, 3) cm, pelvis-relative
@@ -376,7 +376,7 @@ class SilhouetteFitState:
         off = j2.mean(0) - k * xy.mean(0)
         if not k > 0:
             self.previous = None
-            return _replace(row, diagnostics=diag)
+            return replace(row, diagnostics=diag)
         pts = off + k * np.stack([joints[:, 0], -joints[:, 1]], axis=1)
         lengths = np.linalg.norm(joints[_PB] - joints[_PA], axis=1) / self.cm
         prev = self.previous[1] if self.previous is not None and self.previous[0] == index - 1 else None
@@ -396,7 +396,7 @@ class SilhouetteFitState:
         out3 = moved[idx][None]
         out2 = fit.points[idx][None]
         diag["refine_px"] = np.array([float(np.linalg.norm(out2[0] - j2, axis=1).mean())])
-        return _replace(row, joints_3d=out3, joints_2d=out2, diagnostics=diag)
+        return replace(row, joints_3d=out3, joints_2d=out2, diagnostics=diag)
 
     def _canonical(self, row: PoseTrack) -> np.ndarray:
         """The row's pose on all 20 canonical joints (cm): its 15 joints, and the neck, hands and
@@ -459,12 +459,6 @@ def _keep_lengths(before: np.ndarray, after: np.ndarray) -> np.ndarray:
         dz = math.sqrt(max(0.0, bone * bone - planar * planar))
         out[j, 2] = out[p, 2] + math.copysign(dz, before[j, 2] - before[p, 2])
     return out
-
-
-def _replace(row: PoseTrack, **changes) -> PoseTrack:
-    import dataclasses
-
-    return dataclasses.replace(row, **changes)
 
 
 class SilhouetteFit(Refiner):
