@@ -24,22 +24,27 @@ H, W, FPS = 120, 200, 10.0
 PARAMS = TargetParams(min_height_px=20, min_area_px=60, min_presence_s=0.5, lookahead_s=3.0, max_gap_s=1.0)
 
 
-def _clip(people, n):
-    """people: list of (grey, fn(i) -> (x0, y0, w, h) or None). Returns [(Frame, Mask)]."""
+def _clip(people, n, *, shape=(H, W), cut=None):
+    """people: list of (grey, fn(i) -> (x0, y0, w, h) or None); cut: fn(i) -> mask rows to clear
+    or None. Returns [(Frame, Mask)] of ``shape`` (rows, columns)."""
+    rows_, cols_ = shape
     out = []
     for i in range(n):
-        img = np.full((H, W, 3), 120, np.uint8)
-        m = np.zeros((H, W), bool)
+        img = np.full((rows_, cols_, 3), 120, np.uint8)
+        m = np.zeros((rows_, cols_), bool)
         for grey, box in people:
             b = box(i)
             if b is None:
                 continue
             x0, y0, w, h = (int(round(v)) for v in b)
-            xa, xb, ya, yb = max(0, x0), min(W, x0 + w), max(0, y0), min(H, y0 + h)
+            xa, xb, ya, yb = max(0, x0), min(cols_, x0 + w), max(0, y0), min(rows_, y0 + h)
             if xa >= xb or ya >= yb:
                 continue
             img[ya:yb, xa:xb] = grey
             m[ya:yb, xa:xb] = True
+        rows = None if cut is None else cut(i)
+        if rows is not None:
+            m[rows] = False
         out.append((Frame(index=i, image=img), Mask(index=i, mask=m)))
     return out
 

@@ -1,38 +1,22 @@
 """--all-people (recogpose_core._target.link_people): one person per real person, on small
-synthetic mask sequences made here (filled rectangles as bodies, as in test_target.py)."""
+synthetic mask sequences made in the test (filled rectangles as bodies, by test_target.py's clip maker)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from recogpose_core import Frame, Mask
 from recogpose_core._target import TargetParams, link_people
+
+from test_target import _clip as _target_clip
 
 H, W, FPS = 150, 320, 10.0
 PARAMS = TargetParams(min_height_px=15, min_area_px=40, min_presence_s=0.5, max_gap_s=1.0, min_whole_s=0.5)
 
 
 def _clip(people, n, *, cut=None):
-    """people: list of (grey, fn(i) -> (x0, y0, w, h) or None); cut: fn(i) -> rows to clear or None."""
-    out = []
-    for i in range(n):
-        img = np.full((H, W, 3), 120, np.uint8)
-        m = np.zeros((H, W), bool)
-        for grey, box in people:
-            b = box(i)
-            if b is None:
-                continue
-            x0, y0, w, h = (int(round(v)) for v in b)
-            xa, xb, ya, yb = max(0, x0), min(W, x0 + w), max(0, y0), min(H, y0 + h)
-            if xa < xb and ya < yb:
-                img[ya:yb, xa:xb] = grey
-                m[ya:yb, xa:xb] = True
-        rows = None if cut is None else cut(i)
-        if rows is not None:
-            m[rows] = False
-        out.append((Frame(index=i, image=img), Mask(index=i, mask=m)))
-    return out
+    """The clip maker of test_target.py at this file's frame size."""
+    return _target_clip(people, n, shape=(H, W), cut=cut)
 
 
 def _walkers_and_junk(n=40):
