@@ -64,7 +64,9 @@ def test_commands_accept_bundled_asf_clips():
     assert resolve_clip("bundled:cmu_07_01") == rc.ASF_AMC_DIR / "07_01.amc"
     assert len(read_motion("bundled:cmu_02_03")) == 173
     default, bvh = load_preset("recogpose").model_dump(), load_preset("recogpose-bvh").model_dump()
-    assert default["library"].pop("clips") == tuple(f"bundled:{n}" for n in rc.list_bundled_clips(source="asf_amc"))
+    clips = default["library"].pop("clips")
+    assert set(clips) < {f"bundled:{n}" for n in rc.list_bundled_clips(source="asf_amc")}
+    assert {c.split("_")[1] for c in clips} == {"02", "05", "07", "09", "127"}
     assert default["library"].pop("skeleton") == "cmu_asf"
     assert bvh["library"].pop("clips") == load_preset("howe2008").library.clips
     assert bvh["library"].pop("skeleton") == "cmu_bvh"
