@@ -323,32 +323,50 @@ def flow_match_cost(
     proj[:, :, 1, 3] += reg_prev[:, 2][:, None]
     # target: where the point must have been for the rendered flow to equal the observed one
     target = (np.asarray(points, np.float64) - np.asarray(observed, np.float64)).astype(f32)  # (N, 2)
-    num = np.zeros((kj, kk))
     den = valid_cur.sum(axis=1).astype(np.float64)
     # every shown point once, grouped by part (stable: ordered by k within a part)
     ks_all, ns_all = np.nonzero(valid_cur)
     parts = part_cur[ks_all, ns_all]
-    order = np.argsort(parts, kind="stable")
+    # a stable sort is one permutation whatever the dtype: small part ids sort by radix
+    order = np.argsort(parts.astype(np.uint8) if parts.max() < 256 and parts.min() >= 0 else parts, kind="stable")
     ks_all, ns_all, parts = ks_all[order], ns_all[order], parts[order]
     lh = np.empty((4, ks_all.size), f32)
-    lh[:3] = local_cur[ks_all, ns_all].T
+    lh[:3] = np.take(local_cur.reshape(kk * n, 3), ks_all * n + ns_all, axis=0).T
     lh[3] = 1.0
-    tx, ty = target[ns_all, 0], target[ns_all, 1]
-    bounds = np.flatnonzero(np.r_[True, parts[1:] != parts[:-1], True])
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        pix = (proj[:, parts[a]].reshape(kj * 2, 4) @ lh[:, a:b]).reshape(kj, 2, b - a)  # BLAS
-        err = pix[:, 0]
-        err -= tx[a:b]
-        err *= err
-        dy = pix[:, 1]
-        dy -= ty[a:b]
-        dy *= dy
-        err += dy
-        np.sqrt(err, out=err)  # (j, M) distances
-        ks = ks_all[a:b]
-        starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-        num[:, ks[starts]] += np.add.reduceat(err, starts, axis=1)
-    return num / np.maximum(den, 1.0)[None, :] / max(float(height), 1.0)
+    # runs of one (part, k): each part's points are projected by one BLAS product, then the
+    # distances of all points are taken at once and summed per run
+    change = np.empty(ks_all.size, bool)
+    change[0] = True
+    np.not_equal(parts[1:], parts[:-1], out=change[1:])
+    bounds = np.r_[np.flatnonzero(change), ks_all.size]
+    change[1:] |= ks_all[1:] != ks_all[:-1]
+    starts = np.flatnonzero(change)
+    pix = np.empty((kj, 2, ks_all.size), f32)
+    for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+        pix[:, :, a:b] = (proj[:, parts[a]].reshape(kj * 2, 4) @ lh[:, a:b]).reshape(kj, 2, b - a)  # BLAS
+    err = pix[:, 0]
+    err -= target[ns_all, 0]
+    err *= err
+    dy = pix[:, 1]
+    dy -= target[ns_all, 1]
+    dy *= dy
+    err += dy
+    np.sqrt(err, out=err)  # (j, M) distances
+    run_sum = np.add.reduceat(err, starts, axis=1).T.copy()  # (runs, j), float32
+    # into num in part order for every k (as a loop over parts would add them): the r-th run
+    # of each k is added in round r, where no k appears twice
+    run_k = ks_all[starts]
+    by_k = np.argsort(run_k, kind="stable")
+    first = np.searchsorted(run_k[by_k], run_k[by_k], side="left")
+    level = np.empty(by_k.size, np.int64)
+    level[by_k] = np.arange(by_k.size) - first
+    by_level = np.argsort(level, kind="stable")
+    cuts = np.cumsum(np.bincount(level)).tolist()
+    num_t = np.zeros((kk, kj))  # (k, j): rows of num^T are added at once
+    for a, b in zip([0] + cuts[:-1], cuts):
+        sel = by_level[a:b]
+        num_t[run_k[sel]] += run_sum[sel]
+    return np.ascontiguousarray((num_t / np.maximum(den, 1.0)[:, None] / max(float(height), 1.0)).T)
 
 
 def motion_rate_scales(fps: float, library_fps: float) -> tuple[float, float]:

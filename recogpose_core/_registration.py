@@ -151,6 +151,7 @@ def boundary_field(boundary: Boundary, *, margin: float = 0.15) -> BoundaryField
     )
 
 
+
 def _closest_on_polyline(points: np.ndarray, poly: np.ndarray):
     """Closest point of each closed polyline to each query point.
 
@@ -183,14 +184,25 @@ def _closest_on_polyline(points: np.ndarray, poly: np.ndarray):
     pc = flat[:, 0] + np.complex64(1j) * flat[:, 1]
     dist_v = np.abs(np.subtract.outer(oc, pc))  # (m, K * n), float32, no BLAS
     nearest = np.argmin(dist_v.reshape(o.shape[0], k, n), axis=2).T  # (K, m)
-    rows = np.arange(k)[:, None]
+    # the two segments at the nearest vertex, x and y as separate (K, m) planes (the same
+    # elementwise arithmetic as on (K, m, 2) arrays, without gathers of 2-vectors)
+    px, py = np.ascontiguousarray(poly[..., 0]), np.ascontiguousarray(poly[..., 1])  # (K, n)
+    sx, sy = np.empty_like(px), np.empty_like(py)  # segment j's direction, poly[j + 1] - poly[j]
+    np.subtract(px[:, 1:], px[:, :-1], out=sx[:, :-1])
+    np.subtract(px[:, 0], px[:, -1], out=sx[:, -1])
+    np.subtract(py[:, 1:], py[:, :-1], out=sy[:, :-1])
+    np.subtract(py[:, 0], py[:, -1], out=sy[:, -1])
+    ox, oy = points[:, 0][None, :], points[:, 1][None, :]
+    rows = np.arange(k)[:, None] * n
     best = None
     for start in ((nearest - 1) % n, nearest):
-        p0 = poly[rows, start]  # (K, m, 2)
-        d = poly[rows, (start + 1) % n] - p0
-        w = points[None] - p0
-        t = np.clip((w * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
-        dist = np.linalg.norm(w - t[..., None] * d, axis=-1)
+        flat_idx = (rows + start).ravel()
+        x0, y0 = px.take(flat_idx).reshape(k, -1), py.take(flat_idx).reshape(k, -1)
+        dx, dy = sx.take(flat_idx).reshape(k, -1), sy.take(flat_idx).reshape(k, -1)
+        wx, wy = ox - x0, oy - y0
+        t = np.clip((wx * dx + wy * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
+        ex, ey = wx - t * dx, wy - t * dy
+        dist = np.sqrt(ex * ex + ey * ey)
         if best is None:
             best = (start, t, dist)
         else:
