@@ -221,7 +221,7 @@ def momentum_features(v, w, *, masses, inertia_sqrt) -> np.ndarray:
     return out.reshape(ka, kb, p * 6)
 
 
-def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
+def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray, *, factors: tuple[float, ...] = ()) -> np.ndarray:
     """Q_mom (eq 14) for all triples (i at f-2, j at f-1, k at f).
 
     Parameters
@@ -230,11 +230,16 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
         :func:`momentum_features` of the pairs (f-2, f-1).
     out_of_mid : ndarray of shape (K_j, K_k, D)
         :func:`momentum_features` of the pairs (f-1, f).
+    factors : tuple of float, keyword-only
+        Multiplied in one after the other in float64 (factors equal to 1 are skipped), as
+        ``lambda_1 * (Q_mom * rate scale)`` would be: the first is applied while the float32
+        values are widened, which saves the chain a pass over the K^3 triples. The result is
+        the same, bit for bit, as multiplying the unscaled result.
 
     Returns
     -------
     ndarray of shape (K_i, K_j, K_k), float64
-        ``sum_j M_j |dx_j|^2 + I_j |dphi_j|^2`` (kg units^2 / frame^2).
+        ``sum_j M_j |dx_j|^2 + I_j |dphi_j|^2`` (kg units^2 / frame^2), times the factors.
     """
     aa = np.einsum("ijd,ijd->ij", into_mid, into_mid)
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
@@ -245,9 +250,17 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray) -> np.ndarray:
     ab *= 2.0
     q -= ab
     np.maximum(q, 0.0, out=q)
-    out = np.empty((q.shape[1], q.shape[0], q.shape[2]))
-    out[...] = q.transpose(1, 0, 2)
+    q = q.transpose(1, 0, 2)  # (i, j, k), read in this order by the widening copy
+    fs = [float(f) for f in factors if float(f) != 1.0]
+    out = np.empty(q.shape)  # C order (i, j, k)
+    if not fs:
+        out[...] = q
+        return out
+    np.multiply(q, fs[0], out=out, dtype=np.float64)  # widened, then multiplied: as out *= fs[0]
+    for f in fs[1:]:
+        out *= f
     return out
+
 
 
 def facing_from_joints(joints_cam: np.ndarray, *, l_hip: int, r_hip: int) -> np.ndarray:

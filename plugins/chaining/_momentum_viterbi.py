@@ -714,10 +714,10 @@ class _ChainModel:
                 cost = cost + p.lambda_2 * q_flow(f)
             return cost
 
-        def triple(f):
+        def triple(f):  # lambda_1 * q_mom(f), its factors applied while widening (bit for bit)
             if p.lambda_1 <= 0:
                 return None
-            return p.lambda_1 * q_mom(f)
+            return momentum_cost(mom_features(f - 1), mom_features(f), factors=(mom_scale, p.lambda_1))
 
         return unary, pair, triple, q_mom, q_flow
 

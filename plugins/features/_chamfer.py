@@ -88,28 +88,33 @@ class PreparedChamfer:
         return int(self.map_x.shape[0])
 
 
-def _lookup(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
-    """``dt[my, mx]`` for (R, n) integer-valued float32 maps, by ``cv2.remap`` (nearest).
+def _lookup_sums(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
+    """Row sums of ``dt[my, mx]`` for (R, n) integer-valued float32 maps, by ``cv2.remap``
+    (nearest) and ``cv2.reduce``.
 
     ``cv2.remap`` needs maps under 32767 rows and columns, so ``g`` rows of ``n`` lookups are
-    laid side by side per map row (a free reshape of the C-contiguous maps, padded to a
-    multiple of ``g`` rows).
+    laid side by side per map row (a free reshape of the C-contiguous maps); the last
+    ``R mod g`` rows go through a second, padded lookup, so the maps are never copied.
 
     Returns
     -------
-    ndarray of shape (R, n), float32
+    ndarray of shape (R,), float32
     """
     r, n = mx.shape
     g = max(1, min(32, 32000 // n))
-    pad = (-r) % g
-    if pad:
-        mx = np.concatenate([mx, np.zeros((pad, n), mx.dtype)])
-        my = np.concatenate([my, np.zeros((pad, n), my.dtype)])
-    rows = (r + pad) // g
-    if rows >= 32767:
+    main = r - r % g
+    if main // g >= 32767:
         raise ValueError(f"half_chamfer: {r} entries exceed one lookup ({32766 * g}); score them in parts")
-    looked = cv2.remap(dt, mx.reshape(rows, g * n), my.reshape(rows, g * n), cv2.INTER_NEAREST)
-    return looked.reshape(rows * g, n)[:r]
+    sums = []
+    if main:
+        looked = cv2.remap(dt, mx[:main].reshape(main // g, g * n), my[:main].reshape(main // g, g * n), cv2.INTER_NEAREST)
+        sums.append(cv2.reduce(looked.reshape(main, n), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel())
+    if main < r:
+        tx, ty = np.zeros((g, n), mx.dtype), np.zeros((g, n), my.dtype)
+        tx[: r - main], ty[: r - main] = mx[main:], my[main:]
+        looked = cv2.remap(dt, tx.reshape(1, g * n), ty.reshape(1, g * n), cv2.INTER_NEAREST)
+        sums.append(cv2.reduce(looked.reshape(g, n)[: r - main], 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel())
+    return sums[0] if len(sums) == 1 else np.concatenate(sums)
 
 
 class HalfChamfer(Feature):
@@ -225,8 +230,7 @@ class HalfChamfer(Feature):
             else:
                 r = np.asarray(rows)[b]
                 mx, my, ex = prepared.map_x[r], prepared.map_y[r], prepared.excess[r]
-            looked = _lookup(dt, np.ascontiguousarray(mx), np.ascontiguousarray(my))
-            out[b] = cv2.reduce(looked, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel() * np.float32(1.0 / mx.shape[1]) + ex
+            out[b] = _lookup_sums(dt, np.ascontiguousarray(mx), np.ascontiguousarray(my)) * np.float32(1.0 / mx.shape[1]) + ex
         return out
 
     def distances(self, query: np.ndarray, library: np.ndarray) -> np.ndarray:

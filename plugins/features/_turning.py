@@ -153,7 +153,7 @@ class TurningAngle(Feature):
     def score(self, query: np.ndarray, prepared: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """D_theta of ``query`` to every prepared entry (or ``rows``), (E,) or (R,) float32.
 
-        One OpenCV ``absdiff`` against the tiled query and a row ``reduce`` per block of
+        One absolute difference against the query (broadcast) and an OpenCV row ``reduce`` per block of
         :data:`BLOCK_ROWS` entries: no Python loop over entries, about 1 ms for 60,000 x 64
         on 2 cores, and bounded temporaries for libraries of millions of entries.
         """
@@ -163,7 +163,8 @@ class TurningAngle(Feature):
         for b in row_blocks(n_lib):
             lib = prepared[b] if rows is None else prepared[np.asarray(rows)[b]]
             lib = np.ascontiguousarray(lib, dtype=np.float32)
-            diff = cv2.absdiff(lib, np.broadcast_to(q, lib.shape).copy())
+            diff = np.subtract(lib, q[None, :])  # |a - b| as cv2.absdiff, without a tiled query
+            np.abs(diff, out=diff)
             out[b] = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
         out *= np.float32(1.0 / prepared.shape[1])
         return out
