@@ -104,6 +104,15 @@ class FlowMoments(Feature):
             flow.field, region, orders=self.orders, scale=scale, relative=self.params.moments == "relative"
         )
 
+    def prepare(self, library: np.ndarray) -> np.ndarray:
+        """The library moment vectors as one C-contiguous float64 array, once per library.
+
+        The values of the default preparation (float32), widened once here instead of in every
+        frame's :meth:`distances`: the same distances, bit for bit, without an (E, size)
+        conversion per frame.
+        """
+        return np.ascontiguousarray(np.asarray(library, dtype=np.float32), dtype=np.float64)
+
     def distances(self, query: np.ndarray, library: np.ndarray) -> np.ndarray:
         """D_F (eq 11) of one moment vector to many.
 

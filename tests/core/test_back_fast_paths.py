@@ -13,7 +13,7 @@ import pytest
 
 from recogpose_core._motion_terms import flow_match_cost, momentum_cost
 from recogpose_core._registration import _closest_on_polyline
-from recogpose_plugins.features import HalfChamfer, TurningAngle
+from recogpose_plugins.features import FlowMoments, HalfChamfer, TurningAngle
 from recogpose_plugins.features._chamfer import _lookup_sums
 
 
@@ -187,3 +187,16 @@ def test_half_chamfer_and_turning_scores_equal_their_references():
     want *= np.float32(1.0 / 16)
     np.testing.assert_array_equal(ta.score(q, ta.prepare(tl)), want)
     np.testing.assert_array_equal(ta.score(q, ta.prepare(tl), np.array([7, 0, 44])), want[[7, 0, 44]])
+
+
+def test_flow_moments_prepared_scores_equal_the_default_preparation():
+    """The float64 preparation gives the distances of the default (float32) one, bit for bit."""
+    rng = np.random.default_rng(9)
+    f = FlowMoments()
+    lib = rng.normal(size=(30, f.size))  # float64 input: both preparations round it to float32 first
+    q = rng.normal(size=f.size).astype(np.float32)
+    want = f.distances(q, np.ascontiguousarray(lib, dtype=np.float32))
+    prepared = f.prepare(lib)
+    assert prepared.dtype == np.float64
+    np.testing.assert_array_equal(f.score(q, prepared), want)
+    np.testing.assert_array_equal(f.score(q, prepared, np.array([4, 29, 0])), want[[4, 29, 0]])
