@@ -14,7 +14,9 @@ retrieval or chain is timed and checked in seconds instead of re-segmenting the 
 to the saved ones, else the largest absolute difference, and exits 1 when any differ.
 ``--tile N`` repeats the library's descriptor and boundary arrays N times (a larger library
 of the same poses, for timing retrieval at that size; the results then differ from the
-untiled ones only by ties). Times are CPU (``time.process_time``) of this process.
+untiled ones only by ties). Times are CPU (``time.process_time``) of this process;
+``--repeat N`` replays each clip N times and keeps each part's least CPU time (contention on
+a shared machine only adds time, so the least is the steadiest figure).
 """
 
 from __future__ import annotations
@@ -179,12 +181,16 @@ def main(argv=None) -> int:
                     help='a [retriever] table as JSON instead of the preset\'s, e.g. \'{"plugin": "ann", "cache": false}\'')
     ap.add_argument("--tile", type=int, default=1, help="repeat the library's retrieval arrays this many times")
     ap.add_argument("--warm", action="store_true", help="replay the first clip once untimed first (library preparation)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="replay each clip this many times and report each part's least CPU time (a busy machine only adds time)")
     ap.add_argument("--profile", type=int, default=0, help="print the top N functions (tottime, CPU)")
     ap.add_argument("--save")
     ap.add_argument("--compare")
     args = ap.parse_args(argv)
     if args.tile < 1:
         ap.error("--tile must be >= 1")
+    if args.repeat < 1:
+        ap.error("--repeat must be >= 1")
     if args.record:
         for clip in args.clips:
             record(args.suite / clip / "video.mp4", args.preset, args.cache, args.work / f"{clip}.pkl", args.library)
@@ -205,6 +211,9 @@ def main(argv=None) -> int:
         with open(args.work / f"{clip}.pkl", "rb") as fh:
             rec = pickle.load(fh)
         pools, raw, cpu = replay(rec, pipe, lib, profile=prof)
+        for _ in range(args.repeat - 1):  # the least CPU time of each part over the repeats
+            again = replay(rec, pipe, lib, profile=prof)[2]
+            cpu = {k: min(v, again.get(k, v)) for k, v in cpu.items()}
         n = len(rec["obs"])
         frames += n
         for k, v in cpu.items():
