@@ -118,18 +118,35 @@ class StageMeter:
     """CPU and wall seconds per stage, outermost call only (nested calls count in their caller).
 
     ``wrap(obj, method, stage)`` replaces the bound method on the instance. CPU is the
-    calling thread's (``time.thread_time``: the pipeline runs its front half in a second
-    thread, so process time would count the other thread's work too); nesting is per thread.
+    calling thread's (``time.thread_time``: the front half runs in another thread or process, so
+    process time would count the other thread's work too); nesting is per thread. The sums live
+    in shared memory, so the calls made in a forked front-half process (``front="process"``)
+    count as well.
     """
 
+    NAMES = STAGES + ("startup_fit",)
+
     def __init__(self):
-        self.cpu = defaultdict(float)
-        self.wall = defaultdict(float)
-        self.calls = defaultdict(int)
+        import multiprocessing
+
+        self._sums = multiprocessing.RawArray("d", 3 * len(self.NAMES))  # cpu, wall, calls per stage
         self._local = threading.local()
+
+    def _dict(self, k: int) -> dict[str, float]:
+        n = len(self.NAMES)
+        return {name: self._sums[k * n + i] for i, name in enumerate(self.NAMES) if self._sums[2 * n + i]}
+
+    @property
+    def cpu(self) -> dict[str, float]:
+        return self._dict(0)
+
+    @property
+    def wall(self) -> dict[str, float]:
+        return self._dict(1)
 
     def wrap(self, obj, method: str, stage: str) -> None:
         fn = getattr(obj, method)
+        i, n = self.NAMES.index(stage), len(self.NAMES)
 
         def timed(*a, **k):
             depth = getattr(self._local, "depth", 0)
@@ -140,9 +157,9 @@ class StageMeter:
             try:
                 return fn(*a, **k)
             finally:
-                self.cpu[stage] += time.thread_time() - c0
-                self.wall[stage] += time.perf_counter() - w0
-                self.calls[stage] += 1
+                self._sums[i] += time.thread_time() - c0
+                self._sums[n + i] += time.perf_counter() - w0
+                self._sums[2 * n + i] += 1
                 self._local.depth = 0
 
         setattr(obj, method, timed)
@@ -201,10 +218,12 @@ def run_one(job: dict) -> dict:
     fps = video_info(video).fps or 30.0
     n = int(job["n_frames"])
     c1, w1 = time.process_time(), time.perf_counter()
-    res = track_frames(loop_frames(video, n), stages, lib, fps=fps)
-    cpu, wall = time.process_time() - c1, time.perf_counter() - w1
+    res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"))
+    cpu, wall = time.process_time() - c1 + children_cpu_s(), time.perf_counter() - w1
     ru = resource.getrusage(resource.RUSAGE_SELF)
+    rc = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = {
+        "front": job.get("front", "process"), "max_rss_front_mb": rc.ru_maxrss / 1024.0,
         "n_frames": res.n_frames, "cpu_s": cpu, "wall_s": wall, "library_reused": reused,
         "library_open_cpu_s": lib_cpu, "library_open_wall_s": lib_wall, "n_entries": int(lib.n_entries),
         "stage_cpu_s": dict(meter.cpu), "stage_wall_s": dict(meter.wall), "pipeline_wall_s": dict(res.timings),
@@ -215,6 +234,12 @@ def run_one(job: dict) -> dict:
         np.savez(job["track_out"], joints_3d=res.track.joints_3d, joints_2d=res.track.joints_2d,
                  valid=res.track.valid, raw=res.raw_track.joints_3d)
     return out
+
+
+def children_cpu_s() -> float:
+    """CPU seconds of this process's ended children (the front-half process of ``front="process"``)."""
+    rc = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return rc.ru_utime + rc.ru_stime
 
 
 def working_size(pipe, video: Path) -> str:
@@ -308,18 +333,20 @@ def fmt_len(seconds: float) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    head = ["clip", "working size", "person px", "preset", "video", "frames", "frames/s (wall)", "CPU ms/frame (start-up included)",
+    head = ["clip", "working size", "person px", "preset", "front", "video", "frames", "frames/s (wall)", "CPU ms/frame (start-up included)",
             *STAGES, "other",
             "start-up: library open", "start-up: fit + refits", "peak RSS MB", "load (mean / max)", "note"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["clip"], r.get("working", r["clip"]), f"{r['person_measured']:.0f}", r["preset"], fmt_len(r["length_s"]), str(r["n_frames"]),
+        cells = [r["clip"], r.get("working", r["clip"]), f"{r['person_measured']:.0f}", r["preset"], r.get("front", "thread"),
+                 fmt_len(r["length_s"]), str(r["n_frames"]),
                  f"{r['n_frames'] / r['wall_s']:.1f}", f"{1000 * r['cpu_s'] / r['n_frames']:.1f}"]
         cells += [f"{per_frame_ms(r, s):.1f} ({per_frame_ms(r, s, 'wall'):.1f})" for s in STAGES]
         cells += [f"{other_cpu_ms(r):.1f}",
                   f"{r['library_open_cpu_s']:.2f} s ({r['library_open_wall_s']:.2f} s)",
                   f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} s ({r['stage_wall_s'].get('startup_fit', 0):.1f} s)",
-                  f"{r['max_rss_mb']:.0f}", f"{r['load_mean']:.1f} / {r['load_max']:.1f}",
+                  f"{r['max_rss_mb']:.0f}" + (f" + {r['max_rss_front_mb']:.0f}" if r.get("front") == "process" else ""),
+                  f"{r['load_mean']:.1f} / {r['load_max']:.1f}",
                   ("busy" if r["busy"] else "") + (f", {r['tries']} tries" if r["tries"] > 1 else "")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -576,6 +603,8 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", nargs="*", default=["recogpose", "howe2008"])
     ap.add_argument("--long-presets", nargs="*", default=["recogpose"],
                     help="presets also run at the lengths beyond the first (a 20 min video is 72,000 frames)")
+    ap.add_argument("--fronts", nargs="*", default=["process"], choices=["process", "thread", "off"],
+                    help="where the front half runs (track_frames front=): every case is run with each")
     ap.add_argument("--chain-repeats", type=int, default=5, help="repeated runs of one clip for the chain's spread")
     ap.add_argument("--chain-case", default="656x490@200")
     ap.add_argument("--chain-length", default="10s")
@@ -644,14 +673,15 @@ def main(argv=None) -> int:
         for li, length in enumerate(lengths):
             if li > 0 and f"{case.width}x{case.height}@{case.person_px}" not in args.long_cases:
                 continue
-            for preset in args.presets:
-                if li > 0 and preset not in args.long_presets:
+            for preset, front in ((p, f) for p in args.presets for f in args.fronts):
+                if li > 0 and (preset not in args.long_presets or front != args.fronts[0]):
                     continue
-                job = {"cache": str(cache), "preset": preset, "video": str(video), "n_frames": int(round(length * fps))}
+                job = {"cache": str(cache), "preset": preset, "video": str(video), "n_frames": int(round(length * fps)),
+                       "front": front}
                 rec = measure(job, margin=args.load_margin, retries=args.retries)
                 rec.update(clip=f"{case.width}x{case.height}", person_measured=height, preset=preset, length_s=length)
                 rows.append(rec)
-                print(f"{case.name} {preset} {fmt_len(length)}: {rec['n_frames'] / rec['wall_s']:.1f} frames/s, "
+                print(f"{case.name} {preset} {fmt_len(length)} front={front}: {rec['n_frames'] / rec['wall_s']:.1f} frames/s, "
                       f"{1000 * rec['cpu_s'] / rec['n_frames']:.1f} CPU ms/frame, load {rec['load_mean']:.1f}"
                       + (" (busy)" if rec["busy"] else ""), flush=True)
     reps: dict[str, list[dict]] = {}
@@ -677,7 +707,7 @@ def main(argv=None) -> int:
         f"Command: `{cmd}` ({(time.perf_counter() - t_start) / 60:.0f} min). Machine: {os.cpu_count()} cores, shared; "
         f"frames/s and the CPU ms per frame of the whole run include the start-up (with a 2 s clip every frame is "
         f"a model frame of the background fit); the stage cells do not. Stage cells: CPU ms (wall ms) per frame, CPU = the thread time of "
-        f"the stage's calls (the front half runs in a second thread). *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
+        f"the stage's calls (the front half runs in the *front* column's worker: a forked process, a second thread, or in line). *peak RSS*: the tracking process (+ the front-half process, a fork sharing the library's pages). *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
         f"preset's (eight bundled ASF/AMC trials without subject 07, d_L = 6, 24 views, raster), opened memory-mapped. Clips: `walk_05` synthesized "
         f"at each size (2 s, looped for longer videos); *person px* is the median height of the true mask.\n",
         table(rows) if rows else "(no runs)",

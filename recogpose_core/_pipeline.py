@@ -6,7 +6,12 @@ nothing of plugins or configs itself.
 
 from __future__ import annotations
 
+import itertools
+import multiprocessing
+import os
+import pickle
 import queue
+import signal
 import threading
 import time
 from collections import defaultdict
@@ -20,7 +25,12 @@ from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 from ._video import WorkingScale, working_shape
 
-__all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead"]
+__all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
+           "run_ahead_process", "FRONT_WORKERS"]
+
+FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
+"""Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
+a forked process, a second thread, or in line with the back half."""
 
 
 def _pipeline_class() -> type:
@@ -163,7 +173,7 @@ def track_frames(
     on_row: Callable[[PoseTrack], None] | None = None,
     lag_frames: int | None = None,
     checkpoint: Checkpoint | None = None,
-    overlap: bool = True,
+    front: str = "process",
     target=None,
 ) -> TrackingResult:
     """Track one video.
@@ -200,10 +210,15 @@ def track_frames(
         Streamed: save the state every ``checkpoint.every`` frames; with ``checkpoint.state``
         continue from it (the frames before it are read again, and segmented again for the
         segmenter's model and state, but not otherwise processed).
-    overlap : bool, keyword-only
-        Run the front half (decoding, segmentation, boundary, flow) in a second thread, up to
-        two frames ahead of features, retrieval and chain (:func:`run_ahead`; the same
-        results, on two cores in less time). False: one thread.
+    front : {"process", "thread", "off"}, keyword-only
+        Where the front half (decoding, working resize, segmentation with its background fit,
+        target selection, boundary, flow) runs, up to two frames ahead of features, retrieval
+        and chain: ``"process"`` (default) a forked worker process (:func:`run_ahead_process`;
+        the graph cut and much of the segmenter hold the GIL, so a thread does not give the
+        back half a core of its own), ``"thread"`` a second thread (:func:`run_ahead`),
+        ``"off"`` in line. The results are the same bits in all three. The process reads
+        ``frames`` and ``background`` itself: their iterators must work after a fork and
+        their side effects (other than on the frames) stay in that process.
     target : TargetSelector, optional, keyword-only
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and
@@ -224,6 +239,8 @@ def track_frames(
     masks handed to ``on_mask`` (nearest neighbour). Pixel-valued params of the front half
     (the target selector's ``min_height_px``, ``min_area_px``) are in working pixels.
     """
+    if front not in FRONT_WORKERS:
+        raise ValueError(f"front must be one of {FRONT_WORKERS}, got {front!r}")
     timings: dict[str, float] = defaultdict(float)
     n_points = library.n_points
     rate = fps / library.fps  # observed flow per video frame -> per library frame
@@ -283,16 +300,27 @@ def track_frames(
     if max_pixels is not None and background is not None:
         background = (working(fr) for fr in background)
 
-    def tee():
-        for fr in frame_iter:
+    def scaled(src):
+        """The video at the working size, with the time each frame was read:
+        ``(frame, scale, read_at)`` (a front process gets these from this process)."""
+        for fr in src:
             if not scale:
                 scale.append(WorkingScale(fr.shape, working_shape(fr.shape, max_pixels)))
+            yield scale[0].frame(fr), scale[0], time.perf_counter()
+
+    started: list[bool] = []
+
+    def tee(src):
+        for fr, sc, t in src:
+            if not scale:  # a front process: the scale found by the reading process
+                scale.append(sc)
+            if not started:
+                started.append(True)
                 if target is not None:  # a --target point or box is in the video's pixels
-                    target.use_scale(scale[0])
-            fr = scale[0].frame(fr)
+                    target.use_scale(sc)
             buffered.append(fr)
             if streaming:
-                read_at[fr.index] = time.perf_counter()
+                read_at[fr.index] = t
             yield fr
 
     def emit(new_rows):
@@ -309,16 +337,17 @@ def track_frames(
             rows.clear()
 
     seen = [0]  # frames the segmenter has handed out
+    keep_frames = front != "process" or on_mask is not None or checkpoint is not None
 
-    def front():
-        """Segment, select the target, then (person frames) boundary and flow:
-        ``(consumed, frame, mask, boundary, flow, chosen)``."""
+    def front_items(src):
+        """Segment, select the target, then (person frames) boundary and flow, of the frames
+        of :func:`scaled`: ``(consumed, frame, mask, boundary, flow, chosen, scale, read_at)``."""
         prev = prev_frame
         t0 = time.perf_counter()
         if background is None:
-            masks = stages.segmenter.segment(tee())
+            masks = stages.segmenter.segment(tee(src))
         else:
-            masks = stages.segmenter.segment(tee(), background=background)
+            masks = stages.segmenter.segment(tee(src), background=background)
         def paired():
             for mask in masks:
                 frame = buffered.pop(0)
@@ -348,24 +377,45 @@ def track_frames(
                 t = time.perf_counter()
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
-            yield consumed, frame, mask, boundary, flow, chosen
+            # a front process sends the frame's image back only when it is used here
+            yield (consumed, frame if keep_frames else None, mask, boundary, flow, chosen, scale[0],
+                   read_at.pop(frame.index, None))
             prev = frame
             t0 = time.perf_counter()
 
+    def front_state() -> dict:
+        """What the front half leaves behind (sent back by a front process when it ends)."""
+        return {"segment": timings["segment"], "flow": timings["flow"], "seen": seen[0],
+                "target": None if target is None else target.describe()}
+
     consumed = skip
-    # the front half (decoding, segmentation, flow) runs a frame or two ahead in a second thread
-    for consumed, frame, mask, boundary, flow, chosen in (run_ahead(front()) if overlap else front()):
+    front_end: dict = {}
+    if front == "process":
+        if background is not None:  # read here (a video opened in this process cannot be decoded in a fork)
+            n_bg = getattr(getattr(stages.segmenter, "params", None), "n_model_frames", None)
+            background = list(background if n_bg is None else itertools.islice(background, n_bg))
+        items = run_ahead_process(front_items, scaled(frame_iter), finish=front_state, into=front_end)
+        background = None  # the process has its copy
+    elif front == "thread":
+        items = run_ahead(front_items(scaled(frame_iter)))
+    else:
+        items = front_items(scaled(frame_iter))
+    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read in items:
+        if not scale:  # a front process found it
+            scale.append(working_scale)
+        if t_read is not None:
+            read_at[mask.index] = t_read
         if on_mask is not None:
             on_mask(frame, mask if scale[0].identity else Mask(index=mask.index, mask=scale[0].mask(mask.mask)))
         area = mask.area
         if boundary is None:
-            obs = Observation(index=frame.index, mask=mask)
+            obs = Observation(index=mask.index, mask=mask)
             pool = None
             t = time.perf_counter()
             sample = stages.chainer.observe(obs)
             refined = stages.refiner.observe(obs)
             status = "no_person" if chosen is None or chosen.ok else chosen.status
-            reports.append(FrameReport(frame.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
+            reports.append(FrameReport(mask.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
             prev_pool = None  # recovery: global search on the next person frame
         else:
             t = time.perf_counter()
@@ -374,9 +424,9 @@ def track_frames(
             lib_flow = flow
             if flow is not None and abs(rate - 1.0) > 1e-9:
                 lib_flow = Flow(index=flow.index, field=flow.field * np.float32(rate), valid=flow.valid)
-            base = Observation(index=frame.index, mask=mask, boundary=boundary, flow=lib_flow)
+            base = Observation(index=mask.index, mask=mask, boundary=boundary, flow=lib_flow)
             desc = {name: feat.describe(base) for name, feat in stages.features.items()}
-            obs = Observation(index=frame.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
+            obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
             timings["features"] += time.perf_counter() - t
             t = time.perf_counter()
             pool = stages.retriever.retrieve(obs, library, features=stages.features, previous=prev_pool)
@@ -387,11 +437,11 @@ def track_frames(
             t = time.perf_counter()
             sample = stages.chainer.observe(obs)
             ok = len(pool) > 0
-            reports.append(FrameReport(frame.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
+            reports.append(FrameReport(mask.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
             prev_pool = pool if ok else None
         if chain_stream is not None:
-            refine_wait[frame.index] = refined
-            emit(chain_stream.push(pool, sample, index=frame.index))
+            refine_wait[mask.index] = refined
+            emit(chain_stream.push(pool, sample, index=mask.index))
         else:
             pools.append(pool)
             kept.append(sample)
@@ -411,6 +461,9 @@ def track_frames(
                              "latency": latency[n_latency:]})
             n_chunks, n_reports, n_latency = len(chunks), len(reports), len(latency)
         t0 = time.perf_counter()
+    if front == "process":
+        timings["segment"], timings["flow"], seen[0] = front_end["segment"], front_end["flow"], front_end["seen"]
+    front_target = front_end["target"] if front == "process" else (None if target is None else target.describe())
     if not reports:
         from ._errors import InputError
 
@@ -441,7 +494,7 @@ def track_frames(
         smooth = stages.output(smooth, library)
     timings["smooth"] += time.perf_counter() - t
     return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings),
-                          stream=stream, target=None if target is None else target.describe())
+                          stream=stream, target=front_target)
 
 
 def concat_rows(rows: list[PoseTrack], *, fps: float) -> PoseTrack:
@@ -556,3 +609,146 @@ def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
     finally:
         stop.set()
         worker.join()
+
+
+def _picklable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling, else a RuntimeError with its type and message."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterable, *, depth: int = 2,
+                      finish: Callable[[], Any] | None = None, into: dict | None = None) -> Iterator:
+    """``make_items(source)`` iterated in a forked worker process, at most ``depth`` items ahead.
+
+    The worker is forked at this call (so it has this process's state as it is now). This
+    process keeps reading ``source`` (in a thread: a video opened here, whose decoder threads
+    a fork would not have) and sends its items to the worker, which iterates
+    ``make_items`` over them and sends each result back pickled (numpy arrays bit for bit);
+    both queues are bounded, so memory stays bounded whatever the length. When the items end,
+    ``finish()`` runs in the worker and its mapping updates ``into`` (state the consumer needs:
+    timings, counters).
+
+    The worker never outlives the consumer: it dies with this process
+    (:func:`~recogpose_core._executor.die_with_parent`: SIGKILL, OOM), ignores Ctrl-C (this
+    process stops it), and is stopped when the consumer stops early (an error, Ctrl-C,
+    ``close()``). An exception raised in the worker or by ``source`` is raised here after the
+    items before it; a worker that dies without a word (killed) is a :class:`RecogposeError`.
+
+    Parameters
+    ----------
+    make_items : callable
+        ``make_items(iterator) -> iterator``, run in the worker; its items must be picklable.
+    source : iterable
+        Read in this process; its items must be picklable.
+    depth : int, keyword-only
+        Items buffered in each direction (>= 1).
+    finish : callable, optional, keyword-only
+        Called in the worker after the last item; returns a picklable mapping.
+    into : dict, optional, keyword-only
+        Updated with ``finish()``'s mapping once the items are exhausted.
+
+    Returns
+    -------
+    iterator
+        The items, in order.
+    """
+    from ._errors import RecogposeError
+    from ._executor import die_with_parent
+
+    if depth < 1:
+        raise ValueError(f"depth must be >= 1, got {depth}")
+    ctx = multiprocessing.get_context("fork")
+    to_worker, from_worker = ctx.Queue(maxsize=depth), ctx.Queue(maxsize=depth)
+    parent = os.getpid()
+
+    def received():
+        while True:
+            tag, it = to_worker.get()
+            if tag == "item":
+                yield it
+            elif tag == "done":
+                return
+            else:
+                raise it
+
+    def work():
+        die_with_parent(parent)
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # not the parent's handlers
+            if sig is not None:
+                signal.signal(sig, signal.SIG_DFL)
+        try:
+            for it in make_items(received()):
+                from_worker.put(("item", it))
+            from_worker.put(("done", finish() if finish is not None else {}))
+        except BaseException as exc:  # handed to the consumer
+            from_worker.put(("error", _picklable(exc)))
+
+    proc = ctx.Process(target=work, name="recogpose-front", daemon=True)
+    proc.start()
+    stop = threading.Event()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                to_worker.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def pump():
+        try:
+            for it in source:
+                if not put(("item", it)):
+                    return
+            put(("done", None))
+        except BaseException as exc:  # raised in the worker, then here, in order
+            put(("error", _picklable(exc)))
+
+    reader = threading.Thread(target=pump, name="recogpose-read", daemon=True)
+    reader.start()
+
+    def results():
+        ended = False
+        try:
+            while True:
+                try:
+                    tag, it = from_worker.get(timeout=0.5)
+                except queue.Empty:
+                    if proc.is_alive():
+                        continue
+                    try:  # it may have sent its last message as it ended
+                        tag, it = from_worker.get(timeout=1.0)
+                    except queue.Empty:
+                        raise RecogposeError(
+                            f"the front-half process died (exit code {proc.exitcode}: killed by a signal or by the "
+                            "system, e.g. out of memory); rerun, or track with --front thread") from None
+                if tag == "item":
+                    yield it
+                elif tag == "done":
+                    ended = True
+                    if into is not None:
+                        into.update(it)
+                    return
+                else:
+                    raise it
+        finally:
+            stop.set()
+            if ended:  # it has sent everything and is exiting
+                proc.join(2.0)
+            if proc.is_alive():
+                proc.terminate()
+            proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+            reader.join()
+            for q in (to_worker, from_worker):
+                q.close()
+                q.cancel_join_thread()
+
+    return results()
