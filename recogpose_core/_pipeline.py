@@ -9,9 +9,7 @@ from __future__ import annotations
 import itertools
 import multiprocessing
 import os
-import pickle
 import queue
-import signal
 import threading
 import time
 from collections import defaultdict
@@ -24,6 +22,7 @@ from ._boundary import extract_boundary
 from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 from ._video import WorkingScale, working_shape
+from .parallel._fork import can_fork
 
 __all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
            "run_ahead_process", "FRONT_WORKERS"]
@@ -211,14 +210,17 @@ def track_frames(
         continue from it (the frames before it are read again, and segmented again for the
         segmenter's model and state, but not otherwise processed).
     front : {"process", "thread", "off"}, keyword-only
-        Where the front half (decoding, working resize, segmentation with its background fit,
-        target selection, boundary, flow) runs, up to two frames ahead of features, retrieval
-        and chain: ``"process"`` (default) a forked worker process (:func:`run_ahead_process`;
-        the graph cut and much of the segmenter hold the GIL, so a thread does not give the
-        back half a core of its own), ``"thread"`` a second thread (:func:`run_ahead`),
-        ``"off"`` in line. The results are the same bits in all three. The process reads
-        ``frames`` and ``background`` itself: their iterators must work after a fork and
-        their side effects (other than on the frames) stay in that process.
+        Where the front half (segmentation with its background fit, target
+        selection, boundary, flow) runs, up to two frames ahead of features, retrieval and
+        chain: ``"process"`` (default) a forked worker process (:func:`run_ahead_process`; the
+        graph cut and much of the segmenter hold the GIL, so a thread does not give the back
+        half a core of its own), ``"thread"`` a second thread (:func:`run_ahead`), ``"off"`` in
+        line. The results are the same bits in all three. ``frames`` are read (decoded and
+        resized to the working size) in this process, in a thread, and sent to the worker;
+        ``background`` is read here before the fork (its first ``n_model_frames``). Side effects
+        of the stages (the segmenter's, the target selector's) stay in the worker; what the
+        result needs of them (timings, the target's description) comes back. In a daemonic
+        process (a Dask worker) or where ``fork`` is missing, ``"process"`` runs as ``"thread"``.
     target : TargetSelector, optional, keyword-only
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and
@@ -241,6 +243,8 @@ def track_frames(
     """
     if front not in FRONT_WORKERS:
         raise ValueError(f"front must be one of {FRONT_WORKERS}, got {front!r}")
+    if front == "process" and not can_fork():
+        front = "thread"  # a daemonic worker (Dask) may not start processes; no fork: no process either
     timings: dict[str, float] = defaultdict(float)
     n_points = library.n_points
     rate = fps / library.fps  # observed flow per video frame -> per library frame
@@ -611,15 +615,6 @@ def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
         worker.join()
 
 
-def _picklable(exc: BaseException) -> BaseException:
-    """``exc`` if it survives pickling, else a RuntimeError with its type and message."""
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return RuntimeError(f"{type(exc).__name__}: {exc}")
-
-
 def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterable, *, depth: int = 2,
                       finish: Callable[[], Any] | None = None, into: dict | None = None) -> Iterator:
     """``make_items(source)`` iterated in a forked worker process, at most ``depth`` items ahead.
@@ -657,7 +652,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         The items, in order.
     """
     from ._errors import RecogposeError
-    from ._executor import die_with_parent
+    from .parallel._fork import forked_child_setup, picklable_error
 
     if depth < 1:
         raise ValueError(f"depth must be >= 1, got {depth}")
@@ -676,18 +671,17 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                 raise it
 
     def work():
-        die_with_parent(parent)
-        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # not the parent's handlers
-            if sig is not None:
-                signal.signal(sig, signal.SIG_DFL)
+        forked_child_setup(parent)
         try:
             for it in make_items(received()):
                 from_worker.put(("item", it))
             from_worker.put(("done", finish() if finish is not None else {}))
         except BaseException as exc:  # handed to the consumer
-            from_worker.put(("error", _picklable(exc)))
+            from_worker.put(("error", picklable_error(exc)))
 
-    proc = ctx.Process(target=work, name="recogpose-front", daemon=True)
+    # not daemonic, so that it may fork helpers of its own (the segmenter's fit_workers); it is
+    # stopped below and dies with this process anyway
+    proc = ctx.Process(target=work, name="recogpose-front", daemon=False)
     proc.start()
     stop = threading.Event()
 
@@ -707,7 +701,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                     return
             put(("done", None))
         except BaseException as exc:  # raised in the worker, then here, in order
-            put(("error", _picklable(exc)))
+            put(("error", picklable_error(exc)))
 
     reader = threading.Thread(target=pump, name="recogpose-read", daemon=True)
     reader.start()

@@ -77,6 +77,9 @@ def register(subparsers) -> None:
                    help="single video: keep a checkpoint every FRAMES frames in .OUT.checkpoint beside --out; a "
                    "killed run started again with the same inputs continues from it (default 300)")
     p.add_argument("--no-resume", action="store_true", help="start from frame 0 even if a checkpoint exists")
+    p.add_argument("--front", choices=["process", "thread", "off"], default="process",
+                   help="where the front half (segmentation, flow) runs beside features, retrieval and chain: a "
+                   "worker process (default; both cores), a second thread, or in line; the results are the same")
     g = p.add_argument_group("camera (for the path on the ground: track.json root_world, track.bvh; each one "
                              "not given is estimated from the person's feet and size over time)")
     g.add_argument("--camera-height-cm", type=float, default=None, metavar="CM",
@@ -230,7 +233,7 @@ def _track_one(args, video, out, pipe, library, ckpt):
                 warn_library=sets_library(args.config),
                 jsonl=jsonl, lag_s=args.lag, checkpoint_dir=ckpt, checkpoint_every=args.checkpoint_every,
                 realtime=args.realtime, resume=not args.no_resume, target=args.target_choice,
-                camera=camera_hints(args),
+                camera=camera_hints(args), front=args.front,
             )
     return tracked
 

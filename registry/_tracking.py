@@ -92,6 +92,7 @@ def run_tracking(
     target=None,
     recorded=None,
     camera=None,
+    front: str = "process",
 ) -> TrackRun:
     """Track ``video`` with ``pipe`` against ``library``; write everything into ``out_dir``.
 
@@ -121,6 +122,7 @@ def run_tracking(
     :class:`~recogpose_core._target.TargetChoice` (``--target``, ``--target-box``; default:
     the segmenter's ``target`` rule, when set, see :func:`target_selector`); ``recorded``: a
     :class:`~recogpose_core._target.RecordedTarget` to track instead (``--all-people``).
+    ``front``: where the front half runs (``--front``; :func:`~recogpose_core._pipeline.track_frames`).
     """
     from tqdm import tqdm
 
@@ -207,6 +209,7 @@ def run_tracking(
             lag_frames=lag_frames,
             checkpoint=None if ckpt is None else ckpt.checkpoint(),
             target=selector,
+            front=front,
         )
     except RecogposeError:
         if ckpt is not None:  # bad input or config: a rerun would fail the same way

@@ -10,6 +10,7 @@ from pydantic import Field, model_validator
 
 from recogpose_core import StageParams
 from recogpose_core.io import is_grayscale
+from recogpose_core.parallel import fork_map
 from recogpose_core.silhouette import TargetParams
 
 from dataclasses import dataclass
@@ -51,6 +52,11 @@ class DeviationParams(StageParams):
         description="refine_rounds segment and refit on every refine_stride-th model frame only (at least "
         f"{MIN_MODEL_FRAMES} frames; an approximation, not in the paper: the refits cost 1/refine_stride, the refitted "
         "model rests on fewer frames). 1 = every model frame.",
+    )
+    fit_workers: int = Field(
+        2, ge=1, le=64,
+        description="Processes (this one included; forked helpers, see recogpose_core.parallel.fork_map) the "
+        "refine_rounds' masks of the model frames are shared by; the same masks and model bit for bit. 1 = in line.",
     )
     shadow_value_ratio: tuple[float, float] | None = Field(
         None, description="Cast-shadow test (not in the paper; _shadow.py): pixels with lo <= V / mu_V <= hi and "
@@ -150,7 +156,9 @@ class DeviationSegmenter(BufferedSegmenter):
         absorbs part of the person. Each round segments the model frames with the current
         model, dilates the masks by ``refine_margin`` and refits on the remaining samples
         (:func:`~._background.trimmed_stats_masked`). With ``refine_stride`` k > 1 the rounds
-        use every k-th model frame only (at least ``MIN_MODEL_FRAMES`` of them).
+        use every k-th model frame only (at least ``MIN_MODEL_FRAMES`` of them). The masks of
+        a round are shared by ``fit_workers`` processes (:func:`recogpose_core.parallel.fork_map`:
+        each mask depends on its frame and the model alone, so the bits are the same).
         """
         p = self.params
         if p.refine_rounds == 0:
@@ -161,11 +169,19 @@ class DeviationSegmenter(BufferedSegmenter):
         stride = max(1, min(p.refine_stride, len(images) // MIN_MODEL_FRAMES))
         images, codes = images[::stride], codes[::stride]
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.refine_margin + 1,) * 2)
+        n, (h, w) = len(codes), codes.shape[1:3]
+        chunks = np.array_split(np.arange(n), max(1, min(4 * p.fit_workers, n)))
         for _ in range(p.refine_rounds):
-            exclude = np.empty(codes.shape[:3], bool)
-            for i, c in enumerate(codes):
-                mask = morphological_cleanup(self._mask_codes(fitted, c), radius=p.cleanup_radius)
-                exclude[i] = cv2.dilate(mask.view(np.uint8), k).view(bool)
+            def excluded(j, fitted=fitted):
+                """Dilated masks of the model frames of chunk j, bit-packed (N_j, H * W / 8)."""
+                out = np.empty((len(chunks[j]), h, w), bool)
+                for r, i in enumerate(chunks[j]):
+                    mask = morphological_cleanup(self._mask_codes(fitted, codes[i]), radius=p.cleanup_radius)
+                    out[r] = cv2.dilate(mask.view(np.uint8), k).view(bool)
+                return np.packbits(out.reshape(len(out), -1), axis=1)
+
+            packed = np.concatenate(fork_map(excluded, len(chunks), workers=p.fit_workers))
+            exclude = np.unpackbits(packed, axis=1, count=h * w).view(bool).reshape(n, h, w)
             fitted = self.fit(images, codes=codes, exclude=exclude, grey=grey)
         return fitted
 

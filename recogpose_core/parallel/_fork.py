@@ -1,0 +1,126 @@
+"""Forked helper processes for exact, deterministic splits of in-memory work (no pickling of inputs).
+
+A fork sees the caller's memory as it is: large inputs (model frames, a fitted model) need no
+transfer, only the results come back (pickled, numpy arrays bit for bit). Every helper dies
+with its parent (:func:`~recogpose_core._executor.die_with_parent`), ignores Ctrl-C (the
+parent stops it) and takes back the default SIGTERM/SIGHUP actions (not the parent's
+handlers), and the parent stops every helper before it returns or raises.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import pickle
+import signal
+from typing import Any, Callable
+
+from .._errors import RecogposeError
+from .._executor import die_with_parent
+
+__all__ = ["fork_map", "can_fork", "forked_child_setup", "picklable_error"]
+
+
+def can_fork() -> bool:
+    """Whether this process may start forked helpers (fork exists, and it is not a daemonic
+    multiprocessing worker, which may not have children)."""
+    return "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+
+
+def forked_child_setup(parent_pid: int) -> None:
+    """First thing in a forked helper: die with ``parent_pid``, ignore Ctrl-C, default SIGTERM/SIGHUP."""
+    die_with_parent(parent_pid)
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, signal.SIG_DFL)
+
+
+def picklable_error(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling, else a RuntimeError with its type and message."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]:
+    """``[fn(0), ..., fn(n - 1)]``, the calls shared by this process and ``workers - 1`` forks.
+
+    Call ``k`` runs in helper ``k % workers`` (helper 0 is this process), so the split is
+    fixed; each call must depend on its index and the memory it sees alone (then the results
+    are those of the calls made in line). Without fork (:func:`can_fork`), with
+    ``workers == 1`` or ``n < 2``, everything runs here.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(k) -> picklable``.
+    n : int
+        Number of calls.
+    workers : int, keyword-only
+        Processes, this one included (>= 1).
+
+    Returns
+    -------
+    list
+        The results in index order.
+
+    Raises
+    ------
+    The first exception of a call (from the lowest helper), or RecogposeError when a helper died.
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    workers = min(workers, n)
+    if workers <= 1 or not can_fork():
+        return [fn(k) for k in range(n)]
+    ctx = multiprocessing.get_context("fork")
+    parent = os.getpid()
+    procs, pipes = [], []
+
+    def child(w: int, conn) -> None:
+        forked_child_setup(parent)
+        try:
+            conn.send(("ok", [fn(k) for k in range(w, n, workers)]))
+        except BaseException as exc:
+            conn.send(("error", picklable_error(exc)))
+        finally:
+            conn.close()
+
+    try:
+        for w in range(1, workers):
+            recv, send = ctx.Pipe(duplex=False)
+            p = ctx.Process(target=child, args=(w, send), name=f"recogpose-fork-{w}", daemon=True)
+            p.start()
+            send.close()
+            procs.append(p)
+            pipes.append(recv)
+        mine = [fn(k) for k in range(0, n, workers)]
+        parts = [mine]
+        for w, (p, conn) in enumerate(zip(procs, pipes), start=1):
+            try:
+                tag, val = conn.recv()
+            except EOFError:
+                p.join()
+                raise RecogposeError(f"a helper process died (exit code {p.exitcode}: killed by a signal or by the "
+                                     "system, e.g. out of memory)") from None
+            if tag == "error":
+                raise val
+            parts.append(val)
+        out: list[Any] = [None] * n
+        for w, part in enumerate(parts):
+            out[w::workers] = part
+        return out
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.join(0.5)
+            if p.is_alive():
+                p.terminate()
+            p.join(5.0)
+            if p.is_alive():
+                p.kill()
+                p.join()
+        for conn in pipes:
+            conn.close()
