@@ -6,6 +6,7 @@ nothing of plugins or configs itself.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import multiprocessing
 import os
@@ -622,7 +623,8 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
     The worker is forked at this call (so it has this process's state as it is now). This
     process keeps reading ``source`` (in a thread: a video opened here, whose decoder threads
     a fork would not have) and sends its items to the worker, which iterates
-    ``make_items`` over them and sends each result back pickled (numpy arrays bit for bit);
+    ``make_items`` over them and sends each result back pickled (numpy arrays bit for bit, copied
+    into numpy's own buffers on arrival: their alignment then matches arrays made here);
     both queues are bounded, so memory stays bounded whatever the length. When the items end,
     ``finish()`` runs in the worker and its mapping updates ``into`` (state the consumer needs:
     timings, counters).
@@ -722,7 +724,10 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                             f"the front-half process died (exit code {proc.exitcode}: killed by a signal or by the "
                             "system, e.g. out of memory); rerun, or track with --front thread") from None
                 if tag == "item":
-                    yield it
+                    # fresh numpy buffers: an unpickled array lies inside its pickle's bytes, at another
+                    # offset from a 64-byte boundary than numpy's own allocation, and numpy's SIMD
+                    # reductions (sums over a mask, a flow field) may then add in another order
+                    yield copy.deepcopy(it)
                 elif tag == "done":
                     ended = True
                     if into is not None:
