@@ -166,8 +166,22 @@ def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np
 _SQUARES = np.arange(256, dtype=np.int32) ** 2
 
 
+def _in_blocks(fn, starts, *, threads: int = 1) -> None:
+    """``fn(start)`` for every start, in ``threads`` threads (1: in line); the first error is raised."""
+    starts = list(starts)
+    if threads <= 1 or len(starts) < 2:
+        for b0 in starts:
+            fn(b0)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="recogpose-fit") as ex:
+        for _ in ex.map(fn, starts):
+            pass
+
+
 def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fraction: float = 0.2,
-                         min_samples: int = 10, block: int = 16384) -> tuple[np.ndarray, np.ndarray]:
+                         min_samples: int = 10, block: int = 16384, threads: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """:func:`trimmed_stats` over the samples not excluded, per element.
 
     Each element keeps its ``n_v`` valid samples and takes the middle ``m = max(1, round(
@@ -186,6 +200,9 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     trim_fraction : float, keyword-only
     min_samples : int, keyword-only
     block : int, keyword-only
+    threads : int, keyword-only
+        Blocks computed by this many threads at once (numpy and OpenCV release the GIL in
+        them; every element is computed alone, so the bits do not depend on it).
 
     Returns
     -------
@@ -201,7 +218,8 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     flat, ex = values.reshape(n, -1), exclude.reshape(n, -1)
     mean = np.empty(flat.shape[1], np.float32)
     var = np.empty(flat.shape[1], np.float32)
-    for b0 in range(0, flat.shape[1], block):
+
+    def one(b0: int) -> None:
         b = slice(b0, min(b0 + block, flat.shape[1]))
         exb = ex[:, b]
         nv = n - np.count_nonzero(exb, axis=0)
@@ -222,6 +240,8 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
         mu = s1.astype(np.float64) / m
         mean[b] = mu
         var[b] = np.maximum(s2.astype(np.float64) / m - mu * mu, 0.0)
+
+    _in_blocks(one, range(0, flat.shape[1], block), threads=threads)
     return mean.reshape(values.shape[1:]), var.reshape(values.shape[1:])
 
 
@@ -309,6 +329,7 @@ def fit_background_model(
     sigma_floor: float = 0.02,
     consistent_sigma: bool = True,
     exclude: np.ndarray | None = None,
+    threads: int = 1,
 ) -> HSVBackgroundModel:
     """Fit the robust HSV model to the model frames (section 2.1, footnote 1).
 
@@ -327,6 +348,8 @@ def fit_background_model(
         Samples left out of every statistic (where a first pass found the person; see
         ``refine_rounds`` of the segmenters); pixels with fewer than
         :data:`MIN_REFIT_SAMPLES` samples left use all of them.
+    threads : int
+        Threads of :func:`trimmed_stats_masked` (the same bits for any number).
 
     Returns
     -------
@@ -364,7 +387,7 @@ def fit_background_model(
             mean[ch], var[ch] = trimmed_stats(plane, trim_fraction=trim_fraction)
         else:
             mean[ch], var[ch] = trimmed_stats_masked(plane, exclude, trim_fraction=trim_fraction,
-                                                     min_samples=MIN_REFIT_SAMPLES)
+                                                     min_samples=MIN_REFIT_SAMPLES, threads=threads)
     scale = _UNIT_SCALE[:, None, None]
     mean *= scale
     sigma = np.sqrt(var / np.float32(factor)) * scale

@@ -56,7 +56,8 @@ class DeviationParams(StageParams):
     fit_workers: int = Field(
         2, ge=1, le=64,
         description="Processes (this one included; forked helpers, see recogpose_core.parallel.fork_map) the "
-        "refine_rounds' masks of the model frames are shared by; the same masks and model bit for bit. 1 = in line.",
+        "refine_rounds' masks of the model frames are shared by, and threads of the refits' statistics; the same "
+        "masks and model bit for bit. 1 = in line.",
     )
     shadow_value_ratio: tuple[float, float] | None = Field(
         None, description="Cast-shadow test (not in the paper; _shadow.py): pixels with lo <= V / mu_V <= hi and "
@@ -137,7 +138,7 @@ class DeviationSegmenter(BufferedSegmenter):
             codes = np.stack([self.codes(im, grey=grey) for im in images])
         model = fit_background_model(
             codes, trim_fraction=p.trim_fraction, sigma_floor=p.sigma_floor, consistent_sigma=p.consistent_sigma,
-            exclude=exclude,
+            exclude=exclude, threads=p.fit_workers,
         )
         terms = DeviationTerms.make(model, z_h=p.z_h, z_v=p.z_v, w_h=p.w_h, w_s=p.w_s, w_v=p.w_v, eq4_sigma=p.eq4_sigma)
         shadow = None

@@ -69,3 +69,15 @@ def test_refits_shared_by_two_processes_give_the_same_model_and_masks():
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError):
         HoweGraphCut(fit_workers=0)
+
+
+def test_refit_statistics_in_threads_are_the_same_bits():
+    from recogpose_plugins.segmentation._background import trimmed_stats_masked
+
+    rng = np.random.default_rng(3)
+    values = rng.integers(0, 256, (40, 30, 50)).astype(np.uint8)
+    exclude = rng.random(values.shape) < 0.4
+    one = trimmed_stats_masked(values, exclude, block=128)
+    two = trimmed_stats_masked(values, exclude, block=128, threads=2)
+    for a, b in zip(one, two):
+        np.testing.assert_array_equal(a, b)
