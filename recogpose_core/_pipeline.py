@@ -220,8 +220,9 @@ def track_frames(
         resized to the working size) in this process, in a thread, and sent to the worker;
         ``background`` is read here before the fork (its first ``n_model_frames``). Side effects
         of the stages (the segmenter's, the target selector's) stay in the worker; what the
-        result needs of them (timings, the target's description) comes back. In a daemonic
-        process (a Dask worker) or where ``fork`` is missing, ``"process"`` runs as ``"thread"``.
+        result needs of them (timings, the target's description) comes back. Outside Linux and
+        in a daemonic process (a Dask worker), ``"process"`` runs as ``"thread"``
+        (:func:`~recogpose_core.parallel.can_fork`).
     target : TargetSelector, optional, keyword-only
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and

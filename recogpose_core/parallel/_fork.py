@@ -13,6 +13,7 @@ import multiprocessing
 import os
 import pickle
 import signal
+import sys
 from typing import Any, Callable
 
 from .._errors import RecogposeError
@@ -22,9 +23,11 @@ __all__ = ["fork_map", "can_fork", "forked_child_setup", "picklable_error"]
 
 
 def can_fork() -> bool:
-    """Whether this process may start forked helpers (fork exists, and it is not a daemonic
-    multiprocessing worker, which may not have children)."""
-    return "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+    """Whether this process may start forked helpers: Linux (a fork of a process with threads is
+    unsafe on macOS, missing on Windows), and not a daemonic multiprocessing worker (which may
+    not have children)."""
+    return (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon)
 
 
 def forked_child_setup(parent_pid: int) -> None:
