@@ -88,6 +88,10 @@ class TargetParams(StageParams):
     max_distance: float = Field(0.75, gt=0.0, le=10.0, description="Linking gate: largest distance of a blob's centre from a tracklet's prediction, in tracklet heights (grows by 0.1 per frame unseen).")
     max_height_ratio: float = Field(1.6, gt=1.0, le=10.0, description="Linking gate: largest ratio of a blob's height to a tracklet's (either way).")
     appearance_weight: float = Field(0.5, ge=0.0, le=10.0, description="Weight of the grey-level histogram distance in the linking cost.")
+    # the target lost and found again (TargetSelector)
+    reacquire_s: float = Field(2.0, ge=0.0, le=60.0, description="A target lost (no blob of its own: a flash, an occlusion, a segmentation drop-out) is taken back on a new tracklet consistent with it for this long (seconds) after its last ok frame; 0: never (the target stays lost).")
+    reacquire_spread: float = Field(1.0, ge=0.0, le=10.0, description="Re-acquisition gate: the linking gate max_distance (target heights) grows by this many target heights per second lost.")
+    reacquire_appearance: float = Field(0.35, ge=0.0, le=1.0, description="Re-acquisition gate: largest Bhattacharyya distance of the candidate's grey-level histogram from the target's.")
     # --all-people (link_people): which tracklets are people, and which are one person
     min_seen_fraction: float = Field(0.5, ge=0.0, le=1.0, description="--all-people: a tracklet with a blob in fewer of the frames from its first to its last sighting comes and goes (a flicker, a flare, a swaying branch): not a person.")
     min_aspect: float = Field(0.5, ge=0.0, le=10.0, description="--all-people: a tracklet whose median blob height / width is below this is not person-shaped (a flare streak, a strip of grass).")
@@ -387,6 +391,7 @@ class PersonLinker:
                 if np.isfinite(cost[r, c]):
                     owner[live[r].id] = int(c)
         claimed = set(owner.values())
+        assigned = set(owner)  # matched by the gated assignment (of about the blob's size)
         # a tracklet whose predicted box lies mostly inside a claimed blob has merged with it
         for t in live:
             if t.id in owner:
@@ -412,7 +417,9 @@ class PersonLinker:
             main = max(ids, key=lambda i: (self.tracklets[i].height * (1.0 if self.tracklets[i].n_seen >= young else 0.5),
                                            self.tracklets[i].n_seen))
             tm = self.tracklets[main]
-            around = tm.predicted_box(index)
+            # the main tracklet matched the blob itself: the blob is where it is now (its own
+            # prediction is stale after frames with a broken blob); else its predicted box
+            around = blobs[j].bbox if main in assigned else tm.predicted_box(index)
             keep = [main]
             for i in ids:
                 if i == main:
@@ -455,7 +462,7 @@ class PersonLinker:
                 continue  # coasts on its prediction: the shared blob's centre is no one's
             state[t.id] = "seen"
             gap = index - t.last_seen
-            t.velocity = 0.5 * t.velocity + 0.5 * (b.centre - t.centre) / max(gap, 1)
+            t.velocity = 0.5 * t.velocity + 0.5 * _displacement(t, b, gap) / max(gap, 1)
             t.centre = b.centre
             t.height, t.width = float(b.height), float(b.bbox[2] - b.bbox[0])
             t.hist = 0.8 * t.hist + 0.2 * b.hist
@@ -489,6 +496,28 @@ class PersonLinker:
         if not cands:
             return None
         return max(cands, key=lambda t: (t.score, t.n_seen, -t.id)).id
+
+
+def _displacement(t: _Tracklet, b: Blob, gap: int) -> np.ndarray:
+    """How far tracklet ``t`` moved to blob ``b``: per axis, of the displacements of the box's
+    two edges and of its centre, the one nearest the constant-velocity prediction.
+
+    A blob whose shape changes (a foot split off, an arm raised, a shadow joining) moves one
+    edge and not the other; the box centre then jumps by half the change while the person does
+    not. The edge that kept to the prediction follows the body; for a rigid shift all three agree.
+
+    Returns
+    -------
+    ndarray of shape (2,)
+        ``(dx, dy)`` in pixels over the ``gap`` frames since ``t.last_seen``.
+    """
+    x0, y0, x1, y1 = b.bbox
+    old = t.centre - np.array([t.width, t.height]) / 2.0, t.centre + np.array([t.width, t.height]) / 2.0
+    lo = np.array([x0, y0], np.float64) - old[0]
+    hi = np.array([x1, y1], np.float64) - old[1]
+    cand = np.stack([lo, hi, (lo + hi) / 2.0])          # (3, 2): edge, edge, centre
+    want = t.velocity * max(gap, 1)
+    return cand[np.argmin(np.abs(cand - want), axis=0), [0, 1]]
 
 
 def _joins(part: Blob, body: Blob, height: float) -> bool:
@@ -602,6 +631,43 @@ def target_frame(links: FrameLinks, tid: int | None, *, ignore: frozenset = froz
     return TargetFrame(links.index, b, links.shape, "ok", "", tid)
 
 
+class _TargetModel:
+    """The followed person from their last ``ok`` frames (about 0.5 s of them): a least-squares
+    constant-velocity fit of the box centre, the median height and width, and a running
+    grey-level histogram. Everything is in the target's own heights and in seconds, so it
+    holds at any frame size and rate."""
+
+    def __init__(self, *, fps: float, window_s: float = 0.5):
+        n = max(3, int(round(window_s * fps)))
+        self.index: deque = deque(maxlen=n)
+        self.centre: deque = deque(maxlen=n)
+        self.height: deque = deque(maxlen=n)
+        self.width: deque = deque(maxlen=n)
+        self.hist: np.ndarray | None = None
+        self.last_ok = -1
+
+    def add(self, tf: TargetFrame) -> None:
+        b = tf.blob
+        self.index.append(tf.index)
+        self.centre.append(b.centre)
+        self.height.append(float(b.height))
+        self.width.append(float(b.bbox[2] - b.bbox[0]))
+        self.hist = b.hist.copy() if self.hist is None else 0.8 * self.hist + 0.2 * b.hist
+        self.last_ok = tf.index
+
+    def predict(self, index: int) -> tuple[np.ndarray, float, float]:
+        """Centre (2,), height and width of the target extrapolated to frame ``index``."""
+        t = np.asarray(self.index, np.float64)
+        c = np.asarray(self.centre, np.float64)
+        if len(t) >= 2 and t[-1] > t[0]:
+            tm = t.mean()
+            v = ((t - tm)[:, None] * (c - c.mean(axis=0))).sum(axis=0) / float(((t - tm) ** 2).sum())
+            at = c.mean(axis=0) + v * (index - tm)
+        else:
+            at = c[-1]
+        return at, float(np.median(self.height)), float(np.median(self.width))
+
+
 class TargetSelector:
     """Online target selection: (frame, mask) in, (frame, target) out, in order.
 
@@ -627,6 +693,10 @@ class TargetSelector:
         self.lookahead = int(round(self.params.lookahead_s * fps))
         self.target: int | None = None
         self._chosen = False  # a point or box choice resolved
+        self._model: _TargetModel | None = None  # the target from its ok frames (re-acquisition)
+        self._own: set[int] = set()   # tracklets that are the target's: its parts and its earlier tracklets
+        self._chain: list[int] = []   # the target's tracklets, in turn
+        self._fps = float(fps)
 
     def use_scale(self, scale) -> None:
         """Masks come at a working size (:class:`~recogpose_core._video.WorkingScale`): the
@@ -651,9 +721,13 @@ class TargetSelector:
         return f"{x0:.0f},{y0:.0f},{x1 - x0:.0f},{y1 - y0:.0f}"
 
     def describe(self) -> str:
-        """``"person N (how chosen)"``, or a note that no one was chosen."""
+        """``"person N (how chosen)"``, or a note that no one was chosen (N: the target's first tracklet)."""
         how = self.user_choice.describe()
-        return f"person {self.target} ({how})" if self.target is not None else f"no person ({how})"
+        if self.target is None:
+            return f"no person ({how})"
+        again = len(self._chain) - 1
+        return f"person {self._chain[0] if self._chain else self.target} ({how}" + \
+            (f"; lost and re-acquired {again} time{'s' if again > 1 else ''})" if again > 0 else ")")
 
     def _resolve_choice(self, links: FrameLinks) -> None:
         found = _person_at(links, self.choice)
@@ -677,8 +751,95 @@ class TargetSelector:
             tf = target_frame(links, best)
             if tf.ok:
                 self.target = best  # committed: the first frame emitted on it
+                self._chain = [best]
+                self._model = _TargetModel(fps=self._fps)
+                self._model.add(tf)
             return tf
-        return target_frame(links, self.target)
+        if self.target is None:
+            return target_frame(links, None)
+        if not self._chain:
+            self._chain = [self.target]
+        return self._follow(links)
+
+    def _follow(self, links: FrameLinks) -> TargetFrame:
+        """The committed target in one frame: its parts are no other person, and when its
+        tracklet has no blob it is re-acquired on a consistent new one (module docstring)."""
+        p, m = self.params, self._model
+        self._own_parts(links)
+        ignore = frozenset(self._own)
+        tf = target_frame(links, self.target, ignore=ignore)
+        if tf.ok:
+            if m is None:
+                self._model = m = _TargetModel(fps=self._fps)
+            m.add(tf)
+            return tf
+        if m is None or links.state.get(self.target) in ("seen", "merged"):
+            return tf  # occluded or partial, or never ok yet: nothing to re-acquire
+        lost_s = (links.index - m.last_ok) / self._fps
+        if lost_s > p.reacquire_s:
+            return TargetFrame(links.index, None, links.shape, "absent",
+                               f"the target was lost after frame {m.last_ok} and not found again within "
+                               f"{p.reacquire_s:g} s", self.target)
+        found = self._reacquire(links, lost_s)
+        if found is not None:
+            self._own.add(self.target)
+            self.target = found
+            self._chain.append(found)
+            return self._follow(links)
+        if tf.status == "absent" and links.state.get(self.target) is None:
+            return TargetFrame(links.index, None, links.shape, "hidden",
+                               f"the target is lost (last ok frame {m.last_ok}): no blob consistent with it", self.target)
+        return tf
+
+    def _own_parts(self, links: FrameLinks) -> None:
+        """Tracklets born this frame inside the target's box (grown by a quarter of its height)
+        while the target is on a blob: parts of it split off by the segmentation (a foot, the
+        legs, an arm), or its body found whole again beside a broken tracklet."""
+        m = self._model
+        if m is None or links.state.get(self.target) not in ("seen", "merged"):
+            return
+        c, h, w = m.predict(links.index)
+        g = 0.25 * h
+        box = (c[0] - w / 2 - g, c[1] - h / 2 - g, c[0] + w / 2 + g, c[1] + h / 2 + g)
+        for tid, j in links.owner.items():
+            t = self.linker.tracklets.get(tid)
+            if t is not None and t.first == links.index and tid != self.target:
+                if _inside_fraction(links.blobs[j].bbox, box) >= 0.5:
+                    self._own.add(tid)
+
+    def _reacquire(self, links: FrameLinks, lost_s: float) -> int | None:
+        """The tracklet that continues the lost target in this frame, or None.
+
+        Candidates are on a blob of their own (or shared only with the target's parts), born
+        after the target's last ok frame or one of its parts, and match the target's model:
+        centre within ``max_distance + reacquire_spread * lost_s`` target heights of its
+        least-squares constant-velocity prediction, height within ``max_height_ratio``,
+        grey-level histogram within ``reacquire_appearance`` (Bhattacharyya distance). The
+        cheapest (the linker's cost) wins. A person seen apart from the target while it was
+        still ok is never a candidate, so the track is not handed to them.
+        """
+        p, m = self.params, self._model
+        c, h, _ = m.predict(links.index)
+        gate = p.max_distance + p.reacquire_spread * lost_s
+        best, best_cost = None, math.inf
+        for tid, j in links.owner.items():
+            t = self.linker.tracklets.get(tid)
+            if t is None or tid == self.target or not (tid in self._own or t.first > m.last_ok):
+                continue
+            st = links.state.get(tid)
+            sharing = {o for o, k in links.owner.items() if k == j and o != tid}
+            if st not in ("seen", "merged") or (sharing - self._own):
+                continue
+            b = links.blobs[j]
+            d = float(np.linalg.norm(b.centre - c)) / max(h, 1.0)
+            ratio = abs(math.log(max(b.height, 1) / max(h, 1.0)))
+            app = math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(m.hist * b.hist)))))
+            if d > gate or ratio > math.log(p.max_height_ratio) or app > p.reacquire_appearance:
+                continue
+            cost = d + ratio + p.appearance_weight * app
+            if cost < best_cost:
+                best, best_cost = tid, cost
+        return best
 
     def select(self, pairs: Iterable[tuple[Frame, Mask]]) -> Iterator[tuple[Frame, Mask, TargetFrame]]:
         """The target of every frame, in order.
