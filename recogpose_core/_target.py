@@ -85,12 +85,12 @@ class TargetParams(StageParams):
     max_gap_s: float = Field(1.0, ge=0.0, le=60.0, description="A tracklet unseen this long (seconds) ends.")
     min_presence_s: float = Field(0.2, ge=0.0, le=60.0, description="Tracklets present less long (seconds) are never the target nor a person of --all-people.")
     lookahead_s: float = Field(3.0, ge=0.0, le=600.0, description="Default rule: the target is chosen this long (seconds) after each frame; frames are held meanwhile (memory: this many frames).")
-    max_distance: float = Field(0.75, gt=0.0, le=10.0, description="Linking gate: largest distance of a blob's centre from a tracklet's prediction, in tracklet heights (grows by 0.1 per frame unseen).")
+    max_distance: float = Field(0.75, gt=0.0, le=10.0, description="Linking gate: largest distance of a blob's centre from a tracklet's prediction, in tracklet heights (grows by gate_growth per second unseen).")
+    gate_growth: float = Field(1.0, ge=0.0, le=10.0, description="The linking gate max_distance grows by this many tracklet heights per second a tracklet (or a lost target) is unseen (its prediction's uncertainty; per second, so the same at any frame rate).")
     max_height_ratio: float = Field(1.6, gt=1.0, le=10.0, description="Linking gate: largest ratio of a blob's height to a tracklet's (either way).")
     appearance_weight: float = Field(0.5, ge=0.0, le=10.0, description="Weight of the grey-level histogram distance in the linking cost.")
     # the target lost and found again (TargetSelector)
     reacquire_s: float = Field(2.0, ge=0.0, le=60.0, description="A target lost (no blob of its own: a flash, an occlusion, a segmentation drop-out) is taken back on a new tracklet consistent with it for this long (seconds) after its last ok frame; 0: never (the target stays lost).")
-    reacquire_spread: float = Field(1.0, ge=0.0, le=10.0, description="Re-acquisition gate: the linking gate max_distance (target heights) grows by this many target heights per second lost.")
     reacquire_appearance: float = Field(0.35, ge=0.0, le=1.0, description="Re-acquisition gate: largest Bhattacharyya distance of the candidate's grey-level histogram from the target's.")
     # --all-people (link_people): which tracklets are people, and which are one person
     min_seen_fraction: float = Field(0.5, ge=0.0, le=1.0, description="--all-people: a tracklet with a blob in fewer of the frames from its first to its last sighting comes and goes (a flicker, a flare, a swaying branch): not a person.")
@@ -360,7 +360,7 @@ class PersonLinker:
         gap = index - t.last_seen
         d = float(np.linalg.norm(b.centre - t.predicted(index))) / max(t.height, 1.0)
         ratio = abs(math.log(max(b.height, 1) / max(t.height, 1.0)))
-        if d > p.max_distance + 0.1 * (gap - 1) or ratio > math.log(p.max_height_ratio):
+        if d > p.max_distance + p.gate_growth * (gap - 1) / self.fps or ratio > math.log(p.max_height_ratio):
             return math.inf
         app = math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(t.hist * b.hist)))))
         return d + ratio + p.appearance_weight * app
@@ -812,7 +812,7 @@ class TargetSelector:
 
         Candidates are on a blob of their own (or shared only with the target's parts), born
         after the target's last ok frame or one of its parts, and match the target's model:
-        centre within ``max_distance + reacquire_spread * lost_s`` target heights of its
+        centre within ``max_distance + gate_growth * lost_s`` target heights of its
         least-squares constant-velocity prediction, height within ``max_height_ratio``,
         grey-level histogram within ``reacquire_appearance`` (Bhattacharyya distance). The
         cheapest (the linker's cost) wins. A person seen apart from the target while it was
@@ -820,7 +820,7 @@ class TargetSelector:
         """
         p, m = self.params, self._model
         c, h, _ = m.predict(links.index)
-        gate = p.max_distance + p.reacquire_spread * lost_s
+        gate = p.max_distance + p.gate_growth * lost_s
         best, best_cost = None, math.inf
         for tid, j in links.owner.items():
             t = self.linker.tracklets.get(tid)
@@ -985,18 +985,21 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
        first to its last one (a flicker, a sun flare, a swaying branch, noise: a person's
        blob is there in every frame unless they are hidden);
     3. *not person-shaped*: the median height / width of its own blobs below ``min_aspect``;
-    4. *fragment*: in at least ``fragment_fraction`` of its sightings it shares the blob of a
-       larger remaining tracklet (taller in median, else seen longer, else older), or lies within ``fragment_distance`` of that
+    4. *fragment*: in at least ``fragment_fraction`` of its sightings it shares the blob of
+       a larger remaining tracklet (taller in median, else seen longer, else older; not
+       necessarily the same one all along, as a person may be seen as several tracklets in
+       turn; it is named a fragment of the one it is near most often), or lies within ``fragment_distance`` of that
        one's heights while being at most ``fragment_height_ratio`` of its height (the larger
        one held at its last sighting while it coasts, up to ``max_gap_s``), or lies above or
        below it (in its columns, at least half the narrower width, across a gap of at most a
-       quarter of its height) while no taller: a part or the shadow of that person (legs cut off by a flare, a shadow on a wall). A small person
+       quarter of the two together's height) while no taller: a part or the shadow of that person (legs cut off by a flare, a shadow on a wall). A small person
        who stays that close to a tall one (a child holding a hand) is dropped too: follow
        them with ``--target``;
     5. *stitched*: a tracklet whose first own blob comes within ``max_gap_s`` after another's
        last own blob (sightings on a shared blob aside), its centre within ``stitch_distance``
        of the other's heights of the other's last centre and its height within
-       ``stitch_height_ratio`` of the other's, continues it (a person lost for a
+       ``stitch_height_ratio`` of the other's (heights: the median of each one's own blobs,
+       not a last blob that may be broken), continues it (a person lost for a
        moment, e.g. through a jump, a flip or a split of their blob, comes back as a new
        tracklet); each tracklet continues at most one, nearest first, in order of start;
     6. *never whole*: a person (stitched) whose frames are ``ok`` for less than
@@ -1042,6 +1045,8 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
 
     def fragment_of(t) -> int | None:
         s = seen[t]
+        near_any = np.zeros(len(s.frames), bool)  # near some larger one (a person seen as several tracklets in turn)
+        best, best_n = None, 0
         for o in ids:
             so = seen[o]
             if size[o] <= size[t]:  # only a larger one (taller, else seen longer, else older)
@@ -1050,15 +1055,16 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
             shares = np.array([o in x for x in s.others], bool)
             small = (s.height <= p.fragment_height_ratio * h) & (
                 np.linalg.norm(s.centre - c, axis=1) <= p.fragment_distance * h)
-            # above or below it, in its columns, across a gap of at most a quarter of its height
+            # above or below it, in its columns, across a gap of at most a quarter of the two together's height
             cols = np.minimum(s.centre[:, 0] + s.width / 2, c[:, 0] + w / 2) \
                 - np.maximum(s.centre[:, 0] - s.width / 2, c[:, 0] - w / 2)
             rows_gap = np.abs(s.centre[:, 1] - c[:, 1]) - (s.height + h) / 2
-            stacked = (s.height <= h) & (cols >= 0.5 * np.minimum(s.width, w)) & (rows_gap <= 0.25 * h)
-            near = inside & (small | stacked)
-            if np.count_nonzero(shares | near) >= p.fragment_fraction * len(s.frames):
-                return o
-        return None
+            stacked = (s.height <= h) & (cols >= 0.5 * np.minimum(s.width, w)) & (rows_gap <= 0.25 * (s.height + h + rows_gap))
+            hit = shares | (inside & (small | stacked))
+            near_any |= hit
+            if np.count_nonzero(hit) > best_n:
+                best, best_n = o, int(np.count_nonzero(hit))
+        return best if np.count_nonzero(near_any) >= p.fragment_fraction * len(s.frames) else None
 
     frag = {t: fragment_of(t) for t in ids}
     rejected.update({t: f"fragment of {o}" for t, o in frag.items() if o is not None})
@@ -1070,7 +1076,7 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
         if not len(own[b]):
             continue
         sb, kb = seen[b], own[b][0]
-        start, cb, hb = sb.frames[kb], sb.centre[kb], sb.height[kb]
+        start, cb, hb = sb.frames[kb], sb.centre[kb], float(np.median(sb.height[own[b]]))
         best, best_d = None, None
         for a in ids:
             sa = seen[a]
@@ -1079,7 +1085,7 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
             ka = own[a][-1]
             if not 0 < start - sa.frames[ka] <= gap:
                 continue
-            ha = sa.height[ka]
+            ha = float(np.median(sa.height[own[a]]))  # its size over its life, not its last (maybe broken) blob
             d = float(np.linalg.norm(cb - sa.centre[ka])) / max(ha, 1.0)
             if d <= p.stitch_distance and abs(math.log(max(hb, 1.0) / max(ha, 1.0))) <= math.log(p.stitch_height_ratio) \
                     and (best_d is None or d < best_d):
