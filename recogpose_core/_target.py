@@ -91,7 +91,7 @@ class TargetParams(StageParams):
     appearance_weight: float = Field(0.5, ge=0.0, le=10.0, description="Weight of the grey-level histogram distance in the linking cost.")
     # the target lost and found again (TargetSelector)
     reacquire_s: float = Field(2.0, ge=0.0, le=60.0, description="A target lost (no blob of its own: a flash, an occlusion, a segmentation drop-out) is taken back on a new tracklet consistent with it for this long (seconds) after its last ok frame; 0: never (the target stays lost).")
-    reacquire_appearance: float = Field(0.35, ge=0.0, le=1.0, description="Re-acquisition gate: largest Bhattacharyya distance of the candidate's grey-level histogram from the target's.")
+    max_appearance: float = Field(0.35, ge=0.0, le=1.0, description="Appearance gate of a tracklet unseen for a frame or more (linking) and of a lost target (re-acquisition): largest Bhattacharyya distance of the blob's grey-level histogram from theirs (someone else stepping in where they were lost is not them).")
     # --all-people (link_people): which tracklets are people, and which are one person
     min_seen_fraction: float = Field(0.5, ge=0.0, le=1.0, description="--all-people: a tracklet with a blob in fewer of the frames from its first to its last sighting comes and goes (a flicker, a flare, a swaying branch): not a person.")
     min_aspect: float = Field(0.5, ge=0.0, le=10.0, description="--all-people: a tracklet whose median blob height / width is below this is not person-shaped (a flare streak, a strip of grass).")
@@ -296,6 +296,7 @@ class _Tracklet:
     score: float = 0.0
     ended: bool = False
     border: str = ""
+    last_blob: int = -1  # the last frame it was on a blob (its own or a shared one)
 
     def predicted(self, index: int) -> np.ndarray:
         return self.centre + self.velocity * (index - self.last_seen)
@@ -363,6 +364,8 @@ class PersonLinker:
         if d > p.max_distance + p.gate_growth * (gap - 1) / self.fps or ratio > math.log(p.max_height_ratio):
             return math.inf
         app = math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(t.hist * b.hist)))))
+        if index - max(t.last_blob, t.last_seen) > 1 and app > p.max_appearance:
+            return math.inf  # back after frames with no blob at all, but not looking like them
         return d + ratio + p.appearance_weight * app
 
     def update(self, index: int, mask: np.ndarray, image: np.ndarray | None = None) -> FrameLinks:
@@ -453,6 +456,7 @@ class PersonLinker:
                     t.ended = True
                 continue
             b = blobs[owner[t.id]]
+            t.last_blob = index
             if t.id in shared:
                 state[t.id] = "merged"
                 if index - t.last_seen > self.max_gap:
@@ -814,7 +818,7 @@ class TargetSelector:
         after the target's last ok frame or one of its parts, and match the target's model:
         centre within ``max_distance + gate_growth * lost_s`` target heights of its
         least-squares constant-velocity prediction, height within ``max_height_ratio``,
-        grey-level histogram within ``reacquire_appearance`` (Bhattacharyya distance). The
+        grey-level histogram within ``max_appearance`` (Bhattacharyya distance). The
         cheapest (the linker's cost) wins. A person seen apart from the target while it was
         still ok is never a candidate, so the track is not handed to them.
         """
@@ -834,7 +838,7 @@ class TargetSelector:
             d = float(np.linalg.norm(b.centre - c)) / max(h, 1.0)
             ratio = abs(math.log(max(b.height, 1) / max(h, 1.0)))
             app = math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(m.hist * b.hist)))))
-            if d > gate or ratio > math.log(p.max_height_ratio) or app > p.reacquire_appearance:
+            if d > gate or ratio > math.log(p.max_height_ratio) or app > p.max_appearance:
                 continue
             cost = d + ratio + p.appearance_weight * app
             if cost < best_cost:
