@@ -72,6 +72,9 @@ from recogpose_registry._catalog import load_catalog
 from recogpose_registry._config import load_preset, resolve_config
 from recogpose_registry._tracking import run_people, run_tracking
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_tracking import config_key  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs" / "bench"
 JOINTS = ["pelvis", "thorax", "head", "l_shoulder", "l_elbow", "l_wrist", "r_shoulder", "r_elbow",
@@ -204,6 +207,36 @@ def pipeline(preset: str):
     return build_pipeline(cfg, catalog)
 
 
+def preset_config(preset: str):
+    """The preset's resolved config (what :func:`pipeline` builds)."""
+    return resolve_config(load_preset(preset), load_catalog())
+
+
+_DIGESTS: dict = {}
+
+
+def source_digest(*parts: str) -> str:
+    """SHA-256 (16 hex digits) of the project's source under ``parts`` (folders or files
+    relative to the repository root: every ``.py`` and ``.toml``, by path and content), so
+    cached results are never read after the code that made them changed."""
+    if parts not in _DIGESTS:
+        h = hashlib.sha256()
+        for part in parts:
+            root = ROOT / part
+            files = [root] if root.is_file() else sorted(f for f in root.rglob("*") if f.suffix in (".py", ".toml"))
+            for f in files:
+                h.update(str(f.relative_to(ROOT)).encode() + b"\0" + f.read_bytes() + b"\0")
+        _DIGESTS[parts] = h.hexdigest()[:16]
+    return _DIGESTS[parts]
+
+
+# what a result depends on: the segmenter's masks on the segmentation code and the frame
+# reading/scaling; a track on every package of the project
+MASK_SOURCES = ("plugins/segmentation", "recogpose_core/_video.py", "recogpose_core/_types.py",
+                "recogpose_core/_stages.py")
+TRACK_SOURCES = ("recogpose_core", "plugins", "registry")
+
+
 class CachedSegmenter(Segmenter):
     """The preset's segmenter, its masks of one video computed once and kept in the cache.
 
@@ -221,8 +254,8 @@ class CachedSegmenter(Segmenter):
         self.params = real.params
         self._real = real
         self.max_frames = max_frames
-        key = hashlib.sha256(("working size " + real.name + real.params.model_dump_json(exclude={"target"}) + str(max_frames))
-                             .encode()).hexdigest()[:12]
+        key = hashlib.sha256(("working size " + real.name + real.params.model_dump_json(exclude={"target"}) + str(max_frames)
+                              + source_digest(*MASK_SOURCES)).encode()).hexdigest()[:12]
         self.path = cache / "bench_real" / "masks" / f"{Path(video).stem}_{key}.npz"
         self.seconds = (float("nan"), float("nan"))
         if rerun and self.path.is_file() and self.path not in _FRESH:
@@ -270,9 +303,21 @@ class Run:
     timing: dict
 
 
+def track_key(clip: RealClip, video: Path, preset: str, library: PoseLibrary, *, all_people: bool) -> str:
+    """Everything a cached track depends on: the preset's resolved config, the video and the
+    frames tracked, the library (its manifest), ``--all-people`` and the project's source."""
+    manifest = json.dumps(dict(library.manifest), sort_keys=True, default=str).encode()
+    extra = (f"all={all_people} max_frames={clip.max_frames} code={source_digest(*TRACK_SOURCES)} "
+             f"library={hashlib.sha256(manifest).hexdigest()[:16]}")
+    return config_key(preset_config(preset), video, extra=extra)
+
+
 def track(clip: RealClip, video: Path, preset: str, library: PoseLibrary, cache: Path, *, rerun: bool,
           all_people: bool = False) -> Run:
-    tag = f"{preset}{'_all' if all_people else ''}"
+    """Track the clip with the preset (``--all-people`` with ``all_people``), cached under
+    ``<cache>/bench_real/<clip>/<preset>[_all]_<key>`` (:func:`track_key`): a result is read
+    only when nothing it depends on has changed."""
+    tag = f"{preset}{'_all' if all_people else ''}_{track_key(clip, video, preset, library, all_people=all_people)}"
     out = cache / "bench_real" / clip.name / tag
     done = out / "timing.json"
     if done.is_file() and not rerun:
@@ -346,14 +391,17 @@ def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, r
     """MediaPipe landmarks on crops around the annotated walker: {frame: (33x2, 33 vis)}."""
     if python is None or clip.walker is None:
         return None
-    out = cache / "bench_real" / clip.name / "reference.npz"
+    boxes = {}
+    w = clip.walker
+    for i in range(w.in_view[0], w.in_view[1] + 1):
+        cx, cy, hh = (v * clip.scale for v in w.at(i))
+        half = 0.7 * hh
+        boxes[i] = [cx - half, cy - half, cx + half, cy + half]
+    # keyed by the crops, the reference script and the video's working copy
+    key = hashlib.sha256((json.dumps(boxes) + source_digest("benchmarks/_pose_reference.py") + str(video)
+                          + str(Path(video).stat().st_size)).encode()).hexdigest()[:12]
+    out = cache / "bench_real" / clip.name / f"reference_{key}.npz"
     if rerun or not out.is_file():
-        boxes = {}
-        w = clip.walker
-        for i in range(w.in_view[0], w.in_view[1] + 1):
-            cx, cy, hh = (v * clip.scale for v in w.at(i))
-            half = 0.7 * hh
-            boxes[i] = [cx - half, cy - half, cx + half, cy + half]
         bpath = out.with_suffix(".boxes.json")
         bpath.write_text(json.dumps(boxes))
         res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
@@ -487,10 +535,10 @@ def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, r
     """
     from recogpose_core.silhouette import PersonLinker, TargetParams
 
-    out = cache / "bench_real" / clip.name / f"ff_{preset}.json"
+    seg = cached_pipeline(preset, video, cache, rerun=rerun, max_frames=clip.max_frames).segmenter
+    out = cache / "bench_real" / clip.name / f"ff_{preset}_{seg.path.stem[-12:]}_{source_digest('recogpose_core')}.json"
     if out.is_file() and not rerun:
         return json.loads(out.read_text())
-    seg = cached_pipeline(preset, video, cache, rerun=rerun, max_frames=clip.max_frames).segmenter
     fps = video_info(video).fps or 30.0
     linker = PersonLinker(TargetParams(), fps=fps)
     empty, links, packed = [], [], []
@@ -634,7 +682,7 @@ def suite_shadow_check(root: Path, cache: Path, *, rerun: bool) -> list[str]:
     sys.path.insert(0, str(Path(__file__).parent))
     from bench_mask_additions import mask_errors
 
-    out = cache / "bench_real" / "suite_shadow.json"
+    out = cache / "bench_real" / f"suite_shadow_{source_digest(*MASK_SOURCES, 'benchmarks/bench_mask_additions.py')}.json"
     if out.is_file() and not rerun:
         rows = json.loads(out.read_text())
     else:
@@ -724,7 +772,9 @@ def main(argv=None) -> int:
              + "` (`--reference-python`: a virtual environment with the `bench-real` extra)",
              f"(library `{args.library.name}`: {_library_summary(args.library)}; machine load average when this page was written "
              f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}, 2 cores shared by five engineers; the load at each "
-             "run is in its timing row). Results are cached under `<cache>/bench_real/` (`--rerun` tracks again).", "",
+             "run is in its timing row). Results are cached under `<cache>/bench_real/`, keyed by everything they depend on "
+             "(the resolved config, the library's manifest, the frames, and a digest of the project's source: "
+             "`track_key`, `source_digest`), so no stale result is read; `--rerun` computes them again.", "",
              "Measures (no 3D truth; docstring of benchmarks/bench_real.py):",
              "- *on the walker*: valid frames whose tracked pelvis lies within half a body height of the annotated "
              "walker's box centre, horizontally and vertically; *valid outside her frames*: valid frames before she "
