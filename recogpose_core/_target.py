@@ -18,7 +18,9 @@ Tracklets (:class:`PersonLinker`, online, no look-ahead)
     other): both coast on their predictions and neither takes the shared blob's position, so
     they come apart again by motion and appearance. A blob lying mostly inside a matched
     tracklet's box joins it (a body split by the segmentation). A tracklet unseen for
-    ``max_gap_s`` ends.
+    ``max_gap_s`` ends; one back after frames with no blob must look like it
+    (``max_appearance``). Velocity comes from whichever box edge (or the centre) kept to the
+    prediction, so a part splitting off does not throw it.
 The target (:class:`TargetSelector`)
     Default rule (``choice`` without a point or box): the person *present longest and
     largest*: each tracklet scores the sum over its frames of its squared height as a
@@ -29,6 +31,13 @@ The target (:class:`TargetSelector`)
     whoever else enters, crosses or stays longer. ``--target X,Y[@F]`` / ``--target-box
     X,Y,W,H[@F]``: the person under the point (or overlapping the box most) in frame F
     (default: the first frame); frames wait until F has been seen.
+Losing and re-acquiring the target (:meth:`TargetSelector._follow`)
+    Tracklets born inside the target's box while it is on a blob are its parts (never another
+    person to it). When its tracklet has no blob of its own, a new tracklet consistent with
+    the target's model (a least-squares constant-velocity fit of its last ``ok`` frames, its
+    height and grey-level histogram; gates in its heights and in seconds) takes over, for up
+    to ``reacquire_s``; meanwhile the frames are ``hidden``. Causal: the same streamed and
+    offline, at any working size and frame rate.
 
 Per frame the target is ``ok`` (its blob alone, clear of the border) or the frame is invalid
 with a status and a reason: ``absent`` (not in view: before it enters, after it leaves),
