@@ -315,6 +315,12 @@ class _Tracklet:
         return cx - self.width / 2, cy - self.height / 2, cx + self.width / 2, cy + self.height / 2
 
 
+def _appearance(a: np.ndarray, b: np.ndarray) -> float:
+    """Bhattacharyya distance ``sqrt(1 - sum(sqrt(a * b)))`` of two (16,) grey-level
+    histograms summing to 1: 0 for the same, 1 for disjoint."""
+    return math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(a * b)))))
+
+
 def _inside_fraction(box, bbox) -> float:
     """Fraction of ``box``'s area inside ``bbox`` (both (x0, y0, x1, y1))."""
     ix = max(0.0, min(box[2], bbox[2]) - max(box[0], bbox[0]))
@@ -372,7 +378,7 @@ class PersonLinker:
         ratio = abs(math.log(max(b.height, 1) / max(t.height, 1.0)))
         if d > p.max_distance + p.gate_growth * (gap - 1) / self.fps or ratio > math.log(p.max_height_ratio):
             return math.inf
-        app = math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(t.hist * b.hist)))))
+        app = _appearance(t.hist, b.hist)
         if index - max(t.last_blob, t.last_seen) > 1 and app > p.max_appearance:
             return math.inf  # back after frames with no blob at all, but not looking like them
         return d + ratio + p.appearance_weight * app
@@ -846,7 +852,7 @@ class TargetSelector:
             b = links.blobs[j]
             d = float(np.linalg.norm(b.centre - c)) / max(h, 1.0)
             ratio = abs(math.log(max(b.height, 1) / max(h, 1.0)))
-            app = math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(m.hist * b.hist)))))
+            app = _appearance(m.hist, b.hist)
             if d > gate or ratio > math.log(p.max_height_ratio) or app > p.max_appearance:
                 continue
             cost = d + ratio + p.appearance_weight * app
