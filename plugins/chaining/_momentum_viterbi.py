@@ -102,6 +102,16 @@ class MomentumViterbiParams(StageParams):
         description="cost of exchanging one frame's legs in the leg-side repair, in Q_frame units (percent of the "
         "body's height)",
     )
+    swap_order_weight: float = Field(
+        0.0, ge=0, le=1e6,
+        description="not in the paper: weight, relative to lambda_2, of the leg-order flow cue in the leg-side repair "
+        "(plugins/chaining/_leg_order.py: the observed flow where the legs overlap against each hypothesis's depth "
+        "order); 0 = momentum only",
+    )
+    swap_order_radius: float = Field(
+        0.03, gt=0, le=0.5,
+        description="half-width of a leg bone in the leg-order cue, fraction of the silhouette height",
+    )
 
 
 class MomentumViterbi(Chainer):
@@ -156,7 +166,7 @@ class MomentumViterbi(Chainer):
             start = stop
         joints = None
         if model is not None and self.params.swap_repair:
-            joints, diag["leg_swap"] = model.post_chain(pools, choice, fps=fps)
+            joints, diag["leg_swap"] = model.post_chain(pools, choice, fps=fps, samples=samples)
         return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))], joints=joints)
 
 
@@ -211,6 +221,7 @@ class ChainStream:
         self.repair_lag = None if lag_frames is None or not self.repair else lag_frames // 2
         self.swaps: SwapStream | None = None
         self.held: dict[int, tuple[CandidatePool, dict, bool]] = {}  # chained frames waiting for the repair
+        self.order_samples: dict[int, FlowSamples] = {}  # the leg-order cue's samples of the frames not yet chained
         self.horizon = 0  # largest wait (frames) for an exact decision so far
         self.n_exact = 0  # frames decided exactly
         self.n_lagged = 0  # frames decided by the fixed lag
@@ -246,7 +257,9 @@ class ChainStream:
                 p = self.chainer.params
                 self.swaps = SwapStream(**self.model.swap_inputs(), lambda_1=p.lambda_1,
                                         mom_scale=self.model.swap_scale(self.fps), penalty=p.swap_penalty,
-                                        lag_frames=self.repair_lag)
+                                        lag_frames=self.repair_lag, **self.model.swap_order(self.fps))
+        if self.repair and self.chainer.params.swap_order_weight > 0:
+            self.order_samples[pool.index] = sample
         with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
             return self._rows(self.segment.push(pool, sample))
 
@@ -260,6 +273,7 @@ class ChainStream:
         with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
             rows = self._rows(self.segment.push(None, None), end=True)
         self.segment = self.swaps = None
+        self.order_samples.clear()
         return rows
 
     def _rows(self, out, *, end: bool = False) -> list[PoseTrack]:
@@ -273,7 +287,9 @@ class ChainStream:
             swapped = []
             for sub, diag, exact in out:
                 self.held[self.swaps.n] = (sub, diag, exact)
-                swapped += self.swaps.push(self.model.library.joints_camera(sub.entries, sub.mirrored)[0])
+                smp = self.order_samples.pop(sub.index, None)
+                swapped += self.swaps.push(self.model.library.joints_camera(sub.entries, sub.mirrored)[0],
+                                           None if smp is None else (smp, sub.registration[0]))
             if end:
                 swapped += self.swaps.finish()
             self.horizon = max(self.horizon, seg.solver.horizon + self.swaps.horizon)
@@ -759,6 +775,13 @@ class _ChainModel:
         per-frame Q_mom would over-weight it 33-fold)."""
         return motion_rate_scales(fps, self.library.fps)[0]
 
+    def swap_order(self, fps: float) -> dict:
+        """The leg-order cue's weight and radius: ``swap_order_weight * lambda_2`` times Q_flow's factor
+        at the library's frame spacing (as :meth:`swap_scale`)."""
+        p = self.params
+        return {"order_weight": p.swap_order_weight * p.lambda_2 * motion_rate_scales(fps, self.library.fps)[1],
+                "order_radius": p.swap_order_radius}
+
     def swap_inputs(self) -> dict:
         """The body model's functions and mass properties the leg-side repair needs."""
         return {"part_frames": self.body.part_frames, "com_local": self.com_local, "masses": self.masses,
@@ -772,9 +795,10 @@ class _ChainModel:
             out[f] = self.library.joints_camera(pools[f].entries[c:c + 1], pools[f].mirrored[c:c + 1])[0]
         return out
 
-    def post_chain(self, pools, choice, *, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    def post_chain(self, pools, choice, *, fps: float, samples=None) -> tuple[np.ndarray, np.ndarray]:
         """The additions that work on the chained poses: the leg-side repair (``swap_repair``,
         :func:`~recogpose_plugins.chaining._swaps.repair_leg_swaps`) over every run of chained frames.
+        ``samples`` (the chainer's kept :class:`FlowSamples` per frame) feed the leg-order cue.
 
         Returns
         -------
@@ -788,8 +812,12 @@ class _ChainModel:
         swapped = np.where(choice >= 0, 0.0, np.nan)
         mom_scale = self.swap_scale(fps)
         for a, b in valid_runs(choice >= 0):
+            order = None
+            if p.swap_order_weight > 0:
+                order = [(samples[f], pools[f].registration[choice[f]]) for f in range(a, b)]
             rep = repair_leg_swaps(joints[a:b], **self.swap_inputs(), lambda_1=p.lambda_1,
-                                   mom_scale=mom_scale, penalty=p.swap_penalty)
+                                   mom_scale=mom_scale, penalty=p.swap_penalty, order=order,
+                                   **self.swap_order(fps))
             joints[a:b] = rep.joints
             swapped[a:b] = rep.swapped
         return joints, swapped

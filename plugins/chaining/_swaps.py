@@ -19,7 +19,10 @@ minimizing
     sum_f U_f(s_f) + lambda_1 * sum_f Q_mom(s_{f-2}, s_{f-1}, s_f)
 
 where ``U_f(keep) = 0``, ``U_f(swap) = penalty`` (in Q_frame units) and Q_mom is eq 14 on the
-two hypotheses' part kinematics. A run of frames is exchanged only where that removes more
+two hypotheses' part kinematics. With ``order_weight > 0`` each pair of successive frames also
+pays ``order_weight * Q_order(s_{f-1}, s_f)``, the observed flow where the legs overlap against
+each hypothesis's depth order (:func:`~recogpose_plugins.chaining._leg_order.leg_order_cost`):
+the one cue that tells the two hypotheses apart inside a run, not only at its ends. A run of frames is exchanged only where that removes more
 momentum change (the reversal at its ends) than it costs; a chain that follows the legs
 consistently is kept, whatever the view. The exchange's change of the silhouette is not
 scored: it is nil in side views and small in front and back views, where the swaps happen;
@@ -36,6 +39,8 @@ import numpy as np
 from recogpose_core import CANONICAL_JOINTS
 from recogpose_core.chain import PartKinematics, momentum_cost, momentum_features, pair_velocities, part_kinematics
 from recogpose_core.chain import OnlineViterbi2, viterbi2
+
+from ._leg_order import leg_order_cost
 
 __all__ = ["LEFT_LEG", "RIGHT_LEG", "leg_swap", "repair_leg_swaps", "SwapRepair", "SwapStream"]
 
@@ -103,6 +108,9 @@ def repair_leg_swaps(
     lambda_1: float,
     mom_scale: float = 1.0,
     penalty: float = 1.0,
+    order=None,
+    order_weight: float = 0.0,
+    order_radius: float = 0.03,
 ) -> SwapRepair:
     """Choose per frame the chained pose or its legs-exchanged hypothesis (module docstring).
 
@@ -120,6 +128,13 @@ def repair_leg_swaps(
         Factor of Q_mom for the video's frame rate (``motion_rate_scales``).
     penalty : float
         Cost of exchanging one frame's legs, in Q_frame units (>= 0).
+    order : sequence of (FlowSamples, ndarray of shape (3,)) or None
+        Per frame, the chainer's kept samples (P*, observed flow, silhouette height) and the
+        chosen registration ``(scale, tx, ty)``; needed when ``order_weight > 0``.
+    order_weight : float
+        Weight of the leg-order flow cue Q_order (>= 0; 0 = momentum only).
+    order_radius : float
+        Half-width of a leg bone in the cue, fraction of the silhouette height.
 
     Returns
     -------
@@ -131,6 +146,9 @@ def repair_leg_swaps(
         raise ValueError(f"joints must have shape (F, 20, 3) with F >= 1, got {j.shape}")
     if not (penalty >= 0 and lambda_1 >= 0 and mom_scale > 0):
         raise ValueError(f"penalty, lambda_1 must be >= 0 and mom_scale > 0, got {penalty}, {lambda_1}, {mom_scale}")
+    if order_weight < 0 or (order_weight > 0 and (order is None or len(order) != n)):
+        raise ValueError(f"order_weight must be >= 0 and order needs one (samples, registration) per frame, "
+                         f"got {order_weight} and {None if order is None else len(order)} for {n} frames")
     swap = leg_swap(j)
     if n < 3 or lambda_1 == 0:
         return SwapRepair(j.copy(), np.zeros(n, bool))
@@ -146,7 +164,14 @@ def repair_leg_swaps(
     def triple(f):
         return (lambda_1 * mom_scale) * momentum_cost(feats[f - 1], feats[f])
 
-    path = viterbi2(unary, lambda f: None, triple).path.astype(bool)
+    hyp = np.stack([j, swap], axis=1)  # (F, 2, 20, 3)
+
+    def pair(f):
+        if order_weight == 0:
+            return None
+        return order_weight * _order_cost(order[f - 1][1], order[f], hyp[f - 1], hyp[f], order_radius)
+
+    path = viterbi2(unary, pair, triple).path.astype(bool)
     return SwapRepair(np.where(path[:, None, None], swap, j), path)
 
 
@@ -156,6 +181,13 @@ def _hypothesis_kinematics(joints, swap, *, part_frames, com_local):
     hyp = np.stack([joints, swap], axis=1)  # (F, 2, 20, 3)
     kin = part_kinematics(part_frames(hyp.reshape(n * 2, *joints.shape[1:])), com_local)
     return kin.com.reshape(n, 2, *kin.com.shape[1:]), kin.rot.reshape(n, 2, *kin.rot.shape[1:])
+
+
+def _order_cost(reg_prev, cur, hyp_prev, hyp_cur, radius) -> np.ndarray:
+    """Q_order (2, 2) of the hypotheses (kept, exchanged) of two successive frames."""
+    sample, reg = cur
+    return leg_order_cost(sample.points, sample.flow, sample.height, joints_prev=hyp_prev, reg_prev=reg_prev,
+                          joints_cur=hyp_cur, reg_cur=reg, radius=radius)
 
 
 class SwapStream:
@@ -169,16 +201,21 @@ class SwapStream:
     :meth:`finish` ends the run. Memory: the undecided frames' poses and the programme's tail.
 
     Parameters are those of :func:`repair_leg_swaps`, keyword-only; ``lag_frames`` (None:
-    exact decisions only).
+    exact decisions only). With ``order_weight > 0`` each :meth:`push` also takes the frame's
+    ``(samples, registration)`` (the ``order`` item of :func:`repair_leg_swaps`).
     """
 
     def __init__(self, *, part_frames, com_local, masses, inertia_sqrt, lambda_1: float, mom_scale: float = 1.0,
-                 penalty: float = 1.0, lag_frames: int | None = None):
-        if not (penalty >= 0 and lambda_1 >= 0 and mom_scale > 0):
-            raise ValueError(f"penalty, lambda_1 must be >= 0 and mom_scale > 0, got {penalty}, {lambda_1}, {mom_scale}")
+                 penalty: float = 1.0, lag_frames: int | None = None, order_weight: float = 0.0,
+                 order_radius: float = 0.03):
+        if not (penalty >= 0 and lambda_1 >= 0 and mom_scale > 0 and order_weight >= 0 and order_radius > 0):
+            raise ValueError(f"penalty, lambda_1, order_weight must be >= 0 and mom_scale, order_radius > 0, got "
+                             f"{penalty}, {lambda_1}, {order_weight}, {mom_scale}, {order_radius}")
         if lag_frames is not None and lag_frames < 0:
             raise ValueError(f"lag_frames must be >= 0 or None, got {lag_frames}")
         self.weight, self.penalty, self.lag = lambda_1 * mom_scale, float(penalty), lag_frames
+        self.order_weight, self.order_radius = float(order_weight), float(order_radius)
+        self.last_order = self.last_hyp = None  # the previous frame's (samples, registration), hypotheses
         self.off = lambda_1 == 0
         self.solver = OnlineViterbi2(check_every=1)
         self.poses: dict[int, np.ndarray] = {}   # frame -> (2, 20, 3): kept, exchanged
@@ -203,14 +240,23 @@ class SwapStream:
     def horizon(self) -> int:
         return self.solver.horizon
 
-    def push(self, joints: np.ndarray) -> list[tuple[int, np.ndarray, bool, bool]]:
-        """Add the next frame's chained pose, (20, 3) camera frame, units; the frames decided now."""
+    def push(self, joints: np.ndarray, order=None) -> list[tuple[int, np.ndarray, bool, bool]]:
+        """Add the next frame's chained pose, (20, 3) camera frame, units (and with the cue its
+        ``(samples, registration)``); the frames decided now."""
         j = np.asarray(joints, dtype=np.float64)
+        if self.order_weight > 0 and order is None:
+            raise ValueError("SwapStream.push needs the frame's (samples, registration) when order_weight > 0")
         f = self.n
         self.poses[f] = np.stack([j, leg_swap(j)])
         self.n += 1
         if self.off:
             return self._emit(keep_rest=True)
+        pair = None
+        if self.order_weight > 0:
+            if f >= 1:
+                pair = self.order_weight * _order_cost(self.last_order[1], order, self.last_hyp, self.poses[f],
+                                                       self.order_radius)
+            self.last_order, self.last_hyp = order, self.poses[f]
         com, rot = _hypothesis_kinematics(j[None], self.poses[f][1][None], part_frames=self._part_frames,
                                           com_local=self._com_local)
         self.kin[f] = PartKinematics(com=com[0], rot=rot[0], frames=None)
@@ -220,7 +266,7 @@ class SwapStream:
                                               inertia_sqrt=self._inertia_sqrt)
         if f >= 2:
             triple = self.weight * momentum_cost(self.feats[f - 1], self.feats[f])
-        self.solver.push(np.array([0.0, self.penalty]), None, triple)
+        self.solver.push(np.array([0.0, self.penalty]), pair, triple)
         for old in [k for k in self.kin if k < f - 1]:
             del self.kin[old]
         for old in [k for k in self.feats if k < f - 1]:
