@@ -14,7 +14,13 @@ variant's chain and refinement CPU times are measured alone. Variants:
 * ``chained``: both, without the refiner (``[refiner] plugin = "none"``);
 * ``recogpose``: the preset as shipped (both, and ``silhouette_fit``);
 * ``refine (shift)``: the preset with the refiner's ``lift = "shift"`` (the 3D joints shifted by the
-  2D displacements instead of the bones turned).
+  2D displacements instead of the bones turned);
+* ``+ order cue xW``: the preset with the leg-order flow cue in the leg-side repair
+  (``swap_order_weight = W``; plugins/chaining/_leg_order.py).
+
+It also measures the ceiling of side swaps on the ``recogpose`` tracks (:func:`swap_ceiling`): per
+frame, whether the output with its legs', arms' or whole body's sides exchanged is closer to the
+truth, and the error of an oracle that picks the best per frame.
 
 Clips: the suite entries whose libraries are given (``--only``; default three: a walk at 45
 degrees, a walk toward the camera, a run), each synthesized at 60, 30 and 25 fps
@@ -72,7 +78,12 @@ VARIANTS = {
     "chained": ({}, NONE),
     "recogpose": ({}, None),  # None: the preset's [refiner] table
     "refine (shift)": ({}, ("silhouette_fit", {"lift": "shift"})),
+    # the leg-order flow cue in the leg-side repair (off in the preset: see the notes), at two weights
+    "+ order cue x300": ({"swap_order_weight": 300.0}, None),
+    "+ order cue x1000": ({"swap_order_weight": 1000.0}, None),
 }
+#: the variant whose tracks the swap ceiling is measured on
+CEILING_OF = "recogpose"
 CAPTURE_VERSION = "2"  # bump when the chainer's or the refiner's observe() changes what it keeps
 
 
@@ -156,6 +167,9 @@ class Outcome:
     refine_cpu: float   # s
     refine_px: np.ndarray  # per frame mean joint shift of the refiner (NaN where none)
     per_joint_2d: np.ndarray  # (F_valid, 15) px
+    track: object = None   # the smoothed track
+    gt: object = None      # the clip's ground truth
+    raw_track: object = None  # the chained track (before the refiner and the smoother)
 
 
 def joint_errors_2d_of(track, gt) -> np.ndarray:
@@ -177,6 +191,7 @@ def run_variant(runner: Runner, cfg, data, lib, gt, overrides: dict, refiner, ch
         c0 = time.process_time()
         chained[key] = (chainer.chain(data["pools"], data["kept"], lib, fps=data["fps"]), time.process_time() - c0)
     raw, cpu = chained[key]
+    chain_track = raw
     plugin, params = (cfg.refiner.plugin, dict(cfg.refiner.params)) if refiner is None else refiner
     rcls = cat.get("refiner", plugin)
     c0 = time.process_time()
@@ -187,7 +202,7 @@ def run_variant(runner: Runner, cfg, data, lib, gt, overrides: dict, refiner, ch
     track = smoother.smooth(raw)
     mir = np.asarray(raw.diagnostics.get("mirrored", np.full(len(raw.valid), np.nan)), float)
     shift = np.asarray(raw.diagnostics.get("refine_px", np.full(len(raw.valid), np.nan)), float)
-    return Outcome(evaluate(track, gt), evaluate(raw, gt), cpu, mir, rcpu, shift, joint_errors_2d_of(track, gt))
+    return Outcome(evaluate(track, gt), evaluate(raw, gt), cpu, mir, rcpu, shift, joint_errors_2d_of(track, gt), track, gt, chain_track)
 
 
 def main(argv=None) -> int:
@@ -231,7 +246,7 @@ def main(argv=None) -> int:
                                 str(d), "--seed", str(VALID_SEED + i), "--duration",
                                 "2" if motion.startswith("walk") else "0", "--quiet"], check=True, stdout=subprocess.DEVNULL)
             clips.append(Clip(d.name, d, library_clips_for(f"bundled:{motion}"), "60 (second set)"))
-    results = {}
+    results, agreement = {}, {}
     for clip in clips:
         from types import SimpleNamespace
 
@@ -243,8 +258,12 @@ def main(argv=None) -> int:
             if not args.quiet:
                 e = results[(clip.name, clip.fps_label, v)].ev
                 print(f"{clip.name:<16} {clip.fps_label:<16} {v:<10} {np.nanmean(e.error_3d_cm):6.2f} cm", flush=True)
+        for r in CUE_RADII:
+            agreement[(clip.name, clip.fps_label, r)] = order_cue_agreement(
+                data, lib, results[(clip.name, clip.fps_label, CUE_OF)].raw_track, gt, radius=r)
     text = report(clips, results, rates, names, cmd="python benchmarks/bench_refine.py " + " ".join(sys.argv[1:] if argv is None else argv),
-                  wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()))
+                  wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()),
+                  agreement=agreement)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(args.out, text.encode())
@@ -264,7 +283,7 @@ def _per_joint(results, keys):
     return j3, j2
 
 
-def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
+def report(clips, results, rates, names, *, cmd, wall, cpu, load, agreement) -> str:
     variants = list(VARIANTS)
     labels = sorted({c.fps_label for c in clips}, key=lambda s: (not s[:2].isdigit(), -int(s.split()[0])))
     lines = ["# After retrieval: frame rate, leg sides and limb refinement", "", f"Command: `{cmd}`", "",
@@ -276,7 +295,9 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
              "Variants: `main` = the `recogpose` chainer without `rate_normalize` and `swap_repair`; `+ rate`, "
              "`+ swaps only` = one of them; `chained` = both, no refiner; `recogpose` = the preset as shipped (both, "
              "and `[refiner] plugin = \"silhouette_fit\"` with its defaults); `refine (shift)` = the preset "
-             "with the refiner's `lift = \"shift\"` (3D joints shifted by the 2D displacements instead of the bones turned).", ""]
+             "with the refiner's `lift = \"shift\"` (3D joints shifted by the 2D displacements instead of the bones turned); "
+             "`+ order cue xW` = the preset with the leg-order flow cue in the leg-side repair "
+             "(`swap_order_weight = W`, docs/chaining.md; off in the preset).", ""]
     lines += ["## Per frame rate", "",
               "| frames | variant | clips | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | 2D median px | mirrored | "
               "chain CPU ms/frame | refine CPU ms/frame | shift px |",
@@ -325,6 +346,8 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load) -> str:
         m = {r: _pool(results, [(n, str(r), v) for n in names]).mean() for r in rates}
         gap = max(abs(m[r] - m[60]) for r in rates) if 60 in m else float("nan")
         lines.append(f"| {v} | " + " | ".join(f"{m[r]:.2f}" for r in rates) + f" | {gap:.2f} cm |")
+    lines += ceiling_report(clips, results)
+    lines += cue_report(clips, results, agreement)
     lines += ["", "## Notes", "",
               "- `+ rate` changes nothing at 60 fps (bit for bit: the scale is 1); `+ swaps only` repairs with "
               "Q_mom at the library's spacing too, so it differs from `chained` only in the chain itself.",
@@ -352,6 +375,201 @@ NOTES: list[str] = [
     "the suite it is 0.0-0.1 cm better; the 2D is the same. `lift = \"bone_length\"` (image-plane length turned "
     "into depth) measured 0.8-1.0 cm worse than `shift` in a first run.",
 ]
+
+
+# ----------------------------------------------------------------- the ceiling of side swaps
+_HE = {n: i for i, n in enumerate(HUMANEVA_JOINTS)}
+_LEGS = (("l_hip", "l_knee", "l_ankle"), ("r_hip", "r_knee", "r_ankle"))
+_ARMS = (("l_shoulder", "l_elbow", "l_wrist"), ("r_shoulder", "r_elbow", "r_wrist"))
+#: swap hypotheses of a track's 15 joints measured against the truth (the ceiling of swap repair)
+HYPOTHESES = ("legs", "arms", "legs + arms", "mirror")
+
+
+def _sagittal_swap(j3, j2, chains, axis):
+    """Exchange two limb chains, each mirrored through the vertical plane through the midpoint
+    of ``axis`` (two joint names) perpendicular to it (as the chainer's ``leg_swap``), on (F, 15, 3)
+    cm joints; the 2D joints (F, 15, 2) move by the image scale times the 3D change (the scale fitted
+    per frame from the track's own 2D against 3D)."""
+    a, b = _HE[axis[0]], _HE[axis[1]]
+    u = j3[:, a] - j3[:, b]
+    u[:, 1] = 0.0
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+    c = 0.5 * (j3[:, a] + j3[:, b])
+    left, right = [[_HE[n] for n in ch] for ch in chains]
+    out3 = j3.copy()
+    for dst, src in ((left, right), (right, left)):
+        x = j3[:, src] - c[:, None]
+        out3[:, dst] = j3[:, src] - 2.0 * np.einsum("fla,fa->fl", x, u)[..., None] * u[:, None]
+    # image scale k (px per cm): 2D ~ p0 + k (x, -y)
+    xy = np.stack([j3[..., 0], -j3[..., 1]], axis=-1)
+    dx, d2 = xy - xy.mean(axis=1, keepdims=True), j2 - j2.mean(axis=1, keepdims=True)
+    k = np.einsum("fja,fja->f", dx, d2) / np.maximum(np.einsum("fja,fja->f", dx, dx), 1e-9)
+    dxy = np.stack([out3[..., 0] - j3[..., 0], -(out3[..., 1] - j3[..., 1])], axis=-1)
+    return out3, j2 + k[:, None, None] * dxy
+
+
+def _mirror(j3, j2):
+    """The mirror line-of-sight inverse: depth negated and the sides' labels exchanged (same image)."""
+    perm = [_HE[n.replace("l_", "#").replace("r_", "l_").replace("#", "r_")] for n in HUMANEVA_JOINTS]
+    out3 = j3[:, perm].copy()
+    out3[..., 2] *= -1.0
+    return out3, j2[:, perm]
+
+
+def swap_hypotheses(track) -> dict:
+    """Track copies with the sides exchanged per :data:`HYPOTHESES` (every valid frame)."""
+    j3, j2 = np.nan_to_num(track.joints_3d), np.nan_to_num(track.joints_2d)
+    legs = _sagittal_swap(j3, j2, _LEGS, ("l_hip", "r_hip"))
+    arms = _sagittal_swap(j3, j2, _ARMS, ("l_shoulder", "r_shoulder"))
+    both = _sagittal_swap(*legs, _ARMS, ("l_shoulder", "r_shoulder"))
+    out = {}
+    for name, (a, b) in zip(HYPOTHESES, (legs, arms, both, _mirror(j3, j2))):
+        ok = np.asarray(track.valid)[:, None, None]
+        out[name] = replace(track, joints_3d=np.where(ok, a, track.joints_3d), joints_2d=np.where(ok, b, track.joints_2d))
+    return out
+
+
+@dataclass
+class Ceiling:
+    """How much per-frame side swaps could recover on one clip (against the truth)."""
+
+    closer: dict          # hypothesis -> fraction of valid frames where it is closer in 3D than the output
+    oracle: object        # EvaluationResult of the per-frame best of output / legs / arms / legs + arms / mirror
+    oracle_legs: object   # EvaluationResult of the per-frame best of output / legs
+    oracle_2d: np.ndarray  # (F_valid, 15) px of the oracle
+
+
+#: the variant whose chain (without the leg-side repair) the leg-order cue is judged on
+CUE_OF = "+ rate"
+CUE_RADII = (0.03, 0.06)
+
+
+def order_cue_agreement(data, lib, track, gt, *, radius: float) -> tuple[int, int]:
+    """How often the leg-order cue's verdict on the chained poses agrees with the truth.
+
+    Per frame (after a chained frame), the cue's verdict is the sign of
+    ``Q_order(exchanged, exchanged) - Q_order(kept, kept)`` (plugins/chaining/_leg_order.py) and the
+    truth's the sign of the 3D error of the legs-exchanged output minus the output's. Counted where
+    the cue says something (``|difference| > 1e-4`` body heights) and the truth differs by more than
+    2 cm. Returns ``(frames counted, frames agreeing)``.
+    """
+    from recogpose_plugins.chaining._leg_order import leg_order_cost
+    from recogpose_plugins.chaining._swaps import leg_swap
+
+    fi = np.asarray(track.frame_index)
+    e0 = evaluate(track, gt).error_3d_cm[fi]
+    e1 = evaluate(swap_hypotheses(track)["legs"], gt).error_3d_cm[fi]
+    ent, mir = track.diagnostics["entry"], track.diagnostics["mirrored"]
+    n = agree = 0
+    prev = None
+    for f, pool in enumerate(data["pools"]):
+        if not track.valid[f] or pool is None:
+            prev = None
+            continue
+        c = int(np.flatnonzero((pool.entries == ent[f]) & (pool.mirrored == bool(mir[f])))[0])
+        j = lib.joints_camera(pool.entries[c:c + 1], pool.mirrored[c:c + 1])
+        hyp, reg = np.concatenate([j, leg_swap(j)]), pool.registration[c]
+        smp = data["kept"][f]
+        if prev is not None:
+            q = leg_order_cost(smp.points, smp.flow, smp.height, joints_prev=prev[0], reg_prev=prev[1], joints_cur=hyp,
+                               reg_cur=reg, radius=radius)
+            dq, de = q[1, 1] - q[0, 0], e1[f] - e0[f]
+            if abs(dq) > 1e-4 and abs(de) > 2.0:
+                n += 1
+                agree += int(np.sign(dq) == np.sign(de))
+        prev = (hyp, reg)
+    return n, agree
+
+
+def cue_report(clips, results, agreement) -> list[str]:
+    lines = ["", f"## The leg-order cue's verdict against the truth (chain of `{CUE_OF}`, before any repair)", "",
+             "Frames where the cue says something and the truth differs by more than 2 cm "
+             "(`order_cue_agreement`); a cue to repair the sides needs well above 0.5.", "",
+             "| clip | " + " | ".join(f"radius {r}: agree / frames" for r in CUE_RADII) + " |",
+             "|---|" + "---|" * len(CUE_RADII)]
+    tot = {r: [0, 0] for r in CUE_RADII}
+    for c in clips:
+        cells = []
+        for r in CUE_RADII:
+            n, a = agreement[(c.name, c.fps_label, r)]
+            tot[r][0] += n
+            tot[r][1] += a
+            cells.append(f"{a} / {n} ({a / max(n, 1):.2f})")
+        lines.append(f"| {c.name} ({c.fps_label}) | " + " | ".join(cells) + " |")
+    lines.append("| **all** | " + " | ".join(f"{tot[r][1]} / {tot[r][0]} ({tot[r][1] / max(tot[r][0], 1):.2f})"
+                                            for r in CUE_RADII) + " |")
+    return lines
+
+
+def ceiling_report(clips, results) -> list[str]:
+    """The swap ceiling section: per clip, and per joint pooled (suite / second set)."""
+    ceil = {(c.name, c.fps_label): swap_ceiling(results[(c.name, c.fps_label, CEILING_OF)].track,
+                                                 results[(c.name, c.fps_label, CEILING_OF)].gt) for c in clips}
+    lines = ["", f"## The ceiling of side swaps (on the `{CEILING_OF}` tracks, against the truth)", "",
+             "Per frame, the output with its legs' sides exchanged (each leg mirrored through the sagittal plane onto "
+             "the other hip, as the repair's hypothesis), the arms' (through the shoulders' plane), both, and the whole "
+             "body's mirror line-of-sight inverse (depth negated, sides renamed): the fraction of frames where each is "
+             "closer to the truth in 3D than the output, and the error of an oracle that picks per frame the best of "
+             "the output and its legs-exchanged copy (*legs oracle*) or of all five (*oracle*). It bounds what any "
+             "swap repair can recover.", "",
+             "| clip | frames | output cm | > 10 cm | legs closer | arms closer | legs + arms closer | mirror closer | "
+             "legs oracle cm | > 10 cm | oracle cm | oracle median | > 10 cm | output px | oracle px |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def row(label, keys):
+        e0 = np.concatenate([results[(*k, CEILING_OF)].ev.error_3d_cm for k in keys])
+        el = np.concatenate([ceil[k].oracle_legs.error_3d_cm for k in keys])
+        eo = np.concatenate([ceil[k].oracle.error_3d_cm for k in keys])
+        p0 = np.concatenate([results[(*k, CEILING_OF)].ev.error_2d_px for k in keys])
+        po = np.concatenate([ceil[k].oracle.error_2d_px for k in keys])
+        e0, el, eo, p0, po = (v[np.isfinite(v)] for v in (e0, el, eo, p0, po))
+        nv = [int(np.isfinite(results[(*k, CEILING_OF)].ev.error_3d_cm).sum()) for k in keys]
+        closer = {h: sum(ceil[k].closer[h] * n for k, n in zip(keys, nv)) / max(sum(nv), 1) for h in HYPOTHESES}
+        return (f"| {label} | {e0.size} | {e0.mean():.2f} | {100 * np.mean(e0 > 10):.1f}% | "
+                + " | ".join(f"{100 * closer[h]:.0f}%" for h in HYPOTHESES)
+                + f" | {el.mean():.2f} | {100 * np.mean(el > 10):.1f}% | {eo.mean():.2f} | {np.median(eo):.2f} | "
+                f"{100 * np.mean(eo > 10):.1f}% | {p0.mean():.1f} | {po.mean():.1f} |")
+
+    for c in clips:
+        lines.append(row(f"{c.name} ({c.fps_label})", [(c.name, c.fps_label)]))
+    groups = [(lab, [(c.name, c.fps_label) for c in clips if c.fps_label == lab])
+              for lab in dict.fromkeys(c.fps_label for c in clips)]
+    for lab, keys in groups:
+        lines.append(row(f"**all {lab}**", keys))
+    lines += ["", "Per joint, output -> oracle (3D cm / 2D px, frames pooled):", "",
+              "| joint | " + " | ".join(lab for lab, _ in groups) + " |", "|---|" + "---|" * len(groups)]
+    pj = {}
+    for lab, keys in groups:
+        w = [int(ceil[k].oracle.valid.sum()) for k in keys]
+        o3 = sum(ceil[k].oracle.per_joint_3d_cm * n for k, n in zip(keys, w)) / max(sum(w), 1)
+        o2 = np.concatenate([ceil[k].oracle_2d for k in keys]).mean(axis=0)
+        pj[lab] = (_per_joint(results, [(*k, CEILING_OF) for k in keys]), (o3, o2))
+    for j, name in enumerate(HUMANEVA_JOINTS):
+        lines.append(f"| {name} | " + " | ".join(
+            f"{pj[lab][0][0][j]:.1f} -> {pj[lab][1][0][j]:.1f} / {pj[lab][0][1][j]:.1f} -> {pj[lab][1][1][j]:.1f}"
+            for lab, _ in groups) + " |")
+    return lines
+
+
+def swap_ceiling(track, gt) -> Ceiling:
+    base = evaluate(track, gt)
+    hyp = swap_hypotheses(track)
+    evs = {k: evaluate(t, gt) for k, t in hyp.items()}
+    fi = np.asarray(track.frame_index)
+    ok = base.valid[fi]
+    e0 = base.error_3d_cm[fi]
+    closer = {k: float(np.mean(evs[k].error_3d_cm[fi][ok] < e0[ok])) if ok.any() else float("nan") for k in hyp}
+
+    def best(names):
+        errs = np.stack([e0] + [evs[k].error_3d_cm[fi] for k in names])
+        pick = np.argmin(np.where(np.isfinite(errs), errs, np.inf), axis=0)
+        tracks = [track] + [hyp[k] for k in names]
+        j3 = np.stack([t.joints_3d for t in tracks])[pick, np.arange(len(fi))]
+        j2 = np.stack([t.joints_2d for t in tracks])[pick, np.arange(len(fi))]
+        return replace(track, joints_3d=j3, joints_2d=j2)
+
+    full = best(HYPOTHESES)
+    return Ceiling(closer, evaluate(full, gt), evaluate(best(("legs",)), gt), joint_errors_2d_of(full, gt))
 
 
 if __name__ == "__main__":
