@@ -81,6 +81,7 @@ VARIANTS = {
     # the leg-order flow cue in the leg-side repair (off in the preset: see the notes), at two weights
     "+ order cue x300": ({"swap_order_weight": 300.0}, None),
     "+ order cue x1000": ({"swap_order_weight": 1000.0}, None),
+    "+ order cue x300 gated": ({"swap_order_weight": 300.0, "swap_order_radius": 0.04, "swap_order_contrast": 0.02}, None),
 }
 #: the variant whose tracks the swap ceiling is measured on
 CEILING_OF = "recogpose"
@@ -258,9 +259,9 @@ def main(argv=None) -> int:
             if not args.quiet:
                 e = results[(clip.name, clip.fps_label, v)].ev
                 print(f"{clip.name:<16} {clip.fps_label:<16} {v:<10} {np.nanmean(e.error_3d_cm):6.2f} cm", flush=True)
-        for r in CUE_RADII:
-            agreement[(clip.name, clip.fps_label, r)] = order_cue_agreement(
-                data, lib, results[(clip.name, clip.fps_label, CUE_OF)].raw_track, gt, radius=r)
+        for r, m in CUE_RADII:
+            agreement[(clip.name, clip.fps_label, (r, m))] = order_cue_agreement(
+                data, lib, results[(clip.name, clip.fps_label, CUE_OF)].raw_track, gt, radius=r, min_contrast=m)
     text = report(clips, results, rates, names, cmd="python benchmarks/bench_refine.py " + " ".join(sys.argv[1:] if argv is None else argv),
                   wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()),
                   agreement=agreement)
@@ -441,17 +442,19 @@ class Ceiling:
 
 #: the variant whose chain (without the leg-side repair) the leg-order cue is judged on
 CUE_OF = "+ rate"
-CUE_RADII = (0.03, 0.06)
+#: (radius, min_contrast) settings of the cue judged
+CUE_RADII = ((0.03, 0.0), (0.06, 0.0), (0.04, 0.02))
 
 
-def order_cue_agreement(data, lib, track, gt, *, radius: float) -> tuple[int, int]:
+def order_cue_agreement(data, lib, track, gt, *, radius: float, min_contrast: float = 0.0) -> tuple[int, int, int, int]:
     """How often the leg-order cue's verdict on the chained poses agrees with the truth.
 
     Per frame (after a chained frame), the cue's verdict is the sign of
     ``Q_order(exchanged, exchanged) - Q_order(kept, kept)`` (plugins/chaining/_leg_order.py) and the
     truth's the sign of the 3D error of the legs-exchanged output minus the output's. Counted where
     the cue says something (``|difference| > 1e-4`` body heights) and the truth differs by more than
-    2 cm. Returns ``(frames counted, frames agreeing)``.
+    2 cm. Returns ``(frames counted, frames agreeing, of them frames where the exchanged legs are closer,
+    frames where the cue says so too)``.
     """
     from recogpose_plugins.chaining._leg_order import leg_order_cost
     from recogpose_plugins.chaining._swaps import leg_swap
@@ -460,7 +463,7 @@ def order_cue_agreement(data, lib, track, gt, *, radius: float) -> tuple[int, in
     e0 = evaluate(track, gt).error_3d_cm[fi]
     e1 = evaluate(swap_hypotheses(track)["legs"], gt).error_3d_cm[fi]
     ent, mir = track.diagnostics["entry"], track.diagnostics["mirrored"]
-    n = agree = 0
+    n = agree = n_swap = hit = 0
     prev = None
     for f, pool in enumerate(data["pools"]):
         if not track.valid[f] or pool is None:
@@ -472,32 +475,38 @@ def order_cue_agreement(data, lib, track, gt, *, radius: float) -> tuple[int, in
         smp = data["kept"][f]
         if prev is not None:
             q = leg_order_cost(smp.points, smp.flow, smp.height, joints_prev=prev[0], reg_prev=prev[1], joints_cur=hyp,
-                               reg_cur=reg, radius=radius)
+                               reg_cur=reg, radius=radius, min_contrast=min_contrast)
             dq, de = q[1, 1] - q[0, 0], e1[f] - e0[f]
             if abs(dq) > 1e-4 and abs(de) > 2.0:
                 n += 1
                 agree += int(np.sign(dq) == np.sign(de))
+                n_swap += int(de < 0)
+                hit += int(de < 0 and dq < 0)
         prev = (hyp, reg)
-    return n, agree
+    return n, agree, n_swap, hit
 
 
 def cue_report(clips, results, agreement) -> list[str]:
     lines = ["", f"## The leg-order cue's verdict against the truth (chain of `{CUE_OF}`, before any repair)", "",
              "Frames where the cue says something and the truth differs by more than 2 cm "
-             "(`order_cue_agreement`); a cue to repair the sides needs well above 0.5.", "",
-             "| clip | " + " | ".join(f"radius {r}: agree / frames" for r in CUE_RADII) + " |",
+             "(`order_cue_agreement`), per setting (radius, min_contrast): *agree / frames*, and in brackets the "
+             "frames where the exchanged legs are closer (the ones a repair must find) on which the cue says so too. "
+             "A cue to repair the sides needs well above 0.5 on both.", "",
+             "| clip | " + " | ".join(f"radius {r}, contrast {m}" for r, m in CUE_RADII) + " |",
              "|---|" + "---|" * len(CUE_RADII)]
-    tot = {r: [0, 0] for r in CUE_RADII}
+    tot = {r: np.zeros(4, np.int64) for r in CUE_RADII}
+
+    def cell(v):
+        return f"{v[1]} / {v[0]} ({v[1] / max(v[0], 1):.2f}) [{v[3]} of {v[2]}]"
+
     for c in clips:
         cells = []
         for r in CUE_RADII:
-            n, a = agreement[(c.name, c.fps_label, r)]
-            tot[r][0] += n
-            tot[r][1] += a
-            cells.append(f"{a} / {n} ({a / max(n, 1):.2f})")
+            v = np.array(agreement[(c.name, c.fps_label, r)])
+            tot[r] += v
+            cells.append(cell(v))
         lines.append(f"| {c.name} ({c.fps_label}) | " + " | ".join(cells) + " |")
-    lines.append("| **all** | " + " | ".join(f"{tot[r][1]} / {tot[r][0]} ({tot[r][1] / max(tot[r][0], 1):.2f})"
-                                            for r in CUE_RADII) + " |")
+    lines.append("| **all** | " + " | ".join(cell(tot[r]) for r in CUE_RADII) + " |")
     return lines
 
 

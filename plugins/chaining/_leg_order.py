@@ -54,6 +54,7 @@ def leg_order_cost(
     joints_cur: np.ndarray,
     reg_cur: np.ndarray,
     radius: float,
+    min_contrast: float = 0.0,
 ) -> np.ndarray:
     """Q_order (module docstring) of every pair of hypotheses (previous frame, this frame).
 
@@ -71,6 +72,10 @@ def leg_order_cost(
         The frames' registrations ``(scale, tx, ty)``.
     radius : float
         Half-width of a leg bone, fraction of ``height`` (> 0).
+    min_contrast : float
+        Count only the overlap points where the visible and the hidden leg's predicted flows differ
+        by more than this, fraction of ``height`` per frame (>= 0): where they agree the point
+        cannot tell the depth order and only adds flow noise.
 
     Returns
     -------
@@ -82,8 +87,8 @@ def leg_order_cost(
     if jp.ndim != 3 or jc.ndim != 3 or jp.shape[1:] != (len(CANONICAL_JOINTS), 3) or jc.shape[1:] != jp.shape[1:]:
         raise ValueError(f"joints_prev and joints_cur must have shape (H, {len(CANONICAL_JOINTS)}, 3), "
                          f"got {jp.shape} and {jc.shape}")
-    if not radius > 0:
-        raise ValueError(f"radius must be > 0, got {radius}")
+    if not (radius > 0 and min_contrast >= 0):
+        raise ValueError(f"radius must be > 0 and min_contrast >= 0, got {radius}, {min_contrast}")
     pts = np.asarray(points, np.float64).reshape(-1, 2)
     out = np.zeros((jp.shape[0], jc.shape[0]))
     if flow is None or pts.shape[0] == 0 or not height > 0:
@@ -105,13 +110,19 @@ def leg_order_cost(
     za, zb = jc[:, LEG_BONES[..., 0], 2], jc[:, LEG_BONES[..., 1], 2]  # (H_c, 2, 3)
     z = np.take_along_axis(za, bone, axis=2) * (1 - tb) + np.take_along_axis(zb, bone, axis=2) * tb
     leg = np.argmax(z, axis=1)  # the visible leg at each point, (H_c, N)
-    bv = np.take_along_axis(bone, leg[:, None], axis=1)[:, 0]  # its bone, (H_c, N)
-    tv = np.take_along_axis(tb, leg[:, None], axis=1)[:, 0]
-    ends = LEG_BONES[leg, bv]  # (H_c, N, 2) joint indices of the visible bone
     hc = np.arange(jc.shape[0])[:, None]
-    # displacement of the bone's ends from each previous hypothesis, interpolated: (H_p, H_c, N, 2)
-    d0 = cur2[hc, ends[..., 0]][None] - prev2[:, ends[..., 0]]
-    d1 = cur2[hc, ends[..., 1]][None] - prev2[:, ends[..., 1]]
-    pred = d0 * (1 - tv)[None, :, :, None] + d1 * tv[None, :, :, None]
+
+    def predicted(which):  # image displacement of leg ``which``'s nearest bone point, (H_p, H_c, N, 2)
+        bv = np.take_along_axis(bone, which[:, None], axis=1)[:, 0]
+        tv = np.take_along_axis(tb, which[:, None], axis=1)[:, 0]
+        ends = LEG_BONES[which, bv]  # (H_c, N, 2) joint indices of the bone
+        d0 = cur2[hc, ends[..., 0]][None] - prev2[:, ends[..., 0]]
+        d1 = cur2[hc, ends[..., 1]][None] - prev2[:, ends[..., 1]]
+        return d0 * (1 - tv)[None, :, :, None] + d1 * tv[None, :, :, None]
+
+    pred = predicted(leg)
+    use = overlap[None]
+    if min_contrast > 0:
+        use = use & (np.linalg.norm(pred - predicted(1 - leg), axis=-1) > min_contrast * height)
     err = np.linalg.norm(obs[None, None] - pred, axis=-1)  # (H_p, H_c, N)
-    return np.where(overlap[None], err, 0.0).sum(axis=-1) / (height * pts.shape[0])
+    return np.where(use, err, 0.0).sum(axis=-1) / (height * pts.shape[0])

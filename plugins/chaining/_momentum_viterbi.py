@@ -112,6 +112,11 @@ class MomentumViterbiParams(StageParams):
         0.03, gt=0, le=0.5,
         description="half-width of a leg bone in the leg-order cue, fraction of the silhouette height",
     )
+    swap_order_contrast: float = Field(
+        0.0, ge=0, le=1,
+        description="the leg-order cue counts only overlap points where the visible and the hidden leg's predicted "
+        "flows differ by more than this, fraction of the silhouette height per frame",
+    )
 
 
 class MomentumViterbi(Chainer):
@@ -780,7 +785,7 @@ class _ChainModel:
         at the library's frame spacing (as :meth:`swap_scale`)."""
         p = self.params
         return {"order_weight": p.swap_order_weight * p.lambda_2 * motion_rate_scales(fps, self.library.fps)[1],
-                "order_radius": p.swap_order_radius}
+                "order_radius": p.swap_order_radius, "order_contrast": p.swap_order_contrast}
 
     def swap_inputs(self) -> dict:
         """The body model's functions and mass properties the leg-side repair needs."""

@@ -111,6 +111,7 @@ def repair_leg_swaps(
     order=None,
     order_weight: float = 0.0,
     order_radius: float = 0.03,
+    order_contrast: float = 0.0,
 ) -> SwapRepair:
     """Choose per frame the chained pose or its legs-exchanged hypothesis (module docstring).
 
@@ -135,6 +136,8 @@ def repair_leg_swaps(
         Weight of the leg-order flow cue Q_order (>= 0; 0 = momentum only).
     order_radius : float
         Half-width of a leg bone in the cue, fraction of the silhouette height.
+    order_contrast : float
+        The cue's ``min_contrast`` (:func:`~recogpose_plugins.chaining._leg_order.leg_order_cost`).
 
     Returns
     -------
@@ -169,7 +172,7 @@ def repair_leg_swaps(
     def pair(f):
         if order_weight == 0:
             return None
-        return order_weight * _order_cost(order[f - 1][1], order[f], hyp[f - 1], hyp[f], order_radius)
+        return order_weight * _order_cost(order[f - 1][1], order[f], hyp[f - 1], hyp[f], order_radius, order_contrast)
 
     path = viterbi2(unary, pair, triple).path.astype(bool)
     return SwapRepair(np.where(path[:, None, None], swap, j), path)
@@ -183,11 +186,11 @@ def _hypothesis_kinematics(joints, swap, *, part_frames, com_local):
     return kin.com.reshape(n, 2, *kin.com.shape[1:]), kin.rot.reshape(n, 2, *kin.rot.shape[1:])
 
 
-def _order_cost(reg_prev, cur, hyp_prev, hyp_cur, radius) -> np.ndarray:
+def _order_cost(reg_prev, cur, hyp_prev, hyp_cur, radius, contrast) -> np.ndarray:
     """Q_order (2, 2) of the hypotheses (kept, exchanged) of two successive frames."""
     sample, reg = cur
     return leg_order_cost(sample.points, sample.flow, sample.height, joints_prev=hyp_prev, reg_prev=reg_prev,
-                          joints_cur=hyp_cur, reg_cur=reg, radius=radius)
+                          joints_cur=hyp_cur, reg_cur=reg, radius=radius, min_contrast=contrast)
 
 
 class SwapStream:
@@ -207,14 +210,16 @@ class SwapStream:
 
     def __init__(self, *, part_frames, com_local, masses, inertia_sqrt, lambda_1: float, mom_scale: float = 1.0,
                  penalty: float = 1.0, lag_frames: int | None = None, order_weight: float = 0.0,
-                 order_radius: float = 0.03):
-        if not (penalty >= 0 and lambda_1 >= 0 and mom_scale > 0 and order_weight >= 0 and order_radius > 0):
+                 order_radius: float = 0.03, order_contrast: float = 0.0):
+        if not (penalty >= 0 and lambda_1 >= 0 and mom_scale > 0 and order_weight >= 0 and order_radius > 0
+                and order_contrast >= 0):
             raise ValueError(f"penalty, lambda_1, order_weight must be >= 0 and mom_scale, order_radius > 0, got "
                              f"{penalty}, {lambda_1}, {order_weight}, {mom_scale}, {order_radius}")
         if lag_frames is not None and lag_frames < 0:
             raise ValueError(f"lag_frames must be >= 0 or None, got {lag_frames}")
         self.weight, self.penalty, self.lag = lambda_1 * mom_scale, float(penalty), lag_frames
         self.order_weight, self.order_radius = float(order_weight), float(order_radius)
+        self.order_contrast = float(order_contrast)
         self.last_order = self.last_hyp = None  # the previous frame's (samples, registration), hypotheses
         self.off = lambda_1 == 0
         self.solver = OnlineViterbi2(check_every=1)
@@ -255,7 +260,7 @@ class SwapStream:
         if self.order_weight > 0:
             if f >= 1:
                 pair = self.order_weight * _order_cost(self.last_order[1], order, self.last_hyp, self.poses[f],
-                                                       self.order_radius)
+                                                       self.order_radius, self.order_contrast)
             self.last_order, self.last_hyp = order, self.poses[f]
         com, rot = _hypothesis_kinematics(j[None], self.poses[f][1][None], part_frames=self._part_frames,
                                           com_local=self._com_local)
