@@ -125,3 +125,49 @@ def test_stream_with_the_cue_equals_the_offline_repair(lag):
         assert (got == offline.swapped).mean() > 0.9
     with pytest.raises(ValueError, match="order_weight"):
         SwapStream(**_inputs(), **kw).push(bad[0])
+
+
+def test_min_contrast_keeps_only_the_points_that_tell_the_depth_order():
+    """Where the two legs' predicted flows agree (the thighs just below the hips) a point cannot
+    tell which leg is in front; with ``min_contrast`` only the others count."""
+    g = _gait(61, facing_deg=90.0, speed=80.0)
+    f = 15  # legs apart at full stride: the thighs overlap below the hips only
+    pts, flow = _observed(g[f - 1], g[f])
+    flow = flow + 3.0  # the same error everywhere, so every counted point costs
+    hyp_prev, hyp = np.stack([g[f - 1], leg_swap(g[f - 1])]), np.stack([g[f], leg_swap(g[f])])
+    kw = dict(joints_prev=hyp_prev, reg_prev=REG, joints_cur=hyp, reg_cur=REG, radius=0.05)
+    h = _height(g[f])
+    all_points = leg_order_cost(pts, flow, h, **kw)
+    gated = leg_order_cost(pts, flow, h, **kw, min_contrast=0.01)
+    huge = leg_order_cost(pts, flow, h, **kw, min_contrast=1.0)
+    assert (gated <= all_points + 1e-15).all() and gated[0, 0] < all_points[0, 0]
+    assert not huge.any()
+    with pytest.raises(ValueError, match="min_contrast"):
+        leg_order_cost(pts, flow, h, **kw, min_contrast=-1.0)
+
+
+def test_chain_stream_with_the_cue_equals_the_offline_chain(tmp_path_factory):
+    """The chainer keeps each frame's samples until the chain decides it, so the streamed repair
+    with the cue (and a checkpoint in the middle) is the offline one."""
+    import test_chaining as tc
+    from recogpose_plugins.chaining import MomentumViterbi
+
+    library = tc.library.__wrapped__(tmp_path_factory)
+    pools, samples = tc._clip(library, 40, gaps={17, 18, 30})
+    dense = np.stack(np.meshgrid(np.linspace(60, 160, 9), np.linspace(60, 220, 12)), -1).reshape(-1, 2)
+    rng = np.random.default_rng(1)
+    samples = [None if s is None else FlowSamples(s.index, dense, None if s.flow is None else
+                                                   rng.normal(0, 2, dense.shape), s.height, s.centre_x)
+               for s in samples]
+    chainer = MomentumViterbi(travel_weight=30.0, travel_window_s=0.2, swap_repair=True, swap_penalty=0.5,
+                              swap_order_weight=1e4, swap_order_radius=0.2)
+    offline = chainer.chain(pools, samples, library, fps=30.0)
+    plain = MomentumViterbi(travel_weight=30.0, travel_window_s=0.2, swap_repair=True,
+                            swap_penalty=0.5).chain(pools, samples, library, fps=30.0)
+    ok = np.isfinite(plain.diagnostics["leg_swap"])
+    # the cue changes the repair's decisions here
+    assert (offline.diagnostics["leg_swap"][ok] != plain.diagnostics["leg_swap"][ok]).any()
+    rows, _, st = tc._stream(chainer, library, pools, samples, lag=None)
+    tc._same(rows, offline)
+    rows, _, _ = tc._stream(chainer, library, pools, samples, lag=None, pickle_at=25)
+    tc._same(rows, offline)
