@@ -124,7 +124,7 @@ class OnlineViterbi2:
             if pair is not None:
                 c += _checked(pair, (k1, u.size), "pair", f)[None, :, :]
             idx = np.argmin(c, axis=0)
-            self._v = np.take_along_axis(c, idx[None], axis=0)[0]
+            self._v = np.min(c, axis=0)  # the values at idx (a minimum is one of its elements)
             self._back.append(idx.astype(np.uint8 if k2 <= 255 else np.int32))
         self.n = f + 1
         self.max_tail = max(self.max_tail, min(self.n, len(self._back) + 2))

@@ -200,3 +200,25 @@ def test_flow_moments_prepared_scores_equal_the_default_preparation():
     assert prepared.dtype == np.float64
     np.testing.assert_array_equal(f.score(q, prepared), want)
     np.testing.assert_array_equal(f.score(q, prepared, np.array([4, 29, 0])), want[[4, 29, 0]])
+
+
+def test_viterbi_step_values_are_the_values_at_the_chosen_predecessors():
+    """The step's new values (a minimum over i) are bit for bit c[argmin, j, k], ties and NaN-free."""
+    from recogpose_core._viterbi import OnlineViterbi2
+
+    rng = np.random.default_rng(11)
+    v0 = np.round(rng.random((6, 5)) * 4) / 4  # many ties
+    u = rng.random(4)
+    pair = np.round(rng.random((5, 4)) * 4) / 4
+    tri = np.round(rng.random((6, 5, 4)) * 4) / 4
+    s = OnlineViterbi2(check_every=0)
+    s.push(np.zeros(6))
+    s.push(np.zeros(5))
+    s._v = v0.copy()
+    s.push(u, pair, tri)
+    c = v0[:, :, None] + u[None, None, :]
+    c += tri
+    c += pair[None]
+    idx = np.argmin(c, axis=0)
+    np.testing.assert_array_equal(s._back[-1], idx)
+    assert s._v.tobytes() == np.take_along_axis(c, idx[None], axis=0)[0].tobytes()
