@@ -28,6 +28,9 @@ from .parallel._fork import can_fork
 __all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
            "run_ahead_process", "FRONT_WORKERS"]
 
+FRONT_DEPTH = 8
+"""Frames in flight each way between the tracking process and its front process."""
+
 FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
 """Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
 a forked process, a second thread, or in line with the back half."""
@@ -212,8 +215,8 @@ def track_frames(
         segmenter's model and state, but not otherwise processed).
     front : {"process", "thread", "off"}, keyword-only
         Where the front half (segmentation with its background fit, target
-        selection, boundary, flow) runs, up to two frames ahead of features, retrieval and
-        chain: ``"process"`` (default) a forked worker process (:func:`run_ahead_process`; the
+        selection, boundary, flow) runs, frames ahead of features, retrieval and chain
+        (:data:`FRONT_DEPTH` with a process, 2 with a thread): ``"process"`` (default) a forked worker process (:func:`run_ahead_process`; the
         graph cut and much of the segmenter hold the GIL, so a thread does not give the back
         half a core of its own), ``"thread"`` a second thread (:func:`run_ahead`), ``"off"`` in
         line. The results are the same bits in all three. ``frames`` are read (decoded and
@@ -400,7 +403,10 @@ def track_frames(
         if background is not None:  # read here (a video opened in this process cannot be decoded in a fork)
             n_bg = getattr(getattr(stages.segmenter, "params", None), "n_model_frames", None)
             background = list(background if n_bg is None else itertools.islice(background, n_bg))
-        items = run_ahead_process(front_items, scaled(frame_iter), finish=front_state, into=front_end)
+        # 8 frames each way (about 40 MB at 656x490): the hand-offs between the processes then
+        # ride out the scheduling delays of a busy machine instead of stalling both halves
+        items = run_ahead_process(front_items, scaled(frame_iter), depth=FRONT_DEPTH, finish=front_state,
+                                  into=front_end)
         background = None  # the process has its copy
     elif front == "thread":
         items = run_ahead(front_items(scaled(frame_iter)))
