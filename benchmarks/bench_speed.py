@@ -144,6 +144,10 @@ class StageMeter:
     def wall(self) -> dict[str, float]:
         return self._dict(1)
 
+    @property
+    def calls(self) -> dict[str, int]:
+        return {k: int(v) for k, v in self._dict(2).items()}
+
     def wrap(self, obj, method: str, stage: str) -> None:
         fn = getattr(obj, method)
         i, n = self.NAMES.index(stage), len(self.NAMES)
