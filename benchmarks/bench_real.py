@@ -581,6 +581,68 @@ def false_foreground(clip: RealClip, video: Path, preset: str, cache: Path, *, r
     return res
 
 
+def scale_check(clip: RealClip, video: Path, cache: Path, scales: list, *, masks_file: Path | None = None) -> list[str]:
+    """The target selection at several mask sizes: the clip's ``recogpose`` masks (or the
+    masks in ``masks_file``, a mask cache of :class:`CachedSegmenter`) resampled to ``scale``
+    times the original video's size (area average, then > 0.5), each frame resized the same
+    way, run through ``TargetSelector`` (the default rule) and ``link_people`` with the
+    preset's ``[segmenter.target]``. This checks that the target rules are scale-free; the
+    segmenter's own behaviour at each size is not part of it (one set of masks). Returns the
+    fragment's lines (a table)."""
+    from recogpose_core import Frame
+    from recogpose_core.silhouette import TargetSelector, link_people
+
+    params = pipeline("recogpose").segmenter.params.target
+    if masks_file is None:
+        seg = cached_pipeline("recogpose", video, cache, rerun=False, max_frames=clip.max_frames).segmenter
+        list(seg.segment(iter(())))  # computes the masks when absent
+        masks_file = seg.path
+    z = np.load(masks_file)
+    h0, w0 = (int(v) for v in z["shape"])
+    base = [np.unpackbits(p, count=h0 * w0).reshape(h0, w0).astype(bool) for p in z["packed"]]
+    frames = [fr.image for fr in read_video(video, max_frames=clip.max_frames)]
+    full = cv2.VideoCapture(str(clip.path))
+    W0, H0 = int(full.get(cv2.CAP_PROP_FRAME_WIDTH)), int(full.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    full.release()
+    fps = video_info(video).fps or 30.0
+    lines = [f"Target selection at several mask sizes (`scale_check`; masks `{Path(masks_file).name}`, {w0}x{h0}, "
+             "resampled; the preset's `[segmenter.target]`):", "",
+             "| masks | valid | on the walker | valid outside her frames | statuses | target | `--all-people` | CPU s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for scale in scales:
+        h, w = (h0, w0) if scale is None else (int(round(H0 * scale)), int(round(W0 * scale)))
+        t0 = _cpu()
+
+        def pairs():
+            for i, m in enumerate(base):
+                if (h, w) != (h0, w0):
+                    m = cv2.resize(m.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA if h < h0 else
+                                   cv2.INTER_LINEAR) > 0.5
+                img = frames[i] if frames[i].shape[:2] == (h, w) else cv2.resize(frames[i], (w, h),
+                                                                                  interpolation=cv2.INTER_AREA)
+                yield Frame(index=i, image=img), Mask(index=i, mask=m)
+
+        sel = TargetSelector(params, fps=fps)
+        out = [tf for _, _, tf in sel.select(pairs())]
+        people = link_people(pairs(), fps=fps, params=params)
+        ok = [tf for tf in out if tf.ok]
+        on = outside = 0
+        if clip.walker is not None:
+            k = w / W0
+            for tf in ok:
+                if not clip.walker.in_view[0] <= tf.index <= clip.walker.in_view[1]:
+                    outside += 1
+                    continue
+                cx, cy, hh = (v * k for v in clip.walker.at(tf.index))
+                bx, by = tf.blob.centre
+                on += abs(bx - cx) <= 0.5 * hh and abs(by - cy) <= 0.5 * hh
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(status_counts([{"status": tf.status} for tf in out]).items()))
+        label = f"{w}x{h}" + (" (as segmented)" if scale is None else f" ({scale:g} of the video)")
+        lines.append(f"| {label} | {len(ok)} | {on} | {outside} | {counts} | {sel.describe()} | {len(people.persons)} | "
+                     f"{_cpu() - t0:.0f} |")
+    return lines + [""]
+
+
 def link_clip_people(clip: RealClip, video: Path, cache: Path, *, rerun: bool):
     """``link_people`` (the ``--all-people`` step) on the cached ``recogpose`` masks: the people,
     the rejected tracklets and their rules, and the seconds it took (wall, CPU)."""
@@ -752,7 +814,7 @@ def fmt(x, nd=2) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cache", type=Path, default=Path("/work/cache"))
-    ap.add_argument("--library", type=Path, required=True, help="pose library to track with")
+    ap.add_argument("--library", type=Path, default=None, help="pose library to track with (required but with --scale-check)")
     ap.add_argument("--reference-python", default=None,
                     help="interpreter with MediaPipe (the bench-real extra) for the 2D reference; off without it")
     ap.add_argument("--clips", default=",".join(c.name for c in CLIPS))
@@ -764,7 +826,24 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
     ap.add_argument("--suite", type=Path, default=None,
                     help="rendered clip set (recogpose synth --suite) for the shadow test's body-area check")
+    ap.add_argument("--scale-check", default=None, metavar="S1,S2,...",
+                    help="only the target selection at these mask scales of the video's size (plus the masks' own), "
+                         "written to --out (scale_check)")
+    ap.add_argument("--scale-masks", type=Path, default=None, help="--scale-check: this mask cache file instead of the clip's")
     args = ap.parse_args(argv)
+    if args.scale_check is not None:
+        clip = next(c for c in CLIPS if c.name == args.clips.split(",")[0])
+        video = prepare(clip, args.cache)
+        cmd = "nice -n 10 python benchmarks/bench_real.py " + " ".join(sys.argv[1:] if argv is None else argv)
+        lines = [f"# Real footage: the target at several mask sizes ({clip.name})", "", f"Command: `{cmd}` (load average "
+                 f"{' / '.join(f'{x:.1f}' for x in os.getloadavg())}).", ""]
+        lines += scale_check(clip, video, args.cache, [None] + [float(x) for x in args.scale_check.split(",")],
+                             masks_file=args.scale_masks)
+        write_bytes_atomic(args.out, ("\n".join(lines) + "\n").encode("utf-8"))
+        print("\n".join(lines))
+        return 0
+    if args.library is None:
+        ap.error("--library is required")
     library = PoseLibrary.open(args.library)
     wanted = args.clips.split(",")
     lines = ["# Real footage (bench_real.py)", "",

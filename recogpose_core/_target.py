@@ -813,18 +813,24 @@ class TargetSelector:
     def _own_parts(self, links: FrameLinks) -> None:
         """Tracklets born this frame inside the target's box (grown by a quarter of its height)
         while the target is on a blob: parts of it split off by the segmentation (a foot, the
-        legs, an arm), or its body found whole again beside a broken tracklet."""
+        legs, an arm), or its body found whole again beside a broken tracklet. One seen on a
+        blob of its own more than a body height from the target is a person after all (someone
+        who stepped out from behind the target) and is no part any more."""
         m = self._model
         if m is None or links.state.get(self.target) not in ("seen", "merged"):
             return
         c, h, w = m.predict(links.index)
         g = 0.25 * h
         box = (c[0] - w / 2 - g, c[1] - h / 2 - g, c[0] + w / 2 + g, c[1] + h / 2 + g)
+        mine = links.owner.get(self.target)
         for tid, j in links.owner.items():
             t = self.linker.tracklets.get(tid)
             if t is not None and t.first == links.index and tid != self.target:
                 if _inside_fraction(links.blobs[j].bbox, box) >= 0.5:
                     self._own.add(tid)
+            elif tid in self._own and j != mine and links.state.get(tid) == "seen" and \
+                    float(np.linalg.norm(links.blobs[j].centre - c)) > h:
+                self._own.discard(tid)  # seen on its own a body height away: a person, not a part
 
     def _reacquire(self, links: FrameLinks, lost_s: float) -> int | None:
         """The tracklet that continues the lost target in this frame, or None.
