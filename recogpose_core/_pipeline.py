@@ -567,6 +567,17 @@ def _plain(track: PoseTrack) -> dict:
             "joints_2d": track.joints_2d, "facing_deg": track.facing_deg, "diagnostics": dict(track.diagnostics)}
 
 
+def _put_unless_stopped(q, item, stop: threading.Event) -> bool:
+    """``q.put(item)`` on a bounded queue, giving up once ``stop`` is set (True: it was put)."""
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
 def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
     """Iterate ``items`` in a worker thread, at most ``depth`` items ahead of the consumer.
 
@@ -591,13 +602,7 @@ def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
     done = object()
 
     def put(item) -> bool:
-        while not stop.is_set():
-            try:
-                q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        return _put_unless_stopped(q, item, stop)
 
     def work():
         try:
@@ -661,7 +666,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         The items, in order.
     """
     from ._errors import RecogposeError
-    from .parallel._fork import forked_child_setup, picklable_error
+    from .parallel._fork import forked_child_setup, picklable_error, stop_process
 
     if depth < 1:
         raise ValueError(f"depth must be >= 1, got {depth}")
@@ -695,13 +700,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
     stop = threading.Event()
 
     def put(item) -> bool:
-        while not stop.is_set():
-            try:
-                to_worker.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        return _put_unless_stopped(to_worker, item, stop)
 
     def pump():
         try:
@@ -744,14 +743,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                     raise it
         finally:
             stop.set()
-            if ended:  # it has sent everything and is exiting
-                proc.join(2.0)
-            if proc.is_alive():
-                proc.terminate()
-            proc.join(5.0)
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
+            stop_process(proc, grace=2.0 if ended else None)  # ended: it has sent everything and is exiting
             reader.join()
             for q in (to_worker, from_worker):
                 q.close()

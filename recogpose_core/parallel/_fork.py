@@ -19,7 +19,7 @@ from typing import Any, Callable
 from .._errors import RecogposeError
 from .._executor import die_with_parent
 
-__all__ = ["fork_map", "can_fork", "forked_child_setup", "picklable_error"]
+__all__ = ["fork_map", "can_fork", "forked_child_setup", "picklable_error", "stop_process"]
 
 
 def can_fork() -> bool:
@@ -45,6 +45,19 @@ def picklable_error(exc: BaseException) -> BaseException:
         return exc
     except Exception:
         return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def stop_process(proc, *, grace: float | None = None) -> None:
+    """Stop a helper process for good: wait ``grace`` seconds for it to end on its own (None:
+    do not wait), then SIGTERM, 5 s, SIGKILL; returns once it is gone."""
+    if grace is not None and proc.is_alive():
+        proc.join(grace)
+    if proc.is_alive():
+        proc.terminate()
+    proc.join(5.0)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
 
 
 def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]:
@@ -117,13 +130,6 @@ def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]
         return out
     finally:
         for p in procs:
-            if p.is_alive():
-                p.join(0.5)
-            if p.is_alive():
-                p.terminate()
-            p.join(5.0)
-            if p.is_alive():
-                p.kill()
-                p.join()
+            stop_process(p, grace=0.5)
         for conn in pipes:
             conn.close()
