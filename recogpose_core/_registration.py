@@ -45,6 +45,7 @@ __all__ = [
     "boundary_field",
     "symmetric_chamfer",
     "register_chamfer",
+    "registered_image",
 ]
 
 
@@ -209,6 +210,28 @@ def _closest_on_polyline(points: np.ndarray, poly: np.ndarray):
             better = dist < best[2]
             best = tuple(np.where(better, new, old) for new, old in zip((start, t, dist), best))
     return best
+
+
+def registered_image(points_units: np.ndarray, registration) -> np.ndarray:
+    """Library points (units, y up) in image pixels under one registration.
+
+    ``u = tx + s q_x``, ``v = ty - s q_y`` (the 2D registration of ``CandidatePool``).
+
+    Parameters
+    ----------
+    points_units : ndarray of shape (..., >= 2)
+        Points in camera-frame units (x right, y up); columns past the second (depth) are ignored.
+    registration : array-like of shape (3,)
+        ``(s, tx, ty)``.
+
+    Returns
+    -------
+    ndarray of shape (..., 2)
+        ``(u, v)`` in pixels, in the dtype numpy gives ``tx + s * q_x`` (elementwise, no
+        reduction: the same bits as writing the two expressions out).
+    """
+    s, tx, ty = registration
+    return np.stack([tx + s * points_units[..., 0], ty - s * points_units[..., 1]], axis=-1)
 
 
 def _as_image_model(points_units: np.ndarray) -> np.ndarray:

@@ -30,18 +30,13 @@ from __future__ import annotations
 import numpy as np
 
 from recogpose_core import CANONICAL_JOINTS
+from recogpose_core.silhouette import registered_image
 
 __all__ = ["LEG_BONES", "leg_order_cost"]
 
 #: the bones of each leg, (side, bone, end) joint indices: hip-knee, knee-ankle, ankle-toe
 LEG_BONES = np.array([[[CANONICAL_JOINTS.index(f"{s}_{a}"), CANONICAL_JOINTS.index(f"{s}_{b}")]
                        for a, b in (("hip", "knee"), ("knee", "ankle"), ("ankle", "toe"))] for s in "lr"], np.int64)
-
-
-def _image(joints: np.ndarray, reg: np.ndarray) -> np.ndarray:
-    """Registered 2D joints ``(tx + s x, ty - s y)``, (..., 20, 2) from (..., 20, 3) and (3,)."""
-    s, tx, ty = reg
-    return np.stack([tx + s * joints[..., 0], ty - s * joints[..., 1]], axis=-1)
 
 
 def leg_order_cost(
@@ -94,7 +89,8 @@ def leg_order_cost(
     if flow is None or pts.shape[0] == 0 or not height > 0:
         return out
     obs = np.asarray(flow, np.float64).reshape(-1, 2)
-    cur2, prev2 = _image(jc, np.asarray(reg_cur, np.float64)), _image(jp, np.asarray(reg_prev, np.float64))
+    cur2, prev2 = (registered_image(jc, np.asarray(reg_cur, np.float64)),
+                   registered_image(jp, np.asarray(reg_prev, np.float64)))
     a, b = cur2[:, LEG_BONES[..., 0]], cur2[:, LEG_BONES[..., 1]]  # (H_c, 2 legs, 3 bones, 2)
     ab = b - a
     rel = pts[None, None, None] - a[:, :, :, None]  # (H_c, 2, 3, N, 2)

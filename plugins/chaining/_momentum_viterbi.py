@@ -22,7 +22,7 @@ from recogpose_core import (
     wrap_degrees,
 )
 from recogpose_core import _blas
-from recogpose_core.silhouette import grid_points, silhouette_scale
+from recogpose_core.silhouette import grid_points, registered_image, silhouette_scale
 from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
 from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
 from recogpose_core.chain import FORBIDDEN, viterbi2
@@ -840,10 +840,8 @@ class _ChainModel:
             c = choice[f]
             jf = (self.library.joints_camera(pool.entries[c:c + 1], pool.mirrored[c:c + 1])[0]
                   if joints is None else joints[f])
-            s, tx, ty = pool.registration[c]
             j3[f] = (jf - jf[0]) [idx] * cm
-            j2[f, :, 0] = tx + s * jf[idx, 0]
-            j2[f, :, 1] = ty - s * jf[idx, 1]
+            j2[f] = registered_image(jf[idx], pool.registration[c])
             facing[f] = facing_from_joints(jf, l_hip=_L_HIP, r_hip=_R_HIP)
         diagnostics = dict(diagnostics)
         diagnostics["entry"] = np.array([pools[f].entries[choice[f]] if valid[f] else -1 for f in range(n)], dtype=np.float64)
