@@ -347,6 +347,7 @@ def track_frames(
 
     seen = [0]  # frames the segmenter has handed out
     keep_frames = front != "process" or on_mask is not None or checkpoint is not None
+    pack = _pack_planes if front == "process" else (lambda x: x)
 
     def front_items(src):
         """Segment, select the target, then (person frames) boundary and flow, of the frames
@@ -386,8 +387,9 @@ def track_frames(
                 t = time.perf_counter()
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
-            # a front process sends the frame's image back only when it is used here
-            yield (consumed, frame if keep_frames else None, mask, boundary, flow, chosen, scale[0],
+            # a front process sends the frame's image back only when it is used here, and the
+            # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
+            yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
                    read_at.pop(frame.index, None))
             prev = frame
             t0 = time.perf_counter()
@@ -413,6 +415,8 @@ def track_frames(
     else:
         items = front_items(scaled(frame_iter))
     for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read in items:
+        if front == "process":
+            mask, flow = _unpack_planes(mask), _unpack_planes(flow)
         if not scale:  # a front process found it
             scale.append(working_scale)
         if t_read is not None:
@@ -565,6 +569,29 @@ def _plain(track: PoseTrack) -> dict:
     """A track's fields as plain values (picklable; ``PoseTrack(**d)`` rebuilds it)."""
     return {"fps": track.fps, "frame_index": track.frame_index, "valid": track.valid, "joints_3d": track.joints_3d,
             "joints_2d": track.joints_2d, "facing_deg": track.facing_deg, "diagnostics": dict(track.diagnostics)}
+
+
+def _pack_planes(item: Mask | Flow | None):
+    """A mask or a flow with its arrays in :class:`~recogpose_core.parallel.CompactArray` form,
+    for the pipe from a front process (:func:`_unpack_planes` rebuilds it bit for bit)."""
+    from .parallel._compact import compact_array
+
+    if item is None:
+        return None
+    if isinstance(item, Mask):
+        return ("mask", item.index, compact_array(item.mask))
+    if isinstance(item, Flow):
+        return ("flow", item.index, compact_array(item.field), None if item.valid is None else compact_array(item.valid))
+    return item
+
+
+def _unpack_planes(packed):
+    """The :class:`Mask` or :class:`Flow` of :func:`_pack_planes`' tuple (fresh numpy buffers)."""
+    if not isinstance(packed, tuple):
+        return packed
+    if packed[0] == "mask":
+        return Mask(index=packed[1], mask=packed[2].expand())
+    return Flow(index=packed[1], field=packed[2].expand(), valid=None if packed[3] is None else packed[3].expand())
 
 
 def _put_unless_stopped(q, item, stop: threading.Event) -> bool:

@@ -1,8 +1,9 @@
 """Executors for library builds and batch tracking: local processes or Dask (docs/scale-out.md);
-forked helpers for in-memory splits (:func:`fork_map`)."""
+forked helpers for in-memory splits (:func:`fork_map`); the compact transfer form of masks and
+flow fields (:func:`compact_array`)."""
 
 from .. import _executor
 from .._api import reexport
-from . import _fork
+from . import _compact, _fork
 
-__all__ = reexport(globals(), _executor, _fork)
+__all__ = reexport(globals(), _executor, _fork, _compact)
