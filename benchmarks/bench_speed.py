@@ -119,18 +119,30 @@ class StageMeter:
 
     ``wrap(obj, method, stage)`` replaces the bound method on the instance. CPU is the
     calling thread's (``time.thread_time``: the front half runs in another thread or process, so
-    process time would count the other thread's work too); nesting is per thread. The sums live
+    process time would count the other thread's work too), except for the stages of
+    ``WHOLE_PROCESS`` (the start-up fit: process time plus ended children, since the fit runs
+    threads and a helper of its own while the rest of its process waits); nesting is per thread. The sums live
     in shared memory, so the calls made in a forked front-half process (``front="process"``)
     count as well.
     """
 
     NAMES = STAGES + ("startup_fit",)
+    # stages timed as the CPU of the whole process and its ended children (not the calling
+    # thread's): the background fit runs its statistics in threads and half of its refit masks
+    # in a forked helper, while nothing else of the front half runs
+    WHOLE_PROCESS = ("startup_fit",)
 
     def __init__(self):
         import multiprocessing
 
         self._sums = multiprocessing.RawArray("d", 3 * len(self.NAMES))  # cpu, wall, calls per stage
         self._local = threading.local()
+
+    @staticmethod
+    def _cpu(whole: bool) -> float:
+        if not whole:
+            return time.thread_time()
+        return time.process_time() + children_cpu_s()
 
     def _dict(self, k: int) -> dict[str, float]:
         n = len(self.NAMES)
@@ -151,17 +163,18 @@ class StageMeter:
     def wrap(self, obj, method: str, stage: str) -> None:
         fn = getattr(obj, method)
         i, n = self.NAMES.index(stage), len(self.NAMES)
+        whole = stage in self.WHOLE_PROCESS
 
         def timed(*a, **k):
             depth = getattr(self._local, "depth", 0)
             if depth:
                 return fn(*a, **k)
             self._local.depth = 1
-            c0, w0 = time.thread_time(), time.perf_counter()
+            c0, w0 = self._cpu(whole), time.perf_counter()
             try:
                 return fn(*a, **k)
             finally:
-                self._sums[i] += time.thread_time() - c0
+                self._sums[i] += self._cpu(whole) - c0
                 self._sums[n + i] += time.perf_counter() - w0
                 self._sums[2 * n + i] += 1
                 self._local.depth = 0
@@ -222,13 +235,15 @@ def run_one(job: dict) -> dict:
     fps = video_info(video).fps or 30.0
     n = int(job["n_frames"])
     c1, w1 = time.process_time(), time.perf_counter()
+    k1 = children_cpu_s()
     res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"))
-    cpu, wall = time.process_time() - c1 + children_cpu_s(), time.perf_counter() - w1
+    main_cpu, front_cpu = time.process_time() - c1, children_cpu_s() - k1
+    cpu, wall = main_cpu + front_cpu, time.perf_counter() - w1
     ru = resource.getrusage(resource.RUSAGE_SELF)
     rc = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = {
         "front": job.get("front", "process"), "max_rss_front_mb": rc.ru_maxrss / 1024.0,
-        "n_frames": res.n_frames, "cpu_s": cpu, "wall_s": wall, "library_reused": reused,
+        "n_frames": res.n_frames, "cpu_s": cpu, "wall_s": wall, "main_cpu_s": main_cpu, "front_cpu_s": front_cpu, "library_reused": reused,
         "library_open_cpu_s": lib_cpu, "library_open_wall_s": lib_wall, "n_entries": int(lib.n_entries),
         "stage_cpu_s": dict(meter.cpu), "stage_wall_s": dict(meter.wall), "pipeline_wall_s": dict(res.timings),
         "max_rss_mb": ru.ru_maxrss / 1024.0, "pool_mean": float(np.mean([r.pool_size for r in res.reports])),
@@ -317,10 +332,25 @@ def per_frame_ms(rec: dict, stage: str, kind: str = "cpu") -> float:
     return 1000.0 * rec[f"stage_{kind}_s"].get(stage, 0.0) / max(rec["n_frames"], 1)
 
 
-def other_cpu_ms(rec: dict) -> float:
-    """CPU ms per frame outside the stages and the start-up fit (decoding, boundaries, glue)."""
-    inside = sum(rec["stage_cpu_s"].values())
-    return 1000.0 * (rec["cpu_s"] - inside) / max(rec["n_frames"], 1)
+FRONT_STAGES = ("segment", "flow", "startup_fit")  # in the front process with front="process"
+
+
+def other_cpu_ms(rec: dict, side: str = "all") -> float:
+    """CPU ms per frame outside the stages and the start-up fit (decoding, boundaries, glue).
+
+    ``side``: ``"all"`` (every process), or with the front half in a process (``front=
+    "process"``) ``"main"`` (the tracking process: decoding in its reader thread, the hand-offs,
+    the refiner, outputs) or ``"front"`` (the front process: boundaries, target selection, its
+    hand-offs); NaN when the run has no such split.
+    """
+    st = rec["stage_cpu_s"]
+    if side == "all":
+        return 1000.0 * (rec["cpu_s"] - sum(st.values())) / max(rec["n_frames"], 1)
+    if rec.get("front") != "process" or "main_cpu_s" not in rec:
+        return float("nan")
+    front = side == "front"
+    inside = sum(v for k, v in st.items() if (k in FRONT_STAGES) == front)
+    return 1000.0 * (rec["front_cpu_s" if front else "main_cpu_s"] - inside) / max(rec["n_frames"], 1)
 
 
 def measured_height(video: Path) -> float:
@@ -338,7 +368,7 @@ def fmt_len(seconds: float) -> str:
 
 def table(rows: list[dict]) -> str:
     head = ["clip", "working size", "person px", "preset", "front", "video", "frames", "frames/s (wall)", "CPU ms/frame (start-up included)",
-            *STAGES, "other",
+            *STAGES, "other (main + front)",
             "start-up: library open", "start-up: fit + refits", "peak RSS MB", "load (mean / max)", "note"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -346,7 +376,8 @@ def table(rows: list[dict]) -> str:
                  fmt_len(r["length_s"]), str(r["n_frames"]),
                  f"{r['n_frames'] / r['wall_s']:.1f}", f"{1000 * r['cpu_s'] / r['n_frames']:.1f}"]
         cells += [f"{per_frame_ms(r, s):.1f} ({per_frame_ms(r, s, 'wall'):.1f})" for s in STAGES]
-        cells += [f"{other_cpu_ms(r):.1f}",
+        split = other_cpu_ms(r, "main")
+        cells += [f"{other_cpu_ms(r):.1f}" + ("" if split != split else f" ({split:.1f} + {other_cpu_ms(r, 'front'):.1f})"),
                   f"{r['library_open_cpu_s']:.2f} s ({r['library_open_wall_s']:.2f} s)",
                   f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} s ({r['stage_wall_s'].get('startup_fit', 0):.1f} s)",
                   f"{r['max_rss_mb']:.0f}" + (f" + {r['max_rss_front_mb']:.0f}" if r.get("front") == "process" else ""),
@@ -711,7 +742,7 @@ def main(argv=None) -> int:
         f"Command: `{cmd}` ({(time.perf_counter() - t_start) / 60:.0f} min). Machine: {os.cpu_count()} cores, shared; "
         f"frames/s and the CPU ms per frame of the whole run include the start-up (with a 2 s clip every frame is "
         f"a model frame of the background fit); the stage cells do not. Stage cells: CPU ms (wall ms) per frame, CPU = the thread time of "
-        f"the stage's calls (the front half runs in the *front* column's worker: a forked process, a second thread, or in line). *peak RSS*: the tracking process (+ the front-half process, a fork sharing the library's pages). *other* = CPU outside the stages (video decoding, boundary extraction, glue). Library: the demo "
+        f"the stage's calls (the front half runs in the *front* column's worker: a forked process, a second thread, or in line). *peak RSS*: the tracking process (+ the front-half process, a fork sharing the library's pages). *other* = CPU outside the stages (video decoding, boundary extraction, glue), with the front process: (tracking process + front process). The *fit + refits* cell is the CPU of the front half's whole process and its helpers during the fit (its statistics threads and the refit helper included). Library: the demo "
         f"preset's (eight bundled ASF/AMC trials without subject 07, d_L = 6, 24 views, raster), opened memory-mapped. Clips: `walk_05` synthesized "
         f"at each size (2 s, looped for longer videos); *person px* is the median height of the true mask.\n",
         table(rows) if rows else "(no runs)",
