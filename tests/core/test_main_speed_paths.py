@@ -1,0 +1,122 @@
+"""Fast paths of the tracking process against their references, bit for bit (tiny synthetic inputs)."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+from recogpose_core import Flow, Mask
+from recogpose_core.parallel import CompactArray, compact_array
+from recogpose_core.silhouette import registered_image
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def _flow_like(rng, h=37, w=53):
+    field = np.zeros((h, w, 2), np.float32)
+    field[9:21, 14:40] = rng.normal(size=(12, 26, 2)).astype(np.float32)
+    field[10, 15] = (-0.0, np.nan)          # signed zero and a NaN inside the box survive
+    field[20, 39] = (np.float32(1e-45), 0)  # a subnormal on the box's corner
+    return field
+
+
+@pytest.mark.parametrize("dtype", [np.bool_, np.uint8, np.float32, np.float64, np.int32])
+def test_compact_array_roundtrip_bits(dtype):
+    rng = np.random.default_rng(3)
+    a = np.zeros((29, 41), dtype)
+    a[5:11, 7:30] = rng.integers(0, 2 if dtype == np.bool_ else 200, size=(6, 23)).astype(dtype)
+    c = pickle.loads(pickle.dumps(compact_array(a)))  # as it crosses the pipe
+    out = c.expand()
+    assert _same_bits(out, a)
+    assert out.flags.c_contiguous and out.flags.writeable and out.flags.owndata
+
+
+def test_compact_array_keeps_only_the_box():
+    rng = np.random.default_rng(4)
+    field = _flow_like(rng)
+    c = compact_array(field)
+    assert c.box == (9, 21, 14, 40)
+    assert c.data.nbytes == 12 * 26 * 2 * 4
+    assert _same_bits(c.expand(), field)
+    # the -0.0 at the box's corner keeps the box: all-zero *bytes* only count as zero
+    g = np.zeros((8, 8, 2), np.float32)
+    g[7, 7, 1] = -0.0
+    assert compact_array(g).box == (7, 8, 7, 8)
+    assert _same_bits(compact_array(g).expand(), g)
+
+
+def test_compact_array_bool_bits_packed():
+    m = np.zeros((40, 30), bool)
+    m[3:37, 2:29] = np.random.default_rng(5).random((34, 27)) > 0.4
+    c = compact_array(m)
+    assert c.data.dtype == np.uint8 and c.data.size == -(-34 * 27 // 8)
+    assert _same_bits(c.expand(), m)
+
+
+def test_compact_array_empty_and_full():
+    z = np.zeros((6, 5, 2), np.float32)
+    assert compact_array(z).box == (0, 0, 0, 0)
+    assert _same_bits(compact_array(z).expand(), z)
+    f = np.ones((6, 5), bool)
+    assert compact_array(f).box == (0, 6, 0, 5)
+    assert _same_bits(compact_array(f).expand(), f)
+    e = np.zeros((0, 4), np.uint8)
+    assert _same_bits(compact_array(e).expand(), e)
+
+
+def test_compact_array_non_contiguous_input():
+    rng = np.random.default_rng(6)
+    base = rng.normal(size=(20, 30, 2)).astype(np.float32)
+    base[:5] = 0
+    view = base[:, ::2]  # strided
+    assert _same_bits(compact_array(view).expand(), np.ascontiguousarray(view))
+
+
+def test_compact_array_rejects_bad_input():
+    with pytest.raises(ValueError):
+        compact_array(np.zeros(5))
+    with pytest.raises(ValueError):
+        compact_array(np.empty((2, 2), object))
+
+
+def test_pack_planes_roundtrip_mask_and_flow():
+    from recogpose_core._pipeline import _pack_planes, _unpack_planes
+
+    rng = np.random.default_rng(7)
+    field = _flow_like(rng)
+    valid = np.zeros(field.shape[:2], bool)
+    valid[9:21, 14:40] = True
+    flow = Flow(index=4, field=field, valid=valid)
+    mask = Mask(index=4, mask=np.abs(field[..., 0]) > 0.5)
+    for item in (mask, flow, Flow(index=2, field=field)):
+        back = _unpack_planes(pickle.loads(pickle.dumps(_pack_planes(item))))
+        assert type(back) is type(item) and back.index == item.index
+        if isinstance(item, Mask):
+            assert _same_bits(back.mask, item.mask)
+        else:
+            assert _same_bits(back.field, item.field)
+            assert (back.valid is None) == (item.valid is None)
+            if item.valid is not None:
+                assert _same_bits(back.valid, item.valid)
+    assert _pack_planes(None) is None and _unpack_planes(None) is None
+
+
+def test_registered_image_matches_the_written_out_projection():
+    rng = np.random.default_rng(8)
+    joints = rng.normal(size=(3, 20, 3))
+    reg = np.array([41.7, 300.25, 211.5])
+    s, tx, ty = reg
+    ref = np.stack([tx + s * joints[..., 0], ty - s * joints[..., 1]], axis=-1)
+    assert _same_bits(registered_image(joints, reg), ref)
+    # float32 registration and joints (a pool's dtype): the same bits as the two expressions
+    j32, r32 = joints[0].astype(np.float32), reg.astype(np.float32)
+    out = np.empty((20, 2), np.float64)
+    out[:, 0] = r32[1] + r32[0] * j32[:, 0]
+    out[:, 1] = r32[2] - r32[0] * j32[:, 1]
+    got = np.empty((20, 2), np.float64)
+    got[:] = registered_image(j32, r32)
+    assert _same_bits(got, out)
