@@ -7,6 +7,7 @@ nothing of plugins or configs itself.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 import multiprocessing
 import os
@@ -589,9 +590,42 @@ def _unpack_planes(packed):
     """The :class:`Mask` or :class:`Flow` of :func:`_pack_planes`' tuple (fresh numpy buffers)."""
     if not isinstance(packed, tuple):
         return packed
+
+    def frozen(c):  # a fresh array, read-only: the dataclass then keeps it instead of copying it
+        a = c.expand()
+        a.flags.writeable = False
+        return a
+
     if packed[0] == "mask":
-        return Mask(index=packed[1], mask=packed[2].expand())
-    return Flow(index=packed[1], field=packed[2].expand(), valid=None if packed[3] is None else packed[3].expand())
+        return Mask(index=packed[1], mask=frozen(packed[2]))
+    return Flow(index=packed[1], field=frozen(packed[2]), valid=None if packed[3] is None else frozen(packed[3]))
+
+
+_IMMUTABLE = (int, float, complex, str, bytes, bool, type(None))
+
+
+def _fresh_copy(obj):
+    """``copy.deepcopy(obj)`` for the items of a front process, without its per-object Python
+    overhead: numpy arrays copied into fresh buffers (``ndarray.copy``, as ``deepcopy`` does),
+    tuples, lists and dicts rebuilt, dataclass instances shallow-copied with their fields
+    copied in turn, immutable scalars shared; anything else goes through ``copy.deepcopy``."""
+    if isinstance(obj, _IMMUTABLE):
+        return obj
+    if isinstance(obj, np.ndarray):
+        return obj.copy(order="K") if obj.dtype != object else copy.deepcopy(obj)
+    if type(obj) is tuple:
+        return tuple(_fresh_copy(x) for x in obj)
+    if type(obj) is list:
+        return [_fresh_copy(x) for x in obj]
+    if type(obj) is dict:
+        return {k: _fresh_copy(v) for k, v in obj.items()}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type) and not hasattr(obj, "__slots__"):
+        out = copy.copy(obj)
+        for f in dataclasses.fields(obj):
+            if f.name in obj.__dict__:
+                object.__setattr__(out, f.name, _fresh_copy(obj.__dict__[f.name]))
+        return out
+    return copy.deepcopy(obj)
 
 
 def _put_unless_stopped(q, item, stop: threading.Event) -> bool:
@@ -760,7 +794,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                     # fresh numpy buffers: an unpickled array lies inside its pickle's bytes, at another
                     # offset from a 64-byte boundary than numpy's own allocation, and numpy's SIMD
                     # reductions (sums over a mask, a flow field) may then add in another order
-                    yield copy.deepcopy(it)
+                    yield _fresh_copy(it)
                 elif tag == "done":
                     ended = True
                     if into is not None:

@@ -79,14 +79,27 @@ def compact_array(a: np.ndarray) -> CompactArray:
     if a.dtype.hasobject:
         raise ValueError("compact_array needs a fixed-size dtype, not object")
     h, w = a.shape[:2]
-    raw = np.ascontiguousarray(a).view(np.uint8).reshape(h, -1) if a.size else np.zeros((h, 0), np.uint8)
-    rows = np.flatnonzero(raw.any(axis=1))
+    a = np.ascontiguousarray(a)
+    pixel = a.dtype.itemsize * int(np.prod(a.shape[2:], dtype=np.int64))  # bytes per (y, x) cell
+    # nonzero tests on the widest unsigned words that tile a row (rows) or a cell (columns)
+    rows = np.zeros(0, np.int64)
+    if a.size:
+        rows = np.flatnonzero(np.bitwise_or.reduce(a.view(_word(w * pixel)).reshape(h, -1), axis=1))
     if rows.size == 0:
         box = (0, 0, 0, 0)
         data = np.zeros((0,), np.uint8)
     else:
-        cols = np.flatnonzero(raw[rows[0]:rows[-1] + 1].any(axis=0).reshape(w, -1).any(axis=1))
+        band = a[rows[0]:rows[-1] + 1].view(_word(pixel)).reshape(rows[-1] + 1 - rows[0], w, -1)
+        cols = np.flatnonzero(np.bitwise_or.reduce(np.bitwise_or.reduce(band, axis=0), axis=1))
         box = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
         crop = a[box[0]:box[1], box[2]:box[3]]
         data = np.packbits(crop.reshape(-1).view(np.uint8)) if a.dtype == np.bool_ else np.ascontiguousarray(crop)
     return CompactArray(shape=tuple(int(d) for d in a.shape), dtype=a.dtype.str, box=box, data=data)
+
+
+def _word(nbytes: int) -> np.dtype:
+    """The widest unsigned integer dtype (<= 8 bytes) whose size divides ``nbytes``."""
+    for size in (8, 4, 2):
+        if nbytes % size == 0:
+            return np.dtype(f"u{size}")
+    return np.dtype(np.uint8)

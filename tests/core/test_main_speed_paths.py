@@ -120,3 +120,22 @@ def test_registered_image_matches_the_written_out_projection():
     got = np.empty((20, 2), np.float64)
     got[:] = registered_image(j32, r32)
     assert _same_bits(got, out)
+
+
+def test_fresh_copy_equals_deepcopy():
+    import copy
+
+    from recogpose_core import Boundary
+    from recogpose_core._pipeline import _fresh_copy, _pack_planes
+    from recogpose_core._video import WorkingScale
+
+    rng = np.random.default_rng(9)
+    b = Boundary(contour=rng.integers(0, 50, (12, 2)).astype(np.int32), chain=rng.integers(0, 8, 12).astype(np.uint8),
+                 points=rng.random((5, 2)).astype(np.float32))
+    m = Mask(index=3, mask=rng.random((9, 7)) > 0.5)
+    item = pickle.loads(pickle.dumps((3, None, _pack_planes(m), b, [1.5, {"a": np.arange(3.0)}], None,
+                                      WorkingScale((20, 30), (10, 15)), 0.25)))
+    ref, got = copy.deepcopy(item), _fresh_copy(item)
+    assert pickle.dumps(ref) == pickle.dumps(got)
+    assert got[3].points is not item[3].points and got[3].points.flags.owndata
+    assert _same_bits(got[3].contour, item[3].contour) and got[6] == item[6]
