@@ -219,7 +219,10 @@ def track_frames(
         selection, boundary, flow) runs, frames ahead of features, retrieval and chain
         (:data:`FRONT_DEPTH` with a process, 2 with a thread): ``"process"`` (default) a forked worker process (:func:`run_ahead_process`; the
         graph cut and much of the segmenter hold the GIL, so a thread does not give the back
-        half a core of its own), ``"thread"`` a second thread (:func:`run_ahead`), ``"off"`` in
+        half a core of its own), which also describes and retrieves each person frame (the
+        features and the retriever need only its observation and the previous pool; the pool
+        comes back with the mask), so that this process has only the chain, the refiner and the
+        outputs left, ``"thread"`` a second thread (:func:`run_ahead`), ``"off"`` in
         line. The results are the same bits in all three. ``frames`` are read (decoded and
         resized to the working size) in this process, in a thread, and sent to the worker;
         ``background`` is read here before the fork (its first ``n_model_frames``). Side effects
@@ -346,14 +349,36 @@ def track_frames(
             chunks.append(concat_rows(rows, fps=fps))
             rows.clear()
 
+    def describe_retrieve(mask, boundary, flow, previous):
+        """Features and retrieval of a person frame: ``(descriptors, pool)``."""
+        t = time.perf_counter()
+        # library flows span one library frame (1 / library fps): describe the observed
+        # flow at that rate so the flow features compare like with like
+        lib_flow = flow
+        if flow is not None and abs(rate - 1.0) > 1e-9:
+            lib_flow = Flow(index=flow.index, field=flow.field * np.float32(rate), valid=flow.valid)
+        base = Observation(index=mask.index, mask=mask, boundary=boundary, flow=lib_flow)
+        desc = {name: feat.describe(base) for name, feat in stages.features.items()}
+        obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
+        timings["features"] += time.perf_counter() - t
+        t = time.perf_counter()
+        pool = stages.retriever.retrieve(obs, library, features=stages.features, previous=previous)
+        timings["retrieve"] += time.perf_counter() - t
+        return desc, pool
+
     seen = [0]  # frames the segmenter has handed out
     keep_frames = front != "process" or on_mask is not None or checkpoint is not None
     pack = _pack_planes if front == "process" else (lambda x: x)
+    # with a front process, features and retrieval run there too (they need only the frame's
+    # observation and the previous pool): the two processes then share the per-frame work
+    # about evenly instead of this one doing everything after the flow
+    retrieve_ahead = front == "process"
 
     def front_items(src):
         """Segment, select the target, then (person frames) boundary and flow, of the frames
         of :func:`scaled`: ``(consumed, frame, mask, boundary, flow, chosen, scale, read_at)``."""
         prev = prev_frame
+        previous = prev_pool  # retrieve_ahead: the pool of the last person frame (the checkpoint's on resume)
         t0 = time.perf_counter()
         if background is None:
             masks = stages.segmenter.segment(tee(src))
@@ -388,17 +413,24 @@ def track_frames(
                 t = time.perf_counter()
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
+            back = None  # retrieve_ahead: (descriptors, pool) of a person frame
+            if retrieve_ahead:
+                if boundary is None:
+                    previous = None  # recovery: global search on the next person frame
+                else:
+                    back = describe_retrieve(mask, boundary, flow, previous)
+                    previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
             yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
-                   read_at.pop(frame.index, None))
+                   read_at.pop(frame.index, None), back)
             prev = frame
             t0 = time.perf_counter()
 
     def front_state() -> dict:
         """What the front half leaves behind (sent back by a front process when it ends)."""
-        return {"segment": timings["segment"], "flow": timings["flow"], "seen": seen[0],
-                "target": None if target is None else target.describe()}
+        return {"segment": timings["segment"], "flow": timings["flow"], "features": timings["features"],
+                "retrieve": timings["retrieve"], "seen": seen[0], "target": None if target is None else target.describe()}
 
     consumed = skip
     front_end: dict = {}
@@ -415,7 +447,7 @@ def track_frames(
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
         items = front_items(scaled(frame_iter))
-    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read in items:
+    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back in items:
         if front == "process":
             mask, flow = _unpack_planes(mask), _unpack_planes(flow)
         if not scale:  # a front process found it
@@ -435,19 +467,8 @@ def track_frames(
             reports.append(FrameReport(mask.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
             prev_pool = None  # recovery: global search on the next person frame
         else:
-            t = time.perf_counter()
-            # library flows span one library frame (1 / library fps): describe the observed
-            # flow at that rate so the flow features compare like with like
-            lib_flow = flow
-            if flow is not None and abs(rate - 1.0) > 1e-9:
-                lib_flow = Flow(index=flow.index, field=flow.field * np.float32(rate), valid=flow.valid)
-            base = Observation(index=mask.index, mask=mask, boundary=boundary, flow=lib_flow)
-            desc = {name: feat.describe(base) for name, feat in stages.features.items()}
+            desc, pool = back if back is not None else describe_retrieve(mask, boundary, flow, prev_pool)
             obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
-            timings["features"] += time.perf_counter() - t
-            t = time.perf_counter()
-            pool = stages.retriever.retrieve(obs, library, features=stages.features, previous=prev_pool)
-            timings["retrieve"] += time.perf_counter() - t
             t = time.perf_counter()
             refined = stages.refiner.observe(obs)
             timings["refine"] += time.perf_counter() - t
@@ -480,6 +501,7 @@ def track_frames(
         t0 = time.perf_counter()
     if front == "process":
         timings["segment"], timings["flow"], seen[0] = front_end["segment"], front_end["flow"], front_end["seen"]
+        timings["features"], timings["retrieve"] = front_end["features"], front_end["retrieve"]
     front_target = front_end["target"] if front == "process" else (None if target is None else target.describe())
     if not reports:
         from ._errors import InputError
