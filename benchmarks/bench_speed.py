@@ -332,7 +332,8 @@ def per_frame_ms(rec: dict, stage: str, kind: str = "cpu") -> float:
     return 1000.0 * rec[f"stage_{kind}_s"].get(stage, 0.0) / max(rec["n_frames"], 1)
 
 
-FRONT_STAGES = ("segment", "flow", "startup_fit")  # in the front process with front="process"
+# in the front process with front="process" (track_frames runs features and retrieval there too)
+FRONT_STAGES = ("segment", "flow", "features", "retrieve", "startup_fit")
 
 
 def other_cpu_ms(rec: dict, side: str = "all") -> float:
@@ -340,8 +341,8 @@ def other_cpu_ms(rec: dict, side: str = "all") -> float:
 
     ``side``: ``"all"`` (every process), or with the front half in a process (``front=
     "process"``) ``"main"`` (the tracking process: decoding in its reader thread, the hand-offs,
-    the refiner, outputs) or ``"front"`` (the front process: boundaries, target selection, its
-    hand-offs); NaN when the run has no such split.
+    the refiner, outputs) or ``"front"`` (the front process, which also describes and
+    retrieves: boundaries, target selection, its hand-offs); NaN when the run has no such split.
     """
     st = rec["stage_cpu_s"]
     if side == "all":
