@@ -139,3 +139,20 @@ def test_fresh_copy_equals_deepcopy():
     assert pickle.dumps(ref) == pickle.dumps(got)
     assert got[3].points is not item[3].points and got[3].points.flags.owndata
     assert _same_bits(got[3].contour, item[3].contour) and got[6] == item[6]
+
+
+def test_bench_speed_other_split_by_process():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    from bench_speed import other_cpu_ms
+
+    rec = {"front": "process", "n_frames": 10, "cpu_s": 3.0, "main_cpu_s": 1.2, "front_cpu_s": 1.8,
+           "stage_cpu_s": {"segment": 0.5, "flow": 0.1, "features": 0.05, "retrieve": 0.25, "startup_fit": 0.7,
+                           "chain": 0.6, "smooth": 0.1}}
+    assert other_cpu_ms(rec) == pytest.approx(70.0)
+    assert other_cpu_ms(rec, "main") == pytest.approx(50.0)    # 1.2 - chain - smooth
+    assert other_cpu_ms(rec, "front") == pytest.approx(20.0)   # 1.8 - segment, flow, features, retrieve, fit
+    rec_thread = dict(rec, front="thread")
+    assert np.isnan(other_cpu_ms(rec_thread, "main"))
