@@ -720,6 +720,7 @@ def main(argv=None) -> int:
                 print(f"{case.name} {preset} {fmt_len(length)} front={front}: {rec['n_frames'] / rec['wall_s']:.1f} frames/s, "
                       f"{1000 * rec['cpu_s'] / rec['n_frames']:.1f} CPU ms/frame, load {rec['load_mean']:.1f}"
                       + (" (busy)" if rec["busy"] else ""), flush=True)
+                print("record " + json.dumps(rec, default=float), flush=True)  # every measurement, for other tables
     reps: dict[str, list[dict]] = {}
     if args.chain_repeats > 0:
         case = parse_case(args.chain_case)
