@@ -376,7 +376,8 @@ def track_frames(
 
     def front_items(src):
         """Segment, select the target, then (person frames) boundary and flow, of the frames
-        of :func:`scaled`: ``(consumed, frame, mask, boundary, flow, chosen, scale, read_at)``."""
+        of :func:`scaled`: ``(consumed, frame, mask, boundary, flow, chosen, scale, read_at, back)``,
+        ``back`` the ``(descriptors, pool)`` of a person frame when ``retrieve_ahead`` (else None)."""
         prev = prev_frame
         previous = prev_pool  # retrieve_ahead: the pool of the last person frame (the checkpoint's on resume)
         t0 = time.perf_counter()
