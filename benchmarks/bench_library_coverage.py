@@ -17,6 +17,12 @@ stage's time per frame (``TrackingResult.timings``, wall) (it grows with the lib
     python benchmarks/bench_library_coverage.py [--cache /work/cache] [--held-out 07 02 127]
 
 Writes ``docs/bench/library_coverage.md`` (``--doc``).
+
+``--replay`` is the fast check of the chain's additions on the same unseen subjects: the
+``preset`` library only, the front half of ``recogpose`` run once per test clip and cached
+(``bench_refine.capture``), then the chain, the refiner and the smoother re-run for each of
+:data:`REPLAY_VARIANTS` (candidate blending, docs/chaining.md). It writes
+``docs/bench/library_coverage_replay.md`` (``--doc``).
 """
 
 from __future__ import annotations
@@ -52,6 +58,15 @@ TEST_TRIALS = {
     "127": (("127_03", 24, 0.3, 2.0), ("127_04", 25, 1.0, 2.0)),
 }
 JOINTS = ("head", "l_wrist", "r_wrist", "l_knee", "r_knee", "l_ankle", "r_ankle")
+#: ``--replay``: variant -> chainer param overrides of the ``recogpose`` preset (its refiner and smoother)
+REPLAY_VARIANTS = {
+    "no blend": {"blend_temperature": 0.0},
+    "recogpose": {},
+    "blend T300 r12": {"blend_temperature": 300.0, "blend_radius_cm": 12.0},
+    "blend T1e6 r12": {"blend_temperature": 1e6, "blend_radius_cm": 12.0},
+    "blend T1000 r8": {"blend_temperature": 1000.0, "blend_radius_cm": 8.0},
+    "blend T1000 r20": {"blend_temperature": 1000.0, "blend_radius_cm": 20.0},
+}
 
 
 def subject_of(clip: str) -> str:
@@ -100,8 +115,12 @@ def main(argv=None) -> int:
     ap.add_argument("--held-out", nargs="+", default=list(TEST_TRIALS), metavar="SUBJECT",
                     help=f"subjects to test on, one at a time (default {' '.join(TEST_TRIALS)})")
     ap.add_argument("--workers", type=int, default=2, help="processes for library builds")
-    ap.add_argument("--doc", default=str(REPO / "docs" / "bench" / "library_coverage.md"))
+    ap.add_argument("--doc", default=None, help="output page (default docs/bench/library_coverage.md, "
+                    "or library_coverage_replay.md with --replay)")
+    ap.add_argument("--replay", action="store_true", help="the preset library only; the chain's variants replayed "
+                    "on cached front halves (REPLAY_VARIANTS)")
     args = ap.parse_args(argv)
+    args.doc = args.doc or str(REPO / "docs" / "bench" / ("library_coverage_replay.md" if args.replay else "library_coverage.md"))
     unknown = [s for s in args.held_out if s not in TEST_TRIALS]
     if unknown:
         ap.error(f"no test trials for subject(s) {', '.join(unknown)}; choose from {', '.join(TEST_TRIALS)}")
@@ -110,6 +129,8 @@ def main(argv=None) -> int:
     catalog = load_catalog()
     density = load_preset("table2-i").library
     runner = Runner(cache, cache / "mocap_sources", workers=args.workers, rerun=False, progress=False)
+    if args.replay:
+        return replay(args, argv, runner=runner, catalog=catalog, density=density, t0=t0, load0=load0)
     results = {s: measure(s, density=density, runner=runner, catalog=catalog, cache=cache) for s in args.held_out}
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
@@ -159,6 +180,71 @@ skeleton (`synthesize_clip`, `subject_scale = 1`), tracked with preset `recogpos
 """
     write_bytes_atomic(Path(args.doc), text.encode("utf-8"))
     print(f"wrote {args.doc}")
+
+
+def replay(args, argv, *, runner: Runner, catalog, density, t0: float, load0) -> int:
+    """``--replay``: the chain's variants on cached front halves of the held-out subjects' clips."""
+    from bench_refine import Clip, capture, run_variant
+
+    c0 = time.process_time()
+    cols = [rc.HUMANEVA_JOINTS.index(j) for j in JOINTS]
+    base = load_preset("recogpose")
+    rows, pooled = [], {v: [] for v in REPLAY_VARIANTS}
+    for subject in args.held_out:
+        entries = ensure_test_clips(runner.suite_dir, TEST_TRIALS[subject])
+        label, clips = library_rows(subject)[0]
+        cfg = base.model_copy(update={"library": density.model_copy(
+            update={"clips": clips, "renderer": StageTable(**ASF_RASTER), "skeleton": "cmu_asf"})})
+        cfg._source = f"recogpose, library {label} without {subject}"
+        cfg = resolve_config(cfg, catalog)
+        res = {v: [] for v in REPLAY_VARIANTS}
+        for e in entries:
+            clip = Clip(e.name, runner.suite_dir / e.name, clips, "60")
+            data, lib, gt = capture(runner, cfg, clip)
+            chained: dict = {}
+            for v, over in REPLAY_VARIANTS.items():
+                out = run_variant(runner, cfg, data, lib, gt, over, None, chained)
+                n = max(len(out.mirrored), 1)
+                res[v].append((out.ev, 1000 * out.chain_cpu / n))
+                print(f"{subject} {e.name} {v}: {np.nanmean(out.ev.error_3d_cm):.2f} cm", flush=True)
+        for v, evs in res.items():
+            e3 = np.concatenate([ev.error_3d_cm[np.isfinite(ev.error_3d_cm)] for ev, _ in evs])
+            e2 = np.concatenate([ev.error_2d_px[np.isfinite(ev.error_2d_px)] for ev, _ in evs])
+            pj = np.nanmean([ev.per_joint_3d_cm for ev, _ in evs], axis=0)
+            ms = float(np.mean([m for _, m in evs]))
+            pooled[v].append((e3.mean(), e2.mean(), float(np.mean(e3 > 10)), pj))
+            rows.append([subject, v, f"{e3.mean():.2f}", f"{np.median(e3):.2f}", f"{100 * np.mean(e3 > 10):.0f}%",
+                         f"{e2.mean():.2f}", f"{pj.max():.1f}", f"{ms:.1f}"] + [f"{pj[c]:.1f}" for c in cols])
+    summary = md_table(["variant", "mean of subject means, 3D cm", "2D px", "> 10 cm", "worst joint (mean over subjects) cm"],
+                       [[v, f"{np.mean([p[0] for p in ps]):.2f}", f"{np.mean([p[1] for p in ps]):.2f}",
+                         f"{100 * np.mean([p[2] for p in ps]):.0f}%", f"{np.mean([p[3] for p in ps], axis=0).max():.1f}"]
+                        for v, ps in pooled.items()])
+    table = md_table(["subject", "variant", "3D cm mean", "median", "> 10 cm", "2D px", "worst joint cm",
+                      "chain CPU ms/frame"] + list(JOINTS), rows)
+    cmd = "python benchmarks/bench_library_coverage.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
+    variants = "; ".join(f"`{v}` = {over or 'the preset as shipped'}" for v, over in REPLAY_VARIANTS.items())
+    text = f"""# Candidate blending on unseen subjects (replay of the coverage benchmark's clips)
+
+`{cmd}`: {(time.perf_counter() - t0) / 60:.1f} min wall, {(time.process_time() - c0) / 60:.1f} min CPU (this
+process; front halves cached under `bench_refine/` are reused), load average {load0[0]:.2f} at the start and
+{os.getloadavg()[0]:.2f} at the end; {machine()}.
+
+The `preset` library of docs/bench/library_coverage.md (the `recogpose` trials without the held-out
+subject; `raster`, d_L = {density.d_l:g} units, {density.n_views} views, `cmu_asf`), the held-out subject's
+clips on its own skeleton. The front half of `recogpose` runs once per clip; the chain (one BLAS thread),
+the refiner and the smoother re-run per variant. Errors after smoothing, frames pooled over the subject's
+clips; per joint: mean of the clip means. Variants: {variants} (chainer params, docs/chaining.md).
+## Summary
+
+{summary}
+
+## Per subject
+
+{table}
+"""
+    write_bytes_atomic(Path(args.doc), text.encode("utf-8"))
+    print(text)
+    return 0
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from recogpose_core.chain import FORBIDDEN, viterbi2
 
 from recogpose_plugins.smoothing import valid_runs
 
+from ._blend import BlendStream, blend_chain, travel_costs_of, with_leg_swaps, with_registration
 from ._swaps import SwapStream, repair_leg_swaps
 
 __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
@@ -117,6 +118,17 @@ class MomentumViterbiParams(StageParams):
         description="the leg-order cue counts only overlap points where the visible and the hidden leg's predicted "
         "flows differ by more than this, fraction of the silhouette height per frame",
     )
+    blend_temperature: float = Field(
+        0.0, ge=0, le=1e6,
+        description="not in the paper: each chained pose is the mean of the consistent candidates of its pool weighted "
+        "by exp(-local cost / this), the chain's own terms with the neighbours' choices (plugins/chaining/_blend.py), "
+        "in Q_frame units (percent of the body's height); 0 = the chosen candidate alone (the paper's chain)",
+    )
+    blend_radius_cm: float = Field(
+        8.0, gt=0, le=100,
+        description="largest mean joint distance (cm) from the chosen pose of a blended candidate (same mirror branch "
+        "and sides of legs and arms besides)",
+    )
 
 
 class MomentumViterbi(Chainer):
@@ -172,6 +184,11 @@ class MomentumViterbi(Chainer):
         joints = None
         if model is not None and self.params.swap_repair:
             joints, diag["leg_swap"] = model.post_chain(pools, choice, fps=fps, samples=samples)
+        if model is not None and self.params.blend_temperature > 0:  # on the chain's choices; the repair's sides kept
+            pools, blended, diag["blend_n"], diag["blend_cm"] = blend_chain(
+                model, pools, samples, choice, diag, fps=fps, temperature=self.params.blend_temperature,
+                radius_cm=self.params.blend_radius_cm)
+            joints = with_leg_swaps(blended, diag.get("leg_swap"))
         return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))], joints=joints)
 
 
@@ -224,6 +241,14 @@ class ChainStream:
         self.repair = bool(chainer.params.swap_repair)
         self.chain_lag = lag_frames if lag_frames is None or not self.repair else lag_frames - lag_frames // 2
         self.repair_lag = None if lag_frames is None or not self.repair else lag_frames // 2
+        # candidate blending waits for the next two chained frames, beside the repair (or out of the chain's lag)
+        self.blend = chainer.params.blend_temperature > 0
+        self.blend_look = 2 if lag_frames is None else min(2, self.repair_lag if self.repair else lag_frames)
+        if self.blend and lag_frames is not None and not self.repair:
+            self.chain_lag = lag_frames - self.blend_look
+        self.blender: BlendStream | None = None
+        self.blend_rows: list = []  # rows waiting for their blend, and blends waiting for their row
+        self.blended: list = []
         self.swaps: SwapStream | None = None
         self.held: dict[int, tuple[CandidatePool, dict, bool]] = {}  # chained frames waiting for the repair
         self.order_samples: dict[int, FlowSamples] = {}  # the leg-order cue's samples of the frames not yet chained
@@ -242,6 +267,8 @@ class ChainStream:
         if self.segment is not None:
             self.model = _ChainModel(library, self.chainer.params)
             self.segment.attach(self.model)
+            if self.blender is not None:
+                self.blender.attach(self.model)
             if self.swaps is not None:
                 self.swaps.attach(**self.model.swap_inputs())
 
@@ -258,6 +285,11 @@ class ChainStream:
             with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
                 self.model = self.model or _ChainModel(self.library, self.chainer.params)
             self.segment = _SegmentStream(self.model, fps=self.fps, lag_frames=self.chain_lag)
+            if self.blend:
+                p = self.chainer.params
+                self.segment.blend_ctx = []
+                self.blender = BlendStream(self.model, fps=self.fps, temperature=p.blend_temperature,
+                                           radius_cm=p.blend_radius_cm, lookahead=self.blend_look)
             if self.repair:
                 p = self.chainer.params
                 self.swaps = SwapStream(**self.model.swap_inputs(), lambda_1=p.lambda_1,
@@ -277,7 +309,7 @@ class ChainStream:
             return []
         with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
             rows = self._rows(self.segment.push(None, None), end=True)
-        self.segment = self.swaps = None
+        self.segment = self.swaps = self.blender = None
         self.order_samples.clear()
         return rows
 
@@ -303,6 +335,8 @@ class ChainStream:
                 sub, diag, chain_exact = self.held.pop(g)
                 decided.append((sub, {**diag, "leg_swap": np.array([float(legs_swapped)])}, exact and chain_exact,
                                 joints[None]))
+        if self.blender is not None:
+            decided = self._blended(out, decided, end=end)
         rows = []
         for sub, diag, exact, joints in decided:
             self.n_exact += exact
@@ -311,9 +345,29 @@ class ChainStream:
                                          frame_index=[sub.index], joints=joints))
         return rows
 
+    def _blended(self, out, decided, *, end: bool) -> list:
+        """The decided rows (``(sub, diag, exact, joints)``) whose blend is known, with the blended pose
+        (and the repair's leg sides) and registration; the others wait (:class:`~._blend.BlendStream`)."""
+        for sub, diag, exact in out:  # the chained frames, in order, with the context _decided kept
+            pool, c, smp = self.segment.blend_ctx.pop(0)
+            self.blended += self.blender.push(pool, c, smp, travel_costs_of(self.model, pool, float(diag["approach"][0]),
+                                                                            float(diag["lateral"][0])))
+        if end:
+            self.blended += self.blender.finish()
+        self.blend_rows += decided
+        n = min(len(self.blend_rows), len(self.blended))
+        ready = []
+        for (sub, diag, exact, _), b in zip(self.blend_rows[:n], self.blended[:n]):
+            joints = with_leg_swaps(b.joints[None], diag.get("leg_swap"))
+            diag = {**diag, "blend_n": np.array([b.n_effective]), "blend_cm": np.array([b.shift_cm])}
+            ready.append((with_registration(sub, 0, b.registration), diag, exact, joints))
+        del self.blend_rows[:n], self.blended[:n]
+        return ready
+
     def _invalid(self, index: int) -> PoseTrack:
         keys = ("q_frame", "q_mom", "q_flow", "q_travel", "approach", "lateral", "pool_size")
         keys += ("leg_swap",) if self.repair else ()
+        keys += ("blend_n", "blend_cm") if self.blend else ()
         model = self.model or _ChainModel.empty(self.library, self.chainer.params)
         return model.track([None], np.array([-1]), fps=self.fps, diagnostics={k: np.full(1, np.nan) for k in keys},
                            frame_index=[index])
@@ -343,6 +397,7 @@ class _SegmentStream:
         self.final: dict[int, int] = {}
         self.solver = OnlineViterbi2(check_every=1)
         self.n_arrived = self.n_pushed = self.n_emitted = self.n_final = 0
+        self.blend_ctx: list | None = None  # set by ChainStream when blending: (pool, choice, sample) per decided frame
         self.attach(model)
 
     def __getstate__(self):
@@ -426,6 +481,8 @@ class _SegmentStream:
         pool = self.pools[g]
         sub = _subpool(pool, int(c))
         self.chosen[g] = sub
+        if self.blend_ctx is not None:  # candidate blending: the full pool of the decided frame
+            self.blend_ctx.append((pool, int(c), self.samples[g]))
         nan = float("nan")
         if self.prior:
             a, u = self.rates[g]
