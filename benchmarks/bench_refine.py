@@ -11,12 +11,15 @@ variant's chain and refinement CPU times are measured alone. Variants:
 * ``main``: the ``recogpose`` chainer without this benchmark's additions;
 * ``+ rate``: the motion terms at the library's frame spacing (``rate_normalize``);
 * ``+ swaps only``: the leg-side repair (``swap_repair``) alone;
-* ``chained``: both, without the refiner (``[refiner] plugin = "none"``);
-* ``recogpose``: the preset as shipped (both, and ``silhouette_fit``);
+* ``chained``: both, without candidate blending and the refiner (``[refiner] plugin = "none"``);
+* ``no blend``: the preset without candidate blending (``blend_temperature = 0``);
+* ``blend, no refiner``: the preset's chain (both, and candidate blending), no refiner;
+* ``recogpose``: the preset as shipped (both, candidate blending and ``silhouette_fit``);
+* ``blend T.. r..``: the preset with another blending temperature / radius;
 * ``refine (shift)``: the preset with the refiner's ``lift = "shift"`` (the 3D joints shifted by the
   2D displacements instead of the bones turned);
-* ``+ order cue xW``: the preset with the leg-order flow cue in the leg-side repair
-  (``swap_order_weight = W``; plugins/chaining/_leg_order.py).
+* ``+ order cue x300``: the preset with the leg-order flow cue in the leg-side repair
+  (``swap_order_weight = 300``; plugins/chaining/_leg_order.py).
 
 It also measures the ceiling of side swaps on the ``recogpose`` tracks (:func:`swap_ceiling`): per
 frame, whether the output with its legs', arms' or whole body's sides exchanged is closer to the
@@ -68,20 +71,26 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CLIPS = ("walk_05_h045", "walk_01_h000", "run_01_h150")
 RATES = (60, 30, 25)
 #: chainer params switched off in each variant (the rest as in the ``recogpose`` preset)
-OFF = {"rate_normalize": False, "swap_repair": False}
+OFF = {"rate_normalize": False, "swap_repair": False, "blend_temperature": 0.0}
 NONE = ("none", {})
+NO_BLEND = {"blend_temperature": 0.0}
 #: variant -> (chainer param overrides, (refiner plugin, refiner params))
 VARIANTS = {
     "main": (dict(OFF), NONE),
     "+ rate": ({**OFF, "rate_normalize": True}, NONE),
     "+ swaps only": ({**OFF, "swap_repair": True}, NONE),
-    "chained": ({}, NONE),
+    "chained": (dict(NO_BLEND), NONE),
+    "no blend": (dict(NO_BLEND), None),  # the preset without candidate blending (the preset before it)
+    "blend, no refiner": ({}, NONE),
     "recogpose": ({}, None),  # None: the preset's [refiner] table
     "refine (shift)": ({}, ("silhouette_fit", {"lift": "shift"})),
-    # the leg-order flow cue in the leg-side repair (off in the preset: see the notes), at two weights
+    # candidate blending's temperature and radius around the preset's (T 1000, 12 cm): not a knife edge
+    "blend T100 r12": ({"blend_temperature": 100.0}, None),
+    "blend T1e6 r12": ({"blend_temperature": 1e6}, None),
+    "blend T1000 r8": ({"blend_radius_cm": 8.0}, None),
+    "blend T1000 r20": ({"blend_radius_cm": 20.0}, None),
+    # the leg-order flow cue in the leg-side repair (off in the preset: see the notes)
     "+ order cue x300": ({"swap_order_weight": 300.0}, None),
-    "+ order cue x1000": ({"swap_order_weight": 1000.0}, None),
-    "+ order cue x300 gated": ({"swap_order_weight": 300.0, "swap_order_radius": 0.04, "swap_order_contrast": 0.02}, None),
 }
 #: the variant whose tracks the swap ceiling is measured on
 CEILING_OF = "recogpose"
@@ -287,18 +296,21 @@ def _per_joint(results, keys):
 def report(clips, results, rates, names, *, cmd, wall, cpu, load, agreement) -> str:
     variants = list(VARIANTS)
     labels = sorted({c.fps_label for c in clips}, key=lambda s: (not s[:2].isdigit(), -int(s.split()[0])))
-    lines = ["# After retrieval: frame rate, leg sides and limb refinement", "", f"Command: `{cmd}`", "",
+    lines = ["# After retrieval: frame rate, leg sides, candidate blending and limb refinement", "", f"Command: `{cmd}`", "",
              "Front half of the `recogpose` pipeline run once per clip (leave-one-clip-out library of the ten BVH "
              "clips, Table 2 I density, raster); the chain, the refiner and the smoother re-run per variant "
              "(docs/chaining.md, docs/refinement.md). Errors after smoothing, frames pooled. *mirrored* = frames on "
              "mirrored library entries; *chain ms* / *refine ms* = CPU ms per frame of `chain` (one BLAS thread) "
              "and of the refiner; *shift* = the refiner's mean joint displacement (px).", "",
-             "Variants: `main` = the `recogpose` chainer without `rate_normalize` and `swap_repair`; `+ rate`, "
-             "`+ swaps only` = one of them; `chained` = both, no refiner; `recogpose` = the preset as shipped (both, "
-             "and `[refiner] plugin = \"silhouette_fit\"` with its defaults); `refine (shift)` = the preset "
+             "Variants: `main` = the `recogpose` chainer without `rate_normalize`, `swap_repair` and candidate "
+             "blending; `+ rate`, `+ swaps only` = one of them; `chained` = both, no blending, no refiner; "
+             "`no blend` = the preset without candidate blending (`blend_temperature = 0`: the preset before it); "
+             "`blend, no refiner` = the preset's chain with blending, no refiner; `recogpose` = the preset as shipped "
+             "(both, blending at T 1000 / 12 cm, and `[refiner] plugin = \"silhouette_fit\"` with its defaults); "
+             "`blend T.. r..` = the preset with that blending temperature / radius (cm); `refine (shift)` = the preset "
              "with the refiner's `lift = \"shift\"` (3D joints shifted by the 2D displacements instead of the bones turned); "
-             "`+ order cue xW` = the preset with the leg-order flow cue in the leg-side repair "
-             "(`swap_order_weight = W`, docs/chaining.md; off in the preset).", ""]
+             "`+ order cue x300` = the preset with the leg-order flow cue in the leg-side repair "
+             "(`swap_order_weight = 300`, docs/chaining.md; off in the preset).", ""]
     lines += ["## Per frame rate", "",
               "| frames | variant | clips | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | 2D median px | mirrored | "
               "chain CPU ms/frame | refine CPU ms/frame | shift px |",

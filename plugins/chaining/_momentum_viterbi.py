@@ -580,8 +580,9 @@ class _ChainModel:
         of candidates ``(entry, mirrored)``.
 
         Each candidate's rows depend on it alone (row by row the same arithmetic whatever the
-        batch), so the rows of the candidates of the last three calls are kept and only the
-        others computed: successive pools share most of their candidates.
+        batch), so the rows of the candidates of the last three calls with more than one
+        candidate are kept and only the others computed: successive pools share most of their
+        candidates (the one-candidate pools of a chosen path or of candidate blending come from them).
         """
         keys = (np.asarray(entries, np.int64) * 2 + np.asarray(mirrored, bool)).tolist()
         new = sorted({k for k in keys if k not in self._rows})
@@ -593,7 +594,8 @@ class _ChainModel:
             for i, k in enumerate(new):
                 self._rows[k] = (joints[i], frames[i], com[i])
         rows = [self._rows[k] for k in keys]
-        self._recent = (self._recent + [set(keys)])[-3:]
+        if len(keys) > 1 or not self._recent:  # one-candidate pools (chosen paths, blending) do not push pools out
+            self._recent = (self._recent + [set(keys)])[-3:]
         if len(self._rows) > sum(len(r) for r in self._recent):
             keep = set().union(*self._recent)
             self._rows = {k: v for k, v in self._rows.items() if k in keep}
