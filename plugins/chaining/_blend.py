@@ -21,6 +21,7 @@ same weights, so the 2D joints are the blended pose through the blended registra
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,12 +177,6 @@ def blend_frame(model, pool: CandidatePool, chosen: int, cost: np.ndarray, *, te
     return BlendedFrame(blended, reg, float(1.0 / (ws @ ws)), shift)
 
 
-def _sub(pool: CandidatePool, c: int) -> CandidatePool:
-    sl = slice(c, c + 1)
-    return CandidatePool(index=pool.index, entries=pool.entries[sl], mirrored=pool.mirrored[sl],
-                         registration=pool.registration[sl], q_frame=pool.q_frame[sl], n_scored=pool.n_scored)
-
-
 class BlendStream:
     """The blend of one run of chained frames, fed in frame order (offline and streamed alike).
 
@@ -240,7 +235,9 @@ class BlendStream:
             res = BlendedFrame(j, pool.registration[c].copy(), 1.0, 0.0)
         else:
             lo, hi = max(0, s - 2), min(n_eff, s + 3)
-            pools = {g: (self.pools[g] if g == s else _sub(self.pools[g], self.chosen[g])) for g in range(lo, hi)}
+            from ._momentum_viterbi import _subpool
+
+            pools = {g: (self.pools[g] if g == s else _subpool(self.pools[g], self.chosen[g])) for g in range(lo, hi)}
             samples = {g: self.samples[g] for g in range(lo, hi)}
             cost = local_costs(self.model, pools, samples, s, n_eff,
                                q_travel=self.q_travel[s], fps=self.fps)
@@ -267,8 +264,7 @@ def with_registration(pool: CandidatePool, c: int, registration: np.ndarray) -> 
     """A copy of ``pool`` whose candidate ``c`` has ``registration`` (the blend's), the others unchanged."""
     reg = pool.registration.copy()
     reg[c] = registration
-    return CandidatePool(index=pool.index, entries=pool.entries, mirrored=pool.mirrored, registration=reg,
-                         q_frame=pool.q_frame, n_scored=pool.n_scored)
+    return dataclasses.replace(pool, registration=reg)
 
 
 def blend_chain(model, pools, samples, choice: np.ndarray, diagnostics: dict, *, fps: float, temperature: float,
