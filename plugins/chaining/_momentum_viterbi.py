@@ -225,6 +225,10 @@ class ChainStream:
     ``lag_frames`` every decision is exact: the streamed track is the offline track, and
     the wait is the chain's decision horizon plus ``H``.
 
+    With candidate blending (``blend_temperature > 0``, :mod:`._blend`) a decided frame waits
+    for the next two decided frames (its local cost needs their choices); the two frames are
+    taken out of the lag, so rows still come within ``lag_frames``.
+
     Memory is bounded: the undecided tail of the programme, a travel window of centroids
     and the last three frames' candidates.
     """
