@@ -322,7 +322,7 @@ class ChainStream:
         own decision when it is on."""
         seg = self.segment
         if self.swaps is None:
-            self.horizon = max(self.horizon, seg.solver.horizon)
+            self.horizon = max(self.horizon, seg.solver.horizon + (self.blend_look if self.blend else 0))
             decided = [(sub, diag, exact, None) for sub, diag, exact in out]
         else:  # each chained frame waits for its own decision: keep or exchange the legs
             swapped = []
@@ -333,7 +333,8 @@ class ChainStream:
                                            None if smp is None else (smp, sub.registration[0]))
             if end:
                 swapped += self.swaps.finish()
-            self.horizon = max(self.horizon, seg.solver.horizon + self.swaps.horizon)
+            self.horizon = max(self.horizon, seg.solver.horizon
+                               + max(self.swaps.horizon, self.blend_look if self.blend else 0))
             decided = []
             for g, joints, legs_swapped, exact in swapped:
                 sub, diag, chain_exact = self.held.pop(g)

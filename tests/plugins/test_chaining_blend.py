@@ -126,7 +126,7 @@ def test_lagged_stream_with_the_blend_keeps_the_lag_and_equals_offline_beyond_th
     pools, samples = _clip(library, 60, k=6, seed=3)
     offline = chainer.chain(pools, samples, library, fps=30.0)
     _, _, exact = _stream(chainer, library, pools, samples, lag=None)
-    lag = exact.horizon + 6 + 2  # chain horizon + travel window's future half + the blend's two frames
+    lag = exact.horizon + 6  # chain horizon with the blend's two frames + the travel window's future half
     rows, waits, _ = _stream(chainer, library, pools, samples, lag=lag)
     _same(rows, offline)
     assert max(waits) <= lag
