@@ -16,10 +16,9 @@ variant's chain and refinement CPU times are measured alone. Variants:
 * ``blend, no refiner``: the preset's chain (both, and candidate blending), no refiner;
 * ``recogpose``: the preset as shipped (both, candidate blending and ``silhouette_fit``);
 * ``blend T.. r..``: the preset with another blending temperature / radius;
-* ``refine (shift)``: the preset with the refiner's ``lift = "shift"`` (the 3D joints shifted by the
-  2D displacements instead of the bones turned);
-* ``+ order cue x300``: the preset with the leg-order flow cue in the leg-side repair
-  (``swap_order_weight = 300``; plugins/chaining/_leg_order.py).
+
+(The refiner's ``lift = "shift"`` and the leg-order flow cue's variants were measured by earlier runs of
+this script; their figures are kept in the notes of docs/bench/refine.md.)
 
 It also measures the ceiling of side swaps on the ``recogpose`` tracks (:func:`swap_ceiling`): per
 frame, whether the output with its legs', arms' or whole body's sides exchanged is closer to the
@@ -83,14 +82,11 @@ VARIANTS = {
     "no blend": (dict(NO_BLEND), None),  # the preset without candidate blending (the preset before it)
     "blend, no refiner": ({}, NONE),
     "recogpose": ({}, None),  # None: the preset's [refiner] table
-    "refine (shift)": ({}, ("silhouette_fit", {"lift": "shift"})),
     # candidate blending's temperature and radius around the preset's (T 1000, 12 cm): not a knife edge
     "blend T100 r12": ({"blend_temperature": 100.0}, None),
     "blend T1e6 r12": ({"blend_temperature": 1e6}, None),
     "blend T1000 r8": ({"blend_radius_cm": 8.0}, None),
     "blend T1000 r20": ({"blend_radius_cm": 20.0}, None),
-    # the leg-order flow cue in the leg-side repair (off in the preset: see the notes)
-    "+ order cue x300": ({"swap_order_weight": 300.0}, None),
 }
 #: the variant whose tracks the swap ceiling is measured on
 CEILING_OF = "recogpose"
@@ -307,10 +303,9 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load, agreement) -> 
              "`no blend` = the preset without candidate blending (`blend_temperature = 0`: the preset before it); "
              "`blend, no refiner` = the preset's chain with blending, no refiner; `recogpose` = the preset as shipped "
              "(both, blending at T 1000 / 12 cm, and `[refiner] plugin = \"silhouette_fit\"` with its defaults); "
-             "`blend T.. r..` = the preset with that blending temperature / radius (cm); `refine (shift)` = the preset "
-             "with the refiner's `lift = \"shift\"` (3D joints shifted by the 2D displacements instead of the bones turned); "
-             "`+ order cue x300` = the preset with the leg-order flow cue in the leg-side repair "
-             "(`swap_order_weight = 300`, docs/chaining.md; off in the preset).", ""]
+             "`blend T.. r..` = the preset with that blending temperature / radius (cm) (docs/chaining.md, "
+             "\"Candidate blending\"). The refiner's `lift = \"shift\"` and the leg-order cue's rows are in the "
+             "notes below (earlier runs).", ""]
     lines += ["## Per frame rate", "",
               "| frames | variant | clips | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | 2D median px | mirrored | "
               "chain CPU ms/frame | refine CPU ms/frame | shift px |",
@@ -382,7 +377,7 @@ NOTES: list[str] = [
     "root-relative 3D error. Its defaults (`boundary_sigma = 0.005`, `prior_sigma = 0.08`, `lift = \"direction\"`) "
     "were chosen on clips of the second set (walk_01_s7000, run_01_s7005, walk_05_s7004), never on the suite, "
     "so the second set is not held out for these three choices; the other params are as first set.",
-    "- `refine (shift)` moves the 3D joints by the 2D displacements (over the image scale): the fitted 2D lengths "
+    "- (earlier run, before candidate blending) `refine (shift)` moves the 3D joints by the 2D displacements (over the image scale): the fitted 2D lengths "
     "carry the clothing and the registration's scale, which are not the skeleton's. On the second set it loses "
     "0.3 cm in 3D to the default `lift = \"direction\"` (bones turned to the fitted directions, lengths kept); on "
     "the suite it is 0.0-0.1 cm better; the 2D is the same. `lift = \"bone_length\"` (image-plane length turned "
