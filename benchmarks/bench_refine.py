@@ -372,7 +372,7 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load, agreement) -> 
 
 #: notes on the refiner's figures
 NOTES: list[str] = [
-    "- The refiner (`recogpose` against `chained`: the same chain) moves the limb joints in the image plane "
+    "- The refiner (`no blend` against `chained`, and `recogpose` against `blend, no refiner`: the same chains) moves the limb joints in the image plane "
     "only (docs/refinement.md); the per-joint tables show where it helps in 2D and what that does to the "
     "root-relative 3D error. Its defaults (`boundary_sigma = 0.005`, `prior_sigma = 0.08`, `lift = \"direction\"`) "
     "were chosen on clips of the second set (walk_01_s7000, run_01_s7005, walk_05_s7004), never on the suite, "
