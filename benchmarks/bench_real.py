@@ -452,6 +452,316 @@ def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
             "sides": sides}
 
 
+ARM = np.array([j.split("_")[1] in ("shoulder", "elbow", "wrist") for j in LIMBS])
+LEG_FLIP = [LIMBS.index(j) for j in ("l_knee", "l_ankle", "r_knee", "r_ankle")]
+ARM_FLIP = [LIMBS.index(j) for j in ("l_elbow", "l_wrist", "r_elbow", "r_wrist")]
+
+
+def _group_sides(d1: np.ndarray, d2: np.ndarray, *, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, whether the legs' and the arms' sides are better exchanged (by more than ``margin``).
+
+    d1, d2 : (F, 12) distances of the 12 limb joints as named and with left and right exchanged.
+    Returns (legs (F,) bool, arms (F,) bool).
+    """
+    legs = d2[:, ~ARM].mean(1) < d1[:, ~ARM].mean(1) - margin
+    arms = d2[:, ARM].mean(1) < d1[:, ARM].mean(1) - margin
+    return legs, arms
+
+
+def _flips(P: np.ndarray, frames: np.ndarray, scale: np.ndarray, cols, *, margin: float = 0.05) -> np.ndarray:
+    """Frames where a 2D skeleton's left and right limbs change places from the frame before.
+
+    P : (F, 12, 2) limb joints (LIMBS order), frames (F,) their indices, scale (F,) body heights in
+    pixels, cols: the four joints compared (knees and ankles, or elbows and wrists: l, l, r, r).
+    A frame flips when matching its left joints to the previous frame's right ones (and the right
+    to the left) moves them less, by more than ``margin`` body heights summed, than keeping their
+    names: a jump of one limb onto the other's place. Only successive frames count.
+    Returns (F,) bool.
+    """
+    out = np.zeros(len(P), bool)
+    l, r = cols[:2], cols[2:]
+    for k in range(1, len(P)):
+        if frames[k] != frames[k - 1] + 1:
+            continue
+        a, b = P[k - 1], P[k]
+        keep = np.linalg.norm(b[l] - a[l], axis=1).sum() + np.linalg.norm(b[r] - a[r], axis=1).sum()
+        swap = np.linalg.norm(b[l] - a[r], axis=1).sum() + np.linalg.norm(b[r] - a[l], axis=1).sum()
+        out[k] = swap < keep - margin * scale[k]
+    return out
+
+
+def suite_reference(root: Path, python: str, cache: Path, *, rerun: bool) -> list[dict]:
+    """MediaPipe on the rendered suite, against the truth: its joint definitions and its sides.
+
+    Each clip of ``root`` (``recogpose synth --suite``) is run through ``_pose_reference.py`` on
+    crops of 1.4 body heights around the true silhouette's box (as :func:`reference` does around
+    the annotated walker). Returns per clip: name, frames, the reference's limb joints (F, 12, 2),
+    their visibility (F, 12), the true 2D limb joints (F, 12, 2) and the silhouette height (F,) px.
+    """
+    from recogpose_core.synth import load_ground_truth
+
+    items = []
+    for d in sorted(x for x in root.iterdir() if (x / "gt.json").is_file()):
+        gt = load_ground_truth(d)
+        boxes, heights = {}, {}
+        for i in range(len(gt)):
+            m = gt.mask(i).mask
+            ys, xs = np.nonzero(m)
+            if len(ys) < 50:
+                continue
+            hh = float(ys.max() - ys.min() + 1)
+            cx, cy, half = (xs.min() + xs.max()) / 2.0, (ys.min() + ys.max()) / 2.0, 0.7 * hh
+            boxes[i], heights[i] = [float(cx - half), float(cy - half), float(cx + half), float(cy + half)], hh
+        video = gt.video_path
+        key = hashlib.sha256((json.dumps(boxes) + source_digest("benchmarks/_pose_reference.py") + str(video)
+                              + str(Path(video).stat().st_size)).encode()).hexdigest()[:12]
+        out = cache / "bench_real" / "suite_reference" / f"{d.name}_{key}.npz"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if rerun or not out.is_file():
+            bpath = out.with_suffix(".boxes.json")
+            bpath.write_text(json.dumps(boxes))
+            res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
+                                  str(out)], capture_output=True, text=True)
+            if res.returncode != 0:
+                raise SystemExit(f"reference detector failed: {res.stderr.strip().splitlines()[-1:]}")
+        z = np.load(out)
+        fr = z["frames"]
+        mp = z["landmarks"][:, [MP_INDEX[j] for j in LIMBS]]
+        vis = z["visibility"][:, [MP_INDEX[j] for j in LIMBS]]
+        truth = gt.joints_2d[fr][:, [JOINTS.index(j) for j in LIMBS]]
+        items.append({"name": d.name, "frames": fr, "mp": mp, "vis": vis, "truth": truth,
+                      "height": np.array([heights[int(i)] for i in fr])})
+    return items
+
+
+def suite_reference_stats(items: list[dict]) -> dict:
+    """MediaPipe against the truth on the rendered suite (:func:`suite_reference`), in body heights.
+
+    Returns per clip and pooled: frames compared, the mean limb-joint distance as named and with
+    each limb group's sides chosen per frame, the share of frames whose legs (arms) it names the
+    other way round by more than 0.02 body heights, the frames where it flips (:func:`_flips`),
+    and pooled per joint the median offset (x, y) of the reference from the true joint (x signed
+    toward the direction of travel, y down): the two joint definitions' difference.
+    """
+    rows, offs = [], []
+    for it in items:
+        ok = np.isfinite(it["mp"]).all(axis=(1, 2)) & (it["vis"].mean(1) >= 0.5)
+        mp, tr, hh, fr = it["mp"][ok], it["truth"][ok], it["height"][ok], it["frames"][ok]
+        sw = mp[:, [LIMBS.index(SWAP[j]) for j in LIMBS]]
+        d1 = np.linalg.norm(mp - tr, axis=2) / hh[:, None]
+        d2 = np.linalg.norm(sw - tr, axis=2) / hh[:, None]
+        legs, arms = _group_sides(d1, d2, margin=0.02)
+        best = np.where(np.where(ARM[None], arms[:, None], legs[:, None]), d2, d1)
+        pick = np.where(np.where(ARM[None], arms[:, None], legs[:, None])[..., None], sw, mp)
+        pelvis = tr[:, [LIMBS.index("l_hip"), LIMBS.index("r_hip")]].mean(1)
+        travel = np.sign(np.polyfit(np.arange(len(pelvis)), pelvis[:, 0], 1)[0]) if len(pelvis) > 1 else 1.0
+        o = (pick - tr) / hh[:, None, None]
+        o[..., 0] *= travel if travel != 0 else 1.0
+        offs.append(o)
+        rows.append({"name": it["name"], "n": int(ok.sum()), "failed": int((~ok).sum()), "named": float(d1.mean()),
+                     "best": float(best.mean()), "legs": float(legs.mean()), "arms": float(arms.mean()),
+                     "flips_legs": int(_flips(mp, fr, hh, LEG_FLIP).sum()),
+                     "flips_arms": int(_flips(mp, fr, hh, ARM_FLIP).sum())})
+    o = np.concatenate(offs) if offs else np.zeros((0, 12, 2))
+    return {"clips": rows, "offset": np.median(o, axis=0) if len(o) else np.zeros((12, 2))}
+
+
+@dataclass(frozen=True)
+class Breakdown:
+    """Where the 2D disagreement with the reference comes from (:func:`error_breakdown`).
+
+    Attributes
+    ----------
+    frames : ndarray (F,) int
+    named, sides, defined, residual : ndarray (F, 12)
+        Per frame and limb joint, body heights: as named; with each limb group's sides chosen
+        per frame; then with the reference's joint-definition offset (measured on the suite)
+        taken off; then with this clip's own remaining median offset taken off as well.
+    legs, arms : ndarray (F,) bool
+        The reference names the legs (arms) the other way round (by more than the margin).
+    ref_flips, our_flips : ndarray (F,) bool
+        Frames where the reference's (the track's) legs or arms jump onto each other's place.
+    visibility : ndarray (F, 12)
+        The reference's visibility of each limb joint.
+    clip_offset : ndarray (12, 2)
+        The median offset left after the definition offset (x toward travel, y down), body heights.
+    """
+
+    frames: np.ndarray
+    named: np.ndarray
+    sides: np.ndarray
+    defined: np.ndarray
+    residual: np.ndarray
+    legs: np.ndarray
+    arms: np.ndarray
+    ref_flips: np.ndarray
+    our_flips: np.ndarray
+    visibility: np.ndarray
+    clip_offset: np.ndarray
+
+
+def error_breakdown(doc, ref: dict, walker: Walker, scale: float, definition: np.ndarray, *,
+                    margin: float = 0.02) -> Breakdown:
+    """Split the 2D disagreement of a track with the reference (as :func:`agreement` measures it)
+    into side swaps, the reference's joint definitions, a constant offset and the rest.
+
+    Parameters
+    ----------
+    definition : ndarray (12, 2)
+        The reference's median offset from the true joints on the rendered suite
+        (:func:`suite_reference_stats`), x toward the direction of travel, y down, body heights.
+    margin : float
+        A limb group counts as exchanged only when that brings it closer by more than this
+        (body heights, mean over the group), so the reference's noise is not counted as swaps.
+    """
+    idx = {j: JOINTS.index(j) for j in JOINTS}
+    fr, H, O, S, M, V = [], [], [], [], [], []
+    for f in doc["frames"]:
+        i = f["index"]
+        if i not in ref or not walker.wholly(i) or not f["valid"]:
+            continue
+        lm, vis = ref[i]
+        mp = np.array([lm[MP_INDEX[j]] for j in LIMBS])
+        if not np.isfinite(mp).all() or np.mean([vis[MP_INDEX[j]] for j in LIMBS]) < 0.5:
+            continue
+        j2 = np.array(f["joints_2d"])
+        fr.append(i)
+        H.append(walker.at(i)[2] * scale)
+        O.append([j2[idx[j]] for j in LIMBS])
+        S.append([j2[idx[SWAP[j]]] for j in LIMBS])
+        M.append(mp)
+        V.append([vis[MP_INDEX[j]] for j in LIMBS])
+    fr, H, O, S, M, V = (np.asarray(a, float) for a in (fr, H, O, S, M, V))
+    d1 = np.linalg.norm(O - M, axis=2) / H[:, None]
+    d2 = np.linalg.norm(S - M, axis=2) / H[:, None]
+    legs, arms = _group_sides(d1, d2, margin=margin)
+    choose = np.where(ARM[None], arms[:, None], legs[:, None])
+    pick = np.where(choose[..., None], S, O)
+    travel = np.array([walker.travel(i) for i in fr])
+    sign = np.where(travel < 0, -1.0, 1.0)
+    off = (M - pick) / H[:, None, None]  # the reference's joints from ours, x toward travel, y down
+    off[..., 0] *= sign[:, None]
+    sides = np.linalg.norm(off, axis=2)
+    defined = np.linalg.norm(off - definition[None], axis=2)
+    clip_offset = np.median(off - definition[None], axis=0)
+    residual = np.linalg.norm(off - definition[None] - clip_offset[None], axis=2)
+    fi = fr.astype(int)
+    ref_flips = _flips(M, fi, H, LEG_FLIP) | _flips(M, fi, H, ARM_FLIP)
+    our_flips = _flips(O, fi, H, LEG_FLIP) | _flips(O, fi, H, ARM_FLIP)
+    return Breakdown(frames=fi, named=d1, sides=sides, defined=defined, residual=residual, legs=legs, arms=arms,
+                     ref_flips=ref_flips, our_flips=our_flips, visibility=V, clip_offset=clip_offset)
+
+
+def breakdown_lines(bd: Breakdown, suite: dict | None) -> list[str]:
+    """The breakdown's tables (markdown lines)."""
+    n = len(bd.frames)
+    leg_gain = (bd.named - bd.sides)[:, ~ARM].sum() / (12 * n)
+    arm_gain = (bd.named - bd.sides)[:, ARM].sum() / (12 * n)
+    on_flip = bd.ref_flips & (bd.legs | bd.arms)
+    lines = ["| stage | mean over the 12 limb joints, body heights |", "|---|---|",
+             f"| as named (the page's figure) | {bd.named.mean():.3f} |",
+             f"| legs' sides taken as the reference has them, on the {int(bd.legs.sum())} frames where that is closer by "
+             f"more than 0.02 | {(bd.named.mean() - leg_gain):.3f} (legs' share {leg_gain:.3f}) |",
+             f"| arms' sides too, on {int(bd.arms.sum())} frames | {bd.sides.mean():.3f} (arms' share {arm_gain:.3f}) |",
+             f"| the reference's joint definitions taken off (its median offset from the truth on the rendered suite) | "
+             f"{bd.defined.mean():.3f} |",
+             f"| this clip's remaining constant offset taken off too (median per joint) | {bd.residual.mean():.3f} |", "",
+             f"Frames where the reference's own legs or arms jump onto each other's place from the frame before (its "
+             f"side flips): {int(bd.ref_flips.sum())} of {n}, of them {int(on_flip.sum())} among the frames whose sides "
+             f"are counted as exchanged above; the track's own flips: {int(bd.our_flips.sum())}.", "",
+             "| joint | as named | sides chosen | definitions off | constant off | remaining offset x, y (toward travel, down) "
+             "| reference visibility |", "|---|---|---|---|---|---|---|"]
+    for k, j in enumerate(LIMBS):
+        lines.append(f"| {j} | {bd.named[:, k].mean():.3f} | {bd.sides[:, k].mean():.3f} | {bd.defined[:, k].mean():.3f} | "
+                     f"{bd.residual[:, k].mean():.3f} | {bd.clip_offset[k, 0]:+.3f}, {bd.clip_offset[k, 1]:+.3f} | "
+                     f"{bd.visibility[:, k].mean():.2f} |")
+    lines.append("")
+    if suite is not None:
+        lines += ["The reference on the rendered suite against the truth (`suite_reference_stats`; crops of 1.4 body "
+                  "heights around the true silhouette; legs / arms *named the other way*: the exchange is closer to "
+                  "the truth by more than 0.02 body heights):", "",
+                  "| clip | frames | failures | mean as named | sides chosen | legs named the other way | arms | its "
+                  "leg / arm flips |", "|---|---|---|---|---|---|---|---|"]
+        for r in suite["clips"]:
+            lines.append(f"| {r['name']} | {r['n']} | {r['failed']} | {r['named']:.3f} | {r['best']:.3f} | "
+                         f"{r['legs']:.2f} | {r['arms']:.2f} | {r['flips_legs']} / {r['flips_arms']} |")
+        lines += ["", "Its joint definitions against ours (median offset of its joint from the true one, body heights, "
+                  "x toward travel, y down): " + ", ".join(f"{j} {o[0]:+.3f}, {o[1]:+.3f}"
+                                                          for j, o in zip(LIMBS, suite["offset"])) + ".", ""]
+    return lines
+
+
+def breakdown_figure(bd: Breakdown, path: Path) -> Path:
+    """Per frame: the disagreement as named, with sides chosen, and what is left; exchanged and flipped frames marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    f = bd.frames
+    ax[0].plot(f, bd.named.mean(1), ".-", label="as named")
+    ax[0].plot(f, bd.sides.mean(1), ".-", label="sides as the reference's")
+    ax[0].plot(f, bd.residual.mean(1), ".-", label="definitions and constant offset off")
+    ax[0].axhline(0.08, color="k", lw=0.8, ls="--", label="target 0.08")
+    for k, (m, c, y) in enumerate(((bd.legs, "tab:red", -0.01), (bd.arms, "tab:purple", -0.02))):
+        ax[0].plot(f[m], np.full(m.sum(), y), "|", color=c, ms=8, label=("legs" if k == 0 else "arms") + " exchanged")
+    ax[0].plot(f[bd.ref_flips], np.full(bd.ref_flips.sum(), -0.03), "x", color="k", label="reference flips")
+    ax[0].set_ylabel("body heights")
+    ax[0].legend(fontsize=7, ncol=3)
+    for k, j in enumerate(("l_ankle", "r_ankle", "l_wrist", "r_wrist", "l_hip", "l_shoulder")):
+        ax[1].plot(f, bd.residual[:, LIMBS.index(j)], lw=1, label=j)
+    ax[1].set_ylabel("left after sides, offsets")
+    ax[1].set_xlabel("frame")
+    ax[1].legend(fontsize=7, ncol=6)
+    fig.tight_layout()
+    return write_figure_atomic(fig, path, dpi=90)
+
+
+def sides_sheet(clip: RealClip, doc, ref: dict, frames: list, path: Path) -> Path:
+    """Crops of the original video around the walker: the reference's limbs (left) and the track's
+    (right) side by side, left limbs green, right limbs red."""
+    idx = {j: JOINTS.index(j) for j in JOINTS}
+    fr = {f["index"]: f for f in doc["frames"]}
+    want = set(frames)
+    imgs, k = {}, 0
+    cap = cv2.VideoCapture(str(clip.path))
+    while len(imgs) < len(want):
+        ok, img = cap.read()
+        if not ok:
+            break
+        if k in want:
+            imgs[k] = img
+        k += 1
+    cap.release()
+    bones = [("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle")]
+    tiles = []
+    for i in frames:
+        if i not in imgs or i not in ref or not fr.get(i, {}).get("valid"):
+            continue
+        cx, cy, hh = clip.walker.at(i)
+        pair = []
+        for who in ("MediaPipe", "ours"):
+            im = imgs[i].copy()
+            for side, col in (("l", (0, 220, 0)), ("r", (0, 0, 255))):
+                for a, b in bones:
+                    if who == "ours":
+                        j2 = np.array(fr[i]["joints_2d"]) / clip.scale
+                        p, q = j2[idx[f"{side}_{a}"]], j2[idx[f"{side}_{b}"]]
+                    else:
+                        lm = ref[i][0] / clip.scale
+                        p, q = lm[MP_INDEX[f"{side}_{a}"]], lm[MP_INDEX[f"{side}_{b}"]]
+                    cv2.line(im, tuple(int(v) for v in p), tuple(int(v) for v in q), col, 3, cv2.LINE_AA)
+            y0, y1 = int(max(0, cy - 0.6 * hh)), int(cy + 0.6 * hh)
+            x0, x1 = int(max(0, cx - 0.33 * hh)), int(cx + 0.33 * hh)
+            crop = np.ascontiguousarray(im[y0:y1, x0:x1])
+            crop = cv2.resize(crop, (150, 270), interpolation=cv2.INTER_AREA)
+            cv2.rectangle(crop, (0, 0), (150, 18), (0, 0, 0), -1)
+            cv2.putText(crop, f"{i} {who}", (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+            pair.append(crop)
+        tiles.append(cv2.hconcat(pair))
+    return _write_sheet(tiles, path, cols=4)
+
+
 def _polyline_nearest(P: np.ndarray, pts: np.ndarray):
     """Distance (n,) of points (n, 2) to a polyline (m, 2), the nearest segment (n,) and its parameter (n,)."""
     best, seg, par = np.full(len(pts), np.inf), np.zeros(len(pts), np.int64), np.zeros(len(pts))
@@ -936,6 +1246,20 @@ def main(argv=None) -> int:
                           f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} | "
                           + " / ".join(str(agree["sides"][k]) for k in ("none", "legs", "arms", "both")) + " |",
                           ""]
+                if args.suite is not None:
+                    t0, c0 = time.perf_counter(), _cpu()
+                    suite = suite_reference_stats(suite_reference(args.suite, args.reference_python, args.cache,
+                                                                  rerun=args.rerun))
+                    bd = error_breakdown(doc, ref, w, clip.scale, suite["offset"])
+                    fig = breakdown_figure(bd, DOCS / f"real_{clip.name}_breakdown.png")
+                    picks = [int(bd.frames[k]) for k in np.linspace(0, len(bd.frames) - 1, 12).round().astype(int)]
+                    ss = sides_sheet(clip, doc, ref, picks, DOCS / f"real_{clip.name}_sides.jpg")
+                    lines += [f"### Where the 2D disagreement comes from (`error_breakdown`; wall / CPU "
+                              f"{time.perf_counter() - t0:.0f} / {_cpu() - c0:.0f} s, the reference on the suite "
+                              "included when not cached)", ""] + breakdown_lines(bd, suite) + [
+                              f"![per frame]({fig.name})", "",
+                              f"![sides: MediaPipe left of each pair, ours right; left limbs green, right red]({ss.name})",
+                              ""]
                 if args.side_cue:
                     sc = side_cue_study(clip, video, runs["recogpose"], ref, args.cache)
                     lines += [f"Which leg is in front, from the flow where the legs overlap (`side_cue_study`; "
