@@ -1081,6 +1081,53 @@ def suite_shadow_check(root: Path, cache: Path, *, rerun: bool) -> list[str]:
     return lines + [""]
 
 
+def suite_target_check(roots: list, cache: Path) -> list[str]:
+    """The shrink rule (``min_height_fraction``) on rendered clips, where nobody loses a body part:
+    each clip of ``roots`` segmented with the ``recogpose`` segmenter (its background.mp4 given,
+    as the tracking benchmarks do; masks cached), then the target selected with the rule off and
+    on. Returns the fragment's lines: frames ok, and frames the rule marks ``partial``."""
+    from recogpose_core.silhouette import TargetSelector
+    from recogpose_core.synth import load_ground_truth
+
+    seg = pipeline("recogpose").segmenter
+    params = seg.params.target
+    lines = ["| clip | fps | frames | ok, rule off | ok, rule on | marked partial by the rule | true silhouette: "
+             "least height / median of the last 0.5 s |", "|---|---|---|---|---|---|---|"]
+    for root in roots:
+        for d in sorted(x for x in Path(root).iterdir() if (x / "gt.json").is_file()):
+            gt = load_ground_truth(d)
+            key = hashlib.sha256((seg.params.model_dump_json(exclude={"target"}) + str(d.resolve())
+                                  + source_digest(*MASK_SOURCES)).encode()).hexdigest()[:12]
+            out = cache / "bench_real" / "suite_masks" / f"{d.name}_{key}.npz"
+            if not out.is_file():
+                out.parent.mkdir(parents=True, exist_ok=True)
+                bg = d / "background.mp4"
+                masks = seg.segment(read_video(gt.video_path), background=read_video(bg) if bg.is_file() else None)
+                packed = [np.packbits(m.mask) for m in masks]
+                np.savez(out, packed=np.stack(packed), shape=np.array(gt.mask(0).mask.shape))
+            z = np.load(out)
+            h, w = (int(v) for v in z["shape"])
+            frames = list(read_video(gt.video_path))
+
+            def pairs():
+                for fr, pk in zip(frames, z["packed"]):
+                    yield fr, Mask(index=fr.index, mask=np.unpackbits(pk, count=h * w).reshape(h, w).astype(bool))
+
+            res = {}
+            for frac in (0.0, params.min_height_fraction):
+                sel = TargetSelector(params.model_copy(update={"min_height_fraction": frac}), fps=gt.fps)
+                res[frac] = [tf for _, _, tf in sel.select(pairs())]
+            on = res[params.min_height_fraction]
+            shrunk = [tf.index for tf in on if tf.status == "partial" and "missing from the mask" in tf.reason]
+            hh = np.array([np.ptp(np.flatnonzero(gt.mask(i).mask.any(1))) + 1 for i in range(len(gt))], float)
+            n = max(3, int(round(0.5 * gt.fps)))
+            least = min(hh[i] / np.median(hh[i - n:i]) for i in range(n, len(hh)))
+            lines.append(f"| {d.name} | {gt.fps:g} | {len(frames)} | {sum(tf.ok for tf in res[0.0])} | "
+                         f"{sum(tf.ok for tf in on)} | {len(shrunk)}{' (' + ', '.join(map(str, shrunk[:8])) + ')' if shrunk else ''} "
+                         f"| {least:.3f} |")
+    return lines + [""]
+
+
 def _library_summary(path: Path) -> str:
     """Clips, skeleton, renderer and size of a library, from its manifest."""
     m = json.loads((path / "manifest.json").read_text())

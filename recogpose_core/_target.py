@@ -87,8 +87,10 @@ above it the rest are detached hands or feet."""
 class TargetParams(StageParams):
     """How blobs become people and which person a track follows (``[segmenter.target]``)."""
 
-    min_height_px: float = Field(30.0, ge=2.0, le=10000.0, description="Blobs shorter than this (pixels) are not people (people from about 60 px tall are tracked).")
-    min_area_px: int = Field(150, ge=1, le=10_000_000, description="Blobs with fewer foreground pixels are not people.")
+    min_height_px: float = Field(30.0, ge=2.0, le=10000.0, description="Blobs shorter than this (pixels of the video; at a working size, scaled with it, at least 2) are not people (people from about 60 px tall are tracked).")
+    min_area_px: int = Field(150, ge=1, le=10_000_000, description="Blobs with fewer foreground pixels (pixels of the video; at a working size, scaled with its area) are not people.")
+    min_height_fraction: float = Field(0.85, ge=0.0, le=1.0, description="The followed person's blob suddenly shorter than this fraction of their median height over their last ok frames (about 0.5 s) has lost parts of the body from the mask (legs against a background of their colour): status partial; 0: off.")
+    shrink_s: float = Field(1.0, ge=0.0, le=60.0, description="A followed person shorter (min_height_fraction) for longer than this (seconds) has really changed height (sat down, crouched): their new height is taken.")
     link_radius: float = Field(0.006, ge=0.0, le=0.1, description="Components closer than this fraction of the image height (at least 2 px) are one blob.")
     border_margin_px: int = Field(2, ge=0, le=100, description="A person whose blob comes this close to the image border is cut by it (status partial).")
     max_gap_s: float = Field(1.0, ge=0.0, le=60.0, description="A tracklet unseen this long (seconds) ends.")
@@ -721,6 +723,12 @@ class TargetSelector:
         """Masks come at a working size (:class:`~recogpose_core._video.WorkingScale`): the
         user's point or box, given in the video's pixels, is mapped to it."""
         self._scale = scale
+        if not scale.identity:
+            # pixel sizes count the video's pixels: the same person is a person at any working size
+            k = scale.working[0] / scale.original[0]
+            self.linker.params = self.linker.params.model_copy(update={
+                "min_height_px": max(2.0, self.params.min_height_px * k),
+                "min_area_px": max(1, int(round(self.params.min_area_px * k * k)))})
         c = self.user_choice
         if scale.identity or c.auto:
             self.choice = c
@@ -790,6 +798,8 @@ class TargetSelector:
         if tf.ok:
             if m is None:
                 self._model = m = _TargetModel(fps=self._fps)
+            elif (short := self._shrunk(tf)) is not None:
+                return short
             m.add(tf)
             return tf
         if m is None or links.state.get(self.target) in ("seen", "merged"):
@@ -809,6 +819,24 @@ class TargetSelector:
             return TargetFrame(links.index, None, links.shape, "hidden",
                                f"the target is lost (last ok frame {m.last_ok}): no blob consistent with it", self.target)
         return tf
+
+    def _shrunk(self, tf: TargetFrame) -> TargetFrame | None:
+        """A ``partial`` frame when the target's blob is suddenly much shorter than the target
+        (``min_height_fraction`` of the median height of its last ok frames): parts of the body
+        are missing from the mask, and a pose fitted to the rest would be wrong. After
+        ``shrink_s`` seconds of it the new height is the target's (the model's heights restart)."""
+        p, m = self.params, self._model
+        if p.min_height_fraction <= 0 or len(m.height) < min(3, m.height.maxlen):
+            return None
+        h = float(np.median(m.height))
+        if tf.blob.height >= p.min_height_fraction * h:
+            return None
+        if (tf.index - m.last_ok) / self._fps > p.shrink_s:
+            m.height.clear()
+            return None
+        return TargetFrame(tf.index, None, tf.shape, "partial",
+                           f"the target is {tf.blob.height} px tall against {h:.0f} px over its last ok frames "
+                           "(parts of it missing from the mask)", tf.person)
 
     def _own_parts(self, links: FrameLinks) -> None:
         """Tracklets born this frame inside the target's box (grown by a quarter of its height)
