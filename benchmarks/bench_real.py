@@ -1128,6 +1128,158 @@ def suite_target_check(roots: list, cache: Path) -> list[str]:
     return lines + [""]
 
 
+def edge_order_cue(grey: np.ndarray, mask: np.ndarray, legs: np.ndarray, height: float, *,
+                   half_width: float = 0.035, tolerance_px: int = 2) -> tuple[float, int] | None:
+    """Which of two legs is in front, from the image edges where they cross (a study; not in the pipeline).
+
+    The near leg hides the far one where their image bands overlap, so the near leg's outline
+    (its two side lines, ``half_width`` body heights from its hip-knee-ankle line) runs on
+    through the overlap as an image edge, and the far leg's does not. Along each leg's side
+    lines inside the other leg's band (and the mask, away from the hips), the image gradient
+    across the line (the largest within ``tolerance_px`` along the normal) is averaged.
+
+    Parameters
+    ----------
+    grey : (H, W) float image; mask : (H, W) bool silhouette
+    legs : (2, 3, 2) the two legs' hip, knee and ankle in pixels
+    height : body height, px
+
+    Returns
+    -------
+    (score, samples) or None
+        score > 0: leg 0 in front; None where the legs' bands do not overlap enough (10 samples each).
+    """
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    h, w = grey.shape
+    hw = half_width * height
+    length = float(np.linalg.norm(legs[0, 1] - legs[0, 0]) + np.linalg.norm(legs[0, 2] - legs[0, 1]))
+    means, counts = [], []
+    for a in (0, 1):
+        b = 1 - a
+        vals = []
+        for k in range(2):
+            p, q = legs[a, k], legs[a, k + 1]
+            d = q - p
+            n_len = float(np.linalg.norm(d))
+            if n_len < 2:
+                continue
+            t = np.linspace(0.0, 1.0, int(n_len) + 1)
+            nrm = np.array([-d[1], d[0]]) / n_len
+            for side in (-1.0, 1.0):
+                pts = p[None] + t[:, None] * d[None] + side * hw * nrm[None]
+                dist, _, _ = _polyline_nearest(legs[b], pts)
+                away = np.linalg.norm(pts - legs[a, 0], axis=1) > 0.25 * length
+                xi, yi = np.round(pts[:, 0]).astype(int), np.round(pts[:, 1]).astype(int)
+                inside = (xi >= tolerance_px) & (xi < w - tolerance_px) & (yi >= tolerance_px) & (yi < h - tolerance_px)
+                keep = (dist < hw) & away & inside
+                keep[inside] &= mask[yi[inside], xi[inside]]
+                if not keep.any():
+                    continue
+                best = np.zeros(int(keep.sum()))
+                for o in range(-tolerance_px, tolerance_px + 1):
+                    x = np.clip(np.round(pts[keep, 0] + o * nrm[0]).astype(int), 0, w - 1)
+                    y = np.clip(np.round(pts[keep, 1] + o * nrm[1]).astype(int), 0, h - 1)
+                    best = np.maximum(best, np.abs(gx[y, x] * nrm[0] + gy[y, x] * nrm[1]))
+                vals.append(best)
+        v = np.concatenate(vals) if vals else np.zeros(0)
+        means.append(float(v.mean()) if len(v) else 0.0)
+        counts.append(len(v))
+    if min(counts) < 10:
+        return None
+    return means[0] - means[1], min(counts)
+
+
+def edge_cue_suite(roots: list, *, step: int = 2, noise: float = 0.0, seed: int = 0) -> dict:
+    """:func:`edge_order_cue` on rendered clips against the truth: the true 2D legs (with
+    Gaussian ``noise`` body heights added to each joint, a fitted pose's misplacement), the truth
+    of which leg is in front from the ground truth's part map (the leg whose parts hold most of
+    the overlap's pixels). Returns frames judged, agreeing, and per clip."""
+    from recogpose_core.synth import load_ground_truth
+
+    rng = np.random.default_rng(seed)
+    leg_j = [[JOINTS.index(f"{s}_{j}") for j in ("hip", "knee", "ankle")] for s in "lr"]
+    per, n_all, a_all = {}, 0, 0
+    for root in roots:
+        for d in sorted(x for x in Path(root).iterdir() if (x / "gt.json").is_file()):
+            gt = load_ground_truth(d)
+            names = list(gt.meta["part_names"])
+            lparts = [names.index(p) for p in ("l_thigh", "l_shin")]
+            rparts = [names.index(p) for p in ("r_thigh", "r_shin")]
+            n = agree = 0
+            for fr in read_video(gt.video_path):
+                i = fr.index
+                if i % step:
+                    continue
+                m = gt.mask(i).mask
+                ys = np.flatnonzero(m.any(1))
+                if len(ys) < 20:
+                    continue
+                hh = float(ys[-1] - ys[0] + 1)
+                legs = gt.joints_2d[i][leg_j].astype(float) + rng.normal(0.0, noise * hh, (2, 3, 2))
+                grey = cv2.cvtColor(fr.image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+                cue = edge_order_cue(grey, m, legs, hh)
+                if cue is None:
+                    continue
+                # the truth: which leg's parts are visible where the two true legs' bands overlap
+                part = gt.part_id(i)
+                yy, xx = np.nonzero(m)
+                pts = np.stack([xx, yy], 1).astype(float)
+                tl = gt.joints_2d[i][leg_j].astype(float)
+                d0, _, _ = _polyline_nearest(tl[0], pts)
+                d1, _, _ = _polyline_nearest(tl[1], pts)
+                ov = (d0 < 0.035 * hh) & (d1 < 0.035 * hh)
+                pv = part[yy[ov], xx[ov]]
+                nl, nr = int(np.isin(pv, lparts).sum()), int(np.isin(pv, rparts).sum())
+                if nl + nr < 20 or abs(nl - nr) < 0.2 * (nl + nr):
+                    continue
+                n += 1
+                agree += int((cue[0] > 0) == (nl > nr))
+            per[d.name] = (n, agree)
+            n_all, a_all = n_all + n, a_all + agree
+    return {"n": n_all, "agree": a_all, "clips": per}
+
+
+def edge_cue_real(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path, *, margin: float = 0.02) -> dict:
+    """:func:`edge_order_cue` on the track's legs in the real clip, against the reference: in a
+    profile view the near leg is the one on the near hip (the track's left, whose hip is nearer
+    the camera in every frame here), so the cue's front outline should be the one the reference
+    names on that side. Counted on frames whose legs the reference names clearly one way
+    (as named or exchanged by more than ``margin`` body heights). Returns frames, agreeing."""
+    doc, _ = read_track(run.out)
+    fr = {f["index"]: f for f in doc["frames"]}
+    pipe = cached_pipeline("recogpose", video, cache, rerun=False, max_frames=clip.max_frames)
+    leg = {s: [JOINTS.index(f"{s}_{j}") for j in ("hip", "knee", "ankle")] for s in "lr"}
+    leg_mp = {s: [MP_INDEX[f"{s}_{j}"] for j in ("hip", "knee", "ankle")] for s in "lr"}
+    frames = read_video(video, max_frames=clip.max_frames)
+    n = agree = 0
+    t0, c0 = time.perf_counter(), _cpu()
+    for frame, m in zip(read_video(video, max_frames=clip.max_frames), pipe.segmenter.segment(frames)):
+        i = frame.index
+        f = fr.get(i)
+        if not (f and f["valid"]) or i not in ref or not clip.walker.wholly(i):
+            continue
+        lm, vis = ref[i]
+        if not np.isfinite(lm).all() or np.mean([vis[MP_INDEX[j]] for j in LIMBS]) < 0.5:
+            continue
+        j2, j3 = np.array(f["joints_2d"]), np.array(f["joints_3d"])
+        hh = clip.walker.at(i)[2] * clip.scale
+        near = "l" if j3[leg["l"][0], 2] > j3[leg["r"][0], 2] else "r"
+        far = "r" if near == "l" else "l"
+        named = sum(np.linalg.norm(j2[leg[s][1:]] - lm[leg_mp[s][1:]], axis=1).sum() for s in "lr") / (4 * hh)
+        exch = sum(np.linalg.norm(j2[leg[s][1:]] - lm[leg_mp["r" if s == "l" else "l"][1:]], axis=1).sum()
+                   for s in "lr") / (4 * hh)
+        if abs(named - exch) <= margin:
+            continue
+        grey = cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        cue = edge_order_cue(grey, m.mask, np.stack([j2[leg[near]], j2[leg[far]]]).astype(float), hh)
+        if cue is None:
+            continue
+        n += 1
+        agree += int((cue[0] > 0) == (named < exch))
+    return {"n": n, "agree": agree, "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
+
+
 def _library_summary(path: Path) -> str:
     """Clips, skeleton, renderer and size of a library, from its manifest."""
     m = json.loads((path / "manifest.json").read_text())
