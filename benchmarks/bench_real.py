@@ -387,6 +387,24 @@ def facing(doc, walker: Walker) -> dict:
             "bias": float("nan")}
 
 
+def _reference_npz(python: str, video, boxes: dict, folder: Path, stem: str, *, rerun: bool):
+    """``_pose_reference.py`` run under ``python`` on the crops ``boxes`` ({frame: [x0, y0, x1, y1]})
+    of ``video``, cached as ``folder/<stem>_<key>.npz``, keyed by the crops, the reference script and
+    the video (path and size). Returns the loaded npz."""
+    key = hashlib.sha256((json.dumps(boxes) + source_digest("benchmarks/_pose_reference.py") + str(video)
+                          + str(Path(video).stat().st_size)).encode()).hexdigest()[:12]
+    out = folder / f"{stem}_{key}.npz"
+    if rerun or not out.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        bpath = out.with_suffix(".boxes.json")
+        bpath.write_text(json.dumps(boxes))
+        res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
+                              str(out)], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise SystemExit(f"reference detector failed: {res.stderr.strip().splitlines()[-1:]}")
+    return np.load(out)
+
+
 def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, rerun: bool) -> dict | None:
     """MediaPipe landmarks on crops around the annotated walker: {frame: (33x2, 33 vis)}."""
     if python is None or clip.walker is None:
@@ -397,18 +415,7 @@ def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, r
         cx, cy, hh = (v * clip.scale for v in w.at(i))
         half = 0.7 * hh
         boxes[i] = [cx - half, cy - half, cx + half, cy + half]
-    # keyed by the crops, the reference script and the video's working copy
-    key = hashlib.sha256((json.dumps(boxes) + source_digest("benchmarks/_pose_reference.py") + str(video)
-                          + str(Path(video).stat().st_size)).encode()).hexdigest()[:12]
-    out = cache / "bench_real" / clip.name / f"reference_{key}.npz"
-    if rerun or not out.is_file():
-        bpath = out.with_suffix(".boxes.json")
-        bpath.write_text(json.dumps(boxes))
-        res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
-                              str(out)], capture_output=True, text=True)
-        if res.returncode != 0:
-            raise SystemExit(f"reference detector failed: {res.stderr.strip().splitlines()[-1:]}")
-    z = np.load(out)
+    z = _reference_npz(python, video, boxes, cache / "bench_real" / clip.name, "reference", rerun=rerun)
     return {int(i): (z["landmarks"][k], z["visibility"][k]) for k, i in enumerate(z["frames"])}
 
 
@@ -512,19 +519,7 @@ def suite_reference(root: Path, python: str, cache: Path, *, rerun: bool) -> lis
             hh = float(ys.max() - ys.min() + 1)
             cx, cy, half = (xs.min() + xs.max()) / 2.0, (ys.min() + ys.max()) / 2.0, 0.7 * hh
             boxes[i], heights[i] = [float(cx - half), float(cy - half), float(cx + half), float(cy + half)], hh
-        video = gt.video_path
-        key = hashlib.sha256((json.dumps(boxes) + source_digest("benchmarks/_pose_reference.py") + str(video)
-                              + str(Path(video).stat().st_size)).encode()).hexdigest()[:12]
-        out = cache / "bench_real" / "suite_reference" / f"{d.name}_{key}.npz"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if rerun or not out.is_file():
-            bpath = out.with_suffix(".boxes.json")
-            bpath.write_text(json.dumps(boxes))
-            res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
-                                  str(out)], capture_output=True, text=True)
-            if res.returncode != 0:
-                raise SystemExit(f"reference detector failed: {res.stderr.strip().splitlines()[-1:]}")
-        z = np.load(out)
+        z = _reference_npz(python, gt.video_path, boxes, cache / "bench_real" / "suite_reference", d.name, rerun=rerun)
         fr = z["frames"]
         mp = z["landmarks"][:, [MP_INDEX[j] for j in LIMBS]]
         vis = z["visibility"][:, [MP_INDEX[j] for j in LIMBS]]
@@ -1335,6 +1330,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
     ap.add_argument("--suite", type=Path, default=None,
                     help="rendered clip set (recogpose synth --suite) for the shadow test's body-area check")
+    ap.add_argument("--second-set", type=Path, action="append", default=None,
+                    help="further rendered clip sets for the shrink-rule check and the edge-cue study (repeatable)")
     ap.add_argument("--scale-check", default=None, metavar="S1,S2,...",
                     help="only the target selection at these mask scales of the video's size (plus the masks' own), "
                          "written to --out (scale_check)")
@@ -1467,6 +1464,27 @@ def main(argv=None) -> int:
                               f"{sc['ref_named']} of them, or all exchanged) on {sc['agree']} "
                               f"({fmt(sc['agree'] / max(sc['n'], 1), 2)}); a cue to repair the sides needs well "
                               "above 0.5.", ""]
+                    sets = [args.suite] + list(args.second_set or []) if args.suite is not None else []
+                    er = edge_cue_real(clip, video, runs["recogpose"], ref, args.cache)
+                    lines += ["Which leg is in front, from the image edges where the legs cross (`edge_order_cue`: "
+                              "the near leg's outline runs on through the overlap, the far leg's does not; a study, "
+                              "not in the pipeline):", "",
+                              "| set | legs | frames judged | agreeing | share | wall / CPU s |", "|---|---|---|---|---|---|",
+                              f"| {clip.name} | the track's, against the reference's naming (frames it names clearly, "
+                              f"0.02 body heights) | {er['n']} | {er['agree']} | {fmt(er['agree'] / max(er['n'], 1), 2)} | "
+                              f"{er['wall']:.0f} / {er['cpu']:.0f} |"]
+                    for noise in (0.0, 0.02):
+                        if not sets:
+                            break
+                        t0, c0 = time.perf_counter(), _cpu()
+                        es = edge_cue_suite(sets, step=3, noise=noise)
+                        per = ", ".join(f"{k} {a}/{n}" for k, (n, a) in es["clips"].items())
+                        lines.append(f"| rendered ({', '.join(Path(x).name for x in sets)}; every third frame) | the "
+                                     f"true legs{'' if noise == 0 else f' + {noise:g} body heights of noise per joint'}"
+                                     f", against the part map ({per}) | {es['n']} | {es['agree']} | "
+                                     f"{fmt(es['agree'] / max(es['n'], 1), 2)} | {time.perf_counter() - t0:.0f} / "
+                                     f"{_cpu() - c0:.0f} |")
+                    lines.append("")
         ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
         lines += ["False foreground (fractions of the image; `empty`: frames "
                   f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
@@ -1488,6 +1506,13 @@ def main(argv=None) -> int:
             lines.append("")
     lines += NOTES
     if args.suite is not None:
+        t0, c0 = time.perf_counter(), _cpu()
+        tc = suite_target_check([args.suite] + list(args.second_set or []), args.cache)
+        lines += ["## The shrink rule on rendered clips (`min_height_fraction`)", "",
+                  "Nobody in a rendered clip loses a body part from view, so every frame the rule marks `partial` "
+                  "there is a loss (`suite_target_check`: the `recogpose` segmenter's masks, background video given, "
+                  f"the target selected with the rule off and on; wall / CPU {time.perf_counter() - t0:.0f} / "
+                  f"{_cpu() - c0:.0f} s, masks cached):", ""] + tc
         lines += ["## No loss of body area on the rendered suite", ""] + suite_shadow_check(args.suite, args.cache,
                                                                                               rerun=args.rerun)
     write_bytes_atomic(args.out, ("\n".join(lines) + "\n").encode("utf-8"))
