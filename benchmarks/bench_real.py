@@ -1275,6 +1275,35 @@ def edge_cue_real(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path,
     return {"n": n, "agree": agree, "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
 
 
+def shrink_sheet(clip: RealClip, video: Path, run: Run, cache: Path, path: Path, *, n: int = 8) -> tuple[Path, list] | None:
+    """The frames the shrink rule (``min_height_fraction``) made ``partial`` in a track, and the ok
+    frame before the first of them: the segmenter's mask outlined (yellow) on crops around the
+    annotated walker, JPEG. Returns (path, the frames) or None when the rule marked none."""
+    _, rows = read_track(run.out)
+    hit = [int(r["index"]) for r in rows if r["status"] == "partial" and "missing from the mask" in r["reason"]]
+    if not hit or clip.walker is None:
+        return None
+    show = sorted({max(0, hit[0] - 1), *hit[:n - 1]})
+    want = set(show)
+    pipe = cached_pipeline("recogpose", video, cache, rerun=False, max_frames=clip.max_frames)
+    frames = (fr for fr in read_video(video, max_frames=clip.max_frames))
+    tiles = []
+    for fr, m in zip(read_video(video, max_frames=clip.max_frames), pipe.segmenter.segment(frames)):
+        if fr.index not in want:
+            continue
+        img = fr.image.copy()
+        cs, _ = cv2.findContours(m.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(img, cs, -1, (0, 255, 255), 2)
+        cx, cy, hh = (v * clip.scale for v in clip.walker.at(fr.index))
+        y0, y1, x0, x1 = int(max(0, cy - 0.6 * hh)), int(cy + 0.6 * hh), int(max(0, cx - 0.4 * hh)), int(cx + 0.4 * hh)
+        crop = cv2.resize(np.ascontiguousarray(img[y0:y1, x0:x1]), (180, 270), interpolation=cv2.INTER_AREA)
+        st = next(r["status"] for r in rows if int(r["index"]) == fr.index)
+        cv2.rectangle(crop, (0, 0), (180, 18), (0, 0, 0), -1)
+        cv2.putText(crop, f"{fr.index}: {st}", (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(crop)
+    return _write_sheet(tiles, path, cols=len(tiles)), show
+
+
 def _library_summary(path: Path) -> str:
     """Clips, skeleton, renderer and size of a library, from its manifest."""
     m = json.loads((path / "manifest.json").read_text())
@@ -1450,6 +1479,11 @@ def main(argv=None) -> int:
                     fig = breakdown_figure(bd, DOCS / f"real_{clip.name}_breakdown.png")
                     picks = [int(bd.frames[k]) for k in np.linspace(0, len(bd.frames) - 1, 12).round().astype(int)]
                     ss = sides_sheet(clip, doc, ref, picks, DOCS / f"real_{clip.name}_sides.jpg")
+                    sh = shrink_sheet(clip, video, runs["recogpose"], args.cache, DOCS / f"real_{clip.name}_shrunk.jpg")
+                    if sh is not None:
+                        lines += [f"Frames the shrink rule made `partial` (the mask outlined; the first tile the ok "
+                                  f"frame before): {', '.join(map(str, sh[1]))}.", "",
+                                  f"![the mask loses her legs]({sh[0].name})", ""]
                     lines += [f"### Where the 2D disagreement comes from (`error_breakdown`; wall / CPU "
                               f"{time.perf_counter() - t0:.0f} / {_cpu() - c0:.0f} s, the reference on the suite "
                               "included when not cached)", ""] + breakdown_lines(bd, suite) + [
