@@ -701,6 +701,39 @@ class _TargetModel:
         return float(np.exp(lh.mean() + slope * (index - tm)))
 
 
+def _shrunk(m: _TargetModel, tf: TargetFrame, p: TargetParams, fps: float) -> TargetFrame | None:
+    """A ``partial`` frame when the target's ok blob ``tf`` is suddenly much shorter than the
+    target (``min_height_fraction`` of its height extrapolated from its last ok frames in ``m``,
+    :meth:`_TargetModel.height_at`): parts of the body are missing from the mask, and a pose
+    fitted to the rest would be wrong. After ``shrink_s`` seconds of it the new height is the
+    target's (the model's heights restart). None: the frame stays ok."""
+    if p.min_height_fraction <= 0 or len(m.height) < min(3, m.height.maxlen):
+        return None
+    h = m.height_at(tf.index)
+    if tf.blob.height >= p.min_height_fraction * h:
+        return None
+    if (tf.index - m.last_ok) / fps > p.shrink_s:
+        m.height.clear()
+        return None
+    return TargetFrame(tf.index, None, tf.shape, "partial",
+                       f"the target is {tf.blob.height} px tall against {h:.0f} px from its last ok frames "
+                       "(parts of it missing from the mask)", tf.person)
+
+
+def _mark_shrunk(frames: list, p: TargetParams, fps: float) -> list:
+    """One person's frames (in order) with :func:`_shrunk` applied, as :class:`TargetSelector` does."""
+    m, out = _TargetModel(fps=fps), []
+    for tf in frames:
+        if tf.ok:
+            short = _shrunk(m, tf, p, fps)
+            if short is not None:
+                out.append(short)
+                continue
+            m.add(tf)
+        out.append(tf)
+    return out
+
+
 class TargetSelector:
     """Online target selection: (frame, mask) in, (frame, target) out, in order.
 
@@ -810,7 +843,7 @@ class TargetSelector:
         if tf.ok:
             if m is None:
                 self._model = m = _TargetModel(fps=self._fps)
-            elif (short := self._shrunk(tf)) is not None:
+            elif (short := _shrunk(m, tf, p, self._fps)) is not None:
                 return short
             m.add(tf)
             return tf
@@ -831,25 +864,6 @@ class TargetSelector:
             return TargetFrame(links.index, None, links.shape, "hidden",
                                f"the target is lost (last ok frame {m.last_ok}): no blob consistent with it", self.target)
         return tf
-
-    def _shrunk(self, tf: TargetFrame) -> TargetFrame | None:
-        """A ``partial`` frame when the target's blob is suddenly much shorter than the target
-        (``min_height_fraction`` of its height extrapolated from its last ok frames,
-        :meth:`_TargetModel.height_at`): parts of the body
-        are missing from the mask, and a pose fitted to the rest would be wrong. After
-        ``shrink_s`` seconds of it the new height is the target's (the model's heights restart)."""
-        p, m = self.params, self._model
-        if p.min_height_fraction <= 0 or len(m.height) < min(3, m.height.maxlen):
-            return None
-        h = m.height_at(tf.index)
-        if tf.blob.height >= p.min_height_fraction * h:
-            return None
-        if (tf.index - m.last_ok) / self._fps > p.shrink_s:
-            m.height.clear()
-            return None
-        return TargetFrame(tf.index, None, tf.shape, "partial",
-                           f"the target is {tf.blob.height} px tall against {h:.0f} px from its last ok frames "
-                           "(parts of it missing from the mask)", tf.person)
 
     def _own_parts(self, links: FrameLinks) -> None:
         """Tracklets born this frame inside the target's box (grown by a quarter of its height)
@@ -1176,6 +1190,7 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
         for t in c[1:]:
             first = int(seen[t].frames[own[t][0]])
             per[first:] = [target_frame(lk, t, ignore=ignore) for lk in all_links[first:]]
+        per = _mark_shrunk(per, p, fps)
         if sum(tf.ok for tf in per) < p.min_whole_s * fps:
             rejected[c[0]] = "never whole"
             rejected.update({t: "never whole" for t in c[1:]})

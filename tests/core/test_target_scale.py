@@ -79,3 +79,16 @@ def test_a_slow_or_a_lasting_change_of_height_is_the_person():
     st = [tf.status for _, _, tf in TargetSelector(PARAMS, fps=FPS).select(iter(sudden))]
     assert all(s == "partial" for s in st[15:25]), st
     assert all(s == "ok" for s in st[27:]), st
+
+
+def test_all_people_applies_the_same_rule():
+    """link_people (--all-people) marks the same frames partial as the followed target's selector."""
+    from recogpose_core._target import link_people
+
+    clip = _shrinking(30, lambda i: 40 if 15 <= i <= 18 else 60)
+    people = link_people(iter(clip), fps=FPS, params=PARAMS)
+    assert len(people.persons) == 1
+    st = [tf.status for tf in people.frames[people.persons[0]]]
+    assert all(s == "partial" for s in st[15:19]) and all(s == "ok" for s in st[19:]), st
+    off = link_people(iter(clip), fps=FPS, params=PARAMS.model_copy(update={"min_height_fraction": 0.0}))
+    assert all(tf.ok for tf in off.frames[off.persons[0]][15:19])
