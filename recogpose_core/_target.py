@@ -89,7 +89,7 @@ class TargetParams(StageParams):
 
     min_height_px: float = Field(30.0, ge=2.0, le=10000.0, description="Blobs shorter than this (pixels of the video; at a working size, scaled with it, at least 2) are not people (people from about 60 px tall are tracked).")
     min_area_px: int = Field(150, ge=1, le=10_000_000, description="Blobs with fewer foreground pixels (pixels of the video; at a working size, scaled with its area) are not people.")
-    min_height_fraction: float = Field(0.85, ge=0.0, le=1.0, description="The followed person's blob suddenly shorter than this fraction of their height extrapolated from their last ok frames (about 0.5 s; a steady trend, as walking away, is followed) has lost parts of the body from the mask (legs against a background of their colour): status partial; 0: off.")
+    min_height_fraction: float = Field(0.85, ge=0.0, le=1.0, description="The followed person's blob suddenly shorter from below than this fraction of their height extrapolated from their last ok frames (about 0.5 s; a steady trend, as walking away, is followed), its top where theirs is, has lost the legs or feet from the mask (against a background of their colour): status partial; 0: off.")
     shrink_s: float = Field(1.0, ge=0.0, le=60.0, description="A followed person shorter (min_height_fraction) for longer than this (seconds) has really changed height (sat down, crouched): their new height is taken.")
     link_radius: float = Field(0.006, ge=0.0, le=0.1, description="Components closer than this fraction of the image height (at least 2 px) are one blob.")
     border_margin_px: int = Field(2, ge=0, le=100, description="A person whose blob comes this close to the image border is cut by it (status partial).")
@@ -664,6 +664,7 @@ class _TargetModel:
         self.centre: deque = deque(maxlen=n)
         self.height: deque = deque(maxlen=n)
         self.width: deque = deque(maxlen=n)
+        self.top: deque = deque(maxlen=n)
         self.hist: np.ndarray | None = None
         self.last_ok = -1
 
@@ -673,6 +674,7 @@ class _TargetModel:
         self.centre.append(b.centre)
         self.height.append(float(b.height))
         self.width.append(float(b.bbox[2] - b.bbox[0]))
+        self.top.append(float(b.bbox[1]))
         self.hist = b.hist.copy() if self.hist is None else 0.8 * self.hist + 0.2 * b.hist
         self.last_ok = tf.index
 
@@ -688,32 +690,42 @@ class _TargetModel:
             at = c[-1]
         return at, float(np.median(self.height)), float(np.median(self.width))
 
-    def height_at(self, index: int) -> float:
-        """The target's height extrapolated to frame ``index``: a least-squares line through the
-        logarithms of its last heights (a person walking toward or away from the camera changes
-        height steadily), the median where they span a single frame."""
-        t = np.asarray(self.index, np.float64)[-len(self.height):]
-        lh = np.log(np.maximum(np.asarray(self.height, np.float64), 1.0))
-        if len(t) < 2 or t[-1] <= t[0]:
-            return float(np.exp(np.median(lh)))
-        tm = t.mean()
-        slope = ((t - tm) * (lh - lh.mean())).sum() / float(((t - tm) ** 2).sum())
-        return float(np.exp(lh.mean() + slope * (index - tm)))
+    def height_at(self, index: int) -> tuple[float, float]:
+        """The target's height and box top extrapolated to frame ``index``: least-squares lines
+        through the logarithms of its last heights and through its last tops (a person walking
+        toward or away from the camera changes both steadily), the medians where they span a
+        single frame."""
+        return (float(np.exp(_line_at(self.index, np.log(np.maximum(np.asarray(self.height, np.float64), 1.0)), index))),
+                _line_at(self.index, np.asarray(self.top, np.float64), index))
+
+
+def _line_at(frames, values: np.ndarray, index: int) -> float:
+    """A least-squares line through ``values`` at the last ``len(values)`` of ``frames``, at ``index``."""
+    t = np.asarray(frames, np.float64)[-len(values):]
+    if len(t) < 2 or t[-1] <= t[0]:
+        return float(np.median(values))
+    tm = t.mean()
+    slope = ((t - tm) * (values - values.mean())).sum() / float(((t - tm) ** 2).sum())
+    return float(values.mean() + slope * (index - tm))
 
 
 def _shrunk(m: _TargetModel, tf: TargetFrame, p: TargetParams, fps: float) -> TargetFrame | None:
     """A ``partial`` frame when the target's ok blob ``tf`` is suddenly much shorter than the
     target (``min_height_fraction`` of its height extrapolated from its last ok frames in ``m``,
-    :meth:`_TargetModel.height_at`): parts of the body are missing from the mask, and a pose
+    :meth:`_TargetModel.height_at`) from below: its top where the target's is (within half the
+    shortfall), its bottom risen. The legs or feet are missing from the mask, and a pose
     fitted to the rest would be wrong. After ``shrink_s`` seconds of it the new height is the
     target's (the model's heights restart). None: the frame stays ok."""
     if p.min_height_fraction <= 0 or len(m.height) < min(3, m.height.maxlen):
         return None
-    h = m.height_at(tf.index)
-    if tf.blob.height >= p.min_height_fraction * h:
+    h, top = m.height_at(tf.index)
+    slack = (1.0 - p.min_height_fraction) * h
+    # shorter from below: the top kept to its place (a jump lifts it, arms coming down lower it)
+    if tf.blob.height >= p.min_height_fraction * h or abs(tf.blob.bbox[1] - top) > 0.5 * slack:
         return None
     if (tf.index - m.last_ok) / fps > p.shrink_s:
         m.height.clear()
+        m.top.clear()
         return None
     return TargetFrame(tf.index, None, tf.shape, "partial",
                        f"the target is {tf.blob.height} px tall against {h:.0f} px from its last ok frames "

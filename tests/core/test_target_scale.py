@@ -92,3 +92,12 @@ def test_all_people_applies_the_same_rule():
     assert all(s == "partial" for s in st[15:19]) and all(s == "ok" for s in st[19:]), st
     off = link_people(iter(clip), fps=FPS, params=PARAMS.model_copy(update={"min_height_fraction": 0.0}))
     assert all(tf.ok for tf in off.frames[off.persons[0]][15:19])
+
+
+def test_arms_coming_down_are_no_lost_legs():
+    """Jumping jacks: the arms overhead make the blob 75 px tall, lowered 60 px, the feet where
+    they were. Shorter from above (the top drops): every frame stays ok."""
+    clip = _clip([(60, lambda i: (10 + 3 * i, 20 if (i // 3) % 2 else 5, 16, 60 if (i // 3) % 2 else 75))], 30,
+                 shape=(120, 240))
+    out = [tf for _, _, tf in TargetSelector(PARAMS, fps=FPS).select(iter(clip))]
+    assert all(tf.ok for tf in out[6:]), [tf.status for tf in out]
