@@ -387,6 +387,24 @@ def facing(doc, walker: Walker) -> dict:
             "bias": float("nan")}
 
 
+def _reference_npz(python: str, video, boxes: dict, folder: Path, stem: str, *, rerun: bool):
+    """``_pose_reference.py`` run under ``python`` on the crops ``boxes`` ({frame: [x0, y0, x1, y1]})
+    of ``video``, cached as ``folder/<stem>_<key>.npz``, keyed by the crops, the reference script and
+    the video (path and size). Returns the loaded npz."""
+    key = hashlib.sha256((json.dumps(boxes) + source_digest("benchmarks/_pose_reference.py") + str(video)
+                          + str(Path(video).stat().st_size)).encode()).hexdigest()[:12]
+    out = folder / f"{stem}_{key}.npz"
+    if rerun or not out.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        bpath = out.with_suffix(".boxes.json")
+        bpath.write_text(json.dumps(boxes))
+        res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
+                              str(out)], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise SystemExit(f"reference detector failed: {res.stderr.strip().splitlines()[-1:]}")
+    return np.load(out)
+
+
 def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, rerun: bool) -> dict | None:
     """MediaPipe landmarks on crops around the annotated walker: {frame: (33x2, 33 vis)}."""
     if python is None or clip.walker is None:
@@ -397,18 +415,7 @@ def reference(clip: RealClip, video: Path, python: str | None, cache: Path, *, r
         cx, cy, hh = (v * clip.scale for v in w.at(i))
         half = 0.7 * hh
         boxes[i] = [cx - half, cy - half, cx + half, cy + half]
-    # keyed by the crops, the reference script and the video's working copy
-    key = hashlib.sha256((json.dumps(boxes) + source_digest("benchmarks/_pose_reference.py") + str(video)
-                          + str(Path(video).stat().st_size)).encode()).hexdigest()[:12]
-    out = cache / "bench_real" / clip.name / f"reference_{key}.npz"
-    if rerun or not out.is_file():
-        bpath = out.with_suffix(".boxes.json")
-        bpath.write_text(json.dumps(boxes))
-        res = subprocess.run([python, str(Path(__file__).with_name("_pose_reference.py")), str(video), str(bpath),
-                              str(out)], capture_output=True, text=True)
-        if res.returncode != 0:
-            raise SystemExit(f"reference detector failed: {res.stderr.strip().splitlines()[-1:]}")
-    z = np.load(out)
+    z = _reference_npz(python, video, boxes, cache / "bench_real" / clip.name, "reference", rerun=rerun)
     return {int(i): (z["landmarks"][k], z["visibility"][k]) for k, i in enumerate(z["frames"])}
 
 
@@ -450,6 +457,304 @@ def agreement(doc, ref: dict, walker: Walker, scale: float) -> dict:
     return {"n": len(strict), "strict_mean": f(strict), "strict_median": m(strict), "mirror_mean": f(mirror),
             "mirror_median": m(mirror), "hip_high": m(hips), "failed": failed, "per_frame": per,
             "sides": sides}
+
+
+ARM = np.array([j.split("_")[1] in ("shoulder", "elbow", "wrist") for j in LIMBS])
+LEG_FLIP = [LIMBS.index(j) for j in ("l_knee", "l_ankle", "r_knee", "r_ankle")]
+ARM_FLIP = [LIMBS.index(j) for j in ("l_elbow", "l_wrist", "r_elbow", "r_wrist")]
+
+
+def _group_sides(d1: np.ndarray, d2: np.ndarray, *, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, whether the legs' and the arms' sides are better exchanged (by more than ``margin``).
+
+    d1, d2 : (F, 12) distances of the 12 limb joints as named and with left and right exchanged.
+    Returns (legs (F,) bool, arms (F,) bool).
+    """
+    legs = d2[:, ~ARM].mean(1) < d1[:, ~ARM].mean(1) - margin
+    arms = d2[:, ARM].mean(1) < d1[:, ARM].mean(1) - margin
+    return legs, arms
+
+
+def _flips(P: np.ndarray, frames: np.ndarray, scale: np.ndarray, cols, *, margin: float = 0.05) -> np.ndarray:
+    """Frames where a 2D skeleton's left and right limbs change places from the frame before.
+
+    P : (F, 12, 2) limb joints (LIMBS order), frames (F,) their indices, scale (F,) body heights in
+    pixels, cols: the four joints compared (knees and ankles, or elbows and wrists: l, l, r, r).
+    A frame flips when matching its left joints to the previous frame's right ones (and the right
+    to the left) moves them less, by more than ``margin`` body heights summed, than keeping their
+    names: a jump of one limb onto the other's place. Only successive frames count.
+    Returns (F,) bool.
+    """
+    out = np.zeros(len(P), bool)
+    l, r = cols[:2], cols[2:]
+    for k in range(1, len(P)):
+        if frames[k] != frames[k - 1] + 1:
+            continue
+        a, b = P[k - 1], P[k]
+        keep = np.linalg.norm(b[l] - a[l], axis=1).sum() + np.linalg.norm(b[r] - a[r], axis=1).sum()
+        swap = np.linalg.norm(b[l] - a[r], axis=1).sum() + np.linalg.norm(b[r] - a[l], axis=1).sum()
+        out[k] = swap < keep - margin * scale[k]
+    return out
+
+
+def suite_reference(root: Path, python: str, cache: Path, *, rerun: bool) -> list[dict]:
+    """MediaPipe on the rendered suite, against the truth: its joint definitions and its sides.
+
+    Each clip of ``root`` (``recogpose synth --suite``) is run through ``_pose_reference.py`` on
+    crops of 1.4 body heights around the true silhouette's box (as :func:`reference` does around
+    the annotated walker). Returns per clip: name, frames, the reference's limb joints (F, 12, 2),
+    their visibility (F, 12), the true 2D limb joints (F, 12, 2) and the silhouette height (F,) px.
+    """
+    from recogpose_core.synth import load_ground_truth
+
+    items = []
+    for d in sorted(x for x in root.iterdir() if (x / "gt.json").is_file()):
+        gt = load_ground_truth(d)
+        boxes, heights = {}, {}
+        for i in range(len(gt)):
+            m = gt.mask(i).mask
+            ys, xs = np.nonzero(m)
+            if len(ys) < 50:
+                continue
+            hh = float(ys.max() - ys.min() + 1)
+            cx, cy, half = (xs.min() + xs.max()) / 2.0, (ys.min() + ys.max()) / 2.0, 0.7 * hh
+            boxes[i], heights[i] = [float(cx - half), float(cy - half), float(cx + half), float(cy + half)], hh
+        z = _reference_npz(python, gt.video_path, boxes, cache / "bench_real" / "suite_reference", d.name, rerun=rerun)
+        fr = z["frames"]
+        mp = z["landmarks"][:, [MP_INDEX[j] for j in LIMBS]]
+        vis = z["visibility"][:, [MP_INDEX[j] for j in LIMBS]]
+        truth = gt.joints_2d[fr][:, [JOINTS.index(j) for j in LIMBS]]
+        items.append({"name": d.name, "frames": fr, "mp": mp, "vis": vis, "truth": truth,
+                      "height": np.array([heights[int(i)] for i in fr])})
+    return items
+
+
+def suite_reference_stats(items: list[dict]) -> dict:
+    """MediaPipe against the truth on the rendered suite (:func:`suite_reference`), in body heights.
+
+    Returns per clip and pooled: frames compared, the mean limb-joint distance as named and with
+    each limb group's sides chosen per frame, the share of frames whose legs (arms) it names the
+    other way round by more than 0.02 body heights, the frames where it flips (:func:`_flips`),
+    and pooled per joint the median offset (x, y) of the reference from the true joint (x signed
+    toward the direction of travel, y down): the two joint definitions' difference.
+    """
+    rows, offs = [], []
+    for it in items:
+        ok = np.isfinite(it["mp"]).all(axis=(1, 2)) & (it["vis"].mean(1) >= 0.5)
+        mp, tr, hh, fr = it["mp"][ok], it["truth"][ok], it["height"][ok], it["frames"][ok]
+        sw = mp[:, [LIMBS.index(SWAP[j]) for j in LIMBS]]
+        d1 = np.linalg.norm(mp - tr, axis=2) / hh[:, None]
+        d2 = np.linalg.norm(sw - tr, axis=2) / hh[:, None]
+        legs, arms = _group_sides(d1, d2, margin=0.02)
+        best = np.where(np.where(ARM[None], arms[:, None], legs[:, None]), d2, d1)
+        pick = np.where(np.where(ARM[None], arms[:, None], legs[:, None])[..., None], sw, mp)
+        pelvis = tr[:, [LIMBS.index("l_hip"), LIMBS.index("r_hip")]].mean(1)
+        travel = np.sign(np.polyfit(np.arange(len(pelvis)), pelvis[:, 0], 1)[0]) if len(pelvis) > 1 else 1.0
+        o = (pick - tr) / hh[:, None, None]
+        o[..., 0] *= travel if travel != 0 else 1.0
+        offs.append(o)
+        rows.append({"name": it["name"], "n": int(ok.sum()), "failed": int((~ok).sum()), "named": float(d1.mean()),
+                     "best": float(best.mean()), "legs": float(legs.mean()), "arms": float(arms.mean()),
+                     "flips_legs": int(_flips(mp, fr, hh, LEG_FLIP).sum()),
+                     "flips_arms": int(_flips(mp, fr, hh, ARM_FLIP).sum())})
+    o = np.concatenate(offs) if offs else np.zeros((0, 12, 2))
+    return {"clips": rows, "offset": np.median(o, axis=0) if len(o) else np.zeros((12, 2))}
+
+
+@dataclass(frozen=True)
+class Breakdown:
+    """Where the 2D disagreement with the reference comes from (:func:`error_breakdown`).
+
+    Attributes
+    ----------
+    frames : ndarray (F,) int
+    named, sides, defined, residual : ndarray (F, 12)
+        Per frame and limb joint, body heights: as named; with each limb group's sides chosen
+        per frame; then with the reference's joint-definition offset (measured on the suite)
+        taken off; then with this clip's own remaining median offset taken off as well.
+    legs, arms : ndarray (F,) bool
+        The reference names the legs (arms) the other way round (by more than the margin).
+    ref_flips, our_flips : ndarray (F,) bool
+        Frames where the reference's (the track's) legs or arms jump onto each other's place.
+    visibility : ndarray (F, 12)
+        The reference's visibility of each limb joint.
+    clip_offset : ndarray (12, 2)
+        The median offset left after the definition offset (x toward travel, y down), body heights.
+    """
+
+    frames: np.ndarray
+    named: np.ndarray
+    sides: np.ndarray
+    defined: np.ndarray
+    residual: np.ndarray
+    legs: np.ndarray
+    arms: np.ndarray
+    ref_flips: np.ndarray
+    our_flips: np.ndarray
+    visibility: np.ndarray
+    clip_offset: np.ndarray
+
+
+def error_breakdown(doc, ref: dict, walker: Walker, scale: float, definition: np.ndarray, *,
+                    margin: float = 0.02) -> Breakdown:
+    """Split the 2D disagreement of a track with the reference (as :func:`agreement` measures it)
+    into side swaps, the reference's joint definitions, a constant offset and the rest.
+
+    Parameters
+    ----------
+    definition : ndarray (12, 2)
+        The reference's median offset from the true joints on the rendered suite
+        (:func:`suite_reference_stats`), x toward the direction of travel, y down, body heights.
+    margin : float
+        A limb group counts as exchanged only when that brings it closer by more than this
+        (body heights, mean over the group), so the reference's noise is not counted as swaps.
+    """
+    idx = {j: JOINTS.index(j) for j in JOINTS}
+    fr, H, O, S, M, V = [], [], [], [], [], []
+    for f in doc["frames"]:
+        i = f["index"]
+        if i not in ref or not walker.wholly(i) or not f["valid"]:
+            continue
+        lm, vis = ref[i]
+        mp = np.array([lm[MP_INDEX[j]] for j in LIMBS])
+        if not np.isfinite(mp).all() or np.mean([vis[MP_INDEX[j]] for j in LIMBS]) < 0.5:
+            continue
+        j2 = np.array(f["joints_2d"])
+        fr.append(i)
+        H.append(walker.at(i)[2] * scale)
+        O.append([j2[idx[j]] for j in LIMBS])
+        S.append([j2[idx[SWAP[j]]] for j in LIMBS])
+        M.append(mp)
+        V.append([vis[MP_INDEX[j]] for j in LIMBS])
+    fr, H, O, S, M, V = (np.asarray(a, float) for a in (fr, H, O, S, M, V))
+    d1 = np.linalg.norm(O - M, axis=2) / H[:, None]
+    d2 = np.linalg.norm(S - M, axis=2) / H[:, None]
+    legs, arms = _group_sides(d1, d2, margin=margin)
+    choose = np.where(ARM[None], arms[:, None], legs[:, None])
+    pick = np.where(choose[..., None], S, O)
+    travel = np.array([walker.travel(i) for i in fr])
+    sign = np.where(travel < 0, -1.0, 1.0)
+    off = (M - pick) / H[:, None, None]  # the reference's joints from ours, x toward travel, y down
+    off[..., 0] *= sign[:, None]
+    sides = np.linalg.norm(off, axis=2)
+    defined = np.linalg.norm(off - definition[None], axis=2)
+    clip_offset = np.median(off - definition[None], axis=0)
+    residual = np.linalg.norm(off - definition[None] - clip_offset[None], axis=2)
+    fi = fr.astype(int)
+    ref_flips = _flips(M, fi, H, LEG_FLIP) | _flips(M, fi, H, ARM_FLIP)
+    our_flips = _flips(O, fi, H, LEG_FLIP) | _flips(O, fi, H, ARM_FLIP)
+    return Breakdown(frames=fi, named=d1, sides=sides, defined=defined, residual=residual, legs=legs, arms=arms,
+                     ref_flips=ref_flips, our_flips=our_flips, visibility=V, clip_offset=clip_offset)
+
+
+def breakdown_lines(bd: Breakdown, suite: dict | None) -> list[str]:
+    """The breakdown's tables (markdown lines)."""
+    n = len(bd.frames)
+    leg_gain = (bd.named - bd.sides)[:, ~ARM].sum() / (12 * n)
+    arm_gain = (bd.named - bd.sides)[:, ARM].sum() / (12 * n)
+    on_flip = bd.ref_flips & (bd.legs | bd.arms)
+    lines = ["| stage | mean over the 12 limb joints, body heights |", "|---|---|",
+             f"| as named (the page's figure) | {bd.named.mean():.3f} |",
+             f"| legs' sides taken as the reference has them, on the {int(bd.legs.sum())} frames where that is closer by "
+             f"more than 0.02 | {(bd.named.mean() - leg_gain):.3f} (legs' share {leg_gain:.3f}) |",
+             f"| arms' sides too, on {int(bd.arms.sum())} frames | {bd.sides.mean():.3f} (arms' share {arm_gain:.3f}) |",
+             f"| the reference's joint definitions taken off (its median offset from the truth on the rendered suite) | "
+             f"{bd.defined.mean():.3f} |",
+             f"| this clip's remaining constant offset taken off too (median per joint) | {bd.residual.mean():.3f} |", "",
+             f"Frames where the reference's own legs or arms jump onto each other's place from the frame before (its "
+             f"side flips): {int(bd.ref_flips.sum())} of {n}, of them {int(on_flip.sum())} among the frames whose sides "
+             f"are counted as exchanged above; the track's own flips: {int(bd.our_flips.sum())}.", "",
+             "| joint | as named | sides chosen | definitions off | constant off | remaining offset x, y (toward travel, down) "
+             "| reference visibility |", "|---|---|---|---|---|---|---|"]
+    for k, j in enumerate(LIMBS):
+        lines.append(f"| {j} | {bd.named[:, k].mean():.3f} | {bd.sides[:, k].mean():.3f} | {bd.defined[:, k].mean():.3f} | "
+                     f"{bd.residual[:, k].mean():.3f} | {bd.clip_offset[k, 0]:+.3f}, {bd.clip_offset[k, 1]:+.3f} | "
+                     f"{bd.visibility[:, k].mean():.2f} |")
+    lines.append("")
+    if suite is not None:
+        lines += ["The reference on the rendered suite against the truth (`suite_reference_stats`; crops of 1.4 body "
+                  "heights around the true silhouette; legs / arms *named the other way*: the exchange is closer to "
+                  "the truth by more than 0.02 body heights):", "",
+                  "| clip | frames | failures | mean as named | sides chosen | legs named the other way | arms | its "
+                  "leg / arm flips |", "|---|---|---|---|---|---|---|---|"]
+        for r in suite["clips"]:
+            lines.append(f"| {r['name']} | {r['n']} | {r['failed']} | {r['named']:.3f} | {r['best']:.3f} | "
+                         f"{r['legs']:.2f} | {r['arms']:.2f} | {r['flips_legs']} / {r['flips_arms']} |")
+        lines += ["", "Its joint definitions against ours (median offset of its joint from the true one, body heights, "
+                  "x toward travel, y down): " + ", ".join(f"{j} {o[0]:+.3f}, {o[1]:+.3f}"
+                                                          for j, o in zip(LIMBS, suite["offset"])) + ".", ""]
+    return lines
+
+
+def breakdown_figure(bd: Breakdown, path: Path) -> Path:
+    """Per frame: the disagreement as named, with sides chosen, and what is left; exchanged and flipped frames marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    f = bd.frames
+    ax[0].plot(f, bd.named.mean(1), ".-", label="as named")
+    ax[0].plot(f, bd.sides.mean(1), ".-", label="sides as the reference's")
+    ax[0].plot(f, bd.residual.mean(1), ".-", label="definitions and constant offset off")
+    ax[0].axhline(0.08, color="k", lw=0.8, ls="--", label="target 0.08")
+    for k, (m, c, y) in enumerate(((bd.legs, "tab:red", -0.01), (bd.arms, "tab:purple", -0.02))):
+        ax[0].plot(f[m], np.full(m.sum(), y), "|", color=c, ms=8, label=("legs" if k == 0 else "arms") + " exchanged")
+    ax[0].plot(f[bd.ref_flips], np.full(bd.ref_flips.sum(), -0.03), "x", color="k", label="reference flips")
+    ax[0].set_ylabel("body heights")
+    ax[0].legend(fontsize=7, ncol=3)
+    for k, j in enumerate(("l_ankle", "r_ankle", "l_wrist", "r_wrist", "l_hip", "l_shoulder")):
+        ax[1].plot(f, bd.residual[:, LIMBS.index(j)], lw=1, label=j)
+    ax[1].set_ylabel("left after sides, offsets")
+    ax[1].set_xlabel("frame")
+    ax[1].legend(fontsize=7, ncol=6)
+    fig.tight_layout()
+    return write_figure_atomic(fig, path, dpi=90)
+
+
+def sides_sheet(clip: RealClip, doc, ref: dict, frames: list, path: Path) -> Path:
+    """Crops of the original video around the walker: the reference's limbs (left) and the track's
+    (right) side by side, left limbs green, right limbs red."""
+    idx = {j: JOINTS.index(j) for j in JOINTS}
+    fr = {f["index"]: f for f in doc["frames"]}
+    want = set(frames)
+    imgs, k = {}, 0
+    cap = cv2.VideoCapture(str(clip.path))
+    while len(imgs) < len(want):
+        ok, img = cap.read()
+        if not ok:
+            break
+        if k in want:
+            imgs[k] = img
+        k += 1
+    cap.release()
+    bones = [("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle")]
+    tiles = []
+    for i in frames:
+        if i not in imgs or i not in ref or not fr.get(i, {}).get("valid"):
+            continue
+        cx, cy, hh = clip.walker.at(i)
+        pair = []
+        for who in ("MediaPipe", "ours"):
+            im = imgs[i].copy()
+            for side, col in (("l", (0, 220, 0)), ("r", (0, 0, 255))):
+                for a, b in bones:
+                    if who == "ours":
+                        j2 = np.array(fr[i]["joints_2d"]) / clip.scale
+                        p, q = j2[idx[f"{side}_{a}"]], j2[idx[f"{side}_{b}"]]
+                    else:
+                        lm = ref[i][0] / clip.scale
+                        p, q = lm[MP_INDEX[f"{side}_{a}"]], lm[MP_INDEX[f"{side}_{b}"]]
+                    cv2.line(im, tuple(int(v) for v in p), tuple(int(v) for v in q), col, 3, cv2.LINE_AA)
+            y0, y1 = int(max(0, cy - 0.6 * hh)), int(cy + 0.6 * hh)
+            x0, x1 = int(max(0, cx - 0.33 * hh)), int(cx + 0.33 * hh)
+            crop = np.ascontiguousarray(im[y0:y1, x0:x1])
+            crop = cv2.resize(crop, (150, 270), interpolation=cv2.INTER_AREA)
+            cv2.rectangle(crop, (0, 0), (150, 18), (0, 0, 0), -1)
+            cv2.putText(crop, f"{i} {who}", (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+            pair.append(crop)
+        tiles.append(cv2.hconcat(pair))
+    return _write_sheet(tiles, path, cols=4)
 
 
 def _polyline_nearest(P: np.ndarray, pts: np.ndarray):
@@ -771,6 +1076,234 @@ def suite_shadow_check(root: Path, cache: Path, *, rerun: bool) -> list[str]:
     return lines + [""]
 
 
+def suite_target_check(roots: list, cache: Path) -> list[str]:
+    """The shrink rule (``min_height_fraction``) on rendered clips, where nobody loses a body part:
+    each clip of ``roots`` segmented with the ``recogpose`` segmenter (its background.mp4 given,
+    as the tracking benchmarks do; masks cached), then the target selected with the rule off and
+    on. Returns the fragment's lines: frames ok, and frames the rule marks ``partial``."""
+    from recogpose_core.silhouette import TargetSelector
+    from recogpose_core.synth import load_ground_truth
+
+    seg = pipeline("recogpose").segmenter
+    params = seg.params.target
+    lines = ["| clip | fps | frames | ok, rule off | ok, rule on | marked partial by the rule | true silhouette: "
+             "least height / median of the last 0.5 s |", "|---|---|---|---|---|---|---|"]
+    for root in roots:
+        for d in sorted(x for x in Path(root).iterdir() if (x / "gt.json").is_file()):
+            gt = load_ground_truth(d)
+            key = hashlib.sha256((seg.params.model_dump_json(exclude={"target"}) + str(d.resolve())
+                                  + source_digest(*MASK_SOURCES)).encode()).hexdigest()[:12]
+            out = cache / "bench_real" / "suite_masks" / f"{d.name}_{key}.npz"
+            if not out.is_file():
+                out.parent.mkdir(parents=True, exist_ok=True)
+                bg = d / "background.mp4"
+                masks = seg.segment(read_video(gt.video_path), background=read_video(bg) if bg.is_file() else None)
+                packed = [np.packbits(m.mask) for m in masks]
+                np.savez(out, packed=np.stack(packed), shape=np.array(gt.mask(0).mask.shape))
+            z = np.load(out)
+            h, w = (int(v) for v in z["shape"])
+            frames = list(read_video(gt.video_path))
+
+            def pairs():
+                for fr, pk in zip(frames, z["packed"]):
+                    yield fr, Mask(index=fr.index, mask=np.unpackbits(pk, count=h * w).reshape(h, w).astype(bool))
+
+            res = {}
+            for frac in (0.0, params.min_height_fraction):
+                sel = TargetSelector(params.model_copy(update={"min_height_fraction": frac}), fps=gt.fps)
+                res[frac] = [tf for _, _, tf in sel.select(pairs())]
+            on = res[params.min_height_fraction]
+            shrunk = [tf.index for tf in on if tf.status == "partial" and "missing from the mask" in tf.reason]
+            hh = np.array([np.ptp(np.flatnonzero(gt.mask(i).mask.any(1))) + 1 for i in range(len(gt))], float)
+            n = max(3, int(round(0.5 * gt.fps)))
+            least = min(hh[i] / np.median(hh[i - n:i]) for i in range(n, len(hh)))
+            lines.append(f"| {d.name} | {gt.fps:g} | {len(frames)} | {sum(tf.ok for tf in res[0.0])} | "
+                         f"{sum(tf.ok for tf in on)} | {len(shrunk)}{' (' + ', '.join(map(str, shrunk[:8])) + ')' if shrunk else ''} "
+                         f"| {least:.3f} |")
+    return lines + [""]
+
+
+def edge_order_cue(grey: np.ndarray, mask: np.ndarray, legs: np.ndarray, height: float, *,
+                   half_width: float = 0.035, tolerance_px: int = 2) -> tuple[float, int] | None:
+    """Which of two legs is in front, from the image edges where they cross (a study; not in the pipeline).
+
+    The near leg hides the far one where their image bands overlap, so the near leg's outline
+    (its two side lines, ``half_width`` body heights from its hip-knee-ankle line) runs on
+    through the overlap as an image edge, and the far leg's does not. Along each leg's side
+    lines inside the other leg's band (and the mask, away from the hips), the image gradient
+    across the line (the largest within ``tolerance_px`` along the normal) is averaged.
+
+    Parameters
+    ----------
+    grey : (H, W) float image; mask : (H, W) bool silhouette
+    legs : (2, 3, 2) the two legs' hip, knee and ankle in pixels
+    height : body height, px
+
+    Returns
+    -------
+    (score, samples) or None
+        score > 0: leg 0 in front; None where the legs' bands do not overlap enough (10 samples each).
+    """
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    h, w = grey.shape
+    hw = half_width * height
+    length = float(np.linalg.norm(legs[0, 1] - legs[0, 0]) + np.linalg.norm(legs[0, 2] - legs[0, 1]))
+    means, counts = [], []
+    for a in (0, 1):
+        b = 1 - a
+        vals = []
+        for k in range(2):
+            p, q = legs[a, k], legs[a, k + 1]
+            d = q - p
+            n_len = float(np.linalg.norm(d))
+            if n_len < 2:
+                continue
+            t = np.linspace(0.0, 1.0, int(n_len) + 1)
+            nrm = np.array([-d[1], d[0]]) / n_len
+            for side in (-1.0, 1.0):
+                pts = p[None] + t[:, None] * d[None] + side * hw * nrm[None]
+                dist, _, _ = _polyline_nearest(legs[b], pts)
+                away = np.linalg.norm(pts - legs[a, 0], axis=1) > 0.25 * length
+                xi, yi = np.round(pts[:, 0]).astype(int), np.round(pts[:, 1]).astype(int)
+                inside = (xi >= tolerance_px) & (xi < w - tolerance_px) & (yi >= tolerance_px) & (yi < h - tolerance_px)
+                keep = (dist < hw) & away & inside
+                keep[inside] &= mask[yi[inside], xi[inside]]
+                if not keep.any():
+                    continue
+                best = np.zeros(int(keep.sum()))
+                for o in range(-tolerance_px, tolerance_px + 1):
+                    x = np.clip(np.round(pts[keep, 0] + o * nrm[0]).astype(int), 0, w - 1)
+                    y = np.clip(np.round(pts[keep, 1] + o * nrm[1]).astype(int), 0, h - 1)
+                    best = np.maximum(best, np.abs(gx[y, x] * nrm[0] + gy[y, x] * nrm[1]))
+                vals.append(best)
+        v = np.concatenate(vals) if vals else np.zeros(0)
+        means.append(float(v.mean()) if len(v) else 0.0)
+        counts.append(len(v))
+    if min(counts) < 10:
+        return None
+    return means[0] - means[1], min(counts)
+
+
+def edge_cue_suite(roots: list, *, step: int = 2, noise: float = 0.0, seed: int = 0) -> dict:
+    """:func:`edge_order_cue` on rendered clips against the truth: the true 2D legs (with
+    Gaussian ``noise`` body heights added to each joint, a fitted pose's misplacement), the truth
+    of which leg is in front from the ground truth's part map (the leg whose parts hold most of
+    the overlap's pixels). Returns frames judged, agreeing, and per clip."""
+    from recogpose_core.synth import load_ground_truth
+
+    rng = np.random.default_rng(seed)
+    leg_j = [[JOINTS.index(f"{s}_{j}") for j in ("hip", "knee", "ankle")] for s in "lr"]
+    per, n_all, a_all = {}, 0, 0
+    for root in roots:
+        for d in sorted(x for x in Path(root).iterdir() if (x / "gt.json").is_file()):
+            gt = load_ground_truth(d)
+            names = list(gt.meta["part_names"])
+            lparts = [names.index(p) for p in ("l_thigh", "l_shin")]
+            rparts = [names.index(p) for p in ("r_thigh", "r_shin")]
+            n = agree = 0
+            for fr in read_video(gt.video_path):
+                i = fr.index
+                if i % step:
+                    continue
+                m = gt.mask(i).mask
+                ys = np.flatnonzero(m.any(1))
+                if len(ys) < 20:
+                    continue
+                hh = float(ys[-1] - ys[0] + 1)
+                legs = gt.joints_2d[i][leg_j].astype(float) + rng.normal(0.0, noise * hh, (2, 3, 2))
+                grey = cv2.cvtColor(fr.image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+                cue = edge_order_cue(grey, m, legs, hh)
+                if cue is None:
+                    continue
+                # the truth: which leg's parts are visible where the two true legs' bands overlap
+                part = gt.part_id(i)
+                yy, xx = np.nonzero(m)
+                pts = np.stack([xx, yy], 1).astype(float)
+                tl = gt.joints_2d[i][leg_j].astype(float)
+                d0, _, _ = _polyline_nearest(tl[0], pts)
+                d1, _, _ = _polyline_nearest(tl[1], pts)
+                ov = (d0 < 0.035 * hh) & (d1 < 0.035 * hh)
+                pv = part[yy[ov], xx[ov]]
+                nl, nr = int(np.isin(pv, lparts).sum()), int(np.isin(pv, rparts).sum())
+                if nl + nr < 20 or abs(nl - nr) < 0.2 * (nl + nr):
+                    continue
+                n += 1
+                agree += int((cue[0] > 0) == (nl > nr))
+            per[d.name] = (n, agree)
+            n_all, a_all = n_all + n, a_all + agree
+    return {"n": n_all, "agree": a_all, "clips": per}
+
+
+def edge_cue_real(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path, *, margin: float = 0.02) -> dict:
+    """:func:`edge_order_cue` on the track's legs in the real clip, against the reference: in a
+    profile view the near leg is the one on the near hip (the track's left, whose hip is nearer
+    the camera in every frame here), so the cue's front outline should be the one the reference
+    names on that side. Counted on frames whose legs the reference names clearly one way
+    (as named or exchanged by more than ``margin`` body heights). Returns frames, agreeing."""
+    doc, _ = read_track(run.out)
+    fr = {f["index"]: f for f in doc["frames"]}
+    pipe = cached_pipeline("recogpose", video, cache, rerun=False, max_frames=clip.max_frames)
+    leg = {s: [JOINTS.index(f"{s}_{j}") for j in ("hip", "knee", "ankle")] for s in "lr"}
+    leg_mp = {s: [MP_INDEX[f"{s}_{j}"] for j in ("hip", "knee", "ankle")] for s in "lr"}
+    frames = read_video(video, max_frames=clip.max_frames)
+    n = agree = 0
+    t0, c0 = time.perf_counter(), _cpu()
+    for frame, m in zip(read_video(video, max_frames=clip.max_frames), pipe.segmenter.segment(frames)):
+        i = frame.index
+        f = fr.get(i)
+        if not (f and f["valid"]) or i not in ref or not clip.walker.wholly(i):
+            continue
+        lm, vis = ref[i]
+        if not np.isfinite(lm).all() or np.mean([vis[MP_INDEX[j]] for j in LIMBS]) < 0.5:
+            continue
+        j2, j3 = np.array(f["joints_2d"]), np.array(f["joints_3d"])
+        hh = clip.walker.at(i)[2] * clip.scale
+        near = "l" if j3[leg["l"][0], 2] > j3[leg["r"][0], 2] else "r"
+        far = "r" if near == "l" else "l"
+        named = sum(np.linalg.norm(j2[leg[s][1:]] - lm[leg_mp[s][1:]], axis=1).sum() for s in "lr") / (4 * hh)
+        exch = sum(np.linalg.norm(j2[leg[s][1:]] - lm[leg_mp["r" if s == "l" else "l"][1:]], axis=1).sum()
+                   for s in "lr") / (4 * hh)
+        if abs(named - exch) <= margin:
+            continue
+        grey = cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        cue = edge_order_cue(grey, m.mask, np.stack([j2[leg[near]], j2[leg[far]]]).astype(float), hh)
+        if cue is None:
+            continue
+        n += 1
+        agree += int((cue[0] > 0) == (named < exch))
+    return {"n": n, "agree": agree, "wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
+
+
+def shrink_sheet(clip: RealClip, video: Path, run: Run, cache: Path, path: Path, *, n: int = 8) -> tuple[Path, list] | None:
+    """The frames the shrink rule (``min_height_fraction``) made ``partial`` in a track, and the ok
+    frame before the first of them: the segmenter's mask outlined (yellow) on crops around the
+    annotated walker, JPEG. Returns (path, the frames) or None when the rule marked none."""
+    _, rows = read_track(run.out)
+    hit = [int(r["index"]) for r in rows if r["status"] == "partial" and "missing from the mask" in r["reason"]]
+    if not hit or clip.walker is None:
+        return None
+    show = sorted({max(0, hit[0] - 1), *hit[:n - 1]})
+    want = set(show)
+    pipe = cached_pipeline("recogpose", video, cache, rerun=False, max_frames=clip.max_frames)
+    frames = (fr for fr in read_video(video, max_frames=clip.max_frames))
+    tiles = []
+    for fr, m in zip(read_video(video, max_frames=clip.max_frames), pipe.segmenter.segment(frames)):
+        if fr.index not in want:
+            continue
+        img = fr.image.copy()
+        cs, _ = cv2.findContours(m.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(img, cs, -1, (0, 255, 255), 2)
+        cx, cy, hh = (v * clip.scale for v in clip.walker.at(fr.index))
+        y0, y1, x0, x1 = int(max(0, cy - 0.6 * hh)), int(cy + 0.6 * hh), int(max(0, cx - 0.4 * hh)), int(cx + 0.4 * hh)
+        crop = cv2.resize(np.ascontiguousarray(img[y0:y1, x0:x1]), (180, 270), interpolation=cv2.INTER_AREA)
+        st = next(r["status"] for r in rows if int(r["index"]) == fr.index)
+        cv2.rectangle(crop, (0, 0), (180, 18), (0, 0, 0), -1)
+        cv2.putText(crop, f"{fr.index}: {st}", (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(crop)
+    return _write_sheet(tiles, path, cols=len(tiles)), show
+
+
 def _library_summary(path: Path) -> str:
     """Clips, skeleton, renderer and size of a library, from its manifest."""
     m = json.loads((path / "manifest.json").read_text())
@@ -794,17 +1327,47 @@ NOTES = [
     "0.070), hips above the reference's 0.110 -> 0.050, facing within 45 degrees 0.932 -> 0.857 (median error "
     "29.9 -> 20.8 degrees), on the walker and the coverage unchanged; `--all-people` 11 -> 2 tracks (the "
     "person rules of `link_people`).",
-    "- **Limb sides.** The 2D target (0.08) is missed by the limbs' sides, not their places: with the better "
-    "of the track's naming and its exchange per frame the mean is 0.070. On 72 of the 105 frames the reference "
-    "prefers some limbs' sides exchanged, on 44 all of them (the `best naming` column, this run): runs of 10-25 frames on the line-of-sight inverse (the same "
-    "profile silhouette with the other leg in front), joined by a few frames where only the legs or only the "
-    "arms are exchanged. Checked by eye on frames 95, 100, 138 and 150 (the near arm is the one drawn over the "
-    "torso): the reference's sides are right there. The leg-side repair (`swap_repair`, plugins/chaining/"
-    "_swaps.py) cannot see it: it scores momentum only, and both hypotheses are smooth gaits. The absolute cue "
-    "tried here, the flow where the legs overlap (`side_cue_study`), agrees with the reference on 0.61 of the "
-    "frames: too weak per frame. The library's part/depth maps are right (the near leg is drawn over the far "
-    "one in 371 of 387 profile entries sampled, its depth nearer in 392 of 400: a one-off check, not in this "
-    "script).", ""]
+    "- **Where the walker's 2D disagreement comes from** (the breakdown under the sports2d_demo section; "
+    "`error_breakdown`). *Side swaps* are the largest part: with each limb group's sides taken as the "
+    "reference has them, where that is closer by more than 0.02 body heights, the mean falls to less than "
+    "half (legs' and arms' shares about equal; the table). Legs and arms are exchanged together, in long runs "
+    "(the marks on the per-frame figure): the gait half a cycle off, the same profile silhouette with the "
+    "other leg and arm in front. It is not the whole-body mirror: the track's left hip is the nearer one on "
+    "every frame (as it must be for a walker going image-left), and so is the reference's left side (its "
+    "visibility of her right elbow, wrist and knee is 0.46-0.80). Which half-cycle the chain takes is close "
+    "to a coin toss: on main's code (the page before this one: the same masks, frames 150-155 still `ok`) it "
+    "was off on 81-110 and 159-185 only, 0.122 as named and 0.069 with the sides chosen; with frames 150-155 "
+    "`partial` (the shrink rule, first version) it was off on 81-149 and 165-185, 0.158 as named and 0.063 with "
+    "the sides chosen: the two chains differ by where they are cut, not by what they see. *The reference's own side failures*: its "
+    "legs or arms never jump onto each other's place from one frame to the next here; on the rendered suite, "
+    "against the truth, it names the legs the other way on 4-9 % of the frames of the two oblique and side "
+    "views (and on 76 % of the view from behind, which it takes for a front view), the arms on 18-45 %: in "
+    "profile its legs are nearly always right, its arms less so, so part of the arms' share may be its "
+    "error. *Joint definitions*: on the suite its hips sit 0.03 body heights below ours and its elbows 0.03 "
+    "above, the rest within 0.02; taking that off changes the total by +0.003 (the elbows' offset on the "
+    "real clip goes the other way). *A constant offset* remains: the track's shoulders and elbows sit "
+    "0.06-0.08 body heights above the reference's, hips and knees 0.03-0.04, the ankles level with them: "
+    "the track's upper body is stretched upward, its shoulders at her chin on the sides sheet (the library "
+    "figure's head and neck are shorter than hers, and the registration fits the silhouette's height); "
+    "taking the median offset off takes about 0.02 more (not fixed here: the subject's proportions). *The "
+    "rest* (0.04-0.05, the reference's own noise of 0.01-0.03 in it) is genuine misfit. On main's code its "
+    "largest part (0.050 there) was frames 147-158 at 0.15-0.30 body heights (ankles up to 0.6), where the "
+    "mask loses her grey trousers against the grey-blue wall (150 px tall against 197): those frames are "
+    "now `partial` (the shrink rule, `min_height_fraction`, docs/segmentation.md; the sheet above), so they "
+    "carry no wrong pose. Left: single frames with an arm placed wrong (an arm behind the back, an arm out of "
+    "the body near the border).",
+    "- **Limb sides, the cues.** The leg-side repair (`swap_repair`, plugins/chaining/_swaps.py) cannot see "
+    "the swaps: it scores momentum only, and both hypotheses are smooth gaits. The flow where the legs overlap "
+    "(`side_cue_study`) agrees with the reference on about 0.6 of the frames: too weak. The image edges where "
+    "the legs cross (`edge_order_cue`, the table above) agree with the truth on about 0.75 of the rendered "
+    "frames on the true legs, as well with 0.02 body heights of noise on the joints, and with the reference "
+    "on 0.85 of the real clip's frames on the track's own legs: better, but not enough per frame to exchange "
+    "runs safely (a wrong exchange costs what a right one gains). It is not wired into the chain: the chainer "
+    "sees no image (its observations hold the mask, the boundary, the flow and the descriptors), so it needs "
+    "a hook in the pipeline (owned elsewhere) and then validation on the suite, the second set and the real "
+    "clip at 60, 30 and 25 fps before it can be turned on. The library's part/depth maps are right (the near "
+    "leg is drawn over the far one in 371 of 387 profile entries sampled, its depth nearer in 392 of 400: a "
+    "one-off check, not in this script).", ""]
 
 
 def fmt(x, nd=2) -> str:
@@ -826,6 +1389,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=DOCS / "real.md")
     ap.add_argument("--suite", type=Path, default=None,
                     help="rendered clip set (recogpose synth --suite) for the shadow test's body-area check")
+    ap.add_argument("--second-set", type=Path, action="append", default=None,
+                    help="further rendered clip sets for the shrink-rule check and the edge-cue study (repeatable)")
     ap.add_argument("--scale-check", default=None, metavar="S1,S2,...",
                     help="only the target selection at these mask scales of the video's size (plus the masks' own), "
                          "written to --out (scale_check)")
@@ -936,6 +1501,25 @@ def main(argv=None) -> int:
                           f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} | "
                           + " / ".join(str(agree["sides"][k]) for k in ("none", "legs", "arms", "both")) + " |",
                           ""]
+                if args.suite is not None:
+                    t0, c0 = time.perf_counter(), _cpu()
+                    suite = suite_reference_stats(suite_reference(args.suite, args.reference_python, args.cache,
+                                                                  rerun=args.rerun))
+                    bd = error_breakdown(doc, ref, w, clip.scale, suite["offset"])
+                    fig = breakdown_figure(bd, DOCS / f"real_{clip.name}_breakdown.png")
+                    picks = [int(bd.frames[k]) for k in np.linspace(0, len(bd.frames) - 1, 12).round().astype(int)]
+                    ss = sides_sheet(clip, doc, ref, picks, DOCS / f"real_{clip.name}_sides.jpg")
+                    sh = shrink_sheet(clip, video, runs["recogpose"], args.cache, DOCS / f"real_{clip.name}_shrunk.jpg")
+                    if sh is not None:
+                        lines += [f"Frames the shrink rule made `partial` (the mask outlined; the first tile the ok "
+                                  f"frame before): {', '.join(map(str, sh[1]))}.", "",
+                                  f"![the mask loses her legs]({sh[0].name})", ""]
+                    lines += [f"### Where the 2D disagreement comes from (`error_breakdown`; wall / CPU "
+                              f"{time.perf_counter() - t0:.0f} / {_cpu() - c0:.0f} s, the reference on the suite "
+                              "included when not cached)", ""] + breakdown_lines(bd, suite) + [
+                              f"![per frame]({fig.name})", "",
+                              f"![sides: MediaPipe left of each pair, ours right; left limbs green, right red]({ss.name})",
+                              ""]
                 if args.side_cue:
                     sc = side_cue_study(clip, video, runs["recogpose"], ref, args.cache)
                     lines += [f"Which leg is in front, from the flow where the legs overlap (`side_cue_study`; "
@@ -944,6 +1528,27 @@ def main(argv=None) -> int:
                               f"{sc['ref_named']} of them, or all exchanged) on {sc['agree']} "
                               f"({fmt(sc['agree'] / max(sc['n'], 1), 2)}); a cue to repair the sides needs well "
                               "above 0.5.", ""]
+                    sets = [args.suite] + list(args.second_set or []) if args.suite is not None else []
+                    er = edge_cue_real(clip, video, runs["recogpose"], ref, args.cache)
+                    lines += ["Which leg is in front, from the image edges where the legs cross (`edge_order_cue`: "
+                              "the near leg's outline runs on through the overlap, the far leg's does not; a study, "
+                              "not in the pipeline):", "",
+                              "| set | legs | frames judged | agreeing | share | wall / CPU s |", "|---|---|---|---|---|---|",
+                              f"| {clip.name} | the track's, against the reference's naming (frames it names clearly, "
+                              f"0.02 body heights) | {er['n']} | {er['agree']} | {fmt(er['agree'] / max(er['n'], 1), 2)} | "
+                              f"{er['wall']:.0f} / {er['cpu']:.0f} |"]
+                    for noise in (0.0, 0.02):
+                        if not sets:
+                            break
+                        t0, c0 = time.perf_counter(), _cpu()
+                        es = edge_cue_suite(sets, step=3, noise=noise)
+                        per = ", ".join(f"{k} {a}/{n}" for k, (n, a) in es["clips"].items())
+                        lines.append(f"| rendered ({', '.join(Path(x).name for x in sets)}; every third frame) | the "
+                                     f"true legs{'' if noise == 0 else f' + {noise:g} body heights of noise per joint'}"
+                                     f", against the part map ({per}) | {es['n']} | {es['agree']} | "
+                                     f"{fmt(es['agree'] / max(es['n'], 1), 2)} | {time.perf_counter() - t0:.0f} / "
+                                     f"{_cpu() - c0:.0f} |")
+                    lines.append("")
         ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
         lines += ["False foreground (fractions of the image; `empty`: frames "
                   f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
@@ -965,6 +1570,13 @@ def main(argv=None) -> int:
             lines.append("")
     lines += NOTES
     if args.suite is not None:
+        t0, c0 = time.perf_counter(), _cpu()
+        tc = suite_target_check([args.suite] + list(args.second_set or []), args.cache)
+        lines += ["## The shrink rule on rendered clips (`min_height_fraction`)", "",
+                  "Nobody in a rendered clip loses a body part from view, so every frame the rule marks `partial` "
+                  "there is a loss (`suite_target_check`: the `recogpose` segmenter's masks, background video given, "
+                  f"the target selected with the rule off and on; wall / CPU {time.perf_counter() - t0:.0f} / "
+                  f"{_cpu() - c0:.0f} s, masks cached):", ""] + tc
         lines += ["## No loss of body area on the rendered suite", ""] + suite_shadow_check(args.suite, args.cache,
                                                                                               rerun=args.rerun)
     write_bytes_atomic(args.out, ("\n".join(lines) + "\n").encode("utf-8"))

@@ -87,8 +87,10 @@ above it the rest are detached hands or feet."""
 class TargetParams(StageParams):
     """How blobs become people and which person a track follows (``[segmenter.target]``)."""
 
-    min_height_px: float = Field(30.0, ge=2.0, le=10000.0, description="Blobs shorter than this (pixels) are not people (people from about 60 px tall are tracked).")
-    min_area_px: int = Field(150, ge=1, le=10_000_000, description="Blobs with fewer foreground pixels are not people.")
+    min_height_px: float = Field(30.0, ge=2.0, le=10000.0, description="Blobs shorter than this (pixels of the video; at a working size, scaled with it, at least 2) are not people (people from about 60 px tall are tracked).")
+    min_area_px: int = Field(150, ge=1, le=10_000_000, description="Blobs with fewer foreground pixels (pixels of the video; at a working size, scaled with its area) are not people.")
+    min_height_fraction: float = Field(0.85, ge=0.0, le=1.0, description="The followed person's blob suddenly shorter from below than this fraction of their height extrapolated from their last ok frames (about 0.5 s; a steady trend, as walking away, is followed), its top where theirs is, has lost the legs or feet from the mask (against a background of their colour): status partial; 0: off.")
+    shrink_s: float = Field(1.0, ge=0.0, le=60.0, description="A followed person shorter (min_height_fraction) for longer than this (seconds) has really changed height (sat down, crouched): their new height is taken.")
     link_radius: float = Field(0.006, ge=0.0, le=0.1, description="Components closer than this fraction of the image height (at least 2 px) are one blob.")
     border_margin_px: int = Field(2, ge=0, le=100, description="A person whose blob comes this close to the image border is cut by it (status partial).")
     max_gap_s: float = Field(1.0, ge=0.0, le=60.0, description="A tracklet unseen this long (seconds) ends.")
@@ -662,6 +664,7 @@ class _TargetModel:
         self.centre: deque = deque(maxlen=n)
         self.height: deque = deque(maxlen=n)
         self.width: deque = deque(maxlen=n)
+        self.top: deque = deque(maxlen=n)
         self.hist: np.ndarray | None = None
         self.last_ok = -1
 
@@ -671,6 +674,7 @@ class _TargetModel:
         self.centre.append(b.centre)
         self.height.append(float(b.height))
         self.width.append(float(b.bbox[2] - b.bbox[0]))
+        self.top.append(float(b.bbox[1]))
         self.hist = b.hist.copy() if self.hist is None else 0.8 * self.hist + 0.2 * b.hist
         self.last_ok = tf.index
 
@@ -685,6 +689,61 @@ class _TargetModel:
         else:
             at = c[-1]
         return at, float(np.median(self.height)), float(np.median(self.width))
+
+    def height_at(self, index: int) -> tuple[float, float]:
+        """The target's height and box top extrapolated to frame ``index``: least-squares lines
+        through the logarithms of its last heights and through its last tops (a person walking
+        toward or away from the camera changes both steadily), the medians where they span a
+        single frame."""
+        return (float(np.exp(_line_at(self.index, np.log(np.maximum(np.asarray(self.height, np.float64), 1.0)), index))),
+                _line_at(self.index, np.asarray(self.top, np.float64), index))
+
+
+def _line_at(frames, values: np.ndarray, index: int) -> float:
+    """A least-squares line through ``values`` at the last ``len(values)`` of ``frames``, at ``index``."""
+    t = np.asarray(frames, np.float64)[-len(values):]
+    if len(t) < 2 or t[-1] <= t[0]:
+        return float(np.median(values))
+    tm = t.mean()
+    slope = ((t - tm) * (values - values.mean())).sum() / float(((t - tm) ** 2).sum())
+    return float(values.mean() + slope * (index - tm))
+
+
+def _shrunk(m: _TargetModel, tf: TargetFrame, p: TargetParams, fps: float) -> TargetFrame | None:
+    """A ``partial`` frame when the target's ok blob ``tf`` is suddenly much shorter than the
+    target (``min_height_fraction`` of its height extrapolated from its last ok frames in ``m``,
+    :meth:`_TargetModel.height_at`) from below: its top where the target's is (within half the
+    shortfall), its bottom risen. The legs or feet are missing from the mask, and a pose
+    fitted to the rest would be wrong. After ``shrink_s`` seconds of it the new height is the
+    target's (the model's heights restart). None: the frame stays ok."""
+    if p.min_height_fraction <= 0 or len(m.height) < min(3, m.height.maxlen):
+        return None
+    h, top = m.height_at(tf.index)
+    slack = (1.0 - p.min_height_fraction) * h
+    # shorter from below: the top kept to its place (a jump lifts it, arms coming down lower it)
+    if tf.blob.height >= p.min_height_fraction * h or abs(tf.blob.bbox[1] - top) > 0.5 * slack:
+        return None
+    if (tf.index - m.last_ok) / fps > p.shrink_s:
+        m.height.clear()
+        m.top.clear()
+        return None
+    return TargetFrame(tf.index, None, tf.shape, "partial",
+                       f"the target is {tf.blob.height} px tall against {h:.0f} px from its last ok frames "
+                       "(parts of it missing from the mask)", tf.person)
+
+
+def _mark_shrunk(frames: list, p: TargetParams, fps: float) -> list:
+    """One person's frames (in order) with :func:`_shrunk` applied, as :class:`TargetSelector` does."""
+    m, out = _TargetModel(fps=fps), []
+    for tf in frames:
+        if tf.ok:
+            short = _shrunk(m, tf, p, fps)
+            if short is not None:
+                out.append(short)
+                continue
+            m.add(tf)
+        out.append(tf)
+    return out
 
 
 class TargetSelector:
@@ -721,6 +780,12 @@ class TargetSelector:
         """Masks come at a working size (:class:`~recogpose_core._video.WorkingScale`): the
         user's point or box, given in the video's pixels, is mapped to it."""
         self._scale = scale
+        if not scale.identity:
+            # pixel sizes count the video's pixels: the same person is a person at any working size
+            k = scale.working[0] / scale.original[0]
+            self.linker.params = self.linker.params.model_copy(update={
+                "min_height_px": max(2.0, self.params.min_height_px * k),
+                "min_area_px": max(1, int(round(self.params.min_area_px * k * k)))})
         c = self.user_choice
         if scale.identity or c.auto:
             self.choice = c
@@ -790,6 +855,8 @@ class TargetSelector:
         if tf.ok:
             if m is None:
                 self._model = m = _TargetModel(fps=self._fps)
+            elif (short := _shrunk(m, tf, p, self._fps)) is not None:
+                return short
             m.add(tf)
             return tf
         if m is None or links.state.get(self.target) in ("seen", "merged"):
@@ -1135,6 +1202,7 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
         for t in c[1:]:
             first = int(seen[t].frames[own[t][0]])
             per[first:] = [target_frame(lk, t, ignore=ignore) for lk in all_links[first:]]
+        per = _mark_shrunk(per, p, fps)
         if sum(tf.ok for tf in per) < p.min_whole_s * fps:
             rejected[c[0]] = "never whole"
             rejected.update({t: "never whole" for t in c[1:]})
