@@ -294,6 +294,56 @@ def vtest(n_frames, out_sheet, out_plot):
     return out, len(frames), n_model
 
 
+def refit_table(suite: Path, clips, variants: list[str]) -> str:
+    """Accuracy and cost of the refit params of the ``recogpose`` segmenter on suite clips
+    without their background video (markdown table).
+
+    For each clip and each variant (``"key=value,key=value"`` of segmenter params; ``""`` =
+    the preset as it is): the model fitted on the clip itself (``fit_video``: fit and
+    refits, ``fit_workers = 1`` so that the CPU is this process's), the masks of every frame
+    against the true masks (mislabelled % of the image, mean boundary distance px), and the
+    pixels that differ from the first variant's masks.
+    """
+    import ast
+
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import load_preset, resolve_config
+
+    catalog = load_catalog()
+    out = ["| clip | variant | model frames | fit + refits, CPU ms per model frame | mislabelled % | "
+           "boundary distance px | pixels differing from the first variant | load |",
+           "|---|---|---|---|---|---|---|---|"]
+    for clip in clips:
+        d = suite / clip
+        imgs = [f.image for f in read_video(d / "video.mp4")]
+        h, w = imgs[0].shape[:2]
+        gt = np.unpackbits(np.load(d / "gt.npz")["masks_packed"], axis=1)[:, : h * w].reshape(-1, h, w).astype(bool)
+        ref = None
+        for var in variants:
+            upd = {"fit_workers": 1}
+            for kv in filter(None, var.split(",")):
+                k, v = kv.split("=", 1)
+                upd[k.strip()] = ast.literal_eval(v.strip())
+            cfg = load_preset("recogpose")
+            cfg = resolve_config(cfg.model_copy(update={"segmenter": cfg.segmenter.model_copy(update=upd)}), catalog)
+            seg = build_pipeline(cfg, catalog).segmenter
+            model_imgs = imgs[: seg.params.n_model_frames]
+            c0 = time.process_time()
+            fitted = seg.fit_video(model_imgs)
+            fit_ms = 1000 * (time.process_time() - c0) / len(model_imgs)
+            masks = [seg.mask_image(fitted, im) for im in imgs]
+            errs = [mask_errors(m, g) for m, g in zip(masks, gt)]
+            ref = masks if ref is None else ref
+            diff = 100 * np.mean([(a != b).mean() for a, b in zip(masks, ref)])
+            out.append(f"| {clip} | {var or 'preset'} | {len(model_imgs)} | {fit_ms:.0f} | "
+                       f"{100 * np.mean([e.mislabelled for e in errs]):.3f} | "
+                       f"{np.nanmean([e.boundary_distance for e in errs]):.3f} | {diff:.3f} % | "
+                       f"{os.getloadavg()[0]:.1f} |")
+            print(out[-1], flush=True)
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clips", type=int, default=5, help="number of rendered evaluation clips (max 5)")
@@ -305,7 +355,23 @@ def main(argv=None) -> int:
     ap.add_argument("--roi-check", action="store_true",
                     help="only compare the ROI cut with the full cut at roi_margin 4, 6, 8 (prints, writes nothing)")
     ap.add_argument("--vtest-frames", type=int, default=400, help="frames of vtest.avi (0 = skip)")
+    ap.add_argument("--refit", metavar="SUITE",
+                    help="only the table of the refit params (--variants) on suite clips (recogpose synth --suite) "
+                         "without their background video; written to docs/bench/segmentation_refit.md")
+    ap.add_argument("--suite-clips", nargs="*", default=["walk_05_h045", "walk_01_h000", "run_01_h150"])
+    ap.add_argument("--variants", nargs="*", default=["refine_scale=1.0", "refine_scale=0.5"],
+                    help="segmenter param sets of --refit, 'key=value,key=value' each")
     args = ap.parse_args(argv)
+    if args.refit:
+        cmd = "python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        load0 = os.getloadavg()
+        table = refit_table(Path(args.refit), args.suite_clips, args.variants)
+        text = "\n".join([
+            "# Segmentation: the background refits (recogpose segmenter, no background video)", "",
+            f"Command: `{cmd.strip()}` (load average at the start {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f}; "
+            "CPU = process time of this single-threaded process, `fit_workers = 1`).", "", table, ""])
+        write_bytes_atomic(ROOT / "docs" / "bench" / "segmentation_refit.md", text.encode("utf-8"))
+        return 0
     cmd = "/work/venv/bin/python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)

@@ -163,8 +163,6 @@ def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np
     return mean, var
 
 
-_SQUARES = np.arange(256, dtype=np.int32) ** 2
-
 
 def _in_blocks(fn, starts, *, threads: int = 1) -> None:
     """``fn(start)`` for every start, in ``threads`` threads (1: in line); the first error is raised."""
@@ -222,21 +220,36 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     def one(b0: int) -> None:
         b = slice(b0, min(b0 + block, flat.shape[1]))
         exb = ex[:, b]
-        nv = n - np.count_nonzero(exb, axis=0)
+        nv = n - exb.view(np.uint8).sum(axis=0, dtype=np.int32)  # rows summed: contiguous adds
         few = nv < min_samples
-        # excluded samples set to 255 sort after (or among equal) valid ones
-        drop = (exb & ~few[None, :]).view(np.uint8) * np.uint8(255)
-        v = cv2.transpose(cv2.max(flat[:, b], drop))  # (B, N): contiguous rows to sort
+        if np.any(nv < n):
+            # excluded samples set to 255 sort after (or among equal) valid ones
+            drop = (exb & ~few[None, :]).view(np.uint8) * np.uint8(255)
+            v = cv2.transpose(cv2.max(flat[:, b], drop))  # (B, N): contiguous rows to sort
+        else:
+            v = cv2.transpose(np.ascontiguousarray(flat[:, b]))
         nv = np.where(few, n, nv)
         v.sort(axis=1, kind="stable")
         m = np.maximum(1, np.rint(trim_fraction * nv).astype(np.int64))
         k0 = (nv - m) // 2
-        # the middle block of each row, padded to the longest with zeros: integer sums
-        j = np.arange(int(m.max()))
-        mid = np.take_along_axis(v, np.minimum(k0[:, None] + j[None, :], n - 1), axis=1)
-        mid[j[None, :] >= m[:, None]] = 0
-        s1 = mid.sum(axis=1, dtype=np.int64)
-        s2 = _SQUARES[mid].sum(axis=1, dtype=np.int64)
+        s1 = np.empty(len(nv), np.int64)
+        s2 = np.empty(len(nv), np.int64)
+        whole = nv == n  # every sample valid: the same middle block, a plain slice
+        if whole.any():
+            mw = int(m[whole][0])
+            kw = (n - mw) // 2
+            mid = v[whole, kw : kw + mw].astype(np.uint16)
+            s1[whole] = mid.sum(axis=1, dtype=np.int64)
+            s2[whole] = (mid * mid).sum(axis=1, dtype=np.int64)  # 255^2 fits uint16
+        part = ~whole
+        if part.any():
+            # the middle block of each row, padded to the longest with zeros: integer sums
+            mp, kp = m[part], k0[part]
+            j = np.arange(int(mp.max()))
+            mid = np.take_along_axis(v[part], np.minimum(kp[:, None] + j[None, :], n - 1), axis=1).astype(np.uint16)
+            mid[j[None, :] >= mp[:, None]] = 0
+            s1[part] = mid.sum(axis=1, dtype=np.int64)
+            s2[part] = (mid * mid).sum(axis=1, dtype=np.int64)
         mu = s1.astype(np.float64) / m
         mean[b] = mu
         var[b] = np.maximum(s2.astype(np.float64) / m - mu * mu, 0.0)

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import cv2
 import numpy as np
 from pydantic import Field, model_validator
 
-from recogpose_core import StageParams
+from recogpose_core import Frame, StageParams
+from recogpose_core.io import WorkingScale
 from recogpose_core.io import is_grayscale
 from recogpose_core.parallel import fork_map
 from recogpose_core.silhouette import TargetParams
@@ -52,6 +54,13 @@ class DeviationParams(StageParams):
         description="refine_rounds segment and refit on every refine_stride-th model frame only (at least "
         f"{MIN_MODEL_FRAMES} frames; an approximation, not in the paper: the refits cost 1/refine_stride, the refitted "
         "model rests on fewer frames). 1 = every model frame.",
+    )
+    refine_scale: float = Field(
+        1.0, ge=0.2, le=1.0,
+        description="refine_rounds segment the model frames at this fraction of each side (block averaging, then "
+        "bilinear; the rounds' masks upsampled by nearest neighbour before the last refit), and every fit but the "
+        "last is at that size too; the last refit is at full size. An approximation, not in the paper: the rounds "
+        "cost about refine_scale^2 of their full-size cost. 1 = full size.",
     )
     fit_workers: int = Field(
         2, ge=1, le=64,
@@ -157,33 +166,57 @@ class DeviationSegmenter(BufferedSegmenter):
         absorbs part of the person. Each round segments the model frames with the current
         model, dilates the masks by ``refine_margin`` and refits on the remaining samples
         (:func:`~._background.trimmed_stats_masked`). With ``refine_stride`` k > 1 the rounds
-        use every k-th model frame only (at least ``MIN_MODEL_FRAMES`` of them). The masks of
-        a round are shared by ``fit_workers`` processes (:func:`recogpose_core.parallel.fork_map`:
-        each mask depends on its frame and the model alone, so the bits are the same).
+        use every k-th model frame only (at least ``MIN_MODEL_FRAMES`` of them). With
+        ``refine_scale`` s < 1 the first fit, the rounds' masks and the refits before the last
+        work on the model frames resized to ``(floor(H s), floor(W s))`` (the masks dilated by
+        ``ceil(refine_margin s)`` there); the last round's masks are upsampled (nearest
+        neighbour) and dilated by ``refine_margin`` at full size, and the last refit is at full
+        size. The masks of a round are shared by ``fit_workers`` processes
+        (:func:`recogpose_core.parallel.fork_map`: each mask depends on its frame and the model
+        alone, so the bits are the same).
         """
         p = self.params
         if p.refine_rounds == 0:
             return self.fit(images)
         grey = all(is_grayscale(im) for im in images)
         codes = np.stack([self.codes(im, grey=grey) for im in images])  # once for every fit
-        fitted = self.fit(images, codes=codes, grey=grey)
+        full = (h, w) = codes.shape[1:3]
+        small = (max(1, int(h * p.refine_scale)), max(1, int(w * p.refine_scale)))
+        scale = WorkingScale(full, small)
+        if scale.identity:
+            r_images, r_codes = images, codes
+        else:
+            r_images = [scale.frame(Frame(index=i, image=im)).image for i, im in enumerate(images)]
+            r_codes = np.stack([self.codes(im, grey=grey) for im in r_images])
+        fitted = self.fit(r_images, codes=r_codes, grey=grey)
         stride = max(1, min(p.refine_stride, len(images) // MIN_MODEL_FRAMES))
         images, codes = images[::stride], codes[::stride]
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.refine_margin + 1,) * 2)
-        n, (h, w) = len(codes), codes.shape[1:3]
+        r_images, r_codes = r_images[::stride], r_codes[::stride]
+        disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)  # noqa: E731
+        k_full, k_small = disc(p.refine_margin), disc(math.ceil(p.refine_margin * p.refine_scale))
+        n = len(codes)
         chunks = np.array_split(np.arange(n), max(1, min(4 * p.fit_workers, n)))
-        for _ in range(p.refine_rounds):
-            def excluded(j, fitted=fitted):
-                """Dilated masks of the model frames of chunk j, bit-packed (N_j, H * W / 8)."""
-                out = np.empty((len(chunks[j]), h, w), bool)
-                for r, i in enumerate(chunks[j]):
-                    mask = morphological_cleanup(self._mask_codes(fitted, codes[i]), radius=p.cleanup_radius)
-                    out[r] = cv2.dilate(mask.view(np.uint8), k).view(bool)
+        for r in range(p.refine_rounds):
+            at_full = scale.identity or r == p.refine_rounds - 1  # the last refit is at full size
+            oh, ow = full if at_full else small
+
+            def excluded(j, fitted=fitted, at_full=at_full):
+                """Dilated masks of the model frames of chunk j, bit-packed (N_j, oh * ow / 8)."""
+                out = np.empty((len(chunks[j]), oh, ow), bool)
+                for q, i in enumerate(chunks[j]):
+                    mask = morphological_cleanup(self._mask_codes(fitted, r_codes[i]), radius=p.cleanup_radius)
+                    if at_full:
+                        out[q] = cv2.dilate(scale.mask(mask).view(np.uint8), k_full).view(bool)
+                    else:
+                        out[q] = cv2.dilate(mask.view(np.uint8), k_small).view(bool)
                 return np.packbits(out.reshape(len(out), -1), axis=1)
 
             packed = np.concatenate(fork_map(excluded, len(chunks), workers=p.fit_workers))
-            exclude = np.unpackbits(packed, axis=1, count=h * w).view(bool).reshape(n, h, w)
-            fitted = self.fit(images, codes=codes, exclude=exclude, grey=grey)
+            exclude = np.unpackbits(packed, axis=1, count=oh * ow).view(bool).reshape(n, oh, ow)
+            if at_full:
+                fitted = self.fit(images, codes=codes, exclude=exclude, grey=grey)
+            else:
+                fitted = self.fit(r_images, codes=r_codes, exclude=exclude, grey=grey)
         return fitted
 
     def deviation(self, fitted: FittedHSV, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
