@@ -344,6 +344,50 @@ def refit_table(suite: Path, clips, variants: list[str]) -> str:
     return "\n".join(out)
 
 
+def refit_track_table(suite: Path, clips, variants: list[str], cache: Path) -> str:
+    """Tracking errors of the ``recogpose`` preset with each variant of the segmenter's
+    params (as :func:`refit_table`) on suite clips without their background video (so the
+    refits run): mean 3D error (cm) and 2D error (px) of the track against the clip's ground
+    truth, the benchmark library of ``bench_speed.py`` (markdown table)."""
+    import ast
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_speed import library_config
+
+    from recogpose_core.evaluation import evaluate
+    from recogpose_core.io import video_info
+    from recogpose_core.pipeline import track_frames
+    from recogpose_core.synth import load_ground_truth
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._config import resolve_config
+    from recogpose_registry._library_cache import cached_library
+
+    base, catalog = library_config("recogpose", cache)
+    lib, _ = cached_library(base, cache, progress=False, catalog=catalog)
+    out = ["| clip | variant | 3D error cm (mean) | 2D error px (mean) | frames tracked | CPU s | load |",
+           "|---|---|---|---|---|---|---|"]
+    for clip in clips:
+        d = suite / clip
+        gt = load_ground_truth(d)
+        for var in variants:
+            upd = {}
+            for kv in filter(None, var.split(",")):
+                k, v = kv.split("=", 1)
+                upd[k.strip()] = ast.literal_eval(v.strip())
+            cfg = base.model_copy(update={"segmenter": base.segmenter.model_copy(update=upd)})
+            cfg._source = base.source
+            cfg = resolve_config(cfg, catalog)
+            c0 = time.process_time()
+            res = track_frames(read_video(d / "video.mp4"), build_pipeline(cfg, catalog), lib,
+                               fps=video_info(d / "video.mp4").fps or 30.0)
+            cpu = time.process_time() - c0
+            sm = evaluate(res.track, gt).summary()
+            out.append(f"| {clip} | {var or 'preset'} | {sm['error_3d_cm_mean']:.2f} | {sm['error_2d_px_mean']:.2f} | "
+                       f"{100 * sm['coverage']:.0f} % | {cpu:.0f} | {os.getloadavg()[0]:.1f} |")
+            print(out[-1], flush=True)
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clips", type=int, default=5, help="number of rendered evaluation clips (max 5)")
@@ -361,16 +405,24 @@ def main(argv=None) -> int:
     ap.add_argument("--suite-clips", nargs="*", default=["walk_05_h045", "walk_01_h000", "run_01_h150"])
     ap.add_argument("--variants", nargs="*", default=["refine_scale=1.0", "refine_scale=0.5"],
                     help="segmenter param sets of --refit, 'key=value,key=value' each")
+    ap.add_argument("--track", action="store_true",
+                    help="with --refit: track the clips (recogpose, bench_speed's library in --cache) and report the "
+                         "3D / 2D errors of each variant instead of the masks")
     args = ap.parse_args(argv)
     if args.refit:
         cmd = "python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
         load0 = os.getloadavg()
-        table = refit_table(Path(args.refit), args.suite_clips, args.variants)
+        if args.track:
+            table = refit_track_table(Path(args.refit), args.suite_clips, args.variants, Path(args.cache))
+        else:
+            table = refit_table(Path(args.refit), args.suite_clips, args.variants)
+        name = "segmentation_refit_track" if args.track else "segmentation_refit"
         text = "\n".join([
-            "# Segmentation: the background refits (recogpose segmenter, no background video)", "",
+            "# Segmentation: the background refits (recogpose " + ("tracking" if args.track else "segmenter")
+            + ", no background video)", "",
             f"Command: `{cmd.strip()}` (load average at the start {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f}; "
             "CPU = process time of this single-threaded process, `fit_workers = 1`).", "", table, ""])
-        write_bytes_atomic(ROOT / "docs" / "bench" / "segmentation_refit.md", text.encode("utf-8"))
+        write_bytes_atomic(ROOT / "docs" / "bench" / f"{name}.md", text.encode("utf-8"))
         return 0
     cmd = "/work/venv/bin/python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
     cache = Path(args.cache)
