@@ -167,11 +167,13 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
         jj.append(idx[qs][both])
         ww.append(cap[both])
         # free p next to a fixed q: background-q costs cap when p is foreground, and the
-        # other way round
-        src[ps] += np.where(fp & fixed_bg[qs], cap, 0.0)
-        snk[ps] += np.where(fp & sure_fg[qs], cap, 0.0)
-        src[qs] += np.where(fq & fixed_bg[ps], cap, 0.0)
-        snk[qs] += np.where(fq & sure_fg[ps], cap, 0.0)
+        # other way round (added in place where it applies: the same sums, the capacities
+        # are never -0)
+        sp, sq, kp, kq = src[ps], src[qs], snk[ps], snk[qs]
+        np.add(sp, cap, out=sp, where=fp & fixed_bg[qs])
+        np.add(kp, cap, out=kp, where=fp & sure_fg[qs])
+        np.add(sq, cap, out=sq, where=fq & fixed_bg[ps])
+        np.add(kq, cap, out=kq, where=fq & sure_fg[ps])
     i = np.concatenate(ii)
     j = np.concatenate(jj)
     c = np.concatenate(ww)
