@@ -386,7 +386,7 @@ def fit_background_model(
         exclude = np.asarray(exclude, bool)
         if exclude.shape != codes.shape[:3]:
             raise ValueError(f"exclude must have shape {codes.shape[:3]}, got {exclude.shape}")
-        few = (n - exclude.sum(axis=0)) < MIN_REFIT_SAMPLES
+        few = (n - exclude.view(np.uint8).sum(axis=0, dtype=np.int32)) < MIN_REFIT_SAMPLES  # frames summed: contiguous adds
         exclude = exclude & ~few[None]
     centre = circular_mean_hue(codes[..., 0], exclude=exclude)
     # linearize in code space: uint8 arithmetic wraps mod 256, centre goes to 128 (= 1/2 turn)

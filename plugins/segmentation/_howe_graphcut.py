@@ -184,14 +184,14 @@ class DeviationSegmenter(BufferedSegmenter):
         small = (max(1, int(h * p.refine_scale)), max(1, int(w * p.refine_scale)))
         scale = WorkingScale(full, small)
         if scale.identity:
-            r_images, r_codes = images, codes
-        else:
-            r_images = [scale.frame(Frame(index=i, image=im)).image for i, im in enumerate(images)]
-            r_codes = np.stack([self.codes(im, grey=grey) for im in r_images])
-        fitted = self.fit(r_images, codes=r_codes, grey=grey)
+            r_codes = codes
+        else:  # the codes of the frames at the rounds' size (the small images are not kept)
+            r_codes = np.stack([self.codes(scale.frame(Frame(index=i, image=im)).image, grey=grey)
+                                for i, im in enumerate(images)])
+        # every fit is given its codes: the images only count the frames there
+        fitted = self.fit(images, codes=r_codes, grey=grey)
         stride = max(1, min(p.refine_stride, len(images) // MIN_MODEL_FRAMES))
-        images, codes = images[::stride], codes[::stride]
-        r_images, r_codes = r_images[::stride], r_codes[::stride]
+        images, codes, r_codes = images[::stride], codes[::stride], r_codes[::stride]
         disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)  # noqa: E731
         k_full, k_small = disc(p.refine_margin), disc(math.ceil(p.refine_margin * p.refine_scale))
         n = len(codes)
@@ -213,10 +213,7 @@ class DeviationSegmenter(BufferedSegmenter):
 
             packed = np.concatenate(fork_map(excluded, len(chunks), workers=p.fit_workers))
             exclude = np.unpackbits(packed, axis=1, count=oh * ow).view(bool).reshape(n, oh, ow)
-            if at_full:
-                fitted = self.fit(images, codes=codes, exclude=exclude, grey=grey)
-            else:
-                fitted = self.fit(r_images, codes=r_codes, exclude=exclude, grey=grey)
+            fitted = self.fit(images, codes=codes if at_full else r_codes, exclude=exclude, grey=grey)
         return fitted
 
     def deviation(self, fitted: FittedHSV, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
