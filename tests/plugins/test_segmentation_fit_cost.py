@@ -174,3 +174,67 @@ def test_fit_cost_does_not_grow_with_the_video_length(stride, scale):
     fitted_on, masked = counts[0]
     assert fitted_on == (n_model, n_model // stride, n_model // stride)
     assert masked == 2 * (n_model // stride)
+
+
+def _reference_cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c):
+    """The former construction of the region's graph (terminal costs by ``np.where`` sums)."""
+    import maxflow
+
+    h, w = delta.shape
+    sure_fg = inside & (delta - delta_fg > nu * (4.0 + 4.0 * diagonal_c))
+    free = inside & ~sure_fg
+    fixed_bg = ~inside
+    n = int(free.sum())
+    out = sure_fg.copy()
+    if n == 0:
+        return out
+    idx = np.full((h, w), -1, np.int32)
+    idx[free] = np.arange(n, dtype=np.int32)
+    src = np.where(free, np.float64(delta_fg), 0.0)
+    snk = np.where(free, delta.astype(np.float64), 0.0)
+    ii, jj, ww = [], [], []
+    diag = nu * diagonal_c
+    pairs = (
+        ((slice(None), slice(0, w - 1)), (slice(None), slice(1, w)), nu * c_right[:, : w - 1]),
+        ((slice(0, h - 1), slice(None)), (slice(1, h), slice(None)), nu * c_down[: h - 1, :]),
+        ((slice(0, h - 1), slice(0, w - 1)), (slice(1, h), slice(1, w)), diag),
+        ((slice(0, h - 1), slice(1, w)), (slice(1, h), slice(0, w - 1)), diag),
+    )
+    for ps, qs, cap in pairs:
+        cap = np.broadcast_to(np.asarray(cap, np.float64), free[ps].shape)
+        fp, fq = free[ps], free[qs]
+        both = fp & fq
+        ii.append(idx[ps][both])
+        jj.append(idx[qs][both])
+        ww.append(cap[both])
+        src[ps] += np.where(fp & fixed_bg[qs], cap, 0.0)
+        snk[ps] += np.where(fp & sure_fg[qs], cap, 0.0)
+        src[qs] += np.where(fq & fixed_bg[ps], cap, 0.0)
+        snk[qs] += np.where(fq & sure_fg[ps], cap, 0.0)
+    i, j, c = np.concatenate(ii), np.concatenate(jj), np.concatenate(ww)
+    g = maxflow.Graph[float](n, i.size)
+    nodes = g.add_nodes(n)
+    if i.size:
+        g.add_edges(nodes[i], nodes[j], c, c)
+    g.add_grid_tedges(nodes, src[free], snk[free])
+    g.maxflow()
+    out[free] = g.get_grid_segments(nodes)
+    return out
+
+
+def test_region_cut_equals_the_former_construction():
+    """Random deviations with strong blobs (sure foreground), weak areas and edges, regions
+    of every shape: the in-place terminal costs give the same cut as the former sums."""
+    from recogpose_plugins.segmentation._graphcut import _cut_region, neighbour_weights
+
+    rng = np.random.default_rng(5)
+    for trial in range(12):
+        h, w = rng.integers(8, 40, 2)
+        delta = (rng.gamma(1.0, 1.0, (h, w)) * rng.choice([0.5, 1.5, 3.0])).astype(np.float32)
+        delta[rng.random((h, w)) < 0.05] = 30.0  # sure foreground
+        inside = cv2.dilate((rng.random((h, w)) < 0.1).view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+        value = rng.random((h, w)).astype(np.float32)
+        cr, cd = neighbour_weights(value, np.full((h, w), 0.5, np.float32), tau=0.1, edge_c=0.25)
+        kw = dict(delta_fg=1.2, nu=float(rng.choice([1.0, 3.0])), diagonal_c=0.3204)
+        got = _cut_region(delta, inside, cr, cd, **kw)
+        assert np.array_equal(got, _reference_cut_region(delta, inside, cr, cd, **kw)), trial
