@@ -364,7 +364,7 @@ def refit_track_table(suite: Path, clips, variants: list[str], cache: Path) -> s
 
     base, catalog = library_config("recogpose", cache)
     lib, _ = cached_library(base, cache, progress=False, catalog=catalog)
-    out = ["| clip | variant | 3D error cm (mean) | 2D error px (mean) | frames tracked | CPU s | load |",
+    out = ["| clip | variant | 3D error cm (mean) | 2D error px (mean) | frames tracked | CPU s (tracking process) | load |",
            "|---|---|---|---|---|---|---|"]
     for clip in clips:
         d = suite / clip

@@ -116,13 +116,13 @@ def test_refine_scale_is_validated(bad):
     assert HoweGraphCut(refine_scale=0.2).params.refine_scale == 0.2
 
 
-def test_presets_refit_at_half_size_on_every_second_frame_in_recogpose_and_not_in_howe2008():
+def test_presets_refit_at_half_size_in_recogpose_and_not_in_howe2008():
     from recogpose_registry import load_catalog, load_preset, resolve_config
 
     catalog = load_catalog()
     ours = resolve_config(load_preset("recogpose"), catalog).segmenter.validated
     paper = resolve_config(load_preset("howe2008"), catalog).segmenter.validated
-    assert ours.refine_scale == 0.5 and ours.refine_stride == 2 and ours.refine_rounds == 2
+    assert ours.refine_scale == 0.5 and ours.refine_stride == 1 and ours.refine_rounds == 2
     assert paper.refine_scale == 1.0 and paper.refine_stride == 1 and paper.refine_rounds == 0
 
 
