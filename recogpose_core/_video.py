@@ -35,6 +35,8 @@ from ._types import Frame
 __all__ = ["VideoInfo", "video_info", "read_video", "read_live", "paced", "is_live_source", "VideoWriter", "write_image",
            "is_grayscale", "working_shape", "WorkingScale"]
 
+_FULL_DISK_BYTES = 1 << 20  # a writer that does not open with less free than this names the disk, not the codec
+
 
 @dataclass(frozen=True)
 class VideoInfo:
@@ -564,7 +566,13 @@ class VideoWriter:
         h, w = shape[:2]
         self._writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*self.fourcc), self.fps, (w, h), True)
         if not self._writer.isOpened():
+            free = self._free_bytes()
             self._discard()
+            if free < _FULL_DISK_BYTES:  # the container's header did not fit: say so, not the codec
+                raise RecogposeError(
+                    f"cannot write {str(self.path)!r}: {free / 1e6:.1f} MB free on its disk (a full disk?); "
+                    f"free some space and run again"
+                )
             raise RecogposeError(
                 f"OpenCV cannot write {self.fourcc!r} video to {str(self.path)!r}; try fourcc='MJPG' "
                 f"with an .avi file"
@@ -597,6 +605,10 @@ class VideoWriter:
             )
         self._writer.write(np.ascontiguousarray(image))
         self.n_frames += 1
+
+    def _free_bytes(self) -> int:
+        """Free bytes on the disk the video is written to."""
+        return shutil.disk_usage(os.path.dirname(self._tmp or str(self.path)) or ".").free
 
     def _discard(self):
         if self._writer is not None:
@@ -631,7 +643,7 @@ class VideoWriter:
         finally:
             cap.release()
         if n != self.n_frames:
-            free = shutil.disk_usage(os.path.dirname(self._tmp) or ".").free
+            free = self._free_bytes()
             raise RecogposeError(
                 f"writing {str(self.path)!r} failed: the video holds {n} of the {self.n_frames} frames written "
                 f"({free / 1e6:.0f} MB free on its disk; a full disk?); free some space and run again"
