@@ -82,6 +82,8 @@ VARIANTS = {
     "no blend": (dict(NO_BLEND), None),  # the preset without candidate blending (the preset before it)
     "blend, no refiner": ({}, NONE),
     "recogpose": ({}, None),  # None: the preset's [refiner] table
+    # Q_mom's rate factor r^4 (a smooth motion's Q_mom kept) instead of the preset's r^3: the preset before it
+    "rate power 4": ({"rate_momentum_power": 4.0}, None),
     # candidate blending's temperature and radius around the preset's (T 1000, 12 cm): not a knife edge
     "blend T100 r12": ({"blend_temperature": 100.0}, None),
     "blend T1e6 r12": ({"blend_temperature": 1e6}, None),
@@ -215,7 +217,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", type=Path, default=Path("/work/cache"))
     ap.add_argument("--only", action="append", help="suite entry (repeatable; default: three clips)")
-    ap.add_argument("--rates", default=",".join(map(str, RATES)), help="frame rates of the suite copies")
+    ap.add_argument("--rates", action="append",
+                    help="frame rates of the suite copies, comma-separated or repeated (default: 60,30,25)")
     ap.add_argument("--no-valid", action="store_true", help="skip the second set's clips")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "refine.md")
     ap.add_argument("--quiet", action="store_true")
@@ -223,7 +226,7 @@ def main(argv=None) -> int:
     t0, c0 = time.time(), time.process_time()
     load0 = os.getloadavg()
     names = tuple(args.only or DEFAULT_CLIPS)
-    rates = [int(r) for r in args.rates.split(",")]
+    rates = list(dict.fromkeys(int(r) for arg in (args.rates or [",".join(map(str, RATES))]) for r in arg.split(",") if r.strip()))
     runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=not args.quiet)
     cat = runner.catalog
     lib_cfg = resolve_config(load_preset("table2-i"), cat)

@@ -382,7 +382,7 @@ def flow_match_cost(
     return np.ascontiguousarray((num_t / np.maximum(den, 1.0)[:, None] / max(float(height), 1.0)).T)
 
 
-def motion_rate_scales(fps: float, library_fps: float) -> tuple[float, float]:
+def motion_rate_scales(fps: float, library_fps: float, *, momentum_power: float = 4.0) -> tuple[float, float]:
     """Factors that put Q_mom (eq 14) and Q_flow (eq 15) of video at ``fps`` at the scale they
     have at the library's frame rate.
 
@@ -394,10 +394,19 @@ def motion_rate_scales(fps: float, library_fps: float) -> tuple[float, float]:
     motion what it is at the library's rate, where ``lambda_1`` and ``lambda_2`` are balanced
     against Q_frame (which does not depend on the frame rate).
 
+    With ``momentum_power = 3`` Q_mom is instead weighed as the negative log-likelihood of a
+    random-acceleration motion (velocity a Wiener process): the change of velocity over a frame
+    interval ``dt`` then has a variance proportional to ``dt``, so its squared displacement
+    form (Q_mom) has one proportional to ``dt^3`` and the factor is ``r^3``. A candidate's pose
+    error (which does not shrink with the frame spacing) then keeps more of its Q_mom cost at
+    low frame rates than with ``r^4``.
+
     Parameters
     ----------
     fps, library_fps : float
         Frame rates of the video and of the library (> 0).
+    momentum_power : float, keyword-only
+        Exponent of Q_mom's factor (default 4: a smooth motion's Q_mom unchanged).
 
     Returns
     -------
@@ -406,4 +415,4 @@ def motion_rate_scales(fps: float, library_fps: float) -> tuple[float, float]:
     if not (fps > 0 and library_fps > 0):
         raise ValueError(f"frame rates must be positive, got fps={fps} and library_fps={library_fps}")
     r = float(fps) / float(library_fps)
-    return r ** 4, r
+    return r ** momentum_power, r

@@ -93,6 +93,13 @@ class MomentumViterbiParams(StageParams):
         "(recogpose_core._motion_terms.motion_rate_scales), so that video at another frame rate than the "
         "library's keeps the balance of eq 12's terms; false = the paper's per-video-frame terms",
     )
+    rate_momentum_power: float = Field(
+        4.0, ge=2, le=6,
+        description="not in the paper: exponent p of Q_mom's factor r^p (r = video fps / library fps) under "
+        "rate_normalize and in the leg-side repair; 4 keeps a smooth motion's Q_mom, 3 weighs it as a "
+        "random-acceleration motion's log-likelihood (recogpose_core._motion_terms.motion_rate_scales); "
+        "no effect at the library's own frame rate",
+    )
     swap_repair: bool = Field(
         False,
         description="not in the paper: after the chain, exchange the legs' sides on the runs of frames where "
@@ -812,7 +819,7 @@ class _ChainModel:
         ``rate_normalize`` is off or ``fps`` is None."""
         if not self.params.rate_normalize or fps is None:
             return 1.0, 1.0
-        return motion_rate_scales(fps, self.library.fps)
+        return motion_rate_scales(fps, self.library.fps, momentum_power=self.params.rate_momentum_power)
 
     def solve(self, pools, samples, *, fps: float):
         n = len(pools)
@@ -842,7 +849,7 @@ class _ChainModel:
         """Factor of Q_mom in the leg-side repair. The repair is not the paper's: its balance is
         set at the library's frame spacing whatever ``rate_normalize`` says (at 25 fps the
         per-frame Q_mom would over-weight it 33-fold)."""
-        return motion_rate_scales(fps, self.library.fps)[0]
+        return motion_rate_scales(fps, self.library.fps, momentum_power=self.params.rate_momentum_power)[0]
 
     def swap_order(self, fps: float) -> dict:
         """The leg-order cue's weight and radius: ``swap_order_weight * lambda_2`` times Q_flow's factor
