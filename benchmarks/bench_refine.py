@@ -70,7 +70,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CLIPS = ("walk_05_h045", "walk_01_h000", "run_01_h150")
 RATES = (60, 30, 25)
 #: chainer params switched off in each variant (the rest as in the ``recogpose`` preset)
-OFF = {"rate_normalize": False, "swap_repair": False, "blend_temperature": 0.0}
+OFF = {"rate_normalize": False, "swap_repair": False, "blend_temperature": 0.0, "velocity_weight": 0.0}
 NONE = ("none", {})
 NO_BLEND = {"blend_temperature": 0.0}
 #: variant -> (chainer param overrides, (refiner plugin, refiner params))
@@ -82,8 +82,11 @@ VARIANTS = {
     "no blend": (dict(NO_BLEND), None),  # the preset without candidate blending (the preset before it)
     "blend, no refiner": ({}, NONE),
     "recogpose": ({}, None),  # None: the preset's [refiner] table
-    # Q_mom's rate factor r^4 (a smooth motion's Q_mom kept) instead of the preset's r^3: the preset before it
-    "rate power 4": ({"rate_momentum_power": 4.0}, None),
+    # the library-velocity term off, and also Q_mom's rate factor r^4 instead of r^3 (the preset before both)
+    "no velocity": ({"velocity_weight": 0.0}, None),
+    "no velocity, power 4": ({"velocity_weight": 0.0, "rate_momentum_power": 4.0}, None),
+    "velocity 0.03": ({"velocity_weight": 0.03}, None),
+    "velocity 0.3": ({"velocity_weight": 0.3}, None),
     # candidate blending's temperature and radius around the preset's (T 1000, 12 cm): not a knife edge
     "blend T100 r12": ({"blend_temperature": 100.0}, None),
     "blend T1e6 r12": ({"blend_temperature": 1e6}, None),

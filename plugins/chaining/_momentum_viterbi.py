@@ -27,6 +27,8 @@ from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
 from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
 from recogpose_core.chain import FORBIDDEN, viterbi2
 
+from ._library_velocity import library_velocities, velocity_match_cost
+
 from recogpose_plugins.smoothing import valid_runs
 
 from ._blend import BlendStream, blend_chain, travel_costs_of, with_leg_swaps, with_registration
@@ -99,6 +101,13 @@ class MomentumViterbiParams(StageParams):
         "rate_normalize and in the leg-side repair; 4 keeps a smooth motion's Q_mom, 3 weighs it as a "
         "random-acceleration motion's log-likelihood (recogpose_core._motion_terms.motion_rate_scales); "
         "no effect at the library's own frame rate",
+    )
+    velocity_weight: float = Field(
+        0.0, ge=0, le=1e6,
+        description="not in the paper: weight of the library-velocity term (plugins/chaining/_library_velocity.py): "
+        "per pair of successive frames, the mean squared mismatch (units^2 per library frame) of the chain's joint "
+        "displacement, at the library's frame spacing, against the candidate's own library velocity; keeps the chain "
+        "from freezing on one entry; 0 = the paper's objective",
     )
     swap_repair: bool = Field(
         False,
@@ -797,8 +806,20 @@ class _ChainModel:
                 mom_cache.pop(f - 2, None)
             return mom_cache[f]
 
+        vel_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+        def q_vel(f):  # the library-velocity term of the pairs (f-1, f)
+            for g in (f - 1, f):
+                if g not in vel_cache:
+                    vel_cache[g] = library_velocities(self.library, pools[g].entries, pools[g].mirrored)
+            for old in [k for k in vel_cache if k < f - 1]:
+                del vel_cache[old]
+            return velocity_match_cost(vel_cache[f - 1][0], *vel_cache[f], rate=fps / self.library.fps)
+
         def pair(f):
             cost = np.zeros((len(pools[f - 1]), len(pools[f])))
+            if p.velocity_weight > 0 and fps is not None:
+                cost = cost + p.velocity_weight * q_vel(f)
             if p.facing_limit_deg is not None:
                 d = np.abs(wrap_degrees(geom(f).facing[None, :] - geom(f - 1).facing[:, None]))
                 cost = np.where(d > p.facing_limit_deg, FORBIDDEN, cost)
