@@ -16,6 +16,9 @@ variant's chain and refinement CPU times are measured alone. Variants:
 * ``blend, no refiner``: the preset's chain (both, and candidate blending), no refiner;
 * ``recogpose``: the preset as shipped (both, candidate blending and ``silhouette_fit``);
 * ``blend T.. r..``: the preset with another blending temperature / radius;
+* ``no velocity``: the preset without the library-velocity term (``velocity_weight = 0``); ``no velocity, power 4``:
+  also with Q_mom's rate factor r^4 instead of r^3 (``rate_momentum_power``; the preset before both);
+  ``velocity ..``: the preset with another velocity weight;
 
 (The refiner's ``lift = "shift"`` and the leg-order flow cue's variants were measured by earlier runs of
 this script; their figures are kept in the notes of docs/bench/refine.md.)
@@ -310,7 +313,9 @@ def report(clips, results, rates, names, *, cmd, wall, cpu, load, agreement) -> 
              "`blend, no refiner` = the preset's chain with blending, no refiner; `recogpose` = the preset as shipped "
              "(both, blending at T 1000 / 12 cm, and `[refiner] plugin = \"silhouette_fit\"` with its defaults); "
              "`blend T.. r..` = the preset with that blending temperature / radius (cm) (docs/chaining.md, "
-             "\"Candidate blending\"). The refiner's `lift = \"shift\"` and the leg-order cue's rows are in the "
+             "\"Candidate blending\"); `no velocity` = the preset without the library-velocity term, `no velocity, "
+             "power 4` also with Q_mom's rate factor r^4 (the preset before both), `velocity ..` = another velocity "
+             "weight (docs/chaining.md, \"Library-velocity term\"). The refiner's `lift = \"shift\"` and the leg-order cue's rows are in the "
              "notes below (earlier runs).", ""]
     lines += ["## Per frame rate", "",
               "| frames | variant | clips | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | 2D median px | mirrored | "
