@@ -123,7 +123,8 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
 
 def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
-    in the chainer's forward-travel prior, frame-rate normalization, leg-side repair and candidate blending, the
+    in the chainer's forward-travel prior, frame-rate normalization, leg-side repair, candidate blending and library
+    velocity term, the
     segmenter's shadow test, model refits, target selection and working resolution, the library's skeleton and clips,
     and the output's constant bone lengths; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
@@ -152,6 +153,10 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert a["chainer"].pop("blend_temperature") > 0 and b["chainer"].pop("blend_temperature") == 0
         a["chainer"].pop("blend_radius_cm", None)
         b["chainer"].pop("blend_radius_cm", None)
+        # the library-velocity term (off in the paper's presets) and Q_mom's rate factor r^3 (no effect there:
+        # rate_normalize and swap_repair are off)
+        assert a["chainer"].pop("velocity_weight") > 0 and b["chainer"].pop("velocity_weight") == 0
+        assert a["chainer"].pop("rate_momentum_power") == 3.0 and b["chainer"].pop("rate_momentum_power") == 4.0
         # the default library: the ASF/AMC trials on their mean skeleton, a view that fits it
         assert a["library"].pop("skeleton") == "cmu_asf" and b["library"].pop("skeleton") == "cmu_bvh"
         assert a["library"].pop("clips") != b["library"].pop("clips")
