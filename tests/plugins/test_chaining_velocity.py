@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from recogpose_core import CandidatePool, rotation_y
-from recogpose_core._geometry import mirror_los
+from recogpose_core import mirror_los
 from recogpose_plugins.chaining import MomentumViterbi
 from recogpose_plugins.chaining._library_velocity import library_velocities, velocity_match_cost
 from test_chaining import library  # noqa: F401 (the tiny library fixture)
@@ -52,7 +52,7 @@ def _fake_library(n_poses=3, n_views=4, seed=0):
             out[np.asarray(mirrored, bool)] = mirror_los(out[np.asarray(mirrored, bool)])
         return out
 
-    return SimpleNamespace(n_views=n_views, prev_poses=prev, _view_rotations=lambda: rot, joints_camera=joints_camera,
+    return SimpleNamespace(n_views=n_views, prev_poses=prev, azimuths_deg=az.astype(np.float32), joints_camera=joints_camera,
                            poses=poses, az=az)
 
 
