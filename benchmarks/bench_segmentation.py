@@ -408,6 +408,7 @@ def main(argv=None) -> int:
     ap.add_argument("--track", action="store_true",
                     help="with --refit: track the clips (recogpose, bench_speed's library in --cache) and report the "
                          "3D / 2D errors of each variant instead of the masks")
+    ap.add_argument("--doc", help="with --refit: write the table here instead of docs/bench/segmentation_refit[_track].md")
     args = ap.parse_args(argv)
     if args.refit:
         cmd = "python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -422,7 +423,7 @@ def main(argv=None) -> int:
             + ", no background video)", "",
             f"Command: `{cmd.strip()}` (load average at the start {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f}; "
             "CPU = process time of this single-threaded process, `fit_workers = 1`).", "", table, ""])
-        write_bytes_atomic(ROOT / "docs" / "bench" / f"{name}.md", text.encode("utf-8"))
+        write_bytes_atomic(Path(args.doc) if args.doc else ROOT / "docs" / "bench" / f"{name}.md", text.encode("utf-8"))
         return 0
     cmd = "/work/venv/bin/python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
     cache = Path(args.cache)

@@ -63,7 +63,7 @@ on as many frames as the smallest model. (Measured: with 3 instead, the refits o
 moving person alternate between two models instead of improving.)"""
 
 
-def hsv_codes(image: np.ndarray, *, dark_value: float = 0.1) -> np.ndarray:
+def hsv_codes(image: np.ndarray, *, dark_value: float = 0.1, out: np.ndarray | None = None) -> np.ndarray:
     """BGR uint8 image -> HSV codes (``COLOR_BGR2HSV_FULL``), saturation damped when dark.
 
     HSV saturation ``S = (max - min) / max`` is undefined at black and pure noise near it
@@ -78,6 +78,8 @@ def hsv_codes(image: np.ndarray, *, dark_value: float = 0.1) -> np.ndarray:
     image : ndarray of shape (H, W, 3), uint8, BGR
     dark_value : float
         In unit value (0..1).
+    out : ndarray of shape (H, W, 3), uint8, C-contiguous, optional
+        Written in place and returned (e.g. one frame of a stack of model frames).
 
     Returns
     -------
@@ -86,7 +88,9 @@ def hsv_codes(image: np.ndarray, *, dark_value: float = 0.1) -> np.ndarray:
     """
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"hsv_codes needs an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
-    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV_FULL)
+    if out is not None and (out.shape != image.shape or out.dtype != np.uint8 or not out.flags.c_contiguous):
+        raise ValueError(f"hsv_codes: out must be a C-contiguous {image.shape} uint8 array, got {out.shape} {out.dtype}")
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV_FULL, dst=out)
     v0 = int(round(dark_value * 255))
     if v0 > 0:
         v = hsv[..., 2]

@@ -55,6 +55,13 @@ class DeviationParams(StageParams):
         f"{MIN_MODEL_FRAMES} frames; an approximation, not in the paper: the refits cost 1/refine_stride, the refitted "
         "model rests on fewer frames). 1 = every model frame.",
     )
+    refine_max_frames: int | None = Field(
+        None, ge=MIN_MODEL_FRAMES, le=3000,
+        description="refine_rounds segment and refit on at most this many model frames (every k-th, k = "
+        "ceil(N / refine_max_frames), at least refine_stride; at least 10 frames kept): a video with no more model frames is refitted on all "
+        "of them, bit for bit as with null; a longer one (e.g. 300 model frames against 150) on evenly spaced ones. "
+        "An approximation, not in the paper (docs/segmentation.md). null = every model frame.",
+    )
     refine_scale: float = Field(
         1.0, ge=0.2, le=1.0,
         description="refine_rounds segment the model frames at this fraction of each side (block averaging, then "
@@ -130,13 +137,30 @@ class DeviationSegmenter(BufferedSegmenter):
 
     Params = DeviationParams
 
-    def codes(self, image: np.ndarray, *, grey: bool = False) -> np.ndarray:
-        """HSV codes (H, W, 3) uint8 of a BGR image (:func:`hsv_codes`); with ``grey`` the
-        hue and saturation codes are 0 (see :attr:`FittedHSV.grey`)."""
-        codes = hsv_codes(image, dark_value=self.params.dark_value)
+    def codes(self, image: np.ndarray, *, grey: bool = False, out: np.ndarray | None = None) -> np.ndarray:
+        """HSV codes (H, W, 3) uint8 of a BGR image (:func:`hsv_codes`, written into ``out``
+        when given); with ``grey`` the hue and saturation codes are 0 (see :attr:`FittedHSV.grey`)."""
+        codes = hsv_codes(image, dark_value=self.params.dark_value, out=out)
         if grey:
             codes[..., :2] = 0
         return codes
+
+    def _codes_stack(self, images, *, grey: bool, n: int | None = None) -> np.ndarray:
+        """HSV codes of ``n`` images (default ``len(images)``; any iterable of equal-size BGR
+        images) written into one (n, H, W, 3) uint8 array as they come (no list of frames to
+        stack): the same values as ``np.stack([self.codes(im, grey=grey) for im in images])``."""
+        n = len(images) if n is None else n
+        out = None
+        i = -1
+        for i, im in enumerate(images):
+            if out is None:
+                out = np.empty((n,) + im.shape, np.uint8)
+            if im.shape != out.shape[1:]:
+                raise ValueError(f"_codes_stack: image {i} is {im.shape}, the first {out.shape[1:]}")
+            self.codes(im, grey=grey, out=out[i])
+        if i != n - 1:
+            raise ValueError(f"_codes_stack: expected {n} images, got {i + 1}")
+        return out
 
     def _fit(self, images: list[np.ndarray], *, codes: np.ndarray | None = None,
              exclude: np.ndarray | None = None, grey: bool | None = None) -> FittedHSV:
@@ -144,7 +168,7 @@ class DeviationSegmenter(BufferedSegmenter):
         if grey is None:
             grey = all(is_grayscale(im) for im in images)
         if codes is None:
-            codes = np.stack([self.codes(im, grey=grey) for im in images])
+            codes = self._codes_stack(images, grey=grey)
         model = fit_background_model(
             codes, trim_fraction=p.trim_fraction, sigma_floor=p.sigma_floor, consistent_sigma=p.consistent_sigma,
             exclude=exclude, threads=p.fit_workers,
@@ -166,7 +190,8 @@ class DeviationSegmenter(BufferedSegmenter):
         absorbs part of the person. Each round segments the model frames with the current
         model, dilates the masks by ``refine_margin`` and refits on the remaining samples
         (:func:`~._background.trimmed_stats_masked`). With ``refine_stride`` k > 1 the rounds
-        use every k-th model frame only (at least ``MIN_MODEL_FRAMES`` of them). With
+        use every k-th model frame only (at least ``MIN_MODEL_FRAMES`` of them), and with
+        ``refine_max_frames`` M every ceil(N / M)-th when that is larger. With
         ``refine_scale`` s < 1 the first fit, the rounds' masks and the refits before the last
         work on the model frames resized to ``(floor(H s), floor(W s))`` (the masks dilated by
         ``ceil(refine_margin s)`` there); the last round's masks are upsampled (nearest
@@ -179,18 +204,21 @@ class DeviationSegmenter(BufferedSegmenter):
         if p.refine_rounds == 0:
             return self.fit(images)
         grey = all(is_grayscale(im) for im in images)
-        codes = np.stack([self.codes(im, grey=grey) for im in images])  # once for every fit
+        codes = self._codes_stack(images, grey=grey)  # once for every fit
         full = (h, w) = codes.shape[1:3]
         small = (max(1, int(h * p.refine_scale)), max(1, int(w * p.refine_scale)))
         scale = WorkingScale(full, small)
         if scale.identity:
             r_codes = codes
         else:  # the codes of the frames at the rounds' size (the small images are not kept)
-            r_codes = np.stack([self.codes(scale.frame(Frame(index=i, image=im)).image, grey=grey)
-                                for i, im in enumerate(images)])
+            r_codes = self._codes_stack((scale.frame(Frame(index=i, image=im)).image for i, im in enumerate(images)),
+                                        grey=grey, n=len(images))
         # every fit is given its codes: the images only count the frames there
         fitted = self.fit(images, codes=r_codes, grey=grey)
-        stride = max(1, min(p.refine_stride, len(images) // MIN_MODEL_FRAMES))
+        stride = p.refine_stride
+        if p.refine_max_frames is not None:
+            stride = max(stride, -(-len(images) // p.refine_max_frames))
+        stride = max(1, min(stride, len(images) // MIN_MODEL_FRAMES))
         images, codes, r_codes = images[::stride], codes[::stride], r_codes[::stride]
         disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)  # noqa: E731
         k_full, k_small = disc(p.refine_margin), disc(math.ceil(p.refine_margin * p.refine_scale))
