@@ -204,13 +204,13 @@ class DeviationSegmenter(BufferedSegmenter):
         if p.refine_rounds == 0:
             return self.fit(images)
         grey = all(is_grayscale(im) for im in images)
-        codes = self._codes_stack(images, grey=grey)  # once for every fit
-        full = (h, w) = codes.shape[1:3]
+        full = (h, w) = images[0].shape[:2]
         small = (max(1, int(h * p.refine_scale)), max(1, int(w * p.refine_scale)))
         scale = WorkingScale(full, small)
         if scale.identity:
-            r_codes = codes
+            codes = r_codes = self._codes_stack(images, grey=grey)  # once for every fit
         else:  # the codes of the frames at the rounds' size (the small images are not kept)
+            codes = None
             r_codes = self._codes_stack((scale.frame(Frame(index=i, image=im)).image for i, im in enumerate(images)),
                                         grey=grey, n=len(images))
         # every fit is given its codes: the images only count the frames there
@@ -219,7 +219,9 @@ class DeviationSegmenter(BufferedSegmenter):
         if p.refine_max_frames is not None:
             stride = max(stride, -(-len(images) // p.refine_max_frames))
         stride = max(1, min(stride, len(images) // MIN_MODEL_FRAMES))
-        images, codes, r_codes = images[::stride], codes[::stride], r_codes[::stride]
+        images, r_codes = images[::stride], r_codes[::stride]
+        # full-size codes: of the rounds' frames only (the last refit's), computed once
+        codes = codes[::stride] if codes is not None else self._codes_stack(images, grey=grey)
         disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)  # noqa: E731
         k_full, k_small = disc(p.refine_margin), disc(math.ceil(p.refine_margin * p.refine_scale))
         n = len(codes)
