@@ -137,6 +137,7 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert b["segmenter"].pop("shadow_value_ratio") == "none"
         assert a["segmenter"].pop("refine_rounds") > 0 and b["segmenter"].pop("refine_rounds", 0) == 0
         assert a["segmenter"].pop("refine_scale") == 0.5 and b["segmenter"].pop("refine_scale", 1.0) == 1.0
+        assert a["segmenter"].pop("refine_max_frames") == 150 and b["segmenter"].pop("refine_max_frames", "none") == "none"
         assert isinstance(a["segmenter"].pop("target"), dict) and b["segmenter"].pop("target") == "none"
         assert a["segmenter"].pop("shadow_max_saturation_drop") > 0
         assert b["segmenter"].pop("shadow_max_saturation_drop") == "none"
