@@ -201,8 +201,8 @@ class DeviationSegmenter(BufferedSegmenter):
         alone, so the bits are the same).
         """
         p = self.params
-        if p.refine_rounds == 0:
-            return self.fit(images)
+        if p.refine_rounds == 0 or len(images) < MIN_MODEL_FRAMES:
+            return self.fit(images)  # (which refuses too few frames)
         grey = all(is_grayscale(im) for im in images)
         full = (h, w) = images[0].shape[:2]
         small = (max(1, int(h * p.refine_scale)), max(1, int(w * p.refine_scale)))

@@ -89,3 +89,11 @@ def test_presets_cap_the_refit_frames_in_recogpose_only():
     assert ours.refine_max_frames == 150 and ours.n_model_frames == 300
     assert paper.refine_max_frames is None
 
+
+
+@pytest.mark.parametrize("n", [0, 3])
+def test_refits_refuse_too_few_model_frames_with_the_input_error(n):
+    from recogpose_core import InputError
+
+    with pytest.raises(InputError, match="at least 10"):
+        HoweGraphCut(refine_rounds=2, refine_max_frames=150).fit_video(_moving_square(n) if n else [])
