@@ -121,7 +121,7 @@ def blend_weights(cost: np.ndarray, joints: np.ndarray, mirrored: np.ndarray, ch
 
 
 def local_costs(model, pools: dict, samples: dict, s: int, n: int, *, q_travel: np.ndarray | None,
-                fps: float) -> np.ndarray:
+                fps: float, memo: dict | None = None) -> np.ndarray:
     """``C_f(k)`` (module docstring) of every candidate of frame ``s`` of a run of ``n`` chained frames.
 
     Parameters
@@ -135,13 +135,16 @@ def local_costs(model, pools: dict, samples: dict, s: int, n: int, *, q_travel: 
         The chainer's kept samples of the same frames.
     q_travel : ndarray of shape (K_s,) or None
         Frame ``s``'s (unweighted) travel costs, None without the prior.
+    memo : dict, optional, keyword-only
+        Kept across the calls of one run (``model.terms``' memo): the neighbours' one-candidate
+        geometries and momentum features are made once, not in every call that needs them.
 
     Returns
     -------
     ndarray of shape (K_s,), float64
     """
     unary, pair, triple, _, _ = model.terms(pools, samples, q_travel=None if q_travel is None else {s: q_travel},
-                                            fps=fps)
+                                            fps=fps, memo=memo)
     cost = np.array(unary(s), np.float64)
     t = triple(s) if s >= 2 else None
     if t is not None:
@@ -199,12 +202,20 @@ class BlendStream:
         self.chosen: dict[int, int] = {}
         self.samples: dict = {}
         self.q_travel: dict[int, np.ndarray | None] = {}
+        self.subs: dict[int, CandidatePool] = {}  # the chosen candidates as one-candidate pools
+        self.memo: dict = {}  # the local costs' shared terms (model.terms' memo)
         self.n_in = self.n_out = 0
 
     def __getstate__(self):
         state = dict(self.__dict__)
         state["model"] = None
+        state["memo"] = {}  # geometries: rebuilt on demand
         return state
+
+    def __setstate__(self, state):
+        state.setdefault("subs", {})
+        state.setdefault("memo", {})
+        self.__dict__.update(state)
 
     def attach(self, model) -> None:
         self.model = model
@@ -237,16 +248,23 @@ class BlendStream:
             lo, hi = max(0, s - 2), min(n_eff, s + 3)
             from ._momentum_viterbi import _subpool
 
-            pools = {g: (self.pools[g] if g == s else _subpool(self.pools[g], self.chosen[g])) for g in range(lo, hi)}
+            for g in range(lo, hi):
+                if g not in self.subs:
+                    self.subs[g] = _subpool(self.pools[g], self.chosen[g])
+            pools = {g: (self.pools[g] if g == s else self.subs[g]) for g in range(lo, hi)}
             samples = {g: self.samples[g] for g in range(lo, hi)}
             cost = local_costs(self.model, pools, samples, s, n_eff,
-                               q_travel=self.q_travel[s], fps=self.fps)
+                               q_travel=self.q_travel[s], fps=self.fps, memo=self.memo)
             res = blend_frame(self.model, self.pools[s], self.chosen[s], cost, temperature=self.temperature,
                               radius_cm=self.radius)
         self.n_out += 1
+        from ._momentum_viterbi import forget_memo
+
         for g in [g for g in self.pools if g < self.n_out - 2]:
             for d in (self.pools, self.chosen, self.samples, self.q_travel):
                 del d[g]
+            self.subs.pop(g, None)
+        forget_memo(self.memo, self.n_out - 2)
         return res
 
 

@@ -521,6 +521,12 @@ class _SegmentStream:
                 del d[f]
 
 
+def forget_memo(memo: dict, before: int) -> None:
+    """Drop the entries of frames before ``before`` from a :meth:`_ChainModel.terms` memo."""
+    for key in [k for k in memo if k[1] < before]:
+        del memo[key]
+
+
 def _index(pool, sample, i):
     if pool is not None:
         return pool.index
@@ -734,7 +740,7 @@ class _ChainModel:
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
         return costs
 
-    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None):
+    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None, memo: dict | None = None):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
         ``pools``, ``samples`` (and ``q_travel``) are indexed by the segment's frame number:
@@ -743,9 +749,22 @@ class _ChainModel:
         as :func:`~recogpose_core._viterbi.viterbi2` wants it listed); ``q_travel`` (per-frame
         travel costs, :meth:`travel_costs`) adds ``travel_weight`` times them to the unary
         terms. Caches hold at most three frames, so memory does not grow with the video length.
+
+        ``memo`` (keyword-only): a dict kept by the caller across calls (candidate blending's
+        successive local costs, which share the chosen neighbours): the one-candidate frames'
+        geometries and the momentum features of pairs of one-candidate frames are looked up in
+        it and stored there under ``(kind, frame)`` with the very pool and sample objects they
+        were made of (a hit needs the same objects: the values are the same arithmetic on the
+        same inputs). The caller drops the frames it no longer needs (:func:`forget_memo`).
         """
         p = self.params
         mom_scale, flow_scale = self.rate_scales(fps)
+
+        def memo_get(key, *inputs):
+            hit = None if memo is None else memo.get(key)
+            if hit is not None and all(a is b for a, b in zip(hit[0], inputs)):
+                return hit[1]
+            return None
 
         def unary(f):  # Q_frame (+ the travel prior)
             u = p.frame_unit * pools[f].q_frame / max(samples[f].height, 1.0)
@@ -758,15 +777,27 @@ class _ChainModel:
 
         def geom(f):
             if f not in geo_cache:
-                geo_cache[f] = self.geometry(pools[f], samples[f])
+                single = memo is not None and len(pools[f]) == 1
+                g = memo_get(("geom", f), pools[f], samples[f]) if single else None
+                if g is None:
+                    g = self.geometry(pools[f], samples[f])
+                    if single:
+                        memo[("geom", f)] = ((pools[f], samples[f]), g)
+                geo_cache[f] = g
                 for old in [k for k in geo_cache if k < f - 2]:
                     del geo_cache[old]
             return geo_cache[f]
 
         def mom_features(f):  # eq 14 velocity features of the pairs (f-1, f)
             if f not in feat_cache:
-                v, w = self.pair_motion(geom(f - 1), geom(f), pools[f - 1], pools[f])
-                feat_cache[f] = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
+                single = memo is not None and len(pools[f - 1]) == 1 and len(pools[f]) == 1
+                a = memo_get(("feat", f), pools[f - 1], pools[f], samples[f - 1], samples[f]) if single else None
+                if a is None:
+                    v, w = self.pair_motion(geom(f - 1), geom(f), pools[f - 1], pools[f])
+                    a = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
+                    if single:
+                        memo[("feat", f)] = ((pools[f - 1], pools[f], samples[f - 1], samples[f]), a)
+                feat_cache[f] = a
                 feat_cache.pop(f - 2, None)
             return feat_cache[f]
 
