@@ -577,6 +577,7 @@ class _ChainModel:
         self.map_center = np.asarray(library.lowres_center, np.float64)
         self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # see _candidate_rows
         self._recent: list[set[int]] = []
+        self._partners: dict[int, tuple[CandidatePool, np.ndarray | None]] = {}  # see mirror_partners
 
     @classmethod
     def empty(cls, library, params):
@@ -636,10 +637,11 @@ class _ChainModel:
         part = np.where(mir, self.part_swap[part], part)
         z = np.where(valid, np.where(mir, -z, z), 0.0)
         x = np.stack([qx, qy, z], axis=-1)  # (K, N, 3) camera units
-        k_idx = np.arange(len(pool))[:, None]
-        r = frames[k_idx, part, :3, :3]
-        t = frames[k_idx, part, :3, 3]
-        local = np.einsum("knba,knb->kna", r, x - t)
+        # each point's part frame, gathered once as a row of the (K * P, 16) frames
+        n_parts = frames.shape[1]
+        sel = np.take(frames.reshape(-1, 16), (np.arange(len(pool))[:, None] * n_parts + part).ravel(),
+                      axis=0).reshape(part.shape + (4, 4))
+        local = np.einsum("knba,knb->kna", sel[..., :3, :3], x - sel[..., :3, 3])
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
     def pair_motion(self, gp: "_Geom", g: "_Geom", pool_prev: CandidatePool, pool: CandidatePool):
@@ -652,7 +654,7 @@ class _ChainModel:
         candidate and its mirror in both pools, only the unmirrored previous candidates'
         rotations are computed.
         """
-        pm, cm, rows = _mirror_partners(pool_prev), _mirror_partners(pool), _mirror_rows(pool_prev)
+        pm, cm, rows = self.mirror_partners(pool_prev), self.mirror_partners(pool), _mirror_rows(pool_prev)
         if pm is None or cm is None or rows is None or self.mirror_signs is None:
             return pair_velocities(gp.kin, g.kin)
         v, wr = pair_velocities(gp.kin, g.kin, prev_rows=rows)
@@ -661,6 +663,18 @@ class _ChainModel:
         w[:, rows] = wr
         w[:, pm[rows]] = (wr[self.part_swap] * self.mirror_signs)[:, :, cm]
         return v, w.transpose(1, 2, 0, 3)
+
+    def mirror_partners(self, pool: CandidatePool) -> np.ndarray | None:
+        """:func:`_mirror_partners` of ``pool``, made once per pool object (the terms ask for it
+        up to four times per pool; the last eight pools' are kept, with the pools themselves)."""
+        hit = self._partners.get(id(pool))
+        if hit is not None and hit[0] is pool:
+            return hit[1]
+        out = _mirror_partners(pool)
+        self._partners[id(pool)] = (pool, out)
+        while len(self._partners) > 8:
+            del self._partners[next(iter(self._partners))]
+        return out
 
     @functools.cached_property
     def mirror_signs(self) -> np.ndarray | None:
@@ -700,9 +714,9 @@ class _ChainModel:
         """
         rows, prev_mirror, cur_mirror = _mirror_rows(pool_prev), None, None
         if rows is not None:
-            cur_mirror = _mirror_partners(pool)
+            cur_mirror = self.mirror_partners(pool)
             if cur_mirror is not None:
-                prev_mirror = _mirror_partners(pool_prev)
+                prev_mirror = self.mirror_partners(pool_prev)
         if prev_mirror is None:
             rows = slice(None)
         half = flow_match_cost(
@@ -972,7 +986,7 @@ def _mirror_partners(pool: CandidatePool) -> np.ndarray | None:
     key = pool.entries.astype(np.int64) * 2 + pool.mirrored
     order = np.argsort(key, kind="stable")
     sk = key[order]
-    if np.unique(sk).shape[0] != k or not (sk[0::2] // 2 == sk[1::2] // 2).all():
+    if not (sk[1:] != sk[:-1]).all() or not (sk[0::2] // 2 == sk[1::2] // 2).all():  # sorted: distinct = no equal neighbours
         return None
     partner = np.empty(k, np.int64)
     partner[order[0::2]], partner[order[1::2]] = order[1::2], order[0::2]
