@@ -248,6 +248,8 @@ class BlendStream:
             lo, hi = max(0, s - 2), min(n_eff, s + 3)
             from ._momentum_viterbi import _subpool
 
+            if hi - 1 > s:  # the look-ahead pools' candidate rows in one batch
+                self.model.prefetch([self.pools[g] for g in range(s + 1, hi)])
             for g in range(lo, hi):
                 if g not in self.subs:
                     self.subs[g] = _subpool(self.pools[g], self.chosen[g])

@@ -34,6 +34,12 @@ from ._swaps import SwapStream, repair_leg_swaps
 
 __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
 
+#: the candidate rows of the last this many multi-candidate requests are kept (_ChainModel._candidate_rows):
+#: the chain's pool, and candidate blending's pool and look-ahead, of the last frames
+_KEEP_CALLS = 6
+#: the chosen path's candidates are made in batches of this many frames (_ChainModel.solve)
+_CHOSEN_BATCH = 64
+
 _L_HIP = CANONICAL_JOINTS.index("l_hip")
 _R_HIP = CANONICAL_JOINTS.index("r_hip")
 
@@ -587,12 +593,12 @@ class _ChainModel:
         return self
 
     # geometry of one frame's candidates --------------------------------------
-    def _candidate_rows(self, entries: np.ndarray, mirrored: np.ndarray):
+    def _candidate_rows(self, entries: np.ndarray, mirrored: np.ndarray, *, stack: bool = True):
         """Camera joints (K, 20, 3), part frames (K, P, 4, 4) and part centres of mass (K, P, 3)
-        of candidates ``(entry, mirrored)``.
+        of candidates ``(entry, mirrored)`` (None with ``stack=False``: only made and kept).
 
         Each candidate's rows depend on it alone (row by row the same arithmetic whatever the
-        batch), so the rows of the candidates of the last three calls with more than one
+        batch), so the rows of the candidates of the last ``_KEEP_CALLS`` calls with more than one
         candidate are kept and only the others computed: successive pools share most of their
         candidates (the one-candidate pools of a chosen path or of candidate blending come from them).
         """
@@ -607,11 +613,22 @@ class _ChainModel:
                 self._rows[k] = (joints[i], frames[i], com[i])
         rows = [self._rows[k] for k in keys]
         if len(keys) > 1 or not self._recent:  # one-candidate pools (chosen paths, blending) do not push pools out
-            self._recent = (self._recent + [set(keys)])[-3:]
+            self._recent = (self._recent + [set(keys)])[-_KEEP_CALLS:]
         if len(self._rows) > sum(len(r) for r in self._recent):
             keep = set().union(*self._recent)
             self._rows = {k: v for k, v in self._rows.items() if k in keep}
+        if not stack:
+            return None
         return tuple(np.stack([r[i] for r in rows]) for i in range(3))
+
+    def prefetch(self, pools) -> None:
+        """Make the candidate rows of several pools in one batch (one body-model call instead of one
+        per pool; the one-candidate pools of a chosen path or of blending's neighbours then find
+        theirs kept). The rows are the same whatever the batch."""
+        pools = [p for p in pools if p is not None and len(p) > 0]
+        if pools:
+            self._candidate_rows(np.concatenate([p.entries for p in pools]),
+                                 np.concatenate([p.mirrored for p in pools]), stack=False)
 
     def geometry(self, pool: CandidatePool, sample: FlowSamples):
         joints, frames, com = self._candidate_rows(pool.entries, pool.mirrored)  # (K, 20, 3) units, ...
@@ -661,7 +678,9 @@ class _ChainModel:
         wr = wr.transpose(2, 0, 1, 3)  # (P, rows, K_f, 3), C-contiguous
         w = np.empty((wr.shape[0], len(pool_prev)) + wr.shape[2:])
         w[:, rows] = wr
-        w[:, pm[rows]] = (wr[self.part_swap] * self.mirror_signs)[:, :, cm]
+        mirrored = np.take(np.take(wr, self.part_swap, axis=0), cm, axis=2)  # the gathers first: signs are exact
+        mirrored *= self.mirror_signs
+        w[:, pm[rows]] = mirrored
         return v, w.transpose(1, 2, 0, 3)
 
     def mirror_partners(self, pool: CandidatePool) -> np.ndarray | None:
@@ -870,8 +889,13 @@ class _ChainModel:
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
         u1, _, _, q_mom, q_flow = self.terms(chosen, samples, fps=fps)
         nan = np.full(n, np.nan)
-        # frame by frame, so each chosen frame's geometry is made once (the caches hold three frames)
-        motion = [(q_mom(f)[0, 0, 0], q_flow(f)[0, 0]) for f in range(2, n)]
+        # frame by frame, so each chosen frame's geometry is made once (the caches hold three frames);
+        # the chosen candidates' rows in batches
+        motion = []
+        for f in range(2, n):
+            if (f - 2) % _CHOSEN_BATCH == 0:
+                self.prefetch(chosen[f - 2:f - 2 + _CHOSEN_BATCH + 2])
+            motion.append((q_mom(f)[0, 0, 0], q_flow(f)[0, 0]))
         terms = {
             "q_frame": np.array([u1(f)[0] for f in range(n)]),
             "q_travel": np.array([c[0] for c in self.travel_costs(chosen, rates)]) if prior else nan,
