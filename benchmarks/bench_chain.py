@@ -71,9 +71,9 @@ def record(video: Path, preset: str, cache: Path, out: Path) -> int:
     return len(got["pools"])
 
 
-def replay(rec: dict, pipe, lib, *, stream: bool, profile: cProfile.Profile | None = None):
+def replay(rec: dict, pipe, lib, *, stream: bool, refine: bool = True, profile: cProfile.Profile | None = None):
     """The offline chain and the refiner (and the streamed chain) on the recorded inputs;
-    ``(raw track, refined track, streamed track or None, CPU s by part)``."""
+    ``(raw track, refined track (the raw one without ``refine``), streamed track or None, CPU s by part)``."""
     from recogpose_core._pipeline import concat_rows
 
     fps, cpu = rec["fps"], {}
@@ -82,9 +82,11 @@ def replay(rec: dict, pipe, lib, *, stream: bool, profile: cProfile.Profile | No
     c = time.process_time()
     raw = pipe.chainer.chain(rec["pools"], rec["kept"], lib, fps=fps)
     cpu["chain"] = time.process_time() - c
-    c = time.process_time()
-    refined = pipe.refiner.refine(raw, rec["refine_kept"], lib, fps=fps)
-    cpu["refine"] = time.process_time() - c
+    refined = raw
+    if refine:
+        c = time.process_time()
+        refined = pipe.refiner.refine(raw, rec["refine_kept"], lib, fps=fps)
+        cpu["refine"] = time.process_time() - c
     streamed = None
     if stream:
         c = time.process_time()
@@ -127,6 +129,9 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", nargs="*", default=None, help="replay only these names")
     ap.add_argument("--record", action="store_true")
     ap.add_argument("--stream", action="store_true", help="also replay the streamed chain")
+    ap.add_argument("--frames", type=int, default=None,
+                    help="replay only the first N frames of each clip (e.g. under valgrind --tool=callgrind)")
+    ap.add_argument("--no-refine", action="store_true", help="replay the chain alone (no refiner)")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--profile", type=int, default=0, help="print the top N functions (tottime, CPU)")
     ap.add_argument("--sort", default="tottime", help="profile order (tottime, cumulative, ...)")
@@ -152,9 +157,11 @@ def main(argv=None) -> int:
     for name in names:
         with open(args.work / f"{args.preset}__{name}.pkl", "rb") as fh:
             rec = pickle.load(fh)
-        raw, refined, streamed, cpu = replay(rec, pipe, lib, stream=args.stream, profile=prof)
+        if args.frames is not None:
+            rec = {**rec, **{k: rec[k][:args.frames] for k in ("pools", "kept", "refine_kept")}}
+        raw, refined, streamed, cpu = replay(rec, pipe, lib, stream=args.stream, refine=not args.no_refine, profile=prof)
         for _ in range(args.repeat - 1):
-            again = replay(rec, pipe, lib, stream=args.stream, profile=prof)[3]
+            again = replay(rec, pipe, lib, stream=args.stream, refine=not args.no_refine, profile=prof)[3]
             cpu = {k: min(v, again[k]) for k, v in cpu.items()}
         n = len(rec["pools"])
         frames += n

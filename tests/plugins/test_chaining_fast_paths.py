@@ -54,22 +54,20 @@ def test_geometry_local_coordinates_equal_the_fancy_indexed_reference(library):
 
 
 def test_mirror_partners_check_and_cache_equal_the_reference():
-    """The sorted keys' distinctness by neighbours is np.unique's; the model's per-pool cache gives
-    the function's answer and holds a bounded number of pools."""
+    """The partners found by sorting keys (distinct keys: no equal neighbours once sorted) are those a
+    search finds; the model's per-pool cache gives the function's answer and holds a bounded number of pools."""
     rng = np.random.default_rng(4)
 
-    def reference(pool):
+    def reference(pool):  # by search: every candidate's one twin (same entry, other flag), no repeated candidate
         k = len(pool)
-        if k % 2 or int(pool.mirrored.sum()) * 2 != k:
-            return None
-        key = pool.entries.astype(np.int64) * 2 + pool.mirrored
-        order = np.argsort(key, kind="stable")
-        sk = key[order]
-        if np.unique(sk).shape[0] != k or not (sk[0::2] // 2 == sk[1::2] // 2).all():
-            return None
         partner = np.empty(k, np.int64)
-        partner[order[0::2]], partner[order[1::2]] = order[1::2], order[0::2]
-        return partner if np.array_equal(pool.registration[partner], pool.registration) else None
+        for i in range(k):
+            same = np.flatnonzero((pool.entries == pool.entries[i]) & (pool.mirrored == pool.mirrored[i]))
+            twin = np.flatnonzero((pool.entries == pool.entries[i]) & (pool.mirrored != pool.mirrored[i]))
+            if same.size != 1 or twin.size != 1 or not np.array_equal(pool.registration[twin[0]], pool.registration[i]):
+                return None
+            partner[i] = twin[0]
+        return partner
 
     pools = []
     for trial in range(60):
