@@ -74,8 +74,6 @@ def record(video: Path, preset: str, cache: Path, out: Path) -> int:
 def replay(rec: dict, pipe, lib, *, stream: bool, refine: bool = True, profile: cProfile.Profile | None = None):
     """The offline chain and the refiner (and the streamed chain) on the recorded inputs;
     ``(raw track, refined track (the raw one without ``refine``), streamed track or None, CPU s by part)``."""
-    from recogpose_core._pipeline import concat_rows
-
     fps, cpu = rec["fps"], {}
     if profile is not None:
         profile.enable()
@@ -95,11 +93,19 @@ def replay(rec: dict, pipe, lib, *, stream: bool, refine: bool = True, profile: 
         for i, (pool, smp) in enumerate(zip(rec["pools"], rec["kept"])):
             rows += st.push(pool, smp, index=i if pool is None else pool.index)
         rows += st.close()
-        streamed = concat_rows(rows, fps=fps)
+        streamed = _Rows(np.concatenate([r.joints_3d for r in rows]),
+                         {k: np.concatenate([np.asarray(r.diagnostics[k]) for r in rows]) for k in rows[0].diagnostics})
         cpu["chain_stream"] = time.process_time() - c
     if profile is not None:
         profile.disable()
     return raw, refined, streamed, cpu
+
+
+class _Rows:
+    """The streamed rows' joints and diagnostics, frame after frame (what :func:`digest` compares)."""
+
+    def __init__(self, joints_3d, diagnostics):
+        self.joints_3d, self.diagnostics = joints_3d, diagnostics
 
 
 def digest(raw, refined, streamed) -> dict[str, np.ndarray]:
