@@ -36,6 +36,12 @@ from ._swaps import SwapStream, repair_leg_swaps
 
 __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
 
+#: the candidate rows of the last this many multi-candidate requests are kept (_ChainModel._candidate_rows):
+#: the chain's pool, and candidate blending's pool and look-ahead, of the last frames
+_KEEP_CALLS = 6
+#: the chosen path's candidates are made in batches of this many frames (_ChainModel.solve)
+_CHOSEN_BATCH = 64
+
 _L_HIP = CANONICAL_JOINTS.index("l_hip")
 _R_HIP = CANONICAL_JOINTS.index("r_hip")
 
@@ -537,6 +543,12 @@ class _SegmentStream:
                 del d[f]
 
 
+def forget_memo(memo: dict, before: int) -> None:
+    """Drop the entries of frames before ``before`` from a :meth:`_ChainModel.terms` memo."""
+    for key in [k for k in memo if k[1] < before]:
+        del memo[key]
+
+
 def _index(pool, sample, i):
     if pool is not None:
         return pool.index
@@ -587,6 +599,7 @@ class _ChainModel:
         self.map_center = np.asarray(library.lowres_center, np.float64)
         self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # see _candidate_rows
         self._recent: list[set[int]] = []
+        self._partners: dict[int, tuple[CandidatePool, np.ndarray | None]] = {}  # see mirror_partners
 
     @classmethod
     def empty(cls, library, params):
@@ -596,12 +609,12 @@ class _ChainModel:
         return self
 
     # geometry of one frame's candidates --------------------------------------
-    def _candidate_rows(self, entries: np.ndarray, mirrored: np.ndarray):
+    def _candidate_rows(self, entries: np.ndarray, mirrored: np.ndarray, *, stack: bool = True):
         """Camera joints (K, 20, 3), part frames (K, P, 4, 4) and part centres of mass (K, P, 3)
-        of candidates ``(entry, mirrored)``.
+        of candidates ``(entry, mirrored)`` (None with ``stack=False``: only made and kept).
 
         Each candidate's rows depend on it alone (row by row the same arithmetic whatever the
-        batch), so the rows of the candidates of the last three calls with more than one
+        batch), so the rows of the candidates of the last ``_KEEP_CALLS`` calls with more than one
         candidate are kept and only the others computed: successive pools share most of their
         candidates (the one-candidate pools of a chosen path or of candidate blending come from them).
         """
@@ -616,11 +629,22 @@ class _ChainModel:
                 self._rows[k] = (joints[i], frames[i], com[i])
         rows = [self._rows[k] for k in keys]
         if len(keys) > 1 or not self._recent:  # one-candidate pools (chosen paths, blending) do not push pools out
-            self._recent = (self._recent + [set(keys)])[-3:]
+            self._recent = (self._recent + [set(keys)])[-_KEEP_CALLS:]
         if len(self._rows) > sum(len(r) for r in self._recent):
             keep = set().union(*self._recent)
             self._rows = {k: v for k, v in self._rows.items() if k in keep}
+        if not stack:
+            return None
         return tuple(np.stack([r[i] for r in rows]) for i in range(3))
+
+    def prefetch(self, pools) -> None:
+        """Make the candidate rows of several pools in one batch (one body-model call instead of one
+        per pool; the one-candidate pools of a chosen path or of blending's neighbours then find
+        theirs kept). The rows are the same whatever the batch."""
+        pools = [p for p in pools if p is not None and len(p) > 0]
+        if pools:
+            self._candidate_rows(np.concatenate([p.entries for p in pools]),
+                                 np.concatenate([p.mirrored for p in pools]), stack=False)
 
     def geometry(self, pool: CandidatePool, sample: FlowSamples):
         joints, frames, com = self._candidate_rows(pool.entries, pool.mirrored)  # (K, 20, 3) units, ...
@@ -646,10 +670,11 @@ class _ChainModel:
         part = np.where(mir, self.part_swap[part], part)
         z = np.where(valid, np.where(mir, -z, z), 0.0)
         x = np.stack([qx, qy, z], axis=-1)  # (K, N, 3) camera units
-        k_idx = np.arange(len(pool))[:, None]
-        r = frames[k_idx, part, :3, :3]
-        t = frames[k_idx, part, :3, 3]
-        local = np.einsum("knba,knb->kna", r, x - t)
+        # each point's part frame, gathered once as a row of the (K * P, 16) frames
+        n_parts = frames.shape[1]
+        sel = np.take(frames.reshape(-1, 16), (np.arange(len(pool))[:, None] * n_parts + part).ravel(),
+                      axis=0).reshape(part.shape + (4, 4))
+        local = np.einsum("knba,knb->kna", sel[..., :3, :3], x - sel[..., :3, 3])
         return _Geom(joints, frames, kin, facing, local, part, valid)
 
     def pair_motion(self, gp: "_Geom", g: "_Geom", pool_prev: CandidatePool, pool: CandidatePool):
@@ -662,15 +687,29 @@ class _ChainModel:
         candidate and its mirror in both pools, only the unmirrored previous candidates'
         rotations are computed.
         """
-        pm, cm, rows = _mirror_partners(pool_prev), _mirror_partners(pool), _mirror_rows(pool_prev)
+        pm, cm, rows = self.mirror_partners(pool_prev), self.mirror_partners(pool), _mirror_rows(pool_prev)
         if pm is None or cm is None or rows is None or self.mirror_signs is None:
             return pair_velocities(gp.kin, g.kin)
         v, wr = pair_velocities(gp.kin, g.kin, prev_rows=rows)
         wr = wr.transpose(2, 0, 1, 3)  # (P, rows, K_f, 3), C-contiguous
         w = np.empty((wr.shape[0], len(pool_prev)) + wr.shape[2:])
         w[:, rows] = wr
-        w[:, pm[rows]] = (wr[self.part_swap] * self.mirror_signs)[:, :, cm]
+        mirrored = np.take(np.take(wr, self.part_swap, axis=0), cm, axis=2)  # the gathers first: signs are exact
+        mirrored *= self.mirror_signs
+        w[:, pm[rows]] = mirrored
         return v, w.transpose(1, 2, 0, 3)
+
+    def mirror_partners(self, pool: CandidatePool) -> np.ndarray | None:
+        """:func:`_mirror_partners` of ``pool``, made once per pool object (the terms ask for it
+        up to four times per pool; the last eight pools' are kept, with the pools themselves)."""
+        hit = self._partners.get(id(pool))
+        if hit is not None and hit[0] is pool:
+            return hit[1]
+        out = _mirror_partners(pool)
+        self._partners[id(pool)] = (pool, out)
+        while len(self._partners) > 8:
+            del self._partners[next(iter(self._partners))]
+        return out
 
     @functools.cached_property
     def mirror_signs(self) -> np.ndarray | None:
@@ -710,9 +749,9 @@ class _ChainModel:
         """
         rows, prev_mirror, cur_mirror = _mirror_rows(pool_prev), None, None
         if rows is not None:
-            cur_mirror = _mirror_partners(pool)
+            cur_mirror = self.mirror_partners(pool)
             if cur_mirror is not None:
-                prev_mirror = _mirror_partners(pool_prev)
+                prev_mirror = self.mirror_partners(pool_prev)
         if prev_mirror is None:
             rows = slice(None)
         half = flow_match_cost(
@@ -750,7 +789,7 @@ class _ChainModel:
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
         return costs
 
-    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None):
+    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None, memo: dict | None = None):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
         ``pools``, ``samples`` (and ``q_travel``) are indexed by the segment's frame number:
@@ -759,9 +798,22 @@ class _ChainModel:
         as :func:`~recogpose_core._viterbi.viterbi2` wants it listed); ``q_travel`` (per-frame
         travel costs, :meth:`travel_costs`) adds ``travel_weight`` times them to the unary
         terms. Caches hold at most three frames, so memory does not grow with the video length.
+
+        ``memo`` (keyword-only): a dict kept by the caller across calls (candidate blending's
+        successive local costs, which share the chosen neighbours): the one-candidate frames'
+        geometries and the momentum features of pairs of one-candidate frames are looked up in
+        it and stored there under ``(kind, frame)`` with the very pool and sample objects they
+        were made of (a hit needs the same objects: the values are the same arithmetic on the
+        same inputs). The caller drops the frames it no longer needs (:func:`forget_memo`).
         """
         p = self.params
         mom_scale, flow_scale = self.rate_scales(fps)
+
+        def memo_get(key, *inputs):
+            hit = None if memo is None else memo.get(key)
+            if hit is not None and all(a is b for a, b in zip(hit[0], inputs)):
+                return hit[1]
+            return None
 
         def unary(f):  # Q_frame (+ the travel prior)
             u = p.frame_unit * pools[f].q_frame / max(samples[f].height, 1.0)
@@ -774,15 +826,27 @@ class _ChainModel:
 
         def geom(f):
             if f not in geo_cache:
-                geo_cache[f] = self.geometry(pools[f], samples[f])
+                single = memo is not None and len(pools[f]) == 1
+                g = memo_get(("geom", f), pools[f], samples[f]) if single else None
+                if g is None:
+                    g = self.geometry(pools[f], samples[f])
+                    if single:
+                        memo[("geom", f)] = ((pools[f], samples[f]), g)
+                geo_cache[f] = g
                 for old in [k for k in geo_cache if k < f - 2]:
                     del geo_cache[old]
             return geo_cache[f]
 
         def mom_features(f):  # eq 14 velocity features of the pairs (f-1, f)
             if f not in feat_cache:
-                v, w = self.pair_motion(geom(f - 1), geom(f), pools[f - 1], pools[f])
-                feat_cache[f] = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
+                single = memo is not None and len(pools[f - 1]) == 1 and len(pools[f]) == 1
+                a = memo_get(("feat", f), pools[f - 1], pools[f], samples[f - 1], samples[f]) if single else None
+                if a is None:
+                    v, w = self.pair_motion(geom(f - 1), geom(f), pools[f - 1], pools[f])
+                    a = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
+                    if single:
+                        memo[("feat", f)] = ((pools[f - 1], pools[f], samples[f - 1], samples[f]), a)
+                feat_cache[f] = a
                 feat_cache.pop(f - 2, None)
             return feat_cache[f]
 
@@ -853,8 +917,13 @@ class _ChainModel:
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
         u1, _, _, q_mom, q_flow = self.terms(chosen, samples, fps=fps)
         nan = np.full(n, np.nan)
-        # frame by frame, so each chosen frame's geometry is made once (the caches hold three frames)
-        motion = [(q_mom(f)[0, 0, 0], q_flow(f)[0, 0]) for f in range(2, n)]
+        # frame by frame, so each chosen frame's geometry is made once (the caches hold three frames);
+        # the chosen candidates' rows in batches
+        motion = []
+        for f in range(2, n):
+            if (f - 2) % _CHOSEN_BATCH == 0:
+                self.prefetch(chosen[f - 2:f - 2 + _CHOSEN_BATCH + 2])
+            motion.append((q_mom(f)[0, 0, 0], q_flow(f)[0, 0]))
         terms = {
             "q_frame": np.array([u1(f)[0] for f in range(n)]),
             "q_travel": np.array([c[0] for c in self.travel_costs(chosen, rates)]) if prior else nan,
@@ -969,7 +1038,7 @@ def _mirror_partners(pool: CandidatePool) -> np.ndarray | None:
     key = pool.entries.astype(np.int64) * 2 + pool.mirrored
     order = np.argsort(key, kind="stable")
     sk = key[order]
-    if np.unique(sk).shape[0] != k or not (sk[0::2] // 2 == sk[1::2] // 2).all():
+    if not (sk[1:] != sk[:-1]).all() or not (sk[0::2] // 2 == sk[1::2] // 2).all():  # sorted: distinct = no equal neighbours
         return None
     partner = np.empty(k, np.int64)
     partner[order[0::2]], partner[order[1::2]] = order[1::2], order[0::2]
