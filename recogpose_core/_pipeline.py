@@ -27,7 +27,7 @@ from ._video import WorkingScale, working_shape
 from .parallel._fork import can_fork
 
 __all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
-           "run_ahead_process", "FRONT_WORKERS"]
+           "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES", "BalanceRule"]
 
 FRONT_DEPTH = 8
 """Frames in flight each way between the tracking process and its front process."""
@@ -35,6 +35,45 @@ FRONT_DEPTH = 8
 FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
 """Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
 a forked process, a second thread, or in line with the back half."""
+
+RETRIEVAL_SIDES: tuple[str, ...] = ("balance", "front", "main")
+"""Where a front process's person frames are described and retrieved (``retrieval=`` of
+:func:`track_frames`): decided by :class:`BalanceRule`, always in the front process, or always
+in the tracking process."""
+
+
+@dataclass(frozen=True)
+class BalanceRule:
+    """Which process describes and retrieves the frames of a run with a front process.
+
+    Retrieval of frame t needs the pool of frame t - 1, so it runs in one process at a time.
+    It starts in the front process; over frames ``skip + 1 .. skip + window`` (after the
+    start-up fit) each process's CPU per frame *outside* features and retrieval is measured
+    (all threads: the tracking process's reader and hand-off threads count). If the front's
+    is larger, retrieval moves to the tracking process for the rest of the run: the larger of
+    the two halves then shrinks (with ``f``, ``m`` the two shares and ``r`` the retrieval,
+    ``max(f, m + r) <= max(f + r, m)`` exactly when ``f >= m``). The move happens once; the
+    results are the same bits wherever retrieval runs.
+
+    Attributes
+    ----------
+    skip : int
+        Frames ignored after the first one arrives (the hand-offs settle).
+    window : int
+        Frames measured.
+    """
+
+    skip: int = 8
+    window: int = 24
+
+    def __post_init__(self):
+        if self.skip < 0 or self.window < 1:
+            raise ValueError(f"BalanceRule needs skip >= 0 and window >= 1, got {self.skip}, {self.window}")
+
+    def move(self, front_cpu_s: float, main_cpu_s: float) -> bool:
+        """Whether retrieval moves to the tracking process, from the two processes' CPU seconds
+        outside features and retrieval over the window."""
+        return front_cpu_s > main_cpu_s
 
 
 def _pipeline_class() -> type:
@@ -149,6 +188,8 @@ class TrackingResult:
         How a streamed run decided its frames.
     target : str or None
         The person followed (``"person N"``) when a target selector ran, else None.
+    retrieved : tuple of int
+        Person frames described and retrieved in the front process and in this one.
     """
 
     track: PoseTrack
@@ -158,6 +199,7 @@ class TrackingResult:
     timings: dict = field(default_factory=dict)
     stream: StreamStats | None = None
     target: str | None = None
+    retrieved: tuple[int, int] = (0, 0)
 
     @property
     def n_frames(self) -> int:
@@ -179,6 +221,8 @@ def track_frames(
     checkpoint: Checkpoint | None = None,
     front: str = "process",
     target=None,
+    retrieval: str = "balance",
+    balance: BalanceRule | None = None,
 ) -> TrackingResult:
     """Track one video.
 
@@ -234,6 +278,13 @@ def track_frames(
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and
         reason in the reports). None: the whole mask (its largest component), the paper's.
+    retrieval : {"balance", "front", "main"}, keyword-only
+        With ``front="process"``: where features and retrieval run. ``"balance"`` (default)
+        starts in the front process and moves them here once when the front is measured to be
+        the larger half (:class:`BalanceRule`); ``"front"`` keeps them there, ``"main"`` runs
+        them here. The same bits in all three. Other fronts run them here.
+    balance : BalanceRule, optional, keyword-only
+        The measured rule of ``retrieval="balance"`` (default :class:`BalanceRule()`).
 
     Returns
     -------
@@ -252,6 +303,9 @@ def track_frames(
     """
     if front not in FRONT_WORKERS:
         raise ValueError(f"front must be one of {FRONT_WORKERS}, got {front!r}")
+    if retrieval not in RETRIEVAL_SIDES:
+        raise ValueError(f"retrieval must be one of {RETRIEVAL_SIDES}, got {retrieval!r}")
+    balance = BalanceRule() if balance is None else balance
     if front == "process" and not can_fork():
         front = "thread"  # a daemonic worker (Dask) may not start processes; no fork: no process either
     timings: dict[str, float] = defaultdict(float)
@@ -369,10 +423,14 @@ def track_frames(
     seen = [0]  # frames the segmenter has handed out
     keep_frames = front != "process" or on_mask is not None or checkpoint is not None
     pack = _pack_planes if front == "process" else (lambda x: x)
-    # with a front process, features and retrieval run there too (they need only the frame's
-    # observation and the previous pool): the two processes then share the per-frame work
-    # about evenly instead of this one doing everything after the flow
-    retrieve_ahead = front == "process"
+    # with a front process, features and retrieval may run there too (they need only the frame's
+    # observation and the previous pool); `ahead` is shared memory: this process clears it
+    # (once, by the measured rule) to take them over from the next frame the front reads
+    retrieve_ahead = front == "process" and retrieval != "main"
+    ahead = multiprocessing.get_context("fork").RawValue("b", 1) if retrieve_ahead else None
+    # the front's CPU seconds (process, and its features + retrieval) when it sent each item
+    front_cpu = [0.0, 0.0]
+    retrieved = [0, 0]  # person frames retrieved in the front process, in this one
 
     def front_items(src):
         """Segment, select the target, then (person frames) boundary and flow, of the frames
@@ -415,16 +473,18 @@ def track_frames(
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
             back = None  # retrieve_ahead: (descriptors, pool) of a person frame
-            if retrieve_ahead:
+            if retrieve_ahead and ahead.value:
                 if boundary is None:
                     previous = None  # recovery: global search on the next person frame
                 else:
+                    c = time.process_time()
                     back = describe_retrieve(mask, boundary, flow, previous)
+                    front_cpu[1] += time.process_time() - c
                     previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
             yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
-                   read_at.pop(frame.index, None), back)
+                   read_at.pop(frame.index, None), back, (time.process_time(), front_cpu[1]))
             prev = frame
             t0 = time.perf_counter()
 
@@ -448,9 +508,22 @@ def track_frames(
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
         items = front_items(scaled(frame_iter))
-    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back in items:
+    n_items = 0
+    window_start = None  # (this process's CPU, its features + retrieval CPU, the front's two) at the window's start
+    main_retrieve_cpu = 0.0
+    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back, front_at in items:
         if front == "process":
             mask, flow = _unpack_planes(mask), _unpack_planes(flow)
+        n_items += 1
+        if ahead is not None and ahead.value and retrieval == "balance":
+            if n_items == balance.skip + 1:
+                window_start = (time.process_time(), main_retrieve_cpu, *front_at)
+            elif n_items == balance.skip + balance.window + 1:
+                c0, r0, f0, fr0 = window_start
+                main_other = (time.process_time() - c0) - (main_retrieve_cpu - r0)
+                front_other = (front_at[0] - f0) - (front_at[1] - fr0)
+                if balance.move(front_other, main_other):
+                    ahead.value = 0  # the front stops at the next frame it reads; the pools stay in order
         if not scale:  # a front process found it
             scale.append(working_scale)
         if t_read is not None:
@@ -468,7 +541,14 @@ def track_frames(
             reports.append(FrameReport(mask.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
             prev_pool = None  # recovery: global search on the next person frame
         else:
-            desc, pool = back if back is not None else describe_retrieve(mask, boundary, flow, prev_pool)
+            if back is not None:
+                desc, pool = back
+                retrieved[0] += 1
+            else:
+                c = time.process_time()
+                desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
+                main_retrieve_cpu += time.process_time() - c
+                retrieved[1] += 1
             obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
             t = time.perf_counter()
             refined = stages.refiner.observe(obs)
@@ -502,7 +582,8 @@ def track_frames(
         t0 = time.perf_counter()
     if front == "process":
         timings["segment"], timings["flow"], seen[0] = front_end["segment"], front_end["flow"], front_end["seen"]
-        timings["features"], timings["retrieve"] = front_end["features"], front_end["retrieve"]
+        timings["features"] += front_end["features"]  # both processes may have described and retrieved
+        timings["retrieve"] += front_end["retrieve"]
     front_target = front_end["target"] if front == "process" else (None if target is None else target.describe())
     if not reports:
         from ._errors import InputError
@@ -534,7 +615,7 @@ def track_frames(
         smooth = stages.output(smooth, library)
     timings["smooth"] += time.perf_counter() - t
     return TrackingResult(track=smooth, raw_track=raw, pools=pools, reports=reports, timings=dict(timings),
-                          stream=stream, target=front_target)
+                          stream=stream, target=front_target, retrieved=(retrieved[0], retrieved[1]))
 
 
 def concat_rows(rows: list[PoseTrack], *, fps: float) -> PoseTrack:

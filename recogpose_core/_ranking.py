@@ -146,7 +146,26 @@ def _order(idx: np.ndarray, score: np.ndarray, k: int) -> np.ndarray:
     return idx[np.lexsort((idx, score))[:k]].astype(np.int64)
 
 
-def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None) -> np.ndarray:
+def _inside(d: np.ndarray, m: int, cache: dict | None):
+    """For a threshold ``v`` with about ``m`` entries of ``d`` at or below it: the mask of those
+    entries, their number, and every entry's rank bound (exact rank inside, the number inside
+    outside); memoized in ``cache`` by ``(id(d), m)`` (one frame's categories share features
+    and ``m``)."""
+    key = (id(d), m)
+    if cache is not None and key in cache:
+        return cache[key][1:]
+    ins = d <= _quantile_value(d, m)
+    idx = np.flatnonzero(ins)
+    # every entry strictly below an inside entry is inside: ranks within are global
+    r = np.full(d.shape[0], idx.shape[0], np.int64)
+    r[idx] = competition_ranks(d[idx])
+    out = (ins, idx.shape[0], r)
+    if cache is not None:
+        cache[key] = (d,) + out  # the array itself keeps its id unique while cached
+    return out
+
+
+def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None, cache: dict | None = None) -> np.ndarray:
     """The ``k`` entries of smallest composite rank-sum score (section 2.3), exactly.
 
     Parameters
@@ -158,6 +177,10 @@ def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None) -> np
     weights : array_like of shape (F,), optional
         Per-feature weights ``w_f >= 0`` of the rank sum (default 1); features of weight 0
         are ignored.
+    cache : dict, optional, keyword-only
+        Per-feature work (thresholds, the entries under them, full ranks) shared by calls on
+        the same distance arrays, e.g. the categories of one frame; the caller drops it when
+        the arrays change. Never changes the result.
 
     Returns
     -------
@@ -174,24 +197,15 @@ def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None) -> np
         return top_k(ds[0], k)
     m = max(32 * k, 2048)
     while m < n - 1 and n > _FULL_BELOW:
-        inside, ranks = [], []
-        counts = np.empty(len(ds))
-        for i, d in enumerate(ds):
-            ins = d <= _quantile_value(d, m)
-            idx = np.flatnonzero(ins)
-            counts[i] = idx.shape[0]
-            # every entry strictly below an inside entry is inside: ranks within are global
-            r = np.full(n, idx.shape[0], np.int64)
-            r[idx] = competition_ranks(d[idx])
-            inside.append(ins)
-            ranks.append(r)
-        any_in = inside[0].copy()
-        for ins in inside[1:]:
+        sets = [_inside(d, m, cache) for d in ds]
+        counts = np.array([c for _, c, _ in sets], np.float64)
+        any_in = sets[0][0].copy()
+        for ins, _, _ in sets[1:]:
             any_in |= ins
         cand = np.flatnonzero(any_in)
         score = np.zeros(cand.shape[0])
         complete = np.ones(cand.shape[0], bool)
-        for ins, r, wf in zip(inside, ranks, w):
+        for (ins, _, r), wf in zip(sets, w):
             score += wf * r[cand]
             complete &= ins[cand]
         bound = float(np.dot(w, counts))
@@ -206,5 +220,18 @@ def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None) -> np
             m = max(2 * m, int(1.2 * full_score[sel[-1]] / w.sum()) + 1)
         else:
             m *= 4
-    score = rank_sum_scores(ds, weights=w)
+    score = np.zeros(n)
+    for d, wf in zip(ds, w):
+        score += wf * _full_ranks(d, cache)
     return _order(np.arange(n), score, k)
+
+
+def _full_ranks(d: np.ndarray, cache: dict | None) -> np.ndarray:
+    """:func:`competition_ranks` of ``d``, memoized in ``cache`` by ``id(d)``."""
+    key = (id(d), "full")
+    if cache is not None and key in cache:
+        return cache[key][1]
+    r = competition_ranks(d)
+    if cache is not None:
+        cache[key] = (d, r)
+    return r

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from typing import Iterator
 
-__all__ = ["BLOCK_ROWS", "row_blocks"]
+__all__ = ["BLOCK_ROWS", "CACHE_ROWS", "row_blocks"]
 
 BLOCK_ROWS: int = 1 << 18
 """Library rows processed at once (262,144): temporaries stay at a few hundred MB whatever the
 library size, and a 60,000-entry library is one block (no overhead at the paper's size)."""
+
+CACHE_ROWS: int = 2048
+"""Library rows a distance kernel handles at once (about 0.5 MB of 64-sample descriptors): its
+temporaries stay in the CPU cache instead of streaming (E, n) arrays through memory."""
 
 
 def row_blocks(n_rows: int, *, block: int | None = None) -> Iterator[slice]:

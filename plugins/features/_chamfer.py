@@ -40,7 +40,7 @@ from pydantic import Field
 
 from recogpose_core import Feature, Observation, StageParams
 
-from ._blocks import row_blocks
+from ._blocks import CACHE_ROWS, row_blocks
 from ._turning import boundary_samples
 
 __all__ = ["HalfChamfer", "normalize_points", "PreparedChamfer"]
@@ -94,7 +94,10 @@ def _lookup_sums(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
 
     ``cv2.remap`` needs maps under 32767 rows and columns, so ``g`` rows of ``n`` lookups are
     laid side by side per map row (a free reshape of the C-contiguous maps); the last
-    ``R mod g`` rows go through a second, padded lookup, so the maps are never copied.
+    ``R mod g`` rows go through a second, padded lookup, so the maps are never copied. The rows
+    go through in blocks of about :data:`CACHE_ROWS` (the looked-up values of a block stay in
+    the CPU cache between the remap and the reduce; each row's sum is the same whatever the
+    blocking).
 
     Returns
     -------
@@ -103,18 +106,19 @@ def _lookup_sums(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
     r, n = mx.shape
     g = max(1, min(32, 32000 // n))
     main = r - r % g
-    if main // g >= 32767:
-        raise ValueError(f"half_chamfer: {r} entries exceed one lookup ({32766 * g}); score them in parts")
-    sums = []
-    if main:
-        looked = cv2.remap(dt, mx[:main].reshape(main // g, g * n), my[:main].reshape(main // g, g * n), cv2.INTER_NEAREST)
-        sums.append(cv2.reduce(looked.reshape(main, n), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel())
+    step = g * max(1, min(CACHE_ROWS // g, 32766))
+    sums = np.empty(r, np.float32)
+    for s in range(0, main, step):
+        e = min(main, s + step)
+        looked = cv2.remap(dt, mx[s:e].reshape((e - s) // g, g * n), my[s:e].reshape((e - s) // g, g * n),
+                           cv2.INTER_NEAREST)
+        sums[s:e] = cv2.reduce(looked.reshape(e - s, n), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
     if main < r:
         tx, ty = np.zeros((g, n), mx.dtype), np.zeros((g, n), my.dtype)
         tx[: r - main], ty[: r - main] = mx[main:], my[main:]
         looked = cv2.remap(dt, tx.reshape(1, g * n), ty.reshape(1, g * n), cv2.INTER_NEAREST)
-        sums.append(cv2.reduce(looked.reshape(g, n)[: r - main], 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel())
-    return sums[0] if len(sums) == 1 else np.concatenate(sums)
+        sums[main:] = cv2.reduce(looked.reshape(g, n)[: r - main], 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
+    return sums
 
 
 class HalfChamfer(Feature):

@@ -33,7 +33,7 @@ from pydantic import Field
 
 from recogpose_core import Feature, InputError, Observation, StageParams, resample_closed
 
-from ._blocks import row_blocks
+from ._blocks import CACHE_ROWS, row_blocks
 
 __all__ = ["TurningAngle", "turning_function"]
 
@@ -153,18 +153,19 @@ class TurningAngle(Feature):
     def score(self, query: np.ndarray, prepared: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """D_theta of ``query`` to every prepared entry (or ``rows``), (E,) or (R,) float32.
 
-        One absolute difference against the query (broadcast) and an OpenCV row ``reduce`` per block of
-        :data:`BLOCK_ROWS` entries: no Python loop over entries, about 1 ms for 60,000 x 64
-        on 2 cores, and bounded temporaries for libraries of millions of entries.
+        Per block of :data:`CACHE_ROWS` entries (a few hundred KB, in cache): one
+        ``cv2.absdiff`` against the query tiled to the block and an OpenCV row ``reduce``; no
+        Python loop over entries, no (E, n) temporary, the same values as ``|a - b|`` summed
+        row by row whatever the blocking.
         """
         n_lib = prepared.shape[0] if rows is None else np.asarray(rows).shape[0]
         q = self._check(query, prepared.shape[1])
         out = np.empty(n_lib, np.float32)
-        for b in row_blocks(n_lib):
+        tiled = np.ascontiguousarray(np.broadcast_to(q, (min(CACHE_ROWS, max(n_lib, 1)), q.shape[0])))
+        for b in row_blocks(n_lib, block=CACHE_ROWS):
             lib = prepared[b] if rows is None else prepared[np.asarray(rows)[b]]
             lib = np.ascontiguousarray(lib, dtype=np.float32)
-            diff = np.subtract(lib, q[None, :])  # |a - b| as cv2.absdiff, without a tiled query
-            np.abs(diff, out=diff)
+            diff = cv2.absdiff(lib, tiled[: lib.shape[0]])
             out[b] = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
         out *= np.float32(1.0 / prepared.shape[1])
         return out

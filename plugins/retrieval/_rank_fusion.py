@@ -33,7 +33,7 @@ ranking: it is left out of the composites and a category of it alone is skipped.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Annotated, Any, ClassVar, Mapping
 
@@ -134,7 +134,7 @@ class _Scores:
 
     rows: np.ndarray | None
     dist: Mapping[str, np.ndarray]
-
+    memo: dict = field(default_factory=dict, compare=False)  # rank_sum_top's work shared by the picks
 
 class RankFusion(Retriever):
     """Section 2.3 retrieval: rank-sum composites, N_L local + N_G global, chamfer registration, mirrors, pruning."""
@@ -288,7 +288,7 @@ class RankFusion(Retriever):
             if q is None:
                 continue
             d = np.asarray(state.features[k].score(q, state.prepared[k], rows))
-            if d.shape[0] and d.min() == d.max():
+            if _all_equal(d):
                 continue  # abstains: no ranking in this frame
             dist[k] = d
         self._timings["score"] += time.perf_counter() - t
@@ -309,15 +309,20 @@ class RankFusion(Retriever):
         if within is not None:
             # positions of `within` among the scored rows (both sorted)
             sub = within if scores.rows is None else np.searchsorted(scores.rows, within)
+        gathered = {}  # the distances of the rows `within`, gathered once for all categories
+        memo = scores.memo if sub is None else {}
         for keys, n in zip(self._category_keys(), counts):
             ks = [k for k in keys if k in scores.dist]
             if n <= 0 or not ks:
                 continue
-            ds = [scores.dist[k] if sub is None else scores.dist[k][sub] for k in ks]
+            if sub is None:
+                ds = [scores.dist[k] for k in ks]
+            else:
+                ds = [gathered[k] if k in gathered else gathered.setdefault(k, scores.dist[k][sub]) for k in ks]
             w = [float(self.params.weights.get(k, 1.0)) for k in ks]
             if not any(x > 0 for x in w):
                 continue
-            pos = top_k(ds[0], n) if len(ds) == 1 else rank_sum_top(ds, n, weights=w)
+            pos = top_k(ds[0], n) if len(ds) == 1 else rank_sum_top(ds, n, weights=w, cache=memo)
             if sub is not None:
                 pos = sub[pos]
             out.append(pos if scores.rows is None else scores.rows[pos])
@@ -399,6 +404,17 @@ def prune(q_frame: np.ndarray, *, prune_ratio: float | None, min_pool: int) -> n
         return order.astype(np.int64)
     n_ok = int(np.count_nonzero(q <= (1.0 + prune_ratio) * q[order[0]]))
     return order[: max(n_ok, min(min_pool, q.shape[0]))].astype(np.int64)
+
+
+def _all_equal(d: np.ndarray) -> bool:
+    """Whether a non-empty ``d`` holds one value only (``d.min() == d.max()``; NaN: False),
+    deciding on the first block of entries when they already differ."""
+    if d.shape[0] == 0:
+        return False
+    head = d[:1024]
+    if (head != head[0]).any():
+        return False
+    return bool(d.min() == d.max())
 
 
 def _union(picks: list[np.ndarray]) -> np.ndarray:

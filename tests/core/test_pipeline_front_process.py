@@ -154,16 +154,35 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     catalog = load_catalog()
     cfg = resolve_config(load_config_file(cfg_path), catalog)
     lib = PoseLibrary.open(tmp_path / "lib")
+    from recogpose_core._pipeline import FRONT_DEPTH, BalanceRule
+
+    class MoveAtOnce(BalanceRule):  # the measured rule, forced to move retrieval at the second frame
+        def move(self, front_cpu_s, main_cpu_s):
+            return True
+
     runs = {}
-    for front in ("off", "thread", "process"):
+    settings = {"off": dict(front="off"), "thread": dict(front="thread"), "process": dict(front="process"),
+                "process/front": dict(front="process", retrieval="front"),
+                "process/main": dict(front="process", retrieval="main"),
+                "process/moved": dict(front="process", balance=MoveAtOnce(skip=0, window=1))}
+    for name, kw in settings.items():
         masks = []
-        res = track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, front=front,
+        res = track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, **kw,
                            on_mask=lambda f, m: masks.append((f.index, f.image.sum(), m.mask.copy())))
-        runs[front] = (res, masks)
+        runs[name] = (res, masks)
         assert not multiprocessing.active_children()
     ref, ref_masks = runs["off"]
     assert ref.track.valid.sum() > 10
-    for front in ("thread", "process"):
+    n_person = sum(p is not None for p in ref.pools)
+    assert ref.retrieved == (0, n_person)
+    assert runs["process/front"][0].retrieved == (n_person, 0)
+    assert runs["process/main"][0].retrieved == (0, n_person)
+    moved = runs["process/moved"][0].retrieved
+    # the queues hold the front at most 2 * FRONT_DEPTH + 1 frames ahead of this process: the rest is retrieved here
+    assert sum(moved) == n_person and moved[1] >= min(n_person, len(ref.pools) - (2 * FRONT_DEPTH + 3))
+    for front in settings:
+        if front == "off":
+            continue
         res, masks = runs[front]
         np.testing.assert_array_equal(res.raw_track.joints_3d, ref.raw_track.joints_3d)
         np.testing.assert_array_equal(res.raw_track.joints_2d, ref.raw_track.joints_2d)
@@ -182,3 +201,7 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
         assert res.timings["segment"] > 0 and res.timings["flow"] > 0  # measured in the worker, reported back
     with pytest.raises(ValueError, match="front must be one of"):
         track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, front="processes")
+    with pytest.raises(ValueError, match="retrieval must be one of"):
+        track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, retrieval="both")
+    with pytest.raises(ValueError, match="BalanceRule"):
+        BalanceRule(window=0)
