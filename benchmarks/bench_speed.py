@@ -135,7 +135,9 @@ class StageMeter:
     def __init__(self):
         import multiprocessing
 
-        self._sums = multiprocessing.RawArray("d", 3 * len(self.NAMES))  # cpu, wall, calls per stage
+        # cpu, wall, calls per stage, then the cpu of the calls made in another process (the fork)
+        self._sums = multiprocessing.RawArray("d", 4 * len(self.NAMES))
+        self._pid = os.getpid()
         self._local = threading.local()
 
     @staticmethod
@@ -160,6 +162,11 @@ class StageMeter:
     def calls(self) -> dict[str, int]:
         return {k: int(v) for k, v in self._dict(2).items()}
 
+    @property
+    def cpu_elsewhere(self) -> dict[str, float]:
+        """CPU seconds per stage of the calls made outside the process that made the meter."""
+        return self._dict(3)
+
     def wrap(self, obj, method: str, stage: str) -> None:
         fn = getattr(obj, method)
         i, n = self.NAMES.index(stage), len(self.NAMES)
@@ -174,7 +181,10 @@ class StageMeter:
             try:
                 return fn(*a, **k)
             finally:
-                self._sums[i] += self._cpu(whole) - c0
+                spent = self._cpu(whole) - c0
+                self._sums[i] += spent
+                if os.getpid() != self._pid:
+                    self._sums[3 * n + i] += spent
                 self._sums[n + i] += time.perf_counter() - w0
                 self._sums[2 * n + i] += 1
                 self._local.depth = 0
@@ -236,7 +246,8 @@ def run_one(job: dict) -> dict:
     n = int(job["n_frames"])
     c1, w1 = time.process_time(), time.perf_counter()
     k1 = children_cpu_s()
-    res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"))
+    res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"),
+                       retrieval=job.get("retrieval", "balance"))
     main_cpu, front_cpu = time.process_time() - c1, children_cpu_s() - k1
     cpu, wall = main_cpu + front_cpu, time.perf_counter() - w1
     ru = resource.getrusage(resource.RUSAGE_SELF)
@@ -246,6 +257,8 @@ def run_one(job: dict) -> dict:
         "n_frames": res.n_frames, "cpu_s": cpu, "wall_s": wall, "main_cpu_s": main_cpu, "front_cpu_s": front_cpu, "library_reused": reused,
         "library_open_cpu_s": lib_cpu, "library_open_wall_s": lib_wall, "n_entries": int(lib.n_entries),
         "stage_cpu_s": dict(meter.cpu), "stage_wall_s": dict(meter.wall), "pipeline_wall_s": dict(res.timings),
+        "stage_cpu_front_s": dict(meter.cpu_elsewhere), "retrieval": job.get("retrieval", "balance"),
+        "retrieved_front_main": list(res.retrieved),
         "max_rss_mb": ru.ru_maxrss / 1024.0, "pool_mean": float(np.mean([r.pool_size for r in res.reports])),
         "working": working_size(pipe, video),
     }
@@ -350,8 +363,36 @@ def other_cpu_ms(rec: dict, side: str = "all") -> float:
     if rec.get("front") != "process" or "main_cpu_s" not in rec:
         return float("nan")
     front = side == "front"
-    inside = sum(v for k, v in st.items() if (k in FRONT_STAGES) == front)
+    if "stage_cpu_front_s" in rec:  # measured per process
+        there = rec["stage_cpu_front_s"]
+        inside = sum(there.values()) if front else sum(v - there.get(k, 0.0) for k, v in st.items())
+    else:
+        inside = sum(v for k, v in st.items() if (k in FRONT_STAGES) == front)
     return 1000.0 * (rec["front_cpu_s" if front else "main_cpu_s"] - inside) / max(rec["n_frames"], 1)
+
+
+def process_cpu_ms(rec: dict, side: str) -> float:
+    """CPU ms per frame of one process of a front-process run, the start-up fit left out
+    (``side``: ``"main"``, the tracking process, or ``"front"``)."""
+    if side == "front":
+        return 1000.0 * (rec["front_cpu_s"] - rec["stage_cpu_s"].get("startup_fit", 0.0)) / max(rec["n_frames"], 1)
+    return 1000.0 * rec["main_cpu_s"] / max(rec["n_frames"], 1)
+
+
+def process_table(rows: list[dict]) -> str:
+    """Per-process CPU of the front-process runs: where retrieval ran and each half's share."""
+    lines = ["| clip | preset | retrieval | frames retrieved (front / main) | frames/s (wall) | tracking process CPU ms/frame | "
+             "front process CPU ms/frame (fit excluded) | fit + refits CPU s | own cores | load (mean / max) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("front") != "process" or "retrieved_front_main" not in r:
+            continue
+        f, m = r["retrieved_front_main"]
+        lines.append(f"| {r['clip']} | {r['preset']} | {r['retrieval']} | {f} / {m} | {r['n_frames'] / r['wall_s']:.1f} | "
+                     f"{process_cpu_ms(r, 'main'):.1f} | {process_cpu_ms(r, 'front'):.1f} | "
+                     f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} | {r['own_cores']:.2f} | "
+                     f"{r['load_mean']:.1f} / {r['load_max']:.1f} |")
+    return "\n".join(lines)
 
 
 def measured_height(video: Path) -> float:
@@ -641,6 +682,8 @@ def main(argv=None) -> int:
                     help="presets also run at the lengths beyond the first (a 20 min video is 72,000 frames)")
     ap.add_argument("--fronts", nargs="*", default=["process"], choices=["process", "thread", "off"],
                     help="where the front half runs (track_frames front=): every case is run with each")
+    ap.add_argument("--retrieval", nargs="*", default=["balance"], choices=["balance", "front", "main"],
+                    help="with --fronts process: where features and retrieval run (track_frames(retrieval=...))")
     ap.add_argument("--chain-repeats", type=int, default=5, help="repeated runs of one clip for the chain's spread")
     ap.add_argument("--chain-case", default="656x490@200")
     ap.add_argument("--chain-length", default="10s")
@@ -709,17 +752,22 @@ def main(argv=None) -> int:
         for li, length in enumerate(lengths):
             if li > 0 and f"{case.width}x{case.height}@{case.person_px}" not in args.long_cases:
                 continue
-            for preset, front in ((p, f) for p in args.presets for f in args.fronts):
-                if li > 0 and (preset not in args.long_presets or front != args.fronts[0]):
+            for preset, front, where in ((p, f, w) for p in args.presets for f in args.fronts for w in args.retrieval):
+                if li > 0 and (preset not in args.long_presets or front != args.fronts[0] or where != args.retrieval[0]):
                     continue
                 job = {"cache": str(cache), "preset": preset, "video": str(video), "n_frames": int(round(length * fps)),
-                       "front": front}
+                       "front": front, "retrieval": where}
                 rec = measure(job, margin=args.load_margin, retries=args.retries)
                 rec.update(clip=f"{case.width}x{case.height}", person_measured=height, preset=preset, length_s=length)
                 rows.append(rec)
+                split = ""
+                if front == "process":
+                    split = (f", retrieval={where} (front / main frames {rec['retrieved_front_main'][0]} / "
+                             f"{rec['retrieved_front_main'][1]}), process CPU ms/frame: tracking {process_cpu_ms(rec, 'main'):.1f}, "
+                             f"front {process_cpu_ms(rec, 'front'):.1f} (+ fit {rec['stage_cpu_s'].get('startup_fit', 0):.1f} s)")
                 print(f"{case.name} {preset} {fmt_len(length)} front={front}: {rec['n_frames'] / rec['wall_s']:.1f} frames/s, "
                       f"{1000 * rec['cpu_s'] / rec['n_frames']:.1f} CPU ms/frame, load {rec['load_mean']:.1f}"
-                      + (" (busy)" if rec["busy"] else ""), flush=True)
+                      + (" (busy)" if rec["busy"] else "") + split, flush=True)
                 print("record " + json.dumps(rec, default=float), flush=True)  # every measurement, for other tables
     reps: dict[str, list[dict]] = {}
     if args.chain_repeats > 0:
@@ -756,6 +804,11 @@ def main(argv=None) -> int:
         "",
         f"![CPU per frame by stage]({png.name})\n" if rows else "",
     ]
+    procs = process_table(rows)
+    if procs.count("\n") > 1:
+        parts += ["Per process (front-process runs): CPU ms per frame of each half, the start-up fit left out of the "
+                  "front's (its own column); *retrieval*: `track_frames(retrieval=...)`, and how many person frames "
+                  "each process described and retrieved.\n", procs, ""]
     if reps:
         parts += ["## Chain: run-to-run spread\n",
                   f"The same clip ({args.chain_case}, {args.chain_length}, `recogpose`) tracked "
