@@ -24,6 +24,14 @@ Usage::
 
 Libraries are cached in ``--work`` (built with ``recogpose library build``, raster renderer).
 Writes ``docs/bench/retrieval.md`` and ``docs/bench/retrieval.png``.
+
+Microbenchmark (``--micro LIBRARY``): CPU ms per query of the default preset's retriever over
+one library (e.g. a 60k-entry one), by phase (feature scoring, ranking, registration), with
+the queries of a clip's exact masks and flow (``--micro-clip``, a ``recogpose synth`` folder),
+each frame searched with the previous frame's pool as the pipeline does; the pools' digest is
+printed so that two code versions can be checked for the same results::
+
+    python benchmarks/bench_retrieval.py --micro LIB --micro-clip CLIP_DIR [--micro-out FILE.md]
 """
 
 from __future__ import annotations
@@ -185,6 +193,62 @@ def retrievers():
     return {"rank_fusion": RankFusion(), "local": LocalRetriever(), "global": GlobalRetriever()}
 
 
+def micro(library: Path, clip: Path, *, preset: str = "recogpose", frames: int = 120, repeat: int = 3) -> dict:
+    """CPU ms per query of ``preset``'s retriever over ``library``, queries from ``clip``.
+
+    Each repeat runs the clip's frames in order (the previous pool feeding the next frame, as
+    in the pipeline); per phase the least CPU over the repeats is kept (the machine is shared).
+
+    Returns
+    -------
+    dict
+        ``entries``, ``frames``, ``cpu_ms`` (phase -> CPU ms per query: ``score``, ``rank``,
+        ``register``, ``total``), ``wall_ms_total``, ``prepare_cpu_s`` (first call: the
+        per-library preparation), ``digest`` (SHA-256 of the pools), ``load``.
+    """
+    import hashlib
+
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import load_preset, resolve_config
+
+    catalog = load_catalog()
+    pipe = build_pipeline(resolve_config(load_preset(preset), catalog), catalog)
+    lib = PoseLibrary.open(library, verify=False)
+    feats = dict(pipe.features)
+    gt = load_ground_truth(clip)
+    obs = []
+    for i in range(min(frames, len(gt))):
+        o = observation(gt, i, feats, lib.n_points)
+        if o is not None:
+            obs.append(o)
+    r = pipe.retriever
+    c0 = time.process_time()
+    r.retrieve(obs[0], lib, features=feats)
+    prepare = time.process_time() - c0
+    best: dict[str, float] = {}
+    walls, loads = [], []
+    h = hashlib.sha256()
+    for rep in range(repeat):
+        sums: dict[str, float] = {}
+        prev = None
+        w0 = time.perf_counter()
+        for o in obs:
+            prev = r.retrieve(o, lib, features=feats, previous=prev)
+            if rep == 0:
+                for a in (prev.entries, prev.mirrored, prev.registration, prev.q_frame):
+                    h.update(np.ascontiguousarray(a).tobytes())
+            for k, v in r.last_timings.items():
+                if k.endswith("_cpu"):
+                    sums[k[:-4]] = sums.get(k[:-4], 0.0) + v
+        walls.append(1e3 * (time.perf_counter() - w0) / len(obs))
+        loads.append(os.getloadavg()[0])
+        for k, v in sums.items():
+            best[k] = min(best.get(k, np.inf), 1e3 * v / len(obs))
+    return {"entries": int(lib.n_entries), "frames": len(obs), "cpu_ms": best, "wall_ms_total": float(min(walls)),
+            "prepare_cpu_s": prepare, "digest": h.hexdigest()[:16], "load": loads, "retriever": r.name}
+
+
 PAPER_CM_PER_UNIT = 1.375  # "d_N = 12 (approximately 16 cm)": the paper's unit on HumanEva
 LOO_D_N = 30.0  # neighbour lists of the quality libraries: room for the paper's radii in cm
 
@@ -222,8 +286,27 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--skip-speed", action="store_true", help="only the suite quality part")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "retrieval.md")
+    ap.add_argument("--micro", type=Path, default=None, help="microbenchmark: CPU ms per query over this library only")
+    ap.add_argument("--micro-clip", type=Path, default=None, help="with --micro: clip folder of the queries (recogpose synth)")
+    ap.add_argument("--micro-frames", type=int, default=120)
+    ap.add_argument("--micro-repeat", type=int, default=3)
+    ap.add_argument("--micro-preset", default="recogpose")
+    ap.add_argument("--micro-out", type=Path, default=None, help="with --micro: also write the figures as JSON here")
     args = ap.parse_args(argv)
     cmd = "python benchmarks/bench_retrieval.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    if args.micro is not None:
+        if args.micro_clip is None:
+            raise SystemExit("--micro needs --micro-clip (a clip folder with gt.json and gt.npz)")
+        res = micro(args.micro, args.micro_clip, preset=args.micro_preset, frames=args.micro_frames,
+                    repeat=args.micro_repeat)
+        c = res["cpu_ms"]
+        print(f"{res['entries']} entries, {res['frames']} queries ({res['retriever']}): CPU ms per query: score "
+              f"{c['score']:.2f}, rank {c['rank']:.2f}, register {c['register']:.2f}, total {c['total']:.2f} "
+              f"(wall {res['wall_ms_total']:.2f}); prepare {res['prepare_cpu_s']:.2f} s CPU; pools {res['digest']}; "
+              f"load {min(res['load']):.1f}-{max(res['load']):.1f}")
+        if args.micro_out is not None:
+            args.micro_out.write_text(json.dumps(res, indent=1))
+        return
 
     # ---------------------------------------------------------------- quality (suite)
     found = suite_clips(args.suite)

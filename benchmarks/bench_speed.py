@@ -382,8 +382,9 @@ def process_cpu_ms(rec: dict, side: str) -> float:
 def process_table(rows: list[dict]) -> str:
     """Per-process CPU of the front-process runs: where retrieval ran and each half's share."""
     lines = ["| clip | preset | retrieval | frames retrieved (front / main) | frames/s (wall) | tracking process CPU ms/frame | "
-             "front process CPU ms/frame (fit excluded) | fit + refits CPU s | own cores | load (mean / max) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "front process CPU ms/frame (fit excluded) | fit + refits CPU s | own cores | wall s blocked: tracking waits "
+             "for the front / front waits for frames / front waits to send | load (mean / max) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("front") != "process" or "retrieved_front_main" not in r:
             continue
@@ -391,7 +392,9 @@ def process_table(rows: list[dict]) -> str:
         lines.append(f"| {r['clip']} | {r['preset']} | {r['retrieval']} | {f} / {m} | {r['n_frames'] / r['wall_s']:.1f} | "
                      f"{process_cpu_ms(r, 'main'):.1f} | {process_cpu_ms(r, 'front'):.1f} | "
                      f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} | {r['own_cores']:.2f} | "
-                     f"{r['load_mean']:.1f} / {r['load_max']:.1f} |")
+                     + " / ".join(f"{r['pipeline_wall_s'].get(k, float('nan')):.1f}"
+                                  for k in ("wait_front", "front_wait_input", "front_wait_output"))
+                     + f" | {r['load_mean']:.1f} / {r['load_max']:.1f} |")
     return "\n".join(lines)
 
 
@@ -764,7 +767,11 @@ def main(argv=None) -> int:
                 if front == "process":
                     split = (f", retrieval={where} (front / main frames {rec['retrieved_front_main'][0]} / "
                              f"{rec['retrieved_front_main'][1]}), process CPU ms/frame: tracking {process_cpu_ms(rec, 'main'):.1f}, "
-                             f"front {process_cpu_ms(rec, 'front'):.1f} (+ fit {rec['stage_cpu_s'].get('startup_fit', 0):.1f} s)")
+                             f"front {process_cpu_ms(rec, 'front'):.1f} (+ fit {rec['stage_cpu_s'].get('startup_fit', 0):.1f} s); "
+                             "blocked s: tracking waits for the front " + " / ".join(
+                                 f"{rec['pipeline_wall_s'].get(k, float('nan')):.1f}"
+                                 for k in ("wait_front", "front_wait_input", "front_wait_output"))
+                             + " front waits for frames / to send")
                 print(f"{case.name} {preset} {fmt_len(length)} front={front}: {rec['n_frames'] / rec['wall_s']:.1f} frames/s, "
                       f"{1000 * rec['cpu_s'] / rec['n_frames']:.1f} CPU ms/frame, load {rec['load_mean']:.1f}"
                       + (" (busy)" if rec["busy"] else "") + split, flush=True)

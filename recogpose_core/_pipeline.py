@@ -584,6 +584,8 @@ def track_frames(
         timings["segment"], timings["flow"], seen[0] = front_end["segment"], front_end["flow"], front_end["seen"]
         timings["features"] += front_end["features"]  # both processes may have described and retrieved
         timings["retrieve"] += front_end["retrieve"]
+        for k in ("wait_front", "front_wait_input", "front_wait_output"):  # where the two halves idled (wall s)
+            timings[k] = front_end.get(k, 0.0)
     front_target = front_end["target"] if front == "process" else (None if target is None else target.describe())
     if not reports:
         from ._errors import InputError
@@ -823,7 +825,10 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
     finish : callable, optional, keyword-only
         Called in the worker after the last item; returns a picklable mapping.
     into : dict, optional, keyword-only
-        Updated with ``finish()``'s mapping once the items are exhausted.
+        Updated with ``finish()``'s mapping once the items are exhausted, and with the wall
+        seconds spent blocked: ``wait_front`` (this process, waiting for the worker's items),
+        ``front_wait_input`` (the worker, waiting for ``source``'s items) and
+        ``front_wait_output`` (the worker, waiting for room to send).
 
     Returns
     -------
@@ -839,9 +844,13 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
     to_worker, from_worker = ctx.Queue(maxsize=depth), ctx.Queue(maxsize=depth)
     parent = os.getpid()
 
+    waits = {"front_wait_input": 0.0, "front_wait_output": 0.0, "wait_front": 0.0}  # wall seconds blocked
+
     def received():
         while True:
+            t = time.perf_counter()
             tag, it = to_worker.get()
+            waits["front_wait_input"] += time.perf_counter() - t
             if tag == "item":
                 yield it
             elif tag == "done":
@@ -853,8 +862,12 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         forked_child_setup(parent)
         try:
             for it in make_items(received()):
+                t = time.perf_counter()
                 from_worker.put(("item", it))
-            from_worker.put(("done", finish() if finish is not None else {}))
+                waits["front_wait_output"] += time.perf_counter() - t
+            done = dict(finish() if finish is not None else {})
+            done.update(front_wait_input=waits["front_wait_input"], front_wait_output=waits["front_wait_output"])
+            from_worker.put(("done", done))
         except BaseException as exc:  # handed to the consumer
             from_worker.put(("error", picklable_error(exc)))
 
@@ -883,9 +896,11 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         ended = False
         try:
             while True:
+                t = time.perf_counter()
                 try:
                     tag, it = from_worker.get(timeout=0.5)
                 except queue.Empty:
+                    waits["wait_front"] += time.perf_counter() - t
                     if proc.is_alive():
                         continue
                     try:  # it may have sent its last message as it ended
@@ -894,6 +909,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                         raise RecogposeError(
                             f"the front-half process died (exit code {proc.exitcode}: killed by a signal or by the "
                             "system, e.g. out of memory); rerun, or track with --front thread") from None
+                waits["wait_front"] += time.perf_counter() - t
                 if tag == "item":
                     # fresh numpy buffers: an unpickled array lies inside its pickle's bytes, at another
                     # offset from a 64-byte boundary than numpy's own allocation, and numpy's SIMD
@@ -902,7 +918,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                 elif tag == "done":
                     ended = True
                     if into is not None:
-                        into.update(it)
+                        into.update(it, wait_front=waits["wait_front"])
                     return
                 else:
                     raise it

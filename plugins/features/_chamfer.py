@@ -40,7 +40,8 @@ from pydantic import Field
 
 from recogpose_core import Feature, Observation, StageParams
 
-from ._blocks import CACHE_ROWS, row_blocks
+from . import _blocks
+from ._blocks import row_blocks
 from ._turning import boundary_samples
 
 __all__ = ["HalfChamfer", "normalize_points", "PreparedChamfer"]
@@ -95,7 +96,7 @@ def _lookup_sums(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
     ``cv2.remap`` needs maps under 32767 rows and columns, so ``g`` rows of ``n`` lookups are
     laid side by side per map row (a free reshape of the C-contiguous maps); the last
     ``R mod g`` rows go through a second, padded lookup, so the maps are never copied. The rows
-    go through in blocks of about :data:`CACHE_ROWS` (the looked-up values of a block stay in
+    go through in blocks of about ``_blocks.CACHE_ROWS`` (the looked-up values of a block stay in
     the CPU cache between the remap and the reduce; each row's sum is the same whatever the
     blocking).
 
@@ -106,7 +107,7 @@ def _lookup_sums(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
     r, n = mx.shape
     g = max(1, min(32, 32000 // n))
     main = r - r % g
-    step = g * max(1, min(CACHE_ROWS // g, 32766))
+    step = g * max(1, min(_blocks.CACHE_ROWS // g, 32766))
     sums = np.empty(r, np.float32)
     for s in range(0, main, step):
         e = min(main, s + step)

@@ -33,7 +33,8 @@ from pydantic import Field
 
 from recogpose_core import Feature, InputError, Observation, StageParams, resample_closed
 
-from ._blocks import CACHE_ROWS, row_blocks
+from . import _blocks
+from ._blocks import row_blocks
 
 __all__ = ["TurningAngle", "turning_function"]
 
@@ -153,7 +154,7 @@ class TurningAngle(Feature):
     def score(self, query: np.ndarray, prepared: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """D_theta of ``query`` to every prepared entry (or ``rows``), (E,) or (R,) float32.
 
-        Per block of :data:`CACHE_ROWS` entries (a few hundred KB, in cache): one
+        Per block of ``_blocks.CACHE_ROWS`` entries (a few hundred KB, in cache): one
         ``cv2.absdiff`` against the query tiled to the block and an OpenCV row ``reduce``; no
         Python loop over entries, no (E, n) temporary, the same values as ``|a - b|`` summed
         row by row whatever the blocking.
@@ -161,8 +162,8 @@ class TurningAngle(Feature):
         n_lib = prepared.shape[0] if rows is None else np.asarray(rows).shape[0]
         q = self._check(query, prepared.shape[1])
         out = np.empty(n_lib, np.float32)
-        tiled = np.ascontiguousarray(np.broadcast_to(q, (min(CACHE_ROWS, max(n_lib, 1)), q.shape[0])))
-        for b in row_blocks(n_lib, block=CACHE_ROWS):
+        tiled = np.ascontiguousarray(np.broadcast_to(q, (min(_blocks.CACHE_ROWS, max(n_lib, 1)), q.shape[0])))
+        for b in row_blocks(n_lib, block=_blocks.CACHE_ROWS):
             lib = prepared[b] if rows is None else prepared[np.asarray(rows)[b]]
             lib = np.ascontiguousarray(lib, dtype=np.float32)
             diff = cv2.absdiff(lib, tiled[: lib.shape[0]])

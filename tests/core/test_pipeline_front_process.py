@@ -44,7 +44,9 @@ def test_items_come_in_order_from_a_child_process_and_finish_reports_back():
     out = list(run_ahead_process(make, range(40), finish=lambda: {"n": state["n"]}, into=into))
     assert [x for x, _ in out] == [2 * i for i in range(40)]
     assert {pid for _, pid in out} != {os.getpid()} and len({pid for _, pid in out}) == 1
-    assert into == {"n": 40} and state["n"] == 0  # counted in the child, reported back
+    assert into["n"] == 40 and state["n"] == 0  # counted in the child, reported back
+    assert set(into) == {"n", "wait_front", "front_wait_input", "front_wait_output"}  # and the waits (wall s)
+    assert all(into[k] >= 0 for k in ("wait_front", "front_wait_input", "front_wait_output"))
     assert not multiprocessing.active_children()
 
 
