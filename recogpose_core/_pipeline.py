@@ -36,9 +36,9 @@ FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
 """Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
 a forked process, a second thread, or in line with the back half."""
 
-RETRIEVAL_SIDES: tuple[str, ...] = ("balance", "front", "main")
+RETRIEVAL_SIDES: tuple[str, ...] = ("front", "balance", "main")
 """Where a front process's person frames are described and retrieved (``retrieval=`` of
-:func:`track_frames`): decided by :class:`BalanceRule`, always in the front process, or always
+:func:`track_frames`): always in the front process, decided by :class:`BalanceRule`, or always
 in the tracking process."""
 
 
@@ -221,7 +221,7 @@ def track_frames(
     checkpoint: Checkpoint | None = None,
     front: str = "process",
     target=None,
-    retrieval: str = "balance",
+    retrieval: str = "front",
     balance: BalanceRule | None = None,
 ) -> TrackingResult:
     """Track one video.
@@ -278,11 +278,13 @@ def track_frames(
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and
         reason in the reports). None: the whole mask (its largest component), the paper's.
-    retrieval : {"balance", "front", "main"}, keyword-only
-        With ``front="process"``: where features and retrieval run. ``"balance"`` (default)
-        starts in the front process and moves them here once when the front is measured to be
-        the larger half (:class:`BalanceRule`); ``"front"`` keeps them there, ``"main"`` runs
-        them here. The same bits in all three. Other fronts run them here.
+    retrieval : {"front", "balance", "main"}, keyword-only
+        With ``front="process"``: where features and retrieval run. ``"front"`` (default) keeps
+        them in the front process; ``"balance"`` starts there and moves them here once when the
+        front is measured to be the larger half (:class:`BalanceRule`); ``"main"`` runs them
+        here. Pools and paths are the same in all three; the refiner's last bits may not be
+        (it depends on where its inputs were allocated: so do ``front="process"`` and
+        ``"thread"``). Other fronts run them here.
     balance : BalanceRule, optional, keyword-only
         The measured rule of ``retrieval="balance"`` (default :class:`BalanceRule()`).
 

@@ -166,7 +166,7 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     settings = {"off": dict(front="off"), "thread": dict(front="thread"), "process": dict(front="process"),
                 "process/front": dict(front="process", retrieval="front"),
                 "process/main": dict(front="process", retrieval="main"),
-                "process/moved": dict(front="process", balance=MoveAtOnce(skip=0, window=1))}
+                "process/moved": dict(front="process", retrieval="balance", balance=MoveAtOnce(skip=0, window=1))}
     for name, kw in settings.items():
         masks = []
         res = track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, **kw,
