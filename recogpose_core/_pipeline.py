@@ -429,7 +429,8 @@ def track_frames(
     # observation and the previous pool); `ahead` is shared memory: this process clears it
     # (once, by the measured rule) to take them over from the next frame the front reads
     retrieve_ahead = front == "process" and retrieval != "main"
-    ahead = multiprocessing.get_context("fork").RawValue("b", 1) if retrieve_ahead else None
+    measured = retrieve_ahead and retrieval == "balance"
+    ahead = multiprocessing.get_context("fork").RawValue("b", 1) if measured else None
     # the front's CPU seconds (process, and its features + retrieval) when it sent each item
     front_cpu = [0.0, 0.0]
     retrieved = [0, 0]  # person frames retrieved in the front process, in this one
@@ -475,7 +476,7 @@ def track_frames(
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
             back = None  # retrieve_ahead: (descriptors, pool) of a person frame
-            if retrieve_ahead and ahead.value:
+            if retrieve_ahead and (ahead is None or ahead.value):
                 if boundary is None:
                     previous = None  # recovery: global search on the next person frame
                 else:
@@ -485,8 +486,11 @@ def track_frames(
                     previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
-            yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
-                   read_at.pop(frame.index, None), back, (time.process_time(), front_cpu[1]))
+            item = (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
+                    read_at.pop(frame.index, None), back)
+            # the measured rule's CPU readings travel only when it runs: the hand-off stays as it was
+            # otherwise (the refiner's last bits follow where this process's buffers fall)
+            yield item + ((time.process_time(), front_cpu[1]),) if measured else item
             prev = frame
             t0 = time.perf_counter()
 
@@ -513,11 +517,13 @@ def track_frames(
     n_items = 0
     window_start = None  # (this process's CPU, its features + retrieval CPU, the front's two) at the window's start
     main_retrieve_cpu = 0.0
-    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back, front_at in items:
+    for item in items:
+        consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back = item[:9]
+        front_at = item[9] if measured else None
         if front == "process":
             mask, flow = _unpack_planes(mask), _unpack_planes(flow)
         n_items += 1
-        if ahead is not None and ahead.value and retrieval == "balance":
+        if measured and ahead.value:
             if n_items == balance.skip + 1:
                 window_start = (time.process_time(), main_retrieve_cpu, *front_at)
             elif n_items == balance.skip + balance.window + 1:
