@@ -53,7 +53,9 @@ class BalanceRule:
     is larger, retrieval moves to the tracking process for the rest of the run: the larger of
     the two halves then shrinks (with ``f``, ``m`` the two shares and ``r`` the retrieval,
     ``max(f, m + r) <= max(f + r, m)`` exactly when ``f >= m``). The move happens once; the
-    results are the same bits wherever retrieval runs.
+    pools are the same wherever retrieval runs. Measured on a busy machine, the default window
+    still saw the front's start-up (its refits) and moved the wrong way
+    (docs/bench/retrieval_speed.md): that is why it is not the default.
 
     Attributes
     ----------
