@@ -269,7 +269,9 @@ def track_frames(
         features and the retriever need only its observation and the previous pool; the pool
         comes back with the mask), so that this process has only the chain, the refiner and the
         outputs left, ``"thread"`` a second thread (:func:`run_ahead`), ``"off"`` in
-        line. The results are the same bits in all three. ``frames`` are read (decoded and
+        line. Masks and pools are the same bits in all three; with a refiner the refined track's
+        last bits (about 1e-7 cm) can differ between modes and runs (cause not located).
+        ``frames`` are read (decoded and
         resized to the working size) in this process, in a thread, and sent to the worker;
         ``background`` is read here before the fork (its first ``n_model_frames``). Side effects
         of the stages (the segmenter's, the target selector's) stay in the worker; what the
