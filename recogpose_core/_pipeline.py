@@ -848,7 +848,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         The items, in order.
     """
     from ._errors import RecogposeError
-    from .parallel._fork import forked_child_setup, picklable_error, stop_process
+    from .parallel._fork import fork_safe, forked_child_setup, picklable_error, stop_process
 
     if depth < 1:
         raise ValueError(f"depth must be >= 1, got {depth}")
@@ -886,7 +886,8 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
     # not daemonic, so that it may fork helpers of its own (the segmenter's fit_workers); it is
     # stopped below and dies with this process anyway
     proc = ctx.Process(target=work, name="recogpose-front", daemon=False)
-    proc.start()
+    with fork_safe():
+        proc.start()
     stop = threading.Event()
 
     def put(item) -> bool:

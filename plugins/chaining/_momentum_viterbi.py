@@ -115,6 +115,13 @@ class MomentumViterbiParams(StageParams):
         "displacement, at the library's frame spacing, against the candidate's own library velocity; keeps the chain "
         "from freezing on one entry; 0 = the paper's objective",
     )
+    velocity_rate_gate: bool = Field(
+        False,
+        description="not in the paper: weigh the library-velocity term by clip(library fps / video fps - 1, 0, 1): "
+        "off at (and above) the library's frame rate, whole from half of it down (30, 25, 24 fps against a 60 Hz "
+        "library); measured: at the library's rate the term cost accuracy on held-out subjects, below it it keeps "
+        "the chain off frozen entries (docs/chaining.md)",
+    )
     swap_repair: bool = Field(
         False,
         description="not in the paper: after the chain, exchange the legs' sides on the runs of frames where "
@@ -871,6 +878,9 @@ class _ChainModel:
             return mom_cache[f]
 
         vel_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        vel_weight = 0.0 if fps is None else p.velocity_weight
+        if vel_weight > 0 and p.velocity_rate_gate:
+            vel_weight *= min(1.0, max(0.0, self.library.fps / fps - 1.0))
 
         def q_vel(f):  # the library-velocity term of the pairs (f-1, f)
             for g in (f - 1, f):
@@ -882,8 +892,8 @@ class _ChainModel:
 
         def pair(f):
             cost = np.zeros((len(pools[f - 1]), len(pools[f])))
-            if p.velocity_weight > 0 and fps is not None:
-                cost = cost + p.velocity_weight * q_vel(f)
+            if vel_weight > 0:
+                cost = cost + vel_weight * q_vel(f)
             if p.facing_limit_deg is not None:
                 d = np.abs(wrap_degrees(geom(f).facing[None, :] - geom(f - 1).facing[:, None]))
                 cost = np.where(d > p.facing_limit_deg, FORBIDDEN, cost)

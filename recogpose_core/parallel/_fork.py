@@ -14,12 +14,41 @@ import os
 import pickle
 import signal
 import sys
-from typing import Any, Callable
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator
 
 from .._errors import RecogposeError
 from .._executor import die_with_parent
 
-__all__ = ["fork_map", "can_fork", "forked_child_setup", "picklable_error", "stop_process"]
+__all__ = ["fork_map", "can_fork", "forked_child_setup", "picklable_error", "stop_process", "fork_safe"]
+
+# OpenCV's thread count of the process that forked (None: cv2 not loaded), for the child to restore
+_cv2_threads_at_fork: int | None = None
+
+
+@contextmanager
+def fork_safe() -> Iterator[None]:
+    """Wrap the start of forked processes: OpenCV's worker threads are stopped for the fork.
+
+    A worker of OpenCV's thread pool can still hold the pool's lock for a moment after a
+    parallel call has returned; a fork at that moment copies the held lock into the child,
+    whose first parallel OpenCV call then waits forever. With ``cv2.setNumThreads(0)`` around
+    the fork there is no worker; the parent gets its thread count back on exit, the child in
+    :func:`forked_child_setup` (so both compute as before).
+    """
+    global _cv2_threads_at_fork
+    cv2 = sys.modules.get("cv2")
+    if cv2 is None:
+        yield
+        return
+    n = cv2.getNumThreads()
+    _cv2_threads_at_fork = n
+    cv2.setNumThreads(0)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(n)
+        _cv2_threads_at_fork = None
 
 
 def can_fork() -> bool:
@@ -33,6 +62,8 @@ def can_fork() -> bool:
 def forked_child_setup(parent_pid: int) -> None:
     """First thing in a forked helper: die with ``parent_pid``, ignore Ctrl-C, default SIGTERM/SIGHUP."""
     die_with_parent(parent_pid)
+    if _cv2_threads_at_fork is not None:  # started inside fork_safe(): OpenCV's threads back
+        sys.modules["cv2"].setNumThreads(_cv2_threads_at_fork)
     for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
         if sig is not None:
             signal.signal(sig, signal.SIG_DFL)
@@ -105,13 +136,14 @@ def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]
             conn.close()
 
     try:
-        for w in range(1, workers):
-            recv, send = ctx.Pipe(duplex=False)
-            p = ctx.Process(target=child, args=(w, send), name=f"recogpose-fork-{w}", daemon=True)
-            p.start()
-            send.close()
-            procs.append(p)
-            pipes.append(recv)
+        with fork_safe():
+            for w in range(1, workers):
+                recv, send = ctx.Pipe(duplex=False)
+                p = ctx.Process(target=child, args=(w, send), name=f"recogpose-fork-{w}", daemon=True)
+                p.start()
+                send.close()
+                procs.append(p)
+                pipes.append(recv)
         mine = [fn(k) for k in range(0, n, workers)]
         parts = [mine]
         for w, (p, conn) in enumerate(zip(procs, pipes), start=1):

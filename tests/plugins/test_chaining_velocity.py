@@ -106,3 +106,28 @@ def test_chain_with_the_term_streams_as_it_chains_offline_and_moves_off_a_frozen
     moving = MomentumViterbi(lambda_1=0.0, velocity_weight=1.0).chain(pools, smp, library, fps=fps)
     np.testing.assert_array_equal(plain.diagnostics["entry"], still)
     assert np.mean(moving.diagnostics["entry"] == seq) > 0.8
+
+
+def test_rate_gate_is_off_at_the_library_rate_and_whole_at_half_of_it(library):
+    """``velocity_rate_gate``: at the library's frame rate the chain is the one without the term; at
+    half of it and below, the one with the whole weight."""
+    from test_chaining import _clip
+
+    pools, samples = _clip(library, 24, k=6, seed=5)
+    base = dict(rate_normalize=True, travel_weight=30.0, travel_window_s=0.2)
+
+    def run(fps, **kw):
+        return MomentumViterbi(**base, **kw).chain(pools, samples, library, fps=fps)
+
+    at_rate = float(library.fps)
+    gated = run(at_rate, velocity_weight=0.5, velocity_rate_gate=True)
+    plain = run(at_rate, velocity_weight=0.0)
+    np.testing.assert_array_equal(gated.diagnostics["entry"], plain.diagnostics["entry"])
+    np.testing.assert_array_equal(gated.joints_3d, plain.joints_3d)
+    # (the term does change this chain when it is not gated)
+    assert not np.array_equal(run(at_rate, velocity_weight=0.5).joints_3d, plain.joints_3d)
+    slow = at_rate / 2.5
+    gated = run(slow, velocity_weight=0.5, velocity_rate_gate=True)
+    whole = run(slow, velocity_weight=0.5)
+    np.testing.assert_array_equal(gated.diagnostics["entry"], whole.diagnostics["entry"])
+    np.testing.assert_array_equal(gated.joints_3d, whole.joints_3d)

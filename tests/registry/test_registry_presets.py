@@ -157,6 +157,7 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         # the library-velocity term (off in the paper's presets) and Q_mom's rate factor r^3 (no effect there:
         # rate_normalize and swap_repair are off)
         assert a["chainer"].pop("velocity_weight") > 0 and b["chainer"].pop("velocity_weight") == 0
+        assert a["chainer"].pop("velocity_rate_gate") is True and b["chainer"].pop("velocity_rate_gate") is False
         assert a["chainer"].pop("rate_momentum_power") == 3.0 and b["chainer"].pop("rate_momentum_power") == 4.0
         # the default library: the ASF/AMC trials on their mean skeleton, a view that fits it
         assert a["library"].pop("skeleton") == "cmu_asf" and b["library"].pop("skeleton") == "cmu_bvh"
