@@ -294,6 +294,42 @@ def vtest(n_frames, out_sheet, out_plot):
     return out, len(frames), n_model
 
 
+@dataclass(frozen=True)
+class VariantFit:
+    """One segmenter variant fitted on a clip and run on its frames (:func:`fit_variant`)."""
+
+    n_model: int  # model frames of the fit
+    fit_ms: float  # CPU ms per model frame of fit_video (fit + refits)
+    masks: list  # the masks of every frame
+    mislabelled_pct: float  # mean over the frames, % of the image
+    boundary_px: float  # mean boundary distance
+    differing_pct: float  # % of the pixels that differ from the reference masks (0 without one)
+
+
+def fit_variant(update: dict, imgs, gt, catalog, *, ref=None, cap_model_frames: bool = True) -> VariantFit:
+    """The ``recogpose`` segmenter with ``update`` on its params: ``fit_video`` on the clip's
+    frames (its first ``n_model_frames`` with ``cap_model_frames``, else all of them), timed
+    (process CPU), then the mask of every frame against the true masks ``gt`` (F, H, W) bool
+    and against ``ref`` (masks of another variant)."""
+    from recogpose_plugins.segmentation import mask_errors
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._config import load_preset, resolve_config
+
+    cfg = load_preset("recogpose")
+    cfg = resolve_config(cfg.model_copy(update={"segmenter": cfg.segmenter.model_copy(update=update)}), catalog)
+    seg = build_pipeline(cfg, catalog).segmenter
+    model_imgs = imgs[: seg.params.n_model_frames] if cap_model_frames else imgs
+    c0 = time.process_time()
+    fitted = seg.fit_video(model_imgs)
+    fit_ms = 1000 * (time.process_time() - c0) / len(model_imgs)
+    masks = [seg.mask_image(fitted, im) for im in imgs]
+    errs = [mask_errors(m, g) for m, g in zip(masks, gt)]
+    diff = 0.0 if ref is None else 100 * np.mean([(a != b).mean() for a, b in zip(masks, ref)])
+    return VariantFit(n_model=len(model_imgs), fit_ms=fit_ms, masks=masks,
+                      mislabelled_pct=100 * np.mean([e.mislabelled for e in errs]),
+                      boundary_px=np.nanmean([e.boundary_distance for e in errs]), differing_pct=diff)
+
+
 def refit_table(suite: Path, clips, variants: list[str]) -> str:
     """Accuracy and cost of the refit params of the ``recogpose`` segmenter on suite clips
     without their background video (markdown table).
@@ -306,9 +342,8 @@ def refit_table(suite: Path, clips, variants: list[str]) -> str:
     """
     import ast
 
-    from recogpose_registry._assemble import build_pipeline
+    from recogpose_core.synth import load_ground_truth
     from recogpose_registry._catalog import load_catalog
-    from recogpose_registry._config import load_preset, resolve_config
 
     catalog = load_catalog()
     out = ["| clip | variant | model frames | fit + refits, CPU ms per model frame | mislabelled % | "
@@ -317,29 +352,17 @@ def refit_table(suite: Path, clips, variants: list[str]) -> str:
     for clip in clips:
         d = suite / clip
         imgs = [f.image for f in read_video(d / "video.mp4")]
-        h, w = imgs[0].shape[:2]
-        gt = np.unpackbits(np.load(d / "gt.npz")["masks_packed"], axis=1)[:, : h * w].reshape(-1, h, w).astype(bool)
+        gt = load_ground_truth(d).masks()
         ref = None
         for var in variants:
             upd = {"fit_workers": 1}
             for kv in filter(None, var.split(",")):
                 k, v = kv.split("=", 1)
                 upd[k.strip()] = ast.literal_eval(v.strip())
-            cfg = load_preset("recogpose")
-            cfg = resolve_config(cfg.model_copy(update={"segmenter": cfg.segmenter.model_copy(update=upd)}), catalog)
-            seg = build_pipeline(cfg, catalog).segmenter
-            model_imgs = imgs[: seg.params.n_model_frames]
-            c0 = time.process_time()
-            fitted = seg.fit_video(model_imgs)
-            fit_ms = 1000 * (time.process_time() - c0) / len(model_imgs)
-            masks = [seg.mask_image(fitted, im) for im in imgs]
-            errs = [mask_errors(m, g) for m, g in zip(masks, gt)]
-            ref = masks if ref is None else ref
-            diff = 100 * np.mean([(a != b).mean() for a, b in zip(masks, ref)])
-            out.append(f"| {clip} | {var or 'preset'} | {len(model_imgs)} | {fit_ms:.0f} | "
-                       f"{100 * np.mean([e.mislabelled for e in errs]):.3f} | "
-                       f"{np.nanmean([e.boundary_distance for e in errs]):.3f} | {diff:.3f} % | "
-                       f"{os.getloadavg()[0]:.1f} |")
+            r = fit_variant(upd, imgs, gt, catalog, ref=ref)
+            ref = r.masks if ref is None else ref
+            out.append(f"| {clip} | {var or 'preset'} | {r.n_model} | {r.fit_ms:.0f} | {r.mislabelled_pct:.3f} | "
+                       f"{r.boundary_px:.3f} | {r.differing_pct:.3f} % | {os.getloadavg()[0]:.1f} |")
             print(out[-1], flush=True)
     return "\n".join(out)
 

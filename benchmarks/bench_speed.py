@@ -570,11 +570,11 @@ def refine_stride_table(suite: Path, clips, strides) -> str:
     """Accuracy and cost of the segmenter's ``refine_stride`` on suite clips without their
     background video: the ``recogpose`` segmenter's masks of every frame against the true
     masks, and the CPU of the fit with its refits (markdown table)."""
+    from bench_segmentation import fit_variant
+
     from recogpose_core.io import read_video
-    from recogpose_plugins.segmentation import mask_errors
-    from recogpose_registry._assemble import build_pipeline
+    from recogpose_core.synth import load_ground_truth
     from recogpose_registry._catalog import load_catalog
-    from recogpose_registry._config import load_preset, resolve_config
 
     catalog = load_catalog()
     out = ["| clip | refine_stride | fit + refits, CPU ms per model frame | mislabelled % | boundary distance px | "
@@ -582,24 +582,13 @@ def refine_stride_table(suite: Path, clips, strides) -> str:
     for clip in clips:
         d = suite / clip
         imgs = [f.image for f in read_video(d / "video.mp4")]
-        h, w = imgs[0].shape[:2]
-        gt = np.unpackbits(np.load(d / "gt.npz")["masks_packed"], axis=1)[:, : h * w].reshape(-1, h, w).astype(bool)
+        gt = load_ground_truth(d).masks()
         ref = None
         for k in strides:
-            cfg = load_preset("recogpose")
-            cfg = resolve_config(cfg.model_copy(update={"segmenter": cfg.segmenter.model_copy(
-                update={"refine_stride": k})}), catalog)
-            seg = build_pipeline(cfg, catalog).segmenter
-            c0 = time.process_time()
-            fitted = seg.fit_video(imgs)
-            fit_ms = 1000 * (time.process_time() - c0) / len(imgs)
-            masks = [seg.mask_image(fitted, im) for im in imgs]
-            errs = [mask_errors(m, g) for m, g in zip(masks, gt)]
-            ref = masks if ref is None else ref
-            diff = 100 * np.mean([(a != b).mean() for a, b in zip(masks, ref)])
-            out.append(f"| {clip} | {k} | {fit_ms:.0f} | {100 * np.mean([e.mislabelled for e in errs]):.3f} | "
-                       f"{np.nanmean([e.boundary_distance for e in errs]):.3f} | {diff:.3f} % | "
-                       f"{os.getloadavg()[0]:.1f} |")
+            r = fit_variant({"refine_stride": k}, imgs, gt, catalog, ref=ref, cap_model_frames=False)
+            ref = r.masks if ref is None else ref
+            out.append(f"| {clip} | {k} | {r.fit_ms:.0f} | {r.mislabelled_pct:.3f} | "
+                       f"{r.boundary_px:.3f} | {r.differing_pct:.3f} % | {os.getloadavg()[0]:.1f} |")
             print(out[-1], flush=True)
     return "\n".join(out)
 
