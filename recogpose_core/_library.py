@@ -636,7 +636,7 @@ class PoseLibrary:
         p = _as_index(pose_ids, self.n_poses, "pose_ids").ravel()
         return (p[:, None] * self.n_views + np.arange(self.n_views)).ravel()
 
-    def joints_camera(self, entries, mirrored=None) -> np.ndarray:
+    def joints_camera(self, entries, mirrored=None, *, previous: bool = False) -> np.ndarray:
         """Canonical joints of entries in their view's camera frame (units).
 
         The body-frame pose is rotated by the view azimuth (as :func:`to_camera`, vectorized
@@ -648,17 +648,21 @@ class PoseLibrary:
         entries : array_like of shape (K,), int
         mirrored : array_like of shape (K,), bool, optional
             Default all False.
+        previous : bool, keyword-only
+            The entries' predecessors at the library fps (``prev_poses``) instead of their poses,
+            seen from the same view and mirrored with them.
 
         Returns
         -------
         ndarray of shape (K, 20, 3), float64
-            Camera frame: x right, y up, z toward the camera, pelvis at the origin.
+            Camera frame: x right, y up, z toward the camera, pelvis at the origin (of ``poses``;
+            a predecessor's pelvis is where that pose had it).
         """
         e = _as_index(entries, self.n_entries, "entries").ravel()
         mir = np.zeros(e.shape, bool) if mirrored is None else np.asarray(mirrored, dtype=bool).ravel()
         if mir.shape != e.shape:
             raise ValueError(f"mirrored must have shape {e.shape} like entries, got {mir.shape}")
-        poses = np.asarray(self._a["poses"][e // self.n_views], dtype=np.float64)
+        poses = np.asarray(self._a["prev_poses" if previous else "poses"][e // self.n_views], dtype=np.float64)
         # to_camera(points, a) = points @ rotation_y(a).T, for every entry's own azimuth at once
         rot = self._view_rotations()[e % self.n_views]
         out = np.einsum("kab,kjb->kja", rot, poses)

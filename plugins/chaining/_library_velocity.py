@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from recogpose_core import mirror_los, rotation_y
-
 __all__ = ["library_velocities", "velocity_match_cost"]
 
 
@@ -49,11 +47,7 @@ def library_velocities(library, entries, mirrored) -> tuple[np.ndarray, np.ndarr
     if mir.shape != e.shape:
         raise ValueError(f"library_velocities: mirrored must have shape {e.shape} like entries, got {mir.shape}")
     joints = library.joints_camera(e, mir)
-    prev = np.asarray(library.prev_poses[e // library.n_views], np.float64)
-    rot = rotation_y(np.asarray(library.azimuths_deg, np.float64)[e % library.n_views]).reshape(-1, 3, 3)
-    prev = np.einsum("kab,kjb->kja", rot, prev)
-    if mir.any():
-        prev[mir] = mirror_los(prev[mir])
+    prev = library.joints_camera(e, mir, previous=True)
     joints = joints - joints[:, :1]
     return joints, joints - (prev - prev[:, :1])
 

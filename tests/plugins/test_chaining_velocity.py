@@ -45,9 +45,9 @@ def _fake_library(n_poses=3, n_views=4, seed=0):
     az = np.arange(n_views) * 360.0 / n_views
     rot = rotation_y(az).reshape(-1, 3, 3)
 
-    def joints_camera(entries, mirrored=None):
+    def joints_camera(entries, mirrored=None, *, previous=False):
         e = np.asarray(entries)
-        out = np.einsum("kab,kjb->kja", rot[e % n_views], poses[e // n_views])
+        out = np.einsum("kab,kjb->kja", rot[e % n_views], (prev if previous else poses)[e // n_views])
         if mirrored is not None and np.any(mirrored):
             out[np.asarray(mirrored, bool)] = mirror_los(out[np.asarray(mirrored, bool)])
         return out
