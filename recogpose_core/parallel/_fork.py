@@ -14,6 +14,8 @@ import os
 import pickle
 import signal
 import sys
+import time
+import warnings
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
@@ -21,6 +23,9 @@ from .._errors import RecogposeError
 from .._executor import die_with_parent
 
 __all__ = ["fork_map", "can_fork", "forked_child_setup", "picklable_error", "stop_process", "fork_safe"]
+
+#: Seconds a helper may go without using CPU, its results not sent, before it counts as hung
+STALL_SECONDS = 20.0
 
 # OpenCV's thread count of the process that forked (None: cv2 not loaded), for the child to restore
 _cv2_threads_at_fork: int | None = None
@@ -91,7 +96,32 @@ def stop_process(proc, *, grace: float | None = None) -> None:
         proc.join()
 
 
-def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]:
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` so far (None: not readable, e.g. gone)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _wait_or_stalled(proc, conn, stall_seconds: float) -> bool:
+    """Wait until ``conn`` has data (or EOF); False when ``proc`` used no CPU for ``stall_seconds``
+    before that (a helper that hangs, e.g. on a lock that another thread held at the fork)."""
+    last, since = _cpu_seconds(proc.pid), time.monotonic()
+    while not conn.poll(min(1.0, stall_seconds / 4)):
+        cpu = _cpu_seconds(proc.pid)
+        now = time.monotonic()
+        if cpu is None or cpu != last:
+            last, since = cpu, now
+        elif now - since >= stall_seconds:
+            return False
+    return True
+
+
+def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2,
+             stall_seconds: float = STALL_SECONDS) -> list[Any]:
     """``[fn(0), ..., fn(n - 1)]``, the calls shared by this process and ``workers - 1`` forks.
 
     Call ``k`` runs in helper ``k % workers`` (helper 0 is this process), so the split is
@@ -107,6 +137,11 @@ def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]
         Number of calls.
     workers : int, keyword-only
         Processes, this one included (>= 1).
+    stall_seconds : float, keyword-only
+        A helper that uses no CPU for this long before its results arrive is taken for hung
+        (a lock held by another thread at the fork stays held in the child): it is stopped,
+        its calls are made here instead (the same results: each depends on its index alone)
+        and a ``RuntimeWarning`` says so. Hangs cost this delay, never the run.
 
     Returns
     -------
@@ -119,6 +154,8 @@ def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]
     """
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if not stall_seconds > 0:
+        raise ValueError(f"stall_seconds must be > 0, got {stall_seconds}")
     workers = min(workers, n)
     if workers <= 1 or not can_fork():
         return [fn(k) for k in range(n)]
@@ -147,6 +184,12 @@ def fork_map(fn: Callable[[int], Any], n: int, *, workers: int = 2) -> list[Any]
         mine = [fn(k) for k in range(0, n, workers)]
         parts = [mine]
         for w, (p, conn) in enumerate(zip(procs, pipes), start=1):
+            if not _wait_or_stalled(p, conn, stall_seconds):
+                stop_process(p)
+                warnings.warn(f"helper process {w} of {workers} used no CPU for {stall_seconds:g} s (hung); "
+                              "its share was computed here instead", RuntimeWarning, stacklevel=2)
+                parts.append([fn(k) for k in range(w, n, workers)])
+                continue
             try:
                 tag, val = conn.recv()
             except EOFError:

@@ -81,3 +81,21 @@ def test_refit_statistics_in_threads_are_the_same_bits():
     two = trimmed_stats_masked(values, exclude, block=128, threads=2)
     for a, b in zip(one, two):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_hung_helper_is_replaced_by_the_caller_with_the_same_results():
+    import threading
+
+    parent = os.getpid()
+
+    def fn(k):
+        if os.getpid() != parent:  # in the helper: hang without using CPU, like a lock held at the fork
+            threading.Event().wait()
+        return k * k
+
+    with pytest.warns(RuntimeWarning, match="used no CPU"):
+        out = fork_map(fn, 5, workers=2, stall_seconds=0.5)
+    assert out == [k * k for k in range(5)]
+    assert not multiprocessing.active_children()
+    with pytest.raises(ValueError, match="stall_seconds"):
+        fork_map(fn, 3, workers=2, stall_seconds=0)
