@@ -83,11 +83,23 @@ class BoundaryField:
         -------
         ndarray of shape (..., 2), float64
         """
+        xy = np.asarray(xy, dtype=np.float64)
+        return self.label_xy.take(self._nearest_labels(xy[..., 0], xy[..., 1]), axis=0)
+
+    def _nearest_labels(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Label of the nearest contour pixel to each point ``(x, y)`` (two same-shape planes).
+
+        The arithmetic of :meth:`nearest` on separate x and y planes (NumPy's loops over
+        ``(..., 2)`` arrays broadcast against 2-vectors run two elements at a time).
+        """
         h, w = self.labels.shape
-        c = np.rint(xy - self.origin)
-        cx = np.clip(c[..., 0], 0, w - 1).astype(np.intp)
-        cy = np.clip(c[..., 1], 0, h - 1).astype(np.intp)
-        return self.label_xy[self.labels[cy, cx]]
+        cx, cy = np.rint(x - float(self.origin[0])), np.rint(y - float(self.origin[1]))
+        np.minimum(np.maximum(cx, 0.0, out=cx), w - 1, out=cx)  # np.clip, without its wrapper
+        np.minimum(np.maximum(cy, 0.0, out=cy), h - 1, out=cy)
+        flat = cy.astype(np.intp)
+        flat *= w
+        flat += cx.astype(np.intp)
+        return self.labels.ravel().take(flat)
 
 
 @dataclass(frozen=True)
@@ -176,40 +188,44 @@ def _closest_on_polyline(points: np.ndarray, poly: np.ndarray):
     dist : ndarray of shape (K, m), float64
         Distance.
     """
-    k, n = poly.shape[:2]
-    p = poly.astype(np.float32)
+    px, py = np.ascontiguousarray(poly[..., 0]), np.ascontiguousarray(poly[..., 1])
+    return _closest_on_planes(points, px, py)
+
+
+def _closest_on_planes(points: np.ndarray, px: np.ndarray, py: np.ndarray):
+    """:func:`_closest_on_polyline` with the polylines as x and y planes ``px, py`` (K, n).
+
+    Same results as :func:`_closest_on_polyline`, bit for bit.
+    """
+    k, n = px.shape
+    m = points.shape[0]
     o = points.astype(np.float32)
-    flat = p.reshape(k * n, 2)
     # points as complex numbers: one outer difference and one abs give all K*m*n distances
     oc = o[:, 0] + np.complex64(1j) * o[:, 1]
-    pc = flat[:, 0] + np.complex64(1j) * flat[:, 1]
+    pc = px.astype(np.float32).ravel() + np.complex64(1j) * py.astype(np.float32).ravel()
     dist_v = np.abs(np.subtract.outer(oc, pc))  # (m, K * n), float32, no BLAS
-    nearest = np.argmin(dist_v.reshape(o.shape[0], k, n), axis=2).T  # (K, m)
-    # the two segments at the nearest vertex, x and y as separate (K, m) planes (the same
-    # elementwise arithmetic as on (K, m, 2) arrays, without gathers of 2-vectors)
-    px, py = np.ascontiguousarray(poly[..., 0]), np.ascontiguousarray(poly[..., 1])  # (K, n)
-    sx, sy = np.empty_like(px), np.empty_like(py)  # segment j's direction, poly[j + 1] - poly[j]
+    nearest = np.argmin(dist_v.reshape(m, k, n), axis=2).T  # (K, m)
+    # segment j's direction, poly[j + 1] - poly[j]
+    sx, sy = np.empty_like(px), np.empty_like(py)
     np.subtract(px[:, 1:], px[:, :-1], out=sx[:, :-1])
     np.subtract(px[:, 0], px[:, -1], out=sx[:, -1])
     np.subtract(py[:, 1:], py[:, :-1], out=sy[:, :-1])
     np.subtract(py[:, 0], py[:, -1], out=sy[:, -1])
-    ox, oy = points[:, 0][None, :], points[:, 1][None, :]
-    rows = np.arange(k)[:, None] * n
-    best = None
-    for start in ((nearest - 1) % n, nearest):
-        flat_idx = (rows + start).ravel()
-        x0, y0 = px.take(flat_idx).reshape(k, -1), py.take(flat_idx).reshape(k, -1)
-        dx, dy = sx.take(flat_idx).reshape(k, -1), sy.take(flat_idx).reshape(k, -1)
-        wx, wy = ox - x0, oy - y0
-        t = np.clip((wx * dx + wy * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
-        ex, ey = wx - t * dx, wy - t * dy
-        dist = np.sqrt(ex * ex + ey * ey)
-        if best is None:
-            best = (start, t, dist)
-        else:
-            better = dist < best[2]
-            best = tuple(np.where(better, new, old) for new, old in zip((start, t, dist), best))
-    return best
+    ox, oy = points[:, 0], points[:, 1]
+    # the two segments at the nearest vertex, both at once: start[0] = nearest - 1, start[1] = nearest
+    start = np.empty((2, k, m), nearest.dtype)
+    np.subtract(nearest, 1, out=start[0])
+    np.remainder(start[0], n, out=start[0])
+    start[1] = nearest
+    flat_idx = start + np.arange(k)[:, None] * n
+    x0, y0 = px.take(flat_idx), py.take(flat_idx)
+    dx, dy = sx.take(flat_idx), sy.take(flat_idx)
+    wx, wy = ox - x0, oy - y0
+    t = np.clip((wx * dx + wy * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
+    ex, ey = wx - t * dx, wy - t * dy
+    dist = np.sqrt(ex * ex + ey * ey)
+    better = dist[1] < dist[0]
+    return tuple(np.where(better, v[1], v[0]) for v in (start, t, dist))
 
 
 def registered_image(points_units: np.ndarray, registration) -> np.ndarray:
@@ -258,8 +274,15 @@ def symmetric_chamfer(points_px, field: BoundaryField) -> tuple[np.ndarray, np.n
     p = np.asarray(points_px, dtype=np.float64)
     if p.ndim != 3 or p.shape[2] != 2 or p.shape[1] < 3:
         raise ValueError(f"points_px must have shape (K, n >= 3, 2), got {p.shape}")
-    fwd = np.linalg.norm(p - field.nearest(p), axis=-1).mean(axis=1)
-    _, _, dist = _closest_on_polyline(field.points, p)
+    return _chamfer_planes(np.ascontiguousarray(p[..., 0]), np.ascontiguousarray(p[..., 1]), field)
+
+
+def _chamfer_planes(px: np.ndarray, py: np.ndarray, field: BoundaryField):
+    """:func:`symmetric_chamfer` of the registered points as x and y planes ``px, py`` (K, n)."""
+    lbl = field._nearest_labels(px, py)
+    ex, ey = px - field.label_xy[:, 0].take(lbl), py - field.label_xy[:, 1].take(lbl)
+    fwd = np.sqrt(ex * ex + ey * ey).mean(axis=1)  # np.linalg.norm(p - near, axis=-1), planewise
+    _, _, dist = _closest_on_planes(field.points, px, py)
     return fwd, dist.mean(axis=1)
 
 
@@ -292,36 +315,64 @@ def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterat
         z = np.zeros(0)
         return ChamferRegistration(np.zeros((0, 3)), z, z, z)
     a = _as_image_model(q)  # (K, n, 2): image-oriented model coordinates
+    # the arithmetic runs on separate x and y planes (K, n) (NumPy's loops over (K, n, 2)
+    # arrays broadcast against (K, 1, 2) ones run two elements at a time); the reductions keep
+    # the orders of the (K, n, 2) sums: sequential along the points (``_sum_points``) and
+    # NumPy's pairwise order over the interleaved (x, y) values (the ``pairs`` buffers)
+    ax, ay = np.ascontiguousarray(a[..., 0]), np.ascontiguousarray(a[..., 1])
     obs = field.points  # (m, 2)
     m = obs.shape[0]
 
     # closed-form start: height ratio, centroid match
-    lib_h = np.maximum(a[..., 1].max(axis=1) - a[..., 1].min(axis=1), 1e-9)
+    lib_h = np.maximum(ay.max(axis=1) - ay.min(axis=1), 1e-9)
     s = field.height / lib_h
-    t = obs.mean(axis=0)[None, :] - s[:, None] * a.mean(axis=1)
+    a_sum = a.sum(axis=1)  # (K, 2); a.mean(axis=1) is a_sum / n
+    t = obs.mean(axis=0)[None, :] - s[:, None] * (a_sum / n)
     s_lo, s_hi = 0.5 * s, 2.0 * s
 
     # the fit uses at most ~64 observed samples (every other one of 100); the final score all
     obs_fit = obs[:: -(-m // 64)]
     m_fit = obs_fit.shape[0]
     wf, wb = 0.5 / n, 0.5 / m_fit  # each direction weighs the same in the fit
+    a_term, obs_term = wf * a_sum, wb * obs_fit.sum(axis=0)[None, :]
+    ofx, ofy = obs_fit[:, 0], obs_fit[:, 1]
+    lx, ly = field.label_xy[:, 0], field.label_xy[:, 1]
+    rows = np.arange(k)[:, None] * n
+    fwd_pairs, bwd_pairs = np.empty((k, n, 2)), np.empty((k, m_fit, 2))
     for _ in range(int(iterations)):
-        p = t[:, None, :] + s[:, None, None] * a
-        near = field.nearest(p)  # forward pairs (a_i -> contour pixel)
-        seg, tt, _ = _closest_on_polyline(obs_fit, p)  # backward pairs (o_j -> polyline)
-        rows = np.arange(k)[:, None]
-        a0 = a[rows, seg]
-        ab = a0 + tt[..., None] * (a[rows, (seg + 1) % n] - a0)  # (K, m, 2) model points
+        px, py = t[:, 0:1] + s[:, None] * ax, t[:, 1:2] + s[:, None] * ay
+        lbl = field._nearest_labels(px, py)  # forward pairs (a_i -> contour pixel)
+        nx, ny = lx.take(lbl), ly.take(lbl)
+        seg, tt, _ = _closest_on_planes(obs_fit, px, py)  # backward pairs (o_j -> polyline)
+        i0, i1 = rows + seg, rows + (seg + 1) % n
+        a0x, a0y = ax.take(i0), ay.take(i0)
+        abx, aby = a0x + tt * (ax.take(i1) - a0x), a0y + tt * (ay.take(i1) - a0y)  # (K, m) model points
         # weighted least squares over both pair sets: (a -> near) and (ab -> obs)
-        sm = wf * a.sum(axis=1) + wb * ab.sum(axis=1)  # weights sum to 1
-        dm = wf * near.sum(axis=1) + wb * obs_fit.sum(axis=0)[None, :]
-        fa, ba = a - sm[:, None, :], ab - sm[:, None, :]
-        num = wf * (fa * (near - dm[:, None, :])).sum(axis=(1, 2)) + wb * (ba * (obs_fit[None] - dm[:, None, :])).sum(axis=(1, 2))
-        den = np.maximum(wf * (fa * fa).sum(axis=(1, 2)) + wb * (ba * ba).sum(axis=(1, 2)), 1e-12)
+        sm = a_term + wb * _sum_points(abx, aby)  # weights sum to 1
+        dm = wf * _sum_points(nx, ny) + obs_term
+        fax, fay = ax - sm[:, 0:1], ay - sm[:, 1:2]
+        bax, bay = abx - sm[:, 0:1], aby - sm[:, 1:2]
+        np.multiply(fax, nx - dm[:, 0:1], out=fwd_pairs[..., 0])
+        np.multiply(fay, ny - dm[:, 1:2], out=fwd_pairs[..., 1])
+        np.multiply(bax, ofx - dm[:, 0:1], out=bwd_pairs[..., 0])
+        np.multiply(bay, ofy - dm[:, 1:2], out=bwd_pairs[..., 1])
+        num = wf * fwd_pairs.sum(axis=(1, 2)) + wb * bwd_pairs.sum(axis=(1, 2))
+        np.multiply(fax, fax, out=fwd_pairs[..., 0])
+        np.multiply(fay, fay, out=fwd_pairs[..., 1])
+        np.multiply(bax, bax, out=bwd_pairs[..., 0])
+        np.multiply(bay, bay, out=bwd_pairs[..., 1])
+        den = np.maximum(wf * fwd_pairs.sum(axis=(1, 2)) + wb * bwd_pairs.sum(axis=(1, 2)), 1e-12)
         s = np.clip(num / den, s_lo, s_hi)
         t = dm - s[:, None] * sm
 
-    p = t[:, None, :] + s[:, None, None] * a
-    fwd, bwd = symmetric_chamfer(p, field)
+    px, py = t[:, 0:1] + s[:, None] * ax, t[:, 1:2] + s[:, None] * ay
+    fwd, bwd = _chamfer_planes(px, py, field)
     reg = np.stack([s, t[:, 0], t[:, 1]], axis=-1)
     return ChamferRegistration(registration=reg, q_frame=0.5 * (fwd + bwd), forward=fwd, backward=bwd)
+
+
+def _sum_points(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``np.stack([x, y], -1).sum(axis=1)`` of two (K, m) planes, as (K, 2): NumPy sums a
+    (K, m, 2) array along its middle axis sequentially, point after point, and so does a
+    cumulative sum."""
+    return np.stack([np.cumsum(x, axis=1)[:, -1], np.cumsum(y, axis=1)[:, -1]], axis=-1)
