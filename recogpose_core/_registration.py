@@ -214,8 +214,7 @@ def _closest_on_planes(points: np.ndarray, px: np.ndarray, py: np.ndarray):
     ox, oy = points[:, 0], points[:, 1]
     # the two segments at the nearest vertex, both at once: start[0] = nearest - 1, start[1] = nearest
     start = np.empty((2, k, m), nearest.dtype)
-    np.subtract(nearest, 1, out=start[0])
-    np.remainder(start[0], n, out=start[0])
+    np.roll(np.arange(n), 1).take(nearest, out=start[0])  # (nearest - 1) % n
     start[1] = nearest
     flat_idx = start + np.arange(k)[:, None] * n
     x0, y0 = px.take(flat_idx), py.take(flat_idx)
@@ -337,14 +336,14 @@ def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterat
     a_term, obs_term = wf * a_sum, wb * obs_fit.sum(axis=0)[None, :]
     ofx, ofy = obs_fit[:, 0], obs_fit[:, 1]
     lx, ly = field.label_xy[:, 0], field.label_xy[:, 1]
-    rows = np.arange(k)[:, None] * n
+    rows, following = np.arange(k)[:, None] * n, np.roll(np.arange(n), -1)  # following[j] = (j + 1) % n
     fwd_pairs, bwd_pairs = np.empty((k, n, 2)), np.empty((k, m_fit, 2))
     for _ in range(int(iterations)):
         px, py = t[:, 0:1] + s[:, None] * ax, t[:, 1:2] + s[:, None] * ay
         lbl = field._nearest_labels(px, py)  # forward pairs (a_i -> contour pixel)
         nx, ny = lx.take(lbl), ly.take(lbl)
         seg, tt, _ = _closest_on_planes(obs_fit, px, py)  # backward pairs (o_j -> polyline)
-        i0, i1 = rows + seg, rows + (seg + 1) % n
+        i0, i1 = rows + seg, rows + following.take(seg)
         a0x, a0y = ax.take(i0), ay.take(i0)
         abx, aby = a0x + tt * (ax.take(i1) - a0x), a0y + tt * (ay.take(i1) - a0y)  # (K, m) model points
         # weighted least squares over both pair sets: (a -> near) and (ab -> obs)
@@ -372,7 +371,12 @@ def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterat
 
 
 def _sum_points(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``np.stack([x, y], -1).sum(axis=1)`` of two (K, m) planes, as (K, 2): NumPy sums a
-    (K, m, 2) array along its middle axis sequentially, point after point, and so does a
-    cumulative sum."""
-    return np.stack([np.cumsum(x, axis=1)[:, -1], np.cumsum(y, axis=1)[:, -1]], axis=-1)
+    """``np.stack([x, y], -1).sum(axis=1)`` of two (K, m) planes, as (K, 2).
+
+    NumPy sums a (K, m, 2) array along its middle axis sequentially, point after point; so it
+    does an (m, K, 2) array along its first axis, with long inner loops.
+    """
+    k, m = x.shape
+    xy = np.empty((m, k, 2))
+    xy[..., 0], xy[..., 1] = x.T, y.T
+    return xy.sum(axis=0)
