@@ -32,6 +32,8 @@ from recogpose_core import (
     silhouette_scale,
 )
 
+from . import _blocks
+
 __all__ = ["FlowMoments", "FlowMomentsParams"]
 
 
@@ -137,4 +139,35 @@ class FlowMoments(Feature):
             )
         if not q.any():
             return np.zeros(lib.shape[0], np.float64)
+        if lib.dtype == np.float64 and lib.flags.c_contiguous:
+            return _row_distances(q, lib)
         return flow_distance(q, lib)
+
+
+def _row_distances(query: np.ndarray, library: np.ndarray) -> np.ndarray:
+    """:func:`recogpose_core.flow_distance` of one query to a C-contiguous float64 library,
+    bit for bit.
+
+    The differences go through flat slices of ``_blocks.CACHE_ROWS`` rows against the query
+    tiled once to that length (NumPy runs ``library - query``, an (E, D) array broadcast
+    against a (D,) vector, D elements at a time); then the same ``einsum`` and square root.
+
+    Parameters
+    ----------
+    query : ndarray of shape (D,)
+    library : ndarray of shape (E, D), float64, C-contiguous
+
+    Returns
+    -------
+    ndarray of shape (E,), float64
+    """
+    e, dim = library.shape
+    step = max(1, min(_blocks.CACHE_ROWS, e)) * dim
+    tiled = np.tile(np.asarray(query, dtype=np.float64), step // dim)
+    d = np.empty(library.shape)
+    flat_lib, flat_d = library.reshape(-1), d.reshape(-1)
+    for s in range(0, e * dim, step):
+        stop = min(e * dim, s + step)
+        np.subtract(flat_lib[s:stop], tiled[: stop - s], out=flat_d[s:stop])
+    out = np.einsum("...k,...k->...", d, d)
+    return np.sqrt(out, out=out)

@@ -109,3 +109,24 @@ def test_chamfer_lookup_blocks_equal_one_remap(monkeypatch, block):
     monkeypatch.setattr(_blocks, "CACHE_ROWS", 1 << 20)
     np.testing.assert_array_equal(got, hc.score(pts[3], prep))
     assert got[3] == 0.0
+
+
+@pytest.mark.parametrize("rows", [1, 7, 8, 9, 40])
+def test_flow_moment_row_distances_equal_flow_distance(rows, monkeypatch):
+    """The blocked differences against the tiled query = ``flow_distance`` bit for bit, for
+    any number of rows around the block size (8 here), and through the feature's score."""
+    from recogpose_core import flow_distance
+    from recogpose_plugins.features import FlowMoments
+    from recogpose_plugins.features._flow_moments import _row_distances
+
+    monkeypatch.setattr(_blocks, "CACHE_ROWS", 8)
+    rng = np.random.default_rng(rows)
+    lib = rng.normal(size=(rows, 10)) * rng.uniform(1e-3, 1e2, (rows, 1))
+    q = rng.normal(size=10).astype(np.float32)
+    want = flow_distance(q, lib)
+    np.testing.assert_array_equal(_row_distances(q, lib), want)
+    f = FlowMoments()
+    prepared = f.prepare(lib.astype(np.float32))
+    np.testing.assert_array_equal(f.score(q, prepared), flow_distance(q, prepared))
+    sub = np.sort(rng.choice(rows, max(1, rows // 2), replace=False))
+    np.testing.assert_array_equal(f.score(q, prepared, sub), flow_distance(q, prepared[sub]))
