@@ -31,7 +31,9 @@ __all__ = ["competition_ranks", "top_k", "rank_sum_scores", "rank_sum_top"]
 _FULL_BELOW = 4096  # entries; below this the full ranking is as fast as the threshold test
 
 
-def _check(distances: Sequence[np.ndarray], weights) -> tuple[list[np.ndarray], np.ndarray]:
+def _check(distances: Sequence[np.ndarray], weights, cache: dict | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+    """Validated distance arrays and weights (the positive-weight ones); an array's NaN test is
+    memoized in ``cache`` by ``id`` (one frame's categories pass the same arrays)."""
     ds = [np.asarray(d) for d in distances]
     if not ds:
         raise ValueError("rank fusion needs at least one distance array")
@@ -39,8 +41,13 @@ def _check(distances: Sequence[np.ndarray], weights) -> tuple[list[np.ndarray], 
     for i, d in enumerate(ds):
         if d.ndim != 1 or d.shape != e:
             raise ValueError(f"distance array {i} must have shape {e} like the first, got {d.shape}")
+        key = (id(d), "no_nan")
+        if cache is not None and key in cache:
+            continue
         if np.isnan(d).any():
             raise ValueError(f"distance array {i} contains NaN")
+        if cache is not None:
+            cache[key] = (d,)  # the array itself keeps its id unique while cached
     if weights is None:
         w = np.ones(len(ds))
     else:
@@ -188,7 +195,7 @@ def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None, cache
         Entry indices ordered by (composite score, index). Identical to sorting
         :func:`rank_sum_scores`, computed with the threshold test of the module docstring.
     """
-    ds, w = _check(distances, weights)
+    ds, w = _check(distances, weights, cache)
     n = ds[0].shape[0]
     k = min(int(k), n)
     if k <= 0:

@@ -130,3 +130,19 @@ def test_flow_moment_row_distances_equal_flow_distance(rows, monkeypatch):
     np.testing.assert_array_equal(f.score(q, prepared), flow_distance(q, prepared))
     sub = np.sort(rng.choice(rows, max(1, rows // 2), replace=False))
     np.testing.assert_array_equal(f.score(q, prepared, sub), flow_distance(q, prepared[sub]))
+
+
+def test_rank_sum_top_with_a_cache_still_rejects_nan():
+    """The memoized NaN test: an array with a NaN raises on every call, with or without a
+    cache; a clean array passes again from the cache with the same answer."""
+    rng = np.random.default_rng(5)
+    ds = _distances(rng, 5000, ties=False)
+    bad = ds[1].copy()
+    bad[77] = np.nan
+    cache: dict = {}
+    for _ in range(2):
+        with pytest.raises(ValueError, match="NaN"):
+            rank_sum_top([ds[0], bad], 10, cache=cache)
+    first = rank_sum_top(ds, 10, cache=cache)
+    np.testing.assert_array_equal(rank_sum_top(ds, 10, cache=cache), first)
+    np.testing.assert_array_equal(first, _reference_top(ds, 10))
