@@ -22,30 +22,7 @@ from recogpose_core._registration import (
     register_chamfer,
     symmetric_chamfer,
 )
-
-
-def _closest_reference(points, poly):
-    """Closest point on each closed polyline by (K, m, 2) gathers of 2-vectors."""
-    k, n = poly.shape[:2]
-    p, o = poly.astype(np.float32), points.astype(np.float32)
-    flat = p.reshape(k * n, 2)
-    oc = o[:, 0] + np.complex64(1j) * o[:, 1]
-    pc = flat[:, 0] + np.complex64(1j) * flat[:, 1]
-    nearest = np.argmin(np.abs(np.subtract.outer(oc, pc)).reshape(o.shape[0], k, n), axis=2).T
-    rows = np.arange(k)[:, None]
-    best = None
-    for start in ((nearest - 1) % n, nearest):
-        p0 = poly[rows, start]
-        d = poly[rows, (start + 1) % n] - p0
-        w = points[None] - p0
-        t = np.clip((w * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
-        dist = np.linalg.norm(w - t[..., None] * d, axis=-1)
-        if best is None:
-            best = (start, t, dist)
-        else:
-            better = dist < best[2]
-            best = tuple(np.where(better, new, old) for new, old in zip((start, t, dist), best))
-    return best
+from test_back_fast_paths import _closest_reference  # the closest-point search on (K, m, 2) gathers
 
 
 def _nearest_reference(field: BoundaryField, xy):
