@@ -121,7 +121,8 @@ def blend_weights(cost: np.ndarray, joints: np.ndarray, mirrored: np.ndarray, ch
 
 
 def local_costs(model, pools: dict, samples: dict, s: int, n: int, *, q_travel: np.ndarray | None,
-                fps: float, memo: dict | None = None) -> np.ndarray:
+                fps: float, memo: dict | None = None, pair_in: np.ndarray | None = None,
+                pair_out: np.ndarray | None = None) -> np.ndarray:
     """``C_f(k)`` (module docstring) of every candidate of frame ``s`` of a run of ``n`` chained frames.
 
     Parameters
@@ -138,21 +139,26 @@ def local_costs(model, pools: dict, samples: dict, s: int, n: int, *, q_travel: 
     memo : dict, optional, keyword-only
         Kept across the calls of one run (``model.terms``' memo): the neighbours' one-candidate
         geometries and momentum features are made once, not in every call that needs them.
+    pair_in, pair_out : ndarray of shape (K_s,), optional, keyword-only
+        The pair terms ``P_s(c_{s-1}, k)`` and ``P_{s+1}(k, c_{s+1})`` taken from the chain's own pair
+        matrices (``blend_chain_pairs``): used instead of evaluating them here, so frame ``s``'s P*
+        geometry is not made (eq 14 needs its candidates' part frames alone).
 
     Returns
     -------
     ndarray of shape (K_s,), float64
     """
+    light = (s < 1 or pair_in is not None) and (s + 1 >= n or pair_out is not None)  # no pair term of s asked
     unary, pair, triple, _, _ = model.terms(pools, samples, q_travel=None if q_travel is None else {s: q_travel},
-                                            fps=fps, memo=memo)
+                                            fps=fps, memo=memo, motion_only=(s,) if light else ())
     cost = np.array(unary(s), np.float64)
     t = triple(s) if s >= 2 else None
     if t is not None:
         cost += t[0, 0, :]
     if s >= 1:
-        cost += pair(s)[0, :]
+        cost += pair(s)[0, :] if pair_in is None else pair_in
     if s + 1 < n:
-        cost += pair(s + 1)[:, 0]
+        cost += pair(s + 1)[:, 0] if pair_out is None else pair_out
         if s >= 1:
             t = triple(s + 1)
             if t is not None:
@@ -203,6 +209,7 @@ class BlendStream:
         self.samples: dict = {}
         self.q_travel: dict[int, np.ndarray | None] = {}
         self.subs: dict[int, CandidatePool] = {}  # the chosen candidates as one-candidate pools
+        self.pairs: dict[int, np.ndarray] = {}  # the chain's pair matrices given with the frames (push's pair)
         self.memo: dict = {}  # the local costs' shared terms (model.terms' memo)
         self.n_in = self.n_out = 0
 
@@ -215,14 +222,20 @@ class BlendStream:
     def __setstate__(self, state):
         state.setdefault("subs", {})
         state.setdefault("memo", {})
+        state.setdefault("pairs", {})
         self.__dict__.update(state)
 
     def attach(self, model) -> None:
         self.model = model
 
-    def push(self, pool: CandidatePool, chosen: int, sample, q_travel: np.ndarray | None) -> list[BlendedFrame]:
+    def push(self, pool: CandidatePool, chosen: int, sample, q_travel: np.ndarray | None, *,
+             pair: np.ndarray | None = None) -> list[BlendedFrame]:
+        """Add the next decided frame; ``pair`` (keyword-only): the chain's pair matrix of this frame and
+        the previous one, (K_{s-1}, K_s) (``blend_chain_pairs``; None: the pair terms are evaluated here)."""
         s = self.n_in
         self.pools[s], self.chosen[s], self.samples[s], self.q_travel[s] = pool, int(chosen), sample, q_travel
+        if pair is not None:
+            self.pairs[s] = pair
         self.n_in += 1
         out = []
         while self.n_out + self.lookahead < self.n_in:
@@ -255,8 +268,11 @@ class BlendStream:
                     self.subs[g] = _subpool(self.pools[g], self.chosen[g])
             pools = {g: (self.pools[g] if g == s else self.subs[g]) for g in range(lo, hi)}
             samples = {g: self.samples[g] for g in range(lo, hi)}
+            p_in, p_out = self.pairs.get(s), self.pairs.get(s + 1) if s + 1 < n_eff else None
             cost = local_costs(self.model, pools, samples, s, n_eff,
-                               q_travel=self.q_travel[s], fps=self.fps, memo=self.memo)
+                               q_travel=self.q_travel[s], fps=self.fps, memo=self.memo,
+                               pair_in=None if p_in is None else p_in[self.chosen[s - 1]],
+                               pair_out=None if p_out is None else p_out[:, self.chosen[s + 1]])
             res = blend_frame(self.model, self.pools[s], self.chosen[s], cost, temperature=self.temperature,
                               radius_cm=self.radius)
         self.n_out += 1
@@ -266,6 +282,7 @@ class BlendStream:
             for d in (self.pools, self.chosen, self.samples, self.q_travel):
                 del d[g]
             self.subs.pop(g, None)
+            self.pairs.pop(g, None)
         forget_memo(self.memo, self.n_out - 2)
         return res
 
@@ -288,7 +305,7 @@ def with_registration(pool: CandidatePool, c: int, registration: np.ndarray) -> 
 
 
 def blend_chain(model, pools, samples, choice: np.ndarray, diagnostics: dict, *, fps: float, temperature: float,
-                radius_cm: float):
+                radius_cm: float, blended: dict | None = None):
     """The blend of a whole chained video (every run of chained frames through a :class:`BlendStream`).
 
     Parameters
@@ -299,6 +316,9 @@ def blend_chain(model, pools, samples, choice: np.ndarray, diagnostics: dict, *,
         The chain's candidates (-1: no pose).
     diagnostics : dict
         The chain's diagnostics; ``approach`` and ``lateral`` (the travel rates) are used.
+    blended : dict of int to list of BlendedFrame, optional, keyword-only
+        Each run's blended frames by its first frame, made already (the chain blends while it decides
+        with ``blend_chain_pairs``, :meth:`_ChainModel.solve`); else they are made here.
 
     Returns
     -------
@@ -317,12 +337,15 @@ def blend_chain(model, pools, samples, choice: np.ndarray, diagnostics: dict, *,
     n_eff, shift = np.full(n, np.nan), np.full(n, np.nan)
     approach, lateral = np.asarray(diagnostics["approach"], float), np.asarray(diagnostics["lateral"], float)
     for a, b in valid_runs(np.asarray(choice) >= 0):
-        stream = BlendStream(model, fps=fps, temperature=temperature, radius_cm=radius_cm)
-        res = []
-        for f in range(a, b):
-            res += stream.push(pools[f], int(choice[f]), samples[f],
-                               travel_costs_of(model, pools[f], approach[f], lateral[f]))
-        res += stream.finish()
+        if blended is not None:
+            res = blended[a]
+        else:
+            stream = BlendStream(model, fps=fps, temperature=temperature, radius_cm=radius_cm)
+            res = []
+            for f in range(a, b):
+                res += stream.push(pools[f], int(choice[f]), samples[f],
+                                   travel_costs_of(model, pools[f], approach[f], lateral[f]))
+            res += stream.finish()
         for f, r in zip(range(a, b), res):
             out_pools[f] = with_registration(pools[f], int(choice[f]), r.registration)
             joints[f], n_eff[f], shift[f] = r.joints, r.n_effective, r.shift_cm

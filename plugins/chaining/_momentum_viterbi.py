@@ -25,7 +25,7 @@ from recogpose_core import _blas
 from recogpose_core.silhouette import grid_points, registered_image, silhouette_scale
 from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
 from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
-from recogpose_core.chain import FORBIDDEN, viterbi2
+from recogpose_core.chain import FORBIDDEN, OnlineViterbi2, viterbi2
 
 from ._library_velocity import library_velocities, velocity_match_cost
 
@@ -41,6 +41,8 @@ __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
 _KEEP_CALLS = 6
 #: the chosen path's candidates are made in batches of this many frames (_ChainModel.solve)
 _CHOSEN_BATCH = 64
+#: how often (frames) the offline programme looks for decided frames (viterbi2's default trim_every)
+_TRIM_EVERY = 16
 
 _L_HIP = CANONICAL_JOINTS.index("l_hip")
 _R_HIP = CANONICAL_JOINTS.index("r_hip")
@@ -158,6 +160,14 @@ class MomentumViterbiParams(StageParams):
         description="largest mean joint distance (cm) from the chosen pose of a blended candidate (same mirror branch "
         "and sides of legs and arms besides)",
     )
+    blend_chain_pairs: bool = Field(
+        False,
+        description="not in the paper: candidate blending takes each frame's pair terms (facing rule, lambda_2 Q_flow, "
+        "library velocity) from the chain's own pair matrices (the row of the previous choice, the column of the next) "
+        "instead of evaluating them again with one-candidate neighbours, so the pool's P* geometry and flow are made "
+        "once; the values differ from the re-evaluated ones only in float32's last bits of Q_flow where the neighbour "
+        "is a mirror LOS-inverse (the chain copies those rows from its twin; docs/chaining.md); false = re-evaluated",
+    )
 
 
 class MomentumViterbi(Chainer):
@@ -195,6 +205,8 @@ class MomentumViterbi(Chainer):
         choice = np.full(n, -1, dtype=np.int64)
         diag = {k: np.full(n, np.nan) for k in ("q_frame", "q_mom", "q_flow", "q_travel", "approach", "lateral", "pool_size")}
         model = None  # built on the first segment (the body model's mass properties take a while)
+        pair_blend = self.params.blend_temperature > 0 and self.params.blend_chain_pairs
+        blended: dict[int, list] = {}  # the segments' blended frames, by first frame (pair_blend)
         start = 0
         while start < n:
             if pools[start] is None or len(pools[start]) == 0 or samples[start] is None:
@@ -205,7 +217,13 @@ class MomentumViterbi(Chainer):
                 stop += 1
             seg = range(start, stop)
             model = model or _ChainModel(library, self.params)
-            path, terms = model.solve([pools[f] for f in seg], [samples[f] for f in seg], fps=fps)
+            if pair_blend:  # blended while chained (the chain's pair matrices), as the stream does
+                stream = BlendStream(model, fps=fps, temperature=self.params.blend_temperature,
+                                     radius_cm=self.params.blend_radius_cm)
+                path, terms, blended[start] = model.solve([pools[f] for f in seg], [samples[f] for f in seg], fps=fps,
+                                                          blend=stream)
+            else:
+                path, terms = model.solve([pools[f] for f in seg], [samples[f] for f in seg], fps=fps)
             choice[start:stop] = path
             for k, v in terms.items():
                 diag[k][start:stop] = v
@@ -216,7 +234,7 @@ class MomentumViterbi(Chainer):
         if model is not None and self.params.blend_temperature > 0:  # on the chain's choices; the repair's sides kept
             pools, blended, diag["blend_n"], diag["blend_cm"] = blend_chain(
                 model, pools, samples, choice, diag, fps=fps, temperature=self.params.blend_temperature,
-                radius_cm=self.params.blend_radius_cm)
+                radius_cm=self.params.blend_radius_cm, blended=blended if pair_blend else None)
             joints = with_leg_swaps(blended, diag.get("leg_swap"))
         return (model or _ChainModel.empty(library, self.params)).track(pools, choice, fps=fps, diagnostics=diag, frame_index=[_index(p, o, i) for i, (p, o) in enumerate(zip(pools, samples))], joints=joints)
 
@@ -383,9 +401,10 @@ class ChainStream:
         """The decided rows (``(sub, diag, exact, joints)``) whose blend is known, with the blended pose
         (and the repair's leg sides) and registration; the others wait (:class:`~._blend.BlendStream`)."""
         for sub, diag, exact in out:  # the chained frames, in order, with the context _decided kept
-            pool, c, smp = self.segment.blend_ctx.pop(0)
+            pool, c, smp, *pair = self.segment.blend_ctx.pop(0)  # (a checkpoint of before the pair: three)
+            pair = pair[0] if pair else None
             self.blended += self.blender.push(pool, c, smp, travel_costs_of(self.model, pool, float(diag["approach"][0]),
-                                                                            float(diag["lateral"][0])))
+                                                                            float(diag["lateral"][0])), pair=pair)
         if end:
             self.blended += self.blender.finish()
         self.blend_rows += decided
@@ -431,7 +450,8 @@ class _SegmentStream:
         self.final: dict[int, int] = {}
         self.solver = OnlineViterbi2(check_every=1)
         self.n_arrived = self.n_pushed = self.n_emitted = self.n_final = 0
-        self.blend_ctx: list | None = None  # set by ChainStream when blending: (pool, choice, sample) per decided frame
+        self.blend_ctx: list | None = None  # set by ChainStream when blending: (pool, choice, sample, pair) per decided frame
+        self.pairs: dict[int, np.ndarray] = {}  # the pushed pair matrices kept for the blend (blend_chain_pairs)
         self.attach(model)
 
     def __getstate__(self):
@@ -439,6 +459,10 @@ class _SegmentStream:
         for k in ("model", "unary", "pair", "triple", "u1", "q_mom", "q_flow"):
             state.pop(k, None)
         return state
+
+    def __setstate__(self, state):
+        state.setdefault("pairs", {})
+        self.__dict__.update(state)
 
     def attach(self, model: "_ChainModel") -> None:
         """The term functions (their caches are rebuilt from the kept frames)."""
@@ -505,7 +529,10 @@ class _SegmentStream:
                 self.q_travel[g] = self.model.travel_costs([self.pools[g]], ([a], [u]))[0]
             else:
                 self.q_travel[g] = np.zeros(len(self.pools[g]))
-        self.solver.push(self.unary(g), self.pair(g) if g >= 1 else None, self.triple(g) if g >= 2 else None)
+        pair = self.pair(g) if g >= 1 else None
+        if pair is not None and self.blend_ctx is not None and self.model.params.blend_chain_pairs:
+            self.pairs[g] = pair
+        self.solver.push(self.unary(g), pair, self.triple(g) if g >= 2 else None)
         self.q_travel.pop(g, None)
         self.n_pushed += 1
 
@@ -516,7 +543,7 @@ class _SegmentStream:
         sub = _subpool(pool, int(c))
         self.chosen[g] = sub
         if self.blend_ctx is not None:  # candidate blending: the full pool of the decided frame
-            self.blend_ctx.append((pool, int(c), self.samples[g]))
+            self.blend_ctx.append((pool, int(c), self.samples[g], self.pairs.pop(g, None)))
         nan = float("nan")
         if self.prior:
             a, u = self.rates[g]
@@ -653,10 +680,14 @@ class _ChainModel:
             self._candidate_rows(np.concatenate([p.entries for p in pools]),
                                  np.concatenate([p.mirrored for p in pools]), stack=False)
 
-    def geometry(self, pool: CandidatePool, sample: FlowSamples):
+    def geometry(self, pool: CandidatePool, sample: FlowSamples, *, points: bool = True):
+        """The candidates' joints, part frames, kinematics and facing, and (with ``points``) the body point
+        each shows at every P* point (``local``, ``part``, ``valid``; None without ``points``: eq 14 alone)."""
         joints, frames, com = self._candidate_rows(pool.entries, pool.mirrored)  # (K, 20, 3) units, ...
         kin = PartKinematics(com=com, rot=frames[..., :3, :3], frames=frames)
         facing = facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP)
+        if not points:
+            return _Geom(joints, frames, kin, facing, None, None, None)
         reg = pool.registration
         # the body point each candidate shows at every P* point, in part-local coordinates
         pts = sample.points
@@ -796,7 +827,8 @@ class _ChainModel:
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
         return costs
 
-    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None, memo: dict | None = None):
+    def terms(self, pools, samples, *, q_travel=None, fps: float | None = None, memo: dict | None = None,
+              motion_only=()):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
         ``pools``, ``samples`` (and ``q_travel``) are indexed by the segment's frame number:
@@ -844,12 +876,23 @@ class _ChainModel:
                     del geo_cache[old]
             return geo_cache[f]
 
+        kin_cache: dict[int, _Geom] = {}
+
+        def kin_geom(f):  # what eq 14 needs: the rows alone on the motion_only frames
+            if f not in motion_only or f in geo_cache:
+                return geom(f)
+            if f not in kin_cache:
+                kin_cache[f] = self.geometry(pools[f], samples[f], points=False)
+                for old in [k for k in kin_cache if k < f - 2]:
+                    del kin_cache[old]
+            return kin_cache[f]
+
         def mom_features(f):  # eq 14 velocity features of the pairs (f-1, f)
             if f not in feat_cache:
                 single = memo is not None and len(pools[f - 1]) == 1 and len(pools[f]) == 1
                 a = memo_get(("feat", f), pools[f - 1], pools[f], samples[f - 1], samples[f]) if single else None
                 if a is None:
-                    v, w = self.pair_motion(geom(f - 1), geom(f), pools[f - 1], pools[f])
+                    v, w = self.pair_motion(kin_geom(f - 1), kin_geom(f), pools[f - 1], pools[f])
                     a = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
                     if single:
                         memo[("feat", f)] = ((pools[f - 1], pools[f], samples[f - 1], samples[f]), a)
@@ -916,13 +959,40 @@ class _ChainModel:
             return 1.0, 1.0
         return motion_rate_scales(fps, self.library.fps, momentum_power=self.params.rate_momentum_power)
 
-    def solve(self, pools, samples, *, fps: float):
+    def solve(self, pools, samples, *, fps: float, blend: BlendStream | None = None):
+        """The chain of one segment: ``(path, diagnostics)``, and with ``blend`` (keyword-only, a fresh
+        :class:`~._blend.BlendStream` of this model) the segment's blended frames third: each frame is
+        blended once it is decided, with the chain's own pair matrices (``blend_chain_pairs``), so only
+        the undecided frames' pair matrices are held."""
         n = len(pools)
         rates = self.travel_rates(samples, fps=fps)
         prior = rates is not None and self.params.travel_weight > 0
         unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None,
                                                fps=fps)
-        path = viterbi2([unary(f) for f in range(n)], pair, triple).path
+        if blend is None:
+            path = viterbi2([unary(f) for f in range(n)], pair, triple).path
+        else:  # viterbi2's programme, its decided frames blended as they come
+            solver, pairs, blended, done = OnlineViterbi2(check_every=_TRIM_EVERY), {}, [], []
+            nan = float("nan")
+
+            def feed(choices):
+                for c in choices:
+                    f = len(done)
+                    done.append(c)
+                    a, u = (nan, nan) if rates is None else (float(rates[0][f]), float(rates[1][f]))
+                    blended.extend(blend.push(pools[f], c, samples[f], travel_costs_of(self, pools[f], a, u),
+                                              pair=pairs.pop(f, None)))
+
+            for f in range(n):
+                pr = pair(f) if f >= 1 else None
+                if pr is not None:
+                    pairs[f] = pr
+                solver.push(unary(f), pr, triple(f) if f >= 2 else None)
+                feed(solver.pop_final())
+            solver.finish()
+            feed(solver.pop_final())
+            blended.extend(blend.finish())
+            path = np.array(done, dtype=np.int64)
         # the chosen path's terms, re-evaluated on one-candidate pools (cheap)
         chosen = [_subpool(pool, int(c)) for pool, c in zip(pools, path)]
         u1, _, _, q_mom, q_flow = self.terms(chosen, samples, fps=fps)
@@ -943,7 +1013,7 @@ class _ChainModel:
             "q_flow": np.array([np.nan, np.nan] + [fl for _, fl in motion])[:n],
             "pool_size": np.array([len(pl) for pl in pools], dtype=np.float64),
         }
-        return path, terms
+        return (path, terms) if blend is None else (path, terms, blended)
 
     def swap_scale(self, fps: float) -> float:
         """Factor of Q_mom in the leg-side repair. The repair is not the paper's: its balance is

@@ -107,10 +107,10 @@ def test_small_temperature_gives_the_viterbi_path_exactly(library):
     np.testing.assert_array_equal(hot.diagnostics["entry"], plain.diagnostics["entry"])  # the chain is unchanged
 
 
-@pytest.mark.parametrize("repair", [False, True])
-def test_exact_stream_equals_offline_blend(library, repair):
+@pytest.mark.parametrize("repair, pairs", [(False, False), (True, False), (False, True), (True, True)])
+def test_exact_stream_equals_offline_blend(library, repair, pairs):
     chainer = MomentumViterbi(travel_weight=30.0, travel_window_s=0.2, swap_repair=repair, swap_penalty=0.5,
-                              blend_temperature=50.0, blend_radius_cm=100.0)
+                              blend_temperature=50.0, blend_radius_cm=100.0, blend_chain_pairs=pairs)
     pools, samples = _clip(library, 40, gaps={17, 18, 30})
     offline = chainer.chain(pools, samples, library, fps=30.0)
     assert np.nanmax(offline.diagnostics["blend_n"]) > 1.2

@@ -153,3 +153,69 @@ def test_blend_stream_with_its_memo_equals_the_blend_of_fresh_local_costs(librar
         np.testing.assert_array_equal(b.registration, want.registration)
         assert b.n_effective == want.n_effective
     assert max(b.n_effective for b in out) > 1.2  # the blend mixes candidates here
+
+
+@pytest.mark.parametrize("travel", [0.0, 30.0])
+def test_blend_with_the_chains_pair_matrices_equals_local_costs_with_their_rows(library, travel):
+    """With ``blend_chain_pairs`` the offline chain blends each frame while it decides, with the rows and
+    columns of the chain's own pair matrices in the local cost (the pool's triple terms from its part frames
+    alone): the blend equals, bit for bit, that of local costs summed here from terms made afresh."""
+    from recogpose_plugins.chaining._blend import blend_frame
+
+    params = dict(travel_weight=travel, travel_window_s=0.2, blend_temperature=50.0, blend_radius_cm=100.0)
+    pools, samples = _clip(library, 14, k=6, seed=5)
+    n = len(pools)
+    track = MomentumViterbi(**params, blend_chain_pairs=True).chain(pools, samples, library, fps=30.0)
+    choice = [int(np.flatnonzero((p.entries == e) & (p.mirrored == bool(m)))[0])
+              for p, e, m in zip(pools, track.diagnostics["entry"], track.diagnostics["mirrored"])]
+    model = _ChainModel(library, MomentumViterbi(**params).params)
+    rates = model.travel_rates(samples, fps=30.0)
+    q = model.travel_costs(pools, rates) if travel else None
+    _, pair, _, _, _ = model.terms(pools, samples, q_travel=q, fps=30.0)
+    full = {f: pair(f) for f in range(1, n)}
+    for s in range(n):
+        lo, hi = max(0, s - 2), min(n, s + 3)
+        mine = {g: (pools[g] if g == s else _subpool(pools[g], choice[g])) for g in range(lo, hi)}
+        unary, _, triple, _, _ = _ChainModel(library, model.params).terms(
+            mine, {g: samples[g] for g in range(lo, hi)}, q_travel=None if q is None else {s: q[s]}, fps=30.0)
+        cost = np.array(unary(s), np.float64)
+        if s >= 2:
+            cost += triple(s)[0, 0, :]
+        if s >= 1:
+            cost += full[s][choice[s - 1], :]
+        if s + 1 < n:
+            cost += full[s + 1][:, choice[s + 1]]
+            if s >= 1:
+                cost += triple(s + 1)[0, :, 0]
+        if s + 2 < n:
+            cost += triple(s + 2)[:, 0, 0]
+        want = blend_frame(model, pools[s], choice[s], cost, temperature=50.0, radius_cm=100.0)
+        assert track.diagnostics["blend_n"][s] == want.n_effective
+        assert track.diagnostics["blend_cm"][s] == want.shift_cm
+    assert np.nanmax(track.diagnostics["blend_n"]) > 1.2  # the blend mixes candidates here
+
+
+def test_local_costs_with_the_pair_rows_skip_the_pools_point_geometry(library):
+    """Given both pair terms, the local cost makes frame s's candidate rows but not its P* geometry, and its
+    triple terms are those of the full geometry."""
+    model = _ChainModel(library, MomentumViterbi().params)
+    pools, samples = _clip(library, 6, k=5, seed=9)
+    choice = [1, 0, 3, 2, 4, 0]
+    s, n = 2, 6
+    mine = {g: (pools[g] if g == s else _subpool(pools[g], choice[g])) for g in range(0, 5)}
+    smp = {g: samples[g] for g in range(0, 5)}
+    rows_in, rows_out = np.arange(5.0), np.arange(5.0) * 2
+    made = []
+    geometry = model.geometry
+    model.geometry = lambda pool, sample, **kw: made.append((len(pool), kw.get("points", True))) or geometry(pool, sample, **kw)
+    got = local_costs(model, mine, smp, s, n, q_travel=None, fps=30.0, pair_in=rows_in, pair_out=rows_out)
+    assert (5, True) not in made and (5, False) in made
+    ref_model = _ChainModel(library, model.params)
+    unary, _, triple, _, _ = ref_model.terms(mine, smp, fps=30.0)
+    want = np.array(unary(s), np.float64)
+    want += triple(s)[0, 0, :]
+    want += rows_in
+    want += rows_out
+    want += triple(s + 1)[0, :, 0]
+    want += triple(s + 2)[:, 0, 0]
+    np.testing.assert_array_equal(got, want)
