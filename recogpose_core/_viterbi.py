@@ -124,7 +124,7 @@ class OnlineViterbi2:
             if pair is not None:
                 c += _checked(pair, (k1, u.size), "pair", f)[None, :, :]
             idx = np.argmin(c, axis=0)
-            self._v = np.min(c, axis=0)  # the values at idx (a minimum is one of its elements)
+            self._v = np.take_along_axis(c, idx[None], axis=0)[0]  # the minima: the values at idx
             self._back.append(idx.astype(np.uint8 if k2 <= 255 else np.int32))
         self.n = f + 1
         self.max_tail = max(self.max_tail, min(self.n, len(self._back) + 2))
@@ -207,7 +207,11 @@ class OnlineViterbi2:
         self.n_final += len(new)
 
     def _trim(self) -> None:
-        """Make final the frames every surviving state agrees on; release their pointers."""
+        """Make final the frames every surviving state agrees on; release their pointers.
+
+        The surviving states are traced back as their distinct ``(s_{f-2}, s_{f-1})`` pairs (paths
+        merge within a few frames, so the set shrinks fast); all agree at a frame when one pair is left.
+        """
         back, base = self._back, self._base
         kj, kk = back[-1].shape
         prev = np.repeat(np.arange(kj), kk)
@@ -226,6 +230,12 @@ class OnlineViterbi2:
                 self._base = base + t
                 self._back = back[t:]
                 return
+            if t:  # the distinct pairs only (code prev * K_{f-1} + cur for frame f = base + t)
+                k_cur = back[t].shape[0]
+                seen = np.zeros(back[t - 1].shape[0] * k_cur, bool)
+                seen[prev * k_cur + cur] = True
+                code = np.flatnonzero(seen)
+                prev, cur = code // k_cur, code % k_cur
 
 
 def viterbi2(

@@ -36,9 +36,9 @@ from ._swaps import SwapStream, repair_leg_swaps
 
 __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
 
-#: the candidate rows of the last this many multi-candidate requests are kept (_ChainModel._candidate_rows):
-#: the chain's pool, and candidate blending's pool and look-ahead, of the last frames
-_KEEP_CALLS = 6
+#: the candidate rows of the last this many candidates asked for are kept (_ChainModel._candidate_rows): the
+#: pools of the frames not yet blended (a stream's undecided tail), about 2.8 KB each
+_KEEP_ROWS = 4096
 #: the chosen path's candidates are made in batches of this many frames (_ChainModel.solve)
 _CHOSEN_BATCH = 64
 #: how often (frames) the offline programme looks for decided frames (viterbi2's default trim_every)
@@ -631,8 +631,8 @@ class _ChainModel:
         self.depth_maps = library.depth_lowres
         self.map_scale = float(library.lowres_scale)
         self.map_center = np.asarray(library.lowres_center, np.float64)
-        self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # see _candidate_rows
-        self._recent: list[set[int]] = []
+        self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # see _candidate_rows; in order of use
+        self.keep_rows = _KEEP_ROWS
         self._partners: dict[int, tuple[CandidatePool, np.ndarray | None]] = {}  # see mirror_partners
 
     @classmethod
@@ -648,25 +648,28 @@ class _ChainModel:
         of candidates ``(entry, mirrored)`` (None with ``stack=False``: only made and kept).
 
         Each candidate's rows depend on it alone (row by row the same arithmetic whatever the
-        batch), so the rows of the candidates of the last ``_KEEP_CALLS`` calls with more than one
-        candidate are kept and only the others computed: successive pools share most of their
-        candidates (the one-candidate pools of a chosen path or of candidate blending come from them).
+        batch), so the rows of the last :attr:`keep_rows` candidates asked for are kept and only
+        the others computed: successive pools share most of their candidates, and a frame's pool is
+        asked for again when it is blended (after the chain's decision) and its chosen candidate on
+        the chosen path.
         """
         keys = (np.asarray(entries, np.int64) * 2 + np.asarray(mirrored, bool)).tolist()
-        new = sorted({k for k in keys if k not in self._rows})
+        kept = self._rows
+        new = sorted({k for k in keys if k not in kept})
         if new:
             e = np.array(new, np.int64)
             joints = self.library.joints_camera(e // 2, (e % 2).astype(bool))
             frames = self.body.part_frames(joints)
             com = part_kinematics(frames, self.com_local).com
             for i, k in enumerate(new):
-                self._rows[k] = (joints[i], frames[i], com[i])
-        rows = [self._rows[k] for k in keys]
-        if len(keys) > 1 or not self._recent:  # one-candidate pools (chosen paths, blending) do not push pools out
-            self._recent = (self._recent + [set(keys)])[-_KEEP_CALLS:]
-        if len(self._rows) > sum(len(r) for r in self._recent):
-            keep = set().union(*self._recent)
-            self._rows = {k: v for k, v in self._rows.items() if k in keep}
+                kept[k] = (joints[i], frames[i], com[i])
+        rows = []
+        for k in keys:  # the last used at the end
+            r = kept.pop(k)
+            kept[k] = r
+            rows.append(r)
+        while len(kept) > self.keep_rows:
+            del kept[next(iter(kept))]
         if not stack:
             return None
         return tuple(np.stack([r[i] for r in rows]) for i in range(3))

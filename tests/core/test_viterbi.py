@@ -119,3 +119,47 @@ def test_online_rejects_bad_input():
         s.push(np.zeros(3), np.zeros((3, 3)))
     with pytest.raises(ValueError, match="not among"):
         s.best(5)
+
+
+def _trim_every_state(solver):
+    """The trim traced over every surviving state (no merging of equal pairs): the reference."""
+    back, base = solver._back, solver._base
+    kj, kk = back[-1].shape
+    prev, cur = np.repeat(np.arange(kj), kk), np.tile(np.arange(kk), kj)
+    for t in range(len(back) - 1, -1, -1):
+        s = back[t][prev, cur].astype(np.int64)
+        cur, prev = prev, s
+        if np.all(prev == prev[0]) and np.all(cur == cur[0]):
+            chain = [int(prev[0]), int(cur[0])]
+            for tt in range(t - 1, -1, -1):
+                chain.insert(0, int(back[tt][chain[0], chain[1]]))
+            solver._extend(chain, first=base - 2)
+            solver._base, solver._back = base + t, back[t:]
+            return
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_trim_over_distinct_state_pairs_equals_the_trace_of_every_state(seed):
+    """The online trim follows the distinct (s_{f-2}, s_{f-1}) pairs only: after every frame the same frames
+    are final, with the same choices and the same kept pointers, as when every state is traced."""
+    from recogpose_core._viterbi import OnlineViterbi2
+
+    rng = np.random.default_rng(seed)
+    n = 60
+    sizes = rng.integers(2, 9, size=n)
+    fast, ref = OnlineViterbi2(check_every=1), OnlineViterbi2(check_every=1)
+    ref._trim = lambda: _trim_every_state(ref)
+    scale = [0.2, 1.0, 5.0][seed % 3]  # weak to strong pair terms: short and long decision horizons
+    for f in range(n):
+        u = rng.random(sizes[f])
+        p = scale * rng.random((sizes[f - 1], sizes[f])) if f else None
+        t = rng.random((sizes[f - 2], sizes[f - 1], sizes[f])) if f >= 2 else None
+        fast.push(u, p, t)
+        ref.push(u, p, t)
+        assert fast.n_final == ref.n_final and fast._base == ref._base
+        assert fast.pop_final() == ref.pop_final()
+        assert len(fast._back) == len(ref._back)
+    fast.finish()
+    ref.finish()
+    assert fast.pop_final() == ref.pop_final()
+    assert fast.horizon == ref.horizon and fast.horizon > 0

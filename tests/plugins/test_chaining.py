@@ -314,16 +314,17 @@ def test_lagged_stream_with_the_repair_keeps_the_lag(library):
 
 
 def test_geometry_with_kept_candidate_rows_equals_a_fresh_model(library):
-    """The chain model keeps the candidates' rows of the last frames; a pool that mixes kept and
+    """The chain model keeps the rows of the last candidates asked for; a pool that mixes kept and
     new candidates gets the geometry a fresh model computes, bit for bit, and old rows go."""
-    from recogpose_plugins.chaining._momentum_viterbi import _KEEP_CALLS, _ChainModel
+    from recogpose_plugins.chaining._momentum_viterbi import _ChainModel
 
     chainer = MomentumViterbi()
     warm = _ChainModel(library, chainer.params)
+    warm.keep_rows = 30
     smp = _samples(1)[0]
     n = library.n_entries
-    pools = [_pool(i, (np.arange(6) + i) % n, np.ones(6)) for i in range(3 * _KEEP_CALLS)]
-    assert n > 3 * _KEEP_CALLS + 6  # no wrap-around: the first pool's candidates do not come back
+    pools = [_pool(i, (np.arange(6) + i) % n, np.ones(6)) for i in range(18)]
+    assert n > 18 + 6  # no wrap-around: the first pool's candidates do not come back
     pools = [dataclasses.replace(p, mirrored=np.arange(6) % 2 == 1) for p in pools]
     for pool in pools:
         got = warm.geometry(pool, smp)
@@ -332,10 +333,13 @@ def test_geometry_with_kept_candidate_rows_equals_a_fresh_model(library):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
         np.testing.assert_array_equal(got.kin.com, want.kin.com)
         np.testing.assert_array_equal(got.kin.rot, want.kin.rot)
-    last = {int(e) * 2 + int(m) for p in pools[-_KEEP_CALLS:] for e, m in zip(p.entries, p.mirrored)}
-    assert last <= set(warm._rows) and len(warm._rows) <= 6 * _KEEP_CALLS  # kept, and bounded
+        assert len(warm._rows) <= 30  # bounded
+    last = {int(e) * 2 + int(m) for e, m in zip(pools[-1].entries, pools[-1].mirrored)}
+    assert last <= set(warm._rows)  # the last pool's rows are kept
     first = {int(e) * 2 + int(m) for e, m in zip(pools[0].entries, pools[0].mirrored)}
     assert not first & set(warm._rows)  # old rows did go
+    again = warm.geometry(pools[-2], smp)  # kept rows (not recomputed) give the same bits
+    np.testing.assert_array_equal(again.frames, _ChainModel(library, chainer.params).geometry(pools[-2], smp).frames)
 
 
 def test_flow_and_rotations_from_the_mirror_symmetry_equal_the_direct_terms(library):
