@@ -27,6 +27,7 @@ from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
 from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
 from recogpose_core.chain import FORBIDDEN, OnlineViterbi2, viterbi2
 
+from ._heap import keep_freed_heap
 from ._library_velocity import library_velocities, velocity_match_cost
 
 from recogpose_plugins.smoothing import valid_runs
@@ -159,6 +160,13 @@ class MomentumViterbiParams(StageParams):
         8.0, gt=0, le=100,
         description="largest mean joint distance (cm) from the chosen pose of a blended candidate (same mirror branch "
         "and sides of legs and arms besides)",
+    )
+    heap_keep_mb: int = Field(
+        0, ge=0, le=4096,
+        description="not in the paper, results unchanged: the C heap serves blocks up to 32 MB and keeps up to this "
+        "many MB of freed memory (glibc mallopt, process-wide; plugins/chaining/_heap.py), so the terms' large "
+        "temporaries reuse their pages instead of page-faulting afresh every frame; RSS stays at its peak; 0 = the "
+        "allocator's defaults",
     )
     blend_chain_pairs: bool = Field(
         False,
@@ -620,6 +628,8 @@ class _ChainModel:
     def __init__(self, library, params: MomentumViterbiParams):
         self.library = library
         self.params = params
+        if params.heap_keep_mb > 0:
+            keep_freed_heap(params.heap_keep_mb)
         self.body = _body_model(json.dumps(library.info.body_model or {}, sort_keys=True))
         masses, inertia, com = _mass_properties(library.info.mass_properties, self.body)
         scale = BODY_MASS_KG / masses.sum()

@@ -219,3 +219,19 @@ def test_local_costs_with_the_pair_rows_skip_the_pools_point_geometry(library):
     want += triple(s + 1)[0, :, 0]
     want += triple(s + 2)[:, 0, 0]
     np.testing.assert_array_equal(got, want)
+
+
+def test_kept_heap_leaves_the_chain_unchanged(library):
+    """``heap_keep_mb`` tunes the C heap (process-wide) and nothing else: the same track bit for bit."""
+    from recogpose_plugins.chaining._heap import keep_freed_heap
+
+    with pytest.raises(ValueError):
+        keep_freed_heap(0)
+    assert isinstance(keep_freed_heap(64), bool)
+    pools, samples = _clip(library, 10, k=5, seed=3)
+    plain = MomentumViterbi(blend_temperature=50.0).chain(pools, samples, library, fps=30.0)
+    kept = MomentumViterbi(blend_temperature=50.0, heap_keep_mb=64).chain(pools, samples, library, fps=30.0)
+    np.testing.assert_array_equal(plain.joints_3d, kept.joints_3d)
+    np.testing.assert_array_equal(plain.joints_2d, kept.joints_2d)
+    with pytest.raises(ValueError):
+        MomentumViterbi(heap_keep_mb=-1)

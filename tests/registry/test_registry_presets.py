@@ -154,6 +154,9 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert a["chainer"].pop("blend_temperature") > 0 and b["chainer"].pop("blend_temperature") == 0
         a["chainer"].pop("blend_radius_cm", None)
         b["chainer"].pop("blend_radius_cm", None)
+        # the chain's speed settings (the blend's pair terms from the chain's matrices, the kept heap)
+        assert a["chainer"].pop("blend_chain_pairs") is True and b["chainer"].pop("blend_chain_pairs") is False
+        assert a["chainer"].pop("heap_keep_mb") > 0 and b["chainer"].pop("heap_keep_mb") == 0
         # the library-velocity term (off in the paper's presets) and Q_mom's rate factor r^3 (no effect there:
         # rate_normalize and swap_repair are off)
         assert a["chainer"].pop("velocity_weight") > 0 and b["chainer"].pop("velocity_weight") == 0
