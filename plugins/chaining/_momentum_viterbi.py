@@ -409,10 +409,11 @@ class ChainStream:
         """The decided rows (``(sub, diag, exact, joints)``) whose blend is known, with the blended pose
         (and the repair's leg sides) and registration; the others wait (:class:`~._blend.BlendStream`)."""
         for sub, diag, exact in out:  # the chained frames, in order, with the context _decided kept
-            pool, c, smp, *pair = self.segment.blend_ctx.pop(0)  # (a checkpoint of before the pair: three)
-            pair = pair[0] if pair else None
-            self.blended += self.blender.push(pool, c, smp, travel_costs_of(self.model, pool, float(diag["approach"][0]),
-                                                                            float(diag["lateral"][0])), pair=pair)
+            pool, c, smp, *kept = self.segment.blend_ctx.pop(0)  # (a checkpoint of before the pair: three)
+            pair, q_travel = (kept + [None, None])[:2]
+            if q_travel is None:  # the chain's own travel costs of the pool, else the same made again
+                q_travel = travel_costs_of(self.model, pool, float(diag["approach"][0]), float(diag["lateral"][0]))
+            self.blended += self.blender.push(pool, c, smp, q_travel, pair=pair)
         if end:
             self.blended += self.blender.finish()
         self.blend_rows += decided
@@ -541,7 +542,8 @@ class _SegmentStream:
         if pair is not None and self.blend_ctx is not None and self.model.params.blend_chain_pairs:
             self.pairs[g] = pair
         self.solver.push(self.unary(g), pair, self.triple(g) if g >= 2 else None)
-        self.q_travel.pop(g, None)
+        if self.blend_ctx is None:  # else kept for the blend (_decided)
+            self.q_travel.pop(g, None)
         self.n_pushed += 1
 
     def _decided(self, g: int, c: int) -> tuple[CandidatePool, dict[str, np.ndarray]]:
@@ -551,7 +553,7 @@ class _SegmentStream:
         sub = _subpool(pool, int(c))
         self.chosen[g] = sub
         if self.blend_ctx is not None:  # candidate blending: the full pool of the decided frame
-            self.blend_ctx.append((pool, int(c), self.samples[g], self.pairs.pop(g, None)))
+            self.blend_ctx.append((pool, int(c), self.samples[g], self.pairs.pop(g, None), self.q_travel.pop(g, None)))
         nan = float("nan")
         if self.prior:
             a, u = self.rates[g]
@@ -980,8 +982,8 @@ class _ChainModel:
         n = len(pools)
         rates = self.travel_rates(samples, fps=fps)
         prior = rates is not None and self.params.travel_weight > 0
-        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=self.travel_costs(pools, rates) if prior else None,
-                                               fps=fps)
+        q_travel = self.travel_costs(pools, rates) if prior else None
+        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=q_travel, fps=fps)
         if blend is None:
             path = viterbi2([unary(f) for f in range(n)], pair, triple).path
         else:  # viterbi2's programme, its decided frames blended as they come
@@ -993,8 +995,8 @@ class _ChainModel:
                     f = len(done)
                     done.append(c)
                     a, u = (nan, nan) if rates is None else (float(rates[0][f]), float(rates[1][f]))
-                    blended.extend(blend.push(pools[f], c, samples[f], travel_costs_of(self, pools[f], a, u),
-                                              pair=pairs.pop(f, None)))
+                    qt = q_travel[f] if q_travel is not None and np.isfinite(a) else travel_costs_of(self, pools[f], a, u)
+                    blended.extend(blend.push(pools[f], c, samples[f], qt, pair=pairs.pop(f, None)))
 
             for f in range(n):
                 pr = pair(f) if f >= 1 else None
