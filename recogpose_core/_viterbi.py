@@ -92,6 +92,7 @@ class OnlineViterbi2:
         self._final: list[int] = []                # final choices not yet popped
         self._popped = 0                           # frames already popped
         self._cost = 0.0
+        self._reach: dict[int, np.ndarray] = {}    # see _trim
 
     # ---------------------------------------------------------------- feeding
     def push(self, unary, pair=None, triple=None) -> None:
@@ -147,6 +148,7 @@ class OnlineViterbi2:
             tail.insert(0, int(self._back[t][tail[0], tail[1]]))
         self._extend(tail, first=self._base - 2)
         self._back = []
+        self._reach = {}
         return self._cost
 
     # ---------------------------------------------------------------- decisions
@@ -194,6 +196,7 @@ class OnlineViterbi2:
         if drop > 0:
             self._back = self._back[drop:]
             self._base += drop
+            self._forget_reach()
         self._final.extend([-1] * (frame - self.n_final))
         self.n_final = frame
 
@@ -210,17 +213,25 @@ class OnlineViterbi2:
         """Make final the frames every surviving state agrees on; release their pointers.
 
         The surviving states are traced back as their distinct ``(s_{f-2}, s_{f-1})`` pairs (paths
-        merge within a few frames, so the set shrinks fast); all agree at a frame when one pair is left.
+        merge within a few frames, so the sets shrink fast); all agree at a frame when one pair is
+        left. Each frame's set is kept: newer states trace back through older ones, so a frame's set
+        only shrinks from one trim to the next, and once it is the one kept, the older frames' sets
+        are the kept ones too (none of which is a single pair), and the trace stops there.
         """
         back, base = self._back, self._base
+        reach = self.__dict__.setdefault("_reach", {})  # frame of s_{f-1} -> codes of its pairs (int32, sorted)
         kj, kk = back[-1].shape
         prev = np.repeat(np.arange(kj), kk)
         cur = np.tile(np.arange(kk), kj)
         for t in range(len(back) - 1, -1, -1):
             s = back[t][prev, cur].astype(np.int64)
-            cur, prev = prev, s
-            # prev: frame base + t - 2, cur: frame base + t - 1
-            if prev[0] == prev[-1] and np.all(prev == prev[0]) and np.all(cur == cur[0]):
+            # the distinct pairs (s_{f-2}, s_{f-1}) of frame f = base + t, coded s_{f-2} * K_{f-1} + s_{f-1}
+            k_cur = back[t].shape[0]
+            seen = np.zeros((int(s.max()) + 1) * k_cur, bool)
+            seen[s * k_cur + prev] = True
+            code = np.flatnonzero(seen)
+            prev, cur = code // k_cur, code % k_cur  # prev: frame base + t - 2, cur: frame base + t - 1
+            if code.shape[0] == 1:
                 chain = [int(prev[0]), int(cur[0])]
                 for tt in range(t - 1, -1, -1):
                     chain.insert(0, int(back[tt][chain[0], chain[1]]))
@@ -229,13 +240,19 @@ class OnlineViterbi2:
                 self._extend(chain, first=base - 2)
                 self._base = base + t
                 self._back = back[t:]
+                self._forget_reach()
                 return
-            if t:  # the distinct pairs only (code prev * K_{f-1} + cur for frame f = base + t)
-                k_cur = back[t].shape[0]
-                seen = np.zeros(back[t - 1].shape[0] * k_cur, bool)
-                seen[prev * k_cur + cur] = True
-                code = np.flatnonzero(seen)
-                prev, cur = code // k_cur, code % k_cur
+            key = base + t - 1
+            kept = reach.get(key)
+            if kept is not None and np.array_equal(kept, code):
+                return
+            reach[key] = code.astype(np.int32)
+
+    def _forget_reach(self) -> None:
+        """Drop the kept pair sets of frames before the anchor (``_trim``)."""
+        reach = self.__dict__.setdefault("_reach", {})
+        for key in [k for k in reach if k < self._base - 1]:
+            del reach[key]
 
 
 def viterbi2(

@@ -138,10 +138,11 @@ def _trim_every_state(solver):
             return
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_trim_over_distinct_state_pairs_equals_the_trace_of_every_state(seed):
-    """The online trim follows the distinct (s_{f-2}, s_{f-1}) pairs only: after every frame the same frames
-    are final, with the same choices and the same kept pointers, as when every state is traced."""
+@pytest.mark.parametrize("seed, lag", [(0, None), (1, None), (2, None), (3, None), (0, 3), (2, 5)])
+def test_trim_over_distinct_state_pairs_equals_the_trace_of_every_state(seed, lag):
+    """The online trim follows the distinct (s_{f-2}, s_{f-1}) pairs only, and stops where a frame's set is the
+    one of the last trim: after every frame the same frames are final, with the same choices and the same kept
+    pointers, as when every state is traced (also when a fixed lag releases old frames)."""
     from recogpose_core._viterbi import OnlineViterbi2
 
     rng = np.random.default_rng(seed)
@@ -156,10 +157,16 @@ def test_trim_over_distinct_state_pairs_equals_the_trace_of_every_state(seed):
         t = rng.random((sizes[f - 2], sizes[f - 1], sizes[f])) if f >= 2 else None
         fast.push(u, p, t)
         ref.push(u, p, t)
+        if lag is not None and f >= lag:
+            if f - lag >= fast.n_final:  # not final yet: the fixed-lag decision
+                assert fast.best(f - lag) == ref.best(f - lag)
+            fast.release(f - lag + 1)
+            ref.release(f - lag + 1)
         assert fast.n_final == ref.n_final and fast._base == ref._base
         assert fast.pop_final() == ref.pop_final()
         assert len(fast._back) == len(ref._back)
     fast.finish()
     ref.finish()
     assert fast.pop_final() == ref.pop_final()
-    assert fast.horizon == ref.horizon and fast.horizon > 0
+    assert fast.horizon == ref.horizon and (lag is not None or fast.horizon > 0)
+    assert all(k >= fast._base - 1 for k in fast._reach)
