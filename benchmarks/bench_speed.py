@@ -137,6 +137,9 @@ class StageMeter:
 
         # cpu, wall, calls per stage, then the cpu of the calls made in another process (the fork)
         self._sums = multiprocessing.RawArray("d", 4 * len(self.NAMES))
+        # per stage: perf_counter (CLOCK_MONOTONIC: one clock for both processes) at the start of
+        # its first call and the end of its last (the timeline of the run)
+        self._span = multiprocessing.RawArray("d", 2 * len(self.NAMES))
         self._pid = os.getpid()
         self._local = threading.local()
 
@@ -162,6 +165,12 @@ class StageMeter:
     def calls(self) -> dict[str, int]:
         return {k: int(v) for k, v in self._dict(2).items()}
 
+    def span(self, origin: float) -> dict[str, tuple[float, float]]:
+        """Per stage called: (start of its first call, end of its last) in seconds after ``origin``."""
+        n = len(self.NAMES)
+        return {name: (self._span[2 * i] - origin, self._span[2 * i + 1] - origin)
+                for i, name in enumerate(self.NAMES) if self._sums[2 * n + i]}
+
     @property
     def cpu_elsewhere(self) -> dict[str, float]:
         """CPU seconds per stage of the calls made outside the process that made the meter."""
@@ -178,10 +187,13 @@ class StageMeter:
                 return fn(*a, **k)
             self._local.depth = 1
             c0, w0 = self._cpu(whole), time.perf_counter()
+            if not self._sums[2 * n + i]:
+                self._span[2 * i] = w0
             try:
                 return fn(*a, **k)
             finally:
                 spent = self._cpu(whole) - c0
+                self._span[2 * i + 1] = time.perf_counter()
                 self._sums[i] += spent
                 if os.getpid() != self._pid:
                     self._sums[3 * n + i] += spent
@@ -205,6 +217,16 @@ def instrumented_stages(pipe, meter: StageMeter):
     meter.wrap(pipe.retriever, "retrieve", "retrieve")
     meter.wrap(pipe.chainer, "observe", "chain")
     meter.wrap(pipe.chainer, "chain", "chain")
+    stream = pipe.chainer.stream
+
+    def metered_stream(*a, **k):  # track_frames chains frame by frame through the chainer's stream
+        st = stream(*a, **k)
+        if st is not None:
+            for m in ("push", "close"):
+                meter.wrap(st, m, "chain")
+        return st
+
+    pipe.chainer.stream = metered_stream
     meter.wrap(pipe.smoother, "smooth", "smooth")
     return pipe
 
@@ -246,10 +268,13 @@ def run_one(job: dict) -> dict:
     n = int(job["n_frames"])
     c1, w1 = time.process_time(), time.perf_counter()
     k1 = children_cpu_s()
+    done_at: list[float] = []  # when the tracking process finished each frame's per-frame work
     res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"),
-                       retrieval=job.get("retrieval", "front"))
+                       retrieval=job.get("retrieval", "front"), progress=lambda _: done_at.append(time.perf_counter()))
     main_cpu, front_cpu = time.process_time() - c1, children_cpu_s() - k1
     cpu, wall = main_cpu + front_cpu, time.perf_counter() - w1
+    timeline = {"stages": meter.span(w1), "frames_done": [done_at[0] - w1, done_at[-1] - w1] if done_at else None,
+                "end": wall}
     ru = resource.getrusage(resource.RUSAGE_SELF)
     rc = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = {
@@ -260,7 +285,7 @@ def run_one(job: dict) -> dict:
         "stage_cpu_front_s": dict(meter.cpu_elsewhere), "retrieval": job.get("retrieval", "front"),
         "retrieved_front_main": list(res.retrieved),
         "max_rss_mb": ru.ru_maxrss / 1024.0, "pool_mean": float(np.mean([r.pool_size for r in res.reports])),
-        "working": working_size(pipe, video),
+        "working": working_size(pipe, video), "timeline": timeline,
     }
     if job.get("track_out"):
         np.savez(job["track_out"], joints_3d=res.track.joints_3d, joints_2d=res.track.joints_2d,
@@ -395,6 +420,35 @@ def process_table(rows: list[dict]) -> str:
                      + " / ".join(f"{r['pipeline_wall_s'].get(k, float('nan')):.1f}"
                                   for k in ("wait_front", "front_wait_input", "front_wait_output"))
                      + f" | {r['load_mean']:.1f} / {r['load_max']:.1f} |")
+    return "\n".join(lines)
+
+
+def timeline_table(rows: list[dict]) -> str:
+    """When each part of a run happened: seconds after ``track_frames`` was called (markdown table).
+
+    *front busy*: the front half's CPU (its process, fit excluded) over the wall time from its
+    first mask to its last retrieval; *tail*: from the front's last item to the end of the run
+    (the chain's, the refiner's and the smoother's work that waited for the last frame).
+    """
+    lines = ["| clip | preset | retrieval | fit | masks (first - last) | last retrieval | tracking process: frames done "
+             "(first - last) | chain's last call ends | end | tail after the front | front busy | load (mean / max) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        tl = r.get("timeline")
+        if not tl:
+            continue
+        st = tl["stages"]
+        span = lambda k: f"{st[k][0]:.1f} - {st[k][1]:.1f}" if k in st else "-"  # noqa: E731
+        front_end = max((st[k][1] for k in ("segment", "flow", "features", "retrieve") if k in st), default=float("nan"))
+        last = lambda k: f"{st[k][1]:.1f}" if k in st else "-"  # noqa: E731
+        fr = tl["frames_done"]
+        busy = ""
+        if r.get("front") == "process" and "segment" in st:
+            busy = f"{process_cpu_ms(r, 'front') * r['n_frames'] / 1000 / max(front_end - st['segment'][0], 1e-9):.2f}"
+        lines.append(f"| {r['clip']} | {r['preset']} | {r.get('retrieval', '-')} | {span('startup_fit')} | {span('segment')} | "
+                     f"{last('retrieve')} | " + (f"{fr[0]:.1f} - {fr[1]:.1f}" if fr else "-")
+                     + f" | {last('chain')} | {tl['end']:.1f} | {tl['end'] - front_end:.1f} | {busy} | "
+                     f"{r['load_mean']:.1f} / {r['load_max']:.1f} |")
     return "\n".join(lines)
 
 
@@ -805,6 +859,11 @@ def main(argv=None) -> int:
         parts += ["Per process (front-process runs): CPU ms per frame of each half, the start-up fit left out of the "
                   "front's (its own column); *retrieval*: `track_frames(retrieval=...)`, and how many person frames "
                   "each process described and retrieved.\n", procs, ""]
+    timeline = timeline_table(rows)
+    if timeline.count("\n") > 1:
+        parts += ["Timeline (seconds after `track_frames` was called; wall clock, so inflated by the load): "
+                  "*tail* is what ran after the front half's last item, *front busy* the front process's CPU "
+                  "over its wall time from its first mask to its last retrieval.\n", timeline, ""]
     if reps:
         parts += ["## Chain: run-to-run spread\n",
                   f"The same clip ({args.chain_case}, {args.chain_length}, `recogpose`) tracked "

@@ -25,6 +25,7 @@ from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 from ._video import WorkingScale, working_shape
 from .parallel._fork import can_fork
+from .parallel._slots import FrameSlots
 
 __all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
            "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES", "BalanceRule"]
@@ -323,14 +324,15 @@ def track_frames(
     pools: list[CandidatePool | None] = []
     kept: list[Any] = []
     reports: list[FrameReport] = []
-    rows: list[PoseTrack] = []       # streamed: decided one-frame rows not yet in a chunk
-    chunks: list[PoseTrack] = []     # streamed: the decided rows, in compact chunks
+    rows: list[PoseTrack] = []       # decided one-frame rows not yet in a chunk (streamed, or offline_stream)
+    chunks: list[PoseTrack] = []     # the decided rows, in compact chunks
     latency: list[float] = []
     n_reports = n_chunks = n_latency = 0  # how much the checkpoints hold
     read_at: dict[int, float] = {}
     prev_frame: Frame | None = None
     prev_pool: CandidatePool | None = None
     chain_stream = None
+    offline_stream = None            # offline: the chainer's exact stream, when it has one
     refine_stream = None             # streamed: the refiner's state
     refine_kept: list[Any] = []      # offline: the refiner's sample of every frame
     refine_wait: dict[int, Any] = {} # streamed: samples of the frames the chain has not decided
@@ -343,6 +345,11 @@ def track_frames(
             raise ConfigError(f"chainer {stages.chainer.name!r} cannot stream its decisions; "
                               "track without --jsonl / --lag, or use momentum_viterbi")
         refine_stream = stages.refiner.start(library, fps=fps)
+    else:
+        # offline, the chain still runs frame by frame when the chainer can stream: its exact
+        # decisions are the offline track (Chainer.stream), and its work then overlaps the front
+        # half's instead of all coming after the last frame
+        offline_stream = stages.chainer.stream(library, fps=fps, lag_frames=None)
         if checkpoint is not None and checkpoint.state is not None:
             st = checkpoint.state
             chain_stream = st["chain"]
@@ -404,6 +411,10 @@ def track_frames(
         for row in new_rows:
             on_row(row) if on_row is not None else None
             latency.append(time.perf_counter() - read_at.pop(int(row.frame_index[0]), time.perf_counter()))
+        keep(new_rows)
+
+    def keep(new_rows):
+        """The decided rows, kept in compact chunks."""
         rows.extend(new_rows)
         if len(rows) >= 256:
             chunks.append(concat_rows(rows, fps=fps))
@@ -511,8 +522,14 @@ def track_frames(
             background = list(background if n_bg is None else itertools.islice(background, n_bg))
         # 8 frames each way (about 40 MB at 656x490): the hand-offs between the processes then
         # ride out the scheduling delays of a busy machine instead of stalling both halves
-        items = run_ahead_process(front_items, scaled(frame_iter), depth=FRONT_DEPTH, finish=front_state,
-                                  into=front_end)
+        source = scaled(frame_iter)
+        first = next(source, None)  # its size sets the shared slots the frames travel in
+        send = receive = None
+        if first is not None:
+            source = itertools.chain([first], source)
+            send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
+        items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
+                                  send=send, receive=receive)
         background = None  # the process has its copy
     elif front == "thread":
         items = run_ahead(front_items(scaled(frame_iter)))
@@ -575,8 +592,11 @@ def track_frames(
             emit(chain_stream.push(pool, sample, index=mask.index))
         else:
             pools.append(pool)
-            kept.append(sample)
             refine_kept.append(refined)
+            if offline_stream is not None:
+                keep(offline_stream.push(pool, sample, index=mask.index))
+            else:
+                kept.append(sample)
         timings["chain"] += time.perf_counter() - t
         prev_frame = frame
         if progress is not None:
@@ -616,7 +636,13 @@ def track_frames(
         stream = StreamStats(lag_frames, chain_stream.n_exact, chain_stream.n_lagged, chain_stream.horizon,
                              np.asarray(latency, np.float32))
     else:
-        raw = stages.chainer.chain(pools, kept, library, fps=fps)
+        if offline_stream is not None:
+            keep(offline_stream.close())
+            raw = concat_rows(chunks + rows, fps=fps)
+            chunks.clear()
+            rows.clear()
+        else:
+            raw = stages.chainer.chain(pools, kept, library, fps=fps)
         timings["chain"] += time.perf_counter() - t
         t = time.perf_counter()
         raw = to_original(stages.refiner.refine(raw, refine_kept, library, fps=fps))
@@ -688,6 +714,26 @@ def _plain(track: PoseTrack) -> dict:
     """A track's fields as plain values (picklable; ``PoseTrack(**d)`` rebuilds it)."""
     return {"fps": track.fps, "frame_index": track.frame_index, "valid": track.valid, "joints_3d": track.joints_3d,
             "joints_2d": track.joints_2d, "facing_deg": track.facing_deg, "diagnostics": dict(track.diagnostics)}
+
+
+def _frame_transfer(slots: FrameSlots):
+    """``(send, receive)`` of :func:`run_ahead_process` for the ``(frame, scale, read_at)`` items
+    of a video: the image in a shared slot (a frame of another size travels pickled)."""
+
+    def send(k: int, item):
+        frame = item[0]
+        if not slots.fits(frame.image):
+            return item
+        slots.put(k, frame.image)
+        return ("slot", k, frame.index, frame.time) + tuple(item[1:])
+
+    def receive(sent):
+        if not (isinstance(sent, tuple) and len(sent) > 0 and isinstance(sent[0], str)):
+            return sent
+        _, k, index, t, *rest = sent
+        return (Frame(index=index, image=slots.take(k), time=t), *rest)
+
+    return send, receive
 
 
 def _pack_planes(item: Mask | Flow | None):
@@ -808,7 +854,8 @@ def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
 
 
 def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterable, *, depth: int = 2,
-                      finish: Callable[[], Any] | None = None, into: dict | None = None) -> Iterator:
+                      finish: Callable[[], Any] | None = None, into: dict | None = None,
+                      send: Callable[[int, Any], Any] | None = None, receive: Callable[[Any], Any] | None = None) -> Iterator:
     """``make_items(source)`` iterated in a forked worker process, at most ``depth`` items ahead.
 
     The worker is forked at this call (so it has this process's state as it is now). This
@@ -841,6 +888,11 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         seconds spent blocked: ``wait_front`` (this process, waiting for the worker's items),
         ``front_wait_input`` (the worker, waiting for ``source``'s items) and
         ``front_wait_output`` (the worker, waiting for room to send).
+    send, receive : callable, optional, keyword-only
+        A transfer form of ``source``'s items: ``send(k, item)`` (here, for the ``k``-th item,
+        before it is queued) and ``receive(sent)`` (in the worker, as soon as it got it, before
+        it gets the next one), e.g. an image in a :class:`~recogpose_core.parallel.FrameSlots`
+        slot; ``receive(send(k, item))`` must give the item back.
 
     Returns
     -------
@@ -864,7 +916,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
             tag, it = to_worker.get()
             waits["front_wait_input"] += time.perf_counter() - t
             if tag == "item":
-                yield it
+                yield it if receive is None else receive(it)
             elif tag == "done":
                 return
             else:
@@ -895,8 +947,8 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
 
     def pump():
         try:
-            for it in source:
-                if not put(("item", it)):
+            for k, it in enumerate(source):
+                if not put(("item", it if send is None else send(k, it))):
                     return
             put(("done", None))
         except BaseException as exc:  # raised in the worker, then here, in order

@@ -523,13 +523,13 @@ class _SegmentStream:
         else:  # diagnostics only: the window seen so far (the whole one when exact)
             a, u = self._rates(g, min(self.n_arrived, g + self.half + 1))
         q_travel = self.model.travel_costs([sub], ([a], [u]))[0][0] if self.prior and np.isfinite(a) else nan
-        diag = {
+        diag = {  # in the offline chain's order (the same track.json)
             "q_frame": self.u1(g)[0],
+            "q_mom": self.q_mom(g)[0, 0, 0] if g >= 2 else nan,
+            "q_flow": self.q_flow(g)[0, 0] if g >= 2 else nan,
             "q_travel": q_travel,
             "approach": a,
             "lateral": u,
-            "q_mom": self.q_mom(g)[0, 0, 0] if g >= 2 else nan,
-            "q_flow": self.q_flow(g)[0, 0] if g >= 2 else nan,
             "pool_size": float(len(pool)),
         }
         return sub, {k: np.array([v], np.float64) for k, v in diag.items()}

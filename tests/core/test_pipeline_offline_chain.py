@@ -1,0 +1,71 @@
+"""Offline tracking chains frame by frame through the chainer's exact stream: the raw and smoothed
+tracks and track.json are the bits of the chain run once over all the pools at the end."""
+
+from __future__ import annotations
+
+import pytest
+
+CHAIN_OPTIONS = {
+    "paper": "",
+    # the recogpose preset's chain: travel prior, leg-side repair, candidate blending
+    "additions": """
+[chainer]
+travel_weight = 30.0
+travel_window_s = 0.5
+rate_normalize = true
+swap_repair = true
+blend_temperature = 1000.0
+blend_radius_cm = 12.0
+""",
+}
+
+
+@pytest.mark.parametrize("options", sorted(CHAIN_OPTIONS))
+def test_offline_track_is_the_single_chain_over_all_pools(tmp_path, options):
+    import numpy as np
+
+    from recogpose_core.io import read_video
+    from recogpose_core.library import PoseLibrary
+    from recogpose_core.pipeline import track_frames, write_track
+    from recogpose_registry import load_catalog
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._config import load_config_file, resolve_config
+
+    from test_track_cli import GAP, make_walk_video, run_cli, write_tiny_config
+
+    cfg_path = write_tiny_config(tmp_path / "tiny.toml")
+    cfg_path.write_text(cfg_path.read_text() + CHAIN_OPTIONS[options])
+    assert run_cli("library", "build", "--config", cfg_path, "--out", tmp_path / "lib", "--quiet").returncode == 0
+    video = tmp_path / "walk.avi"
+    make_walk_video(video, gap=GAP)  # two runs of person frames
+    catalog = load_catalog()
+    cfg = resolve_config(load_config_file(cfg_path), catalog)
+    lib = PoseLibrary.open(tmp_path / "lib")
+
+    runs = {}
+    for how in ("stream", "once"):
+        pipe = build_pipeline(cfg, catalog)
+        calls = {"chain": 0}
+        if how == "once":  # a chainer without a stream: chain() over every pool after the last frame
+            pipe.chainer.stream = lambda *a, **k: None
+        chain = pipe.chainer.chain
+
+        def counted(*a, chain=chain, calls=calls, **k):
+            calls["chain"] += 1
+            return chain(*a, **k)
+
+        pipe.chainer.chain = counted
+        res = track_frames(read_video(video), pipe, lib, fps=15.0, front="off")
+        write_track(tmp_path / f"{how}.json", res.track)
+        runs[how] = (res, calls["chain"])
+    (a, calls_stream), (b, calls_once) = runs["stream"], runs["once"]
+    assert calls_stream == 0 and calls_once == 1
+    assert a.track.valid.sum() > 5 and (~a.track.valid).sum() >= len(GAP)
+    for t, u in ((a.raw_track, b.raw_track), (a.track, b.track)):
+        for k in ("frame_index", "valid", "joints_3d", "joints_2d", "facing_deg"):
+            assert getattr(t, k).tobytes() == getattr(u, k).tobytes(), k
+        assert list(t.diagnostics) == list(u.diagnostics)  # the same order: the same track.json
+        for k in t.diagnostics:
+            np.testing.assert_array_equal(t.diagnostics[k], u.diagnostics[k])
+    assert (tmp_path / "stream.json").read_bytes() == (tmp_path / "once.json").read_bytes()
+    assert len(a.pools) == len(b.pools) == len(a.reports) and a.stream is None
