@@ -728,7 +728,7 @@ def main(argv=None) -> int:
                     help="presets also run at the lengths beyond the first (a 20 min video is 72,000 frames)")
     ap.add_argument("--fronts", nargs="*", default=["process"], choices=["process", "thread", "off"],
                     help="where the front half runs (track_frames front=): every case is run with each")
-    ap.add_argument("--retrieval", nargs="*", default=["front"], choices=["front", "balance", "main"],
+    ap.add_argument("--retrieval", nargs="*", default=["front"], choices=["front", "main"],
                     help="with --fronts process: where features and retrieval run (track_frames(retrieval=...))")
     ap.add_argument("--chain-repeats", type=int, default=5, help="repeated runs of one clip for the chain's spread")
     ap.add_argument("--chain-case", default="656x490@200")

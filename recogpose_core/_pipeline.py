@@ -28,7 +28,7 @@ from .parallel._fork import can_fork
 from .parallel._slots import FrameSlots
 
 __all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
-           "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES", "BalanceRule"]
+           "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES"]
 
 FRONT_DEPTH = 8
 """Frames in flight each way between the tracking process and its front process."""
@@ -37,46 +37,9 @@ FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
 """Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
 a forked process, a second thread, or in line with the back half."""
 
-RETRIEVAL_SIDES: tuple[str, ...] = ("front", "balance", "main")
+RETRIEVAL_SIDES: tuple[str, ...] = ("front", "main")
 """Where a front process's person frames are described and retrieved (``retrieval=`` of
-:func:`track_frames`): always in the front process, decided by :class:`BalanceRule`, or always
-in the tracking process."""
-
-
-@dataclass(frozen=True)
-class BalanceRule:
-    """Which process describes and retrieves the frames of a run with a front process.
-
-    Retrieval of frame t needs the pool of frame t - 1, so it runs in one process at a time.
-    It starts in the front process; over frames ``skip + 1 .. skip + window`` (after the
-    start-up fit) each process's CPU per frame *outside* features and retrieval is measured
-    (all threads: the tracking process's reader and hand-off threads count). If the front's
-    is larger, retrieval moves to the tracking process for the rest of the run: the larger of
-    the two halves then shrinks (with ``f``, ``m`` the two shares and ``r`` the retrieval,
-    ``max(f, m + r) <= max(f + r, m)`` exactly when ``f >= m``). The move happens once; the
-    pools are the same wherever retrieval runs. Measured on a busy machine, the default window
-    still saw the front's start-up (its refits) and moved the wrong way
-    (docs/bench/retrieval_speed.md): that is why it is not the default.
-
-    Attributes
-    ----------
-    skip : int
-        Frames ignored after the first one arrives (the hand-offs settle).
-    window : int
-        Frames measured.
-    """
-
-    skip: int = 8
-    window: int = 24
-
-    def __post_init__(self):
-        if self.skip < 0 or self.window < 1:
-            raise ValueError(f"BalanceRule needs skip >= 0 and window >= 1, got {self.skip}, {self.window}")
-
-    def move(self, front_cpu_s: float, main_cpu_s: float) -> bool:
-        """Whether retrieval moves to the tracking process, from the two processes' CPU seconds
-        outside features and retrieval over the window."""
-        return front_cpu_s > main_cpu_s
+:func:`track_frames`): in the front process, or in the tracking process."""
 
 
 def _pipeline_class() -> type:
@@ -225,7 +188,6 @@ def track_frames(
     front: str = "process",
     target=None,
     retrieval: str = "front",
-    balance: BalanceRule | None = None,
 ) -> TrackingResult:
     """Track one video.
 
@@ -283,15 +245,11 @@ def track_frames(
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and
         reason in the reports). None: the whole mask (its largest component), the paper's.
-    retrieval : {"front", "balance", "main"}, keyword-only
+    retrieval : {"front", "main"}, keyword-only
         With ``front="process"``: where features and retrieval run. ``"front"`` (default) keeps
-        them in the front process; ``"balance"`` starts there and moves them here once when the
-        front is measured to be the larger half (:class:`BalanceRule`); ``"main"`` runs them
-        here. Pools and paths are the same in all three; the refiner's last bits may not be
+        them in the front process; ``"main"`` runs them here. Pools and paths are the same in all three; the refiner's last bits may not be
         (it depends on where its inputs were allocated: so do ``front="process"`` and
         ``"thread"``). Other fronts run them here.
-    balance : BalanceRule, optional, keyword-only
-        The measured rule of ``retrieval="balance"`` (default :class:`BalanceRule()`).
 
     Returns
     -------
@@ -312,7 +270,6 @@ def track_frames(
         raise ValueError(f"front must be one of {FRONT_WORKERS}, got {front!r}")
     if retrieval not in RETRIEVAL_SIDES:
         raise ValueError(f"retrieval must be one of {RETRIEVAL_SIDES}, got {retrieval!r}")
-    balance = BalanceRule() if balance is None else balance
     if front == "process" and not can_fork():
         front = "thread"  # a daemonic worker (Dask) may not start processes; no fork: no process either
     timings: dict[str, float] = defaultdict(float)
@@ -440,14 +397,9 @@ def track_frames(
     seen = [0]  # frames the segmenter has handed out
     keep_frames = front != "process" or on_mask is not None or checkpoint is not None
     pack = _pack_planes if front == "process" else (lambda x: x)
-    # with a front process, features and retrieval may run there too (they need only the frame's
-    # observation and the previous pool); `ahead` is shared memory: this process clears it
-    # (once, by the measured rule) to take them over from the next frame the front reads
-    retrieve_ahead = front == "process" and retrieval != "main"
-    measured = retrieve_ahead and retrieval == "balance"
-    ahead = multiprocessing.get_context("fork").RawValue("b", 1) if measured else None
-    # the front's CPU seconds (process, and its features + retrieval) when it sent each item
-    front_cpu = [0.0, 0.0]
+    # with a front process, features and retrieval run there too (they need only the frame's
+    # observation and the previous pool)
+    retrieve_ahead = front == "process" and retrieval == "front"
     retrieved = [0, 0]  # person frames retrieved in the front process, in this one
 
     def front_items(src):
@@ -491,21 +443,17 @@ def track_frames(
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
             back = None  # retrieve_ahead: (descriptors, pool) of a person frame
-            if retrieve_ahead and (ahead is None or ahead.value):
+            if retrieve_ahead:
                 if boundary is None:
                     previous = None  # recovery: global search on the next person frame
                 else:
-                    c = time.process_time()
                     back = describe_retrieve(mask, boundary, flow, previous)
-                    front_cpu[1] += time.process_time() - c
                     previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
             item = (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
                     read_at.pop(frame.index, None), back)
-            # the measured rule's CPU readings travel only when it runs: the hand-off stays as it was
-            # otherwise (the refiner's last bits follow where this process's buffers fall)
-            yield item + ((time.process_time(), front_cpu[1]),) if measured else item
+            yield item
             prev = frame
             t0 = time.perf_counter()
 
@@ -535,24 +483,10 @@ def track_frames(
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
         items = front_items(scaled(frame_iter))
-    n_items = 0
-    window_start = None  # (this process's CPU, its features + retrieval CPU, the front's two) at the window's start
-    main_retrieve_cpu = 0.0
     for item in items:
-        consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back = item[:9]
-        front_at = item[9] if measured else None
+        consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back = item
         if front == "process":
             mask, flow = _unpack_planes(mask), _unpack_planes(flow)
-        n_items += 1
-        if measured and ahead.value:
-            if n_items == balance.skip + 1:
-                window_start = (time.process_time(), main_retrieve_cpu, *front_at)
-            elif n_items == balance.skip + balance.window + 1:
-                c0, r0, f0, fr0 = window_start
-                main_other = (time.process_time() - c0) - (main_retrieve_cpu - r0)
-                front_other = (front_at[0] - f0) - (front_at[1] - fr0)
-                if balance.move(front_other, main_other):
-                    ahead.value = 0  # the front stops at the next frame it reads; the pools stay in order
         if not scale:  # a front process found it
             scale.append(working_scale)
         if t_read is not None:
@@ -574,9 +508,7 @@ def track_frames(
                 desc, pool = back
                 retrieved[0] += 1
             else:
-                c = time.process_time()
                 desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
-                main_retrieve_cpu += time.process_time() - c
                 retrieved[1] += 1
             obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
             t = time.perf_counter()

@@ -156,17 +156,10 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     catalog = load_catalog()
     cfg = resolve_config(load_config_file(cfg_path), catalog)
     lib = PoseLibrary.open(tmp_path / "lib")
-    from recogpose_core._pipeline import FRONT_DEPTH, BalanceRule
-
-    class MoveAtOnce(BalanceRule):  # the measured rule, forced to move retrieval at the second frame
-        def move(self, front_cpu_s, main_cpu_s):
-            return True
-
     runs = {}
     settings = {"off": dict(front="off"), "thread": dict(front="thread"), "process": dict(front="process"),
                 "process/front": dict(front="process", retrieval="front"),
-                "process/main": dict(front="process", retrieval="main"),
-                "process/moved": dict(front="process", retrieval="balance", balance=MoveAtOnce(skip=0, window=1))}
+                "process/main": dict(front="process", retrieval="main")}
     for name, kw in settings.items():
         masks = []
         res = track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, **kw,
@@ -179,9 +172,6 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     assert ref.retrieved == (0, n_person)
     assert runs["process/front"][0].retrieved == (n_person, 0)
     assert runs["process/main"][0].retrieved == (0, n_person)
-    moved = runs["process/moved"][0].retrieved
-    # the queues hold the front at most 2 * FRONT_DEPTH + 1 frames ahead of this process: the rest is retrieved here
-    assert sum(moved) == n_person and moved[1] >= min(n_person, len(ref.pools) - (2 * FRONT_DEPTH + 3))
     for front in settings:
         if front == "off":
             continue
@@ -204,6 +194,4 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     with pytest.raises(ValueError, match="front must be one of"):
         track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, front="processes")
     with pytest.raises(ValueError, match="retrieval must be one of"):
-        track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, retrieval="both")
-    with pytest.raises(ValueError, match="BalanceRule"):
-        BalanceRule(window=0)
+        track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, retrieval="balance")
