@@ -478,6 +478,7 @@ def track_frames(
             send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
         items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
                                   send=send, receive=receive)
+        _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
         background = None  # the process has its copy
     elif front == "thread":
         items = run_ahead(front_items(scaled(frame_iter)))
@@ -646,6 +647,22 @@ def _plain(track: PoseTrack) -> dict:
     """A track's fields as plain values (picklable; ``PoseTrack(**d)`` rebuilds it)."""
     return {"fps": track.fps, "frame_index": track.frame_index, "valid": track.valid, "joints_3d": track.joints_3d,
             "joints_2d": track.joints_2d, "facing_deg": track.facing_deg, "diagnostics": dict(track.diagnostics)}
+
+
+def _prepare_in_background(stage) -> None:
+    """Run ``stage.prepare()`` (a stage's optional one-off set-up, e.g. the smoother's imports) in a
+    daemon thread; an error there is left for the stage's own call to meet."""
+    prepare = getattr(stage, "prepare", None)
+    if not callable(prepare):
+        return
+
+    def run():
+        try:
+            prepare()
+        except Exception:  # the stage's main method raises it where it belongs
+            pass
+
+    threading.Thread(target=run, name="recogpose-prepare", daemon=True).start()
 
 
 def _frame_transfer(slots: FrameSlots):

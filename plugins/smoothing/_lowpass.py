@@ -155,6 +155,11 @@ class LowPassSmoother(Smoother):
     name: ClassVar[str] = "lowpass"
     Params: ClassVar[type[StageParams]] = LowPassParams
 
+    def prepare(self) -> None:
+        """Import what :meth:`smooth` needs (``scipy.signal``, about 1 s of CPU) before its first
+        call: ``track_frames`` calls this in a thread while its front process fits the background."""
+        import scipy.signal  # noqa: F401
+
     def smooth(self, track: PoseTrack) -> PoseTrack:
         """Smoothed copy of ``track`` (module docstring).
 

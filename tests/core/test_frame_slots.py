@@ -58,3 +58,31 @@ def test_a_frame_of_another_size_travels_pickled_and_bad_slots_are_refused():
         slots.put(0, np.zeros((4, 4), np.uint8))
     with pytest.raises(ValueError, match="depth"):
         FrameSlots((2, 2), np.uint8, depth=0)
+
+
+def test_a_stage_prepares_in_a_background_thread_and_its_error_is_left_for_the_stage():
+    import threading
+
+    from recogpose_core._pipeline import _prepare_in_background
+
+    done = threading.Event()
+
+    class Ready:
+        def prepare(self):
+            assert threading.current_thread().name == "recogpose-prepare"
+            done.set()
+
+    class Broken:
+        def prepare(self):
+            raise ImportError("no such module")
+
+    _prepare_in_background(Ready())
+    assert done.wait(30)
+    _prepare_in_background(Broken())  # no error here (the stage's own call meets it)
+    _prepare_in_background(object())  # no prepare: nothing to do
+    from recogpose_plugins.smoothing import LowPassSmoother
+
+    LowPassSmoother().prepare()
+    import sys
+
+    assert "scipy.signal" in sys.modules
