@@ -214,8 +214,10 @@ def track_frames(
         Called with 1 after every frame.
     on_row : callable, optional, keyword-only
         Stream the chain (:meth:`Chainer.stream`): called with each frame's one-frame raw
-        track, in frame order, as soon as the frame is decided (the offline chain keeps
-        every pool until the video ends instead).
+        track, in frame order, as soon as the frame is decided. Without it the chain still
+        runs frame by frame through the chainer's exact stream when it has one (the same
+        track as :meth:`Chainer.chain` over all pools, which a chainer without a stream gets
+        after the last frame), and the refiner and smoother run once at the end.
     lag_frames : int, optional, keyword-only
         Streamed: the most newer frames a frame may wait for its decision (None: exact
         decisions only, the offline path).
