@@ -25,9 +25,10 @@ from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 from ._video import WorkingScale, working_shape
 from .parallel._fork import can_fork
+from .parallel._slots import FrameSlots
 
 __all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
-           "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES", "BalanceRule"]
+           "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES"]
 
 FRONT_DEPTH = 8
 """Frames in flight each way between the tracking process and its front process."""
@@ -36,46 +37,9 @@ FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
 """Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
 a forked process, a second thread, or in line with the back half."""
 
-RETRIEVAL_SIDES: tuple[str, ...] = ("front", "balance", "main")
+RETRIEVAL_SIDES: tuple[str, ...] = ("front", "main")
 """Where a front process's person frames are described and retrieved (``retrieval=`` of
-:func:`track_frames`): always in the front process, decided by :class:`BalanceRule`, or always
-in the tracking process."""
-
-
-@dataclass(frozen=True)
-class BalanceRule:
-    """Which process describes and retrieves the frames of a run with a front process.
-
-    Retrieval of frame t needs the pool of frame t - 1, so it runs in one process at a time.
-    It starts in the front process; over frames ``skip + 1 .. skip + window`` (after the
-    start-up fit) each process's CPU per frame *outside* features and retrieval is measured
-    (all threads: the tracking process's reader and hand-off threads count). If the front's
-    is larger, retrieval moves to the tracking process for the rest of the run: the larger of
-    the two halves then shrinks (with ``f``, ``m`` the two shares and ``r`` the retrieval,
-    ``max(f, m + r) <= max(f + r, m)`` exactly when ``f >= m``). The move happens once; the
-    pools are the same wherever retrieval runs. Measured on a busy machine, the default window
-    still saw the front's start-up (its refits) and moved the wrong way
-    (docs/bench/retrieval_speed.md): that is why it is not the default.
-
-    Attributes
-    ----------
-    skip : int
-        Frames ignored after the first one arrives (the hand-offs settle).
-    window : int
-        Frames measured.
-    """
-
-    skip: int = 8
-    window: int = 24
-
-    def __post_init__(self):
-        if self.skip < 0 or self.window < 1:
-            raise ValueError(f"BalanceRule needs skip >= 0 and window >= 1, got {self.skip}, {self.window}")
-
-    def move(self, front_cpu_s: float, main_cpu_s: float) -> bool:
-        """Whether retrieval moves to the tracking process, from the two processes' CPU seconds
-        outside features and retrieval over the window."""
-        return front_cpu_s > main_cpu_s
+:func:`track_frames`): in the front process, or in the tracking process."""
 
 
 def _pipeline_class() -> type:
@@ -224,7 +188,6 @@ def track_frames(
     front: str = "process",
     target=None,
     retrieval: str = "front",
-    balance: BalanceRule | None = None,
 ) -> TrackingResult:
     """Track one video.
 
@@ -251,8 +214,10 @@ def track_frames(
         Called with 1 after every frame.
     on_row : callable, optional, keyword-only
         Stream the chain (:meth:`Chainer.stream`): called with each frame's one-frame raw
-        track, in frame order, as soon as the frame is decided (the offline chain keeps
-        every pool until the video ends instead).
+        track, in frame order, as soon as the frame is decided. Without it the chain still
+        runs frame by frame through the chainer's exact stream when it has one (the same
+        track as :meth:`Chainer.chain` over all pools, which a chainer without a stream gets
+        after the last frame), and the refiner and smoother run once at the end.
     lag_frames : int, optional, keyword-only
         Streamed: the most newer frames a frame may wait for its decision (None: exact
         decisions only, the offline path).
@@ -282,15 +247,11 @@ def track_frames(
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and
         reason in the reports). None: the whole mask (its largest component), the paper's.
-    retrieval : {"front", "balance", "main"}, keyword-only
+    retrieval : {"front", "main"}, keyword-only
         With ``front="process"``: where features and retrieval run. ``"front"`` (default) keeps
-        them in the front process; ``"balance"`` starts there and moves them here once when the
-        front is measured to be the larger half (:class:`BalanceRule`); ``"main"`` runs them
-        here. Pools and paths are the same in all three; the refiner's last bits may not be
+        them in the front process; ``"main"`` runs them here. Pools and paths are the same in all three; the refiner's last bits may not be
         (it depends on where its inputs were allocated: so do ``front="process"`` and
         ``"thread"``). Other fronts run them here.
-    balance : BalanceRule, optional, keyword-only
-        The measured rule of ``retrieval="balance"`` (default :class:`BalanceRule()`).
 
     Returns
     -------
@@ -311,7 +272,6 @@ def track_frames(
         raise ValueError(f"front must be one of {FRONT_WORKERS}, got {front!r}")
     if retrieval not in RETRIEVAL_SIDES:
         raise ValueError(f"retrieval must be one of {RETRIEVAL_SIDES}, got {retrieval!r}")
-    balance = BalanceRule() if balance is None else balance
     if front == "process" and not can_fork():
         front = "thread"  # a daemonic worker (Dask) may not start processes; no fork: no process either
     timings: dict[str, float] = defaultdict(float)
@@ -323,14 +283,15 @@ def track_frames(
     pools: list[CandidatePool | None] = []
     kept: list[Any] = []
     reports: list[FrameReport] = []
-    rows: list[PoseTrack] = []       # streamed: decided one-frame rows not yet in a chunk
-    chunks: list[PoseTrack] = []     # streamed: the decided rows, in compact chunks
+    rows: list[PoseTrack] = []       # decided one-frame rows not yet in a chunk (streamed, or offline_stream)
+    chunks: list[PoseTrack] = []     # the decided rows, in compact chunks
     latency: list[float] = []
     n_reports = n_chunks = n_latency = 0  # how much the checkpoints hold
     read_at: dict[int, float] = {}
     prev_frame: Frame | None = None
     prev_pool: CandidatePool | None = None
     chain_stream = None
+    offline_stream = None            # offline: the chainer's exact stream, when it has one
     refine_stream = None             # streamed: the refiner's state
     refine_kept: list[Any] = []      # offline: the refiner's sample of every frame
     refine_wait: dict[int, Any] = {} # streamed: samples of the frames the chain has not decided
@@ -343,6 +304,11 @@ def track_frames(
             raise ConfigError(f"chainer {stages.chainer.name!r} cannot stream its decisions; "
                               "track without --jsonl / --lag, or use momentum_viterbi")
         refine_stream = stages.refiner.start(library, fps=fps)
+    else:
+        # offline, the chain still runs frame by frame when the chainer can stream: its exact
+        # decisions are the offline track (Chainer.stream), and its work then overlaps the front
+        # half's instead of all coming after the last frame
+        offline_stream = stages.chainer.stream(library, fps=fps, lag_frames=None)
         if checkpoint is not None and checkpoint.state is not None:
             st = checkpoint.state
             chain_stream = st["chain"]
@@ -404,6 +370,10 @@ def track_frames(
         for row in new_rows:
             on_row(row) if on_row is not None else None
             latency.append(time.perf_counter() - read_at.pop(int(row.frame_index[0]), time.perf_counter()))
+        keep(new_rows)
+
+    def keep(new_rows):
+        """The decided rows, kept in compact chunks."""
         rows.extend(new_rows)
         if len(rows) >= 256:
             chunks.append(concat_rows(rows, fps=fps))
@@ -429,14 +399,9 @@ def track_frames(
     seen = [0]  # frames the segmenter has handed out
     keep_frames = front != "process" or on_mask is not None or checkpoint is not None
     pack = _pack_planes if front == "process" else (lambda x: x)
-    # with a front process, features and retrieval may run there too (they need only the frame's
-    # observation and the previous pool); `ahead` is shared memory: this process clears it
-    # (once, by the measured rule) to take them over from the next frame the front reads
-    retrieve_ahead = front == "process" and retrieval != "main"
-    measured = retrieve_ahead and retrieval == "balance"
-    ahead = multiprocessing.get_context("fork").RawValue("b", 1) if measured else None
-    # the front's CPU seconds (process, and its features + retrieval) when it sent each item
-    front_cpu = [0.0, 0.0]
+    # with a front process, features and retrieval run there too (they need only the frame's
+    # observation and the previous pool)
+    retrieve_ahead = front == "process" and retrieval == "front"
     retrieved = [0, 0]  # person frames retrieved in the front process, in this one
 
     def front_items(src):
@@ -480,21 +445,17 @@ def track_frames(
                 flow = stages.flow.estimate(prev, frame, roi=mask)
                 timings["flow"] += time.perf_counter() - t
             back = None  # retrieve_ahead: (descriptors, pool) of a person frame
-            if retrieve_ahead and (ahead is None or ahead.value):
+            if retrieve_ahead:
                 if boundary is None:
                     previous = None  # recovery: global search on the next person frame
                 else:
-                    c = time.process_time()
                     back = describe_retrieve(mask, boundary, flow, previous)
-                    front_cpu[1] += time.process_time() - c
                     previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
             item = (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
                     read_at.pop(frame.index, None), back)
-            # the measured rule's CPU readings travel only when it runs: the hand-off stays as it was
-            # otherwise (the refiner's last bits follow where this process's buffers fall)
-            yield item + ((time.process_time(), front_cpu[1]),) if measured else item
+            yield item
             prev = frame
             t0 = time.perf_counter()
 
@@ -511,31 +472,24 @@ def track_frames(
             background = list(background if n_bg is None else itertools.islice(background, n_bg))
         # 8 frames each way (about 40 MB at 656x490): the hand-offs between the processes then
         # ride out the scheduling delays of a busy machine instead of stalling both halves
-        items = run_ahead_process(front_items, scaled(frame_iter), depth=FRONT_DEPTH, finish=front_state,
-                                  into=front_end)
+        source = scaled(frame_iter)
+        first = next(source, None)  # its size sets the shared slots the frames travel in
+        send = receive = None
+        if first is not None:
+            source = itertools.chain([first], source)
+            send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
+        items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
+                                  send=send, receive=receive)
+        _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
         background = None  # the process has its copy
     elif front == "thread":
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
         items = front_items(scaled(frame_iter))
-    n_items = 0
-    window_start = None  # (this process's CPU, its features + retrieval CPU, the front's two) at the window's start
-    main_retrieve_cpu = 0.0
     for item in items:
-        consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back = item[:9]
-        front_at = item[9] if measured else None
+        consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back = item
         if front == "process":
             mask, flow = _unpack_planes(mask), _unpack_planes(flow)
-        n_items += 1
-        if measured and ahead.value:
-            if n_items == balance.skip + 1:
-                window_start = (time.process_time(), main_retrieve_cpu, *front_at)
-            elif n_items == balance.skip + balance.window + 1:
-                c0, r0, f0, fr0 = window_start
-                main_other = (time.process_time() - c0) - (main_retrieve_cpu - r0)
-                front_other = (front_at[0] - f0) - (front_at[1] - fr0)
-                if balance.move(front_other, main_other):
-                    ahead.value = 0  # the front stops at the next frame it reads; the pools stay in order
         if not scale:  # a front process found it
             scale.append(working_scale)
         if t_read is not None:
@@ -557,9 +511,7 @@ def track_frames(
                 desc, pool = back
                 retrieved[0] += 1
             else:
-                c = time.process_time()
                 desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
-                main_retrieve_cpu += time.process_time() - c
                 retrieved[1] += 1
             obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
             t = time.perf_counter()
@@ -575,8 +527,11 @@ def track_frames(
             emit(chain_stream.push(pool, sample, index=mask.index))
         else:
             pools.append(pool)
-            kept.append(sample)
             refine_kept.append(refined)
+            if offline_stream is not None:
+                keep(offline_stream.push(pool, sample, index=mask.index))
+            else:
+                kept.append(sample)
         timings["chain"] += time.perf_counter() - t
         prev_frame = frame
         if progress is not None:
@@ -616,7 +571,13 @@ def track_frames(
         stream = StreamStats(lag_frames, chain_stream.n_exact, chain_stream.n_lagged, chain_stream.horizon,
                              np.asarray(latency, np.float32))
     else:
-        raw = stages.chainer.chain(pools, kept, library, fps=fps)
+        if offline_stream is not None:
+            keep(offline_stream.close())
+            raw = concat_rows(chunks + rows, fps=fps)
+            chunks.clear()
+            rows.clear()
+        else:
+            raw = stages.chainer.chain(pools, kept, library, fps=fps)
         timings["chain"] += time.perf_counter() - t
         t = time.perf_counter()
         raw = to_original(stages.refiner.refine(raw, refine_kept, library, fps=fps))
@@ -688,6 +649,42 @@ def _plain(track: PoseTrack) -> dict:
     """A track's fields as plain values (picklable; ``PoseTrack(**d)`` rebuilds it)."""
     return {"fps": track.fps, "frame_index": track.frame_index, "valid": track.valid, "joints_3d": track.joints_3d,
             "joints_2d": track.joints_2d, "facing_deg": track.facing_deg, "diagnostics": dict(track.diagnostics)}
+
+
+def _prepare_in_background(stage) -> None:
+    """Run ``stage.prepare()`` (a stage's optional one-off set-up, e.g. the smoother's imports) in a
+    daemon thread; an error there is left for the stage's own call to meet."""
+    prepare = getattr(stage, "prepare", None)
+    if not callable(prepare):
+        return
+
+    def run():
+        try:
+            prepare()
+        except Exception:  # the stage's main method raises it where it belongs
+            pass
+
+    threading.Thread(target=run, name="recogpose-prepare", daemon=True).start()
+
+
+def _frame_transfer(slots: FrameSlots):
+    """``(send, receive)`` of :func:`run_ahead_process` for the ``(frame, scale, read_at)`` items
+    of a video: the image in a shared slot (a frame of another size travels pickled)."""
+
+    def send(k: int, item):
+        frame = item[0]
+        if not slots.fits(frame.image):
+            return item
+        slots.put(k, frame.image)
+        return ("slot", k, frame.index, frame.time) + tuple(item[1:])
+
+    def receive(sent):
+        if not (isinstance(sent, tuple) and len(sent) > 0 and isinstance(sent[0], str)):
+            return sent
+        _, k, index, t, *rest = sent
+        return (Frame(index=index, image=slots.take(k), time=t), *rest)
+
+    return send, receive
 
 
 def _pack_planes(item: Mask | Flow | None):
@@ -808,7 +805,8 @@ def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
 
 
 def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterable, *, depth: int = 2,
-                      finish: Callable[[], Any] | None = None, into: dict | None = None) -> Iterator:
+                      finish: Callable[[], Any] | None = None, into: dict | None = None,
+                      send: Callable[[int, Any], Any] | None = None, receive: Callable[[Any], Any] | None = None) -> Iterator:
     """``make_items(source)`` iterated in a forked worker process, at most ``depth`` items ahead.
 
     The worker is forked at this call (so it has this process's state as it is now). This
@@ -841,6 +839,11 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         seconds spent blocked: ``wait_front`` (this process, waiting for the worker's items),
         ``front_wait_input`` (the worker, waiting for ``source``'s items) and
         ``front_wait_output`` (the worker, waiting for room to send).
+    send, receive : callable, optional, keyword-only
+        A transfer form of ``source``'s items: ``send(k, item)`` (here, for the ``k``-th item,
+        before it is queued) and ``receive(sent)`` (in the worker, as soon as it got it, before
+        it gets the next one), e.g. an image in a :class:`~recogpose_core.parallel.FrameSlots`
+        slot; ``receive(send(k, item))`` must give the item back.
 
     Returns
     -------
@@ -864,7 +867,7 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
             tag, it = to_worker.get()
             waits["front_wait_input"] += time.perf_counter() - t
             if tag == "item":
-                yield it
+                yield it if receive is None else receive(it)
             elif tag == "done":
                 return
             else:
@@ -895,8 +898,8 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
 
     def pump():
         try:
-            for it in source:
-                if not put(("item", it)):
+            for k, it in enumerate(source):
+                if not put(("item", it if send is None else send(k, it))):
                     return
             put(("done", None))
         except BaseException as exc:  # raised in the worker, then here, in order
