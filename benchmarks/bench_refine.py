@@ -226,12 +226,19 @@ def main(argv=None) -> int:
     ap.add_argument("--rates", action="append",
                     help="frame rates of the suite copies, comma-separated or repeated (default: 60,30,25)")
     ap.add_argument("--no-valid", action="store_true", help="skip the second set's clips")
+    ap.add_argument("--variant", action="append", metavar="NAME",
+                    help=f"run only this variant (repeatable; {CUE_OF!r} and {CEILING_OF!r} always run: the cue "
+                    "and the swap ceiling are measured on them); default: all")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "refine.md")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     t0, c0 = time.time(), time.process_time()
     load0 = os.getloadavg()
     names = tuple(args.only or DEFAULT_CLIPS)
+    unknown = sorted(set(args.variant or ()) - set(VARIANTS))
+    if unknown:
+        ap.error(f"unknown variant(s) {unknown}; known: {list(VARIANTS)}")
+    variants = [v for v in VARIANTS if not args.variant or v in {*args.variant, CUE_OF, CEILING_OF}]
     rates = list(dict.fromkeys(int(r) for arg in (args.rates or [",".join(map(str, RATES))]) for r in arg.split(",") if r.strip()))
     runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=not args.quiet)
     cat = runner.catalog
@@ -268,7 +275,8 @@ def main(argv=None) -> int:
         cfg = with_library(base, lib_cfg, SimpleNamespace(library_clips=clip.library_clips), cat)
         data, lib, gt = capture(runner, cfg, clip)
         chained: dict = {}
-        for v, (over, refiner) in VARIANTS.items():
+        for v in variants:
+            over, refiner = VARIANTS[v]
             results[(clip.name, clip.fps_label, v)] = run_variant(runner, cfg, data, lib, gt, over, refiner, chained)
             if not args.quiet:
                 e = results[(clip.name, clip.fps_label, v)].ev
@@ -276,7 +284,7 @@ def main(argv=None) -> int:
         for r, m in CUE_RADII:
             agreement[(clip.name, clip.fps_label, (r, m))] = order_cue_agreement(
                 data, lib, results[(clip.name, clip.fps_label, CUE_OF)].raw_track, gt, radius=r, min_contrast=m)
-    text = report(clips, results, rates, names, cmd="python benchmarks/bench_refine.py " + " ".join(sys.argv[1:] if argv is None else argv),
+    text = report(clips, results, rates, names, variants=variants, cmd="python benchmarks/bench_refine.py " + " ".join(sys.argv[1:] if argv is None else argv),
                   wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()),
                   agreement=agreement)
     print(text)
@@ -298,8 +306,7 @@ def _per_joint(results, keys):
     return j3, j2
 
 
-def report(clips, results, rates, names, *, cmd, wall, cpu, load, agreement) -> str:
-    variants = list(VARIANTS)
+def report(clips, results, rates, names, *, variants, cmd, wall, cpu, load, agreement) -> str:
     labels = sorted({c.fps_label for c in clips}, key=lambda s: (not s[:2].isdigit(), -int(s.split()[0])))
     lines = ["# After retrieval: frame rate, leg sides, candidate blending and limb refinement", "", f"Command: `{cmd}`", "",
              "Front half of the `recogpose` pipeline run once per clip (leave-one-clip-out library of the ten BVH "
