@@ -70,7 +70,8 @@ from recogpose_core.io import write_bytes_atomic, write_figure_atomic  # noqa: E
 from recogpose_core.body import OutputProportions, skeleton_from_joints  # noqa: E402
 from recogpose_core.body import HUMANEVA_JOINTS  # noqa: E402
 from recogpose_core.pipeline import read_track  # noqa: E402
-from recogpose_core.synth import SUITE, library_clips_for, load_ground_truth  # noqa: E402
+from recogpose_core.synth import ACTOR_REVISION, SUITE, library_clips_for, load_ground_truth  # noqa: E402
+from recogpose_core import InputError  # noqa: E402
 from recogpose_registry._config import StageTable, load_preset, resolve_config  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -81,16 +82,37 @@ VALID_CLIPS = ("walk_01", "walk_02", "walk_03", "walk_04", "walk_05", "run_01", 
 VALID_SEED = 7000
 
 
+def clip_is_current(directory: Path) -> bool:
+    """True when ``directory`` holds a synthesized clip of the current actor revision.
+
+    A clip of an older revision (``gt.json``'s ``actor_revision``; revision 3 drew the actor's
+    trunk, arm and leg proportions) is another clip under the same name and seed: it is rendered
+    again, never reused.
+    """
+    try:
+        gt = load_ground_truth(directory)
+    except (InputError, OSError):
+        return False
+    return gt.meta.get("actor_revision") == ACTOR_REVISION and gt.video_path.is_file()
+
+
+def synth_valid_clip(directory: Path, clip: str, seed: int, *, quiet: bool) -> None:
+    """Synthesize one second-set clip with the CLI (walks 2 s, runs whole) unless it is current."""
+    if clip_is_current(directory):
+        return
+    cmd = [sys.executable, "-m", "recogpose_registry.cli", "synth", f"bundled:{clip}", "--out", str(directory),
+           "--seed", str(seed), "--duration", "2" if clip.startswith("walk") else "0", "--quiet"]
+    cmd += ["--overwrite"] if directory.exists() else []
+    subprocess.run(cmd, check=True, stdout=None if not quiet else subprocess.DEVNULL)
+
+
 def valid_entries(directory: Path, *, quiet: bool) -> list[SimpleNamespace]:
-    """The second clip set, synthesized with the CLI when missing (walks 2 s, runs whole)."""
+    """The second clip set, synthesized with the CLI when missing or of an older actor revision."""
     out = []
     for i, clip in enumerate(VALID_CLIPS):
         seed = VALID_SEED + i
         d = directory / f"{clip}_s{seed}"
-        if not (d / "gt.json").is_file():
-            cmd = [sys.executable, "-m", "recogpose_registry.cli", "synth", f"bundled:{clip}", "--out", str(d),
-                   "--seed", str(seed), "--duration", "2" if clip.startswith("walk") else "0", "--quiet"]
-            subprocess.run(cmd, check=True, stdout=None if not quiet else subprocess.DEVNULL)
+        synth_valid_clip(d, clip, seed, quiet=quiet)
         out.append(SimpleNamespace(name=d.name, library_clips=library_clips_for(f"bundled:{clip}")))
     return out
 

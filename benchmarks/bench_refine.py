@@ -57,6 +57,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_additions import VALID_CLIPS, VALID_SEED, clip_is_current, synth_valid_clip  # noqa: E402
 from bench_tracking import Runner, config_key, with_library  # noqa: E402
 
 from recogpose_core import HUMANEVA_JOINTS  # noqa: E402
@@ -143,9 +144,11 @@ def capture(runner: Runner, cfg, clip: Clip):
     """Pools and kept observations of one clip (cached under ``cache/bench_refine``)."""
     gt = load_ground_truth(clip.directory)
     clip_id = hashlib.sha256((clip.directory / "gt.json").read_bytes()).hexdigest()[:16]
-    # the chain's params do not change what is captured, except the grid of observe()
+    # the chain's params do not change what is captured, except the grid of observe(); the smoother's not at all
+    smoother = runner.catalog.get("smoother", cfg.smoother.plugin)
     front = cfg.model_copy(update={"chainer": StageTable(plugin=cfg.chainer.plugin, n_grid=cfg.chainer.params.get("n_grid", 200)),
-                                   "refiner": StageTable(plugin="silhouette_fit", grid_rows=cfg.refiner.params.get("grid_rows", 96))})
+                                   "refiner": StageTable(plugin="silhouette_fit", grid_rows=cfg.refiner.params.get("grid_rows", 96)),
+                                   "smoother": StageTable(plugin=cfg.smoother.plugin, **smoother.Params().model_dump())})
     key = config_key(front, gt.video_path, extra=f"{clip_id} capture {CAPTURE_VERSION}")
     path = runner.cache / "bench_refine" / f"{key}.pkl"
     lib = runner.library(cfg)
@@ -247,7 +250,7 @@ def main(argv=None) -> int:
     clips: list[Clip] = []
     for r in rates:
         d = args.cache / ("suite" if r == 60 else f"suite{r}")
-        missing = [n for n in names if not (d / n / "gt.json").is_file()]
+        missing = [n for n in names if not clip_is_current(d / n)]  # synth --suite re-renders older revisions
         if missing:
             cmd = [sys.executable, "-m", "recogpose_registry.cli", "synth", "--suite", str(d), "--quiet"]
             cmd += [] if r == 60 else ["--fps", str(r)]
@@ -256,17 +259,12 @@ def main(argv=None) -> int:
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         clips += [Clip(n, d / n, suite_entry(n).library_clips, f"{r}") for n in names]
     if not args.no_valid:  # the second set's clips of the same motions (bench_additions' seeds and lengths)
-        from bench_additions import VALID_CLIPS, VALID_SEED
-
         motions = {suite_entry(n).clip.split(":", 1)[1] for n in names}
         for i, motion in enumerate(VALID_CLIPS):
             if motion not in motions:
                 continue
             d = args.cache / "valid" / f"{motion}_s{VALID_SEED + i}"
-            if not (d / "gt.json").is_file():
-                subprocess.run([sys.executable, "-m", "recogpose_registry.cli", "synth", f"bundled:{motion}", "--out",
-                                str(d), "--seed", str(VALID_SEED + i), "--duration",
-                                "2" if motion.startswith("walk") else "0", "--quiet"], check=True, stdout=subprocess.DEVNULL)
+            synth_valid_clip(d, motion, VALID_SEED + i, quiet=True)
             clips.append(Clip(d.name, d, library_clips_for(f"bundled:{motion}"), "60 (second set)"))
     results, agreement = {}, {}
     for clip in clips:

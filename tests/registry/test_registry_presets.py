@@ -152,8 +152,10 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         b["chainer"].pop("swap_penalty", None)
         # candidate blending after the chain (off in the paper's presets)
         assert a["chainer"].pop("blend_temperature") > 0 and b["chainer"].pop("blend_temperature") == 0
-        a["chainer"].pop("blend_radius_cm", None)
+        assert a["chainer"].pop("blend_radius_cm") == 20.0
         b["chainer"].pop("blend_radius_cm", None)
+        # the smoother's cut-off: 4 Hz in ours, the plugin's 6 Hz in the paper's presets
+        assert a["smoother"].pop("cutoff_hz") == 4.0 and b["smoother"].pop("cutoff_hz", 6.0) == 6.0
         # the library-velocity term (off in the paper's presets) and Q_mom's rate factor r^3 (no effect there:
         # rate_normalize and swap_repair are off)
         assert a["chainer"].pop("velocity_weight") > 0 and b["chainer"].pop("velocity_weight") == 0

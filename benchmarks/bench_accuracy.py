@@ -1,0 +1,182 @@
+"""Accuracy of the ``recogpose`` preset's back half (chain, refiner, smoother) before and after a
+change of its params, per joint, on the suite at 60 / 30 / 25 fps and on the second set.
+
+The front half of each clip (segmentation, flow, features, retrieval) is captured once by
+``bench_refine.capture`` (cached under ``cache/bench_refine``, shared with that benchmark); per
+variant only the chain, the refiner and the smoother run (:data:`VARIANTS`: params over the
+preset's, per stage). Errors after smoothing, frames pooled: mean, median, frames above 10 cm,
+2D, per-joint 3D means, and the per-clip means.
+
+    python benchmarks/bench_accuracy.py --cache /work/cache-accuracy [--rates 60,30,25] [--no-valid]
+
+Writes ``docs/bench/accuracy.md`` (``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_additions import VALID_CLIPS, VALID_SEED, synth_valid_clip  # noqa: E402
+from bench_refine import DEFAULT_CLIPS, Clip, capture, joint_errors_2d_of  # noqa: E402
+from bench_tracking import Runner, with_library  # noqa: E402
+
+from recogpose_core import HUMANEVA_JOINTS  # noqa: E402
+from recogpose_core.evaluation import evaluate  # noqa: E402
+from recogpose_core.io import write_bytes_atomic  # noqa: E402
+from recogpose_core.synth import library_clips_for, suite_entry  # noqa: E402
+from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+#: the preset before this page's change (the params it changed, at their former values)
+BEFORE = {"chainer": {"blend_radius_cm": 12.0}, "smoother": {"cutoff_hz": 6.0}}
+#: variant -> {stage table: params over the preset's}
+VARIANTS: dict[str, dict[str, dict]] = {
+    "before": BEFORE,
+    "blend r20 only": {**BEFORE, "chainer": {"blend_radius_cm": 20.0}},
+    "smoother 4 Hz only": {**BEFORE, "smoother": {"cutoff_hz": 4.0}},
+    "recogpose": {},
+}
+#: the per-joint and per-clip tables compare these two
+PAIR = ("before", "recogpose")
+
+
+def clip_sets(cache: Path, rates, *, valid: bool) -> list[Clip]:
+    """The suite's three default clips at each rate (already synthesized by bench_refine) and the
+    second set's clips of the same motions (synthesized here when missing or older)."""
+    clips = []
+    for r in rates:
+        d = cache / ("suite" if r == 60 else f"suite{r}")
+        missing = [n for n in DEFAULT_CLIPS if not (d / n / "gt.json").is_file()]
+        if missing:
+            raise SystemExit(f"{d}: no clips {missing}; run benchmarks/bench_refine.py --cache {cache} --rates {r} first")
+        clips += [Clip(n, d / n, suite_entry(n).library_clips, f"{r}") for n in DEFAULT_CLIPS]
+    if valid:
+        motions = {suite_entry(n).clip.split(":", 1)[1] for n in DEFAULT_CLIPS}
+        for i, motion in enumerate(VALID_CLIPS):
+            if motion in motions:
+                d = cache / "valid" / f"{motion}_s{VALID_SEED + i}"
+                synth_valid_clip(d, motion, VALID_SEED + i, quiet=True)
+                clips.append(Clip(d.name, d, library_clips_for(f"bundled:{motion}"), "second set"))
+    return clips
+
+
+def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
+    """Every variant on one captured clip: variant -> (EvaluationResult, per-joint 2D (F, 15), CPU s)."""
+    data, lib, gt = capture(runner, cfg, clip)
+    cat = runner.catalog
+    chained: dict = {}
+    out = {}
+    for name, over in VARIANTS.items():
+        params = {t: {**getattr(cfg, t).params, **over.get(t, {})} for t in ("chainer", "refiner", "smoother")}
+        c0 = time.process_time()
+        key = repr(sorted(params["chainer"].items()))
+        if key not in chained:
+            cls = cat.get("chainer", cfg.chainer.plugin)
+            chained[key] = cls(cls.Params(**params["chainer"])).chain(data["pools"], data["kept"], lib, fps=data["fps"])
+        rcls = cat.get("refiner", cfg.refiner.plugin)
+        raw = rcls(rcls.Params(**params["refiner"])).refine(chained[key], data["refine_kept"], lib, fps=data["fps"])
+        scls = cat.get("smoother", cfg.smoother.plugin)
+        track = scls(scls.Params(**params["smoother"])).smooth(raw)
+        out[name] = (evaluate(track, gt), joint_errors_2d_of(track, gt), time.process_time() - c0)
+    return out
+
+
+def _pooled(results, keys):
+    e3 = np.concatenate([results[k][0].error_3d_cm for k in keys])
+    e2 = np.concatenate([results[k][0].error_2d_px for k in keys])
+    return e3[np.isfinite(e3)], e2[np.isfinite(e2)]
+
+
+def _per_joint(results, keys) -> np.ndarray:
+    """Per-joint 3D means (cm) over the valid frames of ``keys`` pooled, (15,)."""
+    w = [int(results[k][0].valid.sum()) for k in keys]
+    return sum(results[k][0].per_joint_3d_cm * n for k, n in zip(keys, w)) / max(sum(w), 1)
+
+
+def report(clips, results, *, cmd: str, wall: float, cpu: float, load) -> str:
+    labels = list(dict.fromkeys(c.fps_label for c in clips))
+    lines = ["# Accuracy: the recogpose preset's back half before and after", "", f"Command: `{cmd}`", "",
+             "Front half of `recogpose` captured once per clip (`bench_refine.capture`, leave-one-clip-out "
+             "library of the ten BVH clips, Table 2 I density, raster); per variant the chain, the refiner and "
+             "the smoother re-run. Errors after smoothing, frames pooled. Variants: "
+             + "; ".join(f"`{v}` = " + (", ".join(f"[{t}] " + ", ".join(f"{k} = {x:g}" for k, x in p.items())
+                                                   for t, p in over.items()) or "the preset as shipped")
+                         for v, over in VARIANTS.items()) + ".", "",
+             "## Pooled", "",
+             "| set | variant | frames | 3D mean cm | 3D median cm | > 10 cm | 2D px | joints > 8 cm | back-half CPU ms/frame |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for lab in labels:
+        cl = [c for c in clips if c.fps_label == lab]
+        for v in VARIANTS:
+            keys = [(c.name, lab, v) for c in cl]
+            e3, e2 = _pooled(results, keys)
+            nfr = sum(results[k][0].n_frames for k in keys)
+            ms = 1000 * sum(results[k][2] for k in keys) / max(nfr, 1)
+            lines.append(f"| {lab} | {v} | {e3.size} | {e3.mean():.2f} | {np.median(e3):.2f} | "
+                         f"{100 * np.mean(e3 > 10):.1f}% | {e2.mean():.1f} | {int(np.sum(_per_joint(results, keys) > 8))} | "
+                         f"{ms:.0f} |")
+    a, b = PAIR
+    lines += ["", f"## Per joint (3D cm, `{a}` -> `{b}`; above the 8 cm target in bold)", "",
+              "| joint | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    pj = {lab: [_per_joint(results, [(c.name, lab, v) for c in clips if c.fps_label == lab]) for v in PAIR]
+          for lab in labels}
+
+    def cell(x):
+        return f"**{x:.1f}**" if x > 8 else f"{x:.1f}"
+
+    for j, name in enumerate(HUMANEVA_JOINTS):
+        lines.append(f"| {name} | " + " | ".join(f"{cell(pj[lab][0][j])} -> {cell(pj[lab][1][j])}" for lab in labels) + " |")
+    lines += ["", f"## Per clip (3D mean / median cm, > 10 cm, 2D px; `{a}` -> `{b}`)", "",
+              "| clip | set | " + " | ".join(PAIR) + " |", "|---|---|" + "---|" * len(PAIR)]
+    for c in clips:
+        cells = []
+        for v in PAIR:
+            e3, e2 = _pooled(results, [(c.name, c.fps_label, v)])
+            cells.append(f"{e3.mean():.2f} / {np.median(e3):.2f} / {100 * np.mean(e3 > 10):.0f}% / {e2.mean():.1f}")
+        lines.append(f"| {c.name} | {c.fps_label} | " + " | ".join(cells) + " |")
+    lines += ["", f"Finished {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {wall / 60:.1f} min wall, "
+              f"{cpu / 60:.1f} min CPU (this process); load average {load[0][0]:.1f} at the start, "
+              f"{load[1][0]:.1f} at the end, on 2 shared cores.", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cache", type=Path, default=Path("/work/cache"))
+    ap.add_argument("--rates", default="60,30,25", help="frame rates of the suite copies, comma-separated")
+    ap.add_argument("--no-valid", action="store_true", help="skip the second set's clips")
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "accuracy.md")
+    args = ap.parse_args(argv)
+    t0, c0, load0 = time.time(), time.process_time(), os.getloadavg()
+    rates = [int(r) for r in args.rates.split(",") if r.strip()]
+    runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=False)
+    cat = runner.catalog
+    lib_cfg = resolve_config(load_preset("table2-i"), cat)
+    base = resolve_config(load_preset("recogpose"), cat)
+    clips = clip_sets(args.cache, rates, valid=not args.no_valid)
+    results = {}
+    for clip in clips:
+        cfg = with_library(base, lib_cfg, SimpleNamespace(library_clips=clip.library_clips), cat)
+        for v, r in run_clip(runner, cfg, clip).items():
+            results[(clip.name, clip.fps_label, v)] = r
+        print(clip.name, clip.fps_label, " ".join(f"{v} {np.nanmean(results[(clip.name, clip.fps_label, v)][0].error_3d_cm):.2f}"
+                                                  for v in VARIANTS), flush=True)
+    text = report(clips, results, cmd="python benchmarks/bench_accuracy.py " + " ".join(sys.argv[1:] if argv is None else argv),
+                  wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()))
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(args.out, text.encode())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
