@@ -70,23 +70,27 @@ def clip_sets(cache: Path, rates, *, valid: bool) -> list[Clip]:
 
 
 def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
-    """Every variant on one captured clip: variant -> (EvaluationResult, per-joint 2D (F, 15), CPU s)."""
+    """Every variant on one captured clip: variant -> (EvaluationResult, per-joint 2D (F, 15), CPU s of its
+    chain, refiner and smoother)."""
     data, lib, gt = capture(runner, cfg, clip)
     cat = runner.catalog
     chained: dict = {}
     out = {}
     for name, over in VARIANTS.items():
         params = {t: {**getattr(cfg, t).params, **over.get(t, {})} for t in ("chainer", "refiner", "smoother")}
-        c0 = time.process_time()
         key = repr(sorted(params["chainer"].items()))
-        if key not in chained:
+        if key not in chained:  # a chain shared by variants runs once; each variant is charged its CPU
             cls = cat.get("chainer", cfg.chainer.plugin)
-            chained[key] = cls(cls.Params(**params["chainer"])).chain(data["pools"], data["kept"], lib, fps=data["fps"])
+            c0 = time.process_time()
+            track = cls(cls.Params(**params["chainer"])).chain(data["pools"], data["kept"], lib, fps=data["fps"])
+            chained[key] = (track, time.process_time() - c0)
+        chain, chain_cpu = chained[key]
+        c0 = time.process_time()
         rcls = cat.get("refiner", cfg.refiner.plugin)
-        raw = rcls(rcls.Params(**params["refiner"])).refine(chained[key], data["refine_kept"], lib, fps=data["fps"])
+        raw = rcls(rcls.Params(**params["refiner"])).refine(chain, data["refine_kept"], lib, fps=data["fps"])
         scls = cat.get("smoother", cfg.smoother.plugin)
         track = scls(scls.Params(**params["smoother"])).smooth(raw)
-        out[name] = (evaluate(track, gt), joint_errors_2d_of(track, gt), time.process_time() - c0)
+        out[name] = (evaluate(track, gt), joint_errors_2d_of(track, gt), chain_cpu + time.process_time() - c0)
     return out
 
 
