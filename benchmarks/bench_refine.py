@@ -57,6 +57,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_additions import VALID_CLIPS, VALID_SEED, clip_is_current, synth_valid_clip  # noqa: E402
 from bench_tracking import Runner, config_key, with_library  # noqa: E402
 
 from recogpose_core import HUMANEVA_JOINTS  # noqa: E402
@@ -143,9 +144,11 @@ def capture(runner: Runner, cfg, clip: Clip):
     """Pools and kept observations of one clip (cached under ``cache/bench_refine``)."""
     gt = load_ground_truth(clip.directory)
     clip_id = hashlib.sha256((clip.directory / "gt.json").read_bytes()).hexdigest()[:16]
-    # the chain's params do not change what is captured, except the grid of observe()
+    # the chain's params do not change what is captured, except the grid of observe(); the smoother's not at all
+    smoother = runner.catalog.get("smoother", cfg.smoother.plugin)
     front = cfg.model_copy(update={"chainer": StageTable(plugin=cfg.chainer.plugin, n_grid=cfg.chainer.params.get("n_grid", 200)),
-                                   "refiner": StageTable(plugin="silhouette_fit", grid_rows=cfg.refiner.params.get("grid_rows", 96))})
+                                   "refiner": StageTable(plugin="silhouette_fit", grid_rows=cfg.refiner.params.get("grid_rows", 96)),
+                                   "smoother": StageTable(plugin=cfg.smoother.plugin, **smoother.Params().model_dump())})
     key = config_key(front, gt.video_path, extra=f"{clip_id} capture {CAPTURE_VERSION}")
     path = runner.cache / "bench_refine" / f"{key}.pkl"
     lib = runner.library(cfg)
@@ -226,12 +229,19 @@ def main(argv=None) -> int:
     ap.add_argument("--rates", action="append",
                     help="frame rates of the suite copies, comma-separated or repeated (default: 60,30,25)")
     ap.add_argument("--no-valid", action="store_true", help="skip the second set's clips")
+    ap.add_argument("--variant", action="append", metavar="NAME",
+                    help=f"run only this variant (repeatable; {CUE_OF!r} and {CEILING_OF!r} always run: the cue "
+                    "and the swap ceiling are measured on them); default: all")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "refine.md")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     t0, c0 = time.time(), time.process_time()
     load0 = os.getloadavg()
     names = tuple(args.only or DEFAULT_CLIPS)
+    unknown = sorted(set(args.variant or ()) - set(VARIANTS))
+    if unknown:
+        ap.error(f"unknown variant(s) {unknown}; known: {list(VARIANTS)}")
+    variants = [v for v in VARIANTS if not args.variant or v in {*args.variant, CUE_OF, CEILING_OF}]
     rates = list(dict.fromkeys(int(r) for arg in (args.rates or [",".join(map(str, RATES))]) for r in arg.split(",") if r.strip()))
     runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=not args.quiet)
     cat = runner.catalog
@@ -240,7 +250,7 @@ def main(argv=None) -> int:
     clips: list[Clip] = []
     for r in rates:
         d = args.cache / ("suite" if r == 60 else f"suite{r}")
-        missing = [n for n in names if not (d / n / "gt.json").is_file()]
+        missing = [n for n in names if not clip_is_current(d / n)]  # synth --suite re-renders older revisions
         if missing:
             cmd = [sys.executable, "-m", "recogpose_registry.cli", "synth", "--suite", str(d), "--quiet"]
             cmd += [] if r == 60 else ["--fps", str(r)]
@@ -249,17 +259,12 @@ def main(argv=None) -> int:
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         clips += [Clip(n, d / n, suite_entry(n).library_clips, f"{r}") for n in names]
     if not args.no_valid:  # the second set's clips of the same motions (bench_additions' seeds and lengths)
-        from bench_additions import VALID_CLIPS, VALID_SEED
-
         motions = {suite_entry(n).clip.split(":", 1)[1] for n in names}
         for i, motion in enumerate(VALID_CLIPS):
             if motion not in motions:
                 continue
             d = args.cache / "valid" / f"{motion}_s{VALID_SEED + i}"
-            if not (d / "gt.json").is_file():
-                subprocess.run([sys.executable, "-m", "recogpose_registry.cli", "synth", f"bundled:{motion}", "--out",
-                                str(d), "--seed", str(VALID_SEED + i), "--duration",
-                                "2" if motion.startswith("walk") else "0", "--quiet"], check=True, stdout=subprocess.DEVNULL)
+            synth_valid_clip(d, motion, VALID_SEED + i, quiet=True)
             clips.append(Clip(d.name, d, library_clips_for(f"bundled:{motion}"), "60 (second set)"))
     results, agreement = {}, {}
     for clip in clips:
@@ -268,7 +273,8 @@ def main(argv=None) -> int:
         cfg = with_library(base, lib_cfg, SimpleNamespace(library_clips=clip.library_clips), cat)
         data, lib, gt = capture(runner, cfg, clip)
         chained: dict = {}
-        for v, (over, refiner) in VARIANTS.items():
+        for v in variants:
+            over, refiner = VARIANTS[v]
             results[(clip.name, clip.fps_label, v)] = run_variant(runner, cfg, data, lib, gt, over, refiner, chained)
             if not args.quiet:
                 e = results[(clip.name, clip.fps_label, v)].ev
@@ -276,7 +282,7 @@ def main(argv=None) -> int:
         for r, m in CUE_RADII:
             agreement[(clip.name, clip.fps_label, (r, m))] = order_cue_agreement(
                 data, lib, results[(clip.name, clip.fps_label, CUE_OF)].raw_track, gt, radius=r, min_contrast=m)
-    text = report(clips, results, rates, names, cmd="python benchmarks/bench_refine.py " + " ".join(sys.argv[1:] if argv is None else argv),
+    text = report(clips, results, rates, names, variants=variants, cmd="python benchmarks/bench_refine.py " + " ".join(sys.argv[1:] if argv is None else argv),
                   wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()),
                   agreement=agreement)
     print(text)
@@ -298,8 +304,7 @@ def _per_joint(results, keys):
     return j3, j2
 
 
-def report(clips, results, rates, names, *, cmd, wall, cpu, load, agreement) -> str:
-    variants = list(VARIANTS)
+def report(clips, results, rates, names, *, variants, cmd, wall, cpu, load, agreement) -> str:
     labels = sorted({c.fps_label for c in clips}, key=lambda s: (not s[:2].isdigit(), -int(s.split()[0])))
     lines = ["# After retrieval: frame rate, leg sides, candidate blending and limb refinement", "", f"Command: `{cmd}`", "",
              "Front half of the `recogpose` pipeline run once per clip (leave-one-clip-out library of the ten BVH "
