@@ -373,7 +373,8 @@ def _signal_while_workers_run(args, cwd, sig: str) -> int:
         _assert_all_gone(tag)
         if sig == "SIGTERM":
             assert proc.returncode == 143
-            assert _stderr_lines(err) == ["recogpose: terminated (SIGTERM)"]
+            lines = _stderr_lines(err)
+            assert lines == ["recogpose: terminated (SIGTERM)"], "\n".join(lines)
         return proc.returncode
 
 
@@ -439,7 +440,7 @@ def test_ctrl_c_during_build_then_resume_is_identical(capfd, rel_ws, tmp_path):
         proc.wait(timeout=20)
         _assert_all_gone(tag)
         assert proc.returncode == 130
-        assert _stderr_lines(err) == ["recogpose: interrupted"]
+        assert _stderr_lines(err) == ["recogpose: interrupted"], "\n".join(_stderr_lines(err))
     assert run_main(capfd, *args[:-3], "--quiet")[0] == 0  # resumed, in one process
     assert run_main(capfd, "library", "build", "--config", cfg, "--out", tmp_path / "lib1", "--quiet")[0] == 0
     assert _arrays_sha(tmp_path / "lib") == _arrays_sha(tmp_path / "lib1")
