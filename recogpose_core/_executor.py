@@ -48,6 +48,27 @@ _DASK_HINT = "install it with: pip install 'recogpose[dask]'"
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
+@contextlib.contextmanager
+def ctrl_c_ignored_by_new_workers() -> Iterator[None]:
+    """Start worker processes with Ctrl-C ignored from their first instruction.
+
+    Ctrl-C reaches the whole process group. A worker whose interpreter is still starting (before
+    :func:`die_with_parent` ignores SIGINT) would print a ``KeyboardInterrupt`` traceback beside
+    the command's one line. An ignored SIGINT stays ignored across ``exec`` (a signal mask does
+    not: a spawned interpreter starts with an empty one), so this thread ignores SIGINT while
+    the workers are started, and takes its handler back after; a Ctrl-C in those few
+    milliseconds is lost (press it again). Only in the main thread (elsewhere nothing changes).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def die_with_parent(parent_pid: int, *, poll_seconds: float = 0.5) -> None:
     """Make this (worker) process exit as soon as its parent ``parent_pid`` is gone.
 
@@ -169,7 +190,8 @@ class LocalExecutor(Executor):
             self._pool = cf.ProcessPoolExecutor(max_workers=self._workers,
                                                 mp_context=multiprocessing.get_context("spawn"),
                                                 initializer=die_with_parent, initargs=(os.getpid(),))
-        futs = [self._pool.submit(fn, t) for t in tasks]
+        with ctrl_c_ignored_by_new_workers():  # the workers are spawned inside submit
+            futs = [self._pool.submit(fn, t) for t in tasks]
         try:
             for fut in cf.as_completed(futs):
                 try:

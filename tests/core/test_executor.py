@@ -197,3 +197,26 @@ def test_a_worker_that_cannot_see_the_build_directory_says_so(tmp_path, short_cl
     task = {"index": 0, "p0": 0, "p1": 1, "path": str(tmp_path / "elsewhere" / "chunks" / "chunk_000000.npz")}
     with pytest.raises(LibraryError, match=r"cannot see the build's chunk directory .*shared file system"):
         lb._render_chunk_job(task, renderer_spec=None, feature_specs={})
+
+
+
+def test_workers_start_with_ctrl_c_ignored_and_the_caller_keeps_its_handler():
+    """A Ctrl-C while a worker's interpreter starts must not reach it (it would print a
+    traceback): a process started inside ``ctrl_c_ignored_by_new_workers`` ignores SIGINT from
+    its first instruction, one started outside does not; the caller's handler is back after."""
+    import signal
+    import subprocess
+    import sys
+
+    from recogpose_core._executor import ctrl_c_ignored_by_new_workers
+
+    probe = [sys.executable, "-c", "import signal; print(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)"]
+    before = signal.getsignal(signal.SIGINT)
+    with ctrl_c_ignored_by_new_workers():
+        inside = subprocess.run(probe, capture_output=True, text=True, check=True).stdout.strip()
+    outside = subprocess.run(probe, capture_output=True, text=True, check=True).stdout.strip()
+    assert (inside, outside) == ("True", "False")
+    assert signal.getsignal(signal.SIGINT) is before
+    with LocalExecutor(workers=2) as two:  # the pool's workers are started that way
+        assert sorted(two.map(_square_sum, TASKS[:3])) == sorted(LocalExecutor().map(_square_sum, TASKS[:3]))
+    assert signal.getsignal(signal.SIGINT) is before
