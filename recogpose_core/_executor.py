@@ -49,6 +49,30 @@ _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 @contextlib.contextmanager
+def _cancelled_future_race_silenced(thread: threading.Thread | None) -> Iterator[None]:
+    """Drop the ``InvalidStateError`` that ``thread`` (a ``ProcessPoolExecutor``'s manager) may
+    raise while its pool is aborted; other threads' errors and other errors go on as before.
+
+    Python 3.11's manager marks every pending future failed when a worker dies
+    (``terminate_broken``), cancelled ones included, and ``set_exception`` on a cancelled
+    future raises: "Exception in thread ..." with a traceback would follow the command's one
+    line. Newer Pythons skip futures that are done.
+    """
+    previous = threading.excepthook
+
+    def hook(args):
+        if args.thread is thread and thread is not None and issubclass(args.exc_type, cf.InvalidStateError):
+            return
+        previous(args)
+
+    threading.excepthook = hook
+    try:
+        yield
+    finally:
+        threading.excepthook = previous
+
+
+@contextlib.contextmanager
 def ctrl_c_ignored_by_new_workers() -> Iterator[None]:
     """Start worker processes with Ctrl-C ignored from their first instruction.
 
@@ -216,16 +240,20 @@ class LocalExecutor(Executor):
         if pool is None:
             return
         procs = list((getattr(pool, "_processes", None) or {}).values())  # no public handle before 3.14
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            with contextlib.suppress(OSError, ValueError):
-                p.terminate()
-        for p in procs:
-            with contextlib.suppress(OSError, ValueError, AssertionError):
-                p.join(timeout=5)
-                if p.is_alive():
-                    p.kill()
+        manager = getattr(pool, "_executor_manager_thread", None)
+        with _cancelled_future_race_silenced(manager):
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                with contextlib.suppress(OSError, ValueError):
+                    p.terminate()
+            for p in procs:
+                with contextlib.suppress(OSError, ValueError, AssertionError):
                     p.join(timeout=5)
+                    if p.is_alive():
+                        p.kill()
+                        p.join(timeout=5)
+            if manager is not None:  # it sees the workers gone and ends (within the silenced hook)
+                manager.join(timeout=5)
 
 
 class DaskExecutor(Executor):

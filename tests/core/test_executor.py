@@ -220,3 +220,34 @@ def test_workers_start_with_ctrl_c_ignored_and_the_caller_keeps_its_handler():
     with LocalExecutor(workers=2) as two:  # the pool's workers are started that way
         assert sorted(two.map(_square_sum, TASKS[:3])) == sorted(LocalExecutor().map(_square_sum, TASKS[:3]))
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_the_aborted_pools_cancelled_future_race_is_silenced_only_in_its_manager():
+    """Python 3.11's pool manager raises InvalidStateError when it marks a cancelled future
+    failed after a worker died (an abort): dropped for that thread; any other error, or the same
+    error in another thread, still reaches threading.excepthook."""
+    import concurrent.futures as cf
+    import threading
+
+    from recogpose_core._executor import _cancelled_future_race_silenced
+
+    seen = []
+    previous = threading.excepthook
+    threading.excepthook = lambda args: seen.append((args.thread.name, args.exc_type))
+    try:
+        def raising(exc):
+            def run():
+                raise exc
+            return threading.Thread(target=run, name=type(exc).__name__)
+
+        manager, other, elsewhere = raising(cf.InvalidStateError("CANCELLED")), raising(KeyError("x")), \
+            raising(cf.InvalidStateError("CANCELLED"))
+        manager.name, elsewhere.name = "manager", "elsewhere"
+        with _cancelled_future_race_silenced(manager):
+            for th in (manager, other, elsewhere):
+                th.start()
+                th.join()
+        assert seen == [("KeyError", KeyError), ("elsewhere", cf.InvalidStateError)]
+    finally:
+        threading.excepthook = previous
+    assert threading.excepthook is previous
