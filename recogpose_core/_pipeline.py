@@ -304,11 +304,6 @@ def track_frames(
             raise ConfigError(f"chainer {stages.chainer.name!r} cannot stream its decisions; "
                               "track without --jsonl / --lag, or use momentum_viterbi")
         refine_stream = stages.refiner.start(library, fps=fps)
-    else:
-        # offline, the chain still runs frame by frame when the chainer can stream: its exact
-        # decisions are the offline track (Chainer.stream), and its work then overlaps the front
-        # half's instead of all coming after the last frame
-        offline_stream = stages.chainer.stream(library, fps=fps, lag_frames=None)
         if checkpoint is not None and checkpoint.state is not None:
             st = checkpoint.state
             chain_stream = st["chain"]
@@ -323,6 +318,11 @@ def track_frames(
                 reports.extend(d["reports"])
                 latency.extend(d["latency"])
             n_reports, n_chunks, n_latency = len(reports), len(chunks), len(latency)
+    else:
+        # offline, the chain still runs frame by frame when the chainer can stream: its exact
+        # decisions are the offline track (Chainer.stream), and its work then overlaps the front
+        # half's instead of all coming after the last frame
+        offline_stream = stages.chainer.stream(library, fps=fps, lag_frames=None)
     frame_iter = iter(frames)
     buffered: list[Frame] = []
     max_pixels = getattr(getattr(stages.segmenter, "params", None), "max_pixels", None)
@@ -453,9 +453,8 @@ def track_frames(
                     previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
-            item = (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
-                    read_at.pop(frame.index, None), back)
-            yield item
+            yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
+                   read_at.pop(frame.index, None), back)
             prev = frame
             t0 = time.perf_counter()
 
@@ -486,8 +485,7 @@ def track_frames(
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
         items = front_items(scaled(frame_iter))
-    for item in items:
-        consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back = item
+    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back in items:
         if front == "process":
             mask, flow = _unpack_planes(mask), _unpack_planes(flow)
         if not scale:  # a front process found it
