@@ -6,6 +6,7 @@ nothing of plugins or configs itself.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import itertools
@@ -479,72 +480,77 @@ def track_frames(
             send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
         items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
                                   send=send, receive=receive)
-        _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
+        try:
+            _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
+        except BaseException:  # a stop before the items are read
+            items.close()
+            raise
         background = None  # the process has its copy
     elif front == "thread":
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
         items = front_items(scaled(frame_iter))
-    for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back in items:
-        if front == "process":
-            mask, flow = _unpack_planes(mask), _unpack_planes(flow)
-        if not scale:  # a front process found it
-            scale.append(working_scale)
-        if t_read is not None:
-            read_at[mask.index] = t_read
-        if on_mask is not None:
-            on_mask(frame, mask if scale[0].identity else Mask(index=mask.index, mask=scale[0].mask(mask.mask)))
-        area = mask.area
-        if boundary is None:
-            obs = Observation(index=mask.index, mask=mask)
-            pool = None
-            t = time.perf_counter()
-            sample = stages.chainer.observe(obs)
-            refined = stages.refiner.observe(obs)
-            status = "no_person" if chosen is None or chosen.ok else chosen.status
-            reports.append(FrameReport(mask.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
-            prev_pool = None  # recovery: global search on the next person frame
-        else:
-            if back is not None:
-                desc, pool = back
-                retrieved[0] += 1
+    with contextlib.closing(items):  # a stop anywhere here also stops a front process or thread
+        for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back in items:
+            if front == "process":
+                mask, flow = _unpack_planes(mask), _unpack_planes(flow)
+            if not scale:  # a front process found it
+                scale.append(working_scale)
+            if t_read is not None:
+                read_at[mask.index] = t_read
+            if on_mask is not None:
+                on_mask(frame, mask if scale[0].identity else Mask(index=mask.index, mask=scale[0].mask(mask.mask)))
+            area = mask.area
+            if boundary is None:
+                obs = Observation(index=mask.index, mask=mask)
+                pool = None
+                t = time.perf_counter()
+                sample = stages.chainer.observe(obs)
+                refined = stages.refiner.observe(obs)
+                status = "no_person" if chosen is None or chosen.ok else chosen.status
+                reports.append(FrameReport(mask.index, status, area, 0, 0, "" if chosen is None else chosen.reason))
+                prev_pool = None  # recovery: global search on the next person frame
             else:
-                desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
-                retrieved[1] += 1
-            obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
-            t = time.perf_counter()
-            refined = stages.refiner.observe(obs)
-            timings["refine"] += time.perf_counter() - t
-            t = time.perf_counter()
-            sample = stages.chainer.observe(obs)
-            ok = len(pool) > 0
-            reports.append(FrameReport(mask.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
-            prev_pool = pool if ok else None
-        if chain_stream is not None:
-            refine_wait[mask.index] = refined
-            emit(chain_stream.push(pool, sample, index=mask.index))
-        else:
-            pools.append(pool)
-            refine_kept.append(refined)
-            if offline_stream is not None:
-                keep(offline_stream.push(pool, sample, index=mask.index))
+                if back is not None:
+                    desc, pool = back
+                    retrieved[0] += 1
+                else:
+                    desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
+                    retrieved[1] += 1
+                obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
+                t = time.perf_counter()
+                refined = stages.refiner.observe(obs)
+                timings["refine"] += time.perf_counter() - t
+                t = time.perf_counter()
+                sample = stages.chainer.observe(obs)
+                ok = len(pool) > 0
+                reports.append(FrameReport(mask.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
+                prev_pool = pool if ok else None
+            if chain_stream is not None:
+                refine_wait[mask.index] = refined
+                emit(chain_stream.push(pool, sample, index=mask.index))
             else:
-                kept.append(sample)
-        timings["chain"] += time.perf_counter() - t
-        prev_frame = frame
-        if progress is not None:
-            progress(1)
-        if checkpoint is not None and consumed % checkpoint.every == 0:
-            if rows:
-                chunks.append(concat_rows(rows, fps=fps))
-                rows.clear()
-            new = chunks[n_chunks:]
-            checkpoint.save({"consumed": consumed, "chain": chain_stream, "prev_pool": prev_pool, "prev_frame": prev_frame,
-                             "refine": refine_stream, "refine_wait": dict(refine_wait)},
-                            {"rows": _plain(concat_rows(new, fps=fps)) if new else None, "reports": reports[n_reports:],
-                             "latency": latency[n_latency:]})
-            n_chunks, n_reports, n_latency = len(chunks), len(reports), len(latency)
-        t0 = time.perf_counter()
+                pools.append(pool)
+                refine_kept.append(refined)
+                if offline_stream is not None:
+                    keep(offline_stream.push(pool, sample, index=mask.index))
+                else:
+                    kept.append(sample)
+            timings["chain"] += time.perf_counter() - t
+            prev_frame = frame
+            if progress is not None:
+                progress(1)
+            if checkpoint is not None and consumed % checkpoint.every == 0:
+                if rows:
+                    chunks.append(concat_rows(rows, fps=fps))
+                    rows.clear()
+                new = chunks[n_chunks:]
+                checkpoint.save({"consumed": consumed, "chain": chain_stream, "prev_pool": prev_pool, "prev_frame": prev_frame,
+                                 "refine": refine_stream, "refine_wait": dict(refine_wait)},
+                                {"rows": _plain(concat_rows(new, fps=fps)) if new else None, "reports": reports[n_reports:],
+                                 "latency": latency[n_latency:]})
+                n_chunks, n_reports, n_latency = len(chunks), len(reports), len(latency)
+            t0 = time.perf_counter()
     if front == "process":
         timings["segment"], timings["flow"], seen[0] = front_end["segment"], front_end["flow"], front_end["seen"]
         timings["features"] += front_end["features"]  # both processes may have described and retrieved
@@ -741,6 +747,33 @@ def _fresh_copy(obj):
     return copy.deepcopy(obj)
 
 
+class ClosingIterator:
+    """An iterator over ``items`` whose :meth:`close` also calls ``cleanup()``, even when it was
+    never advanced (a generator's ``finally`` runs only once the generator has started, so a stop
+    between its creation and its first item would skip it); also on garbage collection."""
+
+    def __init__(self, items: Iterator, cleanup: Callable[[], Any]):
+        self._items, self._cleanup = items, cleanup
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        return next(self._items)
+
+    def close(self) -> None:
+        try:
+            close = getattr(self._items, "close", None)
+            if close is not None:
+                close()
+        finally:
+            self._cleanup()
+
+    def __del__(self):
+        with contextlib.suppress(Exception):
+            self.close()
+
+
 def _put_unless_stopped(q, item, stop: threading.Event) -> bool:
     """``q.put(item)`` on a bounded queue, giving up once ``stop`` is set (True: it was put)."""
     while not stop.is_set():
@@ -887,9 +920,22 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
     # not daemonic, so that it may fork helpers of its own (the segmenter's fit_workers); it is
     # stopped below and dies with this process anyway
     proc = ctx.Process(target=work, name="recogpose-front", daemon=False)
-    with fork_safe():
-        proc.start()
     stop = threading.Event()
+    stopped = []
+
+    def shutdown(ended: bool = False) -> None:
+        """Stop the worker and the reader for good (once; also when the items were never read)."""
+        if stopped:
+            return
+        stopped.append(True)
+        stop.set()
+        if proc.pid is not None:
+            stop_process(proc, grace=2.0 if ended else None)  # ended: it has sent everything and is exiting
+        if reader.ident is not None:
+            reader.join()
+        for q in (to_worker, from_worker):
+            q.close()
+            q.cancel_join_thread()
 
     def put(item) -> bool:
         return _put_unless_stopped(to_worker, item, stop)
@@ -904,7 +950,13 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
             put(("error", picklable_error(exc)))
 
     reader = threading.Thread(target=pump, name="recogpose-read", daemon=True)
-    reader.start()
+    try:  # a stop (Ctrl-C, SIGTERM) from here on stops the worker too
+        with fork_safe():
+            proc.start()
+        reader.start()
+    except BaseException:
+        shutdown()
+        raise
 
     def results():
         ended = False
@@ -937,11 +989,6 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
                 else:
                     raise it
         finally:
-            stop.set()
-            stop_process(proc, grace=2.0 if ended else None)  # ended: it has sent everything and is exiting
-            reader.join()
-            for q in (to_worker, from_worker):
-                q.close()
-                q.cancel_join_thread()
+            shutdown(ended)
 
-    return results()
+    return ClosingIterator(results(), shutdown)

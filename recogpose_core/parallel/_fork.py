@@ -14,6 +14,7 @@ import os
 import pickle
 import signal
 import sys
+import threading
 import time
 import warnings
 from contextlib import contextmanager
@@ -30,30 +31,62 @@ STALL_SECONDS = 20.0
 # OpenCV's thread count of the process that forked (None: cv2 not loaded), for the child to restore
 _cv2_threads_at_fork: int | None = None
 
+#: The signals that stop a command; held back around a fork (:func:`fork_safe`)
+_STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)) if s is not None)
+
+# the signal mask of the thread that forked, before fork_safe() blocked the stop signals (None:
+# not inside fork_safe), for the child to restore once its own handlers are set
+_mask_at_fork: set | None = None
+
 
 @contextmanager
 def fork_safe() -> Iterator[None]:
-    """Wrap the start of forked processes: OpenCV's worker threads are stopped for the fork.
+    """Wrap the start of forked processes: OpenCV's worker threads are stopped for the fork, and
+    the stop signals (SIGINT, SIGTERM, SIGHUP) are held back until the fork is over.
 
     A worker of OpenCV's thread pool can still hold the pool's lock for a moment after a
     parallel call has returned; a fork at that moment copies the held lock into the child,
     whose first parallel OpenCV call then waits forever. With ``cv2.setNumThreads(0)`` around
     the fork there is no worker; the parent gets its thread count back on exit, the child in
     :func:`forked_child_setup` (so both compute as before).
+
+    A stop signal that arrives during the fork would otherwise run the parent's Python handler
+    inside the interpreter's at-fork callbacks, which swallow its exception (the command went on
+    as if never stopped), or the child's before it has set its own handlers (a traceback of the
+    child beside the parent's one line). So the calling thread blocks them and, in the main
+    thread, the Python handlers only note them (another thread may take the signal); on leaving
+    the block the handlers are back and a noted signal is handled here. The child lets them
+    through once :func:`forked_child_setup` has set its own handlers (Ctrl-C is ignored there:
+    the parent stops its helpers).
     """
-    global _cv2_threads_at_fork
+    global _cv2_threads_at_fork, _mask_at_fork
+    held: list[int] = []
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in _STOP_SIGNALS:
+            handler = signal.getsignal(sig)
+            if callable(handler):
+                handlers[sig] = handler
+                signal.signal(sig, lambda signum, frame: held.append(signum))
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    _mask_at_fork = old_mask
     cv2 = sys.modules.get("cv2")
-    if cv2 is None:
-        yield
-        return
-    n = cv2.getNumThreads()
-    _cv2_threads_at_fork = n
-    cv2.setNumThreads(0)
+    n = None
     try:
+        if cv2 is not None:
+            n = cv2.getNumThreads()
+            _cv2_threads_at_fork = n
+            cv2.setNumThreads(0)
         yield
     finally:
-        cv2.setNumThreads(n)
-        _cv2_threads_at_fork = None
+        if n is not None:
+            cv2.setNumThreads(n)
+        _cv2_threads_at_fork = _mask_at_fork = None
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # a signal held by the mask is handled from here on
+        if held:
+            handlers[held[0]](held[0], sys._getframe())  # raises here, e.g. KeyboardInterrupt
 
 
 def can_fork() -> bool:
@@ -65,13 +98,16 @@ def can_fork() -> bool:
 
 
 def forked_child_setup(parent_pid: int) -> None:
-    """First thing in a forked helper: die with ``parent_pid``, ignore Ctrl-C, default SIGTERM/SIGHUP."""
+    """First thing in a forked helper: die with ``parent_pid``, ignore Ctrl-C, default SIGTERM/SIGHUP;
+    then the stop signals that :func:`fork_safe` held back are let through (a pending Ctrl-C is dropped)."""
     die_with_parent(parent_pid)
     if _cv2_threads_at_fork is not None:  # started inside fork_safe(): OpenCV's threads back
         sys.modules["cv2"].setNumThreads(_cv2_threads_at_fork)
     for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
         if sig is not None:
             signal.signal(sig, signal.SIG_DFL)
+    if _mask_at_fork is not None:  # started inside fork_safe(): the stop signals were held back for the fork
+        signal.pthread_sigmask(signal.SIG_SETMASK, _mask_at_fork)
 
 
 def picklable_error(exc: BaseException) -> BaseException:

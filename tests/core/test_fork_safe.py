@@ -1,4 +1,9 @@
-"""Forks are started with OpenCV's thread pool stopped, and both sides get their thread count back."""
+"""Forks are started with OpenCV's thread pool stopped, and both sides get their thread count back;
+the stop signals are held back for the fork and handled once it is over, in the parent, and let
+through in the child once its own handlers are set."""
+
+import os
+import signal
 
 import cv2
 import numpy as np
@@ -38,3 +43,39 @@ def test_fork_map_children_compute_with_the_parents_thread_count(cv2_threads):
         for i, (_, d) in enumerate(out):
             np.testing.assert_array_equal(d, cv2.dilate(img, k, iterations=i + 1))
     assert cv2.getNumThreads() == cv2_threads
+
+
+class _Stopped(Exception):
+    pass
+
+
+def _raise_stopped(signum, frame):
+    raise _Stopped(signum)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_a_stop_signal_during_the_fork_is_handled_after_it(sig):
+    """The handler runs on leaving the block (not inside the interpreter's at-fork callbacks,
+    which would swallow its exception), and the block's body runs to its end."""
+    signum = getattr(signal, sig)
+    previous = signal.signal(signum, _raise_stopped)
+    reached = []
+    try:
+        with pytest.raises(_Stopped):
+            with fork_safe():
+                os.kill(os.getpid(), signum)
+                for _ in range(1000):  # bytecodes where a handler would run
+                    pass
+                reached.append(True)
+        assert reached == [True]
+        assert signum not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+        assert signal.getsignal(signum) is _raise_stopped
+    finally:
+        signal.signal(signum, previous)
+
+
+def test_helpers_take_the_stop_signals_once_set_up():
+    blocked = fork_map(lambda k: sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, [])), 2, workers=2)
+    stops = {int(signal.SIGINT), int(signal.SIGTERM), int(signal.SIGHUP)}
+    assert not stops & set(blocked[1])  # the helper's (index 1); index 0 ran here
+    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN

@@ -119,6 +119,23 @@ def test_the_worker_is_stopped_when_the_consumer_stops(how):
     assert not multiprocessing.active_children()
 
 
+def test_items_closed_before_their_first_item_stop_the_worker():
+    """A stop between the fork and the first item read (Ctrl-C while the consumer prepares)
+    stops the worker too: a generator never started would skip its cleanup, and the exiting
+    interpreter would then wait forever for a worker blocked on its full queue."""
+    def make(src):
+        for x in src:
+            yield x
+
+    before = {p.pid for p in multiprocessing.active_children()}
+    items = run_ahead_process(make, iter(range(10**9)), depth=1)
+    (worker,) = [p for p in multiprocessing.active_children() if p.pid not in before]
+    items.close()
+    assert not _alive(worker.pid)
+    assert not multiprocessing.active_children()
+    items.close()  # once is enough; again does nothing
+
+
 def test_a_killed_worker_is_one_error_not_a_hang():
     def make(src):
         for x in src:
