@@ -293,9 +293,9 @@ def track_frames(
     prev_pool: CandidatePool | None = None
     chain_stream = None
     offline_stream = None            # offline: the chainer's exact stream, when it has one
-    refine_stream = None             # streamed: the refiner's state
-    refine_kept: list[Any] = []      # offline: the refiner's sample of every frame
-    refine_wait: dict[int, Any] = {} # streamed: samples of the frames the chain has not decided
+    refine_stream = None             # chained frame by frame: the refiner's state
+    refine_kept: list[Any] = []      # chained once at the end: the refiner's sample of every frame
+    refine_wait: dict[int, Any] = {} # chained frame by frame: samples of the frames the chain has not decided
     skip = 0                         # frames done before a resumed run
     if streaming:
         chain_stream = stages.chainer.stream(library, fps=fps, lag_frames=lag_frames)
@@ -322,8 +322,11 @@ def track_frames(
     else:
         # offline, the chain still runs frame by frame when the chainer can stream: its exact
         # decisions are the offline track (Chainer.stream), and its work then overlaps the front
-        # half's instead of all coming after the last frame
+        # half's instead of all coming after the last frame; so does the refiner's, row by row as
+        # the chain decides them (Refiner.refine is its stream's rows, bit for bit)
         offline_stream = stages.chainer.stream(library, fps=fps, lag_frames=None)
+        if offline_stream is not None:
+            refine_stream = stages.refiner.start(library, fps=fps)
     frame_iter = iter(frames)
     buffered: list[Frame] = []
     max_pixels = getattr(getattr(stages.segmenter, "params", None), "max_pixels", None)
@@ -368,9 +371,10 @@ def track_frames(
         new_rows = [refine_stream.push(row, refine_wait.pop(int(row.frame_index[0]), None)) for row in new_rows]
         timings["refine"] += time.perf_counter() - t
         new_rows = [to_original(row) for row in new_rows]
-        for row in new_rows:
-            on_row(row) if on_row is not None else None
-            latency.append(time.perf_counter() - read_at.pop(int(row.frame_index[0]), time.perf_counter()))
+        if streaming:
+            for row in new_rows:
+                on_row(row) if on_row is not None else None
+                latency.append(time.perf_counter() - read_at.pop(int(row.frame_index[0]), time.perf_counter()))
         keep(new_rows)
 
     def keep(new_rows):
@@ -531,10 +535,11 @@ def track_frames(
                 emit(chain_stream.push(pool, sample, index=mask.index))
             else:
                 pools.append(pool)
-                refine_kept.append(refined)
                 if offline_stream is not None:
-                    keep(offline_stream.push(pool, sample, index=mask.index))
+                    refine_wait[mask.index] = refined
+                    emit(offline_stream.push(pool, sample, index=mask.index))
                 else:
+                    refine_kept.append(refined)
                     kept.append(sample)
             timings["chain"] += time.perf_counter() - t
             prev_frame = frame
@@ -575,18 +580,18 @@ def track_frames(
         stream = StreamStats(lag_frames, chain_stream.n_exact, chain_stream.n_lagged, chain_stream.horizon,
                              np.asarray(latency, np.float32))
     else:
-        if offline_stream is not None:
-            keep(offline_stream.close())
+        if offline_stream is not None:  # chained and refined frame by frame: the rows are done
+            emit(offline_stream.close())
             raw = concat_rows(chunks + rows, fps=fps)
             chunks.clear()
             rows.clear()
         else:
             raw = stages.chainer.chain(pools, kept, library, fps=fps)
-        timings["chain"] += time.perf_counter() - t
-        t = time.perf_counter()
-        raw = to_original(stages.refiner.refine(raw, refine_kept, library, fps=fps))
-        timings["refine"] += time.perf_counter() - t
-        t = time.perf_counter()
+            timings["chain"] += time.perf_counter() - t
+            t = time.perf_counter()
+            raw = to_original(stages.refiner.refine(raw, refine_kept, library, fps=fps))
+            timings["refine"] += time.perf_counter() - t
+            t = time.perf_counter()
     timings["chain"] += time.perf_counter() - t
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)

@@ -1,5 +1,6 @@
-"""Offline tracking chains frame by frame through the chainer's exact stream: the raw and smoothed
-tracks and track.json are the bits of the chain run once over all the pools at the end."""
+"""Offline tracking chains (and refines) frame by frame through the chainer's exact stream (and the
+refiner's): the raw and smoothed tracks and track.json are the bits of the chain run once over
+all the pools at the end, then refined."""
 
 from __future__ import annotations
 
@@ -16,6 +17,16 @@ rate_normalize = true
 swap_repair = true
 blend_temperature = 1000.0
 blend_radius_cm = 12.0
+""",
+    # and the limb refiner, which then refines row by row as the chain decides them
+    "refined": """
+[chainer]
+swap_repair = true
+blend_temperature = 1000.0
+blend_radius_cm = 12.0
+
+[refiner]
+plugin = "silhouette_fit"
 """,
 }
 
@@ -45,27 +56,44 @@ def test_offline_track_is_the_single_chain_over_all_pools(tmp_path, options):
     runs = {}
     for how in ("stream", "once"):
         pipe = build_pipeline(cfg, catalog)
-        calls = {"chain": 0}
-        if how == "once":  # a chainer without a stream: chain() over every pool after the last frame
+        calls = {"chain": 0, "refine": 0}
+        if how == "once":  # a chainer without a stream: chain() over every pool after the last frame, then refine()
             pipe.chainer.stream = lambda *a, **k: None
-        chain = pipe.chainer.chain
 
-        def counted(*a, chain=chain, calls=calls, **k):
-            calls["chain"] += 1
-            return chain(*a, **k)
+        def counted(stage, method, calls=calls):
+            call = getattr(stage, method)
 
-        pipe.chainer.chain = counted
+            def counting(*a, **k):
+                calls[method] += 1
+                return call(*a, **k)
+
+            setattr(stage, method, counting)
+
+        counted(pipe.chainer, "chain")
+        counted(pipe.refiner, "refine")
         res = track_frames(read_video(video), pipe, lib, fps=15.0, front="off")
         write_track(tmp_path / f"{how}.json", res.track)
-        runs[how] = (res, calls["chain"])
+        runs[how] = (res, calls)
     (a, calls_stream), (b, calls_once) = runs["stream"], runs["once"]
-    assert calls_stream == 0 and calls_once == 1
+    assert calls_stream == {"chain": 0, "refine": 0} and calls_once == {"chain": 1, "refine": 1}
+    if options == "refined":  # the refiner moved the chained joints
+        assert np.nanmax(a.raw_track.diagnostics["refine_px"]) > 0.1
     assert a.track.valid.sum() > 5 and (~a.track.valid).sum() >= len(GAP)
+    # the refiner's fits can differ in their last bits between two runs in one process (the
+    # alignment of its temporaries orders some of numpy's sums), so the refined case compares values
+    exact = options != "refined"
     for t, u in ((a.raw_track, b.raw_track), (a.track, b.track)):
         for k in ("frame_index", "valid", "joints_3d", "joints_2d", "facing_deg"):
-            assert getattr(t, k).tobytes() == getattr(u, k).tobytes(), k
+            if exact or getattr(t, k).dtype.kind != "f":
+                assert getattr(t, k).tobytes() == getattr(u, k).tobytes(), k
+            else:
+                np.testing.assert_allclose(getattr(t, k), getattr(u, k), rtol=0, atol=1e-6, err_msg=k)
         assert list(t.diagnostics) == list(u.diagnostics)  # the same order: the same track.json
         for k in t.diagnostics:
-            np.testing.assert_array_equal(t.diagnostics[k], u.diagnostics[k])
-    assert (tmp_path / "stream.json").read_bytes() == (tmp_path / "once.json").read_bytes()
+            if exact:
+                np.testing.assert_array_equal(t.diagnostics[k], u.diagnostics[k])
+            else:
+                np.testing.assert_allclose(t.diagnostics[k], u.diagnostics[k], rtol=0, atol=1e-6, err_msg=k)
+    if exact:
+        assert (tmp_path / "stream.json").read_bytes() == (tmp_path / "once.json").read_bytes()
     assert len(a.pools) == len(b.pools) == len(a.reports) and a.stream is None
