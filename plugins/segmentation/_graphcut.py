@@ -54,6 +54,7 @@ _DOWN = np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0]])
 _DIAG = np.array([[0, 0, 0], [0, 0, 0], [1, 0, 1]])
 _MAX_GROW = 3
 _RING = np.ones((3, 3), np.uint8)
+_FEW_COMPONENTS = 8  # up to this many, bounding boxes one by one (_components)
 
 
 def neighbour_weights(
@@ -178,13 +179,42 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     j = np.concatenate(jj)
     c = np.concatenate(ww)
     g = maxflow.Graph[float](n, i.size)
-    nodes = g.add_nodes(n)
+    nodes = g.add_nodes(n)  # 0 .. n-1 (a new graph): the node ids are the indices themselves
     if i.size:
-        g.add_edges(nodes[i], nodes[j], c, c)
+        # int32 indices: PyMaxflow's add_edges takes about 9x longer with int64 ones (66k edges:
+        # 6.6 against 0.75 ms), the same graph
+        g.add_edges(i, j, c, c)
     g.add_grid_tedges(nodes, src[free], snk[free])
     g.maxflow()
     out[free] = g.get_grid_segments(nodes)
     return out
+
+
+def _components(binary: np.ndarray) -> tuple[int, np.ndarray, list]:
+    """8-connected components of a uint8 image and their bounding boxes.
+
+    The same labels and boxes as ``cv2.connectedComponentsWithStats`` (its ``x, y, w, h``);
+    with few components the boxes are ``cv2.boundingRect`` of each label: the labelling with
+    the statistics costs about 5x the labelling alone (OpenCV 5, 2.9 against 0.5 ms at
+    656x490), one comparison and bounding box per component much less.
+
+    Parameters
+    ----------
+    binary : ndarray of shape (H, W), uint8
+
+    Returns
+    -------
+    n : int
+        Number of labels, the background 0 included.
+    labels : ndarray of shape (H, W), int32
+    boxes : list of n (x, y, w, h) tuples
+        ``boxes[0]`` is not computed (None).
+    """
+    n, labels = cv2.connectedComponents(binary, connectivity=8, ltype=cv2.CV_32S)
+    if n - 1 > _FEW_COMPONENTS:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8, ltype=cv2.CV_32S)
+        return n, labels, [None] + [tuple(int(v) for v in stats[lab, :4]) for lab in range(1, n)]
+    return n, labels, [None] + [cv2.boundingRect((labels == lab).view(np.uint8)) for lab in range(1, n)]
 
 
 def graph_cut(
@@ -255,13 +285,12 @@ def graph_cut(
     by0, by1 = max(0, rows[0] - margin - 1), min(h, rows[-1] + margin + 2)
     bx0, bx1 = max(0, cols[0] - margin - 1), min(w, cols[-1] + margin + 2)
     roi = cv2.dilate(seed[by0:by1, bx0:bx1], k)
-    n, box_labels, stats, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
+    n, box_labels, boxes = _components(roi)
     labels = np.zeros((h, w), np.int32)
     labels[by0:by1, bx0:bx1] = box_labels
-    stats[:, 0] += bx0
-    stats[:, 1] += by0
     for lab in range(1, n):
-        x, y, bw, bh = stats[lab, :4]
+        x, y, bw, bh = boxes[lab]
+        x, y = x + bx0, y + by0
         region = None  # (y0, y1, x0, x1, inside) of the current try
         grow = margin
         for attempt in range(_MAX_GROW + 1):
