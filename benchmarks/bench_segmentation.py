@@ -411,6 +411,110 @@ def refit_track_table(suite: Path, clips, variants: list[str], cache: Path) -> s
     return "\n".join(out)
 
 
+def cut_profile(video: Path, n_frames: int, against: Path | None = None, repeats: int = 3) -> str:
+    """CPU ms per frame of the ``recogpose`` segmenter's graph cut on one clip, by part (one
+    line of text), optionally against another copy of ``_graphcut.py`` (A/B).
+
+    Fits the segmenter (``fit_video``) on the first ``n_frames`` frames, computes their Delta
+    once, then times (``process_time``) :func:`graph_cut` on every frame, ``repeats`` times,
+    with PyMaxflow's ``maxflow`` and ``add_edges`` and the region cuts timed apart. With
+    ``against`` (a ``_graphcut.py`` file, e.g. of ``git archive`` of another commit), that
+    module's ``graph_cut`` runs on the same frame right before this one's, alternately, and
+    the pixels where their masks differ are counted. A 30 MB block is allocated and freed
+    first: in the pipeline the fit's large arrays raise glibc's dynamic mmap threshold so
+    that the cut's buffers come from the heap; without it a benchmark measures about 8 ms
+    per frame of page faults (kernel time) that the pipeline does not pay.
+    """
+    import collections
+    import importlib.util
+
+    import maxflow
+
+    from recogpose_plugins.segmentation import _graphcut as gc
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import load_preset, resolve_config
+
+    big = np.ones(30 << 20, np.uint8)
+    del big
+    catalog = load_catalog()
+    seg = build_pipeline(resolve_config(load_preset("recogpose"), catalog), catalog).segmenter
+    p = seg.params
+    imgs = [f.image for f in read_video(video, max_frames=n_frames)]
+    fitted = seg.fit_video(imgs)
+    codes = [seg.codes(im, grey=fitted.grey) for im in imgs]
+    deltas = [seg._deviation_codes(fitted, c) for c in codes]
+    mu_v = fitted.model.mean[2]
+    other = None
+    if against is not None:
+        spec = importlib.util.spec_from_file_location("_graphcut_against", against)
+        other = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(other)
+
+    def run(mod, k):
+        c = codes[k]
+
+        def weights(y0, y1, x0, x1):
+            value = c[y0:y1, x0:x1, 2].astype(np.float32) * np.float32(1 / 255)
+            return gc.neighbour_weights(value, mu_v[y0:y1, x0:x1], tau=p.tau, edge_c=p.edge_c)
+
+        return mod.graph_cut(deltas[k], weights, delta_fg=p.delta_fg, nu=p.nu, diagonal_c=p.diagonal_c,
+                             min_c=min(1.0, p.edge_c), roi_margin=p.roi_margin, seed_window=p.seed_window)
+
+    parts = collections.Counter()
+    clock = time.process_time
+
+    class Timed:  # PyMaxflow's graph with maxflow and add_edges timed
+        def __init__(self, n, m):
+            self.g = maxflow.Graph[float](n, m)
+
+        def __getattr__(self, name):
+            f = getattr(self.g, name)
+            if name not in ("maxflow", "add_edges"):
+                return f
+
+            def timed(*a, **kw):
+                t = clock()
+                r = f(*a, **kw)
+                parts[name] += clock() - t
+                return r
+            return timed
+
+    cut_region = gc._cut_region
+
+    def timed_region(*a, **kw):
+        t = clock()
+        r = cut_region(*a, **kw)
+        parts["region cuts"] += clock() - t
+        return r
+
+    mine = other_s = 0.0
+    differing = 0
+    for r in range(repeats):
+        for k in range(len(codes)):
+            if other is not None:
+                t = clock()
+                ref = run(other, k)
+                other_s += clock() - t
+            gc.maxflow, gc._cut_region = type("M", (), {"Graph": {float: Timed}}), timed_region
+            try:
+                t = clock()
+                got = run(gc, k)
+                mine += clock() - t
+            finally:
+                gc.maxflow, gc._cut_region = maxflow, cut_region
+            if other is not None and r == 0:
+                differing += int(np.count_nonzero(got != ref))
+    n = repeats * len(codes)
+    ms = {"graph cut": mine, **{k: parts[k] for k in ("region cuts", "maxflow", "add_edges")}}
+    line = (f"{video.parent.name} {imgs[0].shape[1]}x{imgs[0].shape[0]}, `recogpose`, {len(codes)} frames x {repeats}: "
+            + ", ".join(f"{k} {1000 * v / n:.2f}" for k, v in ms.items()) + " ms CPU per frame")
+    if other is not None:
+        line += (f"; against {against}: {1000 * other_s / n:.2f} ms ({100 * (mine / other_s - 1):+.1f} %), "
+                 f"{differing} pixels differ")
+    return line + f"; load {os.getloadavg()[0]:.1f}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clips", type=int, default=5, help="number of rendered evaluation clips (max 5)")
@@ -432,7 +536,16 @@ def main(argv=None) -> int:
                     help="with --refit: track the clips (recogpose, bench_speed's library in --cache) and report the "
                          "3D / 2D errors of each variant instead of the masks")
     ap.add_argument("--doc", help="with --refit: write the table here instead of docs/bench/segmentation_refit[_track].md")
+    ap.add_argument("--cut-profile", metavar="VIDEO",
+                    help="only the graph cut's CPU per frame by part on this video (--cut-frames frames), printed")
+    ap.add_argument("--cut-frames", type=int, default=120)
+    ap.add_argument("--cut-against", metavar="GRAPHCUT_PY",
+                    help="with --cut-profile: time this copy of _graphcut.py alternately on the same frames (A/B)")
     args = ap.parse_args(argv)
+    if args.cut_profile:
+        print(cut_profile(Path(args.cut_profile), args.cut_frames,
+                          Path(args.cut_against) if args.cut_against else None))
+        return 0
     if args.refit:
         cmd = "python benchmarks/bench_segmentation.py " + " ".join(argv if argv is not None else sys.argv[1:])
         load0 = os.getloadavg()

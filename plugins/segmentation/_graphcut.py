@@ -181,8 +181,7 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     g = maxflow.Graph[float](n, i.size)
     nodes = g.add_nodes(n)  # 0 .. n-1 (a new graph): the node ids are the indices themselves
     if i.size:
-        # int32 indices: PyMaxflow's add_edges takes about 9x longer with int64 ones (66k edges:
-        # 6.6 against 0.75 ms), the same graph
+        # the int32 indices as they are: no int64 gathers that add_edges converts back
         g.add_edges(i, j, c, c)
     g.add_grid_tedges(nodes, src[free], snk[free])
     g.maxflow()
