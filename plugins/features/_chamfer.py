@@ -88,6 +88,12 @@ class PreparedChamfer:
     def __len__(self) -> int:
         return int(self.map_x.shape[0])
 
+    def take_rows(self, rows) -> "PreparedChamfer":
+        """The entries ``rows`` (R,) as a prepared library of their own (contiguous copies)."""
+        r = np.asarray(rows)
+        return PreparedChamfer(map_x=np.ascontiguousarray(self.map_x[r]), map_y=np.ascontiguousarray(self.map_y[r]),
+                               excess=np.ascontiguousarray(self.excess[r]))
+
 
 def _lookup_sums(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
     """Row sums of ``dt[my, mx]`` for (R, n) integer-valued float32 maps, by ``cv2.remap``
@@ -186,6 +192,19 @@ class HalfChamfer(Feature):
         dt *= np.float32(1.0 / self.params.grid_resolution)
         return dt
 
+    def _field_of(self, query: np.ndarray) -> np.ndarray:
+        """:meth:`distance_field` of ``query``, reused when the last call had the same query (a
+        retriever scores one frame's query against several parts of the library)."""
+        q = np.ascontiguousarray(query)
+        key = (q.dtype.str, q.shape, q.tobytes())
+        last = getattr(self, "_last_field", None)
+        if last is not None and last[0] == key:
+            return last[1]
+        dt = self.distance_field(q)
+        dt.flags.writeable = False
+        self._last_field = (key, dt)
+        return dt
+
     def prepare(self, library: np.ndarray) -> PreparedChamfer:
         """Grid cells of every library point, computed once per library.
 
@@ -226,7 +245,7 @@ class HalfChamfer(Feature):
         """
         if not isinstance(prepared, PreparedChamfer):
             prepared = self.prepare(prepared)
-        dt = self.distance_field(query)
+        dt = self._field_of(query)
         n_out = len(prepared) if rows is None else np.asarray(rows).shape[0]
         out = np.empty(n_out, np.float32)
         for b in row_blocks(n_out):  # one remap per block: bounded temporaries, under cv2's map limit

@@ -37,7 +37,7 @@ from types import SimpleNamespace
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from recogpose_core import ConfigError, LibraryError, StageParams
 
@@ -62,6 +62,12 @@ class AnnParams(RankFusionParams):
     )
     cache: bool = Field(True, description="Write the index next to the library (<library>.ann/) and reuse it.")
     seed: int = Field(0, description="Seed of the k-means training sample of the index.")
+
+    @model_validator(mode="after")
+    def _check_global_stride(self):
+        if self.global_stride != 1:
+            raise ValueError("global_stride is a rank_fusion param; the ann retriever searches its shortlist every frame")
+        return self
 
 
 @dataclass(frozen=True)
@@ -270,7 +276,7 @@ class AnnRetriever(RankFusion):
         got = super()._score(queries, sub, None)
         return _Scores(rows, got.dist)
 
-    def _select(self, queries, state: _Prepared, previous):
+    def _select(self, queries, state: _Prepared, previous, *, index):
         p = self.params
         n_l, n_g = np.asarray(p.n_local), np.asarray(p.n_global)
         short = self.shortlist(queries, state)

@@ -35,6 +35,6 @@ class GlobalRetriever(RankFusion):
     def _radii(self) -> dict[str, float]:
         return {}  # no local search: any library d_n serves
 
-    def _select(self, queries, state, previous):
+    def _select(self, queries, state, previous, *, index):
         scores = self._score(queries, state, None)
         return _union(self._pick(scores, self.params.n_global)), state.n_entries

@@ -42,6 +42,8 @@ class LocalParams(RankFusionParams):
 
     @model_validator(mode="after")
     def _check_radii(self):
+        if self.global_stride != 1:
+            raise ValueError("global_stride is a rank_fusion param; the local retriever searches only the d_n neighbourhood after the first frame")
         if self.local_radius > self.d_n:
             raise ValueError(f"local_radius ({self.local_radius}) must not exceed d_n ({self.d_n})")
         return self
@@ -56,9 +58,9 @@ class LocalRetriever(RankFusion):
     def _radii(self) -> dict[str, float]:
         return {"d_n": float(self.params.d_n), **super()._radii()}
 
-    def _select(self, queries, state, previous):
+    def _select(self, queries, state, previous, *, index):
         if previous is None or len(previous) == 0:
-            return super()._select(queries, state, None)
+            return super()._select(queries, state, None, index=index)
         p = self.params
         lib = state.library
         region = self._local_entries(lib, previous, p.d_n)

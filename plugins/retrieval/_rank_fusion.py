@@ -17,7 +17,11 @@ Per frame:
    previous candidate contributes the neighbourhood of its library pose (the mirrors of those
    neighbours are exactly the neighbours of the mirrored pose, and mirrors are added in 5).
 4. First frame, or after a lost frame (``previous`` None or empty): fully global, each
-   category taking ``n_local[c] + n_global[c]`` entries from the whole library.
+   category taking ``n_local[c] + n_global[c]`` entries from the whole library. With
+   ``global_stride = k > 1`` (not in the paper; an approximation) the other frames take their
+   ``n_global`` from every view of every ``k``-th library pose only, starting at pose
+   ``index mod k``: a different ``1/k`` of the library in each frame, ranked within that part
+   (the local picks are unchanged: the local set is scored in full).
 5. The union (in category order, duplicates removed) is registered by a full symmetric
    chamfer match (:func:`recogpose_core.register_chamfer`), supplemented by the mirror
    LOS-inverse of each candidate (same entry, ``mirrored=True``, same registration and
@@ -113,6 +117,12 @@ class RankFusionParams(RetrievalParams):
         (20, 10, 10), description="N_L: candidates from the local set per category (composite, flow, silhouette)."
     )
     local_radius: float = Field(6.0, gt=0.0, le=500.0, description="Local set: poses within this D_psi (units, eq 7) of the last pool's poses.")
+    global_stride: int = Field(
+        1, ge=1, le=10_000,
+        description="After the first frame, the N_G part searches every view of every k-th library pose only, "
+        "starting at pose (frame index mod k): a different 1/k of the library in each frame (1: the whole library, "
+        "as in the paper; an approximation above 1, docs/retrieval.md).",
+    )
 
     def _pools(self) -> tuple[tuple[int, int, int], ...]:
         return (self.n_local, self.n_global)
@@ -126,6 +136,8 @@ class _Prepared:
     features: dict[str, Feature]
     prepared: dict[str, Any]
     n_entries: int
+    strided: dict = field(default_factory=dict)  # (stride, phase) -> every stride-th entry's _Prepared (global_stride)
+    rows: np.ndarray | None = None  # a strided part's entry ids in the whole library
 
 
 @dataclass(frozen=True)
@@ -195,7 +207,7 @@ class RankFusion(Retriever):
         state = self._prepare(library, features)
         queries = self._queries(observation, state)
         self._timings = {"score": 0.0, "rank": 0.0, "score_cpu": 0.0, "rank_cpu": 0.0}
-        entries, n_scored = self._select(queries, state, previous)
+        entries, n_scored = self._select(queries, state, previous, index=int(observation.index))
         t1, c1 = time.perf_counter(), time.process_time()
         pool = self._register(observation, library, entries, n_scored)
         t2, c2 = time.perf_counter(), time.process_time()
@@ -334,7 +346,7 @@ class RankFusion(Retriever):
         poses = np.unique(np.asarray(previous.entries, dtype=np.int64) // library.n_views)
         return library.entries_of(library.neighbours(poses, radius=radius))
 
-    def _select(self, queries, state: _Prepared, previous: CandidatePool | None):
+    def _select(self, queries, state: _Prepared, previous: CandidatePool | None, *, index: int):
         p = self.params
         lib = state.library
         n_l, n_g = np.asarray(p.n_local), np.asarray(p.n_global)
@@ -342,6 +354,13 @@ class RankFusion(Retriever):
             scores = self._score(queries, state, None)
             return _union(self._pick(scores, n_l + n_g)), state.n_entries
         local = self._local_entries(lib, previous, p.local_radius)
+        if n_g.any() and p.global_stride > 1:
+            # the N_G part over every view of every k-th pose, a different 1/k of the library in each frame
+            sub = self._strided(state, p.global_stride, index % p.global_stride)
+            picks = self._pick(self._score(queries, state, local), n_l)
+            glob = self._score(queries, sub, None)
+            picks += [sub.rows[e] for e in self._pick(glob, n_g)]
+            return _union(picks), int(local.shape[0]) + sub.n_entries
         if n_g.any():
             scores = self._score(queries, state, None)
             n_scored = state.n_entries
@@ -352,6 +371,18 @@ class RankFusion(Retriever):
         if n_g.any():
             picks += self._pick(scores, n_g)
         return _union(picks), n_scored  # local categories first, then global
+
+    def _strided(self, state: _Prepared, stride: int, phase: int) -> _Prepared:
+        """Every view of poses ``phase, phase + stride, ...`` prepared as a library of its own
+        (contiguous arrays, scored without gathering rows), built at first use; ``.rows`` maps back."""
+        key = (stride, phase)
+        if key not in state.strided:
+            lib = state.library
+            rows = lib.entries_of(np.arange(phase, lib.n_poses, stride))
+            sub = _Prepared(lib, state.features, {k: _take_rows(v, rows) for k, v in state.prepared.items()},
+                            int(rows.shape[0]), rows=rows)
+            state.strided[key] = sub
+        return state.strided[key]
 
     # ------------------------------------------------------------------ registration, mirrors, pruning
     def _register(self, observation: Observation, library, entries: np.ndarray, n_scored: int) -> CandidatePool:
@@ -404,6 +435,14 @@ def prune(q_frame: np.ndarray, *, prune_ratio: float | None, min_pool: int) -> n
         return order.astype(np.int64)
     n_ok = int(np.count_nonzero(q <= (1.0 + prune_ratio) * q[order[0]]))
     return order[: max(n_ok, min(min_pool, q.shape[0]))].astype(np.int64)
+
+
+def _take_rows(prepared, rows: np.ndarray):
+    """The ``rows`` of a feature's prepared library as a prepared library of their own, the same
+    values as ``Feature.prepare`` of those rows' descriptors (``take_rows`` of the prepared object,
+    else a contiguous copy of ``prepared[rows]``)."""
+    take = getattr(prepared, "take_rows", None)
+    return take(rows) if take is not None else np.ascontiguousarray(np.asarray(prepared)[rows])
 
 
 def _all_equal(d: np.ndarray) -> bool:

@@ -169,3 +169,21 @@ def test_turning_prepare_keeps_a_float32_memmap_unloaded(tmp_path):
     arr.flush()
     lib = np.load(tmp_path / "t.npy", mmap_mode="r")
     assert isinstance(TurningAngle(n_points=8).prepare(lib), np.memmap)
+
+
+def test_d_chi_prepared_rows_and_the_reused_field_give_the_same_distances():
+    f = HalfChamfer()
+    q = f.describe(observe(FIGURE))
+    other = f.describe(observe(arms_up(FIGURE)))
+    lib = np.stack([q + np.array([s, -0.5 * s], np.float32) for s in np.linspace(0.0, 1.6, 9)] + [other])
+    prep = f.prepare(lib)
+    rows = np.array([9, 2, 7, 0])
+    part = prep.take_rows(rows)
+    fresh = f.prepare(lib[rows])
+    for a in ("map_x", "map_y", "excess"):
+        np.testing.assert_array_equal(getattr(part, a), getattr(fresh, a))
+    d = f.score(q, prep)
+    np.testing.assert_array_equal(f.score(q, part), d[rows])  # the query's field reused
+    d_other = f.score(other, prep)  # a new query: a new field, not the last one
+    np.testing.assert_array_equal(d_other, HalfChamfer().score(other, prep))
+    assert d_other[9] == 0.0 and d[9] > 0.0

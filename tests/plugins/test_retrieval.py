@@ -249,3 +249,30 @@ def test_hook_registers_retrievers():
     from recogpose_plugins import retrieval
 
     assert {c.name for c in retrieval.register_stage_classes()} == {"rank_fusion", "local", "global", "ann"}
+
+
+def test_global_stride_searches_a_different_part_of_the_poses_each_frame(library):
+    first = RankFusion().retrieve(obs_frame(3, 1), library, features=FEATURES)
+    near = _poses_within(first.entries, 6.0)
+    r = RankFusion(global_stride=2)
+    assert r.retrieve(obs_frame(3, 1, index=7), library, features=FEATURES).n_scored == P * A  # first frame: all
+    for index, far, other in ((4, 20, 21), (5, 21, 20)):  # even frames: even poses, odd frames: odd poses
+        part = set(range(index % 2, P, 2))
+        pool = r.retrieve(obs_frame(far, 1, index=index), library, features=FEATURES, previous=first)
+        assert set((pool.entries // A).tolist()) <= near | part
+        assert pool.entries[0] == entry(far, 1)
+        assert pool.n_scored == len(near) * A + len(part) * A < P * A + len(near) * A
+        missed = r.retrieve(obs_frame(other, 1, index=index), library, features=FEATURES, previous=first)
+        assert other not in set((missed.entries // A).tolist())  # outside this frame's part and the local set
+    # the local picks are those of the whole-library search; stride 1 is the paper's retrieval
+    full = RankFusion(n_global=(0, 0, 0), prune_ratio=None).retrieve(obs_frame(20, 1, index=4), library,
+                                                                     features=FEATURES, previous=first)
+    strided = RankFusion(global_stride=3, prune_ratio=None).retrieve(obs_frame(20, 1, index=4), library,
+                                                                     features=FEATURES, previous=first)
+    assert set(full.entries.tolist()) <= set(strided.entries.tolist())
+    one = RankFusion(global_stride=1).retrieve(obs_frame(9, 2, index=1), library, features=FEATURES, previous=first)
+    ref = RankFusion().retrieve(obs_frame(9, 2, index=1), library, features=FEATURES, previous=first)
+    np.testing.assert_array_equal(one.entries, ref.entries)
+    np.testing.assert_array_equal(one.q_frame, ref.q_frame)
+    with pytest.raises(ConfigError, match="global_stride is a rank_fusion param"):
+        LocalRetriever(global_stride=2)
