@@ -124,7 +124,7 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
 def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
     in the chainer's forward-travel prior, frame-rate normalization, leg-side repair, candidate blending and library
-    velocity term, the
+    velocity term, the retriever's global stride (`recogpose` only), the
     segmenter's shadow test, model refits, target selection and working resolution, the library's skeleton and clips,
     and the output's constant bone lengths; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
@@ -173,4 +173,8 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert (a["output"].pop("bone_lengths"), b["output"].pop("bone_lengths")) == ("constant", "as_chained")
         # the limb refinement after the chain
         assert (a.pop("refiner")["plugin"], b.pop("refiner")["plugin"]) == ("silhouette_fit", "none")
+        # the global part of retrieval over a different quarter of the library's poses per frame (rank_fusion only:
+        # recogpose-local's retriever is the local one)
+        if ours == "recogpose":
+            assert (a["retriever"].pop("global_stride"), b["retriever"].pop("global_stride")) == (4, 1)
         assert a == b
