@@ -274,5 +274,9 @@ def test_global_stride_searches_a_different_part_of_the_poses_each_frame(library
     ref = RankFusion().retrieve(obs_frame(9, 2, index=1), library, features=FEATURES, previous=first)
     np.testing.assert_array_equal(one.entries, ref.entries)
     np.testing.assert_array_equal(one.q_frame, ref.q_frame)
+    # a stride past the library's poses: some frames' parts are empty, others hold one pose
+    wide = RankFusion(global_stride=30)
+    assert wide.retrieve(obs_frame(4, 1, index=25), library, features=FEATURES, previous=first).n_scored == len(near) * A
+    assert wide.retrieve(obs_frame(4, 1, index=3), library, features=FEATURES, previous=first).n_scored == len(near) * A + A
     with pytest.raises(ConfigError, match="global_stride is a rank_fusion param"):
         LocalRetriever(global_stride=2)
