@@ -115,7 +115,8 @@ def _rotation_log_of(entry) -> np.ndarray:
     else:
         s *= 2.0
         factor = np.divide(theta, s, out=theta)
-    out *= factor[..., None]
+    for i in range(3):  # component by component (a broadcast factor would run in threes)
+        out[..., i] *= factor
     # near pi the skew part vanishes: take the axis from the symmetric part
     near_pi = small & (c < 0)
     if np.any(near_pi):
@@ -213,11 +214,19 @@ def momentum_features(v, w, *, masses, inertia_sqrt) -> np.ndarray:
         (float32 halves the cost of :func:`momentum_cost`; relative precision 1e-7)
     """
     ka, kb, p = w.shape[:3]
+    n = ka * kb
     # C^T w per part, as one batched BLAS call over parts (no copy when w is pair_velocities')
-    ww = np.matmul(w.transpose(2, 0, 1, 3).reshape(p, ka * kb, 3), np.asarray(inertia_sqrt, np.float64))
+    ww = np.matmul(w.transpose(2, 0, 1, 3).reshape(p, n, 3), np.asarray(inertia_sqrt, np.float64))
     out = np.empty((ka, kb, p, 6), np.float32)
-    np.multiply(np.sqrt(np.asarray(masses, np.float64))[None, None, :, None], v, out=out[..., :3], casting="same_kind")
-    out[..., 3:] = ww.reshape(p, ka, kb, 3).transpose(1, 2, 0, 3)
+    # sqrt(M) v, multiplied in float64 and rounded once, over rows of P * 3 (one factor per element)
+    sv = np.empty((n, p * 3), np.float32)
+    np.multiply(np.repeat(np.sqrt(np.asarray(masses, np.float64)), 3)[None, :],
+                np.asarray(v, np.float64).reshape(n, p * 3), out=sv, casting="same_kind")
+    sv = sv.reshape(ka, kb, p, 3)
+    wt = ww.reshape(p, ka, kb, 3).transpose(1, 2, 0, 3)
+    for c in range(3):  # component by component: long strided runs instead of runs of three
+        out[..., c] = sv[..., c]
+        out[..., 3 + c] = wt[..., c]
     return out.reshape(ka, kb, p * 6)
 
 
