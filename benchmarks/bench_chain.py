@@ -64,6 +64,7 @@ def record(video: Path, preset: str, cache: Path, out: Path) -> int:
         return refine(raw, kept, library, fps=fps)
 
     pipe.chainer.chain, pipe.refiner.refine = keep_chain, keep_refine
+    pipe.chainer.stream = lambda *a, **k: None  # the offline pipeline then hands the chainer every pool at once
     track_frames(read_video(video), pipe, lib, fps=video_info(video).fps or 30.0)
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "wb") as fh:

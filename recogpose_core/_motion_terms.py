@@ -28,6 +28,7 @@ __all__ = [
     "relative_rotations",
     "momentum_features",
     "momentum_cost",
+    "momentum_cost_rows",
     "facing_from_joints",
     "flow_match_cost",
     "motion_rate_scales",
@@ -254,8 +255,44 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray, *, factors: tupl
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
     # batched BLAS over the middle candidate j: (j, i, D) @ (j, D, k) -> (j, i, k)
     ab = np.matmul(np.ascontiguousarray(into_mid.transpose(1, 0, 2)), np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))
+    return _widened_cost(aa.T, bb, ab, factors)
+
+
+def momentum_cost_rows(into_mid: np.ndarray, out_of_mid: np.ndarray, rows: np.ndarray, *,
+                       factors: tuple[float, ...] = ()) -> np.ndarray:
+    """:func:`momentum_cost` of the triples whose first candidate is one of ``rows`` for its middle one.
+
+    Parameters
+    ----------
+    into_mid, out_of_mid, factors
+        As :func:`momentum_cost`.
+    rows : ndarray of int, shape (M, K_j)
+        ``rows[m, j]``: the m-th first candidate i kept for the middle candidate j.
+
+    Returns
+    -------
+    ndarray of shape (M, K_j, K_k), float64
+        ``momentum_cost(into_mid, out_of_mid, factors=factors)[rows[m, j], j, k]`` at ``[m, j, k]``
+        (the same arithmetic per triple; the products' bits as far as BLAS keeps them when rows are
+        left out).
+    """
+    rows = np.asarray(rows, np.int64)
+    kj = into_mid.shape[1]
+    if rows.ndim != 2 or rows.shape[1] != kj:
+        raise ValueError(f"rows must have shape (M, {kj}), got {rows.shape}")
+    mid = np.arange(kj)
+    a = into_mid[rows.T, mid[:, None]]  # (j, m, D)
+    aa = np.einsum("jmd,jmd->jm", a, a)
+    bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
+    ab = np.matmul(a, np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))  # (j, m, k)
+    return _widened_cost(aa, bb, ab, factors)
+
+
+def _widened_cost(aa_t: np.ndarray, bb: np.ndarray, ab: np.ndarray, factors) -> np.ndarray:
+    """``aa + bb - 2 ab`` clipped at 0 and widened to float64 with the factors (:func:`momentum_cost`),
+    from ``aa_t`` (j, i), ``bb`` (j, k) and ``ab`` (j, i, k, overwritten); returns (i, j, k)."""
     # aa + bb - 2 ab, in place in the (j, i, k) layout of ab
-    q = aa.T[:, :, None] + bb[:, None, :]
+    q = aa_t[:, :, None] + bb[:, None, :]
     ab *= 2.0
     q -= ab
     np.maximum(q, 0.0, out=q)

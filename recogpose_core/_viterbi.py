@@ -68,6 +68,12 @@ class OnlineViterbi2:
         How often (frames pushed) to look for frames every surviving path agrees on; those are
         final (:attr:`n_final`, :meth:`pop_final`) and released from memory. 1 = every frame
         (earliest exact decisions).
+    predecessors : int, optional, keyword-only
+        An approximation (None = exact): each state ``(s_{f-1}, s_f)`` takes its predecessor
+        among the ``predecessors`` states ``(s_{f-2}, s_{f-1})`` of lowest value for its
+        ``s_{f-1}`` only, when the triple term is given as a function of those rows (:meth:`push`);
+        the triple term is then evaluated for ``predecessors * K_{f-1} * K_f`` triples instead of
+        ``K_{f-2} K_{f-1} K_f``. A path whose every step is among them is still found.
 
     Notes
     -----
@@ -76,10 +82,13 @@ class OnlineViterbi2:
     same sums in the same order as :func:`viterbi2`, so the final choices are its path.
     """
 
-    def __init__(self, *, check_every: int = 1):
+    def __init__(self, *, check_every: int = 1, predecessors: int | None = None):
         if check_every < 0:
             raise ValueError(f"check_every must be >= 0, got {check_every}")
+        if predecessors is not None and predecessors < 1:
+            raise ValueError(f"predecessors must be >= 1 or None, got {predecessors}")
         self.check_every = int(check_every)
+        self.predecessors = None if predecessors is None else int(predecessors)
         self.n = 0                       # frames pushed
         self.n_final = 0                 # frames 0 .. n_final-1 are final
         self.max_tail = 0
@@ -103,8 +112,10 @@ class OnlineViterbi2:
         unary : array_like of shape (K_f,)
         pair : array_like of shape (K_{f-1}, K_f), optional
             Pair term with the previous frame (ignored for the first frame).
-        triple : array_like of shape (K_{f-2}, K_{f-1}, K_f), optional
-            Triple term (used from the third frame on).
+        triple : array_like of shape (K_{f-2}, K_{f-1}, K_f), or callable, optional
+            Triple term (used from the third frame on). A callable ``triple(rows)`` returns it for
+            ``rows=None``, and for ``rows`` of shape (M, K_{f-1}) the (M, K_{f-1}, K_f) array of
+            ``T[rows[m, j], j, k]`` (what ``predecessors`` evaluates).
         """
         f = self.n
         u = np.asarray(unary, dtype=np.float64)
@@ -119,13 +130,22 @@ class OnlineViterbi2:
             self._v, self._u0 = v, None
         else:
             k2, k1 = self._v.shape
-            c = self._v[:, :, None] + u[None, None, :]
-            if triple is not None:  # in place: the same sums in the same order, no temporaries
-                c += _checked(triple, (k2, k1, u.size), "triple", f)
+            m = self.__dict__.get("predecessors")  # (a solver pickled before it had them: exact)
+            rows = None
+            if callable(triple) and m is not None and k2 > m:  # the m lowest states (s_{f-2}, s_{f-1}) per s_{f-1}
+                rows = np.sort(np.argpartition(self._v, m - 1, axis=0)[:m], axis=0)
+                c = np.take_along_axis(self._v, rows, axis=0)[:, :, None] + u[None, None, :]
+                c += _checked(triple(rows), (m, k1, u.size), "triple", f)
+            else:
+                c = self._v[:, :, None] + u[None, None, :]
+                if triple is not None:  # in place: the same sums in the same order, no temporaries
+                    c += _checked(triple(None) if callable(triple) else triple, (k2, k1, u.size), "triple", f)
             if pair is not None:
                 c += _checked(pair, (k1, u.size), "pair", f)[None, :, :]
             idx = np.argmin(c, axis=0)
             self._v = np.take_along_axis(c, idx[None], axis=0)[0]  # the minima: the values at idx
+            if rows is not None:  # back to the candidates of frame f-2
+                idx = rows[idx, np.arange(k1)[:, None]]
             self._back.append(idx.astype(np.uint8 if k2 <= 255 else np.int32))
         self.n = f + 1
         self.max_tail = max(self.max_tail, min(self.n, len(self._back) + 2))
@@ -261,6 +281,7 @@ def viterbi2(
     triple: Callable[[int], np.ndarray | None],
     *,
     trim_every: int = 16,
+    predecessors: int | None = None,
 ) -> ChainSolution:
     """Minimize a chain objective with unary, pair and triple terms exactly.
 
@@ -271,15 +292,18 @@ def viterbi2(
     pair : callable
         ``pair(f)`` for ``f >= 1`` returns shape (K_{f-1}, K_f) or None (no pair term).
     triple : callable
-        ``triple(f)`` for ``f >= 2`` returns shape (K_{f-2}, K_{f-1}, K_f) or None.
+        ``triple(f)`` for ``f >= 2`` returns shape (K_{f-2}, K_{f-1}, K_f) or None (or a callable of the
+        rows, :meth:`OnlineViterbi2.push`).
     trim_every : int, keyword-only
         How often (frames) to look for decided frames to release.
+    predecessors : int, optional, keyword-only
+        :class:`OnlineViterbi2`'s approximation (None = exact; ``triple(f)`` may then return a callable).
 
     Returns
     -------
     ChainSolution
     """
-    solver = OnlineViterbi2(check_every=trim_every)
+    solver = OnlineViterbi2(check_every=trim_every, predecessors=predecessors)
     for f, u in enumerate(unary):
         solver.push(u, pair(f) if f >= 1 else None, triple(f) if f >= 2 else None)
     cost = solver.finish()

@@ -24,7 +24,7 @@ from recogpose_core import (
 from recogpose_core import _blas
 from recogpose_core.silhouette import grid_points, registered_image, silhouette_scale
 from recogpose_core.chain import slope_from_sums, travel_cost, travel_rates
-from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
+from recogpose_core.chain import BODY_MASS_KG, PartKinematics, facing_from_joints, flow_match_cost, momentum_cost, momentum_cost_rows, momentum_features, motion_rate_scales, pair_velocities, part_kinematics
 from recogpose_core.chain import FORBIDDEN, OnlineViterbi2, viterbi2
 
 from ._heap import keep_freed_heap
@@ -175,6 +175,13 @@ class MomentumViterbiParams(StageParams):
         "instead of evaluating them again with one-candidate neighbours, so the pool's P* geometry and flow are made "
         "once; the values differ from the re-evaluated ones only in float32's last bits of Q_flow where the neighbour "
         "is a mirror LOS-inverse (the chain copies those rows from its twin; docs/chaining.md); false = re-evaluated",
+    )
+    prune_predecessors: int = Field(
+        0, ge=0, le=255,
+        description="not in the paper, an approximation: each state of the second-order Viterbi (a pair of successive "
+        "candidates) takes its predecessor among this many states of lowest value that end in its first candidate "
+        "(recogpose_core._viterbi.OnlineViterbi2), so Q_mom (eq 14) is evaluated for this many of the K_{f-2} first "
+        "candidates of each triple; pools of at most this many candidates are chained exactly; 0 = exact (docs/chaining.md)",
     )
 
 
@@ -457,7 +464,7 @@ class _SegmentStream:
         self.sums: dict[int, np.ndarray] = {0: np.zeros(7)}
         self.finite = True  # centroids measured so far
         self.final: dict[int, int] = {}
-        self.solver = OnlineViterbi2(check_every=1)
+        self.solver = OnlineViterbi2(check_every=1, predecessors=model.params.prune_predecessors or None)
         self.n_arrived = self.n_pushed = self.n_emitted = self.n_final = 0
         self.blend_ctx: list | None = None  # set by ChainStream when blending: (pool, choice, sample, pair) per decided frame
         self.pairs: dict[int, np.ndarray] = {}  # the pushed pair matrices kept for the blend (blend_chain_pairs)
@@ -478,7 +485,7 @@ class _SegmentStream:
         self.model = model
         self.unary, self.pair, self.triple, _, _ = model.terms(self.pools, self.samples,
                                                                q_travel=self.q_travel if self.prior else None,
-                                                               fps=self.fps)
+                                                               fps=self.fps, restricted=True)
         self.u1, _, _, self.q_mom, self.q_flow = model.terms(self.chosen, self.samples, fps=self.fps)
 
     def push(self, pool, sample) -> list[tuple[CandidatePool, dict, bool]]:
@@ -880,7 +887,7 @@ class _ChainModel:
         return costs
 
     def terms(self, pools, samples, *, q_travel=None, fps: float | None = None, memo: dict | None = None,
-              motion_only=()):
+              motion_only=(), restricted: bool = False):
         """Lazily evaluated eq 12 terms of one segment, keeping only the last frames' data.
 
         ``pools``, ``samples`` (and ``q_travel``) are indexed by the segment's frame number:
@@ -896,6 +903,10 @@ class _ChainModel:
         it and stored there under ``(kind, frame)`` with the very pool and sample objects they
         were made of (a hit needs the same objects: the values are the same arithmetic on the
         same inputs). The caller drops the frames it no longer needs (:func:`forget_memo`).
+
+        ``restricted`` (keyword-only): with ``prune_predecessors``, ``triple(f)`` returns the function of the
+        kept rows that :class:`~recogpose_core._viterbi.OnlineViterbi2` evaluates for them (its
+        ``predecessors``), not the array.
         """
         p = self.params
         mom_scale, flow_scale = self.rate_scales(fps)
@@ -1001,7 +1012,11 @@ class _ChainModel:
         def triple(f):  # lambda_1 * q_mom(f), its factors applied while widening (bit for bit)
             if p.lambda_1 <= 0:
                 return None
-            return momentum_cost(mom_features(f - 1), mom_features(f), factors=(mom_scale, p.lambda_1))
+            into, out, factors = mom_features(f - 1), mom_features(f), (mom_scale, p.lambda_1)
+            if restricted and p.prune_predecessors > 0:
+                return lambda rows: (momentum_cost(into, out, factors=factors) if rows is None
+                                     else momentum_cost_rows(into, out, rows, factors=factors))
+            return momentum_cost(into, out, factors=factors)
 
         return unary, pair, triple, q_mom, q_flow
 
@@ -1022,11 +1037,12 @@ class _ChainModel:
         rates = self.travel_rates(samples, fps=fps)
         prior = rates is not None and self.params.travel_weight > 0
         q_travel = self.travel_costs(pools, rates) if prior else None
-        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=q_travel, fps=fps)
+        unary, pair, triple, _, _ = self.terms(pools, samples, q_travel=q_travel, fps=fps, restricted=True)
+        keep = self.params.prune_predecessors or None
         if blend is None:
-            path = viterbi2([unary(f) for f in range(n)], pair, triple).path
+            path = viterbi2([unary(f) for f in range(n)], pair, triple, predecessors=keep).path
         else:  # viterbi2's programme, its decided frames blended as they come
-            solver, pairs, blended, done = OnlineViterbi2(check_every=_TRIM_EVERY), {}, [], []
+            solver, pairs, blended, done = OnlineViterbi2(check_every=_TRIM_EVERY, predecessors=keep), {}, [], []
             nan = float("nan")
 
             def feed(choices):
