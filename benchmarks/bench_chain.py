@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import json
 import os
 import pickle
 import pstats
@@ -144,6 +145,10 @@ def main(argv=None) -> int:
     ap.add_argument("--sort", default="tottime", help="profile order (tottime, cumulative, ...)")
     ap.add_argument("--save")
     ap.add_argument("--compare")
+    ap.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a chainer param over the preset's (repeatable; VALUE read as JSON)")
+    ap.add_argument("--gt", action="append", default=[], metavar="NAME=CLIP_DIR",
+                    help="a recorded clip's ground truth: its refined and smoothed track's 3D error is printed")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error("--repeat must be >= 1")
@@ -157,6 +162,13 @@ def main(argv=None) -> int:
     if not names:
         ap.error(f"nothing recorded for {args.preset} in {args.work}")
     pipe, lib = _setup(args.preset, args.cache)
+    if args.param:
+        over = {k: json.loads(v) for k, _, v in (p.partition("=") for p in args.param)}
+        pipe.chainer.params = pipe.chainer.params.model_copy(update=dict(pipe.chainer.Params(**{
+            **pipe.chainer.params.model_dump(), **over})))
+        print(f"chainer params over the preset's: {over}")
+    gts = dict(g.split("=", 1) for g in args.gt)
+    errors: list[np.ndarray] = []
     ref = dict(np.load(args.compare)) if args.compare else None
     prof = cProfile.Profile(time.process_time) if args.profile else None
     out, differ, total, frames = {}, False, {}, 0
@@ -177,6 +189,13 @@ def main(argv=None) -> int:
         sizes = [len(p) for p in rec["pools"] if p is not None]
         line = [f"{args.preset} {name} ({n} frames, pool {np.mean(sizes):.1f}): CPU ms/frame"]
         line += [f"{k} {1000 * v / n:.2f}" for k, v in cpu.items()]
+        if name in gts:
+            from recogpose_core.evaluation import evaluate
+            from recogpose_core.synth import load_ground_truth
+
+            e3 = evaluate(pipe.smoother.smooth(refined), load_ground_truth(Path(gts[name]))).error_3d_cm
+            errors.append(e3[np.isfinite(e3)])
+            line.append(f"3D error (smoothed) {errors[-1].mean():.3f} cm")
         for k, a in digest(raw, refined, streamed).items():
             out[f"{name}/{k}"] = a
             if ref is None:
@@ -192,6 +211,10 @@ def main(argv=None) -> int:
                 line.append(f"{k} DIFFERS (max abs {np.max(np.abs(a - b)):.3g})")
         print(" ".join(line))
     print(f"all ({frames} frames), CPU ms/frame: " + ", ".join(f"{k} {1000 * v / frames:.2f}" for k, v in total.items()))
+    if errors:
+        e = np.concatenate(errors)
+        print(f"3D error (smoothed), {e.size} frames of {len(errors)} clips pooled: mean {e.mean():.3f} cm, "
+              f"median {np.median(e):.3f} cm, > 10 cm {100 * np.mean(e > 10):.1f} %")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     if args.save:
         np.savez_compressed(args.save, **out)
