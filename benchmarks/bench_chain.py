@@ -15,6 +15,8 @@ chain or the refiner is timed and checked in seconds:
 Times are CPU (``time.process_time``) of this process. ``--repeat N`` replays each clip N
 times and keeps each part's least CPU time (contention on a shared machine only adds time).
 ``--stream`` also replays the streamed chain (``ChainStream``, no lag: the offline track).
+``--param KEY=VALUE`` sets a chainer param over the preset's (an approximation's A/B on the same pools);
+``--gt NAME=CLIP_DIR`` prints the 3D error of the clip's refined and smoothed track against its ground truth.
 The load average (1 min) is printed before and after the replays.
 """
 
