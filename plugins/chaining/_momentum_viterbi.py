@@ -760,42 +760,6 @@ class _ChainModel:
         w[:, pm[rows]] = mirrored
         return v, w.transpose(1, 2, 0, 3)
 
-    def pair_features(self, gp: "_Geom", g: "_Geom", pool_prev: CandidatePool, pool: CandidatePool, *,
-                      before=None) -> np.ndarray:
-        """:func:`~recogpose_core._motion_terms.momentum_features` of every pair (j at f-1, k at f),
-        (K_{f-1}, K_f, P * 6) float32.
-
-        ``before`` (keyword-only): ``(pool_{f-2}, pool_{f-1}, features)`` of the previous pairs. A pair's
-        features depend on its two candidates alone, and successive pools share about half of their
-        candidates, so the pairs (j, k) whose j was in pool_{f-2} and whose k is in pool_{f-1} are
-        copied from there (about a third of them) and only the others computed. Computed on sub-pools
-        the values are the same bits: each pair's velocities and rotations are element by element the
-        same arithmetic, and their products (inner dimension 3) do not depend on the pair's place in
-        the batch (``test_pair_features_reused_from_the_previous_pairs_equal_fresh_ones``). Reused only
-        where the three pools take the same path of :meth:`pair_motion` (every candidate with its
-        mirror, or the mirror rule unused), so each pair's rotations come from the same products.
-        """
-        reuse = _reused_pairs(self, pool_prev, pool, before) if before is not None else None
-        if reuse is None:
-            v, w = self.pair_motion(gp, g, pool_prev, pool)
-            return momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
-        rows, cols, at_rows, at_cols = reuse
-        out = np.empty((len(pool_prev), len(pool), before[2].shape[2]), np.float32)
-        out[np.ix_(rows, cols)] = before[2][np.ix_(at_rows, at_cols)]
-        new_rows = np.setdiff1d(np.arange(len(pool_prev)), rows, assume_unique=True)
-        new_cols = np.setdiff1d(np.arange(len(pool)), cols, assume_unique=True)
-        for r, c in ((new_rows, None), (rows, new_cols)):  # the new previous candidates' rows, then the old ones' new columns
-            if r.shape[0] == 0 or (c is not None and c.shape[0] == 0):
-                continue
-            sub_c = (g, pool) if c is None else (_geom_rows(g, c), _take_pool(pool, c))
-            v, w = self.pair_motion(_geom_rows(gp, r), sub_c[0], _take_pool(pool_prev, r), sub_c[1])
-            a = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
-            if c is None:
-                out[r] = a
-            else:
-                out[np.ix_(r, c)] = a
-        return out
-
     def mirror_partners(self, pool: CandidatePool) -> np.ndarray | None:
         """:func:`_mirror_partners` of ``pool``, made once per pool object (the terms ask for it
         up to four times per pool; the last eight pools' are kept, with the pools themselves)."""
@@ -955,10 +919,8 @@ class _ChainModel:
                 single = memo is not None and len(pools[f - 1]) == 1 and len(pools[f]) == 1
                 a = memo_get(("feat", f), pools[f - 1], pools[f], samples[f - 1], samples[f]) if single else None
                 if a is None:
-                    before = None
-                    if f - 1 in feat_cache and not single and (f - 2 in pools if isinstance(pools, dict) else f >= 2):
-                        before = (pools[f - 2], pools[f - 1], feat_cache[f - 1])  # the previous pairs' features, their pools
-                    a = self.pair_features(kin_geom(f - 1), kin_geom(f), pools[f - 1], pools[f], before=before)
+                    v, w = self.pair_motion(kin_geom(f - 1), kin_geom(f), pools[f - 1], pools[f])
+                    a = momentum_features(v, w, masses=self.masses, inertia_sqrt=self.inertia_sqrt)
                     if single:
                         memo[("feat", f)] = ((pools[f - 1], pools[f], samples[f - 1], samples[f]), a)
                 feat_cache[f] = a
@@ -1204,62 +1166,11 @@ def _mirror_rows(pool: CandidatePool) -> np.ndarray | None:
 
 
 def _subpool(pool: CandidatePool, i: int) -> CandidatePool:
-    return _take_pool(pool, slice(i, i + 1))
-
-
-def _take_pool(pool: CandidatePool, rows) -> CandidatePool:
-    """The candidates ``rows`` (a slice or an index array) of a pool."""
+    sl = slice(i, i + 1)
     return CandidatePool(
-        index=pool.index, entries=pool.entries[rows], mirrored=pool.mirrored[rows],
-        registration=pool.registration[rows], q_frame=pool.q_frame[rows], n_scored=pool.n_scored,
+        index=pool.index, entries=pool.entries[sl], mirrored=pool.mirrored[sl],
+        registration=pool.registration[sl], q_frame=pool.q_frame[sl], n_scored=pool.n_scored,
     )
-
-
-def _geom_rows(g: _Geom, rows: np.ndarray) -> _Geom:
-    """The kinematics of the candidates ``rows`` of a geometry (what :meth:`_ChainModel.pair_motion` reads)."""
-    kin = PartKinematics(com=g.kin.com[rows], rot=g.kin.rot[rows], frames=g.kin.frames[rows])
-    return _Geom(g.joints[rows], kin.frames, kin, g.facing[rows], None, None, None)
-
-
-def _candidate_keys(pool: CandidatePool) -> np.ndarray:
-    """``entry * 2 + mirrored`` of each candidate, (K,) int64 (what its candidate rows depend on)."""
-    return pool.entries.astype(np.int64) * 2 + pool.mirrored
-
-
-def _positions(keys: np.ndarray, among: np.ndarray) -> np.ndarray:
-    """Index in ``among`` of each key, -1 where it is not there, (len(keys),) int64."""
-    if among.shape[0] == 0:
-        return np.full(keys.shape[0], -1, np.int64)
-    order = np.argsort(among, kind="stable")
-    at = np.minimum(np.searchsorted(among, keys, sorter=order), among.shape[0] - 1)
-    hit = order[at]
-    return np.where(among[hit] == keys, hit, -1)
-
-
-#: pair features are copied from the previous pairs only when at least this many pairs would be
-_MIN_REUSED_PAIRS = 64
-
-
-def _reused_pairs(model: "_ChainModel", pool_prev: CandidatePool, pool: CandidatePool, before):
-    """The pairs (j at f-1, k at f) whose features :meth:`_ChainModel.pair_features` copies from the
-    previous pairs ``before``: ``(rows, cols, at_rows, at_cols)`` (the candidates j and k, ascending, and
-    their places in pool_{f-2} and pool_{f-1}), None when none are (or the mirror rule could differ)."""
-    pool_pp, pool_p, feats = before
-    if pool_p is not pool_prev and not (np.array_equal(pool_p.entries, pool_prev.entries)
-                                        and np.array_equal(pool_p.mirrored, pool_prev.mirrored)):
-        return None
-    if feats.shape[:2] != (len(pool_pp), len(pool_prev)):
-        return None
-    if model.mirror_signs is not None:  # the same path of pair_motion for every pool (sub-pools too)
-        paired = [model.mirror_partners(p) is not None and _mirror_rows(p) is not None for p in (pool_pp, pool_prev, pool)]
-        if not all(paired):
-            return None
-    at_rows = _positions(_candidate_keys(pool_prev), _candidate_keys(pool_pp))
-    at_cols = _positions(_candidate_keys(pool), _candidate_keys(pool_prev))
-    rows, cols = np.flatnonzero(at_rows >= 0), np.flatnonzero(at_cols >= 0)
-    if rows.shape[0] * cols.shape[0] < _MIN_REUSED_PAIRS:
-        return None
-    return rows, cols, at_rows[rows], at_cols[cols]
 
 
 def _part_swap(names: Sequence[str]) -> list[int]:

@@ -1,62 +1,13 @@
-"""The chain's third speed pass: momentum features reused from the previous frame's pairs (the same
-bits as computing them), the restricted triple term, and the second-order Viterbi's predecessor
-pruning (``prune_predecessors``: exact when the pools are no larger, the programme it defines
-otherwise)."""
+"""The chain's third speed pass: the restricted triple term and the second-order Viterbi's predecessor
+pruning (``prune_predecessors``: exact when the pools are no larger, the programme it defines otherwise)."""
 
 import numpy as np
 import pytest
 
-from recogpose_core import CandidatePool
 from recogpose_core.chain import OnlineViterbi2, momentum_cost, momentum_cost_rows, viterbi2
-from recogpose_plugins.chaining import FlowSamples, MomentumViterbi
-from recogpose_plugins.chaining._momentum_viterbi import _ChainModel, _reused_pairs
+from recogpose_plugins.chaining import MomentumViterbi
 
 from test_chaining import _clip, library  # noqa: F401  (the tiny library fixture)
-
-
-def _paired_pool(index, entries, rng):
-    """Every entry with its mirror LOS-inverse (same registration), in a shuffled order."""
-    e = np.repeat(np.asarray(entries, np.int64), 2)
-    m = np.tile([False, True], len(entries))
-    reg = np.repeat(np.c_[1.8 + 0.1 * rng.random(len(entries)), 95.0 + 10 * rng.random(len(entries)),
-                          98.0 + 4 * rng.random(len(entries))], 2, axis=0)
-    order = rng.permutation(e.shape[0])
-    return CandidatePool(index=index, entries=e[order], mirrored=m[order], registration=reg[order],
-                         q_frame=rng.random(e.shape[0]), n_scored=e.shape[0])
-
-
-@pytest.mark.parametrize("paired", [True, False])
-def test_pair_features_reused_from_the_previous_pairs_equal_fresh_ones(library, paired):
-    """Pools sharing part of their candidates frame to frame: the features of each frame's pairs, made
-    with the previous pairs' features copied where both candidates were there, equal the features made
-    afresh, bit for bit."""
-    model = _ChainModel(library, MomentumViterbi().params)
-    rng = np.random.default_rng(11)
-    pools, entries = [], rng.choice(library.n_entries, size=14, replace=False)
-    for f in range(5):
-        if f:
-            keep = rng.choice(entries, size=9, replace=False)
-            new = rng.choice(np.setdiff1d(np.arange(library.n_entries), entries), size=5, replace=False)
-            entries = np.r_[keep, new]
-        if paired:
-            pools.append(_paired_pool(f, entries, rng))
-        else:
-            mirrored = rng.random(entries.shape[0]) < 0.5
-            pools.append(CandidatePool(index=f, entries=entries.astype(np.int64), mirrored=mirrored,
-                                       registration=np.tile((2.0, 100.0, 100.0), (entries.shape[0], 1)),
-                                       q_frame=rng.random(entries.shape[0]), n_scored=entries.shape[0]))
-    smp = [FlowSamples(f, np.zeros((0, 2)), None, 100.0) for f in range(5)]
-    geo = [model.geometry(p, s, points=False) for p, s in zip(pools, smp)]
-    prev = model.pair_features(geo[0], geo[1], pools[0], pools[1])
-    for f in range(2, 5):
-        before = (pools[f - 2], pools[f - 1], prev)
-        reuse = _reused_pairs(model, pools[f - 1], pools[f], before)
-        assert (reuse is not None) == (paired or model.mirror_signs is None)
-        got = model.pair_features(geo[f - 1], geo[f], pools[f - 1], pools[f], before=before)
-        fresh = model.pair_features(geo[f - 1], geo[f], pools[f - 1], pools[f])
-        assert got.dtype == np.float32 and got.shape == fresh.shape
-        np.testing.assert_array_equal(got, fresh)
-        prev = got
 
 
 def test_momentum_cost_rows_equal_the_gathered_full_cost():
