@@ -28,6 +28,7 @@ __all__ = [
     "relative_rotations",
     "momentum_features",
     "momentum_cost",
+    "momentum_cost_rows",
     "facing_from_joints",
     "flow_match_cost",
     "motion_rate_scales",
@@ -115,7 +116,8 @@ def _rotation_log_of(entry) -> np.ndarray:
     else:
         s *= 2.0
         factor = np.divide(theta, s, out=theta)
-    out *= factor[..., None]
+    for i in range(3):  # component by component (a broadcast factor would run in threes)
+        out[..., i] *= factor
     # near pi the skew part vanishes: take the axis from the symmetric part
     near_pi = small & (c < 0)
     if np.any(near_pi):
@@ -213,11 +215,19 @@ def momentum_features(v, w, *, masses, inertia_sqrt) -> np.ndarray:
         (float32 halves the cost of :func:`momentum_cost`; relative precision 1e-7)
     """
     ka, kb, p = w.shape[:3]
+    n = ka * kb
     # C^T w per part, as one batched BLAS call over parts (no copy when w is pair_velocities')
-    ww = np.matmul(w.transpose(2, 0, 1, 3).reshape(p, ka * kb, 3), np.asarray(inertia_sqrt, np.float64))
+    ww = np.matmul(w.transpose(2, 0, 1, 3).reshape(p, n, 3), np.asarray(inertia_sqrt, np.float64))
     out = np.empty((ka, kb, p, 6), np.float32)
-    np.multiply(np.sqrt(np.asarray(masses, np.float64))[None, None, :, None], v, out=out[..., :3], casting="same_kind")
-    out[..., 3:] = ww.reshape(p, ka, kb, 3).transpose(1, 2, 0, 3)
+    # sqrt(M) v, multiplied in float64 and rounded once, over rows of P * 3 (one factor per element)
+    sv = np.empty((n, p * 3), np.float32)
+    np.multiply(np.repeat(np.sqrt(np.asarray(masses, np.float64)), 3)[None, :],
+                np.asarray(v, np.float64).reshape(n, p * 3), out=sv, casting="same_kind")
+    sv = sv.reshape(ka, kb, p, 3)
+    wt = ww.reshape(p, ka, kb, 3).transpose(1, 2, 0, 3)
+    for c in range(3):  # component by component: long strided runs instead of runs of three
+        out[..., c] = sv[..., c]
+        out[..., 3 + c] = wt[..., c]
     return out.reshape(ka, kb, p * 6)
 
 
@@ -245,8 +255,44 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray, *, factors: tupl
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
     # batched BLAS over the middle candidate j: (j, i, D) @ (j, D, k) -> (j, i, k)
     ab = np.matmul(np.ascontiguousarray(into_mid.transpose(1, 0, 2)), np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))
+    return _widened_cost(aa.T, bb, ab, factors)
+
+
+def momentum_cost_rows(into_mid: np.ndarray, out_of_mid: np.ndarray, rows: np.ndarray, *,
+                       factors: tuple[float, ...] = ()) -> np.ndarray:
+    """:func:`momentum_cost` of the triples whose first candidate is one of ``rows`` for its middle one.
+
+    Parameters
+    ----------
+    into_mid, out_of_mid, factors
+        As :func:`momentum_cost`.
+    rows : ndarray of int, shape (M, K_j)
+        ``rows[m, j]``: the m-th first candidate i kept for the middle candidate j.
+
+    Returns
+    -------
+    ndarray of shape (M, K_j, K_k), float64
+        ``momentum_cost(into_mid, out_of_mid, factors=factors)[rows[m, j], j, k]`` at ``[m, j, k]``
+        (the same arithmetic per triple; the products' bits as far as BLAS keeps them when rows are
+        left out).
+    """
+    rows = np.asarray(rows, np.int64)
+    kj = into_mid.shape[1]
+    if rows.ndim != 2 or rows.shape[1] != kj:
+        raise ValueError(f"rows must have shape (M, {kj}), got {rows.shape}")
+    mid = np.arange(kj)
+    a = into_mid[rows.T, mid[:, None]]  # (j, m, D)
+    aa = np.einsum("jmd,jmd->jm", a, a)
+    bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
+    ab = np.matmul(a, np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))  # (j, m, k)
+    return _widened_cost(aa, bb, ab, factors)
+
+
+def _widened_cost(aa_t: np.ndarray, bb: np.ndarray, ab: np.ndarray, factors) -> np.ndarray:
+    """``aa + bb - 2 ab`` clipped at 0 and widened to float64 with the factors (:func:`momentum_cost`),
+    from ``aa_t`` (j, i), ``bb`` (j, k) and ``ab`` (j, i, k, overwritten); returns (i, j, k)."""
     # aa + bb - 2 ab, in place in the (j, i, k) layout of ab
-    q = aa.T[:, :, None] + bb[:, None, :]
+    q = aa_t[:, :, None] + bb[:, None, :]
     ab *= 2.0
     q -= ab
     np.maximum(q, 0.0, out=q)
