@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_additions import VALID_CLIPS, VALID_SEED, synth_valid_clip  # noqa: E402
-from bench_refine import DEFAULT_CLIPS, Clip, capture, joint_errors_2d_of  # noqa: E402
+from bench_refine import DEFAULT_CLIPS, Clip, capture, joint_errors_2d_of, with_side_vote  # noqa: E402
 from bench_tracking import Runner, with_library  # noqa: E402
 
 from recogpose_core import HUMANEVA_JOINTS  # noqa: E402
@@ -36,17 +36,14 @@ from recogpose_core.synth import library_clips_for, suite_entry  # noqa: E402
 from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-#: the preset before this page's change (the params it changed, at their former values)
-BEFORE = {"chainer": {"blend_radius_cm": 12.0}, "smoother": {"cutoff_hz": 6.0}}
 #: variant -> {stage table: params over the preset's}
 VARIANTS: dict[str, dict[str, dict]] = {
-    "before": BEFORE,
-    "blend r20 only": {**BEFORE, "chainer": {"blend_radius_cm": 20.0}},
-    "smoother 4 Hz only": {**BEFORE, "smoother": {"cutoff_hz": 4.0}},
+    "no side cue": {"chainer": {"side_cue": False}},
+    "side cue, legs only": {"chainer": {"side_cue_arms": False}},
     "recogpose": {},
 }
 #: the per-joint and per-clip tables compare these two
-PAIR = ("before", "recogpose")
+PAIR = ("no side cue", "recogpose")
 
 
 def clip_sets(cache: Path, rates, *, valid: bool) -> list[Clip]:
@@ -78,7 +75,7 @@ def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
     out = {}
     for name, over in VARIANTS.items():
         params = {t: {**getattr(cfg, t).params, **over.get(t, {})} for t in ("chainer", "refiner", "smoother")}
-        key = repr(sorted(params["chainer"].items()))
+        key = repr(sorted((k, v) for k, v in params["chainer"].items() if not k.startswith("side_cue")))
         if key not in chained:  # a chain shared by variants runs once; each variant is charged its CPU
             cls = cat.get("chainer", cfg.chainer.plugin)
             c0 = time.process_time()
@@ -88,6 +85,8 @@ def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
         c0 = time.process_time()
         rcls = cat.get("refiner", cfg.refiner.plugin)
         raw = rcls(rcls.Params(**params["refiner"])).refine(chain, data["refine_kept"], lib, fps=data["fps"])
+        if params["chainer"].get("side_cue", False):  # the pipeline's side vote, after the refiner
+            raw = with_side_vote(raw, params["chainer"], data["side_samples"])
         scls = cat.get("smoother", cfg.smoother.plugin)
         track = scls(scls.Params(**params["smoother"])).smooth(raw)
         out[name] = (evaluate(track, gt), joint_errors_2d_of(track, gt), chain_cpu + time.process_time() - c0)

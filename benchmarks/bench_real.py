@@ -69,7 +69,8 @@ from recogpose_core.io import write_bytes_atomic, write_figure_atomic
 from recogpose_core.io import WorkingScale, read_video, video_info, working_shape
 from recogpose_registry._assemble import build_pipeline
 from recogpose_registry._catalog import load_catalog
-from recogpose_registry._config import load_preset, resolve_config
+from recogpose_registry._config import _resolve_extends, load_preset, loads_toml, parse_config, resolve_config
+from recogpose_plugins.chaining._side_cue import edge_order_score, edge_sample, polyline_nearest
 from recogpose_registry._tracking import run_people, run_tracking
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -201,15 +202,28 @@ def prepare(clip: RealClip, cache: Path) -> Path:
     return out
 
 
+VARIANTS = {"recogpose-noside": 'extends = "recogpose"\n[chainer]\nside_cue = false\n'}
+"""Runs that are a preset with one change (a name of ``--presets``): the TOML of each."""
+
+
+def _config(preset: str):
+    if preset not in VARIANTS:
+        return load_preset(preset)
+    data = loads_toml(VARIANTS[preset], source=f"variant {preset}")
+    data = _resolve_extends(data, source=f"variant {preset}", base_dir=None, chain=(f"variant:{preset}",),
+                            default_parent=None)
+    return parse_config(data, source=f"variant {preset}")
+
+
 def pipeline(preset: str):
     catalog = load_catalog()
-    cfg = resolve_config(load_preset(preset), catalog)
+    cfg = resolve_config(_config(preset), catalog)
     return build_pipeline(cfg, catalog)
 
 
 def preset_config(preset: str):
-    """The preset's resolved config (what :func:`pipeline` builds)."""
-    return resolve_config(load_preset(preset), load_catalog())
+    """The preset's (or variant's) resolved config (what :func:`pipeline` builds)."""
+    return resolve_config(_config(preset), load_catalog())
 
 
 _DIGESTS: dict = {}
@@ -757,18 +771,6 @@ def sides_sheet(clip: RealClip, doc, ref: dict, frames: list, path: Path) -> Pat
     return _write_sheet(tiles, path, cols=4)
 
 
-def _polyline_nearest(P: np.ndarray, pts: np.ndarray):
-    """Distance (n,) of points (n, 2) to a polyline (m, 2), the nearest segment (n,) and its parameter (n,)."""
-    best, seg, par = np.full(len(pts), np.inf), np.zeros(len(pts), np.int64), np.zeros(len(pts))
-    for k in range(len(P) - 1):
-        a, ab = P[k], P[k + 1] - P[k]
-        t = np.clip(((pts - a) @ ab) / max(float(ab @ ab), 1e-9), 0.0, 1.0)
-        d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1)
-        m = d < best
-        best[m], seg[m], par[m] = d[m], k, t[m]
-    return best, seg, par
-
-
 def side_cue_study(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path) -> dict:
     """Whether the optical flow where the two legs overlap tells which leg is in front.
 
@@ -807,8 +809,8 @@ def side_cue_study(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path
         m = masks[i].mask
         ys, xs = np.nonzero(m)
         pts = np.stack([xs, ys], 1).astype(float)
-        dn, sn, tn = _polyline_nearest(a1[leg[near]], pts)
-        dfar, sf, tf = _polyline_nearest(a1[leg[far]], pts)
+        dn, sn, tn = polyline_nearest(a1[leg[near]], pts)
+        dfar, sf, tf = polyline_nearest(a1[leg[far]], pts)
         ov = (dn < 0.09 * length) & (dfar < 0.09 * length) & (np.linalg.norm(pts - a1[leg[near]][0], axis=1) > 0.25 * length)
         if ov.sum() < 10:
             continue
@@ -1123,66 +1125,13 @@ def suite_target_check(roots: list, cache: Path) -> list[str]:
     return lines + [""]
 
 
-def edge_order_cue(grey: np.ndarray, mask: np.ndarray, legs: np.ndarray, height: float, *,
-                   half_width: float = 0.035, tolerance_px: int = 2) -> tuple[float, int] | None:
-    """Which of two legs is in front, from the image edges where they cross (a study; not in the pipeline).
-
-    The near leg hides the far one where their image bands overlap, so the near leg's outline
-    (its two side lines, ``half_width`` body heights from its hip-knee-ankle line) runs on
-    through the overlap as an image edge, and the far leg's does not. Along each leg's side
-    lines inside the other leg's band (and the mask, away from the hips), the image gradient
-    across the line (the largest within ``tolerance_px`` along the normal) is averaged.
-
-    Parameters
-    ----------
-    grey : (H, W) float image; mask : (H, W) bool silhouette
-    legs : (2, 3, 2) the two legs' hip, knee and ankle in pixels
-    height : body height, px
-
-    Returns
-    -------
-    (score, samples) or None
-        score > 0: leg 0 in front; None where the legs' bands do not overlap enough (10 samples each).
-    """
-    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
-    h, w = grey.shape
-    hw = half_width * height
-    length = float(np.linalg.norm(legs[0, 1] - legs[0, 0]) + np.linalg.norm(legs[0, 2] - legs[0, 1]))
-    means, counts = [], []
-    for a in (0, 1):
-        b = 1 - a
-        vals = []
-        for k in range(2):
-            p, q = legs[a, k], legs[a, k + 1]
-            d = q - p
-            n_len = float(np.linalg.norm(d))
-            if n_len < 2:
-                continue
-            t = np.linspace(0.0, 1.0, int(n_len) + 1)
-            nrm = np.array([-d[1], d[0]]) / n_len
-            for side in (-1.0, 1.0):
-                pts = p[None] + t[:, None] * d[None] + side * hw * nrm[None]
-                dist, _, _ = _polyline_nearest(legs[b], pts)
-                away = np.linalg.norm(pts - legs[a, 0], axis=1) > 0.25 * length
-                xi, yi = np.round(pts[:, 0]).astype(int), np.round(pts[:, 1]).astype(int)
-                inside = (xi >= tolerance_px) & (xi < w - tolerance_px) & (yi >= tolerance_px) & (yi < h - tolerance_px)
-                keep = (dist < hw) & away & inside
-                keep[inside] &= mask[yi[inside], xi[inside]]
-                if not keep.any():
-                    continue
-                best = np.zeros(int(keep.sum()))
-                for o in range(-tolerance_px, tolerance_px + 1):
-                    x = np.clip(np.round(pts[keep, 0] + o * nrm[0]).astype(int), 0, w - 1)
-                    y = np.clip(np.round(pts[keep, 1] + o * nrm[1]).astype(int), 0, h - 1)
-                    best = np.maximum(best, np.abs(gx[y, x] * nrm[0] + gy[y, x] * nrm[1]))
-                vals.append(best)
-        v = np.concatenate(vals) if vals else np.zeros(0)
-        means.append(float(v.mean()) if len(v) else 0.0)
-        counts.append(len(v))
-    if min(counts) < 10:
-        return None
-    return means[0] - means[1], min(counts)
+def edge_order_cue(grey: np.ndarray, mask: np.ndarray, legs: np.ndarray, height: float) -> tuple[float, int] | None:
+    """Which of two legs is in front, from the image edges where they cross
+    (:func:`~recogpose_plugins.chaining._side_cue.edge_order_score`, the pipeline's side vote's
+    cue) with the body height given: (score, samples) or None; score > 0: leg 0 in front."""
+    sample = edge_sample(grey, mask)
+    r = None if sample is None else edge_order_score(dataclasses.replace(sample, height=float(height)), legs)
+    return None if r is None else (r[0], r[2])
 
 
 def edge_cue_suite(roots: list, *, step: int = 2, noise: float = 0.0, seed: int = 0) -> dict:
@@ -1221,8 +1170,8 @@ def edge_cue_suite(roots: list, *, step: int = 2, noise: float = 0.0, seed: int 
                 yy, xx = np.nonzero(m)
                 pts = np.stack([xx, yy], 1).astype(float)
                 tl = gt.joints_2d[i][leg_j].astype(float)
-                d0, _, _ = _polyline_nearest(tl[0], pts)
-                d1, _, _ = _polyline_nearest(tl[1], pts)
+                d0, _, _ = polyline_nearest(tl[0], pts)
+                d1, _, _ = polyline_nearest(tl[1], pts)
                 ov = (d0 < 0.035 * hh) & (d1 < 0.035 * hh)
                 pv = part[yy[ov], xx[ov]]
                 nl, nr = int(np.isin(pv, lparts).sum()), int(np.isin(pv, rparts).sum())

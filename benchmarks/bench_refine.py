@@ -99,7 +99,7 @@ VARIANTS = {
 }
 #: the variant whose tracks the swap ceiling is measured on
 CEILING_OF = "recogpose"
-CAPTURE_VERSION = "2"  # bump when the chainer's or the refiner's observe() changes what it keeps
+CAPTURE_VERSION = "3"  # bump when the chainer's or the refiner's observe() changes what it keeps
 
 
 @dataclass
@@ -111,14 +111,25 @@ class Clip:
 
 
 class _Recorder:
-    """A chainer stand-in that keeps the pools and observations it is given."""
+    """A chainer stand-in that keeps the pools and observations it is given (and the side vote's samples)."""
 
     def __init__(self, chainer):
         self.chainer = chainer
-        self.pools = self.kept = None
+        self.pools = self.kept = self.side = None
 
     def observe(self, observation):
         return self.chainer.observe(observation)
+
+    def stream(self, library, *, fps, lag_frames=None):
+        return None  # no stream: the pipeline hands chain() every pool at the end
+
+    def side_vote(self):
+        """The side vote's recorder: the edge samples of every person frame (the vote is applied per variant)."""
+        from recogpose_plugins.chaining._side_cue import SideCueParams, SideVote
+
+        self.side = SideVote(SideCueParams(side_cue=True))
+        self.side.apply = lambda track, **kw: track
+        return self.side
 
     def chain(self, pools, kept, library, *, fps):
         self.pools, self.kept = list(pools), list(kept)
@@ -167,10 +178,22 @@ def capture(runner: Runner, cfg, clip: Clip):
     track_frames(read_video(gt.video_path), stages, lib, fps=info.fps,
                  background=read_video(bg) if bg.is_file() else None)
     data = {"pools": rec.pools, "kept": rec.kept, "refine_kept": rrec.kept, "fps": float(info.fps),
+            "side_samples": dict(rec.side.samples),
             "front_cpu_s": time.process_time() - c0}
     path.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(path, pickle.dumps(data))
     return data, lib, gt
+
+
+def with_side_vote(track, params: dict, samples: dict):
+    """The track after the side vote of the chainer ``params`` (unchanged when ``side_cue`` is off)."""
+    from recogpose_plugins.chaining._side_cue import SideCueParams, SideVote
+
+    vote = SideVote.of(SideCueParams(**{k: v for k, v in params.items() if k in SideCueParams.model_fields}))
+    if vote is None:
+        return track
+    vote.samples = dict(samples)
+    return vote.apply(track)
 
 
 @dataclass

@@ -397,7 +397,8 @@ def track_frames(
         return desc, pool
 
     seen = [0]  # frames the segmenter has handed out
-    keep_frames = front != "process" or on_mask is not None or checkpoint is not None
+    side = getattr(stages.chainer, "side_vote", lambda: None)()  # the depth-order side vote (side_cue)
+    keep_frames = front != "process" or on_mask is not None or checkpoint is not None or side is not None
     pack = _pack_planes if front == "process" else (lambda x: x)
     # with a front process, features and retrieval run there too (they need only the frame's
     # observation and the previous pool)
@@ -512,6 +513,8 @@ def track_frames(
                 desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
                 retrieved[1] += 1
             obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
+            if side is not None:
+                side.observe(mask.index, frame.image, mask.mask)
             t = time.perf_counter()
             refined = stages.refiner.observe(obs)
             timings["refine"] += time.perf_counter() - t
@@ -582,6 +585,8 @@ def track_frames(
         timings["refine"] += time.perf_counter() - t
         t = time.perf_counter()
     timings["chain"] += time.perf_counter() - t
+    if side is not None:
+        raw = side.apply(raw, to_working=None if not scale or scale[0].identity else scale[0].to_working)
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)
     if stages.output is not None:  # subject proportions ([output], docs/formats.md)

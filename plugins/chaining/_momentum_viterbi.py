@@ -34,6 +34,7 @@ from recogpose_plugins.smoothing import valid_runs
 
 from ._blend import BlendStream, blend_chain, travel_costs_of, with_leg_swaps, with_registration
 from ._swaps import SwapStream, repair_leg_swaps
+from ._side_cue import SideCueParams, SideVote
 
 __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
 
@@ -73,7 +74,7 @@ class FlowSamples:
     centre_x: float = float("nan")
 
 
-class MomentumViterbiParams(StageParams):
+class MomentumViterbiParams(SideCueParams):  # the side vote's params first (_side_cue.py)
     lambda_1: float = Field(0.01, ge=0, le=1e6, description="weight of Q_mom, conservation of momentum (eq 13)")
     lambda_2: float = Field(100.0, ge=0, le=1e6, description="weight of Q_flow, match to observed flow (eq 13)")
     facing_limit_deg: float | None = Field(
@@ -198,6 +199,10 @@ class MomentumViterbi(Chainer):
         cols = mask.sum(axis=0, dtype=np.int64)
         centre_x = float(cols @ np.arange(cols.shape[0]) / max(1, cols.sum()))
         return FlowSamples(observation.index, pts.astype(np.float64), flow, float(silhouette_scale(mask)), centre_x)
+
+    def side_vote(self) -> SideVote | None:
+        """The depth-order side vote after the chain (``side_cue``; _side_cue.py), or None when off."""
+        return SideVote.of(self.params)
 
     # ------------------------------------------------------------------ whole video
     def chain(self, pools: Sequence[CandidatePool | None], observations: Sequence[Any], library, *, fps: float) -> PoseTrack:
