@@ -19,6 +19,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -85,12 +86,34 @@ def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
         c0 = time.process_time()
         rcls = cat.get("refiner", cfg.refiner.plugin)
         raw = rcls(rcls.Params(**params["refiner"])).refine(chain, data["refine_kept"], lib, fps=data["fps"])
+        if name == PAIR[0]:
+            out["cue"] = side_cue_truth(raw, gt, data["side_samples"])
         if params["chainer"].get("side_cue", False):  # the pipeline's side vote, after the refiner
             raw = with_side_vote(raw, params["chainer"], data["side_samples"])
         scls = cat.get("smoother", cfg.smoother.plugin)
         track = scls(scls.Params(**params["smoother"])).smooth(raw)
         out[name] = (evaluate(track, gt), joint_errors_2d_of(track, gt), chain_cpu + time.process_time() - c0)
     return out
+
+
+def side_cue_truth(track, gt, samples, *, margin_cm: float = 2.0) -> tuple[int, int]:
+    """The side vote's per-frame cue on the track's own legs against the truth: frames where the
+    cue gives a vote and the track or its limbs-exchanged copy (``exchange_sides``) is closer to the
+    truth in 3D by more than ``margin_cm``; of them, those whose vote's sign agrees. (judged, agreeing)."""
+    from recogpose_plugins.chaining._side_cue import SideCueParams, SideVote, exchange_sides
+
+    vote = SideVote(SideCueParams(side_cue=True))
+    vote.samples = dict(samples)
+    v = vote.votes(track)
+    ok = np.asarray(track.valid)
+    j3, j2 = np.array(track.joints_3d), np.array(track.joints_2d)
+    j3[ok], j2[ok] = exchange_sides(j3[ok], j2[ok])
+    keep, ex = np.full(len(ok), np.nan), np.full(len(ok), np.nan)
+    keep[ok] = evaluate(track, gt).error_3d_cm
+    ex[ok] = evaluate(replace(track, joints_3d=j3, joints_2d=j2), gt).error_3d_cm
+    right, wrong = keep < ex - margin_cm, ex < keep - margin_cm
+    judged = (v != 0) & (right | wrong)
+    return int(judged.sum()), int((judged & (((v > 0) & right) | ((v < 0) & wrong))).sum())
 
 
 def _pooled(results, keys):
@@ -105,7 +128,7 @@ def _per_joint(results, keys) -> np.ndarray:
     return sum(results[k][0].per_joint_3d_cm * n for k, n in zip(keys, w)) / max(sum(w), 1)
 
 
-def report(clips, results, *, cmd: str, wall: float, cpu: float, load) -> str:
+def report(clips, results, *, cue=None, cmd: str, wall: float, cpu: float, load) -> str:
     labels = list(dict.fromkeys(c.fps_label for c in clips))
     lines = ["# Accuracy: the recogpose preset's back half before and after", "", f"Command: `{cmd}`", "",
              "Front half of `recogpose` captured once per clip (`bench_refine.capture`, leave-one-clip-out "
@@ -127,6 +150,13 @@ def report(clips, results, *, cmd: str, wall: float, cpu: float, load) -> str:
             lines.append(f"| {lab} | {v} | {e3.size} | {e3.mean():.2f} | {np.median(e3):.2f} | "
                          f"{100 * np.mean(e3 > 10):.1f}% | {e2.mean():.1f} | {int(np.sum(_per_joint(results, keys) > 8))} | "
                          f"{ms:.0f} |")
+    if cue:
+        lines += ["", "The side vote's per-frame cue on the track's own legs (`side_cue_truth`: frames where it votes and "
+                  "the track or its limbs-exchanged copy is closer to the truth in 3D by more than 2 cm; on the "
+                  f"`{PAIR[0]}` tracks): " + "; ".join(
+                      f"{lab} {sum(cue[k][1] for k in cue if k[1] == lab)} of {sum(cue[k][0] for k in cue if k[1] == lab)}"
+                      for lab in labels) + " agree ("
+                  + ", ".join(f"{k[0]} {lab_a}/{lab_n}" for k, (lab_n, lab_a) in cue.items() if k[1] == labels[0]) + f" at {labels[0]})."]
     a, b = PAIR
     lines += ["", f"## Per joint (3D cm, `{a}` -> `{b}`; above the 8 cm target in bold)", "",
               "| joint | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
@@ -166,14 +196,17 @@ def main(argv=None) -> int:
     lib_cfg = resolve_config(load_preset("table2-i"), cat)
     base = resolve_config(load_preset("recogpose"), cat)
     clips = clip_sets(args.cache, rates, valid=not args.no_valid)
-    results = {}
+    results, cue = {}, {}
     for clip in clips:
         cfg = with_library(base, lib_cfg, SimpleNamespace(library_clips=clip.library_clips), cat)
         for v, r in run_clip(runner, cfg, clip).items():
+            if v == "cue":
+                cue[(clip.name, clip.fps_label)] = r
+                continue
             results[(clip.name, clip.fps_label, v)] = r
         print(clip.name, clip.fps_label, " ".join(f"{v} {np.nanmean(results[(clip.name, clip.fps_label, v)][0].error_3d_cm):.2f}"
                                                   for v in VARIANTS), flush=True)
-    text = report(clips, results, cmd="python benchmarks/bench_accuracy.py " + " ".join(sys.argv[1:] if argv is None else argv),
+    text = report(clips, results, cue=cue, cmd="python benchmarks/bench_accuracy.py " + " ".join(sys.argv[1:] if argv is None else argv),
                   wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()))
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

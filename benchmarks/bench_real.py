@@ -146,7 +146,7 @@ CLIPS = [
     RealClip("sports2d_demo", Path("/work/shared/data/video/real/sports2d_demo.mp4"),
              "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
              "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
-             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470),
+             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470), presets=("recogpose", "recogpose-noside", "howe2008"),
              people_in_view="2, by eye on the frames (the walker; the man on the box, who flips off it at frame "
                             "184 and walks off right)"),
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
@@ -202,7 +202,8 @@ def prepare(clip: RealClip, cache: Path) -> Path:
     return out
 
 
-VARIANTS = {"recogpose-noside": 'extends = "recogpose"\n[chainer]\nside_cue = false\n'}
+VARIANTS = {"recogpose-noside": 'extends = "recogpose"\n[chainer]\nside_cue = false\n',
+            "recogpose-sidelegs": 'extends = "recogpose"\n[chainer]\nside_cue_arms = false\n'}
 """Runs that are a preset with one change (a name of ``--presets``): the TOML of each."""
 
 
@@ -1442,14 +1443,20 @@ def main(argv=None) -> int:
             if ref is not None:
                 agree = agreement(doc, ref, w, clip.scale)
                 lines += ["2D agreement with MediaPipe Pose (crops around the annotated walker, frames she is "
-                          "wholly in view; body heights = her annotated height):", "",
-                          "| frames compared | reference failures | mean | median | mean, left/right swap allowed | "
+                          "wholly in view; body heights = her annotated height; `recogpose-noside`: the preset with "
+                          "the depth-order side vote off, `[chainer] side_cue = false`):", "",
+                          "| preset | frames compared | reference failures | mean | median | mean, left/right swap allowed | "
                           "hips higher than the reference's (median) | best naming: as named / legs exchanged / arms "
-                          "exchanged / both |", "|---|---|---|---|---|---|---|",
-                          f"| {agree['n']} | {len(agree['failed'])} | {fmt(agree['strict_mean'], 3)} | "
-                          f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} | "
-                          + " / ".join(str(agree["sides"][k]) for k in ("none", "legs", "arms", "both")) + " |",
-                          ""]
+                          "exchanged / both | frames the side vote exchanged |", "|---|---|---|---|---|---|---|---|---|"]
+                for p in clip.presets:
+                    dp = doc if p == "recogpose" else read_track(runs[p].out)[0]
+                    a = agree if p == "recogpose" else agreement(dp, ref, w, clip.scale)
+                    n_ex = sum(1 for r in read_track(runs[p].out)[1] if r.get("side_exchanged") in ("1", "1.0"))
+                    lines.append(f"| {p} | {a['n']} | {len(a['failed'])} | {fmt(a['strict_mean'], 3)} | "
+                                 f"{fmt(a['strict_median'], 3)} | {fmt(a['mirror_mean'], 3)} | {fmt(a['hip_high'], 3)} | "
+                                 + " / ".join(str(a["sides"][k]) for k in ("none", "legs", "arms", "both"))
+                                 + f" | {n_ex} |")
+                lines.append("")
                 if args.suite is not None:
                     t0, c0 = time.perf_counter(), _cpu()
                     suite = suite_reference_stats(suite_reference(args.suite, args.reference_python, args.cache,
@@ -1498,7 +1505,8 @@ def main(argv=None) -> int:
                                      f"{fmt(es['agree'] / max(es['n'], 1), 2)} | {time.perf_counter() - t0:.0f} / "
                                      f"{_cpu() - c0:.0f} |")
                     lines.append("")
-        ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
+        ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets
+              if p not in VARIANTS}  # a variant's segmenter is its preset's
         lines += ["False foreground (fractions of the image; `empty`: frames "
                   f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
                   "moving people`: every frame, the foreground outside the boxes of the people who travel):", "",

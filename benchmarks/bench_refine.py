@@ -426,33 +426,8 @@ NOTES: list[str] = [
 
 # ----------------------------------------------------------------- the ceiling of side swaps
 _HE = {n: i for i, n in enumerate(HUMANEVA_JOINTS)}
-_LEGS = (("l_hip", "l_knee", "l_ankle"), ("r_hip", "r_knee", "r_ankle"))
-_ARMS = (("l_shoulder", "l_elbow", "l_wrist"), ("r_shoulder", "r_elbow", "r_wrist"))
 #: swap hypotheses of a track's 15 joints measured against the truth (the ceiling of swap repair)
 HYPOTHESES = ("legs", "arms", "legs + arms", "mirror")
-
-
-def _sagittal_swap(j3, j2, chains, axis):
-    """Exchange two limb chains, each mirrored through the vertical plane through the midpoint
-    of ``axis`` (two joint names) perpendicular to it (as the chainer's ``leg_swap``), on (F, 15, 3)
-    cm joints; the 2D joints (F, 15, 2) move by the image scale times the 3D change (the scale fitted
-    per frame from the track's own 2D against 3D)."""
-    a, b = _HE[axis[0]], _HE[axis[1]]
-    u = j3[:, a] - j3[:, b]
-    u[:, 1] = 0.0
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
-    c = 0.5 * (j3[:, a] + j3[:, b])
-    left, right = [[_HE[n] for n in ch] for ch in chains]
-    out3 = j3.copy()
-    for dst, src in ((left, right), (right, left)):
-        x = j3[:, src] - c[:, None]
-        out3[:, dst] = j3[:, src] - 2.0 * np.einsum("fla,fa->fl", x, u)[..., None] * u[:, None]
-    # image scale k (px per cm): 2D ~ p0 + k (x, -y)
-    xy = np.stack([j3[..., 0], -j3[..., 1]], axis=-1)
-    dx, d2 = xy - xy.mean(axis=1, keepdims=True), j2 - j2.mean(axis=1, keepdims=True)
-    k = np.einsum("fja,fja->f", dx, d2) / np.maximum(np.einsum("fja,fja->f", dx, dx), 1e-9)
-    dxy = np.stack([out3[..., 0] - j3[..., 0], -(out3[..., 1] - j3[..., 1])], axis=-1)
-    return out3, j2 + k[:, None, None] * dxy
 
 
 def _mirror(j3, j2):
@@ -466,9 +441,11 @@ def _mirror(j3, j2):
 def swap_hypotheses(track) -> dict:
     """Track copies with the sides exchanged per :data:`HYPOTHESES` (every valid frame)."""
     j3, j2 = np.nan_to_num(track.joints_3d), np.nan_to_num(track.joints_2d)
-    legs = _sagittal_swap(j3, j2, _LEGS, ("l_hip", "r_hip"))
-    arms = _sagittal_swap(j3, j2, _ARMS, ("l_shoulder", "r_shoulder"))
-    both = _sagittal_swap(*legs, _ARMS, ("l_shoulder", "r_shoulder"))
+    from recogpose_plugins.chaining._side_cue import exchange_sides
+
+    legs = exchange_sides(j3, j2, arms=False)
+    arms = exchange_sides(j3, j2, legs=False)
+    both = exchange_sides(j3, j2)
     out = {}
     for name, (a, b) in zip(HYPOTHESES, (legs, arms, both, _mirror(j3, j2))):
         ok = np.asarray(track.valid)[:, None, None]

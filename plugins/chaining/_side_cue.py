@@ -10,11 +10,13 @@ the far leg's does not (:func:`edge_order_score`).
 Per frame that verdict is weak (it agrees with the truth on about three rendered frames in
 four), so it is never acted on alone. :func:`side_vote` sums it over runs of frames and
 exchanges a run's sides only where the evidence against the track's naming exceeds
-``threshold``: a two-state exact programme over the gait half-cycles of each run of valid
+a threshold (``side_cue_threshold`` seconds of whole votes: successive frames see the same
+overlap, so the evidence is counted per time), and only where at least ``side_cue_agreement``
+of the votes' weight in the run is against (a confidence gate): a two-state exact programme over the gait half-cycles of each run of valid
 frames (the state may change only where the legs cross in the image, where an exchange moves
 no joint far), each half-cycle's cost the sum of its frames' votes, each change of state
-``threshold / 2``, the run's ends held at the track's own naming. So a run is exchanged when
-the sum of its votes is below ``-threshold``, and a chain the image does not contradict is
+half the threshold, the run's ends held at the track's own naming. So a run is exchanged when
+the sum of its votes is below minus the threshold, and a chain the image does not contradict is
 kept, whatever the view (front and back views show no overlap to judge).
 
 The exchange (:func:`exchange_sides`) mirrors the legs (and with ``arms`` the arms, which
@@ -55,14 +57,20 @@ class SideCueParams(StageParams):
         "false = the paper's chain",
     )
     side_cue_threshold: float = Field(
-        3.0, ge=0, le=1e6,
-        description="evidence a run needs to be exchanged: the sum over its frames of the per-frame votes (each in "
-        "[-1, 1], the edge contrast over side_cue_saturation)",
+        0.35, ge=0, le=1e6,
+        description="evidence a run needs to be exchanged, in seconds of whole votes: the sum over its frames of the "
+        "per-frame votes (each in [-1, 1], the edge contrast over side_cue_saturation) over the frame rate (successive "
+        "frames see the same overlap, so evidence is counted per time, not per frame)",
     )
     side_cue_saturation: float = Field(
         0.1, gt=0, le=1,
         description="relative edge contrast (near outline against far, over their sum) at which one frame's vote is "
         "whole",
+    )
+    side_cue_agreement: float = Field(
+        0.8, ge=0, le=1,
+        description="share of an exchanged run's vote weight that must be against the track's sides, or the run is "
+        "kept (the confidence gate)",
     )
     side_cue_arms: bool = Field(
         True, description="exchange the arms with the legs (they swing against the legs, so they go wrong together)")
@@ -217,8 +225,12 @@ def edge_order_score(sample: EdgeSample, legs: np.ndarray, *, half_width: float 
 
 
 def near_far(joints_3d: np.ndarray) -> np.ndarray:
-    """Per frame, whether the left hip is the nearer one (z toward the camera), (F,) bool."""
-    return joints_3d[:, LEG["l"][0], 2] > joints_3d[:, LEG["r"][0], 2]
+    """Per frame, whether the left leg is the nearer one where the legs overlap, (F,) bool: its knee
+    and ankle (the overlap's joints) nearer the camera on average (z toward the camera). In
+    profile that is the leg on the nearer hip; seen from the front or back, the leg stepping
+    toward the camera."""
+    z = joints_3d[..., 2]
+    return z[:, list(LEG["l"][1:])].mean(1) > z[:, list(LEG["r"][1:])].mean(1)
 
 
 def _mirror(x: np.ndarray, centre: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -227,7 +239,8 @@ def _mirror(x: np.ndarray, centre: np.ndarray, u: np.ndarray) -> np.ndarray:
     return x - 2.0 * d[..., None] * u[:, None]
 
 
-def exchange_sides(joints_3d: np.ndarray, joints_2d: np.ndarray, *, arms: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def exchange_sides(joints_3d: np.ndarray, joints_2d: np.ndarray, *, arms: bool = True,
+                   legs: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Exchange the legs' (and arms') sides of poses.
 
     Each left limb takes the right one's configuration mirrored through the vertical plane
@@ -241,8 +254,8 @@ def exchange_sides(joints_3d: np.ndarray, joints_2d: np.ndarray, *, arms: bool =
         HumanEva joints, cm (y up).
     joints_2d : ndarray of shape (F, 15, 2)
         The same joints in pixels (y down).
-    arms : bool
-        Exchange the arms too.
+    arms, legs : bool
+        Exchange the arms, the legs.
 
     Returns
     -------
@@ -255,7 +268,7 @@ def exchange_sides(joints_3d: np.ndarray, joints_2d: np.ndarray, *, arms: bool =
     if j3.ndim != 3 or j3.shape[1:] != (n, 3) or j2.shape != j3.shape[:2] + (2,):
         raise ValueError(f"joints must have shapes (F, {n}, 3) and (F, {n}, 2), got {j3.shape} and {j2.shape}")
     out3 = j3.copy()
-    for limb in (LEG, ARM) if arms else (LEG,):
+    for limb in [x for x, on in ((LEG, legs), (ARM, arms)) if on]:
         left, right = list(limb["l"]), list(limb["r"])
         u = j3[:, left[0]] - j3[:, right[0]]
         u[:, 1] = 0.0
@@ -286,7 +299,8 @@ def crossing_starts(joints_2d: np.ndarray, valid: np.ndarray, frame_index: np.nd
     return start
 
 
-def side_vote(votes: np.ndarray, valid: np.ndarray, starts: np.ndarray, *, threshold: float) -> np.ndarray:
+def side_vote(votes: np.ndarray, valid: np.ndarray, starts: np.ndarray, *, threshold: float,
+              agreement: float = 0.0) -> np.ndarray:
     """Which frames to exchange (module docstring), (F,) bool.
 
     Parameters
@@ -300,12 +314,15 @@ def side_vote(votes: np.ndarray, valid: np.ndarray, starts: np.ndarray, *, thres
         a valid frame after an invalid one always starts a run.
     threshold : float
         Evidence (sum of votes against) a run needs to be exchanged (>= 0).
+    agreement : float
+        Share of the votes' weight (``sum |v|``) that must be against in each exchanged stretch
+        (consecutive exchanged frames), or it is kept; in [0, 1].
     """
     votes, valid, starts = np.asarray(votes, np.float64), np.asarray(valid, bool), np.asarray(starts, np.int64)
     if not (votes.shape == valid.shape == starts.shape and votes.ndim == 1):
         raise ValueError(f"votes, valid and starts must be (F,) alike, got {votes.shape}, {valid.shape}, {starts.shape}")
-    if threshold < 0:
-        raise ValueError(f"threshold must be >= 0, got {threshold}")
+    if threshold < 0 or not 0 <= agreement <= 1:
+        raise ValueError(f"threshold must be >= 0 and agreement in [0, 1], got {threshold}, {agreement}")
     out = np.zeros(len(votes), bool)
     first = np.flatnonzero(valid & ((starts == 2) | ~np.concatenate([[False], valid[:-1]])))
     for a in first:
@@ -313,6 +330,11 @@ def side_vote(votes: np.ndarray, valid: np.ndarray, starts: np.ndarray, *, thres
         while b < len(votes) and valid[b] and starts[b] != 2:
             b += 1
         out[a:b] = _vote_run(votes[a:b], starts[a:b] > 0, 0.5 * threshold)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], out.astype(np.int8), [0]])))
+    for a, b in zip(edges[0::2], edges[1::2]):  # each exchanged stretch: the confidence gate
+        w = np.abs(votes[a:b]).sum()
+        if w > 0 and -votes[a:b][votes[a:b] < 0].sum() < agreement * w:
+            out[a:b] = False
     return out
 
 
@@ -391,7 +413,8 @@ class SideVote:
         valid = np.asarray(track.valid, bool)
         votes = self.votes(track, to_working=to_working)
         starts = crossing_starts(np.asarray(track.joints_2d, np.float64), valid, np.asarray(track.frame_index))
-        ex = side_vote(votes, valid, starts, threshold=self.params.side_cue_threshold)
+        ex = side_vote(votes, valid, starts, threshold=self.params.side_cue_threshold * float(track.fps),
+                       agreement=self.params.side_cue_agreement)
         j3, j2 = np.array(track.joints_3d, np.float64), np.array(track.joints_2d, np.float64)
         if ex.any():
             n3, n2 = exchange_sides(j3[ex], j2[ex], arms=self.params.side_cue_arms)

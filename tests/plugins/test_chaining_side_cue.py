@@ -124,8 +124,14 @@ def test_side_vote_exchanges_only_runs_with_enough_evidence():
     s2[7] = 2
     ex2 = side_vote(np.where(valid2, -1.0, 0.0), valid2, s2, threshold=5.5)
     np.testing.assert_array_equal(ex2, [True] * 6 + [False] * 6)  # 6 against, 5 against
+    # the confidence gate: a stretch whose votes are not mostly against is kept
+    mixed = np.array([0.5] * 4 + [-1.0, -1.0, 1.0, -1.0] + [0.2] * 4)
+    assert side_vote(mixed, valid, starts, threshold=1.0, agreement=0.7).any()
+    assert not side_vote(mixed, valid, starts, threshold=1.0, agreement=0.8).any()
     with pytest.raises(ValueError):
         side_vote(votes, valid, starts, threshold=-1)
+    with pytest.raises(ValueError):
+        side_vote(votes, valid, starts, threshold=1.0, agreement=1.5)
 
 
 def test_crossing_starts():
@@ -142,7 +148,7 @@ def test_side_vote_repairs_a_track_whose_legs_are_named_the_wrong_way():
     phases = np.array([0.45, 0.3, -0.3, -0.45])  # the legs overlap partly (wholly: no outline to tell), and cross
     truth = np.stack([_pose(p) for p in phases])
     frames = [_image(_pose(p), near="r") for p in phases]  # the image's near leg: the track's right
-    params = SideCueParams(side_cue=True, side_cue_threshold=2.0)
+    params = SideCueParams(side_cue=True, side_cue_threshold=0.1)  # 3 whole votes at 30 fps
     for wrong in (True, False):
         j3 = truth.copy()
         if not wrong:  # the track named as drawn: its left leg where the drawn near (right) leg is
