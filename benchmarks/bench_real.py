@@ -1310,12 +1310,20 @@ NOTES = [
     "the swaps: it scores momentum only, and both hypotheses are smooth gaits. The flow where the legs overlap "
     "(`side_cue_study`) agrees with the reference on about 0.6 of the frames: too weak. The image edges where "
     "the legs cross (`edge_order_cue`, the table above) agree with the truth on about 0.75 of the rendered "
-    "frames on the true legs, as well with 0.02 body heights of noise on the joints, and with the reference "
-    "on 0.85 of the real clip's frames on the track's own legs: better, but not enough per frame to exchange "
-    "runs safely (a wrong exchange costs what a right one gains). It is not wired into the chain: the chainer "
-    "sees no image (its observations hold the mask, the boundary, the flow and the descriptors), so it needs "
-    "a hook in the pipeline (owned elsewhere) and then validation on the suite, the second set and the real "
-    "clip at 60, 30 and 25 fps before it can be turned on. The library's part/depth maps are right (the near "
+    "frames on the true legs, and with the reference on 0.85 of the real clip's frames on the track's own "
+    "legs: not enough per frame. *The depth-order side vote* (`side_cue`, on in `recogpose`; "
+    "plugins/chaining/_side_cue.py, docs/chaining.md) sums that cue over the gait half-cycles of each run of "
+    "valid frames and exchanges a stretch's legs and arms only on 0.35 s of whole votes against it, at least "
+    "0.8 of its vote weight against (the 2D agreement table: `recogpose` against `recogpose-noside`, the "
+    "same chain). Here it exchanges frames 81-145 (0.54 s of votes against, 0.85 of the weight): 2D "
+    "agreement 0.156 -> 0.101 body heights, the track named as the reference has it on 38 of 98 frames "
+    "instead of 2. Exchanging the legs alone (`recogpose-sidelegs`) gives 0.122: the arms go wrong with the "
+    "legs. Left: after the exchange the arms alone are still the other way on 34 frames (the track's shoulders "
+    "sit about 20 degrees off profile, so the mirrored arm is not the reference's other arm; and the "
+    "reference's arms are its weaker side, see above), and the chain's second wrong run (frames 159-185) "
+    "is cut into short runs by `partial` frames, each below the threshold. On the rendered suite and the "
+    "second set the cue is at chance on the track's own legs (docs/bench/accuracy.md), and the threshold "
+    "and the gate are set where it exchanges nothing there. The library's part/depth maps are right (the near "
     "leg is drawn over the far one in 371 of 387 profile entries sampled, its depth nearer in 392 of 400: a "
     "one-off check, not in this script).", ""]
 
@@ -1487,8 +1495,8 @@ def main(argv=None) -> int:
                     sets = [args.suite] + list(args.second_set or []) if args.suite is not None else []
                     er = edge_cue_real(clip, video, runs["recogpose"], ref, args.cache)
                     lines += ["Which leg is in front, from the image edges where the legs cross (`edge_order_cue`: "
-                              "the near leg's outline runs on through the overlap, the far leg's does not; a study, "
-                              "not in the pipeline):", "",
+                              "the near leg's outline runs on through the overlap, the far leg's does not; the cue of "
+                              "the side vote, `side_cue`, per frame):", "",
                               "| set | legs | frames judged | agreeing | share | wall / CPU s |", "|---|---|---|---|---|---|",
                               f"| {clip.name} | the track's, against the reference's naming (frames it names clearly, "
                               f"0.02 body heights) | {er['n']} | {er['agree']} | {fmt(er['agree'] / max(er['n'], 1), 2)} | "
