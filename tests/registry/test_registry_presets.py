@@ -125,7 +125,7 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
     in the chainer's forward-travel prior, frame-rate normalization, leg-side repair, candidate blending and library
     velocity term, the
-    segmenter's shadow test, model refits, target selection and working resolution, the library's skeleton and clips,
+    depth-order side vote, the segmenter's shadow test, model refits, target selection and working resolution, the library's skeleton and clips,
     and the output's constant bone lengths; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
 
@@ -173,4 +173,9 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert (a["output"].pop("bone_lengths"), b["output"].pop("bone_lengths")) == ("constant", "as_chained")
         # the limb refinement after the chain
         assert (a.pop("refiner")["plugin"], b.pop("refiner")["plugin"]) == ("silhouette_fit", "none")
+        # the depth-order side vote after the refiner (its threshold and gate set in ours)
+        assert a["chainer"].pop("side_cue") is True and b["chainer"].pop("side_cue") is False
+        for key in ("side_cue_threshold", "side_cue_agreement"):
+            a["chainer"].pop(key)
+            b["chainer"].pop(key)
         assert a == b
