@@ -69,7 +69,8 @@ from recogpose_core.io import write_bytes_atomic, write_figure_atomic
 from recogpose_core.io import WorkingScale, read_video, video_info, working_shape
 from recogpose_registry._assemble import build_pipeline
 from recogpose_registry._catalog import load_catalog
-from recogpose_registry._config import load_preset, resolve_config
+from recogpose_registry._config import _resolve_extends, load_preset, loads_toml, parse_config, resolve_config
+from recogpose_plugins.chaining._side_cue import edge_order_score, edge_sample, polyline_nearest
 from recogpose_registry._tracking import run_people, run_tracking
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -145,7 +146,7 @@ CLIPS = [
     RealClip("sports2d_demo", Path("/work/shared/data/video/real/sports2d_demo.mp4"),
              "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
              "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
-             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470),
+             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470), presets=("recogpose", "recogpose-noside", "howe2008"),
              people_in_view="2, by eye on the frames (the walker; the man on the box, who flips off it at frame "
                             "184 and walks off right)"),
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
@@ -201,15 +202,29 @@ def prepare(clip: RealClip, cache: Path) -> Path:
     return out
 
 
+VARIANTS = {"recogpose-noside": 'extends = "recogpose"\n[chainer]\nside_cue = false\n',
+            "recogpose-sidelegs": 'extends = "recogpose"\n[chainer]\nside_cue_arms = false\n'}
+"""Runs that are a preset with one change (a name of ``--presets``): the TOML of each."""
+
+
+def _config(preset: str):
+    if preset not in VARIANTS:
+        return load_preset(preset)
+    data = loads_toml(VARIANTS[preset], source=f"variant {preset}")
+    data = _resolve_extends(data, source=f"variant {preset}", base_dir=None, chain=(f"variant:{preset}",),
+                            default_parent=None)
+    return parse_config(data, source=f"variant {preset}")
+
+
 def pipeline(preset: str):
     catalog = load_catalog()
-    cfg = resolve_config(load_preset(preset), catalog)
+    cfg = resolve_config(_config(preset), catalog)
     return build_pipeline(cfg, catalog)
 
 
 def preset_config(preset: str):
-    """The preset's resolved config (what :func:`pipeline` builds)."""
-    return resolve_config(load_preset(preset), load_catalog())
+    """The preset's (or variant's) resolved config (what :func:`pipeline` builds)."""
+    return resolve_config(_config(preset), load_catalog())
 
 
 _DIGESTS: dict = {}
@@ -757,18 +772,6 @@ def sides_sheet(clip: RealClip, doc, ref: dict, frames: list, path: Path) -> Pat
     return _write_sheet(tiles, path, cols=4)
 
 
-def _polyline_nearest(P: np.ndarray, pts: np.ndarray):
-    """Distance (n,) of points (n, 2) to a polyline (m, 2), the nearest segment (n,) and its parameter (n,)."""
-    best, seg, par = np.full(len(pts), np.inf), np.zeros(len(pts), np.int64), np.zeros(len(pts))
-    for k in range(len(P) - 1):
-        a, ab = P[k], P[k + 1] - P[k]
-        t = np.clip(((pts - a) @ ab) / max(float(ab @ ab), 1e-9), 0.0, 1.0)
-        d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1)
-        m = d < best
-        best[m], seg[m], par[m] = d[m], k, t[m]
-    return best, seg, par
-
-
 def side_cue_study(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path) -> dict:
     """Whether the optical flow where the two legs overlap tells which leg is in front.
 
@@ -807,8 +810,8 @@ def side_cue_study(clip: RealClip, video: Path, run: Run, ref: dict, cache: Path
         m = masks[i].mask
         ys, xs = np.nonzero(m)
         pts = np.stack([xs, ys], 1).astype(float)
-        dn, sn, tn = _polyline_nearest(a1[leg[near]], pts)
-        dfar, sf, tf = _polyline_nearest(a1[leg[far]], pts)
+        dn, sn, tn = polyline_nearest(a1[leg[near]], pts)
+        dfar, sf, tf = polyline_nearest(a1[leg[far]], pts)
         ov = (dn < 0.09 * length) & (dfar < 0.09 * length) & (np.linalg.norm(pts - a1[leg[near]][0], axis=1) > 0.25 * length)
         if ov.sum() < 10:
             continue
@@ -1123,66 +1126,13 @@ def suite_target_check(roots: list, cache: Path) -> list[str]:
     return lines + [""]
 
 
-def edge_order_cue(grey: np.ndarray, mask: np.ndarray, legs: np.ndarray, height: float, *,
-                   half_width: float = 0.035, tolerance_px: int = 2) -> tuple[float, int] | None:
-    """Which of two legs is in front, from the image edges where they cross (a study; not in the pipeline).
-
-    The near leg hides the far one where their image bands overlap, so the near leg's outline
-    (its two side lines, ``half_width`` body heights from its hip-knee-ankle line) runs on
-    through the overlap as an image edge, and the far leg's does not. Along each leg's side
-    lines inside the other leg's band (and the mask, away from the hips), the image gradient
-    across the line (the largest within ``tolerance_px`` along the normal) is averaged.
-
-    Parameters
-    ----------
-    grey : (H, W) float image; mask : (H, W) bool silhouette
-    legs : (2, 3, 2) the two legs' hip, knee and ankle in pixels
-    height : body height, px
-
-    Returns
-    -------
-    (score, samples) or None
-        score > 0: leg 0 in front; None where the legs' bands do not overlap enough (10 samples each).
-    """
-    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
-    h, w = grey.shape
-    hw = half_width * height
-    length = float(np.linalg.norm(legs[0, 1] - legs[0, 0]) + np.linalg.norm(legs[0, 2] - legs[0, 1]))
-    means, counts = [], []
-    for a in (0, 1):
-        b = 1 - a
-        vals = []
-        for k in range(2):
-            p, q = legs[a, k], legs[a, k + 1]
-            d = q - p
-            n_len = float(np.linalg.norm(d))
-            if n_len < 2:
-                continue
-            t = np.linspace(0.0, 1.0, int(n_len) + 1)
-            nrm = np.array([-d[1], d[0]]) / n_len
-            for side in (-1.0, 1.0):
-                pts = p[None] + t[:, None] * d[None] + side * hw * nrm[None]
-                dist, _, _ = _polyline_nearest(legs[b], pts)
-                away = np.linalg.norm(pts - legs[a, 0], axis=1) > 0.25 * length
-                xi, yi = np.round(pts[:, 0]).astype(int), np.round(pts[:, 1]).astype(int)
-                inside = (xi >= tolerance_px) & (xi < w - tolerance_px) & (yi >= tolerance_px) & (yi < h - tolerance_px)
-                keep = (dist < hw) & away & inside
-                keep[inside] &= mask[yi[inside], xi[inside]]
-                if not keep.any():
-                    continue
-                best = np.zeros(int(keep.sum()))
-                for o in range(-tolerance_px, tolerance_px + 1):
-                    x = np.clip(np.round(pts[keep, 0] + o * nrm[0]).astype(int), 0, w - 1)
-                    y = np.clip(np.round(pts[keep, 1] + o * nrm[1]).astype(int), 0, h - 1)
-                    best = np.maximum(best, np.abs(gx[y, x] * nrm[0] + gy[y, x] * nrm[1]))
-                vals.append(best)
-        v = np.concatenate(vals) if vals else np.zeros(0)
-        means.append(float(v.mean()) if len(v) else 0.0)
-        counts.append(len(v))
-    if min(counts) < 10:
-        return None
-    return means[0] - means[1], min(counts)
+def edge_order_cue(grey: np.ndarray, mask: np.ndarray, legs: np.ndarray, height: float) -> tuple[float, int] | None:
+    """Which of two legs is in front, from the image edges where they cross
+    (:func:`~recogpose_plugins.chaining._side_cue.edge_order_score`, the pipeline's side vote's
+    cue) with the body height given: (score, samples) or None; score > 0: leg 0 in front."""
+    sample = edge_sample(grey, mask)
+    r = None if sample is None else edge_order_score(dataclasses.replace(sample, height=float(height)), legs)
+    return None if r is None else (r[0], r[2])
 
 
 def edge_cue_suite(roots: list, *, step: int = 2, noise: float = 0.0, seed: int = 0) -> dict:
@@ -1221,8 +1171,8 @@ def edge_cue_suite(roots: list, *, step: int = 2, noise: float = 0.0, seed: int 
                 yy, xx = np.nonzero(m)
                 pts = np.stack([xx, yy], 1).astype(float)
                 tl = gt.joints_2d[i][leg_j].astype(float)
-                d0, _, _ = _polyline_nearest(tl[0], pts)
-                d1, _, _ = _polyline_nearest(tl[1], pts)
+                d0, _, _ = polyline_nearest(tl[0], pts)
+                d1, _, _ = polyline_nearest(tl[1], pts)
                 ov = (d0 < 0.035 * hh) & (d1 < 0.035 * hh)
                 pv = part[yy[ov], xx[ov]]
                 nl, nr = int(np.isin(pv, lparts).sum()), int(np.isin(pv, rparts).sum())
@@ -1360,12 +1310,21 @@ NOTES = [
     "the swaps: it scores momentum only, and both hypotheses are smooth gaits. The flow where the legs overlap "
     "(`side_cue_study`) agrees with the reference on about 0.6 of the frames: too weak. The image edges where "
     "the legs cross (`edge_order_cue`, the table above) agree with the truth on about 0.75 of the rendered "
-    "frames on the true legs, as well with 0.02 body heights of noise on the joints, and with the reference "
-    "on 0.85 of the real clip's frames on the track's own legs: better, but not enough per frame to exchange "
-    "runs safely (a wrong exchange costs what a right one gains). It is not wired into the chain: the chainer "
-    "sees no image (its observations hold the mask, the boundary, the flow and the descriptors), so it needs "
-    "a hook in the pipeline (owned elsewhere) and then validation on the suite, the second set and the real "
-    "clip at 60, 30 and 25 fps before it can be turned on. The library's part/depth maps are right (the near "
+    "frames on the true legs, and with the reference on 0.85 of the real clip's frames on the track's own "
+    "legs before the vote (the page before this one; the table above now scores the voted track: 0.57): not "
+    "enough per frame. *The depth-order side vote* (`side_cue`, on in `recogpose`; "
+    "plugins/chaining/_side_cue.py, docs/chaining.md) sums that cue over the gait half-cycles of each run of "
+    "valid frames and exchanges a stretch's legs and arms only on 0.35 s of whole votes against it, at least "
+    "0.8 of its vote weight against (the 2D agreement table: `recogpose` against `recogpose-noside`, the "
+    "same chain). Here it exchanges frames 81-145 (0.54 s of votes against, 0.85 of the weight): 2D "
+    "agreement 0.156 -> 0.101 body heights, the track named as the reference has it on 38 of 98 frames "
+    "instead of 2. Exchanging the legs alone (`recogpose-sidelegs`) gives 0.122: the arms go wrong with the "
+    "legs. Left: after the exchange the arms alone are still the other way on 34 frames (the track's shoulders "
+    "sit about 20 degrees off profile, so the mirrored arm is not the reference's other arm; and the "
+    "reference's arms are its weaker side, see above), and the chain's second wrong run (frames 159-185) "
+    "is cut into short runs by `partial` frames, each below the threshold. On the rendered suite and the "
+    "second set the cue is at chance on the track's own legs (docs/bench/accuracy.md), and the threshold "
+    "and the gate are set where it exchanges nothing there. The library's part/depth maps are right (the near "
     "leg is drawn over the far one in 371 of 387 profile entries sampled, its depth nearer in 392 of 400: a "
     "one-off check, not in this script).", ""]
 
@@ -1493,14 +1452,20 @@ def main(argv=None) -> int:
             if ref is not None:
                 agree = agreement(doc, ref, w, clip.scale)
                 lines += ["2D agreement with MediaPipe Pose (crops around the annotated walker, frames she is "
-                          "wholly in view; body heights = her annotated height):", "",
-                          "| frames compared | reference failures | mean | median | mean, left/right swap allowed | "
+                          "wholly in view; body heights = her annotated height; `recogpose-noside`: the preset with "
+                          "the depth-order side vote off, `[chainer] side_cue = false`):", "",
+                          "| preset | frames compared | reference failures | mean | median | mean, left/right swap allowed | "
                           "hips higher than the reference's (median) | best naming: as named / legs exchanged / arms "
-                          "exchanged / both |", "|---|---|---|---|---|---|---|",
-                          f"| {agree['n']} | {len(agree['failed'])} | {fmt(agree['strict_mean'], 3)} | "
-                          f"{fmt(agree['strict_median'], 3)} | {fmt(agree['mirror_mean'], 3)} | {fmt(agree['hip_high'], 3)} | "
-                          + " / ".join(str(agree["sides"][k]) for k in ("none", "legs", "arms", "both")) + " |",
-                          ""]
+                          "exchanged / both | frames the side vote exchanged |", "|---|---|---|---|---|---|---|---|---|"]
+                for p in clip.presets:
+                    dp = doc if p == "recogpose" else read_track(runs[p].out)[0]
+                    a = agree if p == "recogpose" else agreement(dp, ref, w, clip.scale)
+                    n_ex = sum(1 for r in read_track(runs[p].out)[1] if r.get("side_exchanged") in ("1", "1.0"))
+                    lines.append(f"| {p} | {a['n']} | {len(a['failed'])} | {fmt(a['strict_mean'], 3)} | "
+                                 f"{fmt(a['strict_median'], 3)} | {fmt(a['mirror_mean'], 3)} | {fmt(a['hip_high'], 3)} | "
+                                 + " / ".join(str(a["sides"][k]) for k in ("none", "legs", "arms", "both"))
+                                 + f" | {n_ex} |")
+                lines.append("")
                 if args.suite is not None:
                     t0, c0 = time.perf_counter(), _cpu()
                     suite = suite_reference_stats(suite_reference(args.suite, args.reference_python, args.cache,
@@ -1531,8 +1496,8 @@ def main(argv=None) -> int:
                     sets = [args.suite] + list(args.second_set or []) if args.suite is not None else []
                     er = edge_cue_real(clip, video, runs["recogpose"], ref, args.cache)
                     lines += ["Which leg is in front, from the image edges where the legs cross (`edge_order_cue`: "
-                              "the near leg's outline runs on through the overlap, the far leg's does not; a study, "
-                              "not in the pipeline):", "",
+                              "the near leg's outline runs on through the overlap, the far leg's does not; the cue of "
+                              "the side vote, `side_cue`, per frame):", "",
                               "| set | legs | frames judged | agreeing | share | wall / CPU s |", "|---|---|---|---|---|---|",
                               f"| {clip.name} | the track's, against the reference's naming (frames it names clearly, "
                               f"0.02 body heights) | {er['n']} | {er['agree']} | {fmt(er['agree'] / max(er['n'], 1), 2)} | "
@@ -1549,7 +1514,8 @@ def main(argv=None) -> int:
                                      f"{fmt(es['agree'] / max(es['n'], 1), 2)} | {time.perf_counter() - t0:.0f} / "
                                      f"{_cpu() - c0:.0f} |")
                     lines.append("")
-        ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets}
+        ff = {p: false_foreground(clip, video, p, args.cache, rerun=args.rerun) for p in clip.presets
+              if p not in VARIANTS}  # a variant's segmenter is its preset's
         lines += ["False foreground (fractions of the image; `empty`: frames "
                   f"{clip.empty_frames} with nobody in view, the region {clip.exclude_box} left out; `outside "
                   "moving people`: every frame, the foreground outside the boxes of the people who travel):", "",

@@ -99,7 +99,7 @@ VARIANTS = {
 }
 #: the variant whose tracks the swap ceiling is measured on
 CEILING_OF = "recogpose"
-CAPTURE_VERSION = "2"  # bump when the chainer's or the refiner's observe() changes what it keeps
+CAPTURE_VERSION = "3"  # bump when the chainer's or the refiner's observe() changes what it keeps
 
 
 @dataclass
@@ -111,14 +111,25 @@ class Clip:
 
 
 class _Recorder:
-    """A chainer stand-in that keeps the pools and observations it is given."""
+    """A chainer stand-in that keeps the pools and observations it is given (and the side vote's samples)."""
 
     def __init__(self, chainer):
         self.chainer = chainer
-        self.pools = self.kept = None
+        self.pools = self.kept = self.side = None
 
     def observe(self, observation):
         return self.chainer.observe(observation)
+
+    def stream(self, library, *, fps, lag_frames=None):
+        return None  # no stream: the pipeline hands chain() every pool at the end
+
+    def side_vote(self):
+        """The side vote's recorder: the edge samples of every person frame (the vote is applied per variant)."""
+        from recogpose_plugins.chaining._side_cue import SideCueParams, SideVote
+
+        self.side = SideVote(SideCueParams(side_cue=True))
+        self.side.apply = lambda track, **kw: track
+        return self.side
 
     def chain(self, pools, kept, library, *, fps):
         self.pools, self.kept = list(pools), list(kept)
@@ -167,10 +178,22 @@ def capture(runner: Runner, cfg, clip: Clip):
     track_frames(read_video(gt.video_path), stages, lib, fps=info.fps,
                  background=read_video(bg) if bg.is_file() else None)
     data = {"pools": rec.pools, "kept": rec.kept, "refine_kept": rrec.kept, "fps": float(info.fps),
+            "side_samples": dict(rec.side.samples),
             "front_cpu_s": time.process_time() - c0}
     path.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(path, pickle.dumps(data))
     return data, lib, gt
+
+
+def with_side_vote(track, params: dict, samples: dict):
+    """The track after the side vote of the chainer ``params`` (unchanged when ``side_cue`` is off)."""
+    from recogpose_plugins.chaining._side_cue import SideCueParams, SideVote
+
+    vote = SideVote.of(SideCueParams(**{k: v for k, v in params.items() if k in SideCueParams.model_fields}))
+    if vote is None:
+        return track
+    vote.samples = dict(samples)
+    return vote.apply(track)
 
 
 @dataclass
@@ -403,33 +426,8 @@ NOTES: list[str] = [
 
 # ----------------------------------------------------------------- the ceiling of side swaps
 _HE = {n: i for i, n in enumerate(HUMANEVA_JOINTS)}
-_LEGS = (("l_hip", "l_knee", "l_ankle"), ("r_hip", "r_knee", "r_ankle"))
-_ARMS = (("l_shoulder", "l_elbow", "l_wrist"), ("r_shoulder", "r_elbow", "r_wrist"))
 #: swap hypotheses of a track's 15 joints measured against the truth (the ceiling of swap repair)
 HYPOTHESES = ("legs", "arms", "legs + arms", "mirror")
-
-
-def _sagittal_swap(j3, j2, chains, axis):
-    """Exchange two limb chains, each mirrored through the vertical plane through the midpoint
-    of ``axis`` (two joint names) perpendicular to it (as the chainer's ``leg_swap``), on (F, 15, 3)
-    cm joints; the 2D joints (F, 15, 2) move by the image scale times the 3D change (the scale fitted
-    per frame from the track's own 2D against 3D)."""
-    a, b = _HE[axis[0]], _HE[axis[1]]
-    u = j3[:, a] - j3[:, b]
-    u[:, 1] = 0.0
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
-    c = 0.5 * (j3[:, a] + j3[:, b])
-    left, right = [[_HE[n] for n in ch] for ch in chains]
-    out3 = j3.copy()
-    for dst, src in ((left, right), (right, left)):
-        x = j3[:, src] - c[:, None]
-        out3[:, dst] = j3[:, src] - 2.0 * np.einsum("fla,fa->fl", x, u)[..., None] * u[:, None]
-    # image scale k (px per cm): 2D ~ p0 + k (x, -y)
-    xy = np.stack([j3[..., 0], -j3[..., 1]], axis=-1)
-    dx, d2 = xy - xy.mean(axis=1, keepdims=True), j2 - j2.mean(axis=1, keepdims=True)
-    k = np.einsum("fja,fja->f", dx, d2) / np.maximum(np.einsum("fja,fja->f", dx, dx), 1e-9)
-    dxy = np.stack([out3[..., 0] - j3[..., 0], -(out3[..., 1] - j3[..., 1])], axis=-1)
-    return out3, j2 + k[:, None, None] * dxy
 
 
 def _mirror(j3, j2):
@@ -443,9 +441,11 @@ def _mirror(j3, j2):
 def swap_hypotheses(track) -> dict:
     """Track copies with the sides exchanged per :data:`HYPOTHESES` (every valid frame)."""
     j3, j2 = np.nan_to_num(track.joints_3d), np.nan_to_num(track.joints_2d)
-    legs = _sagittal_swap(j3, j2, _LEGS, ("l_hip", "r_hip"))
-    arms = _sagittal_swap(j3, j2, _ARMS, ("l_shoulder", "r_shoulder"))
-    both = _sagittal_swap(*legs, _ARMS, ("l_shoulder", "r_shoulder"))
+    from recogpose_plugins.chaining._side_cue import exchange_sides
+
+    legs = exchange_sides(j3, j2, arms=False)
+    arms = exchange_sides(j3, j2, legs=False)
+    both = exchange_sides(j3, j2)
     out = {}
     for name, (a, b) in zip(HYPOTHESES, (legs, arms, both, _mirror(j3, j2))):
         ok = np.asarray(track.valid)[:, None, None]

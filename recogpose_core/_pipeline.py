@@ -371,6 +371,9 @@ def track_frames(
         new_rows = [refine_stream.push(row, refine_wait.pop(int(row.frame_index[0]), None)) for row in new_rows]
         timings["refine"] += time.perf_counter() - t
         new_rows = [to_original(row) for row in new_rows]
+        if side is not None:  # each decided row's vote, and its edge sample dropped: memory flat in the video's length
+            for row in new_rows:
+                side.vote_row(row, to_working=None if scale[0].identity else scale[0].to_working)
         if streaming:
             for row in new_rows:
                 on_row(row) if on_row is not None else None
@@ -402,6 +405,7 @@ def track_frames(
         return desc, pool
 
     seen = [0]  # frames the segmenter has handed out
+    side = getattr(stages.chainer, "side_vote", lambda: None)()  # the depth-order side vote (side_cue)
     keep_frames = front != "process" or on_mask is not None or checkpoint is not None
     pack = _pack_planes if front == "process" else (lambda x: x)
     # with a front process, features and retrieval run there too (they need only the frame's
@@ -458,8 +462,10 @@ def track_frames(
                     previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
+            # the side vote's edge sample is cut here, where the image is (not sent back to the tracking process)
+            edges = side.sample(frame.image, mask.mask) if side is not None and boundary is not None else None
             yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
-                   read_at.pop(frame.index, None), back)
+                   read_at.pop(frame.index, None), back, edges)
             prev = frame
             t0 = time.perf_counter()
 
@@ -495,7 +501,7 @@ def track_frames(
     else:
         items = front_items(scaled(frame_iter))
     with contextlib.closing(items):  # a stop anywhere here also stops a front process or thread
-        for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back in items:
+        for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back, edges in items:
             if front == "process":
                 mask, flow = _unpack_planes(mask), _unpack_planes(flow)
             if not scale:  # a front process found it
@@ -522,6 +528,8 @@ def track_frames(
                     desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
                     retrieved[1] += 1
                 obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
+                if edges is not None:
+                    side.add(mask.index, edges)
                 t = time.perf_counter()
                 refined = stages.refiner.observe(obs)
                 timings["refine"] += time.perf_counter() - t
@@ -593,6 +601,8 @@ def track_frames(
             timings["refine"] += time.perf_counter() - t
             t = time.perf_counter()
     timings["chain"] += time.perf_counter() - t
+    if side is not None:
+        raw = side.apply(raw, to_working=None if not scale or scale[0].identity else scale[0].to_working)
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)
     if stages.output is not None:  # subject proportions ([output], docs/formats.md)

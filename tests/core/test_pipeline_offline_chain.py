@@ -18,6 +18,14 @@ swap_repair = true
 blend_temperature = 1000.0
 blend_radius_cm = 12.0
 """,
+    # the depth-order side vote, which votes on each row as the chain decides it (from edge
+    # samples cut in the front half) against one vote over every sample at the end
+    "side": """
+[chainer]
+swap_repair = true
+side_cue = true
+side_cue_threshold = 0.1
+""",
     # and the limb refiner, which then refines row by row as the chain decides them
     "refined": """
 [chainer]
@@ -54,7 +62,7 @@ def test_offline_track_is_the_single_chain_over_all_pools(tmp_path, options):
     lib = PoseLibrary.open(tmp_path / "lib")
 
     runs = {}
-    for how in ("stream", "once"):
+    for how in ("stream", "once") + (("process",) if options == "side" else ()):
         pipe = build_pipeline(cfg, catalog)
         calls = {"chain": 0, "refine": 0}
         if how == "once":  # a chainer without a stream: chain() over every pool after the last frame, then refine()
@@ -71,9 +79,16 @@ def test_offline_track_is_the_single_chain_over_all_pools(tmp_path, options):
 
         counted(pipe.chainer, "chain")
         counted(pipe.refiner, "refine")
-        res = track_frames(read_video(video), pipe, lib, fps=15.0, front="off")
+        res = track_frames(read_video(video), pipe, lib, fps=15.0, front="process" if how == "process" else "off")
         write_track(tmp_path / f"{how}.json", res.track)
         runs[how] = (res, calls)
+    if options == "side":  # the vote ran, in line and with a front process alike
+        assert np.isfinite(runs["stream"][0].raw_track.diagnostics["side_vote"]).sum() > 5
+        p, q = runs.pop("process")[0].raw_track, runs["stream"][0].raw_track
+        for k in ("joints_3d", "joints_2d"):
+            assert getattr(p, k).tobytes() == getattr(q, k).tobytes(), k
+        for k in ("side_vote", "side_exchanged"):
+            np.testing.assert_array_equal(p.diagnostics[k], q.diagnostics[k])
     (a, calls_stream), (b, calls_once) = runs["stream"], runs["once"]
     assert calls_stream == {"chain": 0, "refine": 0} and calls_once == {"chain": 1, "refine": 1}
     if options == "refined":  # the refiner moved the chained joints
