@@ -124,7 +124,7 @@ def test_preset_assembles_with_the_installed_plugins(name, real_catalog):
 def test_recogpose_presets_are_the_paper_plus_the_additions():
     """`recogpose` (the default) and `recogpose-local` differ from howe2008 / howe2008-local only
     in the chainer's forward-travel prior, frame-rate normalization, leg-side repair, candidate blending and library
-    velocity term, the depth-order side vote, the retriever's global stride (`recogpose` only), the
+    velocity term, the retriever's global stride (`recogpose` only), the
     segmenter's shadow test, model refits, target selection and working resolution, the library's skeleton and clips,
     and the output's constant bone lengths; the paper presets keep them off."""
     from recogpose_registry import load_catalog, resolve_config
@@ -179,8 +179,8 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         # recogpose-local's retriever is the local one)
         if ours == "recogpose":
             assert (a["retriever"].pop("global_stride"), b["retriever"].pop("global_stride")) == (4, 1)
-        # the depth-order side vote after the refiner (its threshold and gate set in ours)
-        assert a["chainer"].pop("side_cue") is True and b["chainer"].pop("side_cue") is False
+        # the depth-order side vote is shipped off in both (opt-in; its threshold and gate written out in ours)
+        assert a["chainer"].pop("side_cue") is False and b["chainer"].pop("side_cue") is False
         for key in ("side_cue_threshold", "side_cue_agreement"):
             a["chainer"].pop(key)
             b["chainer"].pop(key)
