@@ -146,7 +146,7 @@ CLIPS = [
     RealClip("sports2d_demo", Path("/work/shared/data/video/real/sports2d_demo.mp4"),
              "Sports2D 0.8.34 demo clip (PyPI `Sports2D/Demo/demo.mp4`, repository davidpagnon/Sports2D)",
              "BSD-3-Clause, Copyright (c) 2022 perfanalytics", scale=0.5, walker=DEMO_WALKER,
-             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470), presets=("recogpose", "recogpose-noside", "howe2008"),
+             empty_frames=(0, 34), exclude_box=(480, 0, 740, 470), presets=("recogpose", "recogpose-side", "howe2008"),
              people_in_view="2, by eye on the frames (the walker; the man on the box, who flips off it at frame "
                             "184 and walks off right)"),
     RealClip("vtest", Path("/work/shared/data/video/vtest.avi"),
@@ -202,8 +202,8 @@ def prepare(clip: RealClip, cache: Path) -> Path:
     return out
 
 
-VARIANTS = {"recogpose-noside": 'extends = "recogpose"\n[chainer]\nside_cue = false\n',
-            "recogpose-sidelegs": 'extends = "recogpose"\n[chainer]\nside_cue_arms = false\n'}
+VARIANTS = {"recogpose-side": 'extends = "recogpose"\n[chainer]\nside_cue = true\n',
+            "recogpose-sidelegs": 'extends = "recogpose"\n[chainer]\nside_cue = true\nside_cue_arms = false\n'}
 """Runs that are a preset with one change (a name of ``--presets``): the TOML of each."""
 
 
@@ -1312,10 +1312,10 @@ NOTES = [
     "the legs cross (`edge_order_cue`, the table above) agree with the truth on about 0.75 of the rendered "
     "frames on the true legs, and with the reference on 0.85 of the real clip's frames on the track's own "
     "legs before the vote (the page before this one; the table above now scores the voted track: 0.57): not "
-    "enough per frame. *The depth-order side vote* (`side_cue`, on in `recogpose`; "
+    "enough per frame. *The depth-order side vote* (`side_cue`, opt-in, shipped off since it exchanged the held-out demo clip wrongly; "
     "plugins/chaining/_side_cue.py, docs/chaining.md) sums that cue over the gait half-cycles of each run of "
     "valid frames and exchanges a stretch's legs and arms only on 0.35 s of whole votes against it, at least "
-    "0.8 of its vote weight against (the 2D agreement table: `recogpose` against `recogpose-noside`, the "
+    "0.8 of its vote weight against (the 2D agreement table: `recogpose-side` against `recogpose`, the "
     "same chain). Here it exchanges frames 81-145 (0.54 s of votes against, 0.85 of the weight): 2D "
     "agreement 0.156 -> 0.101 body heights, the track named as the reference has it on 38 of 98 frames "
     "instead of 2. Exchanging the legs alone (`recogpose-sidelegs`) gives 0.122: the arms go wrong with the "
@@ -1452,8 +1452,8 @@ def main(argv=None) -> int:
             if ref is not None:
                 agree = agreement(doc, ref, w, clip.scale)
                 lines += ["2D agreement with MediaPipe Pose (crops around the annotated walker, frames she is "
-                          "wholly in view; body heights = her annotated height; `recogpose-noside`: the preset with "
-                          "the depth-order side vote off, `[chainer] side_cue = false`):", "",
+                          "wholly in view; body heights = her annotated height; `recogpose-side`: the preset with "
+                          "the depth-order side vote on, `[chainer] side_cue = true`):", "",
                           "| preset | frames compared | reference failures | mean | median | mean, left/right swap allowed | "
                           "hips higher than the reference's (median) | best naming: as named / legs exchanged / arms "
                           "exchanged / both | frames the side vote exchanged |", "|---|---|---|---|---|---|---|---|---|"]
