@@ -335,6 +335,10 @@ def track_frames(
     def working(fr: Frame) -> Frame:
         return WorkingScale(fr.shape, working_shape(fr.shape, max_pixels)).frame(fr)
 
+    def to_working():
+        """The map of joints_2d from the original pixels back to the working ones (None: the same)."""
+        return None if not scale or scale[0].identity else scale[0].to_working
+
     def to_original(track: PoseTrack) -> PoseTrack:
         if not scale or scale[0].identity:
             return track
@@ -373,7 +377,7 @@ def track_frames(
         new_rows = [to_original(row) for row in new_rows]
         if side is not None:  # each decided row's vote, and its edge sample dropped: memory flat in the video's length
             for row in new_rows:
-                side.vote_row(row, to_working=None if scale[0].identity else scale[0].to_working)
+                side.vote_row(row, to_working=to_working())
         if streaming:
             for row in new_rows:
                 on_row(row) if on_row is not None else None
@@ -490,17 +494,14 @@ def track_frames(
             send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
         items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
                                   send=send, receive=receive)
-        try:
-            _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
-        except BaseException:  # a stop before the items are read
-            items.close()
-            raise
-        background = None  # the process has its copy
     elif front == "thread":
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
         items = front_items(scaled(frame_iter))
     with contextlib.closing(items):  # a stop anywhere here also stops a front process or thread
+        if front == "process":
+            background = None  # the process has its copy
+            _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
         for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back, edges in items:
             if front == "process":
                 mask, flow = _unpack_planes(mask), _unpack_planes(flow)
@@ -602,7 +603,7 @@ def track_frames(
             t = time.perf_counter()
     timings["chain"] += time.perf_counter() - t
     if side is not None:
-        raw = side.apply(raw, to_working=None if not scale or scale[0].identity else scale[0].to_working)
+        raw = side.apply(raw, to_working=to_working())
     t = time.perf_counter()
     smooth = stages.smoother.smooth(raw)
     if stages.output is not None:  # subject proportions ([output], docs/formats.md)
