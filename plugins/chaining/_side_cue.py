@@ -38,6 +38,8 @@ from pydantic import Field
 
 from recogpose_core import HUMANEVA_JOINTS, StageParams
 
+from ._swaps import exchange_limbs
+
 __all__ = ["EdgeSample", "SideCueParams", "SideVote", "edge_order_score", "edge_sample", "exchange_sides",
            "polyline_nearest", "side_vote"]
 
@@ -233,12 +235,6 @@ def near_far(joints_3d: np.ndarray) -> np.ndarray:
     return z[:, list(LEG["l"][1:])].mean(1) > z[:, list(LEG["r"][1:])].mean(1)
 
 
-def _mirror(x: np.ndarray, centre: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Points (F, L, 3) mirrored through the planes through centre (F, 3) with unit normals u (F, 3)."""
-    d = np.einsum("fla,fa->fl", x - centre[:, None], u)
-    return x - 2.0 * d[..., None] * u[:, None]
-
-
 def exchange_sides(joints_3d: np.ndarray, joints_2d: np.ndarray, *, arms: bool = True,
                    legs: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Exchange the legs' (and arms') sides of poses.
@@ -267,16 +263,7 @@ def exchange_sides(joints_3d: np.ndarray, joints_2d: np.ndarray, *, arms: bool =
     n = len(HUMANEVA_JOINTS)
     if j3.ndim != 3 or j3.shape[1:] != (n, 3) or j2.shape != j3.shape[:2] + (2,):
         raise ValueError(f"joints must have shapes (F, {n}, 3) and (F, {n}, 2), got {j3.shape} and {j2.shape}")
-    out3 = j3.copy()
-    for limb in [x for x, on in ((LEG, legs), (ARM, arms)) if on]:
-        left, right = list(limb["l"]), list(limb["r"])
-        u = j3[:, left[0]] - j3[:, right[0]]
-        u[:, 1] = 0.0
-        norm = np.linalg.norm(u, axis=1, keepdims=True)
-        u = np.divide(u, norm, out=np.zeros_like(u), where=norm > 1e-9)
-        centre = 0.5 * (j3[:, left[0]] + j3[:, right[0]])
-        out3[:, left] = _mirror(j3[:, right], centre, u)
-        out3[:, right] = _mirror(j3[:, left], centre, u)
+    out3 = exchange_limbs(j3, [(limb["l"], limb["r"]) for limb, on in ((LEG, legs), (ARM, arms)) if on])
     # orthographic: j2 = t + s (x, -y); s per frame by least squares over all joints
     q = np.stack([j3[..., 0], -j3[..., 1]], axis=-1)
     qc, pc = q - q.mean(1, keepdims=True), j2 - j2.mean(1, keepdims=True)

@@ -42,7 +42,7 @@ from recogpose_core.chain import OnlineViterbi2, viterbi2
 
 from ._leg_order import leg_order_cost
 
-__all__ = ["LEFT_LEG", "RIGHT_LEG", "leg_swap", "repair_leg_swaps", "SwapRepair", "SwapStream"]
+__all__ = ["LEFT_LEG", "RIGHT_LEG", "leg_swap", "exchange_limbs", "repair_leg_swaps", "SwapRepair", "SwapStream"]
 
 LEFT_LEG = tuple(CANONICAL_JOINTS.index(j) for j in ("l_hip", "l_knee", "l_ankle", "l_toe"))
 RIGHT_LEG = tuple(CANONICAL_JOINTS.index(j) for j in ("r_hip", "r_knee", "r_ankle", "r_toe"))
@@ -81,20 +81,44 @@ def leg_swap(joints: np.ndarray) -> np.ndarray:
     j = np.asarray(joints, dtype=np.float64)
     if j.ndim < 2 or j.shape[-2:] != (len(CANONICAL_JOINTS), 3):
         raise ValueError(f"joints must have shape (..., {len(CANONICAL_JOINTS)}, 3), got {j.shape}")
-    lh, rh = j[..., LEFT_LEG[0], :], j[..., RIGHT_LEG[0], :]
-    u = lh - rh
-    u[..., 1] = 0.0  # the sagittal plane is vertical
-    norm = np.linalg.norm(u, axis=-1, keepdims=True)
-    u = np.divide(u, norm, out=np.zeros_like(u), where=norm > 1e-9)
-    centre = 0.5 * (lh + rh)
+    return exchange_limbs(j, [(LEFT_LEG, RIGHT_LEG)])
 
-    def mirror(x):  # x: (..., L, 3)
-        d = np.einsum("...la,...a->...l", x - centre[..., None, :], u)
-        return x - 2.0 * d[..., None] * u[..., None, :]
 
+def exchange_limbs(joints: np.ndarray, limbs) -> np.ndarray:
+    """Each left limb given the right one's configuration mirrored through the sagittal plane of
+    its roots, and vice versa: the vertical plane through the middle of the two roots,
+    perpendicular to the horizontal axis between them.
+
+    Parameters
+    ----------
+    joints : ndarray of shape (..., J, 3), float64
+        Joints, y up.
+    limbs : sequence of (left, right)
+        Joint indices of each limb pair, the root first (hip, shoulder); each pair mirrored in
+        its own roots' plane, all from ``joints`` as given.
+
+    Returns
+    -------
+    ndarray of shape (..., J, 3)
+        A new array; the joints of no limb unchanged.
+    """
+    j = joints
     out = j.copy()
-    out[..., list(LEFT_LEG), :] = mirror(j[..., list(RIGHT_LEG), :])
-    out[..., list(RIGHT_LEG), :] = mirror(j[..., list(LEFT_LEG), :])
+    for left, right in limbs:
+        left, right = list(left), list(right)
+        lr, rr = j[..., left[0], :], j[..., right[0], :]
+        u = lr - rr
+        u[..., 1] = 0.0  # the sagittal plane is vertical
+        norm = np.linalg.norm(u, axis=-1, keepdims=True)
+        u = np.divide(u, norm, out=np.zeros_like(u), where=norm > 1e-9)
+        centre = 0.5 * (lr + rr)
+
+        def mirror(x):  # x: (..., L, 3)
+            d = np.einsum("...la,...a->...l", x - centre[..., None, :], u)
+            return x - 2.0 * d[..., None] * u[..., None, :]
+
+        out[..., left, :] = mirror(j[..., right, :])
+        out[..., right, :] = mirror(j[..., left, :])
     return out
 
 
