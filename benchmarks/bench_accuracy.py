@@ -108,9 +108,9 @@ def side_cue_truth(track, gt, samples, *, margin_cm: float = 2.0) -> tuple[int, 
     ok = np.asarray(track.valid)
     j3, j2 = np.array(track.joints_3d), np.array(track.joints_2d)
     j3[ok], j2[ok] = exchange_sides(j3[ok], j2[ok])
-    keep, ex = np.full(len(ok), np.nan), np.full(len(ok), np.nan)
-    keep[ok] = evaluate(track, gt).error_3d_cm
-    ex[ok] = evaluate(replace(track, joints_3d=j3, joints_2d=j2), gt).error_3d_cm
+    # per frame, NaN where the track is not valid (a target rule may leave frames out)
+    keep = evaluate(track, gt).error_3d_cm
+    ex = evaluate(replace(track, joints_3d=j3, joints_2d=j2), gt).error_3d_cm
     right, wrong = keep < ex - margin_cm, ex < keep - margin_cm
     judged = (v != 0) & (right | wrong)
     return int(judged.sum()), int((judged & (((v > 0) & right) | ((v < 0) & wrong))).sum())

@@ -68,6 +68,7 @@ from recogpose_core.io import read_video, video_info  # noqa: E402
 from recogpose_core.synth import library_clips_for, load_ground_truth  # noqa: E402
 from recogpose_core.synth import suite_entry  # noqa: E402
 from recogpose_registry._assemble import build_pipeline  # noqa: E402
+from recogpose_registry._tracking import target_selector  # noqa: E402
 from recogpose_registry._config import StageTable, load_preset, resolve_config  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -99,7 +100,7 @@ VARIANTS = {
 }
 #: the variant whose tracks the swap ceiling is measured on
 CEILING_OF = "recogpose"
-CAPTURE_VERSION = "3"  # bump when the chainer's or the refiner's observe() changes what it keeps
+CAPTURE_VERSION = "4"  # bump when the chainer's or the refiner's observe() changes what it keeps (4: the run's target rule)
 
 
 @dataclass
@@ -175,8 +176,9 @@ def capture(runner: Runner, cfg, clip: Clip):
     bg = clip.directory / "background.mp4"
     info = video_info(gt.video_path)
     c0 = time.process_time()
+    # the segmenter's target rule, as `recogpose track` applies it (None: the paper's whole mask)
     track_frames(read_video(gt.video_path), stages, lib, fps=info.fps,
-                 background=read_video(bg) if bg.is_file() else None)
+                 background=read_video(bg) if bg.is_file() else None, target=target_selector(pipe, fps=info.fps))
     data = {"pools": rec.pools, "kept": rec.kept, "refine_kept": rrec.kept, "fps": float(info.fps),
             "side_samples": dict(rec.side.samples),
             "front_cpu_s": time.process_time() - c0}
