@@ -250,7 +250,6 @@ def run_one(job: dict) -> dict:
     from recogpose_core.io import video_info
     from recogpose_registry._assemble import build_pipeline
     from recogpose_registry._library_cache import cached_library
-    from recogpose_registry._tracking import target_selector
 
     if "chain_blas_threads" in job:  # the spread experiment: the former unlimited BLAS threads
         from recogpose_core import _blas
@@ -270,10 +269,10 @@ def run_one(job: dict) -> dict:
     c1, w1 = time.process_time(), time.perf_counter()
     k1 = children_cpu_s()
     done_at: list[float] = []  # when the tracking process finished each frame's per-frame work
-    # the segmenter's target rule, as `recogpose track` applies it (its cost is in "other")
+    # no target rule (the paper's whole mask): the looped clip's person jumps back at every loop,
+    # which the default rule counts as another person (frames invalid from the second loop on)
     res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"),
-                       retrieval=job.get("retrieval", "front"), progress=lambda _: done_at.append(time.perf_counter()),
-                       target=target_selector(pipe, fps=fps))
+                       retrieval=job.get("retrieval", "front"), progress=lambda _: done_at.append(time.perf_counter()))
     main_cpu, front_cpu = time.process_time() - c1, children_cpu_s() - k1
     cpu, wall = main_cpu + front_cpu, time.perf_counter() - w1
     timeline = {"stages": meter.span(w1), "frames_done": [done_at[0] - w1, done_at[-1] - w1] if done_at else None,
