@@ -40,11 +40,16 @@ REPO = Path(__file__).resolve().parents[1]
 #: variant -> {stage table: params over the preset's}
 VARIANTS: dict[str, dict[str, dict]] = {
     "no side cue": {"chainer": {"side_cue": False}},
-    "side cue, legs only": {"chainer": {"side_cue_arms": False}},
+    "side cue, lines": {"chainer": {"side_cue": True, "side_cue_model": "lines"}},
+    "side cue, fitted": {"chainer": {"side_cue": True, "side_cue_model": "fitted"}},
+    "side cue, orientation": {"chainer": {"side_cue": True, "side_cue_model": "orientation"}},
     "recogpose": {},
 }
 #: the per-joint and per-clip tables compare these two
 PAIR = ("no side cue", "recogpose")
+#: ceilings (not params): the ``PAIR[0]`` track after the refiner with each frame's, or each gait
+#: half-cycle's, limb sides chosen by the truth (:func:`truth_sides`), then smoothed
+CEILINGS = {"truth sides, per frame": "frame", "truth sides, per half-cycle": "half-cycle"}
 
 
 def clip_sets(cache: Path, rates, *, valid: bool) -> list[Clip]:
@@ -88,12 +93,59 @@ def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
         raw = rcls(rcls.Params(**params["refiner"])).refine(chain, data["refine_kept"], lib, fps=data["fps"])
         if name == PAIR[0]:
             out["cue"] = side_cue_truth(raw, gt, data["side_samples"])
+            for cname, per in CEILINGS.items():
+                c1 = time.process_time()
+                scls = cat.get("smoother", cfg.smoother.plugin)
+                track = scls(scls.Params(**params["smoother"])).smooth(truth_sides(raw, gt, per=per))
+                out[cname] = (evaluate(track, gt), joint_errors_2d_of(track, gt), time.process_time() - c1)
         if params["chainer"].get("side_cue", False):  # the pipeline's side vote, after the refiner
             raw = with_side_vote(raw, params["chainer"], data["side_samples"])
         scls = cat.get("smoother", cfg.smoother.plugin)
         track = scls(scls.Params(**params["smoother"])).smooth(raw)
         out[name] = (evaluate(track, gt), joint_errors_2d_of(track, gt), chain_cpu + time.process_time() - c0)
     return out
+
+
+def truth_sides(track, gt, *, per: str = "frame"):
+    """The track with its limb sides (legs and arms together, ``exchange_sides``) chosen by the
+    truth: per frame, or per unit of the side vote (the gait half-cycles between the ankles'
+    crossings in the image, of each run of valid frames: ``crossing_starts``), the naming with
+    the smaller 3D error (summed over the unit). A ceiling of any side cue, not a method.
+
+    Parameters
+    ----------
+    track : PoseTrack
+    gt : GroundTruth
+    per : {"frame", "half-cycle"}
+
+    Returns
+    -------
+    PoseTrack
+        With diagnostics ``side_exchanged`` (1 on exchanged frames, NaN on invalid ones).
+    """
+    from recogpose_plugins.chaining._side_cue import crossing_starts, exchange_sides
+
+    if per not in ("frame", "half-cycle"):
+        raise ValueError(f"per must be 'frame' or 'half-cycle', got {per!r}")
+    ok = np.asarray(track.valid, bool)
+    j3, j2 = np.array(track.joints_3d, np.float64), np.array(track.joints_2d, np.float64)
+    x3, x2 = j3.copy(), j2.copy()
+    x3[ok], x2[ok] = exchange_sides(j3[ok], j2[ok])
+    fi = np.asarray(track.frame_index)
+    keep = np.nan_to_num(evaluate(track, gt).error_3d_cm[fi], nan=0.0)
+    ex = np.nan_to_num(evaluate(replace(track, joints_3d=x3, joints_2d=x2), gt).error_3d_cm[fi], nan=0.0)
+    if per == "frame":
+        swap = ok & (ex < keep)
+    else:
+        starts = crossing_starts(j2, ok, np.asarray(track.frame_index))
+        bounds = np.concatenate([np.flatnonzero((starts > 0) | ~ok), [len(ok)]])
+        swap = np.zeros(len(ok), bool)
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            swap[a:b] = ok[a:b] & (ex[a:b].sum() < keep[a:b].sum())
+    j3[swap], j2[swap] = x3[swap], x2[swap]
+    diag = dict(track.diagnostics)
+    diag["side_exchanged"] = np.where(ok, swap.astype(np.float64), np.nan)
+    return replace(track, joints_3d=j3, joints_2d=j2, diagnostics=diag)
 
 
 def side_cue_truth(track, gt, samples, *, margin_cm: float = 2.0) -> tuple[int, int]:
@@ -116,6 +168,27 @@ def side_cue_truth(track, gt, samples, *, margin_cm: float = 2.0) -> tuple[int, 
     return int(judged.sum()), int((judged & (((v > 0) & right) | ((v < 0) & wrong))).sum())
 
 
+def demo_ceilings(folder: Path) -> list[str]:
+    """The side ceilings of one ``recogpose demo`` output folder: its track (``track.json``, after
+    the smoother) against its clip's truth (``clip/``), as tracked and with the sides chosen by the
+    truth (:func:`truth_sides`, here after the smoother). Table rows."""
+    from recogpose_core import read_track
+    from recogpose_core.synth import load_ground_truth
+
+    track, gt = read_track(folder / "track.json"), load_ground_truth(folder / "clip")
+    rows = []
+    for name, t in (("as tracked", track), *((c, truth_sides(track, gt, per=p)) for c, p in CEILINGS.items())):
+        ev = evaluate(t, gt)
+        e3, e2 = ev.error_3d_cm[ev.valid], ev.error_2d_px[ev.valid]
+        pj = ev.per_joint_3d_cm
+        ank = [pj[HUMANEVA_JOINTS.index(j)] for j in ("l_ankle", "r_ankle")]
+        wri = [pj[HUMANEVA_JOINTS.index(j)] for j in ("l_wrist", "r_wrist")]
+        n_ex = int(np.nansum(t.diagnostics.get("side_exchanged", np.zeros(1))))
+        rows.append(f"| {folder.name} | {name} | {e3.size} | {e3.mean():.2f} | {e2.mean():.1f} | {100 * np.mean(e3 > 10):.1f}% | "
+                    f"{min(ank):.1f}-{max(ank):.1f} | {min(wri):.1f}-{max(wri):.1f} | {n_ex} |")
+    return rows
+
+
 def _pooled(results, keys):
     e3 = np.concatenate([results[k][0].error_3d_cm for k in keys])
     e2 = np.concatenate([results[k][0].error_2d_px for k in keys])
@@ -134,7 +207,7 @@ def report(clips, results, *, cue=None, cmd: str, wall: float, cpu: float, load)
              "Front half of `recogpose` captured once per clip (`bench_refine.capture`, leave-one-clip-out "
              "library of the ten BVH clips, Table 2 I density, raster); per variant the chain, the refiner and "
              "the smoother re-run. Errors after smoothing, frames pooled. Variants: "
-             + "; ".join(f"`{v}` = " + (", ".join(f"[{t}] " + ", ".join(f"{k} = {x:g}" for k, x in p.items())
+             + "; ".join(f"`{v}` = " + (", ".join(f"[{t}] " + ", ".join(f"{k} = " + (f'"{x}"' if isinstance(x, str) else f"{x:g}") for k, x in p.items())
                                                    for t, p in over.items()) or "the preset as shipped")
                          for v, over in VARIANTS.items()) + ".", "",
              "## Pooled", "",
@@ -142,7 +215,7 @@ def report(clips, results, *, cue=None, cmd: str, wall: float, cpu: float, load)
              "|---|---|---|---|---|---|---|---|---|"]
     for lab in labels:
         cl = [c for c in clips if c.fps_label == lab]
-        for v in VARIANTS:
+        for v in [*VARIANTS, *CEILINGS]:
             keys = [(c.name, lab, v) for c in cl]
             e3, e2 = _pooled(results, keys)
             nfr = sum(results[k][0].n_frames for k in keys)
@@ -157,6 +230,17 @@ def report(clips, results, *, cue=None, cmd: str, wall: float, cpu: float, load)
                       f"{lab} {sum(cue[k][1] for k in cue if k[1] == lab)} of {sum(cue[k][0] for k in cue if k[1] == lab)}"
                       for lab in labels) + " agree ("
                   + ", ".join(f"{k[0]} {lab_a}/{lab_n}" for k, (lab_n, lab_a) in cue.items() if k[1] == labels[0]) + f" at {labels[0]})."]
+    lines += ["", f"## Side ceilings (the `{PAIR[0]}` track with its limb sides chosen by the truth, `truth_sides`)", "",
+              "| set | track | 3D mean cm | 2D px | > 10 cm | ankles cm | wrists cm |", "|---|---|---|---|---|---|---|"]
+    ends = [[HUMANEVA_JOINTS.index(f"{s}_{j}") for s in "lr"] for j in ("ankle", "wrist")]
+    for lab in labels:
+        cl = [c for c in clips if c.fps_label == lab]
+        for v in (PAIR[0], *CEILINGS):
+            keys = [(c.name, lab, v) for c in cl]
+            e3, e2 = _pooled(results, keys)
+            pj = _per_joint(results, keys)
+            lines.append(f"| {lab} | {v} | {e3.mean():.2f} | {e2.mean():.1f} | {100 * np.mean(e3 > 10):.1f}% | "
+                         + " | ".join(f"{pj[j].min():.1f}-{pj[j].max():.1f}" for j in ends) + " |")
     a, b = PAIR
     lines += ["", f"## Per joint (3D cm, `{a}` -> `{b}`; above the 8 cm target in bold)", "",
               "| joint | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
@@ -188,7 +272,15 @@ def main(argv=None) -> int:
     ap.add_argument("--rates", default="60,30,25", help="frame rates of the suite copies, comma-separated")
     ap.add_argument("--no-valid", action="store_true", help="skip the second set's clips")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "accuracy.md")
+    ap.add_argument("--demo", type=Path, nargs="+", default=None, metavar="DIR",
+                    help="only the side ceilings of these `recogpose demo` output folders (demo_ceilings), printed")
     args = ap.parse_args(argv)
+    if args.demo:
+        print("| output | track | frames | 3D mean cm | 2D px | > 10 cm | ankles cm | wrists cm | frames exchanged |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for d in args.demo:
+            print("\n".join(demo_ceilings(d)))
+        return 0
     t0, c0, load0 = time.time(), time.process_time(), os.getloadavg()
     rates = [int(r) for r in args.rates.split(",") if r.strip()]
     runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=False)

@@ -202,7 +202,9 @@ def prepare(clip: RealClip, cache: Path) -> Path:
     return out
 
 
-VARIANTS = {"recogpose-side": 'extends = "recogpose"\n[chainer]\nside_cue = true\n',
+VARIANTS = {"recogpose-side": 'extends = "recogpose"\n[chainer]\nside_cue = true\nside_cue_model = "lines"\n',
+            "recogpose-sidefit": 'extends = "recogpose"\n[chainer]\nside_cue = true\nside_cue_model = "fitted"\n',
+            "recogpose-noside": 'extends = "recogpose"\n[chainer]\nside_cue = false\n',
             "recogpose-sidelegs": 'extends = "recogpose"\n[chainer]\nside_cue = true\nside_cue_arms = false\n'}
 """Runs that are a preset with one change (a name of ``--presets``): the TOML of each."""
 

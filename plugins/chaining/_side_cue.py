@@ -31,6 +31,7 @@ the image gradients in the lower part of the silhouette's box, a few tens of KB)
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -76,6 +77,13 @@ class SideCueParams(StageParams):
     )
     side_cue_arms: bool = Field(
         True, description="exchange the arms with the legs (they swing against the legs, so they go wrong together)")
+    side_cue_model: Literal["lines", "fitted", "orientation"] = Field(
+        "lines",
+        description="per-frame cue: 'lines' = the gradient across each leg's side lines inside the other's band "
+        "(edge_order_score, half-width 0.035 body heights); 'fitted' = the same with the legs' half-width fitted to "
+        "the silhouette per frame; 'orientation' = the gradient's orientation where the legs cross, across the near "
+        "leg's axis or the far one's (plugins/chaining/_side_edges.py)",
+    )
 
 
 @dataclass(frozen=True)
@@ -389,8 +397,22 @@ class SideVote:
         """One frame's vote in [-1, 1] (0: no verdict) from its (J, 3) and working-pixel (J, 2) joints."""
         left_near = near_far(joints_3d[None])[0]
         near, far = ("l", "r") if left_near else ("r", "l")
-        r = edge_order_score(sample, np.stack([joints_2d[list(LEG[near])], joints_2d[list(LEG[far])]]))
-        return 0.0 if r is None else float(np.clip(r[1] / self.params.side_cue_saturation, -1.0, 1.0))
+        legs = np.stack([joints_2d[list(LEG[near])], joints_2d[list(LEG[far])]])
+        model = getattr(self.params, "side_cue_model", "lines")
+        if model == "orientation":
+            from ._side_edges import occlusion_orientation_score
+
+            r = occlusion_orientation_score(sample, legs)
+            rel = None if r is None else r[0]
+        else:
+            if model == "fitted":
+                from ._side_edges import fitted_half_width
+
+                r = edge_order_score(sample, legs, half_width=fitted_half_width(sample, legs)[0])
+            else:
+                r = edge_order_score(sample, legs)
+            rel = None if r is None else r[1]
+        return 0.0 if rel is None else float(np.clip(rel / self.params.side_cue_saturation, -1.0, 1.0))
 
     def vote_row(self, row, *, to_working=None) -> None:
         """Vote on a decided one-frame row now and drop its frame's sample (the same vote
