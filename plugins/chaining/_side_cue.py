@@ -398,20 +398,13 @@ class SideVote:
         left_near = near_far(joints_3d[None])[0]
         near, far = ("l", "r") if left_near else ("r", "l")
         legs = np.stack([joints_2d[list(LEG[near])], joints_2d[list(LEG[far])]])
-        model = getattr(self.params, "side_cue_model", "lines")
-        if model == "orientation":
-            from ._side_edges import occlusion_orientation_score
-
-            r = occlusion_orientation_score(sample, legs)
-            rel = None if r is None else r[0]
-        else:
-            if model == "fitted":
-                from ._side_edges import fitted_half_width
-
-                r = edge_order_score(sample, legs, half_width=fitted_half_width(sample, legs)[0])
-            else:
-                r = edge_order_score(sample, legs)
+        if getattr(self.params, "side_cue_model", "lines") == "lines":
+            r = edge_order_score(sample, legs)
             rel = None if r is None else r[1]
+        else:
+            from ._side_edges import model_cue  # the other cue models (it imports this module)
+
+            rel = model_cue(sample, legs, model=self.params.side_cue_model)
         return 0.0 if rel is None else float(np.clip(rel / self.params.side_cue_saturation, -1.0, 1.0))
 
     def vote_row(self, row, *, to_working=None) -> None:

@@ -25,9 +25,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ._side_cue import EdgeSample, polyline_nearest
+from ._side_cue import EdgeSample, edge_order_score, polyline_nearest
 
-__all__ = ["fitted_half_width", "occlusion_orientation_score", "segment_normals"]
+__all__ = ["fitted_half_width", "model_cue", "occlusion_orientation_score", "segment_normals"]
 
 #: half-widths :func:`fitted_half_width` tries, fractions of the silhouette height
 HALF_WIDTHS = tuple(np.round(np.linspace(0.02, 0.09, 15), 4))
@@ -175,3 +175,23 @@ def fitted_half_width(sample: EdgeSample, legs: np.ndarray, *, grid=HALF_WIDTHS,
         if iou > best:
             best, best_hw = iou, float(hw)
     return best_hw, best
+
+
+def model_cue(sample: EdgeSample, legs: np.ndarray, *, model: str) -> float | None:
+    """One frame's relative cue in [-1, 1] (> 0: leg 0 in front) under ``side_cue_model`` ``"fitted"``
+    or ``"orientation"``; None: no verdict.
+
+    Parameters
+    ----------
+    sample : EdgeSample
+    legs : ndarray of shape (2, 3, 2)
+        The near and the far leg's hip, knee and ankle, pixels of the frame.
+    model : {"fitted", "orientation"}
+    """
+    if model == "fitted":
+        r = edge_order_score(sample, legs, half_width=fitted_half_width(sample, legs)[0])
+        return None if r is None else r[1]
+    if model == "orientation":
+        r = occlusion_orientation_score(sample, legs)
+        return None if r is None else r[0]
+    raise ValueError(f"model must be 'fitted' or 'orientation', got {model!r}")
