@@ -143,3 +143,17 @@ def test_side_vote_params_pick_the_cue(model):
     assert vote._vote(s, j3, j2) > 0
     j3[:, 2] *= -1.0
     assert vote._vote(s, j3, j2) < 0
+
+
+def test_model_cue_is_the_models_score_and_refuses_an_unknown_model():
+    from recogpose_plugins.chaining._side_cue import edge_order_score
+    from recogpose_plugins.chaining._side_edges import model_cue
+
+    img, mask = _draw("b")
+    s = edge_sample(img, mask)
+    legs = np.stack([LEG_B, LEG_A])
+    assert model_cue(s, legs, model="orientation") == occlusion_orientation_score(s, legs)[0]
+    assert model_cue(s, legs, model="fitted") == edge_order_score(
+        s, legs, half_width=fitted_half_width(s, legs)[0])[1]
+    with pytest.raises(ValueError, match="model"):
+        model_cue(s, legs, model="lines")
