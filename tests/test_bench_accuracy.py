@@ -63,3 +63,39 @@ def test_accuracy_variants_are_valid_params_of_the_preset(variant):
         params = cls.Params(**{**stage.params, **over})
         assert {k: getattr(params, k) for k in over} == over
     assert set(bacc.PAIR) <= set(bacc.VARIANTS)
+
+
+def test_truth_sides_puts_back_the_exchanged_frames(tmp_path):
+    """The ideal track of a tiny clip with the limbs of three frames exchanged: chosen by the truth per
+    frame, those three frames are exchanged back (errors ~0 again) and no other; per half-cycle the
+    choice is per unit, never worse than as named."""
+    import numpy as np
+
+    from recogpose_core import PoseTrack, rotation_y
+    from recogpose_core._data import bundled_clip_path
+    from recogpose_core._metrics import evaluate, evaluation_rotation_deg
+    from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
+    from recogpose_plugins.chaining._side_cue import exchange_sides
+    from recogpose_plugins.motion import BvhSource
+
+    clip = BvhSource().read(bundled_clip_path("walk_02"))
+    synthesize_clip(clip, tmp_path, spec=SynthSpec(seed=11, duration_s=0.1, image_size=(160, 120), camera_yaw_deg=70.0,
+                                                   heading_deg=90.0, turn_radius_m=None))
+    gt = load_ground_truth(tmp_path)
+    rot = evaluation_rotation_deg(gt)
+    j3 = np.einsum("fji,fkj->fki", rotation_y(rot), gt.joints_3d - gt.joints_3d[:, :1])
+    n = len(gt)
+    wrong = np.zeros(n, bool)
+    wrong[2:5] = True
+    j2 = gt.joints_2d.copy()
+    j3[wrong], j2[wrong] = exchange_sides(j3[wrong], j2[wrong])
+    track = PoseTrack(fps=gt.fps, frame_index=np.arange(n), valid=np.ones(n, bool), joints_3d=j3, joints_2d=j2,
+                      facing_deg=gt.facing_deg - rot)
+    assert evaluate(track, gt).error_3d_cm[wrong].min() > 1.0
+    fixed = bacc.truth_sides(track, gt, per="frame")
+    np.testing.assert_array_equal(fixed.diagnostics["side_exchanged"], wrong.astype(float))
+    assert np.nanmax(evaluate(fixed, gt).error_3d_cm) < 1e-6
+    unit = evaluate(bacc.truth_sides(track, gt, per="half-cycle"), gt).error_3d_cm
+    assert np.nanmean(unit) <= np.nanmean(evaluate(track, gt).error_3d_cm) + 1e-9
+    with pytest.raises(ValueError, match="per"):
+        bacc.truth_sides(track, gt, per="run")
