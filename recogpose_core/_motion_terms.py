@@ -26,6 +26,7 @@ __all__ = [
     "rotation_log",
     "pair_velocities",
     "relative_rotations",
+    "relative_planes",
     "momentum_features",
     "momentum_cost",
     "momentum_cost_rows",
@@ -101,23 +102,28 @@ def _rotation_log_of(entry) -> np.ndarray:
     c -= 1.0
     c *= 0.5
     np.clip(c, -1.0, 1.0, out=c)
-    out = np.empty(c.shape + (3,))
-    np.subtract(entry(2, 1), entry(1, 2), out=out[..., 0])  # the skew part
-    np.subtract(entry(0, 2), entry(2, 0), out=out[..., 1])
-    np.subtract(entry(1, 0), entry(0, 1), out=out[..., 2])
+    skew = np.empty((3,) + c.shape)  # the skew part, one contiguous plane per component
+    np.subtract(entry(2, 1), entry(1, 2), out=skew[0])
+    np.subtract(entry(0, 2), entry(2, 0), out=skew[1])
+    np.subtract(entry(1, 0), entry(0, 1), out=skew[2])
     s = c * c
     np.subtract(1.0, s, out=s)
     np.maximum(s, 0.0, out=s)
     np.sqrt(s, out=s)  # sin(theta), theta in [0, pi]
     small = s < 1e-6
     theta = np.arccos(c)
-    if small.any():
-        factor = np.where(small, 0.5, theta / (2.0 * np.where(small, 1.0, s)))
-    else:
-        s *= 2.0
-        factor = np.divide(theta, s, out=theta)
-    for i in range(3):  # component by component (a broadcast factor would run in threes)
-        out[..., i] *= factor
+    # theta / (2 sin theta), 1/2 where sin theta is small (the same quotients, in place)
+    s *= 2.0
+    any_small = bool(small.any())
+    if any_small:
+        s[small] = 2.0
+    factor = np.divide(theta, s, out=theta)
+    if any_small:
+        factor[small] = 0.5
+    skew *= factor
+    out = np.empty(c.shape + (3,))
+    for i in range(3):  # into the (S..., 3) layout, component by component
+        out[..., i] = skew[i]
     # near pi the skew part vanishes: take the axis from the symmetric part
     near_pi = small & (c < 0)
     if np.any(near_pi):
@@ -160,20 +166,41 @@ def pair_velocities(prev: PartKinematics, cur: PartKinematics, *, prev_rows: np.
     """
     v = cur.com[None, :, :, :] - prev.com[:, None, :, :]
     rot_a = prev.rot if prev_rows is None else prev.rot[prev_rows]
-    ka, p = rot_a.shape[:2]
-    kb = cur.rot.shape[0]
-    # R_a^T R_b as in relative_rotations, its entries laid out as planes (i, j, p, a, b)
-    m = np.ascontiguousarray(_relative_product(rot_a, cur.rot).reshape(p, ka, 3, kb, 3).transpose(2, 4, 0, 1, 3))
+    m = relative_planes(rot_a, cur.rot)  # R_a^T R_b, its entries as planes (i, j, p, a, b)
     return v, _rotation_log_of(lambda i, j: m[i, j]).transpose(1, 2, 0, 3)
 
 
-def _relative_product(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
-    """``R_a^T R_b`` of every pair, part by part, as one batched BLAS call: (P, K_a * 3, K_b * 3)."""
-    ka, p = rot_a.shape[:2]
-    kb = rot_b.shape[0]
-    a = np.ascontiguousarray(rot_a.transpose(1, 0, 3, 2)).reshape(p, ka * 3, 3)  # (p, a*m, i)
-    b = np.ascontiguousarray(rot_b.transpose(1, 2, 0, 3)).reshape(p, 3, kb * 3)  # (p, i, b*n)
-    return np.matmul(a, b)
+def relative_planes(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
+    """``R_a^T R_b`` of every pair, part by part, laid out as one plane per matrix entry.
+
+    Entry ``(i, j)`` of every pair is one batched BLAS product over the parts,
+    ``(P, K_a, 3) @ (P, 3, K_b)`` of column ``i`` of the ``R_a`` and column ``j`` of the ``R_b``:
+    each value is the same three-term dot product of a general matrix product (``gemm``)
+    whatever the batch, so the planes come out directly instead of through a copy of the
+    interleaved product. A side of one candidate is padded to two (numpy would call a
+    matrix-vector kernel there, whose sums may round differently) and cut off again.
+
+    Parameters
+    ----------
+    rot_a : ndarray of shape (K_a, P, 3, 3)
+    rot_b : ndarray of shape (K_b, P, 3, 3)
+
+    Returns
+    -------
+    ndarray of shape (3, 3, P, K_a, K_b), float64
+        ``out[i, j, p, a, b] = (R_a[p]^T R_b[p])[i, j]``; C-contiguous unless a side was padded.
+    """
+    ka, kb = rot_a.shape[0], rot_b.shape[0]
+    if ka == 1 or kb == 1:
+        return relative_planes(np.concatenate([rot_a, rot_a[:1]]) if ka == 1 else rot_a,
+                               np.concatenate([rot_b, rot_b[:1]]) if kb == 1 else rot_b)[:, :, :, :ka, :kb]
+    a = np.ascontiguousarray(np.asarray(rot_a, np.float64).transpose(1, 3, 0, 2))  # (p, i, a, m)
+    b = np.ascontiguousarray(np.asarray(rot_b, np.float64).transpose(1, 2, 3, 0))  # (p, m, j, b)
+    out = np.empty((3, 3, a.shape[0], ka, kb))
+    for i in range(3):
+        for j in range(3):
+            np.matmul(a[:, i], b[:, :, j], out=out[i, j])
+    return out
 
 
 def relative_rotations(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
@@ -188,9 +215,7 @@ def relative_rotations(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
     -------
     ndarray of shape (K_a, K_b, P, 3, 3)
     """
-    ka, p = rot_a.shape[:2]
-    kb = rot_b.shape[0]
-    return _relative_product(rot_a, rot_b).reshape(p, ka, 3, kb, 3).transpose(1, 3, 0, 2, 4)
+    return relative_planes(rot_a, rot_b).transpose(3, 4, 2, 0, 1)
 
 
 def momentum_features(v, w, *, masses, inertia_sqrt) -> np.ndarray:
@@ -254,7 +279,7 @@ def momentum_cost(into_mid: np.ndarray, out_of_mid: np.ndarray, *, factors: tupl
     aa = np.einsum("ijd,ijd->ij", into_mid, into_mid)
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
     # batched BLAS over the middle candidate j: (j, i, D) @ (j, D, k) -> (j, i, k)
-    ab = np.matmul(np.ascontiguousarray(into_mid.transpose(1, 0, 2)), np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))
+    ab = _mid_products(into_mid.transpose(1, 0, 2), out_of_mid)
     return _widened_cost(aa.T, bb, ab, factors)
 
 
@@ -284,8 +309,18 @@ def momentum_cost_rows(into_mid: np.ndarray, out_of_mid: np.ndarray, rows: np.nd
     a = into_mid[rows.T, mid[:, None]]  # (j, m, D)
     aa = np.einsum("jmd,jmd->jm", a, a)
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
-    ab = np.matmul(a, np.ascontiguousarray(out_of_mid.transpose(0, 2, 1)))  # (j, m, k)
+    ab = _mid_products(a, out_of_mid)  # (j, m, k)
     return _widened_cost(aa, bb, ab, factors)
+
+
+def _mid_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b^T`` per middle candidate: ``a`` (j, m, D) and ``b`` (j, k, D) float32 -> (j, m, k), one
+    batched BLAS call on the operands as they lie in memory (strided views are passed to BLAS
+    with their leading dimension or transposed, not copied; the general product sums each dot
+    product in the same order either way). With one row (``m = 1``) numpy calls a matrix-vector
+    kernel, whose sums depend on the layout: ``b^T`` is then made contiguous, as it always was."""
+    bt = b.transpose(0, 2, 1)
+    return np.matmul(a, bt if a.shape[1] > 1 else np.ascontiguousarray(bt))
 
 
 def _widened_cost(aa_t: np.ndarray, bb: np.ndarray, ab: np.ndarray, factors) -> np.ndarray:

@@ -655,7 +655,8 @@ class _ChainModel:
         self.depth_maps = library.depth_lowres
         self.map_scale = float(library.lowres_scale)
         self.map_center = np.asarray(library.lowres_center, np.float64)
-        self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # see _candidate_rows; in order of use
+        self._rows: dict[int, int] = {}  # see _candidate_rows: candidate key -> slot, in order of use
+        self._kept: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the slots' joints, frames, com
         self.keep_rows = _KEEP_ROWS
         self._partners: dict[int, tuple[CandidatePool, np.ndarray | None]] = {}  # see mirror_partners
 
@@ -675,28 +676,40 @@ class _ChainModel:
         batch), so the rows of the last :attr:`keep_rows` candidates asked for are kept and only
         the others computed: successive pools share most of their candidates, and a frame's pool is
         asked for again when it is blended (after the chain's decision) and its chosen candidate on
-        the chosen path.
+        the chosen path. The kept rows live in three arrays of :attr:`keep_rows` slots (``_rows``:
+        candidate key -> slot, least recently used first), so a pool's rows are three gathers.
         """
         keys = (np.asarray(entries, np.int64) * 2 + np.asarray(mirrored, bool)).tolist()
-        kept = self._rows
-        new = sorted({k for k in keys if k not in kept})
+        slots = self._rows
+        distinct = set(keys)
+        if len(distinct) > self.keep_rows:  # more than are kept: made afresh (the same rows)
+            e = np.array(keys, np.int64)
+            joints = self.library.joints_camera(e // 2, (e % 2).astype(bool))
+            frames = self.body.part_frames(joints)
+            return (joints, frames, part_kinematics(frames, self.com_local).com) if stack else None
+        for k in keys:  # the ones asked for again: the last used at the end
+            if k in slots:
+                slots[k] = slots.pop(k)
+        new = sorted(k for k in distinct if k not in slots)
         if new:
             e = np.array(new, np.int64)
             joints = self.library.joints_camera(e // 2, (e % 2).astype(bool))
             frames = self.body.part_frames(joints)
             com = part_kinematics(frames, self.com_local).com
-            for i, k in enumerate(new):
-                kept[k] = (joints[i], frames[i], com[i])
-        rows = []
-        for k in keys:  # the last used at the end
-            r = kept.pop(k)
-            kept[k] = r
-            rows.append(r)
-        while len(kept) > self.keep_rows:
-            del kept[next(iter(kept))]
+            if self._kept is None or self._kept[0].shape[0] != self.keep_rows:
+                self._kept = tuple(np.empty((self.keep_rows,) + a.shape[1:], a.dtype) for a in (joints, frames, com))
+                slots.clear()
+            free = list(range(len(slots), self.keep_rows)) if len(slots) < self.keep_rows else []
+            while len(free) < len(new):  # the least recently used go (none of those asked for now)
+                free.append(slots.pop(next(iter(slots))))
+            at = np.array(free[:len(new)], np.int64)
+            for dst, src in zip(self._kept, (joints, frames, com)):
+                dst[at] = src
+            slots.update(zip(new, at.tolist()))
         if not stack:
             return None
-        return tuple(np.stack([r[i] for r in rows]) for i in range(3))
+        at = np.array([slots[k] for k in keys], np.int64)
+        return tuple(np.take(a, at, axis=0) for a in self._kept)
 
     def prefetch(self, pools) -> None:
         """Make the candidate rows of several pools in one batch (one body-model call instead of one
@@ -851,7 +864,7 @@ class _ChainModel:
         """Per frame, the travel prior's (unweighted) cost of every candidate, (K_f,) arrays."""
         costs = []
         for pool, a, u in zip(pools, *rates):
-            joints = self.library.joints_camera(pool.entries, pool.mirrored)
+            joints = self._candidate_rows(pool.entries, pool.mirrored)[0]  # kept for the pool's geometry
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
         return costs
 
