@@ -74,3 +74,67 @@ def test_momentum_features_and_cost_equal_the_plain_formulas_bit_for_bit():
     assert q.dtype == np.float64 and q.shape == (6, 4, 3) and q.flags.c_contiguous
     np.testing.assert_array_equal(q, _cost_plain(f1, f2))
     assert (q >= 0).all()
+
+
+def _interleaved_planes(a, b):
+    """The entries of ``R_a^T R_b`` from one general product of the interleaved (P, K_a * 3, K_b * 3)
+    layout, as planes (3, 3, P, K_a, K_b): the reference of ``relative_planes``."""
+    ka, p = a.shape[:2]
+    kb = b.shape[0]
+    prod = np.matmul(np.ascontiguousarray(a.transpose(1, 0, 3, 2)).reshape(p, ka * 3, 3),
+                     np.ascontiguousarray(b.transpose(1, 2, 0, 3)).reshape(p, 3, kb * 3))
+    return prod.reshape(p, ka, 3, kb, 3).transpose(2, 4, 0, 1, 3)
+
+
+def test_relative_planes_equal_the_interleaved_product_bit_for_bit():
+    from recogpose_core._motion_terms import relative_planes
+
+    p = 3
+    for seed, (ka, kb) in enumerate([(1, 1), (1, 6), (6, 1), (5, 7), (2, 2)]):
+        a = Rotation.random(ka * p, random_state=seed).as_matrix().reshape(ka, p, 3, 3)
+        b = Rotation.random(kb * p, random_state=seed + 10).as_matrix().reshape(kb, p, 3, 3)
+        got = relative_planes(a, b)
+        assert got.shape == (3, 3, p, ka, kb)
+        np.testing.assert_array_equal(got, _interleaved_planes(a, b))
+
+
+def _rotation_log_reference(r):
+    """Rotation vectors away from a half turn, the factor ``theta / (2 sin theta)`` taken with ``np.where``
+    (1/2 at small angles)."""
+    c = np.clip((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0) * 0.5, -1.0, 1.0)
+    skew = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    s = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+    small = s < 1e-6
+    factor = np.where(small, 0.5, np.arccos(c) / (2.0 * np.where(small, 1.0, s)))
+    return skew * factor[..., None]
+
+
+def test_rotation_log_equals_the_plain_formula_bit_for_bit():
+    r = Rotation.random(40, random_state=4).as_matrix().reshape(5, 8, 3, 3)
+    r[0, :3] = np.eye(3)  # the small-angle branch
+    r[1, 0] = Rotation.from_rotvec([1e-9, 0.0, 0.0]).as_matrix()
+    np.testing.assert_array_equal(rotation_log(r), _rotation_log_reference(r))
+    np.testing.assert_array_equal(rotation_log(r[2:]), _rotation_log_reference(r[2:]))  # no small angle at all
+
+
+def _triple_reference(a, out):
+    """``|a|^2 + |b|^2 - 2 a.b`` of the middle-candidate products with both operands copied contiguous
+    first; ``a`` (j, m, D), ``out`` (j, k, D) -> (m, j, k) float64."""
+    ab = np.matmul(np.ascontiguousarray(a), np.ascontiguousarray(out.transpose(0, 2, 1)))
+    q = np.einsum("jmd,jmd->jm", a, a)[:, :, None] + np.einsum("jkd,jkd->jk", out, out)[:, None, :]
+    q -= 2.0 * ab
+    return np.maximum(q, 0.0).transpose(1, 0, 2).astype(np.float64)
+
+
+def test_triple_products_on_strided_features_equal_the_contiguous_products_bit_for_bit():
+    from recogpose_core._motion_terms import momentum_cost_rows
+
+    rng = np.random.default_rng(5)
+    for ki, kj, kk in [(1, 1, 1), (1, 4, 6), (6, 4, 1), (5, 4, 6), (1, 1, 5)]:
+        into = rng.normal(size=(ki, kj, 12)).astype(np.float32)
+        out = rng.normal(size=(kj, kk, 12)).astype(np.float32)
+        np.testing.assert_array_equal(momentum_cost(into, out), _triple_reference(into.transpose(1, 0, 2), out))
+        for m in (ki, 1):  # every first candidate, and one (a matrix-vector product)
+            rows = np.tile(np.arange(m)[:, None], (1, kj))
+            want = _triple_reference(into[rows.T, np.arange(kj)[:, None]], out)
+            np.testing.assert_array_equal(momentum_cost_rows(into, out, rows), want)
