@@ -14,7 +14,8 @@ chain or the refiner is timed and checked in seconds:
 
 Times are CPU (``time.process_time``) of this process. ``--repeat N`` replays each clip N
 times and keeps each part's least CPU time (contention on a shared machine only adds time).
-``--stream`` also replays the streamed chain (``ChainStream``, no lag: the offline track).
+``--stream`` also replays the streamed chain (``ChainStream``, no lag: the offline track); with
+``--interleave`` its rows are refined as they are decided, as the tracking process does (``refine_stream``).
 ``--param KEY=VALUE`` sets a chainer param over the preset's (an approximation's A/B on the same pools);
 ``--gt NAME=CLIP_DIR`` prints the 3D error of the clip's refined and smoothed track against its ground truth.
 The load average (1 min) is printed before and after the replays.
@@ -75,9 +76,12 @@ def record(video: Path, preset: str, cache: Path, out: Path) -> int:
     return len(got["pools"])
 
 
-def replay(rec: dict, pipe, lib, *, stream: bool, refine: bool = True, profile: cProfile.Profile | None = None):
+def replay(rec: dict, pipe, lib, *, stream: bool, refine: bool = True, profile: cProfile.Profile | None = None,
+           interleave: bool = False):
     """The offline chain and the refiner (and the streamed chain) on the recorded inputs;
-    ``(raw track, refined track (the raw one without ``refine``), streamed track or None, CPU s by part)``."""
+    ``(raw track, refined track (the raw one without ``refine``), streamed track or None, CPU s by part)``.
+    With ``interleave`` (keyword-only) the streamed chain's rows are refined as they are decided, in the
+    tracking process's order (``track_frames``), and the two are timed apart (``chain_stream``, ``refine_stream``)."""
     fps, cpu = rec["fps"], {}
     if profile is not None:
         profile.enable()
@@ -94,12 +98,29 @@ def replay(rec: dict, pipe, lib, *, stream: bool, refine: bool = True, profile: 
         c = time.process_time()
         st = pipe.chainer.stream(lib, fps=fps)
         rows = []
-        for i, (pool, smp) in enumerate(zip(rec["pools"], rec["kept"])):
-            rows += st.push(pool, smp, index=i if pool is None else pool.index)
-        rows += st.close()
+        if not interleave:
+            for i, (pool, smp) in enumerate(zip(rec["pools"], rec["kept"])):
+                rows += st.push(pool, smp, index=i if pool is None else pool.index)
+            rows += st.close()
+        else:  # each decided row refined at once, as track_frames does between the chain's pushes
+            rs, waiting, spent = pipe.refiner.start(lib, fps=fps), {}, [0.0]
+
+            def refine_rows(new):
+                r = time.process_time()
+                for row in new:
+                    rs.push(row, waiting.pop(int(row.frame_index[0]), None))
+                spent[0] += time.process_time() - r
+                rows.extend(new)  # the chain's rows (the digest's)
+
+            for i, (pool, smp, rsmp) in enumerate(zip(rec["pools"], rec["kept"], rec["refine_kept"])):
+                index = i if pool is None else pool.index
+                waiting[index] = rsmp
+                refine_rows(st.push(pool, smp, index=index))
+            refine_rows(st.close())
+            cpu["refine_stream"] = spent[0]
         streamed = _Rows(np.concatenate([r.joints_3d for r in rows]),
                          {k: np.concatenate([np.asarray(r.diagnostics[k]) for r in rows]) for k in rows[0].diagnostics})
-        cpu["chain_stream"] = time.process_time() - c
+        cpu["chain_stream"] = time.process_time() - c - cpu.get("refine_stream", 0.0)
     if profile is not None:
         profile.disable()
     return raw, refined, streamed, cpu
@@ -139,6 +160,9 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", nargs="*", default=None, help="replay only these names")
     ap.add_argument("--record", action="store_true")
     ap.add_argument("--stream", action="store_true", help="also replay the streamed chain")
+    ap.add_argument("--interleave", action="store_true",
+                    help="with --stream: refine each streamed row as it is decided (the tracking process's order), "
+                         "timed apart as refine_stream")
     ap.add_argument("--frames", type=int, default=None,
                     help="replay only the first N frames of each clip (e.g. under valgrind --tool=callgrind)")
     ap.add_argument("--no-refine", action="store_true", help="replay the chain alone (no refiner)")
@@ -180,9 +204,11 @@ def main(argv=None) -> int:
             rec = pickle.load(fh)
         if args.frames is not None:
             rec = {**rec, **{k: rec[k][:args.frames] for k in ("pools", "kept", "refine_kept")}}
-        raw, refined, streamed, cpu = replay(rec, pipe, lib, stream=args.stream, refine=not args.no_refine, profile=prof)
+        raw, refined, streamed, cpu = replay(rec, pipe, lib, stream=args.stream, refine=not args.no_refine, profile=prof,
+                                             interleave=args.interleave)
         for _ in range(args.repeat - 1):
-            again = replay(rec, pipe, lib, stream=args.stream, refine=not args.no_refine, profile=prof)[3]
+            again = replay(rec, pipe, lib, stream=args.stream, refine=not args.no_refine, profile=prof,
+                           interleave=args.interleave)[3]
             cpu = {k: min(v, again[k]) for k, v in cpu.items()}
         n = len(rec["pools"])
         frames += n
