@@ -204,7 +204,7 @@ def relative_planes(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
 
 
 def relative_rotations(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
-    """``R_a^T R_b`` for every pair of candidates, part by part, as one batched BLAS call.
+    """``R_a^T R_b`` for every pair of candidates, part by part (the planes of :func:`relative_planes`).
 
     Parameters
     ----------
