@@ -152,6 +152,7 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     src = np.where(free, np.float64(delta_fg), 0.0)  # cost of foreground
     snk = np.where(free, delta.astype(np.float64), 0.0)  # cost of background
     ii, jj, ww = [], [], []
+    any_fg = bool(out.any())  # (usually none: then no edge to a fixed foreground pixel)
     diag = nu * diagonal_c
     # (p slice, q slice, capacity) for right, down, down-right, down-left neighbours
     pairs = (
@@ -172,9 +173,10 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
         # are never -0)
         sp, sq, kp, kq = src[ps], src[qs], snk[ps], snk[qs]
         np.add(sp, cap, out=sp, where=fp & fixed_bg[qs])
-        np.add(kp, cap, out=kp, where=fp & sure_fg[qs])
         np.add(sq, cap, out=sq, where=fq & fixed_bg[ps])
-        np.add(kq, cap, out=kq, where=fq & sure_fg[ps])
+        if any_fg:
+            np.add(kp, cap, out=kp, where=fp & sure_fg[qs])
+            np.add(kq, cap, out=kq, where=fq & sure_fg[ps])
     i = np.concatenate(ii)
     j = np.concatenate(jj)
     c = np.concatenate(ww)
@@ -226,6 +228,7 @@ def graph_cut(
     min_c: float = 1.0,
     roi_margin: int | None = 8,
     seed_window: int = 7,
+    window_delta=None,
 ) -> np.ndarray:
     """Minimizer of eq 6, cut only around the likely foreground (see module docstring).
 
@@ -244,6 +247,10 @@ def graph_cut(
         Dilation of the seeds in pixels; None cuts the full frame.
     seed_window : int
         Side of the square window of the seed test (odd; 1 keeps every pixel of S).
+    window_delta : callable ``(y0, y1, x0, x1) -> ndarray (y1 - y0, x1 - x0) float32``, optional
+        Delta of a window, for the windows that are cut; ``delta`` itself then needs to be
+        exact only where Delta or ``delta`` exceeds ``delta_fg`` (the seed test sees only
+        ``max(delta - delta_fg, 0)``). Default: the windows of ``delta``.
 
     Returns
     -------
@@ -252,9 +259,16 @@ def graph_cut(
     if delta.ndim != 2:
         raise ValueError(f"graph_cut: delta must be (H, W), got {delta.shape}")
     h, w = delta.shape
-    if roi_margin is None:
+    if window_delta is None:
+        def window_delta(y0, y1, x0, x1):
+            return delta[y0:y1, x0:x1]
+
+    def full():
         cr, cd = weights(0, h, 0, w)
-        return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+        return graph_cut_full(window_delta(0, h, 0, w), cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+
+    if roi_margin is None:
+        return full()
     excess = np.maximum(delta - np.float32(delta_fg), np.float32(0.0))
     out = np.zeros((h, w), bool)
     if not excess.any():
@@ -310,10 +324,10 @@ def graph_cut(
                 inside = cv2.dilate(big, kg).view(bool)
                 others = labels[y0:y1, x0:x1]
                 if np.any(inside & (others != 0) & (others != lab)):
-                    cr, cd = weights(0, h, 0, w)
-                    return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+                    return full()
             cr, cd = weights(y0, y1, x0, x1)
-            fg = _cut_region(delta[y0:y1, x0:x1], inside, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+            fg = _cut_region(window_delta(y0, y1, x0, x1), inside, cr, cd, delta_fg=delta_fg, nu=nu,
+                             diagonal_c=diagonal_c)
             # does the foreground touch the fixed region (the constraint may be active)?
             near_fixed = cv2.dilate((~inside).view(np.uint8), _RING).view(bool)
             if not np.any(fg & near_fixed):
@@ -322,6 +336,5 @@ def graph_cut(
             region = (y0, y1, x0, x1, inside.view(np.uint8))
             grow *= 2
         else:
-            cr, cd = weights(0, h, 0, w)
-            return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+            return full()
     return out

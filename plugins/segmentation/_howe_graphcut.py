@@ -280,7 +280,8 @@ class HoweGraphCut(DeviationSegmenter):
     name = "howe_graphcut"
     Params = HoweParams
 
-    def cut(self, fitted: FittedHSV, delta: np.ndarray, codes: np.ndarray, *, roi_margin="params") -> np.ndarray:
+    def cut(self, fitted: FittedHSV, delta: np.ndarray, codes: np.ndarray, *, roi_margin="params",
+            window_delta=None) -> np.ndarray:
         """Graph cut of eq 6 given Delta and the frame's HSV codes.
 
         Parameters
@@ -291,6 +292,8 @@ class HoweGraphCut(DeviationSegmenter):
             HSV codes of the frame; its value plane is the intensity I of the edge test.
         roi_margin : int or None, optional
             Overrides the param (None = full-frame cut).
+        window_delta : callable, optional
+            Delta of a window (see :func:`~._graphcut.graph_cut`).
 
         Returns
         -------
@@ -306,8 +309,22 @@ class HoweGraphCut(DeviationSegmenter):
         margin = p.roi_margin if roi_margin == "params" else roi_margin
         return graph_cut(
             delta, weights, delta_fg=p.delta_fg, nu=p.nu, diagonal_c=p.diagonal_c,
-            min_c=min(1.0, p.edge_c), roi_margin=margin, seed_window=p.seed_window,
+            min_c=min(1.0, p.edge_c), roi_margin=margin, seed_window=p.seed_window, window_delta=window_delta,
         )
 
     def _mask_codes(self, fitted: FittedHSV, codes: np.ndarray) -> np.ndarray:
-        return self.cut(fitted, self._deviation_codes(fitted, codes), codes)
+        """The graph cut of :meth:`_deviation_codes`, with the shadow test only where it can
+        change the mask (the same bits): at the pixels whose Delta exceeds Delta_FG (the seed
+        test sees no other), and over the windows the cut reads Delta in."""
+        shadow = fitted.shadow
+        if shadow is None:
+            return self.cut(fitted, fitted.terms.apply(codes), codes)
+        delta = fitted.terms.apply(codes)
+        delta[shadow.apply(codes, where=delta > np.float32(self.params.delta_fg))] = 0.0
+
+        def window_delta(y0, y1, x0, x1):
+            d = delta[y0:y1, x0:x1].copy()
+            d[shadow.apply(codes, box=(y0, y1, x0, x1))] = 0.0
+            return d
+
+        return self.cut(fitted, delta, codes, window_delta=window_delta)

@@ -148,45 +148,113 @@ class ShadowTest:
         lower[empty], upper[empty] = 1, 0
         return lower.clip(0, 255).astype(np.uint8), upper.clip(0, 255).astype(np.uint8)
 
-    def apply(self, codes: np.ndarray) -> np.ndarray:
+    def apply(self, codes: np.ndarray, *, box: tuple[int, int, int, int] | None = None,
+              where: np.ndarray | None = None) -> np.ndarray:
         """Shadow pixels of one frame's HSV codes (H, W, 3) uint8 -> (H, W) bool.
 
         The value and saturation tests are one ``cv2.inRange`` against the per-pixel code
         intervals of :meth:`make`; the hue and texture tests are evaluated on the pixels
         that pass them only (a few percent of the frame; the texture test's window sums are
-        still full-frame box filters: those pixels are spread over the frame). The same
-        pixels as :meth:`apply_reference`, to the bit.
+        box filters over the frame, or over ``box`` and the window's half width around it,
+        or with ``where`` sums over each tested pixel's window alone). The same pixels as
+        :meth:`apply_reference`, to the bit.
+
+        Parameters
+        ----------
+        codes : ndarray of shape (H, W, 3), uint8
+        box : (y0, y1, x0, x1), optional, keyword-only
+            Test only this window of the frame.
+        where : ndarray of shape (H, W), bool, optional, keyword-only
+            Test only these pixels (the others come out False).
+
+        Returns
+        -------
+        ndarray of shape (H, W), or (y1 - y0, x1 - x0) with ``box``, bool
+            With ``box``, ``apply(codes)[y0:y1, x0:x1]``; with ``where``, ``apply(codes) &
+            where``; both to the bit. The box filters run on the window padded by the half
+            width with the frame's own pixels (reflected only at the frame's edges, as over
+            the whole frame); a single pixel's sums are the float64 sums of its reflected
+            window's float32 values scaled by ``1 / window^2``, what ``cv2.boxFilter``
+            computes: the sums of these planes (codes / 255, their squares and products with
+            mu_V) are exact in float64, so they depend neither on where a row starts nor on
+            the order of the terms.
         """
-        m = self.model
-        if codes.ndim != 3 or codes.shape[:2] != m.hue_offset.shape or codes.dtype != np.uint8:
-            raise ValueError(f"shadow test: codes {codes.shape} {codes.dtype} do not match the model {m.hue_offset.shape}")
+        h_img, w_img = self._check(codes)
+        y0, y1, x0, x1 = (0, h_img, 0, w_img) if box is None else (int(b) for b in box)
+        if not (0 <= y0 < y1 <= h_img and 0 <= x0 < x1 <= w_img):
+            raise ValueError(f"shadow test: box {box} is not a window of the {h_img}x{w_img} frame")
+        r = self.window // 2
+        sparse = where is not None and min(h_img, w_img) > r  # (else a window reflected more than once)
         f32 = np.float32
-        h_img, w_img = m.hue_offset.shape
         lower, upper = self._bounds
-        out = cv2.inRange(codes, lower, upper).view(bool)
-        idx = np.flatnonzero(out)
+        win = (slice(y0, y1), slice(x0, x1))
+        out = cv2.inRange(codes[win], lower[win], upper[win])
+        if where is not None:
+            if where.shape != (h_img, w_img) or where.dtype != bool:
+                raise ValueError(f"shadow test: where must be an ({h_img}, {w_img}) bool array, got {where.shape} {where.dtype}")
+            out = cv2.bitwise_and(out, where[win].view(np.uint8))
+        idx = np.flatnonzero(out.view(bool))  # in the window (a bool view: numpy's fast nonzero)
+        out = np.zeros(out.shape, bool)
         if idx.size == 0:
             return out
+        if box is None:
+            at = idx
+        else:
+            wy, wx = np.divmod(idx, x1 - x0)
+            at = (wy + y0) * w_img + (wx + x0)  # in the frame
+        keep = self._hue_ok(codes, at)
+        idx, at = idx[keep], at[keep]
+        if idx.size and sparse:
+            wy, wx = np.divmod(at, w_img)
+            d = np.arange(-r, r + 1)
+            ys, xs = _reflect(wy[:, None] + d, h_img), _reflect(wx[:, None] + d, w_img)
+            nb = (ys[:, :, None] * w_img + xs[:, None, :]).reshape(len(at), -1)  # (K, window^2) neighbours
+            v = codes.reshape(-1)[3 * nb + 2].astype(f32)
+            v *= f32(1 / 255)
+            scale = 1.0 / (self.window * self.window)
+            sums = [(a.sum(axis=1, dtype=np.float64) * scale).astype(f32)
+                    for a in (v, v * v, v * self.model.mean[2].ravel()[nb])]
+            idx = idx[self._texture_ok(*sums, at)]
+        elif idx.size:
+            py0, py1, px0, px1 = max(0, y0 - r), min(h_img, y1 + r), max(0, x0 - r), min(w_img, x1 + r)
+            v = codes[py0:py1, px0:px1, 2].astype(f32)
+            v *= f32(1 / 255)
+            if box is None:
+                pad_at = at
+            else:
+                wy, wx = np.divmod(at, w_img)
+                pad_at = (wy - py0) * (px1 - px0) + (wx - px0)
+            sums = [_box(a, self.window).ravel()[pad_at] for a in (v, v * v, v * self.model.mean[2][py0:py1, px0:px1])]
+            idx = idx[self._texture_ok(*sums, at)]
+        out.ravel()[idx] = True
+        return out
+
+    def _check(self, codes: np.ndarray) -> tuple[int, int]:
+        shape = self.model.hue_offset.shape
+        if codes.ndim != 3 or codes.shape[:2] != shape or codes.dtype != np.uint8:
+            raise ValueError(f"shadow test: codes {codes.shape} {codes.dtype} do not match the model {shape}")
+        return shape
+
+    def _hue_ok(self, codes: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The hue test at flat pixel indices ``idx`` (K,) -> (K,) bool."""
+        f32 = np.float32
+        m = self.model
         flat = codes.reshape(-1, 3)
         mu_h, mu_s = m.mean[0].ravel()[idx], m.mean[1].ravel()[idx]
         s = flat[idx, 1].astype(f32)
         s *= f32(1 / 255)
         h = (flat[idx, 0] + m.hue_offset.ravel()[idx]).astype(f32)  # uint8 add wraps: linearized hue
         h *= f32(1 / 256)
-        keep = np.abs(h - mu_h) * np.minimum(s, mu_s) <= self.max_hue
-        idx = idx[keep]
-        if idx.size:
-            w = self.window
-            v = codes[..., 2].astype(f32)
-            v *= f32(1 / 255)
-            mv = _box(v, w).ravel()[idx]
-            var_v = np.maximum(_box(v * v, w).ravel()[idx] - mv * mv, f32(0))
-            cov = _box(v * m.mean[2], w).ravel()[idx] - mv * self.mean_b.ravel()[idx]
-            ncc = cov / np.maximum(np.sqrt(var_v) * self.std_b.ravel()[idx], f32(1e-6))
-            idx = idx[ncc >= self.min_correlation]
-        res = np.zeros(h_img * w_img, bool)
-        res[idx] = True
-        return res.reshape(h_img, w_img)
+        return np.abs(h - mu_h) * np.minimum(s, mu_s) <= self.max_hue
+
+    def _texture_ok(self, mv: np.ndarray, mvv: np.ndarray, mvb: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The texture test from the window means of V, V^2 and V mu_V at flat pixel indices
+        ``idx`` (each (K,) float32) -> (K,) bool."""
+        f32 = np.float32
+        var_v = np.maximum(mvv - mv * mv, f32(0))
+        cov = mvb - mv * self.mean_b.ravel()[idx]
+        ncc = cov / np.maximum(np.sqrt(var_v) * self.std_b.ravel()[idx], f32(1e-6))
+        return ncc >= self.min_correlation
 
     def apply_reference(self, codes: np.ndarray) -> np.ndarray:
         """:meth:`apply` computed over the whole frame (the reference its tests compare with)."""
@@ -221,6 +289,13 @@ class ShadowTest:
 
 def _box(a: np.ndarray, window: int) -> np.ndarray:
     return cv2.boxFilter(a, cv2.CV_32F, (window, window), borderType=cv2.BORDER_REFLECT)
+
+
+def _reflect(i: np.ndarray, n: int) -> np.ndarray:
+    """Indices ``i`` (within one window's half width of ``0 .. n-1``) reflected as by
+    ``cv2.BORDER_REFLECT`` (``fedcba|abcdefgh|hgfedcb``)."""
+    i = np.where(i < 0, -i - 1, i)
+    return np.where(i >= n, 2 * n - 1 - i, i)
 
 
 def shadow_mask(codes: np.ndarray, model: HSVBackgroundModel, *, value_ratio: tuple[float, float],

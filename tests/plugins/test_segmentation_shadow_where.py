@@ -1,0 +1,126 @@
+"""The shadow test only where it can change the mask: on a window, at some pixels, and the
+graph cut with the test applied that way gives the same bits as with the whole-frame test."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from recogpose_plugins.segmentation import HoweGraphCut, fit_background_model, hsv_codes
+from recogpose_plugins.segmentation._graphcut import graph_cut, neighbour_weights
+from recogpose_plugins.segmentation._shadow import ShadowTest
+
+
+def _textured(rng, h, w):
+    """A textured BGR background plate (float32)."""
+    bg = np.clip(rng.normal(1.0, 0.15, (h, w, 1)), 0.5, 1.5) * rng.uniform(40, 200, 3)
+    return cv2.GaussianBlur(bg.astype(np.float32), (3, 3), 0)
+
+
+def _scene(seed, h=48, w=64, n=14):
+    """Model frames of a textured plate, and a frame with a bright person-like block, a cast
+    shadow (the plate darkened, texture kept) next to it, darkened patches and noise."""
+    rng = np.random.default_rng(seed)
+    bg = _textured(rng, h, w)
+    frames = [np.clip(bg + rng.normal(0, 2.0, bg.shape), 0, 255).astype(np.uint8) for _ in range(n)]
+    img = bg + rng.normal(0, 2.0, bg.shape)
+    y, x = rng.integers(4, h // 2), rng.integers(4, w // 2)
+    img[y : y + 16, x + 12 : x + 24] *= 0.6  # the shadow beside the person
+    img[y : y + 18, x : x + 10] = rng.uniform(0, 255, 3)  # the person
+    patches = rng.random((h, w)) < 0.25
+    img[patches] *= rng.uniform(0.3, 1.0, (patches.sum(), 1))
+    img[rng.random((h, w)) < 0.05] = rng.uniform(0, 255, 3)
+    return frames, np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _test(frames):
+    model = fit_background_model(np.stack([hsv_codes(f) for f in frames]))
+    return ShadowTest.make(model, value_ratio=(0.4, 0.95), max_hue=0.03, max_saturation=0.1,
+                           max_saturation_drop=0.3, min_correlation=0.2, min_texture=0.005)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_shadow_test_on_a_window_equals_the_whole_frame_test(seed):
+    frames, img = _scene(seed)
+    test = _test(frames)
+    codes = hsv_codes(img)
+    ref = test.apply(codes)
+    assert ref.any() and not ref.all()  # the comparison means something
+    np.testing.assert_array_equal(ref, test.apply_reference(codes))
+    h, w = ref.shape
+    rng = np.random.default_rng(seed)
+    boxes = [(0, h, 0, w), (0, 1, 0, 1), (h - 1, h, w - 1, w), (0, 5, 3, w), (2, h - 2, 0, 4), (1, 9, w - 8, w)]
+    for _ in range(20):
+        y0, x0 = rng.integers(0, h - 1), rng.integers(0, w - 1)
+        boxes.append((y0, rng.integers(y0 + 1, h + 1), x0, rng.integers(x0 + 1, w + 1)))
+    for y0, y1, x0, x1 in boxes:
+        np.testing.assert_array_equal(test.apply(codes, box=(y0, y1, x0, x1)), ref[y0:y1, x0:x1])
+    with pytest.raises(ValueError, match="box"):
+        test.apply(codes, box=(3, 3, 0, w))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_shadow_test_at_some_pixels_equals_the_whole_frame_test(seed):
+    frames, img = _scene(seed)
+    test = _test(frames)
+    codes = hsv_codes(img)
+    ref = test.apply(codes)
+    rng = np.random.default_rng(100 + seed)
+    edge = np.zeros(ref.shape, bool)
+    edge[:4], edge[-4:], edge[:, :4], edge[:, -4:] = True, True, True, True  # reflected windows
+    for where in (rng.random(ref.shape) < 0.3, np.ones(ref.shape, bool), np.zeros(ref.shape, bool), edge):
+        np.testing.assert_array_equal(test.apply(codes, where=where), ref & where)
+    assert (ref & edge).any()
+    with pytest.raises(ValueError, match="where"):
+        test.apply(codes, where=np.ones((3, 3), bool))
+
+
+def test_shadow_test_at_some_pixels_of_a_frame_smaller_than_its_window():
+    frames, img = _scene(5)
+    small = [f[:3, :20].copy() for f in frames]
+    model = fit_background_model(np.stack([hsv_codes(f) for f in small]))
+    test = ShadowTest.make(model, value_ratio=(0.4, 0.95), max_hue=0.03, max_saturation=0.1, window=9,
+                           min_correlation=-1.0, min_texture=0.0)
+    codes = hsv_codes(np.ascontiguousarray(img[:3, :20]))
+    where = np.random.default_rng(0).random(codes.shape[:2]) < 0.5
+    np.testing.assert_array_equal(test.apply(codes, where=where), test.apply(codes) & where)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("roi_margin", [8, 2, None])
+def test_mask_with_the_shadow_test_where_it_matters_equals_the_whole_frame_test(seed, roi_margin):
+    frames, img = _scene(seed)
+    seg = HoweGraphCut(n_model_frames=len(frames), shadow_value_ratio=(0.4, 0.95), shadow_max_saturation_drop=0.3,
+                       shadow_min_correlation=0.2, shadow_min_texture=0.005, roi_margin=roi_margin)
+    fitted = seg.fit(frames)
+    codes = seg.codes(img)
+    delta = seg._deviation_codes(fitted, codes)
+    ref = seg.cut(fitted, delta, codes)
+    assert ref.any()
+    assert (fitted.terms.apply(codes) != delta).any()  # the shadow test changed Delta
+    np.testing.assert_array_equal(seg._mask_codes(fitted, codes), ref)
+    np.testing.assert_array_equal(seg.mask_image(fitted, img), ref)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_graph_cut_reads_delta_below_delta_fg_only_through_its_windows(seed):
+    rng = np.random.default_rng(seed)
+    h, w = 40, 56
+    delta = rng.gamma(1.0, 0.5, (h, w)).astype(np.float32)
+    delta[10:24, 12:22] += 3.0
+    delta[30:33, 40:50] += 2.0
+    value = rng.random((h, w)).astype(np.float32)
+    mu = rng.random((h, w)).astype(np.float32)
+
+    def weights(y0, y1, x0, x1):
+        return neighbour_weights(value[y0:y1, x0:x1], mu[y0:y1, x0:x1], tau=0.1, edge_c=0.25)
+
+    kw = dict(delta_fg=1.2, nu=3.0, diagonal_c=0.3204, min_c=0.25)
+    below = delta <= np.float32(1.2)
+    seeds = np.where(below, np.float32(1.19), delta)  # other values below Delta_FG: another cut
+    for margin in (8, 1, None):
+        ref = graph_cut(delta, weights, roi_margin=margin, **kw)
+        assert ref.any() and not np.array_equal(ref, graph_cut(seeds, weights, roi_margin=margin, **kw))
+        got = graph_cut(seeds, weights, roi_margin=margin, window_delta=lambda y0, y1, x0, x1: delta[y0:y1, x0:x1], **kw)
+        np.testing.assert_array_equal(got, ref)
