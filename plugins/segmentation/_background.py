@@ -93,12 +93,14 @@ def hsv_codes(image: np.ndarray, *, dark_value: float = 0.1, out: np.ndarray | N
     hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV_FULL, dst=out)
     v0 = int(round(dark_value * 255))
     if v0 > 0:
-        v = hsv[..., 2]
-        dark = v < v0
-        if dark.any():
-            s = hsv[..., 1]
+        # the dark pixels found by one vectorized pass over the codes (a numpy comparison of
+        # the strided value plane and boolean indexing cost several times more)
+        dark = cv2.inRange(hsv, (0, 0, 0), (255, 255, v0 - 1))
+        if cv2.countNonZero(dark):
+            at = 3 * np.flatnonzero(dark.view(bool)) + 1  # their saturation codes
+            flat = hsv.reshape(-1)
             # S' = S * V / v0 on dark pixels (integer arithmetic, rounded)
-            s[dark] = ((s[dark].astype(np.uint16) * v[dark] + v0 // 2) // v0).astype(np.uint8)
+            flat[at] = ((flat[at].astype(np.uint16) * flat[at + 1] + v0 // 2) // v0).astype(np.uint8)
     return hsv
 
 

@@ -191,6 +191,39 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     return out
 
 
+def _surely_empty(excess, inside, c_right, c_down, *, nu, diagonal_c, at_edge) -> bool:
+    """Whether the cut of a region is empty for certain, without cutting it.
+
+    Labelling a nonempty set X of the region's free pixels foreground instead of none changes
+    E by ``nu cut(X) - sum_X (Delta - Delta_FG)``, and the sum is at most the region's whole
+    excess. X cuts at least four 4-edges and four diagonals (at the image edge two and one),
+    each 4-edge at least ``nu`` times the window's smallest C: when the whole excess is below
+    that, every nonempty X raises E and the unique minimizer is the empty labelling (a
+    relative margin of 1e-6 keeps the max-flow's rounding out of it). The regions of noise
+    that the seed test lets through are mostly such.
+
+    Parameters
+    ----------
+    excess : ndarray of shape (h, w), float32
+        ``max(Delta - Delta_FG, 0)`` of the region's window.
+    inside : ndarray of shape (h, w), bool
+        The region's free pixels.
+    c_right, c_down : ndarray of shape (h, w), float32
+        The window's 4-neighbour strengths (:func:`neighbour_weights`).
+    nu, diagonal_c : float
+    at_edge : bool
+        The window meets the image edge.
+
+    Returns
+    -------
+    bool
+    """
+    h, w = excess.shape
+    c_min = min(float(c_right[:, : w - 1].min()) if w > 1 else 1.0, float(c_down[: h - 1].min()) if h > 1 else 1.0)
+    bound = nu * (2.0 * c_min + diagonal_c) if at_edge else nu * (4.0 * c_min + 4.0 * diagonal_c)
+    return float(excess[inside].sum(dtype=np.float64)) < bound * (1.0 - 1e-6)
+
+
 def _components(binary: np.ndarray) -> tuple[int, np.ndarray, list]:
     """8-connected components of a uint8 image and their bounding boxes.
 
@@ -269,7 +302,8 @@ def graph_cut(
 
     if roi_margin is None:
         return full()
-    excess = np.maximum(delta - np.float32(delta_fg), np.float32(0.0))
+    excess = delta - np.float32(delta_fg)
+    np.maximum(excess, np.float32(0.0), out=excess)  # (in place: one frame-size temporary fewer)
     out = np.zeros((h, w), bool)
     if not excess.any():
         return out  # exact: see module docstring
@@ -326,6 +360,9 @@ def graph_cut(
                 if np.any(inside & (others != 0) & (others != lab)):
                     return full()
             cr, cd = weights(y0, y1, x0, x1)
+            if _surely_empty(excess[y0:y1, x0:x1], inside, cr, cd, nu=nu, diagonal_c=diagonal_c,
+                             at_edge=y0 == 0 or x0 == 0 or y1 == h or x1 == w):
+                break
             fg = _cut_region(window_delta(y0, y1, x0, x1), inside, cr, cd, delta_fg=delta_fg, nu=nu,
                              diagonal_c=diagonal_c)
             # does the foreground touch the fixed region (the constraint may be active)?

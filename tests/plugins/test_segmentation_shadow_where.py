@@ -124,3 +124,79 @@ def test_graph_cut_reads_delta_below_delta_fg_only_through_its_windows(seed):
         assert ref.any() and not np.array_equal(ref, graph_cut(seeds, weights, roi_margin=margin, **kw))
         got = graph_cut(seeds, weights, roi_margin=margin, window_delta=lambda y0, y1, x0, x1: delta[y0:y1, x0:x1], **kw)
         np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_regions_of_noise_that_cannot_hold_foreground_are_not_cut(seed, monkeypatch):
+    """Regions whose whole excess is below the least cut of any set come out empty without a
+    max-flow; the mask is still the full-frame cut, and both kinds of region occur."""
+    import recogpose_plugins.segmentation._graphcut as gc
+
+    rng = np.random.default_rng(seed)
+    h, w = 60, 90
+    delta = (0.8 * rng.random((h, w))).astype(np.float32)
+    delta[20:34, 30:40] = 3.0 + rng.random((14, 10)).astype(np.float32)  # a person
+    for y, x in ((5, 5), (45, 70), (0, 60), (50, 0)):  # small bright clusters: seeds, not people
+        delta[y : y + 3, x : x + 2] = 2.5
+    value = rng.random((h, w)).astype(np.float32)
+    mu = value.copy()
+    mu[25:30, 50:80] += 0.3  # a few edges that lower C (c_min = edge_c in those windows)
+
+    def weights(y0, y1, x0, x1):
+        return neighbour_weights(value[y0:y1, x0:x1], mu[y0:y1, x0:x1], tau=0.1, edge_c=0.25)
+
+    cut, empty = [], []
+    real_cut, real_empty = gc._cut_region, gc._surely_empty
+
+    def counting_cut(*a, **k):
+        cut.append(1)
+        return real_cut(*a, **k)
+
+    def counting_empty(*a, **k):
+        r = real_empty(*a, **k)
+        empty.append(r)
+        return r
+
+    monkeypatch.setattr(gc, "_cut_region", counting_cut)
+    monkeypatch.setattr(gc, "_surely_empty", counting_empty)
+    kw = dict(delta_fg=1.2, nu=3.0, diagonal_c=0.3204, min_c=0.25, seed_window=7)
+    got = graph_cut(delta, weights, roi_margin=8, **kw)
+    assert any(empty) and len(cut) >= 1  # some regions skipped, the person cut
+    np.testing.assert_array_equal(got, graph_cut(delta, weights, roi_margin=None, **kw))
+    assert got[20:34, 30:40].mean() > 0.9
+
+
+def test_surely_empty_bound_at_and_away_from_the_image_edge():
+    from recogpose_plugins.segmentation._graphcut import _surely_empty
+
+    ones = np.ones((6, 6), np.float32)
+    inside = np.zeros((6, 6), bool)
+    inside[1:5, 1:5] = True
+    excess = np.zeros((6, 6), np.float32)
+    excess[2, 2] = 3.0 * (4 + 4 * 0.3204) * 0.99  # just below nu (4 C + 4 c_diag)
+    kw = dict(nu=3.0, diagonal_c=0.3204)
+    assert _surely_empty(excess, inside, ones, ones, at_edge=False, **kw)
+    assert not _surely_empty(excess, inside, ones, ones * 0.25, at_edge=False, **kw)  # a weaker edge: no bound
+    assert not _surely_empty(excess, inside, ones, ones, at_edge=True, **kw)  # a corner cuts two 4-edges, one diagonal
+    excess[2, 2] = 3.0 * (2 + 0.3204) * 0.99
+    assert _surely_empty(excess, inside, ones, ones, at_edge=True, **kw)
+
+
+@pytest.mark.parametrize("dark_value", [0.0, 0.02, 0.1, 0.5, 0.999])
+def test_dark_saturation_damping_on_every_code(dark_value):
+    """hsv_codes' damping of dark pixels equals the formula on every (S, V) pair below v0."""
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (64, 80, 3), dtype=np.uint8)
+    img[: 32] //= 8  # many dark pixels
+    plain = cv2.cvtColor(img, cv2.COLOR_BGR2HSV_FULL)
+    v0 = int(round(dark_value * 255))
+    want = plain.copy()
+    if v0 > 0:
+        s, v = plain[..., 1].astype(np.int64), plain[..., 2].astype(np.int64)
+        dark = v < v0
+        want[..., 1] = np.where(dark, (s * v + v0 // 2) // v0, s).astype(np.uint8)
+        assert dark.any() and (want != plain).any()
+    np.testing.assert_array_equal(hsv_codes(img, dark_value=dark_value), want)
+    out = np.zeros_like(img)
+    np.testing.assert_array_equal(hsv_codes(img, dark_value=dark_value, out=out), want)
+    np.testing.assert_array_equal(out, want)
