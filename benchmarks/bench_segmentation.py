@@ -515,6 +515,155 @@ def cut_profile(video: Path, n_frames: int, against: Path | None = None, repeats
     return line + f"; load {os.getloadavg()[0]:.1f}"
 
 
+def _load_package(path: Path, name: str):
+    """Import a copy of ``recogpose_plugins.segmentation`` (e.g. of ``git archive`` of another
+    commit) under another name."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, path / "__init__.py", submodule_search_locations=[str(path)])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Path | None = None,
+                 repeats: int = 3) -> str:
+    """CPU ms per frame of the ``recogpose`` segmenter's ``mask_image`` on one clip, by step
+    (text), optionally against another copy of the segmentation package (A/B).
+
+    The video is looped to ``n_model`` frames (as ``bench_speed.py`` loops its clips) and
+    resized to the preset's working size; the segmenter is fitted on them (``fit_video``), then
+    ``mask_image`` runs on the first ``n_frames`` frames ``repeats`` times with its steps
+    timed (``process_time``): the HSV codes, eq 1-5, the shadow test (at the pixels over
+    Delta_FG, and on the cut's windows), the graph cut with, inside it, the weights, the
+    region cuts, PyMaxflow's ``maxflow`` and ``add_edges``, the labelling of the seed regions.
+    With ``against`` (a folder holding another ``recogpose_plugins/segmentation``), that
+    package's segmenter (fitted on the same frames; the models compared) runs on the same
+    frame right before or after this one's, alternately, untimed by steps, and the differing
+    mask pixels are counted. A 30 MB block is allocated and freed first (see
+    :func:`cut_profile`).
+    """
+    import collections
+
+    import maxflow
+
+    from recogpose_core import Frame
+    from recogpose_core.io import WorkingScale, working_shape
+    from recogpose_plugins.segmentation import _graphcut as gc
+    from recogpose_plugins.segmentation import _howe_graphcut as hg
+    from recogpose_plugins.segmentation import _shadow as sh
+    from recogpose_registry._assemble import build_pipeline
+    from recogpose_registry._catalog import load_catalog
+    from recogpose_registry._config import load_preset, resolve_config
+
+    big = np.ones(30 << 20, np.uint8)
+    del big
+    catalog = load_catalog()
+    seg = build_pipeline(resolve_config(load_preset("recogpose"), catalog), catalog).segmenter
+    raw = [f.image for f in read_video(video)]
+    imgs = [raw[i % len(raw)] for i in range(n_model)]
+    ws = WorkingScale(imgs[0].shape[:2], working_shape(imgs[0].shape[:2], seg.params.max_pixels))
+    imgs = [ws.frame(Frame(index=i, image=im)).image for i, im in enumerate(imgs)]
+    clock = time.process_time
+    c0 = clock()
+    fitted = seg.fit_video(imgs)
+    fit_s = clock() - c0
+    other = other_fit = None
+    if against is not None:
+        pkg = _load_package(against, "recogpose_segmentation_against")
+        other = pkg.HoweGraphCut(**seg.params.model_dump())
+        other_fit = other.fit_video(imgs)
+        same = all(np.array_equal(getattr(fitted.model, k), getattr(other_fit.model, k))
+                   for k in ("hue_offset", "mean", "sigma"))
+    parts = collections.Counter()
+    depth = collections.Counter()
+
+    def timed(owner, name, key):
+        f = getattr(owner, name)
+
+        def run(*a, **kw):
+            depth[key] += 1
+            t = clock()
+            try:
+                return f(*a, **kw)
+            finally:
+                if depth[key] == 1:
+                    parts[key] += clock() - t
+                depth[key] -= 1
+        return f, run
+
+    class Timed:  # PyMaxflow's graph with maxflow and add_edges timed
+        def __init__(self, n, m):
+            self.g = maxflow.Graph[float](n, m)
+
+        def __getattr__(self, name):
+            f = getattr(self.g, name)
+            if name not in ("maxflow", "add_edges"):
+                return f
+
+            def run(*a, **kw):
+                t = clock()
+                r = f(*a, **kw)
+                parts["  maxflow" if name == "maxflow" else "  add_edges"] += clock() - t
+                return r
+            return run
+
+    def shadow_apply(self, codes, **kw):
+        t = clock()
+        r = real_apply(self, codes, **kw)
+        parts["shadow test at pixels over Delta_FG" if "where" in kw else
+              "shadow test on windows" if "box" in kw else "shadow test (whole frame)"] += clock() - t
+        return r
+
+    real_apply = sh.ShadowTest.apply
+    patches = [(seg, "codes", "HSV codes"), (type(fitted.terms), "apply", "eq 1-5"), (hg, "graph_cut", "graph cut"),
+               (gc, "_cut_region", " region cuts"), (gc, "_components", " labelling"),
+               (hg, "neighbour_weights", " weights")]
+    if hasattr(gc, "_surely_empty"):
+        patches.append((gc, "_surely_empty", " regions surely empty (test)"))
+    saved = []
+    n = repeats * min(n_frames, len(imgs))
+    mine = theirs = 0.0
+    differing = foreground = 0
+    for r in range(repeats):
+        for k, im in enumerate(imgs[:n_frames]):
+            if other is not None and (r + k) % 2:
+                t = clock()
+                ref = other.mask_image(other_fit, im)
+                theirs += clock() - t
+            saved = [(o, a, getattr(o, a)) for o, a, _ in patches] + [(gc, "maxflow", gc.maxflow), (sh.ShadowTest, "apply", real_apply)]
+            for o, a, key in patches:
+                setattr(o, a, timed(o, a, key)[1])
+            gc.maxflow = type("M", (), {"Graph": {float: Timed}})
+            sh.ShadowTest.apply = shadow_apply
+            try:
+                t = clock()
+                got = seg.mask_image(fitted, im)
+                mine += clock() - t
+            finally:
+                for o, a, f in saved:
+                    setattr(o, a, f)
+            if other is not None and not (r + k) % 2:
+                t = clock()
+                ref = other.mask_image(other_fit, im)
+                theirs += clock() - t
+            if other is not None and r == 0:
+                differing += int(np.count_nonzero(got != ref))
+                foreground += int(ref.sum())
+    h, w = imgs[0].shape[:2]
+    order = ["HSV codes", "eq 1-5", "shadow test (whole frame)", "shadow test at pixels over Delta_FG", "graph cut",
+             " labelling", " regions surely empty (test)", " weights", "shadow test on windows", " region cuts",
+             "  add_edges", "  maxflow"]
+    line = (f"{video.parent.name} at {w}x{h}, `recogpose`, fit on {len(imgs)} frames ({fit_s:.1f} s CPU), "
+            f"{min(n_frames, len(imgs))} frames x {repeats}: mask_image {1000 * mine / n:.2f} ms CPU per frame; "
+            + ", ".join(f"{k.strip()} {1000 * parts[k] / n:.2f}" for k in order if k in parts))
+    if other is not None:
+        line += (f"; against {against} (models {'identical' if same else 'DIFFERENT'}): {1000 * theirs / n:.2f} ms "
+                 f"({100 * (mine / theirs - 1):+.1f} %), {differing} of {foreground} foreground pixels differ")
+    return line + f"; load {os.getloadavg()[0]:.1f}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clips", type=int, default=5, help="number of rendered evaluation clips (max 5)")
@@ -541,7 +690,17 @@ def main(argv=None) -> int:
     ap.add_argument("--cut-frames", type=int, default=120)
     ap.add_argument("--cut-against", metavar="GRAPHCUT_PY",
                     help="with --cut-profile: time this copy of _graphcut.py alternately on the same frames (A/B)")
+    ap.add_argument("--mask-profile", metavar="VIDEO",
+                    help="only the recogpose segmenter's mask_image CPU per frame by step on this video (looped to "
+                         "--mask-model-frames, fitted on them, --cut-frames frames timed), printed")
+    ap.add_argument("--mask-model-frames", type=int, default=300)
+    ap.add_argument("--mask-against", metavar="SEGMENTATION_DIR",
+                    help="with --mask-profile: time this copy of recogpose_plugins/segmentation alternately (A/B)")
     args = ap.parse_args(argv)
+    if args.mask_profile:
+        print(mask_profile(Path(args.mask_profile), args.cut_frames, n_model=args.mask_model_frames,
+                           against=Path(args.mask_against) if args.mask_against else None))
+        return 0
     if args.cut_profile:
         print(cut_profile(Path(args.cut_profile), args.cut_frames,
                           Path(args.cut_against) if args.cut_against else None))

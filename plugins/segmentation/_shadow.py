@@ -74,6 +74,8 @@ class ShadowTest:
     min_correlation: float
     max_saturation_drop: float | None = None
     _bounds: tuple = field(default=None, repr=False, compare=False)
+    _mu_v_pad: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _exact: bool | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def make(cls, model: HSVBackgroundModel, *, value_ratio: tuple[float, float], max_hue: float,
@@ -176,15 +178,21 @@ class ShadowTest:
             the whole frame); a single pixel's sums are the float64 sums of its reflected
             window's float32 values scaled by ``1 / window^2``, what ``cv2.boxFilter``
             computes: the sums of these planes (codes / 255, their squares and products with
-            mu_V) are exact in float64, so they depend neither on where a row starts nor on
-            the order of the terms.
+            mu_V) are exact in float64 (:meth:`_sums_exact`; else the test runs over the
+            whole frame), so they depend neither on where a row starts nor on the order of
+            the terms.
         """
         h_img, w_img = self._check(codes)
         y0, y1, x0, x1 = (0, h_img, 0, w_img) if box is None else (int(b) for b in box)
         if not (0 <= y0 < y1 <= h_img and 0 <= x0 < x1 <= w_img):
             raise ValueError(f"shadow test: box {box} is not a window of the {h_img}x{w_img} frame")
+        if box is not None and (y0, y1, x0, x1) != (0, h_img, 0, w_img) and not self._sums_exact():
+            # the box filters' running sums might round differently on a window: the frame's
+            out = self.apply(codes, where=where)[y0:y1, x0:x1]
+            return np.ascontiguousarray(out)
         r = self.window // 2
-        sparse = where is not None and min(h_img, w_img) > r  # (else a window reflected more than once)
+        # (else a window reflected more than once, or sums of the planes that float64 might round)
+        sparse = where is not None and min(h_img, w_img) > r and self._sums_exact()
         f32 = np.float32
         lower, upper = self._bounds
         win = (slice(y0, y1), slice(x0, x1))
@@ -205,16 +213,18 @@ class ShadowTest:
         keep = self._hue_ok(codes, at)
         idx, at = idx[keep], at[keep]
         if idx.size and sparse:
+            # each candidate's window in the frame padded by the half width (reflected, as the
+            # box filter's border): its pixels are the window's top-left corner plus offsets
+            pw = w_img + 2 * r
             wy, wx = np.divmod(at, w_img)
-            d = np.arange(-r, r + 1)
-            ys, xs = _reflect(wy[:, None] + d, h_img), _reflect(wx[:, None] + d, w_img)
-            nb = (ys[:, :, None] * w_img + xs[:, None, :]).reshape(len(at), -1)  # (K, window^2) neighbours
-            v = codes.reshape(-1)[3 * nb + 2].astype(f32)
+            d = np.arange(2 * r + 1)
+            nb = (wy * pw + wx)[:, None] + (d[:, None] * pw + d[None, :]).ravel()[None, :]  # (K, window^2)
+            vpad = cv2.copyMakeBorder(cv2.extractChannel(codes, 2), r, r, r, r, cv2.BORDER_REFLECT)
+            v = vpad.ravel()[nb].astype(f32)
             v *= f32(1 / 255)
-            scale = 1.0 / (self.window * self.window)
-            sums = [(a.sum(axis=1, dtype=np.float64) * scale).astype(f32)
-                    for a in (v, v * v, v * self.model.mean[2].ravel()[nb])]
-            idx = idx[self._texture_ok(*sums, at)]
+            planes = np.stack([v, v * v, v * self._padded_mu_v().ravel()[nb]]).astype(np.float64)  # (3, K, window^2)
+            sums = (planes @ np.ones(planes.shape[2])) * (1.0 / (self.window * self.window))  # exact sums, any order
+            idx = idx[self._texture_ok(*sums.astype(f32), at)]
         elif idx.size:
             py0, py1, px0, px1 = max(0, y0 - r), min(h_img, y1 + r), max(0, x0 - r), min(w_img, x1 + r)
             v = codes[py0:py1, px0:px1, 2].astype(f32)
@@ -228,6 +238,27 @@ class ShadowTest:
             idx = idx[self._texture_ok(*sums, at)]
         out.ravel()[idx] = True
         return out
+
+    def _sums_exact(self) -> bool:
+        """Whether float64 sums of the window's V, V^2 and V mu_V planes are exact in any order:
+        every term a multiple of 2^-46 (codes / 255 are multiples of 2^-31 from 1/255 on; a
+        product with a nonzero mu_V >= 2^-14 of 2^-46) and a window's sum below 2^7, so 53 bits
+        hold every partial sum. A mean value code under 2^-14 * 255 = 0.016 (possible only
+        with more than 320 model frames) is not: then the sparse sums are not used."""
+        if self._exact is None:
+            mu_v = self.model.mean[2]
+            exact = not np.any((mu_v > 0) & (mu_v < np.float32(2.0**-14))) and self.window * self.window < 128
+            object.__setattr__(self, "_exact", exact)
+        return self._exact
+
+    def _padded_mu_v(self) -> np.ndarray:
+        """``mu_V`` padded by the window's half width as the box filter's border reflects it
+        (H + 2r, W + 2r) float32, made once."""
+        if self._mu_v_pad is None:
+            r = self.window // 2
+            pad = cv2.copyMakeBorder(np.ascontiguousarray(self.model.mean[2]), r, r, r, r, cv2.BORDER_REFLECT)
+            object.__setattr__(self, "_mu_v_pad", pad)
+        return self._mu_v_pad
 
     def _check(self, codes: np.ndarray) -> tuple[int, int]:
         shape = self.model.hue_offset.shape
@@ -289,13 +320,6 @@ class ShadowTest:
 
 def _box(a: np.ndarray, window: int) -> np.ndarray:
     return cv2.boxFilter(a, cv2.CV_32F, (window, window), borderType=cv2.BORDER_REFLECT)
-
-
-def _reflect(i: np.ndarray, n: int) -> np.ndarray:
-    """Indices ``i`` (within one window's half width of ``0 .. n-1``) reflected as by
-    ``cv2.BORDER_REFLECT`` (``fedcba|abcdefgh|hgfedcb``)."""
-    i = np.where(i < 0, -i - 1, i)
-    return np.where(i >= n, 2 * n - 1 - i, i)
 
 
 def shadow_mask(codes: np.ndarray, model: HSVBackgroundModel, *, value_ratio: tuple[float, float],

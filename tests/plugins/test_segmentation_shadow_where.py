@@ -200,3 +200,24 @@ def test_dark_saturation_damping_on_every_code(dark_value):
     out = np.zeros_like(img)
     np.testing.assert_array_equal(hsv_codes(img, dark_value=dark_value, out=out), want)
     np.testing.assert_array_equal(out, want)
+
+
+def test_shadow_test_at_some_pixels_when_float64_sums_might_round():
+    """A mean value code far below one (more than 320 model frames can give it) makes the
+    window sums inexact in float64: the test at some pixels then falls back to the box filters."""
+    from recogpose_plugins.segmentation._background import HSVBackgroundModel
+
+    frames, img = _scene(6)
+    model = fit_background_model(np.stack([hsv_codes(f) for f in frames]))
+    mean = model.mean.copy()
+    mean[2, 5, 5] = 1e-6
+    tiny = HSVBackgroundModel(hue_offset=model.hue_offset, mean=mean, sigma=model.sigma, n_frames=model.n_frames)
+    kw = dict(value_ratio=(0.4, 0.95), max_hue=0.03, max_saturation=0.1, min_correlation=0.2, min_texture=0.005)
+    assert _test(frames)._sums_exact() and not ShadowTest.make(tiny, **kw)._sums_exact()
+    test = ShadowTest.make(tiny, **kw)
+    codes = hsv_codes(img)
+    where = np.random.default_rng(1).random(codes.shape[:2]) < 0.5
+    ref = test.apply(codes)
+    assert (ref & where).any()
+    np.testing.assert_array_equal(test.apply(codes, where=where), ref & where)
+    np.testing.assert_array_equal(test.apply(codes, box=(2, 30, 3, 40)), ref[2:30, 3:40])
