@@ -411,6 +411,30 @@ def refit_track_table(suite: Path, clips, variants: list[str], cache: Path) -> s
     return "\n".join(out)
 
 
+def _timed_maxflow(parts, clock, *, key=None):
+    """A stand-in for the ``maxflow`` module whose ``Graph[float]`` times its ``maxflow`` and
+    ``add_edges`` into ``parts[key[name]]`` (default: the method's name)."""
+    import maxflow
+
+    class Timed:
+        def __init__(self, n, m):
+            self.g = maxflow.Graph[float](n, m)
+
+        def __getattr__(self, name):
+            f = getattr(self.g, name)
+            if name not in ("maxflow", "add_edges"):
+                return f
+
+            def timed(*a, **kw):
+                t = clock()
+                r = f(*a, **kw)
+                parts[name if key is None else key[name]] += clock() - t
+                return r
+            return timed
+
+    return type("M", (), {"Graph": {float: Timed}})
+
+
 def cut_profile(video: Path, n_frames: int, against: Path | None = None, repeats: int = 3) -> str:
     """CPU ms per frame of the ``recogpose`` segmenter's graph cut on one clip, by part (one
     line of text), optionally against another copy of ``_graphcut.py`` (A/B).
@@ -464,22 +488,6 @@ def cut_profile(video: Path, n_frames: int, against: Path | None = None, repeats
     parts = collections.Counter()
     clock = time.process_time
 
-    class Timed:  # PyMaxflow's graph with maxflow and add_edges timed
-        def __init__(self, n, m):
-            self.g = maxflow.Graph[float](n, m)
-
-        def __getattr__(self, name):
-            f = getattr(self.g, name)
-            if name not in ("maxflow", "add_edges"):
-                return f
-
-            def timed(*a, **kw):
-                t = clock()
-                r = f(*a, **kw)
-                parts[name] += clock() - t
-                return r
-            return timed
-
     cut_region = gc._cut_region
 
     def timed_region(*a, **kw):
@@ -496,7 +504,7 @@ def cut_profile(video: Path, n_frames: int, against: Path | None = None, repeats
                 t = clock()
                 ref = run(other, k)
                 other_s += clock() - t
-            gc.maxflow, gc._cut_region = type("M", (), {"Graph": {float: Timed}}), timed_region
+            gc.maxflow, gc._cut_region = _timed_maxflow(parts, clock), timed_region
             try:
                 t = clock()
                 got = run(gc, k)
@@ -546,8 +554,6 @@ def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Pat
     """
     import collections
 
-    import maxflow
-
     from recogpose_core import Frame
     from recogpose_core.io import WorkingScale, working_shape
     from recogpose_plugins.segmentation import _graphcut as gc
@@ -593,22 +599,6 @@ def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Pat
                 depth[key] -= 1
         return f, run
 
-    class Timed:  # PyMaxflow's graph with maxflow and add_edges timed
-        def __init__(self, n, m):
-            self.g = maxflow.Graph[float](n, m)
-
-        def __getattr__(self, name):
-            f = getattr(self.g, name)
-            if name not in ("maxflow", "add_edges"):
-                return f
-
-            def run(*a, **kw):
-                t = clock()
-                r = f(*a, **kw)
-                parts["  maxflow" if name == "maxflow" else "  add_edges"] += clock() - t
-                return r
-            return run
-
     def shadow_apply(self, codes, **kw):
         t = clock()
         r = real_apply(self, codes, **kw)
@@ -635,7 +625,7 @@ def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Pat
             saved = [(o, a, getattr(o, a)) for o, a, _ in patches] + [(gc, "maxflow", gc.maxflow), (sh.ShadowTest, "apply", real_apply)]
             for o, a, key in patches:
                 setattr(o, a, timed(o, a, key)[1])
-            gc.maxflow = type("M", (), {"Graph": {float: Timed}})
+            gc.maxflow = _timed_maxflow(parts, clock, key={"maxflow": "  maxflow", "add_edges": "  add_edges"})
             sh.ShadowTest.apply = shadow_apply
             try:
                 t = clock()

@@ -40,13 +40,19 @@ def _test(frames):
                            max_saturation_drop=0.3, min_correlation=0.2, min_texture=0.005)
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_shadow_test_on_a_window_equals_the_whole_frame_test(seed):
+def _tested(seed):
+    """The shadow test of a scene, the frame's codes and the whole-frame result."""
     frames, img = _scene(seed)
     test = _test(frames)
     codes = hsv_codes(img)
     ref = test.apply(codes)
-    assert ref.any() and not ref.all()  # the comparison means something
+    assert ref.any() and not ref.all()  # the comparisons mean something
+    return test, codes, ref
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_shadow_test_on_a_window_equals_the_whole_frame_test(seed):
+    test, codes, ref = _tested(seed)
     np.testing.assert_array_equal(ref, test.apply_reference(codes))
     h, w = ref.shape
     rng = np.random.default_rng(seed)
@@ -62,10 +68,7 @@ def test_shadow_test_on_a_window_equals_the_whole_frame_test(seed):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_shadow_test_at_some_pixels_equals_the_whole_frame_test(seed):
-    frames, img = _scene(seed)
-    test = _test(frames)
-    codes = hsv_codes(img)
-    ref = test.apply(codes)
+    test, codes, ref = _tested(seed)
     rng = np.random.default_rng(100 + seed)
     edge = np.zeros(ref.shape, bool)
     edge[:4], edge[-4:], edge[:, :4], edge[:, -4:] = True, True, True, True  # reflected windows
