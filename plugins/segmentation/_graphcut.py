@@ -152,6 +152,7 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     src = np.where(free, np.float64(delta_fg), 0.0)  # cost of foreground
     snk = np.where(free, delta.astype(np.float64), 0.0)  # cost of background
     ii, jj, ww = [], [], []
+    any_fg = bool(out.any())  # (usually none: then no edge to a fixed foreground pixel)
     diag = nu * diagonal_c
     # (p slice, q slice, capacity) for right, down, down-right, down-left neighbours
     pairs = (
@@ -172,9 +173,10 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
         # are never -0)
         sp, sq, kp, kq = src[ps], src[qs], snk[ps], snk[qs]
         np.add(sp, cap, out=sp, where=fp & fixed_bg[qs])
-        np.add(kp, cap, out=kp, where=fp & sure_fg[qs])
         np.add(sq, cap, out=sq, where=fq & fixed_bg[ps])
-        np.add(kq, cap, out=kq, where=fq & sure_fg[ps])
+        if any_fg:
+            np.add(kp, cap, out=kp, where=fp & sure_fg[qs])
+            np.add(kq, cap, out=kq, where=fq & sure_fg[ps])
     i = np.concatenate(ii)
     j = np.concatenate(jj)
     c = np.concatenate(ww)
@@ -187,6 +189,39 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     g.maxflow()
     out[free] = g.get_grid_segments(nodes)
     return out
+
+
+def _surely_empty(excess, inside, c_right, c_down, *, nu, diagonal_c, at_edge) -> bool:
+    """Whether the cut of a region is empty for certain, without cutting it.
+
+    Labelling a nonempty set X of the region's free pixels foreground instead of none changes
+    E by ``nu cut(X) - sum_X (Delta - Delta_FG)``, and the sum is at most the region's whole
+    excess. X cuts at least four 4-edges and four diagonals (at the image edge two and one),
+    each 4-edge at least ``nu`` times the window's smallest C: when the whole excess is below
+    that, every nonempty X raises E and the unique minimizer is the empty labelling (a
+    relative margin of 1e-6 keeps the max-flow's rounding out of it). The regions of noise
+    that the seed test lets through are mostly such.
+
+    Parameters
+    ----------
+    excess : ndarray of shape (h, w), float32
+        ``max(Delta - Delta_FG, 0)`` of the region's window.
+    inside : ndarray of shape (h, w), bool
+        The region's free pixels.
+    c_right, c_down : ndarray of shape (h, w), float32
+        The window's 4-neighbour strengths (:func:`neighbour_weights`).
+    nu, diagonal_c : float
+    at_edge : bool
+        The window meets the image edge.
+
+    Returns
+    -------
+    bool
+    """
+    h, w = excess.shape
+    c_min = min(float(c_right[:, : w - 1].min()) if w > 1 else 1.0, float(c_down[: h - 1].min()) if h > 1 else 1.0)
+    bound = nu * (2.0 * c_min + diagonal_c) if at_edge else nu * (4.0 * c_min + 4.0 * diagonal_c)
+    return float(excess[inside].sum(dtype=np.float64)) < bound * (1.0 - 1e-6)
 
 
 def _components(binary: np.ndarray) -> tuple[int, np.ndarray, list]:
@@ -226,6 +261,7 @@ def graph_cut(
     min_c: float = 1.0,
     roi_margin: int | None = 8,
     seed_window: int = 7,
+    window_delta=None,
 ) -> np.ndarray:
     """Minimizer of eq 6, cut only around the likely foreground (see module docstring).
 
@@ -244,6 +280,10 @@ def graph_cut(
         Dilation of the seeds in pixels; None cuts the full frame.
     seed_window : int
         Side of the square window of the seed test (odd; 1 keeps every pixel of S).
+    window_delta : callable ``(y0, y1, x0, x1) -> ndarray (y1 - y0, x1 - x0) float32``, optional
+        Delta of a window, for the windows that are cut; ``delta`` itself then needs to be
+        exact only where Delta or ``delta`` exceeds ``delta_fg`` (the seed test sees only
+        ``max(delta - delta_fg, 0)``). Default: the windows of ``delta``.
 
     Returns
     -------
@@ -252,10 +292,18 @@ def graph_cut(
     if delta.ndim != 2:
         raise ValueError(f"graph_cut: delta must be (H, W), got {delta.shape}")
     h, w = delta.shape
-    if roi_margin is None:
+    if window_delta is None:
+        def window_delta(y0, y1, x0, x1):
+            return delta[y0:y1, x0:x1]
+
+    def full():
         cr, cd = weights(0, h, 0, w)
-        return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
-    excess = np.maximum(delta - np.float32(delta_fg), np.float32(0.0))
+        return graph_cut_full(window_delta(0, h, 0, w), cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+
+    if roi_margin is None:
+        return full()
+    excess = delta - np.float32(delta_fg)
+    np.maximum(excess, np.float32(0.0), out=excess)  # (in place: one frame-size temporary fewer)
     out = np.zeros((h, w), bool)
     if not excess.any():
         return out  # exact: see module docstring
@@ -310,10 +358,13 @@ def graph_cut(
                 inside = cv2.dilate(big, kg).view(bool)
                 others = labels[y0:y1, x0:x1]
                 if np.any(inside & (others != 0) & (others != lab)):
-                    cr, cd = weights(0, h, 0, w)
-                    return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+                    return full()
             cr, cd = weights(y0, y1, x0, x1)
-            fg = _cut_region(delta[y0:y1, x0:x1], inside, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+            if _surely_empty(excess[y0:y1, x0:x1], inside, cr, cd, nu=nu, diagonal_c=diagonal_c,
+                             at_edge=y0 == 0 or x0 == 0 or y1 == h or x1 == w):
+                break
+            fg = _cut_region(window_delta(y0, y1, x0, x1), inside, cr, cd, delta_fg=delta_fg, nu=nu,
+                             diagonal_c=diagonal_c)
             # does the foreground touch the fixed region (the constraint may be active)?
             near_fixed = cv2.dilate((~inside).view(np.uint8), _RING).view(bool)
             if not np.any(fg & near_fixed):
@@ -322,6 +373,5 @@ def graph_cut(
             region = (y0, y1, x0, x1, inside.view(np.uint8))
             grow *= 2
         else:
-            cr, cd = weights(0, h, 0, w)
-            return graph_cut_full(delta, cr, cd, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
+            return full()
     return out

@@ -74,6 +74,8 @@ class ShadowTest:
     min_correlation: float
     max_saturation_drop: float | None = None
     _bounds: tuple = field(default=None, repr=False, compare=False)
+    _mu_v_pad: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _exact: bool | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def make(cls, model: HSVBackgroundModel, *, value_ratio: tuple[float, float], max_hue: float,
@@ -148,45 +150,142 @@ class ShadowTest:
         lower[empty], upper[empty] = 1, 0
         return lower.clip(0, 255).astype(np.uint8), upper.clip(0, 255).astype(np.uint8)
 
-    def apply(self, codes: np.ndarray) -> np.ndarray:
+    def apply(self, codes: np.ndarray, *, box: tuple[int, int, int, int] | None = None,
+              where: np.ndarray | None = None) -> np.ndarray:
         """Shadow pixels of one frame's HSV codes (H, W, 3) uint8 -> (H, W) bool.
 
         The value and saturation tests are one ``cv2.inRange`` against the per-pixel code
         intervals of :meth:`make`; the hue and texture tests are evaluated on the pixels
         that pass them only (a few percent of the frame; the texture test's window sums are
-        still full-frame box filters: those pixels are spread over the frame). The same
-        pixels as :meth:`apply_reference`, to the bit.
+        box filters over the frame, or over ``box`` and the window's half width around it,
+        or with ``where`` sums over each tested pixel's window alone). The same pixels as
+        :meth:`apply_reference`, to the bit.
+
+        Parameters
+        ----------
+        codes : ndarray of shape (H, W, 3), uint8
+        box : (y0, y1, x0, x1), optional, keyword-only
+            Test only this window of the frame.
+        where : ndarray of shape (H, W), bool, optional, keyword-only
+            Test only these pixels (the others come out False).
+
+        Returns
+        -------
+        ndarray of shape (H, W), or (y1 - y0, x1 - x0) with ``box``, bool
+            With ``box``, ``apply(codes)[y0:y1, x0:x1]``; with ``where``, ``apply(codes) &
+            where``; both to the bit. The box filters run on the window padded by the half
+            width with the frame's own pixels (reflected only at the frame's edges, as over
+            the whole frame); a single pixel's sums are the float64 sums of its reflected
+            window's float32 values scaled by ``1 / window^2``, what ``cv2.boxFilter``
+            computes: the sums of these planes (codes / 255, their squares and products with
+            mu_V) are exact in float64 (:meth:`_sums_exact`; else the test runs over the
+            whole frame), so they depend neither on where a row starts nor on the order of
+            the terms.
         """
-        m = self.model
-        if codes.ndim != 3 or codes.shape[:2] != m.hue_offset.shape or codes.dtype != np.uint8:
-            raise ValueError(f"shadow test: codes {codes.shape} {codes.dtype} do not match the model {m.hue_offset.shape}")
+        h_img, w_img = self._check(codes)
+        y0, y1, x0, x1 = (0, h_img, 0, w_img) if box is None else (int(b) for b in box)
+        if not (0 <= y0 < y1 <= h_img and 0 <= x0 < x1 <= w_img):
+            raise ValueError(f"shadow test: box {box} is not a window of the {h_img}x{w_img} frame")
+        if box is not None and (y0, y1, x0, x1) != (0, h_img, 0, w_img) and not self._sums_exact():
+            # the box filters' running sums might round differently on a window: the frame's
+            out = self.apply(codes, where=where)[y0:y1, x0:x1]
+            return np.ascontiguousarray(out)
+        r = self.window // 2
+        # (else a window reflected more than once, or sums of the planes that float64 might round)
+        sparse = where is not None and min(h_img, w_img) > r and self._sums_exact()
         f32 = np.float32
-        h_img, w_img = m.hue_offset.shape
         lower, upper = self._bounds
-        out = cv2.inRange(codes, lower, upper).view(bool)
-        idx = np.flatnonzero(out)
+        win = (slice(y0, y1), slice(x0, x1))
+        out = cv2.inRange(codes[win], lower[win], upper[win])
+        if where is not None:
+            if where.shape != (h_img, w_img) or where.dtype != bool:
+                raise ValueError(f"shadow test: where must be an ({h_img}, {w_img}) bool array, got {where.shape} {where.dtype}")
+            out = cv2.bitwise_and(out, where[win].view(np.uint8))
+        idx = np.flatnonzero(out.view(bool))  # in the window (a bool view: numpy's fast nonzero)
+        out = np.zeros(out.shape, bool)
         if idx.size == 0:
             return out
+        if box is None:
+            at = idx
+        else:
+            wy, wx = np.divmod(idx, x1 - x0)
+            at = (wy + y0) * w_img + (wx + x0)  # in the frame
+        keep = self._hue_ok(codes, at)
+        idx, at = idx[keep], at[keep]
+        if idx.size and sparse:
+            # each candidate's window in the frame padded by the half width (reflected, as the
+            # box filter's border): its pixels are the window's top-left corner plus offsets
+            pw = w_img + 2 * r
+            wy, wx = np.divmod(at, w_img)
+            d = np.arange(2 * r + 1)
+            nb = (wy * pw + wx)[:, None] + (d[:, None] * pw + d[None, :]).ravel()[None, :]  # (K, window^2)
+            vpad = cv2.copyMakeBorder(cv2.extractChannel(codes, 2), r, r, r, r, cv2.BORDER_REFLECT)
+            v = vpad.ravel()[nb].astype(f32)
+            v *= f32(1 / 255)
+            planes = np.stack([v, v * v, v * self._padded_mu_v().ravel()[nb]]).astype(np.float64)  # (3, K, window^2)
+            sums = (planes @ np.ones(planes.shape[2])) * (1.0 / (self.window * self.window))  # exact sums, any order
+            idx = idx[self._texture_ok(*sums.astype(f32), at)]
+        elif idx.size:
+            py0, py1, px0, px1 = max(0, y0 - r), min(h_img, y1 + r), max(0, x0 - r), min(w_img, x1 + r)
+            v = codes[py0:py1, px0:px1, 2].astype(f32)
+            v *= f32(1 / 255)
+            if box is None:
+                pad_at = at
+            else:
+                wy, wx = np.divmod(at, w_img)
+                pad_at = (wy - py0) * (px1 - px0) + (wx - px0)
+            sums = [_box(a, self.window).ravel()[pad_at] for a in (v, v * v, v * self.model.mean[2][py0:py1, px0:px1])]
+            idx = idx[self._texture_ok(*sums, at)]
+        out.ravel()[idx] = True
+        return out
+
+    def _sums_exact(self) -> bool:
+        """Whether float64 sums of the window's V, V^2 and V mu_V planes are exact in any order:
+        every term a multiple of 2^-46 (codes / 255 are multiples of 2^-31 from 1/255 on; a
+        product with a nonzero mu_V >= 2^-14 of 2^-46) and a window's sum below 2^7, so 53 bits
+        hold every partial sum. A mean value code under 2^-14 * 255 = 0.016 (possible only
+        with more than 320 model frames) is not: then the sparse sums are not used."""
+        if self._exact is None:
+            mu_v = self.model.mean[2]
+            exact = not np.any((mu_v > 0) & (mu_v < np.float32(2.0**-14))) and self.window * self.window < 128
+            object.__setattr__(self, "_exact", exact)
+        return self._exact
+
+    def _padded_mu_v(self) -> np.ndarray:
+        """``mu_V`` padded by the window's half width as the box filter's border reflects it
+        (H + 2r, W + 2r) float32, made once."""
+        if self._mu_v_pad is None:
+            r = self.window // 2
+            pad = cv2.copyMakeBorder(np.ascontiguousarray(self.model.mean[2]), r, r, r, r, cv2.BORDER_REFLECT)
+            object.__setattr__(self, "_mu_v_pad", pad)
+        return self._mu_v_pad
+
+    def _check(self, codes: np.ndarray) -> tuple[int, int]:
+        shape = self.model.hue_offset.shape
+        if codes.ndim != 3 or codes.shape[:2] != shape or codes.dtype != np.uint8:
+            raise ValueError(f"shadow test: codes {codes.shape} {codes.dtype} do not match the model {shape}")
+        return shape
+
+    def _hue_ok(self, codes: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The hue test at flat pixel indices ``idx`` (K,) -> (K,) bool."""
+        f32 = np.float32
+        m = self.model
         flat = codes.reshape(-1, 3)
         mu_h, mu_s = m.mean[0].ravel()[idx], m.mean[1].ravel()[idx]
         s = flat[idx, 1].astype(f32)
         s *= f32(1 / 255)
         h = (flat[idx, 0] + m.hue_offset.ravel()[idx]).astype(f32)  # uint8 add wraps: linearized hue
         h *= f32(1 / 256)
-        keep = np.abs(h - mu_h) * np.minimum(s, mu_s) <= self.max_hue
-        idx = idx[keep]
-        if idx.size:
-            w = self.window
-            v = codes[..., 2].astype(f32)
-            v *= f32(1 / 255)
-            mv = _box(v, w).ravel()[idx]
-            var_v = np.maximum(_box(v * v, w).ravel()[idx] - mv * mv, f32(0))
-            cov = _box(v * m.mean[2], w).ravel()[idx] - mv * self.mean_b.ravel()[idx]
-            ncc = cov / np.maximum(np.sqrt(var_v) * self.std_b.ravel()[idx], f32(1e-6))
-            idx = idx[ncc >= self.min_correlation]
-        res = np.zeros(h_img * w_img, bool)
-        res[idx] = True
-        return res.reshape(h_img, w_img)
+        return np.abs(h - mu_h) * np.minimum(s, mu_s) <= self.max_hue
+
+    def _texture_ok(self, mv: np.ndarray, mvv: np.ndarray, mvb: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The texture test from the window means of V, V^2 and V mu_V at flat pixel indices
+        ``idx`` (each (K,) float32) -> (K,) bool."""
+        f32 = np.float32
+        var_v = np.maximum(mvv - mv * mv, f32(0))
+        cov = mvb - mv * self.mean_b.ravel()[idx]
+        ncc = cov / np.maximum(np.sqrt(var_v) * self.std_b.ravel()[idx], f32(1e-6))
+        return ncc >= self.min_correlation
 
     def apply_reference(self, codes: np.ndarray) -> np.ndarray:
         """:meth:`apply` computed over the whole frame (the reference its tests compare with)."""
