@@ -149,10 +149,6 @@ def _quantile_value(d: np.ndarray, m: int) -> float:
     return np.partition(sample, j)[j]
 
 
-def _order(idx: np.ndarray, score: np.ndarray, k: int) -> np.ndarray:
-    return idx[np.lexsort((idx, score))[:k]].astype(np.int64)
-
-
 def _inside(d: np.ndarray, m: int, cache: dict | None):
     """For a threshold ``v`` with about ``m`` entries of ``d`` at or below it: the mask of those
     entries, their number, and every entry's rank bound (exact rank inside, the number inside
@@ -230,7 +226,7 @@ def rank_sum_top(distances: Sequence[np.ndarray], k: int, *, weights=None, cache
     score = np.zeros(n)
     for d, wf in zip(ds, w):
         score += wf * _full_ranks(d, cache)
-    return _order(np.arange(n), score, k)
+    return top_k(score, k)  # ordered by (score, index), like sorting all n
 
 
 def _full_ranks(d: np.ndarray, cache: dict | None) -> np.ndarray:

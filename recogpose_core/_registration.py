@@ -214,15 +214,25 @@ def _closest_on_planes(points: np.ndarray, px: np.ndarray, py: np.ndarray):
     ox, oy = points[:, 0], points[:, 1]
     # the two segments at the nearest vertex, both at once: start[0] = nearest - 1, start[1] = nearest
     start = np.empty((2, k, m), nearest.dtype)
-    np.roll(np.arange(n), 1).take(nearest, out=start[0])  # (nearest - 1) % n
+    np.subtract(nearest, 1, out=start[0])
+    start[0][start[0] < 0] = n - 1  # (nearest - 1) % n
     start[1] = nearest
     flat_idx = start + np.arange(k)[:, None] * n
     x0, y0 = px.take(flat_idx), py.take(flat_idx)
     dx, dy = sx.take(flat_idx), sy.take(flat_idx)
-    wx, wy = ox - x0, oy - y0
-    t = np.clip((wx * dx + wy * dy) / np.maximum(dx * dx + dy * dy, 1e-12), 0.0, 1.0)
+    wx, wy = np.subtract(ox, x0, out=x0), np.subtract(oy, y0, out=y0)
+    # t = clip((w . d) / max(|d|^2, 1e-12), 0, 1), with in-place temporaries
+    t = wx * dx
+    t += wy * dy
+    den = dx * dx
+    den += dy * dy
+    t /= np.maximum(den, 1e-12, out=den)
+    np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
     ex, ey = wx - t * dx, wy - t * dy
-    dist = np.sqrt(ex * ex + ey * ey)
+    ex *= ex
+    ey *= ey
+    ex += ey
+    dist = np.sqrt(ex, out=ex)
     better = dist[1] < dist[0]
     return tuple(np.where(better, v[1], v[0]) for v in (start, t, dist))
 
