@@ -25,7 +25,7 @@ centroids of the evenly spaced samples), then ``iterations`` rounds of ICP-style
 nearest-point correspondences in both directions (forward from the distance transform's
 labels, backward by brute force over the polyline segments), each direction weighted equally,
 and the weighted least-squares scale + translation in closed form (the fit uses every other
-observed sample when there are more than 64; the final score uses all). Everything is
+observed sample when there are more than 64, ``fit_samples``; the final score uses all). Everything is
 vectorized over the K candidates; no Python loop over candidates or points.
 """
 
@@ -295,7 +295,8 @@ def _chamfer_planes(px: np.ndarray, py: np.ndarray, field: BoundaryField):
     return fwd, dist.mean(axis=1)
 
 
-def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterations: int = 5) -> ChamferRegistration:
+def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterations: int = 5,
+                     fit_samples: int = 64) -> ChamferRegistration:
     """Register K library boundaries to one observed boundary by scale + translation.
 
     Parameters
@@ -306,6 +307,9 @@ def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterat
         Observed boundary (image pixels), or its precomputed :func:`boundary_field`.
     iterations : int, keyword-only
         Refinement rounds after the closed-form start (0 keeps the start).
+    fit_samples : int, keyword-only
+        The refinement uses every ``ceil(m / fit_samples)``-th of the ``m`` observed samples
+        (at most about ``fit_samples`` of them); the final score uses all ``m``.
 
     Returns
     -------
@@ -318,6 +322,8 @@ def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterat
         raise ValueError(f"points_units must have at least 3 points per candidate, got {q.shape[1]}")
     if int(iterations) != iterations or iterations < 0:
         raise ValueError(f"iterations must be a non-negative integer, got {iterations!r}")
+    if int(fit_samples) != fit_samples or fit_samples < 3:
+        raise ValueError(f"fit_samples must be an integer >= 3, got {fit_samples!r}")
     field = boundary if isinstance(boundary, BoundaryField) else boundary_field(boundary)
     k, n = q.shape[:2]
     if k == 0:
@@ -339,8 +345,8 @@ def register_chamfer(points_units, boundary: Boundary | BoundaryField, *, iterat
     t = obs.mean(axis=0)[None, :] - s[:, None] * (a_sum / n)
     s_lo, s_hi = 0.5 * s, 2.0 * s
 
-    # the fit uses at most ~64 observed samples (every other one of 100); the final score all
-    obs_fit = obs[:: -(-m // 64)]
+    # the fit uses at most ~fit_samples observed samples (64: every other one of 100); the final score all
+    obs_fit = obs[:: -(-m // int(fit_samples))]
     m_fit = obs_fit.shape[0]
     wf, wb = 0.5 / n, 0.5 / m_fit  # each direction weighs the same in the fit
     a_term, obs_term = wf * a_sum, wb * obs_fit.sum(axis=0)[None, :]

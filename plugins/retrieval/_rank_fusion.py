@@ -90,6 +90,11 @@ class RetrievalParams(StageParams):
         default_factory=dict, description="Per-feature weight of the rank sum (feature key -> weight >= 0; default 1)."
     )
     iterations: int = Field(3, ge=0, le=50, description="Chamfer registration refinement rounds after the closed-form start.")
+    fit_samples: int = Field(
+        64, ge=3, le=10_000,
+        description="The registration's refinement uses about this many of the observed boundary samples "
+        "(64: every other one of 100, as before; fewer is an approximation, docs/retrieval.md); the final Q_frame uses all.",
+    )
 
     @model_validator(mode="after")
     def _check(self):
@@ -390,7 +395,8 @@ class RankFusion(Retriever):
         if entries.shape[0] == 0:
             raise LibraryError(f"retriever {self.name!r} found no candidate in an empty library or pool")
         pts = np.asarray(library.boundary_points[entries], dtype=np.float64)
-        reg = register_chamfer(pts, boundary_field(observation.boundary), iterations=p.iterations)
+        reg = register_chamfer(pts, boundary_field(observation.boundary), iterations=p.iterations,
+                               fit_samples=p.fit_samples)
         ent, regs, q = entries, reg.registration, reg.q_frame
         mirrored = np.zeros(ent.shape[0], bool)
         if p.mirror:
