@@ -79,11 +79,16 @@ class PreparedChamfer:
         Grid cell (integer-valued) of each library point, clamped to the grid.
     excess : ndarray of shape (E,), float32
         Mean clamping distance per entry (heights); zero for entries inside the grid.
+    grid_rows : tuple of (int, int), optional
+        First and last grid row of the library the maps were made from (a part made by
+        :meth:`take_rows` keeps its library's): the query's distance field is only needed there.
+        None: every row.
     """
 
     map_x: np.ndarray
     map_y: np.ndarray
     excess: np.ndarray
+    grid_rows: tuple[int, int] | None = None
 
     def __len__(self) -> int:
         return int(self.map_x.shape[0])
@@ -92,7 +97,7 @@ class PreparedChamfer:
         """The entries ``rows`` (R,) as a prepared library of their own (contiguous copies)."""
         r = np.asarray(rows)
         return PreparedChamfer(map_x=np.ascontiguousarray(self.map_x[r]), map_y=np.ascontiguousarray(self.map_y[r]),
-                               excess=np.ascontiguousarray(self.excess[r]))
+                               excess=np.ascontiguousarray(self.excess[r]), grid_rows=self.grid_rows)
 
 
 def _lookup_sums(dt: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
@@ -166,13 +171,19 @@ class HalfChamfer(Feature):
         c = (self.grid_size - 1) / 2.0
         return np.asarray(points, dtype=np.float64) * self.params.grid_resolution + c
 
-    def distance_field(self, query: np.ndarray) -> np.ndarray:
+    def distance_field(self, query: np.ndarray, *, grid_rows: tuple[int, int] | None = None) -> np.ndarray:
         """Distance transform of one observed descriptor on the normalized grid.
 
         Parameters
         ----------
         query : ndarray of shape (n, 2)
             A :meth:`describe` output.
+        grid_rows : tuple of (int, int), optional, keyword-only
+            Compute only the grid rows from ``grid_rows[0]`` to ``grid_rows[1]`` (and those
+            holding query points); the other rows are ``inf``. The rows computed are the same
+            values as the whole grid's: the transform of a band of full-width rows holding
+            every query point is the whole transform's band (each row's pass runs over the same
+            columns). None: every row.
 
         Returns
         -------
@@ -186,21 +197,30 @@ class HalfChamfer(Feature):
             raise ValueError(f"half_chamfer query must have shape ({n}, 2), got {q.shape}")
         g = self.grid_size
         cells = np.clip(np.rint(self._to_cells(q)), 0, g - 1).astype(np.intp)
-        img = np.full((g, g), 255, np.uint8)
-        img[cells[:, 1], cells[:, 0]] = 0
-        dt = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        dt *= np.float32(1.0 / self.params.grid_resolution)
+        lo, hi = 0, g - 1
+        if grid_rows is not None:
+            lo = max(0, min(int(grid_rows[0]), int(cells[:, 1].min())))
+            hi = min(g - 1, max(int(grid_rows[1]), int(cells[:, 1].max())))
+        img = np.full((hi - lo + 1, g), 255, np.uint8)
+        img[cells[:, 1] - lo, cells[:, 0]] = 0
+        band = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        band *= np.float32(1.0 / self.params.grid_resolution)
+        if hi - lo + 1 == g:
+            return band
+        dt = np.full((g, g), np.inf, np.float32)
+        dt[lo : hi + 1] = band
         return dt
 
-    def _field_of(self, query: np.ndarray) -> np.ndarray:
-        """:meth:`distance_field` of ``query``, reused when the last call had the same query (a
-        retriever scores one frame's query against several parts of the library)."""
+    def _field_of(self, query: np.ndarray, grid_rows: tuple[int, int] | None = None) -> np.ndarray:
+        """:meth:`distance_field` of ``query`` over ``grid_rows``, reused when the last call had the
+        same query and rows (a retriever scores one frame's query against several parts of the
+        library)."""
         q = np.ascontiguousarray(query)
-        key = (q.dtype.str, q.shape, q.tobytes())
+        key = (q.dtype.str, q.shape, q.tobytes(), grid_rows)
         last = getattr(self, "_last_field", None)
         if last is not None and last[0] == key:
             return last[1]
-        dt = self.distance_field(q)
+        dt = self.distance_field(q, grid_rows=grid_rows)
         dt.flags.writeable = False
         self._last_field = (key, dt)
         return dt
@@ -230,7 +250,8 @@ class HalfChamfer(Feature):
             over = np.hypot(*(cells - clamped).transpose(2, 0, 1)) / self.params.grid_resolution
             excess[b] = over.mean(axis=1)
             map_x[b], map_y[b] = clamped[..., 0], clamped[..., 1]
-        return PreparedChamfer(map_x=map_x, map_y=map_y, excess=excess)
+        rows = (int(map_y.min()), int(map_y.max())) if map_y.size else None
+        return PreparedChamfer(map_x=map_x, map_y=map_y, excess=excess, grid_rows=rows)
 
     def score(self, query: np.ndarray, prepared: PreparedChamfer, rows: np.ndarray | None = None) -> np.ndarray:
         """D_chi (eq 9) of every prepared library entry (or ``rows``) to the query.
@@ -245,7 +266,7 @@ class HalfChamfer(Feature):
         """
         if not isinstance(prepared, PreparedChamfer):
             prepared = self.prepare(prepared)
-        dt = self._field_of(query)
+        dt = self._field_of(query, prepared.grid_rows)
         n_out = len(prepared) if rows is None else np.asarray(rows).shape[0]
         out = np.empty(n_out, np.float32)
         for b in row_blocks(n_out):  # one remap per block: bounded temporaries, under cv2's map limit

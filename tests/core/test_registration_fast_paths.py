@@ -33,7 +33,7 @@ def _nearest_reference(field: BoundaryField, xy):
     return field.label_xy[field.labels[cy, cx]]
 
 
-def _register_reference(points_units, field: BoundaryField, iterations: int):
+def _register_reference(points_units, field: BoundaryField, iterations: int, fit_samples: int = 64):
     """The registration's fit written on (K, n, 2) arrays."""
     q = np.asarray(points_units, dtype=np.float64)
     k, n = q.shape[:2]
@@ -44,7 +44,7 @@ def _register_reference(points_units, field: BoundaryField, iterations: int):
     s = field.height / lib_h
     t = obs.mean(axis=0)[None, :] - s[:, None] * a.mean(axis=1)
     s_lo, s_hi = 0.5 * s, 2.0 * s
-    obs_fit = obs[:: -(-m // 64)]
+    obs_fit = obs[:: -(-m // fit_samples)]
     wf, wb = 0.5 / n, 0.5 / obs_fit.shape[0]
     for _ in range(iterations):
         p = t[:, None, :] + s[:, None, None] * a
@@ -94,6 +94,24 @@ def test_register_chamfer_equals_the_interleaved_reference(seed, k, iterations):
     np.testing.assert_array_equal(got.backward, bwd)
     np.testing.assert_array_equal(got.q_frame, 0.5 * (fwd + bwd))
     assert k == 1 or np.ptp(got.registration[:, 0]) > 0  # the candidates were registered differently
+
+
+@pytest.mark.parametrize("fit_samples", [32, 7, 100])
+def test_register_chamfer_fit_samples_equals_the_reference(fit_samples):
+    cands, obs = _scene(4, 6)
+    field = boundary_field(obs)
+    got = register_chamfer(cands, field, iterations=2, fit_samples=fit_samples)
+    reg, fwd, bwd = _register_reference(cands, field, 2, fit_samples)
+    np.testing.assert_array_equal(got.registration, reg)
+    np.testing.assert_array_equal(got.q_frame, 0.5 * (fwd + bwd))
+    if fit_samples == 100:  # every sample: not the default's every other one
+        assert not np.array_equal(reg, register_chamfer(cands, field, iterations=2).registration)
+
+
+def test_register_chamfer_refuses_too_few_fit_samples():
+    cands, obs = _scene(5, 2)
+    with pytest.raises(ValueError, match="fit_samples"):
+        register_chamfer(cands, obs, fit_samples=2)
 
 
 def test_symmetric_chamfer_and_nearest_equal_their_references():

@@ -187,3 +187,23 @@ def test_d_chi_prepared_rows_and_the_reused_field_give_the_same_distances():
     d_other = f.score(other, prep)  # a new query: a new field, not the last one
     np.testing.assert_array_equal(d_other, HalfChamfer().score(other, prep))
     assert d_other[9] == 0.0 and d[9] > 0.0
+
+
+def test_d_chi_field_over_the_library_rows_is_the_whole_fields_band():
+    from dataclasses import replace
+
+    f = HalfChamfer(n_points=32)
+    q = f.describe(observe(FIGURE))
+    lib = np.stack([q * np.float32(k) for k in (0.5, 0.8, 1.0)] + [f.describe(observe(arms_up(FIGURE)))])
+    prep = f.prepare(lib)
+    lo, hi = prep.grid_rows
+    assert 0 < lo < hi < f.grid_size - 1  # a band, not the whole grid
+    full = f.distance_field(q)
+    band = f.distance_field(q, grid_rows=prep.grid_rows)
+    top = int(np.rint(f._to_cells(q)[:, 1]).min())
+    start = min(lo, top)
+    np.testing.assert_array_equal(band[start : hi + 1], full[start : hi + 1])
+    assert np.isinf(band[:start]).all() and np.isinf(band[hi + 1 :]).all()
+    d = f.score(q, prep)
+    np.testing.assert_array_equal(d, HalfChamfer(n_points=32).score(q, replace(prep, grid_rows=None)))
+    assert f.score(q, prep.take_rows([3, 1])).tolist() == d[[3, 1]].tolist()
