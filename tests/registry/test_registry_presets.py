@@ -179,6 +179,9 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         # recogpose-local's retriever is the local one)
         if ours == "recogpose":
             assert (a["retriever"].pop("global_stride"), b["retriever"].pop("global_stride")) == (4, 1)
+            # the chamfer registration's fit: one round less, on every 4th observed sample
+            assert (a["retriever"].pop("iterations"), b["retriever"].pop("iterations")) == (2, 3)
+            assert (a["retriever"].pop("fit_samples"), b["retriever"].pop("fit_samples")) == (32, 64)
         # the depth-order side vote is shipped off in both (opt-in; its threshold and gate written out in ours)
         assert a["chainer"].pop("side_cue") is False and b["chainer"].pop("side_cue") is False
         for key in ("side_cue_threshold", "side_cue_agreement"):
