@@ -62,12 +62,20 @@ def fork_safe() -> Iterator[None]:
     global _cv2_threads_at_fork, _mask_at_fork
     held: list[int] = []
     handlers = {}
+    holding = [True]  # the noting handlers forward to the real ones once this is False
+
+    def noting(signum, frame):
+        if holding[0]:
+            held.append(signum)
+        else:
+            handlers[signum](signum, frame)
+
     if threading.current_thread() is threading.main_thread():
         for sig in _STOP_SIGNALS:
             handler = signal.getsignal(sig)
             if callable(handler):
                 handlers[sig] = handler
-                signal.signal(sig, lambda signum, frame: held.append(signum))
+                signal.signal(sig, noting)
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     _mask_at_fork = old_mask
     cv2 = sys.modules.get("cv2")
@@ -79,12 +87,23 @@ def fork_safe() -> Iterator[None]:
             cv2.setNumThreads(0)
         yield
     finally:
+        # The mask first: another thread may take a stop signal at any moment and its Python
+        # handler then runs here between any two lines; had the real handler been back before
+        # the mask, its exception would skip the mask's restore and leave this thread blocking
+        # the stop signals for good. Until ``holding`` is cleared the handlers only note.
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # a signal held by the mask is noted from here on
         if n is not None:
             cv2.setNumThreads(n)
         _cv2_threads_at_fork = _mask_at_fork = None
+        holding[0] = False  # from here a signal goes to its real handler (also while they are put back)
+        raised = None
         for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # a signal held by the mask is handled from here on
+            try:  # signal.signal runs a pending handler once it has set the new one: every one is put back
+                signal.signal(sig, handler)
+            except BaseException as exc:  # e.g. KeyboardInterrupt: raised once all are back
+                raised = raised or exc
+        if raised is not None:
+            raise raised
         if held:
             handlers[held[0]](held[0], sys._getframe())  # raises here, e.g. KeyboardInterrupt
 

@@ -4,6 +4,7 @@ through in the child once its own handlers are set."""
 
 import os
 import signal
+import threading
 
 import cv2
 import numpy as np
@@ -63,7 +64,10 @@ def test_a_stop_signal_during_the_fork_is_handled_after_it(sig):
     try:
         with pytest.raises(_Stopped):
             with fork_safe():
-                os.kill(os.getpid(), signum)
+                # to this thread: one sent to the process may be taken by another thread of the
+                # test process (an idle pool's, left by an earlier test) and handled whenever that
+                # thread next runs, maybe after the block
+                signal.pthread_kill(threading.get_ident(), signum)
                 for _ in range(1000):  # bytecodes where a handler would run
                     pass
                 reached.append(True)
