@@ -123,17 +123,14 @@ def truth_sides(track, gt, *, per: str = "frame"):
     PoseTrack
         With diagnostics ``side_exchanged`` (1 on exchanged frames, NaN on invalid ones).
     """
-    from recogpose_plugins.chaining._side_cue import crossing_starts, exchange_sides
+    from recogpose_plugins.chaining._side_cue import crossing_starts
 
     if per not in ("frame", "half-cycle"):
         raise ValueError(f"per must be 'frame' or 'half-cycle', got {per!r}")
     ok = np.asarray(track.valid, bool)
     j3, j2 = np.array(track.joints_3d, np.float64), np.array(track.joints_2d, np.float64)
-    x3, x2 = j3.copy(), j2.copy()
-    x3[ok], x2[ok] = exchange_sides(j3[ok], j2[ok])
-    fi = np.asarray(track.frame_index)
-    keep = np.nan_to_num(evaluate(track, gt).error_3d_cm[fi], nan=0.0)
-    ex = np.nan_to_num(evaluate(replace(track, joints_3d=x3, joints_2d=x2), gt).error_3d_cm[fi], nan=0.0)
+    x3, x2, keep, ex = _exchanged_errors(track, gt)
+    keep, ex = np.nan_to_num(keep, nan=0.0), np.nan_to_num(ex, nan=0.0)
     if per == "frame":
         swap = ok & (ex < keep)
     else:
@@ -148,21 +145,31 @@ def truth_sides(track, gt, *, per: str = "frame"):
     return replace(track, joints_3d=j3, joints_2d=j2, diagnostics=diag)
 
 
+def _exchanged_errors(track, gt):
+    """The track's joints with the limb sides of its valid frames exchanged (``exchange_sides``)
+    and the 3D error of each row, as named and exchanged: ``(joints_3d, joints_2d, keep, ex)``,
+    the errors (rows,) cm, NaN where the track is not valid (a target rule may leave frames out)."""
+    from recogpose_plugins.chaining._side_cue import exchange_sides
+
+    ok = np.asarray(track.valid, bool)
+    x3, x2 = np.array(track.joints_3d, np.float64), np.array(track.joints_2d, np.float64)
+    x3[ok], x2[ok] = exchange_sides(x3[ok], x2[ok])
+    fi = np.asarray(track.frame_index)
+    keep = evaluate(track, gt).error_3d_cm[fi]
+    ex = evaluate(replace(track, joints_3d=x3, joints_2d=x2), gt).error_3d_cm[fi]
+    return x3, x2, keep, ex
+
+
 def side_cue_truth(track, gt, samples, *, margin_cm: float = 2.0) -> tuple[int, int]:
     """The side vote's per-frame cue on the track's own legs against the truth: frames where the
     cue gives a vote and the track or its limbs-exchanged copy (``exchange_sides``) is closer to the
     truth in 3D by more than ``margin_cm``; of them, those whose vote's sign agrees. (judged, agreeing)."""
-    from recogpose_plugins.chaining._side_cue import SideCueParams, SideVote, exchange_sides
+    from recogpose_plugins.chaining._side_cue import SideCueParams, SideVote
 
     vote = SideVote(SideCueParams(side_cue=True))
     vote.samples = dict(samples)
     v = vote.votes(track)
-    ok = np.asarray(track.valid)
-    j3, j2 = np.array(track.joints_3d), np.array(track.joints_2d)
-    j3[ok], j2[ok] = exchange_sides(j3[ok], j2[ok])
-    # per frame, NaN where the track is not valid (a target rule may leave frames out)
-    keep = evaluate(track, gt).error_3d_cm
-    ex = evaluate(replace(track, joints_3d=j3, joints_2d=j2), gt).error_3d_cm
+    keep, ex = _exchanged_errors(track, gt)[2:]
     right, wrong = keep < ex - margin_cm, ex < keep - margin_cm
     judged = (v != 0) & (right | wrong)
     return int(judged.sum()), int((judged & (((v > 0) & right) | ((v < 0) & wrong))).sum())

@@ -48,7 +48,7 @@ def occlusion_orientation_score(sample: EdgeSample, legs: np.ndarray, *, depth: 
     """Which of two legs is in front, from the orientation of the image gradients where they overlap.
 
     Over the silhouette's pixels (eroded by ``border_px``) within ``half_width`` body heights of
-    both legs' hip-knee-ankle lines, and farther than ``hip_fraction`` of a leg's length from
+    both legs' hip-knee-ankle lines, and farther than ``hip_fraction`` of the legs' mean length from
     either hip (where the legs merge into the pelvis), the squared gradient across each leg's
     nearest segment is summed: ``E_0``, ``E_1``. Their difference is at most the gradient energy
     weighted by the sine of the angle between the two segments (where the legs run parallel the
@@ -71,7 +71,7 @@ def occlusion_orientation_score(sample: EdgeSample, legs: np.ndarray, *, depth: 
     border_px : int
         Erosion of the silhouette (>= 0), px: its outer boundary is either leg's outline.
     hip_fraction : float
-        Pixels nearer either hip than this fraction of leg 0's length are left out.
+        Pixels nearer either hip than this fraction of the legs' mean length are left out.
     min_pixels : float
         Crossing pixels needed for a verdict: the overlap's pixels weighted by that sine.
 
