@@ -139,7 +139,8 @@ def trimmed_variance_factor(trim_fraction: float) -> float:
     return 1.0 - 2.0 * a * pdf / trim_fraction
 
 
-def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2, threads: int = 1,
+                  block_rows: int = 32) -> tuple[np.ndarray, np.ndarray]:
     """Mean and (uncorrected, ddof 0) variance of the middle values along axis 0.
 
     Parameters
@@ -149,6 +150,13 @@ def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np
     trim_fraction : float
         Fraction of the samples kept: the ``m = max(1, round(trim_fraction * N))`` values
         at sorted positions ``(N - m) // 2 ... (N - m) // 2 + m - 1``.
+    threads : int, keyword-only
+        With ``values`` of 3 or more dimensions, blocks of ``block_rows`` along axis 1 are
+        computed by this many threads at once (numpy releases the GIL in them). Each element's
+        partition, sums and variance are those of the whole array (the partition works on each
+        element's samples alone, the reductions along axis 0 add the samples in the same order),
+        so the bits do not depend on it.
+    block_rows : int, keyword-only
 
     Returns
     -------
@@ -158,16 +166,29 @@ def trimmed_stats(values: np.ndarray, *, trim_fraction: float = 0.2) -> tuple[np
     n = values.shape[0]
     if n < 1:
         raise ValueError("trimmed_stats needs at least one sample")
+    if block_rows < 1:
+        raise ValueError(f"trimmed_stats: block_rows must be >= 1, got {block_rows}")
     m = max(1, int(round(trim_fraction * n)))
     k0 = (n - m) // 2
     kth = [k0] if m == 1 else [k0, k0 + m - 1]
-    # partition puts the kth elements in sorted place and everything between them is the
-    # middle block (in some order): one O(N) pass per pixel, no full sort.
-    mid = np.partition(values, kth, axis=0)[k0 : k0 + m].astype(np.float32)
-    mean = mid.mean(axis=0, dtype=np.float32)
-    var = mid.var(axis=0, dtype=np.float32)
-    return mean, var
 
+    def stats(v):
+        # partition puts the kth elements in sorted place and everything between them is the
+        # middle block (in some order): one O(N) pass per pixel, no full sort.
+        mid = np.partition(v, kth, axis=0)[k0 : k0 + m].astype(np.float32)
+        return mid.mean(axis=0, dtype=np.float32), mid.var(axis=0, dtype=np.float32)
+
+    if threads <= 1 or values.ndim < 3 or values.shape[1] <= block_rows:
+        return stats(values)
+    mean = np.empty(values.shape[1:], np.float32)
+    var = np.empty(values.shape[1:], np.float32)
+
+    def one(r0: int) -> None:
+        r = slice(r0, r0 + block_rows)
+        mean[r], var[r] = stats(values[:, r])
+
+    _in_blocks(one, range(0, values.shape[1], block_rows), threads=threads)
+    return mean, var
 
 
 def _in_blocks(fn, starts, *, threads: int = 1) -> None:
@@ -264,7 +285,7 @@ def trimmed_stats_masked(values: np.ndarray, exclude: np.ndarray, *, trim_fracti
     return mean.reshape(values.shape[1:]), var.reshape(values.shape[1:])
 
 
-def circular_mean_hue(hue_codes: np.ndarray, *, exclude: np.ndarray | None = None) -> np.ndarray:
+def circular_mean_hue(hue_codes: np.ndarray, *, exclude: np.ndarray | None = None, threads: int = 1) -> np.ndarray:
     """Per-pixel circular mean ("centre of mass in a polar view") of hue codes.
 
     Parameters
@@ -272,6 +293,9 @@ def circular_mean_hue(hue_codes: np.ndarray, *, exclude: np.ndarray | None = Non
     hue_codes : ndarray of shape (N, H, W), uint8 (256 codes per turn)
     exclude : ndarray of shape (N, H, W), bool, optional, keyword-only
         Samples left out (e.g. where a first pass saw the person).
+    threads : int, keyword-only
+        Bands of rows summed by this many threads at once (OpenCV releases the GIL); each
+        pixel's sums add its frames in order, so the bits do not depend on it.
 
     Returns
     -------
@@ -283,17 +307,25 @@ def circular_mean_hue(hue_codes: np.ndarray, *, exclude: np.ndarray | None = Non
     c = np.zeros(hue_codes.shape[1:], np.float32)
     s = np.zeros(hue_codes.shape[1:], np.float32)
     cos_t, sin_t = cos_t.reshape(1, 256), sin_t.reshape(1, 256)
-    for i, frame in enumerate(hue_codes):  # one table look-up per frame keeps memory at (H, W)
-        frame = np.ascontiguousarray(frame)
-        if exclude is None:
-            c += cv2.LUT(frame, cos_t)
-            s += cv2.LUT(frame, sin_t)
-        else:
-            # the sums skip the excluded samples (adding 0 there would change no bit: no
-            # partial sum is -0, the tables hold no -0)
-            keep = np.logical_not(exclude[i]).view(np.uint8)
-            cv2.add(c, cv2.LUT(frame, cos_t), dst=c, mask=keep)
-            cv2.add(s, cv2.LUT(frame, sin_t), dst=s, mask=keep)
+    rows = hue_codes.shape[1]
+    band = max(1, -(-rows // max(1, threads)))
+
+    def sums(r0: int) -> None:
+        r = slice(r0, r0 + band)
+        cb, sb = c[r], s[r]
+        for i, frame in enumerate(hue_codes[:, r]):  # one table look-up per frame keeps memory at (H, W)
+            frame = np.ascontiguousarray(frame)
+            if exclude is None:
+                cb += cv2.LUT(frame, cos_t)
+                sb += cv2.LUT(frame, sin_t)
+            else:
+                # the sums skip the excluded samples (adding 0 there would change no bit: no
+                # partial sum is -0, the tables hold no -0)
+                keep = np.logical_not(exclude[i, r]).view(np.uint8)
+                cv2.add(cb, cv2.LUT(frame, cos_t), dst=cb, mask=keep)
+                cv2.add(sb, cv2.LUT(frame, sin_t), dst=sb, mask=keep)
+
+    _in_blocks(sums, range(0, rows, band), threads=threads)
     mean = np.arctan2(s, c) * np.float32(256 / (2 * np.pi))
     return (np.rint(mean).astype(np.int32) % 256).astype(np.uint8)
 
@@ -368,7 +400,8 @@ def fit_background_model(
         ``refine_rounds`` of the segmenters); pixels with fewer than
         :data:`MIN_REFIT_SAMPLES` samples left use all of them.
     threads : int
-        Threads of :func:`trimmed_stats_masked` (the same bits for any number).
+        Threads of :func:`circular_mean_hue`, :func:`trimmed_stats` and
+        :func:`trimmed_stats_masked` (the same bits for any number).
 
     Returns
     -------
@@ -394,7 +427,7 @@ def fit_background_model(
             raise ValueError(f"exclude must have shape {codes.shape[:3]}, got {exclude.shape}")
         few = (n - exclude.view(np.uint8).sum(axis=0, dtype=np.int32)) < MIN_REFIT_SAMPLES  # frames summed: contiguous adds
         exclude = exclude & ~few[None]
-    centre = circular_mean_hue(codes[..., 0], exclude=exclude)
+    centre = circular_mean_hue(codes[..., 0], exclude=exclude, threads=threads)
     # linearize in code space: uint8 arithmetic wraps mod 256, centre goes to 128 (= 1/2 turn)
     offset = (128 - centre.astype(np.int16)).astype(np.uint8)
     hue_lin = codes[..., 0] + offset  # uint8 + uint8 wraps modulo 256
@@ -403,7 +436,7 @@ def fit_background_model(
     var = np.empty((3,) + codes.shape[1:3], np.float32)
     for ch, plane in enumerate((hue_lin, codes[..., 1], codes[..., 2])):
         if exclude is None:
-            mean[ch], var[ch] = trimmed_stats(plane, trim_fraction=trim_fraction)
+            mean[ch], var[ch] = trimmed_stats(plane, trim_fraction=trim_fraction, threads=threads)
         else:
             mean[ch], var[ch] = trimmed_stats_masked(plane, exclude, trim_fraction=trim_fraction,
                                                      min_samples=MIN_REFIT_SAMPLES, threads=threads)
@@ -482,7 +515,7 @@ class DeviationTerms:
         h *= m
         # eq 2 (2 pi and w_H folded into b_h): max(0, dH* - z_H / 2pi) * 2pi w_H / sigma_H
         h -= f32(self.zh_turns)
-        np.maximum(h, f32(0.0), out=h)
+        cv2.threshold(h, 0.0, 0.0, cv2.THRESH_TOZERO, dst=h)  # = np.maximum(h, 0) here (no NaN), 4x cheaper
         h *= self.b_h
         # eq 3: |S - mu_S| w_S / sigma_S
         cv2.absdiff(s, self.mu_s, dst=s)
@@ -493,7 +526,7 @@ class DeviationTerms:
         v *= f32(1 / 255)
         cv2.absdiff(v, self.mu_v_shift, dst=v)
         v -= f32(self.half_zv)
-        np.maximum(v, f32(0.0), out=v)
+        cv2.threshold(v, 0.0, 0.0, cv2.THRESH_TOZERO, dst=v)
         v *= self.a_v
         h += v  # eq 5
         return h

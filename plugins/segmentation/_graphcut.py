@@ -303,9 +303,12 @@ def graph_cut(
     if roi_margin is None:
         return full()
     excess = delta - np.float32(delta_fg)
-    np.maximum(excess, np.float32(0.0), out=excess)  # (in place: one frame-size temporary fewer)
+    # max(excess, 0) in place (one frame-size temporary fewer): OpenCV's threshold to zero is
+    # numpy's maximum here (no NaN) at a quarter of the cost
+    cv2.threshold(excess, 0.0, 0.0, cv2.THRESH_TOZERO, dst=excess)
     out = np.zeros((h, w), bool)
-    if not excess.any():
+    positive = excess > 0
+    if not positive.any():
         return out  # exact: see module docstring
     c4 = min(1.0, min_c)
     bound = nu * (4.0 * c4 + 4.0 * diagonal_c)
@@ -318,19 +321,20 @@ def graph_cut(
         corner = np.float32(nu * (2.0 * c4 + diagonal_c))
         for sl in ((slice(0, b), slice(None)), (slice(h - b, h), slice(None)), (slice(None), slice(0, b)), (slice(None), slice(w - b, w))):
             seed[sl] |= local[sl] >= corner
-        seed = (seed & (excess > 0)).view(np.uint8)
+        seed &= positive
+        seed = seed.view(np.uint8)
     else:
-        seed = (excess > 0).view(np.uint8)
-    if not seed.any():
+        seed = positive.view(np.uint8)
+    # the seeds' bounding box (OpenCV's, of the nonzero pixels: no reductions along both axes)
+    sx, sy, sw, sh = cv2.boundingRect(seed)
+    if sw == 0:
         return out
     margin = max(1, int(roi_margin))
     k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * margin + 1, 2 * margin + 1))
     # dilate and label only inside the seeds' bounding box plus the margin (same result as
     # on the full frame: no seed lies outside it)
-    rows = np.flatnonzero(seed.any(axis=1))
-    cols = np.flatnonzero(seed.any(axis=0))
-    by0, by1 = max(0, rows[0] - margin - 1), min(h, rows[-1] + margin + 2)
-    bx0, bx1 = max(0, cols[0] - margin - 1), min(w, cols[-1] + margin + 2)
+    by0, by1 = max(0, sy - margin - 1), min(h, sy + sh + margin + 1)
+    bx0, bx1 = max(0, sx - margin - 1), min(w, sx + sw + margin + 1)
     roi = cv2.dilate(seed[by0:by1, bx0:bx1], k)
     n, box_labels, boxes = _components(roi)
     labels = np.zeros((h, w), np.int32)

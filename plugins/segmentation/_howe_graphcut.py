@@ -145,21 +145,56 @@ class DeviationSegmenter(BufferedSegmenter):
             codes[..., :2] = 0
         return codes
 
-    def _codes_stack(self, images, *, grey: bool, n: int | None = None) -> np.ndarray:
+    def _codes_stack(self, images, *, grey: bool, n: int | None = None, prepare=None,
+                     threads: int = 1) -> np.ndarray:
         """HSV codes of ``n`` images (default ``len(images)``; any iterable of equal-size BGR
         images) written into one (n, H, W, 3) uint8 array as they come (no list of frames to
-        stack): the same values as ``np.stack([self.codes(im, grey=grey) for im in images])``."""
+        stack): the same values as ``np.stack([self.codes(prepare(im), grey=grey) for im in
+        images])`` (``prepare`` an image-to-image callable, e.g. a resize; default none).
+        ``threads > 1`` converts batches of the images in that many threads (OpenCV releases the
+        GIL; each frame's codes are its own, so the bits are the same)."""
         n = len(images) if n is None else n
         out = None
-        i = -1
-        for i, im in enumerate(images):
-            if out is None:
-                out = np.empty((n,) + im.shape, np.uint8)
+        done = 0
+        it = iter(images)
+        batch = max(1, 4 * threads)
+
+        def one(item):
+            i, im = item
+            if prepare is not None:
+                im = prepare(im)
             if im.shape != out.shape[1:]:
                 raise ValueError(f"_codes_stack: image {i} is {im.shape}, the first {out.shape[1:]}")
             self.codes(im, grey=grey, out=out[i])
-        if i != n - 1:
-            raise ValueError(f"_codes_stack: expected {n} images, got {i + 1}")
+
+        pool = None
+        try:
+            while True:
+                items = [(done + q, im) for q, im in zip(range(batch), it)]
+                if not items:
+                    break
+                done += len(items)
+                if done > n:
+                    raise ValueError(f"_codes_stack: expected {n} images, got more")
+                if out is None:
+                    first = items[0][1] if prepare is None else prepare(items[0][1])
+                    out = np.empty((n,) + first.shape, np.uint8)
+                    self.codes(first, grey=grey, out=out[0])
+                    items = items[1:]
+                if threads > 1 and len(items) > 1:
+                    if pool is None:
+                        from concurrent.futures import ThreadPoolExecutor
+
+                        pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="recogpose-codes")
+                    list(pool.map(one, items))
+                else:
+                    for item in items:
+                        one(item)
+        finally:
+            if pool is not None:
+                pool.shutdown()
+        if done != n:
+            raise ValueError(f"_codes_stack: expected {n} images, got {done}")
         return out
 
     def _fit(self, images: list[np.ndarray], *, codes: np.ndarray | None = None,
@@ -208,11 +243,11 @@ class DeviationSegmenter(BufferedSegmenter):
         small = (max(1, int(h * p.refine_scale)), max(1, int(w * p.refine_scale)))
         scale = WorkingScale(full, small)
         if scale.identity:
-            codes = r_codes = self._codes_stack(images, grey=grey)  # once for every fit
+            codes = r_codes = self._codes_stack(images, grey=grey, threads=p.fit_workers)  # once for every fit
         else:  # the codes of the frames at the rounds' size (the small images are not kept)
             codes = None
-            r_codes = self._codes_stack((scale.frame(Frame(index=i, image=im)).image for i, im in enumerate(images)),
-                                        grey=grey, n=len(images))
+            r_codes = self._codes_stack(images, grey=grey, prepare=lambda im: scale.frame(Frame(index=0, image=im)).image,
+                                        threads=p.fit_workers)
         # every fit is given its codes: the images only count the frames there
         fitted = self.fit(images, codes=r_codes, grey=grey)
         stride = p.refine_stride
@@ -221,7 +256,7 @@ class DeviationSegmenter(BufferedSegmenter):
         stride = max(1, min(stride, len(images) // MIN_MODEL_FRAMES))
         images, r_codes = images[::stride], r_codes[::stride]
         # full-size codes: of the rounds' frames only (the last refit's), computed once
-        codes = codes[::stride] if codes is not None else self._codes_stack(images, grey=grey)
+        codes = codes[::stride] if codes is not None else self._codes_stack(images, grey=grey, threads=p.fit_workers)
         disc = lambda r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)  # noqa: E731
         k_full, k_small = disc(p.refine_margin), disc(math.ceil(p.refine_margin * p.refine_scale))
         n = len(codes)
