@@ -214,7 +214,8 @@ class DeviationSegmenter(BufferedSegmenter):
             shadow = ShadowTest.make(model, value_ratio=p.shadow_value_ratio, max_hue=p.shadow_max_hue,
                                      max_saturation=p.shadow_max_saturation, window=p.shadow_window,
                                      max_saturation_drop=p.shadow_max_saturation_drop,
-                                     min_correlation=p.shadow_min_correlation, min_texture=p.shadow_min_texture)
+                                     min_correlation=p.shadow_min_correlation, min_texture=p.shadow_min_texture,
+                                     threads=p.fit_workers)
         return FittedHSV(model=model, terms=terms, shadow=shadow, grey=grey)
 
     def fit_video(self, images: list[np.ndarray]) -> FittedHSV:

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ._background import HSVBackgroundModel
+from ._background import HSVBackgroundModel, _in_blocks
 
 __all__ = ["ShadowTest", "shadow_mask"]
 
@@ -80,7 +80,8 @@ class ShadowTest:
     @classmethod
     def make(cls, model: HSVBackgroundModel, *, value_ratio: tuple[float, float], max_hue: float,
              max_saturation: float, window: int = 7, min_correlation: float = 0.5,
-             min_texture: float = 0.01, max_saturation_drop: float | None = None) -> "ShadowTest":
+             min_texture: float = 0.01, max_saturation_drop: float | None = None,
+             threads: int = 1) -> "ShadowTest":
         lo, hi = (float(x) for x in value_ratio)
         if not 0.0 < lo < hi <= 1.0:
             raise ValueError(f"value_ratio must satisfy 0 < lo < hi <= 1, got {value_ratio}")
@@ -94,7 +95,7 @@ class ShadowTest:
                   textured=std_b >= f32(min_texture), value_ratio=(lo, hi), max_hue=float(max_hue),
                   max_saturation=float(max_saturation), window=int(window), min_correlation=float(min_correlation),
                   max_saturation_drop=None if max_saturation_drop is None else float(max_saturation_drop))
-        object.__setattr__(out, "_bounds", out._code_bounds())
+        object.__setattr__(out, "_bounds", out._code_bounds(threads=threads))
         return out
 
     def _value_ratio(self, vc: np.ndarray) -> np.ndarray:
@@ -115,14 +116,15 @@ class ShadowTest:
             return inside | (ds <= 0) if upper else inside | (ds >= 0)
         return ds <= self.max_saturation if upper else ds >= -self.max_saturation_drop
 
-    def _code_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def _code_bounds(self, *, threads: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Per-pixel code intervals of the value and saturation tests (and ``textured``).
 
         Both tests are monotone in the code (float rounding is monotone): ``V / mu_V`` and
         ``S - mu_S`` never decrease with the code, so each test holds on an interval of
         codes, found by binary search on the very expressions of the test. Returns ``lower,
         upper`` of shape (H, W, 3) uint8 for ``cv2.inRange`` over (H, S, V) codes; hue is
-        not bounded, an empty interval is ``[1, 0]``.
+        not bounded, an empty interval is ``[1, 0]``. The four searches run in ``threads``
+        threads (numpy releases the GIL; each is computed alone, the same bits).
         """
         lo, hi = self.value_ratio
         shape = self.inv_mu_v.shape
@@ -140,10 +142,15 @@ class ShadowTest:
                 b = np.where(ok, mid, b)
                 a = np.where(open_ & ~ok, mid + 1, a)
 
-        v_lo = first(lambda c: self._value_ratio(c) >= lo)
-        v_hi = first(lambda c: ~(self._value_ratio(c) <= hi)) - 1
-        s_lo = first(lambda c: self._saturation_ok(c, upper=False))
-        s_hi = first(lambda c: ~self._saturation_ok(c, upper=True)) - 1
+        preds = (lambda c: self._value_ratio(c) >= lo, lambda c: ~(self._value_ratio(c) <= hi),
+                 lambda c: self._saturation_ok(c, upper=False), lambda c: ~self._saturation_ok(c, upper=True))
+        found = [None] * len(preds)
+
+        def search(k: int) -> None:
+            found[k] = first(preds[k])
+
+        _in_blocks(search, range(len(preds)), threads=threads)
+        v_lo, v_hi, s_lo, s_hi = found[0], found[1] - 1, found[2], found[3] - 1
         empty = ~self.textured | (v_lo > v_hi) | (s_lo > s_hi)
         lower = np.stack([np.zeros(shape, np.int32), s_lo, v_lo], axis=-1)
         upper = np.stack([np.full(shape, 255, np.int32), s_hi, v_hi], axis=-1)
