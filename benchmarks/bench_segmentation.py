@@ -536,7 +536,7 @@ def _load_package(path: Path, name: str):
 
 
 def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Path | None = None,
-                 repeats: int = 3) -> str:
+                 repeats: int = 3, steps: bool = True) -> str:
     """CPU ms per frame of the ``recogpose`` segmenter's ``mask_image`` on one clip, by step
     (text), optionally against another copy of the segmentation package (A/B).
 
@@ -549,8 +549,9 @@ def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Pat
     With ``against`` (a folder holding another ``recogpose_plugins/segmentation``), that
     package's segmenter (fitted on the same frames; the models compared) runs on the same
     frame right before or after this one's, alternately, untimed by steps, and the differing
-    mask pixels are counted. A 30 MB block is allocated and freed first (see
-    :func:`cut_profile`).
+    mask pixels are counted. With ``steps`` False the steps are not timed, so that both sides
+    of the A/B run the same, unpatched code (the step timers cost this side about 2-4 %). A
+    30 MB block is allocated and freed first (see :func:`cut_profile`).
     """
     import collections
 
@@ -623,10 +624,11 @@ def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Pat
                 ref = other.mask_image(other_fit, im)
                 theirs += clock() - t
             saved = [(o, a, getattr(o, a)) for o, a, _ in patches] + [(gc, "maxflow", gc.maxflow), (sh.ShadowTest, "apply", real_apply)]
-            for o, a, key in patches:
-                setattr(o, a, timed(o, a, key)[1])
-            gc.maxflow = _timed_maxflow(parts, clock, key={"maxflow": "  maxflow", "add_edges": "  add_edges"})
-            sh.ShadowTest.apply = shadow_apply
+            if steps:
+                for o, a, key in patches:
+                    setattr(o, a, timed(o, a, key)[1])
+                gc.maxflow = _timed_maxflow(parts, clock, key={"maxflow": "  maxflow", "add_edges": "  add_edges"})
+                sh.ShadowTest.apply = shadow_apply
             try:
                 t = clock()
                 got = seg.mask_image(fitted, im)
@@ -686,10 +688,13 @@ def main(argv=None) -> int:
     ap.add_argument("--mask-model-frames", type=int, default=300)
     ap.add_argument("--mask-against", metavar="SEGMENTATION_DIR",
                     help="with --mask-profile: time this copy of recogpose_plugins/segmentation alternately (A/B)")
+    ap.add_argument("--mask-no-steps", action="store_true",
+                    help="with --mask-profile: time mask_image only, not its steps (a fair A/B with --mask-against)")
     args = ap.parse_args(argv)
     if args.mask_profile:
         print(mask_profile(Path(args.mask_profile), args.cut_frames, n_model=args.mask_model_frames,
-                           against=Path(args.mask_against) if args.mask_against else None))
+                           against=Path(args.mask_against) if args.mask_against else None,
+                           steps=not args.mask_no_steps))
         return 0
     if args.cut_profile:
         print(cut_profile(Path(args.cut_profile), args.cut_frames,

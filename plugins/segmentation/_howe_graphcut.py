@@ -72,7 +72,8 @@ class DeviationParams(StageParams):
     fit_workers: int = Field(
         2, ge=1, le=64,
         description="Processes (this one included; forked helpers, see recogpose_core.parallel.fork_map) the "
-        "refine_rounds' masks of the model frames are shared by, and threads of the refits' statistics; the same "
+        "refine_rounds' masks of the model frames are shared by, and threads of the fit's HSV codes of the model "
+        "frames, its statistics (first fit and refits), circular mean hue and shadow-test code bounds; the same "
         "masks and model bit for bit. 1 = in line.",
     )
     shadow_value_ratio: tuple[float, float] | None = Field(
