@@ -648,8 +648,9 @@ def mask_profile(video: Path, n_frames: int, *, n_model: int = 300, against: Pat
              " labelling", " regions surely empty (test)", " weights", "shadow test on windows", " region cuts",
              "  add_edges", "  maxflow"]
     line = (f"{video.parent.name} at {w}x{h}, `recogpose`, fit on {len(imgs)} frames ({fit_s:.1f} s CPU), "
-            f"{min(n_frames, len(imgs))} frames x {repeats}: mask_image {1000 * mine / n:.2f} ms CPU per frame; "
-            + ", ".join(f"{k.strip()} {1000 * parts[k] / n:.2f}" for k in order if k in parts))
+            f"{min(n_frames, len(imgs))} frames x {repeats}: mask_image {1000 * mine / n:.2f} ms CPU per frame"
+            + "".join(["; "] + [", ".join(f"{k.strip()} {1000 * parts[k] / n:.2f}" for k in order if k in parts)]
+                      if parts else []))
     if other is not None:
         line += (f"; against {against} (models {'identical' if same else 'DIFFERENT'}): {1000 * theirs / n:.2f} ms "
                  f"({100 * (mine / theirs - 1):+.1f} %), {differing} of {foreground} foreground pixels differ")
