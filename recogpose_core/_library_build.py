@@ -283,15 +283,15 @@ def _render_chunk(task: dict, renderer: LibraryRenderer, features: Mapping[str, 
     clock = time.process_time  # CPU time of this process: stage costs stay meaningful on a busy machine
     spent = dict.fromkeys(["render", "boundary", "pack"] + [f"feature:{n}" for n in shapes], 0.0)
     for i in range(k):
-        for v in range(a):
+        t0 = clock()
+        views = renderer.render_views(poses[i], az, previous=prevs[i])
+        spent["render"] += clock() - t0
+        for v, view in enumerate(views):
             e = i * a + v
             gid = (task["p0"] + i) * a + v
-            t0 = clock()
-            view = renderer.render(poses[i], azimuth_deg=float(az[v]), previous=prevs[i])
             t1 = clock()
             b = extract_boundary(view.silhouette, n_points=n_points)
             t2 = clock()
-            spent["render"] += t1 - t0
             spent["boundary"] += t2 - t1
             if b is None:
                 raise LibraryError(
