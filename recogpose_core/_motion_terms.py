@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._partflow import group_order
+
 __all__ = [
     "BODY_MASS_KG",
     "PartKinematics",
@@ -421,8 +423,7 @@ def flow_match_cost(
     # every shown point once, grouped by part (stable: ordered by k within a part)
     ks_all, ns_all = np.nonzero(valid_cur)
     parts = part_cur[ks_all, ns_all]
-    # a stable sort is one permutation whatever the dtype: small part ids sort by radix
-    order = np.argsort(parts.astype(np.uint8) if parts.max() < 256 and parts.min() >= 0 else parts, kind="stable")
+    order = group_order(parts, int(parts.max()) + 1) if parts.min() >= 0 else np.argsort(parts, kind="stable")
     ks_all, ns_all, parts = ks_all[order], ns_all[order], parts[order]
     lh = np.empty((4, ks_all.size), f32)
     lh[:3] = np.take(local_cur.reshape(kk * n, 3), ks_all * n + ns_all, axis=0).T

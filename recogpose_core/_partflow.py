@@ -14,7 +14,31 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["part_flow", "rigid_point_flow"]
+__all__ = ["group_order", "part_flow", "rigid_point_flow"]
+
+
+def group_order(keys, n_groups: int) -> np.ndarray:
+    """The stable sort order of small non-negative integer keys (points grouped by part).
+
+    A stable sort is one permutation whatever the keys' dtype, so keys that fit 16 bits are
+    sorted as ``uint16``, for which NumPy's stable sort is a radix sort (linear time; timsort
+    otherwise): the same result as ``np.argsort(keys, kind="stable")``, faster.
+
+    Parameters
+    ----------
+    keys : ndarray of shape (N,), integer
+        Values in ``[0, n_groups)``.
+    n_groups : int
+        An upper bound of the keys (exclusive).
+
+    Returns
+    -------
+    ndarray of shape (N,), intp
+    """
+    k = np.asarray(keys)
+    if 0 < n_groups <= 1 << 16:
+        k = k.astype(np.uint16)
+    return np.argsort(k, kind="stable")
 
 
 def _check_frames(fc, fp):
@@ -70,7 +94,7 @@ def rigid_point_flow(
     table = np.concatenate([rot, trans[:, :, None]], axis=2).reshape(-1, 12).T  # (12, n)
     # points sorted by part: the per-point transforms are runs of np.repeat (contiguous,
     # much faster than a gather)
-    order = np.argsort(ids, kind="stable")
+    order = group_order(ids, fc.shape[0])
     g = np.repeat(table, np.bincount(ids, minlength=fc.shape[0]), axis=1)  # (12, N)
     p_sorted = p_cur[order]
     x, y, z = p_sorted.T

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 import pydantic
 
-from recogpose_core import InputError, LibraryRenderer, RenderedView, rigid_point_flow
+from recogpose_core import InputError, LibraryRenderer, RenderedView, group_order, rigid_point_flow
 
 from ._view import RenderParams, ViewSetup
 
@@ -202,7 +202,7 @@ class RasterRenderer(LibraryRenderer):
         # pixels sorted by (view, part): the per-pixel coefficients are then runs of
         # np.repeat (contiguous, much faster than a gather)
         key = vid * n_parts + pid
-        order = np.argsort(key, kind="stable")
+        order = group_order(key, table.shape[1])
         counts = np.bincount(key, minlength=table.shape[1])
         g = np.repeat(table, counts, axis=1).reshape(9, n_t, -1)  # (9, T, N)
         ddx = ((xs[order] - view.center[0]) / view.scale).astype(np.float32) - g[0]
