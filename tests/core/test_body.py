@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from recogpose_core import (
+    group_order,
     PART_JOINTS,
     PART_NAMES,
     BodyModel,
@@ -223,3 +224,11 @@ def test_mass_properties_follow_the_reference_bone_lengths():
     assert m_long[k] > 1.5 * default.masses[k]
     np.testing.assert_allclose(np.delete(m_long, k), np.delete(default.masses, k))
     np.testing.assert_allclose(BodyModel(reference_pose=pose).masses, default.masses)
+
+
+@pytest.mark.parametrize("n_groups", [1, 7, 300, 1 << 16, (1 << 16) + 5])
+def test_group_order_is_the_stable_argsort(n_groups):
+    rng = np.random.default_rng(n_groups)
+    keys = rng.integers(0, n_groups, 5000)
+    np.testing.assert_array_equal(group_order(keys, n_groups), np.argsort(keys, kind="stable"))
+    assert group_order(keys[:0], n_groups).shape == (0,)

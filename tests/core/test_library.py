@@ -335,16 +335,37 @@ def test_predecessor_in_body_frame(short_clip):
 
 
 class _FailingRenderer:
-    """Mixin: raises after ``budget`` renders (simulates a crash mid-build); counts renders."""
+    """Mixin: raises after ``budget`` rendered views (simulates a crash mid-build); counts the
+    views, whether drawn by ``render`` or ``render_views`` (one calling the other counts once)."""
 
     budget = None
     calls = 0
+    _inside = False
+
+    def _count(self, n):
+        if type(self)._inside:
+            return False
+        if self.budget is not None and type(self).calls + n > self.budget:
+            raise RuntimeError("simulated crash")
+        type(self).calls += n
+        type(self)._inside = True
+        return True
 
     def render(self, pose, *, azimuth_deg, previous=None):
-        type(self).calls += 1
-        if self.budget is not None and type(self).calls > self.budget:
-            raise RuntimeError("simulated crash")
-        return super().render(pose, azimuth_deg=azimuth_deg, previous=previous)
+        counted = self._count(1)
+        try:
+            return super().render(pose, azimuth_deg=azimuth_deg, previous=previous)
+        finally:
+            if counted:
+                type(self)._inside = False
+
+    def render_views(self, pose, azimuths, *, previous=None):  # a build renders a pose's views at once
+        counted = self._count(len(azimuths))
+        try:
+            return super().render_views(pose, azimuths, previous=previous)
+        finally:
+            if counted:
+                type(self)._inside = False
 
 
 def test_interrupted_build_resumes_without_duplicates(tmp_path, built, short_clip):

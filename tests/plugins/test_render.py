@@ -224,3 +224,18 @@ def test_pyrender_contexts_are_independent(renderers):
     raw = import_pyrender().OffscreenRenderer(16, 16)
     raw.delete()
     np.testing.assert_array_equal(a.render(neutral_pose(), azimuth_deg=0.0).part_id, want)
+
+
+def test_raster_render_views_is_bit_identical_to_render(renderers, clip_poses):
+    """A library build renders each pose's views in one ``render_views`` call; the raster
+    renderer's vectorized views must be the per-view renders bit for bit (chunks of views
+    included), so the library does not depend on how its views were batched."""
+    r = renderers["raster"]
+    pose, prev = clip_poses[0][40], clip_poses[0][39]
+    azimuths = np.linspace(0.0, 360.0, 9, endpoint=False).astype(np.float32)
+    many = r.render_views(pose, azimuths, previous=prev)
+    for az, v in zip(azimuths, many):
+        one = r.render(pose, azimuth_deg=float(az), previous=prev)
+        np.testing.assert_array_equal(v.part_id, one.part_id)
+        np.testing.assert_array_equal(v.depth, one.depth)
+        np.testing.assert_array_equal(v.flow, one.flow)
