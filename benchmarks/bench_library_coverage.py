@@ -18,16 +18,18 @@ stage's time per frame (``TrackingResult.timings``, wall) (it grows with the lib
 
 Writes ``docs/bench/library_coverage.md`` (``--doc``).
 
-``--replay`` is the fast check of the chain's additions on the same unseen subjects: the
+``--replay`` is the fast check of the back half (chain, refiner, smoother) on the same unseen subjects: the
 ``preset`` library only, the front half of ``recogpose`` run once per test clip and cached
 (``bench_refine.capture``), then the chain, the refiner and the smoother re-run for each of
-:data:`REPLAY_VARIANTS` (candidate blending, docs/chaining.md). It writes
+:data:`REPLAY_VARIANTS` (candidate blending, docs/chaining.md; the refiner's trunk lean,
+docs/refinement.md), and the error is decomposed stage by stage (:func:`decompose`). It writes
 ``docs/bench/library_coverage_replay.md`` (``--doc``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import resource
 import sys
@@ -58,15 +60,20 @@ TEST_TRIALS = {
     "127": (("127_03", 24, 0.3, 2.0), ("127_04", 25, 1.0, 2.0)),
 }
 JOINTS = ("head", "l_wrist", "r_wrist", "l_knee", "r_knee", "l_ankle", "r_ankle")
-#: ``--replay``: variant -> chainer param overrides of the ``recogpose`` preset (its refiner and smoother)
+#: ``--replay``: variant -> chainer param overrides of the ``recogpose`` preset (its refiner and smoother);
+#: a ``"refiner"`` key holds params over the preset's ``[refiner]`` table instead
 REPLAY_VARIANTS = {
     "no blend": {"blend_temperature": 0.0},
+    "no trunk": {"refiner": {"trunk": False}},
     "recogpose": {},
-    "blend T300 r12": {"blend_temperature": 300.0, "blend_radius_cm": 12.0},
-    "blend T1e6 r12": {"blend_temperature": 1e6, "blend_radius_cm": 12.0},
-    "blend T1000 r8": {"blend_temperature": 1000.0, "blend_radius_cm": 8.0},
-    "blend T1000 r20": {"blend_temperature": 1000.0, "blend_radius_cm": 20.0},
+    "trunk s0.04": {"refiner": {"trunk": True, "trunk_sigma": 0.04}},
+    "trunk s0.01": {"refiner": {"trunk": True, "trunk_sigma": 0.01}},
+    "blend T1000 r12": {"blend_temperature": 1000.0, "blend_radius_cm": 12.0},
 }
+#: ``--replay``'s decomposition: the stages of the back half, each scored against the truth per frame
+#: (:func:`decompose`)
+STAGES = ("proportions floor", "nearest library pose", "pool oracle", "pool oracle, chosen branch",
+          "chosen", "blended", "refined", "smoothed", "smoothed, sides by truth", "smoothed, best scale")
 
 
 def subject_of(clip: str) -> str:
@@ -182,6 +189,82 @@ skeleton (`synthesize_clip`, `subject_scale = 1`), tracked with preset `recogpos
     print(f"wrote {args.doc}")
 
 
+def joint_errors(track, gt) -> np.ndarray:
+    """Per-frame, per-joint 3D relative errors of ``track`` (section 3.1), (F_gt, 15) cm, NaN where not valid."""
+    from recogpose_core._metrics import evaluation_rotation_deg, relative_errors_3d
+
+    out = np.full((len(gt), len(rc.HUMANEVA_JOINTS)), np.nan)
+    ok = np.asarray(track.valid) & np.isfinite(track.joints_3d).all(axis=(1, 2))
+    fi = np.asarray(track.frame_index)[ok]
+    out[fi] = relative_errors_3d(track.joints_3d[ok], gt.joints_3d[fi], evaluation_rotation_deg(gt)[fi])
+    return out
+
+
+def decompose(runner: Runner, cfg, data, lib, gt, chained: dict) -> dict[str, np.ndarray]:
+    """Where one clip's error comes from: :data:`STAGES` -> per-frame, per-joint 3D errors (F, 15) cm
+    (``nearest library pose``: (F, 1), D_psi of eq 7, the largest joint distance), on the frames
+    the final track and the front half both cover.
+
+    * ``proportions floor``: the truth on the library's skeleton (its bones at its ``cm_per_unit``,
+      directions kept): what the library's proportions alone cost;
+    * ``pool oracle``: the candidate of the frame's pool closest to the truth (the chain's choice at
+      best); ``, chosen branch``: among the candidates on the chosen one's mirror branch;
+    * ``chosen``: the chain's candidates (no blending, refiner or smoother); ``blended``: the preset's
+      chain; ``refined``: and its refiner; ``smoothed``: the preset's track;
+    * ``smoothed, sides by truth``: per frame the better of the track and its limbs-exchanged copy;
+    * ``smoothed, best scale``: the track times the one scale that fits it best to the truth (the
+      subject's stature known).
+    """
+    from bench_refine import NONE, run_variant
+    from recogpose_core._geometry import rotation_y
+    from recogpose_core._metrics import evaluation_rotation_deg
+    from recogpose_core._pose import set_bone_lengths, standard_skeleton
+    from recogpose_core._skeleton import CANONICAL_PARENTS, HUMANEVA_INDEX
+    from recogpose_plugins.chaining._side_cue import exchange_sides
+
+    idx, cm = list(HUMANEVA_INDEX), float(lib.cm_per_unit)
+    chosen = run_variant(runner, cfg, data, lib, gt, {"blend_temperature": 0.0}, NONE, chained)
+    final = run_variant(runner, cfg, data, lib, gt, {}, None, chained)
+    rcls = runner.catalog.get("refiner", cfg.refiner.plugin)
+    refined = rcls(rcls.Params(**cfg.refiner.params)).refine(final.raw_track, data["refine_kept"], lib, fps=data["fps"])
+    smoothed = final.track
+    e = {"chosen": joint_errors(chosen.raw_track, gt), "blended": joint_errors(final.raw_track, gt),
+         "refined": joint_errors(refined, gt), "smoothed": joint_errors(smoothed, gt)}
+    ok = np.asarray(smoothed.valid)
+    x3, x2 = np.array(smoothed.joints_3d), np.array(smoothed.joints_2d)
+    x3[ok], x2[ok] = exchange_sides(x3[ok], x2[ok])
+    ex = joint_errors(dataclasses.replace(smoothed, joints_3d=x3, joints_2d=x2), gt)
+    e["smoothed, sides by truth"] = np.where((ex.mean(1) < e["smoothed"].mean(1))[:, None], ex, e["smoothed"])
+    g = gt.joints_3d - gt.joints_3d[:, :1]
+    rot = rotation_y(evaluation_rotation_deg(gt))
+    fi = np.asarray(smoothed.frame_index)[ok]
+    t = np.full_like(g, np.nan)
+    t[fi] = np.einsum("fij,fkj->fki", rot[fi], smoothed.joints_3d[ok] - smoothed.joints_3d[ok][:, :1])
+    good = np.isfinite(t).all(axis=(1, 2))
+    scale = float(np.sum(t[good] * g[good]) / max(np.sum(t[good] ** 2), 1e-12))
+    e["smoothed, best scale"] = np.linalg.norm(scale * t - g, axis=-1)
+    bones = np.asarray(standard_skeleton(lib.skeleton).bone_lengths) * cm
+    floor = set_bone_lengths(gt.canonical_3d, bones, CANONICAL_PARENTS)[:, idx]
+    e["proportions floor"] = np.linalg.norm(floor - floor[:, :1] - g, axis=-1)
+    e["nearest library pose"] = nearest_pose_cm(lib, gt)[:, None]
+    oracle, branch = np.full_like(g[..., 0], np.nan), np.full_like(g[..., 0], np.nan)
+    mirrored = np.asarray(chosen.raw_track.diagnostics["mirrored"])
+    row_of = {int(f): r for r, f in enumerate(chosen.raw_track.frame_index)}
+    for f, pool in enumerate(data["pools"]):
+        if pool is None or len(pool) == 0 or f not in row_of:
+            continue
+        j = lib.joints_camera(pool.entries, pool.mirrored)[:, idx] * cm
+        err = np.linalg.norm((j - j[:, :1]) @ rot[f].T - g[f], axis=-1)
+        k = int(np.argmin(err.mean(axis=1)))
+        oracle[f] = err[k]
+        m = mirrored[row_of[f]]
+        same = pool.mirrored == (m > 0.5) if np.isfinite(m) else np.ones(len(pool), bool)
+        branch[f] = err[same][int(np.argmin(err[same].mean(axis=1)))]
+    e["pool oracle"], e["pool oracle, chosen branch"] = oracle, branch
+    keep = np.isfinite(e["smoothed"]).all(axis=1) & np.isfinite(oracle).all(axis=1)
+    return {k: e[k][keep] for k in STAGES}
+
+
 def replay(args, argv, *, runner: Runner, catalog, density, t0: float, load0) -> int:
     """``--replay``: the chain's variants on cached front halves of the held-out subjects' clips."""
     from bench_refine import Clip, capture, run_variant
@@ -189,7 +272,7 @@ def replay(args, argv, *, runner: Runner, catalog, density, t0: float, load0) ->
     c0 = time.process_time()
     cols = [rc.HUMANEVA_JOINTS.index(j) for j in JOINTS]
     base = load_preset("recogpose")
-    rows, pooled = [], {v: [] for v in REPLAY_VARIANTS}
+    rows, pooled, decomposition = [], {v: [] for v in REPLAY_VARIANTS}, []
     for subject in args.held_out:
         entries = ensure_test_clips(runner.suite_dir, TEST_TRIALS[subject])
         label, clips = library_rows(subject)[0]
@@ -198,15 +281,21 @@ def replay(args, argv, *, runner: Runner, catalog, density, t0: float, load0) ->
         cfg._source = f"recogpose, library {label} without {subject}"
         cfg = resolve_config(cfg, catalog)
         res = {v: [] for v in REPLAY_VARIANTS}
+        parts = []
         for e in entries:
             clip = Clip(e.name, runner.suite_dir / e.name, clips, "60")
             data, lib, gt = capture(runner, cfg, clip)
             chained: dict = {}
+            parts.append(decompose(runner, cfg, data, lib, gt, chained))
             for v, over in REPLAY_VARIANTS.items():
-                out = run_variant(runner, cfg, data, lib, gt, over, None, chained)
+                over = dict(over)
+                refiner = (cfg.refiner.plugin, {**cfg.refiner.params, **over.pop("refiner")}) if "refiner" in over else None
+                out = run_variant(runner, cfg, data, lib, gt, over, refiner, chained)
                 n = max(len(out.mirrored), 1)
                 res[v].append((out.ev, 1000 * out.chain_cpu / n))
                 print(f"{subject} {e.name} {v}: {np.nanmean(out.ev.error_3d_cm):.2f} cm", flush=True)
+        stages = {k: np.concatenate([p[k] for p in parts]) for k in STAGES}
+        decomposition.append((subject, stages))
         for v, evs in res.items():
             e3 = np.concatenate([ev.error_3d_cm[np.isfinite(ev.error_3d_cm)] for ev, _ in evs])
             e2 = np.concatenate([ev.error_2d_px[np.isfinite(ev.error_2d_px)] for ev, _ in evs])
@@ -221,9 +310,16 @@ def replay(args, argv, *, runner: Runner, catalog, density, t0: float, load0) ->
                         for v, ps in pooled.items()])
     table = md_table(["subject", "variant", "3D cm mean", "median", "> 10 cm", "2D px", "worst joint cm",
                       "chain CPU ms/frame"] + list(JOINTS), rows)
+    dec = md_table(["stage"] + [f"{s} cm" for s, _ in decomposition] + [f"{s} > 10 cm" for s, _ in decomposition],
+                   [[k] + [f"{np.mean(st[k].mean(axis=1)):.2f}" for _, st in decomposition]
+                    + [f"{100 * np.mean(st[k].mean(axis=1) > 10):.0f}%" if st[k].shape[1] > 1 else "-" for _, st in decomposition]
+                    for k in STAGES])
+    dec_joints = md_table(["subject", "stage"] + list(JOINTS),
+                          [[s, k] + [f"{st[k][:, c].mean():.1f}" for c in cols] for s, st in decomposition
+                           for k in STAGES if st[k].shape[1] > 1])
     cmd = "python benchmarks/bench_library_coverage.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     variants = "; ".join(f"`{v}` = {over or 'the preset as shipped'}" for v, over in REPLAY_VARIANTS.items())
-    text = f"""# Candidate blending on unseen subjects (replay of the coverage benchmark's clips)
+    text = f"""# The back half on unseen subjects (replay of the coverage benchmark's clips)
 
 `{cmd}`: {(time.perf_counter() - t0) / 60:.1f} min wall, {(time.process_time() - c0) / 60:.1f} min CPU (this
 process; front halves cached under `bench_refine/` are reused), load average {load0[0]:.2f} at the start and
@@ -233,7 +329,8 @@ The `preset` library of docs/bench/library_coverage.md (the `recogpose` trials w
 subject; `raster`, d_L = {density.d_l:g} units, {density.n_views} views, `cmu_asf`), the held-out subject's
 clips on its own skeleton. The front half of `recogpose` runs once per clip; the chain (one BLAS thread),
 the refiner and the smoother re-run per variant. Errors after smoothing, frames pooled over the subject's
-clips; per joint: mean of the clip means. Variants: {variants} (chainer params, docs/chaining.md).
+clips; per joint: mean of the clip means. Variants: {variants} (chainer params, docs/chaining.md; `refiner`:
+params of `silhouette_fit`, docs/refinement.md).
 ## Summary
 
 {summary}
@@ -241,6 +338,22 @@ clips; per joint: mean of the clip means. Variants: {variants} (chainer params, 
 ## Per subject
 
 {table}
+
+## Decomposition (`recogpose` as shipped)
+
+Each stage of the back half scored against the truth on the frames that have both a pool and a final
+pose (3D relative error, mean over the frames pooled over the subject's clips; `nearest library pose` is
+D_psi of eq 7, the largest joint distance, so not comparable with the others; :func:`decompose`):
+the proportions' floor (the truth on the library's skeleton), the candidate closest to the truth in the
+frame's pool (on any branch, and on the chosen candidate's mirror branch), the chain's candidates, the
+blend, the refiner, the smoother, and two oracles of the final track: the limb sides chosen by the truth
+per frame and the one scale that fits the track best to the truth.
+
+{dec}
+
+Per joint (cm):
+
+{dec_joints}
 """
     write_bytes_atomic(Path(args.doc), text.encode("utf-8"))
     print(text)

@@ -32,7 +32,11 @@ fitted 2D direction, keeping its image-plane length and its depth step (``"direc
 library's proportions; the fitted 2D lengths also carry the clothing and the registration's
 scale, which are not the skeleton's); or a joint moves by ``D / k`` in ``x, y`` with its depth
 kept (``"shift"``) or set so the bone keeps its 3D length (``"bone_length"``). The pelvis,
-thorax, shoulders and hips are not moved: the chain's registration fits the trunk already.
+thorax, shoulders and hips are not moved: the chain's registration fits the trunk already,
+but not its lean where the library has none like the person's (a runner's forward lean). With
+``trunk`` the thorax is a variable too, constrained to turn about the pelvis (one direction,
+across the pelvis -> thorax bone, with its own prior ``trunk_sigma``); the neck and shoulders
+move with it in the fit and turn with its bone in 3D.
 
 Per frame the refiner keeps the silhouette as a bit-packed mask at about ``grid_rows`` rows
 (a few hundred bytes) and the boundary points (``n_points`` of the library), so the offline
@@ -60,28 +64,66 @@ __all__ = ["SilhouetteFit", "SilhouetteFitParams", "SilhouetteSample", "Silhouet
 #: the joints moved (canonical names); hands and toes follow their wrists and ankles
 MOVED = ("head", "l_elbow", "l_wrist", "r_elbow", "r_wrist", "l_knee", "l_ankle", "r_knee", "r_ankle")
 _FOLLOW = {"l_hand": "l_wrist", "r_hand": "r_wrist", "l_toe": "l_ankle", "r_toe": "r_ankle"}
-_VAR = np.full(len(CANONICAL_JOINTS), -1, np.int64)
-for _i, _n in enumerate(MOVED):
-    _VAR[CANONICAL_JOINTS.index(_n)] = _i
-for _n, _p in _FOLLOW.items():
-    _VAR[CANONICAL_JOINTS.index(_n)] = _VAR[CANONICAL_JOINTS.index(_p)]
+#: with ``trunk``: the thorax moves too, and the neck and shoulders turn with its bone
+TRUNK_MOVED = MOVED + ("thorax",)
+_TRUNK_FOLLOW = {**_FOLLOW, "neck": "thorax", "l_shoulder": "thorax", "r_shoulder": "thorax"}
+_AXIS_T = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
+
+
+@dataclass(frozen=True)
+class _Tables:
+    """Which joints the fit moves and how every body part's ends move with its variables."""
+
+    moved: tuple          # canonical names of the moved joints, the variables' order
+    follow: dict          # follower joint -> the moved joint it is carried by
+    var: np.ndarray       # (20,) variable moving each joint, -1: fixed
+    n_var: int            # V + 1: the moved joints and the translation of the whole pose
+    ends: np.ndarray      # (P, 2, V + 1) one-hot of the variable moving each part's proximal / distal end
+    limb: np.ndarray      # (P,) bool, parts the variables move
+    limb_parts: np.ndarray  # indices of those parts
+    axis_coef: np.ndarray   # (L * T, V + 1) how each axis sample (part, position along its bone) moves
+    order: tuple          # the moved and carried joints, proximal first
+
+
+def _make_tables(moved: tuple, follow: dict) -> _Tables:
+    var = np.full(len(CANONICAL_JOINTS), -1, np.int64)
+    for i, n in enumerate(moved):
+        var[CANONICAL_JOINTS.index(n)] = i
+    for n, p in follow.items():
+        var[CANONICAL_JOINTS.index(n)] = var[CANONICAL_JOINTS.index(p)]
+    pa = np.array([a for a, _ in PART_JOINTS], np.int64)
+    pb = np.array([b for _, b in PART_JOINTS], np.int64)
+    limb = (var[pa] >= 0) | (var[pb] >= 0)
+    nv = len(moved) + 1
+    ends = np.zeros((len(PART_JOINTS), 2, nv))
+    ends[:, :, -1] = 1.0
+    for p, (a, b) in enumerate(PART_JOINTS):
+        for e, j in enumerate((a, b)):
+            if var[j] >= 0:
+                ends[p, e, var[j]] = 1.0
+    parts = np.flatnonzero(limb)
+    coef = ((1.0 - _AXIS_T)[None, :, None] * ends[parts, 0][:, None, :]
+            + _AXIS_T[None, :, None] * ends[parts, 1][:, None, :]).reshape(-1, nv)
+    order = tuple(sorted(np.flatnonzero(var >= 0), key=lambda j: _depth_order(j)))
+    return _Tables(moved, dict(follow), var, nv, ends, limb, parts, coef, order)
+
+
+def _depth_order(j: int) -> int:
+    n = 0
+    while CANONICAL_PARENTS[j] >= 0:
+        j = CANONICAL_PARENTS[j]
+        n += 1
+    return n
+
+
 _PA = np.array([a for a, _ in PART_JOINTS], np.int64)
 _PB = np.array([b for _, b in PART_JOINTS], np.int64)
-_LIMB = (_VAR[_PA] >= 0) | (_VAR[_PB] >= 0)  # parts the variables move
-# (P, 2, V + 1): one-hot of the variable moving each part's proximal / distal end (zero: fixed);
-# the last variable is the translation of the whole pose, which moves every end
-_NV = len(MOVED) + 1
-_ENDS = np.zeros((len(PART_JOINTS), 2, _NV))
-_ENDS[:, :, -1] = 1.0
-for _p, (_a, _b) in enumerate(PART_JOINTS):
-    for _e, _j in enumerate((_a, _b)):
-        if _VAR[_j] >= 0:
-            _ENDS[_p, _e, _VAR[_j]] = 1.0
-_AXIS_T = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
-_LIMB_PARTS = np.flatnonzero(_LIMB)
-# (L * T, V): how each axis sample (limb part, position t along its bone) moves with the variables
-_AXIS_COEF = ((1.0 - _AXIS_T)[None, :, None] * _ENDS[_LIMB_PARTS, 0][:, None, :]
-              + _AXIS_T[None, :, None] * _ENDS[_LIMB_PARTS, 1][:, None, :]).reshape(-1, _NV)
+_LIMBS = _make_tables(MOVED, _FOLLOW)
+_TRUNK = _make_tables(TRUNK_MOVED, _TRUNK_FOLLOW)
+
+
+def _tables(params) -> _Tables:
+    return _TRUNK if params.trunk else _LIMBS
 
 
 class SilhouetteFitParams(StageParams):
@@ -103,6 +145,12 @@ class SilhouetteFitParams(StageParams):
         0.12, gt=0, le=1, description="largest displacement of a joint, fraction of the silhouette height")
     grid_rows: int = Field(
         96, ge=16, le=1024, description="rows of the coarse silhouette kept per frame (the axis term's distance field)")
+    trunk: bool = Field(
+        False, description="also fit the trunk's lean in the image plane: the thorax turns about the pelvis, the neck "
+        "and shoulders turn with it, the arms and the head keep their own fits")
+    trunk_sigma: float = Field(
+        0.02, gt=0, le=1, description="with trunk: s_p of the thorax's displacement (its turn about the pelvis), fraction "
+        "of the silhouette height")
     lift: Literal["direction", "shift", "bone_length"] = Field(
         "direction", description="how the fitted 2D joints move the 3D pose: each moved bone turned to its fitted "
         "image direction, keeping its image-plane length and depth step ('direction'); the joints shifted by the 2D "
@@ -225,8 +273,8 @@ class LimbFit:
     points : ndarray of shape (20, 2)
         Refined canonical joints in the image (pixels).
     shift : ndarray of shape (10, 2)
-        Displacements of :data:`MOVED` relative to the pose, then the translation of the whole
-        pose; fractions of the silhouette height.
+        Displacements of :data:`MOVED` (:data:`TRUNK_MOVED` with ``trunk``; (11, 2)) relative to the
+        pose, then the translation of the whole pose; fractions of the silhouette height.
     """
 
     points: np.ndarray
@@ -264,9 +312,22 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     LimbFit
     """
     h = float(sample.height)
-    nv = _NV
+    tab = _tables(params)
+    nv = tab.n_var
     free = np.arange(2 * nv) if params.translate else np.arange(2 * nv - 2)
     eye = np.eye(free.size)
+    sigma = np.full((nv, 2), params.prior_sigma)
+    if params.trunk:
+        sigma[tab.moved.index("thorax")] = params.trunk_sigma
+    s2 = sigma.ravel()[free] ** 2
+    base = np.asarray(points, np.float64)
+    lean = None  # with trunk: the thorax moves along one direction, a turn of the trunk about the pelvis
+    if params.trunk:
+        up = base[CANONICAL_JOINTS.index("thorax")] - base[CANONICAL_JOINTS.index("pelvis")]
+        if np.hypot(up[0], up[1]) > 1e-9:
+            i = 2 * tab.moved.index("thorax")
+            lean = np.delete(np.eye(free.size), i + 1, axis=1)
+            lean[i:i + 2, i] = np.array([-up[1], up[0]]) / np.hypot(up[0], up[1])
     sdf = _signed_distance(sample)
     gy, gx = np.gradient(sdf)
     grad = np.stack([gx, gy], axis=-1)          # per cell (d/dx, d/dy), cells per cell
@@ -278,13 +339,12 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     r0, r1 = caps.radius[:, 0] * px_per_unit, caps.radius[:, 1] * px_per_unit
     sb2 = params.boundary_sigma ** 2
     st = params.temporal_sigma if temporal_sigma is None else temporal_sigma
-    limb = _LIMB_PARTS
+    limb = tab.limb_parts
     x = np.zeros((nv, 2))
-    base = np.asarray(points, np.float64)
-    has = _VAR >= 0
+    has = tab.var >= 0
     for _ in range(params.iterations):
         p = base + h * x[-1]
-        p[has] += h * x[_VAR[has]]
+        p[has] += h * x[tab.var[has]]
         pa, pb = p[_PA], p[_PB]
         d = pb - pa
         e0 = pa + alpha0[:, None] * d
@@ -302,8 +362,8 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
         nvec = v[n, k] / np.maximum(dist[n, k], 1e-9)[:, None]
         beta = alpha0[k] + t[n, k] * (alpha1[k] - alpha0[k])
         w = np.minimum(1.0, params.huber / np.maximum(np.abs(res), 1e-12)) / (b.shape[0] * sb2)
-        on = _LIMB[k] | params.translate               # without the translation, the trunk's parts move nothing
-        coef = (1.0 - beta[on, None]) * _ENDS[k[on], 0] + beta[on, None] * _ENDS[k[on], 1]   # (N', V)
+        on = tab.limb[k] | params.translate            # without the translation, the fixed parts move nothing
+        coef = (1.0 - beta[on, None]) * tab.ends[k[on], 0] + beta[on, None] * tab.ends[k[on], 1]   # (N', V)
         jb = -(coef[:, :, None] * nvec[on, None, :]).reshape(-1, 2 * nv)
         jw = jb.T * w[on]
         hess = jw @ jb
@@ -315,23 +375,26 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
         act = a > 0
         if act.any():
             ga = _bilinear(grad, qc[act])                              # (M, 2)
-            coef = _AXIS_COEF[act]                                      # (M, V)
+            coef = tab.axis_coef[act]                                   # (M, V)
             ja = (coef[:, :, None] * ga[:, None, :]).reshape(-1, 2 * nv)
             na = qc.shape[0]
             hess += ja.T @ ja / (na * sb2)
             g += ja.T @ a[act] / (na * sb2)
         xf = x.ravel()
-        hess, g = hess[np.ix_(free, free)] + eye / params.prior_sigma ** 2, g[free] + xf[free] / params.prior_sigma ** 2
+        hess, g = hess[np.ix_(free, free)] + np.diag(1.0 / s2), g[free] + xf[free] / s2
         if previous is not None:
             hess += eye / st ** 2
             g += (xf[free] - np.asarray(previous, np.float64).ravel()[free]) / st ** 2
         xf = xf.copy()
-        xf[free] -= np.linalg.solve(hess, g)
+        if lean is None:
+            xf[free] -= np.linalg.solve(hess, g)
+        else:
+            xf[free] -= lean @ np.linalg.solve(lean.T @ hess @ lean, lean.T @ g)
         x = xf.reshape(nv, 2)
         norm = np.linalg.norm(x, axis=1, keepdims=True)
         x *= np.minimum(1.0, params.max_shift / np.maximum(norm, 1e-12))
     p = base + h * x[-1]
-    p[has] += h * x[_VAR[has]]
+    p[has] += h * x[tab.var[has]]
     return LimbFit(p, x)
 
 
@@ -384,14 +447,14 @@ class SilhouetteFitState:
                         temporal_sigma=self.temporal_sigma)
         self.previous = (index, fit.shift)
         if self.params.lift == "direction":
-            moved = _turn_bones(joints, fit.points)
+            moved = _turn_bones(joints, fit.points, _tables(self.params))
         else:
             moved = joints.copy()
             shift = (fit.points - pts - sample.height * fit.offset) / k   # root-relative: without the translation
             moved[:, 0] += shift[:, 0]
             moved[:, 1] -= shift[:, 1]
             if self.params.lift == "bone_length":
-                moved = _keep_lengths(joints, moved)
+                moved = _keep_lengths(joints, moved, _tables(self.params))
         idx = list(HUMANEVA_INDEX)
         out3 = moved[idx][None]
         out2 = fit.points[idx][None]
@@ -416,43 +479,42 @@ class SilhouetteFitState:
         return out
 
 
-def _depth_order(j: int) -> int:
-    n = 0
-    while CANONICAL_PARENTS[j] >= 0:
-        j = CANONICAL_PARENTS[j]
-        n += 1
-    return n
-
-
-_ORDER = sorted(np.flatnonzero(_VAR >= 0), key=lambda j: _depth_order(j))
-
-
-def _turn_bones(joints: np.ndarray, points: np.ndarray) -> np.ndarray:
+def _turn_bones(joints: np.ndarray, points: np.ndarray, tables: _Tables = _LIMBS) -> np.ndarray:
     """``joints`` (20, 3) cm with each moved joint's bone turned in the image plane to the direction
     of ``points`` (20, 2) px (y down), keeping the bone's image-plane length and depth step;
-    proximal joints first, so a child follows its parent; hands and toes carried rigidly."""
+    proximal joints first, so a child follows its parent; hands and toes carried rigidly, the neck
+    and shoulders (``trunk``) turned in the image plane with the thorax's bone."""
     out = joints.copy()
-    for j in _ORDER:
+    turn = {}
+    for j in tables.order:
         p = CANONICAL_PARENTS[j]
         step = joints[j] - joints[p]
-        if CANONICAL_JOINTS[j] in _FOLLOW:
+        name = CANONICAL_JOINTS[j]
+        if name in tables.follow:
+            if name not in _FOLLOW and p in turn:  # a trunk follower: the parent bone's image-plane turn
+                c, s_ = turn[p]
+                step = np.array([c * step[0] - s_ * step[1], s_ * step[0] + c * step[1], step[2]])
             out[j] = out[p] + step
             continue
         d = points[j] - points[p]
         n = math.hypot(d[0], d[1])
         planar = math.hypot(step[0], step[1])
         if n > 1e-9:
-            step = np.array([planar * d[0] / n, -planar * d[1] / n, step[2]])
+            new = np.array([planar * d[0] / n, -planar * d[1] / n, step[2]])
+            if planar > 1e-9:
+                turn[j] = ((step[0] * new[0] + step[1] * new[1]) / planar ** 2,
+                           (step[0] * new[1] - step[1] * new[0]) / planar ** 2)
+            step = new
         out[j] = out[p] + step
     return out
 
 
-def _keep_lengths(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+def _keep_lengths(before: np.ndarray, after: np.ndarray, tables: _Tables = _LIMBS) -> np.ndarray:
     """``after`` with each moved joint's depth set so its bone keeps its length in ``before``
     (sign of the depth step kept; where the image-plane length already exceeds the bone, no
     depth step), proximal joints first."""
     out = after.copy()
-    for j in _ORDER:
+    for j in tables.order:
         p = CANONICAL_PARENTS[j]
         bone = np.linalg.norm(before[j] - before[p])
         planar = np.linalg.norm(out[j, :2] - out[p, :2])

@@ -12,7 +12,7 @@ from recogpose_core._data import bundled_clip_path
 from recogpose_core._pose import normalize_pose
 from recogpose_plugins.motion import BvhSource
 from recogpose_plugins.refinement import NoRefiner, SilhouetteFit, SilhouetteFitParams, fit_limbs, sample_silhouette
-from recogpose_plugins.refinement._silhouette_fit import MOVED, _caps
+from recogpose_plugins.refinement._silhouette_fit import MOVED, TRUNK_MOVED, _caps
 from recogpose_plugins.render import RasterRenderer
 
 AZ = 90.0  # side view: the legs apart
@@ -150,3 +150,61 @@ def test_direction_lift_turns_the_bones_and_keeps_their_lengths():
     d = out[ankle, :2] - out[knee, :2]
     assert d[0] == pytest.approx(0.0, abs=1e-9) and d[1] < 0  # straight down the image: -y in 3D
     np.testing.assert_allclose(_turn_bones(joints, points), joints, atol=1e-9)  # the pose's own image: unchanged
+
+
+def _lean(pts, *, deg):
+    """The upper body (thorax and everything above it) turned by ``deg`` about the pelvis in the image."""
+    out = pts.copy()
+    upper = [joint_index(j) for j in ("thorax", "neck", "head", "l_shoulder", "l_elbow", "l_wrist", "l_hand",
+                                      "r_shoulder", "r_elbow", "r_wrist", "r_hand")]
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    d = out[upper] - out[joint_index("pelvis")]
+    out[upper] = out[joint_index("pelvis")] + d @ np.array([[c, s], [-s, c]])
+    return out
+
+
+def test_trunk_turns_a_leaning_upper_body_back_and_is_off_by_default(scene):
+    sample = sample_silhouette(scene["obs"], grid_rows=96)
+    start = _lean(scene["pts"], deg=12.0)
+    th = joint_index("thorax")
+    before = np.linalg.norm(start[th] - scene["pts"][th])
+    limbs = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(iterations=8))
+    trunk = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None),
+                      SilhouetteFitParams(iterations=8, trunk=True))
+    np.testing.assert_array_equal(limbs.points[th], start[th])  # without trunk the thorax stays
+    assert trunk.shift.shape == (len(TRUNK_MOVED) + 1, 2)
+    after = np.linalg.norm(trunk.points[th] - scene["pts"][th])
+    assert after < 0.5 * before, (before, after)
+    # the thorax moves across its bone only (a turn about the pelvis)
+    up = start[th] - start[joint_index("pelvis")]
+    assert abs(np.dot(trunk.points[th] - start[th], up)) < 1e-6 * np.linalg.norm(up) * max(after, 1.0)
+    # a stiff prior holds it
+    stiff = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None),
+                      SilhouetteFitParams(iterations=8, trunk=True, trunk_sigma=1e-4))
+    assert np.linalg.norm(stiff.points[th] - start[th]) < 0.1 * before
+
+
+def test_trunk_lift_turns_the_shoulders_and_neck_with_the_thorax():
+    from recogpose_plugins.refinement._silhouette_fit import _TRUNK, _turn_bones
+    from recogpose_core import CANONICAL_PARENTS
+
+    rng = np.random.default_rng(3)
+    joints = rng.normal(size=(len(CANONICAL_JOINTS), 3)) * 20.0
+    joints[0] = 0.0
+    pts = np.stack([joints[:, 0], -joints[:, 1]], axis=1)      # image = camera x, -y at 1 px per cm
+    th = joint_index("thorax")
+    c, s = np.cos(np.radians(10.0)), np.sin(np.radians(10.0))
+    turned = pts.copy()
+    turned[th] = pts[th] @ np.array([[c, s], [-s, c]])           # the thorax turned about the pelvis
+    out = _turn_bones(joints, turned, _TRUNK)
+    turn = np.degrees(np.arctan2(out[th, 1], out[th, 0]) - np.arctan2(joints[th, 1], joints[th, 0]))
+    assert abs((turn + 180) % 360 - 180) > 9.0   # the thorax's bone turned by the 10 degrees (camera y up: -10)
+    for name in ("neck", "l_shoulder", "r_shoulder"):
+        j = joint_index(name)
+        p = CANONICAL_PARENTS[j]
+        a, b = joints[j] - joints[p], out[j] - out[p]
+        np.testing.assert_allclose(np.linalg.norm(b[:2]), np.linalg.norm(a[:2]))   # the same bone, turned
+        np.testing.assert_allclose(b[2], a[2])
+        ang = np.degrees(np.arctan2(b[1], b[0]) - np.arctan2(a[1], a[0]))
+        np.testing.assert_allclose((ang - turn + 180) % 360 - 180, 0.0, atol=1e-9)
+    np.testing.assert_allclose(out[th, 2], joints[th, 2])
