@@ -314,8 +314,10 @@ def replay(args, argv, *, runner: Runner, catalog, density, t0: float, load0) ->
                    [[k] + [f"{np.mean(st[k].mean(axis=1)):.2f}" for _, st in decomposition]
                     + [f"{100 * np.mean(st[k].mean(axis=1) > 10):.0f}%" if st[k].shape[1] > 1 else "-" for _, st in decomposition]
                     for k in STAGES])
-    dec_joints = md_table(["subject", "stage"] + list(JOINTS),
-                          [[s, k] + [f"{st[k][:, c].mean():.1f}" for c in cols] for s, st in decomposition
+    trunk = ("thorax", "l_shoulder", "r_shoulder")
+    dec_cols = [rc.HUMANEVA_JOINTS.index(j) for j in trunk] + cols
+    dec_joints = md_table(["subject", "stage"] + list(trunk + JOINTS),
+                          [[s, k] + [f"{st[k][:, c].mean():.1f}" for c in dec_cols] for s, st in decomposition
                            for k in STAGES if st[k].shape[1] > 1])
     cmd = "python benchmarks/bench_library_coverage.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip()
     variants = "; ".join(f"`{v}` = {over or 'the preset as shipped'}" for v, over in REPLAY_VARIANTS.items())
