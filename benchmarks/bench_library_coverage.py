@@ -191,7 +191,7 @@ skeleton (`synthesize_clip`, `subject_scale = 1`), tracked with preset `recogpos
 
 def joint_errors(track, gt) -> np.ndarray:
     """Per-frame, per-joint 3D relative errors of ``track`` (section 3.1), (F_gt, 15) cm, NaN where not valid."""
-    from recogpose_core._metrics import evaluation_rotation_deg, relative_errors_3d
+    from recogpose_core.evaluation import evaluation_rotation_deg, relative_errors_3d
 
     out = np.full((len(gt), len(rc.HUMANEVA_JOINTS)), np.nan)
     ok = np.asarray(track.valid) & np.isfinite(track.joints_3d).all(axis=(1, 2))
@@ -216,10 +216,8 @@ def decompose(runner: Runner, cfg, data, lib, gt, chained: dict) -> dict[str, np
       subject's stature known).
     """
     from bench_refine import NONE, run_variant
-    from recogpose_core._geometry import rotation_y
-    from recogpose_core._metrics import evaluation_rotation_deg
-    from recogpose_core._pose import set_bone_lengths, standard_skeleton
-    from recogpose_core._skeleton import CANONICAL_PARENTS, HUMANEVA_INDEX
+    from recogpose_core import CANONICAL_PARENTS, HUMANEVA_INDEX, rotation_y, set_bone_lengths, standard_skeleton
+    from recogpose_core.evaluation import evaluation_rotation_deg
     from recogpose_plugins.chaining._side_cue import exchange_sides
 
     idx, cm = list(HUMANEVA_INDEX), float(lib.cm_per_unit)

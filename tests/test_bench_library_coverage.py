@@ -38,7 +38,7 @@ class _Truth(SimpleNamespace):
 def test_joint_errors_match_evaluate_per_frame_and_leave_untracked_frames_nan():
     from recogpose_core import PoseTrack
     from recogpose_core.evaluation import evaluate
-    from recogpose_core.synth._camera import look_at_camera
+    from recogpose_core.synth import look_at_camera
 
     rng = np.random.default_rng(5)
     n = 4
