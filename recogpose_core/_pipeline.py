@@ -539,14 +539,16 @@ def track_frames(
                 ok = len(pool) > 0
                 reports.append(FrameReport(mask.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
                 prev_pool = pool if ok else None
+            # a stream that coasts across short gaps (momentum_viterbi's coast_gap_s) is told the target's status
+            gap = {"status": chosen.status} if chosen is not None and getattr(chain_stream or offline_stream, "coasts", False) else {}
             if chain_stream is not None:
                 refine_wait[mask.index] = refined
-                emit(chain_stream.push(pool, sample, index=mask.index))
+                emit(chain_stream.push(pool, sample, index=mask.index, **gap))
             else:
                 pools.append(pool)
                 if offline_stream is not None:
                     refine_wait[mask.index] = refined
-                    emit(offline_stream.push(pool, sample, index=mask.index))
+                    emit(offline_stream.push(pool, sample, index=mask.index, **gap))
                 else:
                     refine_kept.append(refined)
                     kept.append(sample)

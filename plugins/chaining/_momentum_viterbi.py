@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import json
@@ -37,6 +38,9 @@ from ._swaps import SwapStream, repair_leg_swaps
 from ._side_cue import SideCueParams, SideVote
 
 __all__ = ["MomentumViterbi", "FlowSamples", "ChainStream"]
+
+#: the target rule's statuses of frames the chain coasts across (coast_gap_s); None: no status given
+_COASTED = frozenset({"partial", "hidden", "occluded", None})
 
 #: the candidate rows of the last this many candidates asked for are kept (_ChainModel._candidate_rows): the
 #: pools of the frames not yet blended (a stream's undecided tail), about 2.8 KB each
@@ -184,6 +188,15 @@ class MomentumViterbiParams(SideCueParams):  # the side vote's params first (_si
         "(recogpose_core._viterbi.OnlineViterbi2), so Q_mom (eq 14) is evaluated for this many of the K_{f-2} first "
         "candidates of each triple; pools of at most this many candidates are chained exactly; 0 = exact (docs/chaining.md)",
     )
+    coast_gap_s: float = Field(
+        0.0, ge=0, le=10,
+        description="not in the paper: a run of frames without a pose inside a person's run (partial, briefly hidden "
+        "or occluded: the target rule's statuses; any frame without a pool when no status is given) lasting at most "
+        "this long (seconds) does not restart the chain: it coasts across them on stand-in frames that carry no "
+        "observation (the last pool with Q_frame 0, no flow, the silhouette's height and centroid interpolated for the "
+        "travel prior), so the momentum, travel and velocity terms span the gap's real duration; the gap's frames "
+        "still get no pose (valid false, as before); 0 = every such frame ends the chain (the paper's)",
+    )
 
 
 class MomentumViterbi(Chainer):
@@ -221,6 +234,13 @@ class MomentumViterbi(Chainer):
         if len(pools) != len(observations):
             raise ValueError(f"{len(pools)} pools but {len(observations)} observations")
         samples = [o if (o is None or isinstance(o, FlowSamples)) else self.observe(o) for o in observations]
+        if self.params.coast_gap_s > 0:  # coasting across gaps: the exact stream is the offline chain
+            from recogpose_core._pipeline import concat_rows
+
+            st = self.stream(library, fps=fps)
+            rows = [r for i, (pool, smp) in enumerate(zip(pools, samples))
+                    for r in st.push(pool, smp, index=_index(pool, smp, i))]
+            return concat_rows(rows + st.close(), fps=fps)
         n = len(pools)
         choice = np.full(n, -1, dtype=np.int64)
         diag = {k: np.full(n, np.nan) for k in ("q_frame", "q_mom", "q_flow", "q_travel", "approach", "lateral", "pool_size")}
@@ -326,6 +346,12 @@ class ChainStream:
         self.horizon = 0  # largest wait (frames) for an exact decision so far
         self.n_exact = 0  # frames decided exactly
         self.n_lagged = 0  # frames decided by the fixed lag
+        # coasting across short gaps (coast_gap_s): the gap's frames held inside the live run, the run's
+        # newest real frame (the stand-ins' pool and samples come from it) and the stand-ins not yet out
+        self.coast = int(np.floor(chainer.params.coast_gap_s * self.fps + 1e-9))
+        self.gap: list[int] = []
+        self.last: tuple[CandidatePool, FlowSamples] | None = None
+        self.standins: set[int] = set()
 
     def __getstate__(self):  # a checkpoint: the library is attached again on resume
         state = dict(self.__dict__)
@@ -343,15 +369,31 @@ class ChainStream:
             if self.swaps is not None:
                 self.swaps.attach(**self.model.swap_inputs())
 
-    def push(self, pool: CandidatePool | None, sample, *, index: int) -> list[PoseTrack]:
+    @property
+    def coasts(self) -> bool:
+        """True when the chain coasts across short gaps (``coast_gap_s``): :meth:`push` takes ``status``."""
+        return self.coast > 0
+
+    def push(self, pool: CandidatePool | None, sample, *, index: int, status: str | None = None) -> list[PoseTrack]:
         """Add the next frame (``pool`` None or empty, or ``sample`` None: no person); return
-        the rows decided now, in frame order."""
+        the rows decided now, in frame order.
+
+        ``status`` (keyword-only): the target rule's status of a frame without a pose
+        (:mod:`recogpose_core._target`); with ``coast_gap_s`` the chain coasts across a short run
+        of ``"partial"``, ``"hidden"`` or ``"occluded"`` frames (or of frames without a status),
+        not of ``"absent"`` ones (the person is gone) (:meth:`_coast`)."""
         if pool is None or len(pool) == 0 or sample is None:
+            at = pool.index if pool is not None else index
+            if self.segment is not None and len(self.gap) < self.coast and status in _COASTED:
+                self.gap.append(at)  # its row waits: the chain may coast across it
+                return []
             rows = self._end_segment()
-            rows.append(self._invalid(pool.index if pool is not None else index))
+            rows.append(self._invalid(at))
             return rows
         if not isinstance(sample, FlowSamples):
             raise TypeError(f"ChainStream.push needs the chainer's observe() result, got {type(sample).__name__}")
+        if self.gap:
+            return self._coast(pool, sample)
         if self.segment is None:
             with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
                 self.model = self.model or _ChainModel(self.library, self.chainer.params)
@@ -368,8 +410,36 @@ class ChainStream:
                                         lag_frames=self.repair_lag, **self.model.swap_order(self.fps))
         if self.repair and self.chainer.params.swap_order_weight > 0:
             self.order_samples[pool.index] = sample
+        if self.coast:
+            self.last = (pool, sample)
         with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
             return self._rows(self.segment.push(pool, sample))
+
+    def _coast(self, pool: CandidatePool, sample: FlowSamples) -> list[PoseTrack]:
+        """A person frame after a short gap (``self.gap``) in the run: the run goes on across it.
+
+        Each frame of the gap enters the chain as a stand-in that carries no observation: the
+        candidates of the run's last real frame with Q_frame 0, no flow (so no Q_flow), and the
+        silhouette's height (geometric) and centroid interpolated between the frames either side
+        (the travel prior's window keeps its real length). Q_mom, the facing rule, the library
+        velocity and the travel prior then span the gap's real duration. The stand-ins' rows come
+        out as frames without a pose (:meth:`_rows`), and ``pool``'s frame enters without its flow
+        (measured from a frame the chain holds no pose of)."""
+        prev, smp = self.last
+        n = len(self.gap) + 1
+        zeros = np.zeros(len(prev))
+        rows = []
+        for k, at in enumerate(self.gap, 1):
+            t = k / n
+            stand = CandidatePool(index=at, entries=prev.entries, mirrored=prev.mirrored,
+                                  registration=prev.registration, q_frame=zeros, n_scored=0)
+            height = float(np.exp((1 - t) * np.log(max(smp.height, 1.0)) + t * np.log(max(sample.height, 1.0))))
+            self.standins.add(at)
+            with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
+                rows += self._rows(self.segment.push(stand, FlowSamples(
+                    at, smp.points, None, height, (1 - t) * smp.centre_x + t * sample.centre_x)))
+        self.gap.clear()
+        return rows + self.push(pool, dataclasses.replace(sample, flow=None), index=pool.index)
 
     def close(self) -> list[PoseTrack]:
         """End of the video: the remaining rows."""
@@ -382,6 +452,9 @@ class ChainStream:
             rows = self._rows(self.segment.push(None, None), end=True)
         self.segment = self.swaps = self.blender = None
         self.order_samples.clear()
+        rows += [self._invalid(at) for at in self.gap]  # a gap the run did not come back from
+        self.gap.clear()
+        self.last = None
         return rows
 
     def _rows(self, out, *, end: bool = False) -> list[PoseTrack]:
@@ -413,6 +486,10 @@ class ChainStream:
         for sub, diag, exact, joints in decided:
             self.n_exact += exact
             self.n_lagged += not exact
+            if sub.index in self.standins:  # a frame of a gap the chain coasted across: no pose
+                self.standins.discard(sub.index)
+                rows.append(self._invalid(sub.index))
+                continue
             rows.append(self.model.track([sub], np.array([0]), fps=self.fps, diagnostics=diag,
                                          frame_index=[sub.index], joints=joints))
         return rows
