@@ -111,6 +111,7 @@ class TargetParams(StageParams):
     fragment_fraction: float = Field(0.8, gt=0.0, le=1.0, description="--all-people: a tracklet near (or sharing the blob of) a larger person in at least this fraction of its sightings is a fragment of that person.")
     stitch_distance: float = Field(2.0, ge=0.0, le=20.0, description="--all-people: a tracklet starting within max_gap_s after another ended, within this many of its heights of its last centre (height within stitch_height_ratio), continues it.")
     stitch_height_ratio: float = Field(2.0, gt=1.0, le=10.0, description="--all-people: largest height ratio (either way) of two tracklets stitched into one person (a body seen cut at the waist, then whole).")
+    max_split_gap: float = Field(0.0, ge=0.0, le=0.5, description="A target blob split into parts (partial) whose parts a vertical closing of this fraction of its height joins into one (a thin horizontal gap in the mask, as a band of clothing the colour of the background; not an occluder in front, which cuts the body side by side or hides more), and which lies within the target's box extrapolated from its last ok frames, is ok, the gap bridged in its mask; 0: every split is partial.")
     min_whole_s: float = Field(0.5, ge=0.0, le=60.0, description="--all-people: a person whole in view (status ok) less long than this (seconds) is left out: its track would have next to no valid frame.")
 
 
@@ -203,6 +204,9 @@ class Blob:
         in front of the person or by a wide gap in the mask).
     main_fraction : float
         Share of ``area`` in the largest of those parts (1 when found whole).
+    bridged : bool
+        Split, and joined again by closing a thin horizontal gap (``max_split_gap``): ``crop``
+        holds the bridged pixels, ``main_fraction`` stays the split's.
     """
 
     bbox: tuple[int, int, int, int]
@@ -212,6 +216,7 @@ class Blob:
     border: str
     parts: int = 1
     main_fraction: float = 1.0
+    bridged: bool = False
 
     @property
     def height(self) -> int:
@@ -624,11 +629,13 @@ class TargetFrame:
         return np.zeros(self.shape, bool) if self.blob is None else self.blob.paste(self.shape)
 
 
-def target_frame(links: FrameLinks, tid: int | None, *, ignore: frozenset = frozenset()) -> TargetFrame:
+def target_frame(links: FrameLinks, tid: int | None, *, ignore: frozenset = frozenset(),
+                 thin_gap: float = 0.0) -> TargetFrame:
     """The status and mask of tracklet ``tid`` in one linked frame.
 
     ``ignore``: tracklets that do not count as other people where they share ``tid``'s blob
     (:func:`link_people`: fragments, junk, and the person's own earlier tracklets).
+    ``thin_gap``: ``max_split_gap`` (:func:`_bridged`; 0: a split blob is partial).
     """
     if tid is None:
         return TargetFrame(links.index, None, links.shape, "absent", "no person chosen yet (no one in view long enough)")
@@ -647,9 +654,52 @@ def target_frame(links: FrameLinks, tid: int | None, *, ignore: frozenset = froz
     if b.border:
         return TargetFrame(links.index, None, links.shape, "partial", f"the target is cut by the {b.border} image border", tid)
     if b.main_fraction < _WHOLE:
-        return TargetFrame(links.index, None, links.shape, "partial",
-                           f"the target is split into {b.parts} parts (an occluder in front, or a gap in the mask)", tid)
+        whole = _bridged(b, thin_gap)
+        if whole is None:
+            return _split(links.index, links.shape, b, tid)
+        b = whole
     return TargetFrame(links.index, b, links.shape, "ok", "", tid)
+
+
+def _split(index: int, shape: tuple, b: Blob, tid: int | None) -> TargetFrame:
+    return TargetFrame(index, None, shape, "partial",
+                       f"the target is split into {b.parts} parts (an occluder in front, or a gap in the mask)", tid)
+
+
+def _bridged(b: Blob, gap: float) -> Blob | None:
+    """Blob ``b`` (split into parts) with its thin horizontal gaps closed, or None.
+
+    A vertical closing (a line of ``gap`` times the blob's height, rounded down, plus one pixel) fills
+    the rows missing between a part and the part above or below it in the same columns: a band of the
+    mask lost across the body (clothing of the background's colour). The blob is whole again
+    when the closed mask's largest 8-connected component holds at least ``_WHOLE`` of its
+    pixels (as a blob found whole); an occluder in front (a post, a passer-by) cuts the body
+    side by side, or hides more than the gap, and leaves it split.
+
+    Parameters
+    ----------
+    b : Blob
+    gap : float
+        Largest gap, fraction of the blob's height (0: None).
+
+    Returns
+    -------
+    Blob or None
+        ``crop`` of shape ``b.crop.shape`` with the gaps filled, ``bridged`` True.
+    """
+    k = int(math.floor(gap * b.height))  # the closing fills runs of up to k missing rows
+    if k < 1:
+        return None
+    line = np.ones((k + 1, 1), np.uint8)
+    grown = cv2.dilate(np.pad(b.crop.view(np.uint8), ((k, k), (0, 0))), line, anchor=(0, 0))
+    closed = cv2.erode(grown, line, anchor=(0, k))[k:-k]  # the reflected line: a closing, unshifted
+    _, _, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    if not len(areas) or areas.max() < _WHOLE * areas.sum():
+        return None
+    crop = closed.astype(bool)
+    return Blob(bbox=b.bbox, crop=crop, area=int(crop.sum()), hist=b.hist, border=b.border, parts=b.parts,
+                main_fraction=b.main_fraction, bridged=True)
 
 
 class _TargetModel:
@@ -699,6 +749,16 @@ class _TargetModel:
                 _line_at(self.index, np.asarray(self.top, np.float64), index))
 
 
+def _within(m: _TargetModel, tf: TargetFrame) -> bool:
+    """Whether ``tf``'s blob lies within the target's box extrapolated from its last ok frames
+    (:meth:`_TargetModel.predict`; grown by a quarter of its height on every side, as for its
+    parts), at least 90 % of the blob's box."""
+    c, h, w = m.predict(tf.index)
+    g = 0.25 * h
+    box = (c[0] - w / 2 - g, c[1] - h / 2 - g, c[0] + w / 2 + g, c[1] + h / 2 + g)
+    return _inside_fraction(tf.blob.bbox, box) >= 0.9
+
+
 def _line_at(frames, values: np.ndarray, index: int) -> float:
     """A least-squares line through ``values`` at the last ``len(values)`` of ``frames``, at ``index``."""
     t = np.asarray(frames, np.float64)[-len(values):]
@@ -733,10 +793,14 @@ def _shrunk(m: _TargetModel, tf: TargetFrame, p: TargetParams, fps: float) -> Ta
 
 
 def _mark_shrunk(frames: list, p: TargetParams, fps: float) -> list:
-    """One person's frames (in order) with :func:`_shrunk` applied, as :class:`TargetSelector` does."""
+    """One person's frames (in order) with :func:`_shrunk` (and a bridged blob's :func:`_within`)
+    applied, as :class:`TargetSelector` does."""
     m, out = _TargetModel(fps=fps), []
     for tf in frames:
         if tf.ok:
+            if tf.blob.bridged and len(m.index) and not _within(m, tf):
+                out.append(_split(tf.index, tf.shape, tf.blob, tf.person))
+                continue
             short = _shrunk(m, tf, p, fps)
             if short is not None:
                 out.append(short)
@@ -832,7 +896,7 @@ class TargetSelector:
     def _decide(self, links: FrameLinks) -> TargetFrame:
         if self.choice.auto and self.target is None:
             best = self.linker.best()
-            tf = target_frame(links, best)
+            tf = target_frame(links, best, thin_gap=self.params.max_split_gap)
             if tf.ok:
                 self.target = best  # committed: the first frame emitted on it
                 self._chain = [best]
@@ -851,10 +915,12 @@ class TargetSelector:
         p, m = self.params, self._model
         self._own_parts(links)
         ignore = frozenset(self._own)
-        tf = target_frame(links, self.target, ignore=ignore)
+        tf = target_frame(links, self.target, ignore=ignore, thin_gap=p.max_split_gap)
         if tf.ok:
             if m is None:
                 self._model = m = _TargetModel(fps=self._fps)
+            elif tf.blob.bridged and not _within(m, tf):
+                return _split(tf.index, tf.shape, tf.blob, self.target)
             elif (short := _shrunk(m, tf, p, self._fps)) is not None:
                 return short
             m.add(tf)
@@ -1198,10 +1264,10 @@ def link_people(pairs: Iterable[tuple[Frame, Mask]], *, fps: float, params: Targ
     persons, frames, scores = [], {}, {}
     for c in chains:
         ignore = not_people | frozenset(c)
-        per = [target_frame(lk, c[0], ignore=ignore) for lk in all_links]
+        per = [target_frame(lk, c[0], ignore=ignore, thin_gap=p.max_split_gap) for lk in all_links]
         for t in c[1:]:
             first = int(seen[t].frames[own[t][0]])
-            per[first:] = [target_frame(lk, t, ignore=ignore) for lk in all_links[first:]]
+            per[first:] = [target_frame(lk, t, ignore=ignore, thin_gap=p.max_split_gap) for lk in all_links[first:]]
         per = _mark_shrunk(per, p, fps)
         if sum(tf.ok for tf in per) < p.min_whole_s * fps:
             rejected[c[0]] = "never whole"
