@@ -43,6 +43,7 @@ VARIANTS: dict[str, dict[str, dict]] = {
     "side cue, lines": {"chainer": {"side_cue": True, "side_cue_model": "lines"}},
     "side cue, fitted": {"chainer": {"side_cue": True, "side_cue_model": "fitted"}},
     "side cue, orientation": {"chainer": {"side_cue": True, "side_cue_model": "orientation"}},
+    "no coasting": {"chainer": {"coast_gap_s": 0.0}},
     "recogpose": {},
 }
 #: the per-joint and per-clip tables compare these two
@@ -78,7 +79,8 @@ def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
     data, lib, gt = capture(runner, cfg, clip)
     cat = runner.catalog
     chained: dict = {}
-    out = {}
+    # frames the front left without a pose (on these clips the target rule's partial frames)
+    out = {"no pose": sum(p is None or len(p) == 0 for p in data["pools"])}
     for name, over in VARIANTS.items():
         params = {t: {**getattr(cfg, t).params, **over.get(t, {})} for t in ("chainer", "refiner", "smoother")}
         key = repr(sorted((k, v) for k, v in params["chainer"].items() if not k.startswith("side_cue")))
@@ -208,7 +210,7 @@ def _per_joint(results, keys) -> np.ndarray:
     return sum(results[k][0].per_joint_3d_cm * n for k, n in zip(keys, w)) / max(sum(w), 1)
 
 
-def report(clips, results, *, cue=None, cmd: str, wall: float, cpu: float, load) -> str:
+def report(clips, results, *, cue=None, missing=None, cmd: str, wall: float, cpu: float, load) -> str:
     labels = list(dict.fromkeys(c.fps_label for c in clips))
     lines = ["# Accuracy: the recogpose preset's back half before and after", "", f"Command: `{cmd}`", "",
              "Front half of `recogpose` captured once per clip (`bench_refine.capture`, leave-one-clip-out "
@@ -230,6 +232,11 @@ def report(clips, results, *, cue=None, cmd: str, wall: float, cpu: float, load)
             lines.append(f"| {lab} | {v} | {e3.size} | {e3.mean():.2f} | {np.median(e3):.2f} | "
                          f"{100 * np.mean(e3 > 10):.1f}% | {e2.mean():.1f} | {int(np.sum(_per_joint(results, keys) > 8))} | "
                          f"{ms:.0f} |")
+    if missing:
+        lines += ["", "Frames without a pose from the front half (the target rule's `partial` frames on these clips; "
+                  "not counted above): " + "; ".join(
+                      f"{lab} {sum(n for k, n in missing.items() if k[1] == lab)} ("
+                      + ", ".join(f"{k[0]} {n}" for k, n in missing.items() if k[1] == lab and n) + ")" for lab in labels) + "."]
     if cue:
         lines += ["", "The side vote's per-frame cue on the track's own legs (`side_cue_truth`: frames where it votes and "
                   "the track or its limbs-exchanged copy is closer to the truth in 3D by more than 2 cm; on the "
@@ -259,11 +266,11 @@ def report(clips, results, *, cue=None, cmd: str, wall: float, cpu: float, load)
 
     for j, name in enumerate(HUMANEVA_JOINTS):
         lines.append(f"| {name} | " + " | ".join(f"{cell(pj[lab][0][j])} -> {cell(pj[lab][1][j])}" for lab in labels) + " |")
-    lines += ["", f"## Per clip (3D mean / median cm, > 10 cm, 2D px; `{a}` -> `{b}`)", "",
-              "| clip | set | " + " | ".join(PAIR) + " |", "|---|---|" + "---|" * len(PAIR)]
+    lines += ["", "## Per clip (3D mean / median cm, > 10 cm, 2D px)", "",
+              "| clip | set | " + " | ".join(VARIANTS) + " |", "|---|---|" + "---|" * len(VARIANTS)]
     for c in clips:
         cells = []
-        for v in PAIR:
+        for v in VARIANTS:
             e3, e2 = _pooled(results, [(c.name, c.fps_label, v)])
             cells.append(f"{e3.mean():.2f} / {np.median(e3):.2f} / {100 * np.mean(e3 > 10):.0f}% / {e2.mean():.1f}")
         lines.append(f"| {c.name} | {c.fps_label} | " + " | ".join(cells) + " |")
@@ -281,7 +288,16 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "accuracy.md")
     ap.add_argument("--demo", type=Path, nargs="+", default=None, metavar="DIR",
                     help="only the side ceilings of these `recogpose demo` output folders (demo_ceilings), printed")
+    ap.add_argument("--variants", default=None, metavar="A,B",
+                    help=f"only these variants (comma-separated; {', '.join(PAIR)} always), default all")
     args = ap.parse_args(argv)
+    if args.variants:
+        keep = {v.strip() for v in args.variants.split(",")} | set(PAIR)
+        unknown = keep - set(VARIANTS)
+        if unknown:
+            raise SystemExit(f"--variants: unknown {sorted(unknown)}; known: {', '.join(VARIANTS)}")
+        for v in [v for v in VARIANTS if v not in keep]:
+            del VARIANTS[v]
     if args.demo:
         print("| output | track | frames | 3D mean cm | 2D px | > 10 cm | ankles cm | wrists cm | frames exchanged |")
         print("|---|---|---|---|---|---|---|---|---|")
@@ -295,17 +311,20 @@ def main(argv=None) -> int:
     lib_cfg = resolve_config(load_preset("table2-i"), cat)
     base = resolve_config(load_preset("recogpose"), cat)
     clips = clip_sets(args.cache, rates, valid=not args.no_valid)
-    results, cue = {}, {}
+    results, cue, missing = {}, {}, {}
     for clip in clips:
         cfg = with_library(base, lib_cfg, SimpleNamespace(library_clips=clip.library_clips), cat)
         for v, r in run_clip(runner, cfg, clip).items():
             if v == "cue":
                 cue[(clip.name, clip.fps_label)] = r
                 continue
+            if v == "no pose":
+                missing[(clip.name, clip.fps_label)] = r
+                continue
             results[(clip.name, clip.fps_label, v)] = r
         print(clip.name, clip.fps_label, " ".join(f"{v} {np.nanmean(results[(clip.name, clip.fps_label, v)][0].error_3d_cm):.2f}"
                                                   for v in VARIANTS), flush=True)
-    text = report(clips, results, cue=cue, cmd="python benchmarks/bench_accuracy.py " + " ".join(sys.argv[1:] if argv is None else argv),
+    text = report(clips, results, cue=cue, missing=missing, cmd="python benchmarks/bench_accuracy.py " + " ".join(sys.argv[1:] if argv is None else argv),
                   wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()))
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
