@@ -288,6 +288,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "bench" / "accuracy.md")
     ap.add_argument("--demo", type=Path, nargs="+", default=None, metavar="DIR",
                     help="only the side ceilings of these `recogpose demo` output folders (demo_ceilings), printed")
+    ap.add_argument("--target-param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a [segmenter.target] param over the preset's (the front half: captured again), repeatable")
     ap.add_argument("--variants", default=None, metavar="A,B",
                     help=f"only these variants (comma-separated; {', '.join(PAIR)} always), default all")
     args = ap.parse_args(argv)
@@ -309,7 +311,19 @@ def main(argv=None) -> int:
     runner = Runner(args.cache, args.cache / "suite", workers=1, rerun=False, progress=False)
     cat = runner.catalog
     lib_cfg = resolve_config(load_preset("table2-i"), cat)
-    base = resolve_config(load_preset("recogpose"), cat)
+    preset = load_preset("recogpose")
+    if args.target_param:  # the target rule's params over the preset's (e.g. max_split_gap=0.1), before resolving
+        from recogpose_registry._config import StageTable
+        over = {}
+        for kv in args.target_param:
+            k, sep, v = kv.partition("=")
+            if not sep:
+                raise SystemExit(f"--target-param: expected KEY=VALUE, got {kv!r}")
+            over[k.strip()] = float(v)
+        seg = preset.segmenter
+        preset = preset.model_copy(update={"segmenter": StageTable(
+            plugin=seg.plugin, **{**seg.params, "target": {**seg.params.get("target", {}), **over}})})
+    base = resolve_config(preset, cat)
     clips = clip_sets(args.cache, rates, valid=not args.no_valid)
     results, cue, missing = {}, {}, {}
     for clip in clips:
