@@ -42,8 +42,11 @@ Losing and re-acquiring the target (:meth:`TargetSelector._follow`)
 Per frame the target is ``ok`` (its blob alone, clear of the border) or the frame is invalid
 with a status and a reason: ``absent`` (not in view: before it enters, after it leaves),
 ``hidden`` (its tracklet coasts with no blob), ``occluded`` (merged with another person) or
-``partial`` (cut by the image border, or split into parts by something in front of it). An invalid frame carries no mask, so it never carries
-someone else's pose.
+``partial`` (cut by the image border, split into parts by something in front of it, or
+suddenly shorter from below). A split whose parts a vertical closing of ``max_split_gap`` of the
+blob's height joins, within the target's extrapolated box, is a thin band lost from the mask, not
+an occluder: the frame is ``ok`` with the band filled (:func:`_bridged`). An invalid frame carries
+no mask, so it never carries someone else's pose.
 
 :func:`link_people` links a whole video and returns every person (``--all-people``).
 """

@@ -358,6 +358,11 @@ class ChainStream:
         state["library"] = state["model"] = None
         return state
 
+    def __setstate__(self, state):  # a checkpoint of before coasting: no gap held
+        for k, v in (("coast", 0), ("gap", []), ("last", None), ("standins", set())):
+            state.setdefault(k, v)
+        self.__dict__.update(state)
+
     def attach(self, library) -> None:
         """Attach the library after unpickling a checkpoint."""
         self.library = library

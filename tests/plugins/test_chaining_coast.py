@@ -100,3 +100,23 @@ def test_bad_coast_gap_rejected():
 
     with pytest.raises(ConfigError, match="coast_gap_s"):
         MomentumViterbi(coast_gap_s=-0.1)
+
+
+def test_a_stream_pickled_inside_a_gap_resumes_to_the_same_rows(library):
+    import pickle
+
+    gap = {10, 11}
+    pools, samples = _clip(library, 24, k=5, gaps=gap, seed=5)
+    chainer = MomentumViterbi(coast_gap_s=0.1, travel_weight=30.0, travel_window_s=0.2)
+    ref = _push_all(chainer, library, pools, samples, {})
+    st, rows = chainer.stream(library, fps=FPS), []
+    for i, (p, s) in enumerate(zip(pools, samples)):
+        if i == 11:  # the gap's first frame held
+            st = pickle.loads(pickle.dumps(st))
+            st.attach(library)
+        rows += st.push(p, s, index=i)
+    rows += st.close()
+    assert [int(r.frame_index[0]) for r in rows] == list(range(24))
+    for a, b in zip(ref, rows):
+        np.testing.assert_array_equal(a.joints_3d, b.joints_3d)
+    assert not any(r.valid[0] for r in rows if int(r.frame_index[0]) in gap)
