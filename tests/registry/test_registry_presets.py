@@ -159,6 +159,8 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         assert a["chainer"].pop("heap_keep_mb") > 0 and b["chainer"].pop("heap_keep_mb") == 0
         # the Viterbi's predecessor pruning (an approximation; exact in the paper's presets)
         assert a["chainer"].pop("prune_predecessors") == 32 and b["chainer"].pop("prune_predecessors") == 0
+        # the chain coasts across short gaps of partial / hidden frames (docs/chaining.md)
+        assert a["chainer"].pop("coast_gap_s") == 0.25 and b["chainer"].pop("coast_gap_s") == 0
         # the smoother's cut-off: 4 Hz in ours, the plugin's 6 Hz in the paper's presets
         assert a["smoother"].pop("cutoff_hz") == 4.0 and b["smoother"].pop("cutoff_hz", 6.0) == 6.0
         # the library-velocity term (off in the paper's presets) and Q_mom's rate factor r^3 (no effect there:
