@@ -235,7 +235,7 @@ class MomentumViterbi(Chainer):
             raise ValueError(f"{len(pools)} pools but {len(observations)} observations")
         samples = [o if (o is None or isinstance(o, FlowSamples)) else self.observe(o) for o in observations]
         if self.params.coast_gap_s > 0:  # coasting across gaps: the exact stream is the offline chain
-            from recogpose_core._pipeline import concat_rows
+            from recogpose_core.pipeline import concat_rows
 
             st = self.stream(library, fps=fps)
             rows = [r for i, (pool, smp) in enumerate(zip(pools, samples))
