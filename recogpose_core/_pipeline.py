@@ -38,9 +38,10 @@ FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
 """Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
 a forked process, a second thread, or in line with the back half."""
 
-RETRIEVAL_SIDES: tuple[str, ...] = ("front", "main")
+RETRIEVAL_SIDES: tuple[str, ...] = ("balance", "front", "main")
 """Where a front process's person frames are described and retrieved (``retrieval=`` of
-:func:`track_frames`): in the front process, or in the tracking process."""
+:func:`track_frames`): frame by frame in whichever process is free (``"balance"``), in the front
+process, or in the tracking process."""
 
 
 def _pipeline_class() -> type:
@@ -188,7 +189,7 @@ def track_frames(
     checkpoint: Checkpoint | None = None,
     front: str = "process",
     target=None,
-    retrieval: str = "front",
+    retrieval: str = "balance",
 ) -> TrackingResult:
     """Track one video.
 
@@ -248,9 +249,14 @@ def track_frames(
         Which person to follow (:class:`recogpose_core._target.TargetSelector`): the mask
         becomes that person's alone, frames without them are not tracked (their status and
         reason in the reports). None: the whole mask (its largest component), the paper's.
-    retrieval : {"front", "main"}, keyword-only
-        With ``front="process"``: where features and retrieval run. ``"front"`` (default) keeps
-        them in the front process; ``"main"`` runs them here. Pools and paths are the same in all three; the refiner's last bits may not be
+    retrieval : {"balance", "front", "main"}, keyword-only
+        With ``front="process"``: where features and retrieval run. ``"balance"`` (default)
+        decides frame by frame: the front process hands a person frame's features and retrieval
+        to this process when this process is waiting for its next item (idle), and does them
+        itself otherwise (the pools this process makes go back to the front process for its next
+        local search; retrieval depends only on the frame and the previous pool, so where it
+        runs changes no bit); ``"front"`` keeps them all in the front process; ``"main"`` runs
+        them all here. Pools and paths are the same in all three; the refiner's last bits may not be
         (it depends on where its inputs were allocated: so do ``front="process"`` and
         ``"thread"``). Other fronts run them here.
 
@@ -414,8 +420,9 @@ def track_frames(
     pack = _pack_planes if front == "process" else (lambda x: x)
     # with a front process, features and retrieval run there too (they need only the frame's
     # observation and the previous pool)
-    retrieve_ahead = front == "process" and retrieval == "front"
+    retrieve_ahead = front == "process" and retrieval != "main"
     retrieved = [0, 0]  # person frames retrieved in the front process, in this one
+    balance = _Balance() if front == "process" and retrieval == "balance" else None
 
     def front_items(src):
         """Segment, select the target, then (person frames) boundary and flow, of the frames
@@ -423,6 +430,7 @@ def track_frames(
         ``back`` the ``(descriptors, pool)`` of a person frame when ``retrieve_ahead`` (else None)."""
         prev = prev_frame
         previous = prev_pool  # retrieve_ahead: the pool of the last person frame (the checkpoint's on resume)
+        awaited = None  # balance: the last person frame, retrieved by the tracking process (its pool not here yet)
         t0 = time.perf_counter()
         if background is None:
             masks = stages.segmenter.segment(tee(src))
@@ -460,8 +468,12 @@ def track_frames(
             back = None  # retrieve_ahead: (descriptors, pool) of a person frame
             if retrieve_ahead:
                 if boundary is None:
-                    previous = None  # recovery: global search on the next person frame
+                    previous, awaited = None, None  # recovery: global search on the next person frame
+                elif balance is not None and balance.idle():
+                    awaited = mask.index  # the tracking process waits: it describes and retrieves this frame
                 else:
+                    if awaited is not None:
+                        previous, awaited = balance.pool_of(awaited), None
                     back = describe_retrieve(mask, boundary, flow, previous)
                     previous = back[1] if len(back[1]) > 0 else None
             # a front process sends the frame's image back only when it is used here, and the
@@ -493,7 +505,7 @@ def track_frames(
             source = itertools.chain([first], source)
             send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
         items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
-                                  send=send, receive=receive)
+                                  send=send, receive=receive, waiting=None if balance is None else balance.waiting)
     elif front == "thread":
         items = run_ahead(front_items(scaled(frame_iter)))
     else:
@@ -528,6 +540,8 @@ def track_frames(
                 else:
                     desc, pool = describe_retrieve(mask, boundary, flow, prev_pool)
                     retrieved[1] += 1
+                    if balance is not None:  # for the front process's next local search
+                        balance.send(mask.index, pool)
                 obs = Observation(index=mask.index, mask=mask, boundary=boundary, flow=flow, descriptors=desc)
                 if edges is not None:
                     side.add(mask.index, edges)
@@ -565,6 +579,8 @@ def track_frames(
                                  "latency": latency[n_latency:]})
                 n_chunks, n_reports, n_latency = len(chunks), len(reports), len(latency)
             t0 = time.perf_counter()
+    if balance is not None:
+        balance.close()
     if front == "process":
         timings["segment"], timings["flow"], seen[0] = front_end["segment"], front_end["flow"], front_end["seen"]
         timings["features"] += front_end["features"]  # both processes may have described and retrieved
@@ -687,6 +703,40 @@ def _prepare_in_background(stage) -> None:
     threading.Thread(target=run, name="recogpose-prepare", daemon=True).start()
 
 
+class _Balance:
+    """The two channels of ``track_frames(retrieval="balance")``, made before the front process
+    is forked: ``waiting``, a shared byte that the tracking process sets while it waits for the
+    front's next item (:func:`run_ahead_process`), and a queue of the ``(index, pool)`` of the
+    person frames the tracking process retrieved, for the front's next local search."""
+
+    def __init__(self):
+        ctx = multiprocessing.get_context("fork")
+        self.waiting = ctx.RawValue("b", 0)
+        self._pools = ctx.Queue()  # unbounded (a feeder thread): the tracking process never blocks on it
+
+    def idle(self) -> bool:
+        """Front process: whether the tracking process is waiting for an item now."""
+        return bool(self.waiting.value)
+
+    def send(self, index: int, pool: CandidatePool) -> None:
+        """Tracking process: the pool it made for frame ``index``."""
+        self._pools.put((index, pool))
+
+    def pool_of(self, index: int) -> CandidatePool | None:
+        """Front process: the pool of frame ``index`` (None when empty: a global search next), waiting
+        for it; the pools of earlier frames (not needed after a frame without a person) are skipped."""
+        while True:
+            i, pool = self._pools.get()
+            if i == index:
+                return pool if len(pool) > 0 else None
+            if i > index:
+                raise RuntimeError(f"the pool of frame {index} was not sent back (frame {i} came first)")
+
+    def close(self) -> None:
+        self._pools.close()
+        self._pools.cancel_join_thread()
+
+
 def _frame_transfer(slots: FrameSlots):
     """``(send, receive)`` of :func:`run_ahead_process` for the ``(frame, scale, read_at)`` items
     of a video: the image in a shared slot (a frame of another size travels pickled)."""
@@ -801,6 +851,19 @@ def _put_unless_stopped(q, item, stop: threading.Event) -> bool:
     return False
 
 
+def _get_or_flag(q, flag, timeout: float = 0.5):
+    """``q.get(timeout=timeout)`` with ``flag.value`` set to 1 while the get has to wait."""
+    try:
+        return q.get_nowait()
+    except queue.Empty:
+        pass
+    flag.value = 1
+    try:
+        return q.get(timeout=timeout)
+    finally:
+        flag.value = 0
+
+
 def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
     """Iterate ``items`` in a worker thread, at most ``depth`` items ahead of the consumer.
 
@@ -853,7 +916,8 @@ def run_ahead(items: Iterator, *, depth: int = 2) -> Iterator:
 
 def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterable, *, depth: int = 2,
                       finish: Callable[[], Any] | None = None, into: dict | None = None,
-                      send: Callable[[int, Any], Any] | None = None, receive: Callable[[Any], Any] | None = None) -> Iterator:
+                      send: Callable[[int, Any], Any] | None = None, receive: Callable[[Any], Any] | None = None,
+                      waiting=None) -> Iterator:
     """``make_items(source)`` iterated in a forked worker process, at most ``depth`` items ahead.
 
     The worker is forked at this call (so it has this process's state as it is now). This
@@ -891,6 +955,10 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
         before it is queued) and ``receive(sent)`` (in the worker, as soon as it got it, before
         it gets the next one), e.g. an image in a :class:`~recogpose_core.parallel.FrameSlots`
         slot; ``receive(send(k, item))`` must give the item back.
+    waiting : multiprocessing RawValue, optional, keyword-only
+        A shared flag made before this call (so that the worker sees it): set to 1 while the
+        consumer waits for the worker's next item (none is ready), 0 otherwise, e.g. for the
+        worker to hand work to an idle consumer.
 
     Returns
     -------
@@ -980,7 +1048,10 @@ def run_ahead_process(make_items: Callable[[Iterator], Iterator], source: Iterab
             while True:
                 t = time.perf_counter()
                 try:
-                    tag, it = from_worker.get(timeout=0.5)
+                    if waiting is None:
+                        tag, it = from_worker.get(timeout=0.5)
+                    else:
+                        tag, it = _get_or_flag(from_worker, waiting)
                 except queue.Empty:
                     waits["wait_front"] += time.perf_counter() - t
                     if proc.is_alive():

@@ -176,7 +176,8 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     runs = {}
     settings = {"off": dict(front="off"), "thread": dict(front="thread"), "process": dict(front="process"),
                 "process/front": dict(front="process", retrieval="front"),
-                "process/main": dict(front="process", retrieval="main")}
+                "process/main": dict(front="process", retrieval="main"),
+                "process/balance": dict(front="process", retrieval="balance")}
     for name, kw in settings.items():
         masks = []
         res = track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, **kw,
@@ -189,6 +190,7 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     assert ref.retrieved == (0, n_person)
     assert runs["process/front"][0].retrieved == (n_person, 0)
     assert runs["process/main"][0].retrieved == (0, n_person)
+    assert sum(runs["process/balance"][0].retrieved) == n_person
     for front in settings:
         if front == "off":
             continue
@@ -211,4 +213,4 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     with pytest.raises(ValueError, match="front must be one of"):
         track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, front="processes")
     with pytest.raises(ValueError, match="retrieval must be one of"):
-        track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, retrieval="balance")
+        track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, retrieval="both")
