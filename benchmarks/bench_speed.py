@@ -410,7 +410,7 @@ def process_table(rows: list[dict]) -> str:
     """Per-process CPU of the front-process runs: where retrieval ran and each half's share."""
     lines = ["| clip | preset | retrieval | frames retrieved (front / main) | frames/s (wall) | tracking process CPU ms/frame | "
              "front process CPU ms/frame (fit excluded) | fit + refits CPU s | own cores | wall s blocked: tracking waits "
-             "for the front / front waits for frames / front waits to send | load (mean / max) |",
+             "for the front / front waits for frames / front waits to send / front waits for a pool (retrieval=balance) | load (mean / max) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("front") != "process" or "retrieved_front_main" not in r:
@@ -420,7 +420,7 @@ def process_table(rows: list[dict]) -> str:
                      f"{process_cpu_ms(r, 'main'):.1f} | {process_cpu_ms(r, 'front'):.1f} | "
                      f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} | {r['own_cores']:.2f} | "
                      + " / ".join(f"{r['pipeline_wall_s'].get(k, float('nan')):.1f}"
-                                  for k in ("wait_front", "front_wait_input", "front_wait_output"))
+                                  for k in ("wait_front", "front_wait_input", "front_wait_output", "front_wait_pool"))
                      + f" | {r['load_mean']:.1f} / {r['load_max']:.1f} |")
     return "\n".join(lines)
 
@@ -815,8 +815,8 @@ def main(argv=None) -> int:
                              f"front {process_cpu_ms(rec, 'front'):.1f} (+ fit {rec['stage_cpu_s'].get('startup_fit', 0):.1f} s); "
                              "blocked s: tracking waits for the front " + " / ".join(
                                  f"{rec['pipeline_wall_s'].get(k, float('nan')):.1f}"
-                                 for k in ("wait_front", "front_wait_input", "front_wait_output"))
-                             + " front waits for frames / to send")
+                                 for k in ("wait_front", "front_wait_input", "front_wait_output", "front_wait_pool"))
+                             + " front waits for frames / to send / for a pool")
                 print(f"{case.name} {preset} {fmt_len(length)} front={front}: {rec['n_frames'] / rec['wall_s']:.1f} frames/s, "
                       f"{1000 * rec['cpu_s'] / rec['n_frames']:.1f} CPU ms/frame, load {rec['load_mean']:.1f}"
                       + (" (busy)" if rec["busy"] else "") + split, flush=True)

@@ -488,7 +488,8 @@ def track_frames(
     def front_state() -> dict:
         """What the front half leaves behind (sent back by a front process when it ends)."""
         return {"segment": timings["segment"], "flow": timings["flow"], "features": timings["features"],
-                "retrieve": timings["retrieve"], "seen": seen[0], "target": None if target is None else target.describe()}
+                "retrieve": timings["retrieve"], "seen": seen[0], "target": None if target is None else target.describe(),
+                "front_wait_pool": 0.0 if balance is None else balance.wait_s}
 
     consumed = skip
     front_end: dict = {}
@@ -585,7 +586,7 @@ def track_frames(
         timings["segment"], timings["flow"], seen[0] = front_end["segment"], front_end["flow"], front_end["seen"]
         timings["features"] += front_end["features"]  # both processes may have described and retrieved
         timings["retrieve"] += front_end["retrieve"]
-        for k in ("wait_front", "front_wait_input", "front_wait_output"):  # where the two halves idled (wall s)
+        for k in ("wait_front", "front_wait_input", "front_wait_output", "front_wait_pool"):  # where the two halves idled (wall s)
             timings[k] = front_end.get(k, 0.0)
     front_target = front_end["target"] if front == "process" else (None if target is None else target.describe())
     if not reports:
@@ -713,6 +714,7 @@ class _Balance:
         ctx = multiprocessing.get_context("fork")
         self.waiting = ctx.RawValue("b", 0)
         self._pools = ctx.Queue()  # unbounded (a feeder thread): the tracking process never blocks on it
+        self.wait_s = 0.0  # front process: wall seconds spent waiting for a pool
 
     def idle(self) -> bool:
         """Front process: whether the tracking process is waiting for an item now."""
@@ -726,7 +728,9 @@ class _Balance:
         """Front process: the pool of frame ``index`` (None when empty: a global search next), waiting
         for it; the pools of earlier frames (not needed after a frame without a person) are skipped."""
         while True:
+            t = time.perf_counter()
             i, pool = self._pools.get()
+            self.wait_s += time.perf_counter() - t
             if i == index:
                 return pool if len(pool) > 0 else None
             if i > index:
