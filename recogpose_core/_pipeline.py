@@ -252,8 +252,9 @@ def track_frames(
     retrieval : {"balance", "front", "main"}, keyword-only
         With ``front="process"``: where features and retrieval run. ``"balance"`` (default)
         decides frame by frame: the front process hands a person frame's features and retrieval
-        to this process when this process is waiting for its next item (idle), and does them
-        itself otherwise (the pools this process makes go back to the front process for its next
+        to this process when this process is waiting for its next item (idle) while the front
+        has the next frame already read (else this process's reader, the supply of both, is what
+        they wait for, and more work here would slow it), and does them itself otherwise (the pools this process makes go back to the front process for its next
         local search; retrieval depends only on the frame and the previous pool, so where it
         runs changes no bit); ``"front"`` keeps them all in the front process; ``"main"`` runs
         them all here. Pools and paths are the same in all three; the refiner's last bits may not be
@@ -372,6 +373,8 @@ def track_frames(
                 if target is not None:  # a --target point or box is in the video's pixels
                     target.use_scale(sc)
             buffered.append(fr)
+            if balance is not None:
+                balance.received += 1
             if streaming:
                 read_at[fr.index] = t
             yield fr
@@ -469,7 +472,7 @@ def track_frames(
             if retrieve_ahead:
                 if boundary is None:
                     previous, awaited = None, None  # recovery: global search on the next person frame
-                elif balance is not None and balance.idle():
+                elif balance is not None and balance.idle() and balance.frames_waiting():
                     awaited = mask.index  # the tracking process waits: it describes and retrieves this frame
                 else:
                     if awaited is not None:
@@ -505,6 +508,8 @@ def track_frames(
         if first is not None:
             source = itertools.chain([first], source)
             send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
+        if balance is not None:
+            source = balance.counted(source)
         items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
                                   send=send, receive=receive, waiting=None if balance is None else balance.waiting)
     elif front == "thread":
@@ -705,20 +710,38 @@ def _prepare_in_background(stage) -> None:
 
 
 class _Balance:
-    """The two channels of ``track_frames(retrieval="balance")``, made before the front process
+    """The channels of ``track_frames(retrieval="balance")``, made before the front process
     is forked: ``waiting``, a shared byte that the tracking process sets while it waits for the
-    front's next item (:func:`run_ahead_process`), and a queue of the ``(index, pool)`` of the
-    person frames the tracking process retrieved, for the front's next local search."""
+    front's next item (:func:`run_ahead_process`); ``sent``, a shared count of the frames its
+    reader has queued for the front (:meth:`counted`; the front counts those it got in
+    ``received``) and ``read_all``, set once it has read the last; and a queue of the ``(index, pool)`` of the person frames the tracking
+    process retrieved, for the front's next local search."""
 
     def __init__(self):
         ctx = multiprocessing.get_context("fork")
         self.waiting = ctx.RawValue("b", 0)
+        self.sent = ctx.RawValue("q", 0)
+        self.read_all = ctx.RawValue("b", 0)
+        self.received = 0  # front process: frames got from the reader
         self._pools = ctx.Queue()  # unbounded (a feeder thread): the tracking process never blocks on it
         self.wait_s = 0.0  # front process: wall seconds spent waiting for a pool
 
     def idle(self) -> bool:
         """Front process: whether the tracking process is waiting for an item now."""
         return bool(self.waiting.value)
+
+    def counted(self, source: Iterator) -> Iterator:
+        """Tracking process: ``source``'s items, ``sent`` counting those the reader has queued
+        (the reader asks for the next item once it has queued the last one)."""
+        for it in source:
+            yield it
+            self.sent.value += 1
+        self.read_all.value = 1
+
+    def frames_waiting(self) -> bool:
+        """Front process: whether a frame it has not got yet is already queued for it, or the
+        reader has read the whole video (it is no longer anyone's supply)."""
+        return self.sent.value > self.received or bool(self.read_all.value)
 
     def send(self, index: int, pool: CandidatePool) -> None:
         """Tracking process: the pool it made for frame ``index``."""

@@ -154,9 +154,29 @@ def test_depth_is_checked():
         run_ahead_process(_pids, range(3), depth=0)
 
 
+def _slow_every(stages, k: int, period: int, pause: float):
+    """The pipeline's segmenter with a pause before the masks of frames ``k, k + period, ...``
+    (its calls count the frames: the fit's model frames are masked in order)."""
+    seg = stages.segmenter
+    mask_image, calls = seg.mask_image, [0]
+
+    def slow(*a, **kw):
+        if calls[0] % period == k:
+            time.sleep(pause)
+        calls[0] += 1
+        return mask_image(*a, **kw)
+
+    seg.mask_image = slow
+    return stages
+
+
 def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_path):
     """A tiny walk tracked with the front half in a forked process, a thread and in line:
-    masks, pools, raw and smoothed tracks and reports identical; a bad value is refused."""
+    masks, pools, raw and smoothed tracks and reports identical; a bad value is refused.
+    ``retrieval="balance"`` is also run with both of its paths forced: the front process pauses
+    before every third mask (the tracking process then waits, and retrieves that frame), and the
+    tracking process pauses on the same frames' masks (the front then retrieves the next frame
+    itself, with the pool it waits for from the tracking process)."""
     from recogpose_core.io import read_video
     from recogpose_core.library import PoseLibrary
     from recogpose_core.pipeline import track_frames
@@ -177,11 +197,21 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     settings = {"off": dict(front="off"), "thread": dict(front="thread"), "process": dict(front="process"),
                 "process/front": dict(front="process", retrieval="front"),
                 "process/main": dict(front="process", retrieval="main"),
-                "process/balance": dict(front="process", retrieval="balance")}
+                "process/balance": dict(front="process", retrieval="balance"),
+                "process/balance, both sides": dict(front="process", retrieval="balance")}
     for name, kw in settings.items():
         masks = []
-        res = track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, **kw,
-                           on_mask=lambda f, m: masks.append((f.index, f.image.sum(), m.mask.copy())))
+        stages = build_pipeline(cfg, catalog)
+        pause = 0.0
+        if name == "process/balance, both sides":
+            stages, pause = _slow_every(stages, 1, 3, 0.3), 0.3
+
+        def on_mask(f, m):
+            masks.append((f.index, f.image.sum(), m.mask.copy()))
+            if pause and f.index % 3 == 1:
+                time.sleep(pause)
+
+        res = track_frames(read_video(video), stages, lib, fps=15.0, **kw, on_mask=on_mask)
         runs[name] = (res, masks)
         assert not multiprocessing.active_children()
     ref, ref_masks = runs["off"]
@@ -191,6 +221,9 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
     assert runs["process/front"][0].retrieved == (n_person, 0)
     assert runs["process/main"][0].retrieved == (0, n_person)
     assert sum(runs["process/balance"][0].retrieved) == n_person
+    both = runs["process/balance, both sides"][0]
+    assert sum(both.retrieved) == n_person and min(both.retrieved) > 0, both.retrieved
+    assert both.timings["front_wait_pool"] > 0  # the front waited for pools the tracking process made
     for front in settings:
         if front == "off":
             continue
@@ -214,3 +247,56 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
         track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, front="processes")
     with pytest.raises(ValueError, match="retrieval must be one of"):
         track_frames(read_video(video), build_pipeline(cfg, catalog), lib, fps=15.0, retrieval="both")
+
+
+def test_balance_hands_back_the_pool_asked_for_skipping_earlier_ones():
+    """The pool queue of ``retrieval="balance"``: ``pool_of`` skips the pools of earlier frames,
+    gives None for an empty pool, and refuses a queue that has passed the frame asked for."""
+    from recogpose_core._pipeline import _Balance
+    from recogpose_core._types import CandidatePool
+
+    def pool(i, k):
+        return CandidatePool(index=i, entries=np.arange(k, dtype=np.int64), mirrored=np.zeros(k, bool),
+                             registration=np.ones((k, 3)), q_frame=np.arange(k, dtype=np.float64))
+
+    b = _Balance()
+    try:
+        for i, k in ((3, 2), (5, 4), (6, 0), (9, 1)):
+            b.send(i, pool(i, k))
+        got = b.pool_of(5)
+        assert got.index == 5 and len(got) == 4
+        np.testing.assert_array_equal(got.entries, np.arange(4))
+        assert b.pool_of(6) is None  # empty: a global search next
+        with pytest.raises(RuntimeError, match="pool of frame 7"):
+            b.pool_of(7)
+    finally:
+        b.close()
+
+
+def test_get_or_flag_raises_the_flag_only_while_it_waits():
+    """``run_ahead_process(waiting=)``'s get: the flag is 1 while the consumer waits for an item
+    and 0 once it has it."""
+    import threading
+
+    from recogpose_core._pipeline import _get_or_flag
+
+    ctx = multiprocessing.get_context("fork")
+    q, flag = ctx.Queue(), ctx.RawValue("b", 0)
+    seen = []
+    try:
+        def feed():
+            while not flag.value:  # the consumer is waiting
+                time.sleep(0.001)
+            seen.append(flag.value)
+            q.put("late")
+
+        th = threading.Thread(target=feed, daemon=True)
+        th.start()
+        assert _get_or_flag(q, flag, timeout=30.0) == "late"
+        th.join()
+        assert seen == [1] and flag.value == 0
+        q.put("ready")
+        assert _get_or_flag(q, flag, timeout=30.0) == "ready" and flag.value == 0
+    finally:
+        q.close()
+        q.cancel_join_thread()
