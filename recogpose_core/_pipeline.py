@@ -254,10 +254,10 @@ def track_frames(
         decides frame by frame: the front process hands a person frame's features and retrieval
         to this process when this process is waiting for its next item (idle) while the front
         has the next frame already read (else this process's reader, the supply of both, is what
-        they wait for, and more work here would slow it), and does them itself otherwise (the pools this process makes go back to the front process for its next
-        local search; retrieval depends only on the frame and the previous pool, so where it
-        runs changes no bit); ``"front"`` keeps them all in the front process; ``"main"`` runs
-        them all here. Pools and paths are the same in all three; the refiner's last bits may not be
+        they wait for, and more work here would slow it), and does them itself otherwise (the
+        pools this process makes go back to the front process for its next local search;
+        retrieval depends only on the frame and the previous pool, so where it runs changes no
+        bit); ``"front"`` keeps them all in the front process; ``"main"`` runs them all here. Pools and paths are the same in all three; the refiner's last bits may not be
         (it depends on where its inputs were allocated: so do ``front="process"`` and
         ``"thread"``). Other fronts run them here.
 
@@ -714,8 +714,9 @@ class _Balance:
     is forked: ``waiting``, a shared byte that the tracking process sets while it waits for the
     front's next item (:func:`run_ahead_process`); ``sent``, a shared count of the frames its
     reader has queued for the front (:meth:`counted`; the front counts those it got in
-    ``received``) and ``read_all``, set once it has read the last; and a queue of the ``(index, pool)`` of the person frames the tracking
-    process retrieved, for the front's next local search."""
+    ``received``) and ``read_all``, set once it has read the last; and a queue of the
+    ``(index, pool)`` of the person frames the tracking process retrieved, for the front's next
+    local search."""
 
     def __init__(self):
         ctx = multiprocessing.get_context("fork")
@@ -724,6 +725,7 @@ class _Balance:
         self.read_all = ctx.RawValue("b", 0)
         self.received = 0  # front process: frames got from the reader
         self._pools = ctx.Queue()  # unbounded (a feeder thread): the tracking process never blocks on it
+        self._pools.cancel_join_thread()  # nor waits at exit for pools a stopped front will not read
         self.wait_s = 0.0  # front process: wall seconds spent waiting for a pool
 
     def idle(self) -> bool:
