@@ -251,7 +251,8 @@ def track_frames(
         reason in the reports). None: the whole mask (its largest component), the paper's.
     retrieval : {"balance", "front", "main"}, keyword-only
         With ``front="process"``: where features and retrieval run. ``"balance"``
-        (opt-in: slower on near-idle cores in its A/B, cause not found) decides frame by frame: the front process hands a person frame's features and retrieval
+        (opt-in: faster on idle cores in the benchmark's alternating runs, slower at 1080p when a
+        third busy job shares two cores; docs/bench/speed.md) decides frame by frame: the front process hands a person frame's features and retrieval
         to this process when this process is waiting for its next item (idle) while the front
         has the next frame already read (else this process's reader, the supply of both, is what
         they wait for, and more work here would slow it), and does them itself otherwise (the
@@ -334,6 +335,8 @@ def track_frames(
         offline_stream = stages.chainer.stream(library, fps=fps, lag_frames=None)
         if offline_stream is not None:
             refine_stream = stages.refiner.start(library, fps=fps)
+    # a stream that coasts across short gaps (momentum_viterbi's coast_gap_s) is told the target's status
+    coasting = bool(getattr(chain_stream or offline_stream, "coasts", False))
     frame_iter = iter(frames)
     buffered: list[Frame] = []
     max_pixels = getattr(getattr(stages.segmenter, "params", None), "max_pixels", None)
@@ -559,8 +562,7 @@ def track_frames(
                 ok = len(pool) > 0
                 reports.append(FrameReport(mask.index, "ok" if ok else "lost", area, len(pool), int(pool.n_scored)))
                 prev_pool = pool if ok else None
-            # a stream that coasts across short gaps (momentum_viterbi's coast_gap_s) is told the target's status
-            gap = {"status": chosen.status} if chosen is not None and getattr(chain_stream or offline_stream, "coasts", False) else {}
+            gap = {"status": chosen.status} if coasting and chosen is not None else {}
             if chain_stream is not None:
                 refine_wait[mask.index] = refined
                 emit(chain_stream.push(pool, sample, index=mask.index, **gap))

@@ -68,6 +68,8 @@ _FOLLOW = {"l_hand": "l_wrist", "r_hand": "r_wrist", "l_toe": "l_ankle", "r_toe"
 TRUNK_MOVED = MOVED + ("thorax",)
 _TRUNK_FOLLOW = {**_FOLLOW, "neck": "thorax", "l_shoulder": "thorax", "r_shoulder": "thorax"}
 _AXIS_T = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
+_PA = np.array([a for a, _ in PART_JOINTS], np.int64)
+_PB = np.array([b for _, b in PART_JOINTS], np.int64)
 
 
 @dataclass(frozen=True)
@@ -91,9 +93,7 @@ def _make_tables(moved: tuple, follow: dict) -> _Tables:
         var[CANONICAL_JOINTS.index(n)] = i
     for n, p in follow.items():
         var[CANONICAL_JOINTS.index(n)] = var[CANONICAL_JOINTS.index(p)]
-    pa = np.array([a for a, _ in PART_JOINTS], np.int64)
-    pb = np.array([b for _, b in PART_JOINTS], np.int64)
-    limb = (var[pa] >= 0) | (var[pb] >= 0)
+    limb = (var[_PA] >= 0) | (var[_PB] >= 0)
     nv = len(moved) + 1
     ends = np.zeros((len(PART_JOINTS), 2, nv))
     ends[:, :, -1] = 1.0
@@ -116,8 +116,6 @@ def _depth_order(j: int) -> int:
     return n
 
 
-_PA = np.array([a for a, _ in PART_JOINTS], np.int64)
-_PB = np.array([b for _, b in PART_JOINTS], np.int64)
 _LIMBS = _make_tables(MOVED, _FOLLOW)
 _TRUNK = _make_tables(TRUNK_MOVED, _TRUNK_FOLLOW)
 
