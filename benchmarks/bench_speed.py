@@ -408,7 +408,7 @@ def process_cpu_ms(rec: dict, side: str) -> float:
 
 def process_table(rows: list[dict]) -> str:
     """Per-process CPU of the front-process runs: where retrieval ran and each half's share."""
-    lines = ["| clip | preset | retrieval | frames retrieved (front / main) | frames/s (wall) | tracking process CPU ms/frame | "
+    lines = ["| clip | preset | retrieval | frames retrieved (front / main; balance: of the front's, kept by the contention guard) | frames/s (wall) | tracking process CPU ms/frame | "
              "front process CPU ms/frame (fit excluded) | fit + refits CPU s | own cores | wall s blocked: tracking waits "
              "for the front / front waits for frames / front waits to send / front waits for a pool (retrieval=balance) | load (mean / max) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -416,7 +416,8 @@ def process_table(rows: list[dict]) -> str:
         if r.get("front") != "process" or "retrieved_front_main" not in r:
             continue
         f, m = r["retrieved_front_main"]
-        lines.append(f"| {r['clip']} | {r['preset']} | {r['retrieval']} | {f} / {m} | {r['n_frames'] / r['wall_s']:.1f} | "
+        g = r["pipeline_wall_s"].get("balance_guarded")
+        lines.append(f"| {r['clip']} | {r['preset']} | {r['retrieval']} | {f} / {m}{'' if g is None else f'; {int(g)}'} | {r['n_frames'] / r['wall_s']:.1f} | "
                      f"{process_cpu_ms(r, 'main'):.1f} | {process_cpu_ms(r, 'front'):.1f} | "
                      f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} | {r['own_cores']:.2f} | "
                      + " / ".join(f"{r['pipeline_wall_s'].get(k, float('nan')):.1f}"
@@ -810,8 +811,9 @@ def main(argv=None) -> int:
                 rows.append(rec)
                 split = ""
                 if front == "process":
+                    g = rec["pipeline_wall_s"].get("balance_guarded")
                     split = (f", retrieval={where} (front / main frames {rec['retrieved_front_main'][0]} / "
-                             f"{rec['retrieved_front_main'][1]}), process CPU ms/frame: tracking {process_cpu_ms(rec, 'main'):.1f}, "
+                             f"{rec['retrieved_front_main'][1]}{'' if g is None else f', the guard kept {int(g)}'}), process CPU ms/frame: tracking {process_cpu_ms(rec, 'main'):.1f}, "
                              f"front {process_cpu_ms(rec, 'front'):.1f} (+ fit {rec['stage_cpu_s'].get('startup_fit', 0):.1f} s); "
                              "blocked s: tracking waits for the front " + " / ".join(
                                  f"{rec['pipeline_wall_s'].get(k, float('nan')):.1f}"

@@ -26,9 +26,10 @@ from ._stages import STAGE_BASES, STAGE_SLOTS
 from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 from ._video import WorkingScale, working_shape
 from .parallel._fork import can_fork
+from .parallel._contention import RunQueueShare
 from .parallel._slots import FrameSlots
 
-__all__ = ["Pipeline", "TrackingResult", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
+__all__ = ["Pipeline", "TrackingResult", "TIMED_STAGES", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
            "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES"]
 
 FRONT_DEPTH = 8
@@ -37,6 +38,9 @@ FRONT_DEPTH = 8
 FRONT_WORKERS: tuple[str, ...] = ("process", "thread", "off")
 """Where :func:`track_frames` runs its front half (``front=``, ``recogpose track --front``):
 a forked process, a second thread, or in line with the back half."""
+
+TIMED_STAGES: tuple[str, ...] = ("segment", "flow", "features", "retrieve", "chain", "refine", "smooth")
+"""The stages whose seconds :attr:`TrackingResult.timings` holds (its other keys are waits and counts)."""
 
 RETRIEVAL_SIDES: tuple[str, ...] = ("balance", "front", "main")
 """Where a front process's person frames are described and retrieved (``retrieval=`` of
@@ -151,7 +155,10 @@ class TrackingResult:
         Per frame (empty when streamed: a stream keeps only the undecided frames' pools).
     reports : list of FrameReport
     timings : dict of str to float
-        Total seconds spent per stage (segment, flow, features, retrieve, chain, refine, smooth).
+        Total seconds spent per stage (the keys of ``TIMED_STAGES``); with a front process also
+        the wall seconds each half spent blocked (``wait_front``, ``front_wait_input``,
+        ``front_wait_output``, ``front_wait_pool``) and, with ``retrieval="balance"``, the person
+        frames its contention guard kept in the front (``balance_guarded``).
     stream : StreamStats or None
         How a streamed run decided its frames.
     target : str or None
@@ -475,7 +482,7 @@ def track_frames(
             if retrieve_ahead:
                 if boundary is None:
                     previous, awaited = None, None  # recovery: global search on the next person frame
-                elif balance is not None and balance.idle() and balance.frames_waiting():
+                elif balance is not None and balance.hand_over():
                     awaited = mask.index  # the tracking process waits: it describes and retrieves this frame
                 else:
                     if awaited is not None:
@@ -495,7 +502,8 @@ def track_frames(
         """What the front half leaves behind (sent back by a front process when it ends)."""
         return {"segment": timings["segment"], "flow": timings["flow"], "features": timings["features"],
                 "retrieve": timings["retrieve"], "seen": seen[0], "target": None if target is None else target.describe(),
-                "front_wait_pool": 0.0 if balance is None else balance.wait_s}
+                "front_wait_pool": 0.0 if balance is None else balance.wait_s,
+                "balance_guarded": 0 if balance is None else balance.guarded}
 
     consumed = skip
     front_end: dict = {}
@@ -524,6 +532,8 @@ def track_frames(
             background = None  # the process has its copy
             _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
         for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back, edges in items:
+            if balance is not None:
+                balance.measure_tracking()
             if front == "process":
                 mask, flow = _unpack_planes(mask), _unpack_planes(flow)
             if not scale:  # a front process found it
@@ -597,6 +607,8 @@ def track_frames(
         timings["retrieve"] += front_end["retrieve"]
         for k in ("wait_front", "front_wait_input", "front_wait_output", "front_wait_pool"):  # where the two halves idled (wall s)
             timings[k] = front_end.get(k, 0.0)
+        if balance is not None:  # person frames the contention guard kept in the front
+            timings["balance_guarded"] = front_end.get("balance_guarded", 0)
     front_target = front_end["target"] if front == "process" else (None if target is None else target.describe())
     if not reports:
         from ._errors import InputError
@@ -720,21 +732,55 @@ class _Balance:
     reader has queued for the front (:meth:`counted`; the front counts those it got in
     ``received``) and ``read_all``, set once it has read the last; and a queue of the
     ``(index, pool)`` of the person frames the tracking process retrieved, for the front's next
-    local search."""
+    local search.
+
+    The contention guard: each process's main thread measures the share of its runnable time
+    it waited for a core (:class:`~recogpose_core.parallel.RunQueueShare`, over its last
+    ``CONTENTION_WINDOW`` frames; the tracking process's in the shared ``tracking_share``). While
+    either share is above ``CONTENDED_SHARE``, or the kernel gives no such figure, the front keeps
+    every frame: with the cores contended (another job, or the tracking process's reader decoding
+    large frames), a frame handed over comes back late and the front waits for its pool, time
+    that other threads take rather than this job (``retrieval="balance"`` was slower than
+    ``"front"`` there before the guard, benchmarks/speed_notes.md)."""
+
+    CONTENDED_SHARE = 0.2  # run-queue share above which the cores count as contended
+    CONTENTION_WINDOW = 16  # frames over which each share is measured
 
     def __init__(self):
         ctx = multiprocessing.get_context("fork")
         self.waiting = ctx.RawValue("b", 0)
         self.sent = ctx.RawValue("q", 0)
         self.read_all = ctx.RawValue("b", 0)
+        self.tracking_share = ctx.RawValue("d", -1.0)  # the tracking process's share (-1: none yet / unknown)
         self.received = 0  # front process: frames got from the reader
         self._pools = ctx.Queue()  # unbounded (a feeder thread): the tracking process never blocks on it
         self._pools.cancel_join_thread()  # nor waits at exit for pools a stopped front will not read
         self.wait_s = 0.0  # front process: wall seconds spent waiting for a pool
+        self.guarded = 0  # front process: frames kept because the cores were contended
+        self._front_share = RunQueueShare(window=self.CONTENTION_WINDOW)
+        self._tracking = RunQueueShare(window=self.CONTENTION_WINDOW)
 
     def idle(self) -> bool:
         """Front process: whether the tracking process is waiting for an item now."""
         return bool(self.waiting.value)
+
+    def measure_tracking(self) -> None:
+        """Tracking process (its main thread, once per item): publish its run-queue share."""
+        share = self._tracking.sample()
+        self.tracking_share.value = -1.0 if share is None else share
+
+    def hand_over(self) -> bool:
+        """Front process (its main thread, once per person frame): whether to leave this frame's
+        features and retrieval to the tracking process: it waits for an item now, the front's
+        next frame is already read (:meth:`frames_waiting`), and the cores are not contended."""
+        front = self._front_share.sample()  # every frame, so that the window is the recent past
+        if not (self.idle() and self.frames_waiting()):
+            return False
+        tracking = self.tracking_share.value
+        if front is None or tracking < 0 or max(front, tracking) > self.CONTENDED_SHARE:
+            self.guarded += 1
+            return False
+        return True
 
     def counted(self, source: Iterator) -> Iterator:
         """Tracking process: ``source``'s items, ``sent`` counting those the reader has queued

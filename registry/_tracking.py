@@ -17,7 +17,7 @@ from recogpose_core import InputError, RecogposeError, RecogposeWarning
 from recogpose_core.library import PoseLibrary
 from recogpose_core.io import OutputDir
 from recogpose_core.io import write_bytes_atomic
-from recogpose_core.pipeline import Checkpoint, TrackingResult, track_frames
+from recogpose_core.pipeline import TIMED_STAGES, Checkpoint, TrackingResult, track_frames
 from recogpose_core.pipeline import MaskRecorder, TrackOutputs, write_tracking_outputs
 from recogpose_core.pipeline import frame_record
 from recogpose_core.io import is_live_source, paced, read_live, read_video, video_info
@@ -436,8 +436,9 @@ def summarize_run(run: TrackRun) -> str:
         lines.append(f"not tracked (no person or lost): frames {spans}")
     if r.target is not None:
         lines.append(f"target: {r.target}")
-    total = sum(r.timings.values()) or 1.0
-    share = ", ".join(f"{k} {1000 * v / n:.1f} ms ({100 * v / total:.0f}%)" for k, v in sorted(r.timings.items(), key=lambda kv: -kv[1]))
+    stage = {k: r.timings[k] for k in TIMED_STAGES if k in r.timings}  # not the waits and counts
+    total = sum(stage.values()) or 1.0
+    share = ", ".join(f"{k} {1000 * v / n:.1f} ms ({100 * v / total:.0f}%)" for k, v in sorted(stage.items(), key=lambda kv: -kv[1]))
     lines.append(f"per frame: {share}")
     st = r.stream
     if st is not None and st.latency_s.size:

@@ -170,15 +170,17 @@ def _slow_every(stages, k: int, period: int, pause: float):
     return stages
 
 
-def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_path):
+def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_path, monkeypatch):
     """A tiny walk tracked with the front half in a forked process, a thread and in line:
     masks, pools, raw and smoothed tracks and reports identical; a bad value is refused.
     ``retrieval="balance"`` is also run with both of its paths forced: the front process pauses
     before every third mask (the tracking process then waits, and retrieves that frame), and the
     tracking process pauses on the same frames' masks (the front then retrieves the next frame
-    itself, with the pool it waits for from the tracking process)."""
+    itself, with the pool it waits for from the tracking process); there the contention guard is
+    lifted, so that the hand-over happens on a busy test machine too."""
     from recogpose_core.io import read_video
     from recogpose_core.library import PoseLibrary
+    from recogpose_core.parallel import RunQueueShare
     from recogpose_core.pipeline import track_frames
     from recogpose_registry import load_catalog
     from recogpose_registry._assemble import build_pipeline
@@ -205,6 +207,7 @@ def test_track_frames_gives_the_same_bits_in_a_process_a_thread_and_in_line(tmp_
         pause = 0.0
         if name == "process/balance, both sides":
             stages, pause = _slow_every(stages, 1, 3, 0.3), 0.3
+            monkeypatch.setattr(RunQueueShare, "sample", lambda self, reading=None: 0.0)  # idle cores
 
         def on_mask(f, m):
             masks.append((f.index, f.image.sum(), m.mask.copy()))
@@ -269,6 +272,56 @@ def test_balance_hands_back_the_pool_asked_for_skipping_earlier_ones():
         assert b.pool_of(6) is None  # empty: a global search next
         with pytest.raises(RuntimeError, match="pool of frame 7"):
             b.pool_of(7)
+    finally:
+        b.close()
+
+
+def test_run_queue_share_is_the_waited_share_of_the_window():
+    """``RunQueueShare``: wait / (run + wait) between the oldest kept reading and the newest;
+    None before two readings and for an interval with neither; a real reading is in [0, 1]."""
+    from recogpose_core.parallel import RunQueueShare, thread_schedstat
+
+    r = RunQueueShare(window=3)
+    assert r.sample((100, 50)) is None
+    assert r.sample((100, 50)) is None  # neither ran nor waited
+    assert r.sample((400, 150)) == pytest.approx(100 / 400)
+    assert r.sample((700, 150)) == pytest.approx(100 / 700)  # (100, 50) has left the window
+    assert r.sample((700, 450)) == pytest.approx(300 / 600)
+    with pytest.raises(ValueError, match="window"):
+        RunQueueShare(window=1)
+    if thread_schedstat() is not None:  # Linux with schedstats
+        live = RunQueueShare(window=2)
+        live.sample()
+        sum(range(200_000))
+        share = live.sample()
+        assert share is None or 0.0 <= share <= 1.0
+
+
+def test_balance_keeps_frames_in_the_front_while_the_cores_are_contended(monkeypatch):
+    """The contention guard of ``retrieval="balance"``: a frame goes to the waiting tracking
+    process only while both processes' run-queue shares are at most ``CONTENDED_SHARE`` and
+    known; otherwise it is kept and counted in ``guarded``."""
+    from recogpose_core._pipeline import _Balance
+
+    b = _Balance()
+    try:
+        shares = iter([0.05, 0.05, 0.5, 0.05, None])
+        monkeypatch.setattr(b._front_share, "sample", lambda: next(shares))
+        b.waiting.value, b.read_all.value = 1, 1  # the tracking process waits; the video is read
+        b.tracking_share.value = 0.1
+        assert b.hand_over()  # both low
+        b.tracking_share.value = 0.3
+        assert not b.hand_over()  # the tracking process's cores are contended
+        b.tracking_share.value = 0.1
+        assert not b.hand_over()  # the front's are
+        b.waiting.value = 0
+        assert not b.hand_over()  # not waiting: no hand-over, and no guard either
+        b.waiting.value = 1
+        assert not b.hand_over()  # the front's share unknown
+        assert b.guarded == 3
+        b.tracking_share.value = -1.0  # unknown
+        monkeypatch.setattr(b._front_share, "sample", lambda: 0.0)
+        assert not b.hand_over() and b.guarded == 4
     finally:
         b.close()
 
