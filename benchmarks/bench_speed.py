@@ -271,8 +271,13 @@ def run_one(job: dict) -> dict:
     done_at: list[float] = []  # when the tracking process finished each frame's per-frame work
     # no target rule (the paper's whole mask): the looped clip's person jumps back at every loop,
     # which the default rule counts as another person (frames invalid from the second loop on)
+    # streamed: as `recogpose track` runs (its checkpoints and --jsonl stream the chain): each row
+    # handed out as it is decided and dropped here, no pools kept; else offline (every pool kept
+    # in the result, as the API's offline track_frames returns them)
+    on_row = (lambda row: None) if job.get("streamed") else None
     res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"),
-                       retrieval=job.get("retrieval", "front"), progress=lambda _: done_at.append(time.perf_counter()))
+                       retrieval=job.get("retrieval", "front"), progress=lambda _: done_at.append(time.perf_counter()),
+                       on_row=on_row)
     main_cpu, front_cpu = time.process_time() - c1, children_cpu_s() - k1
     cpu, wall = main_cpu + front_cpu, time.perf_counter() - w1
     timeline = {"stages": meter.span(w1), "frames_done": [done_at[0] - w1, done_at[-1] - w1] if done_at else None,
@@ -280,7 +285,7 @@ def run_one(job: dict) -> dict:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     rc = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = {
-        "front": job.get("front", "process"), "max_rss_front_mb": rc.ru_maxrss / 1024.0,
+        "front": job.get("front", "process"), "max_rss_front_mb": rc.ru_maxrss / 1024.0, "streamed": bool(job.get("streamed")),
         "n_frames": res.n_frames, "cpu_s": cpu, "wall_s": wall, "main_cpu_s": main_cpu, "front_cpu_s": front_cpu, "library_reused": reused,
         "library_open_cpu_s": lib_cpu, "library_open_wall_s": lib_wall, "n_entries": int(lib.n_entries),
         "stage_cpu_s": dict(meter.cpu), "stage_wall_s": dict(meter.wall), "pipeline_wall_s": dict(res.timings),
@@ -484,7 +489,8 @@ def table(rows: list[dict]) -> str:
                   f"{r['stage_cpu_s'].get('startup_fit', 0):.1f} s ({r['stage_wall_s'].get('startup_fit', 0):.1f} s)",
                   f"{r['max_rss_mb']:.0f}" + (f" + {r['max_rss_front_mb']:.0f}" if r.get("front") == "process" else ""),
                   f"{r['load_mean']:.1f} / {r['load_max']:.1f}",
-                  ("busy" if r["busy"] else "") + (f", {r['tries']} tries" if r["tries"] > 1 else "")]
+                  ", ".join(x for x in ("streamed" if r.get("streamed") else "", "busy" if r["busy"] else "",
+                                        f"{r['tries']} tries" if r["tries"] > 1 else "") if x)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -733,6 +739,9 @@ def main(argv=None) -> int:
                     help="where the front half runs (track_frames front=): every case is run with each")
     ap.add_argument("--retrieval", nargs="*", default=["front"], choices=["balance", "front", "main"],
                     help="with --fronts process: where features and retrieval run (track_frames(retrieval=...))")
+    ap.add_argument("--streamed", action="store_true",
+                    help="track as `recogpose track` does: rows handed out as the chain decides them, no pools kept "
+                         "(the path whose memory must stay flat in the video's length); default: offline, every pool kept")
     ap.add_argument("--chain-repeats", type=int, default=5, help="repeated runs of one clip for the chain's spread")
     ap.add_argument("--chain-case", default="656x490@200")
     ap.add_argument("--chain-length", default="10s")
@@ -805,7 +814,7 @@ def main(argv=None) -> int:
                 if li > 0 and (preset not in args.long_presets or front != args.fronts[0] or where != args.retrieval[0]):
                     continue
                 job = {"cache": str(cache), "preset": preset, "video": str(video), "n_frames": int(round(length * fps)),
-                       "front": front, "retrieval": where}
+                       "front": front, "retrieval": where, "streamed": args.streamed}
                 rec = measure(job, margin=args.load_margin, retries=args.retries)
                 rec.update(clip=f"{case.width}x{case.height}", person_measured=height, preset=preset, length_s=length)
                 rows.append(rec)
