@@ -30,8 +30,9 @@ from bench_additions import VALID_CLIPS, VALID_SEED, synth_valid_clip  # noqa: E
 from bench_refine import DEFAULT_CLIPS, Clip, capture, joint_errors_2d_of, with_side_vote  # noqa: E402
 from bench_tracking import Runner, with_library  # noqa: E402
 
-from recogpose_core import HUMANEVA_JOINTS  # noqa: E402
-from recogpose_core.evaluation import evaluate  # noqa: E402
+from recogpose_core import HUMANEVA_JOINTS, HUMANEVA_PARENTS  # noqa: E402
+from recogpose_core.body import rotation_y  # noqa: E402
+from recogpose_core.evaluation import evaluate, evaluation_rotation_deg  # noqa: E402
 from recogpose_core.io import write_bytes_atomic  # noqa: E402
 from recogpose_core.synth import library_clips_for, suite_entry  # noqa: E402
 from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
@@ -39,15 +40,12 @@ from recogpose_registry._config import load_preset, resolve_config  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 #: variant -> {stage table: params over the preset's}
 VARIANTS: dict[str, dict[str, dict]] = {
-    "no side cue": {"chainer": {"side_cue": False}},
-    "side cue, lines": {"chainer": {"side_cue": True, "side_cue_model": "lines"}},
-    "side cue, fitted": {"chainer": {"side_cue": True, "side_cue_model": "fitted"}},
-    "side cue, orientation": {"chainer": {"side_cue": True, "side_cue_model": "orientation"}},
-    "no coasting": {"chainer": {"coast_gap_s": 0.0}},
+    "no turn prior": {"refiner": {"turn_sigma_deg": None}},
+    "turn prior 10 deg": {"refiner": {"turn_sigma_deg": 10.0}},
     "recogpose": {},
 }
 #: the per-joint and per-clip tables compare these two
-PAIR = ("no side cue", "recogpose")
+PAIR = ("no turn prior", "recogpose")
 #: ceilings (not params): the ``PAIR[0]`` track after the refiner with each frame's, or each gait
 #: half-cycle's, limb sides chosen by the truth (:func:`truth_sides`), then smoothed
 CEILINGS = {"truth sides, per frame": "frame", "truth sides, per half-cycle": "half-cycle"}
@@ -105,6 +103,69 @@ def run_clip(runner: Runner, cfg, clip: Clip) -> dict:
         scls = cat.get("smoother", cfg.smoother.plugin)
         track = scls(scls.Params(**params["smoother"])).smooth(raw)
         out[name] = (evaluate(track, gt), joint_errors_2d_of(track, gt), chain_cpu + time.process_time() - c0)
+        if name == PAIR[1]:
+            unrefined = scls(scls.Params(**params["smoother"])).smooth(chain)
+            out["decomposition"] = {"chain": joint_decomposition(unrefined, gt), "refined": joint_decomposition(track, gt)}
+    return out
+
+
+def joint_decomposition(track, gt) -> dict[str, np.ndarray]:
+    """Where each joint's 3D error is, on the track's valid frames.
+
+    Parameters
+    ----------
+    track : PoseTrack
+    gt : GroundTruth
+
+    Returns
+    -------
+    dict of ndarray, each of shape (F_valid, 15)
+        ``error`` the root-relative 3D error (cm, as :func:`evaluate`); ``in_image`` and ``depth``
+        its components across and along the track's line of sight (the truth turned into the
+        track's camera-aligned axes by the evaluation's rotation); ``px`` the 2D error; ``sides``
+        the error with each frame's legs and arms named by the truth (each pair exchanged,
+        ``exchange_sides``, where that lowers its summed 3D error); ``bones`` the track's bone
+        directions on the truth's bone lengths; ``directions`` the track's bones turned to the
+        truth's image-plane directions, keeping their image-plane lengths and depth steps (what a
+        perfect 2D fit gives under ``lift = "direction"``).
+    """
+    from recogpose_plugins.chaining._side_cue import exchange_sides
+
+    ok = np.asarray(track.valid, bool) & np.isfinite(track.joints_3d).all(axis=(1, 2))
+    fi = np.asarray(track.frame_index)[ok]
+    j3, j2 = np.asarray(track.joints_3d, np.float64)[ok], np.asarray(track.joints_2d, np.float64)[ok]
+
+    def relative(t):
+        g = gt.joints_3d[fi] - gt.joints_3d[fi][:, :1]
+        g = np.einsum("fji,fkj->fki", rotation_y(evaluation_rotation_deg(gt)[fi]), g)  # the truth in the track's axes
+        return t - t[:, :1], g
+
+    t, g = relative(j3)
+    e = t - g
+    out = {"error": np.linalg.norm(e, axis=-1), "in_image": np.linalg.norm(e[..., :2], axis=-1),
+           "depth": np.abs(e[..., 2]), "px": np.linalg.norm(j2 - gt.joints_2d[fi], axis=-1)}
+    sides = out["error"].copy()
+    for legs in (True, False):
+        x3 = exchange_sides(j3, j2, legs=legs, arms=not legs)[0]
+        ex = np.linalg.norm(relative(x3)[0] - g, axis=-1)
+        cols = [HUMANEVA_JOINTS.index(f"{s_}_{j}") for s_ in "lr"
+                for j in (("hip", "knee", "ankle") if legs else ("shoulder", "elbow", "wrist"))]
+        better = ex[:, cols].sum(1) < out["error"][:, cols].sum(1)
+        sides[np.ix_(better, cols)] = ex[np.ix_(better, cols)]
+    out["sides"] = sides
+    bones, dirs = np.zeros_like(t), np.zeros_like(t)
+    for j, p in enumerate(HUMANEVA_PARENTS):
+        if p < 0:
+            continue
+        st, sg = t[:, j] - t[:, p], g[:, j] - g[:, p]
+        unit = st / np.maximum(np.linalg.norm(st, axis=1, keepdims=True), 1e-9)
+        bones[:, j] = bones[:, p] + unit * np.linalg.norm(sg, axis=1, keepdims=True)
+        planar = np.linalg.norm(st[:, :2], axis=1, keepdims=True)
+        turned = st.copy()
+        turned[:, :2] = sg[:, :2] / np.maximum(np.linalg.norm(sg[:, :2], axis=1, keepdims=True), 1e-9) * planar
+        dirs[:, j] = dirs[:, p] + turned
+    out["bones"] = np.linalg.norm(bones - g, axis=-1)
+    out["directions"] = np.linalg.norm(dirs - g, axis=-1)
     return out
 
 
@@ -210,7 +271,37 @@ def _per_joint(results, keys) -> np.ndarray:
     return sum(results[k][0].per_joint_3d_cm * n for k, n in zip(keys, w)) / max(sum(w), 1)
 
 
-def report(clips, results, *, cue=None, missing=None, cmd: str, wall: float, cpu: float, load) -> str:
+def decomposition_report(clips, decomp) -> list[str]:
+    """The table of :func:`joint_decomposition` per set: the limb joints' pooled means."""
+    labels = list(dict.fromkeys(c.fps_label for c in clips))
+    lines = ["", f"## Where the limb joints' error is (`{PAIR[1]}`, after the smoother; `joint_decomposition`)", "",
+             "3D cm unless said. `chain`: the chained poses smoothed without the refiner; `refined`: the track; "
+             "`in image` / `depth`: the refined error's components across / along the line of sight; `px`: 2D "
+             "error, chain -> refined; the last three are oracles on the refined track (each needs the truth): "
+             "legs and arms named by the truth per frame, the truth's bone lengths, the truth's image-plane "
+             "bone directions (a perfect 2D fit).", "",
+             "| set | joint | chain | refined | in image | depth | px | truth's sides | truth's bones | truth's directions |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    joints = ("head", "l_elbow", "r_elbow", "l_wrist", "r_wrist", "l_knee", "r_knee", "l_ankle", "r_ankle")
+    for lab in labels:
+        keys = [(c.name, lab) for c in clips if c.fps_label == lab and (c.name, lab) in decomp]
+        if not keys:
+            continue
+
+        def pooled(which, what):
+            return np.concatenate([decomp[k][which][what] for k in keys]).mean(axis=0)
+
+        cols = {"chain": pooled("chain", "error"), "px0": pooled("chain", "px"),
+                **{w: pooled("refined", w) for w in ("error", "in_image", "depth", "px", "sides", "bones", "directions")}}
+        for name in joints:
+            j = HUMANEVA_JOINTS.index(name)
+            lines.append(f"| {lab} | {name} | {cols['chain'][j]:.1f} | {cols['error'][j]:.1f} | {cols['in_image'][j]:.1f} | "
+                         f"{cols['depth'][j]:.1f} | {cols['px0'][j]:.1f} -> {cols['px'][j]:.1f} | {cols['sides'][j]:.1f} | "
+                         f"{cols['bones'][j]:.1f} | {cols['directions'][j]:.1f} |")
+    return lines
+
+
+def report(clips, results, *, cue=None, missing=None, decomp=None, cmd: str, wall: float, cpu: float, load) -> str:
     labels = list(dict.fromkeys(c.fps_label for c in clips))
     lines = ["# Accuracy: the recogpose preset's back half before and after", "", f"Command: `{cmd}`", "",
              "Front half of `recogpose` captured once per clip (`bench_refine.capture`, leave-one-clip-out "
@@ -266,6 +357,8 @@ def report(clips, results, *, cue=None, missing=None, cmd: str, wall: float, cpu
 
     for j, name in enumerate(HUMANEVA_JOINTS):
         lines.append(f"| {name} | " + " | ".join(f"{cell(pj[lab][0][j])} -> {cell(pj[lab][1][j])}" for lab in labels) + " |")
+    if decomp:
+        lines += decomposition_report(clips, decomp)
     lines += ["", "## Per clip (3D mean / median cm, > 10 cm, 2D px)", "",
               "| clip | set | " + " | ".join(VARIANTS) + " |", "|---|---|" + "---|" * len(VARIANTS)]
     for c in clips:
@@ -325,7 +418,7 @@ def main(argv=None) -> int:
             plugin=seg.plugin, **{**seg.params, "target": {**seg.params.get("target", {}), **over}})})
     base = resolve_config(preset, cat)
     clips = clip_sets(args.cache, rates, valid=not args.no_valid)
-    results, cue, missing = {}, {}, {}
+    results, cue, missing, decomp = {}, {}, {}, {}
     for clip in clips:
         cfg = with_library(base, lib_cfg, SimpleNamespace(library_clips=clip.library_clips), cat)
         for v, r in run_clip(runner, cfg, clip).items():
@@ -335,10 +428,13 @@ def main(argv=None) -> int:
             if v == "no pose":
                 missing[(clip.name, clip.fps_label)] = r
                 continue
+            if v == "decomposition":
+                decomp[(clip.name, clip.fps_label)] = r
+                continue
             results[(clip.name, clip.fps_label, v)] = r
         print(clip.name, clip.fps_label, " ".join(f"{v} {np.nanmean(results[(clip.name, clip.fps_label, v)][0].error_3d_cm):.2f}"
                                                   for v in VARIANTS), flush=True)
-    text = report(clips, results, cue=cue, missing=missing, cmd="python benchmarks/bench_accuracy.py " + " ".join(sys.argv[1:] if argv is None else argv),
+    text = report(clips, results, cue=cue, missing=missing, decomp=decomp, cmd="python benchmarks/bench_accuracy.py " + " ".join(sys.argv[1:] if argv is None else argv),
                   wall=time.time() - t0, cpu=time.process_time() - c0, load=(load0, os.getloadavg()))
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

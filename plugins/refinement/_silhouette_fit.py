@@ -149,6 +149,10 @@ class SilhouetteFitParams(StageParams):
     trunk_sigma: float = Field(
         0.02, gt=0, le=1, description="with trunk: s_p of the thorax's displacement (its turn about the pelvis), fraction "
         "of the silhouette height")
+    turn_sigma_deg: float | None = Field(
+        None, gt=0, le=180, description="s_r: turn of a moved bone's image direction away from the chosen pose's at unit "
+        "cost, degrees (a prior per bone, so a short forearm or shin does not swing as far as a joint's displacement "
+        "prior alone lets it); None: no turn prior")
     lift: Literal["direction", "shift", "bone_length"] = Field(
         "direction", description="how the fitted 2D joints move the 3D pose: each moved bone turned to its fitted "
         "image direction, keeping its image-plane length and depth step ('direction'); the joints shifted by the 2D "
@@ -326,6 +330,7 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
             i = 2 * tab.moved.index("thorax")
             lean = np.delete(np.eye(free.size), i + 1, axis=1)
             lean[i:i + 2, i] = np.array([-up[1], up[0]]) / np.hypot(up[0], up[1])
+    turn = None if params.turn_sigma_deg is None else _turn_rows(base, tab, free, h) / math.radians(params.turn_sigma_deg)
     sdf = _signed_distance(sample)
     gy, gx = np.gradient(sdf)
     grad = np.stack([gx, gy], axis=-1)          # per cell (d/dx, d/dy), cells per cell
@@ -380,6 +385,9 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
             g += ja.T @ a[act] / (na * sb2)
         xf = x.ravel()
         hess, g = hess[np.ix_(free, free)] + np.diag(1.0 / s2), g[free] + xf[free] / s2
+        if turn is not None:
+            hess += turn.T @ turn
+            g += turn.T @ (turn @ xf[free])
         if previous is not None:
             hess += eye / st ** 2
             g += (xf[free] - np.asarray(previous, np.float64).ravel()[free]) / st ** 2
@@ -394,6 +402,28 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     p = base + h * x[-1]
     p[has] += h * x[tab.var[has]]
     return LimbFit(p, x)
+
+
+def _turn_rows(base: np.ndarray, tables: _Tables, free: np.ndarray, h: float) -> np.ndarray:
+    """Rows of the turn prior: per moved limb joint's bone (parent -> joint), the image-plane turn
+    (radians, linearized about the chosen pose) that displacements ``x`` (fractions of ``h``, the
+    ``free`` entries of the flattened variables) give it: ``turn = A @ x``. Bones shorter than a
+    pixel get no row. Returns ``A``, (bones, free.size)."""
+    rows = []
+    for name in MOVED:
+        j = CANONICAL_JOINTS.index(name)
+        p = CANONICAL_PARENTS[j]
+        d = base[j] - base[p]
+        n2 = float(d @ d)
+        if n2 < 1.0:
+            continue
+        normal = np.array([-d[1], d[0]]) * (h / n2)     # turn per unit displacement of the bone's end
+        a = np.zeros(2 * tables.n_var)
+        a[2 * tables.var[j]:2 * tables.var[j] + 2] += normal
+        if tables.var[p] >= 0:
+            a[2 * tables.var[p]:2 * tables.var[p] + 2] -= normal
+        rows.append(a[free])
+    return np.array(rows).reshape(-1, free.size)
 
 
 class SilhouetteFitState:
