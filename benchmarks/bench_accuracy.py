@@ -41,7 +41,8 @@ REPO = Path(__file__).resolve().parents[1]
 #: variant -> {stage table: params over the preset's}
 VARIANTS: dict[str, dict[str, dict]] = {
     "no turn prior": {"refiner": {"turn_sigma_deg": None}},
-    "turn prior 10 deg": {"refiner": {"turn_sigma_deg": 10.0}},
+    "turn prior, arms only": {"refiner": {"turn_bones": "arms"}},
+    "turn prior 20 deg": {"refiner": {"turn_sigma_deg": 20.0}},
     "recogpose": {},
 }
 #: the per-joint and per-clip tables compare these two
@@ -307,7 +308,7 @@ def report(clips, results, *, cue=None, missing=None, decomp=None, cmd: str, wal
              "Front half of `recogpose` captured once per clip (`bench_refine.capture`, leave-one-clip-out "
              "library of the ten BVH clips, Table 2 I density, raster); per variant the chain, the refiner and "
              "the smoother re-run. Errors after smoothing, frames pooled. Variants: "
-             + "; ".join(f"`{v}` = " + (", ".join(f"[{t}] " + ", ".join(f"{k} = " + (f'"{x}"' if isinstance(x, str) else f"{x:g}") for k, x in p.items())
+             + "; ".join(f"`{v}` = " + (", ".join(f"[{t}] " + ", ".join(f"{k} = " + (f'"{x}"' if isinstance(x, str) else "none" if x is None else f"{x:g}") for k, x in p.items())
                                                    for t, p in over.items()) or "the preset as shipped")
                          for v, over in VARIANTS.items()) + ".", "",
              "## Pooled", "",

@@ -26,6 +26,12 @@ pose's joints under the row's own 2D registration (``joints_2d = (u0, v0) + k (x
   frame), the prior of a correction that changes smoothly, as momentum does for the chain;
   ``s_t`` is per library frame and grows with the library-to-video frame spacing.
 
+With ``turn_sigma_deg`` a fifth term holds each limb bone's image direction (upper arms, forearms,
+thighs, shins; ``turn_bones``): ``sum_b (n_b . (D_child - D_parent) h / |b|)^2 / s_r^2``, the bone's
+turn away from the chosen pose's (linearized; ``n_b`` its normal, ``|b|`` its image length), so a
+short forearm does not swing as far as the displacement prior alone lets it (``s_p`` is the same
+for every joint, a turn of about 30 degrees at unit cost for a forearm).
+
 Hands and toes move with their wrists and ankles. ``joints_2d`` are the fitted image
 positions. In 3D (``lift``), by default each moved bone turns in the image plane to its
 fitted 2D direction, keeping its image-plane length and its depth step (``"direction"``: the
@@ -153,6 +159,9 @@ class SilhouetteFitParams(StageParams):
         None, gt=0, le=180, description="s_r: turn of a moved bone's image direction away from the chosen pose's at unit "
         "cost, degrees (a prior per bone, so a short forearm or shin does not swing as far as a joint's displacement "
         "prior alone lets it); None: no turn prior")
+    turn_bones: Literal["limbs", "arms"] = Field(
+        "limbs", description="with turn_sigma_deg: the bones it holds, the upper arms, forearms, thighs and shins "
+        "('limbs') or the arms' only ('arms'); the head's bone is never held (its top is fitted freely)")
     lift: Literal["direction", "shift", "bone_length"] = Field(
         "direction", description="how the fitted 2D joints move the 3D pose: each moved bone turned to its fitted "
         "image direction, keeping its image-plane length and depth step ('direction'); the joints shifted by the 2D "
@@ -330,7 +339,7 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
             i = 2 * tab.moved.index("thorax")
             lean = np.delete(np.eye(free.size), i + 1, axis=1)
             lean[i:i + 2, i] = np.array([-up[1], up[0]]) / np.hypot(up[0], up[1])
-    turn = None if params.turn_sigma_deg is None else _turn_rows(base, tab, free, h) / math.radians(params.turn_sigma_deg)
+    turn = None if params.turn_sigma_deg is None else _turn_rows(base, tab, free, h, params.turn_bones) / math.radians(params.turn_sigma_deg)
     sdf = _signed_distance(sample)
     gy, gx = np.gradient(sdf)
     grad = np.stack([gx, gy], axis=-1)          # per cell (d/dx, d/dy), cells per cell
@@ -404,13 +413,18 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     return LimbFit(p, x)
 
 
-def _turn_rows(base: np.ndarray, tables: _Tables, free: np.ndarray, h: float) -> np.ndarray:
-    """Rows of the turn prior: per moved limb joint's bone (parent -> joint), the image-plane turn
+_TURN_BONES = {"limbs": ("l_elbow", "l_wrist", "r_elbow", "r_wrist", "l_knee", "l_ankle", "r_knee", "r_ankle"),
+               "arms": ("l_elbow", "l_wrist", "r_elbow", "r_wrist")}
+
+
+def _turn_rows(base: np.ndarray, tables: _Tables, free: np.ndarray, h: float, bones: str = "limbs") -> np.ndarray:
+    """Rows of the turn prior: per held limb joint's bone (parent -> joint; ``bones``: a key of
+    :data:`_TURN_BONES`), the image-plane turn
     (radians, linearized about the chosen pose) that displacements ``x`` (fractions of ``h``, the
     ``free`` entries of the flattened variables) give it: ``turn = A @ x``. Bones shorter than a
     pixel get no row. Returns ``A``, (bones, free.size)."""
     rows = []
-    for name in MOVED:
+    for name in _TURN_BONES[bones]:
         j = CANONICAL_JOINTS.index(name)
         p = CANONICAL_PARENTS[j]
         d = base[j] - base[p]

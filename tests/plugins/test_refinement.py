@@ -210,22 +210,23 @@ def test_trunk_lift_turns_the_shoulders_and_neck_with_the_thorax():
     np.testing.assert_allclose(out[th, 2], joints[th, 2])
 
 
-def _bone_angles(points):
-    """Image direction (radians) of each moved joint's bone (parent -> joint), (len(MOVED),)."""
+def _bone_angles(points, names=MOVED):
+    """Image direction (radians) of each named joint's bone (parent -> joint), (len(names),)."""
     from recogpose_core import CANONICAL_PARENTS
-    j = np.array([joint_index(n) for n in MOVED])
+    j = np.array([joint_index(n) for n in names])
     d = points[j] - points[np.array([CANONICAL_PARENTS[i] for i in j])]
     return np.arctan2(d[:, 1], d[:, 0])
 
 
 def test_the_turn_prior_holds_the_bones_directions_and_lets_them_slide(scene):
-    from recogpose_plugins.refinement._silhouette_fit import _turn_rows, _LIMBS
+    from recogpose_plugins.refinement._silhouette_fit import _turn_rows, _LIMBS, _TURN_BONES
+    limbs = _TURN_BONES["limbs"]
     sample = sample_silhouette(scene["obs"], grid_rows=96)
     start = _perturb(scene["pts"], by=12.0)
     free = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams())
     held = fit_limbs(start, scene["lengths"], scene["scale"], sample, _caps(None), SilhouetteFitParams(turn_sigma_deg=0.05))
-    turn_free = np.abs(np.angle(np.exp(1j * (_bone_angles(free.points) - _bone_angles(start)))))
-    turn_held = np.abs(np.angle(np.exp(1j * (_bone_angles(held.points) - _bone_angles(start)))))
+    turn_free = np.abs(np.angle(np.exp(1j * (_bone_angles(free.points, limbs) - _bone_angles(start, limbs)))))
+    turn_held = np.abs(np.angle(np.exp(1j * (_bone_angles(held.points, limbs) - _bone_angles(start, limbs)))))
     assert turn_free.max() > np.radians(3)
     assert turn_held.max() < 0.1 * turn_free.max()
     # the rows are the linearized turns: a small displacement of the left ankle across its shin
@@ -238,7 +239,7 @@ def test_the_turn_prior_holds_the_bones_directions_and_lets_them_slide(scene):
     x[MOVED.index("l_ankle")] = 1e-4 * np.array([-shin[1], shin[0]]) / np.linalg.norm(shin)
     moved = start.copy()
     moved[ank] += sample.height * x[MOVED.index("l_ankle")]
-    want = np.angle(np.exp(1j * (_bone_angles(moved) - _bone_angles(start))))
+    want = np.angle(np.exp(1j * (_bone_angles(moved, limbs) - _bone_angles(start, limbs))))
     np.testing.assert_allclose(rows @ x.ravel()[free_vars], want, atol=1e-9)
 
 
