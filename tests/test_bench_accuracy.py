@@ -99,3 +99,43 @@ def test_truth_sides_puts_back_the_exchanged_frames(tmp_path):
     assert np.nanmean(unit) <= np.nanmean(evaluate(track, gt).error_3d_cm) + 1e-9
     with pytest.raises(ValueError, match="per"):
         bacc.truth_sides(track, gt, per="run")
+
+
+def test_joint_decomposition_splits_the_error_and_its_oracles_undo_what_they_know(tmp_path):
+    """On a tiny clip's ideal track: every part 0; with the limbs of some frames exchanged, the sides
+    oracle puts them back; with every bone 10 % longer, the bone-length oracle does; the split into
+    image and depth components adds up to the error, which is evaluate's."""
+    import numpy as np
+
+    from recogpose_core import PoseTrack, rotation_y
+    from recogpose_core._data import bundled_clip_path
+    from recogpose_core._metrics import evaluate, evaluation_rotation_deg
+    from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
+    from recogpose_plugins.chaining._side_cue import exchange_sides
+    from recogpose_plugins.motion import BvhSource
+
+    clip = BvhSource().read(bundled_clip_path("walk_02"))
+    synthesize_clip(clip, tmp_path, spec=SynthSpec(seed=12, duration_s=0.1, image_size=(160, 120), camera_yaw_deg=40.0,
+                                                   heading_deg=90.0, turn_radius_m=None))
+    gt = load_ground_truth(tmp_path)
+    rot = evaluation_rotation_deg(gt)
+    j3 = np.einsum("fji,fkj->fki", rotation_y(rot), gt.joints_3d - gt.joints_3d[:, :1])
+    n = len(gt)
+
+    def track_of(joints_3d, joints_2d):
+        return PoseTrack(fps=gt.fps, frame_index=np.arange(n), valid=np.ones(n, bool), joints_3d=joints_3d,
+                         joints_2d=joints_2d, facing_deg=gt.facing_deg - rot)
+
+    ideal = bacc.joint_decomposition(track_of(j3, gt.joints_2d.copy()), gt)
+    for key in ("error", "in_image", "depth", "px", "sides", "bones", "directions"):
+        assert ideal[key].shape == (n, 15) and np.abs(ideal[key]).max() < 1e-6, key
+    wrong = np.zeros(n, bool)
+    wrong[1:3] = True
+    x3, x2 = j3.copy(), gt.joints_2d.copy()
+    x3[wrong], x2[wrong] = exchange_sides(x3[wrong], x2[wrong])
+    swapped = bacc.joint_decomposition(track_of(x3, x2), gt)
+    assert swapped["error"][wrong].max() > 1.0 and swapped["sides"].max() < 1e-6
+    np.testing.assert_allclose(swapped["error"].mean(axis=0), evaluate(track_of(x3, x2), gt).per_joint_3d_cm, atol=1e-9)
+    np.testing.assert_allclose(swapped["in_image"] ** 2 + swapped["depth"] ** 2, swapped["error"] ** 2, atol=1e-9)
+    longer = bacc.joint_decomposition(track_of(1.1 * j3, gt.joints_2d.copy()), gt)
+    assert longer["error"].max() > 1.0 and longer["bones"].max() < 1e-6
