@@ -5,7 +5,9 @@ The front half of each clip (segmentation, flow, features, retrieval) is capture
 ``bench_refine.capture`` (cached under ``cache/bench_refine``, shared with that benchmark); per
 variant only the chain, the refiner and the smoother run (:data:`VARIANTS`: params over the
 preset's, per stage). Errors after smoothing, frames pooled: mean, median, frames above 10 cm,
-2D, per-joint 3D means, and the per-clip means.
+2D, per-joint 3D means, the per-clip means, and where the limb joints' error is (``joint_decomposition``:
+the chain before the refiner, the image and depth components, the sides, bone-length and 2D-direction
+oracles).
 
     python benchmarks/bench_accuracy.py --cache /work/cache-accuracy [--rates 60,30,25] [--no-valid]
 
