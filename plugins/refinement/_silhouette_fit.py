@@ -30,7 +30,7 @@ With ``turn_sigma_deg`` a fifth term holds each limb bone's image direction (upp
 thighs, shins; ``turn_bones``): ``sum_b (n_b . (D_child - D_parent) h / |b|)^2 / s_r^2``, the bone's
 turn away from the chosen pose's (linearized; ``n_b`` its normal, ``|b|`` its image length), so a
 short forearm does not swing as far as the displacement prior alone lets it (``s_p`` is the same
-for every joint, a turn of about 30 degrees at unit cost for a forearm).
+for every joint, a turn of about 27 degrees at unit cost for a forearm).
 
 Hands and toes move with their wrists and ankles. ``joints_2d`` are the fitted image
 positions. In 3D (``lift``), by default each moved bone turns in the image plane to its
