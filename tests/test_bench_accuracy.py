@@ -65,25 +65,36 @@ def test_accuracy_variants_are_valid_params_of_the_preset(variant):
     assert set(bacc.PAIR) <= set(bacc.VARIANTS)
 
 
+def _ideal_joints(directory, *, seed, yaw):
+    """A tiny synthesized clip's truth and its ideal track's joints: ``(gt, rotation_deg, joints_3d)``,
+    the joints root-relative in the track's camera-aligned axes (F, 15, 3)."""
+    import numpy as np
+
+    from recogpose_core import rotation_y
+    from recogpose_core._data import bundled_clip_path
+    from recogpose_core._metrics import evaluation_rotation_deg
+    from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
+    from recogpose_plugins.motion import BvhSource
+
+    clip = BvhSource().read(bundled_clip_path("walk_02"))
+    synthesize_clip(clip, directory, spec=SynthSpec(seed=seed, duration_s=0.1, image_size=(160, 120), camera_yaw_deg=yaw,
+                                                    heading_deg=90.0, turn_radius_m=None))
+    gt = load_ground_truth(directory)
+    rot = evaluation_rotation_deg(gt)
+    return gt, rot, np.einsum("fji,fkj->fki", rotation_y(rot), gt.joints_3d - gt.joints_3d[:, :1])
+
+
 def test_truth_sides_puts_back_the_exchanged_frames(tmp_path):
     """The ideal track of a tiny clip with the limbs of three frames exchanged: chosen by the truth per
     frame, those three frames are exchanged back (errors ~0 again) and no other; per half-cycle the
     choice is per unit, never worse than as named."""
     import numpy as np
 
-    from recogpose_core import PoseTrack, rotation_y
-    from recogpose_core._data import bundled_clip_path
-    from recogpose_core._metrics import evaluate, evaluation_rotation_deg
-    from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
+    from recogpose_core import PoseTrack
+    from recogpose_core._metrics import evaluate
     from recogpose_plugins.chaining._side_cue import exchange_sides
-    from recogpose_plugins.motion import BvhSource
 
-    clip = BvhSource().read(bundled_clip_path("walk_02"))
-    synthesize_clip(clip, tmp_path, spec=SynthSpec(seed=11, duration_s=0.1, image_size=(160, 120), camera_yaw_deg=70.0,
-                                                   heading_deg=90.0, turn_radius_m=None))
-    gt = load_ground_truth(tmp_path)
-    rot = evaluation_rotation_deg(gt)
-    j3 = np.einsum("fji,fkj->fki", rotation_y(rot), gt.joints_3d - gt.joints_3d[:, :1])
+    gt, rot, j3 = _ideal_joints(tmp_path, seed=11, yaw=70.0)
     n = len(gt)
     wrong = np.zeros(n, bool)
     wrong[2:5] = True
@@ -107,19 +118,11 @@ def test_joint_decomposition_splits_the_error_and_its_oracles_undo_what_they_kno
     image and depth components adds up to the error, which is evaluate's."""
     import numpy as np
 
-    from recogpose_core import PoseTrack, rotation_y
-    from recogpose_core._data import bundled_clip_path
-    from recogpose_core._metrics import evaluate, evaluation_rotation_deg
-    from recogpose_core.synth import SynthSpec, load_ground_truth, synthesize_clip
+    from recogpose_core import PoseTrack
+    from recogpose_core._metrics import evaluate
     from recogpose_plugins.chaining._side_cue import exchange_sides
-    from recogpose_plugins.motion import BvhSource
 
-    clip = BvhSource().read(bundled_clip_path("walk_02"))
-    synthesize_clip(clip, tmp_path, spec=SynthSpec(seed=12, duration_s=0.1, image_size=(160, 120), camera_yaw_deg=40.0,
-                                                   heading_deg=90.0, turn_radius_m=None))
-    gt = load_ground_truth(tmp_path)
-    rot = evaluation_rotation_deg(gt)
-    j3 = np.einsum("fji,fkj->fki", rotation_y(rot), gt.joints_3d - gt.joints_3d[:, :1])
+    gt, rot, j3 = _ideal_joints(tmp_path, seed=12, yaw=40.0)
     n = len(gt)
 
     def track_of(joints_3d, joints_2d):
