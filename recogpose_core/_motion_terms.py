@@ -126,9 +126,12 @@ def _rotation_log_of(entry) -> np.ndarray:
     out = np.empty(c.shape + (3,))
     for i in range(3):  # into the (S..., 3) layout, component by component
         out[..., i] = skew[i]
-    # near pi the skew part vanishes: take the axis from the symmetric part
-    near_pi = small & (c < 0)
-    if np.any(near_pi):
+    # near pi the skew part vanishes: take the axis from the symmetric part (the few small
+    # sines are found once; their flat C-order indices pick what a boolean mask would)
+    at = np.flatnonzero(small) if any_small else np.empty(0, np.int64)
+    at = at[c.reshape(-1)[at] < 0]
+    if at.size:
+        near_pi = np.unravel_index(at, c.shape)
         rp = np.stack([np.stack([entry(i, j)[near_pi] for j in range(3)], -1) for i in range(3)], -2)
         d = np.clip((np.diagonal(rp, axis1=-2, axis2=-1) + 1.0) * 0.5, 0.0, None)
         axis = np.sqrt(d)
@@ -307,8 +310,8 @@ def momentum_cost_rows(into_mid: np.ndarray, out_of_mid: np.ndarray, rows: np.nd
     kj = into_mid.shape[1]
     if rows.ndim != 2 or rows.shape[1] != kj:
         raise ValueError(f"rows must have shape (M, {kj}), got {rows.shape}")
-    mid = np.arange(kj)
-    a = into_mid[rows.T, mid[:, None]]  # (j, m, D)
+    # (j, m, D): row rows[m, j] * K_j + j of the (K_i * K_j, D) features, copied by one take
+    a = np.take(into_mid.reshape(-1, into_mid.shape[-1]), rows.T * kj + np.arange(kj)[:, None], axis=0)
     aa = np.einsum("jmd,jmd->jm", a, a)
     bb = np.einsum("jkd,jkd->jk", out_of_mid, out_of_mid)
     ab = _mid_products(a, out_of_mid)  # (j, m, k)

@@ -173,9 +173,8 @@ def local_costs(model, pools: dict, samples: dict, s: int, n: int, *, q_travel: 
 def blend_frame(model, pool: CandidatePool, chosen: int, cost: np.ndarray, *, temperature: float,
                 radius_cm: float) -> BlendedFrame:
     """The blended pose of one frame from its pool, the chain's candidate and the local costs."""
-    lib = model.library
-    joints = lib.joints_camera(pool.entries, pool.mirrored)
-    cm = float(lib.cm_per_unit)
+    joints = model.candidate_joints(pool)  # the library's camera joints, kept by the chain's model
+    cm = float(model.library.cm_per_unit)
     w = blend_weights(cost, joints, pool.mirrored, chosen, temperature=temperature, radius_cm=radius_cm,
                       cm_per_unit=cm)
     sel = np.flatnonzero(w > 0)
@@ -199,7 +198,8 @@ class BlendStream:
     bit for bit.
     """
 
-    def __init__(self, model, *, fps: float, temperature: float, radius_cm: float, lookahead: int = 2):
+    def __init__(self, model, *, fps: float, temperature: float, radius_cm: float, lookahead: int = 2,
+                 memo: dict | None = None):
         if lookahead not in (0, 1, 2):
             raise ValueError(f"lookahead must be 0, 1 or 2 frames, got {lookahead}")
         self.model, self.fps, self.lookahead = model, float(fps), int(lookahead)
@@ -210,7 +210,7 @@ class BlendStream:
         self.q_travel: dict[int, np.ndarray | None] = {}
         self.subs: dict[int, CandidatePool] = {}  # the chosen candidates as one-candidate pools
         self.pairs: dict[int, np.ndarray] = {}  # the chain's pair matrices given with the frames (push's pair)
-        self.memo: dict = {}  # the local costs' shared terms (model.terms' memo)
+        self.memo: dict = {} if memo is None else memo  # the local costs' shared terms (model.terms' memo)
         self.n_in = self.n_out = 0
 
     def __getstate__(self):
@@ -229,13 +229,17 @@ class BlendStream:
         self.model = model
 
     def push(self, pool: CandidatePool, chosen: int, sample, q_travel: np.ndarray | None, *,
-             pair: np.ndarray | None = None) -> list[BlendedFrame]:
+             pair: np.ndarray | None = None, sub: CandidatePool | None = None) -> list[BlendedFrame]:
         """Add the next decided frame; ``pair`` (keyword-only): the chain's pair matrix of this frame and
-        the previous one, (K_{s-1}, K_s) (``blend_chain_pairs``; None: the pair terms are evaluated here)."""
+        the previous one, (K_{s-1}, K_s) (``blend_chain_pairs``; None: the pair terms are evaluated here);
+        ``sub`` (keyword-only): the chosen candidate as the one-candidate pool the chain's own terms used
+        (the memo's entries of that very object are found; None: made here)."""
         s = self.n_in
         self.pools[s], self.chosen[s], self.samples[s], self.q_travel[s] = pool, int(chosen), sample, q_travel
         if pair is not None:
             self.pairs[s] = pair
+        if sub is not None:
+            self.subs[s] = sub
         self.n_in += 1
         out = []
         while self.n_out + self.lookahead < self.n_in:

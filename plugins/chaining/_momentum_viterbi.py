@@ -45,6 +45,8 @@ _COASTED = frozenset({"partial", "hidden", "occluded", None})
 #: the candidate rows of the last this many candidates asked for are kept (_ChainModel._candidate_rows): the
 #: pools of the frames not yet blended (a stream's undecided tail), about 2.8 KB each
 _KEEP_ROWS = 4096
+#: the last this many pools' candidate rows are handed out again to the same pool (_ChainModel._candidate_rows)
+_LAST_POOLS = 4
 #: the chosen path's candidates are made in batches of this many frames (_ChainModel.solve)
 _CHOSEN_BATCH = 64
 #: how often (frames) the offline programme looks for decided frames (viterbi2's default trim_every)
@@ -371,6 +373,8 @@ class ChainStream:
             self.segment.attach(self.model)
             if self.blender is not None:
                 self.blender.attach(self.model)
+                if self.segment.memo is not None:  # shared again (a checkpoint drops the memo)
+                    self.blender.memo = self.segment.memo
             if self.swaps is not None:
                 self.swaps.attach(**self.model.swap_inputs())
 
@@ -402,12 +406,15 @@ class ChainStream:
         if self.segment is None:
             with _blas.limit_blas_threads(_blas.CHAIN_BLAS_THREADS):
                 self.model = self.model or _ChainModel(self.library, self.chainer.params)
-            self.segment = _SegmentStream(self.model, fps=self.fps, lag_frames=self.chain_lag)
+            # blending: the chosen path's terms and the blend's local costs share one memo (the
+            # chosen candidates' one-candidate geometries and pair features are made once)
+            memo = {} if self.blend else None
+            self.segment = _SegmentStream(self.model, fps=self.fps, lag_frames=self.chain_lag, memo=memo)
             if self.blend:
                 p = self.chainer.params
                 self.segment.blend_ctx = []
                 self.blender = BlendStream(self.model, fps=self.fps, temperature=p.blend_temperature,
-                                           radius_cm=p.blend_radius_cm, lookahead=self.blend_look)
+                                           radius_cm=p.blend_radius_cm, lookahead=self.blend_look, memo=memo)
             if self.repair:
                 p = self.chainer.params
                 self.swaps = SwapStream(**self.model.swap_inputs(), lambda_1=p.lambda_1,
@@ -504,10 +511,10 @@ class ChainStream:
         (and the repair's leg sides) and registration; the others wait (:class:`~._blend.BlendStream`)."""
         for sub, diag, exact in out:  # the chained frames, in order, with the context _decided kept
             pool, c, smp, *kept = self.segment.blend_ctx.pop(0)  # (a checkpoint of before the pair: three)
-            pair, q_travel = (kept + [None, None])[:2]
+            pair, q_travel, chosen = (kept + [None, None, None])[:3]
             if q_travel is None:  # the chain's own travel costs of the pool, else the same made again
                 q_travel = travel_costs_of(self.model, pool, float(diag["approach"][0]), float(diag["lateral"][0]))
-            self.blended += self.blender.push(pool, c, smp, q_travel, pair=pair)
+            self.blended += self.blender.push(pool, c, smp, q_travel, pair=pair, sub=chosen)
         if end:
             self.blended += self.blender.finish()
         self.blend_rows += decided
@@ -532,7 +539,7 @@ class ChainStream:
 class _SegmentStream:
     """One run of person frames, streamed (:class:`ChainStream`)."""
 
-    def __init__(self, model: "_ChainModel", *, fps: float, lag_frames: int | None):
+    def __init__(self, model: "_ChainModel", *, fps: float, lag_frames: int | None, memo: dict | None = None):
         from recogpose_core.chain import OnlineViterbi2
 
         self.fps = fps
@@ -555,16 +562,20 @@ class _SegmentStream:
         self.n_arrived = self.n_pushed = self.n_emitted = self.n_final = 0
         self.blend_ctx: list | None = None  # set by ChainStream when blending: (pool, choice, sample, pair) per decided frame
         self.pairs: dict[int, np.ndarray] = {}  # the pushed pair matrices kept for the blend (blend_chain_pairs)
+        self.memo = memo  # the chosen path's terms' memo (model.terms), shared with the blend's local costs
         self.attach(model)
 
     def __getstate__(self):
         state = dict(self.__dict__)
         for k in ("model", "unary", "pair", "triple", "u1", "q_mom", "q_flow"):
             state.pop(k, None)
+        if state.get("memo") is not None:  # geometries: made again on demand
+            state["memo"] = {}
         return state
 
     def __setstate__(self, state):
         state.setdefault("pairs", {})
+        state.setdefault("memo", None)
         self.__dict__.update(state)
 
     def attach(self, model: "_ChainModel") -> None:
@@ -573,7 +584,7 @@ class _SegmentStream:
         self.unary, self.pair, self.triple, _, _ = model.terms(self.pools, self.samples,
                                                                q_travel=self.q_travel if self.prior else None,
                                                                fps=self.fps, restricted=True)
-        self.u1, _, _, self.q_mom, self.q_flow = model.terms(self.chosen, self.samples, fps=self.fps)
+        self.u1, _, _, self.q_mom, self.q_flow = model.terms(self.chosen, self.samples, fps=self.fps, memo=self.memo)
 
     def push(self, pool, sample) -> list[tuple[CandidatePool, dict, bool]]:
         """Add a frame (None: the segment ends); the frames decided now, in order, as
@@ -647,7 +658,7 @@ class _SegmentStream:
         sub = _subpool(pool, int(c))
         self.chosen[g] = sub
         if self.blend_ctx is not None:  # candidate blending: the full pool of the decided frame
-            self.blend_ctx.append((pool, int(c), self.samples[g], self.pairs.pop(g, None), self.q_travel.pop(g, None)))
+            self.blend_ctx.append((pool, int(c), self.samples[g], self.pairs.pop(g, None), self.q_travel.pop(g, None), sub))
         nan = float("nan")
         if self.prior:
             a, u = self.rates[g]
@@ -735,10 +746,14 @@ class _ChainModel:
         self.part_swap = np.asarray(_part_swap(self.body.part_names), np.int64)
         self.part_maps = library.part_lowres
         self.depth_maps = library.depth_lowres
+        # the maps as flat views (memory-mapped files: no copy), for gathers by flat cell index
+        self.part_flat = np.asarray(self.part_maps).reshape(-1)
+        self.depth_flat = np.asarray(self.depth_maps).reshape(-1)
         self.map_scale = float(library.lowres_scale)
         self.map_center = np.asarray(library.lowres_center, np.float64)
         self._rows: dict[int, int] = {}  # see _candidate_rows: candidate key -> slot, in order of use
         self._kept: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the slots' joints, frames, com
+        self._last_rows: list = []  # see _candidate_rows: (entries, mirrored, rows) of the last pools, newest first
         self.keep_rows = _KEEP_ROWS
         self._partners: dict[int, tuple[CandidatePool, np.ndarray | None]] = {}  # see mirror_partners
 
@@ -760,7 +775,15 @@ class _ChainModel:
         asked for again when it is blended (after the chain's decision) and its chosen candidate on
         the chosen path. The kept rows live in three arrays of :attr:`keep_rows` slots (``_rows``:
         candidate key -> slot, least recently used first), so a pool's rows are three gathers.
+        A pool is asked for several times in a row (its travel costs, its geometry, its blend): the
+        rows of the last :data:`_LAST_POOLS` read-only ``(entries, mirrored)`` array pairs (a pool's)
+        are handed out again, read-only, to a call with the very same two arrays.
         """
+        frozen = stack and _frozen(entries) and _frozen(mirrored)
+        if frozen:
+            for e, m, rows in self._last_rows:
+                if e is entries and m is mirrored:
+                    return rows
         keys = (np.asarray(entries, np.int64) * 2 + np.asarray(mirrored, bool)).tolist()
         slots = self._rows
         distinct = set(keys)
@@ -791,7 +814,17 @@ class _ChainModel:
         if not stack:
             return None
         at = np.array([slots[k] for k in keys], np.int64)
-        return tuple(np.take(a, at, axis=0) for a in self._kept)
+        rows = tuple(np.take(a, at, axis=0) for a in self._kept)
+        if frozen:
+            for a in rows:
+                a.flags.writeable = False
+            self._last_rows = [(entries, mirrored, rows)] + self._last_rows[:_LAST_POOLS - 1]
+        return rows
+
+    def candidate_joints(self, pool: CandidatePool) -> np.ndarray:
+        """Camera joints (K, 20, 3) of the pool's candidates (units; :meth:`PoseLibrary.joints_camera`'s
+        rows, from the kept candidate rows; read-only)."""
+        return self._candidate_rows(pool.entries, pool.mirrored)[0]
 
     def prefetch(self, pools) -> None:
         """Make the candidate rows of several pools in one batch (one body-model call instead of one
@@ -820,10 +853,11 @@ class _ChainModel:
         a = np.rint(self.map_center[0] + self.map_scale * qx).astype(np.int64)
         b = np.rint(self.map_center[1] - self.map_scale * qy).astype(np.int64)
         inside = (a >= 0) & (a < size) & (b >= 0) & (b < size)
-        a, b = np.clip(a, 0, size - 1), np.clip(b, 0, size - 1)
-        e = pool.entries[:, None]
-        part = self.part_maps[e, b, a].astype(np.int64)
-        z = self.depth_maps[e, b, a].astype(np.float64)
+        np.clip(a, 0, size - 1, out=a)
+        np.clip(b, 0, size - 1, out=b)
+        at = (pool.entries.astype(np.int64)[:, None] * size + b) * size + a  # cell (entry, b, a) of the maps, flat
+        part = np.take(self.part_flat, at).astype(np.int64)
+        z = np.take(self.depth_flat, at).astype(np.float64)
         valid = inside & (part >= 0) & np.isfinite(z)
         part = np.where(valid, part, 0)
         mir = pool.mirrored[:, None]
@@ -946,7 +980,7 @@ class _ChainModel:
         """Per frame, the travel prior's (unweighted) cost of every candidate, (K_f,) arrays."""
         costs = []
         for pool, a, u in zip(pools, *rates):
-            joints = self._candidate_rows(pool.entries, pool.mirrored)[0]  # kept for the pool's geometry
+            joints = self.candidate_joints(pool)  # kept for the pool's geometry
             costs.append(travel_cost(facing_from_joints(joints, l_hip=_L_HIP, r_hip=_R_HIP), a, u))
         return costs
 
@@ -1263,6 +1297,11 @@ def _mirror_rows(pool: CandidatePool) -> np.ndarray | None:
     """The unmirrored candidates of a pool (ascending indices), None when it has none."""
     rows = np.flatnonzero(~pool.mirrored)
     return rows if rows.shape[0] else None
+
+
+def _frozen(a) -> bool:
+    """True for a read-only numpy array (a pool's: its values cannot change under the same object)."""
+    return isinstance(a, np.ndarray) and not a.flags.writeable
 
 
 def _subpool(pool: CandidatePool, i: int) -> CandidatePool:

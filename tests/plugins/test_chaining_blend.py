@@ -46,7 +46,8 @@ def test_two_candidates_blend_with_their_boltzmann_weights():
     np.testing.assert_allclose(w, [1 / (1 + e), e / (1 + e)], rtol=1e-12)
     pool = CandidatePool(index=0, entries=np.arange(2), mirrored=np.zeros(2, bool),
                          registration=np.array([[2.0, 10.0, 20.0], [4.0, 30.0, 40.0]]), q_frame=cost)
-    model = SimpleNamespace(library=_Lib(joints=joints, cm_per_unit=1.0))
+    lib = _Lib(joints=joints, cm_per_unit=1.0)
+    model = SimpleNamespace(library=lib, candidate_joints=lambda p: lib.joints_camera(p.entries, p.mirrored))
     b = blend_frame(model, pool, 0, cost, temperature=2.0, radius_cm=100.0)
     np.testing.assert_allclose(b.joints, w[0] * joints[0] + w[1] * joints[1], rtol=1e-12)
     np.testing.assert_allclose(b.registration, w @ pool.registration, rtol=1e-12)
