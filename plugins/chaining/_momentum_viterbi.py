@@ -753,7 +753,7 @@ class _ChainModel:
         self.map_center = np.asarray(library.lowres_center, np.float64)
         self._rows: dict[int, int] = {}  # see _candidate_rows: candidate key -> slot, in order of use
         self._kept: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the slots' joints, frames, com
-        self._last_rows: list = []  # see _candidate_rows: (entries, mirrored, rows) of the last pools, newest first
+        self._last_rows: dict[bytes, tuple] = {}  # see _candidate_rows: the last pools' rows by their candidates
         self.keep_rows = _KEEP_ROWS
         self._partners: dict[int, tuple[CandidatePool, np.ndarray | None]] = {}  # see mirror_partners
 
@@ -776,15 +776,14 @@ class _ChainModel:
         the chosen path. The kept rows live in three arrays of :attr:`keep_rows` slots (``_rows``:
         candidate key -> slot, least recently used first), so a pool's rows are three gathers.
         A pool is asked for several times in a row (its travel costs, its geometry, its blend): the
-        rows of the last :data:`_LAST_POOLS` read-only ``(entries, mirrored)`` array pairs (a pool's)
-        are handed out again, read-only, to a call with the very same two arrays.
+        rows of the last :data:`_LAST_POOLS` candidate lists asked for are handed out again (read-only)
+        to a call with the same candidates in the same order.
         """
-        frozen = stack and _frozen(entries) and _frozen(mirrored)
-        if frozen:
-            for e, m, rows in self._last_rows:
-                if e is entries and m is mirrored:
-                    return rows
-        keys = (np.asarray(entries, np.int64) * 2 + np.asarray(mirrored, bool)).tolist()
+        entries, mirrored = np.asarray(entries, np.int64), np.asarray(mirrored, bool)
+        key = entries.tobytes() + mirrored.tobytes() if stack else None
+        if key is not None and key in self._last_rows:
+            return self._last_rows[key]
+        keys = (entries * 2 + mirrored).tolist()
         slots = self._rows
         distinct = set(keys)
         if len(distinct) > self.keep_rows:  # more than are kept: made afresh (the same rows)
@@ -815,10 +814,11 @@ class _ChainModel:
             return None
         at = np.array([slots[k] for k in keys], np.int64)
         rows = tuple(np.take(a, at, axis=0) for a in self._kept)
-        if frozen:
-            for a in rows:
-                a.flags.writeable = False
-            self._last_rows = [(entries, mirrored, rows)] + self._last_rows[:_LAST_POOLS - 1]
+        for a in rows:
+            a.flags.writeable = False
+        self._last_rows[key] = rows
+        while len(self._last_rows) > _LAST_POOLS:
+            del self._last_rows[next(iter(self._last_rows))]
         return rows
 
     def candidate_joints(self, pool: CandidatePool) -> np.ndarray:
@@ -1297,11 +1297,6 @@ def _mirror_rows(pool: CandidatePool) -> np.ndarray | None:
     """The unmirrored candidates of a pool (ascending indices), None when it has none."""
     rows = np.flatnonzero(~pool.mirrored)
     return rows if rows.shape[0] else None
-
-
-def _frozen(a) -> bool:
-    """True for a read-only numpy array (a pool's: its values cannot change under the same object)."""
-    return isinstance(a, np.ndarray) and not a.flags.writeable
 
 
 def _subpool(pool: CandidatePool, i: int) -> CandidatePool:
