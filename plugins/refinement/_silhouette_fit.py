@@ -338,6 +338,8 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     sb2 = params.boundary_sigma ** 2
     st = params.temporal_sigma if temporal_sigma is None else temporal_sigma
     limb = tab.limb_parts
+    prior = np.diag(1.0 / s2)  # the loop's constant terms, made once
+    temporal = eye / st ** 2
     x = np.zeros((nv, 2))
     has = tab.var >= 0
     for _ in range(params.iterations):
@@ -379,9 +381,9 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
             hess += ja.T @ ja / (na * sb2)
             g += ja.T @ a[act] / (na * sb2)
         xf = x.ravel()
-        hess, g = hess[np.ix_(free, free)] + np.diag(1.0 / s2), g[free] + xf[free] / s2
+        hess, g = hess[np.ix_(free, free)] + prior, g[free] + xf[free] / s2
         if previous is not None:
-            hess += eye / st ** 2
+            hess += temporal
             g += (xf[free] - np.asarray(previous, np.float64).ravel()[free]) / st ** 2
         xf = xf.copy()
         if lean is None:
