@@ -138,3 +138,32 @@ def test_triple_products_on_strided_features_equal_the_contiguous_products_bit_f
             rows = np.tile(np.arange(m)[:, None], (1, kj))
             want = _triple_reference(into[rows.T, np.arange(kj)[:, None]], out)
             np.testing.assert_array_equal(momentum_cost_rows(into, out, rows), want)
+
+
+def _near_pi_axes_reference(r, c, small):
+    """The half-turn branch with the boolean mask of the small sines that are half turns (before they
+    were found by their flat indices): the rows ``out[near_pi]`` it writes."""
+    near_pi = small & (c < 0)
+    rp = np.stack([np.stack([r[..., i, j][near_pi] for j in range(3)], -1) for i in range(3)], -2)
+    axis = np.sqrt(np.clip((np.diagonal(rp, axis1=-2, axis2=-1) + 1.0) * 0.5, 0.0, None))
+    i = np.argmax(axis, axis=-1)
+    axis = axis * np.sign(rp[np.arange(rp.shape[0]), i] + 1e-12)
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    return near_pi, axis * np.pi
+
+
+def test_rotation_log_half_turns_found_by_flat_index_equal_the_masked_reference_bit_for_bit():
+    """Half turns and small angles mixed into a 2-D batch: the half-turn rows (found among the small sines
+    by flat index) are those of the boolean mask, in place; the other rows are the plain formula's."""
+    r = Rotation.random(24, random_state=6).as_matrix().reshape(4, 6, 3, 3)
+    r[0, 1] = Rotation.from_rotvec(np.array([1.0, 2.0, -0.5]) / np.sqrt(5.25) * np.pi).as_matrix()  # a half turn
+    r[2, 5] = Rotation.from_rotvec([0.0, np.pi - 1e-9, 0.0]).as_matrix()  # just short of one
+    r[3, 0] = Rotation.from_rotvec([0.0, 0.0, -np.pi]).as_matrix()
+    r[1, 3] = np.eye(3)  # a small angle that is no half turn
+    c = np.clip((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1.0) * 0.5, -1.0, 1.0)
+    small = np.sqrt(np.maximum(1.0 - c * c, 0.0)) < 1e-6
+    near_pi, axes = _near_pi_axes_reference(r, c, small)
+    assert near_pi.sum() == 3 and (small & ~near_pi).sum() == 1
+    got = rotation_log(r)
+    np.testing.assert_array_equal(got[near_pi], axes)
+    np.testing.assert_array_equal(got[~near_pi], _rotation_log_reference(r)[~near_pi])

@@ -235,3 +235,59 @@ def test_kept_heap_leaves_the_chain_unchanged(library):
     np.testing.assert_array_equal(plain.joints_2d, kept.joints_2d)
     with pytest.raises(ValueError):
         MomentumViterbi(heap_keep_mb=-1)
+
+
+def test_candidate_rows_of_the_last_pools_are_handed_out_again_unchanged(library):
+    """A pool asked for again (other array objects, the same candidates in the same order) gets the rows
+    handed out before (read-only); another order, or a pool asked for before the last few, gets rows made
+    again; all of them are the rows of a fresh model."""
+    from recogpose_plugins.chaining._momentum_viterbi import _LAST_POOLS
+
+    model = _ChainModel(library, MomentumViterbi().params)
+    rng = np.random.default_rng(8)
+    pool = _mixed_pool(library, rng, 0)
+    first = model._candidate_rows(pool.entries, pool.mirrored)
+    again = model._candidate_rows(np.array(pool.entries), np.array(pool.mirrored))
+    assert all(a is b for a, b in zip(first, again)) and not any(a.flags.writeable for a in first)
+    fresh = _ChainModel(library, MomentumViterbi().params)._candidate_rows(pool.entries, pool.mirrored)
+    for a, b in zip(first, fresh):
+        np.testing.assert_array_equal(a, b)
+    order = np.arange(len(pool))[::-1]
+    flipped = model._candidate_rows(pool.entries[order], pool.mirrored[order])
+    for a, b in zip(flipped, first):
+        assert a is not b
+        np.testing.assert_array_equal(a, b[order])
+    for i in range(_LAST_POOLS):  # other pools push the first out of the handed-out ones
+        other = _mixed_pool(library, rng, i + 1)
+        model._candidate_rows(other.entries, other.mirrored)
+    later = model._candidate_rows(pool.entries, pool.mirrored)
+    for a, b in zip(later, first):
+        assert a is not b
+        np.testing.assert_array_equal(a, b)
+
+
+def test_blended_stream_makes_each_chosen_candidates_geometry_once(library):
+    """With blending, the chain's diagnostics of the chosen path and the blend's local costs share their memo
+    and the chosen one-candidate pools: each chosen candidate's P* geometry is made once, and the rows are
+    the offline chain's bit for bit."""
+    pools, samples = _clip(library, 14, k=5, seed=9)
+    chainer = MomentumViterbi(blend_temperature=50.0)
+    want = chainer.chain(pools, samples, library, fps=30.0)
+    made: list[int] = []
+    geometry = _ChainModel.geometry
+
+    def counted(self, pool, sample, *, points=True):
+        if points and len(pool) == 1:
+            made.append(pool.index)
+        return geometry(self, pool, sample, points=points)
+
+    _ChainModel.geometry = counted
+    try:
+        st = chainer.stream(library, fps=30.0)
+        rows = [r for i, (p, s) in enumerate(zip(pools, samples)) for r in st.push(p, s, index=i)] + st.close()
+    finally:
+        _ChainModel.geometry = geometry
+    assert sorted(made) == sorted(set(made)) and len(made) == len(pools)
+    np.testing.assert_array_equal(np.concatenate([r.joints_3d for r in rows]), want.joints_3d)
+    for k in ("q_mom", "q_flow", "blend_n", "blend_cm"):
+        np.testing.assert_array_equal(np.concatenate([r.diagnostics[k] for r in rows]), want.diagnostics[k])
