@@ -340,6 +340,7 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
             lean = np.delete(np.eye(free.size), i + 1, axis=1)
             lean[i:i + 2, i] = np.array([-up[1], up[0]]) / np.hypot(up[0], up[1])
     turn = None if params.turn_sigma_deg is None else _turn_rows(base, tab, free, h, params.turn_bones) / math.radians(params.turn_sigma_deg)
+    turn_tt = None if turn is None else turn.T @ turn  # constant in the loop, like prior and temporal
     sdf = _signed_distance(sample)
     gy, gx = np.gradient(sdf)
     grad = np.stack([gx, gy], axis=-1)          # per cell (d/dx, d/dy), cells per cell
@@ -352,6 +353,8 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
     sb2 = params.boundary_sigma ** 2
     st = params.temporal_sigma if temporal_sigma is None else temporal_sigma
     limb = tab.limb_parts
+    prior = np.diag(1.0 / s2)  # the loop's constant terms, made once
+    temporal = eye / st ** 2
     x = np.zeros((nv, 2))
     has = tab.var >= 0
     for _ in range(params.iterations):
@@ -393,12 +396,12 @@ def fit_limbs(points: np.ndarray, lengths_units: np.ndarray, px_per_unit: float,
             hess += ja.T @ ja / (na * sb2)
             g += ja.T @ a[act] / (na * sb2)
         xf = x.ravel()
-        hess, g = hess[np.ix_(free, free)] + np.diag(1.0 / s2), g[free] + xf[free] / s2
+        hess, g = hess[np.ix_(free, free)] + prior, g[free] + xf[free] / s2
         if turn is not None:
-            hess += turn.T @ turn
+            hess += turn_tt
             g += turn.T @ (turn @ xf[free])
         if previous is not None:
-            hess += eye / st ** 2
+            hess += temporal
             g += (xf[free] - np.asarray(previous, np.float64).ravel()[free]) / st ** 2
         xf = xf.copy()
         if lean is None:
