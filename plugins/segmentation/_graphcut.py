@@ -135,24 +135,21 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     """Minimizer of eq 6 on a window where only ``inside`` pixels are free (rest background).
 
     Only the free pixels become graph nodes (``add_nodes`` / ``add_edges``); an edge to a
-    pixel whose label is fixed turns into a terminal cost of the free end. A free pixel is
-    additionally fixed to foreground when ``Delta - Delta_FG`` exceeds the sum of all its
+    pixel whose label is fixed turns into a terminal cost of the free end
+    (:func:`_fixed_neighbour_costs`, on the free pixels next to a fixed one only). A free pixel
+    is additionally fixed to foreground when ``Delta - Delta_FG`` exceeds the sum of all its
     edge capacities (it is foreground in every minimum cut).
     """
     h, w = delta.shape
     sure_fg = inside & (delta - delta_fg > nu * (4.0 + 4.0 * diagonal_c))
     free = inside & ~sure_fg
-    fixed_bg = ~inside
-    n = int(free.sum())
+    n = int(np.count_nonzero(free))
     out = sure_fg.copy()
     if n == 0:
         return out
     idx = np.full((h, w), -1, np.int32)
     idx[free] = np.arange(n, dtype=np.int32)
-    src = np.where(free, np.float64(delta_fg), 0.0)  # cost of foreground
-    snk = np.where(free, delta.astype(np.float64), 0.0)  # cost of background
     ii, jj, ww = [], [], []
-    any_fg = bool(out.any())  # (usually none: then no edge to a fixed foreground pixel)
     diag = nu * diagonal_c
     # (p slice, q slice, capacity) for right, down, down-right, down-left neighbours
     pairs = (
@@ -161,34 +158,88 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
         ((slice(0, h - 1), slice(0, w - 1)), (slice(1, h), slice(1, w)), diag),
         ((slice(0, h - 1), slice(1, w)), (slice(1, h), slice(0, w - 1)), diag),
     )
-    for ps, qs, cap in pairs:
-        cap = np.broadcast_to(np.asarray(cap, np.float64), free[ps].shape)
-        fp, fq = free[ps], free[qs]
-        both = fp & fq
+    for k, (ps, qs, cap) in enumerate(pairs):
+        both = free[ps] & free[qs]
         ii.append(idx[ps][both])
-        jj.append(idx[qs][both])
-        ww.append(cap[both])
-        # free p next to a fixed q: background-q costs cap when p is foreground, and the
-        # other way round (added in place where it applies: the same sums, the capacities
-        # are never -0)
-        sp, sq, kp, kq = src[ps], src[qs], snk[ps], snk[qs]
-        np.add(sp, cap, out=sp, where=fp & fixed_bg[qs])
-        np.add(sq, cap, out=sq, where=fq & fixed_bg[ps])
-        if any_fg:
-            np.add(kp, cap, out=kp, where=fp & sure_fg[qs])
-            np.add(kq, cap, out=kq, where=fq & sure_fg[ps])
+        # a free right neighbour is the next node (raster order); the diagonals share one capacity
+        jj.append(ii[-1] + np.int32(1) if k == 0 else idx[qs][both])
+        ww.append(np.full(ii[-1].size, cap, np.float64) if k >= 2 else np.asarray(cap, np.float64)[both])
     i = np.concatenate(ii)
     j = np.concatenate(jj)
     c = np.concatenate(ww)
+    # terminal costs of the free pixels: foreground Delta_FG, background Delta, plus the edges
+    # to fixed background (paid when foreground) and to fixed foreground (paid when background)
+    src = np.full(n, np.float64(delta_fg))
+    snk = delta[free].astype(np.float64)
+    _fixed_neighbour_costs(src, ~inside, free, idx, c_right, c_down, nu=nu, diag=diag)
+    if out.any():  # (usually no fixed foreground: then no edge to it)
+        _fixed_neighbour_costs(snk, sure_fg, free, idx, c_right, c_down, nu=nu, diag=diag)
     g = maxflow.Graph[float](n, i.size)
     nodes = g.add_nodes(n)  # 0 .. n-1 (a new graph): the node ids are the indices themselves
     if i.size:
         # the int32 indices as they are: no int64 gathers that add_edges converts back
         g.add_edges(i, j, c, c)
-    g.add_grid_tedges(nodes, src[free], snk[free])
+    g.add_grid_tedges(nodes, src, snk)
     g.maxflow()
     out[free] = g.get_grid_segments(nodes)
     return out
+
+
+# the 8 neighbours (dy, dx) in the order their edges' costs are added to a free pixel's
+# terminal: right, left, down, up, down-right, up-left, down-left, up-right
+_NEIGHBOUR_ORDER = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (-1, -1), (1, -1), (-1, 1))
+
+
+def _fixed_neighbour_costs(cost, fixed, free, idx, c_right, c_down, *, nu, diag) -> None:
+    """Add to ``cost`` (one value per free pixel) the capacity of each edge to a ``fixed`` pixel.
+
+    The same sums, bit for bit, as adding the edge capacities in place over the whole window
+    direction by direction (right, left, down, up, down-right, up-left, down-left, up-right;
+    a 4-edge's capacity ``nu * C`` in float32, then float64): the adds run in that order at the
+    free pixels with a fixed 8-neighbour, adding 0.0 (exact: no cost is -0) for the neighbours
+    that are not fixed; every other free pixel adds nothing. Neighbours outside the window are
+    not neighbours.
+
+    Parameters
+    ----------
+    cost : ndarray of shape (n,), float64
+        Per free pixel (raster order), updated in place.
+    fixed : ndarray of shape (h, w), bool
+        The pixels whose edges turn into terminal costs.
+    free : ndarray of shape (h, w), bool
+        The graph's nodes (``n`` of them).
+    idx : ndarray of shape (h, w), int32
+        Node number of each free pixel (raster order), -1 elsewhere.
+    c_right, c_down : ndarray of shape (h, w), float32
+        4-neighbour strengths (:func:`neighbour_weights`).
+    nu, diag : float
+        Edge scale and the diagonal capacity ``nu * diagonal_c``.
+    """
+    h, w = free.shape
+    near = free & cv2.dilate(fixed.view(np.uint8), _RING).view(bool)  # outside the window: no effect
+    f = np.flatnonzero(near)
+    if f.size == 0:
+        return
+    pad = np.zeros((h + 2, w + 2), bool)  # the window's fixed pixels, none around it
+    pad[1:-1, 1:-1] = fixed
+    at = f + 2 * (f // w) + (w + 3)  # (y + 1, x + 1) in the padded window
+    hit = pad.ravel()[at + np.array([dy * (w + 2) + dx for dy, dx in _NEIGHBOUR_ORDER])[:, None]]
+    # the capacities: the 4-edges' of the pixel (right, down) or of its left / upper neighbour
+    # (where that is no pixel of the window, hit is False and the value unused)
+    four = np.empty((4, f.size), np.float32)
+    c_right.ravel().take(f, out=four[0])
+    c_right.ravel().take(f - 1, out=four[1])
+    c_down.ravel().take(f, out=four[2])
+    c_down.ravel().take(f - w, out=four[3])
+    caps = np.empty((8, f.size))
+    caps[:4] = nu * four
+    caps[4:] = diag
+    terms = np.where(hit, caps, 0.0)
+    node = idx.ravel()[f]
+    acc = cost[node]
+    for t in terms:
+        acc += t
+    cost[node] = acc
 
 
 def _surely_empty(excess, inside, c_right, c_down, *, nu, diagonal_c, at_edge) -> bool:
