@@ -131,16 +131,19 @@ def graph_cut_full(delta, c_right, c_down, *, delta_fg: float, nu: float, diagon
     return _cut(delta, None, c_right, c_down, delta_fg=delta_fg, nu=nu, diagonal_c=diagonal_c)
 
 
-def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> np.ndarray:
+def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c, near_fixed=None) -> np.ndarray:
     """Minimizer of eq 6 on a window where only ``inside`` pixels are free (rest background).
 
     Only the free pixels become graph nodes (``add_nodes`` / ``add_edges``); an edge to a
     pixel whose label is fixed turns into a terminal cost of the free end
     (:func:`_fixed_neighbour_costs`, on the free pixels next to a fixed one only). A free pixel
     is additionally fixed to foreground when ``Delta - Delta_FG`` exceeds the sum of all its
-    edge capacities (it is foreground in every minimum cut).
+    edge capacities (it is foreground in every minimum cut). ``near_fixed``: the pixels with a
+    pixel outside ``inside`` among their 8 neighbours or themselves (computed when None).
     """
     h, w = delta.shape
+    if near_fixed is None:
+        near_fixed = _near(~inside)
     sure_fg = inside & (delta - delta_fg > nu * (4.0 + 4.0 * diagonal_c))
     free = inside & ~sure_fg
     n = int(np.count_nonzero(free))
@@ -171,9 +174,9 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
     # to fixed background (paid when foreground) and to fixed foreground (paid when background)
     src = np.full(n, np.float64(delta_fg))
     snk = delta[free].astype(np.float64)
-    _fixed_neighbour_costs(src, ~inside, free, idx, c_right, c_down, nu=nu, diag=diag)
+    _fixed_neighbour_costs(src, ~inside, free & near_fixed, idx, c_right, c_down, nu=nu, diag=diag)
     if out.any():  # (usually no fixed foreground: then no edge to it)
-        _fixed_neighbour_costs(snk, sure_fg, free, idx, c_right, c_down, nu=nu, diag=diag)
+        _fixed_neighbour_costs(snk, sure_fg, free & _near(sure_fg), idx, c_right, c_down, nu=nu, diag=diag)
     g = maxflow.Graph[float](n, i.size)
     nodes = g.add_nodes(n)  # 0 .. n-1 (a new graph): the node ids are the indices themselves
     if i.size:
@@ -190,7 +193,13 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c) -> 
 _NEIGHBOUR_ORDER = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (-1, -1), (1, -1), (-1, 1))
 
 
-def _fixed_neighbour_costs(cost, fixed, free, idx, c_right, c_down, *, nu, diag) -> None:
+def _near(fixed: np.ndarray) -> np.ndarray:
+    """The pixels of a window with a ``fixed`` pixel among their 8 neighbours or themselves
+    (pixels outside the window count as not fixed)."""
+    return cv2.dilate(fixed.view(np.uint8), _RING).view(bool)
+
+
+def _fixed_neighbour_costs(cost, fixed, near, idx, c_right, c_down, *, nu, diag) -> None:
     """Add to ``cost`` (one value per free pixel) the capacity of each edge to a ``fixed`` pixel.
 
     The same sums, bit for bit, as adding the edge capacities in place over the whole window
@@ -206,8 +215,9 @@ def _fixed_neighbour_costs(cost, fixed, free, idx, c_right, c_down, *, nu, diag)
         Per free pixel (raster order), updated in place.
     fixed : ndarray of shape (h, w), bool
         The pixels whose edges turn into terminal costs.
-    free : ndarray of shape (h, w), bool
-        The graph's nodes (``n`` of them).
+    near : ndarray of shape (h, w), bool
+        The free pixels with a fixed 8-neighbour (free ``&`` :func:`_near` of ``fixed``), or
+        any set of free pixels holding them (the others add 0.0).
     idx : ndarray of shape (h, w), int32
         Node number of each free pixel (raster order), -1 elsewhere.
     c_right, c_down : ndarray of shape (h, w), float32
@@ -215,8 +225,7 @@ def _fixed_neighbour_costs(cost, fixed, free, idx, c_right, c_down, *, nu, diag)
     nu, diag : float
         Edge scale and the diagonal capacity ``nu * diagonal_c``.
     """
-    h, w = free.shape
-    near = free & cv2.dilate(fixed.view(np.uint8), _RING).view(bool)  # outside the window: no effect
+    h, w = near.shape
     f = np.flatnonzero(near)
     if f.size == 0:
         return
@@ -388,8 +397,7 @@ def graph_cut(
     bx0, bx1 = max(0, sx - margin - 1), min(w, sx + sw + margin + 1)
     roi = cv2.dilate(seed[by0:by1, bx0:bx1], k)
     n, box_labels, boxes = _components(roi)
-    labels = np.zeros((h, w), np.int32)
-    labels[by0:by1, bx0:bx1] = box_labels
+    labels = None  # the labels over the whole frame, made only if a region grows
     for lab in range(1, n):
         x, y, bw, bh = boxes[lab]
         x, y = x + bx0, y + by0
@@ -400,7 +408,9 @@ def graph_cut(
                 # the component's box plus one pixel of fixed background around it
                 y0, y1 = max(0, y - 1), min(h, y + bh + 1)
                 x0, x1 = max(0, x - 1), min(w, x + bw + 1)
-                inside = labels[y0:y1, x0:x1] == lab
+                # (inside the labelled box: a component lies `margin` px within it, and the
+                # box has one pixel more)
+                inside = box_labels[y0 - by0 : y1 - by0, x0 - bx0 : x1 - bx0] == lab
             else:
                 # grow this component's region by `grow` pixels; if it meets another
                 # component the regions are no longer independent: cut everything at once
@@ -411,6 +421,9 @@ def graph_cut(
                 big[py0 - y0 : py1 - y0, px0 - x0 : px1 - x0] = pin
                 kg = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * grow + 1, 2 * grow + 1))
                 inside = cv2.dilate(big, kg).view(bool)
+                if labels is None:
+                    labels = np.zeros((h, w), np.int32)
+                    labels[by0:by1, bx0:bx1] = box_labels
                 others = labels[y0:y1, x0:x1]
                 if np.any(inside & (others != 0) & (others != lab)):
                     return full()
@@ -418,10 +431,11 @@ def graph_cut(
             if _surely_empty(excess[y0:y1, x0:x1], inside, cr, cd, nu=nu, diagonal_c=diagonal_c,
                              at_edge=y0 == 0 or x0 == 0 or y1 == h or x1 == w):
                 break
+            # the pixels next to the fixed region (for the terminals, and: does the foreground
+            # touch it? then the constraint may be active)
+            near_fixed = _near(~inside)
             fg = _cut_region(window_delta(y0, y1, x0, x1), inside, cr, cd, delta_fg=delta_fg, nu=nu,
-                             diagonal_c=diagonal_c)
-            # does the foreground touch the fixed region (the constraint may be active)?
-            near_fixed = cv2.dilate((~inside).view(np.uint8), _RING).view(bool)
+                             diagonal_c=diagonal_c, near_fixed=near_fixed)
             if not np.any(fg & near_fixed):
                 out[y0:y1, x0:x1] |= fg
                 break

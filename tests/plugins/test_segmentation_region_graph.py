@@ -48,7 +48,7 @@ def test_fixed_neighbour_costs_are_the_former_sums(shape, edge_c):
         for fixed, base in ((~inside, 1.2), (sure_fg, rng.random(shape) * 5)):
             cost = np.asarray(base, np.float64)[free] if np.ndim(base) else np.full(n, 1.2)
             want = _reference_costs(base, fixed, free, c_right, c_down, nu=nu, diag=diag)
-            gc._fixed_neighbour_costs(cost, fixed, free, idx, c_right, c_down, nu=nu, diag=diag)
+            gc._fixed_neighbour_costs(cost, fixed, free & gc._near(fixed), idx, c_right, c_down, nu=nu, diag=diag)
             assert cost.dtype == np.float64
             assert cost.tobytes() == want.tobytes()
 
