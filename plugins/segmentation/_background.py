@@ -44,6 +44,7 @@ __all__ = [
     "HSVBackgroundModel",
     "hsv_codes",
     "codes_to_unit",
+    "unit_plane",
     "trimmed_stats",
     "trimmed_stats_masked",
     "trimmed_variance_factor",
@@ -119,6 +120,35 @@ def codes_to_unit(codes: np.ndarray) -> np.ndarray:
     ndarray of shape (..., 3), float32
     """
     return codes.astype(np.float32) * _UNIT_SCALE
+
+
+def unit_plane(plane: np.ndarray, scale: float) -> np.ndarray:
+    """A uint8 code plane in float32 units: the bits of ``plane.astype(float32) * float32(scale)``.
+
+    For ``scale`` 1/256 and 1/255 the two are the same on every code (tested on all 256 at every
+    position of the vectorized loop); one OpenCV pass (``cv2.multiply`` with ``scale``) instead of
+    numpy's conversion and product. OpenCV reads an (n, 1) array with n <= 4 as a scalar, so a
+    single column goes through numpy.
+
+    Parameters
+    ----------
+    plane : ndarray of shape (H, W), uint8, C-contiguous
+    scale : float
+        1/256 (hue codes per turn) or 1/255 (saturation and value codes).
+
+    Returns
+    -------
+    ndarray of shape (H, W), float32
+    """
+    if plane.ndim != 2 or plane.dtype != np.uint8:
+        raise ValueError(f"unit_plane needs an (H, W) uint8 plane, got {plane.shape} {plane.dtype}")
+    if scale not in (1 / 256, 1 / 255):
+        raise ValueError(f"unit_plane: scale must be 1/256 or 1/255, got {scale!r}")
+    if plane.shape[1] < 2 or not plane.flags.c_contiguous:
+        out = plane.astype(np.float32)
+        out *= np.float32(scale)
+        return out
+    return cv2.multiply(plane, 1.0, scale=scale, dtype=cv2.CV_32F)
 
 
 def trimmed_variance_factor(trim_fraction: float) -> float:
@@ -506,11 +536,9 @@ class DeviationTerms:
         f32 = np.float32
         hc, sc, vc = cv2.split(codes)
         # eq 1: linearized hue (uint8 wrap = mod 1 turn), |H - mu_H| min(S, mu_S)
-        h = (hc + self.hue_offset).astype(f32)  # numpy uint8 add wraps mod 256
-        h *= f32(1 / 256)
+        h = unit_plane(hc + self.hue_offset, 1 / 256)  # numpy uint8 add wraps mod 256
         cv2.absdiff(h, self.mu_h, dst=h)
-        s = sc.astype(f32)
-        s *= f32(1 / 255)
+        s = unit_plane(sc, 1 / 255)
         m = cv2.min(s, self.mu_s)
         h *= m
         # eq 2 (2 pi and w_H folded into b_h): max(0, dH* - z_H / 2pi) * 2pi w_H / sigma_H
@@ -522,8 +550,7 @@ class DeviationTerms:
         s *= self.a_s
         h += s
         # eq 4: max(0, |V - mu_V + z_V/2| - z_V/2) w_V / sigma
-        v = vc.astype(f32)
-        v *= f32(1 / 255)
+        v = unit_plane(vc, 1 / 255)
         cv2.absdiff(v, self.mu_v_shift, dst=v)
         v -= f32(self.half_zv)
         cv2.threshold(v, 0.0, 0.0, cv2.THRESH_TOZERO, dst=v)
