@@ -17,7 +17,7 @@ from recogpose_core.silhouette import TargetParams
 
 from dataclasses import dataclass
 
-from ._background import MIN_MODEL_FRAMES, DeviationTerms, HSVBackgroundModel, fit_background_model, hsv_codes
+from ._background import MIN_MODEL_FRAMES, DeviationTerms, HSVBackgroundModel, fit_background_model, hsv_codes, unit_plane
 from ._common import BufferedSegmenter, morphological_cleanup
 from ._graphcut import graph_cut, neighbour_weights
 from ._shadow import ShadowTest
@@ -340,7 +340,7 @@ class HoweGraphCut(DeviationSegmenter):
         mu_v = fitted.model.mean[2]
 
         def weights(y0, y1, x0, x1):
-            value = codes[y0:y1, x0:x1, 2].astype(np.float32) * np.float32(1 / 255)
+            value = unit_plane(cv2.extractChannel(codes[y0:y1, x0:x1], 2), 1 / 255)
             return neighbour_weights(value, mu_v[y0:y1, x0:x1], tau=p.tau, edge_c=p.edge_c)
 
         margin = p.roi_margin if roi_margin == "params" else roi_margin

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ._background import HSVBackgroundModel, _in_blocks
+from ._background import HSVBackgroundModel, _in_blocks, unit_plane
 
 __all__ = ["ShadowTest", "shadow_mask"]
 
@@ -227,15 +227,13 @@ class ShadowTest:
             d = np.arange(2 * r + 1)
             nb = (wy * pw + wx)[:, None] + (d[:, None] * pw + d[None, :]).ravel()[None, :]  # (K, window^2)
             vpad = cv2.copyMakeBorder(cv2.extractChannel(codes, 2), r, r, r, r, cv2.BORDER_REFLECT)
-            v = vpad.ravel()[nb].astype(f32)
-            v *= f32(1 / 255)
+            v = unit_plane(vpad.ravel()[nb], 1 / 255)
             planes = np.stack([v, v * v, v * self._padded_mu_v().ravel()[nb]]).astype(np.float64)  # (3, K, window^2)
             sums = (planes @ np.ones(planes.shape[2])) * (1.0 / (self.window * self.window))  # exact sums, any order
             idx = idx[self._texture_ok(*sums.astype(f32), at)]
         elif idx.size:
             py0, py1, px0, px1 = max(0, y0 - r), min(h_img, y1 + r), max(0, x0 - r), min(w_img, x1 + r)
-            v = codes[py0:py1, px0:px1, 2].astype(f32)
-            v *= f32(1 / 255)
+            v = unit_plane(cv2.extractChannel(codes[py0:py1, px0:px1], 2), 1 / 255)
             if box is None:
                 pad_at = at
             else:
