@@ -167,9 +167,6 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c, nea
         # a free right neighbour is the next node (raster order); the diagonals share one capacity
         jj.append(ii[-1] + np.int32(1) if k == 0 else idx[qs][both])
         ww.append(np.full(ii[-1].size, cap, np.float64) if k >= 2 else np.asarray(cap, np.float64)[both])
-    i = np.concatenate(ii)
-    j = np.concatenate(jj)
-    c = np.concatenate(ww)
     # terminal costs of the free pixels: foreground Delta_FG, background Delta, plus the edges
     # to fixed background (paid when foreground) and to fixed foreground (paid when background)
     src = np.full(n, np.float64(delta_fg))
@@ -177,11 +174,14 @@ def _cut_region(delta, inside, c_right, c_down, *, delta_fg, nu, diagonal_c, nea
     _fixed_neighbour_costs(src, ~inside, free & near_fixed, idx, c_right, c_down, nu=nu, diag=diag)
     if out.any():  # (usually no fixed foreground: then no edge to it)
         _fixed_neighbour_costs(snk, sure_fg, free & _near(sure_fg), idx, c_right, c_down, nu=nu, diag=diag)
-    g = maxflow.Graph[float](n, i.size)
+    g = maxflow.Graph[float](n, sum(a.size for a in ii))
     nodes = g.add_nodes(n)  # 0 .. n-1 (a new graph): the node ids are the indices themselves
-    if i.size:
-        # the int32 indices as they are: no int64 gathers that add_edges converts back
-        g.add_edges(i, j, c, c)
+    for i, j, c in zip(ii, jj, ww):
+        # direction by direction: the same edges in the same order as one call on their
+        # concatenation (add_edges adds them one after the other), without the copies; the
+        # int32 indices as they are (no int64 gathers that add_edges converts back)
+        if i.size:
+            g.add_edges(i, j, c, c)
     g.add_grid_tedges(nodes, src, snk)
     g.maxflow()
     out[free] = g.get_grid_segments(nodes)
