@@ -8,22 +8,30 @@ from recogpose_plugins.segmentation import _graphcut as gc
 
 
 def _reference_costs(base, fixed, free, c_right, c_down, *, nu, diag):
-    """The former construction: per direction, in place over the whole window."""
+    """Pixel by pixel: each free pixel's base cost plus, neighbour after neighbour (right, left,
+    down, up, down-right, up-left, down-left, up-right: the order of the former whole-window
+    adds), the capacity of its edge to a fixed neighbour inside the window."""
     h, w = free.shape
-    acc = np.where(free, base, 0.0)
-    pairs = (
-        ((slice(None), slice(0, w - 1)), (slice(None), slice(1, w)), nu * c_right[:, : w - 1]),
-        ((slice(0, h - 1), slice(None)), (slice(1, h), slice(None)), nu * c_down[: h - 1, :]),
-        ((slice(0, h - 1), slice(0, w - 1)), (slice(1, h), slice(1, w)), diag),
-        ((slice(0, h - 1), slice(1, w)), (slice(1, h), slice(0, w - 1)), diag),
-    )
-    for ps, qs, cap in pairs:
-        cap = np.broadcast_to(np.asarray(cap, np.float64), free[ps].shape)
-        fp, fq = free[ps], free[qs]
-        ap, aq = acc[ps], acc[qs]
-        np.add(ap, cap, out=ap, where=fp & fixed[qs])
-        np.add(aq, cap, out=aq, where=fq & fixed[ps])
-    return acc[free]
+    base = np.broadcast_to(np.asarray(base, np.float64), free.shape)
+    out = []
+    for y in range(h):
+        for x in range(w):
+            if not free[y, x]:
+                continue
+            acc = base[y, x]
+            for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (-1, -1), (1, -1), (-1, 1)):
+                qy, qx = y + dy, x + dx
+                if not (0 <= qy < h and 0 <= qx < w and fixed[qy, qx]):
+                    continue
+                if dy and dx:
+                    cap = np.float64(diag)
+                elif dy == 0:  # the 4-edge's C is stored at its left pixel
+                    cap = np.float64(np.float32(nu) * c_right[y, min(x, qx)])
+                else:  # at its upper pixel
+                    cap = np.float64(np.float32(nu) * c_down[min(y, qy), x])
+                acc = acc + cap
+            out.append(acc)
+    return np.array(out, np.float64)
 
 
 def _window(rng, h, w, edge_c):
