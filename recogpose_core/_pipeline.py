@@ -27,7 +27,7 @@ from ._types import CandidatePool, Flow, Frame, Mask, Observation, PoseTrack
 from ._video import WorkingScale, working_shape
 from .parallel._fork import can_fork
 from .parallel._contention import RunQueueShare
-from .parallel._slots import FrameSlots
+from .parallel._slots import ByteSlots, FrameSlots
 
 __all__ = ["Pipeline", "TrackingResult", "TIMED_STAGES", "FrameReport", "StreamStats", "Checkpoint", "track_frames", "concat_rows", "track_row", "run_ahead",
            "run_ahead_process", "FRONT_WORKERS", "RETRIEVAL_SIDES"]
@@ -430,7 +430,8 @@ def track_frames(
     seen = [0]  # frames the segmenter has handed out
     side = getattr(stages.chainer, "side_vote", lambda: None)()  # the depth-order side vote (side_cue)
     keep_frames = front != "process" or on_mask is not None or checkpoint is not None
-    pack = _pack_planes if front == "process" else (lambda x: x)
+    pack = _pack_planes if front == "process" else (lambda x, **kw: x)
+    flow_slots = None  # front process: the shared slots its flow fields' boxes come back in (ByteSlots)
     # with a front process, features and retrieval run there too (they need only the frame's
     # observation and the previous pool)
     retrieve_ahead = front == "process" and retrieval != "main"
@@ -462,6 +463,7 @@ def track_frames(
         # that its tracklets are those of the uninterrupted run.
         selected = ((f, m, None) for f, m in paired()) if target is None else target.select(paired())
         consumed = 0
+        n_out = 0  # items yielded (the k of their flow's slot)
         for frame, mask, chosen in selected:
             timings["segment"] += time.perf_counter() - t0
             consumed += 1
@@ -493,8 +495,9 @@ def track_frames(
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
             # the side vote's edge sample is cut here, where the image is (not sent back to the tracking process)
             edges = side.sample(frame.image, mask.mask) if side is not None and boundary is not None else None
-            yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow), chosen, scale[0],
-                   read_at.pop(frame.index, None), back, edges)
+            yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow, slots=flow_slots, k=n_out),
+                   chosen, scale[0], read_at.pop(frame.index, None), back, edges)
+            n_out += 1
             prev = frame
             t0 = time.perf_counter()
 
@@ -519,6 +522,8 @@ def track_frames(
         if first is not None:
             source = itertools.chain([first], source)
             send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
+            # a flow field's box comes back in shared slots too (a whole field fits; the queue bound is the same)
+            flow_slots = ByteSlots(first[0].image.shape[0] * first[0].image.shape[1] * 2 * 4, depth=FRONT_DEPTH)
         if balance is not None:
             source = balance.counted(source)
         items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
@@ -531,11 +536,13 @@ def track_frames(
         if front == "process":
             background = None  # the process has its copy
             _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
+        n_in = 0  # items got from a front process (the k of their flow's slot)
         for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back, edges in items:
             if balance is not None:
                 balance.measure_tracking()
             if front == "process":
-                mask, flow = _unpack_planes(mask), _unpack_planes(flow)
+                mask, flow = _unpack_planes(mask), _unpack_planes(flow, slots=flow_slots, k=n_in)
+                n_in += 1
             if not scale:  # a front process found it
                 scale.append(working_scale)
             if t_read is not None:
@@ -836,9 +843,11 @@ def _frame_transfer(slots: FrameSlots):
     return send, receive
 
 
-def _pack_planes(item: Mask | Flow | None):
+def _pack_planes(item: Mask | Flow | None, *, slots: ByteSlots | None = None, k: int = 0):
     """A mask or a flow with its arrays in :class:`~recogpose_core.parallel.CompactArray` form,
-    for the pipe from a front process (:func:`_unpack_planes` rebuilds it bit for bit)."""
+    for the pipe from a front process (:func:`_unpack_planes` rebuilds it bit for bit); with
+    ``slots``, the flow field's box goes into slot ``k`` (the item's number) and the pipe carries
+    only where it is: no pickling of its bytes, no pushing them through the pipe."""
     from .parallel._compact import compact_array
 
     if item is None:
@@ -846,17 +855,27 @@ def _pack_planes(item: Mask | Flow | None):
     if isinstance(item, Mask):
         return ("mask", item.index, compact_array(item.mask))
     if isinstance(item, Flow):
-        return ("flow", item.index, compact_array(item.field), None if item.valid is None else compact_array(item.valid))
+        field = compact_array(item.field)
+        if slots is not None and slots.put(k, field.data):
+            field = ("slot", field.shape, field.dtype, field.box, field.data.shape, field.data.dtype.str)
+        return ("flow", item.index, field, None if item.valid is None else compact_array(item.valid))
     return item
 
 
-def _unpack_planes(packed):
-    """The :class:`Mask` or :class:`Flow` of :func:`_pack_planes`' tuple (fresh numpy buffers)."""
+def _unpack_planes(packed, *, slots: ByteSlots | None = None, k: int = 0):
+    """The :class:`Mask` or :class:`Flow` of :func:`_pack_planes`' tuple (fresh numpy buffers;
+    a field in slot ``k`` of ``slots`` is copied out here, before the next item is got)."""
     if not isinstance(packed, tuple):
         return packed
 
     def frozen(c):  # a fresh array, read-only: the dataclass then keeps it instead of copying it
-        a = c.expand()
+        if isinstance(c, tuple):  # ("slot", shape, dtype, box, data shape, data dtype)
+            _, shape, dtype, (y0, y1, x0, x1), dshape, ddtype = c
+            a = np.zeros(shape, np.dtype(dtype))
+            if y1 > y0:
+                a[y0:y1, x0:x1] = slots.view(k, dshape, ddtype)
+        else:
+            a = c.expand()
         a.flags.writeable = False
         return a
 

@@ -20,7 +20,7 @@ import mmap
 
 import numpy as np
 
-__all__ = ["FrameSlots"]
+__all__ = ["FrameSlots", "ByteSlots"]
 
 
 class FrameSlots:
@@ -60,3 +60,45 @@ class FrameSlots:
     def take(self, k: int) -> np.ndarray:
         """The array of item ``k``: a fresh copy (receiver side, before it gets the next item)."""
         return self._slots[k % self.n].copy()
+
+
+class ByteSlots:
+    """``depth + 2`` shared slots of up to ``nbytes`` bytes each, for arrays of varying shape
+    (e.g. the box of a flow field) sent back by a forked process; the same ring and the same
+    reuse rule as :class:`FrameSlots` (the module docstring), the shape and dtype travelling
+    with the slot's number.
+
+    Parameters
+    ----------
+    nbytes : int
+        Capacity of each slot (>= 0); a larger array does not fit (:meth:`put` says so).
+    depth : int, keyword-only
+        Bound of the queue the slot numbers travel through (>= 1).
+    """
+
+    def __init__(self, nbytes: int, *, depth: int):
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
+        if nbytes < 0:
+            raise ValueError(f"nbytes must be >= 0, got {nbytes}")
+        self.n, self.nbytes = depth + 2, int(nbytes)
+        self._map = mmap.mmap(-1, max(1, self.n * self.nbytes))  # anonymous, MAP_SHARED; pages touched as used
+        self._bytes = np.frombuffer(self._map, np.uint8, count=self.n * self.nbytes).reshape(self.n, self.nbytes)
+
+    def put(self, k: int, a: np.ndarray) -> bool:
+        """Copy ``a``'s bytes into the slot of item ``k`` (sender side, before the item is
+        queued); False (nothing copied) when ``a`` is larger than a slot or holds objects."""
+        if a.dtype.hasobject or a.nbytes > self.nbytes:
+            return False
+        a = np.ascontiguousarray(a)
+        self._bytes[k % self.n, :a.nbytes] = a.reshape(-1).view(np.uint8)
+        return True
+
+    def view(self, k: int, shape: tuple, dtype) -> np.ndarray:
+        """Item ``k``'s array as a read-only view of its slot (receiver side): copy what is kept
+        out of it before getting the next item."""
+        dtype = np.dtype(dtype)
+        n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        v = self._bytes[k % self.n, :n].view(dtype).reshape(shape)
+        v.flags.writeable = False
+        return v

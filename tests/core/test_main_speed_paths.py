@@ -105,6 +105,48 @@ def test_pack_planes_roundtrip_mask_and_flow():
     assert _pack_planes(None) is None and _unpack_planes(None) is None
 
 
+def test_flow_boxes_come_back_through_shared_slots_bit_for_bit():
+    """With ``ByteSlots`` the flow field's box travels in slot ``k`` (the pipe carries only where
+    it is) and comes back bit for bit, also in a forked child; a field larger than a slot, and
+    an all-zero field, travel as before; the slots refuse bad sizes."""
+    import multiprocessing
+
+    from recogpose_core._pipeline import _pack_planes, _unpack_planes
+    from recogpose_core.parallel import ByteSlots
+
+    rng = np.random.default_rng(9)
+    field = _flow_like(rng)
+    field[12, 20] = (-0.0, np.nan)  # -0.0 and NaN inside the box survive
+    slots = ByteSlots(field.nbytes, depth=2)
+    flows = [Flow(index=i, field=np.roll(field, i, axis=1)) for i in range(6)]
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue(maxsize=2)
+
+    def child():
+        for k, f in enumerate(flows):
+            q.put(_pack_planes(f, slots=slots, k=k))
+
+    p = ctx.Process(target=child)
+    p.start()
+    try:
+        for k, f in enumerate(flows):
+            packed = q.get(timeout=30)
+            assert packed[2][0] == "slot"  # not pickled bytes
+            back = _unpack_planes(packed, slots=slots, k=k)
+            assert _same_bits(back.field, f.field) and not back.field.flags.writeable
+    finally:
+        p.join(timeout=30)
+    small = ByteSlots(16, depth=1)
+    big = _pack_planes(flows[0], slots=small, k=0)
+    assert not isinstance(big[2], tuple) and _same_bits(_unpack_planes(big, slots=small, k=0).field, flows[0].field)
+    zero = _pack_planes(Flow(index=0, field=np.zeros_like(field)), slots=slots, k=3)
+    assert _same_bits(_unpack_planes(zero, slots=slots, k=3).field, np.zeros_like(field))
+    with pytest.raises(ValueError, match="depth"):
+        ByteSlots(8, depth=0)
+    with pytest.raises(ValueError, match="nbytes"):
+        ByteSlots(-1, depth=1)
+
+
 def test_registered_image_matches_the_written_out_projection():
     rng = np.random.default_rng(8)
     joints = rng.normal(size=(3, 20, 3))
