@@ -69,6 +69,7 @@ REPLAY_VARIANTS = {
     "trunk s0.04": {"refiner": {"trunk": True, "trunk_sigma": 0.04}},
     "trunk s0.01": {"refiner": {"trunk": True, "trunk_sigma": 0.01}},
     "blend T1000 r12": {"blend_temperature": 1000.0, "blend_radius_cm": 12.0},
+    "balance before": {"lambda_1": 0.01, "facing_limit_deg": 90.0, "travel_weight": 30.0, "rate_momentum_power": 3.0},
 }
 #: ``--replay``'s decomposition: the stages of the back half, each scored against the truth per frame
 #: (:func:`decompose`)

@@ -167,7 +167,10 @@ def test_recogpose_presets_are_the_paper_plus_the_additions():
         # rate_normalize and swap_repair are off)
         assert a["chainer"].pop("velocity_weight") > 0 and b["chainer"].pop("velocity_weight") == 0
         assert a["chainer"].pop("velocity_rate_gate") is True and b["chainer"].pop("velocity_rate_gate") is False
-        assert a["chainer"].pop("rate_momentum_power") == 3.0 and b["chainer"].pop("rate_momentum_power") == 4.0
+        assert a["chainer"].pop("rate_momentum_power") == 2.6 and b["chainer"].pop("rate_momentum_power") == 4.0
+        # the chain's balance re-weighed for unseen subjects: Q_mom's weight, the facing rule
+        assert a["chainer"].pop("lambda_1") == 0.007 and b["chainer"].pop("lambda_1") == 0.01
+        assert a["chainer"].pop("facing_limit_deg") == 45.0 and b["chainer"].pop("facing_limit_deg") == 90.0
         # the default library: the ASF/AMC trials on their mean skeleton, a view that fits it
         assert a["library"].pop("skeleton") == "cmu_asf" and b["library"].pop("skeleton") == "cmu_bvh"
         assert a["library"].pop("clips") != b["library"].pop("clips")

@@ -84,9 +84,9 @@ def test_10_empty_config_is_the_default_preset(capfd, tmp_path):
     code, preset, _ = run_main(capfd, "config", "show", "recogpose")
     assert code == 0
     assert shown.splitlines()[1:] == preset.splitlines()[1:]  # all but the header naming the source
-    assert "travel_weight = 30.0" in shown and "refine_rounds = 2" in shown
+    assert "travel_weight = 60.0" in shown and "refine_rounds = 2" in shown
     code, shown, _ = run_main(capfd, "config", "show", _write(tmp_path, "[chainer]\nlambda_1 = 0.1\n", "one.toml"))
-    assert code == 0 and "lambda_1 = 0.1" in shown and "travel_weight = 30.0" in shown
+    assert code == 0 and "lambda_1 = 0.1" in shown and "travel_weight = 60.0" in shown
     assert tree_state(tmp_path) == {**before, "one.toml": tree_state(tmp_path)["one.toml"]}
 
 
