@@ -276,7 +276,7 @@ def run_one(job: dict) -> dict:
     # in the result, as the API's offline track_frames returns them)
     on_row = (lambda row: None) if job.get("streamed") else None
     res = track_frames(loop_frames(video, n), stages, lib, fps=fps, front=job.get("front", "process"),
-                       retrieval=job.get("retrieval", "front"), progress=lambda _: done_at.append(time.perf_counter()),
+                       retrieval=job.get("retrieval", "balance"), progress=lambda _: done_at.append(time.perf_counter()),
                        on_row=on_row)
     main_cpu, front_cpu = time.process_time() - c1, children_cpu_s() - k1
     cpu, wall = main_cpu + front_cpu, time.perf_counter() - w1
@@ -289,7 +289,7 @@ def run_one(job: dict) -> dict:
         "n_frames": res.n_frames, "cpu_s": cpu, "wall_s": wall, "main_cpu_s": main_cpu, "front_cpu_s": front_cpu, "library_reused": reused,
         "library_open_cpu_s": lib_cpu, "library_open_wall_s": lib_wall, "n_entries": int(lib.n_entries),
         "stage_cpu_s": dict(meter.cpu), "stage_wall_s": dict(meter.wall), "pipeline_wall_s": dict(res.timings),
-        "stage_cpu_front_s": dict(meter.cpu_elsewhere), "retrieval": job.get("retrieval", "front"),
+        "stage_cpu_front_s": dict(meter.cpu_elsewhere), "retrieval": job.get("retrieval", "balance"),
         "retrieved_front_main": list(res.retrieved),
         "max_rss_mb": ru.ru_maxrss / 1024.0, "pool_mean": float(np.mean([r.pool_size for r in res.reports])),
         "working": working_size(pipe, video), "timeline": timeline,
@@ -737,7 +737,7 @@ def main(argv=None) -> int:
                     help="presets also run at the lengths beyond the first (a 20 min video is 72,000 frames)")
     ap.add_argument("--fronts", nargs="*", default=["process"], choices=["process", "thread", "off"],
                     help="where the front half runs (track_frames front=): every case is run with each")
-    ap.add_argument("--retrieval", nargs="*", default=["front"], choices=["balance", "front", "main"],
+    ap.add_argument("--retrieval", nargs="*", default=["balance"], choices=["balance", "front", "main"],
                     help="with --fronts process: where features and retrieval run (track_frames(retrieval=...))")
     ap.add_argument("--streamed", action="store_true",
                     help="track as `recogpose track` does: rows handed out as the chain decides them, no pools kept "

@@ -196,7 +196,7 @@ def track_frames(
     checkpoint: Checkpoint | None = None,
     front: str = "process",
     target=None,
-    retrieval: str = "front",
+    retrieval: str = "balance",
 ) -> TrackingResult:
     """Track one video.
 
@@ -257,15 +257,16 @@ def track_frames(
         becomes that person's alone, frames without them are not tracked (their status and
         reason in the reports). None: the whole mask (its largest component), the paper's.
     retrieval : {"balance", "front", "main"}, keyword-only
-        With ``front="process"``: where features and retrieval run. ``"balance"``
-        (opt-in: faster on idle cores in the benchmark's alternating runs, slower at 1080p when a
-        third busy job shares two cores; docs/bench/speed.md) decides frame by frame: the front process hands a person frame's features and retrieval
+        With ``front="process"``: where features and retrieval run. ``"balance"`` (default)
+        decides frame by frame: the front process hands a person frame's features and retrieval
         to this process when this process is waiting for its next item (idle) while the front
         has the next frame already read (else this process's reader, the supply of both, is what
-        they wait for, and more work here would slow it), and does them itself otherwise (the
-        pools this process makes go back to the front process for its next local search;
-        retrieval depends only on the frame and the previous pool, so where it runs changes no
-        bit); ``"front"`` (default) keeps them all in the front process; ``"main"`` runs them all here. Pools and paths are the same in all three; the refiner's last bits may not be
+        they wait for, and more work here would slow it) and the cores are not contended (the
+        contention guard of :class:`_Balance`: on busy cores a frame handed over comes back late),
+        and does them itself otherwise (the pools this process makes go back to the front
+        process for its next local search; retrieval depends only on the frame and the previous
+        pool, so where it runs changes no bit); ``"front"`` keeps them all in the front process;
+        ``"main"`` runs them all here. Pools and paths are the same in all three; the refiner's last bits may not be
         (it depends on where its inputs were allocated: so do ``front="process"`` and
         ``"thread"``). Other fronts run them here.
 
