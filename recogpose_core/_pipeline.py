@@ -464,7 +464,6 @@ def track_frames(
         # that its tracklets are those of the uninterrupted run.
         selected = ((f, m, None) for f, m in paired()) if target is None else target.select(paired())
         consumed = 0
-        n_out = 0  # items yielded (the k of their flow's slot)
         for frame, mask, chosen in selected:
             timings["segment"] += time.perf_counter() - t0
             consumed += 1
@@ -496,9 +495,9 @@ def track_frames(
             # mask and flow as the boxes of their nonzero bytes (exact, a few % of the bytes)
             # the side vote's edge sample is cut here, where the image is (not sent back to the tracking process)
             edges = side.sample(frame.image, mask.mask) if side is not None and boundary is not None else None
-            yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow, slots=flow_slots, k=n_out),
+            # (consumed goes up by one per item: its flow's slot)
+            yield (consumed, frame if keep_frames else None, pack(mask), boundary, pack(flow, slots=flow_slots, k=consumed),
                    chosen, scale[0], read_at.pop(frame.index, None), back, edges)
-            n_out += 1
             prev = frame
             t0 = time.perf_counter()
 
@@ -523,8 +522,10 @@ def track_frames(
         if first is not None:
             source = itertools.chain([first], source)
             send, receive = _frame_transfer(FrameSlots(first[0].image.shape, first[0].image.dtype, depth=FRONT_DEPTH))
-            # a flow field's box comes back in shared slots too (a whole field fits; the queue bound is the same)
-            flow_slots = ByteSlots(first[0].image.shape[0] * first[0].image.shape[1] * 2 * 4, depth=FRONT_DEPTH)
+            # a flow field's box comes back in shared slots too (a whole (H, W, 2) float32 field fits; the
+            # queue bound is the same)
+            fh, fw = first[0].image.shape[:2]
+            flow_slots = ByteSlots(fh * fw * 2 * np.dtype(np.float32).itemsize, depth=FRONT_DEPTH)
         if balance is not None:
             source = balance.counted(source)
         items = run_ahead_process(front_items, source, depth=FRONT_DEPTH, finish=front_state, into=front_end,
@@ -537,13 +538,11 @@ def track_frames(
         if front == "process":
             background = None  # the process has its copy
             _prepare_in_background(stages.smoother)  # while the front process fits, this one waits
-        n_in = 0  # items got from a front process (the k of their flow's slot)
         for consumed, frame, mask, boundary, flow, chosen, working_scale, t_read, back, edges in items:
             if balance is not None:
                 balance.measure_tracking()
             if front == "process":
-                mask, flow = _unpack_planes(mask), _unpack_planes(flow, slots=flow_slots, k=n_in)
-                n_in += 1
+                mask, flow = _unpack_planes(mask), _unpack_planes(flow, slots=flow_slots, k=consumed)
             if not scale:  # a front process found it
                 scale.append(working_scale)
             if t_read is not None:
@@ -866,17 +865,16 @@ def _pack_planes(item: Mask | Flow | None, *, slots: ByteSlots | None = None, k:
 def _unpack_planes(packed, *, slots: ByteSlots | None = None, k: int = 0):
     """The :class:`Mask` or :class:`Flow` of :func:`_pack_planes`' tuple (fresh numpy buffers;
     a field in slot ``k`` of ``slots`` is copied out here, before the next item is got)."""
+    from .parallel._compact import CompactArray
+
     if not isinstance(packed, tuple):
         return packed
 
     def frozen(c):  # a fresh array, read-only: the dataclass then keeps it instead of copying it
-        if isinstance(c, tuple):  # ("slot", shape, dtype, box, data shape, data dtype)
-            _, shape, dtype, (y0, y1, x0, x1), dshape, ddtype = c
-            a = np.zeros(shape, np.dtype(dtype))
-            if y1 > y0:
-                a[y0:y1, x0:x1] = slots.view(k, dshape, ddtype)
-        else:
-            a = c.expand()
+        if isinstance(c, tuple):  # ("slot", shape, dtype, box, data shape, data dtype): the box's values in the slot
+            _, shape, dtype, box, dshape, ddtype = c
+            c = CompactArray(shape=shape, dtype=dtype, box=box, data=slots.view(k, dshape, ddtype))
+        a = c.expand()
         a.flags.writeable = False
         return a
 

@@ -41,11 +41,10 @@ class FrameSlots:
         self.shape, self.dtype = tuple(int(s) for s in shape), np.dtype(dtype)
         if self.dtype.hasobject or any(s < 0 for s in self.shape):
             raise ValueError(f"FrameSlots needs a fixed-size dtype and a valid shape, got {self.dtype} {self.shape}")
-        self.n = depth + 2
         size = int(np.prod(self.shape, dtype=np.int64)) * self.dtype.itemsize
-        self._map = mmap.mmap(-1, max(1, self.n * size))  # anonymous, MAP_SHARED: a fork sees the same pages
-        self._slots = np.frombuffer(self._map, np.uint8, count=self.n * size).view(self.dtype).reshape(
-            (self.n,) + self.shape)
+        self._ring = ByteSlots(size, depth=depth)  # the shared ring, its slots seen as arrays of this shape
+        self.n = self._ring.n
+        self._slots = self._ring.slot_bytes.view(self.dtype).reshape((self.n,) + self.shape)
 
     def fits(self, a: np.ndarray) -> bool:
         """Whether ``a`` can travel in a slot (same shape and dtype)."""
@@ -82,8 +81,10 @@ class ByteSlots:
         if nbytes < 0:
             raise ValueError(f"nbytes must be >= 0, got {nbytes}")
         self.n, self.nbytes = depth + 2, int(nbytes)
-        self._map = mmap.mmap(-1, max(1, self.n * self.nbytes))  # anonymous, MAP_SHARED; pages touched as used
-        self._bytes = np.frombuffer(self._map, np.uint8, count=self.n * self.nbytes).reshape(self.n, self.nbytes)
+        # anonymous, MAP_SHARED: a fork sees the same pages; pages are touched only as used
+        self._map = mmap.mmap(-1, max(1, self.n * self.nbytes))
+        self.slot_bytes = np.frombuffer(self._map, np.uint8, count=self.n * self.nbytes).reshape(self.n, self.nbytes)
+        """The slots' bytes, (n, nbytes) uint8 (a view of the shared mapping)."""
 
     def put(self, k: int, a: np.ndarray) -> bool:
         """Copy ``a``'s bytes into the slot of item ``k`` (sender side, before the item is
@@ -91,7 +92,7 @@ class ByteSlots:
         if a.dtype.hasobject or a.nbytes > self.nbytes:
             return False
         a = np.ascontiguousarray(a)
-        self._bytes[k % self.n, :a.nbytes] = a.reshape(-1).view(np.uint8)
+        self.slot_bytes[k % self.n, :a.nbytes] = a.reshape(-1).view(np.uint8)
         return True
 
     def view(self, k: int, shape: tuple, dtype) -> np.ndarray:
@@ -99,6 +100,6 @@ class ByteSlots:
         out of it before getting the next item."""
         dtype = np.dtype(dtype)
         n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-        v = self._bytes[k % self.n, :n].view(dtype).reshape(shape)
+        v = self.slot_bytes[k % self.n, :n].view(dtype).reshape(shape)
         v.flags.writeable = False
         return v
